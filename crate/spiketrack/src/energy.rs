@@ -1,0 +1,138 @@
+//! Operation counts and energy.
+//!
+//! `E = E_MAC * #MAC + E_AC * #AC` with Horowitz's 45 nm constants: float32 `E_MAC = 4.6 pJ`
+//! (multiply 3.7 + add 0.9), `E_AC = 0.9 pJ`; integer `E_MAC = 3.2 pJ`, `E_AC = 0.1 pJ`.
+//! MACs are every operation on analog input (the first layer, ANN layers, layers fed by rate-decoded
+//! values, fusion); ACs are, for layers fed by spikes, the number of accumulates actually performed
+//! (spikes x the fan-out each spike reaches), counted exactly, never estimated from rates.
+
+/// Counts of one layer (one conv and/or one population of neurons).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct LayerOps {
+    /// Layer name (the weights' key prefix of its conv; the same name for its neurons).
+    pub name: String,
+    /// Multiply-accumulates on analog input.
+    pub macs: u64,
+    /// Accumulates driven by spikes.
+    pub acs: u64,
+    /// Spikes emitted by this layer's neurons.
+    pub spikes: u64,
+    /// Neurons in this layer (summed over calls).
+    pub neurons: u64,
+    /// Timesteps per call (1 in ANN mode).
+    pub timesteps: u32,
+}
+
+impl LayerOps {
+    /// Spikes per neuron per step (0 for layers without neurons).
+    pub fn firing_rate(&self) -> f64 {
+        if self.neurons == 0 {
+            0.0
+        } else {
+            self.spikes as f64 / (self.neurons as f64 * self.timesteps.max(1) as f64)
+        }
+    }
+}
+
+/// Per-layer counts of one pass (a frame, or the template).
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct OpCounts {
+    /// In execution order.
+    pub layers: Vec<LayerOps>,
+}
+
+impl OpCounts {
+    /// Total MACs.
+    pub fn macs(&self) -> u64 {
+        self.layers.iter().map(|l| l.macs).sum()
+    }
+    /// Total ACs.
+    pub fn acs(&self) -> u64 {
+        self.layers.iter().map(|l| l.acs).sum()
+    }
+    /// Total spikes.
+    pub fn spikes(&self) -> u64 {
+        self.layers.iter().map(|l| l.spikes).sum()
+    }
+    /// Appends another pass's layers (names are kept; a repeated name is merged).
+    pub fn merge(&mut self, other: OpCounts) {
+        for l in other.layers {
+            if let Some(e) = self.layers.iter_mut().find(|e| e.name == l.name) {
+                e.macs += l.macs;
+                e.acs += l.acs;
+                e.spikes += l.spikes;
+                e.neurons += l.neurons;
+            } else {
+                self.layers.push(l);
+            }
+        }
+    }
+}
+
+/// Energy per operation, in picojoules.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct EnergyModel {
+    /// Energy of one multiply-accumulate.
+    pub mac_pj: f64,
+    /// Energy of one accumulate.
+    pub ac_pj: f64,
+}
+
+impl EnergyModel {
+    /// Horowitz 45 nm, float32: 4.6 pJ/MAC, 0.9 pJ/AC (the paper's convention).
+    pub const FLOAT32: EnergyModel = EnergyModel {
+        mac_pj: 4.6,
+        ac_pj: 0.9,
+    };
+    /// Horowitz 45 nm, 32-bit integer: 3.2 pJ/MAC, 0.1 pJ/AC.
+    pub const INT32: EnergyModel = EnergyModel {
+        mac_pj: 3.2,
+        ac_pj: 0.1,
+    };
+
+    /// Joules of the counted operations.
+    ///
+    /// ```
+    /// use spiketrack::energy::{EnergyModel, LayerOps, OpCounts};
+    /// let c = OpCounts { layers: vec![LayerOps { macs: 1_000_000, acs: 2_000_000, ..Default::default() }] };
+    /// let j = EnergyModel::FLOAT32.joules(&c);
+    /// assert!((j - (4.6e-6 + 1.8e-6)).abs() < 1e-15);
+    /// ```
+    pub fn joules(&self, c: &OpCounts) -> f64 {
+        (c.macs() as f64 * self.mac_pj + c.acs() as f64 * self.ac_pj) * 1e-12
+    }
+}
+
+impl Default for EnergyModel {
+    fn default() -> Self {
+        EnergyModel::FLOAT32
+    }
+}
+
+/// The energy report of one frame.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
+pub struct Energy {
+    /// Per-layer counts of the search branch (the per-frame work).
+    pub ops: OpCounts,
+    /// Total MACs.
+    pub macs: u64,
+    /// Total ACs.
+    pub acs: u64,
+    /// Total spikes.
+    pub spikes: u64,
+    /// Joules under the tracker's energy model.
+    pub joules: f64,
+}
+
+impl Energy {
+    /// Totals `ops` under `model`.
+    pub fn from_ops(ops: OpCounts, model: &EnergyModel) -> Energy {
+        Energy {
+            macs: ops.macs(),
+            acs: ops.acs(),
+            spikes: ops.spikes(),
+            joules: model.joules(&ops),
+            ops,
+        }
+    }
+}

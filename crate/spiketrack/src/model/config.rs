@@ -1,0 +1,444 @@
+//! Typed, validated model configuration: architecture, tracker hyper-parameters, SNN conversion.
+//! Read from the JSON beside the weights; pysot's published settings are named presets.
+
+use crate::energy::EnergyModel;
+use crate::error::{Error, Result};
+use crate::snn::Normalisation;
+
+/// The backbone and its parameters.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum BackboneConfig {
+    /// pysot's `AlexNetLegacy` (`alexnetlegacy`): channels `[96, 256, 384, 384, 256] * width_mult`.
+    AlexnetLegacy {
+        /// Channel multiplier.
+        #[serde(default = "one")]
+        width_mult: f64,
+    },
+    /// pysot's atrous ResNet-50 (`resnet_atrous.resnet50`), stride 8, layers 3/4 dilated.
+    Resnet50 {
+        /// Which of `[conv1, layer1, layer2, layer3, layer4]` to output (pysot `used_layers`).
+        used_layers: Vec<usize>,
+        /// Bottlenecks per stage (pysot: `[3, 4, 6, 3]`; smaller for test models).
+        #[serde(default = "r50_blocks")]
+        blocks: [usize; 4],
+        /// Stem width (pysot: 64); stage widths are `w, 2w, 4w, 8w` with expansion 4.
+        #[serde(default = "r50_width")]
+        base_width: usize,
+    },
+    /// pysot's dilated MobileNetV2 (`mobile_v2.mobilenetv2`).
+    MobilenetV2 {
+        /// Channel multiplier (pysot: 1.4).
+        width_mult: f64,
+        /// Which of `layer0..layer7` to output (pysot: `[3, 5, 7]`).
+        used_layers: Vec<usize>,
+    },
+}
+
+fn one() -> f64 {
+    1.0
+}
+fn r50_blocks() -> [usize; 4] {
+    [3, 4, 6, 3]
+}
+fn r50_width() -> usize {
+    64
+}
+fn centre() -> usize {
+    7
+}
+
+/// pysot's `AdjustAllLayer`: a 1x1 conv + BN per used feature, and the centre crop of template maps.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NeckConfig {
+    /// Input channels per used feature.
+    pub in_channels: Vec<usize>,
+    /// Output channels per used feature.
+    pub out_channels: Vec<usize>,
+    /// Side of the kept centre of maps narrower than 20 (pysot: 7).
+    #[serde(default = "centre")]
+    pub center_size: usize,
+}
+
+/// The RPN head.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case", deny_unknown_fields)]
+pub enum HeadConfig {
+    /// One `DepthwiseRPN` (cls and loc `DepthwiseXCorr`s).
+    DepthwiseRpn {
+        /// Anchors per position.
+        anchor_num: usize,
+        /// Feature channels in.
+        in_channels: usize,
+        /// Hidden channels.
+        out_channels: usize,
+    },
+    /// pysot's `MultiRPN`: one `DepthwiseRPN` per feature (`rpn2, rpn3, ...`), averaged.
+    MultiRpn {
+        /// Anchors per position.
+        anchor_num: usize,
+        /// Channels of each feature.
+        in_channels: Vec<usize>,
+        /// Softmax-weighted average with learned weights instead of a plain mean.
+        weighted: bool,
+    },
+}
+
+impl HeadConfig {
+    /// Anchors per position.
+    pub fn anchor_num(&self) -> usize {
+        match self {
+            HeadConfig::DepthwiseRpn { anchor_num, .. }
+            | HeadConfig::MultiRpn { anchor_num, .. } => *anchor_num,
+        }
+    }
+}
+
+/// The network.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Architecture {
+    /// Backbone.
+    pub backbone: BackboneConfig,
+    /// Adjust layers (absent for AlexNet).
+    #[serde(default)]
+    pub neck: Option<NeckConfig>,
+    /// RPN head.
+    pub head: HeadConfig,
+}
+
+/// pysot's anchor settings.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct AnchorConfig {
+    /// Total stride of the score map in crop pixels (8).
+    pub stride: usize,
+    /// Aspect ratios h/w (`[0.33, 0.5, 1, 2, 3]`).
+    pub ratios: Vec<f64>,
+    /// Scales (`[8]`).
+    pub scales: Vec<f64>,
+}
+
+/// pysot's `cfg.TRACK` hyper-parameters.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrackerConfig {
+    /// Scale/ratio change penalty `k`.
+    pub penalty_k: f64,
+    /// Weight of the cosine window.
+    pub window_influence: f64,
+    /// Size learning rate.
+    pub lr: f64,
+    /// Context around the target (0.5).
+    #[serde(default = "half")]
+    pub context_amount: f64,
+    /// Template crop side (127).
+    pub exemplar_size: usize,
+    /// Search crop side (255, 287 for AlexNet).
+    pub instance_size: usize,
+    /// Extra score-map cells (8 for the stride-8 backbones with padding, 0 for AlexNet).
+    pub base_size: usize,
+    /// Anchors.
+    pub anchor: AnchorConfig,
+    /// Energy per operation.
+    #[serde(default)]
+    pub energy: EnergyModel,
+}
+
+fn half() -> f64 {
+    0.5
+}
+
+impl TrackerConfig {
+    /// `(instance - exemplar) / stride + 1 + base_size`.
+    pub fn score_size(&self) -> usize {
+        (self.instance_size.saturating_sub(self.exemplar_size)) / self.anchor.stride.max(1)
+            + 1
+            + self.base_size
+    }
+}
+
+/// ANN-to-SNN conversion settings.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SnnConfig {
+    /// Default simulation length `T`.
+    pub timesteps: u32,
+    /// How thresholds are calibrated when the weights ship none.
+    #[serde(default)]
+    pub normalisation: Normalisation,
+    /// Initial membrane as a fraction of the threshold.
+    #[serde(default = "half_f32")]
+    pub v_init: f32,
+    /// QCFS levels `L` when the model was trained with QCFS activations (thresholds then ship with it).
+    #[serde(default)]
+    pub qcfs_levels: Option<u32>,
+}
+
+fn half_f32() -> f32 {
+    0.5
+}
+
+impl Default for SnnConfig {
+    fn default() -> Self {
+        SnnConfig {
+            timesteps: 64,
+            normalisation: Normalisation::default(),
+            v_init: 0.5,
+            qcfs_levels: None,
+        }
+    }
+}
+
+/// Everything the JSON beside a model's weights says.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ModelConfig {
+    /// Model name.
+    pub name: String,
+    /// Network.
+    pub architecture: Architecture,
+    /// Tracker hyper-parameters.
+    pub tracker: TrackerConfig,
+    /// Spiking conversion.
+    #[serde(default)]
+    pub snn: SnnConfig,
+    /// Where the weights came from (free-form: data, teacher, licence, commit, script).
+    #[serde(default)]
+    pub provenance: serde_json::Value,
+}
+
+fn pysot_anchor() -> AnchorConfig {
+    AnchorConfig {
+        stride: 8,
+        ratios: vec![0.33, 0.5, 1.0, 2.0, 3.0],
+        scales: vec![8.0],
+    }
+}
+
+fn track(
+    penalty_k: f64,
+    window_influence: f64,
+    lr: f64,
+    instance_size: usize,
+    base_size: usize,
+) -> TrackerConfig {
+    TrackerConfig {
+        penalty_k,
+        window_influence,
+        lr,
+        context_amount: 0.5,
+        exemplar_size: 127,
+        instance_size,
+        base_size,
+        anchor: pysot_anchor(),
+        energy: EnergyModel::FLOAT32,
+    }
+}
+
+/// Names of the built-in presets.
+pub const PRESETS: [&str; 5] = [
+    "siamrpn_alex_dwxcorr",
+    "siamrpn_r50_l234_dwxcorr",
+    "siamrpn_r50_l234_dwxcorr_otb",
+    "siamrpn_r50_l234_dwxcorr_paper",
+    "siamrpn_mobilev2_l234_dwxcorr",
+];
+
+impl ModelConfig {
+    /// pysot's published configuration `name` (`experiments/<name>/config.yaml`);
+    /// `siamrpn_r50_l234_dwxcorr_paper` is the paper's Table I (r50 l234, unweighted MultiRPN, VOT hyper-parameters).
+    ///
+    /// ```
+    /// use spiketrack::model::ModelConfig;
+    /// let c = ModelConfig::preset("siamrpn_r50_l234_dwxcorr").unwrap();
+    /// assert_eq!(c.tracker.score_size(), 25);
+    /// assert_eq!(ModelConfig::preset("siamrpn_alex_dwxcorr").unwrap().tracker.score_size(), 21);
+    /// assert!(ModelConfig::preset("nope").is_err());
+    /// ```
+    pub fn preset(name: &str) -> Result<ModelConfig> {
+        let r50 = |weighted: bool| Architecture {
+            backbone: BackboneConfig::Resnet50 {
+                used_layers: vec![2, 3, 4],
+                blocks: r50_blocks(),
+                base_width: 64,
+            },
+            neck: Some(NeckConfig {
+                in_channels: vec![512, 1024, 2048],
+                out_channels: vec![256; 3],
+                center_size: 7,
+            }),
+            head: HeadConfig::MultiRpn {
+                anchor_num: 5,
+                in_channels: vec![256; 3],
+                weighted,
+            },
+        };
+        let (architecture, tracker) = match name {
+            "siamrpn_alex_dwxcorr" => (
+                Architecture {
+                    backbone: BackboneConfig::AlexnetLegacy { width_mult: 1.0 },
+                    neck: None,
+                    head: HeadConfig::DepthwiseRpn {
+                        anchor_num: 5,
+                        in_channels: 256,
+                        out_channels: 256,
+                    },
+                },
+                track(0.16, 0.40, 0.30, 287, 0),
+            ),
+            "siamrpn_r50_l234_dwxcorr" => (r50(true), track(0.05, 0.42, 0.38, 255, 8)),
+            "siamrpn_r50_l234_dwxcorr_otb" => (r50(false), track(0.24, 0.5, 0.25, 255, 8)),
+            "siamrpn_r50_l234_dwxcorr_paper" => (r50(false), track(0.05, 0.42, 0.38, 255, 8)),
+            "siamrpn_mobilev2_l234_dwxcorr" => (
+                Architecture {
+                    backbone: BackboneConfig::MobilenetV2 {
+                        width_mult: 1.4,
+                        used_layers: vec![3, 5, 7],
+                    },
+                    neck: Some(NeckConfig {
+                        in_channels: vec![44, 134, 448],
+                        out_channels: vec![256; 3],
+                        center_size: 7,
+                    }),
+                    head: HeadConfig::MultiRpn {
+                        anchor_num: 5,
+                        in_channels: vec![256; 3],
+                        weighted: false,
+                    },
+                },
+                track(0.04, 0.4, 0.5, 255, 8),
+            ),
+            other => return Err(Error::UnknownArchitecture(other.to_string())),
+        };
+        let c = ModelConfig {
+            name: name.to_string(),
+            architecture,
+            tracker,
+            snn: SnnConfig::default(),
+            provenance: serde_json::json!({ "hyper_parameters": "pysot experiments config.yaml (STVIR/pysot)" }),
+        };
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Parses and validates the JSON beside a model's weights.
+    pub fn from_json(s: &str) -> Result<ModelConfig> {
+        let c: ModelConfig = serde_json::from_str(s).map_err(|e| Error::Config(e.to_string()))?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    /// Checks the settings fit together.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::Config(m));
+        let t = &self.tracker;
+        for (n, v) in [
+            ("penalty_k", t.penalty_k),
+            ("lr", t.lr),
+            ("window_influence", t.window_influence),
+            ("context_amount", t.context_amount),
+        ] {
+            if !v.is_finite() || v < 0.0 {
+                return bad(format!("tracker.{n} = {v} must be finite and >= 0"));
+            }
+        }
+        if t.window_influence > 1.0 || t.lr > 1.0 {
+            return bad("tracker.window_influence and tracker.lr must be <= 1".into());
+        }
+        if t.exemplar_size == 0 || t.instance_size < t.exemplar_size || t.instance_size > 4096 {
+            return bad(format!(
+                "crop sizes exemplar {} / instance {} are invalid",
+                t.exemplar_size, t.instance_size
+            ));
+        }
+        if t.anchor.stride == 0 || t.anchor.ratios.is_empty() || t.anchor.scales.is_empty() {
+            return bad("anchor stride, ratios and scales must be non-empty".into());
+        }
+        if t.anchor
+            .ratios
+            .iter()
+            .chain(&t.anchor.scales)
+            .any(|v| !v.is_finite() || *v <= 0.0)
+        {
+            return bad("anchor ratios and scales must be positive".into());
+        }
+        let na = t.anchor.ratios.len() * t.anchor.scales.len();
+        if self.architecture.head.anchor_num() != na {
+            return bad(format!(
+                "head has {} anchors, the anchor config {na}",
+                self.architecture.head.anchor_num()
+            ));
+        }
+        if self.snn.timesteps == 0 {
+            return Err(Error::ZeroTimesteps);
+        }
+        if !(0.0..=1.0).contains(&self.snn.v_init) {
+            return bad(format!(
+                "snn.v_init = {} must be in [0, 1]",
+                self.snn.v_init
+            ));
+        }
+        if let Normalisation::Percentile { p, .. } = self.snn.normalisation {
+            if !(p > 0.0 && p <= 100.0) {
+                return bad(format!("percentile {p} must be in (0, 100]"));
+            }
+        }
+        let used = match &self.architecture.backbone {
+            BackboneConfig::AlexnetLegacy { width_mult } => {
+                if !(*width_mult > 0.0 && *width_mult <= 8.0) {
+                    return bad(format!("width_mult {width_mult}"));
+                }
+                1
+            }
+            BackboneConfig::Resnet50 {
+                used_layers,
+                blocks,
+                base_width,
+            } => {
+                if used_layers.is_empty()
+                    || used_layers.iter().any(|&l| l > 4)
+                    || blocks.iter().any(|&b| b == 0)
+                    || *base_width == 0
+                {
+                    return bad(format!("resnet50 used_layers {used_layers:?}, blocks {blocks:?}, base_width {base_width}"));
+                }
+                used_layers.len()
+            }
+            BackboneConfig::MobilenetV2 {
+                width_mult,
+                used_layers,
+            } => {
+                if used_layers.is_empty()
+                    || used_layers.iter().any(|&l| l > 7)
+                    || !(*width_mult > 0.0 && *width_mult <= 8.0)
+                {
+                    return bad(format!(
+                        "mobilenet_v2 used_layers {used_layers:?}, width_mult {width_mult}"
+                    ));
+                }
+                used_layers.len()
+            }
+        };
+        if let Some(n) = &self.architecture.neck {
+            if n.in_channels.len() != used || n.out_channels.len() != used || n.center_size == 0 {
+                return bad(format!(
+                    "neck has {} / {} entries for {used} backbone outputs",
+                    n.in_channels.len(),
+                    n.out_channels.len()
+                ));
+            }
+        }
+        let heads = match &self.architecture.head {
+            HeadConfig::DepthwiseRpn { .. } => 1,
+            HeadConfig::MultiRpn { in_channels, .. } => in_channels.len(),
+        };
+        if heads != used {
+            return bad(format!(
+                "head takes {heads} features, the backbone gives {used}"
+            ));
+        }
+        Ok(())
+    }
+}

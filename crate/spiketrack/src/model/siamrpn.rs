@@ -1,0 +1,178 @@
+//! The Siamese network: backbone + neck on the template once, on the search crop per frame, then the
+//! RPN head. Runs in ANN or SNN mode through the same code.
+
+use crate::energy::OpCounts;
+use crate::error::{Error, Result};
+use crate::model::neck::Neck;
+use crate::model::rpn::{Head, RpnKernels};
+use crate::model::{load_backbone, Backbone, ModelConfig, Weights};
+use crate::snn::run::Quantisation;
+use crate::snn::{Calibration, Mode, Normalisation, Runner, Signal, Thresholds};
+use ndarray::Array3;
+
+/// A loaded SiamRPN model.
+#[derive(Debug)]
+pub struct SiamRpn {
+    /// Its configuration.
+    pub config: ModelConfig,
+    backbone: Box<dyn Backbone>,
+    neck: Option<Neck>,
+    head: Head,
+    /// SNN thresholds (shipped with the weights, or calibrated).
+    pub thresholds: Thresholds,
+}
+
+/// What the template branch leaves for the search branch: the depthwise kernels of every RPN.
+#[derive(Debug, Clone)]
+pub struct TemplateFeatures {
+    kernels: Vec<RpnKernels>,
+    /// The mode the kernels were computed in.
+    pub mode: Mode,
+    /// Operations of the template pass (spent once, at init).
+    pub ops: OpCounts,
+}
+
+/// Raw network outputs of one search crop.
+#[derive(Debug, Clone)]
+pub struct HeadOutput {
+    /// Classification map `[2A, S, S]` (channels `0..A` background, `A..2A` foreground).
+    pub cls: Array3<f32>,
+    /// Regression map `[4A, S, S]` (`dx, dy, dw, dh` blocks of `A` channels).
+    pub loc: Array3<f32>,
+    /// Operations of this pass.
+    pub ops: OpCounts,
+}
+
+impl SiamRpn {
+    /// Builds the model from its config and safetensors bytes. Every tensor the architecture needs
+    /// must be present with the right shape; thresholds (`snn.threshold.*`) are optional.
+    pub fn load(config: ModelConfig, safetensors: &[u8]) -> Result<Self> {
+        config.validate()?;
+        let mut w = Weights::from_safetensors(safetensors)?;
+        Self::from_weights(config, &mut w)
+    }
+
+    /// Builds the model from already parsed weights (taking the tensors it uses).
+    pub fn from_weights(config: ModelConfig, w: &mut Weights) -> Result<Self> {
+        config.validate()?;
+        let thresholds = w.take_thresholds();
+        let backbone = load_backbone(&config.architecture.backbone, w)?;
+        let neck = config
+            .architecture
+            .neck
+            .as_ref()
+            .map(|n| Neck::load(n, w))
+            .transpose()?;
+        if let Some(n) = &config.architecture.neck {
+            if backbone.out_channels() != n.in_channels {
+                return Err(Error::Config(format!(
+                    "backbone gives {:?} channels, neck takes {:?}",
+                    backbone.out_channels(),
+                    n.in_channels
+                )));
+            }
+        }
+        let head = Head::load(&config.architecture.head, w)?;
+        if config.snn.qcfs_levels.is_some() && thresholds.is_empty() {
+            return Err(Error::Config(
+                "a QCFS model must ship its thresholds (snn.threshold.*)".into(),
+            ));
+        }
+        Ok(SiamRpn {
+            config,
+            backbone,
+            neck,
+            head,
+            thresholds,
+        })
+    }
+
+    fn runner(&self, mode: Mode) -> Result<Runner<'_>> {
+        if let Mode::Snn { .. } = mode {
+            if self.thresholds.is_empty() {
+                return Err(Error::MissingThreshold(
+                    "(all sites: the model has no thresholds)".into(),
+                ));
+            }
+        }
+        Runner::new(
+            mode,
+            &self.thresholds,
+            self.config.snn.v_init,
+            Quantisation {
+                qcfs_levels: self.config.snn.qcfs_levels,
+            },
+        )
+    }
+
+    /// Backbone and neck features of a crop.
+    pub fn features(&self, crop: &Array3<f32>, r: &mut Runner<'_>) -> Result<Vec<Signal>> {
+        if crop.dim().0 != 3 {
+            return Err(Error::Shape {
+                op: "input",
+                detail: format!("crop has {} channels, expected 3", crop.dim().0),
+            });
+        }
+        let f = self.backbone.forward(Signal::Analog(crop.clone()), r)?;
+        match &self.neck {
+            Some(n) => n.forward(f, r),
+            None => Ok(f),
+        }
+    }
+
+    /// Runs the template branch (once per target).
+    pub fn template(&self, z: &Array3<f32>, mode: Mode) -> Result<TemplateFeatures> {
+        let mut r = self.runner(mode)?;
+        let zf = self.features(z, &mut r)?;
+        let kernels = self.head.kernels(&zf, &mut r)?;
+        Ok(TemplateFeatures {
+            kernels,
+            mode,
+            ops: r.ops,
+        })
+    }
+
+    /// Runs the search branch and the head (per frame).
+    pub fn track(&self, t: &TemplateFeatures, x: &Array3<f32>, mode: Mode) -> Result<HeadOutput> {
+        let mut r = self.runner(mode)?;
+        let xf = self.features(x, &mut r)?;
+        let (cls, loc) = self.head.forward(&t.kernels, &xf, &mut r)?;
+        Ok(HeadOutput {
+            cls,
+            loc,
+            ops: r.ops,
+        })
+    }
+
+    /// Data-based normalisation: runs the ANN over calibration `(template, search)` crop pairs,
+    /// records every activation site and returns the thresholds `norm` gives.
+    pub fn calibrate(
+        &self,
+        pairs: &[(Array3<f32>, Array3<f32>)],
+        norm: Normalisation,
+    ) -> Result<Thresholds> {
+        let mut cal = Calibration::new(norm);
+        let empty = Thresholds::default();
+        let th = if self.config.snn.qcfs_levels.is_some() {
+            &self.thresholds
+        } else {
+            &empty
+        };
+        for (z, x) in pairs {
+            let mut r = Runner::new(
+                Mode::Ann,
+                th,
+                0.5,
+                Quantisation {
+                    qcfs_levels: self.config.snn.qcfs_levels,
+                },
+            )?
+            .with_calibration(&mut cal);
+            let zf = self.features(z, &mut r)?;
+            let kernels = self.head.kernels(&zf, &mut r)?;
+            let xf = self.features(x, &mut r)?;
+            self.head.forward(&kernels, &xf, &mut r)?;
+        }
+        Ok(cal.thresholds(norm))
+    }
+}

@@ -1,0 +1,311 @@
+//! Named tensors from safetensors bytes (no I/O: the caller reads the file), with shape checks.
+//! Tensor names are PyTorch `state_dict` keys (pysot's for pysot architectures).
+
+use crate::error::{Error, Result};
+use crate::nn::{BatchNorm, Conv2d};
+use crate::snn::Thresholds;
+use ndarray::{Array1, Array4};
+use std::collections::BTreeMap;
+
+/// Prefix of the tensors holding SNN thresholds: `snn.threshold.<site>`, one value per channel.
+pub const THRESHOLD_PREFIX: &str = "snn.threshold.";
+
+/// A tensor: shape and row-major f32 data.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Tensor {
+    /// Shape.
+    pub shape: Vec<usize>,
+    /// Values, row-major.
+    pub data: Vec<f32>,
+}
+
+/// All tensors of a weights file, taken by name while a network is built.
+#[derive(Debug, Clone, Default)]
+pub struct Weights {
+    tensors: BTreeMap<String, Tensor>,
+}
+
+fn to_f32(name: &str, dtype: safetensors::Dtype, bytes: &[u8]) -> Result<Vec<f32>> {
+    use safetensors::Dtype;
+    let v: Vec<f32> = match dtype {
+        Dtype::F32 => bytes
+            .chunks_exact(4)
+            .map(|b| f32::from_le_bytes([b[0], b[1], b[2], b[3]]))
+            .collect(),
+        Dtype::F64 => bytes
+            .chunks_exact(8)
+            .map(|b| f64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32)
+            .collect(),
+        Dtype::F16 => bytes
+            .chunks_exact(2)
+            .map(|b| f16_to_f32(u16::from_le_bytes([b[0], b[1]])))
+            .collect(),
+        Dtype::BF16 => bytes
+            .chunks_exact(2)
+            .map(|b| f32::from_bits((u16::from_le_bytes([b[0], b[1]]) as u32) << 16))
+            .collect(),
+        Dtype::U8 => bytes.iter().map(|&b| b as f32).collect(),
+        Dtype::I64 => bytes
+            .chunks_exact(8)
+            .map(|b| i64::from_le_bytes([b[0], b[1], b[2], b[3], b[4], b[5], b[6], b[7]]) as f32)
+            .collect(),
+        other => {
+            return Err(Error::TensorDtype {
+                name: name.to_string(),
+                dtype: format!("{other:?}"),
+            })
+        }
+    };
+    Ok(v)
+}
+
+fn f16_to_f32(h: u16) -> f32 {
+    let sign = ((h >> 15) as u32) << 31;
+    let exp = ((h >> 10) & 0x1f) as u32;
+    let frac = (h & 0x3ff) as u32;
+    let bits = match (exp, frac) {
+        (0, 0) => sign,
+        (0, f) => {
+            // subnormal: normalise
+            let mut e = 127 - 15 + 1;
+            let mut f = f;
+            while f & 0x400 == 0 {
+                f <<= 1;
+                e -= 1;
+            }
+            sign | ((e as u32) << 23) | ((f & 0x3ff) << 13)
+        }
+        (0x1f, f) => sign | 0x7f80_0000 | (f << 13),
+        (e, f) => sign | ((e + 127 - 15) << 23) | (f << 13),
+    };
+    f32::from_bits(bits)
+}
+
+impl Weights {
+    /// Parses a safetensors buffer. Truncated or corrupt files, unsupported dtypes and NaN/inf values
+    /// are errors; `num_batches_tracked` counters (PyTorch BN bookkeeping) are skipped.
+    pub fn from_safetensors(bytes: &[u8]) -> Result<Weights> {
+        let st = safetensors::SafeTensors::deserialize(bytes)
+            .map_err(|e| Error::CorruptWeights(e.to_string()))?;
+        let mut tensors = BTreeMap::new();
+        for (name, view) in st.tensors() {
+            if name.ends_with("num_batches_tracked") {
+                continue;
+            }
+            let data = to_f32(&name, view.dtype(), view.data())?;
+            let n: usize = view.shape().iter().product();
+            if data.len() != n {
+                return Err(Error::CorruptWeights(format!(
+                    "tensor `{name}` holds {} values for shape {:?}",
+                    data.len(),
+                    view.shape()
+                )));
+            }
+            if let Some(index) = data.iter().position(|v| !v.is_finite()) {
+                return Err(Error::NonFiniteWeight { name, index });
+            }
+            tensors.insert(
+                name,
+                Tensor {
+                    shape: view.shape().to_vec(),
+                    data,
+                },
+            );
+        }
+        Ok(Weights { tensors })
+    }
+
+    /// Serialises tensors (f32) to safetensors bytes.
+    pub fn to_safetensors(tensors: &BTreeMap<String, Tensor>) -> Result<Vec<u8>> {
+        let bytes: Vec<(String, Vec<u8>, Vec<usize>)> = tensors
+            .iter()
+            .map(|(k, t)| {
+                (
+                    k.clone(),
+                    t.data.iter().flat_map(|v| v.to_le_bytes()).collect(),
+                    t.shape.clone(),
+                )
+            })
+            .collect();
+        let views = bytes
+            .iter()
+            .map(|(k, b, s)| {
+                safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)
+                    .map(|v| (k.clone(), v))
+                    .map_err(|e| Error::CorruptWeights(e.to_string()))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        safetensors::serialize(views, None).map_err(|e| Error::CorruptWeights(e.to_string()))
+    }
+
+    /// Names of the tensors not taken yet.
+    pub fn remaining(&self) -> impl Iterator<Item = &str> {
+        self.tensors.keys().map(|s| s.as_str())
+    }
+
+    /// Whether a tensor named `name` exists.
+    pub fn contains(&self, name: &str) -> bool {
+        self.tensors.contains_key(name)
+    }
+
+    /// Takes tensor `name`, checking its shape (`None` in `shape` = any size on that axis).
+    pub fn take(&mut self, name: &str, shape: &[Option<usize>]) -> Result<Tensor> {
+        let t = self
+            .tensors
+            .remove(name)
+            .ok_or_else(|| Error::MissingTensor(name.to_string()))?;
+        let ok = t.shape.len() == shape.len()
+            && t.shape
+                .iter()
+                .zip(shape)
+                .all(|(a, b)| b.is_none_or(|b| *a == b));
+        if !ok {
+            return Err(Error::TensorShape {
+                name: name.to_string(),
+                expected: shape.iter().map(|s| s.unwrap_or(0)).collect(),
+                actual: t.shape,
+            });
+        }
+        Ok(t)
+    }
+
+    fn vector(&mut self, name: &str, n: usize) -> Result<Array1<f32>> {
+        Ok(Array1::from_vec(self.take(name, &[Some(n)])?.data))
+    }
+
+    /// A convolution `prefix.weight` (`[C_out, C_in / groups, k, k]`) and, if `bias`, `prefix.bias`.
+    #[allow(clippy::too_many_arguments)]
+    pub fn conv(
+        &mut self,
+        prefix: &str,
+        c_in: usize,
+        c_out: usize,
+        k: usize,
+        stride: usize,
+        padding: usize,
+        dilation: usize,
+        groups: usize,
+        bias: bool,
+    ) -> Result<Conv2d> {
+        if groups == 0 || c_in % groups != 0 {
+            return Err(Error::Config(format!(
+                "{prefix}: {c_in} channels in {groups} groups"
+            )));
+        }
+        let name = format!("{prefix}.weight");
+        let t = self.take(&name, &[Some(c_out), Some(c_in / groups), Some(k), Some(k)])?;
+        let w = Array4::from_shape_vec((c_out, c_in / groups, k, k), t.data)
+            .map_err(|e| Error::CorruptWeights(e.to_string()))?;
+        let b = if bias {
+            Some(self.vector(&format!("{prefix}.bias"), c_out)?)
+        } else {
+            None
+        };
+        Conv2d::new(w, b, stride, padding, dilation, groups)
+    }
+
+    /// BatchNorm2d `prefix.{weight, bias, running_mean, running_var}` (eps 1e-5).
+    pub fn batch_norm(&mut self, prefix: &str, c: usize) -> Result<BatchNorm> {
+        Ok(BatchNorm {
+            gamma: self.vector(&format!("{prefix}.weight"), c)?,
+            beta: self.vector(&format!("{prefix}.bias"), c)?,
+            mean: self.vector(&format!("{prefix}.running_mean"), c)?,
+            var: self.vector(&format!("{prefix}.running_var"), c)?,
+            eps: 1e-5,
+        })
+    }
+
+    /// A conv (no bias) followed by BN, folded into one conv.
+    #[allow(clippy::too_many_arguments)]
+    pub fn conv_bn(
+        &mut self,
+        conv: &str,
+        bn: &str,
+        c_in: usize,
+        c_out: usize,
+        k: usize,
+        stride: usize,
+        padding: usize,
+        dilation: usize,
+        groups: usize,
+        bias: bool,
+    ) -> Result<Conv2d> {
+        let c = self.conv(
+            conv, c_in, c_out, k, stride, padding, dilation, groups, bias,
+        )?;
+        self.batch_norm(bn, c_out)?.fold_into(c)
+    }
+
+    /// Takes every `snn.threshold.*` tensor.
+    pub fn take_thresholds(&mut self) -> Thresholds {
+        let names: Vec<String> = self
+            .tensors
+            .keys()
+            .filter(|k| k.starts_with(THRESHOLD_PREFIX))
+            .cloned()
+            .collect();
+        let mut th = BTreeMap::new();
+        for n in names {
+            if let Some(t) = self.tensors.remove(&n) {
+                th.insert(n[THRESHOLD_PREFIX.len()..].to_string(), t.data);
+            }
+        }
+        Thresholds(th)
+    }
+
+    /// Takes a tensor of any shape.
+    pub fn take_any(&mut self, name: &str) -> Result<Tensor> {
+        self.tensors
+            .remove(name)
+            .ok_or_else(|| Error::MissingTensor(name.to_string()))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn f16_decoding() {
+        assert_eq!(f16_to_f32(0x3c00), 1.0);
+        assert_eq!(f16_to_f32(0xc000), -2.0);
+        assert_eq!(f16_to_f32(0x0001), 2f32.powi(-24));
+        assert!(f16_to_f32(0x7c00).is_infinite());
+    }
+
+    #[test]
+    fn roundtrip_and_errors() {
+        let mut m = BTreeMap::new();
+        m.insert(
+            "a.weight".to_string(),
+            Tensor {
+                shape: vec![2, 1, 1, 1],
+                data: vec![1.0, 2.0],
+            },
+        );
+        let bytes = Weights::to_safetensors(&m).unwrap();
+        let mut w = Weights::from_safetensors(&bytes).unwrap();
+        assert!(matches!(
+            w.clone().take("a.weight", &[Some(3), None, None, None]),
+            Err(Error::TensorShape { .. })
+        ));
+        assert!(matches!(w.take("b", &[]), Err(Error::MissingTensor(_))));
+        assert!(w.conv("a", 1, 2, 1, 1, 0, 1, 1, false).is_ok());
+        assert!(matches!(
+            Weights::from_safetensors(&bytes[..bytes.len() - 1]),
+            Err(Error::CorruptWeights(_))
+        ));
+        m.insert(
+            "nan".into(),
+            Tensor {
+                shape: vec![1],
+                data: vec![f32::NAN],
+            },
+        );
+        let bytes = Weights::to_safetensors(&m).unwrap();
+        assert!(matches!(
+            Weights::from_safetensors(&bytes),
+            Err(Error::NonFiniteWeight { .. })
+        ));
+    }
+}

@@ -1,0 +1,95 @@
+//! Max and average pooling (PyTorch semantics: implicit -inf / zero padding, floor mode).
+
+use crate::error::{Error, Result};
+use ndarray::Array3;
+
+/// Pooling window geometry.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Pool {
+    /// Window side.
+    pub kernel: usize,
+    /// Stride.
+    pub stride: usize,
+    /// Padding on each side.
+    pub padding: usize,
+}
+
+impl Pool {
+    /// Output size `(H + 2p - k) / s + 1`.
+    pub fn out_size(&self, h: usize, w: usize) -> Result<(usize, usize)> {
+        if self.kernel == 0 || self.stride == 0 || 2 * self.padding > self.kernel {
+            return Err(Error::Shape {
+                op: "pool",
+                detail: format!("{self:?}"),
+            });
+        }
+        if h + 2 * self.padding < self.kernel || w + 2 * self.padding < self.kernel {
+            return Err(Error::Shape {
+                op: "pool",
+                detail: format!("input {h}x{w} smaller than window {}", self.kernel),
+            });
+        }
+        Ok((
+            (h + 2 * self.padding - self.kernel) / self.stride + 1,
+            (w + 2 * self.padding - self.kernel) / self.stride + 1,
+        ))
+    }
+
+    /// Visits the input positions of window `(i, j)` (clipped to the input).
+    #[inline]
+    pub fn window(
+        &self,
+        h: usize,
+        w: usize,
+        i: usize,
+        j: usize,
+    ) -> (std::ops::Range<usize>, std::ops::Range<usize>) {
+        let y0 = (i * self.stride) as i64 - self.padding as i64;
+        let x0 = (j * self.stride) as i64 - self.padding as i64;
+        let ys = y0.max(0) as usize..((y0 + self.kernel as i64).min(h as i64)) as usize;
+        let xs = x0.max(0) as usize..((x0 + self.kernel as i64).min(w as i64)) as usize;
+        (ys, xs)
+    }
+}
+
+/// Max pooling: `y[c, i, j] = max over the window` (padding never wins).
+///
+/// ```
+/// use ndarray::Array3;
+/// use spiketrack::nn::{max_pool, Pool};
+/// let x = Array3::from_shape_vec((1, 2, 2), vec![1.0, 5.0, -2.0, 3.0]).unwrap();
+/// let y = max_pool(&x, Pool { kernel: 2, stride: 2, padding: 0 }).unwrap();
+/// assert_eq!(y[[0, 0, 0]], 5.0);
+/// ```
+pub fn max_pool(x: &Array3<f32>, p: Pool) -> Result<Array3<f32>> {
+    let (c, h, w) = x.dim();
+    let (oh, ow) = p.out_size(h, w)?;
+    Ok(Array3::from_shape_fn((c, oh, ow), |(k, i, j)| {
+        let (ys, xs) = p.window(h, w, i, j);
+        let mut m = f32::NEG_INFINITY;
+        for y in ys {
+            for xx in xs.clone() {
+                m = m.max(x[[k, y, xx]]);
+            }
+        }
+        m
+    }))
+}
+
+/// Average pooling with `count_include_pad = True` (PyTorch's default): the sum over the window
+/// divided by `k^2`.
+pub fn avg_pool(x: &Array3<f32>, p: Pool) -> Result<Array3<f32>> {
+    let (c, h, w) = x.dim();
+    let (oh, ow) = p.out_size(h, w)?;
+    let area = (p.kernel * p.kernel) as f32;
+    Ok(Array3::from_shape_fn((c, oh, ow), |(k, i, j)| {
+        let (ys, xs) = p.window(h, w, i, j);
+        let mut s = 0.0;
+        for y in ys {
+            for xx in xs.clone() {
+                s += x[[k, y, xx]];
+            }
+        }
+        s / area
+    }))
+}

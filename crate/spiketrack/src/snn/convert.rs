@@ -1,0 +1,150 @@
+//! ANN-to-SNN conversion: data-based normalisation (Rueckauer et al. 2017) and QCFS thresholds.
+//!
+//! BN is folded into the convolutions at load time (`nn::BatchNorm::fold_into`). Normalisation then
+//! sets each IF layer's threshold to `lambda`, the maximum (or the 99.9th percentile) of the ANN's
+//! activation at that site over calibration crops, per channel or per layer. Spikes carry `lambda`
+//! downstream, which is the same network as scaling `W_hat = W lambda_pre / lambda`, `b_hat = b / lambda`
+//! with unit thresholds. For models trained with QCFS activations the thresholds are the learned
+//! `theta` shipped with the weights, and the membrane starts at `theta / 2`.
+
+use crate::error::{Error, Result};
+use ndarray::Array3;
+use std::collections::BTreeMap;
+
+/// How `lambda` is taken from the calibration activations.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "method", rename_all = "snake_case")]
+pub enum Normalisation {
+    /// `lambda = max` activation.
+    Max {
+        /// One lambda per channel (Spiking-YOLO's channel-wise normalisation) instead of per layer.
+        #[serde(default = "yes")]
+        channel_wise: bool,
+    },
+    /// `lambda = p`-th percentile of the activations (Rueckauer's robust normalisation, p = 99.9).
+    Percentile {
+        /// The percentile, in (0, 100].
+        p: f32,
+        /// Per channel instead of per layer.
+        #[serde(default = "yes")]
+        channel_wise: bool,
+    },
+}
+
+fn yes() -> bool {
+    true
+}
+
+impl Default for Normalisation {
+    fn default() -> Self {
+        Normalisation::Max { channel_wise: true }
+    }
+}
+
+/// Per-site, per-channel firing thresholds of the SNN.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Thresholds(pub BTreeMap<String, Vec<f32>>);
+
+impl Thresholds {
+    /// The thresholds of `site`, one per channel.
+    pub fn get(&self, site: &str) -> Result<&[f32]> {
+        self.0
+            .get(site)
+            .map(|v| v.as_slice())
+            .ok_or_else(|| Error::MissingThreshold(site.to_string()))
+    }
+    /// Whether no site has a threshold.
+    pub fn is_empty(&self) -> bool {
+        self.0.is_empty()
+    }
+}
+
+/// Records ANN activations per site during calibration runs.
+#[derive(Debug, Clone, Default)]
+pub struct Calibration {
+    keep_values: bool,
+    sites: BTreeMap<String, Vec<Vec<f32>>>,
+    maxima: BTreeMap<String, Vec<f32>>,
+}
+
+impl Calibration {
+    /// A recorder for `norm` (percentiles keep every value; max only the running maximum).
+    pub fn new(norm: Normalisation) -> Self {
+        Calibration {
+            keep_values: matches!(norm, Normalisation::Percentile { .. }),
+            ..Default::default()
+        }
+    }
+
+    /// Records the post-activation tensor of `site`.
+    pub fn record(&mut self, site: &str, x: &Array3<f32>) {
+        let (c, h, w) = x.dim();
+        let maxima = self
+            .maxima
+            .entry(site.to_string())
+            .or_insert_with(|| vec![0.0; c]);
+        let Some(data) = x.as_slice() else { return };
+        for ch in 0..c.min(maxima.len()) {
+            let plane = &data[ch * h * w..(ch + 1) * h * w];
+            maxima[ch] = plane.iter().cloned().fold(maxima[ch], f32::max);
+        }
+        if self.keep_values {
+            let vals = self
+                .sites
+                .entry(site.to_string())
+                .or_insert_with(|| vec![Vec::new(); c]);
+            for ch in 0..c.min(vals.len()) {
+                vals[ch].extend_from_slice(&data[ch * h * w..(ch + 1) * h * w]);
+            }
+        }
+    }
+
+    /// The thresholds for `norm`. A channel that never activated gets threshold 0, which the IF layer
+    /// treats as "never fires" (it carries no information either way).
+    pub fn thresholds(&self, norm: Normalisation) -> Thresholds {
+        let mut out = BTreeMap::new();
+        for (site, maxima) in &self.maxima {
+            let (per_channel, channel_wise) = match norm {
+                Normalisation::Max { channel_wise } => (maxima.clone(), channel_wise),
+                Normalisation::Percentile { p, channel_wise } => {
+                    let vals = self.sites.get(site).cloned().unwrap_or_default();
+                    if channel_wise {
+                        (vals.into_iter().map(|v| percentile(v, p)).collect(), true)
+                    } else {
+                        let all: Vec<f32> = vals.into_iter().flatten().collect();
+                        let l = percentile(all, p);
+                        (vec![l; maxima.len()], true)
+                    }
+                }
+            };
+            let th = if channel_wise {
+                per_channel
+            } else {
+                let l = per_channel.iter().cloned().fold(0.0, f32::max);
+                vec![l; per_channel.len()]
+            };
+            out.insert(site.clone(), th);
+        }
+        Thresholds(out)
+    }
+}
+
+/// The `p`-th percentile (linear interpolation between closest ranks, numpy's default).
+///
+/// ```
+/// use spiketrack::snn::convert::percentile;
+/// assert_eq!(percentile(vec![1.0, 2.0, 3.0, 4.0, 5.0], 50.0), 3.0);
+/// assert_eq!(percentile(vec![0.0, 10.0], 99.9), 9.99);
+/// ```
+pub fn percentile(mut v: Vec<f32>, p: f32) -> f32 {
+    v.retain(|x| x.is_finite());
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(|a, b| a.total_cmp(b));
+    let pos = (p.clamp(0.0, 100.0) as f64 / 100.0) * (v.len() - 1) as f64;
+    let lo = pos.floor() as usize;
+    let hi = pos.ceil() as usize;
+    let frac = (pos - lo as f64) as f32;
+    v[lo] + (v[hi.min(v.len() - 1)] - v[lo]) * frac
+}

@@ -1,0 +1,12 @@
+//! The spiking side: integrate-and-fire neurons, spike trains, spiking layers, ANN-to-SNN conversion
+//! and the runner that executes a network in ANN or SNN mode.
+
+pub mod convert;
+pub mod layer;
+pub mod neuron;
+pub mod run;
+
+pub use convert::{Calibration, Normalisation, Thresholds};
+pub use layer::SpikeTrain;
+pub use neuron::{if_step, IfParams, Reset};
+pub use run::{Act, Current, Mode, Runner, Signal};

@@ -1,0 +1,374 @@
+//! The runner: executes a network's layers in ANN or SNN mode and counts their operations.
+//!
+//! Networks are written once against this runner (`model::*`). In **ANN** mode every signal is an
+//! analog tensor. In **SNN** mode (layer-by-layer over all `T` steps, which gives the same spikes as
+//! step-by-step simulation of a feed-forward net):
+//! * a layer followed by ReLU/ReLU6/QCFS becomes IF neurons (`fire`): its input current is either
+//!   constant (computed once from an analog input: the image, or a rate-decoded value) or one current
+//!   per step (from spikes, by event-driven accumulation);
+//! * a layer with no activation after it (pysot's adjust layers, the last head conv, AlexNet's conv5,
+//!   MobileNetV2's linear bottlenecks, the xcorr) integrates its input over the `T` steps and hands on
+//!   the rate-decoded analog value (`linear`);
+//! * operations on analog input are counted as MACs (dense, once), operations on spikes as ACs
+//!   (spikes x fan-out, counted exactly).
+
+use crate::energy::{LayerOps, OpCounts};
+use crate::error::{Error, Result};
+use crate::nn::{self, Conv2d, Pool};
+use crate::snn::convert::{Calibration, Thresholds};
+use crate::snn::layer::{conv_acs, spike_conv, spike_max_pool, SpikeTrain};
+use ndarray::Array3;
+
+/// How the network is executed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(tag = "mode", rename_all = "snake_case")]
+pub enum Mode {
+    /// The analog network.
+    Ann,
+    /// The converted spiking network, run for `timesteps` steps.
+    Snn {
+        /// Simulation length `T` (>= 1).
+        timesteps: u32,
+    },
+}
+
+impl Mode {
+    /// Checks `T >= 1`.
+    pub fn validate(&self) -> Result<()> {
+        match self {
+            Mode::Snn { timesteps: 0 } => Err(Error::ZeroTimesteps),
+            _ => Ok(()),
+        }
+    }
+}
+
+/// The ANN activation at a firing site.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Act {
+    /// `max(x, 0)`.
+    Relu,
+    /// `min(max(x, 0), 6)`.
+    Relu6,
+}
+
+/// A signal between layers.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Signal {
+    /// An analog tensor, constant over the timesteps (all of the ANN; rate-decoded values in the SNN).
+    Analog(Array3<f32>),
+    /// A spike train.
+    Spikes(SpikeTrain),
+}
+
+impl Signal {
+    /// `(C, H, W)`.
+    pub fn dim(&self) -> (usize, usize, usize) {
+        match self {
+            Signal::Analog(a) => a.dim(),
+            Signal::Spikes(s) => (s.c, s.h, s.w),
+        }
+    }
+    /// The analog value: itself, or the rate-decoded spike train.
+    pub fn value(&self) -> Array3<f32> {
+        match self {
+            Signal::Analog(a) => a.clone(),
+            Signal::Spikes(s) => s.rate(),
+        }
+    }
+    /// Consumes the signal into its analog value.
+    pub fn into_value(self) -> Array3<f32> {
+        match self {
+            Signal::Analog(a) => a,
+            Signal::Spikes(s) => s.rate(),
+        }
+    }
+}
+
+/// Input current into a layer of neurons.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Current {
+    /// The same current every step (from an analog input).
+    Constant(Array3<f32>),
+    /// One current per step (from spikes).
+    PerStep(Vec<Array3<f32>>),
+}
+
+impl Current {
+    /// `self + other` where `other` is a signal (a residual connection): spikes add their values
+    /// step by step, analog signals add to every step.
+    pub fn add_signal(self, other: &Signal) -> Result<Current> {
+        let check = |a: (usize, usize, usize), b: (usize, usize, usize)| {
+            if a != b {
+                Err(Error::Shape {
+                    op: "residual add",
+                    detail: format!("{a:?} + {b:?}"),
+                })
+            } else {
+                Ok(())
+            }
+        };
+        match (self, other) {
+            (Current::Constant(a), Signal::Analog(b)) => Ok(Current::Constant(nn::add(&a, b)?)),
+            (Current::Constant(a), Signal::Spikes(s)) => {
+                check(a.dim(), (s.c, s.h, s.w))?;
+                Ok(Current::PerStep(
+                    (0..s.t).map(|t| &a + &s.dense_step(t)).collect(),
+                ))
+            }
+            (Current::PerStep(v), Signal::Analog(b)) => v
+                .iter()
+                .map(|a| nn::add(a, b))
+                .collect::<Result<Vec<_>>>()
+                .map(Current::PerStep),
+            (Current::PerStep(v), Signal::Spikes(s)) => {
+                if let Some(a) = v.first() {
+                    check(a.dim(), (s.c, s.h, s.w))?;
+                }
+                Ok(Current::PerStep(
+                    v.into_iter()
+                        .enumerate()
+                        .map(|(t, a)| a + &s.dense_step(t))
+                        .collect(),
+                ))
+            }
+        }
+    }
+}
+
+/// ANN-side activation options of a converted model.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Quantisation {
+    /// QCFS levels `L` when the model was trained with QCFS activations (ANN mode then applies
+    /// `qcfs(x, theta, L)` with the shipped thresholds).
+    pub qcfs_levels: Option<u32>,
+}
+
+/// Executes layers in one mode, accumulating per-layer operation counts.
+pub struct Runner<'a> {
+    mode: Mode,
+    thresholds: &'a Thresholds,
+    /// Initial membrane as a fraction of the threshold (0.5 = half-threshold initialisation).
+    v_init: f32,
+    quant: Quantisation,
+    calibration: Option<&'a mut Calibration>,
+    /// Operation counts of every layer run so far.
+    pub ops: OpCounts,
+}
+
+impl<'a> Runner<'a> {
+    /// A runner for `mode` with SNN `thresholds` (ignored in ANN mode unless QCFS is on).
+    pub fn new(
+        mode: Mode,
+        thresholds: &'a Thresholds,
+        v_init: f32,
+        quant: Quantisation,
+    ) -> Result<Self> {
+        mode.validate()?;
+        Ok(Runner {
+            mode,
+            thresholds,
+            v_init,
+            quant,
+            calibration: None,
+            ops: OpCounts::default(),
+        })
+    }
+
+    /// Records every ANN activation into `cal` (ANN mode only).
+    pub fn with_calibration(mut self, cal: &'a mut Calibration) -> Self {
+        self.calibration = Some(cal);
+        self
+    }
+
+    /// The mode.
+    pub fn mode(&self) -> Mode {
+        self.mode
+    }
+
+    fn timesteps(&self) -> u32 {
+        match self.mode {
+            Mode::Ann => 1,
+            Mode::Snn { timesteps } => timesteps,
+        }
+    }
+
+    fn entry(&mut self, name: &str) -> &mut LayerOps {
+        let t = self.timesteps();
+        if let Some(i) = self.ops.layers.iter().position(|l| l.name == name) {
+            return &mut self.ops.layers[i];
+        }
+        self.ops.layers.push(LayerOps {
+            name: name.to_string(),
+            timesteps: t,
+            ..Default::default()
+        });
+        let last = self.ops.layers.len() - 1;
+        &mut self.ops.layers[last]
+    }
+
+    /// The pre-activation current of `conv` applied to `x` (for a layer that `fire`s next).
+    pub fn conv(&mut self, name: &str, x: &Signal, conv: &Conv2d) -> Result<Current> {
+        let (_, h, w) = x.dim();
+        match x {
+            Signal::Analog(a) => {
+                let y = conv.forward(a)?;
+                self.entry(name).macs += conv.macs(h, w);
+                Ok(Current::Constant(y))
+            }
+            Signal::Spikes(s) => {
+                let (cur, acs) = spike_conv(conv, s)?;
+                self.entry(name).acs += acs;
+                Ok(Current::PerStep(cur))
+            }
+        }
+    }
+
+    /// `conv` applied to `x` with no activation after it: in SNN mode the layer integrates over the
+    /// steps and returns the rate-decoded value `b + conv(rate(x))`.
+    pub fn linear(&mut self, name: &str, x: &Signal, conv: &Conv2d) -> Result<Signal> {
+        let (_, h, w) = x.dim();
+        match x {
+            Signal::Analog(a) => {
+                let y = conv.forward(a)?;
+                self.entry(name).macs += conv.macs(h, w);
+                Ok(Signal::Analog(y))
+            }
+            Signal::Spikes(s) => {
+                // sum_t (b + W s_t) / T = b + W rate(s): one dense pass over the rates gives the
+                // same value; the ACs are those of the event-driven evaluation.
+                let y = conv.forward(&s.rate())?;
+                self.entry(name).acs += conv_acs(conv, &s.counts(), h, w);
+                Ok(Signal::Analog(y))
+            }
+        }
+    }
+
+    /// The activation at `site`: ReLU-family in the ANN, IF neurons with the site's thresholds in
+    /// the SNN (soft reset, fire at `>=`, membrane starting at `v_init * threshold`).
+    pub fn fire(&mut self, site: &str, current: Current, act: Act) -> Result<Signal> {
+        match self.mode {
+            Mode::Ann => {
+                let mut y = match current {
+                    Current::Constant(a) => a,
+                    Current::PerStep(mut v) => v.pop().ok_or(Error::Shape {
+                        op: "fire",
+                        detail: "empty current".into(),
+                    })?,
+                };
+                if let Some(levels) = self.quant.qcfs_levels {
+                    let th = self.thresholds.get(site)?;
+                    let (c, _, _) = y.dim();
+                    if th.len() != c {
+                        return Err(Error::Shape {
+                            op: "qcfs",
+                            detail: format!("{} thresholds for {c} channels at {site}", th.len()),
+                        });
+                    }
+                    for (ch, mut plane) in y.outer_iter_mut().enumerate() {
+                        let t = th[ch];
+                        plane.mapv_inplace(|v| if t > 0.0 { nn::qcfs(v, t, levels) } else { 0.0 });
+                    }
+                } else {
+                    match act {
+                        Act::Relu => nn::relu(&mut y),
+                        Act::Relu6 => nn::relu6(&mut y),
+                    }
+                }
+                if let Some(cal) = self.calibration.as_deref_mut() {
+                    cal.record(site, &y);
+                }
+                let neurons = y.len() as u64;
+                let e = self.entry(site);
+                e.neurons += neurons;
+                Ok(Signal::Analog(y))
+            }
+            Mode::Snn { timesteps } => {
+                let th = self.thresholds.get(site)?.to_vec();
+                let t = timesteps as usize;
+                let dim = match &current {
+                    Current::Constant(a) => a.dim(),
+                    Current::PerStep(v) => v.first().map(|a| a.dim()).ok_or(Error::Shape {
+                        op: "fire",
+                        detail: "empty current".into(),
+                    })?,
+                };
+                let (c, h, w) = dim;
+                if th.len() != c {
+                    return Err(Error::Shape {
+                        op: "fire",
+                        detail: format!("{} thresholds for {c} channels at {site}", th.len()),
+                    });
+                }
+                let hw = h * w;
+                let mut train = SpikeTrain::silent(t, c, h, w, th.clone());
+                let mut v: Vec<f32> = (0..c * hw)
+                    .map(|i| self.v_init * th[i / hw].max(0.0))
+                    .collect();
+                for step in 0..t {
+                    let cur = match &current {
+                        Current::Constant(a) => a,
+                        Current::PerStep(vs) => vs.get(step).ok_or(Error::Shape {
+                            op: "fire",
+                            detail: "too few steps".into(),
+                        })?,
+                    };
+                    let cur = cur.as_slice().ok_or(Error::Shape {
+                        op: "fire",
+                        detail: "non-contiguous current".into(),
+                    })?;
+                    let bits = &mut train.bits[step * c * hw..(step + 1) * c * hw];
+                    for ch in 0..c {
+                        let thr = th[ch];
+                        if thr <= 0.0 {
+                            continue; // a channel that never activated in calibration never fires
+                        }
+                        let (vs, is, bs) = (
+                            &mut v[ch * hw..(ch + 1) * hw],
+                            &cur[ch * hw..(ch + 1) * hw],
+                            &mut bits[ch * hw..(ch + 1) * hw],
+                        );
+                        for ((vm, &i), b) in vs.iter_mut().zip(is).zip(bs.iter_mut()) {
+                            *vm += i;
+                            let f = *vm >= thr;
+                            *vm -= if f { thr } else { 0.0 };
+                            *b = f as u8;
+                        }
+                    }
+                }
+                let spikes = train.count();
+                let e = self.entry(site);
+                e.spikes += spikes;
+                e.neurons += (c * hw) as u64;
+                Ok(Signal::Spikes(train))
+            }
+        }
+    }
+
+    /// Max pooling: dense in the ANN; spike-count-gated on spike trains.
+    pub fn max_pool(&mut self, x: Signal, p: Pool) -> Result<Signal> {
+        match x {
+            Signal::Analog(a) => Ok(Signal::Analog(nn::max_pool(&a, p)?)),
+            Signal::Spikes(s) => Ok(Signal::Spikes(spike_max_pool(&s, p)?)),
+        }
+    }
+
+    /// pysot's centre crop; on spikes it is synaptic inhibition (neurons outside never transmit).
+    pub fn centre_crop(&mut self, x: Signal, size: usize) -> Result<Signal> {
+        let (_, h, w) = x.dim();
+        let Some(l) = nn::shape::crop_window(h, w, size)? else {
+            return Ok(x);
+        };
+        match x {
+            Signal::Analog(a) => Ok(Signal::Analog(nn::centre_crop(&a, size)?)),
+            Signal::Spikes(s) => {
+                let _ = l;
+                Ok(Signal::Spikes(s.inhibit_outside(l, l, size, size)))
+            }
+        }
+    }
+
+    /// Adds a residual analog pair (MobileNetV2's `x + conv(x)` with linear bottleneck).
+    pub fn add(&mut self, a: Signal, b: &Signal) -> Result<Signal> {
+        Ok(Signal::Analog(nn::add(&a.into_value(), &b.value())?))
+    }
+}

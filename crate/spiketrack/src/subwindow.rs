@@ -1,0 +1,244 @@
+//! pysot's `get_subwindow`: the square context crop around the target, resized to the network input.
+//!
+//! For a crop of side `sz` (an integer) centred at `pos`:
+//! `c = (sz + 1) / 2`, `x_min = floor(pos.x - c + 0.5)`, `x_max = x_min + sz - 1` (same for y).
+//! Pixels outside the frame take the frame's per-channel mean **truncated to u8** (pysot writes the
+//! float mean into a `uint8` array). The `sz x sz` patch is resized to `model_sz` with OpenCV's
+//! `cv2.resize` default (`INTER_LINEAR` on u8), reproduced bit-exactly here:
+//!
+//! * source coordinate `f = (d + 0.5) * s - 0.5` with `s = 1 / (model_sz / sz)` evaluated in f64 and
+//!   rounded to f32; `i = floor(f)`, `a = f - i`; coefficients `round(2048 (1 - a))`, `round(2048 a)`;
+//! * horizontally, `i < 0` clamps to `(0, a = 0)` and `i >= sz - 1` to `(sz - 1, a = 0)`;
+//!   vertically the coefficients are *not* clamped, only the row indices are;
+//! * rows are `S = p0 a0 + p1 a1` (integers, scale 2048), the output is
+//!   `((S0 >> 4) b0 >> 16) + ((S1 >> 4) b1 >> 16) + 2 >> 2`, saturated to u8 (OpenCV's SIMD path);
+//! * an exact 2x reduction becomes `INTER_AREA`: `(p00 + p01 + p10 + p11 + 2) >> 2`.
+//!
+//! The resize is only applied when `sz != model_sz`. The output is CHW float32 in **BGR** order, values
+//! 0..255, as pysot feeds its networks. `tests/subwindow_cv2.rs` checks it byte-for-byte against
+//! crops written by OpenCV 5.1 on real frames.
+
+use crate::frame::Frame;
+use ndarray::Array3;
+
+/// Padding colour for pixels outside the frame: pysot's `channel_average` written into a u8 image
+/// (truncation toward zero), BGR order.
+pub fn pad_colour(mean_bgr: [f64; 3]) -> [u8; 3] {
+    mean_bgr.map(|m| m.clamp(0.0, 255.0) as u8)
+}
+
+/// Round half to even, as Python's `round` on a float (pysot rounds crop sizes with it).
+///
+/// ```
+/// use spiketrack::subwindow::round_half_even;
+/// assert_eq!(round_half_even(2.5), 2.0);
+/// assert_eq!(round_half_even(3.5), 4.0);
+/// assert_eq!(round_half_even(-0.5), 0.0);
+/// ```
+pub fn round_half_even(x: f64) -> f64 {
+    x.round_ties_even()
+}
+
+/// The geometry of one crop: its integer side `sz` and top-left corner in frame coordinates.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Window {
+    /// Left edge of the crop in the frame (may be negative).
+    pub x_min: i64,
+    /// Top edge of the crop in the frame (may be negative).
+    pub y_min: i64,
+    /// Side of the square crop in frame pixels (at least 1).
+    pub sz: usize,
+}
+
+impl Window {
+    /// pysot's window for centre `pos` and side `original_sz` (already rounded by the caller).
+    pub fn new(pos: (f64, f64), original_sz: f64) -> Window {
+        let sz = if original_sz.is_finite() && original_sz >= 1.0 {
+            original_sz
+        } else {
+            1.0
+        };
+        let c = (sz + 1.0) / 2.0;
+        let x_min = (pos.0 - c + 0.5).floor();
+        let y_min = (pos.1 - c + 0.5).floor();
+        let clampi = |v: f64| v.clamp(-(1i64 << 40) as f64, (1i64 << 40) as f64) as i64;
+        Window {
+            x_min: clampi(x_min),
+            y_min: clampi(y_min),
+            sz: sz.min((1u64 << 30) as f64) as usize,
+        }
+    }
+}
+
+/// Reads the crop's pixel `(px, py)` (crop coordinates), padding with `pad` outside the frame.
+struct Source<'a> {
+    frame: &'a Frame<'a>,
+    win: Window,
+    pad: [u8; 3],
+}
+
+impl Source<'_> {
+    #[inline]
+    fn px(&self, px: usize, py: usize) -> [u8; 3] {
+        let x = self.win.x_min + px as i64;
+        let y = self.win.y_min + py as i64;
+        if x < 0 || y < 0 || x >= self.frame.width() as i64 || y >= self.frame.height() as i64 {
+            self.pad
+        } else {
+            self.frame.bgr(x as usize, y as usize)
+        }
+    }
+}
+
+/// One axis of OpenCV's fixed-point linear interpolation: source index and coefficients per output.
+fn linear_coeffs(src: usize, dst: usize, clamp: bool) -> Vec<(i64, i32, i32)> {
+    let scale = 1.0 / (dst as f64 / src as f64);
+    (0..dst)
+        .map(|d| {
+            let f = ((d as f64 + 0.5) * scale - 0.5) as f32;
+            let mut i = f.floor() as i64;
+            let mut a = f - i as f32;
+            if clamp {
+                if i < 0 {
+                    i = 0;
+                    a = 0.0;
+                }
+                if i >= src as i64 - 1 {
+                    i = src as i64 - 1;
+                    a = 0.0;
+                }
+            }
+            let a0 = ((1.0f32 - a) * 2048.0).round_ties_even() as i32;
+            let a1 = (a * 2048.0).round_ties_even() as i32;
+            (i, a0, a1)
+        })
+        .collect()
+}
+
+/// pysot's `get_subwindow`: crop `win` out of `frame` (padding with `pad`), resize to
+/// `model_sz x model_sz` like `cv2.resize`, return CHW f32 BGR.
+pub fn get_subwindow(frame: &Frame<'_>, win: Window, model_sz: usize, pad: [u8; 3]) -> Array3<f32> {
+    let src = Source { frame, win, pad };
+    let sz = win.sz;
+    let mut out = Array3::<f32>::zeros((3, model_sz, model_sz));
+    let plane = model_sz * model_sz;
+    let buf = out.as_slice_mut().unwrap_or(&mut []);
+    if buf.len() != 3 * plane {
+        return out;
+    }
+    let mut put = |dx: usize, dy: usize, v: [u8; 3]| {
+        let i = dy * model_sz + dx;
+        buf[i] = v[0] as f32;
+        buf[plane + i] = v[1] as f32;
+        buf[2 * plane + i] = v[2] as f32;
+    };
+    if sz == model_sz {
+        for dy in 0..model_sz {
+            for dx in 0..model_sz {
+                put(dx, dy, src.px(dx, dy));
+            }
+        }
+    } else if sz == 2 * model_sz {
+        for dy in 0..model_sz {
+            for dx in 0..model_sz {
+                let (a, b) = (src.px(2 * dx, 2 * dy), src.px(2 * dx + 1, 2 * dy));
+                let (c, d) = (src.px(2 * dx, 2 * dy + 1), src.px(2 * dx + 1, 2 * dy + 1));
+                let v = [0, 1, 2].map(|k| {
+                    ((a[k] as u32 + b[k] as u32 + c[k] as u32 + d[k] as u32 + 2) >> 2) as u8
+                });
+                put(dx, dy, v);
+            }
+        }
+    } else {
+        let xs = linear_coeffs(sz, model_sz, true);
+        let ys = linear_coeffs(sz, model_sz, false);
+        let last = sz as i64 - 1;
+        let row = |y: usize, out_row: &mut Vec<[i32; 3]>| {
+            out_row.clear();
+            for &(i, a0, a1) in &xs {
+                let p0 = src.px(i as usize, y);
+                let p1 = src.px((i + 1).min(last) as usize, y);
+                out_row.push([0, 1, 2].map(|k| p0[k] as i32 * a0 + p1[k] as i32 * a1));
+            }
+        };
+        let (mut r0, mut r1) = (Vec::with_capacity(model_sz), Vec::with_capacity(model_sz));
+        for (dy, &(i, b0, b1)) in ys.iter().enumerate() {
+            row(i.clamp(0, last) as usize, &mut r0);
+            row((i + 1).clamp(0, last) as usize, &mut r1);
+            for dx in 0..model_sz {
+                let v = [0, 1, 2].map(|k| {
+                    let s = (((r0[dx][k] >> 4) * b0) >> 16) + (((r1[dx][k] >> 4) * b1) >> 16);
+                    ((s + 2) >> 2).clamp(0, 255) as u8
+                });
+                put(dx, dy, v);
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::frame::PixelFormat;
+
+    #[test]
+    fn half_even() {
+        for (x, r) in [
+            (0.5, 0.0),
+            (1.5, 2.0),
+            (2.5, 2.0),
+            (140.5, 140.0),
+            (141.5, 142.0),
+            (2.4, 2.0),
+            (2.6, 3.0),
+        ] {
+            assert_eq!(round_half_even(x), r, "{x}");
+        }
+    }
+
+    #[test]
+    fn window_matches_pysot_formula() {
+        // sz = 4, pos = 10.2: c = 2.5, x_min = floor(10.2 - 2.5 + 0.5) = 8.
+        let w = Window::new((10.2, 3.0), 4.0);
+        assert_eq!((w.x_min, w.y_min, w.sz), (8, 1, 4));
+    }
+
+    #[test]
+    fn padding_uses_truncated_mean_and_identity_copy() {
+        let px: Vec<u8> = (0..4 * 4 * 3).map(|i| (i * 7 % 256) as u8).collect();
+        let f = Frame::new(&px, 4, 4, PixelFormat::Rgb).unwrap();
+        let pad = pad_colour(f.channel_mean_bgr());
+        let w = Window {
+            x_min: -1,
+            y_min: -1,
+            sz: 3,
+        };
+        let c = get_subwindow(&f, w, 3, pad);
+        // (0,0) of the crop is outside the frame -> pad; (1,1) is frame pixel (0,0): rgb 0,7,14 -> bgr.
+        assert_eq!(
+            [c[[0, 0, 0]], c[[1, 0, 0]], c[[2, 0, 0]]],
+            pad.map(|v| v as f32)
+        );
+        assert_eq!([c[[0, 1, 1]], c[[1, 1, 1]], c[[2, 1, 1]]], [14.0, 7.0, 0.0]);
+    }
+
+    #[test]
+    fn constant_image_stays_constant_through_resize() {
+        let px = vec![77u8; 30 * 20 * 3];
+        let f = Frame::new(&px, 30, 20, PixelFormat::Bgr).unwrap();
+        for sz in [5, 13, 40, 254] {
+            let c = get_subwindow(
+                &f,
+                Window {
+                    x_min: 0,
+                    y_min: 0,
+                    sz,
+                },
+                127,
+                [77; 3],
+            );
+            assert!(c.iter().all(|&v| v == 77.0), "sz {sz}");
+        }
+    }
+}
