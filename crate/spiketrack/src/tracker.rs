@@ -166,6 +166,18 @@ impl Tracker {
         )
     }
 
+    /// The search crop the next `track` call will take from `frame` (exposed for tests and tools).
+    pub fn search_crop(&self, frame: &Frame<'_>) -> Result<Array3<f32>> {
+        let st = self.state.as_ref().ok_or(Error::NotInitialised)?;
+        let (_, s_x) = self.crop_sizes(st.size);
+        Ok(get_subwindow(
+            frame,
+            Window::new(st.center, round_half_even(s_x)),
+            self.config.instance_size,
+            st.pad,
+        ))
+    }
+
     /// Starts tracking the target in `bbox` on `frame`.
     pub fn init(&mut self, frame: &Frame<'_>, bbox: BBox) -> Result<()> {
         bbox.validate(frame.width(), frame.height())?;

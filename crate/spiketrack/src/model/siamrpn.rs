@@ -87,7 +87,8 @@ impl SiamRpn {
         })
     }
 
-    fn runner(&self, mode: Mode) -> Result<Runner<'_>> {
+    /// A runner for this model's thresholds and conversion settings.
+    pub fn runner(&self, mode: Mode) -> Result<Runner<'_>> {
         if let Mode::Snn { .. } = mode {
             if self.thresholds.is_empty() {
                 return Err(Error::MissingThreshold(
