@@ -2,7 +2,7 @@
 //!
 //! `features = [conv11/2, BN, maxpool3/2, ReLU, conv5, BN, maxpool3/2, ReLU, conv3, BN, ReLU,
 //! conv3, BN, ReLU, conv3, BN]` (state_dict indices 0, 4, 8, 11, 14 for the convs, +1 for the BNs).
-//! `ReLU(maxpool(y)) = maxpool(ReLU(y))`, so neurons sit before the pools (spikes are pooled).
+//! The pools act on the layer's input current, before its neurons (pysot's order).
 
 use crate::error::Result;
 use crate::model::{Backbone, Weights};
@@ -56,11 +56,11 @@ impl Backbone for AlexNetLegacy {
             if i == 4 {
                 return Ok(vec![r.linear(name, &x, conv)?]);
             }
-            let cur = r.conv(name, &x, conv)?;
-            x = r.fire(name, cur, Act::Relu)?;
+            let mut cur = r.conv(name, &x, conv)?;
             if i < 2 {
-                x = r.max_pool(x, POOL)?;
+                cur = r.max_pool_current(cur, POOL)?;
             }
+            x = r.fire(name, cur, Act::Relu)?;
         }
         Ok(vec![x])
     }

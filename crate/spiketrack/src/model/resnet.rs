@@ -181,15 +181,22 @@ impl ResNet50 {
 impl Backbone for ResNet50 {
     fn forward(&self, x: Signal, r: &mut Runner<'_>) -> Result<Vec<Signal>> {
         let cur = r.conv("backbone.conv1", &x, &self.conv1)?;
-        let x0 = r.fire("backbone.conv1", cur, Act::Relu)?;
-        let mut x = r.max_pool(
-            x0.clone(),
+        // maxpool(ReLU(y)) = ReLU(maxpool(y)): the stem pools its (constant) current, exactly.
+        // The unpooled activation is only computed when layer 0 is an output.
+        let x0 = if self.used_layers.contains(&0) {
+            r.fire("backbone.conv1.unpooled", cur.clone(), Act::Relu)?
+        } else {
+            Signal::Analog(ndarray::Array3::zeros((0, 0, 0)))
+        };
+        let pooled = r.max_pool_current(
+            cur,
             Pool {
                 kernel: 3,
                 stride: 2,
                 padding: 1,
             },
         )?;
+        let mut x = r.fire("backbone.conv1", pooled, Act::Relu)?;
         let mut outs = vec![x0];
         for stage in &self.stages {
             for b in stage {

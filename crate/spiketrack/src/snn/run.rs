@@ -352,6 +352,57 @@ impl<'a> Runner<'a> {
         }
     }
 
+    /// Max pooling of a layer's input current, before its neurons fire (`maxpool(ReLU(y)) =
+    /// ReLU(maxpool(y))`, so this is pysot's own order conv, BN, maxpool, ReLU). A constant current is
+    /// pooled exactly; for per-step currents each window forwards the neuron whose current integrated
+    /// over the `T` steps is largest (the layer-by-layer schedule has the whole input at hand), so the
+    /// pooled rate converges to the ANN's maximum. (Pooling spikes after the neurons, gated by spike
+    /// counts, loses spikes when neighbours fire at similar rates: see `snn::layer::spike_max_pool`.)
+    pub fn max_pool_current(&mut self, cur: Current, p: Pool) -> Result<Current> {
+        match cur {
+            Current::Constant(a) => Ok(Current::Constant(nn::max_pool(&a, p)?)),
+            Current::PerStep(v) => {
+                let first = v.first().ok_or(Error::Shape {
+                    op: "pool",
+                    detail: "empty current".into(),
+                })?;
+                let (c, h, w) = first.dim();
+                let (oh, ow) = p.out_size(h, w)?;
+                let mut total = Array3::<f32>::zeros((c, h, w));
+                for a in &v {
+                    total += a;
+                }
+                let mut winner = vec![(0usize, 0usize); c * oh * ow];
+                for k in 0..c {
+                    for i in 0..oh {
+                        for j in 0..ow {
+                            let (ys, xs) = p.window(h, w, i, j);
+                            let mut best = (f32::NEG_INFINITY, (ys.start, xs.start));
+                            for y in ys {
+                                for x in xs.clone() {
+                                    if total[[k, y, x]] > best.0 {
+                                        best = (total[[k, y, x]], (y, x));
+                                    }
+                                }
+                            }
+                            winner[(k * oh + i) * ow + j] = best.1;
+                        }
+                    }
+                }
+                Ok(Current::PerStep(
+                    v.iter()
+                        .map(|a| {
+                            Array3::from_shape_fn((c, oh, ow), |(k, i, j)| {
+                                let (y, x) = winner[(k * oh + i) * ow + j];
+                                a[[k, y, x]]
+                            })
+                        })
+                        .collect(),
+                ))
+            }
+        }
+    }
+
     /// pysot's centre crop; on spikes it is synaptic inhibition (neurons outside never transmit).
     pub fn centre_crop(&mut self, x: Signal, size: usize) -> Result<Signal> {
         let (_, h, w) = x.dim();
