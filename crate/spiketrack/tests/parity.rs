@@ -5,7 +5,7 @@ mod common;
 use common::*;
 use spiketrack::{Mode, Tracker};
 
-#[cfg(target_arch = "wasm32")]
+#[cfg(all(target_arch = "wasm32", target_os = "unknown"))]
 use wasm_bindgen_test::wasm_bindgen_test as test;
 
 #[test]

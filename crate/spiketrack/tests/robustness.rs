@@ -43,29 +43,59 @@ proptest! {
 fn named_errors_for_bad_inputs() {
     let fx = &fixtures()[0];
     let cfg = || ModelConfig::from_json(fx.model_json).unwrap();
-    assert!(matches!(SiamRpn::load(cfg(), &fx.model[..100]), Err(Error::CorruptWeights(_))));
-    assert!(matches!(SiamRpn::load(cfg(), fx.stages), Err(Error::MissingTensor(_))));
+    assert!(matches!(
+        SiamRpn::load(cfg(), &fx.model[..100]),
+        Err(Error::CorruptWeights(_))
+    ));
+    assert!(matches!(
+        SiamRpn::load(cfg(), fx.stages),
+        Err(Error::MissingTensor(_))
+    ));
     let mut wrong = cfg();
-    wrong.architecture.backbone = spiketrack::model::BackboneConfig::AlexnetLegacy { width_mult: 0.25 };
-    assert!(matches!(SiamRpn::load(wrong, fx.model), Err(Error::TensorShape { .. })));
-    assert!(matches!(ModelConfig::from_json("{\"name\": 1}"), Err(Error::Config(_))));
-    assert!(matches!(ModelConfig::preset("siamrpn_vgg"), Err(Error::UnknownArchitecture(_))));
+    wrong.architecture.backbone =
+        spiketrack::model::BackboneConfig::AlexnetLegacy { width_mult: 0.25 };
+    assert!(matches!(
+        SiamRpn::load(wrong, fx.model),
+        Err(Error::TensorShape { .. })
+    ));
+    assert!(matches!(
+        ModelConfig::from_json("{\"name\": 1}"),
+        Err(Error::Config(_))
+    ));
+    assert!(matches!(
+        ModelConfig::preset("siamrpn_vgg"),
+        Err(Error::UnknownArchitecture(_))
+    ));
     let model = load(fx);
-    assert!(matches!(Tracker::with_model_config(model, Mode::Snn { timesteps: 0 }), Err(Error::ZeroTimesteps)));
+    assert!(matches!(
+        Tracker::with_model_config(model, Mode::Snn { timesteps: 0 }),
+        Err(Error::ZeroTimesteps)
+    ));
     let mut tr = Tracker::with_model_config(load(fx), Mode::Ann).unwrap();
     let px = vec![0u8; 50 * 40 * 3];
     let f = Frame::new(&px, 50, 40, PixelFormat::Rgb).unwrap();
     assert!(matches!(tr.track(&f), Err(Error::NotInitialised)));
-    assert!(matches!(tr.init(&f, BBox::new(1.0, 1.0, 0.0, 5.0)), Err(Error::EmptyBox(_))));
-    assert!(matches!(tr.init(&f, BBox::new(f64::NAN, 1.0, 3.0, 5.0)), Err(Error::EmptyBox(_))));
-    assert!(matches!(tr.init(&f, BBox::new(60.0, 1.0, 3.0, 5.0)), Err(Error::BoxOutsideFrame { .. })));
+    assert!(matches!(
+        tr.init(&f, BBox::new(1.0, 1.0, 0.0, 5.0)),
+        Err(Error::EmptyBox(_))
+    ));
+    assert!(matches!(
+        tr.init(&f, BBox::new(f64::NAN, 1.0, 3.0, 5.0)),
+        Err(Error::EmptyBox(_))
+    ));
+    assert!(matches!(
+        tr.init(&f, BBox::new(60.0, 1.0, 3.0, 5.0)),
+        Err(Error::BoxOutsideFrame { .. })
+    ));
     tr.init(&f, BBox::new(10.0, 10.0, 8.0, 8.0)).unwrap();
     let px2 = vec![0u8; 51 * 40 * 3];
     let f2 = Frame::new(&px2, 51, 40, PixelFormat::Rgb).unwrap();
     assert!(matches!(tr.track(&f2), Err(Error::FrameChanged { .. })));
     // SNN mode on a model without thresholds calibrates on the init frame instead of failing.
     let mut snn = Tracker::with_model_config(load(fx), Mode::Snn { timesteps: 4 }).unwrap();
-    with_frame(0, |f| snn.init(f, BBox::new(69.0, 48.0, 26.0, 39.0)).unwrap());
+    with_frame(0, |f| {
+        snn.init(f, BBox::new(69.0, 48.0, 26.0, 39.0)).unwrap()
+    });
     assert!(snn.calibrated_at_init());
     let t = with_frame(1, |f| snn.track(f).unwrap());
     assert!(t.energy.acs > 0 && t.energy.joules > 0.0);
@@ -78,13 +108,19 @@ fn named_errors_for_bad_inputs() {
 fn presets_json_match_the_rust_presets() {
     let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models/presets");
     for name in PRESETS {
-        let want = serde_json::to_string_pretty(&ModelConfig::preset(name).unwrap()).unwrap() + "\n";
+        let want =
+            serde_json::to_string_pretty(&ModelConfig::preset(name).unwrap()).unwrap() + "\n";
         let path = dir.join(format!("{name}.json"));
         if std::env::var_os("REGENERATE").is_some() {
             std::fs::create_dir_all(&dir).unwrap();
             std::fs::write(&path, &want).unwrap();
         }
         let got = std::fs::read_to_string(&path).unwrap_or_default();
-        assert_eq!(got, want, "{} is stale: rerun with REGENERATE=1", path.display());
+        assert_eq!(
+            got,
+            want,
+            "{} is stale: rerun with REGENERATE=1",
+            path.display()
+        );
     }
 }

@@ -7,7 +7,7 @@ use ndarray::Array3;
 use spiketrack::snn::Normalisation;
 use spiketrack::{Mode, SiamRpn};
 
-#[cfg(target_arch = "wasm32")]
+#[cfg(all(target_arch = "wasm32", target_os = "unknown"))]
 use wasm_bindgen_test::wasm_bindgen_test as test;
 
 fn crops(fx: &Fixture) -> (Array3<f32>, Array3<f32>) {

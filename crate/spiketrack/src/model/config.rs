@@ -399,7 +399,7 @@ impl ModelConfig {
             } => {
                 if used_layers.is_empty()
                     || used_layers.iter().any(|&l| l > 4)
-                    || blocks.iter().any(|&b| b == 0)
+                    || blocks.contains(&0)
                     || *base_width == 0
                 {
                     return bad(format!("resnet50 used_layers {used_layers:?}, blocks {blocks:?}, base_width {base_width}"));

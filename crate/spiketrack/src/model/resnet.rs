@@ -28,7 +28,7 @@ impl Bottleneck {
         let s2 = r.fire(&format!("{n}.conv2"), c2, Act::Relu)?;
         let c3 = r.conv(&format!("{n}.conv3"), &s2, &self.conv3)?;
         let cur = match &self.downsample {
-            Some(ds) => c3.add(r.conv(&format!("{n}.downsample.0"), &x, ds)?)?,
+            Some(ds) => c3.add_current(r.conv(&format!("{n}.downsample.0"), &x, ds)?)?,
             None => c3.add_signal(&x)?,
         };
         r.fire(&format!("{n}.conv3"), cur, Act::Relu)
@@ -220,7 +220,7 @@ impl Backbone for ResNet50 {
 
 impl Current {
     /// `self + other`, step by step.
-    pub fn add(self, other: Current) -> Result<Current> {
+    pub fn add_current(self, other: Current) -> Result<Current> {
         use crate::nn::add;
         Ok(match (self, other) {
             (Current::Constant(a), Current::Constant(b)) => Current::Constant(add(&a, &b)?),

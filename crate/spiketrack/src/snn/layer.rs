@@ -272,6 +272,7 @@ mod tests {
         /// The event-driven conv equals the dense conv of each step, and its AC count equals the
         /// number of (spike, valid tap, output channel) triples counted by brute force.
         #[test]
+        #[allow(clippy::needless_range_loop)]
         fn spike_conv_matches_dense(
             cig in 1usize..3, cog in 1usize..4, groups in 1usize..3, k in 1usize..4, s in 1usize..3,
             p in 0usize..2, d in 1usize..3, h in 3usize..9, w in 3usize..9, t in 1usize..4, seed in any::<u64>(),

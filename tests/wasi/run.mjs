@@ -1,0 +1,11 @@
+// Cargo runner for wasm32-wasip1: runs a test (or any) .wasm under Node's built-in WASI (preview1).
+// Usage (set in .cargo/config.toml): node --no-warnings tests/wasi/run.mjs file.wasm [args...]
+import { readFile } from 'node:fs/promises';
+import { WASI } from 'node:wasi';
+import { argv, exit } from 'node:process';
+
+const [, , wasmPath, ...args] = argv;
+const wasi = new WASI({ version: 'preview1', args: [wasmPath, ...args], env: {}, returnOnExit: true, preopens: { '.': '.' } });
+const module = await WebAssembly.compile(await readFile(wasmPath));
+const instance = await WebAssembly.instantiate(module, wasi.getImportObject());
+exit(wasi.start(instance));
