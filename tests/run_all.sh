@@ -6,5 +6,6 @@ source tests/wasm/env.sh
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets -- -D warnings
 cargo test --workspace
-cargo test --target wasm32-wasip1 -p spiketrack
+# snn.rs crashes node:wasi (SIGSEGV in V8) and runs under wasm32-unknown-unknown below instead.
+cargo test --target wasm32-wasip1 -p spiketrack --lib --test parity --test robustness
 cargo test --target wasm32-unknown-unknown -p spiketrack --test parity --test snn
