@@ -18,6 +18,19 @@ fn crops(fx: &Fixture) -> (Array3<f32>, Array3<f32>) {
     )
 }
 
+/// The fixture model with max-normalised, channel-wise thresholds calibrated on its own crops.
+fn calibrated(fx: &Fixture) -> (SiamRpn, Array3<f32>, Array3<f32>) {
+    let mut model = load(fx);
+    let (z, x) = crops(fx);
+    model.thresholds = model
+        .calibrate(
+            &[(z.clone(), x.clone())],
+            Normalisation::Max { channel_wise: true },
+        )
+        .unwrap();
+    (model, z, x)
+}
+
 fn cls_err(
     model: &SiamRpn,
     z: &Array3<f32>,
@@ -37,14 +50,7 @@ fn cls_err(
 #[test]
 fn max_normalised_snn_converges_to_the_ann_as_t_grows() {
     let fx = &fixtures()[0]; // alex_tiny
-    let mut model = load(fx);
-    let (z, x) = crops(fx);
-    model.thresholds = model
-        .calibrate(
-            &[(z.clone(), x.clone())],
-            Normalisation::Max { channel_wise: true },
-        )
-        .unwrap();
+    let (model, z, x) = calibrated(fx);
     let errs: Vec<f64> = [8u32, 32, 128]
         .iter()
         .map(|&t| cls_err(&model, &z, &x, Mode::Snn { timesteps: t }).0)
@@ -100,14 +106,7 @@ fn qcfs_layer_is_lossless_at_t_equal_l() {
 #[test]
 fn qcfs_network_at_t_equal_l_is_closer_to_its_ann_than_max_norm() {
     let fx = &fixtures()[0];
-    let mut model = load(fx);
-    let (z, x) = crops(fx);
-    model.thresholds = model
-        .calibrate(
-            &[(z.clone(), x.clone())],
-            Normalisation::Max { channel_wise: true },
-        )
-        .unwrap();
+    let (mut model, z, x) = calibrated(fx);
     let (maxnorm, _) = cls_err(&model, &z, &x, Mode::Snn { timesteps: 8 });
     model.config.snn.qcfs_levels = Some(8);
     let (qcfs, _) = cls_err(&model, &z, &x, Mode::Snn { timesteps: 8 });
@@ -120,14 +119,7 @@ fn qcfs_network_at_t_equal_l_is_closer_to_its_ann_than_max_norm() {
 #[test]
 fn energy_counts_macs_on_analog_input_and_acs_on_spikes() {
     let fx = &fixtures()[1]; // r50_tiny
-    let mut model = load(fx);
-    let (z, x) = crops(fx);
-    model.thresholds = model
-        .calibrate(
-            &[(z.clone(), x.clone())],
-            Normalisation::Max { channel_wise: true },
-        )
-        .unwrap();
+    let (model, z, x) = calibrated(fx);
     let t = model.template(&z, Mode::Ann).unwrap();
     let ann = model.track(&t, &x, Mode::Ann).unwrap().ops;
     let (_, snn) = cls_err(&model, &z, &x, Mode::Snn { timesteps: 4 });
