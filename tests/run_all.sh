@@ -6,6 +6,6 @@ source tests/wasm/env.sh
 cargo fmt --all -- --check
 cargo clippy --workspace --all-targets -- -D warnings
 cargo test --workspace
-# snn.rs crashes node:wasi (SIGSEGV in V8) and runs under wasm32-unknown-unknown below instead.
-cargo test --target wasm32-wasip1 -p spiketrack --lib --test parity --test robustness
+# node:wasi runs with --no-turbo-fast-api-calls (tests/wasm/env.sh): Node 20's WASI fast calls segfault (nodejs/node#53087).
+cargo test --target wasm32-wasip1 -p spiketrack --lib --tests
 cargo test --target wasm32-unknown-unknown -p spiketrack --test parity --test snn

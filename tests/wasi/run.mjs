@@ -1,5 +1,5 @@
 // Cargo runner for wasm32-wasip1: runs a test (or any) .wasm under Node's built-in WASI (preview1).
-// Usage (set in .cargo/config.toml): node --no-warnings tests/wasi/run.mjs file.wasm [args...]
+// Usage (set by tests/wasm/env.sh): node --no-warnings --no-turbo-fast-api-calls tests/wasi/run.mjs file.wasm [args...]
 import { readFile } from 'node:fs/promises';
 import { WASI } from 'node:wasi';
 import { argv, exit } from 'node:process';

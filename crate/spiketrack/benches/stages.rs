@@ -18,6 +18,9 @@ const MODELS: [(&str, &str, &[u8]); 2] = [
     ),
 ];
 
+const WARMUP: usize = 3;
+const REPS: usize = 9;
+
 fn main() {
     let img = image::load_from_memory(FRAME).expect("frame").to_rgb8();
     let (w, h) = (img.width() as usize, img.height() as usize);
@@ -25,7 +28,9 @@ fn main() {
     let f = Frame::new(&px, w, h, PixelFormat::Rgb).expect("frame");
     let t0 = Instant::now();
     let clock = move || t0.elapsed().as_secs_f64() * 1e3;
-    println!("| model | mode | crop ms | network ms | decode ms | MACs | ACs |\n|---|---|---|---|---|---|---|");
+    println!(
+        "| model | mode | crop ms | network ms | decode ms | frame ms (min) | MACs | ACs | energy mJ |\n|---|---|---|---|---|---|---|---|---|"
+    );
     for (name, json, bytes) in MODELS {
         for mode in [Mode::Ann, Mode::Snn { timesteps: 8 }] {
             let model =
@@ -34,24 +39,31 @@ fn main() {
             tr.set_clock(Box::new(clock));
             tr.init(&f, BBox::new(69.0, 48.0, 26.0, 39.0))
                 .expect("init");
-            let mut runs: Vec<(f64, f64, f64, u64, u64)> = (0..7)
-                .map(|_| {
-                    let t = tr.track(&f).expect("track");
-                    (
-                        t.timings.crop_ms,
-                        t.timings.network_ms,
-                        t.timings.decode_ms,
-                        t.energy.macs,
-                        t.energy.acs,
-                    )
-                })
-                .collect();
-            runs.drain(..2); // warm-up
-            runs.sort_by(|a, b| a.1.total_cmp(&b.1));
-            let m = runs[runs.len() / 2];
+            // The same frame each time: after the first step the box is stable, so each run does the
+            // same work. Warm-up first (V8 and caches), then medians per stage.
+            for _ in 0..WARMUP {
+                tr.track(&f).expect("track");
+            }
+            let runs: Vec<_> = (0..REPS).map(|_| tr.track(&f).expect("track")).collect();
+            let med = |g: &dyn Fn(&spiketrack::Track) -> f64| {
+                let mut v: Vec<f64> = runs.iter().map(g).collect();
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            };
+            let total = |t: &spiketrack::Track| {
+                t.timings.crop_ms + t.timings.network_ms + t.timings.decode_ms
+            };
+            let min_total = runs.iter().map(total).fold(f64::INFINITY, f64::min);
+            let last = &runs[runs.len() - 1];
             println!(
-                "| {name} | {mode:?} | {:.2} | {:.2} | {:.2} | {} | {} |",
-                m.0, m.1, m.2, m.3, m.4
+                "| {name} | {mode:?} | {:.2} | {:.2} | {:.2} | {:.2} | {} | {} | {:.3} |",
+                med(&|t| t.timings.crop_ms),
+                med(&|t| t.timings.network_ms),
+                med(&|t| t.timings.decode_ms),
+                min_total,
+                last.energy.macs,
+                last.energy.acs,
+                last.energy.joules * 1e3,
             );
         }
     }
