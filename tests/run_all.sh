@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# The README's test command: lint, native tests, the same tests under wasm32 (Node) and WASI (node:wasi).
+# The README's test command: lint, native tests, the same tests under wasm32 (Node) and WASI (node:wasi),
+# then the CLI end to end on real sequences.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source tests/wasm/env.sh
@@ -9,3 +10,5 @@ cargo test --workspace
 # node:wasi runs with --no-turbo-fast-api-calls (tests/wasm/env.sh): Node 20's WASI fast calls segfault (nodejs/node#53087).
 cargo test --target wasm32-wasip1 -p spiketrack --lib --tests
 cargo test --target wasm32-unknown-unknown -p spiketrack --test parity --test snn
+# the CLI on real sequences: native = node:wasi = wasmtime, eval/bench smoke, metric cross-check
+bash tests/cli/run.sh

@@ -1,7 +1,7 @@
 """Cargo runner for wasm32-wasip1 under wasmtime (PyPI `wasmtime`), the second WASI runtime.
 
-Usage: python3 tests/wasi/run_wasmtime.py file.wasm [args...]; the current directory is preopened as `.`,
-like tests/wasi/run.mjs does for Node. Exits with the program's exit code.
+Usage: python3 tests/wasi/run_wasmtime.py file.wasm [args...]; the current directory is preopened as `.` and
+the root as `/` (absolute paths), like tests/wasi/run.mjs does for Node. Exits with the program's exit code.
 """
 import sys
 
@@ -22,6 +22,7 @@ def main() -> int:
     wasi.inherit_stdout()
     wasi.inherit_stderr()
     wasi.preopen_dir(".", ".")
+    wasi.preopen_dir("/", "/")
     store.set_wasi(wasi)
     module = wasmtime.Module.from_file(engine, wasm)
     instance = linker.instantiate(store, module)

@@ -73,6 +73,17 @@ pub enum Error {
     /// `track` called before `init` (or after `reset`).
     #[error("tracker is not initialised: call init first")]
     NotInitialised,
+    /// A line of a ground-truth or result file that cannot be read (`line` is 1-based).
+    #[error("line {line}: {message}")]
+    Parse {
+        /// 1-based line number.
+        line: usize,
+        /// What is wrong with it.
+        message: String,
+    },
+    /// Trajectories and ground truth that do not fit together (lengths, empty sets).
+    #[error("evaluation: {0}")]
+    Eval(String),
     /// Image decoding failed (only with the `image` feature).
     #[error("cannot decode image: {0}")]
     Decode(String),

@@ -201,7 +201,7 @@ impl BBox {
         Ok(())
     }
 
-    /// Intersection over union of two boxes (0 when either is empty).
+    /// Intersection over union of two boxes (0 when either is empty or not finite).
     ///
     /// ```
     /// use spiketrack::BBox;
@@ -209,6 +209,11 @@ impl BBox {
     /// assert_eq!(a.iou(&BBox::new(1.0, 0.0, 2.0, 2.0)), 1.0 / 3.0);
     /// ```
     pub fn iou(&self, o: &BBox) -> f64 {
+        let finite =
+            |b: &BBox| b.x.is_finite() && b.y.is_finite() && b.w.is_finite() && b.h.is_finite();
+        if !finite(self) || !finite(o) {
+            return 0.0;
+        }
         let iw = (self.x + self.w).min(o.x + o.w) - self.x.max(o.x);
         let ih = (self.y + self.h).min(o.y + o.h) - self.y.max(o.y);
         if iw <= 0.0 || ih <= 0.0 || self.w <= 0.0 || self.h <= 0.0 || o.w <= 0.0 || o.h <= 0.0 {

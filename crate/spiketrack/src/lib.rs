@@ -21,12 +21,14 @@ pub mod anchors;
 pub mod decode;
 pub mod energy;
 pub mod error;
+pub mod eval;
 pub mod frame;
 pub mod model;
 pub mod nn;
 pub mod snn;
 pub mod subwindow;
 pub mod tracker;
+pub mod yuv;
 
 pub use energy::{Energy, EnergyModel, OpCounts};
 pub use error::{Error, Result};

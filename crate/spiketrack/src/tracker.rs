@@ -24,8 +24,12 @@ use ndarray::Array3;
 pub struct Timings {
     /// Cropping and resizing.
     pub crop_ms: f64,
-    /// Backbone, neck and head.
+    /// Backbone, neck and head (`backbone_ms + head_ms`).
     pub network_ms: f64,
+    /// Search branch: backbone and neck.
+    pub backbone_ms: f64,
+    /// RPN head: cross-correlation and the cls/loc convolutions.
+    pub head_ms: f64,
     /// Decoding, penalties, window, update.
     pub decode_ms: f64,
 }
@@ -236,7 +240,10 @@ impl Tracker {
             st.pad,
         );
         let t1 = self.now();
-        let out = self.model.track(&st.template, &x, self.mode)?;
+        let mut t_mid = t1;
+        let out = self
+            .model
+            .track_with(&st.template, &x, self.mode, || t_mid = self.now())?;
         let t2 = self.now();
         let score = decode::scores(&out.cls, self.n_anchors)?;
         let pred = decode::boxes(&out.loc, &self.anchors, self.n_anchors)?;
@@ -302,6 +309,8 @@ impl Tracker {
             timings: Timings {
                 crop_ms: t1 - t0,
                 network_ms: t2 - t1,
+                backbone_ms: t_mid - t1,
+                head_ms: t2 - t_mid,
                 decode_ms: t3 - t2,
             },
         })

@@ -135,8 +135,21 @@ impl SiamRpn {
 
     /// Runs the search branch and the head (per frame).
     pub fn track(&self, t: &TemplateFeatures, x: &Array3<f32>, mode: Mode) -> Result<HeadOutput> {
+        self.track_with(t, x, mode, || {})
+    }
+
+    /// [`SiamRpn::track`], calling `between` after the backbone and neck, before the head (the
+    /// tracker times the two parts with it).
+    pub fn track_with(
+        &self,
+        t: &TemplateFeatures,
+        x: &Array3<f32>,
+        mode: Mode,
+        between: impl FnOnce(),
+    ) -> Result<HeadOutput> {
         let mut r = self.runner(mode)?;
         let xf = self.features(x, &mut r)?;
+        between();
         let (cls, loc) = self.head.forward(&t.kernels, &xf, &mut r)?;
         Ok(HeadOutput {
             cls,

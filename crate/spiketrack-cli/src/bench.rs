@@ -1,0 +1,193 @@
+//! `spiketrack bench`: per-stage latency, op counts and energy of the tracker on frames of a real
+//! sequence, for the ANN and the SNN, with warm-up, repetitions and medians. The same binary runs
+//! natively and under WASI; `tests/bench/run.py` runs all runtimes and the peers in one go.
+use crate::model;
+use crate::source::{load_image, OwnedFrame, Sequence};
+use anyhow::{anyhow, bail, Context, Result};
+use serde::Serialize;
+use spiketrack::{Mode, Track};
+use std::io::Write;
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct BenchArgs {
+    /// Sequence folder with ground truth (default: $SPIKETRACK_DATA/sequences/OTB_Man, with
+    /// SPIKETRACK_DATA defaulting to ../shared/data).
+    sequence: Option<PathBuf>,
+    /// Model (default: the embedded model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// Frames of the sequence to track per repetition.
+    #[arg(long, default_value_t = 20)]
+    frames: usize,
+    /// Tracked frames before measuring.
+    #[arg(long, default_value_t = 5)]
+    warmup: usize,
+    /// Repetitions of the pass over the frames.
+    #[arg(long, default_value_t = 3)]
+    reps: usize,
+    /// SNN simulation lengths to measure (default: the model's T); the ANN is always measured.
+    #[arg(long, value_delimiter = ',')]
+    timesteps: Vec<u32>,
+    /// Label of this runtime in the table (default: native or wasm32-wasip1).
+    #[arg(long)]
+    runtime: Option<String>,
+    /// Also write the markdown table to this file.
+    #[arg(long)]
+    output: Option<PathBuf>,
+    /// Print JSON rows instead of markdown.
+    #[arg(long)]
+    json: bool,
+}
+
+/// One measured configuration; times are medians in milliseconds.
+#[derive(Serialize)]
+pub struct Row {
+    runtime: String,
+    model: String,
+    mode: String,
+    frame_size: [usize; 2],
+    template_ms: f64,
+    crop_ms: f64,
+    backbone_ms: f64,
+    head_ms: f64,
+    decode_ms: f64,
+    total_ms: f64,
+    fps: f64,
+    macs: u64,
+    acs: u64,
+    spikes: u64,
+    energy_uj: f64,
+    samples: usize,
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    if v.is_empty() {
+        f64::NAN
+    } else {
+        v[v.len() / 2]
+    }
+}
+
+fn default_sequence() -> PathBuf {
+    let data = std::env::var("SPIKETRACK_DATA").unwrap_or_else(|_| "../shared/data".into());
+    PathBuf::from(data).join("sequences").join("OTB_Man")
+}
+
+pub fn run(a: BenchArgs) -> Result<()> {
+    if a.frames < 2 || a.reps == 0 {
+        bail!("--frames must be at least 2 and --reps at least 1");
+    }
+    let dir = a.sequence.clone().unwrap_or_else(default_sequence);
+    let seq = Sequence::open(&dir)?;
+    let init = seq.gt()?[0].bbox();
+    let frames: Vec<OwnedFrame> = seq
+        .frames
+        .iter()
+        .take(a.frames)
+        .map(|p| load_image(p))
+        .collect::<Result<_>>()?;
+    if frames.len() < 2 {
+        bail!("{} has fewer than 2 frames", dir.display());
+    }
+    let runtime = a.runtime.clone().unwrap_or_else(|| {
+        if cfg!(target_os = "wasi") {
+            "wasm32-wasip1"
+        } else {
+            "native"
+        }
+        .to_string()
+    });
+    let probe = model::load(a.model.as_deref())?;
+    let mut modes = vec![Mode::Ann];
+    let ts = if a.timesteps.is_empty() {
+        vec![probe.config.snn.timesteps]
+    } else {
+        a.timesteps.clone()
+    };
+    for t in ts {
+        if t == 0 {
+            bail!("--timesteps must be at least 1");
+        }
+        modes.push(Mode::Snn { timesteps: t });
+    }
+    drop(probe);
+    let mut rows = Vec::new();
+    for mode in modes {
+        let net = model::load(a.model.as_deref())?;
+        let name = net.config.name.clone();
+        let mut tr = model::tracker(net, mode)?;
+        let views: Vec<_> = frames.iter().map(|f| f.view()).collect::<Result<_>>()?;
+        tr.init(&views[0], init).context("init")?;
+        for k in 0..a.warmup {
+            tr.track(&views[1 + k % (views.len() - 1)])?;
+        }
+        let (mut tmpl, mut samples): (Vec<f64>, Vec<Track>) = (Vec::new(), Vec::new());
+        for _ in 0..a.reps {
+            let c = std::time::Instant::now();
+            tr.init(&views[0], init)?;
+            tmpl.push(c.elapsed().as_secs_f64() * 1e3);
+            for v in &views[1..] {
+                samples.push(tr.track(v)?);
+            }
+        }
+        let m = |f: &dyn Fn(&Track) -> f64| median(samples.iter().map(f).collect());
+        let total = m(&|t| t.timings.crop_ms + t.timings.network_ms + t.timings.decode_ms);
+        let last = samples.last().ok_or_else(|| anyhow!("no samples"))?;
+        let mean_u64 = |f: &dyn Fn(&Track) -> u64| {
+            (samples.iter().map(|t| f(t) as f64).sum::<f64>() / samples.len() as f64).round() as u64
+        };
+        rows.push(Row {
+            runtime: runtime.clone(),
+            model: name,
+            mode: match mode {
+                Mode::Ann => "ann".into(),
+                Mode::Snn { timesteps } => format!("snn T={timesteps}"),
+            },
+            frame_size: [frames[0].width, frames[0].height],
+            template_ms: median(tmpl),
+            crop_ms: m(&|t| t.timings.crop_ms),
+            backbone_ms: m(&|t| t.timings.backbone_ms),
+            head_ms: m(&|t| t.timings.head_ms),
+            decode_ms: m(&|t| t.timings.decode_ms),
+            total_ms: total,
+            fps: 1e3 / total,
+            macs: mean_u64(&|t| t.energy.macs),
+            acs: mean_u64(&|t| t.energy.acs),
+            spikes: mean_u64(&|t| t.energy.spikes),
+            energy_uj: samples.iter().map(|t| t.energy.joules).sum::<f64>() / samples.len() as f64
+                * 1e6,
+            samples: samples.len(),
+        });
+        let _ = last;
+    }
+    let out = if a.json {
+        rows.iter()
+            .map(|r| serde_json::to_string(r).map(|s| s + "\n"))
+            .collect::<Result<String, _>>()?
+    } else {
+        markdown(&rows)
+    };
+    print!("{out}");
+    std::io::stdout().flush()?;
+    if let Some(p) = &a.output {
+        std::fs::write(p, markdown(&rows))
+            .with_context(|| format!("cannot write {}", p.display()))?;
+    }
+    Ok(())
+}
+
+/// The rows as a markdown table (medians per frame; energy per search frame).
+pub fn markdown(rows: &[Row]) -> String {
+    let mut s = String::from(
+        "| runtime | model | mode | template ms | crop ms | backbone ms | head ms | decode ms | frame ms | fps | MACs | ACs | energy µJ |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in rows {
+        s += &format!(
+            "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {} | {:.1} |\n",
+            r.runtime, r.model, r.mode, r.template_ms, r.crop_ms, r.backbone_ms, r.head_ms, r.decode_ms, r.total_ms, r.fps, r.macs, r.acs, r.energy_uj
+        );
+    }
+    s
+}

@@ -1,0 +1,129 @@
+//! `spiketrack`: the tracker on the command line, native and under WASI (wasm32-wasip1), from one
+//! source. Under WASI, files are reached through the runtime's preopened folders.
+mod bench;
+mod eval;
+mod model;
+mod progress;
+mod report;
+mod source;
+mod track;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+use std::path::PathBuf;
+
+#[derive(Parser)]
+#[command(
+    name = "spiketrack",
+    version,
+    about = "Spike-based SiamRPN tracker: track, eval, bench"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(clap::Args, Clone)]
+struct ModelArgs {
+    /// Model: a .safetensors file with its .json beside it (default: the embedded model).
+    #[arg(long)]
+    model: Option<PathBuf>,
+    /// snn (integrate-and-fire neurons) or ann (the same network with ReLUs).
+    #[arg(long, default_value = "snn")]
+    mode: String,
+    /// SNN simulation length T (default: the model's).
+    #[arg(long)]
+    timesteps: Option<u32>,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Track one target through a sequence folder (OTB or VOT layout), an image folder, or a Y4M
+    /// stream on stdin (`-`).
+    Track {
+        /// Sequence folder, image folder, or `-` for Y4M on stdin.
+        input: String,
+        #[command(flatten)]
+        model: ModelArgs,
+        /// Initial box x,y,w,h (0-based, top-left; default: the first ground-truth box).
+        #[arg(long)]
+        init: Option<String>,
+        /// Write one x,y,w,h line per frame (OTB result format; the first line is the init box).
+        #[arg(long)]
+        output: Option<PathBuf>,
+        /// Print one JSON object per frame on stdout.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Evaluate on a dataset: OTB one-pass (success, precision) or VOT supervised (accuracy,
+    /// robustness, EAO); writes result files, a markdown table and SVG plots.
+    Eval {
+        /// Folder of sequences (or one sequence folder).
+        dataset: PathBuf,
+        /// otb or vot.
+        #[arg(long, default_value = "otb")]
+        protocol: String,
+        /// `spiketrack` (run ours) or NAME=RESULTS_DIR (score existing result files); repeatable.
+        #[arg(long)]
+        tracker: Vec<String>,
+        /// Where results and reports go.
+        #[arg(long, default_value = "report")]
+        report: PathBuf,
+        /// Only the i-th of n interleaved parts of the sequences (1-based), e.g. 2/4.
+        #[arg(long)]
+        shard: Option<String>,
+        #[command(flatten)]
+        model: ModelArgs,
+    },
+    /// Per-stage latency, op counts and energy of the tracker on a real sequence, ANN and SNN.
+    Bench(bench::BenchArgs),
+}
+
+fn main() -> std::process::ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => std::process::ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
+}
+
+fn run(cli: Cli) -> Result<()> {
+    match cli.command {
+        Command::Track {
+            input,
+            model,
+            init,
+            output,
+            json,
+        } => track::run(track::TrackArgs {
+            input,
+            model: model.model,
+            mode: model.mode,
+            timesteps: model.timesteps,
+            init: init.as_deref().map(track::parse_box).transpose()?,
+            output,
+            json,
+        }),
+        Command::Eval {
+            dataset,
+            protocol,
+            tracker,
+            report,
+            shard,
+            model,
+        } => eval::run(eval::EvalArgs {
+            dataset,
+            protocol: eval::Protocol::parse(&protocol)?,
+            trackers: tracker,
+            report,
+            shard: shard.as_deref().map(eval::parse_shard).transpose()?,
+            model: model.model,
+            mode: model.mode,
+            timesteps: model.timesteps,
+        })
+        .map(|_| ()),
+        Command::Bench(args) => bench::run(args),
+    }
+}

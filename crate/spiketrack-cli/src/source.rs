@@ -1,0 +1,329 @@
+//! Where frames come from: sequence folders (OTB and VOT layouts), plain image folders, and Y4M
+//! streams. Every error names the file (and line or frame) it came from.
+use anyhow::{anyhow, bail, Context, Result};
+use spiketrack::eval::{text, Region};
+use spiketrack::{Frame, PixelFormat};
+use std::io::BufRead;
+use std::path::{Path, PathBuf};
+
+/// A decoded frame that owns its pixels.
+pub struct OwnedFrame {
+    pub data: Vec<u8>,
+    pub width: usize,
+    pub height: usize,
+    pub format: PixelFormat,
+}
+
+impl OwnedFrame {
+    /// A core view of the pixels.
+    pub fn view(&self) -> Result<Frame<'_>> {
+        Ok(Frame::new(
+            &self.data,
+            self.width,
+            self.height,
+            self.format,
+        )?)
+    }
+}
+
+const IMAGE_EXT: [&str; 4] = ["jpg", "jpeg", "png", "bmp"];
+
+fn is_image(p: &Path) -> bool {
+    p.extension()
+        .and_then(|e| e.to_str())
+        .is_some_and(|e| IMAGE_EXT.contains(&e.to_ascii_lowercase().as_str()))
+}
+
+/// Image files of a folder, sorted by name.
+pub fn images_in(dir: &Path) -> Result<Vec<PathBuf>> {
+    let rd =
+        std::fs::read_dir(dir).with_context(|| format!("cannot read folder {}", dir.display()))?;
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && is_image(p))
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+/// Decodes an image file into a frame (grey images stay grey).
+pub fn load_image(path: &Path) -> Result<OwnedFrame> {
+    let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let img = image::load_from_memory(&bytes)
+        .with_context(|| format!("cannot decode frame {}", path.display()))?;
+    let (width, height) = (img.width() as usize, img.height() as usize);
+    let (data, format) = match img {
+        image::DynamicImage::ImageLuma8(b) => (b.into_raw(), PixelFormat::Grey),
+        image::DynamicImage::ImageRgba8(b) => (b.into_raw(), PixelFormat::Rgba),
+        other => (other.to_rgb8().into_raw(), PixelFormat::Rgb),
+    };
+    Ok(OwnedFrame {
+        data,
+        width,
+        height,
+        format,
+    })
+}
+
+/// A sequence on disk: frames and, when present, ground truth (one region per frame).
+pub struct Sequence {
+    pub name: String,
+    pub frames: Vec<PathBuf>,
+    pub groundtruth: Option<Vec<Region>>,
+}
+
+impl Sequence {
+    /// Opens a sequence folder, detecting its layout. Ground truth must have one line per frame.
+    pub fn open(dir: &Path) -> Result<Sequence> {
+        if !dir.is_dir() {
+            bail!("{} is not a folder", dir.display());
+        }
+        let name = dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_else(|| dir.display().to_string());
+        // OTB: NAME/img/*.jpg + groundtruth_rect.txt; VOT: NAME/*.jpg + groundtruth.txt.
+        let (frames, gt_path) = if dir.join("img").is_dir() {
+            let gt = ["groundtruth_rect.txt", "groundtruth.txt"]
+                .iter()
+                .map(|f| dir.join(f))
+                .find(|p| p.is_file());
+            (images_in(&dir.join("img"))?, gt)
+        } else if dir.join("groundtruth.txt").is_file() {
+            (images_in(dir)?, Some(dir.join("groundtruth.txt")))
+        } else {
+            (images_in(dir)?, None)
+        };
+        if frames.is_empty() {
+            bail!("no frames (jpg/png/bmp) in {}", dir.display());
+        }
+        let groundtruth = match &gt_path {
+            None => None,
+            Some(p) => {
+                let t = std::fs::read_to_string(p)
+                    .with_context(|| format!("cannot read {}", p.display()))?;
+                let gt =
+                    text::parse_groundtruth(&t).map_err(|e| anyhow!("{}: {e}", p.display()))?;
+                if gt.len() != frames.len() {
+                    bail!(
+                        "{}: {} ground-truth lines for {} frames",
+                        p.display(),
+                        gt.len(),
+                        frames.len()
+                    );
+                }
+                Some(gt)
+            }
+        };
+        Ok(Sequence {
+            name,
+            frames,
+            groundtruth,
+        })
+    }
+
+    /// The ground truth, or an error naming the sequence.
+    pub fn gt(&self) -> Result<&[Region]> {
+        self.groundtruth
+            .as_deref()
+            .ok_or_else(|| anyhow!("sequence {} has no ground truth", self.name))
+    }
+}
+
+/// The sequences of a dataset folder (its sub-folders that hold ground truth), sorted by name; a
+/// folder that is itself a sequence gives just that one.
+pub fn dataset(dir: &Path) -> Result<Vec<Sequence>> {
+    if !dir.is_dir() {
+        bail!("dataset folder {} does not exist", dir.display());
+    }
+    let is_sequence = dir.join("img").is_dir()
+        || dir.join("groundtruth.txt").is_file()
+        || dir.join("groundtruth_rect.txt").is_file();
+    if is_sequence {
+        let s = Sequence::open(dir)?;
+        s.gt()?;
+        return Ok(vec![s]);
+    }
+    let mut subdirs: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot read {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir())
+        .collect();
+    subdirs.sort();
+    let mut out = Vec::new();
+    for d in subdirs {
+        let s = Sequence::open(&d)?;
+        if s.groundtruth.is_some() {
+            out.push(s);
+        }
+    }
+    if out.is_empty() {
+        bail!("no sequences with ground truth under {}", dir.display());
+    }
+    Ok(out)
+}
+
+/// A Y4M (YUV4MPEG2) stream: what `ffmpeg -i SRC -f yuv4mpegpipe -` writes.
+pub struct Y4m<R> {
+    reader: R,
+    pub width: usize,
+    pub height: usize,
+    chroma: spiketrack::yuv::Chroma,
+    range: spiketrack::yuv::YuvRange,
+    frame: usize,
+    buf: Vec<u8>,
+}
+
+const MAX_HEADER: usize = 4096;
+
+fn read_line_limited<R: BufRead>(r: &mut R, what: &str) -> Result<Option<Vec<u8>>> {
+    let mut line = Vec::new();
+    let n = std::io::Read::take(&mut *r, MAX_HEADER as u64)
+        .read_until(b'\n', &mut line)
+        .with_context(|| format!("cannot read the {what}"))?;
+    if n == 0 {
+        return Ok(None);
+    }
+    if line.last() != Some(&b'\n') {
+        bail!("{what} is not terminated by a newline within {MAX_HEADER} bytes");
+    }
+    line.pop();
+    Ok(Some(line))
+}
+
+impl<R: BufRead> Y4m<R> {
+    /// Reads and checks the stream header.
+    pub fn new(mut reader: R) -> Result<Y4m<R>> {
+        use spiketrack::yuv::{Chroma, YuvRange};
+        let line = read_line_limited(&mut reader, "Y4M header")?
+            .ok_or_else(|| anyhow!("Y4M stream is empty"))?;
+        let line = String::from_utf8(line).map_err(|_| anyhow!("Y4M header is not text"))?;
+        let mut parts = line.split(' ');
+        if parts.next() != Some("YUV4MPEG2") {
+            bail!("not a Y4M stream: the header does not start with `YUV4MPEG2`");
+        }
+        let (mut w, mut h) = (None, None);
+        let mut chroma = Chroma::C420;
+        let mut range = YuvRange::Limited;
+        for p in parts.filter(|p| !p.is_empty()) {
+            let (tag, val) = p.split_at(1);
+            match tag {
+                "W" => w = val.parse::<usize>().ok().filter(|&v| v > 0),
+                "H" => h = val.parse::<usize>().ok().filter(|&v| v > 0),
+                "C" => {
+                    chroma = match val {
+                        "420jpeg" | "420paldv" | "420mpeg2" | "420" => Chroma::C420,
+                        "422" => Chroma::C422,
+                        "444" => Chroma::C444,
+                        "mono" => Chroma::Mono,
+                        other => bail!("Y4M colour space `C{other}` is not supported (8-bit 420, 422, 444 or mono)"),
+                    }
+                }
+                "X" if val == "COLORRANGE=FULL" => range = YuvRange::Full,
+                _ => {}
+            }
+        }
+        let (width, height) = match (w, h) {
+            (Some(w), Some(h)) => (w, h),
+            _ => bail!("Y4M header lacks a valid W (width) or H (height): `{line}`"),
+        };
+        if width.saturating_mul(height) > 1 << 26 {
+            bail!("Y4M frame size {width}x{height} is too large");
+        }
+        Ok(Y4m {
+            reader,
+            width,
+            height,
+            chroma,
+            range,
+            frame: 0,
+            buf: Vec::new(),
+        })
+    }
+
+    /// The next frame as RGB, `None` at a clean end of stream.
+    pub fn next_frame(&mut self) -> Result<Option<OwnedFrame>> {
+        let Some(line) = read_line_limited(&mut self.reader, "Y4M frame header")? else {
+            return Ok(None);
+        };
+        self.frame += 1;
+        if !line.starts_with(b"FRAME") {
+            bail!(
+                "Y4M frame {}: expected a `FRAME` header, found `{}`",
+                self.frame,
+                String::from_utf8_lossy(&line[..line.len().min(32)])
+            );
+        }
+        let need = self.chroma.frame_len(self.width, self.height);
+        self.buf.resize(need, 0);
+        let mut got = 0;
+        while got < need {
+            match self.reader.read(&mut self.buf[got..]) {
+                Ok(0) => bail!(
+                    "Y4M frame {} is truncated: {got} of {need} bytes",
+                    self.frame
+                ),
+                Ok(n) => got += n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return Err(e).context(format!("cannot read Y4M frame {}", self.frame)),
+            }
+        }
+        let mut rgb = Vec::new();
+        spiketrack::yuv::planar_to_rgb(
+            &self.buf,
+            self.width,
+            self.height,
+            self.chroma,
+            self.range,
+            &mut rgb,
+        )?;
+        Ok(Some(OwnedFrame {
+            data: rgb,
+            width: self.width,
+            height: self.height,
+            format: PixelFormat::Rgb,
+        }))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn clip(header: &str, frames: usize, w: usize, h: usize) -> Vec<u8> {
+        let mut v = format!("{header}\n").into_bytes();
+        for _ in 0..frames {
+            v.extend_from_slice(b"FRAME\n");
+            v.extend(std::iter::repeat_n(
+                128u8,
+                w * h + 2 * w.div_ceil(2) * h.div_ceil(2),
+            ));
+        }
+        v
+    }
+
+    #[test]
+    fn reads_frames_until_the_end() {
+        let data = clip("YUV4MPEG2 W5 H3 F30:1 Ip A1:1 C420jpeg", 2, 5, 3);
+        let mut y = Y4m::new(&data[..]).unwrap();
+        assert_eq!((y.width, y.height), (5, 3));
+        assert_eq!(y.next_frame().unwrap().unwrap().data.len(), 45);
+        assert!(y.next_frame().unwrap().is_some());
+        assert!(y.next_frame().unwrap().is_none());
+    }
+
+    #[test]
+    fn bad_headers_and_truncation_are_named() {
+        let e = |d: &[u8]| Y4m::new(d).err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e(b"").contains("empty"));
+        assert!(e(b"PNG\n").contains("YUV4MPEG2"));
+        assert!(e(b"YUV4MPEG2 W10\n").contains("H (height)"));
+        assert!(e(b"YUV4MPEG2 W10 H10 C420p10\n").contains("not supported"));
+        assert!(e(&[b'Y'; 5000]).contains("newline"));
+        let mut data = clip("YUV4MPEG2 W4 H4", 1, 4, 4);
+        data.truncate(data.len() - 3);
+        let mut y = Y4m::new(&data[..]).unwrap();
+        let err = y.next_frame().err().unwrap().to_string();
+        assert!(err.contains("frame 1 is truncated: 21 of 24"), "{err}");
+    }
+}

@@ -1,0 +1,363 @@
+//! End-to-end tests of the `spiketrack` binary on the committed fixture frames (10 real OTB_Man
+//! frames) and the tiny fixture model: every bad input exits non-zero with a message naming the
+//! file and line or frame, and results computed before an error are kept. `MAN_GT` is the first
+//! 10 lines of OTB_Man's groundtruth_rect.txt (OTB-100).
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+
+const BIN: &str = env!("CARGO_BIN_EXE_spiketrack");
+const MAN_GT: [&str; 10] = [
+    "69,48,26,39",
+    "70,50,26,39",
+    "71,50,26,39",
+    "71,50,26,39",
+    "71,50,26,39",
+    "71,50,26,39",
+    "71,50,26,39",
+    "71,50,26,39",
+    "71,50,26,39",
+    "71,50,26,39",
+];
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../spiketrack/tests/fixtures")
+}
+
+fn model() -> String {
+    fixtures()
+        .join("alex_tiny/model.safetensors")
+        .display()
+        .to_string()
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("spiketrack-cli-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// An OTB-layout sequence of the fixture frames, with `gt` lines.
+fn otb_sequence(name: &str, gt: &[&str]) -> PathBuf {
+    let d = tmp(name).join("OTB_Man");
+    std::fs::create_dir_all(d.join("img")).unwrap();
+    for i in 1..=10 {
+        let f = format!("{i:04}.png");
+        std::fs::copy(
+            fixtures().join("frames/OTB_Man").join(&f),
+            d.join("img").join(&f),
+        )
+        .unwrap();
+    }
+    std::fs::write(d.join("groundtruth_rect.txt"), gt.join("\n") + "\n").unwrap();
+    d
+}
+
+fn run(args: &[&str]) -> Output {
+    Command::new(BIN).args(args).output().unwrap()
+}
+
+fn run_stdin(args: &[&str], input: &[u8]) -> Output {
+    let mut c = Command::new(BIN)
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    c.stdin.take().unwrap().write_all(input).unwrap();
+    c.wait_with_output().unwrap()
+}
+
+fn fails_with(o: &Output, needle: &str) {
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "expected failure, stderr: {err}");
+    assert!(err.contains(needle), "stderr lacks `{needle}`: {err}");
+}
+
+fn boxes(p: &Path) -> Vec<[f64; 4]> {
+    std::fs::read_to_string(p)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let v: Vec<f64> = l.split(',').map(|t| t.parse().unwrap()).collect();
+            [v[0], v[1], v[2], v[3]]
+        })
+        .collect()
+}
+
+#[test]
+fn tracks_an_otb_folder_and_writes_otb_results_and_json() {
+    let seq = otb_sequence("ok", &MAN_GT);
+    let out = seq.parent().unwrap().join("res.txt");
+    let o = run(&[
+        "track",
+        seq.to_str().unwrap(),
+        "--model",
+        &model(),
+        "--mode",
+        "ann",
+        "--output",
+        out.to_str().unwrap(),
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let b = boxes(&out);
+    assert_eq!(b.len(), 10);
+    assert_eq!(b[0], [69.0, 48.0, 26.0, 39.0], "first line is the init box");
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 10);
+    assert!(lines[3]["macs"].as_u64().unwrap() > 0);
+    assert!(lines[3]["energy_j"].as_f64().unwrap() > 0.0);
+    assert!(lines[3]["score"].as_f64().is_some());
+    assert_eq!(lines[3]["box"][0].as_f64().unwrap(), b[3][0]);
+}
+
+#[test]
+fn results_before_an_unreadable_frame_are_kept() {
+    let seq = otb_sequence("corrupt", &MAN_GT);
+    std::fs::write(seq.join("img/0004.png"), b"not a png").unwrap();
+    let out = seq.parent().unwrap().join("res.txt");
+    let o = run(&[
+        "track",
+        seq.to_str().unwrap(),
+        "--model",
+        &model(),
+        "--mode",
+        "ann",
+        "--output",
+        out.to_str().unwrap(),
+    ]);
+    fails_with(&o, "0004.png");
+    assert_eq!(
+        boxes(&out).len(),
+        3,
+        "frames 1-3 were written before the error"
+    );
+}
+
+#[test]
+fn ground_truth_problems_name_file_and_line() {
+    let short = otb_sequence("short", &MAN_GT[..7]);
+    fails_with(
+        &run(&["track", short.to_str().unwrap(), "--model", &model()]),
+        "7 ground-truth lines for 10 frames",
+    );
+    let mut bad = MAN_GT.to_vec();
+    bad[4] = "71,50,x,39";
+    let malformed = otb_sequence("malformed", &bad);
+    let o = run(&["eval", malformed.to_str().unwrap(), "--model", &model()]);
+    fails_with(&o, "groundtruth_rect.txt: line 5: `x` is not a number");
+}
+
+#[test]
+fn missing_folders_empty_folders_and_bad_flags() {
+    fails_with(
+        &run(&["track", "/no/such/folder", "--model", &model()]),
+        "/no/such/folder is not a folder",
+    );
+    let empty = tmp("empty");
+    fails_with(
+        &run(&["track", empty.to_str().unwrap(), "--model", &model()]),
+        "no frames",
+    );
+    let seq = otb_sequence("flags", &MAN_GT);
+    let s = seq.to_str().unwrap();
+    let m = model();
+    let cases: [(&[&str], &str); 8] = [
+        (
+            &["track", s, "--model", &m, "--mode", "fast"],
+            "unknown --mode `fast`",
+        ),
+        (
+            &["track", s, "--model", &m, "--timesteps", "0"],
+            "--timesteps must be at least 1",
+        ),
+        (
+            &["track", s, "--model", &m, "--init", "1,2,3"],
+            "expected x,y,w,h",
+        ),
+        (
+            &["track", s, "--model", &m, "--init", "500,500,10,10"],
+            "outside",
+        ),
+        (
+            &["eval", s, "--model", &m, "--protocol", "got"],
+            "unknown --protocol `got`",
+        ),
+        (
+            &["eval", s, "--model", &m, "--shard", "3/2"],
+            "--shard `3/2`",
+        ),
+        (
+            &["track", s, "--model", "/no/model.safetensors"],
+            "/no/model.json",
+        ),
+        (
+            &["bench", s, "--model", &m, "--frames", "1"],
+            "--frames must be at least 2",
+        ),
+    ];
+    for (args, needle) in cases {
+        fails_with(&run(args), needle);
+    }
+    let corrupt = tmp("corrupt-model");
+    std::fs::copy(
+        fixtures().join("alex_tiny/model.json"),
+        corrupt.join("m.json"),
+    )
+    .unwrap();
+    std::fs::write(corrupt.join("m.safetensors"), b"\x10\0\0\0\0\0\0\0{}").unwrap();
+    fails_with(
+        &run(&[
+            "track",
+            s,
+            "--model",
+            corrupt.join("m.safetensors").to_str().unwrap(),
+        ]),
+        "m.safetensors",
+    );
+}
+
+/// Grey frames as a full-range 4:2:0 Y4M stream with neutral chroma: every pixel decodes to
+/// R = G = B = Y exactly, so tracking must match the grey PNGs bit for bit. (Colour accuracy of the
+/// YUV conversion is tested in the core, `spiketrack::yuv`.)
+fn y4m_grey(frames: &[image::GrayImage]) -> Vec<u8> {
+    let (w, h) = frames[0].dimensions();
+    let mut out =
+        format!("YUV4MPEG2 W{w} H{h} F30:1 Ip A1:1 C420jpeg XCOLORRANGE=FULL\n").into_bytes();
+    let chroma = (w.div_ceil(2) * h.div_ceil(2)) as usize;
+    for f in frames {
+        out.extend_from_slice(b"FRAME\n");
+        out.extend_from_slice(f.as_raw());
+        out.extend(std::iter::repeat_n(128u8, 2 * chroma));
+    }
+    out
+}
+
+#[test]
+fn y4m_on_stdin_tracks_exactly_like_the_same_frames_on_disk() {
+    let grey: Vec<image::GrayImage> = (1..=10)
+        .map(|i| {
+            image::open(fixtures().join(format!("frames/OTB_Man/{i:04}.png")))
+                .unwrap()
+                .to_luma8()
+        })
+        .collect();
+    let seq = otb_sequence("y4m-png", &MAN_GT);
+    for (i, g) in grey.iter().enumerate() {
+        g.save(seq.join("img").join(format!("{:04}.png", i + 1)))
+            .unwrap();
+    }
+    let stream = y4m_grey(&grey);
+    let dir = seq.parent().unwrap();
+    let out = dir.join("y4m.txt");
+    let args = |o: &Path| {
+        vec![
+            "track".to_string(),
+            "-".into(),
+            "--model".into(),
+            model(),
+            "--mode".into(),
+            "ann".into(),
+            "--init".into(),
+            MAN_GT[0].into(),
+            "--output".into(),
+            o.display().to_string(),
+        ]
+    };
+    let a1 = args(&out);
+    let o = run_stdin(&a1.iter().map(String::as_str).collect::<Vec<_>>(), &stream);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let png_out = dir.join("png.txt");
+    let o = run(&[
+        "track",
+        seq.to_str().unwrap(),
+        "--model",
+        &model(),
+        "--mode",
+        "ann",
+        "--output",
+        png_out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success());
+    assert_eq!(boxes(&out), boxes(&png_out));
+    // A truncated stream: the frames before it are kept and the error names the frame.
+    let cut = &stream[..stream.len() - 100];
+    let o = run_stdin(&a1.iter().map(String::as_str).collect::<Vec<_>>(), cut);
+    fails_with(&o, "Y4M frame 10 is truncated");
+    assert_eq!(boxes(&out).len(), 9);
+    fails_with(
+        &run_stdin(
+            &["track", "-", "--model", &model(), "--init", "1,1,5,5"],
+            b"GIF89a\n",
+        ),
+        "YUV4MPEG2",
+    );
+}
+
+#[test]
+fn eval_writes_results_tables_plots_and_scores_them_again() {
+    let seq = otb_sequence("eval", &MAN_GT);
+    let report = seq.parent().unwrap().join("report");
+    let r = report.to_str().unwrap();
+    for proto in ["otb", "vot"] {
+        let o = run(&[
+            "eval",
+            seq.to_str().unwrap(),
+            "--protocol",
+            proto,
+            "--model",
+            &model(),
+            "--mode",
+            "ann",
+            "--report",
+            r,
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let md = std::fs::read_to_string(report.join(proto).join("summary.md")).unwrap();
+        assert!(md.contains("| OTB_Man | 10 |"), "{md}");
+    }
+    for svg in ["otb/success.svg", "otb/precision.svg", "vot/eao.svg"] {
+        let s = std::fs::read_to_string(report.join(svg)).unwrap();
+        assert!(s.starts_with("<svg") && s.contains("spiketrack"), "{svg}");
+    }
+    assert_eq!(boxes(&report.join("otb/spiketrack/OTB_Man.txt")).len(), 10);
+    assert!(report
+        .join("vot/spiketrack/baseline/OTB_Man/OTB_Man_001.txt")
+        .is_file());
+    // Scoring the written files gives the same numbers as the run that wrote them.
+    let first: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(report.join("otb/summary.json")).unwrap())
+            .unwrap();
+    let dir = format!("again={}", report.join("otb/spiketrack").display());
+    let again_report = seq.parent().unwrap().join("again");
+    let o = run(&[
+        "eval",
+        seq.to_str().unwrap(),
+        "--tracker",
+        &dir,
+        "--report",
+        again_report.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let second: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(again_report.join("otb/summary.json")).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(
+        first[0]["otb_mean"]["success"],
+        second[0]["otb_mean"]["success"]
+    );
+    let o = run(&[
+        "eval",
+        seq.to_str().unwrap(),
+        "--tracker",
+        "ghost=/no/results",
+    ]);
+    fails_with(&o, "/no/results does not exist");
+}

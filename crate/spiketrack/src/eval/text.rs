@@ -1,0 +1,190 @@
+//! The benchmarks' text formats: ground truth and result files, parsed from and written to
+//! strings (the callers do the file I/O and add the file name to errors).
+//!
+//! * Ground truth: one region per line, 4 values `x,y,w,h` (OTB; separated by commas, tabs or
+//!   spaces, decimals allowed; `NaN` marks a frame without a target) or 8 values (VOT corners).
+//! * OTB results: `x,y,w,h` per frame, the first line being the initial box.
+//! * VOT results (`<seq>_001.txt`): `1` (init), `2` (failure), `0` (unknown) or a region.
+use super::region::Region;
+use super::vot::Entry;
+use crate::{BBox, Error, Result};
+
+fn values(line: &str, lineno: usize) -> Result<Vec<f64>> {
+    line.split([',', '\t', ' ', ';'])
+        .filter(|t| !t.is_empty())
+        .map(|t| {
+            t.parse::<f64>().map_err(|_| Error::Parse {
+                line: lineno,
+                message: format!("`{t}` is not a number"),
+            })
+        })
+        .collect()
+}
+
+/// Lines with content, numbered from 1; trailing empty lines are ignored, empty lines before
+/// content are an error (they would shift every later frame).
+fn lines(text: &str) -> Result<Vec<(usize, &str)>> {
+    let all: Vec<&str> = text.lines().map(str::trim).collect();
+    let last = all.iter().rposition(|l| !l.is_empty()).map_or(0, |i| i + 1);
+    all[..last]
+        .iter()
+        .enumerate()
+        .map(|(i, l)| {
+            if l.is_empty() {
+                Err(Error::Parse {
+                    line: i + 1,
+                    message: "empty line".into(),
+                })
+            } else {
+                Ok((i + 1, *l))
+            }
+        })
+        .collect()
+}
+
+fn region(v: &[f64], lineno: usize) -> Result<Region> {
+    match v.len() {
+        4 => Ok(Region::Rect(BBox::new(v[0], v[1], v[2], v[3]))),
+        n if n >= 6 && n % 2 == 0 => Ok(Region::Polygon(
+            v.chunks_exact(2).map(|p| (p[0], p[1])).collect(),
+        )),
+        n => Err(Error::Parse {
+            line: lineno,
+            message: format!("{n} values; expected 4 (x,y,w,h) or 8 (polygon corners)"),
+        }),
+    }
+}
+
+/// Parses a ground-truth file.
+///
+/// ```
+/// use spiketrack::{eval::{text::parse_groundtruth, Region}, BBox};
+/// let gt = parse_groundtruth("1,2,3,4\n5\t6\t7\t8\n").unwrap();
+/// assert_eq!(gt[1], Region::Rect(BBox::new(5.0, 6.0, 7.0, 8.0)));
+/// assert!(parse_groundtruth("1,2,3\n").is_err());
+/// ```
+pub fn parse_groundtruth(text: &str) -> Result<Vec<Region>> {
+    lines(text)?
+        .into_iter()
+        .map(|(n, l)| region(&values(l, n)?, n))
+        .collect()
+}
+
+/// Parses an OTB result file (4 values per line).
+pub fn parse_otb_results(text: &str) -> Result<Vec<BBox>> {
+    lines(text)?
+        .into_iter()
+        .map(|(n, l)| {
+            let v = values(l, n)?;
+            match v[..] {
+                [x, y, w, h] => Ok(BBox::new(x, y, w, h)),
+                _ => Err(Error::Parse {
+                    line: n,
+                    message: format!("{} values; expected x,y,w,h", v.len()),
+                }),
+            }
+        })
+        .collect()
+}
+
+/// Parses a VOT result file.
+///
+/// ```
+/// use spiketrack::eval::{text::parse_vot_results, vot::Entry};
+/// let e = parse_vot_results("1\n1.5,2,3,4\n2\n0\n").unwrap();
+/// assert_eq!((&e[0], &e[2], &e[3]), (&Entry::Init, &Entry::Failure, &Entry::Unknown));
+/// ```
+pub fn parse_vot_results(text: &str) -> Result<Vec<Entry>> {
+    lines(text)?
+        .into_iter()
+        .map(|(n, l)| {
+            let v = values(l, n)?;
+            match v[..] {
+                [1.0] => Ok(Entry::Init),
+                [2.0] => Ok(Entry::Failure),
+                [0.0] => Ok(Entry::Unknown),
+                [c] => Err(Error::Parse {
+                    line: n,
+                    message: format!("code {c}; expected 0, 1 or 2"),
+                }),
+                _ => Ok(Entry::Region(region(&v, n)?)),
+            }
+        })
+        .collect()
+}
+
+fn fmt_box(b: &BBox) -> String {
+    format!("{},{},{},{}", b.x, b.y, b.w, b.h)
+}
+
+/// Writes OTB results: one `x,y,w,h` line per frame (shortest exact decimal of each value).
+pub fn format_otb(boxes: &[BBox]) -> String {
+    boxes.iter().map(|b| fmt_box(b) + "\n").collect()
+}
+
+/// Writes VOT results.
+pub fn format_vot(entries: &[Entry]) -> String {
+    entries
+        .iter()
+        .map(|e| {
+            let s = match e {
+                Entry::Init => "1".to_string(),
+                Entry::Failure => "2".to_string(),
+                Entry::Unknown => "0".to_string(),
+                Entry::Region(Region::Rect(b)) => fmt_box(b),
+                Entry::Region(Region::Polygon(p)) => p
+                    .iter()
+                    .map(|(x, y)| format!("{x},{y}"))
+                    .collect::<Vec<_>>()
+                    .join(","),
+            };
+            s + "\n"
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn round_trips() {
+        let b = vec![
+            BBox::new(0.1, 2.0, 3.25, 1e-3),
+            BBox::new(-4.0, 5.0, 6.0, 7.0),
+        ];
+        assert_eq!(parse_otb_results(&format_otb(&b)).unwrap(), b);
+        let e = vec![
+            Entry::Init,
+            Entry::Region(Region::Rect(b[0])),
+            Entry::Failure,
+            Entry::Unknown,
+            Entry::Region(Region::Polygon(vec![
+                (1.0, 2.0),
+                (3.0, 4.0),
+                (5.0, 6.0),
+                (7.5, 8.0),
+            ])),
+        ];
+        assert_eq!(parse_vot_results(&format_vot(&e)).unwrap(), e);
+    }
+
+    #[test]
+    fn errors_name_the_line() {
+        let err = parse_groundtruth("1,2,3,4\n1,2,x,4\n").unwrap_err();
+        assert!(matches!(err, Error::Parse { line: 2, .. }), "{err}");
+        let err = parse_otb_results("1,2,3,4\n\n1,2,3,4\n").unwrap_err();
+        assert!(matches!(err, Error::Parse { line: 2, .. }), "{err}");
+        assert!(matches!(
+            parse_vot_results("7\n"),
+            Err(Error::Parse { line: 1, .. })
+        ));
+    }
+
+    #[test]
+    fn nan_ground_truth_is_kept_and_trailing_blank_lines_ignored() {
+        let gt = parse_groundtruth("NaN,NaN,NaN,NaN\r\n1 2 3 4\n\n\n").unwrap();
+        assert_eq!(gt.len(), 2);
+        assert!(gt[0].bbox().x.is_nan());
+    }
+}

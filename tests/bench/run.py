@@ -1,0 +1,81 @@
+"""The tracker benchmark in one run: `spiketrack bench` natively, under Node (node:wasi) and under
+wasmtime (wasm32-wasip1, simd128), then the OpenCV peers (tests/bench/peers.py) on the same frames,
+one thread each. Writes a markdown table with ratios to the native ANN and to NanoTrack v2.
+
+Usage: python3 tests/bench/run.py [--model M] [--sequence DIR] [--frames 20] [--reps 3]
+       [--timesteps 4,8] [--out docs/bench.md]
+Peers run in a venv with opencv-contrib-python-headless (made here at target/venv-bench if absent).
+"""
+import argparse
+import json
+import os
+import shlex
+import subprocess
+import sys
+
+ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def sh(cmd, **kw):
+    return subprocess.run(cmd, check=True, cwd=ROOT, text=True, **kw)
+
+
+def rows(cmd):
+    out = sh(cmd, stdout=subprocess.PIPE).stdout
+    return [json.loads(l) for l in out.splitlines() if l.startswith("{")]
+
+
+def main():
+    data = os.path.realpath(os.environ.get("SPIKETRACK_DATA", os.path.join(ROOT, "..", "shared", "data")))
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", default=os.path.join(ROOT, "crate/spiketrack/tests/fixtures/alex_tiny/model.safetensors"))
+    ap.add_argument("--sequence", default=os.path.join(data, "sequences", "OTB_Man"))
+    ap.add_argument("--weights", default=os.path.realpath(os.path.join(data, "..", "weights")))
+    ap.add_argument("--frames", type=int, default=20)
+    ap.add_argument("--warmup", type=int, default=5)
+    ap.add_argument("--reps", type=int, default=3)
+    ap.add_argument("--timesteps", default="4,8")
+    ap.add_argument("--out", default=os.path.join(ROOT, "docs", "bench.md"))
+    a = ap.parse_args()
+    env_flags = "source tests/wasm/env.sh && "
+    sh(["bash", "-c", env_flags + "cargo build -q --release -p spiketrack-cli && cargo build -q --release --target wasm32-wasip1 -p spiketrack-cli"])
+    args = ["bench", os.path.abspath(a.sequence), "--model", os.path.abspath(a.model), "--frames", str(a.frames),
+            "--warmup", str(a.warmup), "--reps", str(a.reps), "--timesteps", a.timesteps, "--json"]
+    wasm = "target/wasm32-wasip1/release/spiketrack.wasm"
+    node_v = sh(["node", "--version"], stdout=subprocess.PIPE).stdout.strip()
+    results = rows(["target/release/spiketrack"] + args + ["--runtime", "native"])
+    results += rows(["node", "--no-warnings", "--no-turbo-fast-api-calls", "--no-liftoff", "tests/wasi/run.mjs", wasm] + args
+                    + ["--runtime", f"wasm32-wasip1, Node {node_v}"])
+    results += rows([sys.executable, "tests/wasi/run_wasmtime.py", wasm] + args + ["--runtime", "wasm32-wasip1, wasmtime (PyPI)"])
+    py = os.path.join(ROOT, "target/venv-bench/bin/python")
+    if not os.path.exists(py):
+        sh([sys.executable, "-m", "venv", "target/venv-bench"])
+        sh([py, "-m", "pip", "install", "--quiet", "opencv-contrib-python-headless==5.1.0.95"])
+    peers = rows([py, "tests/bench/peers.py", os.path.abspath(a.sequence), a.weights, str(a.frames), str(a.warmup), str(a.reps)])
+    ann = next(r for r in results if r["runtime"] == "native" and r["mode"] == "ann")
+    nano = next((p for p in peers if "NanoTrack" in p["model"]), None)
+    lines = [
+        f"Sequence {os.path.basename(a.sequence)} ({results[0]['frame_size'][0]}x{results[0]['frame_size'][1]}), "
+        f"{a.frames} frames x {a.reps} reps after {a.warmup} warm-up frames; medians per search frame; one thread.",
+        "",
+        "| runtime | tracker | mode | template ms | crop ms | backbone ms | head ms | decode ms | frame ms | fps | x native ANN time | x NanoTrack time | MACs | ACs | energy µJ | energy / ANN |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in results:
+        lines.append(
+            f"| {r['runtime']} | {r['model']} | {r['mode']} | {r['template_ms']:.2f} | {r['crop_ms']:.2f} | {r['backbone_ms']:.2f} | "
+            f"{r['head_ms']:.2f} | {r['decode_ms']:.2f} | {r['total_ms']:.2f} | {r['fps']:.1f} | {r['total_ms'] / ann['total_ms']:.2f} | "
+            + (f"{r['total_ms'] / nano['total_ms']:.1f}" if nano else "-")
+            + f" | {r['macs']} | {r['acs']} | {r['energy_uj']:.1f} | {r['energy_uj'] / ann['energy_uj']:.2f} |")
+    for p in peers:
+        lines.append(f"| {p['runtime']} | {p['model']} | - | {p['template_ms']:.2f} | - | - | - | - | {p['total_ms']:.2f} | {p['fps']:.1f} | "
+                     f"{p['total_ms'] / ann['total_ms']:.2f} | " + (f"{p['total_ms'] / nano['total_ms']:.1f}" if nano else "-") + " | - | - | - | - |")
+    md = "\n".join(lines) + "\n"
+    with open(a.out, "w") as f:
+        f.write(md)
+    print(md)
+    print(f"written to {a.out}", file=sys.stderr)
+
+
+if __name__ == "__main__":
+    main()
