@@ -3,7 +3,7 @@
 //! natively and under WASI; `tests/bench/run.py` runs all runtimes and the peers in one go.
 use crate::model;
 use crate::source::{load_image, OwnedFrame, Sequence};
-use anyhow::{anyhow, bail, Context, Result};
+use anyhow::{bail, Context, Result};
 use serde::Serialize;
 use spiketrack::{Mode, Track};
 use std::io::Write;
@@ -134,7 +134,9 @@ pub fn run(a: BenchArgs) -> Result<()> {
         }
         let m = |f: &dyn Fn(&Track) -> f64| median(samples.iter().map(f).collect());
         let total = m(&|t| t.timings.crop_ms + t.timings.network_ms + t.timings.decode_ms);
-        let last = samples.last().ok_or_else(|| anyhow!("no samples"))?;
+        if samples.is_empty() {
+            bail!("no samples");
+        }
         let mean_u64 = |f: &dyn Fn(&Track) -> u64| {
             (samples.iter().map(|t| f(t) as f64).sum::<f64>() / samples.len() as f64).round() as u64
         };
@@ -160,7 +162,6 @@ pub fn run(a: BenchArgs) -> Result<()> {
                 * 1e6,
             samples: samples.len(),
         });
-        let _ = last;
     }
     let out = if a.json {
         rows.iter()

@@ -194,31 +194,13 @@ fn run_tracker(
     let mut out = Vec::new();
     for (k, seq) in seqs.iter().enumerate() {
         progress.sequence(k + 1, seqs.len(), &seq.name);
-        let r = match (args.protocol, &mut tracker, source) {
-            (Protocol::Otb, Some(t), _) => otb_run(t, seq, &out_dir, &mut progress)?,
-            (Protocol::Vot, Some(t), _) => vot_run(t, seq, &out_dir, &mut progress)?,
-            (Protocol::Otb, None, Source::Files(d)) => {
-                let p = d.join(format!("{}.txt", seq.name));
-                let boxes = text::parse_otb_results(&read_text(&p)?)
-                    .map_err(|e| anyhow!("{}: {e}", p.display()))?;
-                progress.advance(seq.frames.len());
-                otb_score(seq, boxes, f64::NAN).with_context(|| p.display().to_string())?
-            }
-            (Protocol::Vot, None, Source::Files(d)) => {
-                let p = vot_result_file(d, &seq.name).ok_or_else(|| {
-                    anyhow!(
-                        "no VOT result file {}_001.txt for {} under {}",
-                        seq.name,
-                        seq.name,
-                        d.display()
-                    )
-                })?;
-                let entries = text::parse_vot_results(&read_text(&p)?)
-                    .map_err(|e| anyhow!("{}: {e}", p.display()))?;
-                progress.advance(seq.frames.len());
-                vot_score(seq, entries, f64::NAN).with_context(|| p.display().to_string())?
-            }
-            (_, None, Source::Ours { .. }) => unreachable_source()?,
+        let r = match (source, tracker.as_mut()) {
+            (Source::Files(d), _) => score_files(d, seq, args.protocol, &mut progress)?,
+            (Source::Ours { .. }, Some(t)) => match args.protocol {
+                Protocol::Otb => otb_run(t, seq, &out_dir, &mut progress)?,
+                Protocol::Vot => vot_run(t, seq, &out_dir, &mut progress)?,
+            },
+            (Source::Ours { .. }, None) => bail!("internal: our tracker was not built"),
         };
         progress.done_sequence(&r);
         out.push(r);
@@ -227,8 +209,34 @@ fn run_tracker(
     summarise(name, out, args.protocol)
 }
 
-fn unreachable_source() -> Result<SeqResult> {
-    Err(anyhow!("internal: our tracker was not built"))
+/// Scores the result files of one sequence found under `d`.
+fn score_files(
+    d: &Path,
+    seq: &Sequence,
+    p: Protocol,
+    progress: &mut Progress,
+) -> Result<SeqResult> {
+    progress.advance(seq.frames.len());
+    match p {
+        Protocol::Otb => {
+            let f = d.join(format!("{}.txt", seq.name));
+            let boxes = text::parse_otb_results(&read_text(&f)?)
+                .map_err(|e| anyhow!("{}: {e}", f.display()))?;
+            otb_score(seq, boxes, f64::NAN).with_context(|| f.display().to_string())
+        }
+        Protocol::Vot => {
+            let f = vot_result_file(d, &seq.name).ok_or_else(|| {
+                anyhow!(
+                    "no VOT result file {}_001.txt under {}",
+                    seq.name,
+                    d.display()
+                )
+            })?;
+            let entries = text::parse_vot_results(&read_text(&f)?)
+                .map_err(|e| anyhow!("{}: {e}", f.display()))?;
+            vot_score(seq, entries, f64::NAN).with_context(|| f.display().to_string())
+        }
+    }
 }
 
 fn summarise(name: &str, seqs: Vec<SeqResult>, p: Protocol) -> Result<TrackerResult> {
