@@ -113,12 +113,12 @@ pub fn run(a: BenchArgs) -> Result<()> {
         modes.push(Mode::Snn { timesteps: t });
     }
     drop(probe);
+    let views: Vec<_> = frames.iter().map(|f| f.view()).collect::<Result<_>>()?;
     let mut rows = Vec::new();
     for mode in modes {
         let net = model::load(a.model.as_deref())?;
         let name = net.config.name.clone();
         let mut tr = model::tracker(net, mode)?;
-        let views: Vec<_> = frames.iter().map(|f| f.view()).collect::<Result<_>>()?;
         tr.init(&views[0], init).context("init")?;
         for k in 0..a.warmup {
             tr.track(&views[1 + k % (views.len() - 1)])?;

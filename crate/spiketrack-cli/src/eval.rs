@@ -234,7 +234,8 @@ fn score_files(
             })?;
             let entries = text::parse_vot_results(&read_text(&f)?)
                 .map_err(|e| anyhow!("{}: {e}", f.display()))?;
-            vot_score(seq, entries, f64::NAN).with_context(|| f.display().to_string())
+            vot_score(seq, entries, frame_size(seq)?, f64::NAN)
+                .with_context(|| f.display().to_string())
         }
     }
 }
@@ -305,7 +306,7 @@ fn otb_run(t: &mut Tracker, seq: &Sequence, out: &Path, pr: &mut Progress) -> Re
                 .bbox
         };
         busy += clock.elapsed().as_secs_f64();
-        writeln!(file, "{},{},{},{}", b.x, b.y, b.w, b.h)?;
+        writeln!(file, "{}", text::otb_line(&b))?;
         boxes.push(b);
         pr.advance(1);
     }
@@ -332,9 +333,10 @@ fn vot_run(t: &mut Tracker, seq: &Sequence, out: &Path, pr: &mut Progress) -> Re
     let (mut busy, mut calls) = (0.0, 0usize);
     let mut last = 0;
     loop {
-        let i = match sup.step() {
+        let (i, init) = match sup.step() {
             Step::Done => break,
-            Step::Init(i) | Step::Track(i) => i,
+            Step::Init(i) => (i, true),
+            Step::Track(i) => (i, false),
         };
         pr.advance(i + 1 - last);
         last = i + 1;
@@ -342,22 +344,19 @@ fn vot_run(t: &mut Tracker, seq: &Sequence, out: &Path, pr: &mut Progress) -> Re
         let frame = load_image(path)?;
         let view = frame.view().with_context(|| path.display().to_string())?;
         let clock = std::time::Instant::now();
-        match sup.step() {
-            Step::Init(_) => {
-                let b = gt[i].bbox();
-                t.init(&view, b)
-                    .with_context(|| format!("{}: cannot start on {b}", path.display()))?;
-                sup.initialised();
-            }
-            _ => {
-                let b = t
-                    .track(&view)
-                    .with_context(|| path.display().to_string())?
-                    .bbox;
-                let r = Region::Rect(b);
-                let o = vot_overlap(Some(&r), Some(&gt[i]), Some(bounds));
-                sup.tracked(Some(r), o);
-            }
+        if init {
+            let b = gt[i].bbox();
+            t.init(&view, b)
+                .with_context(|| format!("{}: cannot start on {b}", path.display()))?;
+            sup.initialised();
+        } else {
+            let b = t
+                .track(&view)
+                .with_context(|| path.display().to_string())?
+                .bbox;
+            let r = Region::Rect(b);
+            let o = vot_overlap(Some(&r), Some(&gt[i]), Some(bounds));
+            sup.tracked(Some(r), o);
         }
         busy += clock.elapsed().as_secs_f64();
         calls += 1;
@@ -367,12 +366,17 @@ fn vot_run(t: &mut Tracker, seq: &Sequence, out: &Path, pr: &mut Progress) -> Re
     let dir = out.join("baseline").join(&seq.name);
     let mut f = create(&dir, &format!("{}_001.txt", seq.name))?;
     f.write_all(text::format_vot(&entries).as_bytes())?;
-    vot_score(seq, entries, calls as f64 / busy)
+    vot_score(seq, entries, bounds, calls as f64 / busy)
 }
 
-fn vot_score(seq: &Sequence, entries: Vec<Entry>, fps: f64) -> Result<SeqResult> {
+/// Scores a VOT trajectory; `bounds` is the frame size the overlaps are clipped to.
+fn vot_score(
+    seq: &Sequence,
+    entries: Vec<Entry>,
+    bounds: (usize, usize),
+    fps: f64,
+) -> Result<SeqResult> {
     let gt = seq.gt()?;
-    let bounds = frame_size(seq)?;
     let ov = vot::overlaps(&entries, gt, Some(bounds))?;
     let config = SupervisedConfig::default();
     Ok(SeqResult {

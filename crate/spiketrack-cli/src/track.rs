@@ -3,6 +3,7 @@ use crate::model;
 use crate::source::{load_image, OwnedFrame, Sequence, Y4m};
 use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
+use spiketrack::eval::text;
 use spiketrack::{BBox, Track, Tracker};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -140,8 +141,9 @@ pub fn run(args: TrackArgs) -> Result<()> {
             frame_report(i, &t, mode_name)
         };
         if let Some(o) = out.as_mut() {
-            let b = &report.bbox;
-            writeln!(o, "{},{},{},{}", b[0], b[1], b[2], b[3]).context("cannot write --output")?;
+            let [x, y, w, h] = report.bbox;
+            writeln!(o, "{}", text::otb_line(&BBox::new(x, y, w, h)))
+                .context("cannot write --output")?;
         }
         if args.json {
             let mut l = stdout.lock();

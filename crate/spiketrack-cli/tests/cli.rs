@@ -54,11 +54,30 @@ fn otb_sequence(name: &str, gt: &[&str]) -> PathBuf {
     d
 }
 
-fn run(args: &[&str]) -> Output {
+fn run<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Output {
     Command::new(BIN).args(args).output().unwrap()
 }
 
-fn run_stdin(args: &[&str], input: &[u8]) -> Output {
+/// `track INPUT --model <fixture> --mode ann --output OUT`, then `extra`.
+fn track_ann(input: &str, out: &Path, extra: &[&str]) -> Vec<String> {
+    let mut v: Vec<String> = [
+        "track",
+        input,
+        "--model",
+        &model(),
+        "--mode",
+        "ann",
+        "--output",
+    ]
+    .iter()
+    .map(|a| a.to_string())
+    .collect();
+    v.push(out.display().to_string());
+    v.extend(extra.iter().map(|a| a.to_string()));
+    v
+}
+
+fn run_stdin<S: AsRef<std::ffi::OsStr>>(args: &[S], input: &[u8]) -> Output {
     let mut c = Command::new(BIN)
         .args(args)
         .stdin(Stdio::piped())
@@ -91,17 +110,7 @@ fn boxes(p: &Path) -> Vec<[f64; 4]> {
 fn tracks_an_otb_folder_and_writes_otb_results_and_json() {
     let seq = otb_sequence("ok", &MAN_GT);
     let out = seq.parent().unwrap().join("res.txt");
-    let o = run(&[
-        "track",
-        seq.to_str().unwrap(),
-        "--model",
-        &model(),
-        "--mode",
-        "ann",
-        "--output",
-        out.to_str().unwrap(),
-        "--json",
-    ]);
+    let o = run(&track_ann(seq.to_str().unwrap(), &out, &["--json"]));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let b = boxes(&out);
     assert_eq!(b.len(), 10);
@@ -122,16 +131,7 @@ fn results_before_an_unreadable_frame_are_kept() {
     let seq = otb_sequence("corrupt", &MAN_GT);
     std::fs::write(seq.join("img/0004.png"), b"not a png").unwrap();
     let out = seq.parent().unwrap().join("res.txt");
-    let o = run(&[
-        "track",
-        seq.to_str().unwrap(),
-        "--model",
-        &model(),
-        "--mode",
-        "ann",
-        "--output",
-        out.to_str().unwrap(),
-    ]);
+    let o = run(&track_ann(seq.to_str().unwrap(), &out, &[]));
     fails_with(&o, "0004.png");
     assert_eq!(
         boxes(&out).len(),
@@ -256,39 +256,16 @@ fn y4m_on_stdin_tracks_exactly_like_the_same_frames_on_disk() {
     let stream = y4m_grey(&grey);
     let dir = seq.parent().unwrap();
     let out = dir.join("y4m.txt");
-    let args = |o: &Path| {
-        vec![
-            "track".to_string(),
-            "-".into(),
-            "--model".into(),
-            model(),
-            "--mode".into(),
-            "ann".into(),
-            "--init".into(),
-            MAN_GT[0].into(),
-            "--output".into(),
-            o.display().to_string(),
-        ]
-    };
-    let a1 = args(&out);
-    let o = run_stdin(&a1.iter().map(String::as_str).collect::<Vec<_>>(), &stream);
+    let stdin_args = track_ann("-", &out, &["--init", MAN_GT[0]]);
+    let o = run_stdin(&stdin_args, &stream);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let png_out = dir.join("png.txt");
-    let o = run(&[
-        "track",
-        seq.to_str().unwrap(),
-        "--model",
-        &model(),
-        "--mode",
-        "ann",
-        "--output",
-        png_out.to_str().unwrap(),
-    ]);
+    let o = run(&track_ann(seq.to_str().unwrap(), &png_out, &[]));
     assert!(o.status.success());
     assert_eq!(boxes(&out), boxes(&png_out));
     // A truncated stream: the frames before it are kept and the error names the frame.
     let cut = &stream[..stream.len() - 100];
-    let o = run_stdin(&a1.iter().map(String::as_str).collect::<Vec<_>>(), cut);
+    let o = run_stdin(&stdin_args, cut);
     fails_with(&o, "Y4M frame 10 is truncated");
     assert_eq!(boxes(&out).len(), 9);
     fails_with(

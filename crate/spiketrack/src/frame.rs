@@ -180,11 +180,14 @@ impl BBox {
         (self.x + (self.w - 1.0) / 2.0, self.y + (self.h - 1.0) / 2.0)
     }
 
+    /// True when all four values are finite.
+    pub fn is_finite(&self) -> bool {
+        self.x.is_finite() && self.y.is_finite() && self.w.is_finite() && self.h.is_finite()
+    }
+
     /// Checks that the box has finite coordinates, positive area and overlaps a `width x height` frame.
     pub fn validate(&self, width: usize, height: usize) -> Result<()> {
-        let finite =
-            self.x.is_finite() && self.y.is_finite() && self.w.is_finite() && self.h.is_finite();
-        if !finite || self.w <= 0.0 || self.h <= 0.0 {
+        if !self.is_finite() || self.w <= 0.0 || self.h <= 0.0 {
             return Err(Error::EmptyBox(self.to_string()));
         }
         if self.x + self.w <= 0.0
@@ -209,9 +212,7 @@ impl BBox {
     /// assert_eq!(a.iou(&BBox::new(1.0, 0.0, 2.0, 2.0)), 1.0 / 3.0);
     /// ```
     pub fn iou(&self, o: &BBox) -> f64 {
-        let finite =
-            |b: &BBox| b.x.is_finite() && b.y.is_finite() && b.w.is_finite() && b.h.is_finite();
-        if !finite(self) || !finite(o) {
+        if !self.is_finite() || !o.is_finite() {
             return 0.0;
         }
         let iw = (self.x + self.w).min(o.x + o.w) - self.x.max(o.x);

@@ -113,13 +113,19 @@ pub fn parse_vot_results(text: &str) -> Result<Vec<Entry>> {
         .collect()
 }
 
-fn fmt_box(b: &BBox) -> String {
+/// One OTB result line `x,y,w,h` (no newline), each value as its shortest exact decimal.
+///
+/// ```
+/// use spiketrack::{eval::text::otb_line, BBox};
+/// assert_eq!(otb_line(&BBox::new(1.0, 2.5, 3.0, 4.0)), "1,2.5,3,4");
+/// ```
+pub fn otb_line(b: &BBox) -> String {
     format!("{},{},{},{}", b.x, b.y, b.w, b.h)
 }
 
-/// Writes OTB results: one `x,y,w,h` line per frame (shortest exact decimal of each value).
+/// Writes OTB results: one [`otb_line`] per frame.
 pub fn format_otb(boxes: &[BBox]) -> String {
-    boxes.iter().map(|b| fmt_box(b) + "\n").collect()
+    boxes.iter().map(|b| otb_line(b) + "\n").collect()
 }
 
 /// Writes VOT results.
@@ -131,7 +137,7 @@ pub fn format_vot(entries: &[Entry]) -> String {
                 Entry::Init => "1".to_string(),
                 Entry::Failure => "2".to_string(),
                 Entry::Unknown => "0".to_string(),
-                Entry::Region(Region::Rect(b)) => fmt_box(b),
+                Entry::Region(Region::Rect(b)) => otb_line(b),
                 Entry::Region(Region::Polygon(p)) => p
                     .iter()
                     .map(|(x, y)| format!("{x},{y}"))

@@ -141,15 +141,18 @@ impl Supervisor {
     /// Records the result of [`Step::Track`]: `region` (None when the tracker gave none) and its
     /// [`vot_overlap`] with the ground truth. Returns whether the frame failed.
     pub fn tracked(&mut self, region: Option<Region>, overlap: f64) -> bool {
-        let failed = overlap <= self.config.failure_overlap || region.is_none();
+        let failed = region.is_none() || overlap <= self.config.failure_overlap;
         if let Some(e) = self.entries.get_mut(self.next) {
-            if failed {
-                *e = Entry::Failure;
-                self.next += self.config.skip_initialize.max(1);
-                self.tracking = false;
-            } else if let Some(r) = region {
-                *e = Entry::Region(r);
-                self.next += 1;
+            match region.filter(|_| !failed) {
+                Some(r) => {
+                    *e = Entry::Region(r);
+                    self.next += 1;
+                }
+                None => {
+                    *e = Entry::Failure;
+                    self.next += self.config.skip_initialize.max(1);
+                    self.tracking = false;
+                }
             }
         }
         failed

@@ -8,7 +8,7 @@
 use crate::error::{Error, Result};
 use crate::model::{Backbone, Weights};
 use crate::nn::{Conv2d, Pool};
-use crate::snn::{Act, Current, Runner, Signal};
+use crate::snn::{Act, Runner, Signal};
 
 #[derive(Debug)]
 struct Bottleneck {
@@ -215,33 +215,5 @@ impl Backbone for ResNet50 {
     }
     fn out_channels(&self) -> Vec<usize> {
         self.used_layers.iter().map(|&i| self.channels[i]).collect()
-    }
-}
-
-impl Current {
-    /// `self + other`, step by step.
-    pub fn add_current(self, other: Current) -> Result<Current> {
-        use crate::nn::add;
-        Ok(match (self, other) {
-            (Current::Constant(a), Current::Constant(b)) => Current::Constant(add(&a, &b)?),
-            (Current::Constant(a), Current::PerStep(v))
-            | (Current::PerStep(v), Current::Constant(a)) => {
-                Current::PerStep(v.iter().map(|b| add(&a, b)).collect::<Result<_>>()?)
-            }
-            (Current::PerStep(a), Current::PerStep(b)) => {
-                if a.len() != b.len() {
-                    return Err(Error::Shape {
-                        op: "current add",
-                        detail: format!("{} vs {} steps", a.len(), b.len()),
-                    });
-                }
-                Current::PerStep(
-                    a.iter()
-                        .zip(&b)
-                        .map(|(x, y)| add(x, y))
-                        .collect::<Result<_>>()?,
-                )
-            }
-        })
     }
 }

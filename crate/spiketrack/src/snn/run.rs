@@ -94,6 +94,31 @@ pub enum Current {
 }
 
 impl Current {
+    /// `self + other`, step by step.
+    pub fn add_current(self, other: Current) -> Result<Current> {
+        Ok(match (self, other) {
+            (Current::Constant(a), Current::Constant(b)) => Current::Constant(nn::add(&a, &b)?),
+            (Current::Constant(a), Current::PerStep(v))
+            | (Current::PerStep(v), Current::Constant(a)) => {
+                Current::PerStep(v.iter().map(|b| nn::add(&a, b)).collect::<Result<_>>()?)
+            }
+            (Current::PerStep(a), Current::PerStep(b)) => {
+                if a.len() != b.len() {
+                    return Err(Error::Shape {
+                        op: "current add",
+                        detail: format!("{} vs {} steps", a.len(), b.len()),
+                    });
+                }
+                Current::PerStep(
+                    a.iter()
+                        .zip(&b)
+                        .map(|(x, y)| nn::add(x, y))
+                        .collect::<Result<_>>()?,
+                )
+            }
+        })
+    }
+
     /// `self + other` where `other` is a signal (a residual connection): spikes add their values
     /// step by step, analog signals add to every step.
     pub fn add_signal(self, other: &Signal) -> Result<Current> {
