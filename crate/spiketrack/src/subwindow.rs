@@ -177,6 +177,12 @@ pub fn get_subwindow(frame: &Frame<'_>, win: Window, model_sz: usize, pad: [u8; 
     out
 }
 
+/// [`get_subwindow`] of a one-plane map (a motion map as a grey frame): padded with 0 (no activity
+/// outside the frame), same window and resize as the RGB crop, returned as `model_sz x model_sz`.
+pub fn get_subwindow_map(map: &Frame<'_>, win: Window, model_sz: usize) -> ndarray::Array2<f32> {
+    get_subwindow(map, win, model_sz, [0; 3]).index_axis_move(ndarray::Axis(0), 0)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -8,6 +8,14 @@
 //! `r_c = change((w_t / h_t) / (w / h))`; `pscore = penalty score (1 - WI) + window WI`; best = argmax;
 //! `lr = penalty score LR`; the size moves by `lr`, the centre jumps; the state is clipped to the frame
 //! (centre in `[0, W] x [0, H]`, size in `[10, W] x [10, H]`). The returned score is the raw score.
+//!
+//! With a fusion model ([`crate::fusion`]) every frame also goes through the motion source
+//! ([`crate::motion`]); the motion map is cropped with the RGB crop's window (padded with 0), fused,
+//! and `x_fea` goes to the backbone. Motion and fusion MACs are part of each frame's energy (and of the
+//! template's). The robot flow of the paper: [`Tracker::observe`] the first frame, `init` on the
+//! second (its template already sees motion), `track` from the third. `init` without an observed
+//! frame gets an empty motion map (the OTB/VOT protocols initialise on the first frame).
+//! [`Tracker::set_fusion`]`(false)` runs the same model on RGB only (ablation).
 
 use crate::anchors::{self, Anchor};
 use crate::decode::{self, change, sz};
@@ -15,9 +23,10 @@ use crate::energy::{Energy, OpCounts};
 use crate::error::{Error, Result};
 use crate::frame::{BBox, Frame};
 use crate::model::{SiamRpn, TemplateFeatures, TrackerConfig};
+use crate::motion::{Motion, MotionMap};
 use crate::snn::Mode;
-use crate::subwindow::{get_subwindow, pad_colour, round_half_even, Window};
-use ndarray::Array3;
+use crate::subwindow::{get_subwindow, get_subwindow_map, pad_colour, round_half_even, Window};
+use ndarray::{Array2, Array3};
 
 /// Milliseconds spent per stage, measured with the clock the caller supplied (zeros without one).
 #[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
@@ -73,6 +82,20 @@ pub struct Tracker {
     state: Option<State>,
     clock: Option<Clock>,
     calibrated_at_init: bool,
+    /// The motion source while fusion runs (`None`: RGB only).
+    motion: Option<Motion>,
+    views: Views,
+}
+
+/// The last motion map and fusion masks, for people (see [`Tracker::views`]).
+#[derive(Debug, Clone, Default)]
+pub struct Views {
+    /// The whole-frame motion map of the last frame seen.
+    pub motion: Option<MotionMap>,
+    /// The fusion mask `x_DVS` (`N x N`, values in `(0, 2)`) of the last search crop.
+    pub search_mask: Option<Array2<f32>>,
+    /// The fusion mask of the template.
+    pub template_mask: Option<Array2<f32>>,
 }
 
 impl std::fmt::Debug for Tracker {
@@ -95,6 +118,12 @@ impl Tracker {
         let anchors = anchors::generate(&config.anchor, s);
         let n_anchors = config.anchor.ratios.len() * config.anchor.scales.len();
         let window = anchors::cosine_window(s, n_anchors);
+        let motion = match model.fusion() {
+            Some(_) => Some(Motion::new(
+                &model.config.motion.clone().unwrap_or_default(),
+            )?),
+            None => None,
+        };
         Ok(Tracker {
             model,
             config,
@@ -105,6 +134,8 @@ impl Tracker {
             state: None,
             clock: None,
             calibrated_at_init: false,
+            motion,
+            views: Views::default(),
         })
     }
 
@@ -139,9 +170,116 @@ impl Tracker {
         self.state.as_ref().map(|s| &s.template.ops)
     }
 
-    /// Forgets the target (the next call must be `init`).
+    /// Forgets the target (the next call must be `init`); the motion source keeps its last frame.
     pub fn reset(&mut self) {
         self.state = None;
+    }
+
+    /// Whether frames go through motion and fusion.
+    pub fn fusion_enabled(&self) -> bool {
+        self.motion.is_some()
+    }
+
+    /// Switches fusion on (the model must have a fusion module) or off (RGB only, for ablation).
+    /// Forgets the target and the motion state: the template depends on the setting.
+    pub fn set_fusion(&mut self, on: bool) -> Result<()> {
+        if on && self.model.fusion().is_none() {
+            return Err(Error::Config(format!(
+                "model `{}` has no fusion module",
+                self.model.config.name
+            )));
+        }
+        self.state = None;
+        self.views = Views::default();
+        self.motion = if on {
+            Some(Motion::new(
+                &self.model.config.motion.clone().unwrap_or_default(),
+            )?)
+        } else {
+            None
+        };
+        Ok(())
+    }
+
+    /// The last motion map and fusion masks.
+    pub fn views(&self) -> &Views {
+        &self.views
+    }
+
+    /// Feeds `frame` to the motion source without tracking (frames before `init`, frames the VOT
+    /// protocol skips). Does nothing without fusion.
+    pub fn observe(&mut self, frame: &Frame<'_>) -> Result<()> {
+        if let Some(m) = self.motion.as_mut() {
+            let (map, _) = m.step(frame)?;
+            self.views.motion = Some(map);
+        }
+        Ok(())
+    }
+
+    /// The motion map of `frame` from the internal source (and its ops), `None` without fusion.
+    fn next_motion(&mut self, frame: &Frame<'_>) -> Result<Option<(MotionMap, OpCounts)>> {
+        match self.motion.as_mut() {
+            Some(m) => m.step(frame).map(Some),
+            None => Ok(None),
+        }
+    }
+
+    fn check_external(&self, frame: &Frame<'_>, map: &MotionMap) -> Result<()> {
+        if self.motion.is_none() {
+            return Err(Error::Config(
+                "a motion map was given but fusion is off (or the model has none)".into(),
+            ));
+        }
+        if map.width != frame.width()
+            || map.height != frame.height()
+            || map.on.len() != map.width * map.height
+        {
+            return Err(Error::Shape {
+                op: "motion map",
+                detail: format!(
+                    "map is {}x{} ({} bytes), frame is {}x{}",
+                    map.width,
+                    map.height,
+                    map.on.len(),
+                    frame.width(),
+                    frame.height()
+                ),
+            });
+        }
+        Ok(())
+    }
+
+    /// The crop of `win` from `frame`, fused with the same window of `map` when fusion runs.
+    fn crop(
+        &self,
+        frame: &Frame<'_>,
+        map: Option<&MotionMap>,
+        win: Window,
+        model_sz: usize,
+        pad: [u8; 3],
+    ) -> Result<(Array3<f32>, Option<Array2<f32>>, OpCounts)> {
+        let rgb = get_subwindow(frame, win, model_sz, pad);
+        match (self.model.fusion(), map) {
+            (Some(f), Some(m)) => {
+                let d = get_subwindow_map(&m.on_frame()?, win, model_sz);
+                let (x, mask, ops) = f.apply(&rgb, &d)?;
+                Ok((x, Some(mask), ops))
+            }
+            _ => Ok((rgb, None, OpCounts::default())),
+        }
+    }
+
+    /// The window of the next search crop.
+    pub fn search_window(&self) -> Result<Window> {
+        let st = self.state.as_ref().ok_or(Error::NotInitialised)?;
+        let (_, s_x) = self.crop_sizes(st.size);
+        Ok(Window::new(st.center, round_half_even(s_x)))
+    }
+
+    /// The window of the template crop for `bbox`.
+    pub fn template_window(&self, bbox: &BBox) -> Window {
+        let (s_z, _) = self.crop_sizes((bbox.w, bbox.h));
+        Window::new(bbox.center(), round_half_even(s_z))
     }
 
     fn now(&self) -> f64 {
@@ -182,32 +320,72 @@ impl Tracker {
         ))
     }
 
-    /// Starts tracking the target in `bbox` on `frame`.
+    /// Starts tracking the target in `bbox` on `frame` (with fusion, the motion since the frame
+    /// last seen, or an empty map when none was).
     pub fn init(&mut self, frame: &Frame<'_>, bbox: BBox) -> Result<()> {
         bbox.validate(frame.width(), frame.height())?;
+        let motion = match self.next_motion(frame) {
+            Err(Error::FrameChanged { .. }) => {
+                // A stream of another size: a new start for the motion source too.
+                if let Some(m) = self.motion.as_mut() {
+                    m.reset();
+                }
+                self.next_motion(frame)?
+            }
+            r => r?,
+        };
+        let r = match &motion {
+            Some((map, ops)) => self.init_inner(frame, bbox, Some(map), ops.clone()),
+            None => self.init_inner(frame, bbox, None, OpCounts::default()),
+        };
+        if let Some((map, _)) = motion {
+            self.views.motion = Some(map);
+        }
+        r
+    }
+
+    /// [`Tracker::init`] with a motion map from outside (an event camera) instead of the internal
+    /// source; fusion must be on.
+    pub fn init_with_motion(
+        &mut self,
+        frame: &Frame<'_>,
+        bbox: BBox,
+        map: &MotionMap,
+    ) -> Result<()> {
+        bbox.validate(frame.width(), frame.height())?;
+        self.check_external(frame, map)?;
+        self.init_inner(frame, bbox, Some(map), OpCounts::default())?;
+        self.views.motion = Some(map.clone());
+        Ok(())
+    }
+
+    fn init_inner(
+        &mut self,
+        frame: &Frame<'_>,
+        bbox: BBox,
+        map: Option<&MotionMap>,
+        motion_ops: OpCounts,
+    ) -> Result<()> {
         let center = bbox.center();
         let size = (bbox.w, bbox.h);
         let pad = pad_colour(frame.channel_mean_bgr());
         let (s_z, s_x) = self.crop_sizes(size);
-        let z = get_subwindow(
-            frame,
-            Window::new(center, round_half_even(s_z)),
-            self.config.exemplar_size,
-            pad,
-        );
+        let zwin = Window::new(center, round_half_even(s_z));
+        let (z, zmask, zops) = self.crop(frame, map, zwin, self.config.exemplar_size, pad)?;
         if matches!(self.mode, Mode::Snn { .. }) && self.model.thresholds.is_empty() {
             // No shipped thresholds: data-based normalisation on the init frame's own crops.
-            let x = get_subwindow(
-                frame,
-                Window::new(center, round_half_even(s_x)),
-                self.config.instance_size,
-                pad,
-            );
+            let xwin = Window::new(center, round_half_even(s_x));
+            let (x, _, _) = self.crop(frame, map, xwin, self.config.instance_size, pad)?;
             let norm = self.model.config.snn.normalisation;
             self.model.thresholds = self.model.calibrate(&[(z.clone(), x)], norm)?;
             self.calibrated_at_init = true;
         }
-        let template = self.model.template(&z, self.mode)?;
+        let mut template = self.model.template(&z, self.mode)?;
+        let mut ops = motion_ops;
+        ops.merge(zops);
+        ops.merge(std::mem::take(&mut template.ops));
+        template.ops = ops;
+        self.views.template_mask = zmask;
         self.state = Some(State {
             center,
             size,
@@ -219,8 +397,7 @@ impl Tracker {
         Ok(())
     }
 
-    /// Tracks the target into `frame`.
-    pub fn track(&mut self, frame: &Frame<'_>) -> Result<Track> {
+    fn check_frame(&self, frame: &Frame<'_>) -> Result<()> {
         let st = self.state.as_ref().ok_or(Error::NotInitialised)?;
         if frame.width() != st.width || frame.height() != st.height {
             return Err(Error::FrameChanged {
@@ -230,15 +407,52 @@ impl Tracker {
                 expected_height: st.height,
             });
         }
+        Ok(())
+    }
+
+    /// Tracks the target into `frame`.
+    pub fn track(&mut self, frame: &Frame<'_>) -> Result<Track> {
+        self.check_frame(frame)?;
         let t0 = self.now();
+        let motion = self.next_motion(frame)?;
+        let r = match &motion {
+            Some((map, ops)) => self.track_inner(frame, Some(map), ops.clone(), t0),
+            None => self.track_inner(frame, None, OpCounts::default(), t0),
+        };
+        if let Some((map, _)) = motion {
+            self.views.motion = Some(map);
+        }
+        r
+    }
+
+    /// [`Tracker::track`] with a motion map from outside (an event camera); fusion must be on.
+    pub fn track_with_motion(&mut self, frame: &Frame<'_>, map: &MotionMap) -> Result<Track> {
+        self.check_frame(frame)?;
+        self.check_external(frame, map)?;
+        let t0 = self.now();
+        let r = self.track_inner(frame, Some(map), OpCounts::default(), t0)?;
+        self.views.motion = Some(map.clone());
+        Ok(r)
+    }
+
+    fn track_inner(
+        &mut self,
+        frame: &Frame<'_>,
+        map: Option<&MotionMap>,
+        motion_ops: OpCounts,
+        t0: f64,
+    ) -> Result<Track> {
+        let st = self.state.as_ref().ok_or(Error::NotInitialised)?;
         let (s_z, s_x) = self.crop_sizes(st.size);
         let scale_z = self.config.exemplar_size as f64 / s_z;
-        let x = get_subwindow(
+        let (x, mask, fusion_ops) = self.crop(
             frame,
+            map,
             Window::new(st.center, round_half_even(s_x)),
             self.config.instance_size,
             st.pad,
-        );
+        )?;
+        let st = self.state.as_ref().ok_or(Error::NotInitialised)?;
         let t1 = self.now();
         let mut t_mid = t1;
         let out = self
@@ -295,7 +509,11 @@ impl Tracker {
         cy = cy.clamp(0.0, fh);
         width = width.min(fw).max(10.0);
         height = height.min(fh).max(10.0);
-        let energy = Energy::from_ops(out.ops, &self.config.energy);
+        let mut ops = motion_ops;
+        ops.merge(fusion_ops);
+        ops.merge(out.ops);
+        let energy = Energy::from_ops(ops, &self.config.energy);
+        self.views.search_mask = mask;
         if let Some(st) = self.state.as_mut() {
             st.center = (cx, cy);
             st.size = (width, height);

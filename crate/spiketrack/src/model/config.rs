@@ -3,6 +3,8 @@
 
 use crate::energy::EnergyModel;
 use crate::error::{Error, Result};
+use crate::fusion::FusionConfig;
+use crate::motion::MotionConfig;
 use crate::snn::Normalisation;
 
 /// The backbone and its parameters.
@@ -106,6 +108,9 @@ pub struct Architecture {
     pub neck: Option<NeckConfig>,
     /// RPN head.
     pub head: HeadConfig,
+    /// The RGB-DVS fusion module in front of the backbone (absent: RGB only).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fusion: Option<FusionConfig>,
 }
 
 /// pysot's anchor settings.
@@ -204,6 +209,10 @@ pub struct ModelConfig {
     /// Spiking conversion.
     #[serde(default)]
     pub snn: SnnConfig,
+    /// The motion source feeding the fusion module (used only with `architecture.fusion`;
+    /// absent: Algorithm 1 with the default thresholds).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub motion: Option<MotionConfig>,
     /// Where the weights came from (free-form: data, teacher, licence, commit, script).
     #[serde(default)]
     pub provenance: serde_json::Value,
@@ -274,6 +283,7 @@ impl ModelConfig {
                 in_channels: vec![256; 3],
                 weighted,
             },
+            fusion: None,
         };
         let (architecture, tracker) = match name {
             "siamrpn_alex_dwxcorr" => (
@@ -285,6 +295,7 @@ impl ModelConfig {
                         in_channels: 256,
                         out_channels: 256,
                     },
+                    fusion: None,
                 },
                 track(0.16, 0.40, 0.30, 287, 0),
             ),
@@ -307,6 +318,7 @@ impl ModelConfig {
                         in_channels: vec![256; 3],
                         weighted: false,
                     },
+                    fusion: None,
                 },
                 track(0.04, 0.4, 0.5, 255, 8),
             ),
@@ -317,6 +329,7 @@ impl ModelConfig {
             architecture,
             tracker,
             snn: SnnConfig::default(),
+            motion: None,
             provenance: serde_json::json!({ "hyper_parameters": "pysot experiments config.yaml (STVIR/pysot)" }),
         };
         c.validate()?;
@@ -429,6 +442,17 @@ impl ModelConfig {
                     n.out_channels.len()
                 ));
             }
+        }
+        if let Some(f) = &self.architecture.fusion {
+            if f.size != t.exemplar_size {
+                return bad(format!(
+                    "fusion.size {} must equal the exemplar size {}",
+                    f.size, t.exemplar_size
+                ));
+            }
+        }
+        if let Some(m) = &self.motion {
+            m.validate()?;
         }
         let heads = match &self.architecture.head {
             HeadConfig::DepthwiseRpn { .. } => 1,

@@ -3,6 +3,7 @@
 
 use crate::energy::OpCounts;
 use crate::error::{Error, Result};
+use crate::fusion::Fusion;
 use crate::model::neck::Neck;
 use crate::model::rpn::{Head, RpnKernels};
 use crate::model::{load_backbone, Backbone, ModelConfig, Weights};
@@ -15,6 +16,7 @@ use ndarray::Array3;
 pub struct SiamRpn {
     /// Its configuration.
     pub config: ModelConfig,
+    fusion: Option<Fusion>,
     backbone: Box<dyn Backbone>,
     neck: Option<Neck>,
     head: Head,
@@ -56,6 +58,12 @@ impl SiamRpn {
     pub fn from_weights(config: ModelConfig, w: &mut Weights) -> Result<Self> {
         config.validate()?;
         let thresholds = w.take_thresholds();
+        let fusion = config
+            .architecture
+            .fusion
+            .as_ref()
+            .map(|f| Fusion::load(f, w))
+            .transpose()?;
         let backbone = load_backbone(&config.architecture.backbone, w)?;
         let neck = config
             .architecture
@@ -80,11 +88,17 @@ impl SiamRpn {
         }
         Ok(SiamRpn {
             config,
+            fusion,
             backbone,
             neck,
             head,
             thresholds,
         })
+    }
+
+    /// The RGB-DVS fusion module, when the model has one.
+    pub fn fusion(&self) -> Option<&Fusion> {
+        self.fusion.as_ref()
     }
 
     /// A runner for this model's thresholds and conversion settings.
