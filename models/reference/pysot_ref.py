@@ -248,6 +248,9 @@ class ModelBuilder(nn.Module):
         n = arch.get('neck')
         if n:
             self.neck = AdjustAllLayer(n['in_channels'], n['out_channels'], n.get('center_size', 7))
+        if arch.get('fusion'):
+            from motion_ref import RgbDvsFusion  # the fusion module lives beside the motion sources
+            self.fusion = RgbDvsFusion(arch['fusion']['size'])
         h = arch['head']
         if h['type'] == 'depthwise_rpn':
             self.rpn_head = DepthwiseRPN(h['anchor_num'], h['in_channels'], h['out_channels'])

@@ -416,6 +416,30 @@ mod tests {
         assert!(p.mask.iter().all(|&m| m > 0.0 && m < 2.0));
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(32))]
+        /// For any weights and any motion crop the mask lies in `(0, 2)`, and `x_fea` is the RGB
+        /// crop scaled pixel-wise by the (resampled) mask.
+        #[test]
+        fn mask_is_bounded_and_scales_rgb(seed in 0u64..10_000, side in 6usize..20, scale in 0.01f32..3.0) {
+            let mut r = crate::motion::rng::SplitMix64::new(seed);
+            let vals: Vec<f32> = (0..4000).map(|_| (r.normal() as f32) * scale).collect();
+            let f = module(5, |name, i| vals[(name.len() * 131 + i) % vals.len()]);
+            let motion = Array2::from_shape_fn((side, side), |_| if r.uniform() < 0.3 { 255.0 } else { (r.uniform() * 255.0) as f32 });
+            let rgb = Array3::from_shape_fn((3, side, side), |_| (r.uniform() * 255.0) as f32);
+            let (out, mask, _) = f.apply(&rgb, &motion).unwrap();
+            proptest::prop_assert!(mask.iter().all(|&m| (0.0..=2.0).contains(&m)));
+            let full = resize_nearest(&mask, side);
+            for c in 0..3 {
+                for y in 0..side {
+                    for x in 0..side {
+                        proptest::prop_assert_eq!(out[[c, y, x]], rgb[[c, y, x]] * full[[y, x]]);
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn bad_shapes_are_errors() {
         let f = module(4, |_, _| 0.1);

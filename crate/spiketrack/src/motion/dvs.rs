@@ -13,7 +13,8 @@
 //!   `leak_rate` Hz) and shot noise (an event of random polarity with probability `rate dt` per
 //!   pixel and frame; it does not move the reference);
 //! * events get ESIM's timestamps: the `k`-th crossing of a pixel whose `L` went linearly from
-//!   `L_prev` to `L` over `[t0, t1]` is at `t0 + (R + k theta - L_prev) / (L - L_prev) (t1 - t0)`.
+//!   `L_prev` to `L` over `(t0, t1]` is at `t0 + (R + k theta - L_prev) / (L - L_prev) (t1 - t0)`,
+//!   quantised to whole nanoseconds (as event datasets store them) and kept in `(t0, t1]`.
 //!
 //! Left out (frame-rate input cannot show them): the photoreceptor low-pass (v2e: 300 Hz, above the
 //! Nyquist rate of 30 fps video) and the refractory period (0.5 ms, shorter than a frame).
@@ -99,6 +100,12 @@ pub fn lin_log(y: f64, c: f64) -> f64 {
     }
 }
 
+/// `t` rounded to whole nanoseconds: `round(t 1e9) / 1e9` (the same `f64` a 9-decimal text
+/// timestamp parses back to, so written and re-read streams split into frames identically).
+pub fn quantise_ns(t: f64) -> f64 {
+    (t * 1e9).round() / 1e9
+}
+
 /// Events of one frame interval, per pixel (saturating at 255).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct EventCounts {
@@ -171,8 +178,8 @@ impl DvsEmulator {
         self.step_inner(frame, None)
     }
 
-    /// [`DvsEmulator::step`], also appending the events with ESIM timestamps in `[t0, t1]`
-    /// (seconds) to `sink`, in pixel order then time order.
+    /// [`DvsEmulator::step`], also appending the events with ESIM timestamps in `(t0, t1]`
+    /// (seconds, whole nanoseconds; see [`quantise_ns`]) to `sink`, in pixel order then time order.
     pub fn step_events(
         &mut self,
         frame: &Frame<'_>,
@@ -249,11 +256,18 @@ impl DvsEmulator {
             if let Some((t0, t1, out)) = sink.as_mut() {
                 let (lp, lc) = (st.last[i] as f64, l[i] as f64);
                 let (x, y) = ((i % w) as u16, (i / w) as u16);
+                let (q0, q1) = (quantise_ns(*t0), quantise_ns(*t1));
                 let at = |level: f64| -> f64 {
-                    if (lc - lp).abs() > 1e-12 {
-                        (*t0 + (level - lp) / (lc - lp) * (*t1 - *t0)).clamp(*t0, *t1)
+                    let t = if (lc - lp).abs() > 1e-12 {
+                        *t0 + (level - lp) / (lc - lp) * (*t1 - *t0)
                     } else {
                         *t1
+                    };
+                    let q = quantise_ns(t);
+                    if q <= q0 {
+                        quantise_ns(q0 + 1e-9)
+                    } else {
+                        q.min(q1)
                     }
                 };
                 for k in 1..=non {
@@ -267,13 +281,17 @@ impl DvsEmulator {
             }
             if p_shot > 0.0 && self.rng.uniform() < p_shot {
                 let on = self.rng.uniform() < 0.5;
+                // drawn with or without a sink, so `step` and `step_events` stay on one stream
+                let frac = 1.0 - self.rng.uniform();
                 if on {
                     non += 1;
                 } else {
                     noff += 1;
                 }
                 if let Some((t0, t1, out)) = sink.as_mut() {
-                    let t = *t0 + self.rng.uniform() * (*t1 - *t0);
+                    let t = quantise_ns(*t0 + frac * (*t1 - *t0))
+                        .max(quantise_ns(quantise_ns(*t0) + 1e-9))
+                        .min(quantise_ns(*t1));
                     let (x, y) = ((i % w) as u16, (i / w) as u16);
                     out.push(Event { t, x, y, on });
                 }
@@ -405,6 +423,39 @@ mod tests {
         // without leak and noise a static scene is silent
         let quiet = DvsConfig::default();
         assert_eq!(run(&quiet), (0, 0));
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        /// Without noise and leak, after every frame each pixel's reference lies within one
+        /// threshold of its intensity, and the events account for the reference's whole motion.
+        #[test]
+        fn reference_tracks_intensity_within_a_threshold(
+            frames in proptest::collection::vec(proptest::collection::vec(0u8..=255, 6), 2..8),
+            sigma in 0.0f32..0.2, seed in 0u64..1000,
+        ) {
+            let cfg = DvsConfig { mismatch_sigma: sigma, seed, ..DvsConfig::default() };
+            let mut d = DvsEmulator::new(cfg).unwrap();
+            let mut net = [0f64; 6];
+            for px in &frames {
+                let f = Frame::new(px, 6, 1, PixelFormat::Grey).unwrap();
+                let (m, c, _) = d.step(&f).unwrap();
+                let st = d.state.as_ref().unwrap();
+                for i in 0..6 {
+                    let l = d.lut[px[i] as usize];
+                    proptest::prop_assert!(l - st.reference[i] < st.theta_on[i] * 1.0001);
+                    proptest::prop_assert!(st.reference[i] - l < st.theta_off[i] * 1.0001);
+                    proptest::prop_assert!(!(c.on[i] > 0 && c.off[i] > 0));
+                    proptest::prop_assert_eq!(m.on[i] == 255, c.on[i] > 0);
+                    net[i] += c.on[i] as f64 * st.theta_on[i] as f64 - c.off[i] as f64 * st.theta_off[i] as f64;
+                }
+            }
+            let st = d.state.as_ref().unwrap();
+            for i in 0..6 {
+                let moved = st.reference[i] as f64 - d.lut[frames[0][i] as usize] as f64;
+                proptest::prop_assert!((moved - net[i]).abs() < 1e-4, "{} vs {}", moved, net[i]);
+            }
+        }
     }
 
     #[test]

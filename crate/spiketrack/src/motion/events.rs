@@ -5,7 +5,7 @@
 //! output; [`ColumnOrder::Xytp`] reads `x y t p` files. Blank lines and lines starting with `#` are
 //! skipped. Times must not decrease.
 //!
-//! Accumulation: the events with `t0 <= t < t1` set 255 in the map's ON plane (positive polarity)
+//! Accumulation: the events with `t0 < t <= t1` (after the previous frame, up to this one) set 255 in the map's ON plane (positive polarity)
 //! or OFF plane (negative) at `(x, y)`: the same map [`super::Mfe`] makes from frames.
 
 use super::MotionMap;
@@ -121,15 +121,15 @@ impl EventAccumulator {
         })
     }
 
-    /// The map of the events in `[t0, t1)` from `events` (which must be the same, time-ordered
-    /// stream on every call; intervals must move forward). Events before `t0` are skipped.
+    /// The map of the events in `(t0, t1]` from `events` (which must be the same, time-ordered
+    /// stream on every call; intervals must move forward). Events at or before `t0` are skipped.
     pub fn map(&mut self, events: &[Event], t0: f64, t1: f64) -> MotionMap {
         let mut m = MotionMap::empty(self.width, self.height);
         let mut i = self.next.min(events.len());
-        while i < events.len() && events[i].t < t0 {
+        while i < events.len() && events[i].t <= t0 {
             i += 1;
         }
-        while i < events.len() && events[i].t < t1 {
+        while i < events.len() && events[i].t <= t1 {
             let e = events[i];
             let (x, y) = (e.x as usize, e.y as usize);
             if x < self.width && y < self.height {
@@ -215,6 +215,27 @@ mod tests {
         }
     }
 
+    proptest::proptest! {
+        /// Any time-ordered stream with nanosecond times survives the text format exactly.
+        #[test]
+        fn text_round_trip_is_exact(
+            raw in proptest::collection::vec((0u64..10_000_000_000, any_u16(), any_u16(), proptest::bool::ANY), 0..50)
+        ) {
+            let mut raw = raw;
+            raw.sort_by_key(|r| r.0);
+            let ev: Vec<Event> = raw
+                .iter()
+                .map(|&(ns, x, y, on)| Event { t: ns as f64 / 1e9, x, y, on })
+                .collect();
+            let back = parse_text(&to_text(&ev), ColumnOrder::Txyp).unwrap();
+            proptest::prop_assert_eq!(back, ev);
+        }
+    }
+
+    fn any_u16() -> impl proptest::strategy::Strategy<Value = u16> {
+        proptest::num::u16::ANY
+    }
+
     #[test]
     fn text_round_trip() {
         let ev = vec![
@@ -240,20 +261,21 @@ mod tests {
     #[test]
     fn accumulates_per_interval_and_drops_outside() {
         let ev = parse_text(
-            "0.0 0 0 1\n0.4 1 0 0\n0.5 1 1 1\n0.9 5 5 1\n1.2 0 1 1",
+            "0.1 0 0 1\n0.4 1 0 0\n0.5 1 1 1\n0.9 5 5 1\n1.2 0 1 1",
             ColumnOrder::Txyp,
         )
         .unwrap();
         let mut acc = EventAccumulator::new(2, 2).unwrap();
+        // (0, 0.5] holds the event at exactly 0.5
         let m = acc.map(&ev, 0.0, 0.5);
         assert_eq!(
             (m.on.clone(), m.off.clone()),
-            (vec![255, 0, 0, 0], vec![0, 255, 0, 0])
+            (vec![255, 0, 0, 255], vec![0, 255, 0, 0])
         );
         let m = acc.map(&ev, 0.5, 1.0);
-        assert_eq!(m.on, [0, 0, 0, 255]);
+        assert_eq!(m, MotionMap::empty(2, 2));
         assert_eq!(acc.dropped, 1);
-        // a gap: the event at 1.2 is after [1.0, 1.1)
+        // a gap: the event at 1.2 is after (1.0, 1.1]
         assert_eq!(acc.map(&ev, 1.0, 1.1), MotionMap::empty(2, 2));
         assert_eq!(acc.map(&ev, 1.1, 2.0).on, [0, 0, 255, 0]);
         acc.rewind();

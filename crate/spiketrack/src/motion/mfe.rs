@@ -203,6 +203,20 @@ mod tests {
         assert_eq!(ops.macs(), 4 * MACS_PER_PIXEL);
     }
 
+    proptest::proptest! {
+        /// With symmetric thresholds `t`, `F_pos` fires exactly for `t < G < 255 - t`, `F_neg`
+        /// exactly for `t - 255 < G < -t`, never both.
+        #[test]
+        fn symmetric_thresholds_select_brightening_and_darkening(g in -255i32..=255, t in 0u8..=128) {
+            let t = t as f32;
+            let (on, off) = pixel(g, &cfg(t, -t));
+            let gf = g as f32;
+            proptest::prop_assert_eq!(on == 255, gf > t && gf < 255.0 - t);
+            proptest::prop_assert_eq!(off == 255, gf < -t && gf > t - 255.0);
+            proptest::prop_assert!(!(on == 255 && off == 255));
+        }
+    }
+
     #[test]
     fn bad_thresholds_are_refused() {
         for c in [

@@ -92,3 +92,26 @@ pub fn rel_err(a: &Array3<f32>, b: &Array3<f32>) -> f64 {
         .fold(0f64, |m, (x, y)| m.max((x - y).abs() as f64))
         / scale
 }
+
+/// alex_tiny with a random fusion module (`models/reference/make_motion_fixtures.py`).
+pub fn fusion_fixture() -> Fixture {
+    fixture!("alex_fusion")
+}
+
+/// Algorithm 1 maps and DVS counts on the fixture frames (`make_motion_fixtures.py`).
+pub const MOTION: &[u8] = include_bytes!("../fixtures/motion/motion.safetensors");
+
+/// A 2-D tensor as `[H, W]`.
+pub fn to_array2(t: &Tensor) -> ndarray::Array2<f32> {
+    ndarray::Array2::from_shape_vec((t.shape[0], t.shape[1]), t.data.clone()).unwrap()
+}
+
+/// max |a - b| / max |b| over 2-D maps.
+pub fn rel_err2(a: &ndarray::Array2<f32>, b: &ndarray::Array2<f32>) -> f64 {
+    assert_eq!(a.dim(), b.dim());
+    let scale = b.iter().fold(0f64, |m, v| m.max(v.abs() as f64)).max(1e-12);
+    a.iter()
+        .zip(b.iter())
+        .fold(0f64, |m, (x, y)| m.max((x - y).abs() as f64))
+        / scale
+}
