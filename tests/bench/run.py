@@ -2,8 +2,10 @@
 wasmtime (wasm32-wasip1, simd128), then the OpenCV peers (tests/bench/peers.py) on the same frames,
 one thread each. Writes a markdown table with ratios to the native ANN and to NanoTrack v2.
 
-Usage: python3 tests/bench/run.py [--model M] [--sequence DIR] [--frames 20] [--reps 3]
-       [--timesteps 4,8] [--out docs/bench.md]
+Usage: python3 tests/bench/run.py [--model M] [--fusion-model F] [--sequence DIR] [--frames 20]
+       [--reps 3] [--timesteps 4,8] [--out docs/bench.md]
+The fusion model (default: the alex_fusion fixture, alex_tiny with the RGB-DVS fusion module) runs
+natively and under Node, so the table shows what Algorithm 1 + fusion add per frame.
 Peers run in a venv with opencv-contrib-python-headless (made here at target/venv-bench if absent).
 """
 import argparse
@@ -29,6 +31,7 @@ def main():
     data = os.path.realpath(os.environ.get("SPIKETRACK_DATA", os.path.join(ROOT, "..", "shared", "data")))
     ap = argparse.ArgumentParser()
     ap.add_argument("--model", default=os.path.join(ROOT, "crate/spiketrack/tests/fixtures/alex_tiny/model.safetensors"))
+    ap.add_argument("--fusion-model", default=os.path.join(ROOT, "crate/spiketrack/tests/fixtures/alex_fusion/model.safetensors"))
     ap.add_argument("--sequence", default=os.path.join(data, "sequences", "OTB_Man"))
     ap.add_argument("--weights", default=os.path.realpath(os.path.join(data, "..", "weights")))
     ap.add_argument("--frames", type=int, default=20)
@@ -43,9 +46,18 @@ def main():
             "--warmup", str(a.warmup), "--reps", str(a.reps), "--timesteps", a.timesteps, "--json"]
     wasm = "target/wasm32-wasip1/release/spiketrack.wasm"
     node_v = sh(["node", "--version"], stdout=subprocess.PIPE).stdout.strip()
-    results = rows(["target/release/spiketrack"] + args + ["--runtime", "native"])
-    results += rows(["node", "--no-warnings", "--no-turbo-fast-api-calls", "--no-liftoff", "tests/wasi/run.mjs", wasm] + args
-                    + ["--runtime", f"wasm32-wasip1, Node {node_v}"])
+    fargs = list(args)
+    fargs[fargs.index("--model") + 1] = os.path.abspath(a.fusion_model) if a.fusion_model else ""
+    native = ["target/release/spiketrack"]
+    node = ["node", "--no-warnings", "--no-turbo-fast-api-calls", "--no-liftoff", "tests/wasi/run.mjs", wasm]
+    # Each model with fusion right after its RGB twin in the same runtime, so the pair shares the
+    # machine's state (this VM drifts by tens of percent over a run).
+    results = rows(native + args + ["--runtime", "native"])
+    if a.fusion_model:
+        results += rows(native + fargs + ["--runtime", "native"])
+    results += rows(node + args + ["--runtime", f"wasm32-wasip1, Node {node_v}"])
+    if a.fusion_model:
+        results += rows(node + fargs + ["--runtime", f"wasm32-wasip1, Node {node_v}"])
     results += rows([sys.executable, "tests/wasi/run_wasmtime.py", wasm] + args + ["--runtime", "wasm32-wasip1, wasmtime (PyPI)"])
     py = os.path.join(ROOT, "target/venv-bench/bin/python")
     if not os.path.exists(py):
@@ -58,17 +70,17 @@ def main():
         f"Sequence {os.path.basename(a.sequence)} ({results[0]['frame_size'][0]}x{results[0]['frame_size'][1]}), "
         f"{a.frames} frames x {a.reps} reps after {a.warmup} warm-up frames; medians per search frame; one thread.",
         "",
-        "| runtime | tracker | mode | template ms | crop ms | backbone ms | head ms | decode ms | frame ms | fps | x native ANN time | x NanoTrack time | MACs | ACs | energy µJ | energy / ANN |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| runtime | tracker | mode | template ms | crop ms | motion+fusion ms | backbone ms | head ms | decode ms | frame ms | fps | x native ANN time | x NanoTrack time | MACs | ACs | energy µJ | energy / ANN |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         lines.append(
-            f"| {r['runtime']} | {r['model']} | {r['mode']} | {r['template_ms']:.2f} | {r['crop_ms']:.2f} | {r['backbone_ms']:.2f} | "
+            f"| {r['runtime']} | {r['model']} | {r['mode']} | {r['template_ms']:.2f} | {r['crop_ms']:.2f} | {r['motion_ms']:.2f} | {r['backbone_ms']:.2f} | "
             f"{r['head_ms']:.2f} | {r['decode_ms']:.2f} | {r['total_ms']:.2f} | {r['fps']:.1f} | {r['total_ms'] / ann['total_ms']:.2f} | "
             + (f"{r['total_ms'] / nano['total_ms']:.1f}" if nano else "-")
             + f" | {r['macs']} | {r['acs']} | {r['energy_uj']:.1f} | {r['energy_uj'] / ann['energy_uj']:.2f} |")
     for p in peers:
-        lines.append(f"| {p['runtime']} | {p['model']} | - | {p['template_ms']:.2f} | - | - | - | - | {p['total_ms']:.2f} | {p['fps']:.1f} | "
+        lines.append(f"| {p['runtime']} | {p['model']} | - | {p['template_ms']:.2f} | - | - | - | - | - | {p['total_ms']:.2f} | {p['fps']:.1f} | "
                      f"{p['total_ms'] / ann['total_ms']:.2f} | " + (f"{p['total_ms'] / nano['total_ms']:.1f}" if nano else "-") + " | - | - | - | - |")
     md = "\n".join(lines) + "\n"
     with open(a.out, "w") as f:

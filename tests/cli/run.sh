@@ -53,4 +53,36 @@ $NATIVE bench "$DATA/sequences/OTB_Man" --model "$MODEL" --frames 3 --reps 1 --w
 $WASMTIME bench "$DATA/sequences/OTB_Man" --model "$MODEL" --frames 3 --reps 1 --warmup 1 --timesteps 4 > /dev/null
 echo "ok: bench smoke native and wasmtime"
 
+# motion and fusion: the fusion fixture model on a real sequence, native = node:wasi; an event file
+# from the emulator tracks exactly like the emulator inside the tracker; views are written.
+FUSION=$PWD/crate/spiketrack/tests/fixtures/alex_fusion/model.safetensors
+CROSS="$DATA/sequences/otb_Crossing"
+$NATIVE track "$CROSS" --model "$FUSION" --mode ann --output "$OUT/f_native.txt" 2>/dev/null
+$NODE track "$CROSS" --model "$FUSION" --mode ann --output "$OUT/f_node.txt" 2>/dev/null
+cmp "$OUT/f_native.txt" "$OUT/f_node.txt"
+$NATIVE events "$CROSS" -o "$OUT/events.txt" 2>/dev/null
+$NODE events "$CROSS" -o "$OUT/events_wasi.txt" 2>/dev/null
+cmp "$OUT/events.txt" "$OUT/events_wasi.txt"
+$NATIVE track "$CROSS" --model "$FUSION" --mode ann --motion dvs --output "$OUT/f_dvs.txt" 2>/dev/null
+$NATIVE track "$CROSS" --model "$FUSION" --mode ann --events "$OUT/events.txt" --output "$OUT/f_events.txt" \
+  --views "$OUT/views" 2>/dev/null
+cmp "$OUT/f_dvs.txt" "$OUT/f_events.txt"
+$NATIVE track "$CROSS" --model "$FUSION" --mode ann --no-fusion --output "$OUT/f_rgb.txt" 2>/dev/null
+if cmp -s "$OUT/f_native.txt" "$OUT/f_rgb.txt"; then echo "--no-fusion changed nothing"; exit 1; fi
+test -s "$OUT/views/motion_00001.png" && test -s "$OUT/views/mask_00001.png" && test -s "$OUT/views/mask_00000.png"
+# VOT supervised runs re-initialise after failures and observe the frame before: native = node:wasi
+$NATIVE eval "$OUT/ds" --protocol vot --model "$FUSION" --mode ann --report "$OUT/fn" > /dev/null 2>&1
+$NODE eval "$OUT/ds" --protocol vot --model "$FUSION" --mode ann --report "$OUT/fw" > /dev/null 2>&1
+cmp "$OUT/fn/vot/spiketrack/baseline/OTB_Dudek/OTB_Dudek_001.txt" "$OUT/fw/vot/spiketrack/baseline/OTB_Dudek/OTB_Dudek_001.txt"
+echo "ok: fusion model native = node:wasi; events file = internal emulator ($(wc -l < "$OUT/events.txt") events); views; --no-fusion"
+$NATIVE motion "$DATA/sequences/VOT2015_ball1" --frames 30 --json 2>/dev/null > "$OUT/motion.json"
+python3 - "$OUT/motion.json" <<'PY'
+import json, sys
+cells = json.load(open(sys.argv[1]))
+assert {c["source"] for c in cells} == {"mfe", "dvs"}, cells
+for c in cells:  # the ball moves over a static background
+    assert c["inside"] > 0.1 and c["outside"] < 0.03 and c["contrast"] > 10, c
+PY
+echo "ok: motion selectivity on VOT2015_ball1"
+
 $METRICS_PY tests/metrics/crosscheck.py --bin $NATIVE --data "$DATA/sequences" --model "$MODEL" 2>/dev/null

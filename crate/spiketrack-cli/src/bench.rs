@@ -38,6 +38,8 @@ pub struct BenchArgs {
     /// Print JSON rows instead of markdown.
     #[arg(long)]
     json: bool,
+    #[command(flatten)]
+    motion: model::MotionOpts,
 }
 
 /// One measured configuration; times are medians in milliseconds.
@@ -49,6 +51,7 @@ pub struct Row {
     frame_size: [usize; 2],
     template_ms: f64,
     crop_ms: f64,
+    motion_ms: f64,
     backbone_ms: f64,
     head_ms: f64,
     decode_ms: f64,
@@ -116,9 +119,12 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let views: Vec<_> = frames.iter().map(|f| f.view()).collect::<Result<_>>()?;
     let mut rows = Vec::new();
     for mode in modes {
-        let net = model::load(a.model.as_deref())?;
-        let name = net.config.name.clone();
-        let mut tr = model::tracker(net, mode)?;
+        let mode_name = match mode {
+            Mode::Ann => "ann".to_string(),
+            Mode::Snn { timesteps } => format!("snn T={timesteps}"),
+        };
+        let mut tr = model::build_with(model::load(a.model.as_deref())?, mode, &a.motion)?;
+        let name = tr.model().config.name.clone();
         tr.init(&views[0], init).context("init")?;
         for k in 0..a.warmup {
             tr.track(&views[1 + k % (views.len() - 1)])?;
@@ -133,7 +139,9 @@ pub fn run(a: BenchArgs) -> Result<()> {
             }
         }
         let m = |f: &dyn Fn(&Track) -> f64| median(samples.iter().map(f).collect());
-        let total = m(&|t| t.timings.crop_ms + t.timings.network_ms + t.timings.decode_ms);
+        let total = m(&|t| {
+            t.timings.crop_ms + t.timings.motion_ms + t.timings.network_ms + t.timings.decode_ms
+        });
         if samples.is_empty() {
             bail!("no samples");
         }
@@ -143,13 +151,11 @@ pub fn run(a: BenchArgs) -> Result<()> {
         rows.push(Row {
             runtime: runtime.clone(),
             model: name,
-            mode: match mode {
-                Mode::Ann => "ann".into(),
-                Mode::Snn { timesteps } => format!("snn T={timesteps}"),
-            },
+            mode: mode_name,
             frame_size: [frames[0].width, frames[0].height],
             template_ms: median(tmpl),
             crop_ms: m(&|t| t.timings.crop_ms),
+            motion_ms: m(&|t| t.timings.motion_ms),
             backbone_ms: m(&|t| t.timings.backbone_ms),
             head_ms: m(&|t| t.timings.head_ms),
             decode_ms: m(&|t| t.timings.decode_ms),
@@ -182,12 +188,12 @@ pub fn run(a: BenchArgs) -> Result<()> {
 /// The rows as a markdown table (medians per frame; energy per search frame).
 pub fn markdown(rows: &[Row]) -> String {
     let mut s = String::from(
-        "| runtime | model | mode | template ms | crop ms | backbone ms | head ms | decode ms | frame ms | fps | MACs | ACs | energy µJ |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| runtime | model | mode | template ms | crop ms | motion ms | backbone ms | head ms | decode ms | frame ms | fps | MACs | ACs | energy µJ |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         s += &format!(
-            "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {} | {:.1} |\n",
-            r.runtime, r.model, r.mode, r.template_ms, r.crop_ms, r.backbone_ms, r.head_ms, r.decode_ms, r.total_ms, r.fps, r.macs, r.acs, r.energy_uj
+            "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {} | {:.1} |\n",
+            r.runtime, r.model, r.mode, r.template_ms, r.crop_ms, r.motion_ms, r.backbone_ms, r.head_ms, r.decode_ms, r.total_ms, r.fps, r.macs, r.acs, r.energy_uj
         );
     }
     s

@@ -46,6 +46,7 @@ pub struct EvalArgs {
     pub model: Option<PathBuf>,
     pub mode: String,
     pub timesteps: Option<u32>,
+    pub motion: model::MotionOpts,
 }
 
 /// Parses `i/n` (1-based: `1/4` is the first of four shards).
@@ -65,6 +66,7 @@ enum Source {
         model: Option<PathBuf>,
         mode: String,
         timesteps: Option<u32>,
+        motion: model::MotionOpts,
     },
     Files(PathBuf),
 }
@@ -145,6 +147,7 @@ pub fn run(args: EvalArgs) -> Result<Vec<TrackerResult>> {
                     model: args.model.clone(),
                     mode: args.mode.clone(),
                     timesteps: args.timesteps,
+                    motion: args.motion.clone(),
                 },
             ),
             None => bail!("--tracker `{spec}`: expected `spiketrack` or NAME=RESULTS_DIR"),
@@ -180,11 +183,8 @@ fn run_tracker(
             model,
             mode,
             timesteps,
-        } => {
-            let net = model::load(model.as_deref())?;
-            let m = model::mode(mode, *timesteps, &net)?;
-            Some(model::tracker(net, m)?)
-        }
+            motion,
+        } => Some(model::build(model.as_deref(), mode, *timesteps, motion)?),
         Source::Files(d) if !d.is_dir() => bail!("results folder {} does not exist", d.display()),
         Source::Files(_) => None,
     };
@@ -343,6 +343,12 @@ fn vot_run(t: &mut Tracker, seq: &Sequence, out: &Path, pr: &mut Progress) -> Re
         let path = &seq.frames[i];
         let frame = load_image(path)?;
         let view = frame.view().with_context(|| path.display().to_string())?;
+        if init && i > 0 && t.fusion_enabled() {
+            // the frame before a (re-)initialisation primes the motion source
+            let prev = load_image(&seq.frames[i - 1])?;
+            t.observe(&prev.view()?)
+                .with_context(|| seq.frames[i - 1].display().to_string())?;
+        }
         let clock = std::time::Instant::now();
         if init {
             let b = gt[i].bbox();

@@ -3,6 +3,7 @@
 mod bench;
 mod eval;
 mod model;
+mod motion;
 mod progress;
 mod report;
 mod source;
@@ -16,7 +17,7 @@ use std::path::PathBuf;
 #[command(
     name = "spiketrack",
     version,
-    about = "Spike-based SiamRPN tracker: track, eval, bench"
+    about = "Spike-based SiamRPN tracker: track, eval, bench, motion, events"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -34,6 +35,8 @@ struct ModelArgs {
     /// SNN simulation length T (default: the model's).
     #[arg(long)]
     timesteps: Option<u32>,
+    #[command(flatten)]
+    motion: model::MotionOpts,
 }
 
 #[derive(Subcommand)]
@@ -54,6 +57,19 @@ enum Command {
         /// Print one JSON object per frame on stdout.
         #[arg(long)]
         json: bool,
+        /// Event-camera input for a fusion model: a text event file (`t x y p` per line, seconds;
+        /// the RPG/ESIM layout), accumulated per frame interval in place of the motion source.
+        #[arg(long)]
+        events: Option<PathBuf>,
+        /// Column order of --events: txyp or xytp.
+        #[arg(long, default_value = "txyp")]
+        event_order: String,
+        /// Frame rate that places frame k at t = k / fps seconds for --events.
+        #[arg(long, default_value_t = 30.0)]
+        fps: f64,
+        /// Save per-frame views (motion map, fusion mask) as PNGs in this folder.
+        #[arg(long)]
+        views: Option<PathBuf>,
     },
     /// Evaluate on a dataset: OTB one-pass (success, precision) or VOT supervised (accuracy,
     /// robustness, EAO); writes result files, a markdown table and SVG plots.
@@ -77,6 +93,10 @@ enum Command {
     },
     /// Per-stage latency, op counts and energy of the tracker on a real sequence, ANN and SNN.
     Bench(bench::BenchArgs),
+    /// Selectivity of the motion sources (Algorithm 1, DVS emulator) against ground-truth boxes.
+    Motion(motion::MotionArgs),
+    /// Emulate an event camera over a sequence (log-intensity DVS) and write the events as text.
+    Events(motion::EventsArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -97,14 +117,23 @@ fn run(cli: Cli) -> Result<()> {
             init,
             output,
             json,
+            events,
+            event_order,
+            fps,
+            views,
         } => track::run(track::TrackArgs {
             input,
             model: model.model,
             mode: model.mode,
             timesteps: model.timesteps,
+            motion: model.motion,
             init: init.as_deref().map(track::parse_box).transpose()?,
             output,
             json,
+            events: events
+                .map(|p| track::EventInput::new(p, &event_order, fps))
+                .transpose()?,
+            views,
         }),
         Command::Eval {
             dataset,
@@ -122,8 +151,11 @@ fn run(cli: Cli) -> Result<()> {
             model: model.model,
             mode: model.mode,
             timesteps: model.timesteps,
+            motion: model.motion,
         })
         .map(|_| ()),
         Command::Bench(args) => bench::run(args),
+        Command::Motion(args) => motion::run(args),
+        Command::Events(args) => motion::events(args),
     }
 }

@@ -1,5 +1,6 @@
 //! Loading a model: a `.safetensors` file and the `.json` beside it, or the embedded default.
 use anyhow::{anyhow, bail, Context, Result};
+use spiketrack::motion::{DvsConfig, MfeConfig, MotionConfig};
 use spiketrack::{Mode, ModelConfig, SiamRpn, Tracker};
 use std::path::Path;
 
@@ -54,5 +55,80 @@ pub fn tracker(model: SiamRpn, mode: Mode) -> Result<Tracker> {
     let mut t = Tracker::with_model_config(model, mode)?;
     let t0 = std::time::Instant::now();
     t.set_clock(Box::new(move || t0.elapsed().as_secs_f64() * 1e3));
+    Ok(t)
+}
+
+/// How motion and fusion run (for fusion models).
+#[derive(clap::Args, Clone, Debug, Default)]
+pub struct MotionOpts {
+    /// Motion source for a fusion model: `mfe[:THRESHOLD]` (Algorithm 1, symmetric thresholds in
+    /// grey levels) or `dvs[:THRESHOLD]` (log-intensity emulator, threshold in log units); default:
+    /// the model's.
+    #[arg(long)]
+    pub motion: Option<String>,
+    /// Run a fusion model on RGB only (ablation).
+    #[arg(long)]
+    pub no_fusion: bool,
+}
+
+/// Parses `--motion`.
+pub fn parse_motion(spec: &str) -> Result<MotionConfig> {
+    let (kind, value) = match spec.split_once(':') {
+        Some((k, v)) => (k, Some(v)),
+        None => (spec, None),
+    };
+    let num = |v: &str| -> Result<f32> {
+        v.parse::<f32>()
+            .map_err(|_| anyhow!("--motion `{spec}`: `{v}` is not a number"))
+    };
+    let c = match (kind, value) {
+        ("mfe", None) => MotionConfig::Mfe(MfeConfig::default()),
+        ("mfe", Some(v)) => {
+            let t = num(v)?;
+            MotionConfig::Mfe(MfeConfig {
+                threshold_pos: t,
+                threshold_neg: -t,
+            })
+        }
+        ("dvs", None) => MotionConfig::Dvs(DvsConfig::default()),
+        ("dvs", Some(v)) => {
+            let t = num(v)?;
+            MotionConfig::Dvs(DvsConfig {
+                threshold_on: t,
+                threshold_off: t,
+                ..DvsConfig::default()
+            })
+        }
+        _ => bail!("--motion `{spec}`: expected mfe[:THRESHOLD] or dvs[:THRESHOLD]"),
+    };
+    c.validate()
+        .map_err(|e| anyhow!("--motion `{spec}`: {e}"))?;
+    Ok(c)
+}
+
+/// Loads the model, applies the motion options and builds the tracker.
+pub fn build(
+    path: Option<&Path>,
+    mode: &str,
+    timesteps: Option<u32>,
+    motion: &MotionOpts,
+) -> Result<Tracker> {
+    let net = load(path)?;
+    let m = self::mode(mode, timesteps, &net)?;
+    build_with(net, m, motion)
+}
+
+/// Applies the motion options to a loaded model and builds its tracker in `mode`.
+pub fn build_with(mut net: SiamRpn, m: Mode, motion: &MotionOpts) -> Result<Tracker> {
+    if let Some(spec) = &motion.motion {
+        if net.fusion().is_none() {
+            bail!("--motion: model `{}` has no fusion module", net.config.name);
+        }
+        net.config.motion = Some(parse_motion(spec)?);
+    }
+    let mut t = tracker(net, m)?;
+    if motion.no_fusion && t.fusion_enabled() {
+        t.set_fusion(false)?;
+    }
     Ok(t)
 }

@@ -237,3 +237,16 @@ pub fn plots(all: &[TrackerResult], p: Protocol, dir: &Path, suffix: &str) -> Re
         }
     }
 }
+
+/// A plain markdown table.
+pub fn md_table(headers: &[&str], rows: &[Vec<String>]) -> String {
+    let mut s = format!(
+        "| {} |\n|{}\n",
+        headers.join(" | "),
+        "---|".repeat(headers.len())
+    );
+    for r in rows {
+        s += &format!("| {} |\n", r.join(" | "));
+    }
+    s
+}

@@ -4,6 +4,7 @@ use crate::source::{load_image, OwnedFrame, Sequence, Y4m};
 use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
 use spiketrack::eval::text;
+use spiketrack::motion::events::{self, ColumnOrder, Event, EventAccumulator};
 use spiketrack::{BBox, Track, Tracker};
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -14,9 +15,85 @@ pub struct TrackArgs {
     pub model: Option<PathBuf>,
     pub mode: String,
     pub timesteps: Option<u32>,
+    pub motion: model::MotionOpts,
     pub init: Option<BBox>,
     pub output: Option<PathBuf>,
     pub json: bool,
+    pub events: Option<EventInput>,
+    pub views: Option<PathBuf>,
+}
+
+/// `--events`: a text event stream and the frame clock that splits it.
+pub struct EventInput {
+    path: PathBuf,
+    order: ColumnOrder,
+    fps: f64,
+}
+
+impl EventInput {
+    /// Checks the options (the file is read when tracking starts).
+    pub fn new(path: PathBuf, order: &str, fps: f64) -> Result<Self> {
+        let order = match order {
+            "txyp" => ColumnOrder::Txyp,
+            "xytp" => ColumnOrder::Xytp,
+            o => bail!("--event-order `{o}`: expected txyp or xytp"),
+        };
+        if !(fps.is_finite() && fps > 0.0) {
+            bail!("--fps {fps} must be positive");
+        }
+        Ok(EventInput { path, order, fps })
+    }
+
+    fn read(&self) -> Result<Vec<Event>> {
+        let text = std::fs::read_to_string(&self.path)
+            .with_context(|| format!("cannot read events {}", self.path.display()))?;
+        events::parse_text(&text, self.order).with_context(|| self.path.display().to_string())
+    }
+}
+
+/// Frame `k`'s time under `fps`, in whole nanoseconds (as event files store times).
+fn frame_time(k: usize, fps: f64) -> f64 {
+    spiketrack::motion::dvs::quantise_ns(k as f64 / fps)
+}
+
+/// Writes the motion map and fusion masks of the last frame as PNGs.
+fn save_views(dir: &Path, i: usize, t: &Tracker) -> Result<()> {
+    let v = t.views();
+    let save = |name: String, w: usize, h: usize, px: Vec<u8>, grey: bool| -> Result<()> {
+        let p = dir.join(name);
+        let ct = if grey {
+            image::ExtendedColorType::L8
+        } else {
+            image::ExtendedColorType::Rgb8
+        };
+        image::save_buffer(&p, &px, w as u32, h as u32, ct)
+            .with_context(|| format!("cannot write {}", p.display()))
+    };
+    if let Some(m) = &v.motion {
+        save(
+            format!("motion_{i:05}.png"),
+            m.width,
+            m.height,
+            m.to_rgb(),
+            false,
+        )?;
+    }
+    let mask = if i == 0 {
+        &v.template_mask
+    } else {
+        &v.search_mask
+    };
+    if let Some(m) = mask {
+        let (h, w) = m.dim();
+        save(
+            format!("mask_{i:05}.png"),
+            w,
+            h,
+            spiketrack::fusion::mask_to_grey(m),
+            true,
+        )?;
+    }
+    Ok(())
 }
 
 /// One line of `--json` output.
@@ -38,6 +115,7 @@ struct FrameReport<'a> {
 #[derive(Serialize, Default)]
 struct Stages {
     crop: f64,
+    motion: f64,
     network: f64,
     decode: f64,
     total: f64,
@@ -100,9 +178,25 @@ pub fn run(args: TrackArgs) -> Result<()> {
             args.input
         )
     })?;
-    let net = model::load(args.model.as_deref())?;
-    let mode = model::mode(&args.mode, args.timesteps, &net)?;
-    let mut tracker = model::tracker(net, mode)?;
+    let mut tracker = model::build(
+        args.model.as_deref(),
+        &args.mode,
+        args.timesteps,
+        &args.motion,
+    )?;
+    let stream = match &args.events {
+        Some(e) => {
+            if !tracker.fusion_enabled() {
+                bail!("--events needs a fusion model with fusion on");
+            }
+            Some((e.read()?, e.fps))
+        }
+        None => None,
+    };
+    let mut acc: Option<EventAccumulator> = None;
+    if let Some(d) = &args.views {
+        std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
+    }
     let mut out = match &args.output {
         Some(p) => Some(std::io::LineWriter::new(
             std::fs::File::create(p).with_context(|| format!("cannot create {}", p.display()))?,
@@ -115,11 +209,28 @@ pub fn run(args: TrackArgs) -> Result<()> {
     let started = std::time::Instant::now();
     while let Some((frame, label)) = frames.next(i)? {
         let view = frame.view().with_context(|| label.clone())?;
+        // the event map of this frame's interval ((k-1)/fps, k/fps] (frame 0: everything up to 0)
+        let map = match &stream {
+            Some((ev, fps)) => {
+                if acc.is_none() {
+                    acc = Some(EventAccumulator::new(view.width(), view.height())?);
+                }
+                let t0 = if i == 0 {
+                    f64::NEG_INFINITY
+                } else {
+                    frame_time(i - 1, *fps)
+                };
+                acc.as_mut().map(|a| a.map(ev, t0, frame_time(i, *fps)))
+            }
+            None => None,
+        };
         let report = if i == 0 {
             let t = std::time::Instant::now();
-            tracker
-                .init(&view, init)
-                .with_context(|| format!("{label}: cannot start on {init}"))?;
+            match &map {
+                Some(m) => tracker.init_with_motion(&view, init, m),
+                None => tracker.init(&view, init),
+            }
+            .with_context(|| format!("{label}: cannot start on {init}"))?;
             let ops = tracker.template_ops().cloned().unwrap_or_default();
             let e = spiketrack::Energy::from_ops(ops, &tracker.model().config.tracker.energy);
             FrameReport {
@@ -137,9 +248,16 @@ pub fn run(args: TrackArgs) -> Result<()> {
                 mode: mode_name,
             }
         } else {
-            let t: Track = tracker.track(&view).with_context(|| label.clone())?;
+            let t: Track = match &map {
+                Some(m) => tracker.track_with_motion(&view, m),
+                None => tracker.track(&view),
+            }
+            .with_context(|| label.clone())?;
             frame_report(i, &t, mode_name)
         };
+        if let Some(d) = &args.views {
+            save_views(d, i, &tracker)?;
+        }
         if let Some(o) = out.as_mut() {
             let [x, y, w, h] = report.bbox;
             writeln!(o, "{}", text::otb_line(&BBox::new(x, y, w, h)))
@@ -154,6 +272,12 @@ pub fn run(args: TrackArgs) -> Result<()> {
     }
     if i == 0 {
         bail!("{}: no frames", args.input);
+    }
+    if let Some(a) = acc.as_ref().filter(|a| a.dropped > 0) {
+        eprintln!(
+            "warning: {} events lay outside the frame and were dropped",
+            a.dropped
+        );
     }
     let secs = started.elapsed().as_secs_f64();
     eprintln!(
@@ -175,9 +299,13 @@ fn frame_report<'a>(i: usize, t: &Track, mode: &'a str) -> FrameReport<'a> {
         spikes: t.energy.spikes,
         ms: Stages {
             crop: t.timings.crop_ms,
+            motion: t.timings.motion_ms,
             network: t.timings.network_ms,
             decode: t.timings.decode_ms,
-            total: t.timings.crop_ms + t.timings.network_ms + t.timings.decode_ms,
+            total: t.timings.crop_ms
+                + t.timings.motion_ms
+                + t.timings.network_ms
+                + t.timings.decode_ms,
         },
         mode,
     }

@@ -33,6 +33,8 @@ use ndarray::{Array2, Array3};
 pub struct Timings {
     /// Cropping and resizing.
     pub crop_ms: f64,
+    /// The motion source and the fusion module (0 without fusion).
+    pub motion_ms: f64,
     /// Backbone, neck and head (`backbone_ms + head_ms`).
     pub network_ms: f64,
     /// Search branch: backbone and neck.
@@ -66,6 +68,14 @@ struct State {
     template: TemplateFeatures,
     width: usize,
     height: usize,
+}
+
+/// A network input: the (fused) crop, its fusion mask, the fusion's ops and time.
+struct Crop {
+    x: Array3<f32>,
+    mask: Option<Array2<f32>>,
+    ops: OpCounts,
+    fusion_ms: f64,
 }
 
 /// A source of milliseconds (the core has no clock: `std::time::Instant` panics on wasm32).
@@ -257,15 +267,26 @@ impl Tracker {
         win: Window,
         model_sz: usize,
         pad: [u8; 3],
-    ) -> Result<(Array3<f32>, Option<Array2<f32>>, OpCounts)> {
+    ) -> Result<Crop> {
         let rgb = get_subwindow(frame, win, model_sz, pad);
         match (self.model.fusion(), map) {
             (Some(f), Some(m)) => {
+                let t = self.now();
                 let d = get_subwindow_map(&m.on_frame()?, win, model_sz);
                 let (x, mask, ops) = f.apply(&rgb, &d)?;
-                Ok((x, Some(mask), ops))
+                Ok(Crop {
+                    x,
+                    mask: Some(mask),
+                    ops,
+                    fusion_ms: self.now() - t,
+                })
             }
-            _ => Ok((rgb, None, OpCounts::default())),
+            _ => Ok(Crop {
+                x: rgb,
+                mask: None,
+                ops: OpCounts::default(),
+                fusion_ms: 0.0,
+            }),
         }
     }
 
@@ -371,11 +392,18 @@ impl Tracker {
         let pad = pad_colour(frame.channel_mean_bgr());
         let (s_z, s_x) = self.crop_sizes(size);
         let zwin = Window::new(center, round_half_even(s_z));
-        let (z, zmask, zops) = self.crop(frame, map, zwin, self.config.exemplar_size, pad)?;
+        let Crop {
+            x: z,
+            mask: zmask,
+            ops: zops,
+            ..
+        } = self.crop(frame, map, zwin, self.config.exemplar_size, pad)?;
         if matches!(self.mode, Mode::Snn { .. }) && self.model.thresholds.is_empty() {
             // No shipped thresholds: data-based normalisation on the init frame's own crops.
             let xwin = Window::new(center, round_half_even(s_x));
-            let (x, _, _) = self.crop(frame, map, xwin, self.config.instance_size, pad)?;
+            let x = self
+                .crop(frame, map, xwin, self.config.instance_size, pad)?
+                .x;
             let norm = self.model.config.snn.normalisation;
             self.model.thresholds = self.model.calibrate(&[(z.clone(), x)], norm)?;
             self.calibrated_at_init = true;
@@ -415,9 +443,10 @@ impl Tracker {
         self.check_frame(frame)?;
         let t0 = self.now();
         let motion = self.next_motion(frame)?;
+        let motion_ms = self.now() - t0;
         let r = match &motion {
-            Some((map, ops)) => self.track_inner(frame, Some(map), ops.clone(), t0),
-            None => self.track_inner(frame, None, OpCounts::default(), t0),
+            Some((map, ops)) => self.track_inner(frame, Some(map), ops.clone(), t0, motion_ms),
+            None => self.track_inner(frame, None, OpCounts::default(), t0, 0.0),
         };
         if let Some((map, _)) = motion {
             self.views.motion = Some(map);
@@ -430,7 +459,7 @@ impl Tracker {
         self.check_frame(frame)?;
         self.check_external(frame, map)?;
         let t0 = self.now();
-        let r = self.track_inner(frame, Some(map), OpCounts::default(), t0)?;
+        let r = self.track_inner(frame, Some(map), OpCounts::default(), t0, 0.0)?;
         self.views.motion = Some(map.clone());
         Ok(r)
     }
@@ -441,11 +470,17 @@ impl Tracker {
         map: Option<&MotionMap>,
         motion_ops: OpCounts,
         t0: f64,
+        motion_ms: f64,
     ) -> Result<Track> {
         let st = self.state.as_ref().ok_or(Error::NotInitialised)?;
         let (s_z, s_x) = self.crop_sizes(st.size);
         let scale_z = self.config.exemplar_size as f64 / s_z;
-        let (x, mask, fusion_ops) = self.crop(
+        let Crop {
+            x,
+            mask,
+            ops: fusion_ops,
+            fusion_ms,
+        } = self.crop(
             frame,
             map,
             Window::new(st.center, round_half_even(s_x)),
@@ -525,7 +560,8 @@ impl Tracker {
             best_index: bi,
             energy,
             timings: Timings {
-                crop_ms: t1 - t0,
+                crop_ms: t1 - t0 - motion_ms - fusion_ms,
+                motion_ms: motion_ms + fusion_ms,
                 network_ms: t2 - t1,
                 backbone_ms: t_mid - t1,
                 head_ms: t2 - t_mid,

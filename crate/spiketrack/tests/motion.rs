@@ -297,3 +297,78 @@ fn event_stream_round_trip_tracks_like_the_emulator() {
     let (m1, _) = with_frame(1, |f| mfe.step(f).unwrap());
     assert_ne!(m1, maps[1]);
 }
+
+/// Real consecutive frames (JPEGs copied from ../shared/data) and their ground truth.
+struct Clip {
+    frames: &'static [&'static [u8]],
+    gt: &'static str,
+}
+
+const BIKER: Clip = Clip {
+    frames: &[
+        include_bytes!("fixtures/frames/OTB_Biker/img/0001.jpg"),
+        include_bytes!("fixtures/frames/OTB_Biker/img/0002.jpg"),
+        include_bytes!("fixtures/frames/OTB_Biker/img/0003.jpg"),
+        include_bytes!("fixtures/frames/OTB_Biker/img/0004.jpg"),
+    ],
+    gt: include_str!("fixtures/frames/OTB_Biker/groundtruth_rect.txt"),
+};
+
+const CROSSING: Clip = Clip {
+    frames: &[
+        include_bytes!("fixtures/frames/otb_Crossing/img/0001.jpg"),
+        include_bytes!("fixtures/frames/otb_Crossing/img/0002.jpg"),
+        include_bytes!("fixtures/frames/otb_Crossing/img/0003.jpg"),
+        include_bytes!("fixtures/frames/otb_Crossing/img/0004.jpg"),
+        include_bytes!("fixtures/frames/otb_Crossing/img/0005.jpg"),
+        include_bytes!("fixtures/frames/otb_Crossing/img/0006.jpg"),
+    ],
+    gt: include_str!("fixtures/frames/otb_Crossing/groundtruth_rect.txt"),
+};
+
+/// ON pixels inside / outside the ground-truth box, summed over the clip's frame pairs.
+fn selectivity(clip: &Clip, cfg: &MotionConfig) -> spiketrack::motion::Selectivity {
+    let gt = spiketrack::eval::text::parse_groundtruth(clip.gt).unwrap();
+    let mut m = spiketrack::motion::Motion::new(cfg).unwrap();
+    let mut sum = spiketrack::motion::Selectivity::default();
+    for (k, bytes) in clip.frames.iter().enumerate() {
+        let img = image::load_from_memory(bytes).unwrap().to_rgb8();
+        let (w, h) = img.dimensions();
+        let f = spiketrack::Frame::new(
+            img.as_raw(),
+            w as usize,
+            h as usize,
+            spiketrack::PixelFormat::Rgb,
+        )
+        .unwrap();
+        let (map, _) = m.step(&f).unwrap();
+        if k > 0 {
+            sum.add(&map.selectivity(&gt[k].bbox()));
+        }
+    }
+    sum
+}
+
+#[test]
+fn motion_lights_up_the_moving_target_and_not_the_static_background() {
+    // OTB Biker, frames 1-4: a rider crossing a static scene. Measured (default thresholds):
+    // Algorithm 1 fires on 13.5 % of the box and 0.20 % of the background (contrast 68),
+    // the emulator on 21.1 % and 1.14 % (contrast 18.5).
+    let mfe = selectivity(&BIKER, &MotionConfig::Mfe(MfeConfig::default()));
+    let dvs = selectivity(&BIKER, &MotionConfig::Dvs(DvsConfig::default()));
+    for (name, s) in [("mfe", mfe), ("dvs", dvs)] {
+        assert!(s.inside_rate() > 0.10, "{name}: box {:.4}", s.inside_rate());
+        assert!(
+            s.outside_rate() < 0.015,
+            "{name}: background {:.4}",
+            s.outside_rate()
+        );
+        assert!(s.contrast() > 10.0, "{name}: contrast {:.2}", s.contrast());
+    }
+    // otb Crossing, frames 1-6: a dark pedestrian on a dim street. Frame differencing on linear grey
+    // barely fires on her (0.4 % of the box); the log-intensity emulator does (6.6 %, contrast 11.8).
+    let mfe = selectivity(&CROSSING, &MotionConfig::Mfe(MfeConfig::default()));
+    let dvs = selectivity(&CROSSING, &MotionConfig::Dvs(DvsConfig::default()));
+    assert!(mfe.inside_rate() < 0.01, "mfe box {:.4}", mfe.inside_rate());
+    assert!(dvs.inside_rate() > 0.05 && dvs.contrast() > 8.0, "{dvs:?}");
+}

@@ -29,7 +29,9 @@ use crate::energy::OpCounts;
 use crate::error::{Error, Result};
 use crate::frame::Frame;
 
-/// Emulator parameters (defaults: v2e's threshold and mismatch; no leak, no shot noise).
+/// Emulator parameters (defaults: v2e's threshold and mismatch; no leak, no shot noise). The 0.2
+/// threshold is also what the measurement behind [`super::mfe::DEFAULT_THRESHOLD`] picks for the
+/// emulator (median contrast 2.94, the highest of 0.1..0.4, with 21.9 % of the box firing).
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DvsConfig {

@@ -37,9 +37,12 @@ pub struct MfeConfig {
     pub threshold_neg: f32,
 }
 
-/// Default threshold magnitude: the value with the best target/background contrast of `F_pos`
-/// over 8 real sequences (`spiketrack motion --sweep`, see docs/motion.md).
-pub const DEFAULT_THRESHOLD: f32 = 15.0;
+/// Default threshold magnitude (grey levels). Measured on the 23 sequences of ../shared/data (first
+/// 150 frames each; `spiketrack motion`, docs/motion.md): the highest median target/background
+/// contrast of `F_pos` among the thresholds that still light up at least 15 % of the target's
+/// pixels on average (10: 2.29, 15: 2.55, 20: 2.63, 25: 2.71 with 15.3 % of the box; 30 drops to
+/// 13.1 %).
+pub const DEFAULT_THRESHOLD: f32 = 25.0;
 
 impl Default for MfeConfig {
     fn default() -> Self {
