@@ -338,3 +338,95 @@ fn eval_writes_results_tables_plots_and_scores_them_again() {
     ]);
     fails_with(&o, "/no/results does not exist");
 }
+
+fn fusion_model() -> String {
+    fixtures()
+        .join("alex_fusion/model.safetensors")
+        .display()
+        .to_string()
+}
+
+#[test]
+fn fusion_options_and_event_files_fail_clearly_and_keep_results() {
+    let seq = otb_sequence("fusion", &MAN_GT);
+    let s = seq.display().to_string();
+    let d = tmp("fusion-out");
+    let out = d.join("out.txt");
+    let fm = fusion_model();
+    let base = |extra: &[&str]| {
+        let mut v = vec!["track", &s, "--model", &fm, "--mode", "ann"];
+        v.extend_from_slice(extra);
+        v.iter().map(|a| a.to_string()).collect::<Vec<_>>()
+    };
+    // options a model without fusion cannot take
+    fails_with(
+        &run(&track_ann(&s, &out, &["--motion", "dvs"])),
+        "has no fusion module",
+    );
+    let ev = d.join("ev.txt");
+    std::fs::write(&ev, "0.01 1 1 1\n").unwrap();
+    let evs = ev.display().to_string();
+    fails_with(
+        &run(&track_ann(&s, &out, &["--events", &evs])),
+        "needs a fusion model",
+    );
+    // bad --motion specs
+    fails_with(
+        &run(&base(&["--motion", "sobel"])),
+        "expected mfe[:THRESHOLD]",
+    );
+    fails_with(&run(&base(&["--motion", "mfe:x"])), "is not a number");
+    fails_with(&run(&base(&["--motion", "dvs:-1"])), "out of range");
+    fails_with(
+        &run(&base(&["--events", &evs, "--event-order", "yxtp"])),
+        "--event-order",
+    );
+    fails_with(&run(&base(&["--events", &evs, "--fps", "0"])), "--fps");
+    // a malformed event file names its line; a missing one its path
+    std::fs::write(&ev, "0.01 1 1 1\n0.02 1 1\n").unwrap();
+    fails_with(&run(&base(&["--events", &evs])), "line 2");
+    fails_with(
+        &run(&base(&["--events", "/nonexistent/ev.txt"])),
+        "/nonexistent/ev.txt",
+    );
+    // events outside the sensor are dropped with a warning; tracking completes
+    std::fs::write(&ev, "0.01 1 1 1\n0.02 5000 1 1\n").unwrap();
+    let o = run(&base(&[
+        "--events",
+        &evs,
+        "--output",
+        &out.display().to_string(),
+    ]));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("1 events lay outside"));
+    assert_eq!(boxes(&out).len(), 10);
+    // an unreadable frame mid-sequence keeps the fused results before it
+    std::fs::write(seq.join("img/0006.png"), b"not a png").unwrap();
+    let o = run(&base(&["--output", &out.display().to_string()]));
+    fails_with(&o, "0006.png");
+    assert_eq!(boxes(&out).len(), 5);
+}
+
+#[test]
+fn motion_and_events_subcommands() {
+    let seq = otb_sequence("motion", &MAN_GT);
+    let s = seq.display().to_string();
+    let o = run(&["motion", &s, "--sources", "mfe:10,dvs:0.3", "--json"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let cells: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
+    let cells = cells.as_array().unwrap();
+    assert_eq!(cells.len(), 2);
+    assert_eq!(cells[0]["frames"], 10);
+    fails_with(&run(&["motion", &s, "--sources", "mfe:-3"]), "mfe:-3");
+    let d = tmp("events");
+    let ev = d.join("ev.txt").display().to_string();
+    let o = run(&["events", &s, "-o", &ev, "--shot-noise-hz", "1"]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&ev).unwrap();
+    let times: Vec<f64> = text
+        .lines()
+        .map(|l| l.split(' ').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(times.len() > 100 && times.windows(2).all(|w| w[0] <= w[1]));
+    assert!(times[0] > 0.0 && *times.last().unwrap() <= 9.0 / 30.0 + 1e-9);
+}
