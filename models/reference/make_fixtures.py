@@ -92,6 +92,17 @@ def calibrate_heads(model, z, x):
                 branch.head[3].bias.data /= s
 
 
+def save_converted(model, cfg, d):
+    """Saves `model` as a pysot checkpoint and converts it with convert_pysot.py into d/model.*."""
+    os.makedirs(d, exist_ok=True)
+    with tempfile.TemporaryDirectory() as tmp:
+        ckpt = os.path.join(tmp, 'model.pth')
+        torch.save({'epoch': 0, 'state_dict': {'module.' + k: v for k, v in model.state_dict().items()}}, ckpt)
+        cfg_path = os.path.join(tmp, 'cfg.json')
+        json.dump(cfg, open(cfg_path, 'w'))
+        convert_pysot.main([ckpt, '--config', cfg_path, '-o', os.path.join(d, 'model')])
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument('--data', default=os.environ.get('SPIKETRACK_DATA', os.path.join(REPO, '..', 'shared', 'data')))
@@ -123,13 +134,7 @@ def main():
         x0 = pysot_ref.get_subwindow(frames[1], t.center_pos, cfg['tracker']['instance_size'], round(s_x), t.channel_average)
         calibrate_heads(model, pysot_ref.to_tensor(t.z_patch), pysot_ref.to_tensor(x0))
         d = os.path.join(OUT, name)
-        os.makedirs(d, exist_ok=True)
-        with tempfile.TemporaryDirectory() as tmp:
-            ckpt = os.path.join(tmp, 'model.pth')
-            torch.save({'epoch': 0, 'state_dict': {'module.' + k: v for k, v in model.state_dict().items()}}, ckpt)
-            cfg_path = os.path.join(tmp, 'cfg.json')
-            json.dump(cfg, open(cfg_path, 'w'))
-            convert_pysot.main([ckpt, '--config', cfg_path, '-o', os.path.join(d, 'model')])
+        save_converted(model, cfg, d)
         t = pysot_ref.SiamRPNTracker(model, cfg)
         t.init(frames[0], gt[0])
         with torch.no_grad():

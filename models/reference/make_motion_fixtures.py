@@ -19,7 +19,6 @@ import copy
 import json
 import os
 import sys
-import tempfile
 
 import cv2
 import numpy as np
@@ -29,7 +28,6 @@ from safetensors.torch import save_file
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
 sys.path.insert(0, os.path.dirname(HERE))
-import convert_pysot  # noqa: E402
 import make_fixtures  # noqa: E402
 import motion_ref  # noqa: E402
 import pysot_ref  # noqa: E402
@@ -94,13 +92,7 @@ def main():
         z = model.fusion(pysot_ref.to_tensor(t.z_patch), motion_ref.map_tensor(t.z_motion))[0]
     make_fixtures.calibrate_heads(model, z, t.x_fea)
     d = os.path.join(OUT, name)
-    os.makedirs(d, exist_ok=True)
-    with tempfile.TemporaryDirectory() as tmp:
-        ckpt = os.path.join(tmp, 'model.pth')
-        torch.save({'epoch': 0, 'state_dict': {'module.' + k: v for k, v in model.state_dict().items()}}, ckpt)
-        cfg_path = os.path.join(tmp, 'cfg.json')
-        json.dump(cfg, open(cfg_path, 'w'))
-        convert_pysot.main([ckpt, '--config', cfg_path, '-o', os.path.join(d, 'model')])
+    make_fixtures.save_converted(model, cfg, d)
     t = motion_ref.FusedSiamRPNTracker(model, cfg, *THR)
     t.observe(frames[0])
     t.init(frames[1], GT[1])

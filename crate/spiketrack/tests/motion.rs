@@ -84,7 +84,7 @@ fn fusion_stages_match_pytorch() {
         ("template_reverse", &parts.reverse),
         ("template_mask", &parts.mask),
     ] {
-        let e = rel_err2(got, &to_array2(&st.take_any(name).unwrap()));
+        let e = rel_err(got, &to_array2(&st.take_any(name).unwrap()));
         assert!(e <= 1e-4, "{name}: relative error {e:e}");
     }
     let s = st.take_any("template_channel").unwrap().data;
@@ -92,7 +92,7 @@ fn fusion_stages_match_pytorch() {
         assert!((got - want).abs() <= 1e-4 * want.abs().max(1.0));
     }
     let tm = tr.views().template_mask.clone().unwrap();
-    assert!(rel_err2(&tm, &parts.mask) == 0.0);
+    assert!(rel_err(&tm, &parts.mask) == 0.0);
     // the first track step: search motion crop, mask, head outputs
     let xwin = tr.search_window().unwrap();
     let x = with_frame(2, |f| tr.search_crop(f).unwrap());
@@ -102,7 +102,7 @@ fn fusion_stages_match_pytorch() {
     let xm = get_subwindow_map(&map.on_frame().unwrap(), xwin, 287);
     assert_eq!(xm, to_array2(&st.take_any("search_motion").unwrap()));
     let sm = tr.views().search_mask.clone().unwrap();
-    let e = rel_err2(&sm, &to_array2(&st.take_any("search_mask").unwrap()));
+    let e = rel_err(&sm, &to_array2(&st.take_any("search_mask").unwrap()));
     assert!(e <= 1e-4, "search mask: relative error {e:e}");
     let model = tr.model();
     let fusion = model.fusion().unwrap();
@@ -145,22 +145,7 @@ fn fused_tracker_follows_pytorch_on_a_real_sequence() {
     for step in track["steps"].as_array().unwrap() {
         let i = step["frame"].as_u64().unwrap() as usize - 1;
         let got = with_frame(i, |f| tr.track(f).unwrap());
-        let want: Vec<f64> = serde_json::from_value(step["bbox"].clone()).unwrap();
-        assert_eq!(
-            got.best_index as u64,
-            step["best_idx"].as_u64().unwrap(),
-            "frame {}",
-            i + 1
-        );
-        let b = [got.bbox.x, got.bbox.y, got.bbox.w, got.bbox.h];
-        for k in 0..4 {
-            assert!(
-                (b[k] - want[k]).abs() <= 0.01,
-                "frame {}: {b:?} vs {want:?}",
-                i + 1
-            );
-        }
-        assert!((got.score as f64 - step["score"].as_f64().unwrap()).abs() < 1e-4);
+        assert_step(fx.name, &got, step);
     }
 }
 

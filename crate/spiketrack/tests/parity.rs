@@ -72,29 +72,7 @@ fn converted_pysot_checkpoints_track_a_real_sequence_like_pysot() {
         for step in track["steps"].as_array().unwrap() {
             let i = step["frame"].as_u64().unwrap() as usize - 1;
             let got = with_frame(i, |f| tr.track(f).unwrap());
-            let want: Vec<f64> = serde_json::from_value(step["bbox"].clone()).unwrap();
-            assert_eq!(
-                got.best_index as u64,
-                step["best_idx"].as_u64().unwrap(),
-                "{} frame {}",
-                fx.name,
-                i + 1
-            );
-            let b = [got.bbox.x, got.bbox.y, got.bbox.w, got.bbox.h];
-            for k in 0..4 {
-                assert!(
-                    (b[k] - want[k]).abs() <= 0.01,
-                    "{} frame {}: box {b:?} vs pysot {want:?}",
-                    fx.name,
-                    i + 1
-                );
-            }
-            assert!(
-                (got.score as f64 - step["score"].as_f64().unwrap()).abs() < 1e-4,
-                "{} frame {} score",
-                fx.name,
-                i + 1
-            );
+            assert_step(fx.name, &got, step);
         }
     }
 }

@@ -83,14 +83,40 @@ pub fn init_box(track: &serde_json::Value) -> BBox {
     BBox::new(b[0], b[1], b[2], b[3])
 }
 
-/// max |a - b| / max |b|: the normwise relative error the parity tests bound.
-pub fn rel_err(a: &Array3<f32>, b: &Array3<f32>) -> f64 {
-    assert_eq!(a.dim(), b.dim());
+/// max |a - b| / max |b|: the normwise relative error the parity tests bound (any dimension).
+pub fn rel_err<D: ndarray::Dimension>(
+    a: &ndarray::Array<f32, D>,
+    b: &ndarray::Array<f32, D>,
+) -> f64 {
+    assert_eq!(a.shape(), b.shape());
     let scale = b.iter().fold(0f64, |m, v| m.max(v.abs() as f64)).max(1e-12);
     a.iter()
         .zip(b.iter())
         .fold(0f64, |m, (x, y)| m.max((x - y).abs() as f64))
         / scale
+}
+
+/// Checks one tracked frame against a `track.json` step: same anchor, box within 0.01 px, score
+/// within 1e-4.
+pub fn assert_step(name: &str, got: &spiketrack::Track, step: &serde_json::Value) {
+    let frame = step["frame"].as_u64().unwrap();
+    let want: Vec<f64> = serde_json::from_value(step["bbox"].clone()).unwrap();
+    assert_eq!(
+        got.best_index as u64,
+        step["best_idx"].as_u64().unwrap(),
+        "{name} frame {frame}"
+    );
+    let b = [got.bbox.x, got.bbox.y, got.bbox.w, got.bbox.h];
+    for k in 0..4 {
+        assert!(
+            (b[k] - want[k]).abs() <= 0.01,
+            "{name} frame {frame}: box {b:?} vs pysot {want:?}"
+        );
+    }
+    assert!(
+        (got.score as f64 - step["score"].as_f64().unwrap()).abs() < 1e-4,
+        "{name} frame {frame} score"
+    );
 }
 
 /// alex_tiny with a random fusion module (`models/reference/make_motion_fixtures.py`).
@@ -104,14 +130,4 @@ pub const MOTION: &[u8] = include_bytes!("../fixtures/motion/motion.safetensors"
 /// A 2-D tensor as `[H, W]`.
 pub fn to_array2(t: &Tensor) -> ndarray::Array2<f32> {
     ndarray::Array2::from_shape_vec((t.shape[0], t.shape[1]), t.data.clone()).unwrap()
-}
-
-/// max |a - b| / max |b| over 2-D maps.
-pub fn rel_err2(a: &ndarray::Array2<f32>, b: &ndarray::Array2<f32>) -> f64 {
-    assert_eq!(a.dim(), b.dim());
-    let scale = b.iter().fold(0f64, |m, v| m.max(v.abs() as f64)).max(1e-12);
-    a.iter()
-        .zip(b.iter())
-        .fold(0f64, |m, (x, y)| m.max((x - y).abs() as f64))
-        / scale
 }
