@@ -70,6 +70,15 @@ enum Command {
         /// Save per-frame views (motion map, fusion mask) as PNGs in this folder.
         #[arg(long)]
         views: Option<PathBuf>,
+        /// Camera horizontal field of view (degrees) for the velocity command in --json.
+        #[arg(long, default_value_t = 60.0)]
+        hfov: f64,
+        /// Assumed real height of the target (metres) for the distance in --json.
+        #[arg(long, default_value_t = 1.7)]
+        target_height: f64,
+        /// Stop distance (metres) of the pursuit controller.
+        #[arg(long, default_value_t = 1.5)]
+        stop_distance: f64,
     },
     /// Evaluate on a dataset: OTB one-pass (success, precision) or VOT supervised (accuracy,
     /// robustness, EAO); writes result files, a markdown table and SVG plots.
@@ -121,6 +130,9 @@ fn run(cli: Cli) -> Result<()> {
             event_order,
             fps,
             views,
+            hfov,
+            target_height,
+            stop_distance,
         } => track::run(track::TrackArgs {
             input,
             model: model.model,
@@ -134,6 +146,12 @@ fn run(cli: Cli) -> Result<()> {
                 .map(|p| track::EventInput::new(p, &event_order, fps))
                 .transpose()?,
             views,
+            pursuit: spiketrack::control::PursuitConfig {
+                hfov_deg: hfov,
+                target_height_m: target_height,
+                stop_distance_m: stop_distance,
+                ..Default::default()
+            },
         }),
         Command::Eval {
             dataset,

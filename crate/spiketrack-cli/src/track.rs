@@ -21,6 +21,7 @@ pub struct TrackArgs {
     pub json: bool,
     pub events: Option<EventInput>,
     pub views: Option<PathBuf>,
+    pub pursuit: spiketrack::control::PursuitConfig,
 }
 
 /// `--events`: a text event stream and the frame clock that splits it.
@@ -110,6 +111,10 @@ struct FrameReport<'a> {
     spikes: u64,
     ms: Stages,
     mode: &'a str,
+    /// The pursuit controller's velocity command for this frame (REP 103: m/s, rad/s).
+    cmd: spiketrack::control::Twist,
+    /// Bearing (rad, positive right) and distance (m) of the target, when usable.
+    target: Option<spiketrack::control::TargetGeometry>,
 }
 
 #[derive(Serialize, Default)]
@@ -194,6 +199,7 @@ pub fn run(args: TrackArgs) -> Result<()> {
         None => None,
     };
     let mut acc: Option<EventAccumulator> = None;
+    let mut pursuit = spiketrack::control::Pursuit::new(args.pursuit.clone())?;
     if let Some(d) = &args.views {
         std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
     }
@@ -246,6 +252,8 @@ pub fn run(args: TrackArgs) -> Result<()> {
                     ..Stages::default()
                 },
                 mode: mode_name,
+                cmd: spiketrack::control::Twist::default(),
+                target: None,
             }
         } else {
             let t: Track = match &map {
@@ -253,7 +261,8 @@ pub fn run(args: TrackArgs) -> Result<()> {
                 None => tracker.track(&view),
             }
             .with_context(|| label.clone())?;
-            frame_report(i, &t, mode_name)
+            let c = pursuit.update(Some((&t.bbox, t.score)), view.width(), view.height());
+            frame_report(i, &t, mode_name, c)
         };
         if let Some(d) = &args.views {
             save_views(d, i, &tracker)?;
@@ -288,7 +297,12 @@ pub fn run(args: TrackArgs) -> Result<()> {
     Ok(())
 }
 
-fn frame_report<'a>(i: usize, t: &Track, mode: &'a str) -> FrameReport<'a> {
+fn frame_report<'a>(
+    i: usize,
+    t: &Track,
+    mode: &'a str,
+    c: spiketrack::control::Command,
+) -> FrameReport<'a> {
     FrameReport {
         frame: i,
         bbox: bbox_arr(&t.bbox),
@@ -308,6 +322,8 @@ fn frame_report<'a>(i: usize, t: &Track, mode: &'a str) -> FrameReport<'a> {
                 + t.timings.decode_ms,
         },
         mode,
+        cmd: c.twist,
+        target: c.target,
     }
 }
 

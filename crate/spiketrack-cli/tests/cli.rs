@@ -124,6 +124,17 @@ fn tracks_an_otb_folder_and_writes_otb_results_and_json() {
     assert!(lines[3]["energy_j"].as_f64().unwrap() > 0.0);
     assert!(lines[3]["score"].as_f64().is_some());
     assert_eq!(lines[3]["box"][0].as_f64().unwrap(), b[3][0]);
+    // the pursuit controller's command: the init frame commands nothing; a tracked box 26 px wide
+    // at x ~ 70 of a 241 px wide image lies left of centre, so the robot turns counter-clockwise
+    assert_eq!(lines[0]["cmd"]["linear_x"], 0.0);
+    let bearing = lines[3]["target"]["bearing_rad"].as_f64().unwrap();
+    let w = lines[3]["cmd"]["angular_z"].as_f64().unwrap();
+    assert!(bearing < 0.0 && w > 0.0, "{bearing} {w}");
+    assert!(lines[3]["target"]["distance_m"].as_f64().unwrap() > 0.0);
+    fails_with(
+        &run(&track_ann(seq.to_str().unwrap(), &out, &["--hfov", "200"])),
+        "pursuit settings",
+    );
 }
 
 #[test]
