@@ -1,0 +1,20 @@
+//! A rosbridge v2 compatible gateway between tracker clients (the browser shell, roslibjs, roslibpy)
+//! and a robot, enforcing velocity safety whatever the clients do.
+//!
+//! * [`protocol`]: the rosbridge v2 ops this gateway speaks, parsed and validated;
+//! * [`msgs`]: `geometry_msgs/Twist`, `nav_msgs/Odometry` (subset), `std_msgs` helpers;
+//! * [`safety`]: limits, the glob allow-lists, the per-connection rate limit;
+//! * [`robot`]: the backend trait, the simulated differential-drive robot;
+//! * [`upstream`]: a real robot's rosbridge_server as the backend;
+//! * [`hub`]: the shared state (commanding client, watchdog, e-stop, topics) and the control loop;
+//! * [`server`]: the websocket server (auth, origin check, message size, ops).
+pub mod hub;
+pub mod msgs;
+pub mod protocol;
+pub mod robot;
+pub mod safety;
+pub mod server;
+pub mod upstream;
+
+pub use hub::{GatewayConfig, Hub};
+pub use server::{serve, Server};
