@@ -432,7 +432,8 @@ async fn connection(hub: Arc<Hub>, socket: WebSocket, authed: bool, peer: Socket
         id,
         hub: hub.clone(),
         out,
-        level: Level::Info,
+        // rosbridge's default: errors only; clients opt into warnings and info with set_level
+        level: Level::Error,
         authed,
         rate: RateLimit::new(rate, burst, 0.0),
         dropped: 0,

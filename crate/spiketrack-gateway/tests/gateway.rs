@@ -264,6 +264,7 @@ async fn one_commander_at_a_time() {
     let s = gateway(GatewayConfig::default()).await;
     let mut a = connect(&s, "").await;
     let mut b = connect(&s, "").await;
+    send(&mut b, json!({"op": "set_level", "level": "warning"})).await;
     send(&mut a, twist(0.2, 0.0)).await;
     tokio::time::sleep(Duration::from_millis(50)).await;
     send(&mut b, twist(-0.2, 0.0)).await;
@@ -283,6 +284,7 @@ async fn one_commander_at_a_time() {
 async fn estop_latches_until_the_service_releases_it() {
     let s = gateway(GatewayConfig::default()).await;
     let mut a = connect(&s, "").await;
+    send(&mut a, json!({"op": "set_level", "level": "warning"})).await;
     send(&mut a, twist(0.3, 0.0)).await;
     tokio::time::sleep(Duration::from_millis(100)).await;
     send(
@@ -365,10 +367,15 @@ async fn token_origin_and_topic_allow_lists() {
     drop(a);
     let mut b = connect(&s, "").await;
     send(&mut b, json!({"op": "auth", "token": "s3cret"})).await;
-    assert_eq!(
-        next_where(&mut b, 1000, is_status).await.unwrap()["msg"],
-        "authenticated"
-    );
+    send(
+        &mut b,
+        json!({"op": "call_service", "service": "/gateway/get_status", "id": 1}),
+    )
+    .await;
+    let r = next_where(&mut b, 1000, |v| v["op"] == "service_response")
+        .await
+        .unwrap();
+    assert_eq!(r["result"], true, "authenticated by the auth op: {r}");
     // /odom is not on this gateway's allow-list
     send(&mut b, json!({"op": "subscribe", "topic": "/odom"})).await;
     assert!(next_where(&mut b, 1000, is_status).await.unwrap()["msg"]
