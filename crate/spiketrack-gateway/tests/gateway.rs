@@ -462,3 +462,55 @@ async fn upstream_backend_forwards_to_a_real_rosbridge() {
     tokio::time::sleep(Duration::from_millis(700)).await;
     assert!(robot.hub.output().is_zero(), "{:?}", robot.hub.output());
 }
+
+/// A raw HTTP/1.1 GET (the gateway serves the web shell on its port).
+async fn http_get(addr: std::net::SocketAddr, path: &str) -> String {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut s = TcpStream::connect(addr).await.unwrap();
+    s.write_all(format!("GET {path} HTTP/1.1\r\nHost: x\r\nConnection: close\r\n\r\n").as_bytes())
+        .await
+        .unwrap();
+    let mut out = String::new();
+    s.read_to_string(&mut out).await.unwrap();
+    out
+}
+
+#[tokio::test]
+async fn serves_the_web_folder_beside_the_websocket() {
+    let dir = std::env::temp_dir().join(format!("spiketrack-gw-web-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("index.html"), "<title>spiketrack</title>").unwrap();
+    std::fs::write(dir.join("app.js"), "console.log('hi')").unwrap();
+    let s = gateway(GatewayConfig {
+        web_dir: Some(dir.clone()),
+        ..GatewayConfig::default()
+    })
+    .await;
+    let r = http_get(s.addr, "/").await;
+    assert!(
+        r.starts_with("HTTP/1.1 200") && r.contains("<title>spiketrack</title>"),
+        "{r}"
+    );
+    let r = http_get(s.addr, "/app.js").await;
+    assert!(
+        r.starts_with("HTTP/1.1 200") && r.contains("console.log"),
+        "{r}"
+    );
+    assert!(http_get(s.addr, "/missing.js")
+        .await
+        .starts_with("HTTP/1.1 404"));
+    // the websocket still answers on /
+    let mut a = connect(&s, "").await;
+    send(
+        &mut a,
+        json!({"op": "call_service", "service": "/gateway/get_status", "id": 1}),
+    )
+    .await;
+    assert!(next_where(&mut a, 1000, |v| v["op"] == "service_response")
+        .await
+        .is_some());
+    // without a web folder a plain GET says what the endpoint is
+    let plain = gateway(GatewayConfig::default()).await;
+    assert!(http_get(plain.addr, "/").await.starts_with("HTTP/1.1 426"));
+    let _ = std::fs::remove_dir_all(dir);
+}
