@@ -10,6 +10,10 @@ cargo test --workspace
 # node:wasi runs with --no-turbo-fast-api-calls (tests/wasm/env.sh): Node 20's WASI fast calls segfault (nodejs/node#53087).
 cargo test --target wasm32-wasip1 -p spiketrack --lib --tests
 cargo test --target wasm32-unknown-unknown -p spiketrack --test parity --test snn --test motion
+# the wasm-bindgen bindings: their tests in Node, then the generated packages (web and Node)
+cargo test --target wasm32-unknown-unknown -p spiketrack-web
+bash web/build.sh
+node tests/web/node_smoke.cjs
 # the gateway with roslibjs and roslibpy
 bash tests/gateway/run.sh
 # the CLI on real sequences: native = node:wasi = wasmtime, eval/bench smoke, metric cross-check
