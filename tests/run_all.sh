@@ -16,5 +16,7 @@ bash web/build.sh
 node tests/web/node_smoke.cjs
 # the gateway with roslibjs and roslibpy
 bash tests/gateway/run.sh
+# the page's robot link (web/robot.js) against a recording rosbridge server and the gateway
+node tests/web/robot_link_test.mjs target/release/spiketrack-gateway
 # the CLI on real sequences: native = node:wasi = wasmtime, eval/bench smoke, metric cross-check
 bash tests/cli/run.sh
