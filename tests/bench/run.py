@@ -63,7 +63,13 @@ def main():
     if not os.path.exists(py):
         sh([sys.executable, "-m", "venv", "target/venv-bench"])
         sh([py, "-m", "pip", "install", "--quiet", "opencv-contrib-python-headless==5.1.0.95"])
+    if subprocess.run([py, "-c", "import onnxruntime"], cwd=ROOT).returncode != 0:
+        sh([py, "-m", "pip", "install", "--quiet", "onnxruntime==1.32.0"])
     peers = rows([py, "tests/bench/peers.py", os.path.abspath(a.sequence), a.weights, str(a.frames), str(a.warmup), str(a.reps)])
+    # onnxruntime on the same network as our ANN (alex_tiny's per-frame graph, tests/bench/alex_tiny_search.onnx)
+    fx = os.path.join(ROOT, "crate/spiketrack/tests/fixtures/alex_tiny/stages.safetensors")
+    peers += rows([py, "tests/bench/onnx_peer.py", os.path.join(ROOT, "tests/bench/alex_tiny_search.onnx"), fx,
+                   str(a.frames * a.reps), str(a.warmup)])
     ann = next(r for r in results if r["runtime"] == "native" and r["mode"] == "ann")
     nano = next((p for p in peers if "NanoTrack" in p["model"]), None)
     lines = [
@@ -80,7 +86,8 @@ def main():
             + (f"{r['total_ms'] / nano['total_ms']:.1f}" if nano else "-")
             + f" | {r['macs']} | {r['acs']} | {r['energy_uj']:.1f} | {r['energy_uj'] / ann['energy_uj']:.2f} |")
     for p in peers:
-        lines.append(f"| {p['runtime']} | {p['model']} | - | {p['template_ms']:.2f} | - | - | - | - | - | {p['total_ms']:.2f} | {p['fps']:.1f} | "
+        tmpl = "-" if p["template_ms"] != p["template_ms"] else f"{p['template_ms']:.2f}"
+        lines.append(f"| {p['runtime']} | {p['model']} | {p['mode']} | {tmpl} | - | - | - | - | - | {p['total_ms']:.2f} | {p['fps']:.1f} | "
                      f"{p['total_ms'] / ann['total_ms']:.2f} | " + (f"{p['total_ms'] / nano['total_ms']:.1f}" if nano else "-") + " | - | - | - | - |")
     md = "\n".join(lines) + "\n"
     with open(a.out, "w") as f:
