@@ -21,10 +21,17 @@ wss.on('connection', (s) => {
 const url = `ws://127.0.0.1:${wss.address().port}`;
 const pubs = (from) => got.filter((g) => g.t >= from && g.m.op === 'publish').map((g) => g.m.msg);
 const isZero = (m) => m.linear.x === 0 && m.angular.z === 0;
+// resolves once the link reports `connected` (a loaded CI machine may take a while)
+const connected = (link, ms = 5000) => new Promise((res, rej) => {
+  if (link.state === 'connected') { res(); return; }
+  const t = setTimeout(() => rej(new Error('link did not connect')), ms);
+  link.addEventListener('status', (e) => { if (e.detail.state === 'connected') { clearTimeout(t); res(); } });
+});
 
 const link = new RobotLink({ url, rateHz: 10, WebSocketImpl: WebSocket, backoffMs: [100, 400] });
 link.connect();
-await sleep(200);
+await connected(link);
+await sleep(100);
 check(got[0].m.op === 'advertise' && got[0].m.type === 'geometry_msgs/Twist', 'advertises /cmd_vel as geometry_msgs/Twist');
 check(got[1].m.op === 'publish' && isZero(got[1].m.msg), 'a fresh link starts with a zero Twist');
 link.follow();
@@ -55,11 +62,16 @@ check(pubs(t3 + 150).length <= 1, 'e-stop: no more commands');
 // the server drops the socket while following: nothing is replayed, the link comes back with a zero
 link.follow(); link.command(0.4, 0);
 await sleep(200);
+const dropped = new Promise((res) => link.addEventListener('status', (e) => {
+  if (e.detail.state === 'disconnected') res();
+}));
 for (const s of sockets) s.terminate();
 sockets = [];
+await dropped;
 link.command(0.5, 0.5); // set while disconnected: must never be sent
 const t4 = performance.now();
-await sleep(900);
+await connected(link);
+await sleep(200);
 check(link.state === 'connected', 'reconnected with back-off');
 const back = got.filter((g) => g.t >= t4);
 check(back[0].m.op === 'advertise' && isZero(back[1].m.msg), 'after a reconnect: advertise, then a zero Twist');
@@ -73,7 +85,7 @@ const { url: gw, proc } = await startGateway(process.argv[2]);
 try {
   const l = new RobotLink({ url: gw, rateHz: 20, WebSocketImpl: WebSocket });
   l.connect();
-  await sleep(300);
+  await connected(l);
   l.follow(); l.command(0.3, 0);
   await sleep(1000);
   const probe = new WebSocket(gw);
