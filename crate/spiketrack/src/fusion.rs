@@ -259,11 +259,11 @@ impl Fusion {
         })
     }
 
-    /// Fuses an RGB crop (`[3, S, S]`) with the motion crop of the same window (`S x S`, 0..255):
-    /// returns `x_fea`, the mask at `N x N`, and the operations.
+    /// Fuses an RGB crop (`[3, S, S]`, taken and scaled in place) with the motion crop of the same
+    /// window (`S x S`, 0..255): returns `x_fea`, the mask at `N x N`, and the operations.
     pub fn apply(
         &self,
-        rgb: &Array3<f32>,
+        rgb: Array3<f32>,
         motion: &Array2<f32>,
     ) -> Result<(Array3<f32>, Array2<f32>, OpCounts)> {
         let (c, h, w) = rgb.dim();
@@ -277,21 +277,21 @@ impl Fusion {
                 ),
             });
         }
-        let small = if h == self.n {
-            motion.clone()
+        let parts = if h == self.n {
+            self.mask(motion)?
         } else {
-            resize_nearest(motion, self.n)
+            self.mask(&resize_nearest(motion, self.n))?
         };
-        let parts = self.mask(&small)?;
+        let resized;
         let full = if h == self.n {
-            parts.mask.clone()
+            &parts.mask
         } else {
-            resize_nearest(&parts.mask, h)
+            resized = resize_nearest(&parts.mask, h);
+            &resized
         };
-        let mut out = rgb.clone();
-        for ch in 0..c {
-            let mut plane = out.index_axis_mut(ndarray::Axis(0), ch);
-            plane.zip_mut_with(&full, |x, &m| *x *= m);
+        let mut out = rgb;
+        for mut plane in out.outer_iter_mut() {
+            plane.zip_mut_with(full, |x, &m| *x *= m);
         }
         let ops = OpCounts {
             layers: vec![LayerOps {
@@ -370,7 +370,7 @@ mod tests {
             |(y, x)| if (x + y) % 3 == 0 { 255.0 } else { 0.0 },
         );
         let rgb = Array3::from_shape_fn((3, 17, 17), |(c, y, x)| (c * 50 + y + x) as f32);
-        let (out, mask, ops) = f.apply(&rgb, &motion).unwrap();
+        let (out, mask, ops) = f.apply(rgb.clone(), &motion).unwrap();
         assert!(mask.iter().all(|&m| m == 1.0));
         assert_eq!(out, rgb);
         assert_eq!(ops.macs(), f.mask_macs() + 3 * 17 * 17);
@@ -427,7 +427,7 @@ mod tests {
             let f = module(5, |name, i| vals[(name.len() * 131 + i) % vals.len()]);
             let motion = Array2::from_shape_fn((side, side), |_| if r.uniform() < 0.3 { 255.0 } else { (r.uniform() * 255.0) as f32 });
             let rgb = Array3::from_shape_fn((3, side, side), |_| (r.uniform() * 255.0) as f32);
-            let (out, mask, _) = f.apply(&rgb, &motion).unwrap();
+            let (out, mask, _) = f.apply(rgb.clone(), &motion).unwrap();
             proptest::prop_assert!(mask.iter().all(|&m| (0.0..=2.0).contains(&m)));
             let full = resize_nearest(&mask, side);
             for c in 0..3 {
@@ -445,7 +445,7 @@ mod tests {
         let f = module(4, |_, _| 0.1);
         assert!(f.mask(&Array2::zeros((3, 4))).is_err());
         assert!(f
-            .apply(&Array3::zeros((3, 8, 8)), &Array2::zeros((7, 8)))
+            .apply(Array3::zeros((3, 8, 8)), &Array2::zeros((7, 8)))
             .is_err());
         let mut w = Weights::default();
         assert!(matches!(

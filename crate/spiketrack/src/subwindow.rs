@@ -70,22 +70,24 @@ impl Window {
     }
 }
 
-/// Reads the crop's pixel `(px, py)` (crop coordinates), padding with `pad` outside the frame.
-struct Source<'a> {
+/// Reads the crop's pixel `(px, py)` (crop coordinates) as `C` channels, `pad` outside the frame.
+struct Source<'a, const C: usize> {
     frame: &'a Frame<'a>,
     win: Window,
-    pad: [u8; 3],
+    pad: [u8; C],
+    /// The first `C` channels of the frame's BGR pixel.
+    pick: fn([u8; 3]) -> [u8; C],
 }
 
-impl Source<'_> {
+impl<const C: usize> Source<'_, C> {
     #[inline]
-    fn px(&self, px: usize, py: usize) -> [u8; 3] {
+    fn px(&self, px: usize, py: usize) -> [u8; C] {
         let x = self.win.x_min + px as i64;
         let y = self.win.y_min + py as i64;
         if x < 0 || y < 0 || x >= self.frame.width() as i64 || y >= self.frame.height() as i64 {
             self.pad
         } else {
-            self.frame.bgr(x as usize, y as usize)
+            (self.pick)(self.frame.bgr(x as usize, y as usize))
         }
     }
 }
@@ -115,23 +117,14 @@ fn linear_coeffs(src: usize, dst: usize, clamp: bool) -> Vec<(i64, i32, i32)> {
         .collect()
 }
 
-/// pysot's `get_subwindow`: crop `win` out of `frame` (padding with `pad`), resize to
-/// `model_sz x model_sz` like `cv2.resize`, return CHW f32 BGR.
-pub fn get_subwindow(frame: &Frame<'_>, win: Window, model_sz: usize, pad: [u8; 3]) -> Array3<f32> {
-    let src = Source { frame, win, pad };
-    let sz = win.sz;
-    let mut out = Array3::<f32>::zeros((3, model_sz, model_sz));
-    let plane = model_sz * model_sz;
-    let buf = out.as_slice_mut().unwrap_or(&mut []);
-    if buf.len() != 3 * plane {
-        return out;
-    }
-    let mut put = |dx: usize, dy: usize, v: [u8; 3]| {
-        let i = dy * model_sz + dx;
-        buf[i] = v[0] as f32;
-        buf[plane + i] = v[1] as f32;
-        buf[2 * plane + i] = v[2] as f32;
-    };
+/// The crop of `src` (side `src.win.sz`) resized to `model_sz` like `cv2.resize`, written pixel by
+/// pixel through `put(dx, dy, value)`.
+fn resize<const C: usize>(
+    src: &Source<'_, C>,
+    model_sz: usize,
+    mut put: impl FnMut(usize, usize, [u8; C]),
+) {
+    let sz = src.win.sz;
     if sz == model_sz {
         for dy in 0..model_sz {
             for dx in 0..model_sz {
@@ -143,7 +136,7 @@ pub fn get_subwindow(frame: &Frame<'_>, win: Window, model_sz: usize, pad: [u8; 
             for dx in 0..model_sz {
                 let (a, b) = (src.px(2 * dx, 2 * dy), src.px(2 * dx + 1, 2 * dy));
                 let (c, d) = (src.px(2 * dx, 2 * dy + 1), src.px(2 * dx + 1, 2 * dy + 1));
-                let v = [0, 1, 2].map(|k| {
+                let v = std::array::from_fn(|k| {
                     ((a[k] as u32 + b[k] as u32 + c[k] as u32 + d[k] as u32 + 2) >> 2) as u8
                 });
                 put(dx, dy, v);
@@ -153,12 +146,14 @@ pub fn get_subwindow(frame: &Frame<'_>, win: Window, model_sz: usize, pad: [u8; 
         let xs = linear_coeffs(sz, model_sz, true);
         let ys = linear_coeffs(sz, model_sz, false);
         let last = sz as i64 - 1;
-        let row = |y: usize, out_row: &mut Vec<[i32; 3]>| {
+        let row = |y: usize, out_row: &mut Vec<[i32; C]>| {
             out_row.clear();
             for &(i, a0, a1) in &xs {
                 let p0 = src.px(i as usize, y);
                 let p1 = src.px((i + 1).min(last) as usize, y);
-                out_row.push([0, 1, 2].map(|k| p0[k] as i32 * a0 + p1[k] as i32 * a1));
+                out_row.push(std::array::from_fn(|k| {
+                    p0[k] as i32 * a0 + p1[k] as i32 * a1
+                }));
             }
         };
         let (mut r0, mut r1) = (Vec::with_capacity(model_sz), Vec::with_capacity(model_sz));
@@ -166,7 +161,7 @@ pub fn get_subwindow(frame: &Frame<'_>, win: Window, model_sz: usize, pad: [u8; 
             row(i.clamp(0, last) as usize, &mut r0);
             row((i + 1).clamp(0, last) as usize, &mut r1);
             for dx in 0..model_sz {
-                let v = [0, 1, 2].map(|k| {
+                let v = std::array::from_fn(|k| {
                     let s = (((r0[dx][k] >> 4) * b0) >> 16) + (((r1[dx][k] >> 4) * b1) >> 16);
                     ((s + 2) >> 2).clamp(0, 255) as u8
                 });
@@ -174,13 +169,51 @@ pub fn get_subwindow(frame: &Frame<'_>, win: Window, model_sz: usize, pad: [u8; 
             }
         }
     }
+}
+
+/// pysot's `get_subwindow`: crop `win` out of `frame` (padding with `pad`), resize to
+/// `model_sz x model_sz` like `cv2.resize`, return CHW f32 BGR.
+pub fn get_subwindow(frame: &Frame<'_>, win: Window, model_sz: usize, pad: [u8; 3]) -> Array3<f32> {
+    let src = Source {
+        frame,
+        win,
+        pad,
+        pick: |p| p,
+    };
+    let mut out = Array3::<f32>::zeros((3, model_sz, model_sz));
+    let plane = model_sz * model_sz;
+    let buf = out.as_slice_mut().unwrap_or(&mut []);
+    if buf.len() != 3 * plane {
+        return out;
+    }
+    resize(&src, model_sz, |dx, dy, v| {
+        let i = dy * model_sz + dx;
+        buf[i] = v[0] as f32;
+        buf[plane + i] = v[1] as f32;
+        buf[2 * plane + i] = v[2] as f32;
+    });
     out
 }
 
 /// [`get_subwindow`] of a one-plane map (a motion map as a grey frame): padded with 0 (no activity
-/// outside the frame), same window and resize as the RGB crop, returned as `model_sz x model_sz`.
+/// outside the frame), same window and resize as the RGB crop (channel 0 of it), returned as
+/// `model_sz x model_sz`.
 pub fn get_subwindow_map(map: &Frame<'_>, win: Window, model_sz: usize) -> ndarray::Array2<f32> {
-    get_subwindow(map, win, model_sz, [0; 3]).index_axis_move(ndarray::Axis(0), 0)
+    let src = Source {
+        frame: map,
+        win,
+        pad: [0],
+        pick: |p| [p[0]],
+    };
+    let mut out = ndarray::Array2::<f32>::zeros((model_sz, model_sz));
+    let buf = out.as_slice_mut().unwrap_or(&mut []);
+    if buf.len() != model_sz * model_sz {
+        return out;
+    }
+    resize(&src, model_sz, |dx, dy, v| {
+        buf[dy * model_sz + dx] = v[0] as f32
+    });
+    out
 }
 
 #[cfg(test)]

@@ -273,7 +273,7 @@ impl Tracker {
             (Some(f), Some(m)) => {
                 let t = self.now();
                 let d = get_subwindow_map(&m.on_frame()?, win, model_sz);
-                let (x, mask, ops) = f.apply(&rgb, &d)?;
+                let (x, mask, ops) = f.apply(rgb, &d)?;
                 Ok(Crop {
                     x,
                     mask: Some(mask),
@@ -345,7 +345,7 @@ impl Tracker {
     /// last seen, or an empty map when none was).
     pub fn init(&mut self, frame: &Frame<'_>, bbox: BBox) -> Result<()> {
         bbox.validate(frame.width(), frame.height())?;
-        let motion = match self.next_motion(frame) {
+        let (map, ops) = match self.next_motion(frame) {
             Err(Error::FrameChanged { .. }) => {
                 // A stream of another size: a new start for the motion source too.
                 if let Some(m) = self.motion.as_mut() {
@@ -354,13 +354,11 @@ impl Tracker {
                 self.next_motion(frame)?
             }
             r => r?,
-        };
-        let r = match &motion {
-            Some((map, ops)) => self.init_inner(frame, bbox, Some(map), ops.clone()),
-            None => self.init_inner(frame, bbox, None, OpCounts::default()),
-        };
-        if let Some((map, _)) = motion {
-            self.views.motion = Some(map);
+        }
+        .unzip();
+        let r = self.init_inner(frame, bbox, map.as_ref(), ops.unwrap_or_default());
+        if map.is_some() {
+            self.views.motion = map;
         }
         r
     }
@@ -442,14 +440,11 @@ impl Tracker {
     pub fn track(&mut self, frame: &Frame<'_>) -> Result<Track> {
         self.check_frame(frame)?;
         let t0 = self.now();
-        let motion = self.next_motion(frame)?;
-        let motion_ms = self.now() - t0;
-        let r = match &motion {
-            Some((map, ops)) => self.track_inner(frame, Some(map), ops.clone(), t0, motion_ms),
-            None => self.track_inner(frame, None, OpCounts::default(), t0, 0.0),
-        };
-        if let Some((map, _)) = motion {
-            self.views.motion = Some(map);
+        let (map, ops) = self.next_motion(frame)?.unzip();
+        let motion_ms = if map.is_some() { self.now() - t0 } else { 0.0 };
+        let r = self.track_inner(frame, map.as_ref(), ops.unwrap_or_default(), t0, motion_ms);
+        if map.is_some() {
+            self.views.motion = map;
         }
         r
     }

@@ -106,11 +106,11 @@ fn fusion_stages_match_pytorch() {
     assert!(e <= 1e-4, "search mask: relative error {e:e}");
     let model = tr.model();
     let fusion = model.fusion().unwrap();
-    let (xf, _, _) = fusion.apply(&x, &xm).unwrap();
+    let (xf, _, _) = fusion.apply(x, &xm).unwrap();
     let tz = model
         .template(
             &fusion
-                .apply(&hwc_to_chw(&st.take_any("template_crop").unwrap()), &zm)
+                .apply(hwc_to_chw(&st.take_any("template_crop").unwrap()), &zm)
                 .unwrap()
                 .0,
             Mode::Ann,
