@@ -122,8 +122,9 @@ pub struct Hub {
     /// The configuration it runs with.
     pub config: GatewayConfig,
     state: Mutex<State>,
-    odom: broadcast::Sender<Arc<Value>>,
-    status: broadcast::Sender<Arc<Value>>,
+    /// Outbound topics carry finished rosbridge `publish` frames, serialised once for all subscribers.
+    odom: broadcast::Sender<Arc<str>>,
+    status: broadcast::Sender<Arc<str>>,
     started: Instant,
 }
 
@@ -193,7 +194,7 @@ impl Hub {
         s.commander = None;
         s.last_stop = Some((reason, Instant::now()));
         tracing::warn!(reason = ?reason, "robot stopped");
-        let _ = self.status.send(Arc::new(self.status_of(s)));
+        let _ = self.status.send(status_frame(&self.status_of(s)));
     }
 
     /// Connection `conn` is gone: if it was commanding, the robot stops now.
@@ -213,7 +214,7 @@ impl Hub {
         } else if s.estop {
             s.estop = false;
             tracing::warn!("e-stop released");
-            let _ = self.status.send(Arc::new(self.status_of(&s)));
+            let _ = self.status.send(status_frame(&self.status_of(&s)));
         }
     }
 
@@ -251,8 +252,8 @@ impl Hub {
         self.status_of(&s)
     }
 
-    /// Receivers of an outbound topic's messages (`None`: not an outbound topic).
-    pub fn subscribe(&self, topic: &str) -> Option<broadcast::Receiver<Arc<Value>>> {
+    /// Receivers of an outbound topic's `publish` frames (`None`: not an outbound topic).
+    pub fn subscribe(&self, topic: &str) -> Option<broadcast::Receiver<Arc<str>>> {
         match topic {
             t if t == ODOM.0 => Some(self.odom.subscribe()),
             t if t == STATUS_TOPIC.0 => Some(self.status.subscribe()),
@@ -303,7 +304,7 @@ impl Hub {
                 if let Some(o) = h.odometry() {
                     let mut o = o;
                     o.stamp = now_stamp();
-                    let _ = h.odom.send(Arc::new(o.to_json()));
+                    let _ = h.odom.send(publish_frame(ODOM.0, o.to_json()));
                 }
             }
         });
@@ -312,16 +313,21 @@ impl Hub {
             let mut tick = tokio::time::interval(period(h.config.status_hz));
             loop {
                 tick.tick().await;
-                let _ = h.status.send(Arc::new(h.status_json()));
+                let _ = h.status.send(status_frame(&h.status_json()));
             }
         });
         vec![control, odom, status]
     }
 }
 
-/// The status JSON as the `std_msgs/String` subscribers get.
-pub fn status_msg(v: &Value) -> Value {
-    json!({"data": v.to_string()})
+/// A rosbridge `publish` of `msg` on `topic`, as the text every subscriber receives.
+fn publish_frame(topic: &str, msg: Value) -> Arc<str> {
+    crate::protocol::publish(topic, msg).to_string().into()
+}
+
+/// The status JSON as the `std_msgs/String` that `/gateway/status` subscribers get.
+fn status_frame(v: &Value) -> Arc<str> {
+    publish_frame(STATUS_TOPIC.0, json!({"data": v.to_string()}))
 }
 
 #[cfg(test)]

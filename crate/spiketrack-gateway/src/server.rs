@@ -1,7 +1,5 @@
 //! The websocket server: admission (origin, token, size), the ops, subscriptions.
-use crate::hub::{
-    status_msg, Hub, CMD_VEL, ESTOP_SERVICE, ESTOP_TOPIC, ODOM, STATUS_SERVICE, STATUS_TOPIC,
-};
+use crate::hub::{Hub, CMD_VEL, ESTOP_SERVICE, ESTOP_TOPIC, ODOM, STATUS_SERVICE, STATUS_TOPIC};
 use crate::msgs::{bool_data, Twist};
 use crate::protocol::{self, normalise_type, Id, Incoming, Level, Op};
 use crate::robot::Backend;
@@ -317,8 +315,6 @@ impl Conn {
             return;
         };
         let out = self.out.clone();
-        let name = topic.clone();
-        let is_status = topic == STATUS_TOPIC.0;
         let task = tokio::spawn(async move {
             let throttle = Duration::from_millis(throttle_ms);
             let mut last: Option<Instant> = None;
@@ -333,14 +329,7 @@ impl Conn {
                     continue;
                 }
                 last = Some(Instant::now());
-                let body = if is_status {
-                    status_msg(&msg)
-                } else {
-                    (*msg).clone()
-                };
-                pending.push_back(Message::Text(
-                    protocol::publish(&name, body).to_string().into(),
-                ));
+                pending.push_back(Message::Text((*msg).into()));
                 while pending.len() > queue.max(1) {
                     pending.pop_front();
                 }
