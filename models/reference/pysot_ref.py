@@ -150,28 +150,29 @@ class MobileNetV2(nn.Sequential):
 
 # ---------------------------------------------------------------- neck and heads
 class AdjustLayer(nn.Module):
-    def __init__(self, cin, cout, center_size=7):
+    def __init__(self, cin, cout, center_size=7, crop=True):
         super().__init__()
         self.downsample = nn.Sequential(nn.Conv2d(cin, cout, 1, bias=False), nn.BatchNorm2d(cout))
         self.center_size = center_size
+        self.crop = crop  # spiketrack's NeckConfig.crop (pysot always crops)
 
     def forward(self, x):
         x = self.downsample(x)
-        if x.size(3) < 20:
+        if self.crop and x.size(3) < 20:
             l = (x.size(3) - self.center_size) // 2
             x = x[:, :, l:l + self.center_size, l:l + self.center_size]
         return x
 
 
 class AdjustAllLayer(nn.Module):
-    def __init__(self, cins, couts, center_size=7):
+    def __init__(self, cins, couts, center_size=7, crop=True):
         super().__init__()
         self.num = len(couts)
         if self.num == 1:
-            self.downsample = AdjustLayer(cins[0], couts[0], center_size)
+            self.downsample = AdjustLayer(cins[0], couts[0], center_size, crop)
         else:
             for i in range(self.num):
-                self.add_module('downsample%d' % (i + 2), AdjustLayer(cins[i], couts[i], center_size))
+                self.add_module('downsample%d' % (i + 2), AdjustLayer(cins[i], couts[i], center_size, crop))
 
     def forward(self, feats):
         if self.num == 1:
@@ -243,11 +244,14 @@ class ModelBuilder(nn.Module):
             self.backbone = ResNet50(b['used_layers'], tuple(b.get('blocks', (3, 4, 6, 3))), b.get('base_width', 64))
         elif b['type'] == 'mobilenet_v2':
             self.backbone = MobileNetV2(b['width_mult'], b['used_layers'])
+        elif b['type'] == 'mobilenet_v3_small':  # spiketrack's default backbone (mobilenet_v3.py)
+            from mobilenet_v3 import MobileNetV3Small
+            self.backbone = MobileNetV3Small()
         else:
             raise ValueError(b['type'])
         n = arch.get('neck')
         if n:
-            self.neck = AdjustAllLayer(n['in_channels'], n['out_channels'], n.get('center_size', 7))
+            self.neck = AdjustAllLayer(n['in_channels'], n['out_channels'], n.get('center_size', 7), n.get('crop', True))
         if arch.get('fusion'):
             from motion_ref import RgbDvsFusion  # the fusion module lives beside the motion sources
             self.fusion = RgbDvsFusion(arch['fusion']['size'])
@@ -259,6 +263,7 @@ class ModelBuilder(nn.Module):
 
     def features(self, x):
         f = self.backbone(x)
+        f = f if isinstance(f, (list, tuple)) else [f]
         return self.neck(f) if hasattr(self, 'neck') else f
 
     def template(self, z):
@@ -306,6 +311,31 @@ def to_tensor(patch):
     return torch.from_numpy(patch.transpose(2, 0, 1)[None].astype(np.float32))
 
 
+def generate_anchor(stride, ratios, scales, score_size):
+    """pysot's Anchors + the tracker's tiling: [A*S*S, 4] (cx, cy, w, h) relative to the crop centre."""
+    anchor_num = len(ratios) * len(scales)
+    size = stride * stride
+    base = np.zeros((anchor_num, 4), dtype=np.float32)
+    i = 0
+    for r in ratios:
+        ws = int(math.sqrt(size * 1. / r))
+        hs = int(ws * r)
+        for s in scales:
+            w, h = ws * s, hs * s
+            base[i] = [-w * 0.5, -h * 0.5, w * 0.5, h * 0.5]
+            i += 1
+    x1, y1, x2, y2 = base[:, 0], base[:, 1], base[:, 2], base[:, 3]
+    anchor = np.stack([(x1 + x2) * 0.5, (y1 + y2) * 0.5, x2 - x1, y2 - y1], 1)
+    S = score_size
+    anchor = np.tile(anchor, S * S).reshape((-1, 4))
+    ori = -(S // 2) * stride
+    xx, yy = np.meshgrid([ori + stride * dx for dx in range(S)], [ori + stride * dy for dy in range(S)])
+    xx = np.tile(xx.flatten(), (anchor_num, 1)).flatten()
+    yy = np.tile(yy.flatten(), (anchor_num, 1)).flatten()
+    anchor[:, 0], anchor[:, 1] = xx.astype(np.float32), yy.astype(np.float32)
+    return anchor
+
+
 class SiamRPNTracker:
     def __init__(self, model, cfg):
         t = cfg['tracker']
@@ -319,26 +349,7 @@ class SiamRPNTracker:
         self.model = model.eval()
 
     def generate_anchor(self, stride, ratios, scales):
-        size = stride * stride
-        base = np.zeros((self.anchor_num, 4), dtype=np.float32)
-        i = 0
-        for r in ratios:
-            ws = int(math.sqrt(size * 1. / r))
-            hs = int(ws * r)
-            for s in scales:
-                w, h = ws * s, hs * s
-                base[i] = [-w * 0.5, -h * 0.5, w * 0.5, h * 0.5]
-                i += 1
-        x1, y1, x2, y2 = base[:, 0], base[:, 1], base[:, 2], base[:, 3]
-        anchor = np.stack([(x1 + x2) * 0.5, (y1 + y2) * 0.5, x2 - x1, y2 - y1], 1)
-        S = self.score_size
-        anchor = np.tile(anchor, S * S).reshape((-1, 4))
-        ori = -(S // 2) * stride
-        xx, yy = np.meshgrid([ori + stride * dx for dx in range(S)], [ori + stride * dy for dy in range(S)])
-        xx = np.tile(xx.flatten(), (self.anchor_num, 1)).flatten()
-        yy = np.tile(yy.flatten(), (self.anchor_num, 1)).flatten()
-        anchor[:, 0], anchor[:, 1] = xx.astype(np.float32), yy.astype(np.float32)
-        return anchor
+        return generate_anchor(stride, ratios, scales, self.score_size)
 
     def init(self, img, bbox):
         self.center_pos = np.array([bbox[0] + (bbox[2] - 1) / 2, bbox[1] + (bbox[3] - 1) / 2])

@@ -35,6 +35,9 @@ pub enum BackboneConfig {
         /// Which of `layer0..layer7` to output (pysot: `[3, 5, 7]`).
         used_layers: Vec<usize>,
     },
+    /// MobileNetV3-small `features.0..8` in NanoTrack v2's layout with ReLU/QCFS and no SE
+    /// (`mobilenet_v3.rs`): stride 16, 48 channels out. The default model's backbone.
+    MobilenetV3Small {},
 }
 
 fn one() -> f64 {
@@ -61,6 +64,14 @@ pub struct NeckConfig {
     /// Side of the kept centre of maps narrower than 20 (pysot: 7).
     #[serde(default = "centre")]
     pub center_size: usize,
+    /// Whether maps narrower than 20 are cropped (pysot: yes). A stride-16 backbone's search map
+    /// (16 wide at 255) is narrower than 20 too, so its neck sets this to false.
+    #[serde(default = "yes")]
+    pub crop: bool,
+}
+
+fn yes() -> bool {
+    true
 }
 
 /// The RPN head.
@@ -277,6 +288,7 @@ impl ModelConfig {
                 in_channels: vec![512, 1024, 2048],
                 out_channels: vec![256; 3],
                 center_size: 7,
+                crop: true,
             }),
             head: HeadConfig::MultiRpn {
                 anchor_num: 5,
@@ -312,6 +324,7 @@ impl ModelConfig {
                         in_channels: vec![44, 134, 448],
                         out_channels: vec![256; 3],
                         center_size: 7,
+                        crop: true,
                     }),
                     head: HeadConfig::MultiRpn {
                         anchor_num: 5,
@@ -433,6 +446,7 @@ impl ModelConfig {
                 }
                 used_layers.len()
             }
+            BackboneConfig::MobilenetV3Small {} => 1,
         };
         if let Some(n) = &self.architecture.neck {
             if n.in_channels.len() != used || n.out_channels.len() != used || n.center_size == 0 {

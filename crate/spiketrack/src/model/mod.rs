@@ -6,6 +6,7 @@
 pub mod alexnet;
 pub mod config;
 pub mod mobilenet_v2;
+pub mod mobilenet_v3;
 pub mod neck;
 pub mod resnet;
 pub mod rpn;
@@ -54,5 +55,6 @@ pub fn load_backbone(cfg: &BackboneConfig, w: &mut Weights) -> Result<Box<dyn Ba
             used_layers,
             w,
         )?),
+        BackboneConfig::MobilenetV3Small {} => Box::new(mobilenet_v3::MobileNetV3Small::load(w)?),
     })
 }

@@ -1,5 +1,6 @@
 //! pysot's `AdjustAllLayer`: per feature a 1x1 conv + BN (no activation), then the centre crop of
-//! template maps (width < 20 -> centre `center_size`). The 1x1 conv commutes with the crop, so the
+//! template maps (width < 20 -> centre `center_size`; skipped with `crop: false`, which the
+//! stride-16 default model needs since its 16-wide search map is narrower than 20 too). The 1x1 conv commutes with the crop, so the
 //! crop is applied first: in the SNN this is the paper's synaptic inhibition (neurons outside the
 //! kept set never transmit, and the adjust layer spends nothing on them).
 
@@ -13,6 +14,7 @@ use crate::snn::{Runner, Signal};
 pub struct Neck {
     layers: Vec<(String, Conv2d)>,
     center_size: usize,
+    crop: bool,
 }
 
 impl Neck {
@@ -44,6 +46,7 @@ impl Neck {
         Ok(Neck {
             layers,
             center_size: cfg.center_size,
+            crop: cfg.crop,
         })
     }
 
@@ -63,7 +66,11 @@ impl Neck {
             .into_iter()
             .zip(&self.layers)
             .map(|(f, (name, conv))| {
-                let kept = r.centre_crop(f, self.center_size)?;
+                let kept = if self.crop {
+                    r.centre_crop(f, self.center_size)?
+                } else {
+                    f
+                };
                 r.linear(name, &kept, conv)
             })
             .collect()
