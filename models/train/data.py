@@ -1,0 +1,200 @@
+"""Training data from the OTB/VOT layouts: sequences, the train/validation split, pysot-style pre-crops
+with their motion maps, and SiamRPN pair sampling with augmentation.
+
+Pre-crops (pysot's `par_crop.py`): each frame is cropped once around its ground-truth box so that the
+target has the template scale (s_z -> 127) and the crop is `CROP` pixels wide, mean-padded; the motion
+map of the frame (Algorithm 1 on the frame and the one before it, `motion_ref.mfe`) is cropped with
+the same window (0-padded). Pairs are then cut from these: the template at the centre with a small
+jitter, the search crop shifted by up to 64 px and rescaled by up to 18 %, as pysot's SiamRPN++
+config (`DATASET.TEMPLATE/SEARCH`). Negatives (20 %) take the search crop from another sequence.
+"""
+import json
+import math
+import os
+import re
+import sys
+
+import cv2
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, os.path.join(os.path.dirname(HERE), 'reference'))
+
+EXEMPLAR, INSTANCE, CROP = 127, 255, 383
+CONTEXT = 0.5
+MFE_THRESHOLD = 25.0  # the engine's motion::mfe::DEFAULT_THRESHOLD
+
+
+def data_dir():
+    return os.environ.get('SPIKETRACK_DATA', os.path.join(HERE, '..', '..', '..', 'shared', 'data'))
+
+
+def read_boxes(path):
+    """x, y, w, h per line; VOT's 8-value polygons become pysot's area-preserving axis-aligned box."""
+    out = []
+    with open(path) as f:
+        for line in f:
+            v = [float(t) for t in re.split(r'[,\t ]+', line.strip()) if t]
+            if len(v) == 4:
+                out.append(v)
+            elif len(v) == 8:
+                xs, ys = np.array(v[0::2]), np.array(v[1::2])
+                cx, cy = xs.mean(), ys.mean()
+                x1, x2, y1, y2 = xs.min(), xs.max(), ys.min(), ys.max()
+                a1 = np.linalg.norm(np.array(v[0:2]) - v[2:4]) * np.linalg.norm(np.array(v[2:4]) - v[4:6])
+                a2 = (x2 - x1) * (y2 - y1)
+                s = math.sqrt(a1 / a2) if a2 > 0 else 1.0
+                w, h = s * (x2 - x1) + 1, s * (y2 - y1) + 1
+                out.append([cx - w / 2, cy - h / 2, w, h])
+            else:
+                raise ValueError(f'{path}: line {len(out) + 1} has {len(v)} values')
+    return np.array(out, np.float64)
+
+
+def sequences(root=None):
+    """[(name, frame paths, boxes)] of every sequence in `root/sequences` (OTB or VOT layout)."""
+    root = os.path.join(root or data_dir(), 'sequences')
+    out = []
+    for name in sorted(os.listdir(root)):
+        d = os.path.join(root, name)
+        if not os.path.isdir(d):
+            continue
+        img = os.path.join(d, 'img') if os.path.isdir(os.path.join(d, 'img')) else d
+        frames = sorted(os.path.join(img, f) for f in os.listdir(img) if f.lower().endswith(('.jpg', '.png')))
+        gt = os.path.join(d, 'groundtruth_rect.txt')
+        gt = gt if os.path.exists(gt) else os.path.join(d, 'groundtruth.txt')
+        boxes = read_boxes(gt)
+        n = min(len(frames), len(boxes))
+        out.append((name, frames[:n], boxes[:n]))
+    return out
+
+
+def split(names):
+    """The written-down split (models/split.json): validation = every third sequence in name order,
+    starting with the second; the rest train. Chosen by rule, not by result."""
+    names = sorted(names)
+    val = [n for i, n in enumerate(names) if i % 3 == 1]
+    return [n for n in names if n not in val], val
+
+
+def precrop(img, box, size=CROP, motion=None):
+    """The pysot pre-crop of `img` (BGR) around `box` at template scale, and the same window of `motion`."""
+    import pysot_ref  # the reference crop (needs torch; the sequence readers above do not)
+    x, y, w, h = box
+    pos = np.array([x + (w - 1) / 2, y + (h - 1) / 2])
+    wz, hz = w + CONTEXT * (w + h), h + CONTEXT * (w + h)
+    s_z = math.sqrt(max(wz * hz, 1.0))
+    s_x = s_z * size / EXEMPLAR
+    avg = img.mean(axis=(0, 1))
+    crop = pysot_ref.get_subwindow(img, pos, size, round(s_x), avg)
+    m = None
+    if motion is not None:
+        m = pysot_ref.get_subwindow(motion[:, :, None], pos, size, round(s_x), np.zeros(1)).reshape(size, size)
+    scale = EXEMPLAR / s_z
+    return crop, m, (w * scale, h * scale)
+
+
+def build_cache(seqs, out, step=1, limit=None, log=print):
+    """Writes `out`.npz: pre-crops (N, CROP, CROP, 3) u8, motion (N, CROP, CROP) u8, target sizes
+    (N, 2) in crop pixels, sequence index and frame index of each."""
+    import motion_ref
+    crops, motions, sizes, sidx, fidx = [], [], [], [], []
+    for si, (name, frames, boxes) in enumerate(seqs):
+        prev = None
+        for fi, path in enumerate(frames[:limit]):
+            img = cv2.imread(path, cv2.IMREAD_COLOR)
+            g = motion_ref.grey(img)
+            if fi % step == 0 and boxes[fi][2] > 1 and boxes[fi][3] > 1:
+                m = np.zeros_like(g) if prev is None else motion_ref.mfe(prev, g, MFE_THRESHOLD, -MFE_THRESHOLD)[0]
+                c, mc, wh = precrop(img, boxes[fi], motion=m)
+                crops.append(c)
+                motions.append(mc)
+                sizes.append(wh)
+                sidx.append(si)
+                fidx.append(fi)
+            prev = g
+        log(f'cache: {name}: {len(frames[:limit])} frames')
+    np.savez(out, crops=np.stack(crops), motion=np.stack(motions), sizes=np.array(sizes, np.float32),
+             seq=np.array(sidx), frame=np.array(fidx))
+
+
+def video_frames(root=None, every=4):
+    """Label-free frames (BGR) of `root/videos` for distillation: every `every`-th frame."""
+    d = os.path.join(root or data_dir(), 'videos')
+    for name in sorted(os.listdir(d)):
+        p = os.path.join(d, name)
+        if os.path.isdir(p):
+            for i, f in enumerate(sorted(os.listdir(p))):
+                if i % every == 0:
+                    yield cv2.imread(os.path.join(p, f), cv2.IMREAD_COLOR)
+            continue
+        cap = cv2.VideoCapture(p)
+        i = 0
+        while True:
+            ok, fr = cap.read()
+            if not ok:
+                break
+            if i % every == 0:
+                yield fr
+            i += 1
+
+
+class Pairs:
+    """SiamRPN training pairs from a pre-crop cache (pysot's TrkDataset + Augmentation)."""
+
+    def __init__(self, cache, frame_range=100, neg=0.2, seed=0):
+        z = np.load(cache)
+        self.crops, self.motion, self.sizes = z['crops'], z['motion'], z['sizes']
+        self.seq, self.frame = z['seq'], z['frame']
+        self.by_seq = {s: np.nonzero(self.seq == s)[0] for s in np.unique(self.seq)}
+        self.frame_range, self.neg = frame_range, neg
+        self.rng = np.random.default_rng(seed)
+
+    def _cut(self, i, out, shift, scale, blur, colour):
+        """A crop of side `out` from pre-crop i: centre shifted, side rescaled; returns image, motion,
+        target box (x1, y1, x2, y2) in the new crop."""
+        r = self.rng
+        s = out * (1 + r.uniform(-scale, scale))
+        sw = s * (1 + r.uniform(-scale, scale) * 0.5)
+        sh = s * (1 + r.uniform(-scale, scale) * 0.5)
+        dx, dy = r.uniform(-shift, shift), r.uniform(-shift, shift)
+        c = (CROP - 1) / 2
+        x1, y1 = c + dx - sw / 2, c + dy - sh / 2
+        a, b = out / sw, out / sh
+        m = np.array([[a, 0, -a * x1], [0, b, -b * y1]], np.float32)
+        img = cv2.warpAffine(self.crops[i], m, (out, out), borderMode=cv2.BORDER_REPLICATE)
+        mot = cv2.warpAffine(self.motion[i], m, (out, out), flags=cv2.INTER_NEAREST, borderValue=0)
+        w, h = self.sizes[i]
+        box = np.array([(c - w / 2 - x1) * a, (c - h / 2 - y1) * b, (c + w / 2 - x1) * a, (c + h / 2 - y1) * b])
+        if blur and r.random() < blur:
+            k = int(r.choice([3, 5, 7]))
+            img = cv2.GaussianBlur(img, (k, k), 0)
+        if colour:
+            img = np.clip(img.astype(np.float32) * r.uniform(0.8, 1.2, 3) + r.uniform(-15, 15, 3), 0, 255).astype(np.uint8)
+        return img, mot, box
+
+    def sample(self, batch):
+        """A batch: template [B,3,127,127], template motion [B,1,127,127], search, search motion,
+        search target boxes [B,4] (crop pixels) and a positive flag [B]."""
+        r = self.rng
+        zs, zm, xs, xm, boxes, pos = [], [], [], [], [], []
+        seqs = list(self.by_seq)
+        for _ in range(batch):
+            s = seqs[r.integers(len(seqs))]
+            idx = self.by_seq[s]
+            i = idx[r.integers(len(idx))]
+            negative = r.random() < self.neg and len(seqs) > 1
+            if negative:
+                o = seqs[r.integers(len(seqs))]
+                while o == s:
+                    o = seqs[r.integers(len(seqs))]
+                j = self.by_seq[o][r.integers(len(self.by_seq[o]))]
+            else:
+                near = idx[np.abs(self.frame[idx] - self.frame[i]) <= self.frame_range]
+                j = near[r.integers(len(near))]
+            z, m1, _ = self._cut(i, EXEMPLAR, 4, 0.05, 0, True)
+            x, m2, b = self._cut(j, INSTANCE, 64, 0.18, 0.2, True)
+            zs.append(z), zm.append(m1), xs.append(x), xm.append(m2), boxes.append(b), pos.append(not negative)
+        f = lambda a: np.ascontiguousarray(np.stack(a).transpose(0, 3, 1, 2), np.float32)  # noqa: E731
+        g = lambda a: np.stack(a)[:, None].astype(np.float32)  # noqa: E731
+        return f(zs), g(zm), f(xs), g(xm), np.array(boxes, np.float32), np.array(pos)

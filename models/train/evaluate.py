@@ -1,0 +1,170 @@
+#!/usr/bin/env python3
+"""The model card's results table, measured in one run on the validation split (models/split.json).
+
+    python models/train/evaluate.py [--model models/default.safetensors] [--out models/.cache/eval]
+
+Runs, on the same frames from the same first ground-truth box:
+  ours: ANN, SNN at the shipped T, and the RGB-only ablation (fusion switched off; plus a separately
+  trained RGB-only model with --rgb-model), through `spiketrack track --json --output` (native release
+  build, one thread);
+  peers: OpenCV NanoTrack v2, CSRT and KCF (opencv-contrib-python; tests/bench/peers.py's settings).
+Scores every result folder with `spiketrack eval --tracker NAME=DIR` (success AUC, precision@20) and
+computes mean IoU here (same box convention: 0-based x, y, w, h). fps = frames / tracking time
+(our per-frame `ms.total`; the peers' update time). Energy per frame from the `--json` op counts.
+Writes <out>/results.json and <out>/table.md and prints the table.
+"""
+import argparse
+import json
+import os
+import re
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(os.path.dirname(HERE))
+sys.path.insert(0, HERE)
+import data  # noqa: E402
+
+
+def iou(a, b):
+    x1, y1 = np.maximum(a[:, 0], b[:, 0]), np.maximum(a[:, 1], b[:, 1])
+    x2, y2 = np.minimum(a[:, 0] + a[:, 2], b[:, 0] + b[:, 2]), np.minimum(a[:, 1] + a[:, 3], b[:, 1] + b[:, 3])
+    inter = np.clip(x2 - x1, 0, None) * np.clip(y2 - y1, 0, None)
+    return inter / (a[:, 2] * a[:, 3] + b[:, 2] * b[:, 3] - inter)
+
+
+def val_folder(out, names, root):
+    d = os.path.join(out, 'sequences')
+    os.makedirs(d, exist_ok=True)
+    for n in names:
+        link = os.path.join(d, n)
+        if not os.path.exists(link):
+            os.symlink(os.path.abspath(os.path.join(root, 'sequences', n)), link)
+    return d
+
+
+def run_ours(exe, model, seqs, out, name, extra):
+    d = os.path.join(out, name)
+    os.makedirs(d, exist_ok=True)
+    frames, ms, macs, acs, joules = 0, 0.0, 0, 0, 0.0
+    for s in sorted(os.listdir(seqs)):
+        p = subprocess.run([exe, 'track', os.path.join(seqs, s), '--model', model, '--json',
+                            '--output', os.path.join(d, s + '.txt')] + extra, capture_output=True, text=True, check=True)
+        for line in p.stdout.splitlines():
+            r = json.loads(line)
+            if r['frame'] == 0:
+                continue  # the init frame
+            frames += 1
+            ms += r['ms']['total']
+            macs, acs, joules = macs + r['macs'], acs + r['acs'], joules + r['energy_j']
+    return d, {'fps': 1e3 * frames / ms, 'macs': macs / frames, 'acs': acs / frames, 'joules': joules / frames}
+
+
+def run_peers(seqs, weights, out):
+    import cv2
+    cv2.setNumThreads(1)
+
+    def nano():
+        p = cv2.TrackerNano_Params()
+        p.backbone = os.path.join(weights, 'nanotrack', 'nanotrackv2', 'nanotrack_backbone_sim.onnx')
+        p.neckhead = os.path.join(weights, 'nanotrack', 'nanotrackv2', 'nanotrack_head_sim.onnx')
+        return cv2.TrackerNano_create(p)
+
+    def kcf():
+        p = cv2.TrackerKCF_Params()
+        p.detect_thresh = 0.0
+        return cv2.TrackerKCF_create(p)
+    res = {}
+    for name, make in (('nanotrack_v2', nano), ('csrt', cv2.TrackerCSRT_create), ('kcf', kcf)):
+        d = os.path.join(out, name)
+        os.makedirs(d, exist_ok=True)
+        n, t = 0, 0.0
+        for s in sorted(os.listdir(seqs)):
+            _, frames, boxes = next(q for q in data.sequences(os.path.dirname(seqs)) if q[0] == s)
+            tr = make()
+            x, y, w, h = boxes[0]
+            init = (int(round(x)), int(round(y)), int(round(w)), int(round(h)))
+            tr.init(cv2.imread(frames[0]), init)
+            lines = [','.join(str(v) for v in init)]
+            for f in frames[1:]:
+                img = cv2.imread(f)
+                c = time.perf_counter()
+                ok, b = tr.update(img)
+                t += time.perf_counter() - c
+                n += 1
+                lines.append(','.join('%.3f' % v for v in b))
+            open(os.path.join(d, s + '.txt'), 'w').write('\n'.join(lines) + '\n')
+        res[name] = (d, {'fps': n / t})
+    return res
+
+
+def score(exe, seqs, dirs, out):
+    args = [exe, 'eval', seqs, '--report', os.path.join(out, 'report')]
+    for name, d in dirs.items():
+        args += ['--tracker', f'{name}={d}']
+    subprocess.run(args, check=True, capture_output=True)
+    summary = json.load(open(os.path.join(out, 'report', 'otb', 'summary.json')))
+    return {t['name']: t for t in summary}
+
+
+def mean_iou(seqs, d):
+    vals = []
+    for s in sorted(os.listdir(seqs)):
+        gt = data.read_boxes(os.path.join(seqs, s, 'groundtruth_rect.txt'))
+        rows = [[float(v) for v in re.split(r'[,\t ]+', l.strip())] for l in open(os.path.join(d, s + '.txt')) if l.strip()]
+        r = np.array(rows)
+        n = min(len(r), len(gt))
+        ok = (gt[:n, 2] > 0) & (gt[:n, 3] > 0)
+        vals.append(iou(r[:n][ok], gt[:n][ok])[1:].mean())  # frames after the init frame, per sequence
+    return float(np.mean(vals))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('--model', default=os.path.join(ROOT, 'models', 'default.safetensors'))
+    ap.add_argument('--rgb-model', help='a separately trained RGB-only model (.safetensors)')
+    ap.add_argument('--exe', default=os.path.join(ROOT, 'target', 'release', 'spiketrack'))
+    ap.add_argument('--data', default=data.data_dir())
+    ap.add_argument('--weights', default=os.path.join(ROOT, '..', 'shared', 'weights'))
+    ap.add_argument('--out', default=os.path.join(ROOT, 'models', '.cache', 'eval'))
+    a = ap.parse_args()
+    split = json.load(open(os.path.join(ROOT, 'models', 'split.json')))
+    seqs = val_folder(a.out, split['validation'], a.data)
+    cfg = json.load(open(a.model[:-len('.safetensors')] + '.json'))
+    T = cfg['snn']['timesteps']
+    runs = {'ours_ann': ['--mode', 'ann'], f'ours_snn_t{T}': ['--mode', 'snn'],
+            'ours_rgb_only_switch': ['--mode', 'ann', '--no-fusion']}
+    dirs, extra = {}, {}
+    for name, args in runs.items():
+        dirs[name], extra[name] = run_ours(a.exe, a.model, seqs, a.out, name, args)
+    if a.rgb_model:
+        dirs['ours_rgb_only_trained'], extra['ours_rgb_only_trained'] = run_ours(a.exe, a.rgb_model, seqs, a.out, 'ours_rgb_only_trained', ['--mode', 'ann'])
+    for name, (d, e) in run_peers(seqs, a.weights, a.out).items():
+        dirs[name], extra[name] = d, e
+    scores = score(a.exe, seqs, dirs, a.out)
+    label = {'ours_ann': 'spiketrack ANN (QCFS, fusion)', f'ours_snn_t{T}': f'spiketrack SNN, T = {T}',
+             'ours_rgb_only_switch': 'spiketrack ANN, fusion switched off',
+             'ours_rgb_only_trained': 'spiketrack ANN, trained RGB-only', 'nanotrack_v2': 'OpenCV NanoTrack v2',
+             'csrt': 'OpenCV CSRT', 'kcf': 'OpenCV KCF'}
+    rows, results = [], {}
+    for name in dirs:
+        m = scores[name]['otb_mean']
+        r = {'auc': m['auc'], 'precision_20': m['precision_20'], 'mean_iou': mean_iou(seqs, dirs[name]), **extra[name]}
+        results[name] = r
+        e = f"{r['macs'] / 1e6:.1f} M / {r['acs'] / 1e6:.1f} M / {r['joules'] * 1e3:.3f} mJ" if 'macs' in r else '-'
+        rows.append(f"| {label[name]} | {r['auc']:.3f} | {r['precision_20']:.3f} | {r['mean_iou']:.3f} | {r['fps']:.0f} | {e} |")
+    frames = sum(len(os.listdir(os.path.join(seqs, s, 'img'))) for s in os.listdir(seqs))
+    table = '\n'.join([f"Validation split: {len(split['validation'])} sequences, {frames} frames ({', '.join(split['validation'])}).", '',
+                       '| tracker | success AUC | precision@20 | mean IoU | fps | MACs / ACs / energy per frame |',
+                       '|---|---|---|---|---|---|'] + rows)
+    json.dump({'model': cfg['name'], 'results': results, 'validation': split['validation']},
+              open(os.path.join(a.out, 'results.json'), 'w'), indent=1)
+    open(os.path.join(a.out, 'table.md'), 'w').write(table + '\n')
+    print(table)
+
+
+if __name__ == '__main__':
+    main()
