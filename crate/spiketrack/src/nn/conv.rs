@@ -182,9 +182,8 @@ fn valid_range(n: usize, on: usize, s: usize, p: usize, t: usize, d: usize) -> (
     (lo.min(hi), hi)
 }
 
-/// Grouped dense conv as im2col rows + blocked AXPY: `out[o, :] += W[o, k] * col[k, :]`, four output
-/// channels per pass over a column row. The inner loops are contiguous f32 AXPYs that the compiler
-/// vectorises (SSE/AVX natively, simd128 on wasm).
+/// Grouped dense conv as im2col rows (1x1 stride-1 convs use the input itself) and a register-tiled
+/// GEMM per group, [`gemm_acc`].
 #[allow(clippy::too_many_arguments)]
 fn gemm_kernel(
     cv: &Conv2d,
@@ -242,40 +241,67 @@ fn gemm_kernel(
         };
         let out_g = &mut out[g * cog * n..(g + 1) * cog * n];
         let w_g = &ws[g * cog * k_len..(g + 1) * cog * k_len];
-        let mut o = 0;
-        while o + 4 <= cog {
-            let (o0, rest) = out_g[o * n..(o + 4) * n].split_at_mut(n);
-            let (o1, rest) = rest.split_at_mut(n);
-            let (o2, o3) = rest.split_at_mut(n);
-            for k in 0..k_len {
-                let (w0, w1, w2, w3) = (
-                    w_g[o * k_len + k],
-                    w_g[(o + 1) * k_len + k],
-                    w_g[(o + 2) * k_len + k],
-                    w_g[(o + 3) * k_len + k],
-                );
-                let c = &col_ref[k * n..(k + 1) * n];
-                for i in 0..n {
-                    let ci = c[i];
-                    o0[i] += w0 * ci;
-                    o1[i] += w1 * ci;
-                    o2[i] += w2 * ci;
-                    o3[i] += w3 * ci;
+        gemm_acc(out_g, w_g, col_ref, cog, k_len, n);
+    }
+}
+
+/// Output channels per register tile of [`gemm_acc`].
+const MR: usize = 4;
+/// Output positions per register tile of [`gemm_acc`] (two 4-lane vectors per channel: SSE or simd128).
+const NR: usize = 8;
+
+/// `out[o, i] += sum_k w[o, k] * col[k, i]` (`out: [m, n]`, `w: [m, k]`, `col: [k, n]`, row-major).
+///
+/// Register-tiled: `MR x NR` accumulators stay in registers while `k` runs, fed by packed panels
+/// (`NR` columns of `col` contiguous per `k`; `MR` weights contiguous per `k`), so each tile
+/// reads `k (MR + NR)` floats for `k MR NR` multiply-adds instead of streaming the output rows once
+/// per `k`. The fixed-size inner loops vectorise to 4-lane SSE natively and to wasm simd128.
+fn gemm_acc(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) {
+    if m == 0 || n == 0 || k == 0 {
+        return;
+    }
+    let mb = m.div_ceil(MR);
+    // weights packed as [mb][k][MR], zero rows past m
+    let mut wp = vec![0f32; mb * k * MR];
+    for o in 0..m {
+        let (b, r) = (o / MR, o % MR);
+        for (kk, &v) in w[o * k..(o + 1) * k].iter().enumerate() {
+            wp[(b * k + kk) * MR + r] = v;
+        }
+    }
+    let mut cp = vec![0f32; k * NR];
+    let mut i0 = 0;
+    while i0 < n {
+        let nr = NR.min(n - i0);
+        // the column panel [k][NR], zero-padded past n
+        for kk in 0..k {
+            let src = &col[kk * n + i0..kk * n + i0 + nr];
+            let dst = &mut cp[kk * NR..kk * NR + NR];
+            dst[..nr].copy_from_slice(src);
+            dst[nr..].fill(0.0);
+        }
+        for b in 0..mb {
+            let mut acc = [[0f32; NR]; MR];
+            let wb = &wp[b * k * MR..(b + 1) * k * MR];
+            for (wk, ck) in wb.chunks_exact(MR).zip(cp.chunks_exact(NR)) {
+                for r in 0..MR {
+                    let wr = wk[r];
+                    for j in 0..NR {
+                        acc[r][j] += wr * ck[j];
+                    }
                 }
             }
-            o += 4;
-        }
-        while o < cog {
-            let dst = &mut out_g[o * n..(o + 1) * n];
-            for k in 0..k_len {
-                let wk = w_g[o * k_len + k];
-                let c = &col_ref[k * n..(k + 1) * n];
-                for (y, &ci) in dst.iter_mut().zip(c) {
-                    *y += wk * ci;
+            for (r, a) in acc.iter().enumerate() {
+                let o = b * MR + r;
+                if o >= m {
+                    break;
+                }
+                for (y, v) in out[o * n + i0..o * n + i0 + nr].iter_mut().zip(a) {
+                    *y += v;
                 }
             }
-            o += 1;
         }
+        i0 += NR;
     }
 }
 
