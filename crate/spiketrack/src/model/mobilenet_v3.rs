@@ -43,9 +43,17 @@ impl Block {
             let c = r.conv(n, &x, conv)?;
             h = Some(r.fire(n, c, Act::Relu)?);
         }
-        let input = h.as_ref().unwrap_or(&x);
+        // A depthwise neuron sums only k*k inputs of one channel, so the timing of its input spikes
+        // decides its count (the unevenness error of rate conversion), and through eight such layers
+        // the errors compound: at T = L the SNN lost the target where the QCFS ANN held it. The
+        // depthwise layers therefore integrate their input train first and fire from its rate (a
+        // constant current, for which IF neurons give QCFS exactly); their products are counted as MACs.
+        let input = match h.as_ref().unwrap_or(&x) {
+            s @ Signal::Spikes(_) => Signal::Analog(s.value()),
+            a => a.clone(),
+        };
         let (n, conv) = &self.depthwise;
-        let c = r.conv(n, input, conv)?;
+        let c = r.conv(n, &input, conv)?;
         let s = r.fire(n, c, Act::Relu)?;
         let (n, conv) = &self.project;
         let y = r.linear(n, &s, conv)?;
