@@ -9,7 +9,7 @@ cargo clippy --workspace --all-targets -- -D warnings
 cargo test --workspace
 # node:wasi runs with --no-turbo-fast-api-calls (tests/wasm/env.sh): Node 20's WASI fast calls segfault (nodejs/node#53087).
 cargo test --target wasm32-wasip1 -p spiketrack --lib --tests
-cargo test --target wasm32-unknown-unknown -p spiketrack --test parity --test snn --test motion
+cargo test --target wasm32-unknown-unknown -p spiketrack --test parity --test snn --test motion --test default_model
 # the wasm-bindgen bindings: their tests in Node, then the generated packages (web and Node)
 cargo test --target wasm32-unknown-unknown -p spiketrack-web
 bash web/build.sh
@@ -18,5 +18,9 @@ node tests/web/node_smoke.cjs
 bash tests/gateway/run.sh
 # the page's robot link (web/robot.js) against a recording rosbridge server and the gateway
 node tests/web/robot_link_test.mjs target/release/spiketrack-gateway
+# the page end to end in headless Chromium with a fake webcam (a real sequence), and the robot panel
+bash tests/web/e2e.sh
+# the model pipeline: training stages and export on a few frames, the export run by the tracker
+bash models/train/smoke.sh
 # the CLI on real sequences: native = node:wasi = wasmtime, eval/bench smoke, metric cross-check
 bash tests/cli/run.sh

@@ -5,7 +5,7 @@
     python models/train/train.py distil            # ReLU student <- NanoTrack v2 backbone features
     python models/train/train.py rpn               # neck + anchor RPN head on SiamRPN pairs (RGB)
     python models/train/train.py fuse              # + the fusion module, on pairs with motion maps
-    python models/train/train.py qcfs --levels 8   # QCFS activations (L levels), calibrated, fine-tuned
+    python models/train/train.py qcfs --levels 16   # QCFS activations (L levels), calibrated, fine-tuned
     python models/train/train.py qcfs --no-fusion  # the RGB-only ablation (rpn -> qcfs, no fusion)
     python models/train/train.py export -o models/default
     python models/train/train.py all               # the stages and the export, in order
@@ -187,10 +187,11 @@ def rpn_stage(a, name, model, cfg, steps, lr, train_backbone_from, train_fusion=
         p.requires_grad = train_fusion
     head = [p for n, p in model.named_parameters() if not n.startswith('backbone.') and p.requires_grad]
     bb = [p for n, p in model.named_parameters()
-          if n.startswith('backbone.') and int(n.split('.')[2]) >= train_backbone_from]
+          if n.startswith('backbone.') and (int(n.split('.')[2]) >= train_backbone_from or (bool(levels) and n.endswith('.theta')))]
     for n, p in model.named_parameters():
         if n.startswith('backbone.'):
-            p.requires_grad = int(n.split('.')[2]) >= train_backbone_from
+            # frozen blocks keep weights and BN statistics; their QCFS thresholds still learn
+            p.requires_grad = int(n.split('.')[2]) >= train_backbone_from or (bool(levels) and n.endswith('.theta'))
     # QCFS thresholds learn faster than the weights (theta_lr x lr): they move by whole levels
     thetas = [p for n, p in model.named_parameters() if n.endswith('.theta') and p.requires_grad]
     ids = {id(p) for p in thetas}
@@ -264,7 +265,7 @@ def cmd_qcfs(a):
         mobilenet_v3.calibrate(model, run)
     nets.set_levels(model, a.levels)
     cfg = nets.config('qcfs', fusion=not a.no_fusion, levels=a.levels)
-    rpn_stage(a, name, model, cfg, a.steps or (10 if a.smoke else 800), 2e-4, train_backbone_from=0, levels=a.levels)
+    rpn_stage(a, name, model, cfg, a.steps or (10 if a.smoke else 800), 2e-4, train_backbone_from=6, levels=a.levels)
     return model, cfg
 
 
@@ -293,7 +294,7 @@ def main(argv=None):
     ap.add_argument('--weights', default=os.path.join(MODELS, '..', '..', 'shared', 'weights'))
     ap.add_argument('--steps', type=int, default=0, help='steps of the stage (0: its default)')
     ap.add_argument('--batch', type=int, default=16)
-    ap.add_argument('--levels', type=int, default=8, help='QCFS levels L (= the shipped T)')
+    ap.add_argument('--levels', type=int, default=16, help='QCFS levels L (= the shipped T)')
     ap.add_argument('--no-fusion', action='store_true', help='the RGB-only ablation')
     ap.add_argument('--theta-lr', type=float, default=50.0, help='QCFS threshold learning rate / weight learning rate')
     ap.add_argument('--seed', type=int, default=0)

@@ -441,3 +441,39 @@ fn motion_and_events_subcommands() {
     assert!(times.len() > 100 && times.windows(2).all(|w| w[0] <= w[1]));
     assert!(times[0] > 0.0 && *times.last().unwrap() <= 9.0 / 30.0 + 1e-9);
 }
+
+/// With no `--model` the binary runs the embedded default model (models/default.*), in SNN mode at
+/// its shipped T, and stays on the walking man of the fixture frames.
+#[test]
+fn default_model_is_embedded_and_tracks() {
+    let seq = otb_sequence("default", &MAN_GT);
+    let out = seq.parent().unwrap().join("boxes.txt");
+    let o = run(&[
+        "track",
+        seq.to_str().unwrap(),
+        "--output",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let summary = format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
+    assert!(summary.contains("spiketrack_nano"), "{summary}");
+    let boxes: Vec<Vec<f64>> = std::fs::read_to_string(&out)
+        .unwrap()
+        .lines()
+        .map(|l| l.split(',').map(|v| v.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(boxes.len(), 10);
+    for (b, gt) in boxes.iter().zip(MAN_GT) {
+        let g: Vec<f64> = gt.split(',').map(|v| v.parse().unwrap()).collect();
+        let (cx, cy) = (b[0] + b[2] / 2.0, b[1] + b[3] / 2.0);
+        let (gx, gy) = (g[0] + g[2] / 2.0, g[1] + g[3] / 2.0);
+        assert!(
+            (cx - gx).abs() < 10.0 && (cy - gy).abs() < 10.0,
+            "{b:?} vs {g:?}"
+        );
+    }
+}

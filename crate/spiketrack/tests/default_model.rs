@@ -1,0 +1,138 @@
+//! The shipped default model (`models/default.{json,safetensors}`, trained by models/train/train.py):
+//! it loads, fits the architecture budget, its Rust outputs follow the PyTorch twin on real frames
+//! (fixtures by models/train/make_default_fixture.py), and its SNN at the shipped T tracks like its ANN.
+
+mod common;
+
+use common::{hwc_to_chw, init_box, rel_err, to_array2, to_array3, with_frame};
+use spiketrack::model::weights::Weights;
+use spiketrack::model::BackboneConfig;
+use spiketrack::{BBox, Mode, ModelConfig, SiamRpn, Tracker};
+
+const JSON: &str = include_str!("../../../models/default.json");
+const WEIGHTS: &[u8] = include_bytes!("../../../models/default.safetensors");
+const QCFS_TRACK: &str = include_str!("fixtures/default_model/qcfs/track.json");
+const QCFS_STAGES: &[u8] = include_bytes!("fixtures/default_model/qcfs/stages.safetensors");
+const RELU_TRACK: &str = include_str!("fixtures/default_model/relu/track.json");
+const RELU_STAGES: &[u8] = include_bytes!("fixtures/default_model/relu/stages.safetensors");
+
+fn config(qcfs: bool) -> ModelConfig {
+    let mut c = ModelConfig::from_json(JSON).unwrap();
+    if !qcfs {
+        c.snn.qcfs_levels = None;
+    }
+    c
+}
+
+fn model(qcfs: bool) -> SiamRpn {
+    SiamRpn::load(config(qcfs), WEIGHTS).unwrap()
+}
+
+#[test]
+fn shipped_model_is_the_compact_spiking_architecture() {
+    let m = model(true);
+    let c = &m.config;
+    assert_eq!(c.architecture.backbone, BackboneConfig::MobilenetV3Small {});
+    assert_eq!(c.architecture.head.anchor_num(), 5);
+    assert!(c.architecture.fusion.is_some());
+    let levels = c.snn.qcfs_levels.expect("trained with QCFS");
+    assert_eq!(c.snn.timesteps, levels, "shipped T = L");
+    assert_eq!(c.tracker.score_size(), 9);
+    // every firing site ships its thresholds, and nothing else is left over
+    let mut w = Weights::from_safetensors(WEIGHTS).unwrap();
+    let _ = SiamRpn::from_weights(c.clone(), &mut w).unwrap();
+    assert_eq!(w.remaining().count(), 0, "unused tensors");
+    assert!(WEIGHTS.len() < 4 << 20, "a few MB");
+}
+
+/// Tracks the fixture frames as the fixture did (observe frame 1, init on 2, track 3..10) and
+/// compares the first step's head outputs and every box with PyTorch's; returns the worst box IoU.
+fn follow(qcfs: bool, track: &str, stages: &[u8], tolerance: f64) -> f64 {
+    let track: serde_json::Value = serde_json::from_str(track).unwrap();
+    let mut st = Weights::from_safetensors(stages).unwrap();
+    let mut tr = Tracker::with_model_config(model(qcfs), Mode::Ann).unwrap();
+    with_frame(0, |f| tr.observe(f).unwrap());
+    with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());
+    let x = with_frame(2, |f| tr.search_crop(f).unwrap());
+    assert_eq!(x, hwc_to_chw(&st.take_any("search_crop").unwrap()));
+    let cls = to_array3(&st.take_any("cls").unwrap());
+    let loc = to_array3(&st.take_any("loc").unwrap());
+    let mut worst = 1.0f64;
+    for (k, step) in track["steps"].as_array().unwrap().iter().enumerate() {
+        let i = step["frame"].as_u64().unwrap() as usize - 1;
+        let got = with_frame(i, |f| tr.track(f).unwrap());
+        if k == 0 {
+            let m = tr.model();
+            let fusion = m.fusion().unwrap();
+            let zm = to_array2(&st.take_any("template_motion").unwrap());
+            let xm = to_array2(&st.take_any("search_motion").unwrap());
+            let z = hwc_to_chw(&st.take_any("template_crop").unwrap());
+            let tz = m
+                .template(&fusion.apply(z, &zm).unwrap().0, Mode::Ann)
+                .unwrap();
+            let out = m
+                .track(&tz, &fusion.apply(x.clone(), &xm).unwrap().0, Mode::Ann)
+                .unwrap();
+            for (name, got, want) in [("cls", &out.cls, &cls), ("loc", &out.loc, &loc)] {
+                let e = rel_err(got, want);
+                assert!(e <= tolerance, "{name}: relative error {e:e}");
+            }
+            // the budget: at most ~150 M operations per search frame (motion + fusion included)
+            let ops = got.energy.macs + got.energy.acs;
+            assert!(ops <= 150_000_000, "{ops} operations per frame");
+        }
+        let b: Vec<f64> = serde_json::from_value(step["bbox"].clone()).unwrap();
+        let iou = got.bbox.iou(&BBox::new(b[0], b[1], b[2], b[3]));
+        assert_eq!(got.best_index as u64, step["best_idx"].as_u64().unwrap());
+        worst = worst.min(iou);
+    }
+    worst
+}
+
+/// With ReLUs in place of QCFS the network is continuous: Rust and PyTorch agree to float rounding.
+#[test]
+fn shipped_weights_follow_pytorch_exactly_with_relus() {
+    let worst = follow(false, RELU_TRACK, RELU_STAGES, 1e-4);
+    assert!(worst > 0.9999, "box IoU {worst}");
+}
+
+/// With QCFS (as shipped) a pre-activation within float rounding of one of the L level edges can
+/// round the other way in Rust than in PyTorch, and each such flip moves later layers by a level,
+/// which can flip more: the outputs agree to a few percent, the chosen anchors exactly.
+#[test]
+fn shipped_model_follows_pytorch_on_real_frames() {
+    let worst = follow(true, QCFS_TRACK, QCFS_STAGES, 0.1);
+    assert!(worst > 0.8, "box IoU {worst}");
+}
+
+/// The SNN at T = L gives QCFS's counts for constant currents (and its depthwise layers fire from
+/// rates, mobilenet_v3.rs), so it differs from the ANN only by the same level flips of float
+/// rounding: boxes close, frame by frame, and less energy.
+#[test]
+fn shipped_snn_at_its_t_tracks_like_its_ann() {
+    let track: serde_json::Value = serde_json::from_str(QCFS_TRACK).unwrap();
+    let m = model(true);
+    let t = m.config.snn.timesteps;
+    let mut ann = Tracker::with_model_config(model(true), Mode::Ann).unwrap();
+    let mut snn = Tracker::with_model_config(m, Mode::Snn { timesteps: t }).unwrap();
+    for tr in [&mut ann, &mut snn] {
+        with_frame(0, |f| tr.observe(f).unwrap());
+        with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());
+    }
+    let (mut ea, mut es) = (0.0, 0.0);
+    for i in 2..10 {
+        let a = with_frame(i, |f| ann.track(f).unwrap());
+        let s = with_frame(i, |f| snn.track(f).unwrap());
+        assert!(
+            a.bbox.iou(&s.bbox) > 0.85,
+            "frame {}: {:?} vs {:?}",
+            i + 1,
+            a.bbox,
+            s.bbox
+        );
+        ea += a.energy.joules;
+        es += s.energy.joules;
+        assert!(s.energy.acs > 0 && s.energy.spikes > 0);
+    }
+    assert!(es < ea, "SNN energy {es} J vs ANN {ea} J");
+}

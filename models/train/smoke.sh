@@ -1,0 +1,26 @@
+#!/usr/bin/env bash
+# CI smoke of the model pipeline: every training stage and the export on a few frames and steps, the
+# export loaded and run by the Rust tracker, and the shipped model's parity fixture regenerated and
+# compared with the committed one. PY: a python with models/requirements.txt (.ci/run makes target/venv-train).
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+PY=${PY:-$([ -x target/venv-train/bin/python ] && echo target/venv-train/bin/python || echo python3)}
+work=$(mktemp -d)
+trap 'rm -rf "$work"' EXIT
+"$PY" models/train/train.py all --smoke --work "$work" -o "$work/model" | tail -4
+cargo build --release -q -p spiketrack-cli
+seq=${SPIKETRACK_DATA:-../shared/data}/sequences/OTB_Man
+target/release/spiketrack track "$seq" --model "$work/model.safetensors" --output "$work/boxes.txt" | tail -1
+test "$(wc -l < "$work/boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.txt")"
+"$PY" models/train/make_default_fixture.py models/default --out "$work/fixture" | tail -1
+# the ReLU variant is continuous, so it must regenerate to rounding; the QCFS one may differ by level
+# flips on another CPU (see crate/spiketrack/tests/default_model.rs) and is not compared here
+"$PY" - "$work/fixture/relu/track.json" crate/spiketrack/tests/fixtures/default_model/relu/track.json <<'PYEOF'
+import json, sys
+a, b = (json.load(open(p))['steps'] for p in sys.argv[1:])
+assert len(a) == len(b)
+for x, y in zip(a, b):
+    assert x['best_idx'] == y['best_idx'] and max(abs(u - v) for u, v in zip(x['bbox'], y['bbox'])) < 1e-3, (x, y)
+print('smoke: the shipped model\'s (ReLU) fixture regenerates (%d steps)' % len(a))
+PYEOF
+echo "model pipeline smoke: ok"
