@@ -27,6 +27,9 @@ pub struct TrackResult {
     pub score: f32,
     /// Energy of this frame, joules.
     pub energy_j: f64,
+    /// Energy the same network spends on this frame as an ANN (every operation a MAC), joules:
+    /// `energy_j / ann_energy_j` is the SNN's saving (1 in ANN mode).
+    pub ann_energy_j: f64,
     /// Multiply-accumulates (as a JS number).
     pub macs: f64,
     /// Spike-driven accumulates.
@@ -56,6 +59,23 @@ pub struct TrackResult {
 pub struct WebTracker {
     inner: Tracker,
     pursuit: Pursuit,
+    /// Joules of the network's search pass in ANN mode (content-independent: dense op counts).
+    ann_network_j: f64,
+}
+
+/// The default model (`models/default.{json,safetensors}`), embedded at build time.
+const DEFAULT_JSON: &str = include_str!("../../../models/default.json");
+const DEFAULT_WEIGHTS: &[u8] = include_bytes!("../../../models/default.safetensors");
+
+/// Joules of one ANN search pass of `model`: its dense op counts do not depend on the pixels, so
+/// zero crops of the configured sizes give them exactly.
+fn ann_network_joules(model: &SiamRpn) -> Result<f64, JsError> {
+    let t = &model.config.tracker;
+    let z = ndarray::Array3::<f32>::zeros((3, t.exemplar_size, t.exemplar_size));
+    let x = ndarray::Array3::<f32>::zeros((3, t.instance_size, t.instance_size));
+    let tz = model.template(&z, Mode::Ann).map_err(js)?;
+    let out = model.track(&tz, &x, Mode::Ann).map_err(js)?;
+    Ok(t.energy.joules(&out.ops))
 }
 
 fn frame(rgba: &[u8], width: u32, height: u32) -> Result<Frame<'_>, JsError> {
@@ -89,12 +109,43 @@ impl WebTracker {
             }
         };
         let model = SiamRpn::load(cfg, weights).map_err(js)?;
+        let ann_network_j = ann_network_joules(&model)?;
         let mut inner = Tracker::with_model_config(model, mode).map_err(js)?;
         inner.set_clock(Box::new(js_sys::Date::now));
         Ok(WebTracker {
             inner,
             pursuit: Pursuit::new(PursuitConfig::default()).map_err(js)?,
+            ann_network_j,
         })
+    }
+
+    /// A tracker over the embedded default model (see models/MODEL_CARD.md).
+    pub fn default_model(mode: &str, timesteps: u32) -> Result<WebTracker, JsError> {
+        WebTracker::new(DEFAULT_JSON, DEFAULT_WEIGHTS, mode, timesteps)
+    }
+
+    /// The model's name.
+    #[wasm_bindgen(getter)]
+    pub fn model_name(&self) -> String {
+        self.inner.model().config.name.clone()
+    }
+
+    /// The mode, `"ann"` or `"snn"`.
+    #[wasm_bindgen(getter)]
+    pub fn mode(&self) -> String {
+        match self.inner.mode() {
+            Mode::Ann => "ann".into(),
+            Mode::Snn { .. } => "snn".into(),
+        }
+    }
+
+    /// SNN simulation length (0 in ANN mode).
+    #[wasm_bindgen(getter)]
+    pub fn timesteps(&self) -> u32 {
+        match self.inner.mode() {
+            Mode::Ann => 0,
+            Mode::Snn { timesteps } => timesteps,
+        }
     }
 
     /// Whether the model has the fusion module and it is on.
@@ -154,6 +205,16 @@ impl WebTracker {
         let c = self
             .pursuit
             .update(Some((&t.bbox, t.score)), width as usize, height as usize);
+        // motion source and fusion run on analog pixels in both modes: their energy is shared
+        let em = &self.inner.model().config.tracker.energy;
+        let pre: f64 = t
+            .energy
+            .ops
+            .layers
+            .iter()
+            .filter(|l| l.name.starts_with("motion") || l.name.starts_with("fusion"))
+            .map(|l| l.macs as f64 * em.mac_pj * 1e-12 + l.acs as f64 * em.ac_pj * 1e-12)
+            .sum();
         Ok(TrackResult {
             x: t.bbox.x,
             y: t.bbox.y,
@@ -161,6 +222,7 @@ impl WebTracker {
             h: t.bbox.h,
             score: t.score,
             energy_j: t.energy.joules,
+            ann_energy_j: pre + self.ann_network_j,
             macs: t.energy.macs as f64,
             acs: t.energy.acs as f64,
             spikes: t.energy.spikes as f64,

@@ -1,0 +1,173 @@
+// The page end to end in Debian's Chromium, driven by playwright-core: a fake webcam plays a Y4M clip
+// of a real sequence (tests/web/make_clip.py, frame index tags in the corner), the test drags the
+// ground-truth box through the UI, lets the default model track (SNN, in the worker), reads the boxes
+// back from the page and scores them against the ground truth; then the robot panel against a
+// recording rosbridge server (Twists at the set rate while following, a zero after the e-stop and
+// before the socket closes); then the bad inputs (a box of zero size, a corrupt model file, the
+// worker crashing, a denied camera) leave the page saying what happened and usable. Saves a
+// screenshot. Usage: node tests/web/e2e.mjs CLIP.y4m CLIP.json OUT_DIR
+import { createRequire } from 'node:module';
+import fs from 'node:fs';
+import http from 'node:http';
+import path from 'node:path';
+import { chromium } from 'playwright-core';
+
+const require = createRequire(new URL('../gateway/', import.meta.url));
+const { WebSocketServer } = require('ws');
+const [clip, gtFile, outDir] = process.argv.slice(2);
+const gt = JSON.parse(fs.readFileSync(gtFile, 'utf8'));
+const root = path.join(path.dirname(new URL(import.meta.url).pathname), '..', '..', 'web');
+fs.mkdirSync(outDir, { recursive: true });
+let failed = 0;
+const check = (ok, what) => { console.log(`${ok ? 'ok  ' : 'FAIL'} ${what}`); if (!ok) failed++; };
+const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
+
+// the page, served as files (what `spiketrack-gateway --web web` does)
+const types = { '.html': 'text/html', '.js': 'text/javascript', '.css': 'text/css', '.wasm': 'application/wasm', '.json': 'application/json' };
+const server = http.createServer((req, res) => {
+  const p = path.join(root, decodeURIComponent(new URL(req.url, 'http://x').pathname));
+  const f = p.endsWith('/') ? path.join(p, 'index.html') : p;
+  if (!f.startsWith(root) || !fs.existsSync(f)) { res.writeHead(404); res.end(); return; }
+  res.writeHead(200, { 'content-type': types[path.extname(f)] || 'application/octet-stream' });
+  fs.createReadStream(f).pipe(res);
+});
+await new Promise((r) => server.listen(0, '127.0.0.1', r));
+const base = `http://127.0.0.1:${server.address().port}`;
+
+// a recording rosbridge server
+const got = [];
+const wss = new WebSocketServer({ port: 0, host: '127.0.0.1' });
+await new Promise((r) => wss.once('listening', r));
+wss.on('connection', (s) => s.on('message', (d) => got.push({ t: Date.now(), m: JSON.parse(String(d)) })));
+const rosUrl = `ws://127.0.0.1:${wss.address().port}`;
+
+const flags = ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
+  '--disable-background-networking', '--disable-component-update', '--disable-sync',
+  '--use-fake-device-for-media-stream', `--use-file-for-fake-video-capture=${clip}`];
+const userDir = fs.mkdtempSync(path.join(outDir, 'profile-'));
+const ctx = await chromium.launchPersistentContext(userDir, {
+  executablePath: process.env.CHROMIUM || '/usr/bin/chromium', args: [...flags, '--use-fake-ui-for-media-stream'],
+  viewport: { width: 1100, height: 700 },
+});
+const page = ctx.pages()[0] || await ctx.newPage();
+page.on('console', (m) => { if (m.type() === 'error') console.log('page error:', m.text()); });
+page.on('pageerror', (e) => console.log('page exception:', e.message));
+const errors = () => page.evaluate(() => window.spiketrack.errors.slice());
+
+await page.goto(`${base}/?tags=1`);
+await page.waitForFunction(() => /spiketrack_nano/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
+check(true, `the default model loads in the worker: ${await page.textContent('#model-info')}`);
+await page.click('#camera-start');
+await page.waitForFunction(() => window.spiketrack.frames > 2, null, { timeout: 20000 });
+
+// drag the ground-truth box of the frame on screen (the clip loops; wait for an early frame)
+await page.waitForFunction(() => window.spiketrack.tag !== null && window.spiketrack.tag < 6, null, { timeout: 40000 });
+const tag = await page.evaluate(() => window.spiketrack.tag);
+const [x, y, w, h] = gt.gt[tag];
+const ob = await page.locator('#overlay').boundingBox();
+const sx = ob.width / gt.width, sy = ob.height / gt.height;
+await page.mouse.move(ob.x + x * sx, ob.y + y * sy);
+await page.mouse.down();
+await page.mouse.move(ob.x + (x + w / 2) * sx, ob.y + (y + h / 2) * sy, { steps: 3 });
+await page.mouse.move(ob.x + (x + w) * sx, ob.y + (y + h) * sy, { steps: 3 });
+await page.mouse.up();
+
+// track the rest of this pass of the clip
+const t0 = Date.now();
+await page.waitForFunction((n) => {
+  const l = window.spiketrack.log;
+  return l.length > 2 && (l[l.length - 1].tag >= n - 3 || l[l.length - 1].tag < l[0].tag);
+}, gt.frames, { timeout: 90000, polling: 200 });
+const log = await page.evaluate(() => window.spiketrack.log.slice());
+const pass = [];
+for (const e of log) { if (pass.length && e.tag < pass[pass.length - 1].tag) break; pass.push(e); }
+const iou = (a, b) => {
+  const ix = Math.max(0, Math.min(a[0] + a[2], b[0] + b[2]) - Math.max(a[0], b[0]));
+  const iy = Math.max(0, Math.min(a[1] + a[3], b[1] + b[3]) - Math.max(a[1], b[1]));
+  return ix * iy / (a[2] * a[3] + b[2] * b[3] - ix * iy);
+};
+const ious = pass.map((e) => iou(e.box, gt.gt[e.tag]));
+const good = ious.filter((v) => v >= 0.5).length;
+const fps = pass.length / ((Date.now() - t0) / 1000);
+console.log(`tracked ${pass.length} frames (tags ${pass[0].tag}..${pass[pass.length - 1].tag}), IoU >= 0.5 on ${good}, mean IoU ${(ious.reduce((a, b) => a + b, 0) / ious.length).toFixed(3)}, ~${fps.toFixed(1)} fps`);
+console.log('first frames:', pass.slice(0, 3).map((e) => `tag ${e.tag} box ${e.box.map((v) => v.toFixed(0))} gt ${gt.gt[e.tag]}`).join('; '));
+check(pass.length >= 10, 'the page tracked at least 10 frames of the clip');
+check(good >= 0.7 * pass.length, 'IoU >= 0.5 with the ground truth on most (70 %) of the tracked frames');
+check(pass.every((e) => e.energy_j > 0 && e.ann_energy_j > e.energy_j), 'every frame reports its energy, below the same network as an ANN');
+await page.screenshot({ path: path.join(outDir, 'screenshot.png') });
+
+// the robot panel
+await page.fill('#gateway-url', rosUrl);
+await page.click('#connect');
+await page.waitForFunction(() => window.spiketrack.link.state === 'connected', null, { timeout: 10000 });
+await page.click('#follow');
+const f0 = Date.now();
+await sleep(3000);
+const pubs = (from, to = Infinity) => got.filter((g) => g.t >= from && g.t < to && g.m.op === 'publish' && g.m.topic === '/cmd_vel');
+const rate = pubs(f0 + 200, f0 + 2800).length / 2.6;
+check(got.some((g) => g.m.op === 'advertise' && g.m.topic === '/cmd_vel' && g.m.type === 'geometry_msgs/Twist'), 'advertises /cmd_vel as geometry_msgs/Twist');
+check(rate >= 7 && rate <= 13, `Twists arrive at the set 10 Hz while following (${rate.toFixed(1)} Hz)`);
+const isZero = (m) => m.linear.x === 0 && m.angular.z === 0;
+const e0 = Date.now();
+await page.click('#estop');
+await sleep(600);
+const after = pubs(e0);
+check(after.length > 0 && after.every((g) => isZero(g.m.msg)), 'the e-stop sends a zero Twist and nothing else after it');
+check(got.some((g) => g.t >= e0 && g.m.op === 'call_service' && g.m.service === '/gateway/estop'), 'the e-stop calls the gateway e-stop service');
+await page.click('#follow');
+await sleep(500);
+const c0 = Date.now();
+await page.click('#disconnect');
+await sleep(500);
+const last = pubs(c0);
+check(last.length > 0 && isZero(last[last.length - 1].m.msg), 'a zero Twist is the last message before the socket closes');
+
+// bad inputs
+const before = (await errors()).length;
+await page.locator('#overlay').scrollIntoViewIfNeeded();
+const ob2 = await page.locator('#overlay').boundingBox();
+await page.mouse.move(ob2.x + 50, ob2.y + 50);
+await page.mouse.down();
+await page.mouse.up();
+check((await errors()).slice(before).some((m) => /too small/.test(m)), 'a box of zero size is refused with a message');
+await page.setInputFiles('#model-file', [
+  { name: 'bad.json', mimeType: 'application/json', buffer: Buffer.from('{"name": "broken"') },
+  { name: 'bad.safetensors', mimeType: 'application/octet-stream', buffer: Buffer.from('not a model') },
+]);
+await page.click('#apply');
+await page.waitForFunction(() => window.spiketrack.errors.some((m) => /loading the model/.test(m)), null, { timeout: 20000 });
+await page.waitForFunction(() => /spiketrack_nano/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
+check(true, 'a corrupt model file is reported and the page falls back to the default model');
+await page.setInputFiles('#model-file', []);
+await page.evaluate(() => window.spiketrack.worker.dispatchEvent(new ErrorEvent('error', { message: 'simulated crash' })));
+await page.waitForFunction(() => window.spiketrack.errors.some((m) => /worker stopped/.test(m)), null, { timeout: 5000 });
+await page.waitForFunction(() => /spiketrack_nano/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
+const n0 = await page.evaluate(() => window.spiketrack.log.length);
+await page.locator('#overlay').scrollIntoViewIfNeeded();
+const ob3 = await page.locator('#overlay').boundingBox();
+await page.mouse.move(ob3.x + 60, ob3.y + 40);
+await page.mouse.down();
+await page.mouse.move(ob3.x + 100, ob3.y + 100, { steps: 3 });
+await page.mouse.up();
+await page.waitForFunction((n) => window.spiketrack.log.length > 0 && window.spiketrack.log.length !== n, n0, { timeout: 30000 });
+check(true, 'after a worker crash the page restarts it and tracks again');
+await ctx.close();
+
+// a denied camera: no fake-UI auto-accept, permission refused
+const ctx2 = await chromium.launchPersistentContext(fs.mkdtempSync(path.join(outDir, 'profile-')), {
+  executablePath: process.env.CHROMIUM || '/usr/bin/chromium', args: flags, permissions: [],
+});
+const p2 = ctx2.pages()[0] || await ctx2.newPage();
+await p2.goto(base);
+await p2.click('#camera-start');
+await p2.waitForFunction(() => !document.getElementById('error').hidden, null, { timeout: 20000 });
+const msg = await p2.textContent('#error');
+check(/camera/i.test(msg), `a denied camera is reported: "${msg}"`);
+check(await p2.isEnabled('#camera-start'), 'and the page stays usable (Start camera can be pressed again)');
+await ctx2.close();
+
+server.close();
+wss.close();
+for (const d of fs.readdirSync(outDir)) if (d.startsWith('profile-')) fs.rmSync(path.join(outDir, d), { recursive: true, force: true });
+if (failed) { console.log(`${failed} check(s) failed`); process.exit(1); }
+console.log('web e2e: all checks passed');

@@ -1,0 +1,311 @@
+// The page: camera -> worker (the wasm tracker) -> overlay, stats, views; tracker output -> robot link.
+// No framework, no build step beyond web/build.sh (the wasm package in web/pkg).
+//
+// State for tests and debugging is on `window.spiketrack`: `log` holds one entry per tracked frame
+// ({n, box, score, energy_j, ann_energy_j, tag}). With `?tags=1` the page reads a 16-bit frame index
+// drawn into the frame's top-left corner (16 cells of 4x4 px, most significant first, white = 1), as
+// the end-to-end test's synthetic camera clips carry; a real camera has no tags.
+import { RobotLink } from './robot.js';
+
+const $ = (id) => document.getElementById(id);
+const params = new URLSearchParams(location.search);
+const LOST_SCORE = 0.3; // below this for LOST_FRAMES frames: the target is lost, the robot gets zero
+const LOST_FRAMES = 10;
+const state = {
+  worker: null, configured: null, inFlight: false, stream: null, frames: 0, tracked: 0,
+  lastResultAt: 0, fps: 0, lowScore: 0, phase: 'idle', tag: null, log: [], errors: [],
+};
+window.spiketrack = state;
+
+const video = document.createElement('video');
+video.muted = true;
+video.playsInline = true;
+const frameCanvas = $('frame');
+const frameCtx = frameCanvas.getContext('2d', { willReadFrequently: true });
+const overlay = $('overlay');
+const overlayCtx = overlay.getContext('2d');
+
+function showError(msg) {
+  state.errors.push(msg);
+  const e = $('error');
+  e.textContent = msg;
+  e.hidden = false;
+}
+function clearError() { $('error').hidden = true; }
+
+// ---------------------------------------------------------------- the worker
+function settings() {
+  const t = Number($('timesteps').value);
+  return { mode: $('mode').value, timesteps: Number.isInteger(t) && t >= 0 ? t : 0, fusion: $('fusion').checked };
+}
+
+function startWorker() {
+  const w = new Worker(new URL('./worker.js', import.meta.url), { type: 'module' });
+  w.onmessage = onWorkerMessage;
+  w.onerror = (e) => {
+    e.preventDefault();
+    showError(`The tracker worker stopped (${e.message || 'crashed'}); it was restarted, select the target again.`);
+    restartWorker();
+  };
+  state.worker = w;
+  state.inFlight = false;
+  state.phase = 'idle';
+}
+
+function restartWorker() {
+  if (state.worker) state.worker.terminate();
+  startWorker();
+  configure(state.configured ? state.configured.model : null);
+}
+
+function configure(model) {
+  state.configured = { ...settings(), model };
+  $('model-info').textContent = 'loading...';
+  state.worker.postMessage({ type: 'configure', ...state.configured });
+}
+
+function onWorkerMessage(e) {
+  const m = e.data;
+  if (m.type === 'ready') {
+    $('model-info').textContent = `${m.model}: ${m.mode === 'snn' ? `SNN, T = ${m.timesteps}` : 'ANN'}` +
+      (m.fusion ? ', motion fusion on' : ', RGB only');
+    state.ready = m;
+  } else if (m.type === 'error') {
+    showError(`Error while ${m.during}: ${m.message}`);
+    if (m.during === 'loading the model' && state.configured && state.configured.model) {
+      $('model-info').textContent = 'that model could not be loaded; back to the built-in default';
+      configure(null);
+    }
+  } else if (m.type === 'frame') {
+    state.inFlight = false;
+    state.phase = m.phase;
+    if (m.result) onResult(m);
+    else if (m.phase === 'idle') drawOverlay(null);
+  }
+}
+
+// ---------------------------------------------------------------- the camera
+async function listDevices() {
+  try {
+    const devices = (await navigator.mediaDevices.enumerateDevices()).filter((d) => d.kind === 'videoinput');
+    const sel = $('device');
+    const current = sel.value;
+    sel.innerHTML = '<option value="">default</option>';
+    for (const d of devices) {
+      const o = document.createElement('option');
+      o.value = d.deviceId;
+      o.textContent = d.label || `camera ${sel.length}`;
+      sel.append(o);
+    }
+    sel.value = current;
+  } catch { /* no device list: the default camera still works */ }
+}
+
+async function startCamera() {
+  clearError();
+  if (!navigator.mediaDevices || !navigator.mediaDevices.getUserMedia) {
+    showError('This browser gives no camera access here (a secure context is needed: open the page from localhost or https).');
+    return;
+  }
+  stopCamera();
+  const [w, h] = $('resolution').value.split('x').map(Number);
+  const video_ = { width: { ideal: w }, height: { ideal: h } };
+  if ($('device').value) video_.deviceId = { exact: $('device').value };
+  try {
+    state.stream = await navigator.mediaDevices.getUserMedia({ video: video_, audio: false });
+  } catch (e) {
+    const why = {
+      NotAllowedError: 'Camera access was denied: allow it in the site settings and press Start camera again.',
+      NotFoundError: 'No camera was found.',
+      NotReadableError: 'The camera is in use by another program.',
+      OverconstrainedError: 'The camera does not offer that device or resolution.',
+    }[e.name] || `The camera could not be opened: ${e.message}`;
+    showError(why);
+    return;
+  }
+  video.srcObject = state.stream;
+  await video.play();
+  await listDevices();
+  $('camera-start').disabled = true;
+  $('camera-stop').disabled = false;
+  $('hint').textContent = 'Drag a box around the target.';
+  scheduleFrame();
+}
+
+function stopCamera() {
+  if (state.stream) state.stream.getTracks().forEach((t) => t.stop());
+  state.stream = null;
+  $('camera-start').disabled = false;
+  $('camera-stop').disabled = true;
+  link.zero();
+}
+
+function scheduleFrame() {
+  if (!state.stream) return;
+  if (video.requestVideoFrameCallback) video.requestVideoFrameCallback(onVideoFrame);
+  else requestAnimationFrame(onVideoFrame);
+}
+
+function readTag(px, width) {
+  let v = 0;
+  for (let i = 0; i < 16; i++) v = (v << 1) | (px[(2 * width + 4 * i + 2) * 4] > 128 ? 1 : 0);
+  return v;
+}
+
+function onVideoFrame() {
+  if (!state.stream) return;
+  const w = video.videoWidth, h = video.videoHeight;
+  if (w && h && !state.inFlight && !document.hidden) {
+    if (frameCanvas.width !== w || frameCanvas.height !== h) {
+      frameCanvas.width = overlay.width = w;
+      frameCanvas.height = overlay.height = h;
+    }
+    frameCtx.drawImage(video, 0, 0, w, h);
+    const img = frameCtx.getImageData(0, 0, w, h);
+    state.frames += 1;
+    state.tag = params.get('tags') === '1' ? readTag(img.data, w) : null;
+    state.inFlight = true;
+    const buf = img.data.buffer;
+    state.worker.postMessage({ type: 'frame', id: state.frames, width: w, height: h, rgba: buf, views: true }, [buf]);
+  }
+  scheduleFrame();
+}
+
+// ---------------------------------------------------------------- selection and results
+let drag = null;
+function toFrame(e) {
+  const r = overlay.getBoundingClientRect();
+  return { x: (e.clientX - r.left) * (overlay.width / r.width), y: (e.clientY - r.top) * (overlay.height / r.height) };
+}
+overlay.addEventListener('pointerdown', (e) => {
+  if (!state.stream) { showError('Start the camera first.'); return; }
+  overlay.setPointerCapture(e.pointerId);
+  drag = { a: toFrame(e), b: toFrame(e) };
+});
+overlay.addEventListener('pointermove', (e) => {
+  if (!drag) return;
+  drag.b = toFrame(e);
+  drawOverlay(null);
+});
+overlay.addEventListener('pointerup', (e) => {
+  if (!drag) return;
+  drag.b = toFrame(e);
+  const x = Math.min(drag.a.x, drag.b.x), y = Math.min(drag.a.y, drag.b.y);
+  const box = { x, y, w: Math.abs(drag.b.x - drag.a.x), h: Math.abs(drag.b.y - drag.a.y) };
+  drag = null;
+  if (box.w < 4 || box.h < 4) {
+    showError('That box is too small (at least 4 x 4 pixels): drag a box around the target.');
+    drawOverlay(null);
+    return;
+  }
+  clearError();
+  select(box);
+});
+
+function select(box) {
+  state.lowScore = 0;
+  state.log = [];
+  state.selected = box;
+  state.worker.postMessage({ type: 'select', box });
+  $('hint').textContent = 'Tracking (the first two frames initialise motion and the template).';
+}
+
+function drawOverlay(r) {
+  overlayCtx.clearRect(0, 0, overlay.width, overlay.height);
+  overlayCtx.lineWidth = 2;
+  if (drag) {
+    overlayCtx.strokeStyle = '#ff0';
+    overlayCtx.strokeRect(drag.a.x, drag.a.y, drag.b.x - drag.a.x, drag.b.y - drag.a.y);
+  }
+  if (r) {
+    overlayCtx.strokeStyle = state.lowScore > 0 ? '#f80' : '#0f0';
+    overlayCtx.strokeRect(r.x, r.y, r.w, r.h);
+    overlayCtx.fillStyle = overlayCtx.strokeStyle;
+    overlayCtx.font = '14px system-ui';
+    overlayCtx.fillText(r.score.toFixed(2), r.x, Math.max(12, r.y - 4));
+  }
+}
+
+const si = (v) => (v >= 1e6 ? `${(v / 1e6).toFixed(1)} M` : v >= 1e3 ? `${(v / 1e3).toFixed(1)} k` : `${v}`);
+function onResult(m) {
+  const r = m.result;
+  const now = performance.now();
+  if (state.lastResultAt) state.fps = state.fps ? 0.9 * state.fps + 0.1 * (1000 / (now - state.lastResultAt)) : 1000 / (now - state.lastResultAt);
+  state.lastResultAt = now;
+  state.tracked += 1;
+  state.lowScore = r.score < LOST_SCORE ? state.lowScore + 1 : 0;
+  state.log.push({ n: state.tracked, tag: state.tag, box: [r.x, r.y, r.w, r.h], score: r.score,
+                   energy_j: r.energy_j, ann_energy_j: r.ann_energy_j });
+  drawOverlay(r);
+  $('s-fps').textContent = state.fps.toFixed(1);
+  $('s-score').textContent = r.score.toFixed(3);
+  $('s-energy').textContent = `${(r.energy_j * 1e3).toFixed(3)} mJ`;
+  $('s-ratio').textContent = `${(r.ann_energy_j / r.energy_j).toFixed(2)}x less than the ANN (${(r.ann_energy_j * 1e3).toFixed(3)} mJ)`;
+  $('s-ops').textContent = `${si(r.macs)} / ${si(r.acs)}`;
+  $('s-spikes').textContent = si(r.spikes);
+  $('s-ms').textContent = `${r.crop_ms.toFixed(1)} / ${r.motion_ms.toFixed(1)} / ${r.network_ms.toFixed(1)}`;
+  if (m.motion) drawView($('motion'), new Uint8ClampedArray(m.motion), frameCanvas.width, frameCanvas.height);
+  if (m.mask && m.maskSize) drawView($('mask'), new Uint8ClampedArray(m.mask), m.maskSize, m.maskSize);
+  if (state.lowScore >= LOST_FRAMES) {
+    $('hint').textContent = 'Target lost (low score): the robot is told to stop. Drag a new box to re-select.';
+    link.zero();
+  } else if (link.following) {
+    link.command(r.linear_x, r.angular_z);
+  }
+  $('robot-cmd').textContent = link.following
+    ? `v ${link.cmd.linear.x.toFixed(2)} m/s, w ${link.cmd.angular.z.toFixed(2)} rad/s` : '-';
+}
+
+const scratch = document.createElement('canvas');
+function drawView(canvas, px, w, h) {
+  if (px.length !== w * h * 4) return;
+  scratch.width = w;
+  scratch.height = h;
+  scratch.getContext('2d').putImageData(new ImageData(px, w, h), 0, 0);
+  const c = canvas.getContext('2d');
+  c.imageSmoothingEnabled = false;
+  c.drawImage(scratch, 0, 0, canvas.width, canvas.height);
+}
+
+// ---------------------------------------------------------------- the robot link
+const link = new RobotLink({ url: $('gateway-url').value, rateHz: 10 });
+window.spiketrack.link = link;
+link.addEventListener('status', (e) => {
+  const d = e.detail;
+  $('robot-status').textContent = d.state + (d.following ? ', following' : '') + (d.lastError ? ` (${d.lastError})` : '');
+  $('connect').disabled = d.state !== 'disconnected' || link.wanted;
+  $('disconnect').disabled = !link.wanted;
+  $('follow').disabled = d.state !== 'connected' || d.following;
+  $('unfollow').disabled = !d.following;
+});
+$('connect').onclick = () => {
+  try {
+    const u = new URL($('gateway-url').value);
+    if (u.protocol !== 'ws:' && u.protocol !== 'wss:') throw new Error('use a ws:// or wss:// URL');
+    link.url = u.href;
+    link.connect();
+  } catch (e) { showError(`Gateway URL: ${e.message}`); }
+};
+$('disconnect').onclick = () => link.disconnect();
+$('follow').onclick = () => { try { link.follow(); } catch (e) { showError(e.message); } };
+$('unfollow').onclick = () => link.stop();
+$('estop').onclick = () => link.estop();
+document.addEventListener('visibilitychange', () => { if (document.hidden) link.zero(); });
+window.addEventListener('pagehide', () => link.disconnect());
+
+// ---------------------------------------------------------------- controls
+$('camera-start').onclick = startCamera;
+$('camera-stop').onclick = stopCamera;
+$('reset').onclick = () => { state.worker.postMessage({ type: 'reset' }); link.zero(); drawOverlay(null); };
+$('apply').onclick = async () => {
+  clearError();
+  const files = [...$('model-file').files];
+  if (!files.length) { configure(null); return; }
+  const json = files.find((f) => f.name.endsWith('.json'));
+  const weights = files.find((f) => f.name.endsWith('.safetensors'));
+  if (!json || !weights) { showError('Pick a model .json and its .safetensors together.'); return; }
+  configure({ json: await json.text(), weights: await weights.arrayBuffer() });
+};
+
+startWorker();
+configure(null);
