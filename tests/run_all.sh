@@ -12,6 +12,8 @@ cargo test --target wasm32-wasip1 -p spiketrack --lib --tests
 cargo test --target wasm32-unknown-unknown -p spiketrack --test parity --test snn --test motion --test default_model
 # the wasm-bindgen bindings: their tests in Node, then the generated packages (web and Node)
 cargo test --target wasm32-unknown-unknown -p spiketrack-web
+# the same binding tests in headless Chromium (wasm-bindgen-test-runner drives it through chromedriver)
+WASM_BINDGEN_USE_BROWSER=1 CHROMEDRIVER="$(command -v chromedriver)" cargo test --target wasm32-unknown-unknown -p spiketrack-web
 bash web/build.sh
 node tests/web/node_smoke.cjs
 # the gateway with roslibjs and roslibpy

@@ -67,18 +67,12 @@ def run_peers(seqs, weights, out):
     import cv2
     cv2.setNumThreads(1)
 
-    def nano():
-        p = cv2.TrackerNano_Params()
-        p.backbone = os.path.join(weights, 'nanotrack', 'nanotrackv2', 'nanotrack_backbone_sim.onnx')
-        p.neckhead = os.path.join(weights, 'nanotrack', 'nanotrackv2', 'nanotrack_head_sim.onnx')
-        return cv2.TrackerNano_create(p)
-
-    def kcf():
-        p = cv2.TrackerKCF_Params()
-        p.detect_thresh = 0.0
-        return cv2.TrackerKCF_create(p)
+    sys.path.insert(0, os.path.join(ROOT, 'tests', 'bench'))
+    import peers  # the same constructors and settings as the benchmark's peers
+    keys = {'OpenCV NanoTrack v2': 'nanotrack_v2', 'OpenCV CSRT': 'csrt', 'OpenCV KCF': 'kcf'}
     res = {}
-    for name, make in (('nanotrack_v2', nano), ('csrt', cv2.TrackerCSRT_create), ('kcf', kcf)):
+    for label, make in peers.trackers(weights):
+        name = keys[label]
         d = os.path.join(out, name)
         os.makedirs(d, exist_ok=True)
         n, t = 0, 0.0

@@ -11,16 +11,9 @@ import time
 import cv2
 
 
-def main():
-    seq, weights, n, warmup, reps = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
-    cv2.setNumThreads(1)
-    img = os.path.join(seq, "img")
-    files = sorted(f for f in os.listdir(img) if f.lower().endswith((".jpg", ".png")))[:n]
-    frames = [cv2.imread(os.path.join(img, f)) for f in files]
-    with open(os.path.join(seq, "groundtruth_rect.txt")) as f:
-        x, y, w, h = [float(t) for t in re.split(r"[,\t ]+", f.readline().strip())]
-    init = (int(round(x)), int(round(y)), int(round(w)), int(round(h)))
-
+def trackers(weights):
+    """[(name, constructor)] of the peers: NanoTrack v2 (its ONNX backbone and head), CSRT, and KCF
+    with detect_thresh 0 (metrics.md's settings)."""
     def nano():
         p = cv2.TrackerNano_Params()
         p.backbone = os.path.join(weights, "nanotrack", "nanotrackv2", "nanotrack_backbone_sim.onnx")
@@ -31,8 +24,20 @@ def main():
         p = cv2.TrackerKCF_Params()
         p.detect_thresh = 0.0
         return cv2.TrackerKCF_create(p)
+    return [("OpenCV NanoTrack v2", nano), ("OpenCV CSRT", cv2.TrackerCSRT_create), ("OpenCV KCF", kcf)]
 
-    for name, make in (("OpenCV NanoTrack v2", nano), ("OpenCV CSRT", cv2.TrackerCSRT_create), ("OpenCV KCF", kcf)):
+
+def main():
+    seq, weights, n, warmup, reps = sys.argv[1], sys.argv[2], int(sys.argv[3]), int(sys.argv[4]), int(sys.argv[5])
+    cv2.setNumThreads(1)
+    img = os.path.join(seq, "img")
+    files = sorted(f for f in os.listdir(img) if f.lower().endswith((".jpg", ".png")))[:n]
+    frames = [cv2.imread(os.path.join(img, f)) for f in files]
+    with open(os.path.join(seq, "groundtruth_rect.txt")) as f:
+        x, y, w, h = [float(t) for t in re.split(r"[,\t ]+", f.readline().strip())]
+    init = (int(round(x)), int(round(y)), int(round(w)), int(round(h)))
+
+    for name, make in trackers(weights):
         times, inits = [], []
         t = make()
         t.init(frames[0], init)

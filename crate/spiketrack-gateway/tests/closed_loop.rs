@@ -198,12 +198,12 @@ async fn robot_follows_the_target_to_the_stop_distance() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-#[ignore = "needs a trained tracker model (issue 4); run with --ignored and SPIKETRACK_MODEL=path"]
+#[ignore = "the default model loses the rendered target (measured: ends 2.64 m away, bearing -1.01 rad); run with --ignored [SPIKETRACK_MODEL=path]"]
 async fn robot_follows_the_target_with_the_real_tracker() {
     let path = std::env::var("SPIKETRACK_MODEL").unwrap_or_else(|_| {
         concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/../spiketrack/tests/fixtures/alex_tiny/model.safetensors"
+            "/../../models/default.safetensors"
         )
         .into()
     });
