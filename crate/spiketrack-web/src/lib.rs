@@ -4,6 +4,7 @@
 //! the pursuit controller's velocity command. Every failure is a JS `Error` with the core's message;
 //! nothing on the per-frame path panics.
 use spiketrack::control::{Pursuit, PursuitConfig};
+use spiketrack::energy::OpCounts;
 use spiketrack::{BBox, Frame, Mode, ModelConfig, PixelFormat, SiamRpn, Tracker};
 use wasm_bindgen::prelude::*;
 
@@ -207,14 +208,17 @@ impl WebTracker {
             .update(Some((&t.bbox, t.score)), width as usize, height as usize);
         // motion source and fusion run on analog pixels in both modes: their energy is shared
         let em = &self.inner.model().config.tracker.energy;
-        let pre: f64 = t
-            .energy
-            .ops
-            .layers
-            .iter()
-            .filter(|l| l.name.starts_with("motion") || l.name.starts_with("fusion"))
-            .map(|l| l.macs as f64 * em.mac_pj * 1e-12 + l.acs as f64 * em.ac_pj * 1e-12)
-            .sum();
+        let shared = OpCounts {
+            layers: t
+                .energy
+                .ops
+                .layers
+                .iter()
+                .filter(|l| l.name.starts_with("motion") || l.name.starts_with("fusion"))
+                .cloned()
+                .collect(),
+        };
+        let pre = em.joules(&shared);
         Ok(TrackResult {
             x: t.bbox.x,
             y: t.bbox.y,

@@ -48,12 +48,16 @@ impl Block {
         // the errors compound: at T = L the SNN lost the target where the QCFS ANN held it. The
         // depthwise layers therefore integrate their input train first and fire from its rate (a
         // constant current, for which IF neurons give QCFS exactly); their products are counted as MACs.
+        let rated;
         let input = match h.as_ref().unwrap_or(&x) {
-            s @ Signal::Spikes(_) => Signal::Analog(s.value()),
-            a => a.clone(),
+            Signal::Spikes(s) => {
+                rated = Signal::Analog(s.rate());
+                &rated
+            }
+            analog => analog,
         };
         let (n, conv) = &self.depthwise;
-        let c = r.conv(n, &input, conv)?;
+        let c = r.conv(n, input, conv)?;
         let s = r.fire(n, c, Act::Relu)?;
         let (n, conv) = &self.project;
         let y = r.linear(n, &s, conv)?;
