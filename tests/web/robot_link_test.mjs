@@ -83,9 +83,11 @@ wss.close();
 // the real gateway
 const { url: gw, proc } = await startGateway(process.argv[2]);
 try {
-  const l = new RobotLink({ url: gw, rateHz: 20, WebSocketImpl: WebSocket });
+  // short back-off and a longer wait: on a loaded CI machine the first attempt can miss the new
+  // gateway, and the default back-off (0.5, 1, 2, 4 s) then outlasts a 5 s wait
+  const l = new RobotLink({ url: gw, rateHz: 20, WebSocketImpl: WebSocket, backoffMs: [100, 400] });
   l.connect();
-  await connected(l);
+  await connected(l, 15000);
   l.follow(); l.command(0.3, 0);
   await sleep(1000);
   const probe = new WebSocket(gw);
