@@ -67,13 +67,15 @@ class Floor(torch.autograd.Function):
 
 
 class QCFS(nn.Module):
-    """ReLU when `levels` is None; else theta * clamp(floor(x L / theta + 1/2) / L, 0, 1) (QCFS), theta learned.
+    """ReLU (ReLU6 with cap=6) when `levels` is None; else theta * clamp(floor(x L / theta + 1/2) / L, 0, 1)
+    (QCFS), theta learned.
 
     `theta` starts at the layer's activation scale (set by `calibrate`), one value per layer."""
 
-    def __init__(self, levels=None):
+    def __init__(self, levels=None, cap=None):
         super().__init__()
         self.levels = levels
+        self.cap = cap
         self.theta = nn.Parameter(torch.tensor(6.0))
         self.record = None  # a list while calibrating
 
@@ -81,7 +83,7 @@ class QCFS(nn.Module):
         if self.record is not None:
             self.record.append(x.detach().flatten()[::97].clone())
         if self.levels is None:
-            return F.relu(x)
+            return F.relu(x) if self.cap is None else torch.clamp(x, 0, self.cap)
         L, t = self.levels, self.theta.abs() + 1e-3
         return t * torch.clamp(Floor.apply(x * L / t + 0.5) / L, 0, 1)
 

@@ -256,7 +256,10 @@ class ModelBuilder(nn.Module):
             from motion_ref import RgbDvsFusion  # the fusion module lives beside the motion sources
             self.fusion = RgbDvsFusion(arch['fusion']['size'])
         h = arch['head']
-        if h['type'] == 'depthwise_rpn':
+        if h['type'] == 'pixelwise_ban':  # NanoTrack v2's anchor-free head (nanotrack_ban.py)
+            from nanotrack_ban import BanHead
+            self.ban_head = BanHead(h['in_channels'], h['cells'], h['hidden'], h['num_convs'])
+        elif h['type'] == 'depthwise_rpn':
             self.rpn_head = DepthwiseRPN(h['anchor_num'], h['in_channels'], h['out_channels'])
         else:
             self.rpn_head = MultiRPN(h['anchor_num'], h['in_channels'], h['weighted'])
@@ -271,6 +274,9 @@ class ModelBuilder(nn.Module):
 
     def track(self, x):
         xf = self.features(x)
+        if hasattr(self, 'ban_head'):
+            cls, loc = self.ban_head(self.zf[0], xf[0])
+            return {'cls': cls, 'loc': loc, 'xf': xf}
         zf, xf_ = (self.zf[0], xf[0]) if isinstance(self.rpn_head, DepthwiseRPN) else (self.zf, xf)
         cls, loc = self.rpn_head(zf, xf_)
         return {'cls': cls, 'loc': loc, 'xf': xf}
@@ -341,11 +347,21 @@ class SiamRPNTracker:
         t = cfg['tracker']
         self.t = t
         self.score_size = (t['instance_size'] - t['exemplar_size']) // t['anchor']['stride'] + 1 + t['base_size']
-        ratios, scales, stride = t['anchor']['ratios'], t['anchor']['scales'], t['anchor']['stride']
-        self.anchor_num = len(ratios) * len(scales)
+        stride = t['anchor']['stride']
+        # an anchor-free head (no ratios/scales): NanoTrack's points, boxes from side distances
+        self.points = 'ratios' not in t['anchor']
+        if self.points:
+            self.anchor_num = 1
+            ori = -(self.score_size // 2) * stride
+            g = ori + stride * np.arange(self.score_size, dtype=np.float32)
+            px, py = np.meshgrid(g, g)
+            self.anchors = np.stack([px.flatten(), py.flatten()], 1)
+        else:
+            ratios, scales = t['anchor']['ratios'], t['anchor']['scales']
+            self.anchor_num = len(ratios) * len(scales)
+            self.anchors = self.generate_anchor(stride, ratios, scales)
         han = np.hanning(self.score_size)
         self.window = np.tile(np.outer(han, han).flatten(), self.anchor_num)
-        self.anchors = self.generate_anchor(stride, ratios, scales)
         self.model = model.eval()
 
     def generate_anchor(self, stride, ratios, scales):
@@ -377,10 +393,15 @@ class SiamRPNTracker:
         score = F.softmax(out['cls'].permute(1, 2, 3, 0).contiguous().view(2, -1).permute(1, 0), dim=1).data[:, 1].numpy()
         delta = out['loc'].permute(1, 2, 3, 0).contiguous().view(4, -1).data.numpy().copy()
         a = self.anchors
-        delta[0, :] = delta[0, :] * a[:, 2] + a[:, 0]
-        delta[1, :] = delta[1, :] * a[:, 3] + a[:, 1]
-        delta[2, :] = np.exp(delta[2, :]) * a[:, 2]
-        delta[3, :] = np.exp(delta[3, :]) * a[:, 3]
+        if self.points:  # NanoTracker._convert_bbox: l, t, r, b -> centre and size
+            x1, y1 = a[:, 0] - delta[0, :], a[:, 1] - delta[1, :]
+            x2, y2 = a[:, 0] + delta[2, :], a[:, 1] + delta[3, :]
+            delta = np.stack([(x1 + x2) / 2, (y1 + y2) / 2, x2 - x1, y2 - y1])
+        else:
+            delta[0, :] = delta[0, :] * a[:, 2] + a[:, 0]
+            delta[1, :] = delta[1, :] * a[:, 3] + a[:, 1]
+            delta[2, :] = np.exp(delta[2, :]) * a[:, 2]
+            delta[3, :] = np.exp(delta[3, :]) * a[:, 3]
         pred = delta
 
         def change(r):

@@ -49,10 +49,11 @@ def anchors(cfg):
 
 
 def relu_to_qcfs(module):
-    """Replaces every nn.ReLU below `module` by a QCFS (ReLU until levels are set)."""
+    """Replaces every nn.ReLU / nn.ReLU6 below `module` by a QCFS (ReLU until levels are set; a ReLU6
+    site's threshold then caps it, as the engine's IF neurons do)."""
     for name, child in module.named_children():
-        if isinstance(child, nn.ReLU):
-            setattr(module, name, QCFS())
+        if isinstance(child, (nn.ReLU, nn.ReLU6)):
+            setattr(module, name, QCFS(cap=6.0 if isinstance(child, nn.ReLU6) else None))
         else:
             relu_to_qcfs(child)
 
@@ -60,8 +61,9 @@ def relu_to_qcfs(module):
 def build(cfg):
     """The student SiamRPN of `cfg` (fusion initialised to the identity: channel attention weights 0)."""
     m = pysot_ref.ModelBuilder(cfg['architecture'])
-    relu_to_qcfs(m.neck)
-    relu_to_qcfs(m.rpn_head)
+    for part in ('neck', 'rpn_head', 'ban_head'):
+        if hasattr(m, part):
+            relu_to_qcfs(getattr(m, part))
     if hasattr(m, 'fusion'):
         nn.init.zeros_(m.fusion.channel.weight)
         nn.init.zeros_(m.fusion.channel.bias)

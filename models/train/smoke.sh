@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # CI smoke of the model pipeline: every training stage and the export on a few frames and steps, the
-# export loaded and run by the Rust tracker, and the shipped model's parity fixture regenerated and
+# exports (train.py's and compose_ban.py's) loaded and run by the Rust tracker, and the shipped model's parity fixture regenerated and
 # compared with the committed one. PY: a python with models/requirements.txt (.ci/run makes target/venv-train).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -12,6 +12,11 @@ cargo build --release -q -p spiketrack-cli
 seq=${SPIKETRACK_DATA:-../shared/data}/sequences/OTB_Man
 target/release/spiketrack track "$seq" --model "$work/model.safetensors" --output "$work/boxes.txt" | tail -1
 test "$(wc -l < "$work/boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.txt")"
+# the PyTorch NanoTrack head against NanoTrack's ONNX export, then the shipped architecture: the distilled student under NanoTrack v2's head, QCFS calibrated and fine-tuned
+"$PY" models/reference/nanotrack_ban.py "${SPIKETRACK_WEIGHTS:-../shared/weights}/nanotrack"
+"$PY" models/train/compose_ban.py --work "$work" --levels 16 --steps 2 --batch 2 -o "$work/ban" | tail -1
+target/release/spiketrack track "$seq" --model "$work/ban.safetensors" --output "$work/ban_boxes.txt" | tail -1
+test "$(wc -l < "$work/ban_boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.txt")"
 "$PY" models/train/make_default_fixture.py models/default --out "$work/fixture" | tail -1
 # the ReLU variant is continuous, so it must regenerate to rounding; the QCFS one may differ by level
 # flips on another CPU (see crate/spiketrack/tests/default_model.rs) and is not compared here

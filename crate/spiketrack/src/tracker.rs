@@ -126,7 +126,7 @@ impl Tracker {
         mc.validate()?;
         let s = config.score_size();
         let anchors = anchors::generate(&config.anchor, s);
-        let n_anchors = config.anchor.ratios.len() * config.anchor.scales.len();
+        let n_anchors = model.config.architecture.head.anchor_num();
         let window = anchors::cosine_window(s, n_anchors);
         let motion = match model.fusion() {
             Some(_) => Some(Motion::new(
@@ -490,7 +490,11 @@ impl Tracker {
             .track_with(&st.template, &x, self.mode, || t_mid = self.now())?;
         let t2 = self.now();
         let score = decode::scores(&out.cls, self.n_anchors)?;
-        let pred = decode::boxes(&out.loc, &self.anchors, self.n_anchors)?;
+        let pred = if self.model.config.architecture.head.anchor_free() {
+            decode::point_boxes(&out.loc, self.config.anchor.stride)?
+        } else {
+            decode::boxes(&out.loc, &self.anchors, self.n_anchors)?
+        };
         if score.len() != self.window.len() {
             return Err(Error::Shape {
                 op: "track",

@@ -66,6 +66,25 @@ fn named_errors_for_bad_inputs() {
         ModelConfig::preset("siamrpn_vgg"),
         Err(Error::UnknownArchitecture(_))
     ));
+    // an anchor-free head takes the stride only; an anchor head needs its ratios and scales
+    let mut ban = cfg();
+    ban.architecture.head = spiketrack::model::HeadConfig::PixelwiseBan {
+        in_channels: 48,
+        cells: 64,
+        hidden: 96,
+        num_convs: 6,
+    };
+    assert!(matches!(ban.validate(), Err(Error::Config(m)) if m.contains("anchor-free")));
+    ban.tracker.anchor.ratios.clear();
+    ban.tracker.anchor.scales.clear();
+    ban.validate().unwrap();
+    assert!(matches!(
+        SiamRpn::load(ban, fx.model),
+        Err(Error::MissingTensor(_))
+    ));
+    let mut no_anchors = cfg();
+    no_anchors.tracker.anchor.ratios.clear();
+    assert!(matches!(no_anchors.validate(), Err(Error::Config(_))));
     let model = load(fx);
     assert!(matches!(
         Tracker::with_model_config(model, Mode::Snn { timesteps: 0 }),

@@ -96,14 +96,32 @@ pub enum HeadConfig {
         /// Softmax-weighted average with learned weights instead of a plain mean.
         weighted: bool,
     },
+    /// NanoTrack v2's anchor-free head (`model::ban`): one box per score-map point, regressed as
+    /// distances to its sides. The tracker reads only `anchor.stride` for it.
+    PixelwiseBan {
+        /// Channels of the backbone (or neck) feature.
+        in_channels: usize,
+        /// Template cells `hz wz` (64 for 8x8 template features): the correlation's channels.
+        cells: usize,
+        /// Tower width.
+        hidden: usize,
+        /// Tower blocks (dw3x3, pw1x1 + BN, ReLU6).
+        num_convs: usize,
+    },
 }
 
 impl HeadConfig {
-    /// Anchors per position.
+    /// Whether the head predicts one box per point (no anchors).
+    pub fn anchor_free(&self) -> bool {
+        matches!(self, HeadConfig::PixelwiseBan { .. })
+    }
+
+    /// Anchors per position (1 for an anchor-free head: one box per point).
     pub fn anchor_num(&self) -> usize {
         match self {
             HeadConfig::DepthwiseRpn { anchor_num, .. }
             | HeadConfig::MultiRpn { anchor_num, .. } => *anchor_num,
+            HeadConfig::PixelwiseBan { .. } => 1,
         }
     }
 }
@@ -130,9 +148,11 @@ pub struct Architecture {
 pub struct AnchorConfig {
     /// Total stride of the score map in crop pixels (8).
     pub stride: usize,
-    /// Aspect ratios h/w (`[0.33, 0.5, 1, 2, 3]`).
+    /// Aspect ratios h/w (`[0.33, 0.5, 1, 2, 3]`); empty for an anchor-free head.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub ratios: Vec<f64>,
-    /// Scales (`[8]`).
+    /// Scales (`[8]`); empty for an anchor-free head.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
     pub scales: Vec<f64>,
 }
 
@@ -379,23 +399,34 @@ impl ModelConfig {
                 t.exemplar_size, t.instance_size
             ));
         }
-        if t.anchor.stride == 0 || t.anchor.ratios.is_empty() || t.anchor.scales.is_empty() {
-            return bad("anchor stride, ratios and scales must be non-empty".into());
+        if t.anchor.stride == 0 {
+            return bad("anchor stride must be >= 1".into());
         }
-        if t.anchor
-            .ratios
-            .iter()
-            .chain(&t.anchor.scales)
-            .any(|v| !v.is_finite() || *v <= 0.0)
-        {
-            return bad("anchor ratios and scales must be positive".into());
-        }
-        let na = t.anchor.ratios.len() * t.anchor.scales.len();
-        if self.architecture.head.anchor_num() != na {
-            return bad(format!(
-                "head has {} anchors, the anchor config {na}",
-                self.architecture.head.anchor_num()
-            ));
+        if self.architecture.head.anchor_free() {
+            if !t.anchor.ratios.is_empty() || !t.anchor.scales.is_empty() {
+                return bad(
+                    "an anchor-free head takes only anchor.stride (no ratios, scales)".into(),
+                );
+            }
+        } else {
+            if t.anchor.ratios.is_empty() || t.anchor.scales.is_empty() {
+                return bad("anchor ratios and scales must be non-empty".into());
+            }
+            if t.anchor
+                .ratios
+                .iter()
+                .chain(&t.anchor.scales)
+                .any(|v| !v.is_finite() || *v <= 0.0)
+            {
+                return bad("anchor ratios and scales must be positive".into());
+            }
+            let na = t.anchor.ratios.len() * t.anchor.scales.len();
+            if self.architecture.head.anchor_num() != na {
+                return bad(format!(
+                    "head has {} anchors, the anchor config {na}",
+                    self.architecture.head.anchor_num()
+                ));
+            }
         }
         if self.snn.timesteps == 0 {
             return Err(Error::ZeroTimesteps);
@@ -469,7 +500,7 @@ impl ModelConfig {
             m.validate()?;
         }
         let heads = match &self.architecture.head {
-            HeadConfig::DepthwiseRpn { .. } => 1,
+            HeadConfig::DepthwiseRpn { .. } | HeadConfig::PixelwiseBan { .. } => 1,
             HeadConfig::MultiRpn { in_channels, .. } => in_channels.len(),
         };
         if heads != used {

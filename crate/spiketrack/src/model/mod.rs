@@ -1,10 +1,12 @@
-//! SiamRPN networks: backbones (one file each), neck, RPN heads, and the Siamese model.
+//! SiamRPN networks: backbones (one file each), neck, heads (pysot's RPNs, NanoTrack's BAN), and the Siamese model.
 //!
 //! A new backbone is a new file implementing [`Backbone`] plus one [`BackboneConfig`] variant and
 //! one arm in [`load_backbone`]; nothing else changes.
 
 pub mod alexnet;
+pub mod ban;
 pub mod config;
+pub mod head;
 pub mod mobilenet_v2;
 pub mod mobilenet_v3;
 pub mod neck;

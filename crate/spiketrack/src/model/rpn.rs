@@ -121,9 +121,9 @@ impl DepthwiseRpn {
     }
 }
 
-/// The configured head.
+/// The configured RPN head (one or several `DepthwiseRPN`s).
 #[derive(Debug)]
-pub struct Head {
+pub struct RpnHead {
     rpns: Vec<DepthwiseRpn>,
     /// `softmax(cls_weight)`, `softmax(loc_weight)` for a weighted MultiRPN.
     weights: Option<(Vec<f32>, Vec<f32>)>,
@@ -136,7 +136,7 @@ fn softmax(v: &[f32]) -> Vec<f32> {
     e.iter().map(|x| x / s).collect()
 }
 
-impl Head {
+impl RpnHead {
     /// Loads `rpn_head.*`.
     pub fn load(cfg: &HeadConfig, w: &mut Weights) -> Result<Self> {
         match cfg {
@@ -144,7 +144,7 @@ impl Head {
                 anchor_num,
                 in_channels,
                 out_channels,
-            } => Ok(Head {
+            } => Ok(RpnHead {
                 rpns: vec![DepthwiseRpn::load(
                     "rpn_head",
                     *anchor_num,
@@ -174,7 +174,10 @@ impl Head {
                 } else {
                     None
                 };
-                Ok(Head { rpns, weights })
+                Ok(RpnHead { rpns, weights })
+            }
+            HeadConfig::PixelwiseBan { .. } => {
+                Err(Error::Config("pixelwise_ban is not an RPN head".into()))
             }
         }
     }

@@ -4,8 +4,8 @@
 use crate::energy::OpCounts;
 use crate::error::{Error, Result};
 use crate::fusion::Fusion;
+use crate::model::head::{Head, HeadKernels};
 use crate::model::neck::Neck;
-use crate::model::rpn::{Head, RpnKernels};
 use crate::model::{load_backbone, Backbone, ModelConfig, Weights};
 use crate::snn::run::Quantisation;
 use crate::snn::{Calibration, Mode, Normalisation, Runner, Signal, Thresholds};
@@ -24,10 +24,10 @@ pub struct SiamRpn {
     pub thresholds: Thresholds,
 }
 
-/// What the template branch leaves for the search branch: the depthwise kernels of every RPN.
+/// What the template branch leaves for the search branch: the head's template kernels.
 #[derive(Debug, Clone)]
 pub struct TemplateFeatures {
-    kernels: Vec<RpnKernels>,
+    kernels: HeadKernels,
     /// The mode the kernels were computed in.
     pub mode: Mode,
     /// Operations of the template pass (spent once, at init).
@@ -37,9 +37,11 @@ pub struct TemplateFeatures {
 /// Raw network outputs of one search crop.
 #[derive(Debug, Clone)]
 pub struct HeadOutput {
-    /// Classification map `[2A, S, S]` (channels `0..A` background, `A..2A` foreground).
+    /// Classification map `[2A, S, S]` (channels `0..A` background, `A..2A` foreground; `A = 1`
+    /// for an anchor-free head).
     pub cls: Array3<f32>,
-    /// Regression map `[4A, S, S]` (`dx, dy, dw, dh` blocks of `A` channels).
+    /// Regression map `[4A, S, S]`: `dx, dy, dw, dh` blocks of `A` channels for anchors, or the
+    /// distances `l, t, r, b` to the box sides for an anchor-free head.
     pub loc: Array3<f32>,
     /// Operations of this pass.
     pub ops: OpCounts,

@@ -231,6 +231,12 @@ impl<'a> Runner<'a> {
         &mut self.ops.layers[last]
     }
 
+    /// Records `macs` multiply-accumulates of an analog operation computed outside the runner (the
+    /// channel attention of `model::ban`, which multiplies two analog signals).
+    pub fn count_macs(&mut self, name: &str, macs: u64) {
+        self.entry(name).macs += macs;
+    }
+
     /// The pre-activation current of `conv` applied to `x` (for a layer that `fire`s next).
     pub fn conv(&mut self, name: &str, x: &Signal, conv: &Conv2d) -> Result<Current> {
         let (_, h, w) = x.dim();

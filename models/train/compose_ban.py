@@ -1,0 +1,174 @@
+"""The shipped spiking tracker: the distilled spiking MobileNetV3 student (train.py's `distil` stage) under
+NanoTrack v2's own head (`ban_head.*` of pretrained/nanotrackv2.pth), behind the RGB-DVS fusion of
+train.py's `fuse` stage, exported in the engine's format.
+
+    python models/train/compose_ban.py --work models/.cache/train_fused --levels 16 --steps 600 --batch 16 -o models/default
+
+With --levels L every ReLU of the student and every ReLU6 of the head becomes a QCFS activation with L
+levels; the thresholds are calibrated (99.9th percentile of each site's input over training pairs; the
+head's capped at 6, where its ReLU6 clips) and, with --steps N, fine-tuned for N steps so that the QCFS
+network's cls/reg maps match NanoTrack v2's own on training pairs (blocks 0-5 frozen, thresholds free).
+Without --levels the export is the plain ReLU/ReLU6 network (ANN only; the engine calibrates SNN
+thresholds at init)."""
+import argparse
+import json
+import os
+import sys
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from safetensors.numpy import load_file
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.join(os.path.dirname(HERE), 'reference'))
+import data  # noqa: E402
+import mobilenet_v3  # noqa: E402
+import nanotrack_ban  # noqa: E402
+import nets  # noqa: E402
+from mobilenet_v3 import QCFS  # noqa: E402
+
+# NanoTrack v2's tracking hyper-parameters (its configv2.yaml): the head was trained for them
+TRACK = {'penalty_k': 0.148, 'window_influence': 0.462, 'lr': 0.39, 'context_amount': 0.5,
+         'exemplar_size': 127, 'instance_size': 255, 'base_size': 7, 'anchor': {'stride': 16}}
+
+
+class BanModel(nn.Module):
+    def __init__(self, student, head):
+        super().__init__()
+        self.backbone = student
+        self.ban_head = head
+
+    def forward(self, z, x):
+        return self.ban_head(self.backbone(z), self.backbone(x))
+
+
+def config(name, levels, tracker=None, provenance=None):
+    t = dict(TRACK)
+    t.update(tracker or {})
+    c = {'name': name,
+         'architecture': {'backbone': {'type': 'mobilenet_v3_small'},
+                          'head': {'type': 'pixelwise_ban', 'in_channels': 48, 'cells': 64, 'hidden': 96, 'num_convs': 6},
+                          'fusion': {'size': 127}},
+         'tracker': t,
+         'snn': {'timesteps': levels or 32, 'normalisation': {'method': 'max'}, 'v_init': 0.5},
+         'provenance': provenance or {}}
+    if levels:
+        c['snn']['qcfs_levels'] = levels
+    return c
+
+
+def build(a):
+    student = mobilenet_v3.MobileNetV3Small(teacher=False)
+    ck = torch.load(os.path.join(a.work, 'distil.pt'), map_location='cpu', weights_only=False)
+    student.load_state_dict(ck['modules']['student'])
+    head = nanotrack_ban.load_teacher_head(os.path.join(a.weights, 'nanotrack', 'pretrained', 'nanotrackv2.pth'),
+                                           act=(lambda: QCFS(cap=6.0)) if a.levels else (lambda: nn.ReLU6()))
+    return BanModel(student, head).eval()
+
+
+def export(model, cfg, fusion, out):
+    sd = {k: v.detach().float().contiguous().numpy() for k, v in model.state_dict().items()
+          if not k.endswith('num_batches_tracked') and not k.endswith('.theta')}
+    if cfg['snn'].get('qcfs_levels'):
+        mods = dict(model.named_modules())
+        convs = {n: m for n, m in mods.items() if isinstance(m, nn.Conv2d)}
+        for q, site in nets.sites(model).items():
+            theta = float(mods[q].theta.detach().abs()) + 1e-3  # as QCFS.forward uses it
+            sd['snn.threshold.' + site] = np.full((convs[site].out_channels,), theta, np.float32)
+    sd.update(fusion)
+    from safetensors.numpy import save_file
+    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
+    save_file(sd, out + '.safetensors')
+    with open(out + '.json', 'w') as f:
+        json.dump(cfg, f, indent=1)
+        f.write('\n')
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('--work', default=os.path.join(HERE, '..', '.cache', 'train_fused'))
+    ap.add_argument('--weights', default=os.path.join(HERE, '..', '..', '..', 'shared', 'weights'))
+    ap.add_argument('--fusion-from', default=None,
+                    help="where the trained fusion.* tensors come from: a .safetensors, or a train.py checkpoint "
+                         "(default: <work>/fuse.pt, train.py's fuse stage)")
+    ap.add_argument('--levels', type=int, default=None)
+    ap.add_argument('--steps', type=int, default=0, help='QCFS fine-tuning steps (with --levels)')
+    ap.add_argument('--batch', type=int, default=8)
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--threads', type=int, default=2)
+    ap.add_argument('--name', default='spiketrack_nanoban')
+    ap.add_argument('-o', '--out', required=True)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(a.seed)
+    model = build(a)
+    src = a.fusion_from or os.path.join(a.work, 'fuse.pt')
+    if src.endswith('.safetensors'):
+        fusion = {k: v for k, v in load_file(src).items() if k.startswith('fusion.')}
+    else:
+        sd = torch.load(src, map_location='cpu', weights_only=False)['modules']['model']
+        fusion = {k: v.float().numpy() for k, v in sd.items() if k.startswith('fusion.')}
+    assert fusion, 'no fusion.* tensors in ' + src
+    if a.levels:
+        pairs = data.Pairs(os.path.join(a.work, 'cache.npz'), seed=a.seed + 3)
+
+        def run():
+            with torch.no_grad():
+                for _ in range(8):
+                    z, _, x, _ = (torch.from_numpy(v) for v in pairs.sample(8)[:4])
+                    model(z, x)
+        mobilenet_v3.calibrate(model, run)
+        for n, m in model.ban_head.named_modules():
+            if isinstance(m, QCFS):
+                m.theta.data.clamp_(max=6.0)
+        nets.set_levels(model, a.levels)
+        if a.steps:
+            fine_tune(a, model, teacher(a), pairs)
+    provenance = {'backbone': 'spiking MobileNetV3-small student distilled from NanoTrack v2 (models/train/train.py distil)',
+                  'head': 'NanoTrack v2 ban_head (pretrained/nanotrackv2.pth, Apache-2.0)',
+                  'fusion': 'RGB-DVS fusion trained in models/train/train.py fuse (' + os.path.basename(src) + ')',
+                  'script': 'models/train/compose_ban.py ' + ' '.join(sys.argv[1:])}
+    export(model, config(a.name, a.levels, provenance=provenance), fusion, a.out)
+    print('wrote', a.out + '.json', a.out + '.safetensors')
+
+
+def teacher(a):
+    """NanoTrack v2 itself (its MobileNetV3 with SE and HardSwish, and its head)."""
+    ck = os.path.join(a.weights, 'nanotrack', 'pretrained', 'nanotrackv2.pth')
+    return BanModel(mobilenet_v3.load_teacher(ck), nanotrack_ban.load_teacher_head(ck)).eval()
+
+
+def fine_tune(a, model, ref, pairs):
+    """Matches the QCFS network's maps to NanoTrack v2's on training pairs: cls logits and log reg (MSE)."""
+    for i, blk in enumerate(model.backbone.features):
+        for p in blk.parameters():
+            p.requires_grad = i >= 6 or False
+    for n, p in model.named_parameters():
+        if n.endswith('.theta'):
+            p.requires_grad = True
+    thetas = [p for n, p in model.named_parameters() if n.endswith('.theta')]
+    rest = [p for n, p in model.named_parameters() if p.requires_grad and not n.endswith('.theta')]
+    opt = torch.optim.Adam([{'params': rest, 'lr': 1e-4}, {'params': thetas, 'lr': 5e-3}])
+    model.train()
+    for m in model.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            m.eval()
+    for step in range(a.steps):
+        z, _, x, _ = (torch.from_numpy(v) for v in pairs.sample(a.batch)[:4])
+        with torch.no_grad():
+            rc, rr = ref(z, x)
+        c, r = model(z, x)
+        loss = F.mse_loss(c, rc) + F.mse_loss(torch.log(r), torch.log(rr))
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        if step % 20 == 0 or step == a.steps - 1:
+            print(f'fine-tune {step}/{a.steps}: loss {loss.item():.4f}', flush=True)
+    model.eval()
+
+
+if __name__ == '__main__':
+    main()
