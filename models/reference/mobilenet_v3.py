@@ -85,7 +85,14 @@ class QCFS(nn.Module):
         if self.levels is None:
             return F.relu(x) if self.cap is None else torch.clamp(x, 0, self.cap)
         L, t = self.levels, self.theta.abs() + 1e-3
+        if t.dim() == 1:  # one threshold per channel (per_channel)
+            t = t.view(1, -1, 1, 1)
         return t * torch.clamp(Floor.apply(x * L / t + 0.5) / L, 0, 1)
+
+    def per_channel(self, c):
+        """Turns theta into one learned threshold per channel (all starting at the layer's value)."""
+        self.theta = nn.Parameter(self.theta.detach().reshape(1).repeat(c).clone())
+        return self
 
 
 def conv_bn(cin, cout, k, s, groups=1):
@@ -183,6 +190,32 @@ def qcfs_modules(model):
 def set_levels(model, levels):
     for _, m in qcfs_modules(model):
         m.levels = levels
+
+
+@torch.no_grad()
+def calibrate_per_channel(model, run, pct=99.9):
+    """Sets each QCFS's per-channel thetas (see QCFS.per_channel) to the `pct` percentile of the
+    positive part of its input, channel by channel, over `run()`; a channel that never activates
+    keeps the layer's percentile."""
+    mods = qcfs_modules(model)
+    hooks, rec = [], {}
+    for n, m in mods:
+        def hook(mod, inp, out, n=n):
+            x = inp[0].detach().transpose(0, 1).flatten(1)
+            rec.setdefault(n, []).append(x[:, ::7].clone())
+        hooks.append(m.register_forward_hook(hook))
+    run()
+    for h in hooks:
+        h.remove()
+    for n, m in mods:
+        v = torch.cat(rec[n], 1)
+        layer = v[v > 0]
+        fallback = float(torch.quantile(layer[:1_000_000], pct / 100)) if layer.numel() else 1.0
+        th = []
+        for row in v:
+            p = row[row > 0]
+            th.append(float(torch.quantile(p, pct / 100)) if p.numel() >= 16 else fallback)
+        m.theta = nn.Parameter(torch.tensor(th))
 
 
 @torch.no_grad()

@@ -5,8 +5,8 @@ train.py's `fuse` stage, exported in the engine's format.
     python models/train/compose_ban.py --work models/.cache/train_fused --levels 16 --steps 600 --batch 16 -o models/default
 
 With --levels L every ReLU of the student and every ReLU6 of the head becomes a QCFS activation with L
-levels; the thresholds are calibrated (99.9th percentile of each site's input over training pairs; the
-head's capped at 6, where its ReLU6 clips) and, with --steps N, fine-tuned for N steps so that the QCFS
+levels and one threshold per channel, calibrated to the 99.9th percentile of that channel's input over
+training pairs (the head's capped at 6, where its ReLU6 clips) and, with --steps N, fine-tuned for N steps so that the QCFS
 network's cls/reg maps match NanoTrack v2's own on training pairs (blocks 0-5 frozen, thresholds free).
 Without --levels the export is the plain ReLU/ReLU6 network (ANN only; the engine calibrates SNN
 thresholds at init)."""
@@ -76,8 +76,8 @@ def export(model, cfg, fusion, out):
         mods = dict(model.named_modules())
         convs = {n: m for n, m in mods.items() if isinstance(m, nn.Conv2d)}
         for q, site in nets.sites(model).items():
-            theta = float(mods[q].theta.detach().abs()) + 1e-3  # as QCFS.forward uses it
-            sd['snn.threshold.' + site] = np.full((convs[site].out_channels,), theta, np.float32)
+            theta = mods[q].theta.detach().abs().float().numpy() + 1e-3  # as QCFS.forward uses it
+            sd['snn.threshold.' + site] = np.broadcast_to(theta, (convs[site].out_channels,)).astype(np.float32).copy()
     sd.update(fusion)
     from safetensors.numpy import save_file
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
@@ -120,7 +120,7 @@ def main():
                 for _ in range(8):
                     z, _, x, _ = (torch.from_numpy(v) for v in pairs.sample(8)[:4])
                     model(z, x)
-        mobilenet_v3.calibrate(model, run)
+        mobilenet_v3.calibrate_per_channel(model, run)
         for n, m in model.ban_head.named_modules():
             if isinstance(m, QCFS):
                 m.theta.data.clamp_(max=6.0)

@@ -45,8 +45,12 @@ def load(base, qcfs=True):
     mods = dict(model.named_modules())
     for q, site in nets.sites(model).items():
         th = sd.pop('snn.threshold.' + site, None)
-        if th is not None:
-            mods[q].theta.data.fill_(float(th[0]) - 1e-3)  # QCFS.forward adds 1e-3 back
+        if th is not None:  # QCFS.forward adds 1e-3 back
+            if bool((th != th[0]).any()):
+                mods[q].per_channel(th.numel())
+                mods[q].theta.data.copy_(th - 1e-3)
+            else:
+                mods[q].theta.data.fill_(float(th[0]) - 1e-3)
     missing, unexpected = model.load_state_dict(sd, strict=False)
     assert not unexpected and all(k.endswith('theta') for k in missing), (missing, unexpected)
     return model.eval(), cfg

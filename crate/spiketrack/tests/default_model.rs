@@ -1,4 +1,5 @@
-//! The shipped default model (`models/default.{json,safetensors}`, trained by models/train/train.py):
+//! The shipped default model (`models/default.{json,safetensors}`: models/train/train.py's distilled
+//! spiking backbone and fusion under NanoTrack v2's head, composed by models/train/compose_ban.py):
 //! it loads, fits the architecture budget, its Rust outputs follow the PyTorch twin on real frames
 //! (fixtures by models/train/make_default_fixture.py), and its SNN at the shipped T tracks like its ANN.
 
@@ -6,7 +7,7 @@ mod common;
 
 use common::{hwc_to_chw, init_box, rel_err, to_array2, to_array3, with_frame};
 use spiketrack::model::weights::Weights;
-use spiketrack::model::BackboneConfig;
+use spiketrack::model::{BackboneConfig, HeadConfig};
 use spiketrack::{BBox, Mode, ModelConfig, SiamRpn, Tracker};
 
 const JSON: &str = include_str!("../../../models/default.json");
@@ -33,11 +34,19 @@ fn shipped_model_is_the_compact_spiking_architecture() {
     let m = model(true);
     let c = &m.config;
     assert_eq!(c.architecture.backbone, BackboneConfig::MobilenetV3Small {});
-    assert_eq!(c.architecture.head.anchor_num(), 5);
+    assert!(matches!(
+        c.architecture.head,
+        HeadConfig::PixelwiseBan {
+            in_channels: 48,
+            cells: 64,
+            ..
+        }
+    ));
+    assert!(c.architecture.head.anchor_free());
     assert!(c.architecture.fusion.is_some());
     let levels = c.snn.qcfs_levels.expect("trained with QCFS");
     assert_eq!(c.snn.timesteps, levels, "shipped T = L");
-    assert_eq!(c.tracker.score_size(), 9);
+    assert_eq!(c.tracker.score_size(), 16);
     // every firing site ships its thresholds, and nothing else is left over
     let mut w = Weights::from_safetensors(WEIGHTS).unwrap();
     let _ = SiamRpn::from_weights(c.clone(), &mut w).unwrap();
@@ -47,7 +56,7 @@ fn shipped_model_is_the_compact_spiking_architecture() {
 
 /// Tracks the fixture frames as the fixture did (observe frame 1, init on 2, track 3..10) and
 /// compares the first step's head outputs and every box with PyTorch's; returns the worst box IoU.
-fn follow(qcfs: bool, track: &str, stages: &[u8], tolerance: f64) -> f64 {
+fn follow(qcfs: bool, track: &str, stages: &[u8], tolerance: f64, exact: bool) -> f64 {
     let track: serde_json::Value = serde_json::from_str(track).unwrap();
     let mut st = Weights::from_safetensors(stages).unwrap();
     let mut tr = Tracker::with_model_config(model(qcfs), Mode::Ann).unwrap();
@@ -83,7 +92,18 @@ fn follow(qcfs: bool, track: &str, stages: &[u8], tolerance: f64) -> f64 {
         }
         let b: Vec<f64> = serde_json::from_value(step["bbox"].clone()).unwrap();
         let iou = got.bbox.iou(&BBox::new(b[0], b[1], b[2], b[3]));
-        assert_eq!(got.best_index as u64, step["best_idx"].as_u64().unwrap());
+        let (got_i, want_i) = (got.best_index, step["best_idx"].as_u64().unwrap() as usize);
+        if exact {
+            assert_eq!(got_i, want_i, "step {k}");
+        } else {
+            // the same point of the S x S map or one of its 8 neighbours
+            let s = tr.model().config.tracker.score_size();
+            let (dy, dx) = (
+                (got_i / s).abs_diff(want_i / s),
+                (got_i % s).abs_diff(want_i % s),
+            );
+            assert!(dy <= 1 && dx <= 1, "step {k}: point {got_i} vs {want_i}");
+        }
         worst = worst.min(iou);
     }
     worst
@@ -92,22 +112,25 @@ fn follow(qcfs: bool, track: &str, stages: &[u8], tolerance: f64) -> f64 {
 /// With ReLUs in place of QCFS the network is continuous: Rust and PyTorch agree to float rounding.
 #[test]
 fn shipped_weights_follow_pytorch_exactly_with_relus() {
-    let worst = follow(false, RELU_TRACK, RELU_STAGES, 1e-4);
+    let worst = follow(false, RELU_TRACK, RELU_STAGES, 1e-4, true);
     assert!(worst > 0.9999, "box IoU {worst}");
 }
 
 /// With QCFS (as shipped) a pre-activation within float rounding of one of the L level edges can
 /// round the other way in Rust than in PyTorch, and each such flip moves later layers by a level,
-/// which can flip more: the outputs agree to a few percent, the chosen anchors exactly.
+/// which can flip more: the outputs agree to a few percent. The scores saturate near 1 around the
+/// target (softmax of logits ~10 apart), so such a flip can move the choice to a neighbouring point:
+/// the chosen point is PyTorch's or one of its neighbours, and the boxes overlap.
 #[test]
 fn shipped_model_follows_pytorch_on_real_frames() {
-    let worst = follow(true, QCFS_TRACK, QCFS_STAGES, 0.1);
+    let worst = follow(true, QCFS_TRACK, QCFS_STAGES, 0.1, false);
     assert!(worst > 0.8, "box IoU {worst}");
 }
 
 /// The SNN at T = L gives QCFS's counts for constant currents (and its depthwise layers fire from
-/// rates, mobilenet_v3.rs), so it differs from the ANN only by the same level flips of float
-/// rounding: boxes close, frame by frame, and less energy.
+/// rates, mobilenet_v3.rs and ban.rs), so it differs from the ANN only by the same level flips of
+/// float rounding, which can move the choice to a neighbouring point (above): boxes close frame by
+/// frame and on average, and less energy.
 #[test]
 fn shipped_snn_at_its_t_tracks_like_its_ann() {
     let track: serde_json::Value = serde_json::from_str(QCFS_TRACK).unwrap();
@@ -120,19 +143,21 @@ fn shipped_snn_at_its_t_tracks_like_its_ann() {
         with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());
     }
     let (mut ea, mut es) = (0.0, 0.0);
+    let mut ious = Vec::new();
     for i in 2..10 {
         let a = with_frame(i, |f| ann.track(f).unwrap());
         let s = with_frame(i, |f| snn.track(f).unwrap());
-        assert!(
-            a.bbox.iou(&s.bbox) > 0.85,
-            "frame {}: {:?} vs {:?}",
-            i + 1,
-            a.bbox,
-            s.bbox
-        );
+        let iou = a.bbox.iou(&s.bbox);
+        ious.push(iou);
+        assert!(iou > 0.75, "frame {}: {:?} vs {:?}", i + 1, a.bbox, s.bbox);
         ea += a.energy.joules;
         es += s.energy.joules;
         assert!(s.energy.acs > 0 && s.energy.spikes > 0);
     }
+    let mean = ious.iter().sum::<f64>() / ious.len() as f64;
+    assert!(
+        mean > 0.85,
+        "mean IoU of SNN and ANN boxes {mean}: {ious:?}"
+    );
     assert!(es < ea, "SNN energy {es} J vs ANN {ea} J");
 }
