@@ -331,10 +331,10 @@ impl<'a> Runner<'a> {
                     });
                 }
                 let hw = h * w;
+                let n = c * hw;
                 let mut train = SpikeTrain::silent(t, c, h, w, th.clone());
-                let mut v: Vec<f32> = (0..c * hw)
-                    .map(|i| self.v_init * th[i / hw].max(0.0))
-                    .collect();
+                let mut spikes = 0u64;
+                let mut v: Vec<f32> = (0..n).map(|i| self.v_init * th[i / hw].max(0.0)).collect();
                 for step in 0..t {
                     let cur = match &current {
                         Current::Constant(a) => a,
@@ -347,7 +347,7 @@ impl<'a> Runner<'a> {
                         op: "fire",
                         detail: "non-contiguous current".into(),
                     })?;
-                    let bits = &mut train.bits[step * c * hw..(step + 1) * c * hw];
+                    let bits = &mut train.bits[step * n..(step + 1) * n];
                     for ch in 0..c {
                         let thr = th[ch];
                         if thr <= 0.0 {
@@ -358,15 +358,17 @@ impl<'a> Runner<'a> {
                             &cur[ch * hw..(ch + 1) * hw],
                             &mut bits[ch * hw..(ch + 1) * hw],
                         );
+                        let mut fired = 0u32;
                         for ((vm, &i), b) in vs.iter_mut().zip(is).zip(bs.iter_mut()) {
                             *vm += i;
                             let f = *vm >= thr;
                             *vm -= if f { thr } else { 0.0 };
                             *b = f as u8;
+                            fired += f as u32;
                         }
+                        spikes += fired as u64;
                     }
                 }
-                let spikes = train.count();
                 let e = self.entry(site);
                 e.spikes += spikes;
                 e.neurons += (c * hw) as u64;
