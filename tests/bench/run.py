@@ -66,9 +66,14 @@ def main():
     if subprocess.run([py, "-c", "import onnxruntime"], cwd=ROOT).returncode != 0:
         sh([py, "-m", "pip", "install", "--quiet", "onnxruntime==1.32.0"])
     peers = rows([py, "tests/bench/peers.py", os.path.abspath(a.sequence), a.weights, str(a.frames), str(a.warmup), str(a.reps)])
-    # onnxruntime on the same network as our ANN (alex_tiny's per-frame graph, tests/bench/alex_tiny_search.onnx)
-    fx = os.path.join(ROOT, "crate/spiketrack/tests/fixtures/alex_tiny/stages.safetensors")
-    peers += rows([py, "tests/bench/onnx_peer.py", os.path.join(ROOT, "tests/bench/alex_tiny_search.onnx"), fx,
+    # onnxruntime on the same network as our ANN: the benchmarked model's per-frame graph
+    # (models/reference/export_onnx.py: tests/bench/default_search.onnx for the shipped model,
+    # tests/bench/alex_tiny_search.onnx for the alex_tiny fixture) on its fixture's search crop
+    if os.path.basename(a.model).startswith("default"):
+        onnx, fx = "tests/bench/default_search.onnx", "crate/spiketrack/tests/fixtures/default_model/relu/stages.safetensors"
+    else:
+        onnx, fx = "tests/bench/alex_tiny_search.onnx", "crate/spiketrack/tests/fixtures/alex_tiny/stages.safetensors"
+    peers += rows([py, "tests/bench/onnx_peer.py", os.path.join(ROOT, onnx), os.path.join(ROOT, fx),
                    str(a.frames * a.reps), str(a.warmup)])
     ann = next(r for r in results if r["runtime"] == "native" and r["mode"] == "ann")
     nano = next((p for p in peers if "NanoTrack" in p["model"]), None)
