@@ -1,5 +1,7 @@
 #!/usr/bin/env python3
-"""Trains spiketrack's default model in stages, each resumable from its checkpoint.
+"""Trains spiketrack's models in stages, each resumable from its checkpoint: the distilled spiking backbone
+and the fusion that the shipped default uses (models/train/compose_ban.py puts them under NanoTrack v2's
+head), and the anchor-RPN tracker that was the default before (`export`).
 
     python models/train/train.py cache             # pre-crops + motion maps of the train split
     python models/train/train.py distil            # ReLU student <- NanoTrack v2 backbone features
@@ -7,7 +9,7 @@
     python models/train/train.py fuse              # + the fusion module, on pairs with motion maps
     python models/train/train.py qcfs --levels 16   # QCFS activations (L levels), calibrated, fine-tuned
     python models/train/train.py qcfs --no-fusion  # the RGB-only ablation (rpn -> qcfs, no fusion)
-    python models/train/train.py export -o models/default
+    python models/train/train.py export -o models/.cache/rpn16   # the anchor-RPN model
     python models/train/train.py all               # the stages and the export, in order
     python models/train/train.py all --smoke       # a few frames and steps of each (CI)
 
@@ -172,7 +174,7 @@ def cmd_distil(a):
         stage.opt.zero_grad()
         loss.backward()
         stage.opt.step()
-        return {'loss': float(loss)}
+        return {'loss': loss.item()}
     stage.run(step, rng)
     log('distil: student/teacher cosine at taps', TAPS, 'after:', ['%.3f' % c for c in fidelity()])
     return s
