@@ -69,6 +69,7 @@ function onWorkerMessage(e) {
   if (m.type === 'ready') {
     $('model-info').textContent = `${m.model}: ${m.mode === 'snn' ? `SNN, T = ${m.timesteps}` : 'ANN'}` +
       (m.fusion ? ', motion fusion on' : ', RGB only');
+    if (m.mode === 'snn') $('timesteps').placeholder = String(m.timesteps); // the T in use when the field is empty
     state.ready = m;
   } else if (m.type === 'error') {
     showError(`Error while ${m.during}: ${m.message}`);
