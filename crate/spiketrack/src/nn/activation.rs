@@ -23,9 +23,15 @@ pub fn relu6(x: &mut Array3<f32>) {
 /// assert_eq!(qcfs(7.0, 2.0, 4), 2.0);
 /// assert_eq!(qcfs(-1.0, 2.0, 4), 0.0);
 /// ```
+#[inline]
 pub fn qcfs(x: f32, theta: f32, levels: u32) -> f32 {
     let l = levels as f32;
-    theta * ((x * l / theta + 0.5).floor() / l).clamp(0.0, 1.0)
+    // clamp(floor(y), 0, L) = floor(clamp(y, 0, L)) for an integer L, and on [0, L] the integer
+    // cast is floor: the same value as `(floor(y) / L).clamp(0, 1)`, without a libm call per
+    // activation on targets whose baseline has no rounding instruction (x86-64 before SSE4.1).
+    // A NaN input gives 0.
+    let y = (x * l / theta + 0.5).clamp(0.0, l);
+    theta * ((y as u32) as f32 / l)
 }
 
 /// Softmax over a pair `(background, foreground)` returning the foreground probability,
@@ -40,4 +46,42 @@ pub fn softmax2(bg: f32, fg: f32) -> f32 {
     let m = bg.max(fg);
     let (eb, ef) = ((bg - m).exp(), (fg - m).exp());
     ef / (eb + ef)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The definition as PyTorch's QCFS writes it: `theta * clamp(floor(x L / theta + 1/2) / L, 0, 1)`.
+    fn qcfs_floor(x: f32, theta: f32, levels: u32) -> f32 {
+        let l = levels as f32;
+        theta * ((x * l / theta + 0.5).floor() / l).clamp(0.0, 1.0)
+    }
+
+    #[test]
+    fn qcfs_equals_its_floor_definition_bit_for_bit() {
+        for levels in [1u32, 2, 4, 8, 16, 32, 255] {
+            for theta in [0.01f32, 0.37, 1.0, 6.0, 123.4] {
+                let edge = |k: i32| (k as f32 - 0.5) * theta / levels as f32;
+                let mut xs: Vec<f32> = (-200..=1200).map(|i| i as f32 * theta / 500.0).collect();
+                for k in -2..=levels as i32 + 2 {
+                    let e = edge(k);
+                    xs.extend([
+                        e,
+                        f32::from_bits(e.to_bits() + 1),
+                        f32::from_bits(e.to_bits().wrapping_sub(1)),
+                    ]);
+                }
+                xs.extend([0.0, -0.0, 1e30, -1e30, f32::INFINITY, f32::NEG_INFINITY]);
+                for x in xs {
+                    assert_eq!(
+                        qcfs(x, theta, levels).to_bits(),
+                        qcfs_floor(x, theta, levels).to_bits(),
+                        "x {x} theta {theta} L {levels}"
+                    );
+                }
+            }
+        }
+        assert_eq!(qcfs(f32::NAN, 1.0, 4), 0.0);
+    }
 }
