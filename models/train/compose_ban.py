@@ -11,15 +11,13 @@ network's cls/reg maps match NanoTrack v2's own on training pairs (blocks 0-5 fr
 Without --levels the export is the plain ReLU/ReLU6 network (ANN only; the engine calibrates SNN
 thresholds at init)."""
 import argparse
-import json
 import os
 import sys
 
-import numpy as np
 import torch
 import torch.nn as nn
 import torch.nn.functional as F
-from safetensors.numpy import load_file
+from safetensors.torch import load_file
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
@@ -69,24 +67,6 @@ def build(a):
     return BanModel(student, head).eval()
 
 
-def export(model, cfg, fusion, out):
-    sd = {k: v.detach().float().contiguous().numpy() for k, v in model.state_dict().items()
-          if not k.endswith('num_batches_tracked') and not k.endswith('.theta')}
-    if cfg['snn'].get('qcfs_levels'):
-        mods = dict(model.named_modules())
-        convs = {n: m for n, m in mods.items() if isinstance(m, nn.Conv2d)}
-        for q, site in nets.sites(model).items():
-            theta = mods[q].theta.detach().abs().float().numpy() + 1e-3  # as QCFS.forward uses it
-            sd['snn.threshold.' + site] = np.broadcast_to(theta, (convs[site].out_channels,)).astype(np.float32).copy()
-    sd.update(fusion)
-    from safetensors.numpy import save_file
-    os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)
-    save_file(sd, out + '.safetensors')
-    with open(out + '.json', 'w') as f:
-        json.dump(cfg, f, indent=1)
-        f.write('\n')
-
-
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('--work', default=os.path.join(HERE, '..', '.cache', 'train_fused'))
@@ -110,7 +90,7 @@ def main():
         fusion = {k: v for k, v in load_file(src).items() if k.startswith('fusion.')}
     else:
         sd = torch.load(src, map_location='cpu', weights_only=False)['modules']['model']
-        fusion = {k: v.float().numpy() for k, v in sd.items() if k.startswith('fusion.')}
+        fusion = {k: v.float() for k, v in sd.items() if k.startswith('fusion.')}
     assert fusion, 'no fusion.* tensors in ' + src
     if a.levels:
         pairs = data.Pairs(os.path.join(a.work, 'cache.npz'), seed=a.seed + 3)
@@ -131,7 +111,7 @@ def main():
                   'head': 'NanoTrack v2 ban_head (pretrained/nanotrackv2.pth, Apache-2.0)',
                   'fusion': 'RGB-DVS fusion trained in models/train/train.py fuse (' + os.path.basename(src) + ')',
                   'script': 'models/train/compose_ban.py ' + ' '.join(sys.argv[1:])}
-    export(model, config(a.name, a.levels, provenance=provenance), fusion, a.out)
+    nets.export(model, config(a.name, a.levels, provenance=provenance), a.out, extra=fusion)
     print('wrote', a.out + '.json', a.out + '.safetensors')
 
 

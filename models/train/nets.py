@@ -99,16 +99,22 @@ def forward(model, z, zm, x, xm):
     return model.rpn_head(zf, xf)
 
 
-def export(model, cfg, out):
-    """Writes out.safetensors and out.json; QCFS thresholds are written when cfg has qcfs_levels."""
+def export(model, cfg, out, extra=None):
+    """Writes out.safetensors (the state_dict, plus `extra` tensors) and out.json; QCFS thresholds are
+    written when cfg has qcfs_levels, one per output channel of each site (a layer's single theta
+    repeated, or the per-channel thetas of QCFS.per_channel)."""
     sd = {k: v.detach().float().contiguous().clone() for k, v in model.state_dict().items()
           if not k.endswith('num_batches_tracked') and not k.endswith('.theta')}
     if cfg['snn'].get('qcfs_levels'):
         mods = dict(model.named_modules())
         convs = {n: m for n, m in mods.items() if isinstance(m, nn.Conv2d)}
         for q, site in sites(model).items():
-            theta = float(mods[q].theta.detach().abs()) + 1e-3  # as QCFS.forward uses it
-            sd['snn.threshold.' + site] = torch.full((convs[site].out_channels,), theta)
+            t, c = mods[q].theta.detach(), convs[site].out_channels
+            if t.dim() == 0:
+                sd['snn.threshold.' + site] = torch.full((c,), float(t.abs()) + 1e-3)  # as QCFS.forward
+            else:
+                sd['snn.threshold.' + site] = (t.abs().float() + 1e-3).expand(c).contiguous()
+    sd.update(extra or {})
     for k, v in sd.items():
         assert torch.isfinite(v).all(), k
     os.makedirs(os.path.dirname(os.path.abspath(out)), exist_ok=True)

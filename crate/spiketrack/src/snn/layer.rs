@@ -61,11 +61,15 @@ impl SpikeTrain {
     }
     /// Rate decoding: `scale[c] * (spikes / T)` per neuron.
     pub fn rate(&self) -> Array3<f32> {
-        let k = self.counts();
+        self.rate_of(&self.counts())
+    }
+    /// [`SpikeTrain::rate`] from this train's [`SpikeTrain::counts`], for a caller that needs both.
+    pub(crate) fn rate_of(&self, k: &[u32]) -> Array3<f32> {
         let hw = self.h * self.w;
         let inv_t = 1.0 / self.t.max(1) as f32;
         let v = k
             .iter()
+            .take(self.c * hw)
             .enumerate()
             .map(|(i, &n)| n as f32 * self.scale[i / hw] * inv_t)
             .collect();

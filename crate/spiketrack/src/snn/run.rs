@@ -267,8 +267,9 @@ impl<'a> Runner<'a> {
             Signal::Spikes(s) => {
                 // sum_t (b + W s_t) / T = b + W rate(s): one dense pass over the rates gives the
                 // same value; the ACs are those of the event-driven evaluation.
-                let y = conv.forward(&s.rate())?;
-                self.entry(name).acs += conv_acs(conv, &s.counts(), h, w);
+                let k = s.counts();
+                let y = conv.forward(&s.rate_of(&k))?;
+                self.entry(name).acs += conv_acs(conv, &k, h, w);
                 Ok(Signal::Analog(y))
             }
         }
