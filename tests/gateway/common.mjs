@@ -8,7 +8,8 @@ export function startGateway(bin, extra = []) {
     const t = setTimeout(() => reject(new Error('gateway did not start: ' + buf)), 10000);
     p.stderr.on('data', (d) => {
       buf += d;
-      const m = buf.match(/listening on (ws:\/\/[0-9.:]+)/);
+      // the whole line: stderr is unbuffered, so the address can arrive split over several reads
+      const m = buf.match(/listening on (ws:\/\/[0-9.:]+)\r?\n/);
       if (m) { clearTimeout(t); resolve({ url: m[1], proc: p }); }
     });
     p.on('exit', (c) => reject(new Error('gateway exited ' + c + ': ' + buf)));
