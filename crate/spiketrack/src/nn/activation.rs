@@ -26,12 +26,48 @@ pub fn relu6(x: &mut Array3<f32>) {
 #[inline]
 pub fn qcfs(x: f32, theta: f32, levels: u32) -> f32 {
     let l = levels as f32;
-    // clamp(floor(y), 0, L) = floor(clamp(y, 0, L)) for an integer L, and on [0, L] the integer
-    // cast is floor: the same value as `(floor(y) / L).clamp(0, 1)`, without a libm call per
-    // activation on targets whose baseline has no rounding instruction (x86-64 before SSE4.1).
-    // A NaN input gives 0.
-    let y = (x * l / theta + 0.5).clamp(0.0, l);
-    theta * ((y as u32) as f32 / l)
+    // clamp(floor(y), 0, L) = floor(clamp(y, 0, L)) for an integer L: the same value as
+    // `(floor(y) / L).clamp(0, 1)`, without a libm call per activation on targets whose baseline
+    // has no rounding instruction (x86-64 before SSE4.1). `max` first: a NaN input gives 0.
+    let y = (x * l / theta + 0.5).max(0.0).min(l);
+    theta * (floor_small(y) / l)
+}
+
+/// `2^23`: from here on every `f32` is an integer.
+const INT_EDGE: f32 = 8_388_608.0;
+
+/// `floor(x)` for `0 <= x < 2^23`, from additions and a comparison only: `(x + 2^23) - 2^23` rounds
+/// `x` to the nearest integer, one less when that is above `x`. Unlike `floor` (a libm call on
+/// x86-64's baseline) or an integer cast (which saturates), it vectorises on SSE2 and simd128.
+///
+/// ```
+/// use spiketrack::nn::activation::floor_small;
+/// assert_eq!(floor_small(2.5), 2.0);
+/// assert_eq!(floor_small(3.5), 3.0); // the rounding step gives 4 (ties to even)
+/// assert_eq!(floor_small(3.0), 3.0);
+/// assert_eq!(floor_small(0.99999994), 0.0);
+/// ```
+#[inline(always)]
+pub fn floor_small(x: f32) -> f32 {
+    let r = (x + INT_EDGE) - INT_EDGE;
+    if r > x {
+        r - 1.0
+    } else {
+        r
+    }
+}
+
+/// The integer value of `x`, an integer-valued float in `[0, 2^23)` (from [`floor_small`]), by its
+/// bits: `x + 2^23` has `x` in its mantissa.
+///
+/// ```
+/// use spiketrack::nn::activation::small_int;
+/// assert_eq!(small_int(0.0), 0);
+/// assert_eq!(small_int(16.0), 16);
+/// ```
+#[inline(always)]
+pub fn small_int(x: f32) -> u32 {
+    (x + INT_EDGE).to_bits() - INT_EDGE.to_bits()
 }
 
 /// Softmax over a pair `(background, foreground)` returning the foreground probability,
@@ -56,6 +92,20 @@ mod tests {
     fn qcfs_floor(x: f32, theta: f32, levels: u32) -> f32 {
         let l = levels as f32;
         theta * ((x * l / theta + 0.5).floor() / l).clamp(0.0, 1.0)
+    }
+
+    #[test]
+    fn floor_small_is_floor() {
+        let mut xs: Vec<f32> = (0..20_000).map(|i| i as f32 * 0.00731).collect();
+        for k in 0..300u32 {
+            let k = k as f32;
+            xs.extend([k, k + 0.5, k.next_up(), k.next_down().max(0.0)]);
+        }
+        xs.extend([8_388_607.0, 8_388_607.5, 1e6 + 0.25]);
+        for x in xs {
+            assert_eq!(floor_small(x), x.floor(), "{x}");
+            assert_eq!(small_int(floor_small(x)), x.floor() as u32, "{x}");
+        }
     }
 
     #[test]

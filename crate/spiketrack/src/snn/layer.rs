@@ -7,10 +7,31 @@
 //! operations (ACs) the energy model counts: `sum over spikes of (C_out / groups) * valid taps`.
 
 use crate::error::{Error, Result};
+use crate::nn::activation::{floor_small, small_int};
 use crate::nn::{Conv2d, Pool};
 use ndarray::Array3;
 
+/// Bits per word of a neuron's packed spike history.
+const WORD: usize = 32;
+
+/// When each neuron of a [`SpikeTrain`] fires.
+#[derive(Debug, Clone, PartialEq)]
+enum Timing {
+    /// `words[i * wpn + t / 32] >> (t % 32) & 1` is 1 when neuron `i = (c * H + y) * W + x` fired
+    /// at step `t` (`wpn = ceil(T / 32)` words per neuron).
+    Packed(Vec<u32>),
+    /// The population was driven by a constant current `current[i]`, membranes starting at
+    /// `v_init * V_thr`: its spike times follow in closed form ([`constant_count`]) and are
+    /// produced when a consumer asks for them.
+    Constant { current: Vec<f32>, v_init: f32 },
+}
+
 /// A binary spike train over `T` steps of a `[C, H, W]` population.
+///
+/// Each neuron's spike count is kept; its spike times are either packed neuron-major into
+/// `ceil(T / 32)` words (bit `t % 32` of word `t / 32` is step `t`) or, for a population driven by
+/// a constant current, derived from that current on demand. Consumers that only need rates read
+/// the counts; event-driven layers read the spikes step by step ([`SpikeTrain::fired`]).
 #[derive(Debug, Clone, PartialEq)]
 pub struct SpikeTrain {
     /// Timesteps.
@@ -21,8 +42,10 @@ pub struct SpikeTrain {
     pub h: usize,
     /// Width.
     pub w: usize,
-    /// `bits[((t * C + c) * H + y) * W + x]` is 1 when that neuron fired at step `t`.
-    pub bits: Vec<u8>,
+    /// Spike times.
+    timing: Timing,
+    /// Spikes per neuron over all steps.
+    counts: Vec<u32>,
     /// Value carried by one spike of each channel.
     pub scale: Vec<f32>,
 }
@@ -30,60 +53,165 @@ pub struct SpikeTrain {
 impl SpikeTrain {
     /// An all-silent train.
     pub fn silent(t: usize, c: usize, h: usize, w: usize, scale: Vec<f32>) -> Self {
+        let n = c * h * w;
         SpikeTrain {
             t,
             c,
             h,
             w,
-            bits: vec![0; t * c * h * w],
+            timing: Timing::Packed(vec![0; n * t.div_ceil(WORD)]),
+            counts: vec![0; n],
             scale,
         }
     }
-    /// The spikes of step `t`, `[C, H, W]` flattened.
-    pub fn step(&self, t: usize) -> &[u8] {
-        let n = self.c * self.h * self.w;
-        &self.bits[t * n..(t + 1) * n]
+
+    /// The train of IF neurons driven for `t` steps by the constant current `current` (one
+    /// threshold per channel, membranes starting at `v_init * V_thr`, `v_init` in `[0, 1]`), in
+    /// closed form: each neuron fires [`constant_count`] times. Returns the train and its spike
+    /// total.
+    pub fn constant_drive(
+        t: usize,
+        current: &Array3<f32>,
+        thresholds: &[f32],
+        v_init: f32,
+    ) -> Result<(SpikeTrain, u64)> {
+        let (c, h, w) = current.dim();
+        if thresholds.len() != c || !(0.0..=1.0).contains(&v_init) {
+            return Err(Error::Shape {
+                op: "fire",
+                detail: format!(
+                    "{} thresholds for {c} channels, v_init {v_init}",
+                    thresholds.len()
+                ),
+            });
+        }
+        let current = match current.as_slice() {
+            Some(v) => v.to_vec(),
+            None => current.iter().copied().collect(),
+        };
+        let hw = h * w;
+        let mut counts = vec![0u32; c * hw];
+        let mut total = 0u64;
+        for ((&thr, k), cur) in thresholds
+            .iter()
+            .zip(counts.chunks_mut(hw.max(1)))
+            .zip(current.chunks(hw.max(1)))
+        {
+            if thr.is_nan() || thr <= 0.0 {
+                continue; // a channel that never activated in calibration never fires
+            }
+            let (inv, tf) = (1.0 / thr, t as f32);
+            let mut sum = 0u32;
+            for (n, &i) in k.iter_mut().zip(cur) {
+                *n = small_int(constant_count_scaled(i, inv, v_init, tf));
+                sum += *n;
+            }
+            total += sum as u64;
+        }
+        let train = SpikeTrain {
+            t,
+            c,
+            h,
+            w,
+            timing: Timing::Constant { current, v_init },
+            counts,
+            scale: thresholds.to_vec(),
+        };
+        Ok((train, total))
+    }
+    /// Words per neuron.
+    #[inline]
+    fn wpn(&self) -> usize {
+        self.t.div_ceil(WORD)
+    }
+    /// Neurons in the population, `C H W`.
+    pub fn neurons(&self) -> usize {
+        self.counts.len()
+    }
+    /// Whether neuron `i` (flat `[C, H, W]` index) fired at step `t` (0-based).
+    #[inline]
+    pub fn fired(&self, t: usize, i: usize) -> bool {
+        match &self.timing {
+            Timing::Packed(words) => (words[i * self.wpn() + t / WORD] >> (t % WORD)) & 1 == 1,
+            Timing::Constant { current, v_init } => {
+                let thr = self.scale[i / (self.h * self.w).max(1)];
+                constant_count(current[i], thr, *v_init, t + 1)
+                    > constant_count(current[i], thr, *v_init, t)
+            }
+        }
+    }
+    /// The packed spike words, materialised from a constant drive first if needed.
+    fn words_mut(&mut self) -> &mut Vec<u32> {
+        if let Timing::Constant { .. } = self.timing {
+            let wpn = self.wpn();
+            let mut words = vec![0u32; self.counts.len() * wpn];
+            for i in 0..self.counts.len() {
+                for t in 0..self.t {
+                    words[i * wpn + t / WORD] |= (self.fired(t, i) as u32) << (t % WORD);
+                }
+            }
+            self.timing = Timing::Packed(words);
+        }
+        match &mut self.timing {
+            Timing::Packed(words) => words,
+            Timing::Constant { .. } => unreachable!("materialised above"),
+        }
+    }
+    /// Sets whether neuron `i` fires at step `t` (its count follows).
+    pub fn set(&mut self, t: usize, i: usize, fire: bool) {
+        if t >= self.t || i >= self.counts.len() {
+            return;
+        }
+        let k = i * self.wpn() + t / WORD;
+        let bit = 1u32 << (t % WORD);
+        let words = self.words_mut();
+        let was = words[k] & bit != 0;
+        if was != fire {
+            words[k] ^= bit;
+            if fire {
+                self.counts[i] += 1;
+            } else {
+                self.counts[i] -= 1;
+            }
+        }
+    }
+    /// The spikes of step `t`, `[C, H, W]` flattened (1 where a neuron fired).
+    pub fn step(&self, t: usize) -> Vec<u8> {
+        (0..self.counts.len())
+            .map(|i| self.fired(t, i) as u8)
+            .collect()
     }
     /// Total number of spikes.
     pub fn count(&self) -> u64 {
-        self.bits.iter().map(|&b| b as u64).sum()
+        self.counts.iter().map(|&k| k as u64).sum()
     }
-    /// Spikes per neuron over all steps, `[C, H, W]`.
-    pub fn counts(&self) -> Vec<u32> {
-        let n = self.c * self.h * self.w;
-        let mut k = vec![0u32; n];
-        for t in 0..self.t {
-            for (a, &b) in k.iter_mut().zip(self.step(t)) {
-                *a += b as u32;
-            }
-        }
-        k
+    /// Spikes per neuron over all steps, `[C, H, W]` flattened.
+    pub fn counts(&self) -> &[u32] {
+        &self.counts
     }
     /// Rate decoding: `scale[c] * (spikes / T)` per neuron.
     pub fn rate(&self) -> Array3<f32> {
-        self.rate_of(&self.counts())
-    }
-    /// [`SpikeTrain::rate`] from this train's [`SpikeTrain::counts`], for a caller that needs both.
-    pub(crate) fn rate_of(&self, k: &[u32]) -> Array3<f32> {
         let hw = self.h * self.w;
         let inv_t = 1.0 / self.t.max(1) as f32;
-        let v = k
-            .iter()
-            .take(self.c * hw)
-            .enumerate()
-            .map(|(i, &n)| n as f32 * self.scale[i / hw] * inv_t)
-            .collect();
+        let mut v = Vec::with_capacity(self.counts.len());
+        for (ch, k) in self.counts.chunks(hw.max(1)).enumerate() {
+            let s = self.scale.get(ch).copied().unwrap_or(0.0);
+            v.extend(k.iter().map(|&n| n as f32 * s * inv_t));
+        }
         Array3::from_shape_vec((self.c, self.h, self.w), v)
             .unwrap_or_else(|_| Array3::zeros((0, 0, 0)))
     }
     /// The value of step `t` as a dense tensor (`scale[c]` where a spike is, else 0).
     pub fn dense_step(&self, t: usize) -> Array3<f32> {
         let hw = self.h * self.w;
-        let v = self
-            .step(t)
-            .iter()
-            .enumerate()
-            .map(|(i, &b)| if b != 0 { self.scale[i / hw] } else { 0.0 })
+        let v = (0..self.counts.len())
+            .map(|i| {
+                if self.fired(t, i) {
+                    self.scale[i / hw]
+                } else {
+                    0.0
+                }
+            })
             .collect();
         Array3::from_shape_vec((self.c, self.h, self.w), v)
             .unwrap_or_else(|_| Array3::zeros((0, 0, 0)))
@@ -92,17 +220,180 @@ impl SpikeTrain {
     /// (the paper's synaptic inhibition for pysot's centre crop, Eq. 11).
     pub fn inhibit_outside(&self, y0: usize, x0: usize, hh: usize, ww: usize) -> SpikeTrain {
         let mut out = SpikeTrain::silent(self.t, self.c, hh, ww, self.scale.clone());
-        for t in 0..self.t {
-            for c in 0..self.c {
-                for y in 0..hh {
-                    let src = ((t * self.c + c) * self.h + y0 + y) * self.w + x0;
-                    let dst = ((t * self.c + c) * hh + y) * ww;
-                    out.bits[dst..dst + ww].copy_from_slice(&self.bits[src..src + ww]);
+        // neuron `dst` of the window is neuron `src` of the population, row by row
+        let rows = (0..self.c).flat_map(|c| {
+            (0..hh).map(move |y| ((c * self.h + y0 + y) * self.w + x0, (c * hh + y) * ww))
+        });
+        let wpn = self.wpn();
+        out.timing = match &self.timing {
+            Timing::Packed(words) => {
+                let mut o = vec![0u32; self.c * hh * ww * wpn];
+                for (src, dst) in rows.clone() {
+                    o[dst * wpn..(dst + ww) * wpn]
+                        .copy_from_slice(&words[src * wpn..(src + ww) * wpn]);
+                }
+                Timing::Packed(o)
+            }
+            Timing::Constant { current, v_init } => {
+                let mut o = vec![0f32; self.c * hh * ww];
+                for (src, dst) in rows.clone() {
+                    o[dst..dst + ww].copy_from_slice(&current[src..src + ww]);
+                }
+                Timing::Constant {
+                    current: o,
+                    v_init: *v_init,
                 }
             }
+        };
+        for (src, dst) in rows {
+            out.counts[dst..dst + ww].copy_from_slice(&self.counts[src..src + ww]);
         }
         out
     }
+}
+
+/// Currents within this fraction below the threshold fire every step ([`constant_count`]).
+const RATIO_ONE: f32 = 1e-5;
+
+/// Spikes in the first `t` steps of an IF neuron (soft reset, threshold `thr > 0`, membrane
+/// starting at `v0 = v_init * thr` with `v_init` in `[0, 1]`) driven by the constant current `i`:
+///
+/// `n(t) = min(t, floor(v_init + t i / thr))` for `i >= 0`, and `0` for `i < 0`.
+///
+/// Proof for `0 <= i < thr`: the membrane after `t` steps is `v0 + t i - thr n(t)`, and soft reset
+/// keeps it in `[0, thr)` after every step (it gains `i < thr`, and loses `thr` exactly when it
+/// reaches `thr`; `v0 = thr` fires at once), so `n(t)` is the largest integer with
+/// `thr n(t) <= v0 + t i`. For `i >= thr` the membrane reaches `thr` every step: `n(t) = t`. For
+/// `i < 0` it only falls from `v0 <= thr`, below `thr` from the first step. At `t = L` and
+/// `v_init = 1/2` this is QCFS's `clamp(floor(L i / thr + 1/2), 0, L)`.
+///
+/// The closed form is what the step-by-step simulation ([`integrate_and_fire`]) computes in exact
+/// arithmetic; in `f32` the two differ only where `v_init + t i / thr` lies within rounding of an
+/// integer (the simulation accumulates `t` roundings, this form three). Currents within
+/// `1e-5 thr` below `thr` count as `thr` (every step), which keeps `n(t) - n(t - 1)` in `{0, 1}`
+/// under rounding and is exact whenever `v_init >= 1e-5 t`.
+///
+/// ```
+/// use spiketrack::snn::layer::constant_count;
+/// assert_eq!(constant_count(0.3, 1.0, 0.5, 4), 1); // 0.5 + 1.2 = 1.7
+/// assert_eq!(constant_count(0.3, 1.0, 0.5, 5), 2); // 0.5 + 1.5 = 2.0 fires at >=
+/// assert_eq!(constant_count(2.0, 1.0, 0.5, 5), 5); // at most one spike a step
+/// assert_eq!(constant_count(-1.0, 1.0, 0.5, 5), 0);
+/// ```
+#[inline]
+pub fn constant_count(i: f32, thr: f32, v_init: f32, t: usize) -> u32 {
+    if thr.is_nan() || thr <= 0.0 {
+        return 0; // also NaN
+    }
+    small_int(constant_count_scaled(i, 1.0 / thr, v_init, t as f32))
+}
+
+/// [`constant_count`] with the reciprocal threshold `inv_thr = 1 / thr` in hand (`thr > 0`) and `t`
+/// as a float (`t < 2^23`); the count as an integer-valued float in `0..=t`.
+#[inline(always)]
+fn constant_count_scaled(i: f32, inv_thr: f32, v_init: f32, t: f32) -> f32 {
+    // Branch-free float operations only, so that a channel's loop vectorises. `max` first: a NaN
+    // current gives `r.max(0) = 0`, then `i < 0` is false and the count is `floor(v_init)`, as
+    // for a zero current.
+    let r = i * inv_thr;
+    let x = (v_init + t * r.max(0.0)).min(t);
+    let x = if r >= 1.0 - RATIO_ONE { t } else { x };
+    let x = if i < 0.0 { 0.0 } else { x };
+    floor_small(x)
+}
+
+/// Neurons integrated side by side in [`integrate_and_fire`] (two 4-lane vectors).
+const LANES: usize = 8;
+
+/// A population of IF neurons driven for `steps.len()` steps: `steps[t]` is the input current of
+/// step `t` (`[C, H, W]` flattened; a constant current is the same slice every step), `thresholds`
+/// one per channel. Each neuron starts at `v_init * V_thr`, and at each step
+/// `V += I[t]`, fires when `V >= V_thr`, then `V -= V_thr` (soft reset). A channel with
+/// `V_thr <= 0` (never active in calibration) stays silent.
+///
+/// Neuron-major: a block of [`LANES`] neurons keeps its membranes in registers for all `T` steps and
+/// writes its packed spike words and counts once, so the cost is `T` vector steps per block and no
+/// pass over a `T x N` bit array. The arithmetic per neuron and step is the same as [`crate::snn::if_step`]'s.
+/// Returns the train and its total spike count.
+pub(crate) fn integrate_and_fire(
+    steps: &[&[f32]],
+    (c, h, w): (usize, usize, usize),
+    thresholds: &[f32],
+    v_init: f32,
+) -> Result<(SpikeTrain, u64)> {
+    let hw = h * w;
+    let n = c * hw;
+    if thresholds.len() != c {
+        return Err(Error::Shape {
+            op: "fire",
+            detail: format!("{} thresholds for {c} channels", thresholds.len()),
+        });
+    }
+    if let Some(bad) = steps.iter().find(|s| s.len() != n) {
+        return Err(Error::Shape {
+            op: "fire",
+            detail: format!("a step's current has {} values for {n} neurons", bad.len()),
+        });
+    }
+    let t = steps.len();
+    let mut train = SpikeTrain::silent(t, c, h, w, thresholds.to_vec());
+    let wpn = train.wpn();
+    let mut counts = vec![0u32; n];
+    let mut words = vec![0u32; n * wpn];
+    let mut total = 0u64;
+    for (ch, &thr) in thresholds.iter().enumerate() {
+        if thr <= 0.0 {
+            continue;
+        }
+        let v0 = v_init * thr;
+        let base = ch * hw;
+        let mut i0 = 0;
+        while i0 + LANES <= hw {
+            let mut v = [v0; LANES];
+            let mut word = [0u32; LANES];
+            let mut cnt = [0u32; LANES];
+            for (step, cur) in steps.iter().enumerate() {
+                let cur: &[f32; LANES] = match cur[base + i0..base + i0 + LANES].try_into() {
+                    Ok(a) => a,
+                    Err(_) => continue, // unreachable: the slice has LANES values
+                };
+                let bit = (step % WORD) as u32;
+                for j in 0..LANES {
+                    v[j] += cur[j];
+                    let f = v[j] >= thr;
+                    v[j] -= if f { thr } else { 0.0 };
+                    word[j] |= (f as u32) << bit;
+                    cnt[j] += f as u32;
+                }
+                if step % WORD == WORD - 1 || step + 1 == t {
+                    let k = step / WORD;
+                    for (j, wd) in word.iter_mut().enumerate() {
+                        words[(base + i0 + j) * wpn + k] = *wd;
+                        *wd = 0;
+                    }
+                }
+            }
+            for (j, &k) in cnt.iter().enumerate() {
+                counts[base + i0 + j] = k;
+                total += k as u64;
+            }
+            i0 += LANES;
+        }
+        for i in base + i0..base + hw {
+            let mut v = v0;
+            for (step, cur) in steps.iter().enumerate() {
+                v += cur[i];
+                let f = v >= thr;
+                v -= if f { thr } else { 0.0 };
+                words[i * wpn + step / WORD] |= (f as u32) << (step % WORD);
+                counts[i] += f as u32;
+            }
+            total += counts[i] as u64;
+        }
+    }
+    train.timing = Timing::Packed(words);
+    train.counts = counts;
+    Ok((train, total))
 }
 
 /// For input row `y`, the number of kernel taps that land on an output (used for exact AC counts).
@@ -130,14 +421,19 @@ pub fn conv_acs(conv: &Conv2d, counts: &[u32], h: usize, w: usize) -> u64 {
     let tx = valid_taps(w, ow, conv.stride, conv.padding, kw, conv.dilation);
     let cog = (co / conv.groups) as u64;
     let mut acs = 0u64;
-    for (i, &n) in counts.iter().enumerate() {
-        if n != 0 {
-            let y = (i / w) % h;
-            let x = i % w;
-            acs += n as u64 * ty[y] * tx[x] * cog;
+    if w == 0 || h == 0 {
+        return 0;
+    }
+    for plane in counts.chunks(h * w) {
+        for (row, &wy) in plane.chunks(w).zip(&ty) {
+            if wy == 0 {
+                continue;
+            }
+            let r: u64 = row.iter().zip(&tx).map(|(&n, &wx)| n as u64 * wx).sum();
+            acs += r * wy;
         }
     }
-    acs
+    acs * cog
 }
 
 /// Event-driven convolution of every step of `train`: returns the input current of each step,
@@ -184,13 +480,11 @@ pub fn spike_conv(conv: &Conv2d, train: &SpikeTrain) -> Result<(Vec<Array3<f32>>
         for px in hwc.chunks_exact_mut(co) {
             px.copy_from_slice(&bias);
         }
-        let bits = train.step(t);
         for c in 0..train.c {
             let g = c / cig;
             for y in 0..h {
-                let row = &bits[(c * h + y) * w..(c * h + y + 1) * w];
-                for (x, &b) in row.iter().enumerate() {
-                    if b == 0 {
+                for x in 0..w {
+                    if !train.fired(t, (c * h + y) * w + x) {
                         continue;
                     }
                     for u in 0..kh {
@@ -225,7 +519,7 @@ pub fn spike_conv(conv: &Conv2d, train: &SpikeTrain) -> Result<(Vec<Array3<f32>>
         }
         currents.push(chw);
     }
-    let acs = conv_acs(conv, &train.counts(), h, w);
+    let acs = conv_acs(conv, train.counts(), h, w);
     Ok((currents, acs))
 }
 
@@ -239,7 +533,7 @@ pub fn spike_max_pool(train: &SpikeTrain, p: Pool) -> Result<SpikeTrain> {
     let mut counts = vec![0u32; train.c * h * w];
     for t in 0..train.t {
         let bits = train.step(t);
-        for (k, &b) in counts.iter_mut().zip(bits) {
+        for (k, &b) in counts.iter_mut().zip(&bits) {
             *k += b as u32;
         }
         for c in 0..train.c {
@@ -256,7 +550,7 @@ pub fn spike_max_pool(train: &SpikeTrain, p: Pool) -> Result<SpikeTrain> {
                         }
                     }
                     if best.2 {
-                        out.bits[((t * train.c + c) * oh + i) * ow + j] = bits[best.1];
+                        out.set(t, (c * oh + i) * ow + j, bits[best.1] != 0);
                     }
                 }
             }
@@ -289,7 +583,7 @@ mod tests {
             let conv = Conv2d::new(wt, Some(b), s, p, d, groups).unwrap();
             prop_assume!(conv.out_size(h, w).is_ok());
             let mut train = SpikeTrain::silent(t, ci, h, w, (0..ci).map(|c| 0.5 + c as f32).collect());
-            for bit in train.bits.iter_mut() { *bit = (next() % 3 == 0) as u8; }
+            for step in 0..t { for i in 0..ci * h * w { train.set(step, i, next() % 3 == 0); } }
             let (cur, acs) = spike_conv(&conv, &train).unwrap();
             let (oh, ow) = conv.out_size(h, w).unwrap();
             let mut brute = 0u64;
@@ -299,7 +593,7 @@ mod tests {
                     prop_assert!((a - b).abs() < 1e-4 * (1.0 + b.abs()));
                 }
                 for c in 0..ci { for y in 0..h { for x in 0..w {
-                    if train.bits[((step * ci + c) * h + y) * w + x] == 0 { continue; }
+                    if !train.fired(step, (c * h + y) * w + x) { continue; }
                     for u in 0..k { for v in 0..k {
                         let ty = y as i64 + p as i64 - (u * d) as i64;
                         let tx = x as i64 + p as i64 - (v * d) as i64;
@@ -314,14 +608,100 @@ mod tests {
         }
     }
 
+    /// The step-by-step IF neuron in `f64` (the exact-arithmetic stand-in): spike steps.
+    fn if_f64(i: f64, thr: f64, v_init: f64, t: usize) -> Vec<bool> {
+        let mut v = v_init * thr;
+        (0..t)
+            .map(|_| {
+                v += i;
+                let f = v >= thr;
+                if f {
+                    v -= thr;
+                }
+                f
+            })
+            .collect()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(400))]
+        /// The closed form gives the step-by-step neuron's spikes, step by step, wherever the exact
+        /// value `v_init + t i / thr` is not within rounding of an integer; its counts are the sums of
+        /// its steps; a window of it equals the window of its materialised bits.
+        #[test]
+        fn constant_drive_is_the_if_neuron(
+            t in 1usize..70, v_init in 0.0f32..=1.0, thr in 0.01f32..8.0, seed in any::<u64>(),
+        ) {
+            let mut r = seed | 1;
+            let mut next = || { r ^= r << 13; r ^= r >> 7; r ^= r << 17; r };
+            let cur = Array3::from_shape_fn((2, 3, 5), |_| {
+                (next() % 3000) as f32 / 1000.0 * thr - 0.5 * thr
+            });
+            let (train, total) = SpikeTrain::constant_drive(t, &cur, &[thr, 0.0], v_init).unwrap();
+            prop_assert_eq!(total, train.count());
+            for i in 0..30 {
+                let i_c = cur.as_slice().unwrap()[i];
+                let th = if i < 15 { thr } else { 0.0 };
+                let steps: Vec<bool> = (0..t).map(|s| train.fired(s, i)).collect();
+                prop_assert_eq!(steps.iter().filter(|&&f| f).count() as u32, train.counts()[i]);
+                if th == 0.0 {
+                    prop_assert_eq!(train.counts()[i], 0);
+                    continue;
+                }
+                let exact = |k: usize| v_init as f64 + k as f64 * i_c as f64 / th as f64;
+                let near_edge = (0..=t).any(|k| (exact(k) - exact(k).round()).abs() < 1e-4)
+                    || (i_c as f64 / th as f64 - 1.0).abs() < 1e-4;
+                if !near_edge {
+                    prop_assert_eq!(&steps, &if_f64(i_c as f64, th as f64, v_init as f64, t));
+                }
+            }
+            let mut packed = train.clone();
+            packed.set(0, 0, train.fired(0, 0)); // materialises the bits, changes nothing
+            prop_assert!(matches!(packed.timing, Timing::Packed(_)));
+            let (a, b) = (train.inhibit_outside(1, 1, 2, 3), packed.inhibit_outside(1, 1, 2, 3));
+            prop_assert_eq!(a.counts(), b.counts());
+            for s in 0..t { prop_assert_eq!(a.step(s), b.step(s)); }
+        }
+    }
+
+    /// On currents like a layer's, the closed form and the `f32` simulation disagree on almost no
+    /// neuron, and at `T = L`, `v_init = 1/2` the closed-form rate is QCFS on almost all of them.
+    #[test]
+    fn closed_form_agrees_with_the_f32_simulation_and_qcfs() {
+        let (c, h, w, t) = (4usize, 32usize, 32usize, 16usize);
+        let mut r = 0x9e3779b97f4a7c15u64;
+        let mut next = || {
+            r ^= r << 13;
+            r ^= r >> 7;
+            r ^= r << 17;
+            r
+        };
+        let cur = Array3::from_shape_fn((c, h, w), |_| (next() % 100_000) as f32 / 40_000.0 - 0.5);
+        let th = [0.7f32, 1.0, 1.3, 2.0];
+        let (closed, _) = SpikeTrain::constant_drive(t, &cur, &th, 0.5).unwrap();
+        let slice = cur.as_slice().unwrap();
+        let (sim, _) = integrate_and_fire(&vec![slice; t], (c, h, w), &th, 0.5).unwrap();
+        let n = c * h * w;
+        let differ = (0..n)
+            .filter(|&i| closed.counts()[i] != sim.counts()[i])
+            .count();
+        assert!(differ * 1000 <= n, "{differ} of {n} counts differ");
+        let rate = closed.rate();
+        let off_qcfs = rate
+            .indexed_iter()
+            .filter(|&((k, y, x), &v)| v != crate::nn::qcfs(cur[[k, y, x]], th[k], t as u32))
+            .count();
+        assert!(off_qcfs * 1000 <= n, "{off_qcfs} of {n} rates off QCFS");
+    }
+
     #[test]
     fn gated_max_pool_follows_the_busiest_neuron() {
         // Two neurons in one window: A fires every step, B every other step. The OR would fire every
         // step too; make B fire on steps where A is silent to tell them apart.
         let mut tr = SpikeTrain::silent(6, 1, 2, 2, vec![1.0]);
         for t in 0..6 {
-            tr.bits[t * 4] = (t % 3 != 2) as u8; // A at (0, 0): rate 2/3
-            tr.bits[t * 4 + 1] = (t % 3 == 2) as u8; // B at (0, 1): rate 1/3, fires when A is silent
+            tr.set(t, 0, t % 3 != 2); // A at (0, 0): rate 2/3
+            tr.set(t, 1, t % 3 == 2); // B at (0, 1): rate 1/3, fires when A is silent
         }
         let out = spike_max_pool(
             &tr,
@@ -338,7 +718,7 @@ mod tests {
     #[test]
     fn inhibition_keeps_only_the_window() {
         let mut tr = SpikeTrain::silent(1, 1, 4, 4, vec![1.0]);
-        tr.bits.iter_mut().for_each(|b| *b = 1);
+        (0..16).for_each(|i| tr.set(0, i, true));
         let kept = tr.inhibit_outside(1, 1, 2, 2);
         assert_eq!((kept.h, kept.w, kept.count()), (2, 2, 4));
     }

@@ -16,7 +16,7 @@ use crate::energy::{LayerOps, OpCounts};
 use crate::error::{Error, Result};
 use crate::nn::{self, Conv2d, Pool};
 use crate::snn::convert::{Calibration, Thresholds};
-use crate::snn::layer::{conv_acs, spike_conv, spike_max_pool, SpikeTrain};
+use crate::snn::layer::{conv_acs, integrate_and_fire, spike_conv, spike_max_pool, SpikeTrain};
 use ndarray::Array3;
 
 /// How the network is executed.
@@ -160,6 +160,18 @@ impl Current {
     }
 }
 
+/// Simulation lengths below which constant currents use the closed form
+/// ([`crate::snn::layer::constant_count`], exact in `f32` below `2^23` steps).
+const CLOSED_FORM_STEPS: usize = 1 << 23;
+
+/// The values of a current tensor (the runner only makes standard-layout ones).
+fn slice(a: &Array3<f32>) -> Result<&[f32]> {
+    a.as_slice().ok_or(Error::Shape {
+        op: "fire",
+        detail: "non-contiguous current".into(),
+    })
+}
+
 /// ANN-side activation options of a converted model.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Quantisation {
@@ -267,9 +279,8 @@ impl<'a> Runner<'a> {
             Signal::Spikes(s) => {
                 // sum_t (b + W s_t) / T = b + W rate(s): one dense pass over the rates gives the
                 // same value; the ACs are those of the event-driven evaluation.
-                let k = s.counts();
-                let y = conv.forward(&s.rate_of(&k))?;
-                self.entry(name).acs += conv_acs(conv, &k, h, w);
+                let y = conv.forward(&s.rate())?;
+                self.entry(name).acs += conv_acs(conv, s.counts(), h, w);
                 Ok(Signal::Analog(y))
             }
         }
@@ -315,64 +326,55 @@ impl<'a> Runner<'a> {
                 Ok(Signal::Analog(y))
             }
             Mode::Snn { timesteps } => {
-                let th = self.thresholds.get(site)?.to_vec();
+                let th = self.thresholds.get(site)?;
                 let t = timesteps as usize;
-                let dim = match &current {
-                    Current::Constant(a) => a.dim(),
-                    Current::PerStep(v) => v.first().map(|a| a.dim()).ok_or(Error::Shape {
-                        op: "fire",
-                        detail: "empty current".into(),
-                    })?,
-                };
-                let (c, h, w) = dim;
-                if th.len() != c {
-                    return Err(Error::Shape {
-                        op: "fire",
-                        detail: format!("{} thresholds for {c} channels at {site}", th.len()),
-                    });
-                }
-                let hw = h * w;
-                let n = c * hw;
-                let mut train = SpikeTrain::silent(t, c, h, w, th.clone());
-                let mut spikes = 0u64;
-                let mut v: Vec<f32> = (0..n).map(|i| self.v_init * th[i / hw].max(0.0)).collect();
-                for step in 0..t {
-                    let cur = match &current {
-                        Current::Constant(a) => a,
-                        Current::PerStep(vs) => vs.get(step).ok_or(Error::Shape {
-                            op: "fire",
-                            detail: "too few steps".into(),
-                        })?,
-                    };
-                    let cur = cur.as_slice().ok_or(Error::Shape {
-                        op: "fire",
-                        detail: "non-contiguous current".into(),
-                    })?;
-                    let bits = &mut train.bits[step * n..(step + 1) * n];
-                    for ch in 0..c {
-                        let thr = th[ch];
-                        if thr <= 0.0 {
-                            continue; // a channel that never activated in calibration never fires
+                let (train, spikes) = match &current {
+                    // a constant current (from an analog input): the count in closed form
+                    Current::Constant(a) if t < CLOSED_FORM_STEPS => {
+                        if th.len() != a.dim().0 {
+                            return Err(Error::Shape {
+                                op: "fire",
+                                detail: format!(
+                                    "{} thresholds for {} channels at {site}",
+                                    th.len(),
+                                    a.dim().0
+                                ),
+                            });
                         }
-                        let (vs, is, bs) = (
-                            &mut v[ch * hw..(ch + 1) * hw],
-                            &cur[ch * hw..(ch + 1) * hw],
-                            &mut bits[ch * hw..(ch + 1) * hw],
-                        );
-                        let mut fired = 0u32;
-                        for ((vm, &i), b) in vs.iter_mut().zip(is).zip(bs.iter_mut()) {
-                            *vm += i;
-                            let f = *vm >= thr;
-                            *vm -= if f { thr } else { 0.0 };
-                            *b = f as u8;
-                            fired += f as u32;
-                        }
-                        spikes += fired as u64;
+                        SpikeTrain::constant_drive(t, a, th, self.v_init)?
                     }
-                }
+                    Current::Constant(a) => {
+                        integrate_and_fire(&vec![slice(a)?; t], a.dim(), th, self.v_init)?
+                    }
+                    // one current per step (from spikes): step by step
+                    Current::PerStep(vs) => {
+                        if vs.len() != t {
+                            return Err(Error::Shape {
+                                op: "fire",
+                                detail: format!("{} steps of current for T = {t}", vs.len()),
+                            });
+                        }
+                        let dim = vs.first().map(|a| a.dim()).ok_or(Error::Shape {
+                            op: "fire",
+                            detail: "empty current".into(),
+                        })?;
+                        if th.len() != dim.0 {
+                            return Err(Error::Shape {
+                                op: "fire",
+                                detail: format!(
+                                    "{} thresholds for {} channels at {site}",
+                                    th.len(),
+                                    dim.0
+                                ),
+                            });
+                        }
+                        let steps = vs.iter().map(slice).collect::<Result<Vec<_>>>()?;
+                        integrate_and_fire(&steps, dim, th, self.v_init)?
+                    }
+                };
                 let e = self.entry(site);
                 e.spikes += spikes;
-                e.neurons += (c * hw) as u64;
+                e.neurons += train.neurons() as u64;
                 Ok(Signal::Spikes(train))
             }
         }
