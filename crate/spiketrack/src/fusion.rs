@@ -30,6 +30,7 @@
 use crate::energy::{LayerOps, OpCounts};
 use crate::error::{Error, Result};
 use crate::model::Weights;
+use crate::nn::gemm::{matmul, transpose};
 use ndarray::{Array2, Array3};
 
 /// Fusion settings in the model config.
@@ -44,11 +45,11 @@ pub struct FusionConfig {
 #[derive(Debug, Clone)]
 pub struct Fusion {
     n: usize,
-    wq: Vec<f32>,
+    wq_t: Vec<f32>,
     bq: Vec<f32>,
-    wk: Vec<f32>,
+    wk_t: Vec<f32>,
     bk: Vec<f32>,
-    wv: Vec<f32>,
+    wv_t: Vec<f32>,
     bv: Vec<f32>,
     ln_w: Vec<f32>,
     ln_b: Vec<f32>,
@@ -91,32 +92,6 @@ pub fn resize_nearest(a: &Array2<f32>, out: usize) -> Array2<f32> {
     Array2::from_shape_fn((out, out), |(y, x)| a[[ys[y], xs[x]]])
 }
 
-/// `out[i][j] = sum_k a[i][k] b[j][k] (+ bias[j])`: `a` is `n x k`, `b` is `m x k`, both row-major.
-fn matmul_nt(a: &[f32], b: &[f32], n: usize, m: usize, k: usize, bias: Option<&[f32]>) -> Vec<f32> {
-    let mut out = vec![0f32; n * m];
-    for i in 0..n {
-        let ar = &a[i * k..(i + 1) * k];
-        for j in 0..m {
-            let br = &b[j * k..(j + 1) * k];
-            // Eight partial sums: the loop the compiler turns into simd128 / SSE lanes.
-            let mut acc = [0f32; 8];
-            let mut ca = ar.chunks_exact(8);
-            let mut cb = br.chunks_exact(8);
-            for (x, y) in (&mut ca).zip(&mut cb) {
-                for l in 0..8 {
-                    acc[l] += x[l] * y[l];
-                }
-            }
-            let mut s: f32 = acc.iter().sum();
-            for (x, y) in ca.remainder().iter().zip(cb.remainder()) {
-                s += x * y;
-            }
-            out[i * m + j] = s + bias.map_or(0.0, |b| b[j]);
-        }
-    }
-    out
-}
-
 fn sigmoid(x: f32) -> f32 {
     1.0 / (1.0 + (-x).exp())
 }
@@ -146,11 +121,11 @@ impl Fusion {
         let cb = t("channel.bias", &[2])?;
         Ok(Fusion {
             n,
-            wq,
+            wq_t: transpose(&wq, n, n),
             bq,
-            wk,
+            wk_t: transpose(&wk, n, n),
             bk,
-            wv,
+            wv_t: transpose(&wv, n, n),
             bv,
             ln_w,
             ln_b,
@@ -184,10 +159,11 @@ impl Fusion {
             });
         }
         let d: Vec<f32> = motion.iter().map(|&v| v / 255.0).collect();
-        let q = matmul_nt(&d, &self.wq, n, n, n, Some(&self.bq));
-        let k = matmul_nt(&d, &self.wk, n, n, n, Some(&self.bk));
-        let v = matmul_nt(&d, &self.wv, n, n, n, Some(&self.bv));
-        let mut s = matmul_nt(&q, &k, n, n, n, None);
+        // nn.Linear: x W^T + b, with W^T stored at load
+        let q = matmul(&d, &self.wq_t, n, n, n, Some(&self.bq));
+        let k = matmul(&d, &self.wk_t, n, n, n, Some(&self.bk));
+        let v = matmul(&d, &self.wv_t, n, n, n, Some(&self.bv));
+        let mut s = matmul(&q, &transpose(&k, n, n), n, n, n, None);
         let scale = 1.0 / (n as f32).sqrt();
         for row in s.chunks_exact_mut(n) {
             let mut mx = f32::NEG_INFINITY;
@@ -204,14 +180,7 @@ impl Fusion {
                 *x /= sum;
             }
         }
-        // A V = A (V^T)^T
-        let mut vt = vec![0f32; n * n];
-        for i in 0..n {
-            for j in 0..n {
-                vt[j * n + i] = v[i * n + j];
-            }
-        }
-        let mut o = matmul_nt(&s, &vt, n, n, n, None);
+        let mut o = matmul(&s, &v, n, n, n, None);
         for row in o.chunks_exact_mut(n) {
             let mean = row.iter().sum::<f32>() / n as f32;
             let var = row.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / n as f32;

@@ -4,6 +4,7 @@
 //! with `x = 0` outside the input; `H_out = (H + 2p - d (k - 1) - 1) / s + 1`.
 
 use crate::error::{Error, Result};
+use crate::nn::gemm::gemm_acc;
 use ndarray::{Array1, Array3, Array4};
 
 /// A convolution layer: weights `[C_out, C_in / groups, K_h, K_w]`, optional bias `[C_out]`.
@@ -183,7 +184,7 @@ fn valid_range(n: usize, on: usize, s: usize, p: usize, t: usize, d: usize) -> (
 }
 
 /// Grouped dense conv as im2col rows (1x1 stride-1 convs use the input itself) and a register-tiled
-/// GEMM per group, [`gemm_acc`].
+/// GEMM per group, [`gemm_acc`](crate::nn::gemm).
 #[allow(clippy::too_many_arguments)]
 fn gemm_kernel(
     cv: &Conv2d,
@@ -245,67 +246,15 @@ fn gemm_kernel(
     }
 }
 
-/// Output channels per register tile of [`gemm_acc`].
-const MR: usize = 4;
-/// Output positions per register tile of [`gemm_acc`] (two 4-lane vectors per channel: SSE or simd128).
-const NR: usize = 8;
-
-/// `out[o, i] += sum_k w[o, k] * col[k, i]` (`out: [m, n]`, `w: [m, k]`, `col: [k, n]`, row-major).
+/// Depthwise conv (one input channel per output channel) as whole-plane axpys.
 ///
-/// Register-tiled: `MR x NR` accumulators stay in registers while `k` runs, fed by packed panels
-/// (`NR` columns of `col` contiguous per `k`; `MR` weights contiguous per `k`), so each tile
-/// reads `k (MR + NR)` floats for `k MR NR` multiply-adds instead of streaming the output rows once
-/// per `k`. The fixed-size inner loops vectorise to 4-lane SSE natively and to wasm simd128.
-fn gemm_acc(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) {
-    if m == 0 || n == 0 || k == 0 {
-        return;
-    }
-    let mb = m.div_ceil(MR);
-    // weights packed as [mb][k][MR], zero rows past m
-    let mut wp = vec![0f32; mb * k * MR];
-    for o in 0..m {
-        let (b, r) = (o / MR, o % MR);
-        for (kk, &v) in w[o * k..(o + 1) * k].iter().enumerate() {
-            wp[(b * k + kk) * MR + r] = v;
-        }
-    }
-    let mut cp = vec![0f32; k * NR];
-    let mut i0 = 0;
-    while i0 < n {
-        let nr = NR.min(n - i0);
-        // the column panel [k][NR], zero-padded past n
-        for kk in 0..k {
-            let src = &col[kk * n + i0..kk * n + i0 + nr];
-            let dst = &mut cp[kk * NR..kk * NR + NR];
-            dst[..nr].copy_from_slice(src);
-            dst[nr..].fill(0.0);
-        }
-        for b in 0..mb {
-            let mut acc = [[0f32; NR]; MR];
-            let wb = &wp[b * k * MR..(b + 1) * k * MR];
-            for (wk, ck) in wb.chunks_exact(MR).zip(cp.chunks_exact(NR)) {
-                for r in 0..MR {
-                    let wr = wk[r];
-                    for j in 0..NR {
-                        acc[r][j] += wr * ck[j];
-                    }
-                }
-            }
-            for (r, a) in acc.iter().enumerate() {
-                let o = b * MR + r;
-                if o >= m {
-                    break;
-                }
-                for (y, v) in out[o * n + i0..o * n + i0 + nr].iter_mut().zip(a) {
-                    *y += v;
-                }
-            }
-        }
-        i0 += NR;
-    }
-}
-
-/// Depthwise conv (one input channel per output channel), direct loops over valid output ranges.
+/// Each channel's zero-padded input is split into its `s x s` stride phases
+/// `P_ab[i, j] = x_pad[i s + a, j s + b]`, all with the same row pitch `Q = ceil((W + 2p) / s)`.
+/// Tap `(u, v)` then reads phase `((u d) % s, (v d) % s)` shifted by `((u d) / s, (v d) / s)`, so
+/// for every output `(i, j)` at flat index `i Q + j` the tap is one contiguous multiply-add over the
+/// plane: `acc[m] += W[u, v] P[m + (u d / s) Q + v d / s]`. The columns `j >= W_out` of `acc` are
+/// padding and are dropped. A kernel row's taps are summed before they reach `acc`
+/// (`acc += sum_v W[u, v] P_v`), so `acc` is read and written once per kernel row.
 #[allow(clippy::too_many_arguments)]
 fn depthwise_kernel(
     cv: &Conv2d,
@@ -319,33 +268,74 @@ fn depthwise_kernel(
 ) {
     let (co, _, kh, kw) = cv.weight.dim();
     let (s, p, d) = (cv.stride, cv.padding, cv.dilation);
+    if oh == 0 || ow == 0 {
+        return;
+    }
+    let (ph, pw) = (h + 2 * p, w + 2 * p);
+    let (rows, q) = (ph.div_ceil(s), pw.div_ceil(s));
+    let plane_len = rows * q;
+    // every phase of one channel, [s][s][rows][q]
+    let mut phases = vec![0f32; s * s * plane_len];
+    let len = (oh - 1) * q + ow;
+    let mut acc = vec![0f32; len];
+    // the input's column `ix` lands in phase `b` at column `j` (the same for every row)
+    let cols: Vec<usize> = (0..w)
+        .map(|ix| ((ix + p) % s) * plane_len + (ix + p) / s)
+        .collect();
+    // every channel writes the same cells of `phases`; the padding around them stays zero
     for c in 0..co {
         let src = &xs[c * h * w..(c + 1) * h * w];
-        let dst = &mut out[c * oh * ow..(c + 1) * oh * ow];
-        for u in 0..kh {
-            let (ylo, yhi) = valid_range(h, oh, s, p, u, d);
-            for v in 0..kw {
-                let (xlo, xhi) = valid_range(w, ow, s, p, v, d);
-                if xlo >= xhi {
-                    continue;
+        for (iy, row) in src.chunks_exact(w).enumerate() {
+            let py = iy + p;
+            let base = (py % s) * s * plane_len + (py / s) * q;
+            if s == 1 {
+                phases[base + p..base + p + w].copy_from_slice(row);
+            } else {
+                for (&col, &v) in cols.iter().zip(row) {
+                    phases[base + col] = v;
                 }
-                let wt = ws[(c * kh + u) * kw + v];
-                for oy in ylo..yhi {
-                    let iy = oy * s + u * d - p;
-                    let srow = &src[iy * w..(iy + 1) * w];
-                    let drow = &mut dst[oy * ow..(oy + 1) * ow];
-                    if s == 1 {
-                        let ix0 = xlo + v * d - p;
-                        for (y, &xv) in drow[xlo..xhi].iter_mut().zip(&srow[ix0..ix0 + (xhi - xlo)])
-                        {
-                            *y += wt * xv;
-                        }
-                    } else {
-                        for ox in xlo..xhi {
-                            drow[ox] += wt * srow[ox * s + v * d - p];
+            }
+        }
+        acc.fill(0.0);
+        let wc = &ws[c * kh * kw..(c + 1) * kh * kw];
+        for u in 0..kh {
+            let (a, du) = ((u * d) % s, (u * d) / s);
+            let wr = &wc[u * kw..(u + 1) * kw];
+            let tap = |v: usize| {
+                let (b, dv) = ((v * d) % s, (v * d) / s);
+                let off = (a * s + b) * plane_len + du * q + dv;
+                &phases[off..off + len]
+            };
+            match kw {
+                3 => {
+                    let (x0, x1, x2) = (tap(0), tap(1), tap(2));
+                    for (m, y) in acc.iter_mut().enumerate() {
+                        *y += wr[0] * x0[m] + wr[1] * x1[m] + wr[2] * x2[m];
+                    }
+                }
+                5 => {
+                    let (x0, x1, x2, x3, x4) = (tap(0), tap(1), tap(2), tap(3), tap(4));
+                    for (m, y) in acc.iter_mut().enumerate() {
+                        *y += wr[0] * x0[m]
+                            + wr[1] * x1[m]
+                            + wr[2] * x2[m]
+                            + wr[3] * x3[m]
+                            + wr[4] * x4[m];
+                    }
+                }
+                _ => {
+                    for (v, &wt) in wr.iter().enumerate() {
+                        for (y, &x) in acc.iter_mut().zip(tap(v)) {
+                            *y += wt * x;
                         }
                     }
                 }
+            }
+        }
+        let dst = &mut out[c * oh * ow..(c + 1) * oh * ow];
+        for (i, row) in dst.chunks_exact_mut(ow).enumerate() {
+            for (y, &a) in row.iter_mut().zip(&acc[i * q..i * q + ow]) {
+                *y += a;
             }
         }
     }
@@ -411,7 +401,7 @@ mod tests {
         #![proptest_config(ProptestConfig::with_cases(200))]
         #[test]
         fn fast_conv_matches_reference(
-            cig in 1usize..4, cog in 1usize..6, groups in 1usize..4, k in 1usize..4,
+            cig in 1usize..4, cog in 1usize..6, groups in 1usize..4, k in 1usize..6,
             s in 1usize..4, p in 0usize..3, d in 1usize..3, h in 1usize..12, w in 1usize..12,
             bias in any::<bool>(), seed in any::<u64>(), dw in any::<bool>(),
         ) {

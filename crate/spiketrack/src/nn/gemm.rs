@@ -1,0 +1,124 @@
+//! Dense matrix products: the register-tiled kernel behind the convolutions and the fusion's
+//! attention (one definition, vectorised for SSE natively and simd128 in wasm).
+
+/// Output channels per register tile of [`gemm_acc`].
+const MR: usize = 4;
+/// Output positions per register tile of [`gemm_acc`] (two 4-lane vectors per channel: SSE or simd128).
+const NR: usize = 8;
+
+/// `out[o, i] += sum_k w[o, k] * col[k, i]` (`out: [m, n]`, `w: [m, k]`, `col: [k, n]`, row-major).
+///
+/// Register-tiled: `MR x NR` accumulators stay in registers while `k` runs, fed by packed panels
+/// (`NR` columns of `col` contiguous per `k`; `MR` weights contiguous per `k`), so each tile
+/// reads `k (MR + NR)` floats for `k MR NR` multiply-adds instead of streaming the output rows once
+/// per `k`. The fixed-size inner loops vectorise to 4-lane SSE natively and to wasm simd128.
+#[inline]
+pub(crate) fn gemm_acc(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) {
+    if m == 0 || n == 0 || k == 0 {
+        return;
+    }
+    let mb = m.div_ceil(MR);
+    // weights packed as [mb][k][MR], zero rows past m
+    let mut wp = vec![0f32; mb * k * MR];
+    for o in 0..m {
+        let (b, r) = (o / MR, o % MR);
+        for (kk, &v) in w[o * k..(o + 1) * k].iter().enumerate() {
+            wp[(b * k + kk) * MR + r] = v;
+        }
+    }
+    let mut cp = vec![0f32; k * NR];
+    let mut i0 = 0;
+    while i0 < n {
+        let nr = NR.min(n - i0);
+        // the column panel [k][NR], zero-padded past n
+        for kk in 0..k {
+            let src = &col[kk * n + i0..kk * n + i0 + nr];
+            let dst = &mut cp[kk * NR..kk * NR + NR];
+            dst[..nr].copy_from_slice(src);
+            dst[nr..].fill(0.0);
+        }
+        for b in 0..mb {
+            let mut acc = [[0f32; NR]; MR];
+            let wb = &wp[b * k * MR..(b + 1) * k * MR];
+            for (wk, ck) in wb.chunks_exact(MR).zip(cp.chunks_exact(NR)) {
+                for r in 0..MR {
+                    let wr = wk[r];
+                    for j in 0..NR {
+                        acc[r][j] += wr * ck[j];
+                    }
+                }
+            }
+            for (r, a) in acc.iter().enumerate() {
+                let o = b * MR + r;
+                if o >= m {
+                    break;
+                }
+                for (y, v) in out[o * n + i0..o * n + i0 + nr].iter_mut().zip(a) {
+                    *y += v;
+                }
+            }
+        }
+        i0 += NR;
+    }
+}
+
+/// `a b` for row-major `a: [n, k]` and `b: [k, m]`, plus `bias[j]` on every row when given.
+///
+/// ```
+/// use spiketrack::nn::gemm::matmul;
+/// let a = [1.0, 2.0, 3.0, 4.0]; // [[1, 2], [3, 4]]
+/// let b = [5.0, 6.0, 7.0, 8.0]; // [[5, 6], [7, 8]]
+/// assert_eq!(matmul(&a, &b, 2, 2, 2, Some(&[0.5, 0.0])), vec![19.5, 22.0, 43.5, 50.0]);
+/// ```
+pub fn matmul(
+    a: &[f32],
+    b: &[f32],
+    n: usize,
+    k: usize,
+    m: usize,
+    bias: Option<&[f32]>,
+) -> Vec<f32> {
+    let mut out = vec![0f32; n * m];
+    if let Some(bias) = bias {
+        for row in out.chunks_exact_mut(m.max(1)) {
+            row.copy_from_slice(&bias[..m]);
+        }
+    }
+    gemm_acc(&mut out, &a[..n * k], &b[..k * m], n, k, m);
+    out
+}
+
+/// The transpose of a row-major `[n, m]` matrix (`[m, n]`).
+pub fn transpose(a: &[f32], n: usize, m: usize) -> Vec<f32> {
+    let mut t = vec![0f32; n * m];
+    for (i, row) in a.chunks_exact(m.max(1)).take(n).enumerate() {
+        for (j, &v) in row.iter().enumerate() {
+            t[j * n + i] = v;
+        }
+    }
+    t
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #[test]
+        fn matmul_is_the_triple_loop(n in 1usize..20, k in 1usize..20, m in 1usize..20, seed in any::<u64>()) {
+            let mut r = seed | 1;
+            let mut next = || { r ^= r << 13; r ^= r >> 7; r ^= r << 17; (r % 2000) as f32 / 1000.0 - 1.0 };
+            let a: Vec<f32> = (0..n * k).map(|_| next()).collect();
+            let b: Vec<f32> = (0..k * m).map(|_| next()).collect();
+            let bias: Vec<f32> = (0..m).map(|_| next()).collect();
+            let got = matmul(&a, &b, n, k, m, Some(&bias));
+            for i in 0..n { for j in 0..m {
+                let want: f64 = bias[j] as f64 + (0..k).map(|t| a[i * k + t] as f64 * b[t * m + j] as f64).sum::<f64>();
+                prop_assert!((got[i * m + j] as f64 - want).abs() < 1e-4, "{} vs {}", got[i * m + j], want);
+            }}
+            let t = transpose(&a, n, k);
+            for i in 0..n { for j in 0..k { prop_assert_eq!(t[j * n + i], a[i * k + j]); } }
+        }
+    }
+}
