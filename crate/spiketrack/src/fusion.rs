@@ -30,6 +30,7 @@
 use crate::energy::{LayerOps, OpCounts};
 use crate::error::{Error, Result};
 use crate::model::Weights;
+use crate::nn::activation::at_least;
 use crate::nn::gemm::{matmul, transpose};
 use ndarray::{Array2, Array3};
 
@@ -169,7 +170,7 @@ impl Fusion {
             let mut mx = f32::NEG_INFINITY;
             for x in row.iter_mut() {
                 *x *= scale;
-                mx = mx.max(*x);
+                mx = at_least(*x, mx);
             }
             let mut sum = 0f32;
             for x in row.iter_mut() {
@@ -195,14 +196,14 @@ impl Fusion {
             .collect();
         let stats = |c: &[f32]| {
             let avg = c.iter().sum::<f32>() / c.len() as f32;
-            let mx = c.iter().cloned().fold(f32::NEG_INFINITY, f32::max);
+            let mx = c.iter().fold(f32::NEG_INFINITY, |m, &x| at_least(x, m));
             (avg, mx)
         };
         let (a_avg, a_max) = stats(&o);
         let (r_avg, r_max) = stats(&r);
         let w = &self.ch_w;
         let fc = |x0: f32, x1: f32, o: usize| {
-            (w[2 * o] * x0 + w[2 * o + 1] * x1 + self.ch_b[o]).max(0.0)
+            at_least(w[2 * o] * x0 + w[2 * o + 1] * x1 + self.ch_b[o], 0.0)
         };
         let ch = [
             fc(a_avg, r_avg, 0) + fc(a_max, r_max, 0),

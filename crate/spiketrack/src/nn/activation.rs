@@ -2,14 +2,44 @@
 
 use ndarray::Array3;
 
-/// `max(x, 0)`, in place.
-pub fn relu(x: &mut Array3<f32>) {
-    x.mapv_inplace(|v| v.max(0.0));
+/// `max(x, lo)` as one comparison and select: `f32::max`'s value for a non-NaN `lo` (a NaN `x`
+/// gives `lo`). `f32::max` itself is a libm call per element in wasm (whose `f32.max` propagates
+/// NaN, unlike Rust's), which also keeps the loop scalar; this lowers to `pmax` / `maxps`.
+///
+/// ```
+/// use spiketrack::nn::activation::{at_least, at_most};
+/// assert_eq!(at_least(-2.0, 0.0), 0.0);
+/// assert_eq!(at_least(f32::NAN, 0.0), 0.0);
+/// assert_eq!(at_most(7.0, 6.0), 6.0);
+/// assert_eq!(at_most(f32::NAN, 6.0), 6.0);
+/// ```
+#[inline(always)]
+pub fn at_least(x: f32, lo: f32) -> f32 {
+    if x > lo {
+        x
+    } else {
+        lo
+    }
 }
 
-/// `min(max(x, 0), 6)`, in place.
+/// `min(x, hi)` as one comparison and select (see [`at_least`]; a NaN `x` gives `hi`).
+#[inline(always)]
+pub fn at_most(x: f32, hi: f32) -> f32 {
+    if x < hi {
+        x
+    } else {
+        hi
+    }
+}
+
+/// `max(x, 0)`, in place.
+pub fn relu(x: &mut Array3<f32>) {
+    x.mapv_inplace(|v| at_least(v, 0.0));
+}
+
+/// `min(max(x, 0), 6)`, in place (a NaN gives 0).
 pub fn relu6(x: &mut Array3<f32>) {
-    x.mapv_inplace(|v| v.clamp(0.0, 6.0));
+    x.mapv_inplace(|v| at_most(at_least(v, 0.0), 6.0));
 }
 
 /// QCFS (quantisation-clip-floor-shift, Bu et al. 2022) with `L` levels and threshold `theta`:
@@ -28,8 +58,8 @@ pub fn qcfs(x: f32, theta: f32, levels: u32) -> f32 {
     let l = levels as f32;
     // clamp(floor(y), 0, L) = floor(clamp(y, 0, L)) for an integer L: the same value as
     // `(floor(y) / L).clamp(0, 1)`, without a libm call per activation on targets whose baseline
-    // has no rounding instruction (x86-64 before SSE4.1). `max` first: a NaN input gives 0.
-    let y = (x * l / theta + 0.5).max(0.0).min(l);
+    // has no rounding instruction (x86-64 before SSE4.1). `at_least` first: a NaN input gives 0.
+    let y = at_most(at_least(x * l / theta + 0.5, 0.0), l);
     theta * (floor_small(y) / l)
 }
 

@@ -7,7 +7,7 @@
 //! operations (ACs) the energy model counts: `sum over spikes of (C_out / groups) * valid taps`.
 
 use crate::error::{Error, Result};
-use crate::nn::activation::{floor_small, small_int};
+use crate::nn::activation::{at_least, at_most, floor_small, small_int};
 use crate::nn::{Conv2d, Pool};
 use ndarray::Array3;
 
@@ -292,11 +292,11 @@ pub fn constant_count(i: f32, thr: f32, v_init: f32, t: usize) -> u32 {
 /// as a float (`t < 2^23`); the count as an integer-valued float in `0..=t`.
 #[inline(always)]
 fn constant_count_scaled(i: f32, inv_thr: f32, v_init: f32, t: f32) -> f32 {
-    // Branch-free float operations only, so that a channel's loop vectorises. `max` first: a NaN
-    // current gives `r.max(0) = 0`, then `i < 0` is false and the count is `floor(v_init)`, as
+    // Branch-free float operations only, so that a channel's loop vectorises. `at_least` first: a
+    // NaN current gives `r -> 0`, then `i < 0` is false and the count is `floor(v_init)`, as
     // for a zero current.
     let r = i * inv_thr;
-    let x = (v_init + t * r.max(0.0)).min(t);
+    let x = at_most(v_init + t * at_least(r, 0.0), t);
     let x = if r >= 1.0 - RATIO_ONE { t } else { x };
     let x = if i < 0.0 { 0.0 } else { x };
     floor_small(x)
