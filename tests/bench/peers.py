@@ -1,6 +1,7 @@
 """Peer trackers for `tests/bench/run.py`: OpenCV NanoTrack v2, CSRT and KCF (opencv-contrib-python-headless)
 on the same frames as `spiketrack bench`, one thread, warm-up then medians of the per-frame update time.
-Prints one JSON row per tracker. Usage: python peers.py SEQUENCE_DIR WEIGHTS_DIR FRAMES WARMUP REPS"""
+Prints one JSON row per tracker. Usage: python peers.py SEQUENCE_DIR WEIGHTS_DIR FRAMES WARMUP REPS [x,y,w,h]
+(the initial box; default: the sequence's first ground-truth line)."""
 import json
 import os
 import re
@@ -33,8 +34,11 @@ def main():
     img = os.path.join(seq, "img")
     files = sorted(f for f in os.listdir(img) if f.lower().endswith((".jpg", ".png")))[:n]
     frames = [cv2.imread(os.path.join(img, f)) for f in files]
-    with open(os.path.join(seq, "groundtruth_rect.txt")) as f:
-        x, y, w, h = [float(t) for t in re.split(r"[,\t ]+", f.readline().strip())]
+    if len(sys.argv) > 6:
+        x, y, w, h = [float(t) for t in sys.argv[6].split(",")]
+    else:
+        with open(os.path.join(seq, "groundtruth_rect.txt")) as f:
+            x, y, w, h = [float(t) for t in re.split(r"[,\t ]+", f.readline().strip())]
     init = (int(round(x)), int(round(y)), int(round(w)), int(round(h)))
 
     for name, make in trackers(weights):

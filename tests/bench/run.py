@@ -4,6 +4,9 @@ one thread each. Writes a markdown table with ratios to the native ANN and to Na
 
 Usage: python3 tests/bench/run.py [--model M] [--fusion-model F] [--sequence DIR] [--frames 20]
        [--reps 3] [--timesteps 4,8] [--out docs/bench.md]
+       [--video FILE --size WxH --init x,y,w,h]
+With --video the frames are the video's first ones resized to WxH (cv2.INTER_AREA, written as PNG
+under target/bench/), started from --init: the edge box's camera resolution, e.g. 640x480.
 The fusion model (default: the alex_fusion fixture, alex_tiny with the RGB-DVS fusion module) runs
 natively and under Node, so the table shows what Algorithm 1 + fusion add per frame.
 Peers run in a venv with opencv-contrib-python-headless (made here at target/venv-bench if absent).
@@ -27,6 +30,27 @@ def rows(cmd):
     return [json.loads(l) for l in out.splitlines() if l.startswith("{")]
 
 
+def video_frames(video, size, n):
+    """The first `n` frames of `video` resized to `size` (WxH) as PNGs in target/bench/NAME_WxH/img;
+    returns that folder (an image sequence without ground truth)."""
+    import cv2
+    w, h = (int(v) for v in size.lower().split("x"))
+    out = os.path.join(ROOT, "target", "bench", f"{os.path.splitext(os.path.basename(video))[0]}_{w}x{h}")
+    img = os.path.join(out, "img")
+    os.makedirs(img, exist_ok=True)
+    cap = cv2.VideoCapture(video)
+    k = 0
+    while k < n:
+        ok, f = cap.read()
+        if not ok:
+            break
+        k += 1
+        cv2.imwrite(os.path.join(img, f"{k:04d}.png"), cv2.resize(f, (w, h), interpolation=cv2.INTER_AREA))
+    if k < 2:
+        sys.exit(f"{video}: fewer than 2 frames")
+    return out
+
+
 def main():
     data = os.path.realpath(os.environ.get("SPIKETRACK_DATA", os.path.join(ROOT, "..", "shared", "data")))
     ap = argparse.ArgumentParser()
@@ -39,11 +63,21 @@ def main():
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--timesteps", default="4,8")
     ap.add_argument("--out", default=os.path.join(ROOT, "docs", "bench.md"))
+    ap.add_argument("--video", help="benchmark on this video's frames instead of --sequence")
+    ap.add_argument("--size", default="640x480", help="frame size for --video, WxH")
+    ap.add_argument("--init", help="initial box x,y,w,h (required with --video)")
     a = ap.parse_args()
+    init = []
+    if a.video:
+        if not a.init:
+            ap.error("--video needs --init")
+        a.sequence = video_frames(a.video, a.size, a.frames + a.warmup)
+    if a.init:
+        init = ["--init", a.init]
     env_flags = "source tests/wasm/env.sh && "
     sh(["bash", "-c", env_flags + "cargo build -q --release -p spiketrack-cli && cargo build -q --release --target wasm32-wasip1 -p spiketrack-cli"])
     args = ["bench", os.path.abspath(a.sequence), "--model", os.path.abspath(a.model), "--frames", str(a.frames),
-            "--warmup", str(a.warmup), "--reps", str(a.reps), "--timesteps", a.timesteps, "--json"]
+            "--warmup", str(a.warmup), "--reps", str(a.reps), "--timesteps", a.timesteps, "--json"] + init
     wasm = "target/wasm32-wasip1/release/spiketrack.wasm"
     node_v = sh(["node", "--version"], stdout=subprocess.PIPE).stdout.strip()
     fargs = list(args)
@@ -65,7 +99,8 @@ def main():
         sh([py, "-m", "pip", "install", "--quiet", "opencv-contrib-python-headless==5.1.0.95"])
     if subprocess.run([py, "-c", "import onnxruntime"], cwd=ROOT).returncode != 0:
         sh([py, "-m", "pip", "install", "--quiet", "onnxruntime==1.32.0"])
-    peers = rows([py, "tests/bench/peers.py", os.path.abspath(a.sequence), a.weights, str(a.frames), str(a.warmup), str(a.reps)])
+    peers = rows([py, "tests/bench/peers.py", os.path.abspath(a.sequence), a.weights, str(a.frames), str(a.warmup), str(a.reps)]
+                 + ([a.init] if a.init else []))
     # onnxruntime on the same network as our ANN: the benchmarked model's per-frame graph
     # (models/reference/export_onnx.py: tests/bench/default_search.onnx for the shipped model,
     # tests/bench/alex_tiny_search.onnx for the alex_tiny fixture) on its fixture's search crop
@@ -78,7 +113,10 @@ def main():
     ann = next(r for r in results if r["runtime"] == "native" and r["mode"] == "ann")
     nano = next((p for p in peers if "NanoTrack" in p["model"]), None)
     lines = [
-        f"Sequence {os.path.basename(a.sequence)} ({results[0]['frame_size'][0]}x{results[0]['frame_size'][1]}), "
+        (f"Video {os.path.basename(a.video)} resized to " if a.video else "Sequence ")
+        + f"{os.path.basename(a.sequence)} ({results[0]['frame_size'][0]}x{results[0]['frame_size'][1]}), "
+        + (f"from box {a.init}, " if a.init else "")
+        + 
         f"{a.frames} frames x {a.reps} reps after {a.warmup} warm-up frames; medians per search frame; one thread.",
         "",
         "| runtime | tracker | mode | template ms | crop ms | motion+fusion ms | backbone ms | head ms | decode ms | frame ms | fps | x native ANN time | x NanoTrack time | MACs | ACs | energy µJ | energy / ANN |",

@@ -51,7 +51,13 @@ done
 # bench smoke (the full benchmark is tests/bench/run.py, outside CI)
 $NATIVE bench "$DATA/sequences/OTB_Man" --model "$MODEL" --frames 3 --reps 1 --warmup 1 --timesteps 4 > /dev/null
 $WASMTIME bench "$DATA/sequences/OTB_Man" --model "$MODEL" --frames 3 --reps 1 --warmup 1 --timesteps 4 > /dev/null
-echo "ok: bench smoke native and wasmtime"
+# a folder of images without ground truth, from --init (what tests/bench/run.py --video does)
+$NATIVE bench "$DATA/sequences/OTB_Man/img" --init 69,48,26,39 --model "$MODEL" --frames 3 --reps 1 --warmup 1 --json | grep -q '"frame_size":\[241,193\]'
+$WASMTIME bench "$DATA/sequences/OTB_Man/img" --init 69,48,26,39 --model "$MODEL" --frames 3 --reps 1 --warmup 1 --json | grep -q '"frame_size":\[241,193\]'
+if $NATIVE bench "$DATA/sequences/OTB_Man/img" --model "$MODEL" --frames 3 --reps 1 2>/dev/null; then
+  echo "bench without ground truth or --init should fail"; exit 1
+fi
+echo "ok: bench smoke native and wasmtime (sequence, and image folder with --init)"
 
 # motion and fusion: the fusion fixture model on a real sequence, native = node:wasi; an event file
 # from the emulator tracks exactly like the emulator inside the tracker; views are written.

@@ -12,8 +12,11 @@ use std::path::PathBuf;
 #[derive(clap::Args)]
 pub struct BenchArgs {
     /// Sequence folder with ground truth (default: $SPIKETRACK_DATA/sequences/OTB_Man, with
-    /// SPIKETRACK_DATA defaulting to ../shared/data).
+    /// SPIKETRACK_DATA defaulting to ../shared/data), or with `--init` any folder of images.
     sequence: Option<PathBuf>,
+    /// Initial box `x,y,w,h` (default: the first ground-truth box).
+    #[arg(long, value_parser = crate::track::parse_box)]
+    init: Option<spiketrack::BBox>,
     /// Model (default: the embedded model).
     #[arg(long)]
     model: Option<PathBuf>,
@@ -84,7 +87,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
     }
     let dir = a.sequence.clone().unwrap_or_else(default_sequence);
     let seq = Sequence::open(&dir)?;
-    let init = seq.gt()?[0].bbox();
+    let init = match a.init {
+        Some(b) => b,
+        None => seq.gt()?[0].bbox(),
+    };
     let frames: Vec<OwnedFrame> = seq
         .frames
         .iter()
