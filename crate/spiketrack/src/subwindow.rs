@@ -18,7 +18,7 @@
 //! 0..255, as pysot feeds its networks. `tests/subwindow_cv2.rs` checks it byte-for-byte against
 //! crops written by OpenCV 5.1 on real frames.
 
-use crate::frame::Frame;
+use crate::frame::{Frame, PixelFormat};
 use ndarray::Array3;
 
 /// Padding colour for pixels outside the frame: pysot's `channel_average` written into a u8 image
@@ -70,25 +70,100 @@ impl Window {
     }
 }
 
-/// Reads the crop's pixel `(px, py)` (crop coordinates) as `C` channels, `pad` outside the frame.
+/// Reads the crop's pixels (crop coordinates) as `C` channels, `pad` outside the frame.
 struct Source<'a, const C: usize> {
     frame: &'a Frame<'a>,
     win: Window,
     pad: [u8; C],
-    /// The first `C` channels of the frame's BGR pixel.
-    pick: fn([u8; 3]) -> [u8; C],
 }
 
 impl<const C: usize> Source<'_, C> {
-    #[inline]
-    fn px(&self, px: usize, py: usize) -> [u8; C] {
-        let x = self.win.x_min + px as i64;
+    /// Crop row `py` at crop columns `cols`, into `out` (cleared first): the first `C` channels of
+    /// each frame pixel in BGR order, `pad` outside the frame.
+    fn gather(&self, py: usize, cols: &[usize], out: &mut Vec<[u8; C]>) {
+        out.clear();
+        let (w, h) = (self.frame.width() as i64, self.frame.height() as i64);
         let y = self.win.y_min + py as i64;
-        if x < 0 || y < 0 || x >= self.frame.width() as i64 || y >= self.frame.height() as i64 {
-            self.pad
-        } else {
-            (self.pick)(self.frame.bgr(x as usize, y as usize))
+        if y < 0 || y >= h {
+            out.resize(cols.len(), self.pad);
+            return;
         }
+        let ch = self.frame.format().channels();
+        let stride = self.frame.width() * ch;
+        let row = &self.frame.data()[y as usize * stride..(y as usize + 1) * stride];
+        // BGR channel k of a pixel is byte `order[k]` of it
+        let order = match self.frame.format() {
+            PixelFormat::Rgb | PixelFormat::Rgba => [2, 1, 0],
+            PixelFormat::Bgr => [0, 1, 2],
+            PixelFormat::Grey => [0, 0, 0],
+        };
+        out.extend(cols.iter().map(|&px| {
+            let x = self.win.x_min + px as i64;
+            if x < 0 || x >= w {
+                self.pad
+            } else {
+                let p = &row[x as usize * ch..x as usize * ch + ch];
+                std::array::from_fn(|k| p[order[k]])
+            }
+        }));
+    }
+}
+
+/// The horizontal pass of the linear resize for a crop row, `p0 a0 + p1 a1` per output column,
+/// remembering the last two rows it made (consecutive output rows mostly share source rows).
+struct RowCache<const C: usize> {
+    cols0: Vec<usize>,
+    cols1: Vec<usize>,
+    coeffs: Vec<(i32, i32)>,
+    rows: [(Option<usize>, Vec<[i32; C]>); 2],
+    p0: Vec<[u8; C]>,
+    p1: Vec<[u8; C]>,
+}
+
+impl<const C: usize> RowCache<C> {
+    fn new(xs: &[(i64, i32, i32)], last: i64) -> Self {
+        RowCache {
+            cols0: xs
+                .iter()
+                .map(|&(i, _, _)| i.clamp(0, last) as usize)
+                .collect(),
+            cols1: xs
+                .iter()
+                .map(|&(i, _, _)| (i + 1).clamp(0, last) as usize)
+                .collect(),
+            coeffs: xs.iter().map(|&(_, a0, a1)| (a0, a1)).collect(),
+            rows: [(None, Vec::new()), (None, Vec::new())],
+            p0: Vec::new(),
+            p1: Vec::new(),
+        }
+    }
+
+    /// Which of the two slots holds row `y` of `src`, computing it into the other slot if needed
+    /// (`keep` is the slot not to evict).
+    fn slot(&mut self, src: &Source<'_, C>, y: usize, keep: Option<usize>) -> usize {
+        if let Some(k) = (0..2).find(|&k| self.rows[k].0 == Some(y)) {
+            return k;
+        }
+        let k = match keep {
+            Some(0) => 1,
+            Some(_) => 0,
+            None => (self.rows[0].0.is_some() && self.rows[1].0.is_none()) as usize,
+        };
+        src.gather(y, &self.cols0, &mut self.p0);
+        src.gather(y, &self.cols1, &mut self.p1);
+        let row = &mut self.rows[k].1;
+        row.clear();
+        row.extend(
+            self.p0
+                .iter()
+                .zip(&self.p1)
+                .zip(&self.coeffs)
+                .map(|((p0, p1), &(a0, a1))| {
+                    std::array::from_fn(|c| p0[c] as i32 * a0 + p1[c] as i32 * a1)
+                }),
+        );
+        self.rows[k].0 = Some(y);
+        k
     }
 }
 
@@ -125,17 +200,24 @@ fn resize<const C: usize>(
     mut put: impl FnMut(usize, usize, [u8; C]),
 ) {
     let sz = src.win.sz;
+    let mut buf = Vec::with_capacity(2 * model_sz);
     if sz == model_sz {
+        let cols: Vec<usize> = (0..model_sz).collect();
         for dy in 0..model_sz {
-            for dx in 0..model_sz {
-                put(dx, dy, src.px(dx, dy));
+            src.gather(dy, &cols, &mut buf);
+            for (dx, &v) in buf.iter().enumerate() {
+                put(dx, dy, v);
             }
         }
     } else if sz == 2 * model_sz {
+        let cols: Vec<usize> = (0..sz).collect();
+        let mut below = Vec::with_capacity(sz);
         for dy in 0..model_sz {
+            src.gather(2 * dy, &cols, &mut buf);
+            src.gather(2 * dy + 1, &cols, &mut below);
             for dx in 0..model_sz {
-                let (a, b) = (src.px(2 * dx, 2 * dy), src.px(2 * dx + 1, 2 * dy));
-                let (c, d) = (src.px(2 * dx, 2 * dy + 1), src.px(2 * dx + 1, 2 * dy + 1));
+                let (a, b) = (buf[2 * dx], buf[2 * dx + 1]);
+                let (c, d) = (below[2 * dx], below[2 * dx + 1]);
                 let v = std::array::from_fn(|k| {
                     ((a[k] as u32 + b[k] as u32 + c[k] as u32 + d[k] as u32 + 2) >> 2) as u8
                 });
@@ -146,23 +228,14 @@ fn resize<const C: usize>(
         let xs = linear_coeffs(sz, model_sz, true);
         let ys = linear_coeffs(sz, model_sz, false);
         let last = sz as i64 - 1;
-        let row = |y: usize, out_row: &mut Vec<[i32; C]>| {
-            out_row.clear();
-            for &(i, a0, a1) in &xs {
-                let p0 = src.px(i as usize, y);
-                let p1 = src.px((i + 1).min(last) as usize, y);
-                out_row.push(std::array::from_fn(|k| {
-                    p0[k] as i32 * a0 + p1[k] as i32 * a1
-                }));
-            }
-        };
-        let (mut r0, mut r1) = (Vec::with_capacity(model_sz), Vec::with_capacity(model_sz));
+        let mut cache = RowCache::<C>::new(&xs, last);
         for (dy, &(i, b0, b1)) in ys.iter().enumerate() {
-            row(i.clamp(0, last) as usize, &mut r0);
-            row((i + 1).clamp(0, last) as usize, &mut r1);
-            for dx in 0..model_sz {
+            let k0 = cache.slot(src, i.clamp(0, last) as usize, None);
+            let k1 = cache.slot(src, (i + 1).clamp(0, last) as usize, Some(k0));
+            let (r0, r1) = (&cache.rows[k0].1, &cache.rows[k1].1);
+            for (dx, (h0, h1)) in r0.iter().zip(r1).enumerate() {
                 let v = std::array::from_fn(|k| {
-                    let s = (((r0[dx][k] >> 4) * b0) >> 16) + (((r1[dx][k] >> 4) * b1) >> 16);
+                    let s = (((h0[k] >> 4) * b0) >> 16) + (((h1[k] >> 4) * b1) >> 16);
                     ((s + 2) >> 2).clamp(0, 255) as u8
                 });
                 put(dx, dy, v);
@@ -174,12 +247,7 @@ fn resize<const C: usize>(
 /// pysot's `get_subwindow`: crop `win` out of `frame` (padding with `pad`), resize to
 /// `model_sz x model_sz` like `cv2.resize`, return CHW f32 BGR.
 pub fn get_subwindow(frame: &Frame<'_>, win: Window, model_sz: usize, pad: [u8; 3]) -> Array3<f32> {
-    let src = Source {
-        frame,
-        win,
-        pad,
-        pick: |p| p,
-    };
+    let src = Source { frame, win, pad };
     let mut out = Array3::<f32>::zeros((3, model_sz, model_sz));
     let plane = model_sz * model_sz;
     let buf = out.as_slice_mut().unwrap_or(&mut []);
@@ -203,7 +271,6 @@ pub fn get_subwindow_map(map: &Frame<'_>, win: Window, model_sz: usize) -> ndarr
         frame: map,
         win,
         pad: [0],
-        pick: |p| [p[0]],
     };
     let mut out = ndarray::Array2::<f32>::zeros((model_sz, model_sz));
     let buf = out.as_slice_mut().unwrap_or(&mut []);
@@ -220,6 +287,91 @@ pub fn get_subwindow_map(map: &Frame<'_>, win: Window, model_sz: usize) -> ndarr
 mod tests {
     use super::*;
     use crate::frame::PixelFormat;
+
+    /// The resize written pixel by pixel (each output row recomputes both source rows).
+    fn resize_reference(
+        frame: &Frame<'_>,
+        win: Window,
+        model_sz: usize,
+        pad: [u8; 3],
+    ) -> Vec<[u8; 3]> {
+        let px = |x: usize, y: usize| -> [u8; 3] {
+            let (x, y) = (win.x_min + x as i64, win.y_min + y as i64);
+            if x < 0 || y < 0 || x >= frame.width() as i64 || y >= frame.height() as i64 {
+                pad
+            } else {
+                frame.bgr(x as usize, y as usize)
+            }
+        };
+        let sz = win.sz;
+        let mut out = Vec::new();
+        for dy in 0..model_sz {
+            for dx in 0..model_sz {
+                out.push(if sz == model_sz {
+                    px(dx, dy)
+                } else if sz == 2 * model_sz {
+                    let q = [
+                        px(2 * dx, 2 * dy),
+                        px(2 * dx + 1, 2 * dy),
+                        px(2 * dx, 2 * dy + 1),
+                        px(2 * dx + 1, 2 * dy + 1),
+                    ];
+                    std::array::from_fn(|k| {
+                        ((q.iter().map(|p| p[k] as u32).sum::<u32>() + 2) >> 2) as u8
+                    })
+                } else {
+                    let (xs, ys) = (
+                        linear_coeffs(sz, model_sz, true),
+                        linear_coeffs(sz, model_sz, false),
+                    );
+                    let last = sz as i64 - 1;
+                    let (i, a0, a1) = xs[dx];
+                    let (j, b0, b1) = ys[dy];
+                    let h = |y: i64| -> [i32; 3] {
+                        let y = y.clamp(0, last) as usize;
+                        let (p0, p1) = (px(i as usize, y), px((i + 1).min(last) as usize, y));
+                        std::array::from_fn(|k| p0[k] as i32 * a0 + p1[k] as i32 * a1)
+                    };
+                    let (h0, h1) = (h(j), h(j + 1));
+                    std::array::from_fn(|k| {
+                        let s = (((h0[k] >> 4) * b0) >> 16) + (((h1[k] >> 4) * b1) >> 16);
+                        ((s + 2) >> 2).clamp(0, 255) as u8
+                    })
+                });
+            }
+        }
+        out
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(150))]
+        /// The row-cached resize equals the pixel-by-pixel one: every format, inside, across and
+        /// outside the frame, shrinking, growing, 2x and 1x; the map crop is the RGB crop's channel 0.
+        #[test]
+        fn row_cached_resize_is_the_pixelwise_one(
+            w in 1usize..40, h in 1usize..40, fmt in 0usize..4, x0 in -30i64..40, y0 in -30i64..40,
+            sz in 1usize..60, model_sz in 1usize..30, two_x in proptest::prelude::any::<bool>(), seed in proptest::prelude::any::<u64>(),
+        ) {
+            let format = [PixelFormat::Rgb, PixelFormat::Rgba, PixelFormat::Bgr, PixelFormat::Grey][fmt];
+            let mut r = seed | 1;
+            let px: Vec<u8> = (0..w * h * format.channels()).map(|_| { r ^= r << 13; r ^= r >> 7; r ^= r << 17; r as u8 }).collect();
+            let f = Frame::new(&px, w, h, format).unwrap();
+            let win = Window { x_min: x0, y_min: y0, sz: if two_x { 2 * model_sz } else { sz } };
+            let pad = [11, 22, 33];
+            let want = resize_reference(&f, win, model_sz, pad);
+            let got = get_subwindow(&f, win, model_sz, pad);
+            let plane = model_sz * model_sz;
+            let g = got.as_slice().unwrap();
+            for (i, v) in want.iter().enumerate() {
+                proptest::prop_assert_eq!([g[i], g[plane + i], g[2 * plane + i]], v.map(|c| c as f32));
+            }
+            let want0 = resize_reference(&f, win, model_sz, [0, 0, 0]);
+            let map = get_subwindow_map(&f, win, model_sz);
+            for (a, v) in map.iter().zip(&want0) {
+                proptest::prop_assert_eq!(*a, v[0] as f32);
+            }
+        }
+    }
 
     #[test]
     fn half_even() {
