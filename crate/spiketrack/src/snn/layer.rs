@@ -140,8 +140,8 @@ impl SpikeTrain {
             }
         }
     }
-    /// The packed spike words, materialised from a constant drive first if needed.
-    fn words_mut(&mut self) -> &mut Vec<u32> {
+    /// Packs the spike times of a constant drive into words (a no-op for packed trains).
+    fn materialise(&mut self) {
         if let Timing::Constant { .. } = self.timing {
             let wpn = self.wpn();
             let mut words = vec![0u32; self.counts.len() * wpn];
@@ -152,26 +152,23 @@ impl SpikeTrain {
             }
             self.timing = Timing::Packed(words);
         }
-        match &mut self.timing {
-            Timing::Packed(words) => words,
-            Timing::Constant { .. } => unreachable!("materialised above"),
-        }
     }
     /// Sets whether neuron `i` fires at step `t` (its count follows).
     pub fn set(&mut self, t: usize, i: usize, fire: bool) {
         if t >= self.t || i >= self.counts.len() {
             return;
         }
+        self.materialise();
         let k = i * self.wpn() + t / WORD;
         let bit = 1u32 << (t % WORD);
-        let words = self.words_mut();
-        let was = words[k] & bit != 0;
-        if was != fire {
-            words[k] ^= bit;
-            if fire {
-                self.counts[i] += 1;
-            } else {
-                self.counts[i] -= 1;
+        if let Timing::Packed(words) = &mut self.timing {
+            if (words[k] & bit != 0) != fire {
+                words[k] ^= bit;
+                if fire {
+                    self.counts[i] += 1;
+                } else {
+                    self.counts[i] -= 1;
+                }
             }
         }
     }

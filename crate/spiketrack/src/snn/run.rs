@@ -328,23 +328,26 @@ impl<'a> Runner<'a> {
             Mode::Snn { timesteps } => {
                 let th = self.thresholds.get(site)?;
                 let t = timesteps as usize;
+                let dim = match &current {
+                    Current::Constant(a) => a.dim(),
+                    Current::PerStep(vs) => vs.first().map(|a| a.dim()).ok_or(Error::Shape {
+                        op: "fire",
+                        detail: "empty current".into(),
+                    })?,
+                };
+                if th.len() != dim.0 {
+                    return Err(Error::Shape {
+                        op: "fire",
+                        detail: format!("{} thresholds for {} channels at {site}", th.len(), dim.0),
+                    });
+                }
                 let (train, spikes) = match &current {
                     // a constant current (from an analog input): the count in closed form
                     Current::Constant(a) if t < CLOSED_FORM_STEPS => {
-                        if th.len() != a.dim().0 {
-                            return Err(Error::Shape {
-                                op: "fire",
-                                detail: format!(
-                                    "{} thresholds for {} channels at {site}",
-                                    th.len(),
-                                    a.dim().0
-                                ),
-                            });
-                        }
                         SpikeTrain::constant_drive(t, a, th, self.v_init)?
                     }
                     Current::Constant(a) => {
-                        integrate_and_fire(&vec![slice(a)?; t], a.dim(), th, self.v_init)?
+                        integrate_and_fire(&vec![slice(a)?; t], dim, th, self.v_init)?
                     }
                     // one current per step (from spikes): step by step
                     Current::PerStep(vs) => {
@@ -352,20 +355,6 @@ impl<'a> Runner<'a> {
                             return Err(Error::Shape {
                                 op: "fire",
                                 detail: format!("{} steps of current for T = {t}", vs.len()),
-                            });
-                        }
-                        let dim = vs.first().map(|a| a.dim()).ok_or(Error::Shape {
-                            op: "fire",
-                            detail: "empty current".into(),
-                        })?;
-                        if th.len() != dim.0 {
-                            return Err(Error::Shape {
-                                op: "fire",
-                                detail: format!(
-                                    "{} thresholds for {} channels at {site}",
-                                    th.len(),
-                                    dim.0
-                                ),
                             });
                         }
                         let steps = vs.iter().map(slice).collect::<Result<Vec<_>>>()?;
