@@ -244,7 +244,7 @@ function onResult(m) {
   $('s-ratio').textContent = `${(r.ann_energy_j / r.energy_j).toFixed(2)}x less than the ANN (${(r.ann_energy_j * 1e3).toFixed(3)} mJ)`;
   $('s-ops').textContent = `${si(r.macs)} / ${si(r.acs)}`;
   $('s-spikes').textContent = si(r.spikes);
-  $('s-ms').textContent = `${r.crop_ms.toFixed(1)} / ${r.motion_ms.toFixed(1)} / ${r.network_ms.toFixed(1)}`;
+  $('s-ms').textContent = `${r.crop_ms.toFixed(1)} / ${r.motion_ms.toFixed(1)} / ${r.fusion_ms.toFixed(1)} / ${r.network_ms.toFixed(1)}`;
   if (m.motion) drawView($('motion'), new Uint8ClampedArray(m.motion), frameCanvas.width, frameCanvas.height);
   if (m.mask && m.maskSize) drawView($('mask'), new Uint8ClampedArray(m.mask), m.maskSize, m.maskSize);
   if (state.lowScore >= LOST_FRAMES) {

@@ -119,18 +119,18 @@ def main():
         + 
         f"{a.frames} frames x {a.reps} reps after {a.warmup} warm-up frames; medians per search frame; one thread.",
         "",
-        "| runtime | tracker | mode | template ms | crop ms | motion+fusion ms | backbone ms | head ms | decode ms | frame ms | fps | x native ANN time | x NanoTrack time | MACs | ACs | energy µJ | energy / ANN |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| runtime | tracker | mode | template ms | crop ms | MFE ms | fusion ms | backbone ms | head ms | decode ms | frame ms | fps | x native ANN time | x NanoTrack time | MACs | ACs | energy µJ | energy / ANN |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         lines.append(
-            f"| {r['runtime']} | {r['model']} | {r['mode']} | {r['template_ms']:.2f} | {r['crop_ms']:.2f} | {r['motion_ms']:.2f} | {r['backbone_ms']:.2f} | "
+            f"| {r['runtime']} | {r['model']} | {r['mode']} | {r['template_ms']:.2f} | {r['crop_ms']:.2f} | {r['motion_ms']:.2f} | {r['fusion_ms']:.2f} | {r['backbone_ms']:.2f} | "
             f"{r['head_ms']:.2f} | {r['decode_ms']:.2f} | {r['total_ms']:.2f} | {r['fps']:.1f} | {r['total_ms'] / ann['total_ms']:.2f} | "
             + (f"{r['total_ms'] / nano['total_ms']:.1f}" if nano else "-")
             + f" | {r['macs']} | {r['acs']} | {r['energy_uj']:.1f} | {r['energy_uj'] / ann['energy_uj']:.2f} |")
     for p in peers:
         tmpl = "-" if p["template_ms"] != p["template_ms"] else f"{p['template_ms']:.2f}"
-        lines.append(f"| {p['runtime']} | {p['model']} | {p['mode']} | {tmpl} | - | - | - | - | - | {p['total_ms']:.2f} | {p['fps']:.1f} | "
+        lines.append(f"| {p['runtime']} | {p['model']} | {p['mode']} | {tmpl} | - | - | - | - | - | - | {p['total_ms']:.2f} | {p['fps']:.1f} | "
                      f"{p['total_ms'] / ann['total_ms']:.2f} | " + (f"{p['total_ms'] / nano['total_ms']:.1f}" if nano else "-") + " | - | - | - | - |")
     md = "\n".join(lines) + "\n"
     with open(a.out, "w") as f:

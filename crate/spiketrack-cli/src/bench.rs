@@ -55,6 +55,7 @@ pub struct Row {
     template_ms: f64,
     crop_ms: f64,
     motion_ms: f64,
+    fusion_ms: f64,
     backbone_ms: f64,
     head_ms: f64,
     decode_ms: f64,
@@ -145,9 +146,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
             }
         }
         let m = |f: &dyn Fn(&Track) -> f64| median(samples.iter().map(f).collect());
-        let total = m(&|t| {
-            t.timings.crop_ms + t.timings.motion_ms + t.timings.network_ms + t.timings.decode_ms
-        });
+        let total = m(&|t| t.timings.total_ms());
         if samples.is_empty() {
             bail!("no samples");
         }
@@ -162,6 +161,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
             template_ms: median(tmpl),
             crop_ms: m(&|t| t.timings.crop_ms),
             motion_ms: m(&|t| t.timings.motion_ms),
+            fusion_ms: m(&|t| t.timings.fusion_ms),
             backbone_ms: m(&|t| t.timings.backbone_ms),
             head_ms: m(&|t| t.timings.head_ms),
             decode_ms: m(&|t| t.timings.decode_ms),
@@ -194,12 +194,12 @@ pub fn run(a: BenchArgs) -> Result<()> {
 /// The rows as a markdown table (medians per frame; energy per search frame).
 pub fn markdown(rows: &[Row]) -> String {
     let mut s = String::from(
-        "| runtime | model | mode | template ms | crop ms | motion ms | backbone ms | head ms | decode ms | frame ms | fps | MACs | ACs | energy µJ |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| runtime | model | mode | template ms | crop ms | motion ms | fusion ms | backbone ms | head ms | decode ms | frame ms | fps | MACs | ACs | energy µJ |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         s += &format!(
-            "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {} | {:.1} |\n",
-            r.runtime, r.model, r.mode, r.template_ms, r.crop_ms, r.motion_ms, r.backbone_ms, r.head_ms, r.decode_ms, r.total_ms, r.fps, r.macs, r.acs, r.energy_uj
+            "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {} | {:.1} |\n",
+            r.runtime, r.model, r.mode, r.template_ms, r.crop_ms, r.motion_ms, r.fusion_ms, r.backbone_ms, r.head_ms, r.decode_ms, r.total_ms, r.fps, r.macs, r.acs, r.energy_uj
         );
     }
     s

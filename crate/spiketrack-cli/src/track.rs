@@ -121,6 +121,7 @@ struct FrameReport<'a> {
 struct Stages {
     crop: f64,
     motion: f64,
+    fusion: f64,
     network: f64,
     decode: f64,
     total: f64,
@@ -314,12 +315,10 @@ fn frame_report<'a>(
         ms: Stages {
             crop: t.timings.crop_ms,
             motion: t.timings.motion_ms,
+            fusion: t.timings.fusion_ms,
             network: t.timings.network_ms,
             decode: t.timings.decode_ms,
-            total: t.timings.crop_ms
-                + t.timings.motion_ms
-                + t.timings.network_ms
-                + t.timings.decode_ms,
+            total: t.timings.total_ms(),
         },
         mode,
         cmd: c.twist,

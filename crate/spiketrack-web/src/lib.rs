@@ -39,8 +39,10 @@ pub struct TrackResult {
     pub spikes: f64,
     /// Crop time, ms.
     pub crop_ms: f64,
-    /// Motion source + fusion time, ms.
+    /// Motion source time (Algorithm 1), ms.
     pub motion_ms: f64,
+    /// Fusion module time, ms.
+    pub fusion_ms: f64,
     /// Network time, ms.
     pub network_ms: f64,
     /// Decode time, ms.
@@ -232,6 +234,7 @@ impl WebTracker {
             spikes: t.energy.spikes as f64,
             crop_ms: t.timings.crop_ms,
             motion_ms: t.timings.motion_ms,
+            fusion_ms: t.timings.fusion_ms,
             network_ms: t.timings.network_ms,
             decode_ms: t.timings.decode_ms,
             linear_x: c.twist.linear_x,

@@ -33,8 +33,10 @@ use ndarray::{Array2, Array3};
 pub struct Timings {
     /// Cropping and resizing.
     pub crop_ms: f64,
-    /// The motion source and the fusion module (0 without fusion).
+    /// The motion source: Algorithm 1, the DVS emulator or the event stream (0 without fusion).
     pub motion_ms: f64,
+    /// The fusion module: its mask from the motion crop and `x_fea` (0 without fusion).
+    pub fusion_ms: f64,
     /// Backbone, neck and head (`backbone_ms + head_ms`).
     pub network_ms: f64,
     /// Search branch: backbone and neck.
@@ -43,6 +45,13 @@ pub struct Timings {
     pub head_ms: f64,
     /// Decoding, penalties, window, update.
     pub decode_ms: f64,
+}
+
+impl Timings {
+    /// The whole frame: crop, motion, fusion, network and decode.
+    pub fn total_ms(&self) -> f64 {
+        self.crop_ms + self.motion_ms + self.fusion_ms + self.network_ms + self.decode_ms
+    }
 }
 
 /// The result of one tracked frame.
@@ -560,7 +569,8 @@ impl Tracker {
             energy,
             timings: Timings {
                 crop_ms: t1 - t0 - motion_ms - fusion_ms,
-                motion_ms: motion_ms + fusion_ms,
+                motion_ms,
+                fusion_ms,
                 network_ms: t2 - t1,
                 backbone_ms: t_mid - t1,
                 head_ms: t2 - t_mid,
