@@ -90,6 +90,8 @@ const ious = pass.map((e) => iou(e.box, gt.gt[e.tag]));
 const good = ious.filter((v) => v >= 0.5).length;
 const fps = pass.length / ((Date.now() - t0) / 1000);
 console.log(`tracked ${pass.length} frames (tags ${pass[0].tag}..${pass[pass.length - 1].tag}), IoU >= 0.5 on ${good}, mean IoU ${(ious.reduce((a, b) => a + b, 0) / ious.length).toFixed(3)}, ~${fps.toFixed(1)} fps`);
+const ms = pass.map((e) => e.ms).sort((a, b) => a - b);
+console.log(`the worker's tracker: median ${ms[ms.length >> 1].toFixed(1)} ms per frame (crop to decode, its own clock)`);
 console.log('first frames:', pass.slice(0, 3).map((e) => `tag ${e.tag} box ${e.box.map((v) => v.toFixed(0))} gt ${gt.gt[e.tag]}`).join('; '));
 check(pass.length >= 10, 'the page tracked at least 10 frames of the clip');
 check(good >= 0.7 * pass.length, 'IoU >= 0.5 with the ground truth on most (70 %) of the tracked frames');
