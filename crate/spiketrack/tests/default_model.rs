@@ -10,6 +10,9 @@ use spiketrack::model::weights::Weights;
 use spiketrack::model::{BackboneConfig, HeadConfig};
 use spiketrack::{BBox, Mode, ModelConfig, SiamRpn, Tracker};
 
+#[cfg(all(target_arch = "wasm32", target_os = "unknown"))]
+use wasm_bindgen_test::wasm_bindgen_test as test;
+
 const JSON: &str = include_str!("../../../models/default.json");
 const WEIGHTS: &[u8] = include_bytes!("../../../models/default.safetensors");
 const QCFS_TRACK: &str = include_str!("fixtures/default_model/qcfs/track.json");

@@ -40,16 +40,7 @@ pub(crate) fn gemm_acc(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usi
             dst[nr..].fill(0.0);
         }
         for b in 0..mb {
-            let mut acc = [[0f32; NR]; MR];
-            let wb = &wp[b * k * MR..(b + 1) * k * MR];
-            for (wk, ck) in wb.chunks_exact(MR).zip(cp.chunks_exact(NR)) {
-                for r in 0..MR {
-                    let wr = wk[r];
-                    for j in 0..NR {
-                        acc[r][j] += wr * ck[j];
-                    }
-                }
-            }
+            let acc = tile(&wp[b * k * MR..(b + 1) * k * MR], &cp);
             for (r, a) in acc.iter().enumerate() {
                 let o = b * MR + r;
                 if o >= m {
@@ -62,6 +53,61 @@ pub(crate) fn gemm_acc(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usi
         }
         i0 += NR;
     }
+}
+
+/// One `MR x NR` register tile: `acc[r][j] = sum_k wb[k][r] cp[k][j]` over packed panels, each
+/// accumulator updated as `acc + w * c` in `k` order (no FMA, the same value on every target).
+///
+/// Portable code that LLVM vectorises to 4-lane SSE natively. Under wasm simd128 the tile is written
+/// with `f32x4` intrinsics instead: LLVM's vectoriser kept this loop scalar in the wasm-bindgen build
+/// (12 SIMD instructions in its `gemm_acc` against 68 in the WASI build of the same source), which
+/// made the browser's network 2-4x slower than the WASI one.
+#[cfg(not(all(target_arch = "wasm32", target_feature = "simd128")))]
+#[inline(always)]
+fn tile(wb: &[f32], cp: &[f32]) -> [[f32; NR]; MR] {
+    let mut acc = [[0f32; NR]; MR];
+    for (wk, ck) in wb.chunks_exact(MR).zip(cp.chunks_exact(NR)) {
+        for r in 0..MR {
+            let wr = wk[r];
+            for j in 0..NR {
+                acc[r][j] += wr * ck[j];
+            }
+        }
+    }
+    acc
+}
+
+/// [`tile`] with wasm simd128 intrinsics: two `f32x4` accumulators per output channel.
+#[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
+#[inline(always)]
+fn tile(wb: &[f32], cp: &[f32]) -> [[f32; NR]; MR] {
+    use core::arch::wasm32::{f32x4, f32x4_add, f32x4_extract_lane, f32x4_mul, f32x4_splat, v128};
+    const _: () = assert!(
+        NR == 8,
+        "the simd128 tile holds NR = 8 columns as two f32x4"
+    );
+    let load = |s: &[f32]| f32x4(s[0], s[1], s[2], s[3]);
+    let mut acc = [[f32x4_splat(0.0); 2]; MR];
+    for (wk, ck) in wb.chunks_exact(MR).zip(cp.chunks_exact(NR)) {
+        let (c0, c1) = (load(&ck[0..4]), load(&ck[4..8]));
+        for (a, &w) in acc.iter_mut().zip(wk) {
+            let w = f32x4_splat(w);
+            a[0] = f32x4_add(a[0], f32x4_mul(w, c0));
+            a[1] = f32x4_add(a[1], f32x4_mul(w, c1));
+        }
+    }
+    let lanes = |v: v128| {
+        [
+            f32x4_extract_lane::<0>(v),
+            f32x4_extract_lane::<1>(v),
+            f32x4_extract_lane::<2>(v),
+            f32x4_extract_lane::<3>(v),
+        ]
+    };
+    acc.map(|[a0, a1]| {
+        let (l0, l1) = (lanes(a0), lanes(a1));
+        [l0[0], l0[1], l0[2], l0[3], l1[0], l1[1], l1[2], l1[3]]
+    })
 }
 
 /// `a b` for row-major `a: [n, k]` and `b: [k, m]`, plus `bias[j]` on every row when given.
