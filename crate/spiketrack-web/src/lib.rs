@@ -8,6 +8,14 @@ use spiketrack::energy::OpCounts;
 use spiketrack::{BBox, Frame, Mode, ModelConfig, PixelFormat, SiamRpn, Tracker};
 use wasm_bindgen::prelude::*;
 
+#[wasm_bindgen]
+extern "C" {
+    /// `performance.now()`: milliseconds with sub-millisecond resolution, in a window, a worker and
+    /// Node alike (`Date.now()` counts whole milliseconds, too coarse for per-stage times).
+    #[wasm_bindgen(js_namespace = performance, js_name = now)]
+    fn performance_now() -> f64;
+}
+
 fn js<E: std::fmt::Display>(e: E) -> JsError {
     JsError::new(&e.to_string())
 }
@@ -114,7 +122,7 @@ impl WebTracker {
         let model = SiamRpn::load(cfg, weights).map_err(js)?;
         let ann_network_j = ann_network_joules(&model)?;
         let mut inner = Tracker::with_model_config(model, mode).map_err(js)?;
-        inner.set_clock(Box::new(js_sys::Date::now));
+        inner.set_clock(Box::new(performance_now));
         Ok(WebTracker {
             inner,
             pursuit: Pursuit::new(PursuitConfig::default()).map_err(js)?,
