@@ -69,9 +69,10 @@ impl SpikeTrain {
     /// threshold per channel, membranes starting at `v_init * V_thr`, `v_init` in `[0, 1]`), in
     /// closed form: each neuron fires [`constant_count`] times. Returns the train and its spike
     /// total.
+    /// The current is kept (moved, not copied) to derive spike times on demand.
     pub fn constant_drive(
         t: usize,
-        current: &Array3<f32>,
+        current: Array3<f32>,
         thresholds: &[f32],
         v_init: f32,
     ) -> Result<(SpikeTrain, u64)> {
@@ -85,12 +86,19 @@ impl SpikeTrain {
                 ),
             });
         }
-        let current = match current.as_slice() {
-            Some(v) => v.to_vec(),
-            None => current.iter().copied().collect(),
-        };
         let hw = h * w;
-        let mut counts = vec![0u32; c * hw];
+        let n = c * hw;
+        let current = if current.is_standard_layout() {
+            // the logical elements are `raw[off..off + n]`: the whole buffer for the runner's currents
+            let (raw, off) = current.into_raw_vec_and_offset();
+            match off.unwrap_or(0) {
+                0 if raw.len() == n => raw,
+                o => raw[o..o + n].to_vec(),
+            }
+        } else {
+            current.iter().copied().collect()
+        };
+        let mut counts = vec![0u32; n];
         let mut total = 0u64;
         for ((&thr, k), cur) in thresholds
             .iter()
@@ -216,13 +224,12 @@ impl SpikeTrain {
     /// Keeps the window `[y0, y0 + hh) x [x0, x0 + ww)`: neurons outside it never transmit
     /// (the paper's synaptic inhibition for pysot's centre crop, Eq. 11).
     pub fn inhibit_outside(&self, y0: usize, x0: usize, hh: usize, ww: usize) -> SpikeTrain {
-        let mut out = SpikeTrain::silent(self.t, self.c, hh, ww, self.scale.clone());
         // neuron `dst` of the window is neuron `src` of the population, row by row
         let rows = (0..self.c).flat_map(|c| {
             (0..hh).map(move |y| ((c * self.h + y0 + y) * self.w + x0, (c * hh + y) * ww))
         });
         let wpn = self.wpn();
-        out.timing = match &self.timing {
+        let timing = match &self.timing {
             Timing::Packed(words) => {
                 let mut o = vec![0u32; self.c * hh * ww * wpn];
                 for (src, dst) in rows.clone() {
@@ -242,10 +249,19 @@ impl SpikeTrain {
                 }
             }
         };
+        let mut counts = vec![0u32; self.c * hh * ww];
         for (src, dst) in rows {
-            out.counts[dst..dst + ww].copy_from_slice(&self.counts[src..src + ww]);
+            counts[dst..dst + ww].copy_from_slice(&self.counts[src..src + ww]);
         }
-        out
+        SpikeTrain {
+            t: self.t,
+            c: self.c,
+            h: hh,
+            w: ww,
+            timing,
+            counts,
+            scale: self.scale.clone(),
+        }
     }
 }
 
@@ -634,7 +650,7 @@ mod tests {
             let cur = Array3::from_shape_fn((2, 3, 5), |_| {
                 (next() % 3000) as f32 / 1000.0 * thr - 0.5 * thr
             });
-            let (train, total) = SpikeTrain::constant_drive(t, &cur, &[thr, 0.0], v_init).unwrap();
+            let (train, total) = SpikeTrain::constant_drive(t, cur.clone(), &[thr, 0.0], v_init).unwrap();
             prop_assert_eq!(total, train.count());
             for i in 0..30 {
                 let i_c = cur.as_slice().unwrap()[i];
@@ -675,7 +691,7 @@ mod tests {
         };
         let cur = Array3::from_shape_fn((c, h, w), |_| (next() % 100_000) as f32 / 40_000.0 - 0.5);
         let th = [0.7f32, 1.0, 1.3, 2.0];
-        let (closed, _) = SpikeTrain::constant_drive(t, &cur, &th, 0.5).unwrap();
+        let (closed, _) = SpikeTrain::constant_drive(t, cur.clone(), &th, 0.5).unwrap();
         let slice = cur.as_slice().unwrap();
         let (sim, _) = integrate_and_fire(&vec![slice; t], (c, h, w), &th, 0.5).unwrap();
         let n = c * h * w;

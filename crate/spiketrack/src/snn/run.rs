@@ -341,13 +341,13 @@ impl<'a> Runner<'a> {
                         detail: format!("{} thresholds for {} channels at {site}", th.len(), dim.0),
                     });
                 }
-                let (train, spikes) = match &current {
+                let (train, spikes) = match current {
                     // a constant current (from an analog input): the count in closed form
                     Current::Constant(a) if t < CLOSED_FORM_STEPS => {
                         SpikeTrain::constant_drive(t, a, th, self.v_init)?
                     }
                     Current::Constant(a) => {
-                        integrate_and_fire(&vec![slice(a)?; t], dim, th, self.v_init)?
+                        integrate_and_fire(&vec![slice(&a)?; t], dim, th, self.v_init)?
                     }
                     // one current per step (from spikes): step by step
                     Current::PerStep(vs) => {
