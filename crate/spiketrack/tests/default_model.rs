@@ -36,7 +36,10 @@ fn model(qcfs: bool) -> SiamRpn {
 fn shipped_model_is_the_compact_spiking_architecture() {
     let m = model(true);
     let c = &m.config;
-    assert_eq!(c.architecture.backbone, BackboneConfig::MobilenetV3Small {});
+    assert!(matches!(
+        c.architecture.backbone,
+        BackboneConfig::MobilenetV3Small { .. }
+    ));
     assert!(matches!(
         c.architecture.head,
         HeadConfig::PixelwiseBan {

@@ -73,6 +73,7 @@ fn named_errors_for_bad_inputs() {
         cells: 64,
         hidden: 96,
         num_convs: 6,
+        on_off: false,
     };
     assert!(matches!(ban.validate(), Err(Error::Config(m)) if m.contains("anchor-free")));
     ban.tracker.anchor.ratios.clear();

@@ -142,3 +142,106 @@ fn energy_counts_macs_on_analog_input_and_acs_on_spikes() {
     assert!(layer(&snn, "rpn_head.rpn2.cls.conv_search.0").macs > 0);
     assert!(snn.acs() > 0 && ann.acs() == 0 && ann.macs() > snn.macs());
 }
+
+/// Spike counts of an IF neuron simulated step by step in f64 (soft reset, fire at `>=`, membrane
+/// from `v_init * theta`) under the constant current `i`.
+fn if_count_f64(i: f64, theta: f64, v_init: f64, t: u32) -> u32 {
+    let (mut v, mut n) = (v_init * theta, 0);
+    for _ in 0..t {
+        v += i;
+        if v >= theta {
+            v -= theta;
+            n += 1;
+        }
+    }
+    n
+}
+
+#[test]
+fn on_off_pair_is_lossless_at_t_equal_l_and_counts_both_populations() {
+    // An ON/OFF pair on a signed value x: the ON neuron is driven by x, the OFF neuron by -x. At
+    // T = L with membranes from theta / 2 its value is sign(x) theta min(L, floor(|x| L / theta +
+    // 1/2)) / L: the ANN's signed QCFS, written out here, and the step-by-step f64 simulation.
+    use spiketrack::nn::Conv2d;
+    use spiketrack::snn::run::Quantisation;
+    use spiketrack::snn::{Current, Runner, Signal, Thresholds};
+    let levels = 8u32;
+    let (t0, t1) = (2.5f32, 0.7f32);
+    let xs: Vec<f32> = (0..300).map(|i| -3.1 + i as f32 * 0.0207).collect();
+    let n = xs.len();
+    let mut v = xs.clone();
+    v.extend(xs.iter().map(|x| x * 0.3));
+    let cur = Array3::from_shape_vec((2, 1, n), v).unwrap();
+    let th = Thresholds([("site".to_string(), vec![t0, t1])].into_iter().collect());
+    let q = Quantisation {
+        qcfs_levels: Some(levels),
+    };
+    let mut ann = Runner::new(Mode::Ann, &th, 0.5, q).unwrap();
+    let a = ann
+        .fire_on_off("site", Current::Constant(cur.clone()))
+        .unwrap()
+        .into_value();
+    let mut snn = Runner::new(Mode::Snn { timesteps: levels }, &th, 0.5, q).unwrap();
+    let pair = snn
+        .fire_on_off("site", Current::Constant(cur.clone()))
+        .unwrap();
+    let Signal::OnOff { on, off } = &pair else {
+        panic!("an ON/OFF pair in the SNN")
+    };
+    let s = pair.value();
+    let mut spikes = 0u64;
+    for c in 0..2 {
+        let theta = [t0, t1][c];
+        for (i, &x) in cur.index_axis(ndarray::Axis(0), c).iter().enumerate() {
+            let k = ((x.abs() * levels as f32 / theta + 0.5).floor()).min(levels as f32);
+            let want = x.signum() * theta * k / levels as f32;
+            assert!((a[[c, 0, i]] - want).abs() < 1e-5, "ANN at x = {x}");
+            assert!((s[[c, 0, i]] - want).abs() < 1e-5, "SNN at x = {x}");
+            let (p, m) = (
+                if_count_f64(x as f64, theta as f64, 0.5, levels),
+                if_count_f64(-x as f64, theta as f64, 0.5, levels),
+            );
+            assert_eq!(on.counts()[c * n + i], p, "ON count at x = {x}");
+            assert_eq!(off.counts()[c * n + i], m, "OFF count at x = {x}");
+            assert!(p == 0 || m == 0, "a constant current drives one side only");
+            spikes += (p + m) as u64;
+        }
+    }
+    let site = snn.ops.layers.iter().find(|l| l.name == "site").unwrap();
+    assert_eq!(site.spikes, spikes);
+    assert_eq!(
+        site.neurons,
+        4 * n as u64,
+        "two populations of 2 x n neurons"
+    );
+    // a 1x1 conv fed by the pair: one AC per spike of either sign and output channel, no MACs,
+    // and the value of the pair's rates
+    let conv = Conv2d::new(
+        ndarray::Array4::from_shape_fn((3, 2, 1, 1), |(o, c, _, _)| (o + 2 * c) as f32 - 1.5),
+        None,
+        1,
+        0,
+        1,
+        1,
+    )
+    .unwrap();
+    let y = snn.linear("next", &pair, &conv).unwrap().into_value();
+    let next = snn.ops.layers.iter().find(|l| l.name == "next").unwrap();
+    assert_eq!((next.macs, next.acs), (0, 3 * spikes));
+    assert_eq!(y, conv.forward(&s).unwrap());
+    // the same conv, event-driven step by step, sums to the same value
+    let steps = match snn.conv("steps", &pair, &conv).unwrap() {
+        Current::PerStep(v) => v,
+        Current::Constant(_) => panic!("per-step current from spikes"),
+    };
+    let mean: Array3<f32> =
+        steps.iter().fold(Array3::zeros(y.dim()), |acc, x| acc + x) / levels as f32;
+    assert!(mean.iter().zip(&y).all(|(a, b)| (a - b).abs() < 1e-4));
+    // without QCFS levels the ANN pair is the identity
+    let mut plain = Runner::new(Mode::Ann, &th, 0.5, Quantisation::default()).unwrap();
+    let id = plain
+        .fire_on_off("site", Current::Constant(cur.clone()))
+        .unwrap()
+        .into_value();
+    assert_eq!(id, cur);
+}

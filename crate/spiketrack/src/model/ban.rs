@@ -13,13 +13,16 @@
 //!
 //! In SNN mode the tower's ReLU6 sites are IF neurons. The depthwise conv of a block has no
 //! activation after it, so it integrates its input spikes and hands the rate-decoded value to the
-//! pointwise conv (the same rule as MobileNet's depthwise layers here); the correlation and channel
-//! attention multiply two analog signals and are counted as MACs.
+//! pointwise conv; the correlation and channel attention multiply two analog signals and are
+//! counted as MACs. With `on_off` the linear values fire as ON/OFF pairs
+//! ([`Runner::fire_on_off`]): `k` and `s` (at `conv_kernel.0`, `conv_search.0`) and each depthwise
+//! output (at the depthwise conv's name), so the correlation and the pointwise convs take spikes
+//! (their neurons integrate the whole train before they fire, [`Runner::integrate`]).
 
 use crate::error::{Error, Result};
 use crate::model::Weights;
 use crate::nn::Conv2d;
-use crate::snn::{Act, Runner, Signal};
+use crate::snn::{Act, Current, Runner, Signal};
 use ndarray::{Array3, Array4};
 
 /// The template side of one branch as a 1x1 convolution: filter `i` is cell `i` of `k`.
@@ -105,6 +108,7 @@ struct Branch {
     tower: Vec<TowerBlock>,
     pred: Conv2d,
     pred_name: String,
+    on_off: bool,
 }
 
 /// The template kernels of both branches (built once per target).
@@ -123,12 +127,14 @@ pub struct BanHead {
 
 impl BanHead {
     /// Loads `ban_head.*`: `in_channels` backbone channels, `cells` template cells
-    /// (`hz wz`, 64 for an 8x8 template), `hidden` tower width, `num_convs` tower blocks.
+    /// (`hz wz`, 64 for an 8x8 template), `hidden` tower width, `num_convs` tower blocks; `on_off`:
+    /// ON/OFF pairs at the linear values.
     pub fn load(
         in_channels: usize,
         cells: usize,
         hidden: usize,
         num_convs: usize,
+        on_off: bool,
         w: &mut Weights,
     ) -> Result<Self> {
         if num_convs == 0 {
@@ -223,6 +229,7 @@ impl BanHead {
                 tower: blocks,
                 pred,
                 pred_name,
+                on_off,
             })
         };
         Ok(BanHead {
@@ -254,25 +261,34 @@ impl BanHead {
 }
 
 impl Branch {
+    /// `y` as it leaves `site`: an ON/OFF pair when the head has them, else itself.
+    fn pair(&self, site: &str, y: Signal, r: &mut Runner<'_>) -> Result<Signal> {
+        if self.on_off {
+            r.fire_on_off(site, Current::Constant(y.into_value()))
+        } else {
+            Ok(y)
+        }
+    }
+
     fn kernel(&self, z: &Signal, r: &mut Runner<'_>) -> Result<Conv2d> {
-        let k = r.linear(
-            &format!("{}.conv_kernel.0", self.name),
-            z,
-            &self.conv_kernel,
-        )?;
-        pixelwise_kernel(&k.into_value())
+        let n = format!("{}.conv_kernel.0", self.name);
+        let k = r.linear(&n, z, &self.conv_kernel)?;
+        pixelwise_kernel(&self.pair(&n, k, r)?.into_value())
     }
 
     fn forward(&self, kernel: &Conv2d, x: &Signal, r: &mut Runner<'_>) -> Result<Array3<f32>> {
         let n = &self.name;
-        let s = r.linear(&format!("{n}.conv_search.0"), x, &self.conv_search)?;
+        let site = format!("{n}.conv_search.0");
+        let s = r.linear(&site, x, &self.conv_search)?;
+        let s = self.pair(&site, s, r)?;
         let p = r.linear(&format!("{n}.xcorr"), &s, kernel)?.into_value();
         let (a, macs) = self.attention.forward(&p)?;
         r.count_macs(&format!("{n}.CA_layer"), macs);
         let mut y = Signal::Analog(a);
         for b in &self.tower {
             let d = r.linear(&b.dw_name, &y, &b.dw)?;
-            let c = r.conv(&b.site, &d, &b.pw)?;
+            let d = self.pair(&b.dw_name, d, r)?;
+            let c = r.integrate(&b.site, &d, &b.pw)?;
             y = r.fire(&b.site, c, Act::Relu6)?;
         }
         Ok(r.linear(&self.pred_name, &y, &self.pred)?.into_value())

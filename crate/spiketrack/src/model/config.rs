@@ -37,7 +37,12 @@ pub enum BackboneConfig {
     },
     /// MobileNetV3-small `features.0..8` in NanoTrack v2's layout with ReLU/QCFS and no SE
     /// (`mobilenet_v3.rs`): stride 16, 48 channels out. The default model's backbone.
-    MobilenetV3Small {},
+    MobilenetV3Small {
+        /// Each block's (linear) output fires as ON/OFF pairs of IF populations
+        /// ([`crate::snn::Runner::fire_on_off`]), so every expansion conv takes spikes.
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        on_off: bool,
+    },
 }
 
 fn one() -> f64 {
@@ -107,6 +112,10 @@ pub enum HeadConfig {
         hidden: usize,
         /// Tower blocks (dw3x3, pw1x1 + BN, ReLU6).
         num_convs: usize,
+        /// ON/OFF pairs ([`crate::snn::Runner::fire_on_off`]) at the head's linear values: after
+        /// `conv_kernel`, `conv_search` and each tower depthwise conv.
+        #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+        on_off: bool,
     },
 }
 
@@ -477,7 +486,7 @@ impl ModelConfig {
                 }
                 used_layers.len()
             }
-            BackboneConfig::MobilenetV3Small {} => 1,
+            BackboneConfig::MobilenetV3Small { .. } => 1,
         };
         if let Some(n) = &self.architecture.neck {
             if n.in_channels.len() != used || n.out_channels.len() != used || n.center_size == 0 {

@@ -35,11 +35,13 @@ impl Head {
                 cells,
                 hidden,
                 num_convs,
+                on_off,
             } => Ok(Head::Ban(Box::new(BanHead::load(
                 *in_channels,
                 *cells,
                 *hidden,
                 *num_convs,
+                *on_off,
                 w,
             )?))),
             _ => Ok(Head::Rpn(RpnHead::load(cfg, w)?)),

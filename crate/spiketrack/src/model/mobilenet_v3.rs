@@ -7,13 +7,15 @@
 //! A block is `[expand 1x1 + BN + act] -> depthwise kxk/s (pad (k-1)/2) + BN + act -> project 1x1 + BN`
 //! (state_dict `conv.{0,1,3,4,7,8}`; features.1 has no expansion: `conv.{0,1,4,5}`), plus its
 //! input when the stride is 1 and the channels match. The projection is linear: rate-decoded in the
-//! SNN, its operations counted as accumulations of the spikes it receives.
+//! SNN, its operations counted as accumulations of the spikes it receives. With `on_off` the block's
+//! output (residual included) fires as an ON/OFF pair at the projection's name
+//! ([`Runner::fire_on_off`]), so the next block's expansion (and the head) take spikes too.
 //! The Python twin (and the teacher it is distilled from) is `models/reference/mobilenet_v3.py`.
 
 use crate::error::Result;
 use crate::model::{Backbone, Weights};
 use crate::nn::Conv2d;
-use crate::snn::{Act, Runner, Signal};
+use crate::snn::{Act, Current, Runner, Signal};
 
 /// `(kernel, expansion, out channels, stride)` of features.1..8.
 pub const BLOCKS: [(usize, usize, usize, usize); 8] = [
@@ -34,35 +36,32 @@ struct Block {
     depthwise: (String, Conv2d),
     project: (String, Conv2d),
     residual: bool,
+    /// Whether the output fires as an ON/OFF pair (at the projection's name).
+    on_off: bool,
 }
 
 impl Block {
     fn forward(&self, x: Signal, r: &mut Runner<'_>) -> Result<Signal> {
         let mut h = None;
         if let Some((n, conv)) = &self.expand {
-            let c = r.conv(n, &x, conv)?;
+            let c = r.integrate(n, &x, conv)?;
             h = Some(r.fire(n, c, Act::Relu)?);
         }
         // A depthwise neuron sums only k*k inputs of one channel, so the timing of its input spikes
         // decides its count (the unevenness error of rate conversion), and through eight such layers
         // the errors compound: at T = L the SNN lost the target where the QCFS ANN held it. The
-        // depthwise layers therefore integrate their input train first and fire from its rate (a
-        // constant current, for which IF neurons give QCFS exactly); their products are counted as MACs.
-        let rated;
-        let input = match h.as_ref().unwrap_or(&x) {
-            Signal::Spikes(s) => {
-                rated = Signal::Analog(s.rate());
-                &rated
-            }
-            analog => analog,
-        };
+        // depthwise neurons therefore integrate their whole input train before they fire
+        // (`Runner::integrate`: a constant current, for which IF neurons give QCFS exactly); each
+        // input spike still costs its k*k accumulations. The expansion does the same when its
+        // input is an ON/OFF pair.
         let (n, conv) = &self.depthwise;
-        let c = r.conv(n, input, conv)?;
+        let c = r.integrate(n, h.as_ref().unwrap_or(&x), conv)?;
         let s = r.fire(n, c, Act::Relu)?;
         let (n, conv) = &self.project;
         let y = r.linear(n, &s, conv)?;
-        if self.residual {
-            r.add(y, &x)
+        let y = if self.residual { r.add(y, &x)? } else { y };
+        if self.on_off {
+            r.fire_on_off(n, Current::Constant(y.into_value()))
         } else {
             Ok(y)
         }
@@ -77,8 +76,9 @@ pub struct MobileNetV3Small {
 }
 
 impl MobileNetV3Small {
-    /// Loads `backbone.features.0.{0,1}` and `backbone.features.{1..8}.conv.*`.
-    pub fn load(w: &mut Weights) -> Result<Self> {
+    /// Loads `backbone.features.0.{0,1}` and `backbone.features.{1..8}.conv.*`; `on_off`: the
+    /// blocks' outputs fire as ON/OFF pairs.
+    pub fn load(w: &mut Weights, on_off: bool) -> Result<Self> {
         let stem = w.conv_bn(
             "backbone.features.0.0",
             "backbone.features.0.1",
@@ -110,6 +110,7 @@ impl MobileNetV3Small {
                 depthwise: (c(d), depthwise),
                 project: (c(p), project),
                 residual: s == 1 && cin == cout,
+                on_off,
             });
             cin = cout;
         }

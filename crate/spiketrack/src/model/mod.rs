@@ -57,6 +57,8 @@ pub fn load_backbone(cfg: &BackboneConfig, w: &mut Weights) -> Result<Box<dyn Ba
             used_layers,
             w,
         )?),
-        BackboneConfig::MobilenetV3Small {} => Box::new(mobilenet_v3::MobileNetV3Small::load(w)?),
+        BackboneConfig::MobilenetV3Small { on_off } => {
+            Box::new(mobilenet_v3::MobileNetV3Small::load(w, *on_off)?)
+        }
     })
 }

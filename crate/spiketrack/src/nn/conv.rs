@@ -25,6 +25,14 @@ pub struct Conv2d {
 }
 
 impl Conv2d {
+    /// The same convolution with no bias.
+    pub fn without_bias(&self) -> Conv2d {
+        Conv2d {
+            bias: None,
+            ..self.clone()
+        }
+    }
+
     /// A validated convolution.
     ///
     /// ```

@@ -21,9 +21,13 @@ enum Timing {
     /// at step `t` (`wpn = ceil(T / 32)` words per neuron).
     Packed(Vec<u32>),
     /// The population was driven by a constant current `current[i]`, membranes starting at
-    /// `v_init * V_thr`: its spike times follow in closed form ([`constant_count`]) and are
-    /// produced when a consumer asks for them.
-    Constant { current: Vec<f32>, v_init: f32 },
+    /// `v_init * V_thr` (`thr[c]` per channel): its spike times follow in closed form
+    /// ([`constant_count`]) and are produced when a consumer asks for them.
+    Constant {
+        current: Vec<f32>,
+        v_init: f32,
+        thr: Vec<f32>,
+    },
 }
 
 /// A binary spike train over `T` steps of a `[C, H, W]` population.
@@ -121,11 +125,24 @@ impl SpikeTrain {
             c,
             h,
             w,
-            timing: Timing::Constant { current, v_init },
+            timing: Timing::Constant {
+                current,
+                v_init,
+                thr: thresholds.to_vec(),
+            },
             counts,
             scale: thresholds.to_vec(),
         };
         Ok((train, total))
+    }
+
+    /// The same spikes carrying the opposite values (`scale -> -scale`): the OFF population of an
+    /// ON/OFF pair, whose neurons are driven by `-x` and whose spikes stand for `-V_thr`.
+    pub fn inverted(mut self) -> SpikeTrain {
+        for s in &mut self.scale {
+            *s = -*s;
+        }
+        self
     }
     /// Words per neuron.
     #[inline]
@@ -141,8 +158,12 @@ impl SpikeTrain {
     pub fn fired(&self, t: usize, i: usize) -> bool {
         match &self.timing {
             Timing::Packed(words) => (words[i * self.wpn() + t / WORD] >> (t % WORD)) & 1 == 1,
-            Timing::Constant { current, v_init } => {
-                let thr = self.scale[i / (self.h * self.w).max(1)];
+            Timing::Constant {
+                current,
+                v_init,
+                thr,
+            } => {
+                let thr = thr[i / (self.h * self.w).max(1)];
                 constant_count(current[i], thr, *v_init, t + 1)
                     > constant_count(current[i], thr, *v_init, t)
             }
@@ -238,7 +259,11 @@ impl SpikeTrain {
                 }
                 Timing::Packed(o)
             }
-            Timing::Constant { current, v_init } => {
+            Timing::Constant {
+                current,
+                v_init,
+                thr,
+            } => {
                 let mut o = vec![0f32; self.c * hh * ww];
                 for (src, dst) in rows.clone() {
                     o[dst..dst + ww].copy_from_slice(&current[src..src + ww]);
@@ -246,6 +271,7 @@ impl SpikeTrain {
                 Timing::Constant {
                     current: o,
                     v_init: *v_init,
+                    thr: thr.clone(),
                 }
             }
         };

@@ -9,6 +9,11 @@
 //! * a layer with no activation after it (pysot's adjust layers, the last head conv, AlexNet's conv5,
 //!   MobileNetV2's linear bottlenecks, the xcorr) integrates its input over the `T` steps and hands on
 //!   the rate-decoded analog value (`linear`);
+//! * a linear value can instead fire as an ON/OFF pair (`fire_on_off`): two IF populations, one
+//!   driven by `x` and one by `-x`, whose spikes carry `+V_thr` and `-V_thr`;
+//! * a layer whose neurons integrate their whole input train before they fire (`integrate`: the
+//!   depthwise layers, and every conv fed by ON/OFF pairs) is driven by a constant current, the
+//!   rate-decoded `b + W rate(x)`; each input spike still costs its fan-out in accumulations;
 //! * operations on analog input are counted as MACs (dense, once), operations on spikes as ACs
 //!   (spikes x fan-out, counted exactly).
 
@@ -58,6 +63,14 @@ pub enum Signal {
     Analog(Array3<f32>),
     /// A spike train.
     Spikes(SpikeTrain),
+    /// An ON/OFF pair on a signed value: `on` fired by `x`, `off` by `-x` (its spikes carry
+    /// `-V_thr`: [`SpikeTrain::inverted`]); the value is `rate(on) + rate(off)`.
+    OnOff {
+        /// The population driven by `x`.
+        on: SpikeTrain,
+        /// The population driven by `-x`.
+        off: SpikeTrain,
+    },
 }
 
 impl Signal {
@@ -65,22 +78,37 @@ impl Signal {
     pub fn dim(&self) -> (usize, usize, usize) {
         match self {
             Signal::Analog(a) => a.dim(),
-            Signal::Spikes(s) => (s.c, s.h, s.w),
+            Signal::Spikes(s) | Signal::OnOff { on: s, .. } => (s.c, s.h, s.w),
         }
     }
-    /// The analog value: itself, or the rate-decoded spike train.
+    /// The analog value: itself, or the rate-decoded spike train(s).
     pub fn value(&self) -> Array3<f32> {
         match self {
             Signal::Analog(a) => a.clone(),
             Signal::Spikes(s) => s.rate(),
+            Signal::OnOff { on, off } => on.rate() + off.rate(),
         }
     }
     /// Consumes the signal into its analog value.
     pub fn into_value(self) -> Array3<f32> {
         match self {
             Signal::Analog(a) => a,
-            Signal::Spikes(s) => s.rate(),
+            other => other.value(),
         }
+    }
+    /// The spike trains it carries (none for an analog signal).
+    fn trains(&self) -> Vec<&SpikeTrain> {
+        match self {
+            Signal::Analog(_) => Vec::new(),
+            Signal::Spikes(s) => vec![s],
+            Signal::OnOff { on, off } => vec![on, off],
+        }
+    }
+    /// The value of step `t` (`None` for an analog signal, the same at every step).
+    fn dense_step(&self, t: usize) -> Option<Array3<f32>> {
+        let mut trains = self.trains().into_iter();
+        let first = trains.next()?.dense_step(t);
+        Some(trains.fold(first, |acc, s| acc + s.dense_step(t)))
     }
 }
 
@@ -134,25 +162,28 @@ impl Current {
         };
         match (self, other) {
             (Current::Constant(a), Signal::Analog(b)) => Ok(Current::Constant(nn::add(&a, b)?)),
-            (Current::Constant(a), Signal::Spikes(s)) => {
-                check(a.dim(), (s.c, s.h, s.w))?;
-                Ok(Current::PerStep(
-                    (0..s.t).map(|t| &a + &s.dense_step(t)).collect(),
-                ))
-            }
             (Current::PerStep(v), Signal::Analog(b)) => v
                 .iter()
                 .map(|a| nn::add(a, b))
                 .collect::<Result<Vec<_>>>()
                 .map(Current::PerStep),
-            (Current::PerStep(v), Signal::Spikes(s)) => {
+            (Current::Constant(a), spikes) => {
+                check(a.dim(), spikes.dim())?;
+                let t = spikes.trains().first().map_or(0, |s| s.t);
+                Ok(Current::PerStep(
+                    (0..t)
+                        .map(|t| spikes.dense_step(t).map_or_else(|| a.clone(), |d| &a + &d))
+                        .collect(),
+                ))
+            }
+            (Current::PerStep(v), spikes) => {
                 if let Some(a) = v.first() {
-                    check(a.dim(), (s.c, s.h, s.w))?;
+                    check(a.dim(), spikes.dim())?;
                 }
                 Ok(Current::PerStep(
                     v.into_iter()
                         .enumerate()
-                        .map(|(t, a)| a + &s.dense_step(t))
+                        .map(|(t, a)| spikes.dense_step(t).map_or_else(|| a.clone(), |d| &a + &d))
                         .collect(),
                 ))
             }
@@ -263,6 +294,42 @@ impl<'a> Runner<'a> {
                 self.entry(name).acs += acs;
                 Ok(Current::PerStep(cur))
             }
+            Signal::OnOff { on, off } => {
+                // b + W (on_t - off_t): the OFF train's pass without the bias
+                let (mut cur, a1) = spike_conv(conv, on)?;
+                let (neg, a2) = spike_conv(&conv.without_bias(), off)?;
+                for (c, n) in cur.iter_mut().zip(&neg) {
+                    *c += n;
+                }
+                self.entry(name).acs += a1 + a2;
+                Ok(Current::PerStep(cur))
+            }
+        }
+    }
+
+    /// The input current of `conv` applied to `x` for neurons that integrate their whole input
+    /// train before they fire: a constant current, `b + conv(value(x))`. On spikes this is the
+    /// event-driven accumulation of every input spike (its ACs are counted, as for [`Self::conv`]),
+    /// divided by `T`; the neurons then fire from it in closed form, which removes the unevenness
+    /// error of spike timing (see `model::mobilenet_v3`).
+    pub fn integrate(&mut self, name: &str, x: &Signal, conv: &Conv2d) -> Result<Current> {
+        let (_, h, w) = x.dim();
+        match x {
+            Signal::Analog(a) => {
+                let y = conv.forward(a)?;
+                self.entry(name).macs += conv.macs(h, w);
+                Ok(Current::Constant(y))
+            }
+            spikes => {
+                let y = conv.forward(&spikes.value())?;
+                let acs = spikes
+                    .trains()
+                    .iter()
+                    .map(|s| conv_acs(conv, s.counts(), h, w))
+                    .sum::<u64>();
+                self.entry(name).acs += acs;
+                Ok(Current::Constant(y))
+            }
         }
     }
 
@@ -276,12 +343,79 @@ impl<'a> Runner<'a> {
                 self.entry(name).macs += conv.macs(h, w);
                 Ok(Signal::Analog(y))
             }
-            Signal::Spikes(s) => {
+            spikes => {
                 // sum_t (b + W s_t) / T = b + W rate(s): one dense pass over the rates gives the
                 // same value; the ACs are those of the event-driven evaluation.
-                let y = conv.forward(&s.rate())?;
-                self.entry(name).acs += conv_acs(conv, s.counts(), h, w);
+                match self.integrate(name, spikes, conv)? {
+                    Current::Constant(y) => Ok(Signal::Analog(y)),
+                    Current::PerStep(_) => Err(Error::Shape {
+                        op: "linear",
+                        detail: "per-step current".into(),
+                    }),
+                }
+            }
+        }
+    }
+
+    /// A linear value fired as an ON/OFF pair at `site` (one threshold per channel, shared by both
+    /// populations). ANN: the identity, or with QCFS `q(x) - q(-x)` (`qcfs` with the site's
+    /// thresholds on `x` and on `-x`). SNN: IF neurons driven by `x` (ON) and by `-x` (OFF), soft
+    /// reset, fire at `>=`, membranes from `v_init * threshold`; for a constant current each neuron
+    /// counts in closed form and at `T = L`, `v_init = 1/2` the pair's value is the ANN's exactly.
+    pub fn fire_on_off(&mut self, site: &str, current: Current) -> Result<Signal> {
+        match self.mode {
+            Mode::Ann => {
+                let mut y = match current {
+                    Current::Constant(a) => a,
+                    Current::PerStep(mut v) => v.pop().ok_or(Error::Shape {
+                        op: "fire",
+                        detail: "empty current".into(),
+                    })?,
+                };
+                if let Some(levels) = self.quant.qcfs_levels {
+                    let th = self.thresholds.get(site)?;
+                    let (c, _, _) = y.dim();
+                    if th.len() != c {
+                        return Err(Error::Shape {
+                            op: "qcfs",
+                            detail: format!("{} thresholds for {c} channels at {site}", th.len()),
+                        });
+                    }
+                    for (ch, mut plane) in y.outer_iter_mut().enumerate() {
+                        let t = th[ch];
+                        plane.mapv_inplace(|v| {
+                            if t > 0.0 {
+                                nn::qcfs(v, t, levels) - nn::qcfs(-v, t, levels)
+                            } else {
+                                0.0
+                            }
+                        });
+                    }
+                }
+                if let Some(cal) = self.calibration.as_deref_mut() {
+                    cal.record(site, &y.mapv(f32::abs));
+                }
+                let neurons = 2 * y.len() as u64;
+                self.entry(site).neurons += neurons;
                 Ok(Signal::Analog(y))
+            }
+            Mode::Snn { .. } => {
+                let negated = match &current {
+                    Current::Constant(a) => Current::Constant(-a),
+                    Current::PerStep(v) => Current::PerStep(v.iter().map(|a| -a).collect()),
+                };
+                let on = self.fire(site, current, Act::Relu)?;
+                let off = self.fire(site, negated, Act::Relu)?;
+                match (on, off) {
+                    (Signal::Spikes(on), Signal::Spikes(off)) => Ok(Signal::OnOff {
+                        on,
+                        off: off.inverted(),
+                    }),
+                    _ => Err(Error::Shape {
+                        op: "fire",
+                        detail: "ON/OFF pair without spikes".into(),
+                    }),
+                }
             }
         }
     }
@@ -374,6 +508,10 @@ impl<'a> Runner<'a> {
         match x {
             Signal::Analog(a) => Ok(Signal::Analog(nn::max_pool(&a, p)?)),
             Signal::Spikes(s) => Ok(Signal::Spikes(spike_max_pool(&s, p)?)),
+            Signal::OnOff { .. } => Err(Error::Shape {
+                op: "pool",
+                detail: "max pooling of an ON/OFF pair".into(),
+            }),
         }
     }
 
@@ -436,10 +574,11 @@ impl<'a> Runner<'a> {
         };
         match x {
             Signal::Analog(a) => Ok(Signal::Analog(nn::centre_crop(&a, size)?)),
-            Signal::Spikes(s) => {
-                let _ = l;
-                Ok(Signal::Spikes(s.inhibit_outside(l, l, size, size)))
-            }
+            Signal::Spikes(s) => Ok(Signal::Spikes(s.inhibit_outside(l, l, size, size))),
+            Signal::OnOff { on, off } => Ok(Signal::OnOff {
+                on: on.inhibit_outside(l, l, size, size),
+                off: off.inhibit_outside(l, l, size, size),
+            }),
         }
     }
 
