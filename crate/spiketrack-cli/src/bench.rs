@@ -41,6 +41,10 @@ pub struct BenchArgs {
     /// Print JSON rows instead of markdown.
     #[arg(long)]
     json: bool,
+    /// Also print, per mode, the search pass's per-layer counts (MACs, ACs, spikes per neuron and
+    /// step, energy), averaged over the measured frames.
+    #[arg(long)]
+    layers: bool,
     #[command(flatten)]
     motion: model::MotionOpts,
 }
@@ -125,6 +129,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     drop(probe);
     let views: Vec<_> = frames.iter().map(|f| f.view()).collect::<Result<_>>()?;
     let mut rows = Vec::new();
+    let mut layer_table = String::new();
     for mode in modes {
         let mode_name = match mode {
             Mode::Ann => "ann".to_string(),
@@ -149,6 +154,13 @@ pub fn run(a: BenchArgs) -> Result<()> {
         let total = m(&|t| t.timings.total_ms());
         if samples.is_empty() {
             bail!("no samples");
+        }
+        if a.layers {
+            layer_table.push_str(&layers_markdown(
+                &format!("{name}, {mode_name}"),
+                &samples,
+                &tr.model().config.tracker.energy,
+            ));
         }
         let mean_u64 = |f: &dyn Fn(&Track) -> u64| {
             (samples.iter().map(|t| f(t) as f64).sum::<f64>() / samples.len() as f64).round() as u64
@@ -182,13 +194,36 @@ pub fn run(a: BenchArgs) -> Result<()> {
     } else {
         markdown(&rows)
     };
-    print!("{out}");
+    print!("{out}{layer_table}");
     std::io::stdout().flush()?;
     if let Some(p) = &a.output {
         std::fs::write(p, markdown(&rows))
             .with_context(|| format!("cannot write {}", p.display()))?;
     }
     Ok(())
+}
+
+/// Per-layer means over `samples` (the search pass of each frame) as a markdown table.
+fn layers_markdown(title: &str, samples: &[Track], model: &spiketrack::EnergyModel) -> String {
+    let n = samples.len().max(1) as f64;
+    let mut s = format!(
+        "\n{title}: per layer, mean per search frame\n\n| layer | MACs | ACs | spikes / neuron / step | energy µJ |\n|---|---|---|---|---|\n"
+    );
+    let Some(first) = samples.first() else {
+        return s;
+    };
+    for (i, l) in first.energy.ops.layers.iter().enumerate() {
+        let all = || samples.iter().filter_map(|t| t.energy.ops.layers.get(i));
+        let macs = all().map(|l| l.macs as f64).sum::<f64>() / n;
+        let acs = all().map(|l| l.acs as f64).sum::<f64>() / n;
+        let rate = all().map(|l| l.firing_rate()).sum::<f64>() / n;
+        let uj = (macs * model.mac_pj + acs * model.ac_pj) * 1e-6;
+        s += &format!(
+            "| {} | {:.0} | {:.0} | {:.3} | {:.2} |\n",
+            l.name, macs, acs, rate, uj
+        );
+    }
+    s
 }
 
 /// The rows as a markdown table (medians per frame; energy per search frame).
