@@ -70,23 +70,32 @@ class QCFS(nn.Module):
     """ReLU (ReLU6 with cap=6) when `levels` is None; else theta * clamp(floor(x L / theta + 1/2) / L, 0, 1)
     (QCFS), theta learned.
 
+    `signed=True` is an ON/OFF pair of QCFS neurons on a linear value (the identity when `levels` is
+    None): `q(x) - q(-x) = sign(x) theta clamp(floor(|x| L / theta + 1/2) / L, 0, 1)`; the engine fires
+    it as two IF populations, one driven by x, the other by -x (`Runner::fire_on_off`).
+
     `theta` starts at the layer's activation scale (set by `calibrate`), one value per layer."""
 
-    def __init__(self, levels=None, cap=None):
+    def __init__(self, levels=None, cap=None, signed=False):
         super().__init__()
         self.levels = levels
         self.cap = cap
+        self.signed = signed
         self.theta = nn.Parameter(torch.tensor(6.0))
         self.record = None  # a list while calibrating
 
     def forward(self, x):
         if self.record is not None:
-            self.record.append(x.detach().flatten()[::97].clone())
+            self.record.append((x.abs() if self.signed else x).detach().flatten()[::97].clone())
         if self.levels is None:
+            if self.signed:
+                return x
             return F.relu(x) if self.cap is None else torch.clamp(x, 0, self.cap)
         L, t = self.levels, self.theta.abs() + 1e-3
         if t.dim() == 1:  # one threshold per channel (per_channel)
             t = t.view(1, -1, 1, 1)
+        if self.signed:
+            return torch.sign(x) * t * torch.clamp(Floor.apply(x.abs() * L / t + 0.5) / L, 0, 1)
         return t * torch.clamp(Floor.apply(x * L / t + 0.5) / L, 0, 1)
 
     def per_channel(self, c):
@@ -102,9 +111,11 @@ def conv_bn(cin, cout, k, s, groups=1):
 class Block(nn.Module):
     """An inverted residual in NanoTrack's layout; `teacher` keeps HardSwish and SE."""
 
-    def __init__(self, cin, k, exp, cout, se, hs, s, teacher, levels=None):
+    def __init__(self, cin, k, exp, cout, se, hs, s, teacher, levels=None, on_off=False):
         super().__init__()
         self.residual = s == 1 and cin == cout
+        # on_off: the block's (linear) output fires as ON/OFF pairs, so the next layer gets spikes
+        self.out = QCFS(levels, signed=True) if on_off else nn.Identity()
         act = (lambda: HSwish() if hs else nn.ReLU(inplace=True)) if teacher else (lambda: QCFS(levels))
         gate = (lambda: SELayer(exp) if se else nn.Identity()) if teacher else nn.Identity
         if cin == exp:
@@ -116,18 +127,18 @@ class Block(nn.Module):
 
     def forward(self, x):
         y = self.conv(x)
-        return x + y if self.residual else y
+        return self.out(x + y if self.residual else y)
 
 
 class MobileNetV3Small(nn.Module):
     """features.0-8; returns the outputs of the blocks in `taps` (default: the last, 48 channels)."""
 
-    def __init__(self, teacher=False, levels=None):
+    def __init__(self, teacher=False, levels=None, on_off=False):
         super().__init__()
         stem = conv_bn(3, 16, 3, 2) + [HSwish() if teacher else QCFS(levels)]
         blocks, cin = [nn.Sequential(*stem)], 16
         for k, exp, cout, se, hs, s in SETTINGS:
-            blocks.append(Block(cin, k, exp, cout, se, hs, s, teacher, levels))
+            blocks.append(Block(cin, k, exp, cout, se, hs, s, teacher, levels, on_off))
             cin = cout
         self.features = nn.Sequential(*blocks)
 
@@ -193,15 +204,18 @@ def set_levels(model, levels):
 
 
 @torch.no_grad()
-def calibrate_per_channel(model, run, pct=99.9):
+def calibrate_per_channel(model, run, pct=99.9, only=None):
     """Sets each QCFS's per-channel thetas (see QCFS.per_channel) to the `pct` percentile of the
-    positive part of its input, channel by channel, over `run()`; a channel that never activates
-    keeps the layer's percentile."""
-    mods = qcfs_modules(model)
+    positive part of its input (of |input| for an ON/OFF pair), channel by channel, over `run()`; a
+    channel that never activates keeps the layer's percentile. `only(name, module)` picks the
+    modules to calibrate (default: all)."""
+    mods = [(n, m) for n, m in qcfs_modules(model) if only is None or only(n, m)]
     hooks, rec = [], {}
     for n, m in mods:
         def hook(mod, inp, out, n=n):
             x = inp[0].detach().transpose(0, 1).flatten(1)
+            if mod.signed:
+                x = x.abs()
             rec.setdefault(n, []).append(x[:, ::7].clone())
         hooks.append(m.register_forward_hook(hook))
     run()

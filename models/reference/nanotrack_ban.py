@@ -7,6 +7,10 @@ template cells i; channel attention p * sigmoid(fc2(relu(fc1(mean p)))); a tower
 (dw3x3, pw1x1, BN, ReLU6); a 1x1 prediction (cls: 2 channels; reg: exp of 4 channels = l, t, r, b).
 
 `act` picks the tower activation: nn.ReLU6 (the teacher) or a factory such as QCFS (the student).
+`on_off=True` adds ON/OFF pairs (mobilenet_v3.QCFS(signed=True), the identity until levels are set) at
+the head's linear values: after conv_kernel and conv_search (`q_kernel`, `q_search`) and after each
+tower depthwise conv (`cls_dw_q.i`, `bbox_dw_q.i`), so that every conv but the first depthwise of a
+tower takes spikes in the SNN.
 """
 import torch
 import torch.nn as nn
@@ -23,15 +27,22 @@ class CA(nn.Module):
         return x * g
 
 
+def on_off_pair():
+    from mobilenet_v3 import QCFS
+    return QCFS(signed=True)
+
+
 class PixelwiseXCorr(nn.Module):
-    def __init__(self, c=48, cells=64):
+    def __init__(self, c=48, cells=64, on_off=False):
         super().__init__()
         self.CA_layer = CA(cells)
         self.conv_kernel = nn.Sequential(nn.Conv2d(c, c, 1), nn.BatchNorm2d(c))
         self.conv_search = nn.Sequential(nn.Conv2d(c, c, 1), nn.BatchNorm2d(c))
+        self.q_kernel = on_off_pair() if on_off else nn.Identity()
+        self.q_search = on_off_pair() if on_off else nn.Identity()
 
     def forward(self, z, x):
-        k, s = self.conv_kernel(z), self.conv_search(x)
+        k, s = self.q_kernel(self.conv_kernel(z)), self.q_search(self.conv_search(x))
         b, c, h, w = s.shape
         p = torch.matmul(k.flatten(2).transpose(1, 2), s.flatten(2)).view(b, -1, h, w)
         return self.CA_layer(p)
@@ -46,19 +57,34 @@ def tower(cells, hidden, n, act):
     return nn.Sequential(*layers)
 
 
+def run_tower(seq, pairs, x):
+    """The tower, with ON/OFF pairs (a ModuleList, or None) after each depthwise conv."""
+    if pairs is None:
+        return seq(x)
+    i = 0
+    for m in seq:
+        x = m(x)
+        if isinstance(m, nn.Conv2d) and m.groups > 1:
+            x = pairs[i](x)
+            i += 1
+    return x
+
+
 class BanHead(nn.Module):
-    def __init__(self, c=48, cells=64, hidden=96, num_convs=6, act=lambda: nn.ReLU6()):
+    def __init__(self, c=48, cells=64, hidden=96, num_convs=6, act=lambda: nn.ReLU6(), on_off=False):
         super().__init__()
-        self.corr_pw_reg = PixelwiseXCorr(c, cells)
-        self.corr_pw_cls = PixelwiseXCorr(c, cells)
+        self.corr_pw_reg = PixelwiseXCorr(c, cells, on_off)
+        self.corr_pw_cls = PixelwiseXCorr(c, cells, on_off)
         self.cls_pw_tower = tower(cells, hidden, num_convs, act)
         self.bbox_pw_tower = tower(cells, hidden, num_convs, act)
+        self.cls_dw_q = nn.ModuleList([on_off_pair() for _ in range(num_convs)]) if on_off else None
+        self.bbox_dw_q = nn.ModuleList([on_off_pair() for _ in range(num_convs)]) if on_off else None
         self.cls_pred = nn.Sequential(nn.Conv2d(hidden, 2, 1))
         self.bbox_pred = nn.Sequential(nn.Conv2d(hidden, 4, 1))
 
     def forward(self, zf, xf):
-        cls = self.cls_pred(self.cls_pw_tower(self.corr_pw_cls(zf, xf)))
-        reg = torch.exp(self.bbox_pred(self.bbox_pw_tower(self.corr_pw_reg(zf, xf))))
+        cls = self.cls_pred(run_tower(self.cls_pw_tower, self.cls_dw_q, self.corr_pw_cls(zf, xf)))
+        reg = torch.exp(self.bbox_pred(run_tower(self.bbox_pw_tower, self.bbox_dw_q, self.corr_pw_reg(zf, xf))))
         return cls, reg
 
 

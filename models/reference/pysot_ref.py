@@ -246,7 +246,7 @@ class ModelBuilder(nn.Module):
             self.backbone = MobileNetV2(b['width_mult'], b['used_layers'])
         elif b['type'] == 'mobilenet_v3_small':  # spiketrack's default backbone (mobilenet_v3.py)
             from mobilenet_v3 import MobileNetV3Small
-            self.backbone = MobileNetV3Small()
+            self.backbone = MobileNetV3Small(on_off=b.get('on_off', False))
         else:
             raise ValueError(b['type'])
         n = arch.get('neck')
@@ -258,7 +258,7 @@ class ModelBuilder(nn.Module):
         h = arch['head']
         if h['type'] == 'pixelwise_ban':  # NanoTrack v2's anchor-free head (nanotrack_ban.py)
             from nanotrack_ban import BanHead
-            self.ban_head = BanHead(h['in_channels'], h['cells'], h['hidden'], h['num_convs'])
+            self.ban_head = BanHead(h['in_channels'], h['cells'], h['hidden'], h['num_convs'], on_off=h.get('on_off', False))
         elif h['type'] == 'depthwise_rpn':
             self.rpn_head = DepthwiseRPN(h['anchor_num'], h['in_channels'], h['out_channels'])
         else:

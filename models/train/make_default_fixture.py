@@ -32,10 +32,14 @@ FIX = os.path.join(ROOT, 'crate', 'spiketrack', 'tests', 'fixtures')
 GT = [[69, 48, 26, 39], [70, 50, 26, 39]]  # OTB_Man groundtruth_rect.txt lines 1-2
 
 
-def load(base, qcfs=True):
+def load(base, qcfs=True, on_off=False):
     """The PyTorch model of base.{json,safetensors}, in eval mode, and its config (with qcfs=False:
-    the same weights with ReLUs, as the engine runs a config without snn.qcfs_levels)."""
+    the same weights with ReLUs, as the engine runs a config without snn.qcfs_levels; with
+    on_off=True: the same weights with ON/OFF pairs added at the linear values, thresholds unset)."""
     cfg = json.load(open(base + '.json'))
+    if on_off:
+        cfg['architecture']['backbone']['on_off'] = True
+        cfg['architecture']['head']['on_off'] = True
     if not qcfs:
         cfg['snn'].pop('qcfs_levels', None)
     sd = load_file(base + '.safetensors')
@@ -43,7 +47,7 @@ def load(base, qcfs=True):
     levels = cfg['snn'].get('qcfs_levels')
     nets.set_levels(model, levels)
     mods = dict(model.named_modules())
-    for q, site in nets.sites(model).items():
+    for q, site in nets.all_sites(model).items():
         th = sd.pop('snn.threshold.' + site, None)
         if th is not None:  # QCFS.forward adds 1e-3 back
             if bool((th != th[0]).any()):

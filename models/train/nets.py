@@ -84,6 +84,34 @@ def sites(model):
     return out
 
 
+def on_off_sites(model):
+    """{ON/OFF pair module name: engine firing site} (mobilenet_v3.QCFS(signed=True)): a block's output
+    fires at its projection's name, the head's at the conv they follow (conv_kernel.0, conv_search.0,
+    the tower's depthwise convs)."""
+    mods = dict(model.named_modules())
+    out = {}
+    for n, m in mods.items():
+        if not (isinstance(m, QCFS) and m.signed):
+            continue
+        parent, leaf = n.rsplit('.', 1)
+        if leaf == 'out':
+            convs = [k for k, c in mods[parent + '.conv'].named_children() if isinstance(c, nn.Conv2d)]
+            out[n] = f'{parent}.conv.{convs[-1]}'
+        elif leaf in ('q_kernel', 'q_search'):
+            out[n] = f'{parent}.conv_{leaf[2:]}.0'
+        else:
+            head, lst = parent.rsplit('.', 1)
+            tower = {'cls_dw_q': 'cls_pw_tower', 'bbox_dw_q': 'bbox_pw_tower'}[lst]
+            dws = [k for k, c in mods[f'{head}.{tower}'].named_children() if isinstance(c, nn.Conv2d) and c.groups > 1]
+            out[n] = f'{head}.{tower}.{dws[int(leaf)]}'
+    return out
+
+
+def all_sites(model):
+    """sites() and on_off_sites() together."""
+    return {**sites(model), **on_off_sites(model)}
+
+
 def set_levels(model, levels):
     for m in model.modules():
         if isinstance(m, QCFS):
@@ -108,7 +136,7 @@ def export(model, cfg, out, extra=None):
     if cfg['snn'].get('qcfs_levels'):
         mods = dict(model.named_modules())
         convs = {n: m for n, m in mods.items() if isinstance(m, nn.Conv2d)}
-        for q, site in sites(model).items():
+        for q, site in all_sites(model).items():
             t, c = mods[q].theta.detach(), convs[site].out_channels
             if t.dim() == 0:
                 sd['snn.threshold.' + site] = torch.full((c,), float(t.abs()) + 1e-3)  # as QCFS.forward

@@ -1,0 +1,137 @@
+#!/usr/bin/env python3
+"""ON/OFF spiking of the default model's linear values: the shipped network (--base) with a pair of IF
+populations (one driven by x, one by -x: mobilenet_v3.QCFS(signed=True)) at every value that no ReLU
+follows: each backbone block's output (MobileNet's linear bottlenecks, residual included), the head's
+conv_kernel / conv_search outputs and each tower depthwise output. Then every convolution but the
+stem, the first depthwise conv of each tower and the fusion takes spikes in the SNN, so its
+operations are accumulations (ACs) instead of multiply-accumulates.
+
+    python models/train/on_off.py --work models/.cache/train_kd --steps 800 -o models/.cache/on_off16
+
+The new pairs get one threshold per channel (the 99.9th percentile of |x| on training pairs) and L =
+the base model's levels (or --levels: a base that has the pairs already is taken on to fewer levels); then the whole network (all blocks, the head; BN statistics kept, the
+fusion frozen) is fine-tuned so that its cls logits and log-reg maps match NanoTrack v2's own on
+training pairs (compose_ban.py's loss), with thresholds learning at 5e-3 and weights at --lr.
+Seeded; resumes from <work>/on_off<L>.pt.
+"""
+import argparse
+import os
+import sys
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+from safetensors import safe_open
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.join(os.path.dirname(HERE), 'reference'))
+import compose_ban  # noqa: E402
+import data  # noqa: E402
+import make_default_fixture  # noqa: E402
+import mobilenet_v3  # noqa: E402
+import nets  # noqa: E402
+import train  # noqa: E402
+from mobilenet_v3 import QCFS  # noqa: E402
+
+
+def forward(model, z, zm, x, xm):
+    """Fusion (frozen), backbone, NanoTrack's head: (cls logits, reg distances)."""
+    with torch.no_grad():
+        z, _ = model.fusion(z, zm)
+        x, _ = model.fusion(x, xm)
+    return model.ban_head(model.backbone(z), model.backbone(x))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('--work', default=os.path.join(HERE, '..', '.cache', 'train_kd'))
+    ap.add_argument('--base', default=os.path.join(HERE, '..', 'default'))
+    ap.add_argument('--weights', default=os.path.join(HERE, '..', '..', '..', 'shared', 'weights'))
+    ap.add_argument('--steps', type=int, default=800)
+    ap.add_argument('--batch', type=int, default=16)
+    ap.add_argument('--lr', type=float, default=1e-4)
+    ap.add_argument('--levels', type=int, default=None,
+                    help="QCFS levels L = the shipped T (default: the base model's); the thresholds keep their meaning (the clip value)")
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--threads', type=int, default=2)
+    ap.add_argument('--name', default='spiketrack_nanoban_onoff')
+    ap.add_argument('-o', '--out', required=True)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(a.seed)
+    os.makedirs(a.work, exist_ok=True)
+    model, cfg = make_default_fixture.load(a.base, on_off=True)
+    levels = a.levels or cfg['snn']['qcfs_levels']
+    cfg['snn']['qcfs_levels'] = cfg['snn']['timesteps'] = levels
+    pairs = data.Pairs(os.path.join(a.work, 'cache.npz'), seed=a.seed + 6)
+    shipped = set(safe_open(a.base + '.safetensors', 'pt').keys())
+    # the pairs the base does not have yet (all of them, from the default; none from an ON/OFF base)
+    new = {q: s for q, s in nets.on_off_sites(model).items() if 'snn.threshold.' + s not in shipped}
+    mods = dict(model.named_modules())
+    name = f'on_off{levels}'
+    ck_path = os.path.join(a.work, name + '.pt')
+    if not new:
+        pass
+    elif os.path.exists(ck_path):  # per-channel thetas: shape them as the checkpoint has them
+        sd = torch.load(ck_path, map_location='cpu', weights_only=False)['modules']['model']
+        for q in new:
+            mods[q].per_channel(sd[q + '.theta'].numel())
+    else:
+        def run():
+            with torch.no_grad():
+                for _ in range(8):
+                    forward(model, *(torch.from_numpy(v) for v in pairs.sample(8)[:4]))
+        mobilenet_v3.calibrate_per_channel(model, run, only=lambda n, m: n in new)
+    nets.set_levels(model, levels)
+    ref = compose_ban.teacher(a)
+    for p in model.fusion.parameters():
+        p.requires_grad = False
+    thetas = [p for n, p in model.named_parameters() if n.endswith('.theta')]
+    rest = [p for n, p in model.named_parameters() if p.requires_grad and not n.endswith('.theta')]
+    for p in thetas:
+        p.requires_grad = True
+    st = train.Stage(name, a.work, {'model': model}, [{'params': rest, 'lr': a.lr}, {'params': thetas, 'lr': 5e-3}],
+                     a.steps, a.lr)
+    rng = np.random.default_rng(a.seed + 6)
+
+    def evaluate():
+        model.eval()
+        g = data.Pairs(os.path.join(a.work, 'cache.npz'), seed=1234)
+        with torch.no_grad():
+            tot = 0.0
+            for _ in range(4):
+                z, zm, x, xm = (torch.from_numpy(v) for v in g.sample(8)[:4])
+                rc, rr = ref(z, x)
+                c, r = forward(model, z, zm, x, xm)
+                tot += float(F.mse_loss(c, rc) + F.mse_loss(torch.log(r), torch.log(rr)))
+        return tot / 4
+    print(f'{name}: held-out loss before fine-tuning {evaluate():.4f}', flush=True)
+
+    def step(i):
+        model.train()
+        for m in model.modules():
+            if isinstance(m, nn.BatchNorm2d):
+                m.eval()
+        z, zm, x, xm = (torch.from_numpy(v) for v in pairs.sample(a.batch)[:4])
+        with torch.no_grad():
+            rc, rr = ref(z, x)
+        c, r = forward(model, z, zm, x, xm)
+        loss = F.mse_loss(c, rc) + F.mse_loss(torch.log(r), torch.log(rr))
+        st.opt.zero_grad()
+        loss.backward()
+        st.opt.step()
+        return {'loss': float(loss)}
+    st.run(step, rng)
+    print(f'{name}: held-out loss after fine-tuning {evaluate():.4f}', flush=True)
+    model.eval()
+    cfg['name'] = a.name
+    cfg['provenance'] = dict(cfg.get('provenance', {}))
+    cfg['provenance']['on_off'] = 'models/train/on_off.py ' + ' '.join(sys.argv[1:])
+    nets.export(model, cfg, a.out)
+    print('wrote', a.out + '.json', a.out + '.safetensors', flush=True)
+
+
+if __name__ == '__main__':
+    main()
