@@ -46,11 +46,14 @@ TRACK = {'penalty_k': 0.148, 'window_influence': 0.462, 'lr': 0.39}
 
 def build(a):
     """The anchor-RPN model: backbone and fusion of --base (frozen), a fresh neck and DepthwiseRPN."""
-    base, _ = make_default_fixture.load(a.base)
+    base, bcfg = make_default_fixture.load(a.base)
+    a.levels = a.levels or bcfg['snn'].get('qcfs_levels')
     cfg = nets.config(a.name, fusion=True, levels=a.levels, tracker=TRACK)
+    cfg['architecture']['backbone'] = dict(bcfg['architecture']['backbone'])  # its ON/OFF flag too
     torch.manual_seed(a.seed)
     model = nets.build(cfg)
     model.backbone = base.backbone
+    nets.set_levels(model.backbone, a.levels)
     model.fusion = base.fusion
     for p in list(model.backbone.parameters()) + list(model.fusion.parameters()):
         p.requires_grad = False
@@ -145,10 +148,11 @@ def main():
     ap.add_argument('--weights', default=os.path.join(HERE, '..', '..', '..', 'shared', 'weights'))
     ap.add_argument('--steps', type=int, default=3000)
     ap.add_argument('--qcfs-steps', type=int, default=400)
-    ap.add_argument('--levels', type=int, default=16)
+    ap.add_argument('--levels', type=int, default=None, help="the head's QCFS levels (default: the base's)")
     ap.add_argument('--batch', type=int, default=16)
     ap.add_argument('--kd', type=float, default=1.0, help='weight of the teacher losses')
     ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--calibrate', type=int, default=8, help='batches of 8 training pairs for the threshold calibration')
     ap.add_argument('--threads', type=int, default=2)
     ap.add_argument('--name', default='spiketrack_nanorpn')
     ap.add_argument('-o', '--out', required=True)
@@ -169,7 +173,7 @@ def main():
 
             def run():
                 with torch.no_grad():
-                    for _ in range(8):
+                    for _ in range(a.calibrate):
                         z, zm, x, xm = (torch.from_numpy(v) for v in pairs.sample(8)[:4])
                         forward(model, *features(model, z, zm, x, xm))
             mobilenet_v3.calibrate_per_channel(hm, run)

@@ -55,6 +55,7 @@ def main():
     ap.add_argument('--levels', type=int, default=None,
                     help="QCFS levels L = the shipped T (default: the base model's); the thresholds keep their meaning (the clip value)")
     ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--calibrate', type=int, default=8, help='batches of 8 training pairs for the threshold calibration')
     ap.add_argument('--threads', type=int, default=2)
     ap.add_argument('--name', default='spiketrack_nanoban_onoff')
     ap.add_argument('-o', '--out', required=True)
@@ -81,7 +82,7 @@ def main():
     else:
         def run():
             with torch.no_grad():
-                for _ in range(8):
+                for _ in range(a.calibrate):
                     forward(model, *(torch.from_numpy(v) for v in pairs.sample(8)[:4]))
         mobilenet_v3.calibrate_per_channel(model, run, only=lambda n, m: n in new)
     nets.set_levels(model, levels)
@@ -126,8 +127,10 @@ def main():
     st.run(step, rng)
     print(f'{name}: held-out loss after fine-tuning {evaluate():.4f}', flush=True)
     model.eval()
+    base_name = cfg['name']
     cfg['name'] = a.name
     cfg['provenance'] = dict(cfg.get('provenance', {}))
+    cfg['provenance']['on_off_base'] = f'{os.path.relpath(a.base)} ({base_name})'
     cfg['provenance']['on_off'] = 'models/train/on_off.py ' + ' '.join(sys.argv[1:])
     nets.export(model, cfg, a.out)
     print('wrote', a.out + '.json', a.out + '.safetensors', flush=True)

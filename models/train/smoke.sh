@@ -17,6 +17,15 @@ test "$(wc -l < "$work/boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.txt")"
 "$PY" models/train/compose_ban.py --work "$work" --levels 16 --steps 2 --batch 2 -o "$work/ban" | tail -1
 target/release/spiketrack track "$seq" --model "$work/ban.safetensors" --output "$work/ban_boxes.txt" | tail -1
 test "$(wc -l < "$work/ban_boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.txt")"
+# ON/OFF pairs added to the composed model and fine-tuned (on_off.py), then taken to 8 levels; the
+# anchor-RPN experiment (distil_rpn.py)
+"$PY" models/train/on_off.py --work "$work" --base "$work/ban" --steps 2 --batch 2 --calibrate 1 -o "$work/on_off" | tail -1
+"$PY" models/train/on_off.py --work "$work" --base "$work/on_off" --levels 8 --steps 2 --batch 2 -o "$work/on_off8" | tail -1
+"$PY" models/train/distil_rpn.py --work "$work" --steps 2 --qcfs-steps 1 --batch 2 --calibrate 1 -o "$work/kd_rpn" | tail -1
+for m in on_off on_off8 kd_rpn; do
+  target/release/spiketrack track "$seq" --model "$work/$m.safetensors" --output "$work/${m}_boxes.txt" | tail -1
+  test "$(wc -l < "$work/${m}_boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.txt")"
+done
 "$PY" models/train/make_default_fixture.py models/default --out "$work/fixture" | tail -1
 # the ReLU variant is continuous, so it must regenerate to rounding; the QCFS one may differ by level
 # flips on another CPU (see crate/spiketrack/tests/default_model.rs) and is not compared here

@@ -36,15 +36,18 @@ fn model(qcfs: bool) -> SiamRpn {
 fn shipped_model_is_the_compact_spiking_architecture() {
     let m = model(true);
     let c = &m.config;
-    assert!(matches!(
+    // ON/OFF pairs at the linear values: every conv but the stem and each tower's first depthwise
+    // conv takes spikes
+    assert_eq!(
         c.architecture.backbone,
-        BackboneConfig::MobilenetV3Small { .. }
-    ));
+        BackboneConfig::MobilenetV3Small { on_off: true }
+    );
     assert!(matches!(
         c.architecture.head,
         HeadConfig::PixelwiseBan {
             in_channels: 48,
             cells: 64,
+            on_off: true,
             ..
         }
     ));
@@ -133,10 +136,10 @@ fn shipped_model_follows_pytorch_on_real_frames() {
     assert!(worst > 0.8, "box IoU {worst}");
 }
 
-/// The SNN at T = L gives QCFS's counts for constant currents (and its depthwise layers fire from
-/// rates, mobilenet_v3.rs and ban.rs), so it differs from the ANN only by the same level flips of
-/// float rounding, which can move the choice to a neighbouring point (above): boxes close frame by
-/// frame and on average, and less energy.
+/// The SNN at T = L gives QCFS's counts for constant currents (its neurons integrate their whole
+/// input train before they fire, mobilenet_v3.rs and ban.rs), so it differs from the ANN only by the
+/// same level flips of float rounding, which can move the choice to a neighbouring point (above):
+/// boxes close frame by frame and on average, and far fewer MACs and less energy.
 #[test]
 fn shipped_snn_at_its_t_tracks_like_its_ann() {
     let track: serde_json::Value = serde_json::from_str(QCFS_TRACK).unwrap();
@@ -149,6 +152,7 @@ fn shipped_snn_at_its_t_tracks_like_its_ann() {
         with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());
     }
     let (mut ea, mut es) = (0.0, 0.0);
+    let (mut ma, mut ms) = (0u64, 0u64);
     let mut ious = Vec::new();
     for i in 2..10 {
         let a = with_frame(i, |f| ann.track(f).unwrap());
@@ -158,6 +162,8 @@ fn shipped_snn_at_its_t_tracks_like_its_ann() {
         assert!(iou > 0.75, "frame {}: {:?} vs {:?}", i + 1, a.bbox, s.bbox);
         ea += a.energy.joules;
         es += s.energy.joules;
+        ma += a.energy.macs;
+        ms += s.energy.macs;
         assert!(s.energy.acs > 0 && s.energy.spikes > 0);
     }
     let mean = ious.iter().sum::<f64>() / ious.len() as f64;
@@ -165,5 +171,8 @@ fn shipped_snn_at_its_t_tracks_like_its_ann() {
         mean > 0.85,
         "mean IoU of SNN and ANN boxes {mean}: {ious:?}"
     );
-    assert!(es < ea, "SNN energy {es} J vs ANN {ea} J");
+    // the analog work left in the SNN: Algorithm 1, the fusion, the stem, the channel attention and
+    // each tower's first depthwise conv (about a fifth of the ANN's MACs)
+    assert!(ms * 4 < ma, "SNN MACs {ms} vs ANN MACs {ma}");
+    assert!(es < 0.75 * ea, "SNN energy {es} J vs ANN {ea} J");
 }

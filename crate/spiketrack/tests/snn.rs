@@ -185,9 +185,10 @@ fn on_off_pair_is_lossless_at_t_equal_l_and_counts_both_populations() {
     let pair = snn
         .fire_on_off("site", Current::Constant(cur.clone()))
         .unwrap();
-    let Signal::OnOff { on, off } = &pair else {
+    let Signal::OnOff(p) = &pair else {
         panic!("an ON/OFF pair in the SNN")
     };
+    let (on, off) = (&p.on, &p.off);
     let s = pair.value();
     let mut spikes = 0u64;
     for c in 0..2 {

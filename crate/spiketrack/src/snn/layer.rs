@@ -291,6 +291,79 @@ impl SpikeTrain {
     }
 }
 
+/// An ON/OFF pair of IF populations on a signed value `x` (`Runner::fire_on_off`): `on` was driven
+/// by `x`, `off` by `-x` and carries `-V_thr` per spike ([`SpikeTrain::inverted`]). Its value
+/// `rate(on) + rate(off)` and the spikes per position (`on + off`, what a consumer's accumulations
+/// scale with) are computed once, when the pair is made.
+#[derive(Debug, Clone, PartialEq)]
+pub struct OnOffPair {
+    /// The population driven by `x`.
+    pub on: SpikeTrain,
+    /// The population driven by `-x`.
+    pub off: SpikeTrain,
+    value: Array3<f32>,
+    counts: Vec<u32>,
+}
+
+impl OnOffPair {
+    /// Pairs two trains of the same shape and length.
+    pub fn new(on: SpikeTrain, off: SpikeTrain) -> Result<OnOffPair> {
+        if (on.t, on.c, on.h, on.w) != (off.t, off.c, off.h, off.w)
+            || on.scale.len() != on.c
+            || off.scale.len() != off.c
+        {
+            return Err(Error::Shape {
+                op: "on/off pair",
+                detail: format!(
+                    "ON {:?} vs OFF {:?}",
+                    (on.t, on.c, on.h, on.w),
+                    (off.t, off.c, off.h, off.w)
+                ),
+            });
+        }
+        let hw = (on.h * on.w).max(1);
+        let inv_t = 1.0 / on.t.max(1) as f32;
+        let n = on.counts.len();
+        let (mut v, mut counts) = (Vec::with_capacity(n), Vec::with_capacity(n));
+        for (ch, (p, m)) in on.counts.chunks(hw).zip(off.counts.chunks(hw)).enumerate() {
+            let (sp, sm) = (on.scale[ch] * inv_t, off.scale[ch] * inv_t);
+            for (&a, &b) in p.iter().zip(m) {
+                v.push(a as f32 * sp + b as f32 * sm);
+                counts.push(a + b);
+            }
+        }
+        let value = Array3::from_shape_vec((on.c, on.h, on.w), v).map_err(|e| Error::Shape {
+            op: "on/off pair",
+            detail: e.to_string(),
+        })?;
+        Ok(OnOffPair {
+            on,
+            off,
+            value,
+            counts,
+        })
+    }
+    /// `rate(on) + rate(off)`.
+    pub fn value(&self) -> &Array3<f32> {
+        &self.value
+    }
+    /// Consumes the pair into its value.
+    pub fn into_value(self) -> Array3<f32> {
+        self.value
+    }
+    /// Spikes of both populations per position, `[C, H, W]` flattened.
+    pub fn counts(&self) -> &[u32] {
+        &self.counts
+    }
+    /// Both populations kept to a window ([`SpikeTrain::inhibit_outside`]).
+    pub fn inhibit_outside(&self, y0: usize, x0: usize, hh: usize, ww: usize) -> Result<OnOffPair> {
+        OnOffPair::new(
+            self.on.inhibit_outside(y0, x0, hh, ww),
+            self.off.inhibit_outside(y0, x0, hh, ww),
+        )
+    }
+}
+
 /// Currents within this fraction below the threshold fire every step ([`constant_count`]).
 const RATIO_ONE: f32 = 1e-5;
 

@@ -7,6 +7,6 @@ pub mod neuron;
 pub mod run;
 
 pub use convert::{Calibration, Normalisation, Thresholds};
-pub use layer::SpikeTrain;
+pub use layer::{OnOffPair, SpikeTrain};
 pub use neuron::{if_step, IfParams, Reset};
 pub use run::{Act, Current, Mode, Runner, Signal};

@@ -21,7 +21,9 @@ use crate::energy::{LayerOps, OpCounts};
 use crate::error::{Error, Result};
 use crate::nn::{self, Conv2d, Pool};
 use crate::snn::convert::{Calibration, Thresholds};
-use crate::snn::layer::{conv_acs, integrate_and_fire, spike_conv, spike_max_pool, SpikeTrain};
+use crate::snn::layer::{
+    conv_acs, integrate_and_fire, spike_conv, spike_max_pool, OnOffPair, SpikeTrain,
+};
 use ndarray::Array3;
 
 /// How the network is executed.
@@ -65,12 +67,7 @@ pub enum Signal {
     Spikes(SpikeTrain),
     /// An ON/OFF pair on a signed value: `on` fired by `x`, `off` by `-x` (its spikes carry
     /// `-V_thr`: [`SpikeTrain::inverted`]); the value is `rate(on) + rate(off)`.
-    OnOff {
-        /// The population driven by `x`.
-        on: SpikeTrain,
-        /// The population driven by `-x`.
-        off: SpikeTrain,
-    },
+    OnOff(Box<OnOffPair>),
 }
 
 impl Signal {
@@ -78,7 +75,8 @@ impl Signal {
     pub fn dim(&self) -> (usize, usize, usize) {
         match self {
             Signal::Analog(a) => a.dim(),
-            Signal::Spikes(s) | Signal::OnOff { on: s, .. } => (s.c, s.h, s.w),
+            Signal::Spikes(s) => (s.c, s.h, s.w),
+            Signal::OnOff(p) => (p.on.c, p.on.h, p.on.w),
         }
     }
     /// The analog value: itself, or the rate-decoded spike train(s).
@@ -86,14 +84,15 @@ impl Signal {
         match self {
             Signal::Analog(a) => a.clone(),
             Signal::Spikes(s) => s.rate(),
-            Signal::OnOff { on, off } => on.rate() + off.rate(),
+            Signal::OnOff(p) => p.value().clone(),
         }
     }
     /// Consumes the signal into its analog value.
     pub fn into_value(self) -> Array3<f32> {
         match self {
             Signal::Analog(a) => a,
-            other => other.value(),
+            Signal::Spikes(s) => s.rate(),
+            Signal::OnOff(p) => p.into_value(),
         }
     }
     /// The spike trains it carries (none for an analog signal).
@@ -101,7 +100,7 @@ impl Signal {
         match self {
             Signal::Analog(_) => Vec::new(),
             Signal::Spikes(s) => vec![s],
-            Signal::OnOff { on, off } => vec![on, off],
+            Signal::OnOff(p) => vec![&p.on, &p.off],
         }
     }
     /// The value of step `t` (`None` for an analog signal, the same at every step).
@@ -294,10 +293,10 @@ impl<'a> Runner<'a> {
                 self.entry(name).acs += acs;
                 Ok(Current::PerStep(cur))
             }
-            Signal::OnOff { on, off } => {
+            Signal::OnOff(p) => {
                 // b + W (on_t - off_t): the OFF train's pass without the bias
-                let (mut cur, a1) = spike_conv(conv, on)?;
-                let (neg, a2) = spike_conv(&conv.without_bias(), off)?;
+                let (mut cur, a1) = spike_conv(conv, &p.on)?;
+                let (neg, a2) = spike_conv(&conv.without_bias(), &p.off)?;
                 for (c, n) in cur.iter_mut().zip(&neg) {
                     *c += n;
                 }
@@ -320,14 +319,14 @@ impl<'a> Runner<'a> {
                 self.entry(name).macs += conv.macs(h, w);
                 Ok(Current::Constant(y))
             }
-            spikes => {
-                let y = conv.forward(&spikes.value())?;
-                let acs = spikes
-                    .trains()
-                    .iter()
-                    .map(|s| conv_acs(conv, s.counts(), h, w))
-                    .sum::<u64>();
-                self.entry(name).acs += acs;
+            Signal::Spikes(s) => {
+                let y = conv.forward(&s.rate())?;
+                self.entry(name).acs += conv_acs(conv, s.counts(), h, w);
+                Ok(Current::Constant(y))
+            }
+            Signal::OnOff(p) => {
+                let y = conv.forward(p.value())?;
+                self.entry(name).acs += conv_acs(conv, p.counts(), h, w);
                 Ok(Current::Constant(y))
             }
         }
@@ -407,10 +406,9 @@ impl<'a> Runner<'a> {
                 let on = self.fire(site, current, Act::Relu)?;
                 let off = self.fire(site, negated, Act::Relu)?;
                 match (on, off) {
-                    (Signal::Spikes(on), Signal::Spikes(off)) => Ok(Signal::OnOff {
-                        on,
-                        off: off.inverted(),
-                    }),
+                    (Signal::Spikes(on), Signal::Spikes(off)) => {
+                        Ok(Signal::OnOff(Box::new(OnOffPair::new(on, off.inverted())?)))
+                    }
                     _ => Err(Error::Shape {
                         op: "fire",
                         detail: "ON/OFF pair without spikes".into(),
@@ -575,10 +573,9 @@ impl<'a> Runner<'a> {
         match x {
             Signal::Analog(a) => Ok(Signal::Analog(nn::centre_crop(&a, size)?)),
             Signal::Spikes(s) => Ok(Signal::Spikes(s.inhibit_outside(l, l, size, size))),
-            Signal::OnOff { on, off } => Ok(Signal::OnOff {
-                on: on.inhibit_outside(l, l, size, size),
-                off: off.inhibit_outside(l, l, size, size),
-            }),
+            Signal::OnOff(p) => Ok(Signal::OnOff(Box::new(
+                p.inhibit_outside(l, l, size, size)?,
+            ))),
         }
     }
 
