@@ -137,7 +137,7 @@ def stage(a, name, model, ref, pairs, steps, groups, lr):
         total.backward()
         torch.nn.utils.clip_grad_norm_(head_modules(model).parameters(), 10.0)
         st.opt.step()
-        return {'loss': float(total), 'gt_cls': lc, 'gt_loc': ll, 'kd_cls': float(kc), 'kd_loc': float(kl)}
+        return {'loss': total.item(), 'gt_cls': lc, 'gt_loc': ll, 'kd_cls': kc.item(), 'kd_loc': kl.item()}
     st.run(step, rng)
 
 

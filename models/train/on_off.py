@@ -123,7 +123,7 @@ def main():
         st.opt.zero_grad()
         loss.backward()
         st.opt.step()
-        return {'loss': float(loss)}
+        return {'loss': loss.item()}
     st.run(step, rng)
     print(f'{name}: held-out loss after fine-tuning {evaluate():.4f}', flush=True)
     model.eval()
