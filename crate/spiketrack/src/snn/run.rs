@@ -190,6 +190,17 @@ impl Current {
     }
 }
 
+/// The ANN's value of a current: the constant, or the last step.
+fn last_step(current: Current) -> Result<Array3<f32>> {
+    match current {
+        Current::Constant(a) => Ok(a),
+        Current::PerStep(mut v) => v.pop().ok_or(Error::Shape {
+            op: "fire",
+            detail: "empty current".into(),
+        }),
+    }
+}
+
 /// Simulation lengths below which constant currents use the closed form
 /// ([`crate::snn::layer::constant_count`], exact in `f32` below `2^23` steps).
 const CLOSED_FORM_STEPS: usize = 1 << 23;
@@ -312,48 +323,57 @@ impl<'a> Runner<'a> {
     /// divided by `T`; the neurons then fire from it in closed form, which removes the unevenness
     /// error of spike timing (see `model::mobilenet_v3`).
     pub fn integrate(&mut self, name: &str, x: &Signal, conv: &Conv2d) -> Result<Current> {
+        self.integrated(name, x, conv).map(Current::Constant)
+    }
+
+    /// `b + conv(value(x))`, counted as MACs on an analog input and as the ACs of the event-driven
+    /// evaluation on spikes (`sum_t (b + W s_t) / T = b + W rate(s)`: one dense pass over the
+    /// rates gives the same value).
+    fn integrated(&mut self, name: &str, x: &Signal, conv: &Conv2d) -> Result<Array3<f32>> {
         let (_, h, w) = x.dim();
-        match x {
-            Signal::Analog(a) => {
-                let y = conv.forward(a)?;
-                self.entry(name).macs += conv.macs(h, w);
-                Ok(Current::Constant(y))
-            }
-            Signal::Spikes(s) => {
-                let y = conv.forward(&s.rate())?;
-                self.entry(name).acs += conv_acs(conv, s.counts(), h, w);
-                Ok(Current::Constant(y))
-            }
-            Signal::OnOff(p) => {
-                let y = conv.forward(p.value())?;
-                self.entry(name).acs += conv_acs(conv, p.counts(), h, w);
-                Ok(Current::Constant(y))
-            }
-        }
+        let (y, e) = match x {
+            Signal::Analog(a) => (conv.forward(a)?, (conv.macs(h, w), 0)),
+            Signal::Spikes(s) => (
+                conv.forward(&s.rate())?,
+                (0, conv_acs(conv, s.counts(), h, w)),
+            ),
+            Signal::OnOff(p) => (
+                conv.forward(p.value())?,
+                (0, conv_acs(conv, p.counts(), h, w)),
+            ),
+        };
+        let entry = self.entry(name);
+        entry.macs += e.0;
+        entry.acs += e.1;
+        Ok(y)
     }
 
     /// `conv` applied to `x` with no activation after it: in SNN mode the layer integrates over the
     /// steps and returns the rate-decoded value `b + conv(rate(x))`.
     pub fn linear(&mut self, name: &str, x: &Signal, conv: &Conv2d) -> Result<Signal> {
-        let (_, h, w) = x.dim();
-        match x {
-            Signal::Analog(a) => {
-                let y = conv.forward(a)?;
-                self.entry(name).macs += conv.macs(h, w);
-                Ok(Signal::Analog(y))
-            }
-            spikes => {
-                // sum_t (b + W s_t) / T = b + W rate(s): one dense pass over the rates gives the
-                // same value; the ACs are those of the event-driven evaluation.
-                match self.integrate(name, spikes, conv)? {
-                    Current::Constant(y) => Ok(Signal::Analog(y)),
-                    Current::PerStep(_) => Err(Error::Shape {
-                        op: "linear",
-                        detail: "per-step current".into(),
-                    }),
-                }
-            }
+        self.integrated(name, x, conv).map(Signal::Analog)
+    }
+
+    /// Applies `f(value, threshold)` to each channel of `y` with the site's thresholds (a channel
+    /// whose threshold is not positive never activated in calibration: 0).
+    fn per_channel(
+        &self,
+        site: &str,
+        y: &mut Array3<f32>,
+        f: impl Fn(f32, f32) -> f32,
+    ) -> Result<()> {
+        let th = self.thresholds.get(site)?;
+        let (c, _, _) = y.dim();
+        if th.len() != c {
+            return Err(Error::Shape {
+                op: "qcfs",
+                detail: format!("{} thresholds for {c} channels at {site}", th.len()),
+            });
         }
+        for (mut plane, &t) in y.outer_iter_mut().zip(th) {
+            plane.mapv_inplace(|v| if t > 0.0 { f(v, t) } else { 0.0 });
+        }
+        Ok(())
     }
 
     /// A linear value fired as an ON/OFF pair at `site` (one threshold per channel, shared by both
@@ -364,32 +384,11 @@ impl<'a> Runner<'a> {
     pub fn fire_on_off(&mut self, site: &str, current: Current) -> Result<Signal> {
         match self.mode {
             Mode::Ann => {
-                let mut y = match current {
-                    Current::Constant(a) => a,
-                    Current::PerStep(mut v) => v.pop().ok_or(Error::Shape {
-                        op: "fire",
-                        detail: "empty current".into(),
-                    })?,
-                };
+                let mut y = last_step(current)?;
                 if let Some(levels) = self.quant.qcfs_levels {
-                    let th = self.thresholds.get(site)?;
-                    let (c, _, _) = y.dim();
-                    if th.len() != c {
-                        return Err(Error::Shape {
-                            op: "qcfs",
-                            detail: format!("{} thresholds for {c} channels at {site}", th.len()),
-                        });
-                    }
-                    for (ch, mut plane) in y.outer_iter_mut().enumerate() {
-                        let t = th[ch];
-                        plane.mapv_inplace(|v| {
-                            if t > 0.0 {
-                                nn::qcfs(v, t, levels) - nn::qcfs(-v, t, levels)
-                            } else {
-                                0.0
-                            }
-                        });
-                    }
+                    self.per_channel(site, &mut y, |v, t| {
+                        nn::qcfs(v, t, levels) - nn::qcfs(-v, t, levels)
+                    })?;
                 }
                 if let Some(cal) = self.calibration.as_deref_mut() {
                     cal.record(site, &y.mapv(f32::abs));
@@ -423,26 +422,9 @@ impl<'a> Runner<'a> {
     pub fn fire(&mut self, site: &str, current: Current, act: Act) -> Result<Signal> {
         match self.mode {
             Mode::Ann => {
-                let mut y = match current {
-                    Current::Constant(a) => a,
-                    Current::PerStep(mut v) => v.pop().ok_or(Error::Shape {
-                        op: "fire",
-                        detail: "empty current".into(),
-                    })?,
-                };
+                let mut y = last_step(current)?;
                 if let Some(levels) = self.quant.qcfs_levels {
-                    let th = self.thresholds.get(site)?;
-                    let (c, _, _) = y.dim();
-                    if th.len() != c {
-                        return Err(Error::Shape {
-                            op: "qcfs",
-                            detail: format!("{} thresholds for {c} channels at {site}", th.len()),
-                        });
-                    }
-                    for (ch, mut plane) in y.outer_iter_mut().enumerate() {
-                        let t = th[ch];
-                        plane.mapv_inplace(|v| if t > 0.0 { nn::qcfs(v, t, levels) } else { 0.0 });
-                    }
+                    self.per_channel(site, &mut y, |v, t| nn::qcfs(v, t, levels))?;
                 } else {
                     match act {
                         Act::Relu => nn::relu(&mut y),
