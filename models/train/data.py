@@ -69,6 +69,13 @@ def sequences(root=None):
     return out
 
 
+def all_sequences(root=None):
+    """sequences() of `root` and of `root/train_extra` (the 35 extra training sequences)."""
+    root = root or data_dir()
+    extra = os.path.join(root, 'train_extra')
+    return sequences(root) + (sequences(extra) if os.path.isdir(os.path.join(extra, 'sequences')) else [])
+
+
 def split(names):
     """The written-down split (models/split.json): validation = every third sequence in name order,
     starting with the second; the rest train. Chosen by rule, not by result."""

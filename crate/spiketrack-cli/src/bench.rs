@@ -5,6 +5,7 @@ use crate::model;
 use crate::source::{load_image, OwnedFrame, Sequence};
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
+use spiketrack::snn::Schedule;
 use spiketrack::{Mode, Track};
 use std::io::Write;
 use std::path::PathBuf;
@@ -32,6 +33,9 @@ pub struct BenchArgs {
     /// SNN simulation lengths to measure (default: the model's T); the ANN is always measured.
     #[arg(long, value_delimiter = ',')]
     timesteps: Vec<u32>,
+    /// SNN schedules to measure at each T: time_stepped, layerwise (default: the model's).
+    #[arg(long, value_delimiter = ',')]
+    schedule: Vec<String>,
     /// Label of this runtime in the table (default: native or wasm32-wasip1).
     #[arg(long)]
     runtime: Option<String>,
@@ -67,6 +71,7 @@ pub struct Row {
     fps: f64,
     macs: u64,
     acs: u64,
+    membrane_updates: u64,
     spikes: u64,
     energy_uj: f64,
     samples: usize,
@@ -120,21 +125,28 @@ pub fn run(a: BenchArgs) -> Result<()> {
     } else {
         a.timesteps.clone()
     };
+    let schedules = if a.schedule.is_empty() {
+        vec![probe.config.snn.schedule]
+    } else {
+        a.schedule
+            .iter()
+            .map(|s| Schedule::parse(s).map_err(|e| anyhow::anyhow!("--schedule: {e}")))
+            .collect::<Result<Vec<_>>>()?
+    };
     for t in ts {
         if t == 0 {
             bail!("--timesteps must be at least 1");
         }
-        modes.push(Mode::Snn { timesteps: t });
+        for &s in &schedules {
+            modes.push(Mode::snn_on(t, s));
+        }
     }
     drop(probe);
     let views: Vec<_> = frames.iter().map(|f| f.view()).collect::<Result<_>>()?;
     let mut rows = Vec::new();
     let mut layer_table = String::new();
     for mode in modes {
-        let mode_name = match mode {
-            Mode::Ann => "ann".to_string(),
-            Mode::Snn { timesteps } => format!("snn T={timesteps}"),
-        };
+        let mode_name = mode.label();
         let mut tr = model::build_with(model::load(a.model.as_deref())?, mode, &a.motion)?;
         let name = tr.model().config.name.clone();
         tr.init(&views[0], init).context("init")?;
@@ -181,6 +193,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
             fps: 1e3 / total,
             macs: mean_u64(&|t| t.energy.macs),
             acs: mean_u64(&|t| t.energy.acs),
+            membrane_updates: mean_u64(&|t| t.energy.membrane_updates),
             spikes: mean_u64(&|t| t.energy.spikes),
             energy_uj: samples.iter().map(|t| t.energy.joules).sum::<f64>() / samples.len() as f64
                 * 1e6,
@@ -207,7 +220,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
 fn layers_markdown(title: &str, samples: &[Track], model: &spiketrack::EnergyModel) -> String {
     let n = samples.len().max(1) as f64;
     let mut s = format!(
-        "\n{title}: per layer, mean per search frame\n\n| layer | MACs | ACs | spikes / neuron / step | energy µJ |\n|---|---|---|---|---|\n"
+        "\n{title}: per layer, mean per search frame (energy = 4.6 pJ x MACs + 0.9 pJ x (ACs + membrane updates), the model's constants)\n\n| layer | MACs | synaptic ACs | membrane updates | spikes / neuron / step | energy µJ |\n|---|---|---|---|---|---|\n"
     );
     let Some(first) = samples.first() else {
         return s;
@@ -216,11 +229,12 @@ fn layers_markdown(title: &str, samples: &[Track], model: &spiketrack::EnergyMod
         let all = || samples.iter().filter_map(|t| t.energy.ops.layers.get(i));
         let macs = all().map(|l| l.macs as f64).sum::<f64>() / n;
         let acs = all().map(|l| l.acs as f64).sum::<f64>() / n;
+        let upd = all().map(|l| l.membrane_updates as f64).sum::<f64>() / n;
         let rate = all().map(|l| l.firing_rate()).sum::<f64>() / n;
-        let uj = (macs * model.mac_pj + acs * model.ac_pj) * 1e-6;
+        let uj = all().map(|l| model.layer_joules(l)).sum::<f64>() / n * 1e6;
         s += &format!(
-            "| {} | {:.0} | {:.0} | {:.3} | {:.2} |\n",
-            l.name, macs, acs, rate, uj
+            "| {} | {:.0} | {:.0} | {:.0} | {:.3} | {:.2} |\n",
+            l.name, macs, acs, upd, rate, uj
         );
     }
     s
@@ -229,12 +243,12 @@ fn layers_markdown(title: &str, samples: &[Track], model: &spiketrack::EnergyMod
 /// The rows as a markdown table (medians per frame; energy per search frame).
 pub fn markdown(rows: &[Row]) -> String {
     let mut s = String::from(
-        "| runtime | model | mode | template ms | crop ms | motion ms | fusion ms | backbone ms | head ms | decode ms | frame ms | fps | MACs | ACs | energy µJ |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| runtime | model | mode | template ms | crop ms | motion ms | fusion ms | backbone ms | head ms | decode ms | frame ms | fps | MACs | ACs | membrane updates | energy µJ |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         s += &format!(
-            "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {} | {:.1} |\n",
-            r.runtime, r.model, r.mode, r.template_ms, r.crop_ms, r.motion_ms, r.fusion_ms, r.backbone_ms, r.head_ms, r.decode_ms, r.total_ms, r.fps, r.macs, r.acs, r.energy_uj
+            "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {} | {} | {:.1} |\n",
+            r.runtime, r.model, r.mode, r.template_ms, r.crop_ms, r.motion_ms, r.fusion_ms, r.backbone_ms, r.head_ms, r.decode_ms, r.total_ms, r.fps, r.macs, r.acs, r.membrane_updates, r.energy_uj
         );
     }
     s

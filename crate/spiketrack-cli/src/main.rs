@@ -35,6 +35,11 @@ struct ModelArgs {
     /// SNN simulation length T (default: the model's).
     #[arg(long)]
     timesteps: Option<u32>,
+    /// SNN schedule: time_stepped (the global clock: every layer takes the spikes of the same step)
+    /// or layerwise (integrate-then-fire: each layer waits for its whole input train; the QCFS ANN
+    /// evaluated with spike counts). Default: the model's (time_stepped).
+    #[arg(long)]
+    schedule: Option<String>,
     #[command(flatten)]
     motion: model::MotionOpts,
 }
@@ -136,7 +141,7 @@ fn run(cli: Cli) -> Result<()> {
         } => track::run(track::TrackArgs {
             input,
             model: model.model,
-            mode: model.mode,
+            mode: model::mode_spec(&model.mode, model.schedule.as_deref()),
             timesteps: model.timesteps,
             motion: model.motion,
             init: init.as_deref().map(track::parse_box).transpose()?,
@@ -167,7 +172,7 @@ fn run(cli: Cli) -> Result<()> {
             report,
             shard: shard.as_deref().map(eval::parse_shard).transpose()?,
             model: model.model,
-            mode: model.mode,
+            mode: model::mode_spec(&model.mode, model.schedule.as_deref()),
             timesteps: model.timesteps,
             motion: model.motion,
         })

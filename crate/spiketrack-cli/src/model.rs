@@ -1,6 +1,7 @@
 //! Loading a model: a `.safetensors` file and the `.json` beside it, or the embedded default.
 use anyhow::{anyhow, bail, Context, Result};
 use spiketrack::motion::{DvsConfig, MfeConfig, MotionConfig};
+use spiketrack::snn::Schedule;
 use spiketrack::{Mode, ModelConfig, SiamRpn, Tracker};
 use std::path::Path;
 
@@ -35,18 +36,37 @@ pub fn load(path: Option<&Path>) -> Result<SiamRpn> {
     SiamRpn::load(cfg, weights).map_err(|e| anyhow!("embedded default model: {e}"))
 }
 
-/// The mode from the command line: `ann`, or `snn` with `timesteps` (default: the model's `T`).
+/// The mode from the command line: `ann`, or `snn[:SCHEDULE]` with `timesteps` (default: the
+/// model's `T`) on `SCHEDULE` (`time_stepped` or `layerwise`; default: the model's).
 pub fn mode(name: &str, timesteps: Option<u32>, model: &SiamRpn) -> Result<Mode> {
-    match name {
+    let (kind, schedule) = match name.split_once(':') {
+        Some((k, s)) => (
+            k,
+            Some(Schedule::parse(s).map_err(|e| anyhow!("--schedule: {e}"))?),
+        ),
+        None => (name, None),
+    };
+    match kind {
         "ann" => Ok(Mode::Ann),
         "snn" => {
             let t = timesteps.unwrap_or(model.config.snn.timesteps);
             if t == 0 {
                 bail!("--timesteps must be at least 1");
             }
-            Ok(Mode::Snn { timesteps: t })
+            Ok(Mode::snn_on(
+                t,
+                schedule.unwrap_or(model.config.snn.schedule),
+            ))
         }
         other => bail!("unknown --mode `{other}` (expected snn or ann)"),
+    }
+}
+
+/// `--mode` with `--schedule` folded in (`snn:layerwise`), as [`mode`] reads it.
+pub fn mode_spec(mode: &str, schedule: Option<&str>) -> String {
+    match schedule {
+        Some(s) if mode == "snn" => format!("snn:{s}"),
+        _ => mode.to_string(),
     }
 }
 

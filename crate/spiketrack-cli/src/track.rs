@@ -109,8 +109,16 @@ struct FrameReport<'a> {
     macs: u64,
     acs: u64,
     spikes: u64,
+    /// Membrane updates (one add per IF neuron per step; in `energy_j` at the AC energy).
+    membrane_updates: u64,
     ms: Stages,
     mode: &'a str,
+    /// SNN simulation length (absent for the ANN).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    timesteps: Option<u32>,
+    /// The SNN schedule that made this frame's numbers: `time_stepped` or `layerwise`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    schedule: Option<&'static str>,
     /// The pursuit controller's velocity command for this frame (REP 103: m/s, rad/s).
     cmd: spiketrack::control::Twist,
     /// Bearing (rad, positive right) and distance (m) of the target, when usable.
@@ -211,7 +219,12 @@ pub fn run(args: TrackArgs) -> Result<()> {
         None => None,
     };
     let stdout = std::io::stdout();
-    let mode_name = args.mode.as_str();
+    let mode = tracker.mode();
+    let mode_name = if mode == spiketrack::Mode::Ann {
+        "ann"
+    } else {
+        "snn"
+    };
     let mut i = 0;
     let started = std::time::Instant::now();
     while let Some((frame, label)) = frames.next(i)? {
@@ -248,11 +261,14 @@ pub fn run(args: TrackArgs) -> Result<()> {
                 macs: e.macs,
                 acs: e.acs,
                 spikes: e.spikes,
+                membrane_updates: e.membrane_updates,
                 ms: Stages {
                     total: t.elapsed().as_secs_f64() * 1e3,
                     ..Stages::default()
                 },
                 mode: mode_name,
+                timesteps: timesteps_of(mode),
+                schedule: mode.schedule().map(|s| s.name()),
                 cmd: spiketrack::control::Twist::default(),
                 target: None,
             }
@@ -263,7 +279,7 @@ pub fn run(args: TrackArgs) -> Result<()> {
             }
             .with_context(|| label.clone())?;
             let c = pursuit.update(Some((&t.bbox, t.score)), view.width(), view.height());
-            frame_report(i, &t, mode_name, c)
+            frame_report(i, &t, mode, c)
         };
         if let Some(d) = &args.views {
             save_views(d, i, &tracker)?;
@@ -298,12 +314,12 @@ pub fn run(args: TrackArgs) -> Result<()> {
     Ok(())
 }
 
-fn frame_report<'a>(
+fn frame_report(
     i: usize,
     t: &Track,
-    mode: &'a str,
+    mode: spiketrack::Mode,
     c: spiketrack::control::Command,
-) -> FrameReport<'a> {
+) -> FrameReport<'static> {
     FrameReport {
         frame: i,
         bbox: bbox_arr(&t.bbox),
@@ -312,6 +328,7 @@ fn frame_report<'a>(
         macs: t.energy.macs,
         acs: t.energy.acs,
         spikes: t.energy.spikes,
+        membrane_updates: t.energy.membrane_updates,
         ms: Stages {
             crop: t.timings.crop_ms,
             motion: t.timings.motion_ms,
@@ -320,13 +337,26 @@ fn frame_report<'a>(
             decode: t.timings.decode_ms,
             total: t.timings.total_ms(),
         },
-        mode,
+        mode: if mode == spiketrack::Mode::Ann {
+            "ann"
+        } else {
+            "snn"
+        },
+        timesteps: timesteps_of(mode),
+        schedule: mode.schedule().map(|s| s.name()),
         cmd: c.twist,
         target: c.target,
     }
 }
 
+fn timesteps_of(mode: spiketrack::Mode) -> Option<u32> {
+    match mode {
+        spiketrack::Mode::Ann => None,
+        spiketrack::Mode::Snn { timesteps, .. } => Some(timesteps),
+    }
+}
+
 /// `name (mode)` of a tracker, for messages.
 pub fn describe(t: &Tracker) -> String {
-    format!("{} {:?}", t.model().config.name, t.mode())
+    format!("{} ({})", t.model().config.name, t.mode().label())
 }

@@ -148,7 +148,7 @@ async fn robot_follows_the_target_with_the_real_tracker() {
     )
     .unwrap();
     let timesteps = model.config.snn.timesteps;
-    let t = Tracker::with_model_config(model, Mode::Snn { timesteps }).unwrap();
+    let t = Tracker::with_model_config(model, Mode::snn(timesteps)).unwrap();
     let (d, bearing) = closed_loop(Source::Tracker(Box::new(t)), 120).await;
     assert!((d - 1.5).abs() <= 0.3, "distance {d}");
     assert!(bearing.abs() < 0.15, "bearing {bearing}");

@@ -5,6 +5,7 @@
 //! nothing on the per-frame path panics.
 use spiketrack::control::{Pursuit, PursuitConfig};
 use spiketrack::energy::OpCounts;
+use spiketrack::snn::Schedule;
 use spiketrack::{BBox, Frame, Mode, ModelConfig, PixelFormat, SiamRpn, Tracker};
 use wasm_bindgen::prelude::*;
 
@@ -110,12 +111,16 @@ impl WebTracker {
         } else {
             timesteps
         };
-        let mode = match mode {
+        let (kind, schedule) = match mode.split_once(':') {
+            Some((k, s)) => (k, Schedule::parse(s).map_err(js)?),
+            None => (mode, cfg.snn.schedule),
+        };
+        let mode = match kind {
             "ann" => Mode::Ann,
-            "snn" => Mode::Snn { timesteps: t },
+            "snn" => Mode::snn_on(t, schedule),
             other => {
                 return Err(JsError::new(&format!(
-                    "mode `{other}`: expected snn or ann"
+                    "mode `{other}`: expected snn, snn:time_stepped, snn:layerwise or ann"
                 )))
             }
         };
@@ -155,8 +160,18 @@ impl WebTracker {
     pub fn timesteps(&self) -> u32 {
         match self.inner.mode() {
             Mode::Ann => 0,
-            Mode::Snn { timesteps } => timesteps,
+            Mode::Snn { timesteps, .. } => timesteps,
         }
+    }
+
+    /// The SNN's schedule, `"time_stepped"` or `"layerwise"` (`""` in ANN mode): which schedule
+    /// made every number this tracker reports.
+    #[wasm_bindgen(getter)]
+    pub fn schedule(&self) -> String {
+        self.inner
+            .mode()
+            .schedule()
+            .map_or(String::new(), |s| s.name().to_string())
     }
 
     /// Whether the model has the fusion module and it is on.

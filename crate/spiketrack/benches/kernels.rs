@@ -1,9 +1,53 @@
 //! Throughput of the convolution kernels on the default model's layer shapes (a micro-benchmark,
-//! not a test): median time per call and GMAC/s. Native: `cargo bench -p spiketrack --bench kernels`;
-//! WASI (simd128): `bash tests/bench/stages.sh`.
+//! not a test): median time per call and GMAC/s; then, per step of the time-stepped clock, the
+//! event-driven accumulation of a step's spikes (`snn::synapse::accumulate`) against the dense
+//! per-step GEMM of the same step (`accumulate_dense`) at several firing rates. Native:
+//! `cargo bench -p spiketrack --bench kernels`; WASI (simd128): `bash tests/bench/stages.sh`.
 use ndarray::{Array1, Array3, Array4};
 use spiketrack::nn::Conv2d;
+use spiketrack::snn::synapse::{accumulate, accumulate_dense, Layout, StepSpikes};
 use std::time::Instant;
+
+/// Median seconds of `f` over `reps` calls after 3 warm-up calls.
+fn median_time(reps: usize, t0: Instant, mut f: impl FnMut()) -> f64 {
+    for _ in 0..3 {
+        f();
+    }
+    let mut ts = Vec::with_capacity(reps);
+    for _ in 0..reps {
+        let a = t0.elapsed().as_secs_f64();
+        f();
+        ts.push(t0.elapsed().as_secs_f64() - a);
+    }
+    ts.sort_by(f64::total_cmp);
+    ts[ts.len() / 2]
+}
+
+/// One step's spikes of a `c x h x h` population firing at `rate` (half of them OFF), `[H, W, C]`.
+fn spikes(c: usize, h: usize, rate: f64) -> StepSpikes {
+    let mut r = 0x2545f4914f6cdd1du64;
+    let (mut on, mut off) = (Vec::new(), Vec::new());
+    for i in 0..(c * h * h) as u32 {
+        r ^= r << 13;
+        r ^= r >> 7;
+        r ^= r << 17;
+        let u = (r % 1_000_000) as f64 / 1e6;
+        if u < rate / 2.0 {
+            on.push(i);
+        } else if u < rate {
+            off.push(i);
+        }
+    }
+    StepSpikes {
+        c,
+        h,
+        w: h,
+        layout: Layout::Hwc,
+        on,
+        off,
+        scale: vec![0.7; c],
+    }
+}
 
 fn main() {
     // (name, cin, cout, k, stride, groups, h)
@@ -47,5 +91,35 @@ fn main() {
             macs as f64 / med / 1e9,
             macs
         );
+    }
+    println!("\nper step on the clock: event-driven accumulation vs the dense per-step GEMM");
+    for (name, ci, co, k, s, g, h) in shapes {
+        if g != 1 {
+            continue; // depthwise convs run densely plane by plane on the clock (snn::synapse)
+        }
+        let w = Array4::from_shape_fn((co, ci / g, k, k), |(a, b, c, d)| {
+            ((a * 7 + b * 3 + c + d) % 11) as f32 * 0.01
+        });
+        let conv = Conv2d::new(w, Some(Array1::zeros(co)), s, (k - 1) / 2, 1, g).unwrap();
+        for rate in [0.02, 0.05, 0.1, 0.2] {
+            let sp = spikes(ci, h, rate);
+            let reps = 200;
+            let mut acs = 0;
+            let te = median_time(reps, t0, || {
+                let (cur, a) = accumulate(&conv, &sp).unwrap();
+                acs = a;
+                std::hint::black_box(cur);
+            });
+            let td = median_time(reps.min(50), t0, || {
+                std::hint::black_box(accumulate_dense(&conv, &sp).unwrap());
+            });
+            println!(
+                "{name:24} rate {rate:4.2}: events {:8.3} ms ({:6.2} G AC/s) | dense {:8.3} ms | dense / events {:5.1}x",
+                te * 1e3,
+                acs as f64 / te / 1e9,
+                td * 1e3,
+                td / te
+            );
+        }
     }
 }

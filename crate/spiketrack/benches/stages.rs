@@ -32,7 +32,11 @@ fn main() {
         "| model | mode | crop ms | network ms | decode ms | frame ms (min) | MACs | ACs | energy mJ |\n|---|---|---|---|---|---|---|---|---|"
     );
     for (name, json, bytes) in MODELS {
-        for mode in [Mode::Ann, Mode::Snn { timesteps: 8 }] {
+        for mode in [
+            Mode::Ann,
+            Mode::snn(8),
+            Mode::snn_on(8, spiketrack::snn::Schedule::Layerwise),
+        ] {
             let model =
                 SiamRpn::load(ModelConfig::from_json(json).expect("cfg"), bytes).expect("model");
             let mut tr = Tracker::with_model_config(model, mode).expect("tracker");

@@ -1,10 +1,13 @@
 //! Operation counts and energy.
 //!
-//! `E = E_MAC * #MAC + E_AC * #AC` with Horowitz's 45 nm constants: float32 `E_MAC = 4.6 pJ`
-//! (multiply 3.7 + add 0.9), `E_AC = 0.9 pJ`; integer `E_MAC = 3.2 pJ`, `E_AC = 0.1 pJ`.
-//! MACs are every operation on analog input (the first layer, ANN layers, layers fed by rate-decoded
-//! values, fusion); ACs are, for layers fed by spikes, the number of accumulates actually performed
-//! (spikes x the fan-out each spike reaches), counted exactly, never estimated from rates.
+//! `E = E_MAC * #MAC + E_AC * (#AC + #membrane updates)` with Horowitz's 45 nm constants: float32
+//! `E_MAC = 4.6 pJ` (multiply 3.7 + add 0.9), `E_AC = 0.9 pJ`; integer `E_MAC = 3.2 pJ`,
+//! `E_AC = 0.1 pJ`. MACs are every operation on analog input (the first layer, ANN layers, layers fed
+//! by rate-decoded values or by per-step currents, the fusion, the channel attention); ACs are the
+//! synaptic accumulates of layers fed by spikes (spikes x the fan-out each spike reaches), counted
+//! exactly, never estimated from rates; membrane updates are one add per IF neuron per step (`V +=
+//! I`, what a clocked population does whether or not the neuron received a spike; the compare and the
+//! reset on a spike are not counted).
 
 /// Counts of one layer (one conv and/or one population of neurons).
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
@@ -17,6 +20,11 @@ pub struct LayerOps {
     pub acs: u64,
     /// Spikes emitted by this layer's neurons.
     pub spikes: u64,
+    /// Membrane updates of this layer's neurons: one add per neuron per step.
+    pub membrane_updates: u64,
+    /// Spikes of this layer's neurons at each step of the time-stepped clock (empty otherwise).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    pub step_spikes: Vec<u64>,
     /// Neurons in this layer (summed over calls).
     pub neurons: u64,
     /// Timesteps per call (1 in ANN mode).
@@ -54,6 +62,10 @@ impl OpCounts {
     pub fn spikes(&self) -> u64 {
         self.layers.iter().map(|l| l.spikes).sum()
     }
+    /// Total membrane updates.
+    pub fn membrane_updates(&self) -> u64 {
+        self.layers.iter().map(|l| l.membrane_updates).sum()
+    }
     /// Appends another pass's layers (names are kept; a repeated name is merged).
     pub fn merge(&mut self, other: OpCounts) {
         for l in other.layers {
@@ -61,7 +73,14 @@ impl OpCounts {
                 e.macs += l.macs;
                 e.acs += l.acs;
                 e.spikes += l.spikes;
+                e.membrane_updates += l.membrane_updates;
                 e.neurons += l.neurons;
+                if e.step_spikes.len() < l.step_spikes.len() {
+                    e.step_spikes.resize(l.step_spikes.len(), 0);
+                }
+                for (a, b) in e.step_spikes.iter_mut().zip(&l.step_spikes) {
+                    *a += b;
+                }
             } else {
                 self.layers.push(l);
             }
@@ -90,16 +109,22 @@ impl EnergyModel {
         ac_pj: 0.1,
     };
 
-    /// Joules of the counted operations.
+    /// Joules of the counted operations: `E_MAC #MAC + E_AC (#AC + #membrane updates)`.
     ///
     /// ```
     /// use spiketrack::energy::{EnergyModel, LayerOps, OpCounts};
-    /// let c = OpCounts { layers: vec![LayerOps { macs: 1_000_000, acs: 2_000_000, ..Default::default() }] };
-    /// let j = EnergyModel::FLOAT32.joules(&c);
-    /// assert!((j - (4.6e-6 + 1.8e-6)).abs() < 1e-15);
+    /// let l = LayerOps { macs: 1_000_000, acs: 2_000_000, membrane_updates: 1_000_000, ..Default::default() };
+    /// let j = EnergyModel::FLOAT32.joules(&OpCounts { layers: vec![l] });
+    /// assert!((j - (4.6e-6 + 1.8e-6 + 0.9e-6)).abs() < 1e-15);
     /// ```
     pub fn joules(&self, c: &OpCounts) -> f64 {
-        (c.macs() as f64 * self.mac_pj + c.acs() as f64 * self.ac_pj) * 1e-12
+        (c.macs() as f64 * self.mac_pj + (c.acs() + c.membrane_updates()) as f64 * self.ac_pj)
+            * 1e-12
+    }
+
+    /// Joules of one layer's operations (same terms as [`EnergyModel::joules`]).
+    pub fn layer_joules(&self, l: &LayerOps) -> f64 {
+        (l.macs as f64 * self.mac_pj + (l.acs + l.membrane_updates) as f64 * self.ac_pj) * 1e-12
     }
 }
 
@@ -120,6 +145,8 @@ pub struct Energy {
     pub acs: u64,
     /// Total spikes.
     pub spikes: u64,
+    /// Total membrane updates (one add per IF neuron per step).
+    pub membrane_updates: u64,
     /// Joules under the tracker's energy model.
     pub joules: f64,
 }
@@ -131,6 +158,7 @@ impl Energy {
             macs: ops.macs(),
             acs: ops.acs(),
             spikes: ops.spikes(),
+            membrane_updates: ops.membrane_updates(),
             joules: model.joules(&ops),
             ops,
         }

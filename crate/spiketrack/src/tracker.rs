@@ -22,7 +22,7 @@ use crate::decode::{self, change, sz};
 use crate::energy::{Energy, OpCounts};
 use crate::error::{Error, Result};
 use crate::frame::{BBox, Frame};
-use crate::model::{SiamRpn, TemplateFeatures, TrackerConfig};
+use crate::model::{Part, SiamRpn, TemplateFeatures, TrackerConfig};
 use crate::motion::{Motion, MotionMap};
 use crate::snn::Mode;
 use crate::subwindow::{get_subwindow, get_subwindow_map, pad_colour, round_half_even, Window};
@@ -493,11 +493,22 @@ impl Tracker {
         )?;
         let st = self.state.as_ref().ok_or(Error::NotInitialised)?;
         let t1 = self.now();
-        let mut t_mid = t1;
+        // time per part, summed over the clock's steps: (part running, since when, backbone, head)
+        let mut parts = (None, t1, 0.0, 0.0);
+        let mut mark = |p: Option<Part>, now: f64| {
+            match parts.0 {
+                Some(Part::Backbone) => parts.2 += now - parts.1,
+                Some(Part::Head) => parts.3 += now - parts.1,
+                None => {}
+            }
+            parts.0 = p;
+            parts.1 = now;
+        };
         let out = self
             .model
-            .track_with(&st.template, &x, self.mode, || t_mid = self.now())?;
+            .track_with(&st.template, &x, self.mode, |p| mark(Some(p), self.now()))?;
         let t2 = self.now();
+        mark(None, t2);
         let score = decode::scores(&out.cls, self.n_anchors)?;
         let pred = if self.model.config.architecture.head.anchor_free() {
             decode::point_boxes(&out.loc, self.config.anchor.stride)?
@@ -572,8 +583,8 @@ impl Tracker {
                 motion_ms,
                 fusion_ms,
                 network_ms: t2 - t1,
-                backbone_ms: t_mid - t1,
-                head_ms: t2 - t_mid,
+                backbone_ms: parts.2,
+                head_ms: parts.3,
                 decode_ms: t3 - t2,
             },
         })

@@ -136,7 +136,7 @@ fn shipped_model_follows_pytorch_on_real_frames() {
     assert!(worst > 0.8, "box IoU {worst}");
 }
 
-/// The SNN at T = L gives QCFS's counts for constant currents (its neurons integrate their whole
+/// The layerwise SNN at T = L gives QCFS's counts for constant currents (its neurons integrate their whole
 /// input train before they fire, mobilenet_v3.rs and ban.rs), so it differs from the ANN only by the
 /// same level flips of float rounding, which can move the choice to a neighbouring point (above):
 /// boxes close frame by frame and on average, and far fewer MACs and less energy.
@@ -146,7 +146,9 @@ fn shipped_snn_at_its_t_tracks_like_its_ann() {
     let m = model(true);
     let t = m.config.snn.timesteps;
     let mut ann = Tracker::with_model_config(model(true), Mode::Ann).unwrap();
-    let mut snn = Tracker::with_model_config(m, Mode::Snn { timesteps: t }).unwrap();
+    let mut snn =
+        Tracker::with_model_config(m, Mode::snn_on(t, spiketrack::snn::Schedule::Layerwise))
+            .unwrap();
     for tr in [&mut ann, &mut snn] {
         with_frame(0, |f| tr.observe(f).unwrap());
         with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());

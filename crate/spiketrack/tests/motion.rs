@@ -198,7 +198,7 @@ fn ablation_switch_and_bad_motion_inputs() {
 fn fused_snn_tracker_runs_and_counts_fusion_as_macs() {
     let fx = fusion_fixture();
     let track: serde_json::Value = serde_json::from_str(fx.track).unwrap();
-    let mut tr = Tracker::with_model_config(load(&fx), Mode::Snn { timesteps: 8 }).unwrap();
+    let mut tr = Tracker::with_model_config(load(&fx), Mode::snn(8)).unwrap();
     with_frame(0, |f| tr.observe(f).unwrap());
     with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());
     assert!(tr.calibrated_at_init());

@@ -88,7 +88,7 @@ fn named_errors_for_bad_inputs() {
     assert!(matches!(no_anchors.validate(), Err(Error::Config(_))));
     let model = load(fx);
     assert!(matches!(
-        Tracker::with_model_config(model, Mode::Snn { timesteps: 0 }),
+        Tracker::with_model_config(model, Mode::snn(0)),
         Err(Error::ZeroTimesteps)
     ));
     let mut tr = Tracker::with_model_config(load(fx), Mode::Ann).unwrap();
@@ -112,7 +112,7 @@ fn named_errors_for_bad_inputs() {
     let f2 = Frame::new(&px2, 51, 40, PixelFormat::Rgb).unwrap();
     assert!(matches!(tr.track(&f2), Err(Error::FrameChanged { .. })));
     // SNN mode on a model without thresholds calibrates on the init frame instead of failing.
-    let mut snn = Tracker::with_model_config(load(fx), Mode::Snn { timesteps: 4 }).unwrap();
+    let mut snn = Tracker::with_model_config(load(fx), Mode::snn(4)).unwrap();
     with_frame(0, |f| {
         snn.init(f, BBox::new(69.0, 48.0, 26.0, 39.0)).unwrap()
     });

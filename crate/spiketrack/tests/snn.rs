@@ -4,8 +4,10 @@
 mod common;
 use common::*;
 use ndarray::Array3;
-use spiketrack::snn::Normalisation;
+use spiketrack::snn::{Normalisation, Schedule};
 use spiketrack::{Mode, SiamRpn};
+
+const LAYERWISE: Schedule = Schedule::Layerwise;
 
 #[cfg(all(target_arch = "wasm32", target_os = "unknown"))]
 use wasm_bindgen_test::wasm_bindgen_test as test;
@@ -51,20 +53,28 @@ fn cls_err(
 fn max_normalised_snn_converges_to_the_ann_as_t_grows() {
     let fx = &fixtures()[0]; // alex_tiny
     let (model, z, x) = calibrated(fx);
-    let errs: Vec<f64> = [8u32, 32, 128]
-        .iter()
-        .map(|&t| cls_err(&model, &z, &x, Mode::Snn { timesteps: t }).0)
-        .collect();
-    println!("max-norm conversion, error of cls/loc vs ANN at T = 8, 32, 128: {errs:?}");
-    assert!(
-        errs[0] > errs[1] && errs[1] > errs[2],
-        "error must fall with T: {errs:?}"
-    );
-    // Roughly 1/T: quadrupling T cuts the error by well over half.
-    assert!(
-        errs[1] < 0.6 * errs[0] && errs[2] < 0.6 * errs[1],
-        "{errs:?}"
-    );
+    for schedule in [Schedule::TimeStepped, LAYERWISE] {
+        let errs: Vec<f64> = [8u32, 32, 128]
+            .iter()
+            .map(|&t| cls_err(&model, &z, &x, Mode::snn_on(t, schedule)).0)
+            .collect();
+        println!(
+            "max-norm conversion, {}: error of cls/loc vs ANN at T = 8, 32, 128: {errs:?}",
+            schedule.name()
+        );
+        assert!(
+            errs[0] > errs[1] && errs[1] > errs[2],
+            "{schedule:?}: error must fall with T: {errs:?}"
+        );
+        // Layerwise, roughly 1/T: quadrupling T cuts the error by well over half. On the clock
+        // the deep layers also wait for their inputs' first spikes (latency), so the error falls
+        // more slowly (measured here: 0.73, 0.66, 0.48).
+        let rate = if schedule == LAYERWISE { 0.6 } else { 0.95 };
+        assert!(
+            errs[1] < rate * errs[0] && errs[2] < rate * errs[1],
+            "{schedule:?}: {errs:?}"
+        );
+    }
 }
 
 #[test]
@@ -87,7 +97,7 @@ fn qcfs_layer_is_lossless_at_t_equal_l() {
         .fire("site", Current::Constant(cur.clone()), Act::Relu)
         .unwrap()
         .into_value();
-    let mut snn = Runner::new(Mode::Snn { timesteps: levels }, &th, 0.5, q).unwrap();
+    let mut snn = Runner::new(Mode::snn_on(levels, LAYERWISE), &th, 0.5, q).unwrap();
     let s = snn
         .fire("site", Current::Constant(cur), Act::Relu)
         .unwrap()
@@ -107,9 +117,9 @@ fn qcfs_layer_is_lossless_at_t_equal_l() {
 fn qcfs_network_at_t_equal_l_is_closer_to_its_ann_than_max_norm() {
     let fx = &fixtures()[0];
     let (mut model, z, x) = calibrated(fx);
-    let (maxnorm, _) = cls_err(&model, &z, &x, Mode::Snn { timesteps: 8 });
+    let (maxnorm, _) = cls_err(&model, &z, &x, Mode::snn_on(8, LAYERWISE));
     model.config.snn.qcfs_levels = Some(8);
-    let (qcfs, _) = cls_err(&model, &z, &x, Mode::Snn { timesteps: 8 });
+    let (qcfs, _) = cls_err(&model, &z, &x, Mode::snn_on(8, LAYERWISE));
     println!("T = 8: max-norm SNN error {maxnorm:.4}, QCFS(L = 8) SNN error vs its ANN {qcfs:.4}");
     // With untrained thetas later layers see time-varying input, so the network is not lossless;
     // a QCFS-trained model (the model issue) is what makes T = L near-identical end to end.
@@ -122,25 +132,30 @@ fn energy_counts_macs_on_analog_input_and_acs_on_spikes() {
     let (model, z, x) = calibrated(fx);
     let t = model.template(&z, Mode::Ann).unwrap();
     let ann = model.track(&t, &x, Mode::Ann).unwrap().ops;
-    let (_, snn) = cls_err(&model, &z, &x, Mode::Snn { timesteps: 4 });
-    let layer = |ops: &spiketrack::OpCounts, n: &str| {
-        ops.layers.iter().find(|l| l.name == n).cloned().unwrap()
-    };
-    // The first layer sees the image: MACs in both modes, the same count.
-    let c1 = layer(&snn, "backbone.conv1");
-    assert_eq!(c1.macs, layer(&ann, "backbone.conv1").macs);
-    assert_eq!(c1.acs, 0);
-    assert!(c1.spikes > 0 && c1.firing_rate() > 0.0 && c1.firing_rate() <= 1.0);
-    // 255 -> 125 with a 7x7 stride-2 conv from 3 to 8 channels.
-    assert_eq!(c1.macs, 8 * 125 * 125 * 3 * 49);
-    // A spike-fed conv: ACs only; in the ANN: MACs only.
-    let l1 = layer(&snn, "backbone.layer1.0.conv1");
-    assert!(l1.acs > 0 && l1.macs == 0);
-    assert!(layer(&ann, "backbone.layer1.0.conv1").acs == 0);
-    // The adjust layers feed on spikes; the head's conv_search on their analog (rate-decoded) output.
-    assert!(layer(&snn, "neck.downsample2.downsample.0").acs > 0);
-    assert!(layer(&snn, "rpn_head.rpn2.cls.conv_search.0").macs > 0);
-    assert!(snn.acs() > 0 && ann.acs() == 0 && ann.macs() > snn.macs());
+    for schedule in [Schedule::TimeStepped, LAYERWISE] {
+        let (_, snn) = cls_err(&model, &z, &x, Mode::snn_on(4, schedule));
+        let layer = |ops: &spiketrack::OpCounts, n: &str| {
+            ops.layers.iter().find(|l| l.name == n).cloned().unwrap()
+        };
+        // The first layer sees the image: MACs in both modes, the same count.
+        let c1 = layer(&snn, "backbone.conv1");
+        assert_eq!(c1.macs, layer(&ann, "backbone.conv1").macs);
+        assert_eq!(c1.acs, 0);
+        assert!(c1.spikes > 0 && c1.firing_rate() > 0.0 && c1.firing_rate() <= 1.0);
+        // 255 -> 125 with a 7x7 stride-2 conv from 3 to 8 channels.
+        assert_eq!(c1.macs, 8 * 125 * 125 * 3 * 49);
+        // A spike-fed conv: ACs only; in the ANN: MACs only.
+        let l1 = layer(&snn, "backbone.layer1.0.conv1");
+        assert!(l1.acs > 0 && l1.macs == 0);
+        assert!(layer(&ann, "backbone.layer1.0.conv1").acs == 0);
+        // The adjust layers feed on spikes; the head's conv_search on their analog (rate-decoded) output.
+        assert!(layer(&snn, "neck.downsample2.downsample.0").acs > 0);
+        assert!(layer(&snn, "rpn_head.rpn2.cls.conv_search.0").macs > 0);
+        assert!(snn.acs() > 0 && ann.acs() == 0 && ann.macs() > snn.macs());
+        // every IF neuron updates its membrane once per step, in either schedule; the ANN has none
+        assert_eq!(c1.membrane_updates, c1.neurons * 4, "{schedule:?}");
+        assert_eq!(ann.membrane_updates(), 0);
+    }
 }
 
 /// Spike counts of an IF neuron simulated step by step in f64 (soft reset, fire at `>=`, membrane
@@ -181,7 +196,7 @@ fn on_off_pair_is_lossless_at_t_equal_l_and_counts_both_populations() {
         .fire_on_off("site", Current::Constant(cur.clone()))
         .unwrap()
         .into_value();
-    let mut snn = Runner::new(Mode::Snn { timesteps: levels }, &th, 0.5, q).unwrap();
+    let mut snn = Runner::new(Mode::snn_on(levels, LAYERWISE), &th, 0.5, q).unwrap();
     let pair = snn
         .fire_on_off("site", Current::Constant(cur.clone()))
         .unwrap();
@@ -233,7 +248,7 @@ fn on_off_pair_is_lossless_at_t_equal_l_and_counts_both_populations() {
     // the same conv, event-driven step by step, sums to the same value
     let steps = match snn.conv("steps", &pair, &conv).unwrap() {
         Current::PerStep(v) => v,
-        Current::Constant(_) => panic!("per-step current from spikes"),
+        _ => panic!("per-step current from spikes"),
     };
     let mean: Array3<f32> =
         steps.iter().fold(Array3::zeros(y.dim()), |acc, x| acc + x) / levels as f32;

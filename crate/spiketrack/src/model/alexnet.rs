@@ -58,7 +58,7 @@ impl Backbone for AlexNetLegacy {
             }
             let mut cur = r.conv(name, &x, conv)?;
             if i < 2 {
-                cur = r.max_pool_current(cur, POOL)?;
+                cur = r.max_pool_current(name, cur, POOL)?;
             }
             x = r.fire(name, cur, Act::Relu)?;
         }

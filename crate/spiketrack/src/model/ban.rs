@@ -11,18 +11,23 @@
 //! * `cls = conv1x1(tower)` (2 channels: background, target), `reg = exp(conv1x1(tower))` (4
 //!   channels: distances `l, t, r, b` from each point to the box sides, in search-crop pixels).
 //!
-//! In SNN mode the tower's ReLU6 sites are IF neurons. The depthwise conv of a block has no
-//! activation after it, so it integrates its input spikes and hands the rate-decoded value to the
-//! pointwise conv; the correlation and channel attention multiply two analog signals and are
-//! counted as MACs. With `on_off` the linear values fire as ON/OFF pairs
-//! ([`Runner::fire_on_off`]): `k` and `s` (at `conv_kernel.0`, `conv_search.0`) and each depthwise
-//! output (at the depthwise conv's name), so the correlation and the pointwise convs take spikes
-//! (their neurons integrate the whole train before they fire, [`Runner::integrate`]).
+//! In SNN mode the tower's ReLU6 sites are IF neurons. With `on_off` the linear values fire as ON/OFF
+//! pairs ([`Runner::pair`]): `k` and `s` (at `conv_kernel.0`, `conv_search.0`) and each depthwise
+//! output (at the depthwise conv's name), so the correlation and the pointwise convs take spikes.
+//!
+//! Per step of the time-stepped schedule ([`crate::snn::clock`]): the template's `k` is the
+//! conv_kernel pair's spikes read out over the template pass (`count V_thr / T`), fixed synapses
+//! afterwards; the correlation `p[t]` is the accumulation of the search pair's spikes of step `t` into
+//! those synapses (ACs); the attention gate of step `t` is computed from the mean of `mean_yx p` over
+//! steps `0..=t` (causal), and `a[t] = gate[t] * p[t]` (MACs); the first depthwise conv of each tower
+//! takes that current (MACs); the predictions are read out as the mean of their currents over the
+//! steps. Layerwise, the depthwise conv of a block integrates its input spikes and hands on the
+//! rate-decoded value, and the correlation and attention multiply analog values (MACs).
 
 use crate::error::{Error, Result};
 use crate::model::Weights;
 use crate::nn::Conv2d;
-use crate::snn::{Act, Current, Runner, Signal};
+use crate::snn::{Act, Runner, Signal};
 use ndarray::{Array3, Array4};
 
 /// The template side of one branch as a 1x1 convolution: filter `i` is cell `i` of `k`.
@@ -61,8 +66,34 @@ struct ChannelAttention {
 }
 
 impl ChannelAttention {
-    fn forward(&self, x: &Array3<f32>) -> Result<(Array3<f32>, u64)> {
+    /// The attention at `site` on `x` (an analog value, or one step's current on the clock, whose gate
+    /// comes from the running mean over the steps so far: [`Runner::running_mean`]). Its MACs: fc1,
+    /// fc2 and the `C H W` gain products (and the mean's adds), counted per call.
+    fn apply(&self, site: &str, x: Signal, r: &mut Runner<'_>) -> Result<Signal> {
         let (c, h, w) = x.dim();
+        let macs = self.fc1.macs(1, 1) + self.fc2.macs(1, 1) + 2 * (c * h * w) as u64;
+        if let Signal::Flow(mut f) = x {
+            let m = r.running_mean(site, f.channel_means())?;
+            f.scale_channels(&self.gate(&m)?);
+            r.count_macs(site, macs);
+            return Ok(Signal::Flow(f));
+        }
+        let mut y = x.into_value();
+        let hw = (h * w).max(1) as f32;
+        let means: Vec<f32> = (0..c)
+            .map(|k| y.index_axis(ndarray::Axis(0), k).sum() / hw)
+            .collect();
+        let gate = self.gate(&r.running_mean(site, means)?)?;
+        for (mut plane, &g) in y.outer_iter_mut().zip(&gate) {
+            plane.mapv_inplace(|v| v * g);
+        }
+        r.count_macs(site, macs);
+        Ok(Signal::Analog(y))
+    }
+
+    /// `sigmoid(fc2(relu(fc1(m))))` for the per-channel means `m`.
+    fn gate(&self, m: &[f32]) -> Result<Vec<f32>> {
+        let c = m.len();
         if c != self.fc1.in_channels() {
             return Err(Error::Shape {
                 op: "channel attention",
@@ -72,20 +103,14 @@ impl ChannelAttention {
                 ),
             });
         }
-        let hw = (h * w).max(1) as f32;
-        let mean = Array3::from_shape_fn((c, 1, 1), |(k, _, _)| {
-            x.index_axis(ndarray::Axis(0), k).sum() / hw
-        });
+        let mean = Array3::from_shape_vec((c, 1, 1), m.to_vec()).map_err(|e| Error::Shape {
+            op: "channel attention",
+            detail: e.to_string(),
+        })?;
         let mut g = self.fc1.forward(&mean)?;
         g.mapv_inplace(|v| v.max(0.0));
         let g = self.fc2.forward(&g)?;
-        let mut y = x.clone();
-        for (k, mut plane) in y.outer_iter_mut().enumerate() {
-            let s = 1.0 / (1.0 + (-g[[k, 0, 0]]).exp());
-            plane.mapv_inplace(|v| v * s);
-        }
-        let macs = self.fc1.macs(1, 1) + self.fc2.macs(1, 1) + 2 * (c * h * w) as u64;
-        Ok((y, macs))
+        Ok(g.iter().map(|&v| 1.0 / (1.0 + (-v).exp())).collect())
     }
 }
 
@@ -264,7 +289,7 @@ impl Branch {
     /// `y` as it leaves `site`: an ON/OFF pair when the head has them, else itself.
     fn pair(&self, site: &str, y: Signal, r: &mut Runner<'_>) -> Result<Signal> {
         if self.on_off {
-            r.fire_on_off(site, Current::Constant(y.into_value()))
+            r.pair(site, y)
         } else {
             Ok(y)
         }
@@ -273,7 +298,8 @@ impl Branch {
     fn kernel(&self, z: &Signal, r: &mut Runner<'_>) -> Result<Conv2d> {
         let n = format!("{}.conv_kernel.0", self.name);
         let k = r.linear(&n, z, &self.conv_kernel)?;
-        pixelwise_kernel(&self.pair(&n, k, r)?.into_value())
+        let k = self.pair(&n, k, r)?;
+        pixelwise_kernel(&r.readout(&n, k)?)
     }
 
     fn forward(&self, kernel: &Conv2d, x: &Signal, r: &mut Runner<'_>) -> Result<Array3<f32>> {
@@ -281,16 +307,15 @@ impl Branch {
         let site = format!("{n}.conv_search.0");
         let s = r.linear(&site, x, &self.conv_search)?;
         let s = self.pair(&site, s, r)?;
-        let p = r.linear(&format!("{n}.xcorr"), &s, kernel)?.into_value();
-        let (a, macs) = self.attention.forward(&p)?;
-        r.count_macs(&format!("{n}.CA_layer"), macs);
-        let mut y = Signal::Analog(a);
+        let p = r.linear(&format!("{n}.xcorr"), &s, kernel)?;
+        let mut y = self.attention.apply(&format!("{n}.CA_layer"), p, r)?;
         for b in &self.tower {
             let d = r.linear(&b.dw_name, &y, &b.dw)?;
             let d = self.pair(&b.dw_name, d, r)?;
             let c = r.integrate(&b.site, &d, &b.pw)?;
             y = r.fire(&b.site, c, Act::Relu6)?;
         }
-        Ok(r.linear(&self.pred_name, &y, &self.pred)?.into_value())
+        let out = r.linear(&self.pred_name, &y, &self.pred)?;
+        r.readout(&self.pred_name, out)
     }
 }

@@ -219,6 +219,9 @@ pub struct SnnConfig {
     /// QCFS levels `L` when the model was trained with QCFS activations (thresholds then ship with it).
     #[serde(default)]
     pub qcfs_levels: Option<u32>,
+    /// The schedule the SNN runs on by default (`time_stepped` unless the model says otherwise).
+    #[serde(default)]
+    pub schedule: crate::snn::Schedule,
 }
 
 fn half_f32() -> f32 {
@@ -232,6 +235,7 @@ impl Default for SnnConfig {
             normalisation: Normalisation::default(),
             v_init: 0.5,
             qcfs_levels: None,
+            schedule: crate::snn::Schedule::default(),
         }
     }
 }

@@ -15,7 +15,7 @@
 use crate::error::Result;
 use crate::model::{Backbone, Weights};
 use crate::nn::Conv2d;
-use crate::snn::{Act, Current, Runner, Signal};
+use crate::snn::{Act, Runner, Signal};
 
 /// `(kernel, expansion, out channels, stride)` of features.1..8.
 pub const BLOCKS: [(usize, usize, usize, usize); 8] = [
@@ -61,7 +61,7 @@ impl Block {
         let y = r.linear(n, &s, conv)?;
         let y = if self.residual { r.add(y, &x)? } else { y };
         if self.on_off {
-            r.fire_on_off(n, Current::Constant(y.into_value()))
+            r.pair(n, y)
         } else {
             Ok(y)
         }

@@ -19,7 +19,7 @@ pub use config::{
     AnchorConfig, Architecture, BackboneConfig, HeadConfig, ModelConfig, NeckConfig, SnnConfig,
     TrackerConfig,
 };
-pub use siamrpn::{SiamRpn, TemplateFeatures};
+pub use siamrpn::{HeadOutput, Part, SiamRpn, TemplateFeatures};
 pub use weights::Weights;
 
 use crate::error::Result;

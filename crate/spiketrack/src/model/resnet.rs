@@ -189,6 +189,7 @@ impl Backbone for ResNet50 {
             Signal::Analog(ndarray::Array3::zeros((0, 0, 0)))
         };
         let pooled = r.max_pool_current(
+            "backbone.conv1",
             cur,
             Pool {
                 kernel: 3,

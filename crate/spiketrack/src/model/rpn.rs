@@ -72,12 +72,13 @@ impl DepthwiseXCorr {
         })
     }
 
-    /// The template kernel: `conv_kernel(z)`, rate-decoded, as a depthwise conv.
+    /// The template kernel: `conv_kernel(z)`, rate-decoded (on the clock: its spikes read out over the
+    /// pass), as a depthwise conv.
     fn kernel(&self, z: &Signal, r: &mut Runner<'_>) -> Result<Conv2d> {
         let n = format!("{}.conv_kernel.0", self.name);
         let c = r.conv(&n, z, &self.conv_kernel)?;
-        let k = r.fire(&n, c, Act::Relu)?.into_value();
-        xcorr_kernel(&k)
+        let s = r.fire(&n, c, Act::Relu)?;
+        xcorr_kernel(&r.readout(&n, s)?)
     }
 
     fn forward(&self, kernel: &Conv2d, x: &Signal, r: &mut Runner<'_>) -> Result<Array3<f32>> {
@@ -87,8 +88,9 @@ impl DepthwiseXCorr {
         let f = r.linear(&format!("{n}.xcorr"), &s, kernel)?;
         let c = r.conv(&format!("{n}.head.0"), &f, &self.head0)?;
         let h = r.fire(&format!("{n}.head.0"), c, Act::Relu)?;
-        Ok(r.linear(&format!("{n}.head.3"), &h, &self.head3)?
-            .into_value())
+        let name = format!("{n}.head.3");
+        let y = r.linear(&name, &h, &self.head3)?;
+        r.readout(&name, y)
     }
 }
 

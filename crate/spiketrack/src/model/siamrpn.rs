@@ -34,6 +34,15 @@ pub struct TemplateFeatures {
     pub ops: OpCounts,
 }
 
+/// The parts of a search pass, for the caller's stage timings ([`SiamRpn::track_with`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Part {
+    /// Backbone and neck.
+    Backbone,
+    /// The head (correlation, towers, predictions).
+    Head,
+}
+
 /// Raw network outputs of one search crop.
 #[derive(Debug, Clone)]
 pub struct HeadOutput {
@@ -137,13 +146,18 @@ impl SiamRpn {
         }
     }
 
-    /// Runs the template branch (once per target).
+    /// Runs the template branch (once per target). On the time-stepped clock this is a pass of its
+    /// own over the `T` steps; the head's template kernels are read out at its last step.
     pub fn template(&self, z: &Array3<f32>, mode: Mode) -> Result<TemplateFeatures> {
         let mut r = self.runner(mode)?;
-        let zf = self.features(z, &mut r)?;
-        let kernels = self.head.kernels(&zf, &mut r)?;
+        let mut kernels = None;
+        for step in 0..r.clock_steps() {
+            r.begin_step(step);
+            let zf = self.features(z, &mut r)?;
+            kernels = Some(self.head.kernels(&zf, &mut r)?);
+        }
         Ok(TemplateFeatures {
-            kernels,
+            kernels: kernels.ok_or(Error::ZeroTimesteps)?,
             mode,
             ops: r.ops,
         })
@@ -151,22 +165,29 @@ impl SiamRpn {
 
     /// Runs the search branch and the head (per frame).
     pub fn track(&self, t: &TemplateFeatures, x: &Array3<f32>, mode: Mode) -> Result<HeadOutput> {
-        self.track_with(t, x, mode, || {})
+        self.track_with(t, x, mode, |_| {})
     }
 
-    /// [`SiamRpn::track`], calling `between` after the backbone and neck, before the head (the
-    /// tracker times the two parts with it).
+    /// [`SiamRpn::track`], calling `mark` as each part of the pass starts (on the time-stepped
+    /// clock: at every step; the tracker times the two parts with it). The outputs are the head's
+    /// readouts at the last step.
     pub fn track_with(
         &self,
         t: &TemplateFeatures,
         x: &Array3<f32>,
         mode: Mode,
-        between: impl FnOnce(),
+        mut mark: impl FnMut(Part),
     ) -> Result<HeadOutput> {
         let mut r = self.runner(mode)?;
-        let xf = self.features(x, &mut r)?;
-        between();
-        let (cls, loc) = self.head.forward(&t.kernels, &xf, &mut r)?;
+        let mut out = None;
+        for step in 0..r.clock_steps() {
+            r.begin_step(step);
+            mark(Part::Backbone);
+            let xf = self.features(x, &mut r)?;
+            mark(Part::Head);
+            out = Some(self.head.forward(&t.kernels, &xf, &mut r)?);
+        }
+        let (cls, loc) = out.ok_or(Error::ZeroTimesteps)?;
         Ok(HeadOutput {
             cls,
             loc,

@@ -6,9 +6,10 @@
 use crate::error::{Error, Result};
 use crate::nn::gemm::gemm_acc;
 use ndarray::{Array1, Array3, Array4};
+use std::sync::OnceLock;
 
 /// A convolution layer: weights `[C_out, C_in / groups, K_h, K_w]`, optional bias `[C_out]`.
-#[derive(Debug, Clone, PartialEq)]
+#[derive(Debug, Clone)]
 pub struct Conv2d {
     /// Weights `[C_out, C_in / groups, K_h, K_w]`.
     pub weight: Array4<f32>,
@@ -22,6 +23,25 @@ pub struct Conv2d {
     pub dilation: usize,
     /// Number of groups: `C_in / groups` input channels feed each output channel.
     pub groups: usize,
+    /// The weights as synapse columns for event-driven accumulation (`snn::synapse`), scaled by the
+    /// value each input channel's spike carries: built on first use and kept with that scale.
+    pub(crate) columns: OnceLock<(Vec<f32>, Vec<f32>)>,
+}
+
+impl PartialEq for Conv2d {
+    /// The layer's parameters (not its cached synapse columns).
+    fn eq(&self, o: &Conv2d) -> bool {
+        (
+            &self.weight,
+            &self.bias,
+            self.stride,
+            self.padding,
+            self.dilation,
+            self.groups,
+        ) == (
+            &o.weight, &o.bias, o.stride, o.padding, o.dilation, o.groups,
+        )
+    }
 }
 
 impl Conv2d {
@@ -29,6 +49,7 @@ impl Conv2d {
     pub fn without_bias(&self) -> Conv2d {
         Conv2d {
             bias: None,
+            columns: OnceLock::new(),
             ..self.clone()
         }
     }
@@ -80,6 +101,7 @@ impl Conv2d {
             padding,
             dilation,
             groups,
+            columns: OnceLock::new(),
         })
     }
 
@@ -153,6 +175,37 @@ impl Conv2d {
             op: "conv2d",
             detail: "non-contiguous input".into(),
         })?;
+        let out = self.forward_chw(xs, h, w, oh, ow)?;
+        Array3::from_shape_vec((self.out_channels(), oh, ow), out).map_err(|e| Error::Shape {
+            op: "conv2d",
+            detail: e.to_string(),
+        })
+    }
+
+    /// [`Conv2d::forward`] on a `[C_in, H, W]` slice: `[C_out, H_out, W_out]` flattened.
+    pub(crate) fn forward_slice(&self, xs: &[f32], h: usize, w: usize) -> Result<Vec<f32>> {
+        if xs.len() != self.in_channels() * h * w {
+            return Err(Error::Shape {
+                op: "conv2d",
+                detail: format!(
+                    "input of {} values for {} channels of {h}x{w}",
+                    xs.len(),
+                    self.in_channels()
+                ),
+            });
+        }
+        let (oh, ow) = self.out_size(h, w)?;
+        self.forward_chw(xs, h, w, oh, ow)
+    }
+
+    fn forward_chw(
+        &self,
+        xs: &[f32],
+        h: usize,
+        w: usize,
+        oh: usize,
+        ow: usize,
+    ) -> Result<Vec<f32>> {
         let co = self.out_channels();
         let mut out = vec![0f32; co * oh * ow];
         for (o, plane) in out.chunks_exact_mut(oh * ow).enumerate() {
@@ -170,10 +223,12 @@ impl Conv2d {
         } else {
             gemm_kernel(self, xs, h, w, ws, &mut out, oh, ow);
         }
-        Array3::from_shape_vec((co, oh, ow), out).map_err(|e| Error::Shape {
-            op: "conv2d",
-            detail: e.to_string(),
-        })
+        Ok(out)
+    }
+
+    /// Whether each output channel sees one input channel (`groups = C_in = C_out`).
+    pub fn is_depthwise(&self) -> bool {
+        self.weight.dim().1 == 1 && self.groups == self.out_channels()
     }
 }
 

@@ -7,12 +7,10 @@
 //! operations (ACs) the energy model counts: `sum over spikes of (C_out / groups) * valid taps`.
 
 use crate::error::{Error, Result};
-use crate::nn::activation::{at_least, at_most, floor_small, small_int};
+use crate::nn::activation::small_int;
 use crate::nn::{Conv2d, Pool};
+use crate::snn::neuron::{constant_count, constant_count_scaled, population_over_steps, WORD};
 use ndarray::Array3;
-
-/// Bits per word of a neuron's packed spike history.
-const WORD: usize = 32;
 
 /// When each neuron of a [`SpikeTrain`] fires.
 #[derive(Debug, Clone, PartialEq)]
@@ -364,145 +362,19 @@ impl OnOffPair {
     }
 }
 
-/// Currents within this fraction below the threshold fire every step ([`constant_count`]).
-const RATIO_ONE: f32 = 1e-5;
-
-/// Spikes in the first `t` steps of an IF neuron (soft reset, threshold `thr > 0`, membrane
-/// starting at `v0 = v_init * thr` with `v_init` in `[0, 1]`) driven by the constant current `i`:
-///
-/// `n(t) = min(t, floor(v_init + t i / thr))` for `i >= 0`, and `0` for `i < 0`.
-///
-/// Proof for `0 <= i < thr`: the membrane after `t` steps is `v0 + t i - thr n(t)`, and soft reset
-/// keeps it in `[0, thr)` after every step (it gains `i < thr`, and loses `thr` exactly when it
-/// reaches `thr`; `v0 = thr` fires at once), so `n(t)` is the largest integer with
-/// `thr n(t) <= v0 + t i`. For `i >= thr` the membrane reaches `thr` every step: `n(t) = t`. For
-/// `i < 0` it only falls from `v0 <= thr`, below `thr` from the first step. At `t = L` and
-/// `v_init = 1/2` this is QCFS's `clamp(floor(L i / thr + 1/2), 0, L)`.
-///
-/// The closed form is what the step-by-step simulation ([`integrate_and_fire`]) computes in exact
-/// arithmetic; in `f32` the two differ only where `v_init + t i / thr` lies within rounding of an
-/// integer (the simulation accumulates `t` roundings, this form three). Currents within
-/// `1e-5 thr` below `thr` count as `thr` (every step), which keeps `n(t) - n(t - 1)` in `{0, 1}`
-/// under rounding and is exact whenever `v_init >= 1e-5 t`.
-///
-/// ```
-/// use spiketrack::snn::layer::constant_count;
-/// assert_eq!(constant_count(0.3, 1.0, 0.5, 4), 1); // 0.5 + 1.2 = 1.7
-/// assert_eq!(constant_count(0.3, 1.0, 0.5, 5), 2); // 0.5 + 1.5 = 2.0 fires at >=
-/// assert_eq!(constant_count(2.0, 1.0, 0.5, 5), 5); // at most one spike a step
-/// assert_eq!(constant_count(-1.0, 1.0, 0.5, 5), 0);
-/// ```
-#[inline]
-pub fn constant_count(i: f32, thr: f32, v_init: f32, t: usize) -> u32 {
-    if thr.is_nan() || thr <= 0.0 {
-        return 0; // also NaN
-    }
-    small_int(constant_count_scaled(i, 1.0 / thr, v_init, t as f32))
-}
-
-/// [`constant_count`] with the reciprocal threshold `inv_thr = 1 / thr` in hand (`thr > 0`) and `t`
-/// as a float (`t < 2^23`); the count as an integer-valued float in `0..=t`.
-#[inline(always)]
-fn constant_count_scaled(i: f32, inv_thr: f32, v_init: f32, t: f32) -> f32 {
-    // Branch-free float operations only, so that a channel's loop vectorises. `at_least` first: a
-    // NaN current gives `r -> 0`, then `i < 0` is false and the count is `floor(v_init)`, as
-    // for a zero current.
-    let r = i * inv_thr;
-    let x = at_most(v_init + t * at_least(r, 0.0), t);
-    let x = if r >= 1.0 - RATIO_ONE { t } else { x };
-    let x = if i < 0.0 { 0.0 } else { x };
-    floor_small(x)
-}
-
-/// Neurons integrated side by side in [`integrate_and_fire`] (two 4-lane vectors).
-const LANES: usize = 8;
-
-/// A population of IF neurons driven for `steps.len()` steps: `steps[t]` is the input current of
-/// step `t` (`[C, H, W]` flattened; a constant current is the same slice every step), `thresholds`
-/// one per channel. Each neuron starts at `v_init * V_thr`, and at each step
-/// `V += I[t]`, fires when `V >= V_thr`, then `V -= V_thr` (soft reset). A channel with
-/// `V_thr <= 0` (never active in calibration) stays silent.
-///
-/// Neuron-major: a block of [`LANES`] neurons keeps its membranes in registers for all `T` steps and
-/// writes its packed spike words and counts once, so the cost is `T` vector steps per block and no
-/// pass over a `T x N` bit array. The arithmetic per neuron and step is the same as [`crate::snn::if_step`]'s.
-/// Returns the train and its total spike count.
+/// A population of IF neurons driven for `steps.len()` steps (the layerwise schedule): `steps[t]` is
+/// the input current of step `t` (`[C, H, W]` flattened), `thresholds` one per channel, membranes
+/// from `v_init * V_thr` ([`crate::snn::neuron::population_over_steps`]). Returns the train and its
+/// total spike count.
 pub(crate) fn integrate_and_fire(
     steps: &[&[f32]],
     (c, h, w): (usize, usize, usize),
     thresholds: &[f32],
     v_init: f32,
 ) -> Result<(SpikeTrain, u64)> {
-    let hw = h * w;
-    let n = c * hw;
-    if thresholds.len() != c {
-        return Err(Error::Shape {
-            op: "fire",
-            detail: format!("{} thresholds for {c} channels", thresholds.len()),
-        });
-    }
-    if let Some(bad) = steps.iter().find(|s| s.len() != n) {
-        return Err(Error::Shape {
-            op: "fire",
-            detail: format!("a step's current has {} values for {n} neurons", bad.len()),
-        });
-    }
-    let t = steps.len();
-    let mut train = SpikeTrain::silent(t, c, h, w, thresholds.to_vec());
-    let wpn = train.wpn();
-    let mut counts = vec![0u32; n];
-    let mut words = vec![0u32; n * wpn];
-    let mut total = 0u64;
-    for (ch, &thr) in thresholds.iter().enumerate() {
-        if thr <= 0.0 {
-            continue;
-        }
-        let v0 = v_init * thr;
-        let base = ch * hw;
-        let mut i0 = 0;
-        while i0 + LANES <= hw {
-            let mut v = [v0; LANES];
-            let mut word = [0u32; LANES];
-            let mut cnt = [0u32; LANES];
-            for (step, cur) in steps.iter().enumerate() {
-                let cur: &[f32; LANES] = match cur[base + i0..base + i0 + LANES].try_into() {
-                    Ok(a) => a,
-                    Err(_) => continue, // unreachable: the slice has LANES values
-                };
-                let bit = (step % WORD) as u32;
-                for j in 0..LANES {
-                    v[j] += cur[j];
-                    let f = v[j] >= thr;
-                    v[j] -= if f { thr } else { 0.0 };
-                    word[j] |= (f as u32) << bit;
-                    cnt[j] += f as u32;
-                }
-                if step % WORD == WORD - 1 || step + 1 == t {
-                    let k = step / WORD;
-                    for (j, wd) in word.iter_mut().enumerate() {
-                        words[(base + i0 + j) * wpn + k] = *wd;
-                        *wd = 0;
-                    }
-                }
-            }
-            for (j, &k) in cnt.iter().enumerate() {
-                counts[base + i0 + j] = k;
-                total += k as u64;
-            }
-            i0 += LANES;
-        }
-        for i in base + i0..base + hw {
-            let mut v = v0;
-            for (step, cur) in steps.iter().enumerate() {
-                v += cur[i];
-                let f = v >= thr;
-                v -= if f { thr } else { 0.0 };
-                words[i * wpn + step / WORD] |= (f as u32) << (step % WORD);
-                counts[i] += f as u32;
-            }
-            total += counts[i] as u64;
-        }
-    }
+    let (words, counts, total) = population_over_steps(steps, (c, h, w), thresholds, v_init)?;
+    let mut train = SpikeTrain::silent(0, c, h, w, thresholds.to_vec());
+    train.t = steps.len();
     train.timing = Timing::Packed(words);
     train.counts = counts;
     Ok((train, total))

@@ -1,12 +1,16 @@
 //! The spiking side: integrate-and-fire neurons, spike trains, spiking layers, ANN-to-SNN conversion
 //! and the runner that executes a network in ANN or SNN mode.
 
+pub mod clock;
 pub mod convert;
 pub mod layer;
 pub mod neuron;
 pub mod run;
+pub mod synapse;
 
+pub use clock::Schedule;
 pub use convert::{Calibration, Normalisation, Thresholds};
 pub use layer::{OnOffPair, SpikeTrain};
 pub use neuron::{if_step, IfParams, Reset};
 pub use run::{Act, Current, Mode, Runner, Signal};
+pub use synapse::{Layout, StepMap, StepSpikes};

@@ -1,9 +1,18 @@
-//! The integrate-and-fire neuron (the paper's Eqs. 1-2), as a pure function over explicit state.
+//! The integrate-and-fire neuron (the paper's Eqs. 1-2): the one home of its dynamics, for a single
+//! neuron, a population stepped on the global clock, a population run over all `T` steps at once,
+//! and the closed form of a constant drive.
 //!
 //! `V[t] = V[t-1] + I[t]`; a spike `s = 1` when `V[t] >= V_thr` (**fires at `>=`**, like
 //! spikingjelly's heaviside); then reset by subtraction `V[t] -= s * V_thr` (soft reset, keeps the
 //! residual, needed for conversion) or to zero (hard reset, for comparison). The membrane starts at
-//! `V[0] = v_init` (`V_thr / 2` is Bu et al.'s half-threshold initialisation).
+//! `V[-1] = v_init * V_thr` (`v_init = 1/2` is Bu et al.'s half-threshold initialisation). A channel
+//! whose threshold is not positive (it never activated in calibration) never fires.
+//!
+//! Every path below charges and fires through [`charge_fire`], so the arithmetic per neuron and step
+//! is the same `f32` sequence (`v + i`, compare, `v - thr`) whichever schedule runs it.
+
+use crate::error::{Error, Result};
+use crate::nn::activation::{at_least, at_most, floor_small, small_int};
 
 /// How the membrane is reset after a spike.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -23,6 +32,16 @@ pub struct IfParams {
     pub reset: Reset,
 }
 
+/// One step of a soft-reset IF neuron: `v += i`, fire when `v >= thr`, then `v -= thr`. Branch-free,
+/// so that a loop of it vectorises.
+#[inline(always)]
+pub fn charge_fire(v: &mut f32, i: f32, thr: f32) -> bool {
+    *v += i;
+    let f = *v >= thr;
+    *v -= if f { thr } else { 0.0 };
+    f
+}
+
 /// One timestep of an IF neuron: integrates `input` into `v`, fires at `v >= threshold`, resets.
 /// Returns whether it fired.
 ///
@@ -36,20 +55,247 @@ pub struct IfParams {
 /// ```
 #[inline]
 pub fn if_step(p: &IfParams, v: &mut f32, input: f32) -> bool {
-    *v += input;
-    let fire = *v >= p.threshold;
-    if fire {
-        match p.reset {
-            Reset::Subtract => *v -= p.threshold,
-            Reset::ToZero => *v = 0.0,
+    match p.reset {
+        Reset::Subtract => charge_fire(v, input, p.threshold),
+        Reset::ToZero => {
+            *v += input;
+            let fire = *v >= p.threshold;
+            if fire {
+                *v = 0.0;
+            }
+            fire
         }
     }
-    fire
+}
+
+/// The threshold a population fires at: `thr`, or `+inf` (never) for a channel whose threshold is
+/// not positive or not a number.
+#[inline]
+pub fn effective_threshold(thr: f32) -> f32 {
+    if thr > 0.0 {
+        thr
+    } else {
+        f32::INFINITY
+    }
+}
+
+/// Membranes of a population of `n` neurons at rest: `v_init * V_thr[c]` (0 for a silent channel),
+/// the channel of neuron `i` given by `channel(i)`.
+pub fn rest(
+    n: usize,
+    thresholds: &[f32],
+    v_init: f32,
+    channel: impl Fn(usize) -> usize,
+) -> Vec<f32> {
+    (0..n)
+        .map(|i| {
+            let t = thresholds.get(channel(i)).copied().unwrap_or(0.0);
+            if t > 0.0 {
+                v_init * t
+            } else {
+                0.0
+            }
+        })
+        .collect()
+}
+
+/// One step of a population on the global clock: neuron `i` charges with `sign * current[i]` and
+/// fires through [`charge_fire`] at `thr[i]` (its channel's threshold from [`effective_threshold`],
+/// one per neuron); the indices of the neurons that fired are appended to `fired` in ascending
+/// order. Returns the number of spikes. The membranes are charged in blocks (a loop that vectorises)
+/// with a spike flag per neuron; then only the words of flags that hold a spike are scanned.
+///
+/// ```
+/// use spiketrack::snn::neuron::step_population;
+/// // four neurons with thresholds 1, 2, 1, 2, membranes at half threshold
+/// let (mut v, mut fired) = (vec![0.5, 1.0, 0.5, 1.0], Vec::new());
+/// let n = step_population(&mut v, &[0.5, 0.5, 0.3, 1.0], 1.0, &[1.0, 2.0, 1.0, 2.0], &mut fired);
+/// assert_eq!((n, fired), (2, vec![0, 3])); // 0.5 + 0.5 >= 1 and 1 + 1 >= 2 fire
+/// assert_eq!(v, vec![0.0, 1.5, 0.8, 0.0]);
+/// ```
+pub fn step_population(
+    v: &mut [f32],
+    current: &[f32],
+    sign: f32,
+    thr: &[f32],
+    fired: &mut Vec<u32>,
+) -> u64 {
+    let n = v.len();
+    if n != current.len() || n != thr.len() {
+        return 0;
+    }
+    let before = fired.len();
+    let mut flags = [0u8; BLOCK];
+    let mut off = 0usize;
+    while off < n {
+        let len = BLOCK.min(n - off);
+        let (vb, cb, tb) = (
+            &mut v[off..off + len],
+            &current[off..off + len],
+            &thr[off..off + len],
+        );
+        for (((vj, &cj), &tj), fj) in vb.iter_mut().zip(cb).zip(tb).zip(flags.iter_mut()) {
+            *fj = charge_fire(vj, sign * cj, tj) as u8;
+        }
+        for (k, word) in flags[..len].chunks(8).enumerate() {
+            let mut bits = 0u64;
+            for (b, &f) in word.iter().enumerate() {
+                bits |= (f as u64) << (8 * b);
+            }
+            while bits != 0 {
+                let j = k * 8 + bits.trailing_zeros() as usize / 8;
+                fired.push((off + j) as u32);
+                bits &= bits - 1;
+            }
+        }
+        off += len;
+    }
+    (fired.len() - before) as u64
+}
+
+/// Neurons charged per block of [`step_population`].
+const BLOCK: usize = 256;
+
+/// Bits per word of a neuron's packed spike history (layerwise schedule).
+pub(crate) const WORD: usize = 32;
+
+/// Neurons integrated side by side (two 4-lane vectors).
+const LANES: usize = 8;
+
+/// A population of IF neurons over all `steps.len()` steps at once (the layerwise schedule, CHW):
+/// `steps[t]` is the input current of step `t` (`[C, H, W]` flattened; a constant current is the same
+/// slice every step), `thresholds` one per channel, membranes from `v_init * V_thr`, each step through
+/// [`charge_fire`]. Neuron-major: a block of [`LANES`] neurons keeps its membranes in registers for all
+/// `T` steps and writes its packed spike words (`ceil(T / 32)` per neuron, bit `t % 32` of word
+/// `t / 32`) and counts once. Returns `(words, counts, total spikes)`.
+pub(crate) fn population_over_steps(
+    steps: &[&[f32]],
+    (c, h, w): (usize, usize, usize),
+    thresholds: &[f32],
+    v_init: f32,
+) -> Result<(Vec<u32>, Vec<u32>, u64)> {
+    let hw = h * w;
+    let n = c * hw;
+    if thresholds.len() != c {
+        return Err(Error::Shape {
+            op: "fire",
+            detail: format!("{} thresholds for {c} channels", thresholds.len()),
+        });
+    }
+    if let Some(bad) = steps.iter().find(|s| s.len() != n) {
+        return Err(Error::Shape {
+            op: "fire",
+            detail: format!("a step's current has {} values for {n} neurons", bad.len()),
+        });
+    }
+    let t = steps.len();
+    let wpn = t.div_ceil(WORD);
+    let mut counts = vec![0u32; n];
+    let mut words = vec![0u32; n * wpn];
+    let mut total = 0u64;
+    for (ch, &thr) in thresholds.iter().enumerate() {
+        if thr.is_nan() || thr <= 0.0 {
+            continue;
+        }
+        let v0 = v_init * thr;
+        let base = ch * hw;
+        let mut i0 = 0;
+        while i0 + LANES <= hw {
+            let mut v = [v0; LANES];
+            let mut word = [0u32; LANES];
+            let mut cnt = [0u32; LANES];
+            for (step, cur) in steps.iter().enumerate() {
+                let cur: &[f32; LANES] = match cur[base + i0..base + i0 + LANES].try_into() {
+                    Ok(a) => a,
+                    Err(_) => continue, // unreachable: the slice has LANES values
+                };
+                let bit = (step % WORD) as u32;
+                for j in 0..LANES {
+                    let f = charge_fire(&mut v[j], cur[j], thr);
+                    word[j] |= (f as u32) << bit;
+                    cnt[j] += f as u32;
+                }
+                if step % WORD == WORD - 1 || step + 1 == t {
+                    let k = step / WORD;
+                    for (j, wd) in word.iter_mut().enumerate() {
+                        words[(base + i0 + j) * wpn + k] = *wd;
+                        *wd = 0;
+                    }
+                }
+            }
+            for (j, &k) in cnt.iter().enumerate() {
+                counts[base + i0 + j] = k;
+                total += k as u64;
+            }
+            i0 += LANES;
+        }
+        for i in base + i0..base + hw {
+            let mut v = v0;
+            for (step, cur) in steps.iter().enumerate() {
+                let f = charge_fire(&mut v, cur[i], thr);
+                words[i * wpn + step / WORD] |= (f as u32) << (step % WORD);
+                counts[i] += f as u32;
+            }
+            total += counts[i] as u64;
+        }
+    }
+    Ok((words, counts, total))
+}
+
+/// Currents within this fraction below the threshold fire every step ([`constant_count`]).
+const RATIO_ONE: f32 = 1e-5;
+
+/// Spikes in the first `t` steps of an IF neuron (soft reset, threshold `thr > 0`, membrane
+/// starting at `v0 = v_init * thr` with `v_init` in `[0, 1]`) driven by the constant current `i`:
+///
+/// `n(t) = min(t, floor(v_init + t i / thr))` for `i >= 0`, and `0` for `i < 0`.
+///
+/// Proof for `0 <= i < thr`: the membrane after `t` steps is `v0 + t i - thr n(t)`, and soft reset
+/// keeps it in `[0, thr)` after every step (it gains `i < thr`, and loses `thr` exactly when it
+/// reaches `thr`; `v0 = thr` fires at once), so `n(t)` is the largest integer with
+/// `thr n(t) <= v0 + t i`. For `i >= thr` the membrane reaches `thr` every step: `n(t) = t`. For
+/// `i < 0` it only falls from `v0 <= thr`, below `thr` from the first step. At `t = L` and
+/// `v_init = 1/2` this is QCFS's `clamp(floor(L i / thr + 1/2), 0, L)`.
+///
+/// The closed form is what the step-by-step simulation ([`charge_fire`]) computes in exact
+/// arithmetic; in `f32` the two differ only where `v_init + t i / thr` lies within rounding of an
+/// integer (the simulation accumulates `t` roundings, this form three). Currents within
+/// `1e-5 thr` below `thr` count as `thr` (every step), which keeps `n(t) - n(t - 1)` in `{0, 1}`
+/// under rounding and is exact whenever `v_init >= 1e-5 t`.
+///
+/// ```
+/// use spiketrack::snn::neuron::constant_count;
+/// assert_eq!(constant_count(0.3, 1.0, 0.5, 4), 1); // 0.5 + 1.2 = 1.7
+/// assert_eq!(constant_count(0.3, 1.0, 0.5, 5), 2); // 0.5 + 1.5 = 2.0 fires at >=
+/// assert_eq!(constant_count(2.0, 1.0, 0.5, 5), 5); // at most one spike a step
+/// assert_eq!(constant_count(-1.0, 1.0, 0.5, 5), 0);
+/// ```
+#[inline]
+pub fn constant_count(i: f32, thr: f32, v_init: f32, t: usize) -> u32 {
+    if thr.is_nan() || thr <= 0.0 {
+        return 0; // also NaN
+    }
+    small_int(constant_count_scaled(i, 1.0 / thr, v_init, t as f32))
+}
+
+/// [`constant_count`] with the reciprocal threshold `inv_thr = 1 / thr` in hand (`thr > 0`) and `t`
+/// as a float (`t < 2^23`); the count as an integer-valued float in `0..=t`.
+#[inline(always)]
+pub(crate) fn constant_count_scaled(i: f32, inv_thr: f32, v_init: f32, t: f32) -> f32 {
+    // Branch-free float operations only, so that a channel's loop vectorises. `at_least` first: a
+    // NaN current gives `r -> 0`, then `i < 0` is false and the count is `floor(v_init)`, as
+    // for a zero current.
+    let r = i * inv_thr;
+    let x = at_most(v_init + t * at_least(r, 0.0), t);
+    let x = if r >= 1.0 - RATIO_ONE { t } else { x };
+    let x = if i < 0.0 { 0.0 } else { x };
+    floor_small(x)
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
 
     #[test]
     fn fires_at_equality_not_below() {
@@ -98,5 +344,79 @@ mod tests {
         for _ in 0..10 {
             assert!(!if_step(&p, &mut v, -1.0));
         }
+    }
+
+    /// The step of a population, the over-all-steps population and the closed form are the same
+    /// neuron: spikes step by step equal [`if_step`] on every neuron.
+    fn plain(v0: f32, cur: &[f32], thr: f32) -> Vec<bool> {
+        let p = IfParams {
+            threshold: thr,
+            reset: Reset::Subtract,
+        };
+        let mut v = v0;
+        cur.iter().map(|&i| if_step(&p, &mut v, i)).collect()
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(200))]
+        #[test]
+        fn every_population_path_is_the_scalar_neuron(
+            t in 1usize..40, c in 1usize..5, hw in 1usize..12, v_init in 0.0f32..=1.0, seed in any::<u64>(),
+        ) {
+            let mut r = seed | 1;
+            let mut next = || { r ^= r << 13; r ^= r >> 7; r ^= r << 17; r };
+            let thr: Vec<f32> = (0..c).map(|k| if k == 2 { 0.0 } else { 0.2 + (next() % 300) as f32 / 100.0 }).collect();
+            let n = c * hw;
+            // per-step currents, HWC for the clock, CHW for the layerwise population
+            let cur_hwc: Vec<Vec<f32>> = (0..t).map(|_| (0..n).map(|_| (next() % 4000) as f32 / 1000.0 - 1.5).collect()).collect();
+            let chw = |s: &Vec<f32>| -> Vec<f32> { (0..n).map(|i| { let (ch, p) = (i / hw, i % hw); s[p * c + ch] }).collect() };
+            let cur_chw: Vec<Vec<f32>> = cur_hwc.iter().map(chw).collect();
+            let eff: Vec<f32> = thr.iter().map(|&x| effective_threshold(x)).collect();
+            let mut v = rest(n, &thr, v_init, |i| i % c);
+            let mut vc = rest(n, &thr, v_init, |i| i / hw);
+            let eff_hwc: Vec<f32> = (0..n).map(|i| eff[i % c]).collect();
+            let eff_chw: Vec<f32> = (0..n).map(|i| eff[i / hw]).collect();
+            let mut stepped = vec![vec![false; n]; t];
+            for (step, cur) in cur_hwc.iter().enumerate() {
+                let mut fired = Vec::new();
+                step_population(&mut v, cur, 1.0, &eff_hwc, &mut fired);
+                prop_assert!(fired.windows(2).all(|w| w[0] < w[1]));
+                for i in fired { stepped[step][i as usize] = true; }
+                // the same population in [C, H, W] order fires the same neurons
+                let mut fc = Vec::new();
+                step_population(&mut vc, &cur_chw[step], 1.0, &eff_chw, &mut fc);
+                let mut back: Vec<u32> = fc.iter().map(|&i| { let (ch, p) = (i as usize / hw, i as usize % hw); (p * c + ch) as u32 }).collect();
+                back.sort_unstable();
+                let mut here: Vec<u32> = (0..n as u32).filter(|&i| stepped[step][i as usize]).collect();
+                here.sort_unstable();
+                prop_assert_eq!(back, here);
+            }
+            let refs: Vec<&[f32]> = cur_chw.iter().map(|s| s.as_slice()).collect();
+            let (words, counts, total) = population_over_steps(&refs, (c, hw, 1), &thr, v_init).unwrap();
+            let wpn = t.div_ceil(WORD);
+            prop_assert_eq!(total, counts.iter().map(|&k| k as u64).sum::<u64>());
+            for i in 0..n {
+                let (ch, p) = (i / hw, i % hw);
+                let hwc = p * c + ch;
+                let seq: Vec<f32> = cur_chw.iter().map(|s| s[i]).collect();
+                let want = if thr[ch] > 0.0 { plain(v_init * thr[ch], &seq, thr[ch]) } else { vec![false; t] };
+                for step in 0..t {
+                    prop_assert_eq!(stepped[step][hwc], want[step]);
+                    prop_assert_eq!((words[i * wpn + step / WORD] >> (step % WORD)) & 1 == 1, want[step]);
+                }
+                prop_assert_eq!(counts[i] as usize, want.iter().filter(|&&f| f).count());
+            }
+        }
+    }
+
+    #[test]
+    fn a_pair_fires_on_for_positive_and_off_for_negative() {
+        let thr = [1.0f32, 1.0];
+        let (mut a, mut b) = (rest(2, &thr, 0.5, |i| i), rest(2, &thr, 0.5, |i| i));
+        let (mut on, mut off) = (Vec::new(), Vec::new());
+        let cur = [0.6, -0.6];
+        step_population(&mut a, &cur, 1.0, &thr, &mut on);
+        step_population(&mut b, &cur, -1.0, &thr, &mut off);
+        assert_eq!((on, off), (vec![0], vec![1]));
     }
 }

@@ -1,29 +1,36 @@
 //! The runner: executes a network's layers in ANN or SNN mode and counts their operations.
 //!
 //! Networks are written once against this runner (`model::*`). In **ANN** mode every signal is an
-//! analog tensor. In **SNN** mode (layer-by-layer over all `T` steps, which gives the same spikes as
-//! step-by-step simulation of a feed-forward net):
-//! * a layer followed by ReLU/ReLU6/QCFS becomes IF neurons (`fire`): its input current is either
-//!   constant (computed once from an analog input: the image, or a rate-decoded value) or one current
-//!   per step (from spikes, by event-driven accumulation);
-//! * a layer with no activation after it (pysot's adjust layers, the last head conv, AlexNet's conv5,
-//!   MobileNetV2's linear bottlenecks, the xcorr) integrates its input over the `T` steps and hands on
-//!   the rate-decoded analog value (`linear`);
-//! * a linear value can instead fire as an ON/OFF pair (`fire_on_off`): two IF populations, one
-//!   driven by `x` and one by `-x`, whose spikes carry `+V_thr` and `-V_thr`;
-//! * a layer whose neurons integrate their whole input train before they fire (`integrate`: the
-//!   depthwise layers, and every conv fed by ON/OFF pairs) is driven by a constant current, the
-//!   rate-decoded `b + W rate(x)`; each input spike still costs its fan-out in accumulations;
-//! * operations on analog input are counted as MACs (dense, once), operations on spikes as ACs
-//!   (spikes x fan-out, counted exactly).
+//! analog tensor. In **SNN** mode the network runs on one of two schedules ([`Schedule`]):
+//!
+//! * **time-stepped** (the default; [`crate::snn::clock`] states the rules per step): the caller runs
+//!   the network `T` times, once per step of a global clock ([`Runner::begin_step`]); every firing
+//!   site is a population whose membranes persist across the steps, every conv on spikes accumulates
+//!   the synapse columns of that step's spikes ([`crate::snn::synapse`]), and analog values exist only
+//!   at the input (direct encoding), in per-step currents that no neuron follows, and at the readout
+//!   ([`Runner::readout`]);
+//! * **layerwise** (integrate-then-fire): each layer runs over all `T` steps before the next; a layer
+//!   followed by ReLU/ReLU6/QCFS becomes IF neurons (`fire`) driven by a constant current (from an
+//!   analog or rate-decoded input, counted in closed form) or one current per step (from spikes); a
+//!   layer with no activation after it integrates its input over the `T` steps and hands on the
+//!   rate-decoded value (`linear`); a layer whose neurons integrate their whole input train before
+//!   they fire (`integrate`) is driven by the rate-decoded `b + W rate(x)`. At `T = L` and
+//!   `v_init = 1/2` this schedule is the QCFS ANN evaluated with spike counts.
+//!
+//! On either schedule, operations on analog input are counted as MACs (dense), operations on spikes
+//! as ACs (spikes x fan-out, counted exactly), and every IF neuron's membrane update (one add per
+//! neuron per step) as a membrane update.
 
 use crate::energy::{LayerOps, OpCounts};
 use crate::error::{Error, Result};
 use crate::nn::{self, Conv2d, Pool};
+use crate::snn::clock::{Clock, Schedule};
 use crate::snn::convert::{Calibration, Thresholds};
 use crate::snn::layer::{
     conv_acs, integrate_and_fire, spike_conv, spike_max_pool, OnOffPair, SpikeTrain,
 };
+use crate::snn::neuron::step_population;
+use crate::snn::synapse::{accumulate, Layout, StepMap, StepSpikes};
 use ndarray::Array3;
 
 /// How the network is executed.
@@ -32,19 +39,68 @@ use ndarray::Array3;
 pub enum Mode {
     /// The analog network.
     Ann,
-    /// The converted spiking network, run for `timesteps` steps.
+    /// The converted spiking network, run for `timesteps` steps on `schedule`.
     Snn {
         /// Simulation length `T` (>= 1).
         timesteps: u32,
+        /// How the `T` steps are scheduled (default: time-stepped).
+        #[serde(default)]
+        schedule: Schedule,
     },
 }
 
 impl Mode {
+    /// The time-stepped SNN with `T` steps.
+    pub fn snn(timesteps: u32) -> Mode {
+        Mode::Snn {
+            timesteps,
+            schedule: Schedule::TimeStepped,
+        }
+    }
+
+    /// The SNN with `T` steps on `schedule`.
+    pub fn snn_on(timesteps: u32, schedule: Schedule) -> Mode {
+        Mode::Snn {
+            timesteps,
+            schedule,
+        }
+    }
+
     /// Checks `T >= 1`.
     pub fn validate(&self) -> Result<()> {
         match self {
-            Mode::Snn { timesteps: 0 } => Err(Error::ZeroTimesteps),
+            Mode::Snn { timesteps: 0, .. } => Err(Error::ZeroTimesteps),
             _ => Ok(()),
+        }
+    }
+
+    /// The SNN's schedule (`None` for the ANN).
+    pub fn schedule(&self) -> Option<Schedule> {
+        match self {
+            Mode::Ann => None,
+            Mode::Snn { schedule, .. } => Some(*schedule),
+        }
+    }
+
+    /// Steps of the global clock a pass runs: `T` when time-stepped, else 1.
+    pub fn clock_steps(&self) -> usize {
+        match self {
+            Mode::Snn {
+                timesteps,
+                schedule: Schedule::TimeStepped,
+            } => *timesteps as usize,
+            _ => 1,
+        }
+    }
+
+    /// A short label: `ann`, `snn T=16 time_stepped`.
+    pub fn label(&self) -> String {
+        match self {
+            Mode::Ann => "ann".into(),
+            Mode::Snn {
+                timesteps,
+                schedule,
+            } => format!("snn T={timesteps} {}", schedule.name()),
         }
     }
 }
@@ -61,13 +117,18 @@ pub enum Act {
 /// A signal between layers.
 #[derive(Debug, Clone, PartialEq)]
 pub enum Signal {
-    /// An analog tensor, constant over the timesteps (all of the ANN; rate-decoded values in the SNN).
+    /// An analog tensor, constant over the timesteps (all of the ANN; rate-decoded values in the
+    /// layerwise SNN; the network's input on the time-stepped clock).
     Analog(Array3<f32>),
-    /// A spike train.
+    /// A spike train over all `T` steps (layerwise).
     Spikes(SpikeTrain),
-    /// An ON/OFF pair on a signed value: `on` fired by `x`, `off` by `-x` (its spikes carry
-    /// `-V_thr`: [`SpikeTrain::inverted`]); the value is `rate(on) + rate(off)`.
+    /// An ON/OFF pair on a signed value over all `T` steps (layerwise): `on` fired by `x`, `off` by
+    /// `-x` (its spikes carry `-V_thr`: [`SpikeTrain::inverted`]); the value is `rate(on) + rate(off)`.
     OnOff(Box<OnOffPair>),
+    /// One step's spikes of a population or an ON/OFF pair (time-stepped).
+    Step(StepSpikes),
+    /// One step's analog current handed on by a layer that no neuron follows (time-stepped).
+    Flow(StepMap),
 }
 
 impl Signal {
@@ -77,14 +138,18 @@ impl Signal {
             Signal::Analog(a) => a.dim(),
             Signal::Spikes(s) => (s.c, s.h, s.w),
             Signal::OnOff(p) => (p.on.c, p.on.h, p.on.w),
+            Signal::Step(s) => s.dim(),
+            Signal::Flow(f) => f.dim(),
         }
     }
-    /// The analog value: itself, or the rate-decoded spike train(s).
+    /// The analog value: itself, the rate-decoded spike train(s), or this step's value.
     pub fn value(&self) -> Array3<f32> {
         match self {
             Signal::Analog(a) => a.clone(),
             Signal::Spikes(s) => s.rate(),
             Signal::OnOff(p) => p.value().clone(),
+            Signal::Step(s) => s.value(Layout::Chw).to_chw(),
+            Signal::Flow(f) => f.to_chw(),
         }
     }
     /// Consumes the signal into its analog value.
@@ -93,14 +158,23 @@ impl Signal {
             Signal::Analog(a) => a,
             Signal::Spikes(s) => s.rate(),
             Signal::OnOff(p) => p.into_value(),
+            other => other.value(),
+        }
+    }
+    /// This step's value (time-stepped signals, in their own layout; an analog one as it is).
+    fn step_value(&self) -> StepMap {
+        match self {
+            Signal::Step(s) => s.value(s.layout),
+            Signal::Flow(f) => f.clone(),
+            other => StepMap::from_chw(&other.value()),
         }
     }
     /// The spike trains it carries (none for an analog signal).
     fn trains(&self) -> Vec<&SpikeTrain> {
         match self {
-            Signal::Analog(_) => Vec::new(),
             Signal::Spikes(s) => vec![s],
             Signal::OnOff(p) => vec![&p.on, &p.off],
+            _ => Vec::new(),
         }
     }
     /// The value of step `t` (`None` for an analog signal, the same at every step).
@@ -116,8 +190,10 @@ impl Signal {
 pub enum Current {
     /// The same current every step (from an analog input).
     Constant(Array3<f32>),
-    /// One current per step (from spikes).
+    /// One current per step (from spikes, layerwise).
     PerStep(Vec<Array3<f32>>),
+    /// The current of the clock's present step (time-stepped), `[H, W, C]`.
+    Step(StepMap),
 }
 
 impl Current {
@@ -143,6 +219,16 @@ impl Current {
                         .collect::<Result<_>>()?,
                 )
             }
+            (Current::Step(mut a), Current::Step(b)) => {
+                a.add_assign(&b)?;
+                Current::Step(a)
+            }
+            _ => {
+                return Err(Error::Shape {
+                    op: "current add",
+                    detail: "a time-stepped current and a layerwise one".into(),
+                })
+            }
         })
     }
 
@@ -160,6 +246,18 @@ impl Current {
             }
         };
         match (self, other) {
+            (Current::Step(mut a), s) => {
+                check(a.dim(), s.dim())?;
+                match s {
+                    Signal::Step(sp) => sp.add_to(&mut a),
+                    other => a.add_assign(&other.step_value())?,
+                }
+                Ok(Current::Step(a))
+            }
+            (_, Signal::Step(_) | Signal::Flow(_)) => Err(Error::Shape {
+                op: "residual add",
+                detail: "a layerwise current and a time-stepped signal".into(),
+            }),
             (Current::Constant(a), Signal::Analog(b)) => Ok(Current::Constant(nn::add(&a, b)?)),
             (Current::PerStep(v), Signal::Analog(b)) => v
                 .iter()
@@ -198,11 +296,12 @@ fn last_step(current: Current) -> Result<Array3<f32>> {
             op: "fire",
             detail: "empty current".into(),
         }),
+        Current::Step(h) => Ok(h.to_chw()),
     }
 }
 
 /// Simulation lengths below which constant currents use the closed form
-/// ([`crate::snn::layer::constant_count`], exact in `f32` below `2^23` steps).
+/// ([`crate::snn::neuron::constant_count`], exact in `f32` below `2^23` steps).
 const CLOSED_FORM_STEPS: usize = 1 << 23;
 
 /// The values of a current tensor (the runner only makes standard-layout ones).
@@ -229,6 +328,8 @@ pub struct Runner<'a> {
     v_init: f32,
     quant: Quantisation,
     calibration: Option<&'a mut Calibration>,
+    /// The pass's state on the global clock (time-stepped schedule).
+    clock: Clock,
     /// Operation counts of every layer run so far.
     pub ops: OpCounts,
 }
@@ -248,6 +349,7 @@ impl<'a> Runner<'a> {
             v_init,
             quant,
             calibration: None,
+            clock: Clock::new(mode.clock_steps()),
             ops: OpCounts::default(),
         })
     }
@@ -263,10 +365,25 @@ impl<'a> Runner<'a> {
         self.mode
     }
 
+    /// Whether the network runs on the global clock (the caller runs it once per step).
+    pub fn stepped(&self) -> bool {
+        self.mode.schedule() == Some(Schedule::TimeStepped)
+    }
+
+    /// Steps the caller runs the network for: `T` on the clock, else 1.
+    pub fn clock_steps(&self) -> usize {
+        self.clock.steps.max(1)
+    }
+
+    /// Starts step `t` of the clock (0-based; the network then runs once for it).
+    pub fn begin_step(&mut self, t: usize) {
+        self.clock.t = t;
+    }
+
     fn timesteps(&self) -> u32 {
         match self.mode {
             Mode::Ann => 1,
-            Mode::Snn { timesteps } => timesteps,
+            Mode::Snn { timesteps, .. } => timesteps,
         }
     }
 
@@ -290,8 +407,51 @@ impl<'a> Runner<'a> {
         self.entry(name).macs += macs;
     }
 
+    /// The current `conv` receives at the clock's present step from `x` (time-stepped): the input
+    /// layer's constant current (computed at the first step), the event-driven accumulation of a
+    /// step's spikes, or a dense conv of a handed-on current.
+    fn conv_step(&mut self, name: &str, x: &Signal, conv: &Conv2d) -> Result<StepMap> {
+        let (_, h, w) = x.dim();
+        match x {
+            Signal::Analog(a) => {
+                let (cur, fresh) = self
+                    .clock
+                    .input(name, || Ok(StepMap::from_chw(&conv.forward(a)?)))?;
+                if fresh {
+                    self.entry(name).macs += conv.macs(h, w);
+                }
+                Ok(cur)
+            }
+            Signal::Step(s) => {
+                let (cur, acs) = accumulate(conv, s)?;
+                self.entry(name).acs += acs;
+                Ok(cur)
+            }
+            Signal::Flow(f) => {
+                let f = f.clone().into_layout(Layout::Chw);
+                let (oh, ow) = conv.out_size(h, w)?;
+                let data = conv.forward_slice(&f.data, h, w)?;
+                self.entry(name).macs += conv.macs(h, w);
+                Ok(StepMap {
+                    c: conv.out_channels(),
+                    h: oh,
+                    w: ow,
+                    layout: Layout::Chw,
+                    data,
+                })
+            }
+            _ => Err(Error::Shape {
+                op: "conv",
+                detail: "a layerwise spike train on the time-stepped clock".into(),
+            }),
+        }
+    }
+
     /// The pre-activation current of `conv` applied to `x` (for a layer that `fire`s next).
     pub fn conv(&mut self, name: &str, x: &Signal, conv: &Conv2d) -> Result<Current> {
+        if self.stepped() {
+            return self.conv_step(name, x, conv).map(Current::Step);
+        }
         let (_, h, w) = x.dim();
         match x {
             Signal::Analog(a) => {
@@ -314,15 +474,23 @@ impl<'a> Runner<'a> {
                 self.entry(name).acs += a1 + a2;
                 Ok(Current::PerStep(cur))
             }
+            Signal::Step(_) | Signal::Flow(_) => Err(Error::Shape {
+                op: "conv",
+                detail: "a time-stepped signal outside the clock".into(),
+            }),
         }
     }
 
     /// The input current of `conv` applied to `x` for neurons that integrate their whole input
-    /// train before they fire: a constant current, `b + conv(value(x))`. On spikes this is the
-    /// event-driven accumulation of every input spike (its ACs are counted, as for [`Self::conv`]),
-    /// divided by `T`; the neurons then fire from it in closed form, which removes the unevenness
-    /// error of spike timing (see `model::mobilenet_v3`).
+    /// train before they fire (layerwise): a constant current, `b + conv(value(x))`. On spikes this
+    /// is the event-driven accumulation of every input spike (its ACs are counted, as for
+    /// [`Self::conv`]), divided by `T`; the neurons then fire from it in closed form, which removes
+    /// the unevenness error of spike timing. On the clock this is [`Self::conv`]: the neurons
+    /// integrate the step's current, as every population does.
     pub fn integrate(&mut self, name: &str, x: &Signal, conv: &Conv2d) -> Result<Current> {
+        if self.stepped() {
+            return self.conv(name, x, conv);
+        }
         self.integrated(name, x, conv).map(Current::Constant)
     }
 
@@ -341,6 +509,12 @@ impl<'a> Runner<'a> {
                 conv.forward(p.value())?,
                 (0, conv_acs(conv, p.counts(), h, w)),
             ),
+            Signal::Step(_) | Signal::Flow(_) => {
+                return Err(Error::Shape {
+                    op: "conv",
+                    detail: "a time-stepped signal outside the clock".into(),
+                })
+            }
         };
         let entry = self.entry(name);
         entry.macs += e.0;
@@ -348,9 +522,13 @@ impl<'a> Runner<'a> {
         Ok(y)
     }
 
-    /// `conv` applied to `x` with no activation after it: in SNN mode the layer integrates over the
-    /// steps and returns the rate-decoded value `b + conv(rate(x))`.
+    /// `conv` applied to `x` with no activation after it: layerwise, the layer integrates over the
+    /// steps and returns the rate-decoded value `b + conv(rate(x))`; on the clock it hands this
+    /// step's current on ([`Signal::Flow`]).
     pub fn linear(&mut self, name: &str, x: &Signal, conv: &Conv2d) -> Result<Signal> {
+        if self.stepped() {
+            return self.conv_step(name, x, conv).map(Signal::Flow);
+        }
         self.integrated(name, x, conv).map(Signal::Analog)
     }
 
@@ -376,11 +554,50 @@ impl<'a> Runner<'a> {
         Ok(())
     }
 
+    /// The site's thresholds, checked against `c` channels.
+    fn site_thresholds(&self, site: &str, c: usize) -> Result<&'a [f32]> {
+        let th = self.thresholds.get(site)?;
+        if th.len() != c {
+            return Err(Error::Shape {
+                op: "fire",
+                detail: format!("{} thresholds for {c} channels at {site}", th.len()),
+            });
+        }
+        Ok(th)
+    }
+
+    /// The membrane updates of one step of a population of `n` neurons at `site` (one add per
+    /// neuron), its size counted once per pass (`fresh`) and its spikes.
+    fn count_step(&mut self, site: &str, n: usize, fresh: bool, spikes: u64) {
+        let t = self.clock.t;
+        let e = self.entry(site);
+        if e.step_spikes.len() <= t {
+            e.step_spikes.resize(t + 1, 0);
+        }
+        e.step_spikes[t] += spikes;
+        e.spikes += spikes;
+        e.membrane_updates += n as u64;
+        if fresh {
+            e.neurons += n as u64;
+        }
+    }
+
+    /// A linear value `y` as it leaves `site` through an ON/OFF pair ([`Self::fire_on_off`]).
+    pub fn pair(&mut self, site: &str, y: Signal) -> Result<Signal> {
+        let current = match y {
+            Signal::Flow(f) => Current::Step(f),
+            other if self.stepped() => Current::Step(other.step_value()),
+            other => Current::Constant(other.into_value()),
+        };
+        self.fire_on_off(site, current)
+    }
+
     /// A linear value fired as an ON/OFF pair at `site` (one threshold per channel, shared by both
     /// populations). ANN: the identity, or with QCFS `q(x) - q(-x)` (`qcfs` with the site's
     /// thresholds on `x` and on `-x`). SNN: IF neurons driven by `x` (ON) and by `-x` (OFF), soft
-    /// reset, fire at `>=`, membranes from `v_init * threshold`; for a constant current each neuron
-    /// counts in closed form and at `T = L`, `v_init = 1/2` the pair's value is the ANN's exactly.
+    /// reset, fire at `>=`, membranes from `v_init * threshold`; layerwise, a constant current counts
+    /// in closed form and at `T = L`, `v_init = 1/2` the pair's value is the ANN's exactly; on the
+    /// clock both populations step with the present step's current.
     pub fn fire_on_off(&mut self, site: &str, current: Current) -> Result<Signal> {
         match self.mode {
             Mode::Ann => {
@@ -397,10 +614,44 @@ impl<'a> Runner<'a> {
                 self.entry(site).neurons += neurons;
                 Ok(Signal::Analog(y))
             }
+            Mode::Snn {
+                schedule: Schedule::TimeStepped,
+                ..
+            } => {
+                let Current::Step(cur) = current else {
+                    return Err(Error::Shape {
+                        op: "fire",
+                        detail: format!("a layerwise current at {site} on the clock"),
+                    });
+                };
+                let (c, h, w) = cur.dim();
+                let th = self.site_thresholds(site, c)?;
+                let n = cur.data.len();
+                let (mut on, mut off) = (Vec::new(), Vec::new());
+                let (v_on, v_off, eff, fresh) = self.clock.pair(site, &cur, th, self.v_init)?;
+                let spikes = step_population(v_on, &cur.data, 1.0, eff, &mut on)
+                    + step_population(v_off, &cur.data, -1.0, eff, &mut off);
+                self.count_step(site, 2 * n, fresh, spikes);
+                Ok(Signal::Step(StepSpikes {
+                    c,
+                    h,
+                    w,
+                    layout: cur.layout,
+                    on,
+                    off,
+                    scale: th.to_vec(),
+                }))
+            }
             Mode::Snn { .. } => {
                 let negated = match &current {
                     Current::Constant(a) => Current::Constant(-a),
                     Current::PerStep(v) => Current::PerStep(v.iter().map(|a| -a).collect()),
+                    Current::Step(_) => {
+                        return Err(Error::Shape {
+                            op: "fire",
+                            detail: format!("a time-stepped current at {site} off the clock"),
+                        })
+                    }
                 };
                 let on = self.fire(site, current, Act::Relu)?;
                 let off = self.fire(site, negated, Act::Relu)?;
@@ -439,7 +690,34 @@ impl<'a> Runner<'a> {
                 e.neurons += neurons;
                 Ok(Signal::Analog(y))
             }
-            Mode::Snn { timesteps } => {
+            Mode::Snn {
+                schedule: Schedule::TimeStepped,
+                ..
+            } => {
+                let Current::Step(cur) = current else {
+                    return Err(Error::Shape {
+                        op: "fire",
+                        detail: format!("a layerwise current at {site} on the clock"),
+                    });
+                };
+                let (c, h, w) = cur.dim();
+                let th = self.site_thresholds(site, c)?;
+                let n = cur.data.len();
+                let mut on = Vec::new();
+                let (v, eff, fresh) = self.clock.population(site, &cur, th, self.v_init)?;
+                let spikes = step_population(v, &cur.data, 1.0, eff, &mut on);
+                self.count_step(site, n, fresh, spikes);
+                Ok(Signal::Step(StepSpikes {
+                    c,
+                    h,
+                    w,
+                    layout: cur.layout,
+                    on,
+                    off: Vec::new(),
+                    scale: th.to_vec(),
+                }))
+            }
+            Mode::Snn { timesteps, .. } => {
                 let th = self.thresholds.get(site)?;
                 let t = timesteps as usize;
                 let dim = match &current {
@@ -448,6 +726,12 @@ impl<'a> Runner<'a> {
                         op: "fire",
                         detail: "empty current".into(),
                     })?,
+                    Current::Step(_) => {
+                        return Err(Error::Shape {
+                            op: "fire",
+                            detail: format!("a time-stepped current at {site} off the clock"),
+                        })
+                    }
                 };
                 if th.len() != dim.0 {
                     return Err(Error::Shape {
@@ -474,13 +758,36 @@ impl<'a> Runner<'a> {
                         let steps = vs.iter().map(slice).collect::<Result<Vec<_>>>()?;
                         integrate_and_fire(&steps, dim, th, self.v_init)?
                     }
+                    Current::Step(_) => unreachable_current(site)?,
                 };
+                let n = train.neurons() as u64;
                 let e = self.entry(site);
                 e.spikes += spikes;
-                e.neurons += train.neurons() as u64;
+                e.neurons += n;
+                e.membrane_updates += n * t as u64;
                 Ok(Signal::Spikes(train))
             }
         }
+    }
+
+    /// What reaches a readout at `site` (a non-firing integrator): ANN and layerwise, its value; on
+    /// the clock, the mean over the steps so far of each step's value (at the last step: the mean
+    /// over the pass, `b + W rate` for a prediction conv, `count V_thr / T` for spikes).
+    pub fn readout(&mut self, site: &str, x: Signal) -> Result<Array3<f32>> {
+        if !self.stepped() {
+            return Ok(x.into_value());
+        }
+        let v = x.step_value();
+        Ok(self.clock.readout(site, &v)?.to_chw())
+    }
+
+    /// The mean of `v` over the steps so far at `site` (on the clock; else `v` itself): the
+    /// channel attention's causal gate input.
+    pub fn running_mean(&mut self, site: &str, v: Vec<f32>) -> Result<Vec<f32>> {
+        if !self.stepped() {
+            return Ok(v);
+        }
+        self.clock.running_mean(site, &v)
     }
 
     /// Max pooling: dense in the ANN; spike-count-gated on spike trains.
@@ -488,22 +795,50 @@ impl<'a> Runner<'a> {
         match x {
             Signal::Analog(a) => Ok(Signal::Analog(nn::max_pool(&a, p)?)),
             Signal::Spikes(s) => Ok(Signal::Spikes(spike_max_pool(&s, p)?)),
-            Signal::OnOff { .. } => Err(Error::Shape {
+            _ => Err(Error::Shape {
                 op: "pool",
-                detail: "max pooling of an ON/OFF pair".into(),
+                detail: "max pooling of an ON/OFF pair or a time-stepped signal".into(),
             }),
         }
     }
 
-    /// Max pooling of a layer's input current, before its neurons fire (`maxpool(ReLU(y)) =
+    /// Max pooling of a layer's input current at `site`, before its neurons fire (`maxpool(ReLU(y)) =
     /// ReLU(maxpool(y))`, so this is pysot's own order conv, BN, maxpool, ReLU). A constant current is
-    /// pooled exactly; for per-step currents each window forwards the neuron whose current integrated
-    /// over the `T` steps is largest (the layer-by-layer schedule has the whole input at hand), so the
-    /// pooled rate converges to the ANN's maximum. (Pooling spikes after the neurons, gated by spike
-    /// counts, loses spikes when neighbours fire at similar rates: see `snn::layer::spike_max_pool`.)
-    pub fn max_pool_current(&mut self, cur: Current, p: Pool) -> Result<Current> {
+    /// pooled exactly. For per-step currents each window forwards the current of the neuron whose
+    /// current summed over the steps is largest: layerwise over all `T` steps (the whole input is at
+    /// hand), on the clock over the steps so far (causal); the pooled rate converges to the ANN's
+    /// maximum. (Pooling spikes after the neurons, gated by spike counts, loses spikes when neighbours
+    /// fire at similar rates: see `snn::layer::spike_max_pool`.)
+    pub fn max_pool_current(&mut self, site: &str, cur: Current, p: Pool) -> Result<Current> {
         match cur {
             Current::Constant(a) => Ok(Current::Constant(nn::max_pool(&a, p)?)),
+            Current::Step(a) => {
+                let a = a.into_layout(Layout::Chw);
+                let total = self.clock.running_sum(site, &a)?;
+                let (c, h, w) = a.dim();
+                let (oh, ow) = p.out_size(h, w)?;
+                let mut out = StepMap::zeros(c, oh, ow, Layout::Chw);
+                for k in 0..c {
+                    for i in 0..oh {
+                        for j in 0..ow {
+                            let (ys, xs) = p.window(h, w, i, j);
+                            let mut best = (f32::NEG_INFINITY, None);
+                            for y in ys.clone() {
+                                for x in xs.clone() {
+                                    let idx = (k * h + y) * w + x;
+                                    if best.1.is_none() || total.data[idx] > best.0 {
+                                        best = (total.data[idx], Some(idx));
+                                    }
+                                }
+                            }
+                            if let Some(idx) = best.1 {
+                                out.data[(k * oh + i) * ow + j] = a.data[idx];
+                            }
+                        }
+                    }
+                }
+                Ok(Current::Step(out))
+            }
             Current::PerStep(v) => {
                 let first = v.first().ok_or(Error::Shape {
                     op: "pool",
@@ -558,11 +893,39 @@ impl<'a> Runner<'a> {
             Signal::OnOff(p) => Ok(Signal::OnOff(Box::new(
                 p.inhibit_outside(l, l, size, size)?,
             ))),
+            Signal::Step(s) => Ok(Signal::Step(s.inhibit_outside(l, l, size, size))),
+            Signal::Flow(f) => Ok(Signal::Flow(StepMap::from_chw(&nn::centre_crop(
+                &f.to_chw(),
+                size,
+            )?))),
         }
     }
 
-    /// Adds a residual analog pair (MobileNetV2's `x + conv(x)` with linear bottleneck).
+    /// A residual add (MobileNetV2's `x + conv(x)` with linear bottleneck): layerwise, the sum of
+    /// the analog values; on the clock, the synaptic sum of this step's current and the input's
+    /// spikes (or current).
     pub fn add(&mut self, a: Signal, b: &Signal) -> Result<Signal> {
+        if self.stepped() {
+            let mut f = a.step_value();
+            if f.dim() != b.dim() {
+                return Err(Error::Shape {
+                    op: "residual add",
+                    detail: format!("{:?} + {:?}", f.dim(), b.dim()),
+                });
+            }
+            match b {
+                Signal::Step(s) => s.add_to(&mut f),
+                other => f.add_assign(&other.step_value())?,
+            }
+            return Ok(Signal::Flow(f));
+        }
         Ok(Signal::Analog(nn::add(&a.into_value(), &b.value())?))
     }
+}
+
+fn unreachable_current(site: &str) -> Result<(SpikeTrain, u64)> {
+    Err(Error::Shape {
+        op: "fire",
+        detail: format!("a time-stepped current at {site} off the clock"),
+    })
 }

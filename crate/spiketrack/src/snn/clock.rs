@@ -1,0 +1,250 @@
+//! The time-stepped schedule: the state of one pass of a spiking network on a global clock.
+//!
+//! For `t = 0 .. T-1` the network's layers run in order, each on the spikes its inputs emitted in
+//! the same step `t` (as SpikingJelly's multi-step mode and neuromorphic chips run it; the PyTorch
+//! twin is `models/reference/stepped.py`). Per step, in one place each:
+//!
+//! * **input** (direct encoding): the crop is analog and the same every step; the first layer's
+//!   current `b + W x` is computed once and drives its neurons at every step (its MACs counted once);
+//! * **IF population**: `V += I[t]`, fire at `V >= V_thr`, `V -= V_thr` ([`crate::snn::neuron`]);
+//!   membranes persist across the steps of a pass and start at `v_init V_thr`; a spike carries
+//!   `V_thr`;
+//! * **conv on spikes**: `I[t] = b + sum of the synapse columns of the step's spikes`
+//!   ([`crate::snn::synapse::accumulate`]: ACs);
+//! * **ON/OFF pair** on a linear value `y[t]`: two IF populations driven by `y[t]` and `-y[t]`; OFF
+//!   spikes carry `-V_thr`;
+//! * **residual add**: the synaptic sum, `I[t] = y[t] + value of the input's spikes at t`;
+//! * **max pooling** of a current: each window forwards, at step `t`, the current of the neuron whose
+//!   current summed over steps `0..=t` is largest (first in the window on ties; causal, and exact for
+//!   a constant current);
+//! * **centre crop**: synaptic inhibition, spikes outside the window never transmit;
+//! * **a linear value with no pair** (pysot's adjust layers, AlexNet's conv5, the correlations, the
+//!   channel attention): its per-step current is handed on as it is, and a conv on it counts MACs;
+//! * **running mean** (the channel attention's gate): at step `t`, the mean over steps `0..=t`;
+//! * **readout**: the mean over the steps so far of what reaches it (the last prediction conv's
+//!   current, or a population's spikes as `count V_thr / T`: the template's features in the head).
+//!
+//! The template pass is a pass of its own (its own clock): its decoded features become the fixed
+//! synaptic weights of the search pass's correlation.
+
+use crate::error::{Error, Result};
+use crate::snn::neuron::{effective_threshold, rest};
+use crate::snn::synapse::{Layout, StepMap};
+use std::collections::HashMap;
+
+/// How the spiking network is scheduled over its `T` steps.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Schedule {
+    /// The global clock: every layer integrates, at step `t`, the spikes its inputs emitted at `t`
+    /// (this module). Latency on a neuromorphic chip: about `T` plus the depth in steps.
+    #[default]
+    TimeStepped,
+    /// Integrate-then-fire, layer by layer: each stage waits for its whole input train and fires from
+    /// its rate (a constant current), so at `T = L` and `v_init = 1/2` it is the QCFS ANN evaluated
+    /// with spike counts. Latency: `T` steps per stage (`T x` the number of stages).
+    Layerwise,
+}
+
+impl Schedule {
+    /// Its name in flags and JSON (`time_stepped`, `layerwise`).
+    pub fn name(self) -> &'static str {
+        match self {
+            Schedule::TimeStepped => "time_stepped",
+            Schedule::Layerwise => "layerwise",
+        }
+    }
+
+    /// Parses [`Schedule::name`] (also `stepped`).
+    pub fn parse(s: &str) -> Result<Schedule> {
+        match s {
+            "time_stepped" | "time-stepped" | "stepped" => Ok(Schedule::TimeStepped),
+            "layerwise" => Ok(Schedule::Layerwise),
+            other => Err(Error::Config(format!(
+                "schedule `{other}`: expected time_stepped or layerwise"
+            ))),
+        }
+    }
+}
+
+/// A site's state across the steps of a pass.
+#[derive(Debug, Clone)]
+enum Site {
+    /// One IF population: membranes, and the threshold each neuron fires at.
+    Population { v: Vec<f32>, thr: Vec<f32> },
+    /// An ON/OFF pair.
+    Pair {
+        on: Vec<f32>,
+        off: Vec<f32>,
+        thr: Vec<f32>,
+    },
+    /// The constant current of the input layer, computed at the first step.
+    Input(StepMap),
+    /// A readout's sum over the steps so far (`[H, W, C]`).
+    Sum(StepMap),
+    /// A running sum of a vector.
+    Vector(Vec<f32>),
+}
+
+/// The state of one pass on the clock: the current step and each site's state, by site name.
+#[derive(Debug, Clone, Default)]
+pub struct Clock {
+    /// The current step (0-based).
+    pub t: usize,
+    /// Steps in the pass.
+    pub steps: usize,
+    sites: HashMap<String, Site>,
+}
+
+impl Clock {
+    /// A clock for `steps` steps, at step 0.
+    pub fn new(steps: usize) -> Clock {
+        Clock {
+            t: 0,
+            steps,
+            sites: HashMap::new(),
+        }
+    }
+
+    /// Whether this is the last step of the pass.
+    pub fn last_step(&self) -> bool {
+        self.t + 1 >= self.steps
+    }
+
+    /// The membranes and thresholds of population `site` (`n` neurons, `[H, W, C]`), at rest on its
+    /// first use. The second value says whether it was created now.
+    pub(crate) fn population(
+        &mut self,
+        site: &str,
+        like: &StepMap,
+        thresholds: &[f32],
+        v_init: f32,
+    ) -> Result<(&mut Vec<f32>, &[f32], bool)> {
+        let n = like.data.len();
+        let fresh = !self.sites.contains_key(site);
+        if fresh {
+            self.sites.insert(
+                site.to_string(),
+                Site::Population {
+                    v: rest(n, thresholds, v_init, |i| like.channel(i)),
+                    thr: per_neuron(like, thresholds),
+                },
+            );
+        }
+        match self.sites.get_mut(site) {
+            Some(Site::Population { v, thr }) if v.len() == n => Ok((v, thr.as_slice(), fresh)),
+            _ => Err(clash(site)),
+        }
+    }
+
+    /// The two populations of ON/OFF pair `site`, at rest on first use; see [`Clock::population`].
+    #[allow(clippy::type_complexity)]
+    pub(crate) fn pair(
+        &mut self,
+        site: &str,
+        like: &StepMap,
+        thresholds: &[f32],
+        v_init: f32,
+    ) -> Result<(&mut Vec<f32>, &mut Vec<f32>, &[f32], bool)> {
+        let n = like.data.len();
+        let fresh = !self.sites.contains_key(site);
+        if fresh {
+            let v = rest(n, thresholds, v_init, |i| like.channel(i));
+            self.sites.insert(
+                site.to_string(),
+                Site::Pair {
+                    on: v.clone(),
+                    off: v,
+                    thr: per_neuron(like, thresholds),
+                },
+            );
+        }
+        match self.sites.get_mut(site) {
+            Some(Site::Pair { on, off, thr }) if on.len() == n => {
+                Ok((on, off, thr.as_slice(), fresh))
+            }
+            _ => Err(clash(site)),
+        }
+    }
+
+    /// The input layer's constant current at `site`, computed by `make` on its first use. The second
+    /// value says whether it was computed now (its MACs are counted once).
+    pub(crate) fn input(
+        &mut self,
+        site: &str,
+        make: impl FnOnce() -> Result<StepMap>,
+    ) -> Result<(StepMap, bool)> {
+        let key = format!("{site}#input");
+        if let Some(Site::Input(h)) = self.sites.get(&key) {
+            return Ok((h.clone(), false));
+        }
+        let h = make()?;
+        self.sites.insert(key, Site::Input(h.clone()));
+        Ok((h, true))
+    }
+
+    /// Adds `value` to readout `site`'s sum and returns the mean over the steps so far.
+    pub(crate) fn readout(&mut self, site: &str, value: &StepMap) -> Result<StepMap> {
+        let steps = (self.t + 1) as f32;
+        let e = self
+            .sites
+            .entry(format!("{site}#readout"))
+            .or_insert_with(|| Site::Sum(StepMap::zeros(value.c, value.h, value.w, Layout::Chw)));
+        match e {
+            Site::Sum(s) => {
+                s.add_assign(value)?;
+                let mut m = s.clone();
+                m.data.iter_mut().for_each(|v| *v /= steps);
+                Ok(m)
+            }
+            _ => Err(clash(site)),
+        }
+    }
+
+    /// Adds `v` to the running sum of `site` and returns the mean over the steps so far.
+    pub(crate) fn running_mean(&mut self, site: &str, v: &[f32]) -> Result<Vec<f32>> {
+        let steps = (self.t + 1) as f32;
+        let e = self
+            .sites
+            .entry(format!("{site}#mean"))
+            .or_insert_with(|| Site::Vector(vec![0.0; v.len()]));
+        match e {
+            Site::Vector(s) if s.len() == v.len() => {
+                for (a, &b) in s.iter_mut().zip(v) {
+                    *a += b;
+                }
+                Ok(s.iter().map(|&a| a / steps).collect())
+            }
+            _ => Err(clash(site)),
+        }
+    }
+
+    /// Adds `v` to the running sum of `site` and returns the sum (for a pooling window's choice).
+    pub(crate) fn running_sum(&mut self, site: &str, v: &StepMap) -> Result<StepMap> {
+        let e = self
+            .sites
+            .entry(format!("{site}#sum"))
+            .or_insert_with(|| Site::Sum(StepMap::zeros(v.c, v.h, v.w, v.layout)));
+        match e {
+            Site::Sum(s) => {
+                s.add_assign(v)?;
+                Ok(s.clone())
+            }
+            _ => Err(clash(site)),
+        }
+    }
+}
+
+/// The threshold each neuron of a population shaped like `like` fires at ([`effective_threshold`]).
+fn per_neuron(like: &StepMap, thresholds: &[f32]) -> Vec<f32> {
+    (0..like.data.len())
+        .map(|i| effective_threshold(thresholds.get(like.channel(i)).copied().unwrap_or(0.0)))
+        .collect()
+}
+
+fn clash(site: &str) -> Error {
+    Error::Shape {
+        op: "clock",
+        detail: format!("site `{site}` changed kind or size between steps"),
+    }
+}

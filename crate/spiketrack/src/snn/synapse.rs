@@ -1,0 +1,678 @@
+//! Synapses on the global clock: one step's spikes of a population, the per-step currents they
+//! drive, and the event-driven accumulation between them.
+//!
+//! A spike of channel `c` at `(y, x)` adds its synapse column `scale[c] W[o, c, u, v]` (all output
+//! channels `o` of its group, contiguous) to the output `(oy, ox)` of every tap `(u, v)` that lands
+//! (`oy s = y + p - u d`): no multiplications, and the work is exactly the accumulates (ACs) the energy
+//! model counts. The adds run over output channels 4 lanes at a time (SSE natively, simd128 in wasm),
+//! so the currents of event-driven convs are `[H, W, C]` (channel fastest). A depthwise conv has a
+//! single output channel per spike and tap, so it is evaluated as a dense plane-by-plane conv of the
+//! step's spike map instead (`[C, H, W]`, vectorised over x, as `nn::conv` does); its ACs are still
+//! counted per spike and landing tap, as an event-driven chip performs them. OFF spikes (the negative
+//! half of an ON/OFF pair) subtract the column.
+
+use crate::error::{Error, Result};
+use crate::nn::Conv2d;
+use ndarray::Array3;
+
+/// How a per-step map is laid out.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Layout {
+    /// `[H, W, C]`, channel fastest: index `(y w + x) c + ch` (event-driven currents).
+    Hwc,
+    /// `[C, H, W]`: index `ch h w + y w + x` (dense convs: the input layer, depthwise convs).
+    Chw,
+}
+
+/// A per-step map of a layer (a current, or a value), in either [`Layout`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepMap {
+    /// Channels.
+    pub c: usize,
+    /// Height.
+    pub h: usize,
+    /// Width.
+    pub w: usize,
+    /// The order of `data`.
+    pub layout: Layout,
+    /// The values.
+    pub data: Vec<f32>,
+}
+
+/// `(pixel, channel)` of index `i` in a `c`-channel map of `hw` pixels.
+#[inline(always)]
+fn split(layout: Layout, i: usize, c: usize, hw: usize) -> (usize, usize) {
+    match layout {
+        Layout::Hwc => (i / c, i % c),
+        Layout::Chw => (i % hw, i / hw),
+    }
+}
+
+/// Index of `(pixel, channel)` in a `c`-channel map of `hw` pixels.
+#[inline(always)]
+fn join(layout: Layout, p: usize, ch: usize, c: usize, hw: usize) -> usize {
+    match layout {
+        Layout::Hwc => p * c + ch,
+        Layout::Chw => ch * hw + p,
+    }
+}
+
+/// Calls `f(i, pixel, channel)` for each index of the ascending list `list` (a `c`-channel map of
+/// `hw` pixels in `layout`), dividing only when the index leaves the run of the previous one.
+#[inline(always)]
+fn for_each_split(
+    list: &[u32],
+    layout: Layout,
+    c: usize,
+    hw: usize,
+    mut f: impl FnMut(usize, usize, usize),
+) {
+    let (c, hw) = (c.max(1), hw.max(1));
+    let run = match layout {
+        Layout::Hwc => c,
+        Layout::Chw => hw,
+    };
+    let (mut start, mut end, mut q) = (0usize, 0usize, 0usize);
+    for &i in list {
+        let i = i as usize;
+        if i >= end || i < start {
+            q = i / run;
+            start = q * run;
+            end = start + run;
+        }
+        let r = i - start;
+        match layout {
+            Layout::Hwc => f(i, q, r),
+            Layout::Chw => f(i, r, q),
+        }
+    }
+}
+
+impl StepMap {
+    /// Zeros.
+    pub fn zeros(c: usize, h: usize, w: usize, layout: Layout) -> StepMap {
+        StepMap {
+            c,
+            h,
+            w,
+            layout,
+            data: vec![0.0; c * h * w],
+        }
+    }
+
+    /// A `[C, H, W]` array as a map (no reordering).
+    pub fn from_chw(a: &Array3<f32>) -> StepMap {
+        let (c, h, w) = a.dim();
+        StepMap {
+            c,
+            h,
+            w,
+            layout: Layout::Chw,
+            data: a.iter().copied().collect(),
+        }
+    }
+
+    /// As a `[C, H, W]` array.
+    ///
+    /// ```
+    /// use ndarray::Array3;
+    /// use spiketrack::snn::synapse::{Layout, StepMap};
+    /// let a = Array3::from_shape_vec((2, 1, 2), vec![1.0, 2.0, 3.0, 4.0]).unwrap();
+    /// let m = StepMap::from_chw(&a).into_layout(Layout::Hwc);
+    /// assert_eq!(m.data, vec![1.0, 3.0, 2.0, 4.0]);
+    /// assert_eq!(m.to_chw(), a);
+    /// ```
+    pub fn to_chw(&self) -> Array3<f32> {
+        let (c, hw) = (self.c, self.h * self.w);
+        let data = match self.layout {
+            Layout::Chw => self.data.clone(),
+            Layout::Hwc => (0..self.data.len())
+                .map(|i| self.data[join(Layout::Hwc, i % hw.max(1), i / hw.max(1), c, hw)])
+                .collect(),
+        };
+        Array3::from_shape_vec((self.c, self.h, self.w), data)
+            .unwrap_or_else(|_| Array3::zeros((0, 0, 0)))
+    }
+
+    /// The same map in `layout`.
+    pub fn into_layout(self, layout: Layout) -> StepMap {
+        if self.layout == layout {
+            return self;
+        }
+        let (c, hw) = (self.c.max(1), (self.h * self.w).max(1));
+        let mut data = vec![0f32; self.data.len()];
+        for (i, &v) in self.data.iter().enumerate() {
+            let (p, ch) = split(self.layout, i, c, hw);
+            data[join(layout, p, ch, c, hw)] = v;
+        }
+        StepMap {
+            layout,
+            data,
+            ..self
+        }
+    }
+
+    /// `(C, H, W)`.
+    pub fn dim(&self) -> (usize, usize, usize) {
+        (self.c, self.h, self.w)
+    }
+
+    /// The channel of element `i`.
+    #[inline]
+    pub fn channel(&self, i: usize) -> usize {
+        split(self.layout, i, self.c.max(1), (self.h * self.w).max(1)).1
+    }
+
+    /// `self += other` (same shape; either layout).
+    pub fn add_assign(&mut self, other: &StepMap) -> Result<()> {
+        if self.dim() != other.dim() {
+            return Err(Error::Shape {
+                op: "current add",
+                detail: format!("{:?} + {:?}", self.dim(), other.dim()),
+            });
+        }
+        if self.layout == other.layout {
+            add_into(&mut self.data, &other.data);
+        } else {
+            let (c, hw) = (self.c.max(1), (self.h * self.w).max(1));
+            for (i, &v) in other.data.iter().enumerate() {
+                let (p, ch) = split(other.layout, i, c, hw);
+                self.data[join(self.layout, p, ch, c, hw)] += v;
+            }
+        }
+        Ok(())
+    }
+
+    /// Multiplies channel `c` by `gain[c]`.
+    pub fn scale_channels(&mut self, gain: &[f32]) {
+        let (c, hw) = (self.c.max(1), (self.h * self.w).max(1));
+        match self.layout {
+            Layout::Hwc => {
+                for px in self.data.chunks_exact_mut(c) {
+                    for (v, g) in px.iter_mut().zip(gain) {
+                        *v *= g;
+                    }
+                }
+            }
+            Layout::Chw => {
+                for (plane, g) in self.data.chunks_exact_mut(hw).zip(gain) {
+                    plane.iter_mut().for_each(|v| *v *= g);
+                }
+            }
+        }
+    }
+
+    /// The spatial mean of each channel.
+    pub fn channel_means(&self) -> Vec<f32> {
+        self.to_chw()
+            .outer_iter()
+            .map(|p| p.sum() / (self.h * self.w).max(1) as f32)
+            .collect()
+    }
+}
+
+/// The spikes one population emitted in one step of the global clock.
+///
+/// A spike of channel `c` carries `scale[c]` (its neuron's threshold: threshold balancing); `on` and
+/// `off` hold the indices (in `layout`, ascending) of the neurons that fired; `off` holds the spikes of
+/// the OFF population of an ON/OFF pair, which carry `-scale[c]`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct StepSpikes {
+    /// Channels.
+    pub c: usize,
+    /// Height.
+    pub h: usize,
+    /// Width.
+    pub w: usize,
+    /// The order of the indices.
+    pub layout: Layout,
+    /// Neurons that fired `+scale` this step.
+    pub on: Vec<u32>,
+    /// Neurons that fired `-scale` this step (an ON/OFF pair's OFF population; empty otherwise).
+    pub off: Vec<u32>,
+    /// The value one spike of each channel carries.
+    pub scale: Vec<f32>,
+}
+
+impl StepSpikes {
+    /// `(C, H, W)`.
+    pub fn dim(&self) -> (usize, usize, usize) {
+        (self.c, self.h, self.w)
+    }
+
+    /// Spikes this step (both populations).
+    pub fn count(&self) -> u64 {
+        (self.on.len() + self.off.len()) as u64
+    }
+
+    /// The value of this step in `layout`: `scale[c]` where an ON spike is, `-scale[c]` at an OFF
+    /// spike, else 0.
+    pub fn value(&self, layout: Layout) -> StepMap {
+        let mut v = StepMap::zeros(self.c, self.h, self.w, layout);
+        self.add_to(&mut v);
+        v
+    }
+
+    /// `out += value()` (`out` of the same shape, any layout).
+    pub fn add_to(&self, out: &mut StepMap) {
+        let (c, hw) = (self.c.max(1), (self.h * self.w).max(1));
+        let same = out.layout == self.layout;
+        let (layout, data, scale) = (out.layout, &mut out.data, &self.scale);
+        for (list, sign) in [(&self.on, 1.0f32), (&self.off, -1.0)] {
+            for_each_split(list, self.layout, c, hw, |i, p, ch| {
+                let j = if same { i } else { join(layout, p, ch, c, hw) };
+                if let (Some(o), Some(&v)) = (data.get_mut(j), scale.get(ch)) {
+                    *o += sign * v;
+                }
+            });
+        }
+    }
+
+    /// Only the spikes inside the window `[y0, y0 + hh) x [x0, x0 + ww)`, re-indexed to it (the
+    /// paper's synaptic inhibition for pysot's centre crop: neurons outside never transmit).
+    pub fn inhibit_outside(&self, y0: usize, x0: usize, hh: usize, ww: usize) -> StepSpikes {
+        let (c, w, hw) = (self.c.max(1), self.w.max(1), (self.h * self.w).max(1));
+        let keep = |v: &[u32]| -> Vec<u32> {
+            let mut out: Vec<u32> = v
+                .iter()
+                .filter_map(|&i| {
+                    let (p, ch) = split(self.layout, i as usize, c, hw);
+                    let (y, x) = (p / w, p % w);
+                    (y >= y0 && y < y0 + hh && x >= x0 && x < x0 + ww)
+                        .then(|| join(self.layout, (y - y0) * ww + (x - x0), ch, c, hh * ww) as u32)
+                })
+                .collect();
+            out.sort_unstable();
+            out
+        };
+        StepSpikes {
+            h: hh,
+            w: ww,
+            on: keep(&self.on),
+            off: keep(&self.off),
+            ..self.clone()
+        }
+    }
+}
+
+/// `dst += src`, elementwise (the same adds in the same order on every target).
+#[inline]
+pub fn add_into(dst: &mut [f32], src: &[f32]) {
+    #[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
+    {
+        lanes_wasm::<false>(dst, src);
+    }
+    #[cfg(not(all(target_arch = "wasm32", target_feature = "simd128")))]
+    {
+        for (a, &b) in dst.iter_mut().zip(src) {
+            *a += b;
+        }
+    }
+}
+
+/// `dst -= src`, elementwise.
+#[inline]
+pub fn sub_into(dst: &mut [f32], src: &[f32]) {
+    #[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
+    {
+        lanes_wasm::<true>(dst, src);
+    }
+    #[cfg(not(all(target_arch = "wasm32", target_feature = "simd128")))]
+    {
+        for (a, &b) in dst.iter_mut().zip(src) {
+            *a -= b;
+        }
+    }
+}
+
+/// [`add_into`] / [`sub_into`] with `f32x4` intrinsics (LLVM leaves short slice loops scalar in the
+/// wasm-bindgen build; see `nn::gemm`).
+#[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
+#[inline(always)]
+fn lanes_wasm<const SUB: bool>(dst: &mut [f32], src: &[f32]) {
+    use core::arch::wasm32::{f32x4_add, f32x4_sub, v128, v128_load, v128_store};
+    let n = dst.len().min(src.len());
+    let n4 = n / 4 * 4;
+    let mut i = 0;
+    while i < n4 {
+        // SAFETY: `i + 4 <= n` for both slices; wasm allows unaligned loads and stores.
+        unsafe {
+            let a = v128_load(dst.as_ptr().add(i) as *const v128);
+            let b = v128_load(src.as_ptr().add(i) as *const v128);
+            let r = if SUB {
+                f32x4_sub(a, b)
+            } else {
+                f32x4_add(a, b)
+            };
+            v128_store(dst.as_mut_ptr().add(i) as *mut v128, r);
+        }
+        i += 4;
+    }
+    for j in i..n {
+        if SUB {
+            dst[j] -= src[j];
+        } else {
+            dst[j] += src[j];
+        }
+    }
+}
+
+/// The synapse columns of `conv` for input spikes carrying `scale[c]`: `cols[((c kh + u) kw + v) cog
+/// + o] = scale[c] W[g cog + o, c - g cig, u, v]` (`cog = C_out / groups`, `g` the group of `c`).
+fn build_columns(conv: &Conv2d, scale: &[f32]) -> Vec<f32> {
+    let (co, cig, kh, kw) = conv.weight.dim();
+    let cog = co / conv.groups;
+    let cin = cig * conv.groups;
+    let mut cols = vec![0f32; cin * kh * kw * cog];
+    for c in 0..cin {
+        let g = c / cig;
+        let s = scale.get(c).copied().unwrap_or(0.0);
+        for u in 0..kh {
+            for v in 0..kw {
+                let dst = &mut cols[((c * kh + u) * kw + v) * cog..][..cog];
+                for (o, d) in dst.iter_mut().enumerate() {
+                    *d = s * conv.weight[[g * cog + o, c - g * cig, u, v]];
+                }
+            }
+        }
+    }
+    cols
+}
+
+/// `conv`'s synapse columns for `scale`: cached in the conv for the first scale it meets (a layer is
+/// always fed by the same population), built afresh for another.
+fn columns<'c>(conv: &'c Conv2d, scale: &[f32]) -> std::borrow::Cow<'c, [f32]> {
+    let (key, cols) = conv
+        .columns
+        .get_or_init(|| (scale.to_vec(), build_columns(conv, scale)));
+    if key.as_slice() == scale {
+        std::borrow::Cow::Borrowed(cols.as_slice())
+    } else {
+        std::borrow::Cow::Owned(build_columns(conv, scale))
+    }
+}
+
+/// For input coordinate `y`, the taps `u` that land on an output and that output: `(u, oy)`.
+fn landing(y: usize, n_out: usize, k: usize, s: usize, p: usize, d: usize) -> Vec<(usize, usize)> {
+    (0..k)
+        .filter_map(|u| {
+            let t = y as i64 + p as i64 - (u * d) as i64;
+            (t >= 0 && t % s as i64 == 0 && ((t / s as i64) as usize) < n_out)
+                .then_some((u, (t / s as i64) as usize))
+        })
+        .collect()
+}
+
+/// Exact accumulates of `conv` on the step's spikes: `sum over spikes of landing taps x C_out /
+/// groups` (what an event-driven evaluation performs).
+pub fn spike_acs(conv: &Conv2d, s: &StepSpikes) -> Result<u64> {
+    let (oh, ow) = conv.out_size(s.h, s.w)?;
+    let (co, _, kh, kw) = conv.weight.dim();
+    if kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0 {
+        // every spike lands on exactly one output
+        return Ok(s.count() * (co / conv.groups) as u64);
+    }
+    let (st, pd, dl) = (conv.stride, conv.padding, conv.dilation);
+    let ty: Vec<u64> = (0..s.h)
+        .map(|y| landing(y, oh, kh, st, pd, dl).len() as u64)
+        .collect();
+    let tx: Vec<u64> = (0..s.w)
+        .map(|x| landing(x, ow, kw, st, pd, dl).len() as u64)
+        .collect();
+    let w = s.w.max(1);
+    let taps: Vec<u64> = (0..s.h * s.w).map(|p| ty[p / w] * tx[p % w]).collect();
+    let mut n = 0u64;
+    for list in [&s.on, &s.off] {
+        for_each_split(list, s.layout, s.c, s.h * s.w, |_, p, _| {
+            n += taps.get(p).copied().unwrap_or(0)
+        });
+    }
+    Ok(n * (co / conv.groups) as u64)
+}
+
+/// The current `conv` receives from one step's spikes, `I = b + W * value` (`[H_out, W_out, C_out]`
+/// for an event-driven conv, `[C_out, H_out, W_out]` for a depthwise one), and the accumulates an
+/// event-driven evaluation performs ([`spike_acs`]).
+///
+/// ```
+/// use ndarray::{Array1, Array4};
+/// use spiketrack::nn::Conv2d;
+/// use spiketrack::snn::synapse::{accumulate, Layout, StepSpikes};
+/// // 1x1 conv, 2 channels in, 2 out: W = [[1, 2], [3, 4]], b = [0.5, 0.5]
+/// let w = Array4::from_shape_vec((2, 2, 1, 1), vec![1.0, 2.0, 3.0, 4.0]).unwrap();
+/// let conv = Conv2d::new(w, Some(Array1::from(vec![0.5, 0.5])), 1, 0, 1, 1).unwrap();
+/// // one pixel; channel 1 fired ON (value 2.0)
+/// let s = StepSpikes { c: 2, h: 1, w: 1, layout: Layout::Hwc, on: vec![1], off: vec![], scale: vec![1.0, 2.0] };
+/// let (cur, acs) = accumulate(&conv, &s).unwrap();
+/// assert_eq!((cur.data, acs), (vec![0.5 + 2.0 * 2.0, 0.5 + 2.0 * 4.0], 2));
+/// ```
+pub fn accumulate(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
+    if s.c != conv.in_channels() || s.scale.len() != s.c {
+        return Err(Error::Shape {
+            op: "spike conv",
+            detail: format!(
+                "{} channels ({} scales) into a layer of {}",
+                s.c,
+                s.scale.len(),
+                conv.in_channels()
+            ),
+        });
+    }
+    let (oh, ow) = conv.out_size(s.h, s.w)?;
+    let co = conv.out_channels();
+    let acs = spike_acs(conv, s)?;
+    if conv.is_depthwise() {
+        let v = s.value(Layout::Chw);
+        let data = conv.forward_slice(&v.data, s.h, s.w)?;
+        return Ok((
+            StepMap {
+                c: co,
+                h: oh,
+                w: ow,
+                layout: Layout::Chw,
+                data,
+            },
+            acs,
+        ));
+    }
+    let mut out = StepMap {
+        c: co,
+        h: oh,
+        w: ow,
+        layout: Layout::Hwc,
+        data: Vec::with_capacity(oh * ow * co),
+    };
+    let bias: Vec<f32> = (0..co)
+        .map(|o| conv.bias.as_ref().map_or(0.0, |b| b[o]))
+        .collect();
+    for _ in 0..oh * ow {
+        out.data.extend_from_slice(&bias);
+    }
+    accumulate_into(conv, s, &mut out.data)?;
+    Ok((out, acs))
+}
+
+/// The event-driven accumulation of the step's spikes into an `[H_out, W_out, C_out]` buffer (no
+/// bias).
+fn accumulate_into(conv: &Conv2d, s: &StepSpikes, out: &mut [f32]) -> Result<()> {
+    let (oh, ow) = conv.out_size(s.h, s.w)?;
+    let (co, cig, kh, kw) = conv.weight.dim();
+    if out.len() != oh * ow * co {
+        return Err(Error::Shape {
+            op: "spike conv",
+            detail: format!("output buffer of {} for {oh}x{ow}x{co}", out.len()),
+        });
+    }
+    if s.on.is_empty() && s.off.is_empty() {
+        return Ok(());
+    }
+    let cog = co / conv.groups;
+    let cols = columns(conv, &s.scale);
+    let (c, w, hw) = (s.c, s.w, s.h * s.w);
+    let pointwise = kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0 && conv.groups == 1;
+    if pointwise {
+        // the hot path: out[p] += cols[ch] for a spike of channel ch at pixel p
+        for (list, sub) in [(&s.on, false), (&s.off, true)] {
+            for_each_split(list, s.layout, c, hw, |_, p, ch| {
+                let (Some(dst), Some(src)) = (
+                    out.get_mut(p * co..(p + 1) * co),
+                    cols.get(ch * co..(ch + 1) * co),
+                ) else {
+                    return; // unreachable: the population's own indices
+                };
+                if sub {
+                    sub_into(dst, src);
+                } else {
+                    add_into(dst, src);
+                }
+            });
+        }
+        return Ok(());
+    }
+    let (st, pd, dl) = (conv.stride, conv.padding, conv.dilation);
+    let ty: Vec<Vec<(usize, usize)>> = (0..s.h).map(|y| landing(y, oh, kh, st, pd, dl)).collect();
+    let tx: Vec<Vec<(usize, usize)>> = (0..w).map(|x| landing(x, ow, kw, st, pd, dl)).collect();
+    for (list, sub) in [(&s.on, false), (&s.off, true)] {
+        for &i in list.iter() {
+            let (p, ch) = split(s.layout, i as usize, c, hw);
+            let (y, x) = (p / w, p % w);
+            let g = ch / cig;
+            let (Some(tys), Some(txs)) = (ty.get(y), tx.get(x)) else {
+                continue; // unreachable: the population's own indices
+            };
+            for &(u, oy) in tys {
+                for &(v, ox) in txs {
+                    let (a, b) = (
+                        ((ch * kh + u) * kw + v) * cog,
+                        (oy * ow + ox) * co + g * cog,
+                    );
+                    let (Some(src), Some(dst)) = (cols.get(a..a + cog), out.get_mut(b..b + cog))
+                    else {
+                        continue;
+                    };
+                    if sub {
+                        sub_into(dst, src);
+                    } else {
+                        add_into(dst, src);
+                    }
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The dense per-step baseline of [`accumulate`]: the step's value as a `[C, H, W]` tensor through the
+/// conv's GEMM (`b + W * value`), `[C_out, H_out, W_out]` (what a clocked simulator without events
+/// computes; `cargo bench --bench kernels` compares the two).
+pub fn accumulate_dense(conv: &Conv2d, s: &StepSpikes) -> Result<StepMap> {
+    Ok(StepMap::from_chw(
+        &conv.forward(&s.value(Layout::Chw).to_chw())?,
+    ))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ndarray::{Array1, Array4};
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(150))]
+        /// The event-driven accumulation (and the depthwise path) equals the dense conv of the step's
+        /// value (the plain twin), in either input layout, and its AC count the (spike, landing tap,
+        /// output channel) triples counted by brute force.
+        #[test]
+        fn accumulate_is_the_dense_conv(
+            cig in 1usize..4, cog in 1usize..6, groups in 1usize..4, k in 1usize..4, st in 1usize..3,
+            p in 0usize..2, d in 1usize..3, h in 3usize..9, w in 3usize..9, chw in any::<bool>(),
+            depthwise in any::<bool>(), seed in any::<u64>(),
+        ) {
+            let (cig, cog) = if depthwise { (1, 1) } else { (cig, cog) };
+            let (ci, co) = (cig * groups, cog * groups);
+            let mut r = seed | 1;
+            let mut next = || { r ^= r << 13; r ^= r >> 7; r ^= r << 17; r };
+            let wt = Array4::from_shape_fn((co, cig, k, k), |_| (next() % 1000) as f32 / 500.0 - 1.0);
+            let b = Array1::from_shape_fn(co, |_| (next() % 100) as f32 / 100.0);
+            let conv = Conv2d::new(wt, Some(b), st, p, d, groups).unwrap();
+            prop_assume!(conv.out_size(h, w).is_ok());
+            let n = ci * h * w;
+            let (mut on, mut off) = (Vec::new(), Vec::new());
+            for i in 0..n as u32 {
+                match next() % 5 { 0 => on.push(i), 1 => off.push(i), _ => {} }
+            }
+            let layout = if chw { Layout::Chw } else { Layout::Hwc };
+            let s = StepSpikes { c: ci, h, w, layout, on, off, scale: (0..ci).map(|c| 0.5 + c as f32).collect() };
+            let (cur, acs) = accumulate(&conv, &s).unwrap();
+            let dense = crate::nn::conv::reference::conv2d(&conv, &s.value(Layout::Chw).to_chw());
+            for (a, b) in cur.to_chw().iter().zip(dense.iter()) {
+                prop_assert!((a - b).abs() < 1e-4 * (1.0 + b.abs()), "{a} vs {b}");
+            }
+            let (oh, ow) = conv.out_size(h, w).unwrap();
+            let mut brute = 0u64;
+            for &i in s.on.iter().chain(&s.off) {
+                let (pix, _) = split(layout, i as usize, ci, h * w);
+                let (y, x) = (pix / w, pix % w);
+                for u in 0..k { for v in 0..k {
+                    let ty = y as i64 + p as i64 - (u * d) as i64;
+                    let tx = x as i64 + p as i64 - (v * d) as i64;
+                    if ty >= 0 && tx >= 0 && ty % st as i64 == 0 && tx % st as i64 == 0
+                        && ((ty / st as i64) as usize) < oh && ((tx / st as i64) as usize) < ow {
+                        brute += cog as u64;
+                    }
+                }}
+            }
+            prop_assert_eq!(acs, brute);
+            let base = accumulate_dense(&conv, &s).unwrap();
+            for (a, b) in cur.to_chw().iter().zip(base.to_chw().iter()) {
+                prop_assert!((a - b).abs() < 1e-4 * (1.0 + b.abs()));
+            }
+        }
+    }
+
+    #[test]
+    fn a_cached_column_set_is_rebuilt_for_another_scale() {
+        let w = Array4::from_shape_vec((1, 1, 1, 1), vec![2.0]).unwrap();
+        let conv = Conv2d::new(w, None, 1, 0, 1, 1).unwrap();
+        let s = |scale: f32| StepSpikes {
+            c: 1,
+            h: 1,
+            w: 1,
+            layout: Layout::Hwc,
+            on: vec![0],
+            off: vec![],
+            scale: vec![scale],
+        };
+        assert_eq!(accumulate(&conv, &s(1.0)).unwrap().0.data, vec![2.0]);
+        assert_eq!(accumulate(&conv, &s(3.0)).unwrap().0.data, vec![6.0]);
+        assert_eq!(accumulate(&conv, &s(1.0)).unwrap().0.data, vec![2.0]);
+    }
+
+    #[test]
+    fn inhibition_keeps_and_reindexes_the_window() {
+        for layout in [Layout::Hwc, Layout::Chw] {
+            // 2 channels, 3x3, spikes everywhere; keep the centre 1x1
+            let s = StepSpikes {
+                c: 2,
+                h: 3,
+                w: 3,
+                layout,
+                on: (0..18).collect(),
+                off: vec![join(layout, 4, 1, 2, 9) as u32],
+                scale: vec![1.0, 2.0],
+            };
+            let k = s.inhibit_outside(1, 1, 1, 1);
+            assert_eq!((k.on, k.off, k.h, k.w), (vec![0, 1], vec![1], 1, 1));
+        }
+    }
+
+    #[test]
+    fn maps_add_and_convert_across_layouts() {
+        let a = Array3::from_shape_fn((3, 2, 2), |(c, y, x)| (c * 4 + y * 2 + x) as f32);
+        let mut m = StepMap::from_chw(&a).into_layout(Layout::Hwc);
+        m.add_assign(&StepMap::from_chw(&a)).unwrap();
+        assert_eq!(m.to_chw(), &a * 2.0);
+        assert_eq!(m.channel(1), 1);
+        assert_eq!(StepMap::from_chw(&a).channel_means(), vec![1.5, 5.5, 9.5]);
+    }
+}

@@ -1,0 +1,282 @@
+"""The time-stepped spiking network in plain PyTorch: spiketrack's SNN schedule written from its
+equations, independently of the Rust engine (`crate/spiketrack/src/snn/clock.rs` states the same rules).
+
+Every firing site of a converted network (a QCFS module of mobilenet_v3.py / nanotrack_ban.py: its
+threshold theta = |theta| + 1e-3, one per channel, as nets.export writes snn.threshold.<site>) is a
+population of integrate-and-fire neurons on a global clock t = 0 .. T-1:
+
+    V[-1] = v_init * theta;  V[t] = V[t-1] + I[t];  s[t] = V[t] >= theta;  V[t] -= s[t] * theta
+
+and a spike carries theta (threshold balancing). The current I[t] of a layer is computed from the
+spikes its inputs emitted at the same step t. Analog values exist only at the input (the crop drives
+the stem as the same current every step: direct encoding) and at the readout. The rest, per step:
+
+* a conv (+ folded BN) on spikes: I[t] = b + W * o[t] (the engine's event-driven accumulation);
+* a residual add: the synaptic sum of the block's current and its input's spikes, I[t] = y[t] + o_in[t];
+* an ON/OFF pair on a linear value y[t] (QCFS(signed=True)): two IF populations, one driven by y[t],
+  one by -y[t], each reset by subtraction; the output is theta (s_on[t] - s_off[t]);
+* the template pass: the template crop runs the same T steps; the head's template features are the
+  conv_kernel pair's decoded counts K = theta (n_on - n_off) / T, fixed synaptic weights afterwards;
+* the pixel-wise correlation: p[t] = K^T o_search[t] (a 1x1 conv whose filters are the template cells);
+* the channel attention (CAModule): the gate of step t is computed from the running mean of the
+  spatial means of p over steps 0..t, g[t] = sigmoid(fc2(relu(fc1(mean_{tau<=t} mean_yx p[tau])))),
+  and a[t] = g[t] * p[t] (a per-channel synaptic gain; its products are MACs);
+* a layer with no firing site after it that feeds another layer (p, a) hands its per-step current on;
+* the readout: the prediction convs' currents averaged over the T steps (a non-firing integrator):
+  cls = mean_t c[t], reg = exp(mean_t r[t]).
+
+Everything here runs layer after layer over all T steps at once (each layer sees its whole input
+train before the next starts). For a feed-forward network with these causal rules that gives the same
+spikes as the step-by-step global clock (every step's current depends only on the same step's input
+spikes and the layer's own past), while PyTorch batches the T steps of a layer in one conv.
+
+`spike_fn` is the Heaviside step at >= with a surrogate gradient (a triangle of half-width theta)
+for training through the T steps (hybrid conversion, Rathi et al. 2020).
+"""
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+from mobilenet_v3 import QCFS
+
+
+class SpikeFn(torch.autograd.Function):
+    """H(v - theta) (fires at >=) with the triangle surrogate max(0, 1 - |v - theta| / theta) / theta."""
+
+    @staticmethod
+    def forward(ctx, v, th):
+        ctx.save_for_backward(v, th)
+        return (v >= th).to(v.dtype)
+
+    @staticmethod
+    def backward(ctx, g):
+        v, th = ctx.saved_tensors
+        s = torch.clamp(1 - (v - th).abs() / th, min=0) / th
+        gv = g * s
+        # d s / d theta = -d s / d v at fixed v; reduce to theta's shape
+        gth = -gv
+        while gth.dim() > th.dim():
+            gth = gth.sum(0)
+        for d in range(th.dim()):
+            if th.shape[d] == 1 and gth.shape[d] != 1:
+                gth = gth.sum(d, keepdim=True)
+        return gv, gth
+
+
+def threshold(q):
+    """The site's thresholds, shaped [1, C, 1, 1] (or [1, 1, 1, 1] for one per layer): the shipped
+    snn.threshold tensor when the loader set one (`q.snn_threshold`), else |theta| + 1e-3."""
+    th = getattr(q, 'snn_threshold', None)
+    if th is None:
+        th = q.theta.abs() + 1e-3
+    return th.reshape(1, -1, 1, 1)
+
+
+class Stats:
+    """Spikes per site and step over a pass (both populations of a pair; summed over the batch):
+    `steps[site]` a list of T counts; `rates` the mean spikes per neuron and step of every site fired
+    (the firing-rate regulariser's terms, differentiable)."""
+
+    def __init__(self):
+        self.steps = {}
+        self.rates = []
+
+    def add(self, name, spikes):
+        self.rates.append(spikes.mean())
+        per = spikes.detach().reshape(spikes.shape[0], -1).sum(1)
+        old = self.steps.get(name)
+        self.steps[name] = per if old is None else old + per
+
+
+def if_steps(current, th, v_init, grad=False):
+    """IF neurons over `current` [T, B, C, H, W] -> their spikes s [T, B, C, H, W] (0/1)."""
+    v = v_init * th + torch.zeros_like(current[0])
+    out = []
+    for t in range(current.shape[0]):
+        v = v + current[t]
+        s = SpikeFn.apply(v, th) if grad else (v >= th).to(v.dtype)
+        v = v - s * th
+        out.append(s)
+    return torch.stack(out)
+
+
+def memory_steps(current, th, v_init, signed, grad=False):
+    """Signed IF neurons with memory (Wang et al., IJCAI 2022) over `current` [T, B, ...] -> spikes in
+    {-1, 0, 1}: fire +1 at V >= theta (V -= theta); fire -1 at V < 0 (V += theta) when the neuron has a
+    spike to take back (net count > 0), or always for a signed value (`signed`: one neuron in place of
+    an ON/OFF pair). From V = v_init theta the net count n tracks floor(v_init + sum I / theta)
+    (clamped at 0 unless signed), one event per step."""
+    v = v_init * th + torch.zeros_like(current[0])
+    n = torch.zeros_like(v)
+    out = []
+    for t in range(current.shape[0]):
+        v = v + current[t]
+        up = SpikeFn.apply(v, th) if grad else (v >= th).to(v.dtype)
+        down = (v < 0).to(v.dtype)  # retractions carry no surrogate gradient
+        if not signed:
+            down = down * (n > 0).to(v.dtype)
+        s = up - down * (1 - up)
+        v = v - s * th
+        n = n + s
+        out.append(s)
+    return torch.stack(out)
+
+
+class Clock:
+    """The T-step schedule of one pass: fires QCFS sites as IF populations (ON/OFF pairs for signed
+    ones), records spike counts, and knows the names of the sites (nets.all_sites)."""
+
+    def __init__(self, T, v_init=0.5, grad=False, stats=None, names=None, memory=False):
+        self.T, self.v_init, self.grad = T, v_init, grad
+        self.stats = stats
+        self.names = names or {}
+        self.memory = memory
+
+    def fire(self, q, current):
+        """The site `q` (a QCFS module) driven by `current` [T, B, ...] -> the output value theta * s."""
+        th = threshold(q)
+        name = self.names.get(q, '?')
+        if self.memory:
+            s = memory_steps(current, th, self.v_init, q.signed, self.grad)
+            if self.stats is not None:
+                self.stats.add(name, s.abs())
+            return th * s
+        if q.signed:
+            on = if_steps(current, th, self.v_init, self.grad)
+            off = if_steps(-current, th, self.v_init, self.grad)
+            if self.stats is not None:
+                self.stats.add(name, on + off)
+            return th * (on - off)
+        s = if_steps(current, th, self.v_init, self.grad)
+        if self.stats is not None:
+            self.stats.add(name, s)
+        return th * s
+
+
+def per_step(m, x):
+    """A stateless module (conv, BN) applied to each step of x [T, B, ...]."""
+    T, B = x.shape[:2]
+    y = m(x.reshape(T * B, *x.shape[2:]))
+    return y.reshape(T, B, *y.shape[1:])
+
+
+def seq_steps(seq, x, clk, pairs=None):
+    """An nn.Sequential over x [T, B, ...]: convs and BNs per step, QCFS modules fired; `pairs` (a
+    ModuleList of ON/OFF pairs, nanotrack_ban.run_tower) fire after each depthwise conv."""
+    i = 0
+    for m in seq:
+        if isinstance(m, QCFS):
+            x = clk.fire(m, x)
+        elif isinstance(m, nn.Identity):
+            continue
+        else:
+            x = per_step(m, x)
+            if pairs is not None and isinstance(m, nn.Conv2d) and m.groups > 1:
+                x = clk.fire(pairs[i], x)
+                i += 1
+    return x
+
+
+def backbone_steps(bb, x, clk):
+    """mobilenet_v3.MobileNetV3Small (the student) on the crop x [B, 3, H, W] for T steps: the stem's
+    current is the same every step (direct encoding); the blocks take spikes."""
+    stem = bb.features[0]
+    cur = stem[1](stem[0](x))
+    o = clk.fire(stem[2], cur.unsqueeze(0).expand(clk.T, *cur.shape))
+    for blk in bb.features[1:]:
+        y = seq_steps(blk.conv, o, clk)
+        if blk.residual:
+            y = y + o
+        o = clk.fire(blk.out, y) if isinstance(blk.out, QCFS) else y
+    return o
+
+
+def template_kernel(corr, zs, clk):
+    """The template side of a PixelwiseXCorr: the conv_kernel pair's decoded counts [B, C, hz, wz]."""
+    k = per_step(corr.conv_kernel, zs)
+    if isinstance(corr.q_kernel, QCFS):
+        k = clk.fire(corr.q_kernel, k)
+    return k.mean(0)
+
+
+def correlation_steps(corr, K, xs, clk):
+    """conv_search (pair), the pixel-wise correlation with the template kernel K, the channel
+    attention with the running-mean gate: a[t] [T, B, hz wz, H, W]."""
+    s = per_step(corr.conv_search, xs)
+    if isinstance(corr.q_search, QCFS):
+        s = clk.fire(corr.q_search, s)
+    T, B, C, H, W = s.shape
+    k = K.flatten(2)  # [B, C, n]
+    p = torch.einsum('bcn,tbchw->tbnhw', k, s)
+    ca = corr.CA_layer
+    m = p.mean((3, 4))  # [T, B, n]
+    run = m.cumsum(0) / torch.arange(1, T + 1, dtype=m.dtype).view(T, 1, 1)
+    g = torch.sigmoid(ca.fc2(torch.relu(ca.fc1(run.reshape(T * B, -1, 1, 1))))).reshape(T, B, -1, 1, 1)
+    return p * g
+
+
+def ban_steps(head, K, xs, clk):
+    """nanotrack_ban.BanHead for T steps on the search spikes xs, template kernels K = (K_cls, K_reg):
+    the readout (cls logits, reg distances) [B, 2, H, W], [B, 4, H, W]."""
+    out = []
+    for corr, tower, pairs, pred in ((head.corr_pw_cls, head.cls_pw_tower, head.cls_dw_q, head.cls_pred),
+                                     (head.corr_pw_reg, head.bbox_pw_tower, head.bbox_dw_q, head.bbox_pred)):
+        k = K[0] if corr is head.corr_pw_cls else K[1]
+        a = correlation_steps(corr, k, xs, clk)
+        y = seq_steps(tower, a, clk, pairs)
+        out.append(per_step(pred, y).mean(0))
+    return out[0], torch.exp(out[1])
+
+
+def kernels_steps(head, zs, clk):
+    return template_kernel(head.corr_pw_cls, zs, clk), template_kernel(head.corr_pw_reg, zs, clk)
+
+
+def names_of(model):
+    """{QCFS module: engine site name} (nets.all_sites) for the stats."""
+    import nets
+    mods = dict(model.named_modules())
+    return {mods[q]: s for q, s in nets.all_sites(model).items()}
+
+
+def track_steps(model, z, x, T, v_init=0.5, grad=False, stats=None, zm=None, xm=None, memory=False):
+    """One tracking step of a BAN model (compose_ban.BanModel or nets.build's ModelBuilder), time-stepped:
+    the template pass and the search pass (each T steps), the fusion in front when the model has one
+    (analog, on the frame: it sets the input current). `stats`: a (template, search) pair of Stats,
+    or one for both. Returns (cls, reg)."""
+    if hasattr(model, 'fusion') and zm is not None:
+        z, _ = model.fusion(z, zm)
+        x, _ = model.fusion(x, xm)
+    sz, sx = stats if isinstance(stats, tuple) else (stats, stats)
+    names = names_of(model)
+    ck = Clock(T, v_init, grad, sz, names, memory)
+    zs = backbone_steps(model.backbone, z, ck)
+    K = kernels_steps(model.ban_head, zs, ck)
+    cx = Clock(T, v_init, grad, sx, names, memory)
+    xs = backbone_steps(model.backbone, x, cx)
+    return ban_steps(model.ban_head, K, xs, cx)
+
+
+class SteppedModel(nn.Module):
+    """A BAN model behind pysot_ref's tracker interface (`template(z)`, `track(x) -> {cls, loc}`,
+    `fusion`), run time-stepped for T steps per pass; `stats` collects the spikes of the last template
+    and search passes (Stats)."""
+
+    def __init__(self, model, T, v_init=0.5):
+        super().__init__()
+        self.inner, self.T, self.v_init = model, T, v_init
+        self.names = names_of(model)
+        self.stats = (Stats(), Stats())
+        if hasattr(model, 'fusion'):
+            self.fusion = model.fusion
+
+    def template(self, z):
+        self.stats = (Stats(), self.stats[1])
+        ck = Clock(self.T, self.v_init, False, self.stats[0], self.names)
+        self.K = kernels_steps(self.inner.ban_head, backbone_steps(self.inner.backbone, z, ck), ck)
+
+    def track(self, x):
+        self.stats = (self.stats[0], Stats())
+        cx = Clock(self.T, self.v_init, False, self.stats[1], self.names)
+        cls, loc = ban_steps(self.inner.ban_head, self.K, backbone_steps(self.inner.backbone, x, cx), cx)
+        return {'cls': cls, 'loc': loc}

@@ -1,0 +1,174 @@
+#!/usr/bin/env python3
+"""Hybrid conversion of the default model for the time-stepped schedule (Rathi et al. 2020): start
+from the converted (QCFS, ON/OFF) network and train it *as an SNN*, through its T steps, with a
+surrogate gradient (backpropagation through time), so that the time-stepped network's readouts match
+NanoTrack v2's own outputs (the teacher: cls logits and log reg distances, MSE, as compose_ban.py and
+on_off.py distil), with a firing-rate regulariser.
+
+    python models/train/hybrid.py --timesteps 16 --steps 600 -o models/.cache/hybrid16
+
+The network is models/reference/stepped.py's time-stepped twin of the engine's clock
+(crate/spiketrack/src/snn/clock.rs): membranes from v_init * theta, fire at >=, reset by
+subtraction, spikes carrying theta, currents of step t from the spikes of step t, the running-mean
+attention gate, readouts averaged over the steps. Weights (BN statistics frozen), biases and the
+per-channel thresholds all learn (thresholds at --theta-lr).
+
+Data: the pre-crop cache of the training split of models/split.json (built with --build-cache from
+../shared/data/sequences and ../shared/data/train_extra/sequences); held-out loss on pairs of the
+validation split's cache (--val-cache). Seeded; resumable from <work>/<name>.pt.
+"""
+import argparse
+import json
+import os
+import sys
+import time
+
+import numpy as np
+import torch
+import torch.nn as nn
+import torch.nn.functional as F
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.join(os.path.dirname(HERE), 'reference'))
+import compose_ban  # noqa: E402
+import data  # noqa: E402
+import make_default_fixture  # noqa: E402
+import nets  # noqa: E402
+import stepped  # noqa: E402
+import train  # noqa: E402
+
+MODELS = os.path.dirname(HERE)
+
+
+def split():
+    with open(os.path.join(MODELS, 'split.json')) as f:
+        s = json.load(f)
+    return s['train'], s['validation']
+
+
+def build_cache(names, path, step, frames=None, log=print):
+    seqs = [s for s in data.all_sequences() if s[0] in names]
+    missing = set(names) - {s[0] for s in seqs}
+    assert not missing, f'sequences not found: {sorted(missing)}'
+    data.build_cache(seqs, path, step=step, limit=frames, log=log)
+
+
+def loss_fn(c, r, rc, rr):
+    return F.mse_loss(c, rc) + F.mse_loss(torch.log(r), torch.log(rr))
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('--work', default=os.path.join(MODELS, '.cache', 'hybrid'))
+    ap.add_argument('--base', default=os.path.join(MODELS, 'default'))
+    ap.add_argument('--weights', default=os.path.join(MODELS, '..', '..', 'shared', 'weights'))
+    ap.add_argument('--timesteps', type=int, default=16)
+    ap.add_argument('--steps', type=int, default=600)
+    ap.add_argument('--batch', type=int, default=8)
+    ap.add_argument('--lr', type=float, default=1e-4)
+    ap.add_argument('--theta-lr', type=float, default=2e-3)
+    ap.add_argument('--rate-reg', type=float, default=0.0,
+                    help='weight of the firing-rate regulariser: mean spikes per neuron and step over the sites')
+    ap.add_argument('--no-fusion', action='store_true', help='drop the fusion module (the crop drives the stem directly)')
+    ap.add_argument('--memory', action='store_true',
+                    help="signed neurons with memory (stepped.memory_steps; the model's snn.neuron = memory)")
+    ap.add_argument('--frames', type=int, default=None, help='frames per sequence in the cache (smoke)')
+    ap.add_argument('--eval-batches', type=int, default=4)
+    ap.add_argument('--seed', type=int, default=0)
+    ap.add_argument('--threads', type=int, default=2)
+    ap.add_argument('--name', default=None)
+    ap.add_argument('-o', '--out', required=True)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    torch.manual_seed(a.seed)
+    os.makedirs(a.work, exist_ok=True)
+    tr_names, va_names = split()
+    tr_cache, va_cache = os.path.join(a.work, 'train.npz'), os.path.join(a.work, 'val.npz')
+    for names, path, every in ((tr_names, tr_cache, 2), (va_names, va_cache, 3)):
+        if not os.path.exists(path):
+            build_cache(names, path, every, a.frames)
+    model, cfg = make_default_fixture.load(a.base)
+    T = a.timesteps
+    name = a.name or f'hybrid{T}'
+    if a.no_fusion and hasattr(model, 'fusion'):
+        del model.fusion
+        cfg['architecture'].pop('fusion', None)
+    ref = compose_ban.teacher(a)
+    pairs = data.Pairs(tr_cache, seed=a.seed + 7)
+    names = stepped.names_of(model)
+
+    def forward(z, zm, x, xm, grad, stats=None):
+        return stepped.track_steps(model, z, x, T, cfg['snn'].get('v_init', 0.5), grad, stats,
+                                   zm if hasattr(model, 'fusion') else None, xm, memory=a.memory)
+
+    def evaluate():
+        model.eval()
+        g = data.Pairs(va_cache, seed=1234)
+        tot, rates = 0.0, []
+        with torch.no_grad():
+            for _ in range(a.eval_batches):
+                z, zm, x, xm = (torch.from_numpy(v) for v in g.sample(8)[:4])
+                rc, rr = ref(z, x)
+                st = stepped.Stats()
+                c, r = forward(z, zm, x, xm, False, (None, st))
+                tot += float(loss_fn(c, r, rc, rr))
+                rates.append(float(torch.stack(st.rates).mean()))
+        return tot / a.eval_batches, float(np.mean(rates))
+    l0, r0 = evaluate()
+    print(f'{name}: held-out (validation pairs) time-stepped loss before {l0:.4f}, mean firing rate {r0:.4f}', flush=True)
+    for m in model.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            for p in m.parameters():
+                p.requires_grad = True
+    if hasattr(model, 'fusion'):
+        for p in model.fusion.parameters():
+            p.requires_grad = False
+    thetas = [p for n, p in model.named_parameters() if n.endswith('.theta')]
+    rest = [p for n, p in model.named_parameters() if p.requires_grad and not n.endswith('.theta')]
+    for p in thetas:
+        p.requires_grad = True
+    st = train.Stage(name, a.work, {'model': model}, [{'params': rest, 'lr': a.lr}, {'params': thetas, 'lr': a.theta_lr}],
+                     a.steps, a.lr, every=25)
+    rng = np.random.default_rng(a.seed + 7)
+
+    def step(i):
+        model.train()
+        for m in model.modules():
+            if isinstance(m, nn.BatchNorm2d):
+                m.eval()
+        z, zm, x, xm = (torch.from_numpy(v) for v in pairs.sample(a.batch)[:4])
+        with torch.no_grad():
+            rc, rr = ref(z, x)
+        stats = stepped.Stats()
+        c, r = forward(z, zm, x, xm, True, stats)
+        fit = loss_fn(c, r, rc, rr)
+        rate = torch.stack(stats.rates).mean()
+        loss = fit + a.rate_reg * rate
+        st.opt.zero_grad()
+        loss.backward()
+        st.opt.step()
+        return {'loss': fit.item(), 'rate': rate.item()}
+    t0 = time.time()
+    st.run(step, rng)
+    l1, r1 = evaluate()
+    print(f'{name}: held-out time-stepped loss after {l1:.4f} (before {l0:.4f}), mean firing rate {r1:.4f} '
+          f'(before {r0:.4f}); {time.time() - t0:.0f} s', flush=True)
+    cfg['name'] = 'spiketrack_nanoban_stepped'
+    cfg['snn']['timesteps'] = T
+    cfg['snn']['schedule'] = 'time_stepped'
+    if a.memory:
+        cfg['snn']['neuron'] = 'memory'
+    cfg['provenance'] = dict(cfg.get('provenance', {}))
+    cfg['provenance']['hybrid'] = 'models/train/hybrid.py ' + ' '.join(sys.argv[1:])
+    cfg['provenance']['hybrid_base'] = os.path.relpath(a.base, os.path.dirname(MODELS))
+    extra = {}
+    if hasattr(model, 'fusion'):
+        extra = {}  # the fusion's tensors are part of the state_dict already
+    nets.export(model, cfg, a.out, extra=extra)
+    print('wrote', a.out + '.json', a.out + '.safetensors', flush=True)
+    del names
+
+
+if __name__ == '__main__':
+    main()
