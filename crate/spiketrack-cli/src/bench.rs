@@ -86,9 +86,26 @@ fn default_sequence() -> PathBuf {
     PathBuf::from(data).join("sequences").join("OTB_Man")
 }
 
+/// Most `--frames` (all are decoded and held in memory: 1000 640x480 frames take 920 MB), and most
+/// `--reps` and `--warmup` (each repetition keeps every frame's measurements).
+const MAX_FRAMES: usize = 1000;
+const MAX_REPS: usize = 1000;
+
 pub fn run(a: BenchArgs) -> Result<()> {
     if a.frames < 2 || a.reps == 0 {
         bail!("--frames must be at least 2 and --reps at least 1");
+    }
+    for (flag, n, limit) in [
+        ("--frames", a.frames, MAX_FRAMES),
+        ("--reps", a.reps, MAX_REPS),
+        ("--warmup", a.warmup, MAX_REPS),
+    ] {
+        if n > limit {
+            bail!("{flag} {n} exceeds the limit {limit}");
+        }
+    }
+    for &t in &a.timesteps {
+        model::check_timesteps(t)?;
     }
     let dir = a.sequence.clone().unwrap_or_else(default_sequence);
     let seq = Sequence::open(&dir)?;
@@ -121,9 +138,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         a.timesteps.clone()
     };
     for t in ts {
-        if t == 0 {
-            bail!("--timesteps must be at least 1");
-        }
+        model::check_timesteps(t)?;
         modes.push(Mode::Snn { timesteps: t });
     }
     drop(probe);

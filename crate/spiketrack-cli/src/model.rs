@@ -41,9 +41,7 @@ pub fn mode(name: &str, timesteps: Option<u32>, model: &SiamRpn) -> Result<Mode>
         "ann" => Ok(Mode::Ann),
         "snn" => {
             let t = timesteps.unwrap_or(model.config.snn.timesteps);
-            if t == 0 {
-                bail!("--timesteps must be at least 1");
-            }
+            check_timesteps(t)?;
             Ok(Mode::Snn { timesteps: t })
         }
         other => bail!("unknown --mode `{other}` (expected snn or ann)"),
@@ -116,6 +114,15 @@ pub fn build(
     let net = load(path)?;
     let m = self::mode(mode, timesteps, &net)?;
     build_with(net, m, motion)
+}
+
+/// Checks a `--timesteps` value: at least 1 and at most [`spiketrack::limits::MAX_TIMESTEPS`] (the
+/// bound a model's `snn.timesteps` has too), before anything is allocated for it.
+pub fn check_timesteps(t: u32) -> Result<()> {
+    if t == 0 {
+        bail!("--timesteps must be at least 1");
+    }
+    spiketrack::limits::check_timesteps(t).map_err(|e| anyhow!("--timesteps {t}: {e}"))
 }
 
 /// Applies the motion options to a loaded model and builds its tracker in `mode`.

@@ -54,8 +54,14 @@ fn otb_sequence(name: &str, gt: &[&str]) -> PathBuf {
     d
 }
 
+/// The native binary under test: this build's, or `SPIKETRACK_BIN` (to run these tests against
+/// another build, e.g. an older one).
+fn bin() -> PathBuf {
+    std::env::var_os("SPIKETRACK_BIN").map_or_else(|| PathBuf::from(BIN), PathBuf::from)
+}
+
 fn run<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Output {
-    Command::new(BIN).args(args).output().unwrap()
+    Command::new(bin()).args(args).output().unwrap()
 }
 
 /// `track INPUT --model <fixture> --mode ann --output OUT`, then `extra`.
@@ -78,7 +84,7 @@ fn track_ann(input: &str, out: &Path, extra: &[&str]) -> Vec<String> {
 }
 
 fn run_stdin<S: AsRef<std::ffi::OsStr>>(args: &[S], input: &[u8]) -> Output {
-    let mut c = Command::new(BIN)
+    let mut c = Command::new(bin())
         .args(args)
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
@@ -475,5 +481,221 @@ fn default_model_is_embedded_and_tracks() {
             (cx - gx).abs() < 10.0 && (cy - gy).abs() < 10.0,
             "{b:?} vs {g:?}"
         );
+    }
+}
+
+// Bounds on counts, sizes and rates, and inputs that used to be accepted without a word. The
+// bounds (12-15) are checked natively and, when SPIKETRACK_WASM names the wasm32-wasip1 build
+// (tests/cli/run.sh sets it), under node:wasi and wasmtime too; natively the child's peak RSS is
+// measured (GNU time) and bounded where memory is the point.
+
+/// Where the binary runs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Runtime {
+    Native,
+    Node,
+    Wasmtime,
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn wasm() -> Option<PathBuf> {
+    std::env::var_os("SPIKETRACK_WASM")
+        .filter(|p| !p.is_empty())
+        .map(PathBuf::from)
+}
+
+/// Native, and both WASI runtimes when `SPIKETRACK_WASM` names the .wasm.
+fn runtimes() -> Vec<Runtime> {
+    match wasm() {
+        Some(w) => {
+            assert!(w.is_file(), "SPIKETRACK_WASM={} is not a file", w.display());
+            vec![Runtime::Native, Runtime::Node, Runtime::Wasmtime]
+        }
+        None => {
+            eprintln!("WASI runs skipped: SPIKETRACK_WASM is not set (tests/cli/run.sh sets it)");
+            vec![Runtime::Native]
+        }
+    }
+}
+
+fn command(rt: Runtime) -> Command {
+    match rt {
+        Runtime::Native => Command::new(bin()),
+        Runtime::Node => {
+            let mut c = Command::new("node");
+            c.args(["--no-warnings", "--no-turbo-fast-api-calls"])
+                .arg(repo().join("tests/wasi/run.mjs"))
+                .arg(wasm().unwrap());
+            c
+        }
+        Runtime::Wasmtime => {
+            let mut c = Command::new("python3");
+            c.arg(repo().join("tests/wasi/run_wasmtime.py"))
+                .arg(wasm().unwrap());
+            c
+        }
+    }
+}
+
+/// GNU time, which measures a child's peak RSS. (wait4 on our own child would not do: a child
+/// spawned from this process inherits its peak RSS, the test harness's, through exec.)
+const GNU_TIME: &str = "/usr/bin/time";
+
+/// Runs `args` under `rt` with `input` on stdin: the output and, natively with GNU time, the
+/// child's peak RSS in MiB.
+fn run_on(rt: Runtime, args: &[&str], input: &[u8]) -> (Output, Option<f64>) {
+    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let measured = rt == Runtime::Native && Path::new(GNU_TIME).is_file();
+    let rss_file = std::env::temp_dir().join(format!(
+        "spiketrack-cli-{}-rss-{}",
+        std::process::id(),
+        CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    ));
+    let mut c = if measured {
+        let mut c = Command::new(GNU_TIME);
+        c.arg("-f").arg("%M").arg("-o").arg(&rss_file).arg(bin());
+        c
+    } else {
+        command(rt)
+    };
+    let mut child = c
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut si = child.stdin.take().unwrap();
+    let input = input.to_vec();
+    // the binary may stop reading early (a bad header): a broken pipe is not the test's business
+    let feed = std::thread::spawn(move || drop(si.write_all(&input)));
+    let o = child.wait_with_output().unwrap();
+    feed.join().unwrap();
+    let rss = measured.then(|| {
+        // the last line is `%M` (KiB); a line before it reports a non-zero exit or a signal
+        let t = std::fs::read_to_string(&rss_file).unwrap_or_default();
+        let _ = std::fs::remove_file(&rss_file);
+        t.lines()
+            .last()
+            .and_then(|l| l.trim().parse::<f64>().ok())
+            .map(|k| k / 1024.0)
+    });
+    (o, rss.flatten())
+}
+
+/// Exit 1 with `needle` in the message: no abort, no panic, no trap.
+fn fails_cleanly(rt: Runtime, o: &Output, needle: &str) {
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{rt:?}: expected exit 1: {err}");
+    assert!(
+        err.contains(needle),
+        "{rt:?}: stderr lacks `{needle}`: {err}"
+    );
+    for bad in [
+        "panicked",
+        "memory allocation",
+        "capacity overflow",
+        "RuntimeError",
+    ] {
+        assert!(!err.contains(bad), "{rt:?}: `{bad}` in {err}");
+    }
+}
+
+/// Natively, a peak RSS under `mib` (what the check is about; WASI runtimes add their own).
+fn rss_below(rt: Runtime, rss: Option<f64>, mib: f64, what: &str) {
+    match (rt, rss) {
+        (Runtime::Native, Some(r)) => {
+            eprintln!("{what}: peak RSS {r:.1} MiB (bound {mib} MiB)");
+            assert!(r < mib, "{what}: peak RSS {r:.1} MiB, expected < {mib} MiB");
+        }
+        (Runtime::Native, None) => eprintln!("{what}: peak RSS not measured (no {GNU_TIME})"),
+        _ => {}
+    }
+}
+
+/// A copy of the model pair at `base` (a path without extension) as `dir/name.*`, its JSON
+/// changed by `edit`; returns the .safetensors path.
+fn model_variant(
+    dir: &Path,
+    name: &str,
+    base: &Path,
+    edit: impl FnOnce(&mut serde_json::Value),
+) -> String {
+    let json = std::fs::read_to_string(base.with_extension("json")).unwrap();
+    let mut c: serde_json::Value = serde_json::from_str(&json).unwrap();
+    edit(&mut c);
+    let st = dir.join(format!("{name}.safetensors"));
+    std::fs::write(
+        st.with_extension("json"),
+        serde_json::to_string(&c).unwrap(),
+    )
+    .unwrap();
+    std::fs::copy(base.with_extension("safetensors"), &st).unwrap();
+    st.display().to_string()
+}
+
+fn default_model_base() -> PathBuf {
+    repo().join("models/default")
+}
+
+/// Issue 12: a count from a flag or a model file is checked against its bound before anything
+/// is allocated for it (T = 1e9 aborted natively after 15.7 GB, and panicked under WASI).
+#[test]
+fn absurd_counts_are_refused_before_allocating() {
+    let seq = otb_sequence("counts", &MAN_GT);
+    let s = seq.to_str().unwrap();
+    let m = model();
+    let dir = tmp("counts-models");
+    let tiny = fixtures().join("alex_tiny/model");
+    let big_t = model_variant(&dir, "big_t", &tiny, |c| {
+        c["snn"]["timesteps"] = 1_000_000_000u64.into()
+    });
+    let big_base = model_variant(&dir, "big_base", &tiny, |c| {
+        c["tracker"]["base_size"] = 1_000_000_000u64.into()
+    });
+    let big_convs = model_variant(&dir, "big_convs", &default_model_base(), |c| {
+        c["architecture"]["head"]["num_convs"] = 1_000_000_000u64.into()
+    });
+    let flag = "--timesteps 1000000000: SNN timesteps = 1000000000 exceeds the limit 1024";
+    let bench = ["bench", s, "--model", &m, "--frames", "2", "--warmup", "0"];
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["track", s, "--model", &m, "--timesteps", "1000000000"],
+            flag,
+        ),
+        (
+            vec!["eval", s, "--model", &m, "--timesteps", "1000000000"],
+            flag,
+        ),
+        (
+            [&bench[..], &["--reps", "1", "--timesteps", "4,1000000000"]].concat(),
+            flag,
+        ),
+        (
+            [&bench[..], &["--reps", "1000000000"]].concat(),
+            "--reps 1000000000 exceeds the limit 1000",
+        ),
+        (
+            vec!["track", s, "--model", &big_t],
+            "big_t.json: snn.timesteps = 1000000000 exceeds the limit 1024",
+        ),
+        (
+            vec!["track", s, "--model", &big_convs],
+            "big_convs.json: architecture.head.num_convs = 1000000000 exceeds the limit 64",
+        ),
+        (
+            vec!["track", s, "--model", &big_base, "--mode", "ann"],
+            "big_base.json: tracker.base_size = 1000000000 exceeds the limit 512",
+        ),
+    ];
+    for rt in runtimes() {
+        for (args, needle) in &cases {
+            let (o, rss) = run_on(rt, args, b"");
+            fails_cleanly(rt, &o, needle);
+            rss_below(rt, rss, 100.0, needle);
+        }
     }
 }

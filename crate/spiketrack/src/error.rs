@@ -84,6 +84,15 @@ pub enum Error {
     /// Trajectories and ground truth that do not fit together (lengths, empty sets).
     #[error("evaluation: {0}")]
     Eval(String),
+    /// A count or size over the bound [`crate::limits`] sets for it, refused before anything is
+    /// allocated for it.
+    #[error("{what} = {value} exceeds the limit {limit}")]
+    OverLimit {
+        /// What was counted (`SNN timesteps`, `frame width`, ...).
+        what: String,
+        value: f64,
+        limit: f64,
+    },
     /// Image decoding failed (only with the `image` feature).
     #[error("cannot decode image: {0}")]
     Decode(String),

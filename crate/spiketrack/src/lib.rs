@@ -25,6 +25,7 @@ pub mod error;
 pub mod eval;
 pub mod frame;
 pub mod fusion;
+pub mod limits;
 pub mod model;
 pub mod motion;
 pub mod nn;

@@ -4,6 +4,7 @@
 use crate::energy::EnergyModel;
 use crate::error::{Error, Result};
 use crate::fusion::FusionConfig;
+use crate::limits::{self, MAX_ANCHORS, MAX_SCORE_SIZE, MAX_TIMESTEPS, MAX_TOWER_CONVS};
 use crate::motion::MotionConfig;
 use crate::snn::Normalisation;
 
@@ -411,6 +412,12 @@ impl ModelConfig {
         if t.anchor.stride == 0 {
             return bad("anchor stride must be >= 1".into());
         }
+        limits::check_count("tracker.base_size", t.base_size, MAX_SCORE_SIZE)?;
+        limits::check_count(
+            "tracker score map side ((instance - exemplar) / stride + 1 + base_size)",
+            t.score_size(),
+            MAX_SCORE_SIZE,
+        )?;
         if self.architecture.head.anchor_free() {
             if !t.anchor.ratios.is_empty() || !t.anchor.scales.is_empty() {
                 return bad(
@@ -430,6 +437,7 @@ impl ModelConfig {
                 return bad("anchor ratios and scales must be positive".into());
             }
             let na = t.anchor.ratios.len() * t.anchor.scales.len();
+            limits::check_count("anchors (ratios x scales)", na, MAX_ANCHORS)?;
             if self.architecture.head.anchor_num() != na {
                 return bad(format!(
                     "head has {} anchors, the anchor config {na}",
@@ -440,6 +448,11 @@ impl ModelConfig {
         if self.snn.timesteps == 0 {
             return Err(Error::ZeroTimesteps);
         }
+        limits::check_count(
+            "snn.timesteps",
+            self.snn.timesteps as usize,
+            MAX_TIMESTEPS as usize,
+        )?;
         if !(0.0..=1.0).contains(&self.snn.v_init) {
             return bad(format!(
                 "snn.v_init = {} must be in [0, 1]",
@@ -508,6 +521,9 @@ impl ModelConfig {
         if let Some(m) = &self.motion {
             m.validate()?;
         }
+        if let HeadConfig::PixelwiseBan { num_convs, .. } = &self.architecture.head {
+            limits::check_count("architecture.head.num_convs", *num_convs, MAX_TOWER_CONVS)?;
+        }
         let heads = match &self.architecture.head {
             HeadConfig::DepthwiseRpn { .. } | HeadConfig::PixelwiseBan { .. } => 1,
             HeadConfig::MultiRpn { in_channels, .. } => in_channels.len(),
@@ -518,5 +534,50 @@ impl ModelConfig {
             ));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn over(c: &ModelConfig, what: &str) {
+        match c.validate() {
+            Err(Error::OverLimit { what: w, .. }) => assert_eq!(w, what),
+            other => panic!("{what}: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn counts_are_bounded() {
+        let base = ModelConfig::preset("siamrpn_alex_dwxcorr").unwrap();
+        let mut c = base.clone();
+        c.snn.timesteps = MAX_TIMESTEPS;
+        assert!(c.validate().is_ok());
+        c.snn.timesteps = 1_000_000_000;
+        over(&c, "snn.timesteps");
+        let mut c = base.clone();
+        c.tracker.base_size = usize::MAX;
+        over(&c, "tracker.base_size");
+        let mut c = base.clone();
+        c.tracker.anchor.stride = 1;
+        c.tracker.instance_size = 4096;
+        over(
+            &c,
+            "tracker score map side ((instance - exemplar) / stride + 1 + base_size)",
+        );
+        let mut c = base;
+        c.tracker.anchor.scales = vec![8.0; 20];
+        over(&c, "anchors (ratios x scales)");
+    }
+
+    #[test]
+    fn tower_convs_are_bounded() {
+        let json = include_str!("../../../../models/default.json");
+        let mut c = ModelConfig::from_json(json).unwrap();
+        if let HeadConfig::PixelwiseBan { num_convs, .. } = &mut c.architecture.head {
+            *num_convs = MAX_TOWER_CONVS + 1;
+        }
+        over(&c, "architecture.head.num_convs");
     }
 }

@@ -1,0 +1,58 @@
+//! Bounds on the counts and sizes an input may ask for: a model's JSON, a command line, a frame
+//! header or an event stream. Each is checked before anything is allocated for it, so an absurd
+//! value is an [`Error::OverLimit`] naming the value and the bound instead of an allocation abort
+//! (native) or a `capacity overflow` panic (wasm32). The model config ([`crate::ModelConfig::validate`])
+//! and the CLI's flags and decoders all use these same constants, so a flag and a model file are refused alike.
+use crate::error::{Error, Result};
+
+/// Most SNN timesteps `T` per frame. The SNN runs `T` steps per frame and keeps one current (and one
+/// spike bit) per neuron and step for layers fed by spikes, so memory and time grow linearly in `T`
+/// (the AlexNet test model: about 0.66 MB and 6 ms per step and frame). The default model ships
+/// `T = 16` (QCFS, exact at `T = L`) and rate-coded conversions stop improving after a few hundred
+/// steps; 1024 is 64x the default and the point past which no setting in this project gains anything.
+pub const MAX_TIMESTEPS: u32 = 1024;
+
+/// Most tower blocks (`num_convs`) in an anchor-free head: NanoTrack v2 has 4, the default model 6.
+pub const MAX_TOWER_CONVS: usize = 64;
+
+/// Most anchors per score-map position (`anchor.ratios` x `anchor.scales`; pysot: 5).
+pub const MAX_ANCHORS: usize = 64;
+
+/// Largest score map side `(instance - exemplar) / stride + 1 + base_size` (pysot: 17 to 25, the
+/// default model 16); bounds the anchor and window tables built from it.
+pub const MAX_SCORE_SIZE: usize = 512;
+
+fn over(what: impl Into<String>, value: f64, limit: f64) -> Error {
+    Error::OverLimit {
+        what: what.into(),
+        value,
+        limit,
+    }
+}
+
+/// Checks an SNN simulation length: `1 ..= MAX_TIMESTEPS`.
+///
+/// ```
+/// use spiketrack::limits::{check_timesteps, MAX_TIMESTEPS};
+/// assert!(check_timesteps(16).is_ok());
+/// assert!(check_timesteps(0).is_err());
+/// let e = check_timesteps(1_000_000_000).unwrap_err().to_string();
+/// assert_eq!(e, "SNN timesteps = 1000000000 exceeds the limit 1024");
+/// ```
+pub fn check_timesteps(t: u32) -> Result<()> {
+    if t == 0 {
+        return Err(Error::ZeroTimesteps);
+    }
+    if t > MAX_TIMESTEPS {
+        return Err(over("SNN timesteps", t as f64, MAX_TIMESTEPS as f64));
+    }
+    Ok(())
+}
+
+/// Checks a count named `what` against `limit`.
+pub fn check_count(what: &str, n: usize, limit: usize) -> Result<()> {
+    if n > limit {
+        return Err(over(what, n as f64, limit as f64));
+    }
+    Ok(())
+}
