@@ -202,10 +202,10 @@ pub struct EventsArgs {
     /// Relative per-pixel threshold mismatch.
     #[arg(long, default_value_t = 0.03)]
     mismatch: f32,
-    /// Shot-noise events per pixel per second.
+    /// Shot-noise events per pixel per second (at most 100).
     #[arg(long, default_value_t = 0.0)]
     shot_noise_hz: f32,
-    /// Leak events per pixel per second.
+    /// Leak events per pixel per second (at most 100).
     #[arg(long, default_value_t = 0.0)]
     leak_hz: f32,
     /// Seed of the mismatch and noise.
@@ -213,14 +213,19 @@ pub struct EventsArgs {
     seed: u64,
 }
 
-/// `spiketrack events`: runs the log-intensity emulator over a sequence and writes its events.
+/// `spiketrack events`: runs the log-intensity emulator over a sequence and writes its events,
+/// frame by frame as they are produced (at most [`spiketrack::limits::MAX_EVENTS_PER_FRAME`] of one
+/// frame are held, and the rates are bounded by [`spiketrack::limits::MAX_EVENT_RATE_HZ`]).
 pub fn events(a: EventsArgs) -> Result<()> {
+    use spiketrack::limits::check_event_rate;
     use spiketrack::motion::dvs::quantise_ns;
-    use spiketrack::motion::{events::to_text, DvsConfig, DvsEmulator};
+    use spiketrack::motion::{DvsConfig, DvsEmulator};
     use std::io::Write;
     if !(a.fps.is_finite() && a.fps > 0.0) {
         bail!("--fps {} must be positive", a.fps);
     }
+    check_event_rate("--leak-hz", a.leak_hz)?;
+    check_event_rate("--shot-noise-hz", a.shot_noise_hz)?;
     let seq = crate::source::Sequence::open(&a.input)?;
     let mut emu = DvsEmulator::new(DvsConfig {
         threshold_on: a.threshold,
@@ -245,7 +250,9 @@ pub fn events(a: EventsArgs) -> Result<()> {
         emu.step_events(&view, t0, t1, &mut batch)
             .with_context(|| path.display().to_string())?;
         batch.sort_by(|p, q| p.t.total_cmp(&q.t));
-        out.write_all(to_text(&batch).as_bytes())?;
+        for e in &batch {
+            writeln!(out, "{e}").with_context(|| format!("cannot write {}", a.output.display()))?;
+        }
         n += batch.len();
     }
     out.flush()?;

@@ -699,3 +699,74 @@ fn absurd_counts_are_refused_before_allocating() {
         }
     }
 }
+
+/// Issue 13: `events` bounds the leak and shot-noise rates and the events of one frame, and
+/// writes each frame's events as they come (1e4 Hz of leak took 566 MB for 4 frames before; 1e5
+/// aborted natively and panicked under WASI).
+#[test]
+fn event_rates_and_events_per_frame_are_bounded() {
+    let seq = otb_sequence("rates", &MAN_GT);
+    let s = seq.to_str().unwrap();
+    let d = tmp("rates-out");
+    for rt in runtimes() {
+        let ev = d.join(format!("{rt:?}.txt")).display().to_string();
+        let cases: [(&[&str], &[&str], f64); 4] = [
+            (
+                &["--leak-hz", "10000"],
+                &["--leak-hz = 10000 exceeds the limit 100"],
+                100.0,
+            ),
+            (
+                &["--leak-hz", "100000"],
+                &["--leak-hz = 100000 exceeds the limit 100"],
+                100.0,
+            ),
+            (
+                &["--shot-noise-hz", "1000"],
+                &["--shot-noise-hz = 1000 exceeds the limit 100"],
+                100.0,
+            ),
+            // within the rate bound but at 0.01 fps: 1e4 leak events per pixel and frame, 4.7e8
+            // in the second frame; collecting stops at the 2^22 bound (64 MiB of events)
+            (
+                &["--leak-hz", "100", "--fps", "0.01"],
+                &[
+                    "0002.png: DVS events in one frame interval = ",
+                    "exceeds the limit 4194304",
+                ],
+                160.0,
+            ),
+        ];
+        for (extra, needles, mib) in cases {
+            let args = [&["events", s, "-o", &ev][..], extra].concat();
+            let (o, rss) = run_on(rt, &args, b"");
+            for needle in needles {
+                fails_cleanly(rt, &o, needle);
+            }
+            rss_below(rt, rss, mib, needles[0]);
+        }
+    }
+    // the highest rates allowed, at 30 fps: about 3 + 3 events per pixel and frame, streamed
+    let ev = d.join("ok.txt");
+    let args = [
+        "events",
+        s,
+        "-o",
+        ev.to_str().unwrap(),
+        "--leak-hz",
+        "100",
+        "--shot-noise-hz",
+        "100",
+    ];
+    let (o, rss) = run_on(Runtime::Native, &args, b"");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&ev).unwrap();
+    let times: Vec<f64> = text
+        .lines()
+        .map(|l| l.split(' ').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(times.len() > 1_500_000, "{}", times.len());
+    assert!(times.windows(2).all(|w| w[0] <= w[1]));
+    // written frame by frame: the peak holds one frame's events, not the file's 43 MB
+    rss_below(Runtime::Native, rss, 60.0, "events at the highest rates");
+}

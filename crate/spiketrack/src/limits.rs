@@ -1,8 +1,9 @@
 //! Bounds on the counts and sizes an input may ask for: a model's JSON, a command line, a frame
 //! header or an event stream. Each is checked before anything is allocated for it, so an absurd
 //! value is an [`Error::OverLimit`] naming the value and the bound instead of an allocation abort
-//! (native) or a `capacity overflow` panic (wasm32). The model config ([`crate::ModelConfig::validate`])
-//! and the CLI's flags and decoders all use these same constants, so a flag and a model file are refused alike.
+//! (native) or a `capacity overflow` panic (wasm32). The model config ([`crate::ModelConfig::validate`]),
+//! the DVS emulator ([`crate::motion::DvsConfig::validate`]) and the CLI's flags and decoders all use
+//! these same constants, so a flag and a model file are refused alike.
 use crate::error::{Error, Result};
 
 /// Most SNN timesteps `T` per frame. The SNN runs `T` steps per frame and keeps one current (and one
@@ -21,6 +22,16 @@ pub const MAX_ANCHORS: usize = 64;
 /// Largest score map side `(instance - exemplar) / stride + 1 + base_size` (pysot: 17 to 25, the
 /// default model 16); bounds the anchor and window tables built from it.
 pub const MAX_SCORE_SIZE: usize = 512;
+
+/// Highest leak and shot-noise rate of the DVS emulator, events per pixel per second. Real sensors
+/// leak and fire noise at 0.01 to a few Hz (v2e's defaults are 0.1 Hz and below); 100 Hz is already
+/// three noise events per pixel in every 30 fps frame.
+pub const MAX_EVENT_RATE_HZ: f32 = 100.0;
+
+/// Most events the DVS emulator hands out for one frame interval (2^22, 64 MiB as [`crate::motion::events::Event`]s):
+/// ten times what a DAVIS346's 12 Mev/s readout delivers in a 30 fps frame. Past it,
+/// [`crate::motion::DvsEmulator::step_events`] stops collecting and returns an error.
+pub const MAX_EVENTS_PER_FRAME: usize = 1 << 22;
 
 fn over(what: impl Into<String>, value: f64, limit: f64) -> Error {
     Error::OverLimit {
@@ -45,6 +56,15 @@ pub fn check_timesteps(t: u32) -> Result<()> {
     }
     if t > MAX_TIMESTEPS {
         return Err(over("SNN timesteps", t as f64, MAX_TIMESTEPS as f64));
+    }
+    Ok(())
+}
+
+/// Checks an event rate (Hz, per pixel) named `what` against [`MAX_EVENT_RATE_HZ`] (the sign and
+/// NaN are [`crate::motion::DvsConfig::validate`]'s).
+pub fn check_event_rate(what: &str, hz: f32) -> Result<()> {
+    if hz > MAX_EVENT_RATE_HZ {
+        return Err(over(what, hz as f64, MAX_EVENT_RATE_HZ as f64));
     }
     Ok(())
 }

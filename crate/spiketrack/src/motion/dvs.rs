@@ -28,6 +28,7 @@ use super::{analog_ops, check_size, grey, MotionMap};
 use crate::energy::OpCounts;
 use crate::error::{Error, Result};
 use crate::frame::Frame;
+use crate::limits::{self, MAX_EVENTS_PER_FRAME};
 
 /// Emulator parameters (defaults: v2e's threshold and mismatch; no leak, no shot noise). The 0.2
 /// threshold is also what the measurement behind [`super::mfe::DEFAULT_THRESHOLD`] picks for the
@@ -89,6 +90,8 @@ impl DvsConfig {
                 "dvs parameters out of range (thresholds, cutoff and frame rate > 0; sigma and rates >= 0): {self:?}"
             )));
         }
+        limits::check_event_rate("dvs leak_rate_hz", self.leak_rate_hz)?;
+        limits::check_event_rate("dvs shot_noise_rate_hz", self.shot_noise_rate_hz)?;
         Ok(())
     }
 }
@@ -182,6 +185,8 @@ impl DvsEmulator {
 
     /// [`DvsEmulator::step`], also appending the events with ESIM timestamps in `(t0, t1]`
     /// (seconds, whole nanoseconds; see [`quantise_ns`]) to `sink`, in pixel order then time order.
+    /// At most [`MAX_EVENTS_PER_FRAME`] events are appended per call: a frame with more is an
+    /// [`Error::OverLimit`] giving its count (the emulator has still taken the frame).
     pub fn step_events(
         &mut self,
         frame: &Frame<'_>,
@@ -240,6 +245,8 @@ impl DvsEmulator {
         let leak = self.config.leak_rate_hz * dt;
         let p_shot = (self.config.shot_noise_rate_hz * dt) as f64;
         let mut events = 0u64;
+        // events of this frame for the sink, collected while within the bound
+        let (mut sunk, cap) = (0u64, MAX_EVENTS_PER_FRAME as u64);
         for i in 0..n {
             let (ton, toff) = (st.theta_on[i], st.theta_off[i]);
             if leak > 0.0 {
@@ -255,7 +262,8 @@ impl DvsEmulator {
                 noff = (-d / toff).floor() as u32;
                 st.reference[i] = r0 - noff as f32 * toff;
             }
-            if let Some((t0, t1, out)) = sink.as_mut() {
+            sunk += non as u64 + noff as u64;
+            if let Some((t0, t1, out)) = sink.as_mut().filter(|_| sunk <= cap) {
                 let (lp, lc) = (st.last[i] as f64, l[i] as f64);
                 let (x, y) = ((i % w) as u16, (i / w) as u16);
                 let (q0, q1) = (quantise_ns(*t0), quantise_ns(*t1));
@@ -286,11 +294,12 @@ impl DvsEmulator {
                 // drawn with or without a sink, so `step` and `step_events` stay on one stream
                 let frac = 1.0 - self.rng.uniform();
                 if on {
-                    non += 1;
+                    non = non.saturating_add(1);
                 } else {
-                    noff += 1;
+                    noff = noff.saturating_add(1);
                 }
-                if let Some((t0, t1, out)) = sink.as_mut() {
+                sunk += 1;
+                if let Some((t0, t1, out)) = sink.as_mut().filter(|_| sunk <= cap) {
                     let t = quantise_ns(*t0 + frac * (*t1 - *t0))
                         .max(quantise_ns(quantise_ns(*t0) + 1e-9))
                         .min(quantise_ns(*t1));
@@ -299,7 +308,7 @@ impl DvsEmulator {
                 }
             }
             st.last[i] = l[i];
-            events += (non + noff) as u64;
+            events += non as u64 + noff as u64;
             counts.on[i] = non.min(255) as u8;
             counts.off[i] = noff.min(255) as u8;
             if non > 0 {
@@ -308,6 +317,13 @@ impl DvsEmulator {
             if noff > 0 {
                 map.off[i] = 255;
             }
+        }
+        if sink.is_some() && sunk > cap {
+            return Err(Error::OverLimit {
+                what: "DVS events in one frame interval".into(),
+                value: sunk as f64,
+                limit: cap as f64,
+            });
         }
         let macs = base + n as u64 + events;
         Ok((map, counts, analog_ops("motion.dvs", macs)))
@@ -487,5 +503,41 @@ mod tests {
         assert!(d.primed());
         d.reset();
         assert!(!d.primed());
+    }
+
+    #[test]
+    fn rates_and_events_per_frame_are_bounded() {
+        for c in [
+            DvsConfig {
+                leak_rate_hz: 1e4,
+                ..exact()
+            },
+            DvsConfig {
+                shot_noise_rate_hz: 101.0,
+                ..exact()
+            },
+        ] {
+            assert!(matches!(
+                DvsEmulator::new(c),
+                Err(Error::OverLimit { limit, .. }) if limit == 100.0
+            ));
+        }
+        // 100 Hz of leak at a frame rate that makes a third of the bound per pixel and frame: four
+        // pixels are over it, the frame is refused and the sink holds at most the bound
+        let mut d = DvsEmulator::new(DvsConfig {
+            leak_rate_hz: 100.0,
+            frame_rate_hz: 100.0 / (MAX_EVENTS_PER_FRAME as f32 / 3.0),
+            ..exact()
+        })
+        .unwrap();
+        let mut ev = Vec::new();
+        d.step_events(&grey(&[9, 9, 9, 9]), 0.0, 0.0, &mut ev)
+            .unwrap();
+        let e = d.step_events(&grey(&[9, 9, 9, 9]), 0.0, 1.0, &mut ev);
+        match e {
+            Err(Error::OverLimit { value, .. }) => assert!(value > MAX_EVENTS_PER_FRAME as f64),
+            other => panic!("{other:?}"),
+        }
+        assert!(ev.len() <= MAX_EVENTS_PER_FRAME);
     }
 }

@@ -87,11 +87,19 @@ pub fn parse_text(text: &str, order: ColumnOrder) -> Result<Vec<Event>> {
     Ok(out)
 }
 
-/// Writes events in the `t x y p` text format (polarity 1/0; times with nanosecond digits).
+/// One line of the text format, without its newline: `t x y p` (polarity 1/0; times with
+/// nanosecond digits). A writer can stream events with `writeln!(w, "{e}")`.
+impl std::fmt::Display for Event {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{:.9} {} {} {}", self.t, self.x, self.y, self.on as u8)
+    }
+}
+
+/// Writes events in the `t x y p` text format (one [`Event`] display per line).
 pub fn to_text(events: &[Event]) -> String {
     let mut s = String::with_capacity(events.len() * 24);
     for e in events {
-        s.push_str(&format!("{:.9} {} {} {}\n", e.t, e.x, e.y, e.on as u8));
+        s.push_str(&format!("{e}\n"));
     }
     s
 }
