@@ -770,3 +770,85 @@ fn event_rates_and_events_per_frame_are_bounded() {
     // written frame by frame: the peak holds one frame's events, not the file's 43 MB
     rss_below(Runtime::Native, rss, 60.0, "events at the highest rates");
 }
+
+/// A VOT-layout sequence (frames beside `groundtruth.txt`) of the fixture frames.
+fn vot_sequence(name: &str, gt: &[String]) -> PathBuf {
+    let d = tmp(name).join("vot_man");
+    std::fs::create_dir_all(&d).unwrap();
+    for i in 1..=10 {
+        let f = format!("{i:04}.png");
+        std::fs::copy(fixtures().join("frames/OTB_Man").join(&f), d.join(&f)).unwrap();
+    }
+    std::fs::write(d.join("groundtruth.txt"), gt.join("\n") + "\n").unwrap();
+    d
+}
+
+/// `x,y,w,h` as VOT's 8-value corner polygon.
+fn corners(rect: &str) -> String {
+    let v: Vec<f64> = rect.split(',').map(|t| t.parse().unwrap()).collect();
+    let (x, y, w, h) = (v[0], v[1], v[2], v[3]);
+    format!("{x},{y},{},{y},{},{},{x},{}", x + w, x + w, y + h, y + h)
+}
+
+/// Issue 14: a ground-truth line has 4 values (x,y,w,h) or 8 (VOT's corners), else the file and
+/// line are named; a polygon without area is an error too (10 values were read as a polygon).
+#[test]
+fn ground_truth_lines_take_4_or_8_values_and_polygons_with_area() {
+    let row = |n: usize| {
+        (0..n)
+            .map(|i| (40 + i % 30).to_string())
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    let mut seqs = Vec::new();
+    for (line, n) in [(1, 10), (3, 12), (5, 100)] {
+        let mut gt: Vec<String> = MAN_GT.iter().map(|s| s.to_string()).collect();
+        gt[line - 1] = if n == 10 {
+            // the issue's line: two boxes run together
+            "69,48,26,39,70,50,26,39,71,50".into()
+        } else {
+            row(n)
+        };
+        let gt: Vec<&str> = gt.iter().map(|s| s.as_str()).collect();
+        let d = otb_sequence(&format!("gt{n}"), &gt);
+        let needle =
+            format!("groundtruth_rect.txt: line {line}: {n} values; expected 4 (x,y,w,h) or 8");
+        seqs.push((d, needle));
+    }
+    let polys: Vec<String> = MAN_GT.iter().map(|r| corners(r)).collect();
+    let good = vot_sequence("gt-vot", &polys);
+    for (line, bad) in [
+        (1, "69,48,69,48,69,48,69,48"),
+        (2, "70,50,80,60,90,70,100,80"),
+    ] {
+        let mut p = polys.clone();
+        p[line - 1] = bad.into();
+        let d = vot_sequence(&format!("gt-degenerate-{line}"), &p);
+        seqs.push((
+            d,
+            format!("groundtruth.txt: line {line}: degenerate polygon {bad}: zero area"),
+        ));
+    }
+    let m = model();
+    for rt in runtimes() {
+        for (d, needle) in &seqs {
+            let s = d.to_str().unwrap();
+            let (o, _) = run_on(rt, &["track", s, "--model", &m, "--mode", "ann"], b"");
+            fails_cleanly(rt, &o, needle);
+        }
+        // 8-value polygons of the same boxes start from the same place (pysot's axis-aligned box)
+        let out = good.parent().unwrap().join(format!("{rt:?}.txt"));
+        let args = track_ann(good.to_str().unwrap(), &out, &[]);
+        let args: Vec<&str> = args.iter().map(|a| a.as_str()).collect();
+        let (o, _) = run_on(rt, &args, b"");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let b = boxes(&out);
+        assert_eq!(b.len(), 10);
+        let c = (b[0][0] + b[0][2] / 2.0, b[0][1] + b[0][3] / 2.0);
+        assert!(
+            (c.0 - 82.0).abs() < 1.0 && (c.1 - 67.5).abs() < 1.0,
+            "{:?}",
+            b[0]
+        );
+    }
+}

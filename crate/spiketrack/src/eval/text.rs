@@ -2,7 +2,8 @@
 //! strings (the callers do the file I/O and add the file name to errors).
 //!
 //! * Ground truth: one region per line, 4 values `x,y,w,h` (OTB; separated by commas, tabs or
-//!   spaces, decimals allowed; `NaN` marks a frame without a target) or 8 values (VOT corners).
+//!   spaces, decimals allowed; `NaN` marks a frame without a target) or 8 values (VOT corners, not
+//!   all on one line); any other count is an error.
 //! * OTB results: `x,y,w,h` per frame, the first line being the initial box.
 //! * VOT results (`<seq>_001.txt`): `1` (init), `2` (failure), `0` (unknown) or a region.
 use super::region::Region;
@@ -55,6 +56,48 @@ fn region(v: &[f64], lineno: usize) -> Result<Region> {
     }
 }
 
+/// A ground-truth region: exactly 4 values (a rectangle) or 8 (VOT's 4-corner polygon with a
+/// non-zero area; NaN corners, a frame without a target, are kept like NaN rectangles).
+fn gt_region(v: &[f64], lineno: usize) -> Result<Region> {
+    let bad = |message: String| Error::Parse {
+        line: lineno,
+        message,
+    };
+    match v.len() {
+        4 => Ok(Region::Rect(BBox::new(v[0], v[1], v[2], v[3]))),
+        8 => {
+            let p: Vec<(f64, f64)> = v.chunks_exact(2).map(|p| (p[0], p[1])).collect();
+            // twice the signed area (shoelace); zero for collinear corners or a single point
+            let area2: f64 = (0..4)
+                .map(|i| {
+                    let (a, b) = (p[i], p[(i + 1) % 4]);
+                    a.0 * b.1 - b.0 * a.1
+                })
+                .sum();
+            // relative to the polygon's extent (rounding leaves ~1e-16 of collinear float corners)
+            let extent = |k: usize| {
+                let c = v.iter().skip(k).step_by(2);
+                c.clone().fold(f64::NEG_INFINITY, |a, &b| a.max(b))
+                    - c.fold(f64::INFINITY, |a, &b| a.min(b))
+            };
+            let side = extent(0).max(extent(1)).max(1.0);
+            if area2.abs() <= 1e-9 * side * side {
+                return Err(bad(format!(
+                    "degenerate polygon {}: zero area (collinear or coinciding corners)",
+                    v.iter()
+                        .map(|x| x.to_string())
+                        .collect::<Vec<_>>()
+                        .join(",")
+                )));
+            }
+            Ok(Region::Polygon(p))
+        }
+        n => Err(bad(format!(
+            "{n} values; expected 4 (x,y,w,h) or 8 (polygon corners x1,y1,...,x4,y4)"
+        ))),
+    }
+}
+
 /// Parses a ground-truth file.
 ///
 /// ```
@@ -62,11 +105,13 @@ fn region(v: &[f64], lineno: usize) -> Result<Region> {
 /// let gt = parse_groundtruth("1,2,3,4\n5\t6\t7\t8\n").unwrap();
 /// assert_eq!(gt[1], Region::Rect(BBox::new(5.0, 6.0, 7.0, 8.0)));
 /// assert!(parse_groundtruth("1,2,3\n").is_err());
+/// assert!(parse_groundtruth("1,2,3,4,5,6,7,8,9,10\n").is_err());
+/// assert!(parse_groundtruth("0,0,1,1,2,2,3,3\n").is_err());
 /// ```
 pub fn parse_groundtruth(text: &str) -> Result<Vec<Region>> {
     lines(text)?
         .into_iter()
-        .map(|(n, l)| region(&values(l, n)?, n))
+        .map(|(n, l)| gt_region(&values(l, n)?, n))
         .collect()
 }
 
@@ -185,6 +230,28 @@ mod tests {
             parse_vot_results("7\n"),
             Err(Error::Parse { line: 1, .. })
         ));
+    }
+
+    #[test]
+    fn ground_truth_takes_4_or_8_values_and_a_real_polygon() {
+        let rect = "69,48,26,39";
+        for (text, line) in [
+            (format!("{rect}\n69,48,26,39,70,50,26,39,71,50\n"), 2),
+            (format!("{rect},1,2,3,4,5,6,7,8\n"), 1),
+            (format!("{rect}\n{rect}\n1,2,3,4,5,6\n"), 3),
+            ("0,0,10,10,20,20,30,30\n".into(), 1),
+            ("5,5,5,5,5,5,5,5\n".into(), 1),
+            ("0,0,10,0,10,0,0,0\n".into(), 1),
+        ] {
+            match parse_groundtruth(&text) {
+                Err(Error::Parse { line: l, message }) => assert_eq!(l, line, "{text}: {message}"),
+                other => panic!("{text}: {other:?}"),
+            }
+        }
+        let gt = parse_groundtruth("0,0,4,0,4,2,0,2\nNaN,NaN,NaN,NaN,NaN,NaN,NaN,NaN\n").unwrap();
+        assert_eq!(gt[0].bbox(), BBox::new(0.0, 0.0, 5.0, 3.0));
+        // results keep reading any polygon (trackers may write them)
+        assert!(parse_vot_results("1\n0,0,4,0,4,2\n").is_ok());
     }
 
     #[test]
