@@ -2,6 +2,7 @@
 //! streams. Every error names the file (and line or frame) it came from.
 use anyhow::{anyhow, bail, Context, Result};
 use spiketrack::eval::{text, Region};
+use spiketrack::limits::{self, MAX_FRAME_PIXELS, MAX_FRAME_SIDE};
 use spiketrack::{Frame, PixelFormat};
 use std::io::BufRead;
 use std::path::{Path, PathBuf};
@@ -46,11 +47,24 @@ pub fn images_in(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(v)
 }
 
-/// Decodes an image file into a frame (grey images stay grey).
+/// Decodes an image file into a frame (grey images stay grey). The size is read from the header
+/// and checked against the frame bounds Y4M has too ([`MAX_FRAME_SIDE`], [`MAX_FRAME_PIXELS`])
+/// before any pixel is decoded.
 pub fn load_image(path: &Path) -> Result<OwnedFrame> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let img = image::load_from_memory(&bytes)
-        .with_context(|| format!("cannot decode frame {}", path.display()))?;
+    let what = || format!("cannot decode frame {}", path.display());
+    let reader = || image::ImageReader::new(std::io::Cursor::new(&bytes[..])).with_guessed_format();
+    let header = reader().with_context(what)?;
+    let (w, h) = header.into_dimensions().with_context(what)?;
+    limits::check_frame_size(w as usize, h as usize).with_context(what)?;
+    let mut decoder = reader().with_context(what)?;
+    let mut bound = image::Limits::default();
+    bound.max_image_width = Some(MAX_FRAME_SIDE as u32);
+    bound.max_image_height = Some(MAX_FRAME_SIDE as u32);
+    // the decoded buffer, up to 16-bit RGBA
+    bound.max_alloc = Some(MAX_FRAME_PIXELS as u64 * 8);
+    decoder.limits(bound);
+    let img = decoder.decode().with_context(what)?;
     let (width, height) = (img.width() as usize, img.height() as usize);
     let (data, format) = match img {
         image::DynamicImage::ImageLuma8(b) => (b.into_raw(), PixelFormat::Grey),
@@ -227,9 +241,7 @@ impl<R: BufRead> Y4m<R> {
             (Some(w), Some(h)) => (w, h),
             _ => bail!("Y4M header lacks a valid W (width) or H (height): `{line}`"),
         };
-        if width.saturating_mul(height) > 1 << 26 {
-            bail!("Y4M frame size {width}x{height} is too large");
-        }
+        limits::check_frame_size(width, height).map_err(|e| anyhow!("Y4M header: {e}"))?;
         Ok(Y4m {
             reader,
             width,
@@ -320,6 +332,10 @@ mod tests {
         assert!(e(b"YUV4MPEG2 W10\n").contains("H (height)"));
         assert!(e(b"YUV4MPEG2 W10 H10 C420p10\n").contains("not supported"));
         assert!(e(&[b'Y'; 5000]).contains("newline"));
+        assert!(
+            e(b"YUV4MPEG2 W20000 H20000\n").contains("frame width = 20000 exceeds the limit 16384")
+        );
+        assert!(e(b"YUV4MPEG2 W16384 H16384\n").contains("exceeds the limit 67108864"));
         let mut data = clip("YUV4MPEG2 W4 H4", 1, 4, 4);
         data.truncate(data.len() - 3);
         let mut y = Y4m::new(&data[..]).unwrap();

@@ -852,3 +852,47 @@ fn ground_truth_lines_take_4_or_8_values_and_polygons_with_area() {
         );
     }
 }
+
+/// A valid `w x h` 1-bit grey PNG written row by row (a few hundred KB for 20000x20000; decoded,
+/// 400 MB of grey).
+fn big_png(path: &Path, w: u32, h: u32) {
+    let f = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+    let mut e = png::Encoder::new(f, w, h);
+    e.set_color(png::ColorType::Grayscale);
+    e.set_depth(png::BitDepth::One);
+    e.set_compression(png::Compression::Fast);
+    let mut s = e.write_header().unwrap().into_stream_writer().unwrap();
+    let row = vec![0u8; w.div_ceil(8) as usize];
+    for _ in 0..h {
+        s.write_all(&row).unwrap();
+    }
+    s.finish().unwrap();
+}
+
+/// Issue 15: an image's size is read from its header and refused past the bound Y4M has too,
+/// before any pixel is decoded (a 20000x20000 PNG took 1.96 GB natively, 2.8 GB under WASI).
+#[test]
+fn frame_sizes_are_checked_from_the_header_before_decoding() {
+    let seq = otb_sequence("huge", &MAN_GT);
+    big_png(&seq.join("img/0001.png"), 20000, 20000);
+    let s = seq.to_str().unwrap();
+    let m = model();
+    let y4m = b"YUV4MPEG2 W20000 H20000 F30:1 C420jpeg\nFRAME\n";
+    for rt in runtimes() {
+        let (o, rss) = run_on(rt, &["track", s, "--model", &m, "--mode", "ann"], b"");
+        fails_cleanly(
+            rt,
+            &o,
+            "0001.png: frame width = 20000 exceeds the limit 16384",
+        );
+        rss_below(rt, rss, 100.0, "20000x20000 PNG");
+        // the same bound as a Y4M stream's
+        let args = ["track", "-", "--model", &m, "--init", "1,1,5,5"];
+        let (o, _) = run_on(rt, &args, y4m);
+        fails_cleanly(
+            rt,
+            &o,
+            "Y4M header: frame width = 20000 exceeds the limit 16384",
+        );
+    }
+}

@@ -23,6 +23,12 @@ pub const MAX_ANCHORS: usize = 64;
 /// default model 16); bounds the anchor and window tables built from it.
 pub const MAX_SCORE_SIZE: usize = 512;
 
+/// Largest frame side in pixels, for decoded images and Y4M streams alike.
+pub const MAX_FRAME_SIDE: usize = 16384;
+
+/// Most pixels in a frame (2^26, e.g. 8192x8192: 192 MiB as RGB), for images and Y4M alike.
+pub const MAX_FRAME_PIXELS: usize = 1 << 26;
+
 /// Highest leak and shot-noise rate of the DVS emulator, events per pixel per second. Real sensors
 /// leak and fire noise at 0.01 to a few Hz (v2e's defaults are 0.1 Hz and below); 100 Hz is already
 /// three noise events per pixel in every 30 fps frame.
@@ -56,6 +62,33 @@ pub fn check_timesteps(t: u32) -> Result<()> {
     }
     if t > MAX_TIMESTEPS {
         return Err(over("SNN timesteps", t as f64, MAX_TIMESTEPS as f64));
+    }
+    Ok(())
+}
+
+/// Checks a frame size against [`MAX_FRAME_SIDE`] and [`MAX_FRAME_PIXELS`] (zero sizes are left to
+/// the frame's own checks).
+///
+/// ```
+/// use spiketrack::limits::check_frame_size;
+/// assert!(check_frame_size(640, 480).is_ok());
+/// assert!(check_frame_size(20000, 20).is_err());
+/// assert!(check_frame_size(16384, 16384).is_err());
+/// ```
+pub fn check_frame_size(width: usize, height: usize) -> Result<()> {
+    if width > MAX_FRAME_SIDE {
+        return Err(over("frame width", width as f64, MAX_FRAME_SIDE as f64));
+    }
+    if height > MAX_FRAME_SIDE {
+        return Err(over("frame height", height as f64, MAX_FRAME_SIDE as f64));
+    }
+    let pixels = width.saturating_mul(height);
+    if pixels > MAX_FRAME_PIXELS {
+        return Err(over(
+            format!("pixels of a {width}x{height} frame"),
+            pixels as f64,
+            MAX_FRAME_PIXELS as f64,
+        ));
     }
     Ok(())
 }
