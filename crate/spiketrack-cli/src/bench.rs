@@ -122,6 +122,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     if frames.len() < 2 {
         bail!("{} has fewer than 2 frames", dir.display());
     }
+    crate::track::check_init(&init, &frames[0], &seq.frames[0].display().to_string())?;
     let runtime = a.runtime.clone().unwrap_or_else(|| {
         if cfg!(target_os = "wasi") {
             "wasm32-wasip1"

@@ -137,9 +137,16 @@ pub fn run(args: EvalArgs) -> Result<Vec<TrackerResult>> {
     } else {
         args.trackers.clone()
     };
-    let mut all = Vec::new();
+    // every spec is checked before any tracker runs
+    let mut parsed = Vec::new();
     for spec in &specs {
-        let (name, source) = match spec.split_once('=') {
+        parsed.push(match spec.split_once('=') {
+            Some((n, _)) if n.trim().is_empty() => {
+                bail!("--tracker `{spec}`: the NAME before `=` is empty (expected NAME=RESULTS_DIR)")
+            }
+            Some((_, "")) => {
+                bail!("--tracker `{spec}`: the RESULTS_DIR after `=` is empty (expected NAME=RESULTS_DIR)")
+            }
             Some((n, d)) => (n.to_string(), Source::Files(PathBuf::from(d))),
             None if spec == "spiketrack" => (
                 spec.clone(),
@@ -151,8 +158,11 @@ pub fn run(args: EvalArgs) -> Result<Vec<TrackerResult>> {
                 },
             ),
             None => bail!("--tracker `{spec}`: expected `spiketrack` or NAME=RESULTS_DIR"),
-        };
-        all.push(run_tracker(&name, &source, &seqs, &args)?);
+        });
+    }
+    let mut all = Vec::new();
+    for (name, source) in &parsed {
+        all.push(run_tracker(name, source, &seqs, &args)?);
     }
     let suffix = match args.shard {
         Some((i, n)) => format!("-shard-{i}-of-{n}"),

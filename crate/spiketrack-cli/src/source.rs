@@ -47,16 +47,83 @@ pub fn images_in(dir: &Path) -> Result<Vec<PathBuf>> {
     Ok(v)
 }
 
+/// Checks that a JPEG stream is complete: its segments parse from the start-of-image marker
+/// through every scan's entropy-coded data to the end-of-image marker (bytes after it are ignored).
+/// The `image` crate decodes a truncated JPEG without a word, filling the rest with grey.
+fn check_jpeg_complete(b: &[u8]) -> std::result::Result<(), String> {
+    let cut = || {
+        Err(format!(
+            "truncated JPEG: its {} bytes end before the end-of-image marker",
+            b.len()
+        ))
+    };
+    if !b.starts_with(&[0xFF, 0xD8]) {
+        return Err("not a JPEG stream (no start-of-image marker)".into());
+    }
+    let mut i = 2;
+    loop {
+        match b.get(i) {
+            None => return cut(),
+            Some(0xFF) => {}
+            Some(_) => return Err(format!("corrupt JPEG: no marker at byte {i}")),
+        }
+        while b.get(i) == Some(&0xFF) {
+            i += 1; // fill bytes
+        }
+        let Some(&marker) = b.get(i) else {
+            return cut();
+        };
+        i += 1;
+        match marker {
+            0xD9 => return Ok(()),
+            0x01 | 0xD0..=0xD7 => continue, // no length: TEM, RSTn
+            _ => {}
+        }
+        let Some(len) = b
+            .get(i..i + 2)
+            .map(|l| u16::from_be_bytes([l[0], l[1]]) as usize)
+        else {
+            return cut();
+        };
+        if len < 2 {
+            return Err(format!("corrupt JPEG: segment length {len} at byte {i}"));
+        }
+        i += len;
+        if i > b.len() {
+            return cut();
+        }
+        if marker == 0xDA {
+            // a scan's entropy-coded data runs to the next marker other than stuffing and RSTn
+            loop {
+                let Some(k) = b[i..].iter().position(|&v| v == 0xFF) else {
+                    return cut();
+                };
+                i += k;
+                match b.get(i + 1) {
+                    None => return cut(),
+                    Some(0x00 | 0xD0..=0xD7) => i += 2,
+                    Some(0xFF) => i += 1,
+                    Some(_) => break,
+                }
+            }
+        }
+    }
+}
+
 /// Decodes an image file into a frame (grey images stay grey). The size is read from the header
 /// and checked against the frame bounds Y4M has too ([`MAX_FRAME_SIDE`], [`MAX_FRAME_PIXELS`])
-/// before any pixel is decoded.
+/// before any pixel is decoded; a truncated JPEG is an error.
 pub fn load_image(path: &Path) -> Result<OwnedFrame> {
     let bytes = std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
     let what = || format!("cannot decode frame {}", path.display());
     let reader = || image::ImageReader::new(std::io::Cursor::new(&bytes[..])).with_guessed_format();
     let header = reader().with_context(what)?;
+    let format = header.format();
     let (w, h) = header.into_dimensions().with_context(what)?;
     limits::check_frame_size(w as usize, h as usize).with_context(what)?;
+    if format == Some(image::ImageFormat::Jpeg) {
+        check_jpeg_complete(&bytes).map_err(|e| anyhow!("{}: {e}", what()))?;
+    }
     let mut decoder = reader().with_context(what)?;
     let mut bound = image::Limits::default();
     bound.max_image_width = Some(MAX_FRAME_SIDE as u32);
@@ -322,6 +389,24 @@ mod tests {
         assert_eq!(y.next_frame().unwrap().unwrap().data.len(), 45);
         assert!(y.next_frame().unwrap().is_some());
         assert!(y.next_frame().unwrap().is_none());
+    }
+
+    #[test]
+    fn truncated_jpegs_are_found_and_complete_ones_pass() {
+        let px: Vec<u8> = (0..64 * 48 * 3).map(|i| (i * 7 % 251) as u8).collect();
+        let mut jpg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpg, 90)
+            .encode(&px, 64, 48, image::ExtendedColorType::Rgb8)
+            .unwrap();
+        assert!(check_jpeg_complete(&jpg).is_ok());
+        let mut tail = jpg.clone();
+        tail.extend_from_slice(b"trailing bytes after EOI");
+        assert!(check_jpeg_complete(&tail).is_ok());
+        for cut in [3, 20, jpg.len() / 2, jpg.len() - 2, jpg.len() - 1] {
+            let e = check_jpeg_complete(&jpg[..cut]).unwrap_err();
+            assert!(e.contains("truncated"), "{cut}: {e}");
+        }
+        assert!(check_jpeg_complete(b"\x89PNG").is_err());
     }
 
     #[test]

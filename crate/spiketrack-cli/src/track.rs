@@ -140,6 +140,20 @@ pub fn parse_box(s: &str) -> Result<BBox> {
     }
 }
 
+/// Refuses an initial box wider or taller than the first frame (`label` names the frame): the
+/// tracker would start from a target it can never see whole. A box that only reaches past an
+/// edge (a target entering the view) is fine.
+pub fn check_init(b: &BBox, frame: &OwnedFrame, label: &str) -> Result<()> {
+    if b.w > frame.width as f64 || b.h > frame.height as f64 {
+        bail!(
+            "{label}: the initial box {b} is larger than the {}x{} frame",
+            frame.width,
+            frame.height
+        );
+    }
+    Ok(())
+}
+
 enum Frames {
     Files(Vec<PathBuf>),
     Stream(Box<Y4m<std::io::BufReader<std::io::Stdin>>>),
@@ -232,6 +246,7 @@ pub fn run(args: TrackArgs) -> Result<()> {
             None => None,
         };
         let report = if i == 0 {
+            check_init(&init, &frame, &label)?;
             let t = std::time::Instant::now();
             match &map {
                 Some(m) => tracker.init_with_motion(&view, init, m),

@@ -896,3 +896,179 @@ fn frame_sizes_are_checked_from_the_header_before_decoding() {
         );
     }
 }
+
+/// The fixture frames as JPEGs (quality 90) in an OTB layout.
+fn jpeg_sequence(name: &str) -> PathBuf {
+    let d = tmp(name).join("OTB_Man");
+    std::fs::create_dir_all(d.join("img")).unwrap();
+    for i in 1..=10 {
+        let img = image::open(fixtures().join(format!("frames/OTB_Man/{i:04}.png")))
+            .unwrap()
+            .to_rgb8();
+        let mut jpg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpg, 90)
+            .encode_image(&img)
+            .unwrap();
+        std::fs::write(d.join("img").join(format!("{i:04}.jpg")), jpg).unwrap();
+    }
+    std::fs::write(d.join("groundtruth_rect.txt"), MAN_GT.join("\n") + "\n").unwrap();
+    d
+}
+
+/// Issue 16: a truncated JPEG is an error (it decoded with grey in place of the missing rows);
+/// the frames before it keep their results.
+#[test]
+fn a_truncated_jpeg_is_an_error() {
+    let seq = jpeg_sequence("jpeg");
+    let out = seq.parent().unwrap().join("res.txt");
+    let o = run(&track_ann(seq.to_str().unwrap(), &out, &[]));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(boxes(&out).len(), 10);
+    let f = seq.join("img/0004.jpg");
+    let jpg = std::fs::read(&f).unwrap();
+    for keep in [jpg.len() / 2, jpg.len() - 2] {
+        std::fs::write(&f, &jpg[..keep]).unwrap();
+        let o = run(&track_ann(seq.to_str().unwrap(), &out, &[]));
+        fails_cleanly(Runtime::Native, &o, "0004.jpg: truncated JPEG");
+        assert_eq!(boxes(&out).len(), 3, "frames 1-3 are kept");
+    }
+}
+
+/// The default model with its first threshold tensor's first value set to `v`.
+fn default_model_with_threshold(dir: &Path, name: &str, v: f32) -> (String, String) {
+    let st = model_variant(dir, name, &default_model_base(), |_| {});
+    let mut b = std::fs::read(&st).unwrap();
+    let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&b[8..8 + n]).unwrap();
+    let (tensor, info) = header
+        .as_object()
+        .unwrap()
+        .iter()
+        .find(|(k, _)| k.starts_with("snn.threshold."))
+        .unwrap();
+    assert_eq!(info["dtype"], "F32");
+    let at = 8 + n + info["data_offsets"][0].as_u64().unwrap() as usize;
+    b[at..at + 4].copy_from_slice(&v.to_le_bytes());
+    std::fs::write(&st, b).unwrap();
+    (st, tensor.clone())
+}
+
+/// Issue 16: SNN thresholds <= 0 and `qcfs_levels` 0 in a model are errors naming the tensor or
+/// field (they loaded and ran before).
+#[test]
+fn thresholds_and_qcfs_levels_are_checked() {
+    let seq = otb_sequence("thresholds", &MAN_GT);
+    let s = seq.to_str().unwrap();
+    let dir = tmp("threshold-models");
+    for (name, v) in [("zero", 0.0), ("negative", -1.0)] {
+        let (st, tensor) = default_model_with_threshold(&dir, name, v);
+        let o = run(&["track", s, "--model", &st]);
+        fails_cleanly(
+            Runtime::Native,
+            &o,
+            &format!("{name}.safetensors: tensor `{tensor}` holds threshold {v} at index 0; SNN thresholds must be > 0"),
+        );
+    }
+    let q0 = model_variant(&dir, "qcfs0", &default_model_base(), |c| {
+        c["snn"]["qcfs_levels"] = 0.into()
+    });
+    fails_cleanly(
+        Runtime::Native,
+        &run(&["track", s, "--model", &q0, "--mode", "ann"]),
+        "qcfs0.json: invalid model config: snn.qcfs_levels = 0 must be >= 1",
+    );
+}
+
+/// Issue 16: a negative event time names its line; an initial box larger than the frame and
+/// `--tracker =DIR` (no name) are errors (all three ran to exit 0 before).
+#[test]
+fn negative_event_times_oversized_init_boxes_and_unnamed_trackers_are_errors() {
+    let seq = otb_sequence("silent", &MAN_GT);
+    let s = seq.to_str().unwrap();
+    let d = tmp("silent-out");
+    let ev = d.join("ev.txt");
+    std::fs::write(&ev, "# t x y p\n-0.5 2 2 1\n0.0 1 1 1\n0.01 3 3 1\n").unwrap();
+    let fm = fusion_model();
+    let o = run(&[
+        "track",
+        s,
+        "--model",
+        &fm,
+        "--mode",
+        "ann",
+        "--events",
+        ev.to_str().unwrap(),
+    ]);
+    fails_cleanly(
+        Runtime::Native,
+        &o,
+        "ev.txt: line 2: timestamp -0.5 is negative",
+    );
+    let m = model();
+    let out = d.join("out.txt");
+    let o = run(&track_ann(s, &out, &["--init", "0,0,300,100"]));
+    fails_cleanly(
+        Runtime::Native,
+        &o,
+        "0001.png: the initial box [0, 0, 300, 100] is larger than the 241x193 frame",
+    );
+    let o = run(&[
+        "bench",
+        s,
+        "--model",
+        &m,
+        "--frames",
+        "2",
+        "--reps",
+        "1",
+        "--init",
+        "0,0,100,200",
+    ]);
+    fails_cleanly(Runtime::Native, &o, "larger than the 241x193 frame");
+    // a box that only reaches past an edge (a target entering the view) still starts
+    let o = run(&track_ann(s, &out, &["--init", "200,150,60,60"]));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // results to score: the ground truth itself
+    let results = d.join("results");
+    std::fs::create_dir_all(&results).unwrap();
+    std::fs::write(results.join("OTB_Man.txt"), MAN_GT.join("\n") + "\n").unwrap();
+    let r = results.display().to_string();
+    let report = d.join("report").display().to_string();
+    let ok = run(&[
+        "eval",
+        s,
+        "--tracker",
+        &format!("gt={r}"),
+        "--report",
+        &report,
+    ]);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    for (spec, needle) in [
+        (format!("={r}"), "the NAME before `=` is empty"),
+        (format!(" ={r}"), "the NAME before `=` is empty"),
+        ("gt=".to_string(), "the RESULTS_DIR after `=` is empty"),
+    ] {
+        let o = run(&[
+            "eval",
+            s,
+            "--tracker",
+            "spiketrack",
+            "--model",
+            &m,
+            "--tracker",
+            &spec,
+            "--report",
+            &report,
+        ]);
+        fails_cleanly(Runtime::Native, &o, needle);
+        // refused before our tracker ran over the dataset
+        assert!(
+            !String::from_utf8_lossy(&o.stderr).contains("OTB_Man: "),
+            "{spec}"
+        );
+    }
+}

@@ -55,6 +55,16 @@ pub enum Error {
     /// NaN or infinity in a weight tensor.
     #[error("tensor `{name}` holds a non-finite value at index {index}")]
     NonFiniteWeight { name: String, index: usize },
+    /// An SNN threshold (`snn.threshold.*`) that is zero or negative: IF neurons would fire at
+    /// every step (or never) and rates would divide by it.
+    #[error(
+        "tensor `{name}` holds threshold {value} at index {index}; SNN thresholds must be > 0"
+    )]
+    BadThreshold {
+        name: String,
+        index: usize,
+        value: f32,
+    },
     /// A model configuration that cannot be parsed.
     #[error("invalid model config: {0}")]
     Config(String),

@@ -453,6 +453,9 @@ impl ModelConfig {
             self.snn.timesteps as usize,
             MAX_TIMESTEPS as usize,
         )?;
+        if self.snn.qcfs_levels == Some(0) {
+            return bad("snn.qcfs_levels = 0 must be >= 1".into());
+        }
         if !(0.0..=1.0).contains(&self.snn.v_init) {
             return bad(format!(
                 "snn.v_init = {} must be in [0, 1]",
@@ -566,9 +569,12 @@ mod tests {
             &c,
             "tracker score map side ((instance - exemplar) / stride + 1 + base_size)",
         );
-        let mut c = base;
+        let mut c = base.clone();
         c.tracker.anchor.scales = vec![8.0; 20];
         over(&c, "anchors (ratios x scales)");
+        let mut c = base;
+        c.snn.qcfs_levels = Some(0);
+        assert!(matches!(c.validate(), Err(Error::Config(m)) if m.contains("qcfs_levels")));
     }
 
     #[test]

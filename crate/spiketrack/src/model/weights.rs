@@ -82,8 +82,8 @@ fn f16_to_f32(h: u16) -> f32 {
 }
 
 impl Weights {
-    /// Parses a safetensors buffer. Truncated or corrupt files, unsupported dtypes and NaN/inf values
-    /// are errors; `num_batches_tracked` counters (PyTorch BN bookkeeping) are skipped.
+    /// Parses a safetensors buffer. Truncated or corrupt files, unsupported dtypes, NaN/inf values
+    /// and SNN thresholds (`snn.threshold.*`) <= 0 are errors; `num_batches_tracked` counters (PyTorch BN bookkeeping) are skipped.
     pub fn from_safetensors(bytes: &[u8]) -> Result<Weights> {
         let st = safetensors::SafeTensors::deserialize(bytes)
             .map_err(|e| Error::CorruptWeights(e.to_string()))?;
@@ -103,6 +103,12 @@ impl Weights {
             }
             if let Some(index) = data.iter().position(|v| !v.is_finite()) {
                 return Err(Error::NonFiniteWeight { name, index });
+            }
+            if name.starts_with(THRESHOLD_PREFIX) {
+                if let Some(index) = data.iter().position(|&v| v <= 0.0) {
+                    let value = data[index];
+                    return Err(Error::BadThreshold { name, index, value });
+                }
             }
             tensors.insert(
                 name,
@@ -307,5 +313,20 @@ mod tests {
             Weights::from_safetensors(&bytes),
             Err(Error::NonFiniteWeight { .. })
         ));
+        m.remove("nan");
+        for bad in [0.0, -1.0] {
+            m.insert(
+                format!("{THRESHOLD_PREFIX}site"),
+                Tensor {
+                    shape: vec![2],
+                    data: vec![1.0, bad],
+                },
+            );
+            let bytes = Weights::to_safetensors(&m).unwrap();
+            assert!(matches!(
+                Weights::from_safetensors(&bytes),
+                Err(Error::BadThreshold { index: 1, .. })
+            ));
+        }
     }
 }

@@ -3,7 +3,7 @@
 //! Text format: one event per line, `t x y p` (seconds, column, row, polarity 1/0 or 1/-1), the
 //! layout of the RPG event-camera datasets' `events.txt` (Mueggler et al., IJRR 2017) and of ESIM's
 //! output; [`ColumnOrder::Xytp`] reads `x y t p` files. Blank lines and lines starting with `#` are
-//! skipped. Times must not decrease.
+//! skipped. Times must not be negative nor decrease.
 //!
 //! Accumulation: the events with `t0 < t <= t1` (after the previous frame, up to this one) set 255 in the map's ON plane (positive polarity)
 //! or OFF plane (negative) at `(x, y)`: the same map [`super::Mfe`] makes from frames.
@@ -66,6 +66,9 @@ pub fn parse_text(text: &str, order: ColumnOrder) -> Result<Vec<Event>> {
             .map_err(|_| bad(format!("timestamp `{ts}` is not a number")))?;
         if !t.is_finite() {
             return Err(bad(format!("timestamp `{ts}` is not finite")));
+        }
+        if t < 0.0 {
+            return Err(bad(format!("timestamp {t} is negative (times start at 0)")));
         }
         if t < last_t {
             return Err(bad(format!("timestamp {t} goes back from {last_t}")));
@@ -215,6 +218,8 @@ mod tests {
             ("0.1 1 70000 1", 1),
             ("0.2 1 1 1\n0.1 1 1 1", 2),
             ("inf 1 1 1", 1),
+            ("0.1 1 1 1\n-0.5 1 1 1", 2),
+            ("-1e-9 1 1 1", 1),
         ] {
             match parse_text(text, ColumnOrder::Txyp) {
                 Err(Error::Parse { line: l, .. }) => assert_eq!(l, line, "{text}"),
