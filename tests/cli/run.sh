@@ -1,21 +1,30 @@
 #!/usr/bin/env bash
-# End-to-end CLI checks on real sequences: the same `spiketrack` source natively, under node:wasi and
-# under wasmtime must write identical result files; eval and bench smoke runs under WASI; the metric
-# cross-check against got10k and vot-toolkit. Needs the shared data (SPIKETRACK_DATA, default
-# ../shared/data) and the metrics venv that .ci/run makes (METRICS_PY).
+# End-to-end CLI checks: the bounds on counts, sizes and rates and the ground-truth checks under
+# WASI (the fixture frames: no shared data needed); then, on real sequences, the same `spiketrack`
+# source natively, under node:wasi and under wasmtime must write identical result files; eval and
+# bench smoke runs under WASI; the metric cross-check against got10k and vot-toolkit. The second part
+# needs the shared data (SPIKETRACK_DATA, default ../shared/data) and the metrics venv that .ci/run
+# makes (METRICS_PY).
 set -euo pipefail
 cd "$(dirname "$0")/../.."
 source tests/wasm/env.sh
-DATA=$(realpath -m "${SPIKETRACK_DATA:-../shared/data}")
-if [ ! -d "$DATA/sequences" ]; then
-  echo "SKIPPED tests/cli/run.sh: no sequences at $DATA (set SPIKETRACK_DATA)"
-  exit 0
-fi
-METRICS_PY=${METRICS_PY:-target/venv-metrics/bin/python}
 cargo build -q --release -p spiketrack-cli
 cargo build -q --release --target wasm32-wasip1 -p spiketrack-cli
 NATIVE=target/release/spiketrack
 WASM=target/wasm32-wasip1/release/spiketrack.wasm
+
+# the CLI tests of the bounds (issue items 12-15) again, each case natively, under node:wasi and
+# under wasmtime: exit 1 with the bound in the message, no abort, panic or trap
+SPIKETRACK_WASM=$PWD/$WASM cargo test -q -p spiketrack-cli --test cli -- \
+  absurd_counts event_rates ground_truth_lines frame_sizes
+echo "ok: bounds and ground-truth checks natively, under node:wasi and under wasmtime"
+
+DATA=$(realpath -m "${SPIKETRACK_DATA:-../shared/data}")
+if [ ! -d "$DATA/sequences" ]; then
+  echo "SKIPPED the rest of tests/cli/run.sh: no sequences at $DATA (set SPIKETRACK_DATA)"
+  exit 0
+fi
+METRICS_PY=${METRICS_PY:-target/venv-metrics/bin/python}
 NODE="node --no-warnings --no-turbo-fast-api-calls tests/wasi/run.mjs $WASM"
 WASMTIME="python3 tests/wasi/run_wasmtime.py $WASM"
 MODEL=$PWD/crate/spiketrack/tests/fixtures/alex_tiny/model.safetensors
