@@ -91,9 +91,26 @@ fn default_sequence() -> PathBuf {
     PathBuf::from(data).join("sequences").join("OTB_Man")
 }
 
+/// Most `--frames` (all are decoded and held in memory: 1000 640x480 frames take 920 MB), and most
+/// `--reps` and `--warmup` (each repetition keeps every frame's measurements).
+const MAX_FRAMES: usize = 1000;
+const MAX_REPS: usize = 1000;
+
 pub fn run(a: BenchArgs) -> Result<()> {
     if a.frames < 2 || a.reps == 0 {
         bail!("--frames must be at least 2 and --reps at least 1");
+    }
+    for (flag, n, limit) in [
+        ("--frames", a.frames, MAX_FRAMES),
+        ("--reps", a.reps, MAX_REPS),
+        ("--warmup", a.warmup, MAX_REPS),
+    ] {
+        if n > limit {
+            bail!("{flag} {n} exceeds the limit {limit}");
+        }
+    }
+    for &t in &a.timesteps {
+        model::check_timesteps(t)?;
     }
     let dir = a.sequence.clone().unwrap_or_else(default_sequence);
     let seq = Sequence::open(&dir)?;
@@ -110,6 +127,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
     if frames.len() < 2 {
         bail!("{} has fewer than 2 frames", dir.display());
     }
+    crate::track::check_init(&init, &frames[0], &seq.frames[0].display().to_string())?;
     let runtime = a.runtime.clone().unwrap_or_else(|| {
         if cfg!(target_os = "wasi") {
             "wasm32-wasip1"
@@ -134,9 +152,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
             .collect::<Result<Vec<_>>>()?
     };
     for t in ts {
-        if t == 0 {
-            bail!("--timesteps must be at least 1");
-        }
+        model::check_timesteps(t)?;
         for &s in &schedules {
             modes.push(Mode::snn_on(t, s));
         }

@@ -54,8 +54,14 @@ fn otb_sequence(name: &str, gt: &[&str]) -> PathBuf {
     d
 }
 
+/// The native binary under test: this build's, or `SPIKETRACK_BIN` (to run these tests against
+/// another build, e.g. an older one).
+fn bin() -> PathBuf {
+    std::env::var_os("SPIKETRACK_BIN").map_or_else(|| PathBuf::from(BIN), PathBuf::from)
+}
+
 fn run<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Output {
-    Command::new(BIN).args(args).output().unwrap()
+    Command::new(bin()).args(args).output().unwrap()
 }
 
 /// `track INPUT --model <fixture> --mode ann --output OUT`, then `extra`.
@@ -78,7 +84,7 @@ fn track_ann(input: &str, out: &Path, extra: &[&str]) -> Vec<String> {
 }
 
 fn run_stdin<S: AsRef<std::ffi::OsStr>>(args: &[S], input: &[u8]) -> Output {
-    let mut c = Command::new(BIN)
+    let mut c = Command::new(bin())
         .args(args)
         .stdin(Stdio::piped())
         .stdout(Stdio::piped())
@@ -474,6 +480,595 @@ fn default_model_is_embedded_and_tracks() {
         assert!(
             (cx - gx).abs() < 10.0 && (cy - gy).abs() < 10.0,
             "{b:?} vs {g:?}"
+        );
+    }
+}
+
+// Bounds on counts, sizes and rates, and inputs that used to be accepted without a word. The
+// bounds (12-15) are checked natively and, when SPIKETRACK_WASM names the wasm32-wasip1 build
+// (tests/cli/run.sh sets it), under node:wasi and wasmtime too; natively the child's peak RSS is
+// measured (GNU time) and bounded where memory is the point.
+
+/// Where the binary runs.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Runtime {
+    Native,
+    Node,
+    Wasmtime,
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn wasm() -> Option<PathBuf> {
+    std::env::var_os("SPIKETRACK_WASM")
+        .filter(|p| !p.is_empty())
+        .map(PathBuf::from)
+}
+
+/// Native, and both WASI runtimes when `SPIKETRACK_WASM` names the .wasm.
+fn runtimes() -> Vec<Runtime> {
+    match wasm() {
+        Some(w) => {
+            assert!(w.is_file(), "SPIKETRACK_WASM={} is not a file", w.display());
+            vec![Runtime::Native, Runtime::Node, Runtime::Wasmtime]
+        }
+        None => {
+            eprintln!("WASI runs skipped: SPIKETRACK_WASM is not set (tests/cli/run.sh sets it)");
+            vec![Runtime::Native]
+        }
+    }
+}
+
+fn command(rt: Runtime) -> Command {
+    match rt {
+        Runtime::Native => Command::new(bin()),
+        Runtime::Node => {
+            let mut c = Command::new("node");
+            c.args(["--no-warnings", "--no-turbo-fast-api-calls"])
+                .arg(repo().join("tests/wasi/run.mjs"))
+                .arg(wasm().unwrap());
+            c
+        }
+        Runtime::Wasmtime => {
+            let mut c = Command::new("python3");
+            c.arg(repo().join("tests/wasi/run_wasmtime.py"))
+                .arg(wasm().unwrap());
+            c
+        }
+    }
+}
+
+/// GNU time, which measures a child's peak RSS. (wait4 on our own child would not do: a child
+/// spawned from this process inherits its peak RSS, the test harness's, through exec.)
+const GNU_TIME: &str = "/usr/bin/time";
+
+/// Runs `args` under `rt` with `input` on stdin: the output and, natively with GNU time, the
+/// child's peak RSS in MiB.
+fn run_on(rt: Runtime, args: &[&str], input: &[u8]) -> (Output, Option<f64>) {
+    static CALLS: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+    let measured = rt == Runtime::Native && Path::new(GNU_TIME).is_file();
+    let rss_file = std::env::temp_dir().join(format!(
+        "spiketrack-cli-{}-rss-{}",
+        std::process::id(),
+        CALLS.fetch_add(1, std::sync::atomic::Ordering::Relaxed)
+    ));
+    let mut c = if measured {
+        let mut c = Command::new(GNU_TIME);
+        c.arg("-f").arg("%M").arg("-o").arg(&rss_file).arg(bin());
+        c
+    } else {
+        command(rt)
+    };
+    let mut child = c
+        .args(args)
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut si = child.stdin.take().unwrap();
+    let input = input.to_vec();
+    // the binary may stop reading early (a bad header): a broken pipe is not the test's business
+    let feed = std::thread::spawn(move || drop(si.write_all(&input)));
+    let o = child.wait_with_output().unwrap();
+    feed.join().unwrap();
+    let rss = measured.then(|| {
+        // the last line is `%M` (KiB); a line before it reports a non-zero exit or a signal
+        let t = std::fs::read_to_string(&rss_file).unwrap_or_default();
+        let _ = std::fs::remove_file(&rss_file);
+        t.lines()
+            .last()
+            .and_then(|l| l.trim().parse::<f64>().ok())
+            .map(|k| k / 1024.0)
+    });
+    (o, rss.flatten())
+}
+
+/// Exit 1 with `needle` in the message: no abort, no panic, no trap.
+fn fails_cleanly(rt: Runtime, o: &Output, needle: &str) {
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{rt:?}: expected exit 1: {err}");
+    assert!(
+        err.contains(needle),
+        "{rt:?}: stderr lacks `{needle}`: {err}"
+    );
+    for bad in [
+        "panicked",
+        "memory allocation",
+        "capacity overflow",
+        "RuntimeError",
+    ] {
+        assert!(!err.contains(bad), "{rt:?}: `{bad}` in {err}");
+    }
+}
+
+/// Natively, a peak RSS under `mib` (what the check is about; WASI runtimes add their own).
+fn rss_below(rt: Runtime, rss: Option<f64>, mib: f64, what: &str) {
+    match (rt, rss) {
+        (Runtime::Native, Some(r)) => {
+            eprintln!("{what}: peak RSS {r:.1} MiB (bound {mib} MiB)");
+            assert!(r < mib, "{what}: peak RSS {r:.1} MiB, expected < {mib} MiB");
+        }
+        (Runtime::Native, None) => eprintln!("{what}: peak RSS not measured (no {GNU_TIME})"),
+        _ => {}
+    }
+}
+
+/// A copy of the model pair at `base` (a path without extension) as `dir/name.*`, its JSON
+/// changed by `edit`; returns the .safetensors path.
+fn model_variant(
+    dir: &Path,
+    name: &str,
+    base: &Path,
+    edit: impl FnOnce(&mut serde_json::Value),
+) -> String {
+    let json = std::fs::read_to_string(base.with_extension("json")).unwrap();
+    let mut c: serde_json::Value = serde_json::from_str(&json).unwrap();
+    edit(&mut c);
+    let st = dir.join(format!("{name}.safetensors"));
+    std::fs::write(
+        st.with_extension("json"),
+        serde_json::to_string(&c).unwrap(),
+    )
+    .unwrap();
+    std::fs::copy(base.with_extension("safetensors"), &st).unwrap();
+    st.display().to_string()
+}
+
+fn default_model_base() -> PathBuf {
+    repo().join("models/default")
+}
+
+/// Issue 12: a count from a flag or a model file is checked against its bound before anything
+/// is allocated for it (T = 1e9 aborted natively after 15.7 GB, and panicked under WASI).
+#[test]
+fn absurd_counts_are_refused_before_allocating() {
+    let seq = otb_sequence("counts", &MAN_GT);
+    let s = seq.to_str().unwrap();
+    let m = model();
+    let dir = tmp("counts-models");
+    let tiny = fixtures().join("alex_tiny/model");
+    let big_t = model_variant(&dir, "big_t", &tiny, |c| {
+        c["snn"]["timesteps"] = 1_000_000_000u64.into()
+    });
+    let big_base = model_variant(&dir, "big_base", &tiny, |c| {
+        c["tracker"]["base_size"] = 1_000_000_000u64.into()
+    });
+    let big_convs = model_variant(&dir, "big_convs", &default_model_base(), |c| {
+        c["architecture"]["head"]["num_convs"] = 1_000_000_000u64.into()
+    });
+    let flag = "--timesteps 1000000000: SNN timesteps = 1000000000 exceeds the limit 1024";
+    let bench = ["bench", s, "--model", &m, "--frames", "2", "--warmup", "0"];
+    let cases: Vec<(Vec<&str>, &str)> = vec![
+        (
+            vec!["track", s, "--model", &m, "--timesteps", "1000000000"],
+            flag,
+        ),
+        (
+            vec!["eval", s, "--model", &m, "--timesteps", "1000000000"],
+            flag,
+        ),
+        (
+            [&bench[..], &["--reps", "1", "--timesteps", "4,1000000000"]].concat(),
+            flag,
+        ),
+        (
+            [&bench[..], &["--reps", "1000000000"]].concat(),
+            "--reps 1000000000 exceeds the limit 1000",
+        ),
+        (
+            vec!["track", s, "--model", &big_t],
+            "big_t.json: snn.timesteps = 1000000000 exceeds the limit 1024",
+        ),
+        (
+            vec!["track", s, "--model", &big_convs],
+            "big_convs.json: architecture.head.num_convs = 1000000000 exceeds the limit 64",
+        ),
+        (
+            vec!["track", s, "--model", &big_base, "--mode", "ann"],
+            "big_base.json: tracker.base_size = 1000000000 exceeds the limit 512",
+        ),
+    ];
+    for rt in runtimes() {
+        for (args, needle) in &cases {
+            let (o, rss) = run_on(rt, args, b"");
+            fails_cleanly(rt, &o, needle);
+            rss_below(rt, rss, 100.0, needle);
+        }
+    }
+}
+
+/// Issue 13: `events` bounds the leak and shot-noise rates and the events of one frame, and
+/// writes each frame's events as they come (1e4 Hz of leak took 566 MB for 4 frames before; 1e5
+/// aborted natively and panicked under WASI).
+#[test]
+fn event_rates_and_events_per_frame_are_bounded() {
+    let seq = otb_sequence("rates", &MAN_GT);
+    let s = seq.to_str().unwrap();
+    let d = tmp("rates-out");
+    for rt in runtimes() {
+        let ev = d.join(format!("{rt:?}.txt")).display().to_string();
+        let cases: [(&[&str], &[&str], f64); 4] = [
+            (
+                &["--leak-hz", "10000"],
+                &["--leak-hz = 10000 exceeds the limit 100"],
+                100.0,
+            ),
+            (
+                &["--leak-hz", "100000"],
+                &["--leak-hz = 100000 exceeds the limit 100"],
+                100.0,
+            ),
+            (
+                &["--shot-noise-hz", "1000"],
+                &["--shot-noise-hz = 1000 exceeds the limit 100"],
+                100.0,
+            ),
+            // within the rate bound but at 0.01 fps: 1e4 leak events per pixel and frame, 4.7e8
+            // in the second frame; collecting stops at the 2^22 bound (64 MiB of events)
+            (
+                &["--leak-hz", "100", "--fps", "0.01"],
+                &[
+                    "0002.png: DVS events in one frame interval = ",
+                    "exceeds the limit 4194304",
+                ],
+                160.0,
+            ),
+        ];
+        for (extra, needles, mib) in cases {
+            let args = [&["events", s, "-o", &ev][..], extra].concat();
+            let (o, rss) = run_on(rt, &args, b"");
+            for needle in needles {
+                fails_cleanly(rt, &o, needle);
+            }
+            rss_below(rt, rss, mib, needles[0]);
+        }
+    }
+    // the highest rates allowed, at 30 fps: about 3 + 3 events per pixel and frame, streamed
+    let ev = d.join("ok.txt");
+    let args = [
+        "events",
+        s,
+        "-o",
+        ev.to_str().unwrap(),
+        "--leak-hz",
+        "100",
+        "--shot-noise-hz",
+        "100",
+    ];
+    let (o, rss) = run_on(Runtime::Native, &args, b"");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let text = std::fs::read_to_string(&ev).unwrap();
+    let times: Vec<f64> = text
+        .lines()
+        .map(|l| l.split(' ').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(times.len() > 1_500_000, "{}", times.len());
+    assert!(times.windows(2).all(|w| w[0] <= w[1]));
+    // written frame by frame: the peak holds one frame's events, not the file's 43 MB
+    rss_below(Runtime::Native, rss, 60.0, "events at the highest rates");
+}
+
+/// A VOT-layout sequence (frames beside `groundtruth.txt`) of the fixture frames.
+fn vot_sequence(name: &str, gt: &[String]) -> PathBuf {
+    let d = tmp(name).join("vot_man");
+    std::fs::create_dir_all(&d).unwrap();
+    for i in 1..=10 {
+        let f = format!("{i:04}.png");
+        std::fs::copy(fixtures().join("frames/OTB_Man").join(&f), d.join(&f)).unwrap();
+    }
+    std::fs::write(d.join("groundtruth.txt"), gt.join("\n") + "\n").unwrap();
+    d
+}
+
+/// `x,y,w,h` as VOT's 8-value corner polygon.
+fn corners(rect: &str) -> String {
+    let v: Vec<f64> = rect.split(',').map(|t| t.parse().unwrap()).collect();
+    let (x, y, w, h) = (v[0], v[1], v[2], v[3]);
+    format!("{x},{y},{},{y},{},{},{x},{}", x + w, x + w, y + h, y + h)
+}
+
+/// Issue 14: a ground-truth line has 4 values (x,y,w,h) or 8 (VOT's corners), else the file and
+/// line are named; a polygon without area is an error too (10 values were read as a polygon).
+#[test]
+fn ground_truth_lines_take_4_or_8_values_and_polygons_with_area() {
+    let row = |n: usize| {
+        (0..n)
+            .map(|i| (40 + i % 30).to_string())
+            .collect::<Vec<_>>()
+            .join(",")
+    };
+    let mut seqs = Vec::new();
+    for (line, n) in [(1, 10), (3, 12), (5, 100)] {
+        let mut gt: Vec<String> = MAN_GT.iter().map(|s| s.to_string()).collect();
+        gt[line - 1] = if n == 10 {
+            // the issue's line: two boxes run together
+            "69,48,26,39,70,50,26,39,71,50".into()
+        } else {
+            row(n)
+        };
+        let gt: Vec<&str> = gt.iter().map(|s| s.as_str()).collect();
+        let d = otb_sequence(&format!("gt{n}"), &gt);
+        let needle =
+            format!("groundtruth_rect.txt: line {line}: {n} values; expected 4 (x,y,w,h) or 8");
+        seqs.push((d, needle));
+    }
+    let polys: Vec<String> = MAN_GT.iter().map(|r| corners(r)).collect();
+    let good = vot_sequence("gt-vot", &polys);
+    for (line, bad) in [
+        (1, "69,48,69,48,69,48,69,48"),
+        (2, "70,50,80,60,90,70,100,80"),
+    ] {
+        let mut p = polys.clone();
+        p[line - 1] = bad.into();
+        let d = vot_sequence(&format!("gt-degenerate-{line}"), &p);
+        seqs.push((
+            d,
+            format!("groundtruth.txt: line {line}: degenerate polygon {bad}: zero area"),
+        ));
+    }
+    let m = model();
+    for rt in runtimes() {
+        for (d, needle) in &seqs {
+            let s = d.to_str().unwrap();
+            let (o, _) = run_on(rt, &["track", s, "--model", &m, "--mode", "ann"], b"");
+            fails_cleanly(rt, &o, needle);
+        }
+        // 8-value polygons of the same boxes start from the same place (pysot's axis-aligned box)
+        let out = good.parent().unwrap().join(format!("{rt:?}.txt"));
+        let args = track_ann(good.to_str().unwrap(), &out, &[]);
+        let args: Vec<&str> = args.iter().map(|a| a.as_str()).collect();
+        let (o, _) = run_on(rt, &args, b"");
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let b = boxes(&out);
+        assert_eq!(b.len(), 10);
+        let c = (b[0][0] + b[0][2] / 2.0, b[0][1] + b[0][3] / 2.0);
+        assert!(
+            (c.0 - 82.0).abs() < 1.0 && (c.1 - 67.5).abs() < 1.0,
+            "{:?}",
+            b[0]
+        );
+    }
+}
+
+/// A valid `w x h` 1-bit grey PNG written row by row (a few hundred KB for 20000x20000; decoded,
+/// 400 MB of grey).
+fn big_png(path: &Path, w: u32, h: u32) {
+    let f = std::io::BufWriter::new(std::fs::File::create(path).unwrap());
+    let mut e = png::Encoder::new(f, w, h);
+    e.set_color(png::ColorType::Grayscale);
+    e.set_depth(png::BitDepth::One);
+    e.set_compression(png::Compression::Fast);
+    let mut s = e.write_header().unwrap().into_stream_writer().unwrap();
+    let row = vec![0u8; w.div_ceil(8) as usize];
+    for _ in 0..h {
+        s.write_all(&row).unwrap();
+    }
+    s.finish().unwrap();
+}
+
+/// Issue 15: an image's size is read from its header and refused past the bound Y4M has too,
+/// before any pixel is decoded (a 20000x20000 PNG took 1.96 GB natively, 2.8 GB under WASI).
+#[test]
+fn frame_sizes_are_checked_from_the_header_before_decoding() {
+    let seq = otb_sequence("huge", &MAN_GT);
+    big_png(&seq.join("img/0001.png"), 20000, 20000);
+    let s = seq.to_str().unwrap();
+    let m = model();
+    let y4m = b"YUV4MPEG2 W20000 H20000 F30:1 C420jpeg\nFRAME\n";
+    for rt in runtimes() {
+        let (o, rss) = run_on(rt, &["track", s, "--model", &m, "--mode", "ann"], b"");
+        fails_cleanly(
+            rt,
+            &o,
+            "0001.png: frame width = 20000 exceeds the limit 16384",
+        );
+        rss_below(rt, rss, 100.0, "20000x20000 PNG");
+        // the same bound as a Y4M stream's
+        let args = ["track", "-", "--model", &m, "--init", "1,1,5,5"];
+        let (o, _) = run_on(rt, &args, y4m);
+        fails_cleanly(
+            rt,
+            &o,
+            "Y4M header: frame width = 20000 exceeds the limit 16384",
+        );
+    }
+}
+
+/// The fixture frames as JPEGs (quality 90) in an OTB layout.
+fn jpeg_sequence(name: &str) -> PathBuf {
+    let d = tmp(name).join("OTB_Man");
+    std::fs::create_dir_all(d.join("img")).unwrap();
+    for i in 1..=10 {
+        let img = image::open(fixtures().join(format!("frames/OTB_Man/{i:04}.png")))
+            .unwrap()
+            .to_rgb8();
+        let mut jpg = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpg, 90)
+            .encode_image(&img)
+            .unwrap();
+        std::fs::write(d.join("img").join(format!("{i:04}.jpg")), jpg).unwrap();
+    }
+    std::fs::write(d.join("groundtruth_rect.txt"), MAN_GT.join("\n") + "\n").unwrap();
+    d
+}
+
+/// Issue 16: a truncated JPEG is an error (it decoded with grey in place of the missing rows);
+/// the frames before it keep their results.
+#[test]
+fn a_truncated_jpeg_is_an_error() {
+    let seq = jpeg_sequence("jpeg");
+    let out = seq.parent().unwrap().join("res.txt");
+    let o = run(&track_ann(seq.to_str().unwrap(), &out, &[]));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(boxes(&out).len(), 10);
+    let f = seq.join("img/0004.jpg");
+    let jpg = std::fs::read(&f).unwrap();
+    for keep in [jpg.len() / 2, jpg.len() - 2] {
+        std::fs::write(&f, &jpg[..keep]).unwrap();
+        let o = run(&track_ann(seq.to_str().unwrap(), &out, &[]));
+        fails_cleanly(Runtime::Native, &o, "0004.jpg: truncated JPEG");
+        assert_eq!(boxes(&out).len(), 3, "frames 1-3 are kept");
+    }
+}
+
+/// The default model with its first threshold tensor's first value set to `v`.
+fn default_model_with_threshold(dir: &Path, name: &str, v: f32) -> (String, String) {
+    let st = model_variant(dir, name, &default_model_base(), |_| {});
+    let mut b = std::fs::read(&st).unwrap();
+    let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+    let header: serde_json::Value = serde_json::from_slice(&b[8..8 + n]).unwrap();
+    let (tensor, info) = header
+        .as_object()
+        .unwrap()
+        .iter()
+        .find(|(k, _)| k.starts_with("snn.threshold."))
+        .unwrap();
+    assert_eq!(info["dtype"], "F32");
+    let at = 8 + n + info["data_offsets"][0].as_u64().unwrap() as usize;
+    b[at..at + 4].copy_from_slice(&v.to_le_bytes());
+    std::fs::write(&st, b).unwrap();
+    (st, tensor.clone())
+}
+
+/// Issue 16: SNN thresholds <= 0 and `qcfs_levels` 0 in a model are errors naming the tensor or
+/// field (they loaded and ran before).
+#[test]
+fn thresholds_and_qcfs_levels_are_checked() {
+    let seq = otb_sequence("thresholds", &MAN_GT);
+    let s = seq.to_str().unwrap();
+    let dir = tmp("threshold-models");
+    for (name, v) in [("zero", 0.0), ("negative", -1.0)] {
+        let (st, tensor) = default_model_with_threshold(&dir, name, v);
+        let o = run(&["track", s, "--model", &st]);
+        fails_cleanly(
+            Runtime::Native,
+            &o,
+            &format!("{name}.safetensors: tensor `{tensor}` holds threshold {v} at index 0; SNN thresholds must be > 0"),
+        );
+    }
+    let q0 = model_variant(&dir, "qcfs0", &default_model_base(), |c| {
+        c["snn"]["qcfs_levels"] = 0.into()
+    });
+    fails_cleanly(
+        Runtime::Native,
+        &run(&["track", s, "--model", &q0, "--mode", "ann"]),
+        "qcfs0.json: invalid model config: snn.qcfs_levels = 0 must be >= 1",
+    );
+}
+
+/// Issue 16: a negative event time names its line; an initial box larger than the frame and
+/// `--tracker =DIR` (no name) are errors (all three ran to exit 0 before).
+#[test]
+fn negative_event_times_oversized_init_boxes_and_unnamed_trackers_are_errors() {
+    let seq = otb_sequence("silent", &MAN_GT);
+    let s = seq.to_str().unwrap();
+    let d = tmp("silent-out");
+    let ev = d.join("ev.txt");
+    std::fs::write(&ev, "# t x y p\n-0.5 2 2 1\n0.0 1 1 1\n0.01 3 3 1\n").unwrap();
+    let fm = fusion_model();
+    let o = run(&[
+        "track",
+        s,
+        "--model",
+        &fm,
+        "--mode",
+        "ann",
+        "--events",
+        ev.to_str().unwrap(),
+    ]);
+    fails_cleanly(
+        Runtime::Native,
+        &o,
+        "ev.txt: line 2: timestamp -0.5 is negative",
+    );
+    let m = model();
+    let out = d.join("out.txt");
+    let o = run(&track_ann(s, &out, &["--init", "0,0,300,100"]));
+    fails_cleanly(
+        Runtime::Native,
+        &o,
+        "0001.png: the initial box [0, 0, 300, 100] is larger than the 241x193 frame",
+    );
+    let o = run(&[
+        "bench",
+        s,
+        "--model",
+        &m,
+        "--frames",
+        "2",
+        "--reps",
+        "1",
+        "--init",
+        "0,0,100,200",
+    ]);
+    fails_cleanly(Runtime::Native, &o, "larger than the 241x193 frame");
+    // a box that only reaches past an edge (a target entering the view) still starts
+    let o = run(&track_ann(s, &out, &["--init", "200,150,60,60"]));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    // results to score: the ground truth itself
+    let results = d.join("results");
+    std::fs::create_dir_all(&results).unwrap();
+    std::fs::write(results.join("OTB_Man.txt"), MAN_GT.join("\n") + "\n").unwrap();
+    let r = results.display().to_string();
+    let report = d.join("report").display().to_string();
+    let ok = run(&[
+        "eval",
+        s,
+        "--tracker",
+        &format!("gt={r}"),
+        "--report",
+        &report,
+    ]);
+    assert!(
+        ok.status.success(),
+        "{}",
+        String::from_utf8_lossy(&ok.stderr)
+    );
+    for (spec, needle) in [
+        (format!("={r}"), "the NAME before `=` is empty"),
+        (format!(" ={r}"), "the NAME before `=` is empty"),
+        ("gt=".to_string(), "the RESULTS_DIR after `=` is empty"),
+    ] {
+        let o = run(&[
+            "eval",
+            s,
+            "--tracker",
+            "spiketrack",
+            "--model",
+            &m,
+            "--tracker",
+            &spec,
+            "--report",
+            &report,
+        ]);
+        fails_cleanly(Runtime::Native, &o, needle);
+        // refused before our tracker ran over the dataset
+        assert!(
+            !String::from_utf8_lossy(&o.stderr).contains("OTB_Man: "),
+            "{spec}"
         );
     }
 }

@@ -55,6 +55,16 @@ pub enum Error {
     /// NaN or infinity in a weight tensor.
     #[error("tensor `{name}` holds a non-finite value at index {index}")]
     NonFiniteWeight { name: String, index: usize },
+    /// An SNN threshold (`snn.threshold.*`) that is zero or negative: IF neurons would fire at
+    /// every step (or never) and rates would divide by it.
+    #[error(
+        "tensor `{name}` holds threshold {value} at index {index}; SNN thresholds must be > 0"
+    )]
+    BadThreshold {
+        name: String,
+        index: usize,
+        value: f32,
+    },
     /// A model configuration that cannot be parsed.
     #[error("invalid model config: {0}")]
     Config(String),
@@ -84,6 +94,15 @@ pub enum Error {
     /// Trajectories and ground truth that do not fit together (lengths, empty sets).
     #[error("evaluation: {0}")]
     Eval(String),
+    /// A count or size over the bound [`crate::limits`] sets for it, refused before anything is
+    /// allocated for it.
+    #[error("{what} = {value} exceeds the limit {limit}")]
+    OverLimit {
+        /// What was counted (`SNN timesteps`, `frame width`, ...).
+        what: String,
+        value: f64,
+        limit: f64,
+    },
     /// Image decoding failed (only with the `image` feature).
     #[error("cannot decode image: {0}")]
     Decode(String),

@@ -66,11 +66,12 @@ impl Mode {
         }
     }
 
-    /// Checks `T >= 1`.
+    /// Checks `1 <= T <= limits::MAX_TIMESTEPS`.
     pub fn validate(&self) -> Result<()> {
         match self {
             Mode::Snn { timesteps: 0, .. } => Err(Error::ZeroTimesteps),
-            _ => Ok(()),
+            Mode::Snn { timesteps, .. } => crate::limits::check_timesteps(*timesteps),
+            Mode::Ann => Ok(()),
         }
     }
 
