@@ -1,13 +1,18 @@
 //! The gateway's shared state and its loops: one commanding client at a time, the watchdog, the
 //! latched e-stop, the safety limiter in front of the backend, and the outgoing topics.
+use crate::admission::{check_token, Admission, AuthThrottle, TokenError};
 use crate::msgs::{now_stamp, Twist};
+use crate::origin::{OriginPattern, PatternError};
 use crate::robot::Backend;
 use crate::safety::{Limiter, Limits};
+use crate::web::{WebRoot, WebRootError};
 use serde_json::{json, Value};
 use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use tokio::sync::broadcast;
+use tokio_tungstenite::tungstenite::Utf8Bytes;
 
 /// Inbound topics (clients publish): name and type.
 pub const CMD_VEL: (&str, &str) = ("/cmd_vel", "geometry_msgs/Twist");
@@ -28,14 +33,47 @@ pub struct GatewayConfig {
     /// Where to listen (default 127.0.0.1:9090, rosbridge's port, loopback only).
     pub bind: std::net::SocketAddr,
     /// Token every connection must present (query `?token=`, `Authorization: Bearer`, or a first
-    /// `auth` op) before any other op; `None` = no authentication.
+    /// `auth` op) before any other op; `None` = no authentication. At least
+    /// [`crate::admission::MIN_TOKEN_LEN`] characters: an empty or short token is refused.
     pub token: Option<String>,
-    /// Allowed `Origin` headers (globs); requests without an Origin (non-browser clients) pass.
+    /// Allowed browser origins: `scheme://host[:port]` or `scheme://host:*` (parsed and compared
+    /// as scheme, host and port; see [`crate::origin`]). Requests without an `Origin` header
+    /// (non-browser clients) pass; several `Origin` headers, or one that is not UTF-8 or not an
+    /// origin, are refused.
     pub allow_origins: Vec<String>,
     /// Topics and services clients may use (globs).
     pub allow_topics: Vec<String>,
-    /// Largest websocket message, bytes; larger ones close the connection.
+    /// Largest websocket message (and frame), bytes; larger ones close the connection with 1009.
     pub max_message_bytes: usize,
+    /// Bytes a connection may send in all before it authenticates (its `auth` op fits easily).
+    pub max_preauth_bytes: usize,
+    /// Bytes of unfinished inbound messages all connections together may hold (beyond the first
+    /// [`crate::buffers::FREE_INBOUND`] bytes of each); a read past it closes that connection.
+    pub max_buffered_bytes: usize,
+    /// Outgoing bytes queued per connection before data is dropped.
+    pub max_queued_bytes: usize,
+    /// Largest `queue_length` a subscription gets (larger requests are capped).
+    pub max_queue_length: usize,
+    /// Open connections at most (HTTP and websocket, counted at accept time; also kept below the
+    /// process's file limit).
+    pub max_connections: usize,
+    /// Of those, slots only authenticated websockets may use: unauthenticated connections hold at
+    /// most `max_connections - reserved_connections`, and the oldest is closed to make room.
+    pub reserved_connections: usize,
+    /// An HTTP request's head (also a websocket handshake) must arrive within this.
+    pub handshake_timeout: Duration,
+    /// A plain HTTP exchange (a static file) must complete within this.
+    pub http_timeout: Duration,
+    /// A websocket without a token in its handshake must authenticate within this.
+    pub auth_timeout: Duration,
+    /// A websocket that sends nothing for this long (not even a pong: the gateway pings at a
+    /// third of it) is closed; also the longest a write to a client may block.
+    pub idle_timeout: Duration,
+    /// Failed token attempts per second per client address, and the burst; past it, attempts are
+    /// refused without being checked.
+    pub auth_failures: (f64, f64),
+    /// Odometry older than this is not published.
+    pub odom_timeout: Duration,
     /// Messages per second per connection (token bucket), and the burst.
     pub rate_limit: (f64, f64),
     /// No command for this long (or the commander gone) -> zero velocity.
@@ -48,10 +86,71 @@ pub struct GatewayConfig {
     pub odom_hz: f64,
     /// Status publish rate, Hz (also on every change).
     pub status_hz: f64,
-    /// Outgoing messages buffered per connection before they are dropped.
-    pub outbox: usize,
-    /// Serve this folder over HTTP on the same port (the web shell).
+    /// Serve this folder over HTTP on the same port (the web shell); it must exist.
     pub web_dir: Option<PathBuf>,
+}
+
+/// Why a configuration is refused.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// The token is empty, short or unusable.
+    #[error("--token: {0}")]
+    Token(#[from] TokenError),
+    /// An origin pattern does not parse.
+    #[error("--allow-origin: {0}")]
+    Origin(#[from] PatternError),
+    /// The web folder is missing or not a folder.
+    #[error(transparent)]
+    Web(#[from] WebRootError),
+    /// A limit out of range.
+    #[error("{0}")]
+    Value(String),
+}
+
+/// A configuration's checked, parsed parts.
+#[derive(Debug, Clone)]
+pub struct Checked {
+    /// The origin allow-list.
+    pub origins: Vec<OriginPattern>,
+    /// The web folder.
+    pub web: Option<WebRoot>,
+}
+
+impl GatewayConfig {
+    /// Checks the token, the origin patterns, the web folder and the limits.
+    pub fn check(&self) -> Result<Checked, ConfigError> {
+        if let Some(t) = &self.token {
+            check_token(t)?;
+        }
+        let origins = self
+            .allow_origins
+            .iter()
+            .map(|p| OriginPattern::parse(p))
+            .collect::<Result<Vec<_>, _>>()?;
+        let web = self.web_dir.as_deref().map(WebRoot::new).transpose()?;
+        let bad = |what: &str| Err(ConfigError::Value(what.to_string()));
+        if self.max_connections < 2 || self.reserved_connections >= self.max_connections {
+            return bad("--max-connections must be at least 2 and above --reserved-connections");
+        }
+        if self.max_message_bytes < 1024 {
+            return bad("--max-message-bytes must be at least 1024");
+        }
+        if self.max_queued_bytes < self.max_message_bytes.min(64 << 10) {
+            return bad("--max-queued-bytes must hold at least one message (64 KiB)");
+        }
+        for (n, d) in [
+            ("--handshake-timeout-ms", self.handshake_timeout),
+            ("--http-timeout-ms", self.http_timeout),
+            ("--auth-timeout-ms", self.auth_timeout),
+            ("--idle-timeout-ms", self.idle_timeout),
+            ("--odom-timeout-ms", self.odom_timeout),
+        ] {
+            if d.is_zero() {
+                return Err(ConfigError::Value(format!("{n} must be above 0")));
+            }
+        }
+        Ok(Checked { origins, web })
+    }
 }
 
 impl Default for GatewayConfig {
@@ -59,21 +158,27 @@ impl Default for GatewayConfig {
         GatewayConfig {
             bind: ([127, 0, 0, 1], 9090).into(),
             token: None,
-            allow_origins: vec![
-                "http://localhost".into(),
-                "http://localhost:*".into(),
-                "http://127.0.0.1".into(),
-                "http://127.0.0.1:*".into(),
-            ],
+            allow_origins: crate::origin::default_patterns(),
             allow_topics: vec!["/cmd_vel".into(), "/odom".into(), "/gateway/*".into()],
-            max_message_bytes: 1 << 20,
+            max_message_bytes: 64 << 10,
+            max_preauth_bytes: 16 << 10,
+            max_buffered_bytes: 16 << 20,
+            max_queued_bytes: 256 << 10,
+            max_queue_length: 100,
+            max_connections: 256,
+            reserved_connections: 16,
+            handshake_timeout: Duration::from_secs(5),
+            http_timeout: Duration::from_secs(30),
+            auth_timeout: Duration::from_secs(5),
+            idle_timeout: Duration::from_secs(30),
+            auth_failures: (1.0, 10.0),
+            odom_timeout: Duration::from_millis(500),
             rate_limit: (200.0, 400.0),
             watchdog: Duration::from_millis(500),
             limits: Limits::default(),
             control_hz: 50.0,
             odom_hz: 20.0,
             status_hz: 2.0,
-            outbox: 1024,
             web_dir: None,
         }
     }
@@ -90,6 +195,20 @@ pub enum CommandError {
         "another client (connection {0}) is commanding the robot; this connection is read-only"
     )]
     Busy(u64),
+    /// The robot is unreachable (a remote robot's link is down).
+    #[error("the robot link is down: command ignored, the robot was sent zero")]
+    LinkDown,
+}
+
+impl CommandError {
+    /// A short stable name (refusal notices are rate-limited per reason).
+    pub fn reason(&self) -> &'static str {
+        match self {
+            CommandError::EStopped(_) => "estop",
+            CommandError::Busy(_) => "busy",
+            CommandError::LinkDown => "link_down",
+        }
+    }
 }
 
 /// Why the robot was last stopped.
@@ -102,6 +221,8 @@ pub enum StopReason {
     Disconnect,
     /// The e-stop was engaged.
     EStop,
+    /// The backend's link to the robot went down.
+    LinkDown,
 }
 
 struct State {
@@ -112,6 +233,7 @@ struct State {
     estop: bool,
     output: Twist,
     last_stop: Option<(StopReason, Instant)>,
+    link_up: bool,
     connections: u64,
     commands: u64,
     rejected: u64,
@@ -122,17 +244,32 @@ pub struct Hub {
     /// The configuration it runs with.
     pub config: GatewayConfig,
     state: Mutex<State>,
-    /// Outbound topics carry finished rosbridge `publish` frames, serialised once for all subscribers.
-    odom: broadcast::Sender<Arc<str>>,
-    status: broadcast::Sender<Arc<str>>,
+    /// Outbound topics carry finished rosbridge `publish` frames, serialised once for all
+    /// subscribers (cheap to clone: one buffer shared by all).
+    odom: broadcast::Sender<Utf8Bytes>,
+    status: broadcast::Sender<Utf8Bytes>,
     started: Instant,
+    /// The connection cap.
+    pub admission: Arc<Admission>,
+    /// Failed token attempts per address.
+    pub auth_throttle: AuthThrottle,
+    /// Bytes of unfinished inbound messages charged to the shared budget, all connections.
+    pub buffered_bytes: Arc<AtomicUsize>,
+    /// Outgoing bytes queued, all connections.
+    pub queued_bytes: Arc<AtomicUsize>,
 }
 
 impl Hub {
     /// A hub driving `backend` (its loops start with [`Hub::spawn_loops`]).
     pub fn new(config: GatewayConfig, backend: Box<dyn Backend>) -> Arc<Hub> {
         let limiter = Limiter::new(config.limits);
+        let admission = Admission::new(config.max_connections, config.reserved_connections);
+        let auth_throttle = AuthThrottle::new(config.auth_failures.0, config.auth_failures.1);
         Arc::new(Hub {
+            admission,
+            auth_throttle,
+            buffered_bytes: Arc::new(AtomicUsize::new(0)),
+            queued_bytes: Arc::new(AtomicUsize::new(0)),
             config,
             state: Mutex::new(State {
                 backend,
@@ -142,6 +279,7 @@ impl Hub {
                 estop: false,
                 output: Twist::default(),
                 last_stop: None,
+                link_up: true,
                 connections: 0,
                 commands: 0,
                 rejected: 0,
@@ -170,6 +308,10 @@ impl Hub {
         if s.estop {
             s.rejected += 1;
             return Err(CommandError::EStopped(ESTOP_SERVICE));
+        }
+        if !s.link_up || !s.backend.link_up() {
+            s.rejected += 1;
+            return Err(CommandError::LinkDown);
         }
         match s.commander {
             Some(c) if c != conn => {
@@ -218,6 +360,11 @@ impl Hub {
         }
     }
 
+    /// Whether the e-stop is engaged.
+    pub fn estop_engaged(&self) -> bool {
+        self.lock().estop
+    }
+
     /// The velocity last sent to the backend.
     pub fn output(&self) -> Twist {
         self.lock().output
@@ -228,14 +375,48 @@ impl Hub {
         self.lock().last_stop
     }
 
-    /// The backend's odometry.
+    /// The backend's odometry, if current (not older than `odom_timeout`).
     pub fn odometry(&self) -> Option<crate::msgs::Odom> {
-        self.lock().backend.odometry()
+        let o = self.lock().backend.odometry()?;
+        (now_stamp() - o.stamp <= self.config.odom_timeout.as_secs_f64()).then_some(o)
+    }
+
+    /// Whether the backend reaches the robot (as the control loop last saw it).
+    pub fn link_up(&self) -> bool {
+        self.lock().link_up
+    }
+
+    /// Engages the e-stop (a zero command) and, for a backend that sends asynchronously, waits at
+    /// most `wait` until a zero has been written to the robot. Returns whether it was (always
+    /// `true` for a backend that applies commands at once).
+    pub async fn stop_for_shutdown(&self, wait: Duration) -> bool {
+        let since = Instant::now();
+        self.set_estop(true);
+        let Some(mut rx) = self.lock().backend.delivery() else {
+            return true;
+        };
+        let sent = |d: &Option<crate::robot::Delivered>| {
+            d.is_some_and(|d| d.at >= since && d.twist.is_zero())
+        };
+        let ok = matches!(
+            tokio::time::timeout(wait, rx.wait_for(sent)).await,
+            Ok(Ok(_))
+        );
+        ok
     }
 
     fn status_of(&self, s: &State) -> Value {
+        let odom_age = s
+            .backend
+            .odometry()
+            .map(|o| (now_stamp() - o.stamp).max(0.0));
         json!({
             "backend": s.backend.name(),
+            "backend_link": if s.link_up { "up" } else { "down" },
+            "odom_age_s": odom_age,
+            "connections": self.admission.counts(),
+            "queued_bytes": self.queued_bytes.load(Ordering::Acquire),
+            "buffered_bytes": self.buffered_bytes.load(Ordering::Acquire),
             "estop": s.estop,
             "commander": s.commander,
             "output": {"linear_x": s.output.linear_x, "angular_z": s.output.angular_z},
@@ -253,7 +434,7 @@ impl Hub {
     }
 
     /// Receivers of an outbound topic's `publish` frames (`None`: not an outbound topic).
-    pub fn subscribe(&self, topic: &str) -> Option<broadcast::Receiver<Arc<str>>> {
+    pub fn subscribe(&self, topic: &str) -> Option<broadcast::Receiver<Utf8Bytes>> {
         match topic {
             t if t == ODOM.0 => Some(self.odom.subscribe()),
             t if t == STATUS_TOPIC.0 => Some(self.status.subscribe()),
@@ -261,9 +442,27 @@ impl Hub {
         }
     }
 
-    /// One control step: the watchdog, then the limiter, then the backend.
+    /// One control step: the link, the watchdog, then the limiter, then the backend.
     pub fn control_step(&self, dt: f64) {
         let mut s = self.lock();
+        let up = s.backend.link_up();
+        if up != s.link_up {
+            s.link_up = up;
+            if up {
+                tracing::info!(backend = %s.backend.name(), "robot link up");
+                let _ = self.status.send(status_frame(&self.status_of(&s)));
+            } else {
+                tracing::error!(backend = %s.backend.name(), "robot link down: stopped");
+                self.stop(&mut s, StopReason::LinkDown);
+                return;
+            }
+        }
+        if !up {
+            s.output = s.limiter.stop();
+            let out = s.output;
+            s.backend.command(out, dt);
+            return;
+        }
         let stale = s
             .last_cmd
             .is_some_and(|(t, _)| t.elapsed() > self.config.watchdog);
@@ -301,9 +500,9 @@ impl Hub {
             let mut tick = tokio::time::interval(period(h.config.odom_hz));
             loop {
                 tick.tick().await;
+                // only current odometry, with the stamp of when it was measured or received:
+                // never a frozen pose re-stamped as fresh
                 if let Some(o) = h.odometry() {
-                    let mut o = o;
-                    o.stamp = now_stamp();
                     let _ = h.odom.send(publish_frame(ODOM.0, o.to_json()));
                 }
             }
@@ -321,12 +520,12 @@ impl Hub {
 }
 
 /// A rosbridge `publish` of `msg` on `topic`, as the text every subscriber receives.
-fn publish_frame(topic: &str, msg: Value) -> Arc<str> {
+fn publish_frame(topic: &str, msg: Value) -> Utf8Bytes {
     crate::protocol::publish(topic, msg).to_string().into()
 }
 
 /// The status JSON as the `std_msgs/String` that `/gateway/status` subscribers get.
-fn status_frame(v: &Value) -> Arc<str> {
+fn status_frame(v: &Value) -> Utf8Bytes {
     publish_frame(STATUS_TOPIC.0, json!({"data": v.to_string()}))
 }
 

@@ -3,7 +3,7 @@ use anyhow::{bail, Context, Result};
 use clap::Parser;
 use spiketrack_gateway::robot::{Backend, SimLimits, SimRobot};
 use spiketrack_gateway::safety::Limits;
-use spiketrack_gateway::upstream::Upstream;
+use spiketrack_gateway::upstream::{Upstream, UpstreamConfig};
 use spiketrack_gateway::GatewayConfig;
 use std::path::PathBuf;
 use std::time::Duration;
@@ -21,22 +21,58 @@ struct Args {
     /// `sim` (built-in simulated robot) or a real robot's rosbridge URL (`ws://robot:9090`).
     #[arg(long, default_value = "sim")]
     backend: String,
-    /// Token clients must present (`?token=`, `Authorization: Bearer`, or an `auth` op). Required
-    /// when binding to a non-loopback address unless --insecure-no-auth.
+    /// Token clients must present (`?token=`, `Authorization: Bearer`, or an `auth` op), at least
+    /// 16 characters (an empty or short one is refused). Required when binding to a non-loopback
+    /// address unless --insecure-no-auth. Prefer the environment variable: arguments are visible
+    /// to every user of the machine.
     #[arg(long, env = "SPIKETRACK_GATEWAY_TOKEN")]
     token: Option<String>,
     /// Allow a non-loopback bind without a token.
     #[arg(long)]
     insecure_no_auth: bool,
-    /// Allowed browser origins (globs, repeatable; default: localhost and 127.0.0.1 on any port).
+    /// Allowed browser origins (repeatable): `scheme://host[:port]`, or `scheme://host:*` for any
+    /// port (default: http and https on localhost, 127.0.0.1 and [::1], any port).
     #[arg(long)]
     allow_origin: Vec<String>,
     /// Allowed topics and services (globs, repeatable; default: /cmd_vel, /odom, /gateway/*).
     #[arg(long)]
     allow_topic: Vec<String>,
-    /// Largest websocket message in bytes.
-    #[arg(long, default_value_t = 1 << 20)]
+    /// Largest websocket message (and frame) in bytes; larger ones close with 1009.
+    #[arg(long, default_value_t = 64 << 10)]
     max_message_bytes: usize,
+    /// Bytes a connection may send in all before it authenticates.
+    #[arg(long, default_value_t = 16 << 10)]
+    max_preauth_bytes: usize,
+    /// Bytes of unfinished inbound messages all connections together may hold.
+    #[arg(long, default_value_t = 16 << 20)]
+    max_buffered_bytes: usize,
+    /// Outgoing bytes queued per connection before data is dropped.
+    #[arg(long, default_value_t = 256 << 10)]
+    max_queued_bytes: usize,
+    /// Largest subscription queue_length (larger requests are capped).
+    #[arg(long, default_value_t = 100)]
+    max_queue_length: usize,
+    /// Open connections at most (lowered to fit the open-file limit).
+    #[arg(long, default_value_t = 256)]
+    max_connections: usize,
+    /// Connection slots only authenticated websockets may use.
+    #[arg(long, default_value_t = 16)]
+    reserved_connections: usize,
+    /// An HTTP request head (also a websocket handshake) must arrive within this, ms.
+    #[arg(long, default_value_t = 5000)]
+    handshake_timeout_ms: u64,
+    /// A plain HTTP exchange (a static file) must complete within this, ms.
+    #[arg(long, default_value_t = 30000)]
+    http_timeout_ms: u64,
+    /// A websocket without a token in its handshake must authenticate within this, ms.
+    #[arg(long, default_value_t = 5000)]
+    auth_timeout_ms: u64,
+    /// Close a websocket silent for this long (pings every third of it), ms.
+    #[arg(long, default_value_t = 30000)]
+    idle_timeout_ms: u64,
+    /// Failed token attempts per second per client address (bursts of 10).
+    #[arg(long, default_value_t = 1.0)]
+    auth_failures_per_s: f64,
     /// Messages per second per connection.
     #[arg(long, default_value_t = 200.0)]
     rate_limit: f64,
@@ -53,12 +89,49 @@ struct Args {
     max_linear_accel: f64,
     #[arg(long, default_value_t = 2.0)]
     max_angular_accel: f64,
-    /// Serve this folder over HTTP on the same port (the web shell).
+    /// Odometry publish rate, Hz.
+    #[arg(long, default_value_t = 20.0)]
+    odom_hz: f64,
+    /// Odometry older than this is not published, ms.
+    #[arg(long, default_value_t = 500)]
+    odom_timeout_ms: u64,
+    /// Upstream: declare the robot's rosbridge down after this long without hearing from it
+    /// (pings every 250 ms; commands are held back after 600 ms), ms.
+    #[arg(long, default_value_t = 1500)]
+    upstream_timeout_ms: u64,
+    /// Upstream: connect plus websocket handshake at most, ms.
+    #[arg(long, default_value_t = 3000)]
+    upstream_handshake_timeout_ms: u64,
+    /// On SIGINT, SIGTERM or SIGHUP: wait at most this long for the zero command to reach an
+    /// upstream robot before exiting, ms.
+    #[arg(long, default_value_t = 1000)]
+    shutdown_timeout_ms: u64,
+    /// Serve this folder over HTTP on the same port (the web shell); it must exist.
     #[arg(long)]
     web: Option<PathBuf>,
     /// Logs as JSON lines (default: human-readable).
     #[arg(long)]
     log_json: bool,
+}
+
+/// Resolves on SIGINT, SIGTERM or SIGHUP (systemd and docker stop with SIGTERM), naming it.
+async fn stop_signal() -> Result<&'static str> {
+    #[cfg(unix)]
+    {
+        use tokio::signal::unix::{signal, SignalKind};
+        let mut term = signal(SignalKind::terminate()).context("SIGTERM handler")?;
+        let mut hup = signal(SignalKind::hangup()).context("SIGHUP handler")?;
+        tokio::select! {
+            r = tokio::signal::ctrl_c() => { r.context("SIGINT handler")?; Ok("SIGINT") }
+            _ = term.recv() => Ok("SIGTERM"),
+            _ = hup.recv() => Ok("SIGHUP"),
+        }
+    }
+    #[cfg(not(unix))]
+    {
+        tokio::signal::ctrl_c().await.context("Ctrl-C handler")?;
+        Ok("Ctrl-C")
+    }
 }
 
 #[tokio::main]
@@ -78,6 +151,10 @@ async fn main() -> Result<()> {
             .with_writer(std::io::stderr)
             .init();
     }
+    if let Some(t) = &a.token {
+        spiketrack_gateway::admission::check_token(t)
+            .context("--token / SPIKETRACK_GATEWAY_TOKEN")?;
+    }
     if !a.bind.ip().is_loopback() && a.token.is_none() && !a.insecure_no_auth {
         bail!(
             "refusing to listen on {} without --token (or pass --insecure-no-auth)",
@@ -90,17 +167,35 @@ async fn main() -> Result<()> {
         ("--max-linear-accel", a.max_linear_accel),
         ("--max-angular-accel", a.max_angular_accel),
         ("--rate-limit", a.rate_limit),
+        ("--auth-failures-per-s", a.auth_failures_per_s),
     ] {
         if !(v.is_finite() && v >= 0.0) {
             bail!("{n} {v} must be a finite non-negative number");
         }
     }
+    if !(a.odom_hz.is_finite() && a.odom_hz > 0.0) {
+        bail!("--odom-hz {} must be a positive number", a.odom_hz);
+    }
+    let ms = Duration::from_millis;
     let mut cfg = GatewayConfig {
         bind: a.bind,
         token: a.token,
         max_message_bytes: a.max_message_bytes,
+        max_preauth_bytes: a.max_preauth_bytes,
+        max_buffered_bytes: a.max_buffered_bytes,
+        max_queued_bytes: a.max_queued_bytes,
+        max_queue_length: a.max_queue_length,
+        max_connections: a.max_connections,
+        reserved_connections: a.reserved_connections,
+        handshake_timeout: ms(a.handshake_timeout_ms),
+        http_timeout: ms(a.http_timeout_ms),
+        auth_timeout: ms(a.auth_timeout_ms),
+        idle_timeout: ms(a.idle_timeout_ms),
+        auth_failures: (a.auth_failures_per_s, 10.0),
+        odom_timeout: ms(a.odom_timeout_ms),
+        odom_hz: a.odom_hz,
         rate_limit: (a.rate_limit, (2.0 * a.rate_limit).max(1.0)),
-        watchdog: Duration::from_millis(a.watchdog_ms),
+        watchdog: ms(a.watchdog_ms),
         limits: Limits {
             max_linear: a.max_linear,
             max_angular: a.max_angular,
@@ -116,21 +211,43 @@ async fn main() -> Result<()> {
     if !a.allow_topic.is_empty() {
         cfg.allow_topics = a.allow_topic;
     }
+    // refuse a bad configuration before connecting to a robot
+    cfg.check()?;
     let backend: Box<dyn Backend> = match a.backend.as_str() {
         "sim" => Box::new(SimRobot::new(SimLimits::default())),
         url if url.starts_with("ws://") || url.starts_with("wss://") => {
-            Box::new(Upstream::spawn(url, 20.0))
+            Box::new(Upstream::spawn_with(
+                url,
+                UpstreamConfig {
+                    link_timeout: ms(a.upstream_timeout_ms),
+                    suspect_after: ms(600).min(ms(a.upstream_timeout_ms) / 2),
+                    handshake_timeout: ms(a.upstream_handshake_timeout_ms),
+                    odom_timeout: ms(a.odom_timeout_ms),
+                    ..UpstreamConfig::default()
+                },
+            ))
         }
         other => bail!("--backend `{other}`: expected sim or ws://host:port"),
     };
     let server = spiketrack_gateway::serve(cfg, backend)
         .await
-        .with_context(|| format!("cannot listen on {}", a.bind))?;
+        .with_context(|| format!("cannot serve on {}", a.bind))?;
     eprintln!("spiketrack-gateway listening on ws://{}", server.addr);
-    tokio::signal::ctrl_c()
-        .await
-        .context("waiting for Ctrl-C")?;
-    server.hub.set_estop(true);
+    let sig = stop_signal().await?;
+    // stop the robot first, and for a remote robot make sure the zero went out
+    let sent = server
+        .hub
+        .stop_for_shutdown(ms(a.shutdown_timeout_ms))
+        .await;
+    if sent {
+        tracing::info!(signal = sig, "stopped the robot; exiting");
+    } else {
+        tracing::error!(
+            signal = sig,
+            timeout_ms = a.shutdown_timeout_ms,
+            "could not confirm the zero command reached the robot; exiting"
+        );
+    }
     server.shutdown();
     Ok(())
 }

@@ -131,13 +131,30 @@ impl Odom {
     }
 }
 
-/// `std_msgs/Bool`'s `data`.
-pub fn bool_data(msg: &Value) -> Result<bool, MsgError> {
-    match msg.get("data") {
-        None => Ok(false),
-        Some(v) => v
-            .as_bool()
-            .ok_or_else(|| MsgError::WrongType("data".into())),
+/// What a request to the e-stop (the `/gateway/estop` topic's `std_msgs/Bool` or the service's
+/// `std_srvs/SetBool`) asks for. Only the exact release form releases: anything that is neither it
+/// nor an exact engage is [`EStopRequest::Unclear`], which the gateway treats as an engage (fail
+/// closed).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EStopRequest {
+    /// `{"data": true}`, or rosbridge's positional form `[true]`.
+    Engage,
+    /// Exactly `{"data": false}`.
+    Release,
+    /// Anything else: missing, `{}`, `null`, `true`, `"true"`, `[false]`, extra fields, ...
+    Unclear,
+}
+
+/// Reads an e-stop request (see [`EStopRequest`]).
+pub fn estop_request(v: &Value) -> EStopRequest {
+    match v {
+        Value::Object(o) if o.len() == 1 => match o.get("data") {
+            Some(Value::Bool(false)) => EStopRequest::Release,
+            Some(Value::Bool(true)) => EStopRequest::Engage,
+            _ => EStopRequest::Unclear,
+        },
+        Value::Array(a) if a.len() == 1 && a[0] == Value::Bool(true) => EStopRequest::Engage,
+        _ => EStopRequest::Unclear,
     }
 }
 
@@ -173,6 +190,33 @@ mod tests {
             json!({"angular": {"z": f64::INFINITY}}),
         ] {
             assert!(Twist::from_json(&bad).is_err(), "{bad}");
+        }
+    }
+
+    #[test]
+    fn only_the_exact_release_releases() {
+        assert_eq!(
+            estop_request(&json!({"data": false})),
+            EStopRequest::Release
+        );
+        assert_eq!(estop_request(&json!({"data": true})), EStopRequest::Engage);
+        assert_eq!(estop_request(&json!([true])), EStopRequest::Engage);
+        for v in [
+            json!({}),
+            json!(null),
+            json!(true),
+            json!(false),
+            json!("true"),
+            json!("false"),
+            json!([false]),
+            json!([true, false]),
+            json!({"data": "false"}),
+            json!({"data": 0}),
+            json!({"data": null}),
+            json!({"data": false, "x": 1}),
+            json!({"Data": false}),
+        ] {
+            assert_eq!(estop_request(&v), EStopRequest::Unclear, "{v}");
         }
     }
 

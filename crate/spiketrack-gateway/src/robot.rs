@@ -5,10 +5,32 @@ use crate::msgs::{now_stamp, Odom, Twist};
 pub trait Backend: Send {
     /// Applies `cmd` (already through the safety limits) for the next `dt` seconds.
     fn command(&mut self, cmd: Twist, dt: f64);
-    /// The latest odometry, if the robot reports any.
+    /// The latest odometry, if the robot reports any that is current: its `stamp` is when the
+    /// gateway got it (wall clock), and a backend returns `None` rather than odometry it has not
+    /// heard for a while.
     fn odometry(&self) -> Option<Odom>;
     /// A short name for logs and status.
     fn name(&self) -> String;
+    /// Whether commands reach the robot now (a remote robot's link can be down; the gateway then
+    /// stops and refuses commands until it is back).
+    fn link_up(&self) -> bool {
+        true
+    }
+    /// For a backend that sends commands asynchronously: the last command written to the robot and
+    /// when, so a shutdown can wait until a zero has gone out. `None`: commands take effect in
+    /// [`Backend::command`] itself.
+    fn delivery(&self) -> Option<tokio::sync::watch::Receiver<Option<Delivered>>> {
+        None
+    }
+}
+
+/// A command as written to a remote robot.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Delivered {
+    /// When the write completed.
+    pub at: std::time::Instant,
+    /// What was written.
+    pub twist: Twist,
 }
 
 /// The simulated robot's physical limits (Robotnik Summit-XL-like: 3 m/s top speed, skid-steer).
@@ -46,10 +68,7 @@ pub struct SimRobot {
 impl SimRobot {
     /// A robot at the origin, facing +x, at rest.
     pub fn new(limits: SimLimits) -> Self {
-        SimRobot {
-            limits,
-            state: Odom::default(),
-        }
+        SimRobot::at(limits, 0.0, 0.0, 0.0)
     }
 
     /// A robot at `(x, y, theta)`.
@@ -60,6 +79,7 @@ impl SimRobot {
                 x,
                 y,
                 theta,
+                stamp: now_stamp(),
                 ..Odom::default()
             },
         }

@@ -334,7 +334,7 @@ async fn estop_latches_until_the_service_releases_it() {
 #[tokio::test]
 async fn token_origin_and_topic_allow_lists() {
     let s = gateway(GatewayConfig {
-        token: Some("s3cret".into()),
+        token: Some("s3cret-0123456789".into()),
         allow_topics: vec!["/cmd_vel".into(), "/gateway/*".into()],
         ..GatewayConfig::default()
     })
@@ -360,13 +360,13 @@ async fn token_origin_and_topic_allow_lists() {
         .unwrap()
         .contains("failed"));
     // the token in the query, or in an auth op
-    let mut a = connect(&s, "?token=s3cret").await;
+    let mut a = connect(&s, "?token=s3cret-0123456789").await;
     send(&mut a, twist(0.3, 0.0)).await;
     tokio::time::sleep(Duration::from_millis(100)).await;
     assert!(s.hub.output().linear_x > 0.0);
     drop(a);
     let mut b = connect(&s, "").await;
-    send(&mut b, json!({"op": "auth", "token": "s3cret"})).await;
+    send(&mut b, json!({"op": "auth", "token": "s3cret-0123456789"})).await;
     send(
         &mut b,
         json!({"op": "call_service", "service": "/gateway/get_status", "id": 1}),
@@ -383,13 +383,13 @@ async fn token_origin_and_topic_allow_lists() {
         .unwrap()
         .contains("not allowed"));
     // a browser origin that is not allowed is refused at the handshake
-    let mut req = format!("ws://{}/?token=s3cret", s.addr)
+    let mut req = format!("ws://{}/?token=s3cret-0123456789", s.addr)
         .into_client_request()
         .unwrap();
     req.headers_mut()
         .insert("origin", "http://evil.example".parse().unwrap());
     assert!(tokio_tungstenite::connect_async(req).await.is_err());
-    let mut req = format!("ws://{}/?token=s3cret", s.addr)
+    let mut req = format!("ws://{}/?token=s3cret-0123456789", s.addr)
         .into_client_request()
         .unwrap();
     req.headers_mut()
