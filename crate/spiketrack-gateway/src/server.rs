@@ -66,6 +66,10 @@ pub enum ServeError {
     Io(#[from] std::io::Error),
 }
 
+/// The kernel send buffer of each accepted socket (Linux doubles it): without it loopback
+/// autotuning lets every client that does not read park up to 4 MB in the kernel.
+pub const SOCKET_SEND_BUFFER: usize = 128 << 10;
+
 /// File descriptors kept free of connections (listener, upstream link, logs, runtime).
 const FD_RESERVE: u64 = 64;
 
@@ -204,6 +208,7 @@ async fn http_connection(
     hub: Arc<Hub>,
 ) {
     let _ = tcp.set_nodelay(true);
+    let _ = socket2::SockRef::from(&tcp).set_send_buffer_size(SOCKET_SEND_BUFFER);
     let s2 = slot.clone();
     let svc = hyper::service::service_fn(move |mut req: hyper::Request<hyper::body::Incoming>| {
         req.extensions_mut().insert(ConnectInfo(peer));
