@@ -57,4 +57,30 @@ try {
 } finally {
   proc.kill('SIGINT');
 }
+
+// with a token: roslibjs cannot set headers, so it passes the token in the URL
+{
+  const token = 'roslib-test-token-0123456789';
+  const { url: turl, proc: tproc } = await startGateway(bin, ['--token', token]);
+  try {
+    const ros = new ROSLIB.Ros({ url: `${turl}/?token=${token}` });
+    await new Promise((res, rej) => { ros.on('connection', res); ros.on('error', rej); });
+    const svc = new ROSLIB.Service({ ros, name: '/gateway/get_status', serviceType: 'std_srvs/Trigger' });
+    const r = await new Promise((res, rej) => svc.callService({}, res, rej));
+    check(JSON.parse(r.message).backend === 'sim', 'roslibjs with ?token= is served');
+    ros.close();
+    // a wrong token is refused at the handshake
+    const bad = new ROSLIB.Ros({ url: `${turl}/?token=wrong-token-0123456789` });
+    const outcome = await new Promise((res) => {
+      bad.on('connection', () => res('connected'));
+      bad.on('error', () => res('refused'));
+      bad.on('close', () => res('refused'));
+      setTimeout(() => res('timeout'), 5000);
+    });
+    check(outcome === 'refused', `roslibjs with a wrong token: ${outcome}`);
+    bad.close();
+  } finally {
+    tproc.kill('SIGINT');
+  }
+}
 process.exit(0);

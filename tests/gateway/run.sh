@@ -8,3 +8,5 @@ BIN=$PWD/target/release/spiketrack-gateway
 node tests/gateway/roslib_test.mjs "$BIN"
 # roslibpy logs a traceback for every status op it has no handler for; the checks print "ok:" lines
 target/venv-gateway/bin/python tests/gateway/roslibpy_test.py "$BIN" 2> >(grep -v -e "^Traceback" -e "^  " -e "RosBridgeException" -e "^Exception on start_listening" >&2)
+# the page served by the gateway (--web web) under its CSP in headless Chromium (needs web/pkg)
+node tests/gateway/page_csp.mjs "$BIN"

@@ -565,6 +565,80 @@ mod tests {
         h.command(b, GO).unwrap(); // the next client may take over
     }
 
+    /// A remote robot whose link and odometry age the test sets.
+    struct Remote {
+        up: Arc<std::sync::atomic::AtomicBool>,
+        last: Arc<Mutex<Twist>>,
+        odom_age: f64,
+    }
+
+    impl Backend for Remote {
+        fn command(&mut self, cmd: Twist, _dt: f64) {
+            *self.last.lock().unwrap() = cmd;
+        }
+        fn odometry(&self) -> Option<crate::msgs::Odom> {
+            Some(crate::msgs::Odom {
+                stamp: now_stamp() - self.odom_age,
+                ..Default::default()
+            })
+        }
+        fn name(&self) -> String {
+            "remote".into()
+        }
+        fn link_up(&self) -> bool {
+            self.up.load(std::sync::atomic::Ordering::Acquire)
+        }
+    }
+
+    #[test]
+    fn a_link_down_stops_and_refuses_until_it_is_back() {
+        let up = Arc::new(std::sync::atomic::AtomicBool::new(true));
+        let last = Arc::new(Mutex::new(Twist::default()));
+        let h = Hub::new(
+            GatewayConfig::default(),
+            Box::new(Remote {
+                up: up.clone(),
+                last: last.clone(),
+                odom_age: 0.0,
+            }),
+        );
+        let a = h.connect();
+        h.command(a, GO).unwrap();
+        for _ in 0..50 {
+            h.control_step(0.02);
+        }
+        assert!(last.lock().unwrap().linear_x > 0.3);
+        up.store(false, std::sync::atomic::Ordering::Release);
+        h.control_step(0.02);
+        assert!(last.lock().unwrap().is_zero() && h.output().is_zero());
+        assert_eq!(h.last_stop().unwrap().0, StopReason::LinkDown);
+        assert_eq!(h.status_json()["backend_link"], "down");
+        assert_eq!(h.command(a, GO), Err(CommandError::LinkDown));
+        up.store(true, std::sync::atomic::Ordering::Release);
+        h.control_step(0.02);
+        assert!(last.lock().unwrap().is_zero(), "nothing resumes by itself");
+        h.command(a, GO).unwrap();
+        h.control_step(0.02);
+        let v = last.lock().unwrap().linear_x;
+        assert!(v > 0.0 && v < 0.05, "ramps up from zero: {v}");
+    }
+
+    #[test]
+    fn stale_odometry_is_not_reported() {
+        let mk = |age| {
+            Hub::new(
+                GatewayConfig::default(),
+                Box::new(Remote {
+                    up: Arc::new(std::sync::atomic::AtomicBool::new(true)),
+                    last: Arc::new(Mutex::new(Twist::default())),
+                    odom_age: age,
+                }),
+            )
+        };
+        assert!(mk(0.1).odometry().is_some());
+        assert!(mk(0.6).odometry().is_none());
+    }
+
     #[test]
     fn estop_latches_until_released_and_watchdog_fires() {
         let h = hub();

@@ -79,7 +79,11 @@ async fn only_an_exact_false_releases_the_estop() {
         let r = estop(&mut a, args.clone(), what).await;
         let msg = r["values"]["message"].as_str().unwrap_or("");
         assert!(!msg.contains("released"), "{what}: {r}");
-        assert_eq!(g.status("").await["estop"], true, "{what} released the e-stop");
+        assert_eq!(
+            g.status("").await["estop"],
+            true,
+            "{what} released the e-stop"
+        );
     }
     let r = estop(&mut a, Some(json!({"data": false})), "off").await;
     assert_eq!(r["values"]["message"], "e-stop released", "{r}");
@@ -140,7 +144,10 @@ async fn termination_signals_send_zero_upstream() {
             }
         });
         if !wait_for(10_000, async || robot.last_cmd().is_some_and(|x| x > 0.39)).await {
-            return Err(format!("{sig}: the robot never got 0.4: {:?}", robot.last_cmd()));
+            return Err(format!(
+                "{sig}: the robot never got 0.4: {:?}",
+                robot.last_cmd()
+            ));
         }
         let t = Instant::now();
         g.signal(sig);
@@ -153,7 +160,7 @@ async fn termination_signals_send_zero_upstream() {
         let last = robot.last_cmd();
         println!("SIG{sig}: exited after {took:?}, the robot's last command {last:?}");
         match (exited.is_ok(), last) {
-            (true, Some(x)) if x == 0.0 => Ok(()),
+            (true, Some(0.0)) => Ok(()),
             (false, _) => Err(format!("SIG{sig}: the gateway did not exit")),
             (true, last) => Err(format!("SIG{sig}: the robot's last command is {last:?}")),
         }
@@ -230,7 +237,11 @@ async fn a_frozen_robot_link_goes_down_and_nothing_stale_is_flushed() {
         .collect();
     if std::env::var("TRACE_FREEZE").is_ok() {
         for c in robot.cmds.lock().unwrap().iter() {
-            let t = if c.1 >= frozen_at { (c.1 - frozen_at).as_secs_f64() } else { -(frozen_at - c.1).as_secs_f64() };
+            let t = if c.1 >= frozen_at {
+                (c.1 - frozen_at).as_secs_f64()
+            } else {
+                -(frozen_at - c.1).as_secs_f64()
+            };
             println!("conn {} at {t:+.3} s: {}", c.0, c.2);
         }
         println!("{}", g.log());
@@ -246,11 +257,7 @@ async fn a_frozen_robot_link_goes_down_and_nothing_stale_is_flushed() {
     );
     assert_eq!(st["output"]["linear_x"], 0.0, "{st}");
     assert_eq!(st["last_stop"]["reason"], "link_down", "{st}");
-    assert!(
-        g.log().contains("link down"),
-        "nothing logged: {}",
-        g.log()
-    );
+    assert!(g.log().contains("link down"), "nothing logged: {}", g.log());
     assert_eq!(stale_odom, 0, "frozen odometry was published as current");
     assert!(
         backlog.len() <= 20,
@@ -303,14 +310,18 @@ async fn a_backend_that_never_completes_the_handshake_is_retried() {
     let retried = wait_for(10_000, async || accepts.lock().unwrap().len() >= 2).await;
     let n = accepts.lock().unwrap().len();
     println!("stalled handshake: {n} attempts in {:?}", t0.elapsed());
-    assert!(retried, "one attempt in 10 s: the stalled handshake was not abandoned");
+    assert!(
+        retried,
+        "one attempt in 10 s: the stalled handshake was not abandoned"
+    );
     let st = g.status("").await;
     assert_eq!(st["backend_link"], "down", "{st}");
     let mut a = connect(&g.url("")).await.unwrap();
     send(&mut a, twist(0.3, 0.0)).await;
     let refusal = next_where(&mut a, 3000, |v| v["op"] == "status").await;
     assert!(
-        refusal.is_some_and(|r| r["level"] == "error" && r["msg"].as_str().unwrap().contains("link")),
+        refusal
+            .is_some_and(|r| r["level"] == "error" && r["msg"].as_str().unwrap().contains("link")),
         "a command while the link is down was not refused visibly"
     );
     holder.abort();
@@ -325,7 +336,10 @@ async fn unauthenticated_websockets_are_closed_in_time() {
     let mut silent = connect(&g.url("")).await.unwrap();
     let code = closed_within(&mut silent, 9000).await;
     let took = t0.elapsed();
-    assert!(code.is_some(), "a silent unauthenticated websocket stayed open 9 s");
+    assert!(
+        code.is_some(),
+        "a silent unauthenticated websocket stayed open 9 s"
+    );
     assert_eq!(code, Some(Some(1008)), "close code");
     assert!(took >= Duration::from_secs(4), "closed too early: {took:?}");
     // a wrong token in the URL: refused at the handshake, or closed in time
@@ -352,7 +366,9 @@ async fn a_client_that_goes_silent_is_closed_after_the_idle_timeout() {
     assert!(String::from_utf8_lossy(&buf[..n]).starts_with("HTTP/1.1 101"));
     let t0 = Instant::now();
     assert!(
-        wait_for(8000, async || g.status("").await["connections"]["open"] == 1).await,
+        wait_for(8000, async || g.status("").await["connections"]["open"]
+            == 1)
+        .await,
         "the silent client is still there: {}",
         g.status("").await
     );
@@ -397,7 +413,10 @@ async fn the_estop_is_not_rate_limited() {
             .await;
         } else {
             send(&mut a, json!({"op": "call_service", "service": "/gateway/estop", "id": id, "args": {"data": true}})).await;
-            let r = next_where(&mut a, 5000, |v| v["op"] == "service_response" && v["id"] == id).await;
+            let r = next_where(&mut a, 5000, |v| {
+                v["op"] == "service_response" && v["id"] == id
+            })
+            .await;
             assert!(r.is_some(), "round {round}: no e-stop response");
         }
         if wait_for(2000, async || g.status("").await["estop"] == true).await {
@@ -466,7 +485,10 @@ async fn safety_refusals_reach_the_client() {
     );
 }
 
-fn with_origins(url: &str, origins: &[&[u8]]) -> tokio_tungstenite::tungstenite::handshake::client::Request {
+fn with_origins(
+    url: &str,
+    origins: &[&[u8]],
+) -> tokio_tungstenite::tungstenite::handshake::client::Request {
     let mut req = url.into_client_request().unwrap();
     for o in origins {
         req.headers_mut()
@@ -501,14 +523,19 @@ async fn origins_are_compared_as_parsed_values() {
             .map(|o| String::from_utf8_lossy(o).into_owned())
             .collect();
         if r.is_ok() != *ok {
-            wrong.push(format!("{shown:?} {}", if *ok { "refused" } else { "accepted" }));
+            wrong.push(format!(
+                "{shown:?} {}",
+                if *ok { "refused" } else { "accepted" }
+            ));
         }
     }
     assert!(wrong.is_empty(), "origins decided wrongly: {wrong:?}");
     let g = start(&["--allow-origin", "http://ui.example:*"], None).await;
-    assert!(connect_req(with_origins(&g.url(""), &[b"http://ui.example:1234"]))
-        .await
-        .is_ok());
+    assert!(
+        connect_req(with_origins(&g.url(""), &[b"http://ui.example:1234"]))
+            .await
+            .is_ok()
+    );
     assert!(
         connect_req(with_origins(&g.url(""), &[b"http://ui.example.evil:1234"]))
             .await
@@ -516,12 +543,20 @@ async fn origins_are_compared_as_parsed_values() {
     );
     // a pattern with any other wildcard is refused at start
     let (code, err) = refuses(
-        &["--bind", "127.0.0.1:0", "--allow-origin", "http://*.example"],
+        &[
+            "--bind",
+            "127.0.0.1:0",
+            "--allow-origin",
+            "http://*.example",
+        ],
         &[],
         Duration::from_secs(10),
     )
     .await;
-    assert!(code.is_some_and(|c| c != 0), "started with a glob origin: {err}");
+    assert!(
+        code.is_some_and(|c| c != 0),
+        "started with a glob origin: {err}"
+    );
 }
 
 fn header<'a>(resp: &'a str, name: &str) -> Option<&'a str> {
@@ -568,10 +603,17 @@ async fn static_files_stay_in_their_folder() {
         );
     }
     let r = get(g.addr, "/inside.js").await;
-    assert!(r.starts_with("HTTP/1.1 200"), "a symlink inside the folder: {r}");
+    assert!(
+        r.starts_with("HTTP/1.1 200"),
+        "a symlink inside the folder: {r}"
+    );
     for path in ["/", "/app.js", "/missing.js"] {
         let r = get(g.addr, path).await;
-        assert_eq!(header(&r, "x-content-type-options"), Some("nosniff"), "{path}: {r}");
+        assert_eq!(
+            header(&r, "x-content-type-options"),
+            Some("nosniff"),
+            "{path}: {r}"
+        );
         assert_eq!(header(&r, "referrer-policy"), Some("no-referrer"), "{path}");
         assert_eq!(header(&r, "x-frame-options"), Some("DENY"), "{path}");
         let csp = header(&r, "content-security-policy").unwrap_or("");
@@ -629,7 +671,10 @@ async fn bearer_throttling_and_close_codes() {
     let t0 = Instant::now();
     let (mut wrong, mut throttled, mut other) = (0, 0, 0);
     for i in 0..60 {
-        match handshake_status(g.addr, &format!("?token=guess-{i:016}")).await.as_str() {
+        match handshake_status(g.addr, &format!("?token=guess-{i:016}"))
+            .await
+            .as_str()
+        {
             l if l.contains(" 401") => wrong += 1,
             l if l.contains(" 429") => throttled += 1,
             _ => other += 1,
@@ -639,7 +684,10 @@ async fn bearer_throttling_and_close_codes() {
         "60 wrong tokens in {:?}: {wrong} checked (401), {throttled} throttled (429), {other} other",
         t0.elapsed()
     );
-    assert!(throttled >= 40 && wrong <= 15, "{wrong} checked, {throttled} throttled, {other} other");
+    assert!(
+        throttled >= 40 && wrong <= 15,
+        "{wrong} checked, {throttled} throttled, {other} other"
+    );
     // an oversized frame: close code 1009 (the default limit is 64 KiB)
     let g = start(&[], None).await;
     let mut big = connect(&g.url("")).await.unwrap();

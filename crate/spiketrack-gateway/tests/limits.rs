@@ -115,7 +115,12 @@ async fn unauthenticated_websockets_cannot_lock_the_client_out() {
 
 /// A websocket handshake on a raw socket, then a text frame header announcing `len` bytes and
 /// `send` bytes of its payload (the frame never completes).
-async fn unfinished_frame(addr: std::net::SocketAddr, len: u64, send: usize, query: &str) -> Option<TcpStream> {
+async fn unfinished_frame(
+    addr: std::net::SocketAddr,
+    len: u64,
+    send: usize,
+    query: &str,
+) -> Option<TcpStream> {
     let mut s = TcpStream::connect(addr).await.ok()?;
     let req = format!("GET /{query} HTTP/1.1\r\nHost: x\r\nUpgrade: websocket\r\nConnection: Upgrade\r\nSec-WebSocket-Key: dGhlIHNhbXBsZSBub25jZQ==\r\nSec-WebSocket-Version: 13\r\n\r\n");
     s.write_all(req.as_bytes()).await.ok()?;

@@ -115,7 +115,11 @@ pub async fn start(args: &[&str], nofile: Option<u32>) -> Gw {
 
 /// Runs the gateway with `args` and `env` expecting it to refuse to start: its exit status (None:
 /// still running after `within`, then killed) and its stderr.
-pub async fn refuses(args: &[&str], env: &[(&str, &str)], within: Duration) -> (Option<i32>, String) {
+pub async fn refuses(
+    args: &[&str],
+    env: &[(&str, &str)],
+    within: Duration,
+) -> (Option<i32>, String) {
     let mut child = command(args, None, env).spawn().expect("spawn gateway");
     let mut err = child.stderr.take().expect("stderr");
     let r = tokio::time::timeout(within, child.wait()).await;
@@ -213,7 +217,11 @@ pub async fn connect(url: &str) -> Result<Ws, tokio_tungstenite::tungstenite::Er
 pub async fn connect_req(
     req: tokio_tungstenite::tungstenite::handshake::client::Request,
 ) -> Result<Ws, tokio_tungstenite::tungstenite::Error> {
-    match tokio::time::timeout(Duration::from_secs(10), tokio_tungstenite::connect_async(req)).await
+    match tokio::time::timeout(
+        Duration::from_secs(10),
+        tokio_tungstenite::connect_async(req),
+    )
+    .await
     {
         Ok(r) => r.map(|(ws, _)| ws),
         Err(_) => Err(tokio_tungstenite::tungstenite::Error::Io(
