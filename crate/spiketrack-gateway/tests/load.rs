@@ -1,7 +1,9 @@
 //! Bounded load: 50 clients subscribed to /odom, one publishing /cmd_vel at 50 Hz, for
 //! `SPIKETRACK_LOAD_SECONDS` (default 10; the 30 s run: `SPIKETRACK_LOAD_SECONDS=30`).
-//! Reports odometry delivery latency percentiles (gateway stamp -> client receipt) and the
-//! process's resident memory; fails on message loss, p99 over 50 ms, or memory growth.
+//! Reports odometry latency percentiles (stamp -> client receipt) and the process's resident
+//! memory; fails on message loss, p99 over 50 ms, or memory growth. The stamp is the time of the
+//! simulated robot's last control step (50 Hz), not of publishing (the gateway no longer re-stamps
+//! odometry), so the latency includes the odometry's age: 0-20 ms, about 10 ms on average.
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{json, Value};
 use spiketrack_gateway::robot::{SimLimits, SimRobot};
