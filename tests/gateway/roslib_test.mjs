@@ -1,6 +1,7 @@
 // npm roslib against the gateway: a Twist published with ROSLIB.Topic moves the simulated robot
 // (seen on /odom through ROSLIB.Topic.subscribe); a roslibjs publisher killed with SIGKILL
-// mid-stream stops the robot within 0.5 s (seen on /gateway/status); the status service answers.
+// mid-stream stops the robot within 0.5 s (seen on /gateway/status); the status service answers;
+// with a token, `?token=` serves it and a wrong one is refused; an idle client answers the pings.
 // Usage: node tests/gateway/roslib_test.mjs target/release/spiketrack-gateway
 import * as ROSLIB from 'roslib';
 import { spawn } from 'node:child_process';
@@ -81,6 +82,23 @@ try {
     bad.close();
   } finally {
     tproc.kill('SIGINT');
+  }
+}
+// an idle roslibjs client answers the gateway's pings (every third of the idle timeout)
+{
+  const { url: iurl, proc: iproc } = await startGateway(bin, ['--idle-timeout-ms', '1500']);
+  try {
+    const ros = new ROSLIB.Ros({ url: iurl });
+    let closed = false;
+    await new Promise((res, rej) => { ros.on('connection', res); ros.on('error', rej); });
+    ros.on('close', () => { closed = true; });
+    await sleep(4500);
+    const svc = new ROSLIB.Service({ ros, name: '/gateway/get_status', serviceType: 'std_srvs/Trigger' });
+    const r = await new Promise((res, rej) => svc.callService({}, res, rej));
+    check(!closed && JSON.parse(r.message).connections.open === 1, 'an idle roslibjs client answers pings: connected after 3 idle timeouts');
+    ros.close();
+  } finally {
+    iproc.kill('SIGINT');
   }
 }
 process.exit(0);

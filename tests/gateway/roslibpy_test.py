@@ -1,6 +1,6 @@
 """PyPI roslibpy against the gateway: subscribe to /odom and see the robot move under Twists
 published with roslibpy.Topic; engage the e-stop with roslibpy.Service and see commands refused;
-release it and drive again.
+release it and drive again; stay connected while idle for three idle timeouts (pings answered).
 
 Usage: python tests/gateway/roslibpy_test.py target/release/spiketrack-gateway
 """
@@ -14,8 +14,8 @@ import time
 import roslibpy
 
 
-def start(binary):
-    p = subprocess.Popen([binary, "--bind", "127.0.0.1:0"], stderr=subprocess.PIPE, text=True)
+def start(binary, *extra):
+    p = subprocess.Popen([binary, "--bind", "127.0.0.1:0", *extra], stderr=subprocess.PIPE, text=True)
     deadline = time.time() + 10
     while time.time() < deadline:
         line = p.stderr.readline()
@@ -35,7 +35,7 @@ def check(cond, msg):
 
 
 def main():
-    proc, host, port = start(sys.argv[1])
+    proc, host, port = start(sys.argv[1], "--idle-timeout-ms", "1500")
     try:
         ros = roslibpy.Ros(host=host, port=port)
         ros.run(timeout=10)
@@ -68,6 +68,12 @@ def main():
             time.sleep(0.05)
         st = json.loads(status.call(roslibpy.ServiceRequest({}), timeout=5)["message"])
         check(not st["estop"] and st["output"]["linear_x"] > 0.0, "released: driving again")
+        # the gateway closes websockets silent for the idle timeout (here 1.5 s), pinging at a third
+        # of it: roslibpy (autobahn) answers the pings, so an idle client stays connected
+        time.sleep(4.5)
+        st = json.loads(status.call(roslibpy.ServiceRequest({}), timeout=5)["message"])
+        check(ros.is_connected and st["connections"]["open"] == 1,
+              "an idle roslibpy client answers pings: connected after 3 idle timeouts")
         ros.terminate()
     finally:
         proc.terminate()
