@@ -1,6 +1,7 @@
 //! The gateway binary against the attacks and faults of the hardening issue, one test per item,
 //! speaking only over sockets and signals (so `SPIKETRACK_GATEWAY_BIN=old/build` runs them against
 //! another build). The file-descriptor and memory bounds are in `limits.rs` and `queues.rs`.
+#![cfg(unix)] // signals, symlinks
 mod common;
 
 use common::*;

@@ -2,6 +2,7 @@
 //! descriptors (`/proc/PID/fd`) under a 1024 file limit, and its resident memory
 //! (`/proc/PID/status` VmRSS), with many half-open sockets, unauthenticated websockets and
 //! unfinished frames. Runs against another build with `SPIKETRACK_GATEWAY_BIN`.
+#![cfg(target_os = "linux")] // /proc, ulimit
 mod common;
 
 use common::*;

@@ -3,6 +3,7 @@
 //! 5 kHz (20 Hz in use: the rate only makes the growth fast enough to see in seconds). The gateway runs in this process (alone in this test binary) so its resident memory is
 //! this process's. Written against the API the gateway had before the hardening too (so the same
 //! file shows the growth there).
+#![cfg(target_os = "linux")] // /proc/self/status
 use futures_util::SinkExt;
 use serde_json::json;
 use spiketrack_gateway::robot::{SimLimits, SimRobot};
