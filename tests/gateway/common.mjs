@@ -4,6 +4,8 @@ import { spawn } from 'node:child_process';
 export function startGateway(bin, extra = []) {
   return new Promise((resolve, reject) => {
     const p = spawn(bin, ['--bind', '127.0.0.1:0', ...extra], { stdio: ['ignore', 'ignore', 'pipe'] });
+    // check() exits the test on a failure: never leave a gateway running behind it
+    process.on('exit', () => { if (p.exitCode === null) p.kill('SIGKILL'); });
     let buf = '';
     const t = setTimeout(() => reject(new Error('gateway did not start: ' + buf)), 10000);
     p.stderr.on('data', (d) => {
