@@ -174,6 +174,8 @@ async fn termination_signals_send_zero_upstream() {
 /// Item 4: a frozen robot rosbridge: the link goes down (status, zero, logged), odometry stops
 /// instead of being re-stamped, commands are not buffered for it, and after it resumes the
 /// gateway reconnects and starts from zero.
+/// `TRACE_FREEZE=1` prints every command the robot read (connection, time from the freeze, speed)
+/// and the gateway's log.
 #[tokio::test]
 async fn a_frozen_robot_link_goes_down_and_nothing_stale_is_flushed() {
     use std::sync::atomic::Ordering;
