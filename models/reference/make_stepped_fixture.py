@@ -79,7 +79,8 @@ def main():
     model, cfg = make_default_fixture.load(a.model)
     exact_thresholds(model, a.model)
     T = a.timesteps or cfg['snn']['timesteps']
-    sm = stepped.SteppedModel(model, T, cfg['snn'].get('v_init', 0.5)).eval()
+    sm = stepped.SteppedModel(model, T, cfg['snn'].get('v_init', 0.5),
+                              memory=cfg['snn'].get('neuron') == 'memory').eval()
     frames = [cv2.imread(os.path.join(FIX, 'frames', 'OTB_Man', '%04d.png' % (i + 1))) for i in range(10)]
     inner_template, inner_track = sm.template, sm.track
 

@@ -239,19 +239,22 @@ def names_of(model):
     return {mods[q]: s for q, s in nets.all_sites(model).items()}
 
 
-def track_steps(model, z, x, T, v_init=0.5, grad=False, stats=None, zm=None, xm=None, memory=False):
+def track_steps(model, z, x, T, v_init=0.5, grad=False, stats=None, zm=None, xm=None, memory=False,
+                template_grad=True):
     """One tracking step of a BAN model (compose_ban.BanModel or nets.build's ModelBuilder), time-stepped:
     the template pass and the search pass (each T steps), the fusion in front when the model has one
     (analog, on the frame: it sets the input current). `stats`: a (template, search) pair of Stats,
-    or one for both. Returns (cls, reg)."""
+    or one for both; `template_grad=False` runs the template pass without gradients (its kernels are
+    fixed synapses of the search pass). Returns (cls, reg)."""
     if hasattr(model, 'fusion') and zm is not None:
         z, _ = model.fusion(z, zm)
         x, _ = model.fusion(x, xm)
     sz, sx = stats if isinstance(stats, tuple) else (stats, stats)
     names = names_of(model)
-    ck = Clock(T, v_init, grad, sz, names, memory)
-    zs = backbone_steps(model.backbone, z, ck)
-    K = kernels_steps(model.ban_head, zs, ck)
+    ck = Clock(T, v_init, grad and template_grad, sz, names, memory)
+    with torch.set_grad_enabled(torch.is_grad_enabled() and template_grad):
+        zs = backbone_steps(model.backbone, z, ck)
+        K = kernels_steps(model.ban_head, zs, ck)
     cx = Clock(T, v_init, grad, sx, names, memory)
     xs = backbone_steps(model.backbone, x, cx)
     return ban_steps(model.ban_head, K, xs, cx)
@@ -262,9 +265,9 @@ class SteppedModel(nn.Module):
     `fusion`), run time-stepped for T steps per pass; `stats` collects the spikes of the last template
     and search passes (Stats)."""
 
-    def __init__(self, model, T, v_init=0.5):
+    def __init__(self, model, T, v_init=0.5, memory=False):
         super().__init__()
-        self.inner, self.T, self.v_init = model, T, v_init
+        self.inner, self.T, self.v_init, self.memory = model, T, v_init, memory
         self.names = names_of(model)
         self.stats = (Stats(), Stats())
         if hasattr(model, 'fusion'):
@@ -272,11 +275,11 @@ class SteppedModel(nn.Module):
 
     def template(self, z):
         self.stats = (Stats(), self.stats[1])
-        ck = Clock(self.T, self.v_init, False, self.stats[0], self.names)
+        ck = Clock(self.T, self.v_init, False, self.stats[0], self.names, self.memory)
         self.K = kernels_steps(self.inner.ban_head, backbone_steps(self.inner.backbone, z, ck), ck)
 
     def track(self, x):
         self.stats = (self.stats[0], Stats())
-        cx = Clock(self.T, self.v_init, False, self.stats[1], self.names)
+        cx = Clock(self.T, self.v_init, False, self.stats[1], self.names, self.memory)
         cls, loc = ban_steps(self.inner.ban_head, self.K, backbone_steps(self.inner.backbone, x, cx), cx)
         return {'cls': cls, 'loc': loc}

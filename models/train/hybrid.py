@@ -71,6 +71,9 @@ def main():
     ap.add_argument('--rate-reg', type=float, default=0.0,
                     help='weight of the firing-rate regulariser: mean spikes per neuron and step over the sites')
     ap.add_argument('--no-fusion', action='store_true', help='drop the fusion module (the crop drives the stem directly)')
+    ap.add_argument('--search', type=int, default=255,
+                    help='search crop side for training: the centre of the 255 crop (the network is fully '
+                         'convolutional; 191 costs 0.56x, the teacher sees the same crop)')
     ap.add_argument('--memory', action='store_true',
                     help="signed neurons with memory (stepped.memory_steps; the model's snn.neuron = memory)")
     ap.add_argument('--frames', type=int, default=None, help='frames per sequence in the cache (smoke)')
@@ -100,7 +103,12 @@ def main():
 
     def forward(z, zm, x, xm, grad, stats=None):
         return stepped.track_steps(model, z, x, T, cfg['snn'].get('v_init', 0.5), grad, stats,
-                                   zm if hasattr(model, 'fusion') else None, xm, memory=a.memory)
+                                   zm if hasattr(model, 'fusion') else None, xm, memory=a.memory,
+                                   template_grad=False)
+
+    def centre(x):
+        o = (x.shape[-1] - a.search) // 2
+        return x[..., o:o + a.search, o:o + a.search].contiguous() if o > 0 else x
 
     def evaluate():
         model.eval()
@@ -138,6 +146,7 @@ def main():
             if isinstance(m, nn.BatchNorm2d):
                 m.eval()
         z, zm, x, xm = (torch.from_numpy(v) for v in pairs.sample(a.batch)[:4])
+        x, xm = centre(x), centre(xm)
         with torch.no_grad():
             rc, rr = ref(z, x)
         stats = stepped.Stats()

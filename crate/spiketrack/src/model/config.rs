@@ -223,6 +223,9 @@ pub struct SnnConfig {
     /// The schedule the SNN runs on by default (`time_stepped` unless the model says otherwise).
     #[serde(default)]
     pub schedule: crate::snn::Schedule,
+    /// The firing sites' neurons on the time-stepped clock (`if` unless the model says `memory`).
+    #[serde(default)]
+    pub neuron: crate::snn::NeuronModel,
 }
 
 fn half_f32() -> f32 {
@@ -237,6 +240,7 @@ impl Default for SnnConfig {
             v_init: 0.5,
             qcfs_levels: None,
             schedule: crate::snn::Schedule::default(),
+            neuron: crate::snn::NeuronModel::default(),
         }
     }
 }

@@ -121,14 +121,15 @@ impl SiamRpn {
                 ));
             }
         }
-        Runner::new(
+        Ok(Runner::new(
             mode,
             &self.thresholds,
             self.config.snn.v_init,
             Quantisation {
                 qcfs_levels: self.config.snn.qcfs_levels,
             },
-        )
+        )?
+        .with_neuron(self.config.snn.neuron))
     }
 
     /// Backbone and neck features of a crop.

@@ -78,6 +78,12 @@ enum Site {
         off: Vec<f32>,
         thr: Vec<f32>,
     },
+    /// IF neurons with memory: membranes, net counts, thresholds.
+    Memory {
+        v: Vec<f32>,
+        n: Vec<i32>,
+        thr: Vec<f32>,
+    },
     /// The constant current of the input layer, computed at the first step.
     Input(StepMap),
     /// A readout's sum over the steps so far (`[H, W, C]`).
@@ -163,6 +169,34 @@ impl Clock {
             Some(Site::Pair { on, off, thr }) if on.len() == n => {
                 Ok((on, off, thr.as_slice(), fresh))
             }
+            _ => Err(clash(site)),
+        }
+    }
+
+    /// The membranes, net counts and thresholds of memory population `site` (a signed one keeps its
+    /// counts unused), at rest on first use; see [`Clock::population`].
+    #[allow(clippy::type_complexity)]
+    pub(crate) fn memory(
+        &mut self,
+        site: &str,
+        like: &StepMap,
+        thresholds: &[f32],
+        v_init: f32,
+    ) -> Result<(&mut Vec<f32>, &mut Vec<i32>, &[f32], bool)> {
+        let n = like.data.len();
+        let fresh = !self.sites.contains_key(site);
+        if fresh {
+            self.sites.insert(
+                site.to_string(),
+                Site::Memory {
+                    v: rest(n, thresholds, v_init, |i| like.channel(i)),
+                    n: vec![0; n],
+                    thr: per_neuron(like, thresholds),
+                },
+            );
+        }
+        match self.sites.get_mut(site) {
+            Some(Site::Memory { v, n: c, thr }) if v.len() == n => Ok((v, c, thr.as_slice(), fresh)),
             _ => Err(clash(site)),
         }
     }

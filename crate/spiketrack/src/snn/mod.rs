@@ -11,6 +11,6 @@ pub mod synapse;
 pub use clock::Schedule;
 pub use convert::{Calibration, Normalisation, Thresholds};
 pub use layer::{OnOffPair, SpikeTrain};
-pub use neuron::{if_step, IfParams, Reset};
+pub use neuron::{if_step, IfParams, NeuronModel, Reset};
 pub use run::{Act, Current, Mode, Runner, Signal};
 pub use synapse::{Layout, StepMap, StepSpikes};

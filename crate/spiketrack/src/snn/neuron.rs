@@ -153,6 +153,85 @@ pub fn step_population(
     (fired.len() - before) as u64
 }
 
+/// Which IF neuron a converted network's firing sites are, on the time-stepped clock.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum NeuronModel {
+    /// The plain IF neuron ([`charge_fire`]); a signed value is an ON/OFF pair of them.
+    #[default]
+    If,
+    /// IF neurons with memory (Wang et al., IJCAI 2022): a neuron whose membrane falls below 0
+    /// emits a negative spike that takes back one it emitted before ([`step_memory`]); a signed value
+    /// is one signed neuron with both thresholds ([`step_signed`]) in place of an ON/OFF pair. The
+    /// net count then follows `floor(v_init + sum I / V_thr)` at every step (one event a step), so
+    /// early over-firing is corrected.
+    Memory,
+}
+
+/// One step of IF neurons with memory: neuron `i` charges with `current[i]`; it fires `+1` at
+/// `v >= thr[i]` (`v -= thr`), or `-1` when `v < 0` and its net count `n[i] > 0` (`v += thr`: it takes
+/// back an earlier spike); `n` counts the net spikes. Indices of `+1` go to `on`, of `-1` to `off`.
+/// Returns the number of events.
+///
+/// ```
+/// use spiketrack::snn::neuron::step_memory;
+/// let (mut v, mut n, thr) = (vec![0.5], vec![0i32], vec![1.0]);
+/// let (mut on, mut off) = (Vec::new(), Vec::new());
+/// step_memory(&mut v, &mut n, &[0.6], &thr, &mut on, &mut off); // 1.1 fires
+/// step_memory(&mut v, &mut n, &[-0.5], &thr, &mut on, &mut off); // -0.4 takes it back
+/// assert_eq!((on, off, n[0]), (vec![0], vec![0], 0));
+/// assert!((v[0] - 0.6).abs() < 1e-6);
+/// ```
+pub fn step_memory(
+    v: &mut [f32],
+    n: &mut [i32],
+    current: &[f32],
+    thr: &[f32],
+    on: &mut Vec<u32>,
+    off: &mut Vec<u32>,
+) -> u64 {
+    let before = on.len() + off.len();
+    for (i, (((vi, ni), &ci), &ti)) in v.iter_mut().zip(n.iter_mut()).zip(current).zip(thr).enumerate() {
+        *vi += ci;
+        if *vi >= ti {
+            *vi -= ti;
+            *ni += 1;
+            on.push(i as u32);
+        } else if *vi < 0.0 && *ni > 0 {
+            *vi += ti;
+            *ni -= 1;
+            off.push(i as u32);
+        }
+    }
+    (on.len() + off.len() - before) as u64
+}
+
+/// One step of signed IF neurons (a signed value, in place of an ON/OFF pair): neuron `i` charges
+/// with `current[i]`; it fires `+1` at `v >= thr[i]` (`v -= thr`) or `-1` at `v < 0` (`v += thr`; a
+/// silent channel, `thr = inf`, never fires).
+/// From `v = v_init thr` its net count is `floor(v_init + sum I / thr)` of either sign (one event a
+/// step). Indices of `+1` go to `on`, of `-1` to `off`; returns the number of events.
+pub fn step_signed(
+    v: &mut [f32],
+    current: &[f32],
+    thr: &[f32],
+    on: &mut Vec<u32>,
+    off: &mut Vec<u32>,
+) -> u64 {
+    let before = on.len() + off.len();
+    for (i, ((vi, &ci), &ti)) in v.iter_mut().zip(current).zip(thr).enumerate() {
+        *vi += ci;
+        if *vi >= ti {
+            *vi -= ti;
+            on.push(i as u32);
+        } else if *vi < 0.0 && ti.is_finite() {
+            *vi += ti;
+            off.push(i as u32);
+        }
+    }
+    (on.len() + off.len() - before) as u64
+}
+
 /// Neurons charged per block of [`step_population`].
 const BLOCK: usize = 256;
 

@@ -29,7 +29,7 @@ use crate::snn::convert::{Calibration, Thresholds};
 use crate::snn::layer::{
     conv_acs, integrate_and_fire, spike_conv, spike_max_pool, OnOffPair, SpikeTrain,
 };
-use crate::snn::neuron::step_population;
+use crate::snn::neuron::{step_memory, step_population, step_signed, NeuronModel};
 use crate::snn::synapse::{accumulate, Layout, StepMap, StepSpikes};
 use ndarray::Array3;
 
@@ -331,6 +331,8 @@ pub struct Runner<'a> {
     calibration: Option<&'a mut Calibration>,
     /// The pass's state on the global clock (time-stepped schedule).
     clock: Clock,
+    /// The neurons of the firing sites on the clock.
+    neuron: NeuronModel,
     /// Operation counts of every layer run so far.
     pub ops: OpCounts,
 }
@@ -351,8 +353,15 @@ impl<'a> Runner<'a> {
             quant,
             calibration: None,
             clock: Clock::new(mode.clock_steps()),
+            neuron: NeuronModel::If,
             ops: OpCounts::default(),
         })
+    }
+
+    /// Runs the firing sites as `neuron`s on the clock (default: plain IF).
+    pub fn with_neuron(mut self, neuron: NeuronModel) -> Self {
+        self.neuron = neuron;
+        self
     }
 
     /// Records every ANN activation into `cal` (ANN mode only).
@@ -629,10 +638,17 @@ impl<'a> Runner<'a> {
                 let th = self.site_thresholds(site, c)?;
                 let n = cur.data.len();
                 let (mut on, mut off) = (Vec::new(), Vec::new());
-                let (v_on, v_off, eff, fresh) = self.clock.pair(site, &cur, th, self.v_init)?;
-                let spikes = step_population(v_on, &cur.data, 1.0, eff, &mut on)
-                    + step_population(v_off, &cur.data, -1.0, eff, &mut off);
-                self.count_step(site, 2 * n, fresh, spikes);
+                if self.neuron == NeuronModel::Memory {
+                    // one signed neuron per value
+                    let (v, _, eff, fresh) = self.clock.memory(site, &cur, th, self.v_init)?;
+                    let spikes = step_signed(v, &cur.data, eff, &mut on, &mut off);
+                    self.count_step(site, n, fresh, spikes);
+                } else {
+                    let (v_on, v_off, eff, fresh) = self.clock.pair(site, &cur, th, self.v_init)?;
+                    let spikes = step_population(v_on, &cur.data, 1.0, eff, &mut on)
+                        + step_population(v_off, &cur.data, -1.0, eff, &mut off);
+                    self.count_step(site, 2 * n, fresh, spikes);
+                }
                 Ok(Signal::Step(StepSpikes {
                     c,
                     h,
@@ -704,17 +720,23 @@ impl<'a> Runner<'a> {
                 let (c, h, w) = cur.dim();
                 let th = self.site_thresholds(site, c)?;
                 let n = cur.data.len();
-                let mut on = Vec::new();
-                let (v, eff, fresh) = self.clock.population(site, &cur, th, self.v_init)?;
-                let spikes = step_population(v, &cur.data, 1.0, eff, &mut on);
-                self.count_step(site, n, fresh, spikes);
+                let (mut on, mut off) = (Vec::new(), Vec::new());
+                if self.neuron == NeuronModel::Memory {
+                    let (v, cnt, eff, fresh) = self.clock.memory(site, &cur, th, self.v_init)?;
+                    let spikes = step_memory(v, cnt, &cur.data, eff, &mut on, &mut off);
+                    self.count_step(site, n, fresh, spikes);
+                } else {
+                    let (v, eff, fresh) = self.clock.population(site, &cur, th, self.v_init)?;
+                    let spikes = step_population(v, &cur.data, 1.0, eff, &mut on);
+                    self.count_step(site, n, fresh, spikes);
+                }
                 Ok(Signal::Step(StepSpikes {
                     c,
                     h,
                     w,
                     layout: cur.layout,
                     on,
-                    off: Vec::new(),
+                    off,
                     scale: th.to_vec(),
                 }))
             }
