@@ -67,7 +67,8 @@ function configure(model) {
 function onWorkerMessage(e) {
   const m = e.data;
   if (m.type === 'ready') {
-    $('model-info').textContent = `${m.model}: ${m.mode === 'snn' ? `SNN, T = ${m.timesteps}` : 'ANN'}` +
+    const schedule = m.schedule === 'layerwise' ? 'layerwise (integrate-then-fire)' : 'time-stepped';
+    $('model-info').textContent = `${m.model}: ${m.mode === 'snn' ? `SNN, T = ${m.timesteps}, ${schedule}` : 'ANN'}` +
       (m.fusion ? ', motion fusion on' : ', RGB only');
     if (m.mode === 'snn') $('timesteps').placeholder = String(m.timesteps); // the T in use when the field is empty
     state.ready = m;

@@ -1,10 +1,10 @@
 // The tracker's Web Worker: every computation is the wasm core's (web/pkg, built by web/build.sh).
-// Messages in:  {type: 'configure', mode, timesteps, fusion, model: null | {json, weights}}
+// Messages in:  {type: 'configure', mode ('snn', 'snn:layerwise' or 'ann'), timesteps, fusion, model: null | {json, weights}}
 //               {type: 'select', box: {x, y, w, h}}  the next two frames initialise motion and the
 //                                                    template; tracking starts at the third
 //               {type: 'reset'}
 //               {type: 'frame', id, width, height, rgba: ArrayBuffer}  (transferred)
-// Messages out: {type: 'ready', model, mode, timesteps, fusion}
+// Messages out: {type: 'ready', model, mode, timesteps, schedule, fusion}
 //               {type: 'frame', id, phase, result?, motion?, mask?, rgba}  (one reply per frame: back-pressure;
 //               the frame buffer is handed back for reuse)
 //               {type: 'error', message, during}
@@ -28,7 +28,7 @@ function configure(m) {
   tracker = t;
   if (old) old.free();
   phase = 'idle';
-  postMessage({ type: 'ready', model: t.model_name, mode: t.mode, timesteps: t.timesteps, fusion: t.fusion });
+  postMessage({ type: 'ready', model: t.model_name, mode: t.mode, timesteps: t.timesteps, schedule: t.schedule, fusion: t.fusion });
 }
 
 function onFrame(m) {

@@ -9,7 +9,8 @@ with the shipped snn.threshold.* tensors as the IF thresholds, exactly). The tra
 (pysot_ref.SiamRPNTracker with the fusion in front, motion_ref.FusedSiamRPNTracker, Algorithm 1 at the
 model's thresholds) over stepped.SteppedModel: observe frame 1, init on frame 2 with its ground truth,
 track frames 3..10. Writes DIR/track.json (boxes, scores, chosen points per step; per site of the
-template pass and of the first search pass, the spikes of each of the T steps) and
+template pass and of the first search pass, the spikes of each of the T steps; the stem neurons at a
+float32 tie, whose trains float32 and float64 arithmetic disagree on) and
 DIR/stages.safetensors (the first search step's cls and loc maps; the fused template and search
 inputs, so the Rust test can run the network on exactly these currents). SpikingJelly's IFNode (PyPI,
 multi-step, soft reset) is checked against stepped.if_steps on the fixture's stem current when it is
@@ -69,6 +70,28 @@ def check_spikingjelly(model, z, T):
             'differ': int((ours != theirs).sum())}
 
 
+def stem_ties(model, x, T, v_init, memory):
+    """Neurons of the stem whose spike train under float32 arithmetic differs from the same neuron in
+    float64 (the exact value): the stem's current (a dense conv of the input) lies within float32
+    rounding of a firing edge there, so two float32 implementations that sum in different orders can
+    disagree. Returns (how many, the first step where one differs, or None)."""
+    stem = model.backbone.features[0]
+    q = stem[2]
+    with torch.no_grad():
+        c32 = stem[1](stem[0](x))
+        conv64, bn64 = stem[0].double(), stem[1].double()
+        c64 = bn64(conv64(x.double()))
+        stem[0].float(), stem[1].float()
+        th = stepped.threshold(q)
+        run = (lambda c, t: stepped.memory_steps(c, t, v_init, q.signed)) if memory else \
+            (lambda c, t: stepped.if_steps(c, t, v_init))
+        a = run(c32.unsqueeze(0).expand(T, *c32.shape), th)
+        b = run(c64.unsqueeze(0).expand(T, *c64.shape), th.double())
+    d = (a != b.to(a.dtype))
+    steps = d.reshape(T, -1).any(1).nonzero()
+    return int(d.any(0).sum()), (int(steps[0]) if len(steps) else None)
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('model', nargs='?', default=os.path.join(ROOT, 'models', 'default'))
@@ -109,14 +132,19 @@ def main():
         steps.append({'frame': i + 1, 'bbox': r['bbox'], 'score': r['best_score'], 'best_idx': r['best_idx']})
     sj = check_spikingjelly(model, torch.from_numpy(np.ascontiguousarray(t.z_patch.transpose(2, 0, 1))[None]
                                                     .astype(np.float32)), T)
+    memory = cfg['snn'].get('neuron') == 'memory'
+    ties = {pass_: dict(zip(('neurons', 'first_step'), stem_ties(model, st[pass_ + '_input'][None], T,
+                                                                  cfg['snn'].get('v_init', 0.5), memory)))
+            for pass_ in ('template', 'search')}
     os.makedirs(a.out, exist_ok=True)
     save_file(st, os.path.join(a.out, 'stages.safetensors'))
     json.dump({'sequence': 'OTB_Man', 'observe_frame': 1, 'init_frame': 2, 'init_bbox': make_default_fixture.GT[1],
                'timesteps': T, 'model': cfg['name'], 'steps': steps, 'spikes': first, 'spikingjelly_stem_check': sj,
+               'stem_ties': ties,
                'script': 'models/reference/make_stepped_fixture.py ' + ' '.join(sys.argv[1:]),
                'torch': torch.__version__, 'opencv': cv2.__version__},
               open(os.path.join(a.out, 'track.json'), 'w'), indent=1)
-    print('stepped fixture: T', T, 'last step', steps[-1], 'SpikingJelly stem check', sj)
+    print('stepped fixture: T', T, 'last step', steps[-1], 'SpikingJelly stem check', sj, 'stem ties', ties)
 
 
 if __name__ == '__main__':

@@ -4,13 +4,16 @@
     python models/train/evaluate.py [--model models/default.safetensors] [--out models/.cache/eval]
 
 Runs, on the same frames from the same first ground-truth box:
-  ours: ANN, SNN at the shipped T, and the RGB-only ablation (fusion switched off; plus a separately
-  trained RGB-only model with --rgb-model), through `spiketrack track --json --output` (native release
-  build, one thread);
+  ours: ANN, the time-stepped SNN at each T of --timesteps (default: the shipped T), the layerwise SNN
+  at the shipped T (--schedule layerwise: the QCFS ANN evaluated with spike counts), and for a fusion
+  model the RGB-only ablation (fusion switched off; plus a separately trained RGB-only model with
+  --rgb-model), through `spiketrack track --json --output` (native release build, one thread);
   peers: OpenCV NanoTrack v2, CSRT and KCF (opencv-contrib-python; tests/bench/peers.py's settings).
 Scores every result folder with `spiketrack eval --tracker NAME=DIR` (success AUC, precision@20) and
 computes mean IoU here (same box convention: 0-based x, y, w, h). fps = frames / tracking time
-(our per-frame `ms.total`; the peers' update time). Energy per frame from the `--json` op counts.
+(our per-frame `ms.total`; the peers' update time). Energy per frame from the `--json` op counts:
+4.6 pJ x MACs + 0.9 pJ x (synaptic ACs + membrane updates). The validation sequences may live in
+../shared/data/sequences or ../shared/data/train_extra/sequences (models/split.json).
 Writes <out>/results.json and <out>/table.md and prints the table.
 """
 import argparse
@@ -42,14 +45,17 @@ def val_folder(out, names, root):
     for n in names:
         link = os.path.join(d, n)
         if not os.path.exists(link):
-            os.symlink(os.path.abspath(os.path.join(root, 'sequences', n)), link)
+            src = os.path.join(root, 'sequences', n)
+            if not os.path.isdir(src):
+                src = os.path.join(root, 'train_extra', 'sequences', n)
+            os.symlink(os.path.abspath(src), link)
     return d
 
 
 def run_ours(exe, model, seqs, out, name, extra):
     d = os.path.join(out, name)
     os.makedirs(d, exist_ok=True)
-    frames, ms, macs, acs, joules = 0, 0.0, 0, 0, 0.0
+    frames, ms, macs, acs, upd, joules = 0, 0.0, 0, 0, 0, 0.0
     for s in sorted(os.listdir(seqs)):
         p = subprocess.run([exe, 'track', os.path.join(seqs, s), '--model', model, '--json',
                             '--output', os.path.join(d, s + '.txt')] + extra, capture_output=True, text=True, check=True)
@@ -60,7 +66,9 @@ def run_ours(exe, model, seqs, out, name, extra):
             frames += 1
             ms += r['ms']['total']
             macs, acs, joules = macs + r['macs'], acs + r['acs'], joules + r['energy_j']
-    return d, {'fps': 1e3 * frames / ms, 'macs': macs / frames, 'acs': acs / frames, 'joules': joules / frames}
+            upd += r.get('membrane_updates', 0)
+    return d, {'fps': 1e3 * frames / ms, 'macs': macs / frames, 'acs': acs / frames,
+               'membrane_updates': upd / frames, 'joules': joules / frames}
 
 
 def run_peers(seqs, weights, out):
@@ -124,35 +132,47 @@ def main():
     ap.add_argument('--data', default=data.data_dir())
     ap.add_argument('--weights', default=os.path.join(ROOT, '..', 'shared', 'weights'))
     ap.add_argument('--out', default=os.path.join(ROOT, 'models', '.cache', 'eval'))
+    ap.add_argument('--timesteps', default=None, help="comma-separated T of the time-stepped SNN (default: the model's)")
+    ap.add_argument('--no-peers', action='store_true', help='skip the OpenCV peers')
     a = ap.parse_args()
     split = json.load(open(os.path.join(ROOT, 'models', 'split.json')))
     seqs = val_folder(a.out, split['validation'], a.data)
     cfg = json.load(open(a.model[:-len('.safetensors')] + '.json'))
     T = cfg['snn']['timesteps']
-    runs = {'ours_ann': ['--mode', 'ann'], f'ours_snn_t{T}': ['--mode', 'snn'],
-            'ours_rgb_only_switch': ['--mode', 'ann', '--no-fusion']}
+    ts = [int(t) for t in a.timesteps.split(',')] if a.timesteps else [T]
+    runs = {'ours_ann': ['--mode', 'ann']}
+    for t in ts:
+        runs[f'ours_snn_t{t}'] = ['--mode', 'snn', '--schedule', 'time_stepped', '--timesteps', str(t)]
+    runs[f'ours_layerwise_t{T}'] = ['--mode', 'snn', '--schedule', 'layerwise']
+    if 'fusion' in cfg['architecture']:
+        runs['ours_rgb_only_switch'] = ['--mode', 'ann', '--no-fusion']
     dirs, extra = {}, {}
     for name, args in runs.items():
         dirs[name], extra[name] = run_ours(a.exe, a.model, seqs, a.out, name, args)
     if a.rgb_model:
         dirs['ours_rgb_only_trained'], extra['ours_rgb_only_trained'] = run_ours(a.exe, a.rgb_model, seqs, a.out, 'ours_rgb_only_trained', ['--mode', 'ann'])
-    for name, (d, e) in run_peers(seqs, a.weights, a.out).items():
-        dirs[name], extra[name] = d, e
+    if not a.no_peers:
+        for name, (d, e) in run_peers(seqs, a.weights, a.out).items():
+            dirs[name], extra[name] = d, e
     scores = score(a.exe, seqs, dirs, a.out)
-    label = {'ours_ann': 'spiketrack ANN (QCFS, fusion)', f'ours_snn_t{T}': f'spiketrack SNN, T = {T}',
+    label = {'ours_ann': 'spiketrack ANN (QCFS' + (', fusion)' if 'fusion' in cfg['architecture'] else ')'),
+             f'ours_layerwise_t{T}': f'spiketrack SNN, layerwise, T = {T}',
              'ours_rgb_only_switch': 'spiketrack ANN, fusion switched off',
              'ours_rgb_only_trained': 'spiketrack ANN, trained RGB-only', 'nanotrack_v2': 'OpenCV NanoTrack v2',
              'csrt': 'OpenCV CSRT', 'kcf': 'OpenCV KCF'}
+    for t in ts:
+        label[f'ours_snn_t{t}'] = f'spiketrack SNN, time-stepped, T = {t}'
     rows, results = [], {}
     for name in dirs:
         m = scores[name]['otb_mean']
         r = {'auc': m['auc'], 'precision_20': m['precision_20'], 'mean_iou': mean_iou(seqs, dirs[name]), **extra[name]}
         results[name] = r
-        e = f"{r['macs'] / 1e6:.1f} M / {r['acs'] / 1e6:.1f} M / {r['joules'] * 1e3:.3f} mJ" if 'macs' in r else '-'
+        e = (f"{r['macs'] / 1e6:.1f} M / {r['acs'] / 1e6:.1f} M / {r['membrane_updates'] / 1e6:.1f} M / "
+             f"{r['joules'] * 1e3:.3f} mJ") if 'macs' in r else '-'
         rows.append(f"| {label[name]} | {r['auc']:.3f} | {r['precision_20']:.3f} | {r['mean_iou']:.3f} | {r['fps']:.0f} | {e} |")
     frames = sum(len(os.listdir(os.path.join(seqs, s, 'img'))) for s in os.listdir(seqs))
     table = '\n'.join([f"Validation split: {len(split['validation'])} sequences, {frames} frames ({', '.join(split['validation'])}).", '',
-                       '| tracker | success AUC | precision@20 | mean IoU | fps | MACs / ACs / energy per frame |',
+                       '| tracker | success AUC | precision@20 | mean IoU | fps | MACs / ACs / membrane updates / energy per frame |',
                        '|---|---|---|---|---|---|'] + rows)
     json.dump({'model': cfg['name'], 'results': results, 'validation': split['validation']},
               open(os.path.join(a.out, 'results.json'), 'w'), indent=1)

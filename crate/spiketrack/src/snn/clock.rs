@@ -196,7 +196,9 @@ impl Clock {
             );
         }
         match self.sites.get_mut(site) {
-            Some(Site::Memory { v, n: c, thr }) if v.len() == n => Ok((v, c, thr.as_slice(), fresh)),
+            Some(Site::Memory { v, n: c, thr }) if v.len() == n => {
+                Ok((v, c, thr.as_slice(), fresh))
+            }
             _ => Err(clash(site)),
         }
     }

@@ -191,7 +191,13 @@ pub fn step_memory(
     off: &mut Vec<u32>,
 ) -> u64 {
     let before = on.len() + off.len();
-    for (i, (((vi, ni), &ci), &ti)) in v.iter_mut().zip(n.iter_mut()).zip(current).zip(thr).enumerate() {
+    for (i, (((vi, ni), &ci), &ti)) in v
+        .iter_mut()
+        .zip(n.iter_mut())
+        .zip(current)
+        .zip(thr)
+        .enumerate()
+    {
         *vi += ci;
         if *vi >= ti {
             *vi -= ti;
