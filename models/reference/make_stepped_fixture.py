@@ -96,12 +96,15 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('model', nargs='?', default=os.path.join(ROOT, 'models', 'default'))
     ap.add_argument('--timesteps', type=int, default=None, help="T (default: the model's)")
+    ap.add_argument('--neuron', choices=('if', 'memory'), default=None, help="the neuron model (default: the model's)")
     ap.add_argument('--out', default=os.path.join(FIX, 'stepped_default'))
     a = ap.parse_args()
     torch.set_num_threads(2)
     model, cfg = make_default_fixture.load(a.model)
     exact_thresholds(model, a.model)
     T = a.timesteps or cfg['snn']['timesteps']
+    if a.neuron:
+        cfg['snn']['neuron'] = a.neuron
     sm = stepped.SteppedModel(model, T, cfg['snn'].get('v_init', 0.5),
                               memory=cfg['snn'].get('neuron') == 'memory').eval()
     frames = [cv2.imread(os.path.join(FIX, 'frames', 'OTB_Man', '%04d.png' % (i + 1))) for i in range(10)]
@@ -139,7 +142,7 @@ def main():
     os.makedirs(a.out, exist_ok=True)
     save_file(st, os.path.join(a.out, 'stages.safetensors'))
     json.dump({'sequence': 'OTB_Man', 'observe_frame': 1, 'init_frame': 2, 'init_bbox': make_default_fixture.GT[1],
-               'timesteps': T, 'model': cfg['name'], 'steps': steps, 'spikes': first, 'spikingjelly_stem_check': sj,
+               'timesteps': T, 'neuron': cfg['snn'].get('neuron', 'if'), 'model': cfg['name'], 'steps': steps, 'spikes': first, 'spikingjelly_stem_check': sj,
                'stem_ties': ties,
                'script': 'models/reference/make_stepped_fixture.py ' + ' '.join(sys.argv[1:]),
                'torch': torch.__version__, 'opencv': cv2.__version__},

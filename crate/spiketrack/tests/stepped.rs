@@ -17,8 +17,11 @@ const WEIGHTS: &[u8] = include_bytes!("../../../models/default.safetensors");
 const TRACK: &str = include_str!("fixtures/stepped_default/track.json");
 const STAGES: &[u8] = include_bytes!("fixtures/stepped_default/stages.safetensors");
 
-fn model() -> SiamRpn {
-    SiamRpn::load(ModelConfig::from_json(JSON).unwrap(), WEIGHTS).unwrap()
+/// The shipped model with the fixture's neuron model.
+fn model(track: &serde_json::Value) -> SiamRpn {
+    let mut c = ModelConfig::from_json(JSON).unwrap();
+    c.snn.neuron = serde_json::from_value(track["neuron"].clone()).unwrap_or_default();
+    SiamRpn::load(c, WEIGHTS).unwrap()
 }
 
 /// A site's spikes per step: its name, PyTorch's counts, Rust's.
@@ -50,12 +53,39 @@ fn compare(want: &serde_json::Value, got: &OpCounts) -> (Vec<SiteSteps>, f64) {
     (rows, differ as f64 / n.max(1) as f64)
 }
 
+/// The first `(step, site)` whose count differs, in clock order: the earliest step, and within it the
+/// earliest site in execution order (`order`: Rust's layers as they ran).
+fn first_difference(rows: &[SiteSteps], order: &OpCounts) -> Option<(usize, String)> {
+    let rank = |s: &str| {
+        order
+            .layers
+            .iter()
+            .position(|l| l.name == s)
+            .unwrap_or(usize::MAX)
+    };
+    rows.iter()
+        .filter_map(|(s, w, g)| {
+            w.iter()
+                .zip(g)
+                .position(|(a, b)| a != b)
+                .map(|t| (t, s.clone()))
+        })
+        .min_by_key(|(t, s)| (*t, rank(s)))
+}
+
+const STEM: &str = "backbone.features.0.0";
+
+/// Rust's time-stepped network on exactly the fixture's inputs (the fused template and search crops)
+/// gives PyTorch's spike counts step by step, site by site, until a stem neuron whose current lies
+/// within float32 rounding of a firing edge (the fixture finds those by running the stem in float32
+/// and float64: `stem_ties`) fires one step earlier or later; from there the difference spreads, and
+/// the per-site totals, the head's outputs and the boxes stay close.
 #[test]
 fn per_step_spikes_and_outputs_follow_the_pytorch_twin() {
     let track: serde_json::Value = serde_json::from_str(TRACK).unwrap();
     let t = track["timesteps"].as_u64().unwrap() as u32;
     let mut st = Weights::from_safetensors(STAGES).unwrap();
-    let m = model();
+    let m = model(&track);
     let z = to_array3(&st.take_any("template_input").unwrap());
     let x = to_array3(&st.take_any("search_input").unwrap());
     let tf = m.template(&z, Mode::snn(t)).unwrap();
@@ -70,29 +100,40 @@ fn per_step_spikes_and_outputs_follow_the_pytorch_twin() {
                 (tw.abs_diff(tg) as f64 / tw.max(1) as f64, s.clone())
             })
             .fold((0.0, String::new()), |a, b| if b.0 > a.0 { b } else { a });
-        for (s, w, g) in &rows {
-            if w != g {
-                println!("  {s}: {w:?}\n  {}  {g:?}", " ".repeat(s.len()));
-            }
-        }
+        let first = first_difference(&rows, ops);
         println!(
-            "{pass} pass: {} sites, {:.4} of per-step counts differ; worst site total {:.2e} ({})",
+            "{pass} pass: {} sites x {t} steps, {:.4} of the per-step counts differ, first at {first:?}; \
+             worst site total off by {:.2e} ({}); float32 ties in the stem: {}",
             rows.len(),
             share,
             worst.0,
-            worst.1
+            worst.1,
+            track["stem_ties"][pass]
         );
+        assert!(rows.len() >= 20, "{pass}: every firing site recorded");
+        if let Some((step, site)) = first {
+            let tie = &track["stem_ties"][pass];
+            let tie_step = tie["first_step"].as_u64().map(|s| s as usize);
+            assert_eq!(
+                site, STEM,
+                "{pass}: the first difference is not at a stem tie"
+            );
+            assert!(
+                tie_step.is_some_and(|k| step >= k),
+                "{pass}: difference at step {step}, the stem's first tie at {tie}"
+            );
+        }
+        assert!(worst.0 < 0.02, "{pass}: site totals within 2 %: {worst:?}");
     }
     let cls = to_array3(&st.take_any("cls").unwrap());
     let loc = to_array3(&st.take_any("loc").unwrap());
-    println!(
-        "cls rel err {:.3e}, loc rel err {:.3e}",
-        rel_err(&out.cls, &cls),
-        rel_err(&out.loc, &loc)
-    );
-    let mut tr = Tracker::with_model_config(model(), Mode::snn(t)).unwrap();
+    let (ec, el) = (rel_err(&out.cls, &cls), rel_err(&out.loc, &loc));
+    println!("head outputs: cls relative error {ec:.3e}, loc {el:.3e}");
+    assert!(ec < 0.2 && el < 0.2, "cls {ec}, loc {el}");
+    let mut tr = Tracker::with_model_config(model(&track), Mode::snn(t)).unwrap();
     with_frame(0, |f| tr.observe(f).unwrap());
     with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());
+    let mut worst = 0.0f64;
     for step in track["steps"].as_array().unwrap() {
         let i = step["frame"].as_u64().unwrap() as usize - 1;
         let got = with_frame(i, |f| tr.track(f).unwrap());
@@ -106,8 +147,12 @@ fn per_step_spikes_and_outputs_follow_the_pytorch_twin() {
         .iter()
         .fold(0.0f64, |a, v| a.max(v.abs()));
         println!(
-            "frame {i}: point {} vs {}, box max |diff| {d:.4} px",
-            got.best_index, step["best_idx"]
+            "frame {}: point {} (PyTorch {}), box max |difference| {d:.4} px",
+            i + 1,
+            got.best_index,
+            step["best_idx"]
         );
+        worst = worst.max(d);
     }
+    assert!(worst < 3.0, "boxes within 3 px of PyTorch's: {worst}");
 }

@@ -129,13 +129,13 @@ impl Clock {
         let n = like.data.len();
         let fresh = !self.sites.contains_key(site);
         if fresh {
-            self.sites.insert(
-                site.to_string(),
+            self.sites.insert(site.to_string(), {
+                let thr = per_neuron(like, thresholds);
                 Site::Population {
-                    v: rest(n, thresholds, v_init, |i| like.channel(i)),
-                    thr: per_neuron(like, thresholds),
-                },
-            );
+                    v: rest(&thr, v_init),
+                    thr,
+                }
+            });
         }
         match self.sites.get_mut(site) {
             Some(Site::Population { v, thr }) if v.len() == n => Ok((v, thr.as_slice(), fresh)),
@@ -155,13 +155,14 @@ impl Clock {
         let n = like.data.len();
         let fresh = !self.sites.contains_key(site);
         if fresh {
-            let v = rest(n, thresholds, v_init, |i| like.channel(i));
+            let thr = per_neuron(like, thresholds);
+            let v = rest(&thr, v_init);
             self.sites.insert(
                 site.to_string(),
                 Site::Pair {
                     on: v.clone(),
                     off: v,
-                    thr: per_neuron(like, thresholds),
+                    thr,
                 },
             );
         }
@@ -186,14 +187,14 @@ impl Clock {
         let n = like.data.len();
         let fresh = !self.sites.contains_key(site);
         if fresh {
-            self.sites.insert(
-                site.to_string(),
+            self.sites.insert(site.to_string(), {
+                let thr = per_neuron(like, thresholds);
                 Site::Memory {
-                    v: rest(n, thresholds, v_init, |i| like.channel(i)),
+                    v: rest(&thr, v_init),
                     n: vec![0; n],
-                    thr: per_neuron(like, thresholds),
-                },
-            );
+                    thr,
+                }
+            });
         }
         match self.sites.get_mut(site) {
             Some(Site::Memory { v, n: c, thr }) if v.len() == n => {
@@ -271,11 +272,21 @@ impl Clock {
     }
 }
 
-/// The threshold each neuron of a population shaped like `like` fires at ([`effective_threshold`]).
+/// The threshold each neuron of a population shaped like `like` fires at ([`effective_threshold`]),
+/// laid out as `like` (a channel's threshold repeated over its pixels).
 fn per_neuron(like: &StepMap, thresholds: &[f32]) -> Vec<f32> {
-    (0..like.data.len())
-        .map(|i| effective_threshold(thresholds.get(like.channel(i)).copied().unwrap_or(0.0)))
-        .collect()
+    let eff: Vec<f32> = (0..like.c)
+        .map(|c| effective_threshold(thresholds.get(c).copied().unwrap_or(0.0)))
+        .collect();
+    let hw = like.h * like.w;
+    let mut out = Vec::with_capacity(like.data.len());
+    match like.layout {
+        Layout::Hwc => (0..hw).for_each(|_| out.extend_from_slice(&eff)),
+        Layout::Chw => eff
+            .iter()
+            .for_each(|&t| out.extend(std::iter::repeat_n(t, hw))),
+    }
+    out
 }
 
 fn clash(site: &str) -> Error {

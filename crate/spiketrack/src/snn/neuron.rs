@@ -79,23 +79,11 @@ pub fn effective_threshold(thr: f32) -> f32 {
     }
 }
 
-/// Membranes of a population of `n` neurons at rest: `v_init * V_thr[c]` (0 for a silent channel),
-/// the channel of neuron `i` given by `channel(i)`.
-pub fn rest(
-    n: usize,
-    thresholds: &[f32],
-    v_init: f32,
-    channel: impl Fn(usize) -> usize,
-) -> Vec<f32> {
-    (0..n)
-        .map(|i| {
-            let t = thresholds.get(channel(i)).copied().unwrap_or(0.0);
-            if t > 0.0 {
-                v_init * t
-            } else {
-                0.0
-            }
-        })
+/// Membranes of a population at rest: `v_init * thr[i]` for neuron `i`'s threshold (from
+/// [`effective_threshold`], one per neuron), 0 for a neuron that never fires.
+pub fn rest(thr: &[f32], v_init: f32) -> Vec<f32> {
+    thr.iter()
+        .map(|&t| if t.is_finite() { v_init * t } else { 0.0 })
         .collect()
 }
 
@@ -190,33 +178,14 @@ pub fn step_memory(
     on: &mut Vec<u32>,
     off: &mut Vec<u32>,
 ) -> u64 {
-    let before = on.len() + off.len();
-    for (i, (((vi, ni), &ci), &ti)) in v
-        .iter_mut()
-        .zip(n.iter_mut())
-        .zip(current)
-        .zip(thr)
-        .enumerate()
-    {
-        *vi += ci;
-        if *vi >= ti {
-            *vi -= ti;
-            *ni += 1;
-            on.push(i as u32);
-        } else if *vi < 0.0 && *ni > 0 {
-            *vi += ti;
-            *ni -= 1;
-            off.push(i as u32);
-        }
-    }
-    (on.len() + off.len() - before) as u64
+    signed_blocks(v, Some(n), current, thr, on, off)
 }
 
 /// One step of signed IF neurons (a signed value, in place of an ON/OFF pair): neuron `i` charges
 /// with `current[i]`; it fires `+1` at `v >= thr[i]` (`v -= thr`) or `-1` at `v < 0` (`v += thr`; a
-/// silent channel, `thr = inf`, never fires).
-/// From `v = v_init thr` its net count is `floor(v_init + sum I / thr)` of either sign (one event a
-/// step). Indices of `+1` go to `on`, of `-1` to `off`; returns the number of events.
+/// silent channel, `thr = inf`, never fires). From `v = v_init thr` its net count is
+/// `floor(v_init + sum I / thr)` of either sign (one event a step). Indices of `+1` go to `on`, of
+/// `-1` to `off`; returns the number of events.
 pub fn step_signed(
     v: &mut [f32],
     current: &[f32],
@@ -224,16 +193,88 @@ pub fn step_signed(
     on: &mut Vec<u32>,
     off: &mut Vec<u32>,
 ) -> u64 {
+    signed_blocks(v, None, current, thr, on, off)
+}
+
+/// The two-sided step of [`step_memory`] (with net counts `n`) and [`step_signed`] (without), in
+/// blocks: a branch-free charge with an event flag per neuron (`+1`, `-1` or 0), then a scan of the
+/// flag words that hold an event.
+fn signed_blocks(
+    v: &mut [f32],
+    mut n: Option<&mut [i32]>,
+    current: &[f32],
+    thr: &[f32],
+    on: &mut Vec<u32>,
+    off: &mut Vec<u32>,
+) -> u64 {
+    let len = v.len();
+    if current.len() != len || thr.len() != len || n.as_ref().is_some_and(|n| n.len() != len) {
+        return 0;
+    }
     let before = on.len() + off.len();
-    for (i, ((vi, &ci), &ti)) in v.iter_mut().zip(current).zip(thr).enumerate() {
-        *vi += ci;
-        if *vi >= ti {
-            *vi -= ti;
-            on.push(i as u32);
-        } else if *vi < 0.0 && ti.is_finite() {
-            *vi += ti;
-            off.push(i as u32);
+    let mut flags = [0i8; BLOCK];
+    let mut o = 0usize;
+    while o < len {
+        let m = BLOCK.min(len - o);
+        let (vb, cb, tb) = (&mut v[o..o + m], &current[o..o + m], &thr[o..o + m]);
+        match n.as_deref_mut() {
+            Some(nb) => {
+                let nb = &mut nb[o..o + m];
+                for ((((vi, &ci), &ti), ni), fi) in vb
+                    .iter_mut()
+                    .zip(cb)
+                    .zip(tb)
+                    .zip(nb.iter_mut())
+                    .zip(flags.iter_mut())
+                {
+                    *vi += ci;
+                    let up = *vi >= ti;
+                    let down = !up & (*vi < 0.0) & (*ni > 0);
+                    *vi -= if up {
+                        ti
+                    } else if down {
+                        -ti
+                    } else {
+                        0.0
+                    };
+                    let s = up as i32 - down as i32;
+                    *ni += s;
+                    *fi = s as i8;
+                }
+            }
+            None => {
+                for (((vi, &ci), &ti), fi) in vb.iter_mut().zip(cb).zip(tb).zip(flags.iter_mut()) {
+                    *vi += ci;
+                    let up = *vi >= ti;
+                    let down = !up & (*vi < 0.0) & (ti < f32::INFINITY);
+                    *vi -= if up {
+                        ti
+                    } else if down {
+                        -ti
+                    } else {
+                        0.0
+                    };
+                    *fi = (up as i32 - down as i32) as i8;
+                }
+            }
         }
+        for (k, word) in flags[..m].chunks(8).enumerate() {
+            let mut bits = 0u64;
+            for (b, &f) in word.iter().enumerate() {
+                bits |= (f as u8 as u64) << (8 * b);
+            }
+            while bits != 0 {
+                let byte = bits.trailing_zeros() as usize / 8;
+                let j = k * 8 + byte;
+                if (bits >> (8 * byte)) & 0xff == 1 {
+                    on.push((o + j) as u32);
+                } else {
+                    off.push((o + j) as u32);
+                }
+                bits &= !(0xffu64 << (8 * byte));
+            }
+        }
+        o += m;
     }
     (on.len() + off.len() - before) as u64
 }
@@ -457,10 +498,9 @@ mod tests {
             let chw = |s: &Vec<f32>| -> Vec<f32> { (0..n).map(|i| { let (ch, p) = (i / hw, i % hw); s[p * c + ch] }).collect() };
             let cur_chw: Vec<Vec<f32>> = cur_hwc.iter().map(chw).collect();
             let eff: Vec<f32> = thr.iter().map(|&x| effective_threshold(x)).collect();
-            let mut v = rest(n, &thr, v_init, |i| i % c);
-            let mut vc = rest(n, &thr, v_init, |i| i / hw);
             let eff_hwc: Vec<f32> = (0..n).map(|i| eff[i % c]).collect();
             let eff_chw: Vec<f32> = (0..n).map(|i| eff[i / hw]).collect();
+            let (mut v, mut vc) = (rest(&eff_hwc, v_init), rest(&eff_chw, v_init));
             let mut stepped = vec![vec![false; n]; t];
             for (step, cur) in cur_hwc.iter().enumerate() {
                 let mut fired = Vec::new();
@@ -494,10 +534,73 @@ mod tests {
         }
     }
 
+    /// Memory and signed neurons: the scalar rules of their docs, step by step, on random currents
+    /// (silent channels never fire and stay finite).
+    #[test]
+    fn memory_and_signed_neurons_follow_their_rules() {
+        let mut r = 0x9e3779b97f4a7c15u64;
+        let mut next = || {
+            r ^= r << 13;
+            r ^= r >> 7;
+            r ^= r << 17;
+            (r % 4000) as f32 / 1000.0 - 2.0
+        };
+        let n = 700;
+        let thr: Vec<f32> = (0..n)
+            .map(|i| {
+                if i % 7 == 3 {
+                    f32::INFINITY
+                } else {
+                    0.3 + (i % 5) as f32 * 0.4
+                }
+            })
+            .collect();
+        let (mut vm, mut cm, mut vs) = (vec![0.2f32; n], vec![0i32; n], vec![0.2f32; n]);
+        let (mut vm2, mut cm2, mut vs2) = (vm.clone(), cm.clone(), vs.clone());
+        for _ in 0..30 {
+            let cur: Vec<f32> = (0..n).map(|_| next()).collect();
+            let (mut on, mut off, mut son, mut soff) =
+                (Vec::new(), Vec::new(), Vec::new(), Vec::new());
+            step_memory(&mut vm, &mut cm, &cur, &thr, &mut on, &mut off);
+            step_signed(&mut vs, &cur, &thr, &mut son, &mut soff);
+            for i in 0..n {
+                let t = thr[i];
+                vm2[i] += cur[i];
+                let e = if vm2[i] >= t {
+                    vm2[i] -= t;
+                    cm2[i] += 1;
+                    1
+                } else if vm2[i] < 0.0 && cm2[i] > 0 {
+                    vm2[i] += t;
+                    cm2[i] -= 1;
+                    -1
+                } else {
+                    0
+                };
+                assert_eq!(e == 1, on.contains(&(i as u32)));
+                assert_eq!(e == -1, off.contains(&(i as u32)));
+                vs2[i] += cur[i];
+                let e = if vs2[i] >= t {
+                    vs2[i] -= t;
+                    1
+                } else if vs2[i] < 0.0 && t.is_finite() {
+                    vs2[i] += t;
+                    -1
+                } else {
+                    0
+                };
+                assert_eq!(e == 1, son.contains(&(i as u32)));
+                assert_eq!(e == -1, soff.contains(&(i as u32)));
+            }
+            assert_eq!((&vm, &cm, &vs), (&vm2, &cm2, &vs2));
+            assert!(vm.iter().chain(&vs).all(|v| v.is_finite()));
+        }
+    }
+
     #[test]
     fn a_pair_fires_on_for_positive_and_off_for_negative() {
         let thr = [1.0f32, 1.0];
-        let (mut a, mut b) = (rest(2, &thr, 0.5, |i| i), rest(2, &thr, 0.5, |i| i));
+        let (mut a, mut b) = (rest(&thr, 0.5), rest(&thr, 0.5));
         let (mut on, mut off) = (Vec::new(), Vec::new());
         let cur = [0.6, -0.6];
         step_population(&mut a, &cur, 1.0, &thr, &mut on);
