@@ -9,7 +9,7 @@ cargo clippy --workspace --all-targets -- -D warnings
 cargo test --workspace
 # node:wasi runs with --no-turbo-fast-api-calls (tests/wasm/env.sh): Node 20's WASI fast calls segfault (nodejs/node#53087).
 cargo test --target wasm32-wasip1 -p spiketrack --lib --tests
-cargo test --target wasm32-unknown-unknown -p spiketrack --test parity --test snn --test motion --test default_model
+cargo test --target wasm32-unknown-unknown -p spiketrack --test parity --test snn --test motion --test default_model --test stepped
 # the wasm-bindgen bindings: their tests in Node, then the generated packages (web and Node)
 cargo test --target wasm32-unknown-unknown -p spiketrack-web
 # the same binding tests in headless Chromium (wasm-bindgen-test-runner drives it through chromedriver)

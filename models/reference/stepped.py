@@ -100,6 +100,19 @@ def if_steps(current, th, v_init, grad=False):
     return torch.stack(out)
 
 
+def burst_steps(current, th, v_init, k):
+    """Burst spikes (Li and Zeng, IJCAI 2022), an experiment: IF neurons that may fire up to `k` spikes
+    in a step, s = clamp(floor(V / theta), 0, k), V -= s theta (no surrogate gradient)."""
+    v = v_init * th + torch.zeros_like(current[0])
+    out = []
+    for t in range(current.shape[0]):
+        v = v + current[t]
+        s = torch.clamp(torch.floor(v / th), 0, k)
+        v = v - s * th
+        out.append(s)
+    return torch.stack(out)
+
+
 def memory_steps(current, th, v_init, signed, grad=False):
     """Signed IF neurons with memory (Wang et al., IJCAI 2022) over `current` [T, B, ...] -> spikes in
     {-1, 0, 1}: fire +1 at V >= theta (V -= theta); fire -1 at V < 0 (V += theta) when the neuron has a
@@ -126,16 +139,25 @@ class Clock:
     """The T-step schedule of one pass: fires QCFS sites as IF populations (ON/OFF pairs for signed
     ones), records spike counts, and knows the names of the sites (nets.all_sites)."""
 
-    def __init__(self, T, v_init=0.5, grad=False, stats=None, names=None, memory=False):
+    def __init__(self, T, v_init=0.5, grad=False, stats=None, names=None, memory=False, burst=1):
         self.T, self.v_init, self.grad = T, v_init, grad
         self.stats = stats
         self.names = names or {}
         self.memory = memory
+        self.burst = burst
 
     def fire(self, q, current):
         """The site `q` (a QCFS module) driven by `current` [T, B, ...] -> the output value theta * s."""
         th = threshold(q)
         name = self.names.get(q, '?')
+        if self.burst > 1:
+            if q.signed:
+                s = burst_steps(current, th, self.v_init, self.burst) - burst_steps(-current, th, self.v_init, self.burst)
+            else:
+                s = burst_steps(current, th, self.v_init, self.burst)
+            if self.stats is not None:
+                self.stats.add(name, s.abs())
+            return th * s
         if self.memory:
             s = memory_steps(current, th, self.v_init, q.signed, self.grad)
             if self.stats is not None:
@@ -240,7 +262,7 @@ def names_of(model):
 
 
 def track_steps(model, z, x, T, v_init=0.5, grad=False, stats=None, zm=None, xm=None, memory=False,
-                template_grad=True):
+                template_grad=True, burst=1):
     """One tracking step of a BAN model (compose_ban.BanModel or nets.build's ModelBuilder), time-stepped:
     the template pass and the search pass (each T steps), the fusion in front when the model has one
     (analog, on the frame: it sets the input current). `stats`: a (template, search) pair of Stats,
@@ -251,11 +273,11 @@ def track_steps(model, z, x, T, v_init=0.5, grad=False, stats=None, zm=None, xm=
         x, _ = model.fusion(x, xm)
     sz, sx = stats if isinstance(stats, tuple) else (stats, stats)
     names = names_of(model)
-    ck = Clock(T, v_init, grad and template_grad, sz, names, memory)
+    ck = Clock(T, v_init, grad and template_grad, sz, names, memory, burst)
     with torch.set_grad_enabled(torch.is_grad_enabled() and template_grad):
         zs = backbone_steps(model.backbone, z, ck)
         K = kernels_steps(model.ban_head, zs, ck)
-    cx = Clock(T, v_init, grad, sx, names, memory)
+    cx = Clock(T, v_init, grad, sx, names, memory, burst)
     xs = backbone_steps(model.backbone, x, cx)
     return ban_steps(model.ban_head, K, xs, cx)
 

@@ -81,6 +81,8 @@ def main():
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--threads', type=int, default=2)
     ap.add_argument('--name', default=None)
+    ap.add_argument('--export-only', action='store_true',
+                    help="export the weights of <work>/<name>.pt as they are (a run still going, or stopped early)")
     ap.add_argument('-o', '--out', required=True)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
@@ -123,8 +125,10 @@ def main():
                 tot += float(loss_fn(c, r, rc, rr))
                 rates.append(float(torch.stack(st.rates).mean()))
         return tot / a.eval_batches, float(np.mean(rates))
-    l0, r0 = evaluate()
-    print(f'{name}: held-out (validation pairs) time-stepped loss before {l0:.4f}, mean firing rate {r0:.4f}', flush=True)
+    l0, r0 = (float('nan'), float('nan')) if a.export_only else evaluate()
+    if not a.export_only:
+        print(f'{name}: held-out (validation pairs) time-stepped loss before {l0:.4f}, mean firing rate {r0:.4f}',
+              flush=True)
     for m in model.modules():
         if isinstance(m, nn.BatchNorm2d):
             for p in m.parameters():
@@ -159,10 +163,15 @@ def main():
         st.opt.step()
         return {'loss': fit.item(), 'rate': rate.item()}
     t0 = time.time()
-    st.run(step, rng)
-    l1, r1 = evaluate()
-    print(f'{name}: held-out time-stepped loss after {l1:.4f} (before {l0:.4f}), mean firing rate {r1:.4f} '
-          f'(before {r0:.4f}); {time.time() - t0:.0f} s', flush=True)
+    if a.export_only:
+        ck = torch.load(st.path, map_location='cpu', weights_only=False)
+        print(f'{name}: exporting the checkpoint at step {ck["step"]}/{ck["steps"]}', flush=True)
+        cfg.setdefault('provenance', {})['hybrid_steps_done'] = int(ck['step'])
+    else:
+        st.run(step, rng)
+        l1, r1 = evaluate()
+        print(f'{name}: held-out time-stepped loss after {l1:.4f} (before {l0:.4f}), mean firing rate {r1:.4f} '
+              f'(before {r0:.4f}); {time.time() - t0:.0f} s', flush=True)
     cfg['name'] = 'spiketrack_nanoban_stepped'
     cfg['snn']['timesteps'] = T
     cfg['snn']['schedule'] = 'time_stepped'

@@ -10,20 +10,24 @@ trap 'rm -rf "$work"' EXIT
 "$PY" models/train/train.py all --smoke --work "$work" -o "$work/model" | tail -4
 cargo build --release -q -p spiketrack-cli
 seq=${SPIKETRACK_DATA:-../shared/data}/sequences/OTB_Man
-target/release/spiketrack track "$seq" --model "$work/model.safetensors" --output "$work/boxes.txt" | tail -1
+# the exports track on the time-stepped clock at T = 2 (the line count is what is checked here)
+target/release/spiketrack track "$seq" --model "$work/model.safetensors" --timesteps 2 --output "$work/boxes.txt" | tail -1
 test "$(wc -l < "$work/boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.txt")"
 # the PyTorch NanoTrack head against NanoTrack's ONNX export, then the shipped architecture: the distilled student under NanoTrack v2's head, QCFS calibrated and fine-tuned
 "$PY" models/reference/nanotrack_ban.py "${SPIKETRACK_WEIGHTS:-../shared/weights}/nanotrack"
 "$PY" models/train/compose_ban.py --work "$work" --levels 16 --steps 2 --batch 2 -o "$work/ban" | tail -1
-target/release/spiketrack track "$seq" --model "$work/ban.safetensors" --output "$work/ban_boxes.txt" | tail -1
+target/release/spiketrack track "$seq" --model "$work/ban.safetensors" --timesteps 2 --output "$work/ban_boxes.txt" | tail -1
 test "$(wc -l < "$work/ban_boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.txt")"
 # ON/OFF pairs added to the composed model and fine-tuned (on_off.py), then taken to 8 levels; the
 # anchor-RPN experiment (distil_rpn.py)
 "$PY" models/train/on_off.py --work "$work" --base "$work/ban" --steps 2 --batch 2 --calibrate 1 -o "$work/on_off" | tail -1
 "$PY" models/train/on_off.py --work "$work" --base "$work/on_off" --levels 8 --steps 2 --batch 2 -o "$work/on_off8" | tail -1
 "$PY" models/train/distil_rpn.py --work "$work" --steps 2 --qcfs-steps 1 --batch 2 --calibrate 1 -o "$work/kd_rpn" | tail -1
-for m in on_off on_off8 kd_rpn; do
-  target/release/spiketrack track "$seq" --model "$work/$m.safetensors" --output "$work/${m}_boxes.txt" | tail -1
+# hybrid conversion: the time-stepped SNN trained through its steps (memory neurons, no fusion)
+"$PY" models/train/hybrid.py --work "$work/hybrid" --base models/default --timesteps 2 --steps 2 --batch 2 --search 191 \
+  --frames 6 --eval-batches 1 --memory --no-fusion -o "$work/hybrid_model" | tail -1
+for m in on_off on_off8 kd_rpn hybrid_model; do
+  target/release/spiketrack track "$seq" --model "$work/$m.safetensors" --timesteps 2 --output "$work/${m}_boxes.txt" | tail -1
   test "$(wc -l < "$work/${m}_boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.txt")"
 done
 "$PY" models/train/make_default_fixture.py models/default --out "$work/fixture" | tail -1
@@ -36,5 +40,16 @@ assert len(a) == len(b)
 for x, y in zip(a, b):
     assert x['best_idx'] == y['best_idx'] and max(abs(u - v) for u, v in zip(x['bbox'], y['bbox'])) < 1e-3, (x, y)
 print('smoke: the shipped model\'s (ReLU) fixture regenerates (%d steps)' % len(a))
+PYEOF
+# the time-stepped reference regenerates its fixture: the same points, boxes within 3 px (a float32
+# tie can flip on another CPU, tests/stepped.rs)
+"$PY" models/reference/make_stepped_fixture.py models/default --out "$work/stepped" | tail -1
+"$PY" - "$work/stepped/track.json" crate/spiketrack/tests/fixtures/stepped_default/track.json <<'PYEOF'
+import json, sys
+a, b = (json.load(open(p))['steps'] for p in sys.argv[1:])
+assert len(a) == len(b)
+for x, y in zip(a, b):
+    assert x['best_idx'] == y['best_idx'] and max(abs(u - v) for u, v in zip(x['bbox'], y['bbox'])) < 3, (x, y)
+print('smoke: the time-stepped fixture regenerates (%d steps)' % len(a))
 PYEOF
 echo "model pipeline smoke: ok"

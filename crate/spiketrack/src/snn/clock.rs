@@ -220,6 +220,26 @@ impl Clock {
         Ok((h, true))
     }
 
+    /// Whether `site`'s current is the input layer's (constant over the pass).
+    pub(crate) fn is_input(&self, site: &str) -> bool {
+        self.sites.contains_key(&format!("{site}#input"))
+    }
+
+    /// A value of `site` computed once per pass by `make` (what a constant current gives every step).
+    pub(crate) fn once(
+        &mut self,
+        site: &str,
+        make: impl FnOnce() -> Result<StepMap>,
+    ) -> Result<StepMap> {
+        let key = format!("{site}#once");
+        if let Some(Site::Input(h)) = self.sites.get(&key) {
+            return Ok(h.clone());
+        }
+        let h = make()?;
+        self.sites.insert(key, Site::Input(h.clone()));
+        Ok(h)
+    }
+
     /// Adds `value` to readout `site`'s sum and returns the mean over the steps so far.
     pub(crate) fn readout(&mut self, site: &str, value: &StepMap) -> Result<StepMap> {
         let steps = (self.t + 1) as f32;

@@ -836,31 +836,16 @@ impl<'a> Runner<'a> {
         match cur {
             Current::Constant(a) => Ok(Current::Constant(nn::max_pool(&a, p)?)),
             Current::Step(a) => {
+                if self.clock.is_input(site) {
+                    // the input layer's current is the same every step: so is its pooling
+                    let pooled = self
+                        .clock
+                        .once(site, || pool_by_largest(&a.clone().into_layout(Layout::Chw), None, p))?;
+                    return Ok(Current::Step(pooled));
+                }
                 let a = a.into_layout(Layout::Chw);
                 let total = self.clock.running_sum(site, &a)?;
-                let (c, h, w) = a.dim();
-                let (oh, ow) = p.out_size(h, w)?;
-                let mut out = StepMap::zeros(c, oh, ow, Layout::Chw);
-                for k in 0..c {
-                    for i in 0..oh {
-                        for j in 0..ow {
-                            let (ys, xs) = p.window(h, w, i, j);
-                            let mut best = (f32::NEG_INFINITY, None);
-                            for y in ys.clone() {
-                                for x in xs.clone() {
-                                    let idx = (k * h + y) * w + x;
-                                    if best.1.is_none() || total.data[idx] > best.0 {
-                                        best = (total.data[idx], Some(idx));
-                                    }
-                                }
-                            }
-                            if let Some(idx) = best.1 {
-                                out.data[(k * oh + i) * ow + j] = a.data[idx];
-                            }
-                        }
-                    }
-                }
-                Ok(Current::Step(out))
+                Ok(Current::Step(pool_by_largest(&a, Some(&total), p)?))
             }
             Current::PerStep(v) => {
                 let first = v.first().ok_or(Error::Shape {
@@ -944,6 +929,48 @@ impl<'a> Runner<'a> {
         }
         Ok(Signal::Analog(nn::add(&a.into_value(), &b.value())?))
     }
+}
+
+/// Max pooling of a `[C, H, W]` current `a` on the clock: each window forwards the value of `a` at the
+/// neuron where `by` (the current summed over the steps so far; `a` itself when `None`) is largest,
+/// the first in the window on ties.
+fn pool_by_largest(a: &StepMap, by: Option<&StepMap>, p: Pool) -> Result<StepMap> {
+    let by = by.unwrap_or(a);
+    let (c, h, w) = a.dim();
+    let (oh, ow) = p.out_size(h, w)?;
+    if by.dim() != a.dim() || a.layout != Layout::Chw || by.layout != Layout::Chw {
+        return Err(Error::Shape {
+            op: "pool",
+            detail: format!("{:?} pooled by {:?}", a.dim(), by.dim()),
+        });
+    }
+    let mut out = StepMap::zeros(c, oh, ow, Layout::Chw);
+    for (k, (plane, key)) in a
+        .data
+        .chunks_exact(h * w)
+        .zip(by.data.chunks_exact(h * w))
+        .enumerate()
+    {
+        let dst = &mut out.data[k * oh * ow..(k + 1) * oh * ow];
+        for i in 0..oh {
+            for j in 0..ow {
+                let (ys, xs) = p.window(h, w, i, j);
+                let mut best = (f32::NEG_INFINITY, usize::MAX);
+                for y in ys {
+                    let row = &key[y * w..(y + 1) * w];
+                    for x in xs.clone() {
+                        if best.1 == usize::MAX || row[x] > best.0 {
+                            best = (row[x], y * w + x);
+                        }
+                    }
+                }
+                if let Some(&v) = plane.get(best.1) {
+                    dst[i * ow + j] = v;
+                }
+            }
+        }
+    }
+    Ok(out)
 }
 
 fn unreachable_current(site: &str) -> Result<(SpikeTrain, u64)> {

@@ -39,6 +39,20 @@ pub struct StepMap {
     pub data: Vec<f32>,
 }
 
+/// The transpose of a row-major `[rows, cols]` matrix.
+fn transpose(a: &[f32], rows: usize, cols: usize) -> Vec<f32> {
+    let mut t = vec![0f32; a.len()];
+    if rows == 0 || cols == 0 || a.len() != rows * cols {
+        return t;
+    }
+    for (r, row) in a.chunks_exact(cols).enumerate() {
+        for (k, &v) in row.iter().enumerate() {
+            t[k * rows + r] = v;
+        }
+    }
+    t
+}
+
 /// `(pixel, channel)` of index `i` in a `c`-channel map of `hw` pixels.
 #[inline(always)]
 fn split(layout: Layout, i: usize, c: usize, hw: usize) -> (usize, usize) {
@@ -123,12 +137,9 @@ impl StepMap {
     /// assert_eq!(m.to_chw(), a);
     /// ```
     pub fn to_chw(&self) -> Array3<f32> {
-        let (c, hw) = (self.c, self.h * self.w);
         let data = match self.layout {
             Layout::Chw => self.data.clone(),
-            Layout::Hwc => (0..self.data.len())
-                .map(|i| self.data[join(Layout::Hwc, i % hw.max(1), i / hw.max(1), c, hw)])
-                .collect(),
+            Layout::Hwc => transpose(&self.data, self.h * self.w, self.c),
         };
         Array3::from_shape_vec((self.c, self.h, self.w), data)
             .unwrap_or_else(|_| Array3::zeros((0, 0, 0)))
@@ -136,15 +147,12 @@ impl StepMap {
 
     /// The same map in `layout`.
     pub fn into_layout(self, layout: Layout) -> StepMap {
-        if self.layout == layout {
-            return self;
-        }
-        let (c, hw) = (self.c.max(1), (self.h * self.w).max(1));
-        let mut data = vec![0f32; self.data.len()];
-        for (i, &v) in self.data.iter().enumerate() {
-            let (p, ch) = split(self.layout, i, c, hw);
-            data[join(layout, p, ch, c, hw)] = v;
-        }
+        let (hw, c) = (self.h * self.w, self.c);
+        let data = match (self.layout, layout) {
+            (a, b) if a == b => return self,
+            (Layout::Hwc, _) => transpose(&self.data, hw, c),
+            (Layout::Chw, _) => transpose(&self.data, c, hw),
+        };
         StepMap {
             layout,
             data,
