@@ -106,7 +106,8 @@ def main():
     if a.neuron:
         cfg['snn']['neuron'] = a.neuron
     sm = stepped.SteppedModel(model, T, cfg['snn'].get('v_init', 0.5),
-                              memory=cfg['snn'].get('neuron') == 'memory').eval()
+                              memory=cfg['snn'].get('neuron') == 'memory',
+                              readout_from=cfg['snn'].get('readout_from', 0)).eval()
     frames = [cv2.imread(os.path.join(FIX, 'frames', 'OTB_Man', '%04d.png' % (i + 1))) for i in range(10)]
     inner_template, inner_track = sm.template, sm.track
 
@@ -142,7 +143,8 @@ def main():
     os.makedirs(a.out, exist_ok=True)
     save_file(st, os.path.join(a.out, 'stages.safetensors'))
     json.dump({'sequence': 'OTB_Man', 'observe_frame': 1, 'init_frame': 2, 'init_bbox': make_default_fixture.GT[1],
-               'timesteps': T, 'neuron': cfg['snn'].get('neuron', 'if'), 'model': cfg['name'], 'steps': steps, 'spikes': first, 'spikingjelly_stem_check': sj,
+               'timesteps': T, 'neuron': cfg['snn'].get('neuron', 'if'),
+               'readout_from': cfg['snn'].get('readout_from', 0), 'model': cfg['name'], 'steps': steps, 'spikes': first, 'spikingjelly_stem_check': sj,
                'stem_ties': ties,
                'script': 'models/reference/make_stepped_fixture.py ' + ' '.join(sys.argv[1:]),
                'torch': torch.__version__, 'opencv': cv2.__version__},

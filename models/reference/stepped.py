@@ -139,12 +139,14 @@ class Clock:
     """The T-step schedule of one pass: fires QCFS sites as IF populations (ON/OFF pairs for signed
     ones), records spike counts, and knows the names of the sites (nets.all_sites)."""
 
-    def __init__(self, T, v_init=0.5, grad=False, stats=None, names=None, memory=False, burst=1):
+    def __init__(self, T, v_init=0.5, grad=False, stats=None, names=None, memory=False, burst=1, readout_from=0):
         self.T, self.v_init, self.grad = T, v_init, grad
         self.stats = stats
         self.names = names or {}
         self.memory = memory
         self.burst = burst
+        # the first step the readouts average (the model's snn.readout_from; clamped to the last step)
+        self.readout_from = min(readout_from, T - 1)
 
     def fire(self, q, current):
         """The site `q` (a QCFS module) driven by `current` [T, B, ...] -> the output value theta * s."""
@@ -214,11 +216,12 @@ def backbone_steps(bb, x, clk):
 
 
 def template_kernel(corr, zs, clk):
-    """The template side of a PixelwiseXCorr: the conv_kernel pair's decoded counts [B, C, hz, wz]."""
+    """The template side of a PixelwiseXCorr: the conv_kernel pair's decoded counts [B, C, hz, wz]
+    (over the steps from clk.readout_from on)."""
     k = per_step(corr.conv_kernel, zs)
     if isinstance(corr.q_kernel, QCFS):
         k = clk.fire(corr.q_kernel, k)
-    return k.mean(0)
+    return k[clk.readout_from:].mean(0)
 
 
 def correlation_steps(corr, K, xs, clk):
@@ -246,7 +249,7 @@ def ban_steps(head, K, xs, clk):
         k = K[0] if corr is head.corr_pw_cls else K[1]
         a = correlation_steps(corr, k, xs, clk)
         y = seq_steps(tower, a, clk, pairs)
-        out.append(per_step(pred, y).mean(0))
+        out.append(per_step(pred, y)[clk.readout_from:].mean(0))
     return out[0], torch.exp(out[1])
 
 
@@ -262,22 +265,23 @@ def names_of(model):
 
 
 def track_steps(model, z, x, T, v_init=0.5, grad=False, stats=None, zm=None, xm=None, memory=False,
-                template_grad=True, burst=1):
+                template_grad=True, burst=1, readout_from=0):
     """One tracking step of a BAN model (compose_ban.BanModel or nets.build's ModelBuilder), time-stepped:
     the template pass and the search pass (each T steps), the fusion in front when the model has one
     (analog, on the frame: it sets the input current). `stats`: a (template, search) pair of Stats,
     or one for both; `template_grad=False` runs the template pass without gradients (its kernels are
-    fixed synapses of the search pass). Returns (cls, reg)."""
+    fixed synapses of the search pass); `readout_from`: the first step the readouts average. Returns
+    (cls, reg)."""
     if hasattr(model, 'fusion') and zm is not None:
         z, _ = model.fusion(z, zm)
         x, _ = model.fusion(x, xm)
     sz, sx = stats if isinstance(stats, tuple) else (stats, stats)
     names = names_of(model)
-    ck = Clock(T, v_init, grad and template_grad, sz, names, memory, burst)
+    ck = Clock(T, v_init, grad and template_grad, sz, names, memory, burst, readout_from)
     with torch.set_grad_enabled(torch.is_grad_enabled() and template_grad):
         zs = backbone_steps(model.backbone, z, ck)
         K = kernels_steps(model.ban_head, zs, ck)
-    cx = Clock(T, v_init, grad, sx, names, memory, burst)
+    cx = Clock(T, v_init, grad, sx, names, memory, burst, readout_from)
     xs = backbone_steps(model.backbone, x, cx)
     return ban_steps(model.ban_head, K, xs, cx)
 
@@ -287,9 +291,10 @@ class SteppedModel(nn.Module):
     `fusion`), run time-stepped for T steps per pass; `stats` collects the spikes of the last template
     and search passes (Stats)."""
 
-    def __init__(self, model, T, v_init=0.5, memory=False):
+    def __init__(self, model, T, v_init=0.5, memory=False, readout_from=0):
         super().__init__()
         self.inner, self.T, self.v_init, self.memory = model, T, v_init, memory
+        self.readout_from = readout_from
         self.names = names_of(model)
         self.stats = (Stats(), Stats())
         if hasattr(model, 'fusion'):
@@ -297,11 +302,11 @@ class SteppedModel(nn.Module):
 
     def template(self, z):
         self.stats = (Stats(), self.stats[1])
-        ck = Clock(self.T, self.v_init, False, self.stats[0], self.names, self.memory)
+        ck = Clock(self.T, self.v_init, False, self.stats[0], self.names, self.memory, 1, self.readout_from)
         self.K = kernels_steps(self.inner.ban_head, backbone_steps(self.inner.backbone, z, ck), ck)
 
     def track(self, x):
         self.stats = (self.stats[0], Stats())
-        cx = Clock(self.T, self.v_init, False, self.stats[1], self.names, self.memory)
+        cx = Clock(self.T, self.v_init, False, self.stats[1], self.names, self.memory, 1, self.readout_from)
         cls, loc = ban_steps(self.inner.ban_head, self.K, backbone_steps(self.inner.backbone, x, cx), cx)
         return {'cls': cls, 'loc': loc}

@@ -76,6 +76,8 @@ def main():
                          'convolutional; 191 costs 0.56x, the teacher sees the same crop)')
     ap.add_argument('--memory', action='store_true',
                     help="signed neurons with memory (stepped.memory_steps; the model's snn.neuron = memory)")
+    ap.add_argument('--readout-from', type=int, default=None,
+                    help="the first clock step the readouts average (default: the base model's snn.readout_from)")
     ap.add_argument('--frames', type=int, default=None, help='frames per sequence in the cache (smoke)')
     ap.add_argument('--eval-batches', type=int, default=4)
     ap.add_argument('--seed', type=int, default=0)
@@ -95,6 +97,7 @@ def main():
             build_cache(names, path, every, a.frames)
     model, cfg = make_default_fixture.load(a.base)
     T = a.timesteps
+    readout_from = cfg['snn'].get('readout_from', 0) if a.readout_from is None else a.readout_from
     name = a.name or f'hybrid{T}'
     if a.no_fusion and hasattr(model, 'fusion'):
         del model.fusion
@@ -106,7 +109,7 @@ def main():
     def forward(z, zm, x, xm, grad, stats=None):
         return stepped.track_steps(model, z, x, T, cfg['snn'].get('v_init', 0.5), grad, stats,
                                    zm if hasattr(model, 'fusion') else None, xm, memory=a.memory,
-                                   template_grad=False)
+                                   template_grad=False, readout_from=readout_from)
 
     def centre(x):
         o = (x.shape[-1] - a.search) // 2
@@ -177,6 +180,7 @@ def main():
     cfg['snn']['schedule'] = 'time_stepped'
     if a.memory:
         cfg['snn']['neuron'] = 'memory'
+    cfg['snn']['readout_from'] = readout_from
     cfg['provenance'] = dict(cfg.get('provenance', {}))
     cfg['provenance']['hybrid'] = 'models/train/hybrid.py ' + ' '.join(sys.argv[1:])
     cfg['provenance']['hybrid_base'] = os.path.relpath(a.base, os.path.dirname(MODELS))

@@ -286,7 +286,11 @@ fn every_pysot_fixture_runs_on_the_clock() {
             let a = with_frame(i, |f| ann.track(f).unwrap());
             let s = with_frame(i, |f| snn.track(f).unwrap());
             assert!(s.bbox.w.is_finite() && s.bbox.h.is_finite(), "{}", fx.name);
-            assert!(s.energy.acs > 0 && s.energy.membrane_updates > 0, "{}", fx.name);
+            assert!(
+                s.energy.acs > 0 && s.energy.membrane_updates > 0,
+                "{}",
+                fx.name
+            );
             macs = s.energy.macs.max(macs);
             ious.push(a.bbox.iou(&s.bbox));
         }
@@ -295,6 +299,10 @@ fn every_pysot_fixture_runs_on_the_clock() {
             "{}: time-stepped T = 16, mean IoU to its own ANN's boxes {mean:.3} ({ious:.2?}); {macs} MACs per frame",
             fx.name
         );
-        assert!(snn.calibrated_at_init(), "{}: thresholds from the init frame", fx.name);
+        assert!(
+            snn.calibrated_at_init(),
+            "{}: thresholds from the init frame",
+            fx.name
+        );
     }
 }

@@ -17,10 +17,11 @@ const WEIGHTS: &[u8] = include_bytes!("../../../models/default.safetensors");
 const TRACK: &str = include_str!("fixtures/stepped_default/track.json");
 const STAGES: &[u8] = include_bytes!("fixtures/stepped_default/stages.safetensors");
 
-/// The shipped model with the fixture's neuron model.
+/// The shipped model with the fixture's neuron model and readout.
 fn model(track: &serde_json::Value) -> SiamRpn {
     let mut c = ModelConfig::from_json(JSON).unwrap();
     c.snn.neuron = serde_json::from_value(track["neuron"].clone()).unwrap_or_default();
+    c.snn.readout_from = track["readout_from"].as_u64().unwrap_or(0) as u32;
     SiamRpn::load(c, WEIGHTS).unwrap()
 }
 

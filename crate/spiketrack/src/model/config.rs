@@ -226,6 +226,10 @@ pub struct SnnConfig {
     /// The firing sites' neurons on the time-stepped clock (`if` unless the model says `memory`).
     #[serde(default)]
     pub neuron: crate::snn::NeuronModel,
+    /// The first step of the time-stepped clock the readouts average (0: all of them); a burn-in that
+    /// leaves the network's first transient out of the head's outputs. Below `timesteps`.
+    #[serde(default)]
+    pub readout_from: u32,
 }
 
 fn half_f32() -> f32 {
@@ -241,6 +245,7 @@ impl Default for SnnConfig {
             qcfs_levels: None,
             schedule: crate::snn::Schedule::default(),
             neuron: crate::snn::NeuronModel::default(),
+            readout_from: 0,
         }
     }
 }
@@ -461,6 +466,12 @@ impl ModelConfig {
             self.snn.timesteps as usize,
             MAX_TIMESTEPS as usize,
         )?;
+        if self.snn.readout_from >= self.snn.timesteps.max(1) {
+            return bad(format!(
+                "snn.readout_from = {} must be below snn.timesteps = {}",
+                self.snn.readout_from, self.snn.timesteps
+            ));
+        }
         if self.snn.qcfs_levels == Some(0) {
             return bad("snn.qcfs_levels = 0 must be >= 1".into());
         }

@@ -129,7 +129,8 @@ impl SiamRpn {
                 qcfs_levels: self.config.snn.qcfs_levels,
             },
         )?
-        .with_neuron(self.config.snn.neuron))
+        .with_neuron(self.config.snn.neuron)
+        .with_readout_from(self.config.snn.readout_from))
     }
 
     /// Backbone and neck features of a crop.

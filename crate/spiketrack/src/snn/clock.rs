@@ -22,7 +22,9 @@
 //!   channel attention): its per-step current is handed on as it is, and a conv on it counts MACs;
 //! * **running mean** (the channel attention's gate): at step `t`, the mean over steps `0..=t`;
 //! * **readout**: the mean over the steps so far of what reaches it (the last prediction conv's
-//!   current, or a population's spikes as `count V_thr / T`: the template's features in the head).
+//!   current, or a population's spikes as `count V_thr / T`: the template's features in the head),
+//!   from step `readout_from` on (`snn.readout_from`, default 0: a burn-in that leaves the network's
+//!   first transient out of the readout; the network still runs all T steps).
 //!
 //! The template pass is a pass of its own (its own clock): its decoded features become the fixed
 //! synaptic weights of the search pass's correlation.
@@ -99,6 +101,8 @@ pub struct Clock {
     pub t: usize,
     /// Steps in the pass.
     pub steps: usize,
+    /// The first step the readouts average (earlier steps are left out; clamped to the last step).
+    pub readout_from: usize,
     sites: HashMap<String, Site>,
 }
 
@@ -108,6 +112,7 @@ impl Clock {
         Clock {
             t: 0,
             steps,
+            readout_from: 0,
             sites: HashMap::new(),
         }
     }
@@ -240,9 +245,14 @@ impl Clock {
         Ok(h)
     }
 
-    /// Adds `value` to readout `site`'s sum and returns the mean over the steps so far.
+    /// Adds `value` to readout `site`'s sum and returns the mean over the steps so far, from
+    /// [`Clock::readout_from`] on (before it: `value` itself, left out of the sum).
     pub(crate) fn readout(&mut self, site: &str, value: &StepMap) -> Result<StepMap> {
-        let steps = (self.t + 1) as f32;
+        let from = self.readout_from.min(self.steps.saturating_sub(1));
+        if self.t < from {
+            return Ok(value.clone());
+        }
+        let steps = (self.t + 1 - from) as f32;
         let e = self
             .sites
             .entry(format!("{site}#readout"))
@@ -313,5 +323,33 @@ fn clash(site: &str) -> Error {
     Error::Shape {
         op: "clock",
         detail: format!("site `{site}` changed kind or size between steps"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The readout is the mean of the values from step `readout_from` on; before it, the value of
+    /// the step itself (no sum kept).
+    #[test]
+    fn readout_averages_from_its_first_step() {
+        for (from, want) in [(0, [1.0, 1.5, 2.0, 2.5]), (2, [1.0, 2.0, 3.0, 3.5])] {
+            let mut c = Clock::new(4);
+            c.readout_from = from;
+            for (t, &w) in want.iter().enumerate() {
+                c.t = t;
+                let mut v = StepMap::zeros(1, 1, 2, Layout::Chw);
+                v.data.iter_mut().for_each(|x| *x = (t + 1) as f32);
+                let m = c.readout("r", &v).unwrap();
+                assert_eq!(m.data, vec![w; 2], "readout_from {from}, step {t}");
+            }
+        }
+        // a start past the last step reads the last step alone
+        let mut c = Clock::new(2);
+        c.readout_from = 9;
+        c.t = 1;
+        let v = StepMap::zeros(1, 1, 1, Layout::Chw);
+        assert_eq!(c.readout("r", &v).unwrap().data, vec![0.0]);
     }
 }

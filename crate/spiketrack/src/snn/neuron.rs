@@ -141,7 +141,10 @@ pub fn step_population(
     (fired.len() - before) as u64
 }
 
-/// Which IF neuron a converted network's firing sites are, on the time-stepped clock.
+/// Which IF neuron a converted network's firing sites are, on the time-stepped clock. (The layerwise
+/// schedule drives every population with a constant current and counts in closed form; for a
+/// constant current a memory neuron never takes a spike back, and a signed neuron counts like an
+/// ON/OFF pair but for exact ties, so it keeps plain IF neurons.)
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum NeuronModel {

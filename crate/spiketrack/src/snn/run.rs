@@ -358,6 +358,12 @@ impl<'a> Runner<'a> {
         })
     }
 
+    /// Reads the readouts out from clock step `from` on (default 0: all steps; [`Clock::readout_from`]).
+    pub fn with_readout_from(mut self, from: u32) -> Self {
+        self.clock.readout_from = from as usize;
+        self
+    }
+
     /// Runs the firing sites as `neuron`s on the clock (default: plain IF).
     pub fn with_neuron(mut self, neuron: NeuronModel) -> Self {
         self.neuron = neuron;
@@ -838,9 +844,9 @@ impl<'a> Runner<'a> {
             Current::Step(a) => {
                 if self.clock.is_input(site) {
                     // the input layer's current is the same every step: so is its pooling
-                    let pooled = self
-                        .clock
-                        .once(site, || pool_by_largest(&a.clone().into_layout(Layout::Chw), None, p))?;
+                    let pooled = self.clock.once(site, || {
+                        pool_by_largest(&a.clone().into_layout(Layout::Chw), None, p)
+                    })?;
                     return Ok(Current::Step(pooled));
                 }
                 let a = a.into_layout(Layout::Chw);
