@@ -10,13 +10,15 @@
 //! The box comes from the tracker under test: `Oracle` (the renderer's own projection of the target,
 //! so the loop, the controller, the gateway and the robot are tested without a trained network) or
 //! `Tracker` (the real tracker on the rendered frames: the shipped default model as an SNN at its
-//! T, or `SPIKETRACK_MODEL=path.safetensors`).
+//! T on the layerwise schedule, or `SPIKETRACK_MODEL=path.safetensors`; the time-stepped schedule
+//! is too slow for this real-time loop, see the test).
 mod scene;
 
 use futures_util::SinkExt;
 use scene::Scene;
 use serde_json::json;
 use spiketrack::control::{Pursuit, PursuitConfig};
+use spiketrack::snn::Schedule;
 use spiketrack::{Frame, Mode, ModelConfig, PixelFormat, SiamRpn, Tracker};
 use spiketrack_gateway::robot::{SimLimits, SimRobot};
 use spiketrack_gateway::{serve, GatewayConfig};
@@ -147,8 +149,12 @@ async fn robot_follows_the_target_with_the_real_tracker() {
         &std::fs::read(p.with_extension("safetensors")).unwrap(),
     )
     .unwrap();
+    // The layerwise schedule (the same weights and thresholds, spike counts per layer): the loop runs
+    // in real time at 10 Hz, and the time-stepped schedule's frame (1.46 s in this test build on a
+    // loaded 2-core machine) leaves the robot driving on a stale box: it overshot to 0.54 m.
     let timesteps = model.config.snn.timesteps;
-    let t = Tracker::with_model_config(model, Mode::snn(timesteps)).unwrap();
+    let t =
+        Tracker::with_model_config(model, Mode::snn_on(timesteps, Schedule::Layerwise)).unwrap();
     let (d, bearing) = closed_loop(Source::Tracker(Box::new(t)), 120).await;
     assert!((d - 1.5).abs() <= 0.3, "distance {d}");
     assert!(bearing.abs() < 0.15, "bearing {bearing}");
