@@ -1,7 +1,8 @@
 //! The shipped default model (`models/default.{json,safetensors}`: models/train/train.py's distilled
 //! spiking backbone and fusion under NanoTrack v2's head, composed by models/train/compose_ban.py):
 //! it loads, fits the architecture budget, its Rust outputs follow the PyTorch twin on real frames
-//! (fixtures by models/train/make_default_fixture.py), and its SNN at the shipped T tracks like its ANN.
+//! (fixtures by models/train/make_default_fixture.py), its layerwise SNN at the shipped T tracks like
+//! its ANN, and its time-stepped SNN (the default mode) holds OTB_Man above a floor.
 
 mod common;
 
@@ -177,4 +178,52 @@ fn shipped_snn_at_its_t_tracks_like_its_ann() {
     // each tower's first depthwise conv (about a fifth of the ANN's MACs)
     assert!(ms * 4 < ma, "SNN MACs {ms} vs ANN MACs {ma}");
     assert!(es < 0.75 * ea, "SNN energy {es} J vs ANN {ea} J");
+}
+
+/// OTB_Man's ground truth for the fixture frames 1-10 (0-based x, y, w, h; `groundtruth_rect.txt`).
+const OTB_MAN_GT: [[f64; 4]; 10] = [
+    [69.0, 48.0, 26.0, 39.0],
+    [70.0, 50.0, 26.0, 39.0],
+    [71.0, 50.0, 26.0, 39.0],
+    [71.0, 50.0, 26.0, 39.0],
+    [71.0, 50.0, 26.0, 39.0],
+    [71.0, 50.0, 26.0, 39.0],
+    [71.0, 50.0, 26.0, 39.0],
+    [71.0, 50.0, 26.0, 39.0],
+    [71.0, 50.0, 26.0, 39.0],
+    [71.0, 50.0, 26.0, 39.0],
+];
+
+/// The shipped model in its default mode (`Mode::snn(T)`: the time-stepped clock with the model's
+/// memory neurons) on the fixture frames: the accuracy floor, mean and worst IoU to the ground truth
+/// of frames 3-10 (tracking from the box on frame 2; the model's time-stepped accuracy floor).
+#[test]
+fn shipped_time_stepped_snn_holds_otb_man() {
+    let m = model(true);
+    let t = m.config.snn.timesteps;
+    let neuron = m.config.snn.neuron;
+    let mut snn = Tracker::with_model_config(m, Mode::snn(t)).unwrap();
+    assert_eq!(snn.mode(), Mode::snn(t));
+    let gt = |i: usize| {
+        BBox::new(
+            OTB_MAN_GT[i][0],
+            OTB_MAN_GT[i][1],
+            OTB_MAN_GT[i][2],
+            OTB_MAN_GT[i][3],
+        )
+    };
+    with_frame(0, |f| snn.observe(f).unwrap());
+    with_frame(1, |f| snn.init(f, gt(1)).unwrap());
+    let ious: Vec<f64> = (2..10)
+        .map(|i| with_frame(i, |f| snn.track(f).unwrap()).bbox.iou(&gt(i)))
+        .collect();
+    let mean = ious.iter().sum::<f64>() / ious.len() as f64;
+    let worst = ious.iter().cloned().fold(1.0, f64::min);
+    println!("time-stepped T = {t}, {neuron:?} neurons: IoU to the ground truth {ious:.3?}, mean {mean:.3}");
+    // measured: memory neurons 0.785 mean (0.708 worst, the box drifting off slowly); the same
+    // weights with plain IF neurons 0.592 (0.493), which this floor rejects
+    assert!(
+        mean > 0.72 && worst > 0.6,
+        "IoU to the ground truth {ious:?}"
+    );
 }
