@@ -62,6 +62,8 @@ def main():
     ap.add_argument("--warmup", type=int, default=5)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--timesteps", default="4,8")
+    ap.add_argument("--schedule", default=None,
+                    help="SNN schedules to measure, comma-separated: time_stepped, layerwise (default: the model's)")
     ap.add_argument("--out", default=os.path.join(ROOT, "docs", "bench.md"))
     ap.add_argument("--video", help="benchmark on this video's frames instead of --sequence")
     ap.add_argument("--size", default="640x480", help="frame size for --video, WxH")
@@ -77,7 +79,8 @@ def main():
     env_flags = "source tests/wasm/env.sh && "
     sh(["bash", "-c", env_flags + "cargo build -q --release -p spiketrack-cli && cargo build -q --release --target wasm32-wasip1 -p spiketrack-cli"])
     args = ["bench", os.path.abspath(a.sequence), "--model", os.path.abspath(a.model), "--frames", str(a.frames),
-            "--warmup", str(a.warmup), "--reps", str(a.reps), "--timesteps", a.timesteps, "--json"] + init
+            "--warmup", str(a.warmup), "--reps", str(a.reps), "--timesteps", a.timesteps, "--json"] + init \
+        + (["--schedule", a.schedule] if a.schedule else [])
     wasm = "target/wasm32-wasip1/release/spiketrack.wasm"
     node_v = sh(["node", "--version"], stdout=subprocess.PIPE).stdout.strip()
     fargs = list(args)
@@ -119,19 +122,19 @@ def main():
         + 
         f"{a.frames} frames x {a.reps} reps after {a.warmup} warm-up frames; medians per search frame; one thread.",
         "",
-        "| runtime | tracker | mode | template ms | crop ms | MFE ms | fusion ms | backbone ms | head ms | decode ms | frame ms | fps | x native ANN time | x NanoTrack time | MACs | ACs | energy µJ | energy / ANN |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| runtime | tracker | mode | template ms | crop ms | MFE ms | fusion ms | backbone ms | head ms | decode ms | frame ms | fps | x native ANN time | x NanoTrack time | MACs | ACs | membrane updates | energy µJ | energy / ANN |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
         lines.append(
             f"| {r['runtime']} | {r['model']} | {r['mode']} | {r['template_ms']:.2f} | {r['crop_ms']:.2f} | {r['motion_ms']:.2f} | {r['fusion_ms']:.2f} | {r['backbone_ms']:.2f} | "
             f"{r['head_ms']:.2f} | {r['decode_ms']:.2f} | {r['total_ms']:.2f} | {r['fps']:.1f} | {r['total_ms'] / ann['total_ms']:.2f} | "
             + (f"{r['total_ms'] / nano['total_ms']:.1f}" if nano else "-")
-            + f" | {r['macs']} | {r['acs']} | {r['energy_uj']:.1f} | {r['energy_uj'] / ann['energy_uj']:.2f} |")
+            + f" | {r['macs']} | {r['acs']} | {r.get('membrane_updates', 0)} | {r['energy_uj']:.1f} | {r['energy_uj'] / ann['energy_uj']:.2f} |")
     for p in peers:
         tmpl = "-" if p["template_ms"] != p["template_ms"] else f"{p['template_ms']:.2f}"
         lines.append(f"| {p['runtime']} | {p['model']} | {p['mode']} | {tmpl} | - | - | - | - | - | - | {p['total_ms']:.2f} | {p['fps']:.1f} | "
-                     f"{p['total_ms'] / ann['total_ms']:.2f} | " + (f"{p['total_ms'] / nano['total_ms']:.1f}" if nano else "-") + " | - | - | - | - |")
+                     f"{p['total_ms'] / ann['total_ms']:.2f} | " + (f"{p['total_ms'] / nano['total_ms']:.1f}" if nano else "-") + " | - | - | - | - | - |")
     md = "\n".join(lines) + "\n"
     with open(a.out, "w") as f:
         f.write(md)
