@@ -106,6 +106,21 @@ pub enum Error {
     /// Image decoding failed (only with the `image` feature).
     #[error("cannot decode image: {0}")]
     Decode(String),
+    /// Audio that cannot be read: a WAV header that is not one, a sample format the listener does
+    /// not take, a block whose length is not a whole number of sample frames.
+    #[error("audio: {0}")]
+    Audio(String),
+    /// Audio with another channel count than the microphone array has microphones.
+    #[error("audio has {channels} channels but the array `{array}` has {mics} microphones")]
+    ChannelMismatch {
+        channels: usize,
+        mics: usize,
+        array: String,
+    },
+    /// A microphone array that cannot be used: an unknown preset, a malformed geometry file, fewer
+    /// than two microphones, two microphones at the same place.
+    #[error("microphone array: {0}")]
+    MicArray(String),
 }
 
 /// The core's result type.

@@ -18,6 +18,7 @@
 #![warn(missing_docs)]
 
 pub mod anchors;
+pub mod audio;
 pub mod control;
 pub mod decode;
 pub mod energy;

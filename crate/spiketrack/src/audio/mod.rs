@@ -1,0 +1,530 @@
+//! Listening: wake on speech, and where it came from, from a microphone array.
+//!
+//! Audio arrives as interleaved blocks (`&[i16]` or `&[f32]`, any length that is a whole number of
+//! sample frames) with the stream's rate and channel count fixed at [`Listener::new`]; nothing here
+//! reads a device, a file or a clock (time is the sample count). Per analysis frame (32 ms, every
+//! 16 ms by default) the [`Listener`]:
+//! 1. windows each channel (Hann), zero-pads it to `N = 2^ceil(log2(2 frame))` points and takes its
+//!    spectrum (`realfft`);
+//! 2. measures the speech band's level (`band_hz`, 300-3500 Hz: the formants and most of the
+//!    consonants' energy below the 4-mic square's worst spatial aliasing; below 300 Hz fans and
+//!    traffic dominate) as the band's mean square in dB re full scale, averaged over channels;
+//! 3. runs the detector ([`vad`]) on that level;
+//! 4. weights each bin by its estimated share of signal, `w_k = max(0, 1 - N_k / P_k)` (`P_k` the
+//!    bin's power, `N_k` its noise power learnt while nothing is voiced), so noisy bins count less
+//!    in the phase transform (an SNR-weighted GCC-PHAT; [`ListenConfig::snr_weighting`]);
+//! 5. computes the steered response over the azimuth grid ([`srp_phat`], all pairs' GCC-PHAT);
+//! 6. pools the responses over an event and, when the detector takes it as speech, reports one
+//!    [`Wake`] ([`wake`]).
+//!
+//! Conventions: azimuth in degrees counter-clockwise from the array's +x axis ([`array`]); 2-mic
+//! (linear) arrays report the front half-plane only; times are seconds from the first sample.
+pub mod array;
+pub mod gcc_phat;
+pub mod pcm;
+pub mod srp_phat;
+pub mod vad;
+pub mod wake;
+
+pub use array::MicArray;
+pub use pcm::{parse_wav_header, wav_header, PcmSpec, SampleFormat, WavInfo};
+pub use srp_phat::{AzimuthGrid, Srp, SrpConfig};
+pub use vad::{Vad, VadConfig, VadState};
+pub use wake::Wake;
+
+use crate::error::{Error, Result};
+use realfft::num_complex::Complex32;
+use realfft::{RealFftPlanner, RealToComplex};
+use std::sync::Arc;
+
+/// The listener's settings.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct ListenConfig {
+    /// Analysis frame, seconds (0.032: 512 samples at 16 kHz, a few pitch periods).
+    pub frame_s: f64,
+    /// Step between frames, seconds (0.016: half the frame).
+    pub hop_s: f64,
+    /// Speech band, Hz (300-3500; the upper edge is kept below 0.45 f_s).
+    pub band_hz: (f64, f64),
+    /// Weight bins by their estimated signal share (see the module doc; default on).
+    pub snr_weighting: bool,
+    /// Time constant of the per-bin noise estimate, seconds (1).
+    pub noise_psd_s: f64,
+    /// Direction search.
+    pub srp: SrpConfig,
+    /// Detector.
+    pub vad: VadConfig,
+}
+
+impl Default for ListenConfig {
+    fn default() -> Self {
+        ListenConfig {
+            frame_s: 0.032,
+            hop_s: 0.016,
+            band_hz: (300.0, 3500.0),
+            snr_weighting: true,
+            noise_psd_s: 1.0,
+            srp: SrpConfig::default(),
+            vad: VadConfig::default(),
+        }
+    }
+}
+
+impl ListenConfig {
+    /// Checks ranges: frame 4-256 ms, `0 < hop <= frame`, `50 <= lo < hi` Hz, a positive noise
+    /// time constant, and the parts.
+    pub fn validate(&self) -> Result<()> {
+        let ok = (0.004..=0.256).contains(&self.frame_s)
+            && self.hop_s > 0.0
+            && self.hop_s <= self.frame_s
+            && self.band_hz.0 >= 50.0
+            && self.band_hz.1 > self.band_hz.0
+            && self.band_hz.1.is_finite()
+            && self.noise_psd_s.is_finite()
+            && self.noise_psd_s > 0.0;
+        if !ok {
+            return Err(Error::Config(format!(
+                "listener settings out of range: frame {} s, hop {} s, band {:?} Hz, noise {} s",
+                self.frame_s, self.hop_s, self.band_hz, self.noise_psd_s
+            )));
+        }
+        self.srp.validate()?;
+        self.vad.validate()
+    }
+}
+
+/// One analysis frame, as reported.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct FrameReport {
+    /// End of the frame, seconds from the first sample.
+    pub t_s: f64,
+    /// Speech-band level, dB re full scale.
+    pub level_db: f32,
+    /// Noise floor, dB.
+    pub floor_db: f32,
+    /// Above the floor by the detector's offset.
+    pub voiced: bool,
+    /// Inside a (candidate) event.
+    pub in_event: bool,
+    /// This frame's direction (peak of its steered response), degrees.
+    pub azimuth_deg: f64,
+    /// Its steered response at the peak, `[-1, 1]`.
+    pub coherence: f32,
+}
+
+/// What the listener heard in a block, in order.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Heard {
+    /// An analysis frame.
+    Frame(FrameReport),
+    /// A wake (after the frame that closed its event).
+    Wake(Wake),
+}
+
+/// The streaming listener: its tables, buffers, detector and event state.
+pub struct Listener {
+    cfg: ListenConfig,
+    array: MicArray,
+    spec: PcmSpec,
+    frame: usize,
+    hop: usize,
+    n_fft: usize,
+    window: Vec<f32>,
+    fft: Arc<dyn RealToComplex<f32>>,
+    bins: std::ops::Range<usize>,
+    level_scale: f64,
+    pending: Vec<Vec<f32>>,
+    scratch: Vec<f32>,
+    fft_scratch: Vec<Complex32>,
+    spectra: Vec<Vec<Complex32>>,
+    power: Vec<f32>,
+    noise: Option<Vec<f32>>,
+    weights: Vec<f32>,
+    srp: Srp,
+    map: Vec<f32>,
+    vad: Vad,
+    pool: Pool,
+    frames_done: u64,
+    converted: Vec<f32>,
+}
+
+use wake::Pool;
+
+impl std::fmt::Debug for Listener {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Listener")
+            .field("array", &self.array.name)
+            .field("spec", &self.spec)
+            .field("frame", &self.frame)
+            .field("hop", &self.hop)
+            .field("n_fft", &self.n_fft)
+            .finish_non_exhaustive()
+    }
+}
+
+impl Listener {
+    /// A listener for `array` on a stream of `spec` (its channels must be the array's microphones,
+    /// in order).
+    ///
+    /// ```
+    /// use spiketrack::audio::{Heard, ListenConfig, Listener, MicArray, PcmSpec};
+    /// let a = MicArray::preset("stereo").unwrap();
+    /// let mut l = Listener::new(a, PcmSpec { rate: 16000, channels: 2 }, ListenConfig::default()).unwrap();
+    /// let heard = l.push_i16(&vec![0i16; 2 * 1600]).unwrap(); // 0.1 s of silence
+    /// assert!(heard.iter().all(|h| matches!(h, Heard::Frame(_))));
+    /// assert_eq!(heard.len(), 5); // 32 ms frames every 16 ms: the first ends at 32 ms
+    /// assert!(l.push_i16(&[0i16; 3]).is_err()); // not a whole number of 2-channel frames
+    /// ```
+    pub fn new(array: MicArray, spec: PcmSpec, cfg: ListenConfig) -> Result<Listener> {
+        cfg.validate()?;
+        spec.validate()?;
+        array.validate()?;
+        if spec.channels != array.mics.len() {
+            return Err(Error::ChannelMismatch {
+                channels: spec.channels,
+                mics: array.mics.len(),
+                array: array.name.clone(),
+            });
+        }
+        let rate = spec.rate as f64;
+        let frame = ((cfg.frame_s * rate).round() as usize).max(16);
+        let hop = ((cfg.hop_s * rate).round() as usize).clamp(1, frame);
+        let n_fft = (2 * frame).next_power_of_two();
+        let band = (cfg.band_hz.0, cfg.band_hz.1.min(0.45 * rate));
+        let bins = gcc_phat::band_bins(spec.rate, n_fft, band);
+        if bins.is_empty() {
+            return Err(Error::Config(format!(
+                "the band {:?} Hz holds no frequency bin at {} Hz",
+                cfg.band_hz, spec.rate
+            )));
+        }
+        // periodic Hann
+        let window: Vec<f32> = (0..frame)
+            .map(|n| {
+                (0.5 - 0.5 * (2.0 * std::f64::consts::PI * n as f64 / frame as f64).cos()) as f32
+            })
+            .collect();
+        let wsum: f64 = window.iter().map(|w| (*w as f64).powi(2)).sum();
+        let fft = RealFftPlanner::<f32>::new().plan_fft_forward(n_fft);
+        let srp = Srp::new(&array, spec.rate, n_fft, bins.clone(), &cfg.srp)?;
+        let vad = Vad::new(cfg.vad.clone(), hop as f64 / rate, frame as f64 / rate)?;
+        let grid_len = srp.grid().len;
+        Ok(Listener {
+            level_scale: 2.0 / (n_fft as f64 * wsum),
+            scratch: fft.make_input_vec(),
+            fft_scratch: fft.make_scratch_vec(),
+            spectra: vec![fft.make_output_vec(); spec.channels],
+            pending: vec![Vec::with_capacity(4 * frame); spec.channels],
+            power: vec![0.0; bins.len()],
+            weights: Vec::with_capacity(bins.len()),
+            noise: None,
+            map: vec![0.0; grid_len],
+            pool: Pool::default(),
+            frames_done: 0,
+            converted: Vec::new(),
+            cfg,
+            array,
+            spec,
+            frame,
+            hop,
+            n_fft,
+            window,
+            fft,
+            bins,
+            srp,
+            vad,
+        })
+    }
+
+    /// The array.
+    pub fn array(&self) -> &MicArray {
+        &self.array
+    }
+
+    /// The stream's rate and channels.
+    pub fn spec(&self) -> PcmSpec {
+        self.spec
+    }
+
+    /// Its settings.
+    pub fn config(&self) -> &ListenConfig {
+        &self.cfg
+    }
+
+    /// Samples per frame and per hop, and the transform size.
+    pub fn sizes(&self) -> (usize, usize, usize) {
+        (self.frame, self.hop, self.n_fft)
+    }
+
+    /// The azimuth grid of the steered responses.
+    pub fn grid(&self) -> &AzimuthGrid {
+        self.srp.grid()
+    }
+
+    /// Takes an interleaved block of 16-bit samples (`s / 32768`).
+    pub fn push_i16(&mut self, block: &[i16]) -> Result<Vec<Heard>> {
+        let mut v = std::mem::take(&mut self.converted);
+        v.clear();
+        v.extend(block.iter().map(|&s| s as f32 / 32768.0));
+        let r = self.push_f32(&v);
+        self.converted = v;
+        r
+    }
+
+    /// Takes an interleaved block of float samples (full scale 1: beyond it they are clipped to
+    /// `[-1, 1]`; NaN counts as 0).
+    pub fn push_f32(&mut self, block: &[f32]) -> Result<Vec<Heard>> {
+        let c = self.spec.channels;
+        if block.len() % c != 0 {
+            return Err(Error::Audio(format!(
+                "a block of {} samples is not a whole number of {c}-channel frames",
+                block.len()
+            )));
+        }
+        let mut heard = Vec::new();
+        for chunk in block.chunks(self.hop * c) {
+            for f in chunk.chunks_exact(c) {
+                for (p, &s) in self.pending.iter_mut().zip(f) {
+                    p.push(if s.is_nan() { 0.0 } else { s.clamp(-1.0, 1.0) });
+                }
+            }
+            while self.pending[0].len() >= self.frame {
+                self.analyse(&mut heard)?;
+                for p in self.pending.iter_mut() {
+                    p.drain(..self.hop);
+                }
+            }
+        }
+        Ok(heard)
+    }
+
+    fn analyse(&mut self, heard: &mut Vec<Heard>) -> Result<()> {
+        let bins = self.bins.clone();
+        self.power.iter_mut().for_each(|p| *p = 0.0);
+        for (ch, spec) in self.pending.iter().zip(self.spectra.iter_mut()) {
+            for ((s, x), w) in self.scratch.iter_mut().zip(ch).zip(&self.window) {
+                *s = x * w;
+            }
+            self.scratch[self.frame..].iter_mut().for_each(|s| *s = 0.0);
+            self.fft
+                .process_with_scratch(&mut self.scratch, spec, &mut self.fft_scratch)
+                .map_err(|e| Error::Audio(format!("FFT: {e}")))?;
+            for (p, x) in self.power.iter_mut().zip(&spec[bins.clone()]) {
+                *p += x.norm_sqr();
+            }
+        }
+        let inv_c = 1.0 / self.spec.channels as f32;
+        self.power.iter_mut().for_each(|p| *p *= inv_c);
+        let band: f64 = self.power.iter().map(|&p| p as f64).sum();
+        let level = 10.0 * (band * self.level_scale + 1e-12).log10();
+        let step = self.vad.step(level);
+        let hop_s = self.hop as f64 / self.spec.rate as f64;
+        // the per-bin noise: learnt from frames the detector does not hear as voiced
+        let noise = self.noise.get_or_insert_with(|| self.power.clone());
+        let quiet = !step.voiced && matches!(step.state, VadState::Idle | VadState::Warmup);
+        if quiet {
+            let a = (1.0 - (-hop_s / self.cfg.noise_psd_s).exp()) as f32;
+            for (n, p) in noise.iter_mut().zip(&self.power) {
+                *n += a * (p - *n);
+            }
+        }
+        self.weights.clear();
+        if self.cfg.snr_weighting {
+            self.weights
+                .extend(noise.iter().zip(&self.power).map(|(n, p)| {
+                    if *p > 0.0 {
+                        (1.0 - n / p).max(0.0)
+                    } else {
+                        0.0
+                    }
+                }));
+            if self.weights.iter().sum::<f32>() < 1e-3 {
+                // nothing above the noise anywhere: fall back to plain PHAT
+                self.weights.clear();
+            }
+        }
+        self.srp.map(&self.spectra, &self.weights, &mut self.map);
+        let (azimuth_deg, coherence) = self.srp.grid().peak(&self.map).unwrap_or((0.0, 0.0));
+        let f = self.frames_done;
+        self.frames_done += 1;
+        let t_end = |frame: u64| {
+            (frame as f64 * self.hop as f64 + self.frame as f64) / self.spec.rate as f64
+        };
+        let in_event = matches!(step.state, VadState::Onset { .. } | VadState::Active { .. });
+        match step.edge {
+            vad::VadEdge::Candidate => self.pool.clear(),
+            vad::VadEdge::Dropped => self.pool.clear(),
+            _ => {}
+        }
+        if in_event && step.voiced {
+            let w = wake::frame_weight(level - step.floor_db, self.cfg.vad.offset_db);
+            self.pool.add(&self.map, w);
+        }
+        heard.push(Heard::Frame(FrameReport {
+            t_s: t_end(f),
+            level_db: level as f32,
+            floor_db: step.floor_db as f32,
+            voiced: step.voiced,
+            in_event,
+            azimuth_deg,
+            coherence,
+        }));
+        if let vad::VadEdge::Ended { start, end, speech } = step.edge {
+            if speech {
+                if let Some((az, conf)) = self.pool.peak(self.srp.grid()) {
+                    heard.push(Heard::Wake(Wake {
+                        azimuth_deg: az,
+                        confidence: conf,
+                        start_s: start as f64 * self.hop as f64 / self.spec.rate as f64,
+                        end_s: t_end(end),
+                        decided_s: t_end(f),
+                        frames: self.pool.frames(),
+                    }));
+                }
+            }
+            self.pool.clear();
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A free-field plane wave of band-limited noise bursts from `azimuth_deg` plus independent
+    /// white noise, interleaved: `on` = (start, end) seconds of each burst.
+    pub(crate) fn scene(
+        array: &MicArray,
+        rate: u32,
+        secs: f64,
+        azimuth_deg: f64,
+        on: &[(f64, f64)],
+        snr_db: f64,
+        seed: u64,
+    ) -> Vec<f32> {
+        let mut r = crate::motion::rng::SplitMix64::new(seed);
+        let comps: Vec<(f64, f64)> = (0..60)
+            .map(|_| {
+                (
+                    300.0 + 3000.0 * r.uniform(),
+                    2.0 * std::f64::consts::PI * r.uniform(),
+                )
+            })
+            .collect();
+        let n = (secs * rate as f64) as usize;
+        let t0 = azimuth_deg.to_radians();
+        let delays: Vec<f64> = array
+            .mics
+            .iter()
+            .map(|p| -(p[0] * t0.cos() + p[1] * t0.sin()) / 343.0)
+            .collect();
+        let sig_rms = (60.0f64 / 2.0).sqrt();
+        let noise_sd = 0.05 * 10f64.powf(-snr_db / 20.0);
+        let mut out = Vec::with_capacity(n * delays.len());
+        for i in 0..n {
+            for d in &delays {
+                let t = i as f64 / rate as f64 - d;
+                let g = on.iter().any(|&(a, b)| t >= a && t < b) as u8 as f64;
+                let s: f64 = comps
+                    .iter()
+                    .map(|(f, p)| (2.0 * std::f64::consts::PI * f * t + p).sin())
+                    .sum();
+                out.push((0.05 * g * s / sig_rms + noise_sd * r.normal()) as f32);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn wakes_once_per_burst_in_the_right_direction() {
+        for (name, az) in [
+            ("respeaker4", 135.0),
+            ("respeaker6", -60.0),
+            ("stereo", 40.0),
+        ] {
+            let a = MicArray::preset(name).unwrap();
+            let spec = PcmSpec {
+                rate: 16000,
+                channels: a.mics.len(),
+            };
+            let x = scene(
+                &a,
+                16000,
+                4.0,
+                az,
+                &[(1.0, 1.8), (2.5, 2.6), (3.0, 3.6)],
+                10.0,
+                5,
+            );
+            let mut l = Listener::new(a, spec, ListenConfig::default()).unwrap();
+            let mut wakes = Vec::new();
+            // odd block sizes: the result must not depend on them
+            for b in x.chunks(spec.channels * 999) {
+                for h in l.push_f32(b).unwrap() {
+                    if let Heard::Wake(w) = h {
+                        wakes.push(w);
+                    }
+                }
+            }
+            // the 0.1 s burst is too short to be speech
+            assert_eq!(wakes.len(), 2, "{name}: {wakes:?}");
+            for (w, (s, e)) in wakes.iter().zip([(1.0, 1.8), (3.0, 3.6)]) {
+                assert!(
+                    array::wrap_deg(w.azimuth_deg - az).abs() < 3.0,
+                    "{name}: {w:?}"
+                );
+                assert!(w.confidence > 0.5, "{w:?}");
+                assert!(
+                    (w.start_s - s).abs() < 0.05 && (w.end_s - e).abs() < 0.05,
+                    "{w:?}"
+                );
+                assert!(w.decided_s - e < 0.15, "{w:?}");
+            }
+        }
+    }
+
+    #[test]
+    fn bad_streams_are_errors_not_panics() {
+        let a = MicArray::preset("respeaker4").unwrap();
+        let e = Listener::new(
+            a.clone(),
+            PcmSpec {
+                rate: 16000,
+                channels: 2,
+            },
+            ListenConfig::default(),
+        )
+        .unwrap_err();
+        assert!(matches!(
+            e,
+            Error::ChannelMismatch {
+                channels: 2,
+                mics: 4,
+                ..
+            }
+        ));
+        let spec = PcmSpec {
+            rate: 44100,
+            channels: 4,
+        };
+        let mut l = Listener::new(a, spec, ListenConfig::default()).unwrap();
+        assert_eq!(l.sizes(), (1411, 706, 4096));
+        assert!(l.push_f32(&[0.0; 5]).is_err());
+        let junk: Vec<f32> = (0..4 * 44100)
+            .map(|i| match i % 7 {
+                0 => f32::NAN,
+                1 => f32::INFINITY,
+                2 => 1e30,
+                _ => -1.0,
+            })
+            .collect();
+        for h in l.push_f32(&junk).unwrap() {
+            if let Heard::Frame(f) = h {
+                assert!(f.azimuth_deg.is_finite());
+            }
+        }
+        assert!(l.push_f32(&[]).unwrap().is_empty());
+    }
+}

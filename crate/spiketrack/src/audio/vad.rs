@@ -1,0 +1,408 @@
+//! Voice-activity detection on the band level of each frame, with an adaptive noise floor.
+//!
+//! Per frame the detector gets the level `L` (dB) of the speech band and keeps a noise floor `F`:
+//! outside sound events `F <- F + a (L - F)` with `a = 1 - exp(-hop / tau)`, `tau` = `floor_fall_s`
+//! when `L < F` (the floor follows a quieter room quickly) and `floor_rise_s` when `L > F` (a louder
+//! room slowly, so that speech does not lift it); it is frozen during an event.
+//!
+//! Rules, with the defaults of [`VadConfig`] and why:
+//! * **warm-up** (`warmup_s` 0.25 s): the first frames only set the floor (it starts at the first
+//!   frame's level and rises with `tau = warmup_s`); no event starts.
+//! * **onset**: a frame at `L >= F + onset_db` (9 dB: speech at the issue's goal SNR of 10 dB has
+//!   most syllables above it; stationary noise's 32 ms band level varies by 1-2 dB, babble of
+//!   several talkers by up to about 6 dB) starts a candidate; it becomes an event when `onset_s`
+//!   (48 ms, 3 hops) of consecutive frames are that loud, else it is dropped (clicks, knocks).
+//! * **voiced** while `L >= F + offset_db` (5 dB: hysteresis below the onset, so the quieter ends of
+//!   words stay in the event).
+//! * **hangover** (`hangover_s` 96 ms): the event ends once that long has passed without a voiced
+//!   frame; it bridges the short gaps inside words and between words said together, and is the
+//!   main part of the delay from the end of speech to the wake (the goal is 150 ms).
+//! * **minimum duration** (`min_duration_s` 0.3 s from the first to the last voiced frame): shorter
+//!   events are not taken as speech (a door, a cough); a one-word command is longer.
+//! * **maximum duration** (`max_duration_s` 8 s): longer "events" are a change of the noise itself
+//!   (a fan switched on); they are dropped and the floor restarts at the current level.
+use crate::error::{Error, Result};
+
+/// Detector thresholds and time constants (see the module doc for each default's reason).
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct VadConfig {
+    /// dB above the floor that start an event.
+    pub onset_db: f64,
+    /// dB above the floor that keep a frame voiced (below `onset_db`).
+    pub offset_db: f64,
+    /// Seconds of consecutive onset-level frames that confirm an event.
+    pub onset_s: f64,
+    /// Seconds without a voiced frame that end an event.
+    pub hangover_s: f64,
+    /// Shortest event (first to last voiced frame), seconds.
+    pub min_duration_s: f64,
+    /// Longest event, seconds; longer ones are dropped.
+    pub max_duration_s: f64,
+    /// Time constant of the floor rising, seconds.
+    pub floor_rise_s: f64,
+    /// Time constant of the floor falling, seconds.
+    pub floor_fall_s: f64,
+    /// Seconds at the start during which only the floor is learnt.
+    pub warmup_s: f64,
+}
+
+impl Default for VadConfig {
+    fn default() -> Self {
+        VadConfig {
+            onset_db: 9.0,
+            offset_db: 5.0,
+            onset_s: 0.048,
+            hangover_s: 0.096,
+            min_duration_s: 0.3,
+            max_duration_s: 8.0,
+            floor_rise_s: 4.0,
+            floor_fall_s: 0.2,
+            warmup_s: 0.25,
+        }
+    }
+}
+
+impl VadConfig {
+    /// Checks `0 <= offset_db <= onset_db`, non-negative finite times and positive time constants.
+    pub fn validate(&self) -> Result<()> {
+        let t = |v: f64| v.is_finite() && v >= 0.0;
+        let ok = self.offset_db.is_finite()
+            && self.onset_db.is_finite()
+            && 0.0 <= self.offset_db
+            && self.offset_db <= self.onset_db
+            && t(self.onset_s)
+            && t(self.hangover_s)
+            && t(self.min_duration_s)
+            && t(self.warmup_s)
+            && self.max_duration_s.is_finite()
+            && self.max_duration_s > self.min_duration_s
+            && self.floor_rise_s.is_finite()
+            && self.floor_rise_s > 0.0
+            && self.floor_fall_s.is_finite()
+            && self.floor_fall_s > 0.0;
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::Config(format!(
+                "VAD settings out of range: {self:?}"
+            )))
+        }
+    }
+}
+
+/// Where the detector is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum VadState {
+    /// Learning the floor.
+    Warmup,
+    /// No event.
+    Idle,
+    /// A candidate since frame `start`, `count` onset-level frames so far.
+    Onset {
+        /// First frame.
+        start: u64,
+        /// Consecutive loud frames.
+        count: u32,
+    },
+    /// An event since frame `start`, last voiced at frame `last`.
+    Active {
+        /// First frame.
+        start: u64,
+        /// Last voiced frame.
+        last: u64,
+    },
+}
+
+/// What a frame did to the event.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum VadEdge {
+    /// Nothing changed.
+    None,
+    /// A candidate starts at this frame.
+    Candidate,
+    /// The candidate was dropped (too short an onset).
+    Dropped,
+    /// The candidate became an event.
+    Confirmed,
+    /// An event from frame `start` to its last voiced frame `end` is over; `speech` when it lasted at
+    /// least the minimum duration and at most the maximum.
+    Ended {
+        /// First frame.
+        start: u64,
+        /// Last voiced frame.
+        end: u64,
+        /// Whether it counts as speech.
+        speech: bool,
+    },
+}
+
+/// One frame's decision.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct VadStep {
+    /// `L >= F + offset_db` (and past the warm-up).
+    pub voiced: bool,
+    /// The floor after this frame, dB.
+    pub floor_db: f64,
+    /// The state after this frame.
+    pub state: VadState,
+    /// The transition, if any.
+    pub edge: VadEdge,
+}
+
+/// The detector's state: floor, frame count, event.
+#[derive(Debug, Clone)]
+pub struct Vad {
+    cfg: VadConfig,
+    hop_s: f64,
+    frame_s: f64,
+    floor: Option<f64>,
+    frame: u64,
+    state: VadState,
+}
+
+impl Vad {
+    /// A detector for frames `frame_s` long every `hop_s` seconds.
+    pub fn new(cfg: VadConfig, hop_s: f64, frame_s: f64) -> Result<Vad> {
+        cfg.validate()?;
+        if !(hop_s.is_finite() && hop_s > 0.0 && frame_s >= hop_s) {
+            return Err(Error::Config(format!(
+                "VAD: hop {hop_s} s and frame {frame_s} s"
+            )));
+        }
+        Ok(Vad {
+            cfg,
+            hop_s,
+            frame_s,
+            floor: None,
+            frame: 0,
+            state: VadState::Warmup,
+        })
+    }
+
+    /// Its settings.
+    pub fn config(&self) -> &VadConfig {
+        &self.cfg
+    }
+
+    fn frames(&self, s: f64) -> u64 {
+        (s / self.hop_s).round() as u64
+    }
+
+    /// Seconds from the start of frame `start` to the end of frame `end`.
+    pub fn span_s(&self, start: u64, end: u64) -> f64 {
+        (end.saturating_sub(start)) as f64 * self.hop_s + self.frame_s
+    }
+
+    /// Takes the next frame's band level in dB. A non-finite level counts as silence (-200 dB).
+    ///
+    /// ```
+    /// use spiketrack::audio::vad::{Vad, VadConfig, VadEdge};
+    /// let mut v = Vad::new(VadConfig::default(), 0.016, 0.032).unwrap();
+    /// let levels = [-60.0; 30].into_iter().chain([-30.0; 40]).chain([-60.0; 20]);
+    /// let edges: Vec<_> = levels.map(|l| v.step(l).edge).filter(|e| *e != VadEdge::None).collect();
+    /// assert_eq!(edges[..2], [VadEdge::Candidate, VadEdge::Confirmed]);
+    /// assert_eq!(edges[2], VadEdge::Ended { start: 30, end: 69, speech: true });
+    /// ```
+    pub fn step(&mut self, level_db: f64) -> VadStep {
+        let l = if level_db.is_finite() {
+            level_db
+        } else {
+            -200.0
+        };
+        let f = self.frame;
+        self.frame += 1;
+        let c = self.cfg.clone();
+        let floor = *self.floor.get_or_insert(l);
+        let hop_s = self.hop_s;
+        let a = move |tau: f64| 1.0 - (-hop_s / tau).exp();
+        let mut edge = VadEdge::None;
+        let loud = l >= floor + c.onset_db;
+        let voiced = l >= floor + c.offset_db;
+        let learn = |vad: &mut Vad, tau_up: f64| {
+            let tau = if l < floor {
+                vad.cfg.floor_fall_s
+            } else {
+                tau_up
+            };
+            vad.floor = Some(floor + a(tau) * (l - floor));
+        };
+        match self.state {
+            VadState::Warmup => {
+                learn(self, c.warmup_s.max(self.hop_s));
+                if (f + 1) as f64 * self.hop_s >= c.warmup_s {
+                    self.state = VadState::Idle;
+                }
+            }
+            VadState::Idle => {
+                if loud {
+                    self.state = VadState::Onset { start: f, count: 1 };
+                    edge = VadEdge::Candidate;
+                    if self.frames(c.onset_s) <= 1 {
+                        self.state = VadState::Active { start: f, last: f };
+                        edge = VadEdge::Confirmed;
+                    }
+                } else {
+                    learn(self, c.floor_rise_s);
+                }
+            }
+            VadState::Onset { start, count } => {
+                if loud {
+                    let count = count + 1;
+                    if count as u64 >= self.frames(c.onset_s) {
+                        self.state = VadState::Active { start, last: f };
+                        edge = VadEdge::Confirmed;
+                    } else {
+                        self.state = VadState::Onset { start, count };
+                    }
+                } else {
+                    self.state = VadState::Idle;
+                    edge = VadEdge::Dropped;
+                }
+            }
+            VadState::Active { start, last } => {
+                let last = if voiced { f } else { last };
+                if self.span_s(start, f) > c.max_duration_s {
+                    // not speech: the noise changed; start the floor again from here
+                    self.state = VadState::Idle;
+                    self.floor = Some(l);
+                    edge = VadEdge::Ended {
+                        start,
+                        end: last,
+                        speech: false,
+                    };
+                } else if (f - last) as f64 * self.hop_s >= c.hangover_s - 1e-9 {
+                    self.state = VadState::Idle;
+                    edge = VadEdge::Ended {
+                        start,
+                        end: last,
+                        speech: self.span_s(start, last) >= c.min_duration_s,
+                    };
+                } else {
+                    self.state = VadState::Active { start, last };
+                }
+            }
+        }
+        VadStep {
+            voiced: voiced && self.state != VadState::Warmup && f as f64 * self.hop_s >= c.warmup_s,
+            floor_db: self.floor.unwrap_or(l),
+            state: self.state,
+            edge,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn run(levels: &[f64]) -> Vec<VadEdge> {
+        let mut v = Vad::new(VadConfig::default(), 0.016, 0.032).unwrap();
+        levels
+            .iter()
+            .map(|&l| v.step(l).edge)
+            .filter(|e| *e != VadEdge::None)
+            .collect()
+    }
+
+    fn seq(parts: &[(f64, usize)]) -> Vec<f64> {
+        parts
+            .iter()
+            .flat_map(|&(l, n)| std::iter::repeat_n(l, n))
+            .collect()
+    }
+
+    #[test]
+    fn onset_minimum_duration_and_hangover() {
+        // 2 loud frames: the onset needs 3, the candidate is dropped
+        assert_eq!(
+            run(&seq(&[(-60.0, 30), (-40.0, 2), (-60.0, 30)])),
+            [VadEdge::Candidate, VadEdge::Dropped]
+        );
+        // 10 loud frames (0.176 s): an event, but shorter than 0.3 s: not speech
+        let e = run(&seq(&[(-60.0, 30), (-40.0, 10), (-60.0, 30)]));
+        assert_eq!(
+            e[2],
+            VadEdge::Ended {
+                start: 30,
+                end: 39,
+                speech: false
+            }
+        );
+        // a gap of 5 quiet frames (80 ms < 96 ms hangover) is bridged; the event ends 6 frames
+        // (96 ms) after its last voiced frame
+        let mut v = Vad::new(VadConfig::default(), 0.016, 0.032).unwrap();
+        let levels = seq(&[
+            (-60.0, 30),
+            (-40.0, 15),
+            (-60.0, 5),
+            (-40.0, 15),
+            (-60.0, 30),
+        ]);
+        let ends: Vec<(usize, VadEdge)> = levels
+            .iter()
+            .enumerate()
+            .map(|(i, &l)| (i, v.step(l).edge))
+            .filter(|(_, e)| matches!(e, VadEdge::Ended { .. }))
+            .collect();
+        assert_eq!(
+            ends,
+            [(
+                70,
+                VadEdge::Ended {
+                    start: 30,
+                    end: 64,
+                    speech: true
+                }
+            )]
+        );
+        // frames between offset and onset keep the event going but do not start one
+        assert!(run(&seq(&[(-60.0, 30), (-53.0, 50)])).is_empty());
+    }
+
+    #[test]
+    fn the_floor_adapts_and_long_events_are_dropped() {
+        let mut v = Vad::new(VadConfig::default(), 0.016, 0.032).unwrap();
+        for _ in 0..50 {
+            v.step(-50.0);
+        }
+        // a slow rise of the room noise by 8 dB over 10 s is followed without an event
+        let mut edges = 0;
+        for i in 0..625 {
+            let s = v.step(-50.0 + 8.0 * i as f64 / 625.0);
+            edges += (s.edge != VadEdge::None) as usize;
+        }
+        assert_eq!(edges, 0);
+        let s = v.step(-42.0);
+        // a first-order floor lags a ramp of 0.8 dB/s by 0.8 x 4 s = 3.2 dB
+        assert!((s.floor_db + 45.2).abs() < 1.0, "{}", s.floor_db);
+        // the floor falls quickly
+        for _ in 0..60 {
+            v.step(-70.0);
+        }
+        assert!(v.step(-70.0).floor_db < -69.0);
+        // a fan switched on (a step of 20 dB that stays): dropped after 8 s, floor restarts there
+        let mut last = None;
+        for _ in 0..600 {
+            if let VadEdge::Ended { speech, .. } = v.step(-50.0).edge {
+                last = Some(speech);
+            }
+        }
+        assert_eq!(last, Some(false));
+        assert!(v.step(-50.0).floor_db > -50.5);
+        // nothing starts during the warm-up, however loud
+        let mut v = Vad::new(VadConfig::default(), 0.016, 0.032).unwrap();
+        assert!((0..15).all(|i| v.step(if i > 3 { 0.0 } else { -80.0 }).edge == VadEdge::None));
+        assert!(v.step(f64::NAN).floor_db.is_finite());
+        assert!(Vad::new(
+            VadConfig {
+                offset_db: 10.0,
+                ..VadConfig::default()
+            },
+            0.016,
+            0.032
+        )
+        .is_err());
+    }
+}

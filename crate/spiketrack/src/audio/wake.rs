@@ -1,0 +1,96 @@
+//! Wake events: one per sound event the detector ([`super::vad`]) takes as speech, with the
+//! direction pooled over the event.
+//!
+//! Pooling: the steered responses of the event's voiced frames are averaged with weights,
+//! `S_event(theta) = sum_f w_f S_f(theta) / sum_f w_f`; the wake's azimuth is the peak of `S_event`
+//! (refined between grid points) and its confidence the peak's value, in `[0, 1]`: 1 when every
+//! voiced frame saw one clean plane wave from that direction, near 0 for diffuse sound. A frame's
+//! weight grows with its level above the floor, `w_f = min(1, (L_f - F - offset_db) / 10 dB) + 0.1`,
+//! so the loud, early part of each syllable, where the direct sound dominates its echoes, counts most.
+use super::srp_phat::AzimuthGrid;
+
+/// A wake: a sound event taken as speech, where it came from and when.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Wake {
+    /// Direction of the sound, degrees counter-clockwise from the array's +x axis, in `[-180, 180)`.
+    pub azimuth_deg: f64,
+    /// Pooled steered response at that azimuth, `[0, 1]`.
+    pub confidence: f32,
+    /// Start of the event's first frame, seconds from the start of the stream.
+    pub start_s: f64,
+    /// End of its last voiced frame, seconds.
+    pub end_s: f64,
+    /// When the listener decided (the end of the frame that closed the event): `decided_s - end_s`
+    /// is the hangover plus the frame step, the delay a robot waits before turning.
+    pub decided_s: f64,
+    /// Voiced frames pooled.
+    pub frames: u32,
+}
+
+/// The running pooled response of one event.
+#[derive(Debug, Clone, Default)]
+pub struct Pool {
+    sum: Vec<f32>,
+    weight: f32,
+    frames: u32,
+}
+
+impl Pool {
+    /// Forgets everything.
+    pub fn clear(&mut self) {
+        self.sum.iter_mut().for_each(|v| *v = 0.0);
+        self.weight = 0.0;
+        self.frames = 0;
+    }
+
+    /// Adds a frame's map with weight `w` (ignored unless finite and positive).
+    ///
+    /// ```
+    /// use spiketrack::audio::wake::Pool;
+    /// use spiketrack::audio::srp_phat::AzimuthGrid;
+    /// let g = AzimuthGrid { start_deg: 0.0, step_deg: 90.0, len: 4, circular: true };
+    /// let mut p = Pool::default();
+    /// p.add(&[0.0, 1.0, 0.0, 0.0], 1.0);
+    /// p.add(&[0.0, 0.0, 0.8, 0.0], 3.0);
+    /// let (az, conf) = p.peak(&g).unwrap();
+    /// assert!(az > 90.0 && az < 180.0 && (conf - 0.6).abs() < 1e-6);
+    /// ```
+    pub fn add(&mut self, map: &[f32], w: f32) {
+        if !(w.is_finite() && w > 0.0) {
+            return;
+        }
+        if self.sum.len() != map.len() {
+            self.sum = vec![0.0; map.len()];
+        }
+        for (s, v) in self.sum.iter_mut().zip(map) {
+            if v.is_finite() {
+                *s += w * v;
+            }
+        }
+        self.weight += w;
+        self.frames += 1;
+    }
+
+    /// Frames added.
+    pub fn frames(&self) -> u32 {
+        self.frames
+    }
+
+    /// The pooled peak `(azimuth, confidence)`; `None` with nothing added.
+    pub fn peak(&self, grid: &AzimuthGrid) -> Option<(f64, f32)> {
+        if self.weight <= 0.0 {
+            return None;
+        }
+        let mean: Vec<f32> = self.sum.iter().map(|s| s / self.weight).collect();
+        grid.peak(&mean).map(|(a, v)| (a, v.clamp(0.0, 1.0)))
+    }
+}
+
+/// The weight of a frame `above_db` over the floor with the detector's `offset_db` (module doc).
+///
+/// ```
+/// assert_eq!(spiketrack::audio::wake::frame_weight(25.0, 5.0), 1.1);
+/// ```
+pub fn frame_weight(above_db: f64, offset_db: f64) -> f32 {
+    (((above_db - offset_db) / 10.0).clamp(0.0, 1.0) + 0.1) as f32
+}
