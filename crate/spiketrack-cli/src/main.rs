@@ -2,6 +2,7 @@
 //! source. Under WASI, files are reached through the runtime's preopened folders.
 mod bench;
 mod eval;
+mod listen;
 mod model;
 mod motion;
 mod progress;
@@ -111,6 +112,9 @@ enum Command {
     Motion(motion::MotionArgs),
     /// Emulate an event camera over a sequence (log-intensity DVS) and write the events as text.
     Events(motion::EventsArgs),
+    /// Wake on speech from a microphone array (WAV file or raw PCM on stdin): each wake's direction
+    /// (GCC-PHAT / SRP-PHAT), confidence and times.
+    Listen(listen::ListenArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -180,5 +184,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::Bench(args) => bench::run(args),
         Command::Motion(args) => motion::run(args),
         Command::Events(args) => motion::events(args),
+        Command::Listen(args) => listen::run(args),
     }
 }

@@ -226,6 +226,239 @@ impl Pursuit {
     }
 }
 
+// ---------------------------------------------------------------- turn to a bearing
+//
+// The phase before pursuit: the robot heard a wake word from `bearing` (counter-clockwise positive,
+// REP 103) and turns in place to face it, with its odometry's yaw as feedback.
+
+/// Settings of the turn-to-bearing phase ([`Turn`]).
+///
+/// The command is `w = sign(e) min(w_max, k_w |e|, sqrt(2 a_brake (|e| - tol / 2)))`, at least
+/// `w_min` while outside the tolerance, with `e` the yaw still to go: the square-root term is the
+/// speed from which the robot can stop at `a_brake` within the remaining angle, so it decelerates in
+/// time whatever the gain; the change of `w` per update is limited to `a_max dt`.
+#[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct TurnConfig {
+    /// Done when the yaw is within this of the goal, radians (3 degrees).
+    pub tolerance_rad: f64,
+    /// ... and has stayed there this long, seconds (0.3: the robot has stopped).
+    pub settle_s: f64,
+    /// Proportional gain `k_w`, 1/s (2).
+    pub k_angular: f64,
+    /// Largest turning rate `w_max`, rad/s (1: the gateway's default `--max-angular`).
+    pub max_angular: f64,
+    /// Smallest turning rate outside the tolerance `w_min`, rad/s (0.1: below it wheels stall).
+    pub min_angular: f64,
+    /// Largest change of rate `a_max`, rad/s^2 (2: the gateway's default angular acceleration).
+    pub max_angular_accel: f64,
+    /// Deceleration planned for braking `a_brake`, rad/s^2 (1: half of `a_max`, a margin for the
+    /// command and odometry delays).
+    pub brake_angular_accel: f64,
+    /// Give up (zero, [`TurnStatus::TimedOut`]) after this long, seconds (10).
+    pub timeout_s: f64,
+}
+
+impl Default for TurnConfig {
+    fn default() -> Self {
+        TurnConfig {
+            tolerance_rad: 3f64.to_radians(),
+            settle_s: 0.3,
+            k_angular: 2.0,
+            max_angular: 1.0,
+            min_angular: 0.1,
+            max_angular_accel: 2.0,
+            brake_angular_accel: 1.0,
+            timeout_s: 10.0,
+        }
+    }
+}
+
+impl TurnConfig {
+    /// Checks ranges (positive rates and times, `w_min <= w_max`, tolerance below 90 degrees).
+    pub fn validate(&self) -> Result<()> {
+        let pos = |v: f64| v.is_finite() && v > 0.0;
+        let ok = pos(self.tolerance_rad)
+            && self.tolerance_rad < std::f64::consts::FRAC_PI_2
+            && self.settle_s.is_finite()
+            && self.settle_s >= 0.0
+            && pos(self.k_angular)
+            && pos(self.max_angular)
+            && self.min_angular.is_finite()
+            && (0.0..=self.max_angular).contains(&self.min_angular)
+            && pos(self.max_angular_accel)
+            && pos(self.brake_angular_accel)
+            && pos(self.timeout_s);
+        if ok {
+            Ok(())
+        } else {
+            Err(Error::Config(format!(
+                "turn settings out of range: {self:?}"
+            )))
+        }
+    }
+}
+
+/// Where a turn is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "snake_case")]
+pub enum TurnStatus {
+    /// Turning toward the goal.
+    Turning,
+    /// Inside the tolerance, waiting `settle_s` to be sure it stays.
+    Settling,
+    /// Facing the goal (the command is zero from now on).
+    Done,
+    /// Out of time (the command is zero from now on).
+    TimedOut,
+}
+
+/// One update of a turn.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct TurnCommand {
+    /// The velocity to send (linear 0).
+    pub twist: Twist,
+    /// Yaw still to go, radians in `[-pi, pi)` (NaN without odometry).
+    pub error_rad: f64,
+    /// The status after this update.
+    pub status: TurnStatus,
+}
+
+/// `a` wrapped to `[-pi, pi)`.
+///
+/// ```
+/// use spiketrack::control::wrap_angle;
+/// assert!((wrap_angle(3.0 * std::f64::consts::PI / 2.0) + std::f64::consts::FRAC_PI_2).abs() < 1e-12);
+/// ```
+pub fn wrap_angle(a: f64) -> f64 {
+    (a + std::f64::consts::PI).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI
+}
+
+/// A turn in place to a bearing, with odometry yaw as feedback; time is passed in (seconds, any
+/// origin), so it runs the same in a test, the gateway's loop and the page.
+///
+/// ```
+/// use spiketrack::control::{Turn, TurnConfig, TurnStatus};
+/// // a robot that turns exactly as commanded, 20 updates a second
+/// let mut yaw = 0.0;
+/// let mut turn = Turn::new(TurnConfig::default(), yaw, 1.0).unwrap();
+/// let mut t = 0.0;
+/// while turn.status() != TurnStatus::Done && t < 20.0 {
+///     let c = turn.update(Some(yaw), t);
+///     yaw += c.twist.angular_z * 0.05;
+///     t += 0.05;
+/// }
+/// assert!((yaw - 1.0).abs() < 3f64.to_radians(), "{yaw}");
+/// ```
+#[derive(Debug, Clone)]
+pub struct Turn {
+    cfg: TurnConfig,
+    goal: f64,
+    started: Option<f64>,
+    last_t: Option<f64>,
+    inside_since: Option<f64>,
+    w: f64,
+    status: TurnStatus,
+}
+
+impl Turn {
+    /// A turn by `bearing_rad` (counter-clockwise positive) from the current odometry yaw.
+    pub fn new(cfg: TurnConfig, yaw_rad: f64, bearing_rad: f64) -> Result<Turn> {
+        cfg.validate()?;
+        if !(yaw_rad.is_finite() && bearing_rad.is_finite()) {
+            return Err(Error::Config(format!(
+                "turn from yaw {yaw_rad} by bearing {bearing_rad}: not finite"
+            )));
+        }
+        Ok(Turn {
+            cfg,
+            goal: wrap_angle(yaw_rad + bearing_rad),
+            started: None,
+            last_t: None,
+            inside_since: None,
+            w: 0.0,
+            status: TurnStatus::Turning,
+        })
+    }
+
+    /// The goal yaw, radians.
+    pub fn goal(&self) -> f64 {
+        self.goal
+    }
+
+    /// The status after the last update.
+    pub fn status(&self) -> TurnStatus {
+        self.status
+    }
+
+    /// Whether the turn is over (done or timed out).
+    pub fn finished(&self) -> bool {
+        matches!(self.status, TurnStatus::Done | TurnStatus::TimedOut)
+    }
+
+    /// The next command from the odometry yaw (`None`: no current odometry, the robot is held still)
+    /// at time `t_s`. Never panics; a non-finite yaw or time counts as no odometry.
+    pub fn update(&mut self, yaw_rad: Option<f64>, t_s: f64) -> TurnCommand {
+        let zero = |s: &mut Turn, e: f64| {
+            s.w = 0.0;
+            TurnCommand {
+                twist: Twist::default(),
+                error_rad: e,
+                status: s.status,
+            }
+        };
+        if self.finished() || !t_s.is_finite() {
+            return zero(self, f64::NAN);
+        }
+        let start = *self.started.get_or_insert(t_s);
+        let dt = self.last_t.map_or(0.0, |l| (t_s - l).clamp(0.0, 0.5));
+        self.last_t = Some(t_s);
+        if t_s - start > self.cfg.timeout_s {
+            self.status = TurnStatus::TimedOut;
+            return zero(self, f64::NAN);
+        }
+        let Some(yaw) = yaw_rad.filter(|y| y.is_finite()) else {
+            return zero(self, f64::NAN);
+        };
+        let c = &self.cfg;
+        let e = wrap_angle(self.goal - yaw);
+        if e.abs() <= c.tolerance_rad {
+            let since = *self.inside_since.get_or_insert(t_s);
+            self.status = if t_s - since >= c.settle_s {
+                TurnStatus::Done
+            } else {
+                TurnStatus::Settling
+            };
+            return zero(self, e);
+        }
+        self.inside_since = None;
+        self.status = TurnStatus::Turning;
+        let brake = (2.0 * c.brake_angular_accel * (e.abs() - c.tolerance_rad / 2.0)).sqrt();
+        let speed = c
+            .max_angular
+            .min(c.k_angular * e.abs())
+            .min(brake)
+            .max(c.min_angular);
+        let target = e.signum() * speed;
+        let step = c.max_angular_accel * dt;
+        // speeding up is rate-limited; braking to the profile is immediate, as the gateway's stops
+        let limited = if target.abs() < self.w.abs() && target * self.w >= 0.0 {
+            target
+        } else {
+            self.w + (target - self.w).clamp(-step, step)
+        };
+        self.w = limited;
+        TurnCommand {
+            twist: Twist {
+                linear_x: 0.0,
+                angular_z: limited,
+            },
+            error_rad: e,
+            status: self.status,
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -373,5 +606,85 @@ mod tests {
             sign_changes <= 2,
             "turning flipped sign {sign_changes} times"
         );
+    }
+
+    /// A robot whose turning rate follows the command within `accel` after `delay` updates, 50 Hz.
+    fn turn_robot(
+        bearing: f64,
+        accel: f64,
+        delay: usize,
+        odom: bool,
+    ) -> (f64, f64, TurnStatus, f64) {
+        let mut yaw = 0.3f64;
+        let mut w = 0.0f64;
+        let mut turn = Turn::new(TurnConfig::default(), yaw, bearing).unwrap();
+        let goal = wrap_angle(0.3 + bearing);
+        let mut queue = std::collections::VecDeque::from(vec![0.0; delay]);
+        let (dt, mut t, mut max_w) = (0.02, 0.0, 0.0f64);
+        while !turn.finished() && t < 30.0 {
+            let c = turn.update(odom.then_some(yaw), t);
+            assert_eq!(c.twist.linear_x, 0.0);
+            max_w = max_w.max(c.twist.angular_z.abs());
+            queue.push_back(c.twist.angular_z);
+            let cmd = queue.pop_front().unwrap();
+            w += (cmd - w).clamp(-accel * dt, accel * dt);
+            yaw = wrap_angle(yaw + w * dt);
+            t += dt;
+        }
+        (wrap_angle(yaw - goal), t, turn.status(), max_w)
+    }
+
+    #[test]
+    fn turns_to_the_bearing_within_tolerance() {
+        for b in [-179.0f64, -120.0, -45.0, -5.0, 4.0, 30.0, 90.0, 180.0] {
+            let (err, t, status, max_w) = turn_robot(b.to_radians(), 4.0, 3, true);
+            assert_eq!(status, TurnStatus::Done, "{b}");
+            assert!(err.abs() <= 3f64.to_radians(), "{b}: error {err}");
+            assert!(max_w <= 1.0 + 1e-12);
+            // at most about |b| / w_max plus the ramps and the settling time
+            assert!(t < b.abs().to_radians() / 1.0 + 2.5, "{b}: {t} s");
+        }
+        // inside the tolerance already: done after settling, without moving
+        let mut turn = Turn::new(TurnConfig::default(), 1.0, 0.01).unwrap();
+        assert_eq!(turn.update(Some(1.0), 0.0).status, TurnStatus::Settling);
+        assert_eq!(turn.update(Some(1.0), 0.31).status, TurnStatus::Done);
+        assert_eq!(turn.update(Some(1.0), 0.4).twist, Twist::default());
+    }
+
+    #[test]
+    fn turns_time_out_safely_without_odometry() {
+        let (_, t, status, max_w) = turn_robot(2.0, 4.0, 0, false);
+        assert_eq!(status, TurnStatus::TimedOut);
+        assert!((10.0..10.1).contains(&t));
+        assert_eq!(max_w, 0.0);
+        // a robot that cannot turn (stalled): zero after the timeout, and from then on
+        let mut turn = Turn::new(TurnConfig::default(), 0.0, 1.0).unwrap();
+        for i in 0..600 {
+            turn.update(Some(0.0), i as f64 * 0.02);
+        }
+        assert_eq!(turn.status(), TurnStatus::TimedOut);
+        assert_eq!(turn.update(Some(0.0), 12.5).twist, Twist::default());
+        assert_eq!(turn.update(Some(f64::NAN), 12.6).twist, Twist::default());
+        assert!(Turn::new(TurnConfig::default(), f64::NAN, 1.0).is_err());
+        assert!(Turn::new(
+            TurnConfig {
+                min_angular: 2.0,
+                ..TurnConfig::default()
+            },
+            0.0,
+            1.0
+        )
+        .is_err());
+    }
+
+    proptest::proptest! {
+        /// Any bearing, robots with slower motors and longer command delays than the gateway's
+        /// simulated one: the turn ends inside the tolerance.
+        #[test]
+        fn any_turn_ends_inside_the_tolerance(b in -3.14f64..3.14, accel in 2.0f64..8.0, delay in 0usize..6) {
+            let (err, _, status, _) = turn_robot(b, accel, delay, true);
+            proptest::prop_assert_eq!(status, TurnStatus::Done);
+            proptest::prop_assert!(err.abs() <= 3f64.to_radians(), "error {}", err);
+        }
     }
 }

@@ -1,13 +1,17 @@
 //! Voice-activity detection on the band level of each frame, with an adaptive noise floor.
 //!
-//! Per frame the detector gets the level `L` (dB) of the speech band and keeps a noise floor `F`:
-//! outside sound events `F <- F + a (L - F)` with `a = 1 - exp(-hop / tau)`, `tau` = `floor_fall_s`
-//! when `L < F` (the floor follows a quieter room quickly) and `floor_rise_s` when `L > F` (a louder
-//! room slowly, so that speech does not lift it); it is frozen during an event.
+//! Per frame the detector gets the level `L` (dB) of the speech band and keeps a noise floor `F`,
+//! a running quantile of the level outside sound events: each frame `F` moves toward `L` by at most
+//! `floor_up_db_s x hop` when `L > F` and `floor_down_db_s x hop` when `L < F` (and by `L - F` if
+//! that is less). At equilibrium `P(L < F) up = P(L > F) down`, so `F` sits at the
+//! `up / (up + down)` quantile of the noise's level: with the defaults (3 and 3 dB/s) its median. A
+//! median, not a minimum, because babble (other talkers) swings by several dB from frame to frame: a
+//! floor at its troughs would hear every crest as voice. The floor is frozen during an event.
 //!
 //! Rules, with the defaults of [`VadConfig`] and why:
-//! * **warm-up** (`warmup_s` 0.25 s): the first frames only set the floor (it starts at the first
-//!   frame's level and rises with `tau = warmup_s`); no event starts.
+//! * **warm-up** (`warmup_s` 0.25 s): the first frames only set the floor, to the median of their
+//!   levels (a stream may start with a few frames of digital silence or with a burst); no event
+//!   starts.
 //! * **onset**: a frame at `L >= F + onset_db` (9 dB: speech at the goal SNR of 10 dB has
 //!   most syllables above it; stationary noise's 32 ms band level varies by 1-2 dB, babble of
 //!   several talkers by up to about 6 dB) starts a candidate; it becomes an event when `onset_s`
@@ -17,8 +21,9 @@
 //! * **hangover** (`hangover_s` 96 ms): the event ends once that long has passed without a voiced
 //!   frame; it bridges the short gaps inside words and between words said together, and is the
 //!   main part of the delay from the end of speech to the wake (the goal is 150 ms).
-//! * **minimum duration** (`min_duration_s` 0.3 s from the first to the last voiced frame): shorter
-//!   events are not taken as speech (a door, a cough); a one-word command is longer.
+//! * **minimum duration** (`min_duration_s` 0.4 s from the first to the last voiced frame): shorter
+//!   events are not taken as speech (a door, a cough, the crest of distant babble: at 0.3 s one
+//!   noise-only recording of four-talker babble woke once in 3 minutes); "hello robot" is 0.6 s.
 //! * **maximum duration** (`max_duration_s` 8 s): longer "events" are a change of the noise itself
 //!   (a fan switched on); they are dropped and the floor restarts at the current level.
 use crate::error::{Error, Result};
@@ -39,10 +44,10 @@ pub struct VadConfig {
     pub min_duration_s: f64,
     /// Longest event, seconds; longer ones are dropped.
     pub max_duration_s: f64,
-    /// Time constant of the floor rising, seconds.
-    pub floor_rise_s: f64,
-    /// Time constant of the floor falling, seconds.
-    pub floor_fall_s: f64,
+    /// Fastest rise of the floor, dB per second.
+    pub floor_up_db_s: f64,
+    /// Fastest fall of the floor, dB per second.
+    pub floor_down_db_s: f64,
     /// Seconds at the start during which only the floor is learnt.
     pub warmup_s: f64,
 }
@@ -54,17 +59,17 @@ impl Default for VadConfig {
             offset_db: 5.0,
             onset_s: 0.048,
             hangover_s: 0.096,
-            min_duration_s: 0.3,
+            min_duration_s: 0.4,
             max_duration_s: 8.0,
-            floor_rise_s: 4.0,
-            floor_fall_s: 0.2,
+            floor_up_db_s: 3.0,
+            floor_down_db_s: 3.0,
             warmup_s: 0.25,
         }
     }
 }
 
 impl VadConfig {
-    /// Checks `0 <= offset_db <= onset_db`, non-negative finite times and positive time constants.
+    /// Checks `0 <= offset_db <= onset_db`, non-negative finite times and positive floor rates.
     pub fn validate(&self) -> Result<()> {
         let t = |v: f64| v.is_finite() && v >= 0.0;
         let ok = self.offset_db.is_finite()
@@ -77,10 +82,10 @@ impl VadConfig {
             && t(self.warmup_s)
             && self.max_duration_s.is_finite()
             && self.max_duration_s > self.min_duration_s
-            && self.floor_rise_s.is_finite()
-            && self.floor_rise_s > 0.0
-            && self.floor_fall_s.is_finite()
-            && self.floor_fall_s > 0.0;
+            && self.floor_up_db_s.is_finite()
+            && self.floor_up_db_s > 0.0
+            && self.floor_down_db_s.is_finite()
+            && self.floor_down_db_s > 0.0;
         if ok {
             Ok(())
         } else {
@@ -160,6 +165,7 @@ pub struct Vad {
     floor: Option<f64>,
     frame: u64,
     state: VadState,
+    warm: Vec<f64>,
 }
 
 impl Vad {
@@ -178,6 +184,7 @@ impl Vad {
             floor: None,
             frame: 0,
             state: VadState::Warmup,
+            warm: Vec::new(),
         })
     }
 
@@ -215,22 +222,20 @@ impl Vad {
         self.frame += 1;
         let c = self.cfg.clone();
         let floor = *self.floor.get_or_insert(l);
-        let hop_s = self.hop_s;
-        let a = move |tau: f64| 1.0 - (-hop_s / tau).exp();
         let mut edge = VadEdge::None;
         let loud = l >= floor + c.onset_db;
         let voiced = l >= floor + c.offset_db;
-        let learn = |vad: &mut Vad, tau_up: f64| {
-            let tau = if l < floor {
-                vad.cfg.floor_fall_s
-            } else {
-                tau_up
-            };
-            vad.floor = Some(floor + a(tau) * (l - floor));
+        let learn = |vad: &mut Vad| {
+            let up = vad.cfg.floor_up_db_s * vad.hop_s;
+            let down = vad.cfg.floor_down_db_s * vad.hop_s;
+            vad.floor = Some(floor + (l - floor).clamp(-down, up));
         };
         match self.state {
             VadState::Warmup => {
-                learn(self, c.warmup_s.max(self.hop_s));
+                self.warm.push(l);
+                let mut w = self.warm.clone();
+                w.sort_by(f64::total_cmp);
+                self.floor = Some(w[w.len() / 2]);
                 if (f + 1) as f64 * self.hop_s >= c.warmup_s {
                     self.state = VadState::Idle;
                 }
@@ -244,7 +249,7 @@ impl Vad {
                         edge = VadEdge::Confirmed;
                     }
                 } else {
-                    learn(self, c.floor_rise_s);
+                    learn(self);
                 }
             }
             VadState::Onset { start, count } => {
@@ -320,7 +325,7 @@ mod tests {
             run(&seq(&[(-60.0, 30), (-40.0, 2), (-60.0, 30)])),
             [VadEdge::Candidate, VadEdge::Dropped]
         );
-        // 10 loud frames (0.176 s): an event, but shorter than 0.3 s: not speech
+        // 10 loud frames (0.176 s): an event, but shorter than 0.4 s: not speech
         let e = run(&seq(&[(-60.0, 30), (-40.0, 10), (-60.0, 30)]));
         assert_eq!(
             e[2],
@@ -375,13 +380,25 @@ mod tests {
         }
         assert_eq!(edges, 0);
         let s = v.step(-42.0);
-        // a first-order floor lags a ramp of 0.8 dB/s by 0.8 x 4 s = 3.2 dB
-        assert!((s.floor_db + 45.2).abs() < 1.0, "{}", s.floor_db);
-        // the floor falls quickly
-        for _ in 0..60 {
+        assert!((s.floor_db + 42.0).abs() < 0.1, "{}", s.floor_db);
+        // a fall of 20 dB: followed at 3 dB/s
+        for _ in 0..420 {
+            v.step(-62.0);
+        }
+        assert!(v.step(-62.0).floor_db < -61.9);
+        // the floor sits at the median of a level alternating around it
+        for i in 0..1000 {
+            v.step(if i % 4 == 0 {
+                -50.0
+            } else {
+                -64.0 + (i % 3) as f64
+            });
+        }
+        let f = v.step(-63.0).floor_db;
+        assert!((-63.5..=-62.5).contains(&f), "{f}");
+        for _ in 0..300 {
             v.step(-70.0);
         }
-        assert!(v.step(-70.0).floor_db < -69.0);
         // a fan switched on (a step of 20 dB that stays): dropped after 8 s, floor restarts there
         let mut last = None;
         for _ in 0..600 {
@@ -391,9 +408,10 @@ mod tests {
         }
         assert_eq!(last, Some(false));
         assert!(v.step(-50.0).floor_db > -50.5);
-        // nothing starts during the warm-up, however loud
+        // nothing starts during the warm-up, however loud; its floor is the median of its levels
         let mut v = Vad::new(VadConfig::default(), 0.016, 0.032).unwrap();
-        assert!((0..15).all(|i| v.step(if i > 3 { 0.0 } else { -80.0 }).edge == VadEdge::None));
+        assert!((0..15).all(|i| v.step(if i > 3 { -40.0 } else { -80.0 }).edge == VadEdge::None));
+        assert_eq!(v.step(-40.0).floor_db, -40.0);
         assert!(v.step(f64::NAN).floor_db.is_finite());
         assert!(Vad::new(
             VadConfig {

@@ -1,0 +1,289 @@
+//! `spiketrack listen`: wake events (speech, its direction) from a microphone array's recording, a
+//! multichannel WAV file or raw PCM on stdin (`arecord -D hw:1 -c 4 -r 16000 -f S16_LE | spiketrack
+//! listen - --array respeaker4`). Every number comes from the core's `audio::Listener`; this file
+//! reads bytes, checks them against the array and prints.
+use anyhow::{anyhow, bail, Context, Result};
+use spiketrack::audio::{
+    parse_wav_header, Heard, ListenConfig, Listener, MicArray, PcmSpec, SampleFormat, Wake,
+};
+use std::io::{Read, Write};
+use std::path::PathBuf;
+
+#[derive(clap::Args)]
+pub struct ListenArgs {
+    /// A WAV file (16/24/32-bit PCM or 32-bit float, one channel per microphone), or `-` for stdin
+    /// (raw PCM, or a WAV stream when it starts with a RIFF header).
+    input: String,
+    /// The microphone array: a preset (stereo, respeaker4, respeaker6) or a JSON file
+    /// `{"mics": [[x, y], ...], "forward_deg": 0}` (metres, channel order).
+    #[arg(long)]
+    array: String,
+    /// Sample rate of raw PCM, Hz (a WAV header says its own; given with a WAV it must agree).
+    #[arg(long)]
+    rate: Option<u32>,
+    /// Channels of raw PCM (default: the array's microphones; with a WAV it must agree).
+    #[arg(long)]
+    channels: Option<usize>,
+    /// Sample format of raw PCM: s16le, s24_3le, s32le or f32le.
+    #[arg(long, default_value = "s16le")]
+    format: String,
+    /// Read INPUT as raw PCM even when it is a file.
+    #[arg(long)]
+    raw: bool,
+    /// One JSON line per wake and per analysis frame (16 ms) on stdout.
+    #[arg(long)]
+    json: bool,
+    /// With --json: wake lines only.
+    #[arg(long)]
+    wakes_only: bool,
+    /// Listener settings as JSON (`audio::ListenConfig`: frame_s, hop_s, band_hz, vad {...}, srp {...});
+    /// unset fields keep their defaults.
+    #[arg(long)]
+    config: Option<String>,
+}
+
+/// Where the bytes come from, named for messages.
+struct Input {
+    name: String,
+    reader: Box<dyn Read>,
+}
+
+fn read_full(r: &mut dyn Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    let mut n = 0;
+    while n < buf.len() {
+        match r.read(&mut buf[n..]) {
+            Ok(0) => break,
+            Ok(k) => n += k,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Ok(n)
+}
+
+/// Largest WAV header read before giving up (chunks before `data`: LIST, bext, ...).
+const MAX_HEADER: usize = 1 << 20;
+
+pub fn run(a: ListenArgs) -> Result<()> {
+    let array = load_array(&a.array)?;
+    let cfg: ListenConfig = match &a.config {
+        Some(j) => serde_json::from_str(j).context("--config")?,
+        None => ListenConfig::default(),
+    };
+    let mut input = if a.input == "-" {
+        Input {
+            name: "stdin".into(),
+            reader: Box::new(std::io::stdin().lock()),
+        }
+    } else {
+        let p = PathBuf::from(&a.input);
+        let f = std::fs::File::open(&p).with_context(|| format!("{}: cannot open", p.display()))?;
+        Input {
+            name: p.display().to_string(),
+            reader: Box::new(std::io::BufReader::with_capacity(1 << 16, f)),
+        }
+    };
+    let name = input.name.clone();
+    // the first bytes decide: a RIFF header or raw samples
+    let mut head = vec![0u8; 12];
+    let got = read_full(&mut input.reader, &mut head).with_context(|| format!("{name}: read"))?;
+    head.truncate(got);
+    let is_wav = !a.raw && head.starts_with(b"RIFF");
+    let (spec, format, mut remaining, mut pending) = if is_wav {
+        let (info, rest) = read_wav_header(&mut input, head)?;
+        if let Some(r) = a.rate.filter(|&r| r != info.spec.rate) {
+            bail!(
+                "{name}: the WAV is at {} Hz, not --rate {r}",
+                info.spec.rate
+            );
+        }
+        if let Some(c) = a.channels.filter(|&c| c != info.spec.channels) {
+            bail!(
+                "{name}: the WAV has {} channels, not --channels {c}",
+                info.spec.channels
+            );
+        }
+        (info.spec, info.format, info.data_len, rest)
+    } else {
+        if a.input != "-" && !a.raw {
+            bail!(
+                "{name}: not a WAV file (no RIFF/WAVE header); for raw PCM add --raw (or pipe it to `-`)"
+            );
+        }
+        let spec = PcmSpec {
+            rate: a.rate.unwrap_or(16000),
+            channels: a.channels.unwrap_or(array.mics.len()),
+        };
+        let format = SampleFormat::parse(&a.format).with_context(|| format!("{name}: --format"))?;
+        (spec, format, None, head)
+    };
+    spec.validate().with_context(|| format!("{name}"))?;
+    let mut listener = Listener::new(array.clone(), spec, cfg)
+        .with_context(|| format!("{name}: --array {}", a.array))?;
+    let frame_bytes = format.bytes() * spec.channels;
+    let block = frame_bytes * 4096;
+    let stdout = std::io::stdout();
+    let mut out = std::io::BufWriter::new(stdout.lock());
+    let (mut frames, mut wakes) = (0u64, 0usize);
+    let mut samples = Vec::new();
+    let mut buf = vec![0u8; block];
+    let mut eof = false;
+    let mut truncated = None;
+    loop {
+        // fill `pending` with up to one block (never past the announced data)
+        let want = remaining.map_or(block, |r| (r as usize).min(block));
+        while pending.len() < want && !eof {
+            let n = input
+                .reader
+                .read(&mut buf[..want - pending.len()])
+                .or_else(|e| {
+                    if e.kind() == std::io::ErrorKind::Interrupted {
+                        Ok(usize::MAX)
+                    } else {
+                        Err(e)
+                    }
+                })
+                .with_context(|| format!("{name}: read"))?;
+            match n {
+                usize::MAX => {}
+                0 => eof = true,
+                k => pending.extend_from_slice(&buf[..k]),
+            }
+        }
+        let take = pending.len().min(want) / frame_bytes * frame_bytes;
+        if take == 0 {
+            if !pending.is_empty() {
+                truncated = Some(format!(
+                    "{name}: truncated: {} trailing bytes are not a whole {}-channel sample frame",
+                    pending.len(),
+                    spec.channels
+                ));
+            }
+            break;
+        }
+        samples.clear();
+        format.decode(&pending[..take], &mut samples)?;
+        pending.drain(..take);
+        if let Some(r) = remaining.as_mut() {
+            *r -= take as u64;
+        }
+        frames += (take / frame_bytes) as u64;
+        for h in listener
+            .push_f32(&samples)
+            .with_context(|| format!("{name}"))?
+        {
+            match h {
+                Heard::Frame(f) if a.json && !a.wakes_only => writeln!(
+                    out,
+                    "{{\"event\":\"block\",\"t_s\":{:.3},\"level_db\":{:.2},\"floor_db\":{:.2},\"voiced\":{},\"azimuth_deg\":{:.1},\"coherence\":{:.3}}}",
+                    f.t_s, f.level_db, f.floor_db, f.voiced, f.azimuth_deg, f.coherence
+                )?,
+                Heard::Frame(_) => {}
+                Heard::Wake(w) => {
+                    wakes += 1;
+                    print_wake(&mut out, &w, &array, a.json)?;
+                    out.flush()?;
+                }
+            }
+        }
+        if remaining == Some(0) {
+            break;
+        }
+    }
+    out.flush()?;
+    if let Some(r) = remaining.filter(|&r| r > 0) {
+        let have = frames * frame_bytes as u64;
+        truncated = Some(format!(
+            "{name}: truncated: the WAV header announces {} bytes of samples, the file holds {have}{}",
+            have + r,
+            if pending.is_empty() { String::new() } else { format!(" and {} bytes of a partial frame", pending.len()) }
+        ));
+    }
+    eprintln!(
+        "listened to {:.2} s of {}-channel audio at {} Hz ({}): {wakes} wake{}",
+        frames as f64 / spec.rate as f64,
+        spec.channels,
+        spec.rate,
+        array.name,
+        if wakes == 1 { "" } else { "s" }
+    );
+    match truncated {
+        Some(m) => Err(anyhow!(m)),
+        None => Ok(()),
+    }
+}
+
+fn print_wake(out: &mut impl Write, w: &Wake, array: &MicArray, json: bool) -> Result<()> {
+    let bearing = array.bearing_deg(w.azimuth_deg);
+    if json {
+        writeln!(
+            out,
+            "{{\"event\":\"wake\",\"azimuth_deg\":{:.1},\"bearing_deg\":{:.1},\"confidence\":{:.3},\"start_s\":{:.3},\"end_s\":{:.3},\"decided_s\":{:.3},\"frames\":{}}}",
+            w.azimuth_deg, bearing, w.confidence, w.start_s, w.end_s, w.decided_s, w.frames
+        )?;
+    } else {
+        writeln!(
+            out,
+            "wake {:.3}-{:.3} s: azimuth {:.1} deg (turn {:+.1} deg), confidence {:.3}",
+            w.start_s, w.end_s, w.azimuth_deg, bearing, w.confidence
+        )?;
+    }
+    Ok(())
+}
+
+/// A preset name, or a JSON file's path.
+fn load_array(spec: &str) -> Result<MicArray> {
+    if spiketrack::audio::array::PRESETS.contains(&spec) {
+        return Ok(MicArray::preset(spec)?);
+    }
+    let p = PathBuf::from(spec);
+    if !p.exists() {
+        bail!(
+            "--array {spec}: neither a preset ({}) nor a file",
+            spiketrack::audio::array::PRESETS.join(", ")
+        );
+    }
+    let text =
+        std::fs::read_to_string(&p).with_context(|| format!("{}: cannot read", p.display()))?;
+    let mut a = MicArray::from_json(&text).with_context(|| format!("{}", p.display()))?;
+    if a.name == "custom" {
+        a.name = p.display().to_string();
+    }
+    Ok(a)
+}
+
+/// Reads until the WAV header parses (or [`MAX_HEADER`] bytes or the end); returns it and the bytes
+/// after it that were read.
+fn read_wav_header(
+    input: &mut Input,
+    mut head: Vec<u8>,
+) -> Result<(spiketrack::audio::WavInfo, Vec<u8>)> {
+    let mut chunk = vec![0u8; 4096];
+    loop {
+        match parse_wav_header(&head) {
+            Ok(info) => {
+                let rest = head.split_off(info.data_offset.min(head.len()));
+                // a header that claims its data starts beyond what was read: read up to there
+                let mut skip = info.data_offset.saturating_sub(head.len());
+                while skip > 0 {
+                    let n = input.reader.read(&mut chunk[..skip.min(4096)])?;
+                    if n == 0 {
+                        bail!("{}: truncated inside the WAV header", input.name);
+                    }
+                    skip -= n;
+                }
+                return Ok((info, rest));
+            }
+            Err(e) => {
+                if head.len() >= MAX_HEADER || (head.len() >= 12 && &head[8..12] != b"WAVE") {
+                    return Err(anyhow!(e).context(input.name.clone()));
+                }
+                let n = read_full(&mut input.reader, &mut chunk)?;
+                if n == 0 {
+                    return Err(anyhow!(e).context(input.name.clone()));
+                }
+                head.extend_from_slice(&chunk[..n]);
+            }
+        }
+    }
+}
