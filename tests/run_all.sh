@@ -26,3 +26,19 @@ bash tests/web/e2e.sh
 bash models/train/smoke.sh
 # the CLI on real sequences: native = node:wasi = wasmtime, eval/bench smoke, metric cross-check
 bash tests/cli/run.sh
+
+# ---- listening (wake, direction, turn): the wake issue's tests; a separate block to merge by hand ----
+# core audio tests natively, under WASI (node:wasi) and in wasm32 under Node
+cargo test -p spiketrack --test audio
+cargo test --target wasm32-wasip1 -p spiketrack --test audio
+cargo test --target wasm32-unknown-unknown -p spiketrack --test audio
+# the CLI's listen subcommand natively = node:wasi = wasmtime, bad inputs named
+cargo build -q --release --target wasm32-wasip1 -p spiketrack-cli
+SPIKETRACK_WASM=$PWD/target/wasm32-wasip1/release/spiketrack.wasm cargo test -p spiketrack-cli --test listen
+# closed loop: the simulated robot hears a talker behind it and turns to face it through the gateway
+cargo test -p spiketrack-gateway --test wake_loop -- --nocapture
+# the page's listening path in headless Chromium with a fake microphone (needs web/pkg and the gateway)
+cargo build -q --release -p spiketrack-gateway
+node tests/web/audio_e2e.mjs target/release/spiketrack-gateway target/e2e-audio
+# the evaluation against pyroomacoustics (small N) and the wasm speed under node:wasi
+bash tests/audio/smoke.sh

@@ -6,6 +6,7 @@
 // drawn into the frame's top-left corner (16 cells of 4x4 px, most significant first, white = 1), as
 // the end-to-end test's synthetic camera clips carry; a real camera has no tags.
 import { RobotLink } from './robot.js';
+import { setupAudio } from './audio.js';
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
@@ -251,7 +252,7 @@ function onResult(m) {
   if (state.lowScore >= LOST_FRAMES) {
     $('hint').textContent = 'Target lost (low score): the robot is told to stop. Drag a new box to re-select.';
     link.zero();
-  } else if (link.following) {
+  } else if (link.following && !(state.audio && state.audio.turning)) { // a wake's turn has the robot
     link.command(r.linear_x, r.angular_z);
   }
   $('robot-cmd').textContent = link.following
@@ -311,3 +312,4 @@ $('apply').onclick = async () => {
 
 startWorker();
 configure(null);
+setupAudio({ link, showError, setHint: (t) => { $('hint').textContent = t; } });

@@ -48,14 +48,26 @@ struct Input {
     reader: Box<dyn Read>,
 }
 
+/// One `read`, retried on `Interrupted` and on `WouldBlock`: Node's WASI hands a piped stdin over
+/// non-blocking, so a read before the writer has written fails with EAGAIN instead of waiting.
+fn read_some(r: &mut dyn Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    loop {
+        match r.read(buf) {
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                std::thread::sleep(std::time::Duration::from_millis(1))
+            }
+            other => return other,
+        }
+    }
+}
+
 fn read_full(r: &mut dyn Read, buf: &mut [u8]) -> std::io::Result<usize> {
     let mut n = 0;
     while n < buf.len() {
-        match r.read(&mut buf[n..]) {
-            Ok(0) => break,
-            Ok(k) => n += k,
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) => return Err(e),
+        match read_some(r, &mut buf[n..])? {
+            0 => break,
+            k => n += k,
         }
     }
     Ok(n)
@@ -133,19 +145,9 @@ pub fn run(a: ListenArgs) -> Result<()> {
         // fill `pending` with up to one block (never past the announced data)
         let want = remaining.map_or(block, |r| (r as usize).min(block));
         while pending.len() < want && !eof {
-            let n = input
-                .reader
-                .read(&mut buf[..want - pending.len()])
-                .or_else(|e| {
-                    if e.kind() == std::io::ErrorKind::Interrupted {
-                        Ok(usize::MAX)
-                    } else {
-                        Err(e)
-                    }
-                })
+            let n = read_some(&mut input.reader, &mut buf[..want - pending.len()])
                 .with_context(|| format!("{name}: read"))?;
             match n {
-                usize::MAX => {}
                 0 => eof = true,
                 k => pending.extend_from_slice(&buf[..k]),
             }
@@ -266,7 +268,7 @@ fn read_wav_header(
                 // a header that claims its data starts beyond what was read: read up to there
                 let mut skip = info.data_offset.saturating_sub(head.len());
                 while skip > 0 {
-                    let n = input.reader.read(&mut chunk[..skip.min(4096)])?;
+                    let n = read_some(&mut input.reader, &mut chunk[..skip.min(4096)])?;
                     if n == 0 {
                         bail!("{}: truncated inside the WAV header", input.name);
                     }

@@ -3,6 +3,8 @@
 //! and returns a small typed [`TrackResult`] per frame: box, score, energy, op counts, stage times and
 //! the pursuit controller's velocity command. Every failure is a JS `Error` with the core's message;
 //! nothing on the per-frame path panics.
+pub mod audio;
+
 use spiketrack::control::{Pursuit, PursuitConfig};
 use spiketrack::energy::OpCounts;
 use spiketrack::snn::Schedule;

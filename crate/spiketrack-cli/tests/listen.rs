@@ -1,0 +1,308 @@
+//! `spiketrack listen` end to end on the committed pyroomacoustics clips
+//! (`crate/spiketrack/tests/fixtures/audio`, written by `tests/audio/generate.py --fixtures`): a WAV
+//! file, the same samples as raw PCM and as a WAV stream on stdin give the same lines; every bad
+//! input exits 1 with a message naming the input. Natively, and under node:wasi and wasmtime when
+//! `SPIKETRACK_WASM` names the wasm32-wasip1 build (tests/cli/run.sh sets it), with identical output.
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Runtime {
+    Native,
+    Node,
+    Wasmtime,
+}
+
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+fn clip(name: &str) -> PathBuf {
+    repo()
+        .join("crate/spiketrack/tests/fixtures/audio")
+        .join(name)
+}
+
+fn wasm() -> Option<PathBuf> {
+    std::env::var_os("SPIKETRACK_WASM")
+        .filter(|p| !p.is_empty())
+        .map(PathBuf::from)
+}
+
+fn runtimes() -> Vec<Runtime> {
+    match wasm() {
+        Some(w) => {
+            assert!(w.is_file(), "SPIKETRACK_WASM={} is not a file", w.display());
+            vec![Runtime::Native, Runtime::Node, Runtime::Wasmtime]
+        }
+        None => {
+            eprintln!("WASI runs skipped: SPIKETRACK_WASM is not set (tests/cli/run.sh sets it)");
+            vec![Runtime::Native]
+        }
+    }
+}
+
+fn command(rt: Runtime) -> Command {
+    match rt {
+        Runtime::Native => Command::new(env!("CARGO_BIN_EXE_spiketrack")),
+        Runtime::Node => {
+            let mut c = Command::new("node");
+            c.args(["--no-warnings", "--no-turbo-fast-api-calls"])
+                .arg(repo().join("tests/wasi/run.mjs"))
+                .arg(wasm().unwrap());
+            c
+        }
+        Runtime::Wasmtime => {
+            let mut c = Command::new("python3");
+            c.arg(repo().join("tests/wasi/run_wasmtime.py"))
+                .arg(wasm().unwrap());
+            c
+        }
+    }
+}
+
+fn run(rt: Runtime, args: &[&str], stdin: Option<&[u8]>) -> Output {
+    let mut c = command(rt);
+    c.arg("listen").args(args);
+    c.stdin(if stdin.is_some() {
+        Stdio::piped()
+    } else {
+        Stdio::null()
+    })
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped());
+    let mut child = c.spawn().unwrap();
+    if let Some(data) = stdin {
+        let mut s = child.stdin.take().unwrap();
+        let data = data.to_vec();
+        // write from a thread: the child's stdout must be drained at the same time
+        std::thread::spawn(move || {
+            let _ = s.write_all(&data);
+        });
+    }
+    child.wait_with_output().unwrap()
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("spiketrack-listen-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d.join(name)
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+#[test]
+fn a_wav_file_prints_one_wake_and_block_lines() {
+    let wav = clip("respeaker4_white.wav");
+    let w = wav.to_str().unwrap();
+    let mut outputs = Vec::new();
+    for rt in runtimes() {
+        let o = run(rt, &[w, "--array", "respeaker4", "--json"], None);
+        assert!(o.status.success(), "{rt:?}: {}", text(&o.stderr));
+        let lines: Vec<serde_json::Value> = text(&o.stdout)
+            .lines()
+            .map(|l| serde_json::from_str(l).unwrap())
+            .collect();
+        let wakes: Vec<_> = lines.iter().filter(|l| l["event"] == "wake").collect();
+        assert_eq!(wakes.len(), 1, "{rt:?}");
+        let wk = wakes[0];
+        for k in [
+            "azimuth_deg",
+            "bearing_deg",
+            "confidence",
+            "start_s",
+            "end_s",
+            "decided_s",
+        ] {
+            assert!(wk[k].is_number(), "{k}: {wk}");
+        }
+        // the true azimuth is in meta.json (87.3 degrees)
+        assert!(
+            (wk["azimuth_deg"].as_f64().unwrap() - 87.3).abs() < 5.0,
+            "{wk}"
+        );
+        let blocks = lines.iter().filter(|l| l["event"] == "block").count();
+        // 16 ms hops over the 1.76 s clip, the first frame ending at 32 ms
+        assert_eq!(blocks, (1.76f64 / 0.016) as usize - 1, "{rt:?}");
+        assert!(text(&o.stderr).contains("1 wake"));
+        outputs.push(o.stdout);
+    }
+    // native, node:wasi and wasmtime print the same bytes
+    assert!(outputs.windows(2).all(|p| p[0] == p[1]));
+    // without --json: one human line
+    let o = run(Runtime::Native, &[w, "--array", "respeaker4"], None);
+    let t = text(&o.stdout);
+    assert!(
+        t.starts_with("wake ") && t.contains("azimuth") && t.lines().count() == 1,
+        "{t}"
+    );
+}
+
+#[test]
+fn raw_pcm_and_wav_on_stdin_hear_what_the_file_hears() {
+    let wav = clip("respeaker6_fan.wav");
+    let bytes = std::fs::read(&wav).unwrap();
+    let info = spiketrack::audio::parse_wav_header(&bytes).unwrap();
+    let raw = &bytes[info.data_offset..];
+    let w = wav.to_str().unwrap();
+    let json = ["--array", "respeaker6", "--json", "--wakes-only"];
+    for rt in runtimes() {
+        let file = run(rt, &[&[w][..], &json[..]].concat(), None);
+        assert!(file.status.success(), "{}", text(&file.stderr));
+        assert!(text(&file.stdout).contains("\"event\":\"wake\""));
+        let piped = run(
+            rt,
+            &[&["-", "--rate", "16000", "--channels", "6"][..], &json[..]].concat(),
+            Some(raw),
+        );
+        assert!(piped.status.success(), "{rt:?}: {}", text(&piped.stderr));
+        assert_eq!(text(&file.stdout), text(&piped.stdout), "{rt:?}");
+        let as_wav = run(rt, &[&["-"][..], &json[..]].concat(), Some(&bytes));
+        assert_eq!(text(&file.stdout), text(&as_wav.stdout), "{rt:?}");
+        // f32 samples of the same stream
+        let f32s: Vec<u8> = raw
+            .chunks_exact(2)
+            .flat_map(|c| (i16::from_le_bytes([c[0], c[1]]) as f32 / 32768.0).to_le_bytes())
+            .collect();
+        let float = run(
+            rt,
+            &[&["-", "--format", "f32le"][..], &json[..]].concat(),
+            Some(&f32s),
+        );
+        assert_eq!(text(&file.stdout), text(&float.stdout), "{rt:?}");
+    }
+    // an array from a JSON file with the preset's geometry gives the same wake
+    let geo = tmp("r6.json");
+    let mics: Vec<String> = (0..6)
+        .map(|i| {
+            let a = (60.0 * i as f64).to_radians();
+            format!("[{}, {}]", 0.0463 * a.cos(), 0.0463 * a.sin())
+        })
+        .collect();
+    std::fs::write(&geo, format!("{{\"mics\": [{}]}}", mics.join(", "))).unwrap();
+    let a = run(
+        Runtime::Native,
+        &[w, "--array", "respeaker6", "--json", "--wakes-only"],
+        None,
+    );
+    let b = run(
+        Runtime::Native,
+        &[
+            w,
+            "--array",
+            geo.to_str().unwrap(),
+            "--json",
+            "--wakes-only",
+        ],
+        None,
+    );
+    assert_eq!(text(&a.stdout), text(&b.stdout));
+}
+
+#[test]
+fn bad_inputs_exit_1_naming_the_input() {
+    let wav = clip("respeaker4_babble.wav");
+    let bytes = std::fs::read(&wav).unwrap();
+    let w = wav.to_str().unwrap();
+    let truncated = tmp("truncated.wav");
+    std::fs::write(&truncated, &bytes[..bytes.len() * 2 / 3 + 1]).unwrap();
+    let eight = tmp("eight.wav");
+    let mut e = bytes.clone();
+    e[34] = 8; // bits per sample
+    std::fs::write(&eight, &e).unwrap();
+    let alaw = tmp("alaw.wav");
+    let mut e = bytes.clone();
+    e[20] = 6;
+    std::fs::write(&alaw, &e).unwrap();
+    let notwav = tmp("notes.txt");
+    std::fs::write(&notwav, "these are not samples\n").unwrap();
+    let badgeo = tmp("bad.json");
+    std::fs::write(&badgeo, r#"{"mics": [[0, 0], [0, 0]]}"#).unwrap();
+    let p = |b: &PathBuf| b.to_str().unwrap().to_string();
+    let cases: Vec<(Vec<String>, Vec<&str>)> = vec![
+        (
+            vec![p(&truncated), "--array".into(), "respeaker4".into()],
+            vec!["truncated.wav", "truncated", "announces"],
+        ),
+        (
+            vec![w.into(), "--array".into(), "respeaker6".into()],
+            vec!["respeaker4_babble.wav", "4 channels", "6 microphones"],
+        ),
+        (
+            vec![w.into(), "--array".into(), "stereo".into()],
+            vec!["respeaker4_babble.wav", "4 channels", "2 microphones"],
+        ),
+        (
+            vec![p(&eight), "--array".into(), "respeaker4".into()],
+            vec!["eight.wav", "8-bit integer PCM"],
+        ),
+        (
+            vec![p(&alaw), "--array".into(), "respeaker4".into()],
+            vec!["alaw.wav", "A-law"],
+        ),
+        (
+            vec![p(&notwav), "--array".into(), "respeaker4".into()],
+            vec!["notes.txt", "not a WAV"],
+        ),
+        (
+            vec![w.into(), "--array".into(), "kinect".into()],
+            vec!["kinect", "neither a preset"],
+        ),
+        (
+            vec![w.into(), "--array".into(), p(&badgeo)],
+            vec!["bad.json", "apart"],
+        ),
+        (
+            vec![
+                w.into(),
+                "--array".into(),
+                "respeaker4".into(),
+                "--rate".into(),
+                "48000".into(),
+            ],
+            vec!["respeaker4_babble.wav", "16000 Hz"],
+        ),
+        (
+            vec![
+                "/no/such/file.wav".into(),
+                "--array".into(),
+                "respeaker4".into(),
+            ],
+            vec!["/no/such/file.wav", "cannot open"],
+        ),
+    ];
+    for rt in runtimes() {
+        for (args, want) in &cases {
+            let a: Vec<&str> = args.iter().map(|s| s.as_str()).collect();
+            let o = run(rt, &a, None);
+            let err = text(&o.stderr);
+            assert_eq!(o.status.code(), Some(1), "{rt:?} {args:?}: {err}");
+            for w in want {
+                assert!(err.contains(w), "{rt:?} {args:?}: `{w}` not in {err}");
+            }
+            assert!(!err.contains("panicked"), "{err}");
+        }
+        // raw PCM on stdin that ends inside a sample frame: what came before is heard, then exit 1
+        let info = spiketrack::audio::parse_wav_header(&bytes).unwrap();
+        let raw = &bytes[info.data_offset..bytes.len() - 3];
+        let o = run(rt, &["-", "--array", "respeaker4", "--json"], Some(raw));
+        assert_eq!(o.status.code(), Some(1), "{rt:?}");
+        assert!(
+            text(&o.stderr).contains("stdin: truncated"),
+            "{}",
+            text(&o.stderr)
+        );
+        assert!(text(&o.stdout).lines().count() > 50);
+        // a channel count that does not match the array
+        let o = run(
+            rt,
+            &["-", "--array", "respeaker4", "--channels", "2"],
+            Some(raw),
+        );
+        assert_eq!(o.status.code(), Some(1));
+        assert!(text(&o.stderr).contains("stdin"), "{}", text(&o.stderr));
+    }
+}

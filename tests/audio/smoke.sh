@@ -1,0 +1,38 @@
+#!/usr/bin/env bash
+# CI smoke of the listening evaluation (the full report is outside CI: see the README's "Listening"
+# section): a tiny set from tests/audio/generate.py (2 rooms at RT60 0.4 s, SNR 10 dB, 4-mic array,
+# 20 s of noise per kind), scored by tests/audio/report.py beside pyroomacoustics' SRP-PHAT and
+# NormMUSIC; then the WASI build's speed under node:wasi on 60 s of 4-channel audio.
+# Needs the venv .ci/run makes (target/venv-audio: pyroomacoustics, numpy, scipy) and espeak-ng.
+set -euo pipefail
+cd "$(dirname "$0")/../.."
+PY=${AUDIO_PY:-target/venv-audio/bin/python}
+OUT=target/audio-smoke
+rm -rf "$OUT"
+cargo build -q --release -p spiketrack-cli
+"$PY" tests/audio/generate.py --out "$OUT" --rooms 2 --rt60 0.4 --snr 10 --arrays respeaker4 --noise-minutes 0.34 --seed 7 > /dev/null
+"$PY" tests/audio/report.py --data "$OUT" --json-out "$OUT/report.json" --out "$OUT/report.md" > /dev/null
+"$PY" - "$OUT/report.json" <<'PY'
+import json, sys
+r = json.load(open(sys.argv[1]))["rows"]
+woke = [x for x in r if x["woke"]]
+errs = sorted(x["error"] for x in woke)
+assert len(r) == 6, len(r)
+assert len(woke) >= 4, f"only {len(woke)} of {len(r)} utterances woke"
+assert errs[len(errs) // 2] < 15, errs
+assert all(x["SRP"] is not None and x["NormMUSIC"] is not None for x in r)
+print(f"ok: audio report smoke: {len(woke)}/{len(r)} utterances woke, median error {errs[len(errs) // 2]:.1f} deg")
+PY
+# processing speed in wasm under Node, one thread: 60 s of 4-channel 16 kHz audio
+cargo build -q --release --target wasm32-wasip1 -p spiketrack-cli
+"$PY" - "$OUT/long.wav" <<'PY'
+import sys
+import numpy as np, scipy.io.wavfile as w
+rng = np.random.default_rng(0)
+w.write(sys.argv[1], 16000, (rng.standard_normal((60 * 16000, 4)) * 1000).astype(np.int16))
+PY
+t0=$(date +%s.%N)
+node --no-warnings --no-turbo-fast-api-calls tests/wasi/run.mjs target/wasm32-wasip1/release/spiketrack.wasm \
+  listen "$OUT/long.wav" --array respeaker4 --json --wakes-only > /dev/null 2>&1
+t1=$(date +%s.%N)
+python3 -c "import sys; t=float(sys.argv[2])-float(sys.argv[1]); print(f'ok: wasm32-wasip1 under node:wasi: 60 s of 4-channel audio in {t:.2f} s ({100*t/60:.2f} % of real time)')" "$t0" "$t1"
