@@ -28,9 +28,10 @@ sys.path.insert(0, os.path.dirname(__file__))
 from generate import arrays, peer_doa  # noqa: E402
 
 
-def listen(cmd, path, array):
+def listen(cmd, path, array, extra=()):
     t = time.perf_counter()
-    p = subprocess.run(cmd + ["listen", path, "--array", array, "--json", "--wakes-only"], capture_output=True, text=True)
+    p = subprocess.run(cmd + ["listen", path, "--array", array, "--json", "--wakes-only", *extra],
+                       capture_output=True, text=True)
     dt = time.perf_counter() - t
     if p.returncode != 0:
         raise SystemExit(f"listen failed on {path}: {p.stderr}")
@@ -57,14 +58,16 @@ def main():
     ap.add_argument("--out", default=None, help="write the markdown report here")
     ap.add_argument("--json-out", default=None)
     ap.add_argument("--no-peers", action="store_true")
+    ap.add_argument("--config", default=None, help="listener settings JSON passed to `listen --config`")
     args = ap.parse_args()
     cmd = args.bin.split()
+    extra = ["--config", args.config] if args.config else []
     meta = json.load(open(os.path.join(args.data, "meta.json")))
     geo = arrays()
     rows, false_wakes, cpu = [], [], [0.0, 0.0]
     for c in meta["cases"]:
         path = os.path.join(args.data, c["file"])
-        wakes, dt = listen(cmd, path, c["array"])
+        wakes, dt = listen(cmd, path, c["array"], extra)
         cpu[0] += dt
         cpu[1] += c["seconds"]
         linear = c["array"] == "stereo"
@@ -85,7 +88,7 @@ def main():
                 r[algo] = err(fold(peer_doa(algo, x, fs, geo[c["array"]], iv), linear), truth)
         rows.append(r)
     for n in meta["noise_only"]:
-        wakes, dt = listen(cmd, os.path.join(args.data, n["file"]), n["array"])
+        wakes, dt = listen(cmd, os.path.join(args.data, n["file"]), n["array"], extra)
         cpu[0] += dt
         cpu[1] += n["seconds"]
         false_wakes.append(("noise", n["array"], n["noise"], len(wakes), n["seconds"]))

@@ -129,7 +129,7 @@ pub fn run(a: ListenArgs) -> Result<()> {
         let format = SampleFormat::parse(&a.format).with_context(|| format!("{name}: --format"))?;
         (spec, format, None, head)
     };
-    spec.validate().with_context(|| format!("{name}"))?;
+    spec.validate().with_context(|| name.clone())?;
     let mut listener = Listener::new(array.clone(), spec, cfg)
         .with_context(|| format!("{name}: --array {}", a.array))?;
     let frame_bytes = format.bytes() * spec.channels;
@@ -170,10 +170,7 @@ pub fn run(a: ListenArgs) -> Result<()> {
             *r -= take as u64;
         }
         frames += (take / frame_bytes) as u64;
-        for h in listener
-            .push_f32(&samples)
-            .with_context(|| format!("{name}"))?
-        {
+        for h in listener.push_f32(&samples).with_context(|| name.clone())? {
             match h {
                 Heard::Frame(f) if a.json && !a.wakes_only => writeln!(
                     out,

@@ -681,7 +681,7 @@ mod tests {
         /// Any bearing, robots with slower motors and longer command delays than the gateway's
         /// simulated one: the turn ends inside the tolerance.
         #[test]
-        fn any_turn_ends_inside_the_tolerance(b in -3.14f64..3.14, accel in 2.0f64..8.0, delay in 0usize..6) {
+        fn any_turn_ends_inside_the_tolerance(b in -std::f64::consts::PI..std::f64::consts::PI, accel in 2.0f64..8.0, delay in 0usize..6) {
             let (err, _, status, _) = turn_robot(b, accel, delay, true);
             proptest::prop_assert_eq!(status, TurnStatus::Done);
             proptest::prop_assert!(err.abs() <= 3f64.to_radians(), "error {}", err);

@@ -135,7 +135,7 @@ pub fn gcc_phat(
             xj.len()
         )));
     }
-    if !(1..=64).contains(&upsample) || !(max_delay_s.is_finite() && max_delay_s >= 0.0) {
+    if !((1..=64).contains(&upsample) && max_delay_s.is_finite() && max_delay_s >= 0.0) {
         return Err(Error::Audio(format!(
             "GCC-PHAT: upsample {upsample} (1..=64), max delay {max_delay_s} s"
         )));

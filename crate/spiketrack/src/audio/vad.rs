@@ -213,6 +213,14 @@ impl Vad {
     /// assert_eq!(edges[2], VadEdge::Ended { start: 30, end: 69, speech: true });
     /// ```
     pub fn step(&mut self, level_db: f64) -> VadStep {
+        self.step_with(level_db, true)
+    }
+
+    /// [`Vad::step`] with a veto on continuing an event: a frame that is loud enough but not
+    /// `consistent` (the listener: its sound does not come from the event's direction) does not
+    /// count as voiced inside an event, so the hangover runs out on other talkers and on diffuse
+    /// reverberation.
+    pub fn step_with(&mut self, level_db: f64, consistent: bool) -> VadStep {
         let l = if level_db.is_finite() {
             level_db
         } else {
@@ -267,7 +275,7 @@ impl Vad {
                 }
             }
             VadState::Active { start, last } => {
-                let last = if voiced { f } else { last };
+                let last = if voiced && consistent { f } else { last };
                 if self.span_s(start, f) > c.max_duration_s {
                     // not speech: the noise changed; start the floor again from here
                     self.state = VadState::Idle;

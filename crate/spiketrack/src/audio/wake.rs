@@ -71,6 +71,19 @@ impl Pool {
         self.frames += 1;
     }
 
+    /// The pooled map's best grid index and its value; `None` with nothing added.
+    pub fn best(&self) -> Option<(usize, f32)> {
+        if self.weight <= 0.0 {
+            return None;
+        }
+        self.sum
+            .iter()
+            .enumerate()
+            .filter(|(_, v)| v.is_finite())
+            .max_by(|a, b| a.1.total_cmp(b.1))
+            .map(|(i, v)| (i, v / self.weight))
+    }
+
     /// Frames added.
     pub fn frames(&self) -> u32 {
         self.frames
