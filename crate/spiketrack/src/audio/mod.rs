@@ -52,6 +52,12 @@ pub struct ListenConfig {
     pub snr_weighting: bool,
     /// Time constant of the per-bin noise estimate, seconds (1).
     pub noise_psd_s: f64,
+    /// Fewest seconds of voiced frames (their count times the hop) an event must pool to wake
+    /// (0.2): a guard for events merged over a gap ([`vad`]'s `merge_gap_s`), whose span counts
+    /// the gap, against a few loud frames of babble stretched past the minimum duration; an event
+    /// voiced throughout its 0.4 s minimum pools 25 frames (0.4 s). On the tuning set
+    /// (`generate.py --rooms 5 --seed 2`) 0 and 0.2 gave the same wakes.
+    pub min_voiced_s: f64,
     /// Direction gate: inside an event (after its first 5 voiced frames) a frame keeps the event
     /// going only if its steered response at the event's pooled direction is at least this share of
     /// the pooled response there (0.25; 0 = off), so other talkers and diffuse reverberation do not
@@ -74,6 +80,7 @@ impl Default for ListenConfig {
             snr_weighting: true,
             noise_psd_s: 1.0,
             direction_gate: 0.25,
+            min_voiced_s: 0.2,
             srp: SrpConfig::default(),
             vad: VadConfig::default(),
         }
@@ -92,11 +99,19 @@ impl ListenConfig {
             && self.band_hz.1.is_finite()
             && self.noise_psd_s.is_finite()
             && self.noise_psd_s > 0.0
-            && (0.0..=1.0).contains(&self.direction_gate);
+            && (0.0..=1.0).contains(&self.direction_gate)
+            && self.min_voiced_s.is_finite()
+            && self.min_voiced_s >= 0.0;
         if !ok {
             return Err(Error::Config(format!(
-                "listener settings out of range: frame {} s, hop {} s, band {:?} Hz, noise {} s",
-                self.frame_s, self.hop_s, self.band_hz, self.noise_psd_s
+                "listener settings out of range: frame {} s, hop {} s, band {:?} Hz, noise {} s, \
+                 direction gate {}, min voiced {} s",
+                self.frame_s,
+                self.hop_s,
+                self.band_hz,
+                self.noise_psd_s,
+                self.direction_gate,
+                self.min_voiced_s
             )));
         }
         self.srp.validate()?;
@@ -358,6 +373,7 @@ impl Listener {
         };
         let step = self.vad.step_with(level, consistent);
         let quiet = !step.voiced && matches!(step.state, VadState::Idle | VadState::Warmup);
+        // the noise is learnt outside events only: not in a merge gap (`Gap`), which is part of one
         if quiet {
             let a = (1.0 - (-hop_s / self.cfg.noise_psd_s).exp()) as f32;
             for (n, p) in noise.iter_mut().zip(&self.power) {
@@ -370,6 +386,7 @@ impl Listener {
         let t_end = |frame: u64| {
             (frame as f64 * self.hop as f64 + self.frame as f64) / self.spec.rate as f64
         };
+        // a merged event's pool goes on over its gap, but the gap's frames are not pooled
         let in_event = matches!(step.state, VadState::Onset { .. } | VadState::Active { .. });
         match step.edge {
             vad::VadEdge::Candidate => self.pool.clear(),
@@ -390,7 +407,8 @@ impl Listener {
             coherence,
         }));
         if let vad::VadEdge::Ended { start, end, speech } = step.edge {
-            if speech {
+            let voiced_s = self.pool.frames() as f64 * hop_s;
+            if speech && voiced_s >= self.cfg.min_voiced_s {
                 if let Some((az, conf)) = self.pool.peak(self.srp.grid()) {
                     heard.push(Heard::Wake(Wake {
                         azimuth_deg: az,
@@ -502,6 +520,49 @@ mod tests {
                 assert!(w.decided_s - e < 0.15, "{w:?}");
             }
         }
+    }
+
+    #[test]
+    fn an_event_wakes_only_with_enough_voiced_frames() {
+        let a = MicArray::preset("respeaker4").unwrap();
+        let spec = PcmSpec {
+            rate: 16000,
+            channels: 4,
+        };
+        // two bursts of 0.25 s, 0.15 s apart: each shorter than the 0.4 s minimum, merged into one
+        // event of 0.65 s with about 0.5 s of voiced frames
+        let x = scene(&a, 16000, 3.0, 60.0, &[(1.0, 1.25), (1.4, 1.65)], 20.0, 3);
+        let wakes = |min_voiced_s: f64| {
+            let cfg = ListenConfig {
+                min_voiced_s,
+                ..ListenConfig::default()
+            };
+            let mut l = Listener::new(a.clone(), spec, cfg).unwrap();
+            l.push_f32(&x)
+                .unwrap()
+                .into_iter()
+                .filter_map(|h| match h {
+                    Heard::Wake(w) => Some(w),
+                    _ => None,
+                })
+                .collect::<Vec<_>>()
+        };
+        let w = wakes(0.2);
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            (w[0].start_s - 1.0).abs() < 0.05 && (w[0].end_s - 1.65).abs() < 0.05,
+            "{w:?}"
+        );
+        assert!(
+            array::wrap_deg(w[0].azimuth_deg - 60.0).abs() < 3.0,
+            "{w:?}"
+        );
+        assert!(wakes(0.6).is_empty());
+        let bad = ListenConfig {
+            min_voiced_s: -0.1,
+            ..ListenConfig::default()
+        };
+        assert!(Listener::new(a, spec, bad).is_err());
     }
 
     #[test]

@@ -24,6 +24,15 @@
 //! * **minimum duration** (`min_duration_s` 0.4 s from the first to the last voiced frame): shorter
 //!   events are not taken as speech (a door, a cough, the crest of distant babble: at 0.3 s one
 //!   noise-only recording of four-talker babble woke once in 3 minutes); "hello robot" is 0.6 s.
+//! * **merging** (`merge_gap_s` 0.35 s): an event that ends shorter than the minimum is held that
+//!   long after its last voiced frame; an onset within it (`onset_s` of consecutive onset-level
+//!   frames, as for a new event) continues the event (a comma or a pause between words splits a
+//!   command into pieces shorter than the minimum: at RT60 0.2 s, 10 dB SNR a quarter of the
+//!   utterances woke on no piece before this rule), if the onset comes from the event's direction
+//!   (the listener's `consistent`; else the piece is dropped: two crests of babble from two talkers
+//!   are not one event). A merged event spans `start` to its new last voiced frame, gap included,
+//!   for the minimum duration; the listener also asks for `min_voiced_s` of voiced frames in it. The
+//!   wake of a merged event comes, as any other, one hangover after its last voiced frame.
 //! * **maximum duration** (`max_duration_s` 8 s): longer "events" are a change of the noise itself
 //!   (a fan switched on); they are dropped and the floor restarts at the current level.
 use crate::error::{Error, Result};
@@ -42,6 +51,9 @@ pub struct VadConfig {
     pub hangover_s: f64,
     /// Shortest event (first to last voiced frame), seconds.
     pub min_duration_s: f64,
+    /// Seconds after the last voiced frame of an event too short to count within which a new onset
+    /// continues it (the pieces of "robot, look at me" around its comma are one event).
+    pub merge_gap_s: f64,
     /// Longest event, seconds; longer ones are dropped.
     pub max_duration_s: f64,
     /// Fastest rise of the floor, dB per second.
@@ -60,6 +72,7 @@ impl Default for VadConfig {
             onset_s: 0.048,
             hangover_s: 0.096,
             min_duration_s: 0.4,
+            merge_gap_s: 0.35,
             max_duration_s: 8.0,
             floor_up_db_s: 3.0,
             floor_down_db_s: 3.0,
@@ -79,6 +92,7 @@ impl VadConfig {
             && t(self.onset_s)
             && t(self.hangover_s)
             && t(self.min_duration_s)
+            && t(self.merge_gap_s)
             && t(self.warmup_s)
             && self.max_duration_s.is_finite()
             && self.max_duration_s > self.min_duration_s
@@ -117,6 +131,16 @@ pub enum VadState {
         start: u64,
         /// Last voiced frame.
         last: u64,
+    },
+    /// An event from `start` to `last` ended shorter than the minimum duration; a new onset within
+    /// `merge_gap_s` of `last` continues it.
+    Gap {
+        /// First frame.
+        start: u64,
+        /// Last voiced frame.
+        last: u64,
+        /// Consecutive onset-level frames from the event's direction so far.
+        count: u32,
     },
 }
 
@@ -286,14 +310,40 @@ impl Vad {
                         speech: false,
                     };
                 } else if (f - last) as f64 * self.hop_s >= c.hangover_s - 1e-9 {
+                    if self.span_s(start, last) >= c.min_duration_s {
+                        self.state = VadState::Idle;
+                        edge = VadEdge::Ended {
+                            start,
+                            end: last,
+                            speech: true,
+                        };
+                    } else {
+                        self.state = VadState::Gap {
+                            start,
+                            last,
+                            count: 0,
+                        };
+                    }
+                } else {
+                    self.state = VadState::Active { start, last };
+                }
+            }
+            VadState::Gap { start, last, count } => {
+                let count = if loud && consistent { count + 1 } else { 0 };
+                if count > 0 && count as u64 >= self.frames(c.onset_s) {
+                    self.state = VadState::Active { start, last: f };
+                } else if (loud && !consistent)
+                    || (count == 0 && (f - last) as f64 * self.hop_s >= c.merge_gap_s - 1e-9)
+                {
+                    // too long a gap, or another talker: the short event is over
                     self.state = VadState::Idle;
                     edge = VadEdge::Ended {
                         start,
                         end: last,
-                        speech: self.span_s(start, last) >= c.min_duration_s,
+                        speech: false,
                     };
                 } else {
-                    self.state = VadState::Active { start, last };
+                    self.state = VadState::Gap { start, last, count };
                 }
             }
         }
@@ -372,6 +422,62 @@ mod tests {
         );
         // frames between offset and onset keep the event going but do not start one
         assert!(run(&seq(&[(-60.0, 30), (-53.0, 50)])).is_empty());
+    }
+
+    /// The `Ended` edges of a run, with the frame each came at; `other` marks the frames whose
+    /// sound does not come from the event's direction.
+    fn ends(levels: &[f64], other: &[usize]) -> Vec<(usize, VadEdge)> {
+        let mut v = Vad::new(VadConfig::default(), 0.016, 0.032).unwrap();
+        levels
+            .iter()
+            .enumerate()
+            .map(|(i, &l)| (i, v.step_with(l, !other.contains(&i)).edge))
+            .filter(|(_, e)| matches!(e, VadEdge::Ended { .. }))
+            .collect()
+    }
+
+    #[test]
+    fn short_pieces_within_the_merge_gap_are_one_event() {
+        let ended = |start, end, speech| VadEdge::Ended { start, end, speech };
+        // two pieces of 15 frames (0.256 s each, shorter than 0.4 s) 10 frames (0.16 s) apart: one
+        // event from the first piece's start to the second's end, ended one hangover (6 frames) on
+        let two = |gap| {
+            seq(&[
+                (-60.0, 30),
+                (-40.0, 15),
+                (-60.0, gap),
+                (-40.0, 15),
+                (-60.0, 40),
+            ])
+        };
+        assert_eq!(ends(&two(10), &[]), [(75, ended(30, 69, true))]);
+        // 30 frames (0.48 s) apart: past the 0.35 s gap (22 frames after the last voiced frame 44)
+        // the first piece is over, and the second is as short
+        assert_eq!(
+            ends(&two(30), &[]),
+            [(66, ended(30, 44, false)), (111, ended(75, 89, false))]
+        );
+        // the second piece from another direction: the first ends at its onset
+        let other: Vec<usize> = (55..70).collect();
+        assert_eq!(ends(&two(10), &other)[0], (55, ended(30, 44, false)));
+        // a 2-frame click in the gap is no onset (3 frames): it neither merges nor keeps the gap open
+        let click = seq(&[
+            (-60.0, 30),
+            (-40.0, 15),
+            (-60.0, 7),
+            (-40.0, 2),
+            (-60.0, 40),
+        ]);
+        assert_eq!(ends(&click, &[]), [(66, ended(30, 44, false))]);
+        assert!(Vad::new(
+            VadConfig {
+                merge_gap_s: -1.0,
+                ..VadConfig::default()
+            },
+            0.016,
+            0.032
+        )
+        .is_err());
     }
 
     #[test]
