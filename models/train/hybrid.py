@@ -76,11 +76,15 @@ def main():
                          'convolutional; 191 costs 0.56x, the teacher sees the same crop)')
     ap.add_argument('--memory', action='store_true',
                     help="signed neurons with memory (stepped.memory_steps; the model's snn.neuron = memory)")
+    ap.add_argument('--readout-from', type=int, default=None,
+                    help="the first clock step the readouts average (default: the base model's snn.readout_from)")
     ap.add_argument('--frames', type=int, default=None, help='frames per sequence in the cache (smoke)')
     ap.add_argument('--eval-batches', type=int, default=4)
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--threads', type=int, default=2)
     ap.add_argument('--name', default=None)
+    ap.add_argument('--export-only', action='store_true',
+                    help="export the weights of <work>/<name>.pt as they are (a run still going, or stopped early)")
     ap.add_argument('-o', '--out', required=True)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
@@ -93,6 +97,7 @@ def main():
             build_cache(names, path, every, a.frames)
     model, cfg = make_default_fixture.load(a.base)
     T = a.timesteps
+    readout_from = cfg['snn'].get('readout_from', 0) if a.readout_from is None else a.readout_from
     name = a.name or f'hybrid{T}'
     if a.no_fusion and hasattr(model, 'fusion'):
         del model.fusion
@@ -104,7 +109,7 @@ def main():
     def forward(z, zm, x, xm, grad, stats=None):
         return stepped.track_steps(model, z, x, T, cfg['snn'].get('v_init', 0.5), grad, stats,
                                    zm if hasattr(model, 'fusion') else None, xm, memory=a.memory,
-                                   template_grad=False)
+                                   template_grad=False, readout_from=readout_from)
 
     def centre(x):
         o = (x.shape[-1] - a.search) // 2
@@ -123,8 +128,10 @@ def main():
                 tot += float(loss_fn(c, r, rc, rr))
                 rates.append(float(torch.stack(st.rates).mean()))
         return tot / a.eval_batches, float(np.mean(rates))
-    l0, r0 = evaluate()
-    print(f'{name}: held-out (validation pairs) time-stepped loss before {l0:.4f}, mean firing rate {r0:.4f}', flush=True)
+    l0, r0 = (float('nan'), float('nan')) if a.export_only else evaluate()
+    if not a.export_only:
+        print(f'{name}: held-out (validation pairs) time-stepped loss before {l0:.4f}, mean firing rate {r0:.4f}',
+              flush=True)
     for m in model.modules():
         if isinstance(m, nn.BatchNorm2d):
             for p in m.parameters():
@@ -159,15 +166,21 @@ def main():
         st.opt.step()
         return {'loss': fit.item(), 'rate': rate.item()}
     t0 = time.time()
-    st.run(step, rng)
-    l1, r1 = evaluate()
-    print(f'{name}: held-out time-stepped loss after {l1:.4f} (before {l0:.4f}), mean firing rate {r1:.4f} '
-          f'(before {r0:.4f}); {time.time() - t0:.0f} s', flush=True)
+    if a.export_only:
+        ck = torch.load(st.path, map_location='cpu', weights_only=False)
+        print(f'{name}: exporting the checkpoint at step {ck["step"]}/{ck["steps"]}', flush=True)
+        cfg.setdefault('provenance', {})['hybrid_steps_done'] = int(ck['step'])
+    else:
+        st.run(step, rng)
+        l1, r1 = evaluate()
+        print(f'{name}: held-out time-stepped loss after {l1:.4f} (before {l0:.4f}), mean firing rate {r1:.4f} '
+              f'(before {r0:.4f}); {time.time() - t0:.0f} s', flush=True)
     cfg['name'] = 'spiketrack_nanoban_stepped'
     cfg['snn']['timesteps'] = T
     cfg['snn']['schedule'] = 'time_stepped'
     if a.memory:
         cfg['snn']['neuron'] = 'memory'
+    cfg['snn']['readout_from'] = readout_from
     cfg['provenance'] = dict(cfg.get('provenance', {}))
     cfg['provenance']['hybrid'] = 'models/train/hybrid.py ' + ' '.join(sys.argv[1:])
     cfg['provenance']['hybrid_base'] = os.path.relpath(a.base, os.path.dirname(MODELS))
