@@ -17,7 +17,7 @@ Writes OUT/meta.json (every case with its ground truth: azimuth in the array fra
 counter-clockwise from its +x axis; the speech interval at the array, direct-path arrival included)
 and 16-bit WAVs. Fixed seed: the same command writes the same files.
 
-  python tests/audio/generate.py --out target/audio-eval --per-room 1 --rooms 20
+  python tests/audio/generate.py --out target/audio-eval --rooms 20 --seed 1   # the report set (26 min on 2 cores)
   python tests/audio/generate.py --fixtures crate/spiketrack/tests/fixtures/audio   # the committed clips
 """
 import argparse

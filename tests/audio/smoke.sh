@@ -31,8 +31,11 @@ import numpy as np, scipy.io.wavfile as w
 rng = np.random.default_rng(0)
 w.write(sys.argv[1], 16000, (rng.standard_normal((60 * 16000, 4)) * 1000).astype(np.int16))
 PY
+# an absolute path: node:wasi resolves a relative one against `/`, not the current folder
 t0=$(date +%s.%N)
 node --no-warnings --no-turbo-fast-api-calls tests/wasi/run.mjs target/wasm32-wasip1/release/spiketrack.wasm \
-  listen "$OUT/long.wav" --array respeaker4 --json --wakes-only > /dev/null 2>&1
+  listen "$PWD/$OUT/long.wav" --array respeaker4 --json --wakes-only > "$OUT/long.out"
 t1=$(date +%s.%N)
+# white noise alone: no wake
+! grep -q '"event":"wake"' "$OUT/long.out" || { echo "FAIL: a wake on 60 s of white noise"; exit 1; }
 python3 -c "import sys; t=float(sys.argv[2])-float(sys.argv[1]); print(f'ok: wasm32-wasip1 under node:wasi: 60 s of 4-channel audio in {t:.2f} s ({100*t/60:.2f} % of real time)')" "$t0" "$t1"
