@@ -2,7 +2,7 @@
 // No framework, no build step beyond web/build.sh (the wasm package in web/pkg).
 //
 // State for tests and debugging is on `window.spiketrack`: `log` holds one entry per tracked frame
-// ({n, box, score, energy_j, ann_energy_j, ms, tag}; ms: the tracker's own stage times summed). With `?tags=1` the page reads a 16-bit frame index
+// ({n, box, score, energy_j, ann_energy_j, macs, acs, membrane_updates, ms, tag}; ms: the tracker's own stage times summed). With `?tags=1` the page reads a 16-bit frame index
 // drawn into the frame's top-left corner (16 cells of 4x4 px, most significant first, white = 1), as
 // the end-to-end test's synthetic camera clips carry; a real camera has no tags.
 import { RobotLink } from './robot.js';
@@ -239,13 +239,16 @@ function onResult(m) {
   state.lowScore = r.score < LOST_SCORE ? state.lowScore + 1 : 0;
   state.log.push({ n: state.tracked, tag: state.tag, box: [r.x, r.y, r.w, r.h], score: r.score,
                    energy_j: r.energy_j, ann_energy_j: r.ann_energy_j,
+                   macs: r.macs, acs: r.acs, membrane_updates: r.membrane_updates,
                    ms: r.crop_ms + r.motion_ms + r.fusion_ms + r.network_ms + r.decode_ms });
   drawOverlay(r);
   $('s-fps').textContent = state.fps.toFixed(1);
   $('s-score').textContent = r.score.toFixed(3);
   $('s-energy').textContent = `${(r.energy_j * 1e3).toFixed(3)} mJ`;
-  $('s-ratio').textContent = `${(r.ann_energy_j / r.energy_j).toFixed(2)}x less than the ANN (${(r.ann_energy_j * 1e3).toFixed(3)} mJ)`;
-  $('s-ops').textContent = `${si(r.macs)} / ${si(r.acs)}`;
+  const ratio = r.ann_energy_j / r.energy_j;
+  $('s-ratio').textContent = (ratio >= 1 ? `${ratio.toFixed(2)}x less than` : `${(1 / ratio).toFixed(2)}x more than`)
+    + ` the ANN (${(r.ann_energy_j * 1e3).toFixed(3)} mJ)`;
+  $('s-ops').textContent = `${si(r.macs)} / ${si(r.acs)} / ${si(r.membrane_updates)}`;
   $('s-spikes').textContent = si(r.spikes);
   $('s-ms').textContent = `${r.crop_ms.toFixed(1)} / ${r.motion_ms.toFixed(1)} / ${r.fusion_ms.toFixed(1)} / ${r.network_ms.toFixed(1)}`;
   if (m.motion) drawView($('motion'), new Uint8ClampedArray(m.motion), frameCanvas.width, frameCanvas.height);

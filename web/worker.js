@@ -46,7 +46,7 @@ function onFrame(m) {
     const r = tracker.track(px, m.width, m.height);
     reply.result = {
       x: r.x, y: r.y, w: r.w, h: r.h, score: r.score, energy_j: r.energy_j, ann_energy_j: r.ann_energy_j,
-      macs: r.macs, acs: r.acs, spikes: r.spikes, crop_ms: r.crop_ms, motion_ms: r.motion_ms,
+      macs: r.macs, acs: r.acs, membrane_updates: r.membrane_updates, spikes: r.spikes, crop_ms: r.crop_ms, motion_ms: r.motion_ms,
       fusion_ms: r.fusion_ms, network_ms: r.network_ms, decode_ms: r.decode_ms, linear_x: r.linear_x, angular_z: r.angular_z,
       bearing_rad: r.bearing_rad, distance_m: r.distance_m,
     };

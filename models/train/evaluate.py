@@ -52,9 +52,12 @@ def val_folder(out, names, root):
     return d
 
 
-def run_ours(exe, model, seqs, out, name, extra):
+def run_ours(exe, model, seqs, out, name, extra, reuse=False):
     d = os.path.join(out, name)
     os.makedirs(d, exist_ok=True)
+    stats = os.path.join(d, 'stats.json')
+    if reuse and os.path.exists(stats):
+        return d, json.load(open(stats))
     frames, ms, macs, acs, upd, joules = 0, 0.0, 0, 0, 0, 0.0
     for s in sorted(os.listdir(seqs)):
         p = subprocess.run([exe, 'track', os.path.join(seqs, s), '--model', model, '--json',
@@ -67,8 +70,10 @@ def run_ours(exe, model, seqs, out, name, extra):
             ms += r['ms']['total']
             macs, acs, joules = macs + r['macs'], acs + r['acs'], joules + r['energy_j']
             upd += r.get('membrane_updates', 0)
-    return d, {'fps': 1e3 * frames / ms, 'macs': macs / frames, 'acs': acs / frames,
-               'membrane_updates': upd / frames, 'joules': joules / frames}
+    r = {'fps': 1e3 * frames / ms, 'macs': macs / frames, 'acs': acs / frames,
+         'membrane_updates': upd / frames, 'joules': joules / frames, 'args': extra}
+    json.dump(r, open(stats, 'w'))
+    return d, r
 
 
 def run_peers(seqs, weights, out):
@@ -134,6 +139,8 @@ def main():
     ap.add_argument('--out', default=os.path.join(ROOT, 'models', '.cache', 'eval'))
     ap.add_argument('--timesteps', default=None, help="comma-separated T of the time-stepped SNN (default: the model's)")
     ap.add_argument('--no-peers', action='store_true', help='skip the OpenCV peers')
+    ap.add_argument('--reuse', action='store_true',
+                    help="keep our results of an earlier run in --out (each run's stats.json) instead of tracking again")
     a = ap.parse_args()
     split = json.load(open(os.path.join(ROOT, 'models', 'split.json')))
     seqs = val_folder(a.out, split['validation'], a.data)
@@ -148,7 +155,7 @@ def main():
         runs['ours_rgb_only_switch'] = ['--mode', 'ann', '--no-fusion']
     dirs, extra = {}, {}
     for name, args in runs.items():
-        dirs[name], extra[name] = run_ours(a.exe, a.model, seqs, a.out, name, args)
+        dirs[name], extra[name] = run_ours(a.exe, a.model, seqs, a.out, name, args, a.reuse)
     if a.rgb_model:
         dirs['ours_rgb_only_trained'], extra['ours_rgb_only_trained'] = run_ours(a.exe, a.rgb_model, seqs, a.out, 'ours_rgb_only_trained', ['--mode', 'ann'])
     if not a.no_peers:

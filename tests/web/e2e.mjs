@@ -95,7 +95,12 @@ console.log(`the worker's tracker: median ${ms[ms.length >> 1].toFixed(1)} ms pe
 console.log('first frames:', pass.slice(0, 3).map((e) => `tag ${e.tag} box ${e.box.map((v) => v.toFixed(0))} gt ${gt.gt[e.tag]}`).join('; '));
 check(pass.length >= 10, 'the page tracked at least 10 frames of the clip');
 check(good >= 0.7 * pass.length, 'IoU >= 0.5 with the ground truth on most (70 %) of the tracked frames');
-check(pass.every((e) => e.energy_j > 0 && e.ann_energy_j > e.energy_j), 'every frame reports its energy, below the same network as an ANN');
+// the energy is 4.6 pJ per MAC + 0.9 pJ per AC and membrane update (the shipped time-stepped SNN with
+// memory neurons spends more than its ANN: models/MODEL_CARD.md), and the ANN's beside it
+const joules = (e) => (4.6 * e.macs + 0.9 * (e.acs + e.membrane_updates)) * 1e-12;
+check(pass.every((e) => e.ann_energy_j > 0 && e.acs > 0 && e.membrane_updates > 0
+                 && Math.abs(e.energy_j - joules(e)) <= 1e-9 * e.energy_j),
+      'every frame reports its energy (MACs, ACs and membrane updates at 4.6 / 0.9 pJ) and the ANN\'s');
 await page.screenshot({ path: path.join(outDir, 'screenshot.png') });
 
 // the robot panel

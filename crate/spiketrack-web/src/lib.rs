@@ -40,12 +40,15 @@ pub struct TrackResult {
     /// Energy of this frame, joules.
     pub energy_j: f64,
     /// Energy the same network spends on this frame as an ANN (every operation a MAC), joules:
-    /// `energy_j / ann_energy_j` is the SNN's saving (1 in ANN mode).
+    /// `ann_energy_j / energy_j` is the SNN's saving (1 in ANN mode; below 1 where the SNN spends more).
     pub ann_energy_j: f64,
     /// Multiply-accumulates (as a JS number).
     pub macs: f64,
     /// Spike-driven accumulates.
     pub acs: f64,
+    /// Membrane updates (one add per neuron per step of the time-stepped clock), counted in
+    /// `energy_j` at the AC price.
+    pub membrane_updates: f64,
     /// Spikes.
     pub spikes: f64,
     /// Crop time, ms.
@@ -256,6 +259,7 @@ impl WebTracker {
             ann_energy_j: pre + self.ann_network_j,
             macs: t.energy.macs as f64,
             acs: t.energy.acs as f64,
+            membrane_updates: t.energy.membrane_updates as f64,
             spikes: t.energy.spikes as f64,
             crop_ms: t.timings.crop_ms,
             motion_ms: t.timings.motion_ms,
