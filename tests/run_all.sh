@@ -9,7 +9,7 @@ cargo clippy --workspace --all-targets -- -D warnings
 cargo test --workspace
 # node:wasi runs with --no-turbo-fast-api-calls (tests/wasm/env.sh): Node 20's WASI fast calls segfault (nodejs/node#53087).
 cargo test --target wasm32-wasip1 -p spiketrack --lib --tests
-cargo test --target wasm32-unknown-unknown -p spiketrack --test parity --test snn --test motion --test default_model --test stepped
+cargo test --target wasm32-unknown-unknown -p spiketrack --test parity --test snn --test motion --test default_model --test stepped --test audio
 # the wasm-bindgen bindings: their tests in Node, then the generated packages (web and Node)
 cargo test --target wasm32-unknown-unknown -p spiketrack-web
 # the same binding tests in headless Chromium (wasm-bindgen-test-runner drives it through chromedriver)
@@ -27,16 +27,12 @@ bash models/train/smoke.sh
 # the CLI on real sequences: native = node:wasi = wasmtime, eval/bench smoke, metric cross-check
 bash tests/cli/run.sh
 
-# ---- listening (wake, direction, turn): the wake issue's tests; a separate block to merge by hand ----
-# core audio tests natively, under WASI (node:wasi) and in wasm32 under Node
-cargo test -p spiketrack --test audio
-cargo test --target wasm32-wasip1 -p spiketrack --test audio
-cargo test --target wasm32-unknown-unknown -p spiketrack --test audio
-# the CLI's listen subcommand natively = node:wasi = wasmtime, bad inputs named
+# listening (wake, direction, turn): the core audio tests and the wake closed loop
+# (crate/spiketrack-gateway/tests/wake_loop.rs) ran above natively and under WASI, and in wasm32
+# under Node with the others; the CLI's listen subcommand natively = node:wasi = wasmtime, bad
+# inputs named
 cargo build -q --release --target wasm32-wasip1 -p spiketrack-cli
 SPIKETRACK_WASM=$PWD/target/wasm32-wasip1/release/spiketrack.wasm cargo test -p spiketrack-cli --test listen
-# closed loop: the simulated robot hears a talker behind it and turns to face it through the gateway
-cargo test -p spiketrack-gateway --test wake_loop -- --nocapture
 # the page's listening path in headless Chromium with a fake microphone (needs web/pkg and the gateway)
 cargo build -q --release -p spiketrack-gateway
 node tests/web/audio_e2e.mjs target/release/spiketrack-gateway target/e2e-audio
