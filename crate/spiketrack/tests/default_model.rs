@@ -227,3 +227,38 @@ fn shipped_time_stepped_snn_holds_otb_man() {
         "IoU to the ground truth {ious:?}"
     );
 }
+
+/// The hybrid-trained alternative (`models/stepped/`: the shipped weights fine-tuned through the 16
+/// steps of the clock, no fusion) loads and holds OTB_Man on the clock.
+#[test]
+fn hybrid_model_holds_otb_man_on_the_clock() {
+    let json = include_str!("../../../models/stepped/spiketrack_nanoban_stepped.json");
+    let weights = include_bytes!("../../../models/stepped/spiketrack_nanoban_stepped.safetensors");
+    let m = SiamRpn::load(ModelConfig::from_json(json).unwrap(), weights).unwrap();
+    assert!(m.config.architecture.fusion.is_none());
+    let t = m.config.snn.timesteps;
+    let mut snn = Tracker::with_model_config(m, Mode::snn(t)).unwrap();
+    let gt = |i: usize| {
+        BBox::new(
+            OTB_MAN_GT[i][0],
+            OTB_MAN_GT[i][1],
+            OTB_MAN_GT[i][2],
+            OTB_MAN_GT[i][3],
+        )
+    };
+    with_frame(0, |f| snn.observe(f).unwrap());
+    with_frame(1, |f| snn.init(f, gt(1)).unwrap());
+    let ious: Vec<f64> = (2..10)
+        .map(|i| with_frame(i, |f| snn.track(f).unwrap()).bbox.iou(&gt(i)))
+        .collect();
+    let mean = ious.iter().sum::<f64>() / ious.len() as f64;
+    let worst = ious.iter().cloned().fold(1.0, f64::min);
+    println!(
+        "hybrid model, time-stepped T = {t}: IoU to the ground truth {ious:.3?}, mean {mean:.3}"
+    );
+    // measured: 0.861 mean, 0.794 worst (the default's memory-neuron conversion: 0.785 / 0.708)
+    assert!(
+        mean > 0.8 && worst > 0.7,
+        "IoU to the ground truth {ious:?}"
+    );
+}
