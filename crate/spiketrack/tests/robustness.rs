@@ -4,6 +4,7 @@
 mod common;
 use common::*;
 use proptest::prelude::*;
+#[cfg(not(target_arch = "wasm32"))]
 use spiketrack::model::config::PRESETS;
 use spiketrack::{BBox, Error, Frame, Mode, ModelConfig, PixelFormat, SiamRpn, Tracker};
 
