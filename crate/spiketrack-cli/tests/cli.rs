@@ -2,11 +2,13 @@
 //! frames) and the tiny fixture model: every bad input exits non-zero with a message naming the
 //! file and line or frame, and results computed before an error are kept. `MAN_GT` is the first
 //! 10 lines of OTB_Man's groundtruth_rect.txt (OTB-100).
+mod common;
+
+use common::{bin, command, repo, runtimes, Runtime};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 
-const BIN: &str = env!("CARGO_BIN_EXE_spiketrack");
 const MAN_GT: [&str; 10] = [
     "69,48,26,39",
     "70,50,26,39",
@@ -52,12 +54,6 @@ fn otb_sequence(name: &str, gt: &[&str]) -> PathBuf {
     }
     std::fs::write(d.join("groundtruth_rect.txt"), gt.join("\n") + "\n").unwrap();
     d
-}
-
-/// The native binary under test: this build's, or `SPIKETRACK_BIN` (to run these tests against
-/// another build, e.g. an older one).
-fn bin() -> PathBuf {
-    std::env::var_os("SPIKETRACK_BIN").map_or_else(|| PathBuf::from(BIN), PathBuf::from)
 }
 
 fn run<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Output {
@@ -488,57 +484,6 @@ fn default_model_is_embedded_and_tracks() {
 // bounds (12-15) are checked natively and, when SPIKETRACK_WASM names the wasm32-wasip1 build
 // (tests/cli/run.sh sets it), under node:wasi and wasmtime too; natively the child's peak RSS is
 // measured (GNU time) and bounded where memory is the point.
-
-/// Where the binary runs.
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum Runtime {
-    Native,
-    Node,
-    Wasmtime,
-}
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
-
-fn wasm() -> Option<PathBuf> {
-    std::env::var_os("SPIKETRACK_WASM")
-        .filter(|p| !p.is_empty())
-        .map(PathBuf::from)
-}
-
-/// Native, and both WASI runtimes when `SPIKETRACK_WASM` names the .wasm.
-fn runtimes() -> Vec<Runtime> {
-    match wasm() {
-        Some(w) => {
-            assert!(w.is_file(), "SPIKETRACK_WASM={} is not a file", w.display());
-            vec![Runtime::Native, Runtime::Node, Runtime::Wasmtime]
-        }
-        None => {
-            eprintln!("WASI runs skipped: SPIKETRACK_WASM is not set (tests/cli/run.sh sets it)");
-            vec![Runtime::Native]
-        }
-    }
-}
-
-fn command(rt: Runtime) -> Command {
-    match rt {
-        Runtime::Native => Command::new(bin()),
-        Runtime::Node => {
-            let mut c = Command::new("node");
-            c.args(["--no-warnings", "--no-turbo-fast-api-calls"])
-                .arg(repo().join("tests/wasi/run.mjs"))
-                .arg(wasm().unwrap());
-            c
-        }
-        Runtime::Wasmtime => {
-            let mut c = Command::new("python3");
-            c.arg(repo().join("tests/wasi/run_wasmtime.py"))
-                .arg(wasm().unwrap());
-            c
-        }
-    }
-}
 
 /// GNU time, which measures a child's peak RSS. (wait4 on our own child would not do: a child
 /// spawned from this process inherits its peak RSS, the test harness's, through exec.)

@@ -3,63 +3,17 @@
 //! file, the same samples as raw PCM and as a WAV stream on stdin give the same lines; every bad
 //! input exits 1 with a message naming the input. Natively, and under node:wasi and wasmtime when
 //! `SPIKETRACK_WASM` names the wasm32-wasip1 build (tests/cli/run.sh sets it), with identical output.
+mod common;
+
+use common::{command, repo, runtimes, Runtime};
 use std::io::Write;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
-
-#[derive(Clone, Copy, Debug, PartialEq)]
-enum Runtime {
-    Native,
-    Node,
-    Wasmtime,
-}
-
-fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
-}
+use std::path::PathBuf;
+use std::process::{Output, Stdio};
 
 fn clip(name: &str) -> PathBuf {
     repo()
         .join("crate/spiketrack/tests/fixtures/audio")
         .join(name)
-}
-
-fn wasm() -> Option<PathBuf> {
-    std::env::var_os("SPIKETRACK_WASM")
-        .filter(|p| !p.is_empty())
-        .map(PathBuf::from)
-}
-
-fn runtimes() -> Vec<Runtime> {
-    match wasm() {
-        Some(w) => {
-            assert!(w.is_file(), "SPIKETRACK_WASM={} is not a file", w.display());
-            vec![Runtime::Native, Runtime::Node, Runtime::Wasmtime]
-        }
-        None => {
-            eprintln!("WASI runs skipped: SPIKETRACK_WASM is not set (tests/cli/run.sh sets it)");
-            vec![Runtime::Native]
-        }
-    }
-}
-
-fn command(rt: Runtime) -> Command {
-    match rt {
-        Runtime::Native => Command::new(env!("CARGO_BIN_EXE_spiketrack")),
-        Runtime::Node => {
-            let mut c = Command::new("node");
-            c.args(["--no-warnings", "--no-turbo-fast-api-calls"])
-                .arg(repo().join("tests/wasi/run.mjs"))
-                .arg(wasm().unwrap());
-            c
-        }
-        Runtime::Wasmtime => {
-            let mut c = Command::new("python3");
-            c.arg(repo().join("tests/wasi/run_wasmtime.py"))
-                .arg(wasm().unwrap());
-            c
-        }
-    }
 }
 
 fn run(rt: Runtime, args: &[&str], stdin: Option<&[u8]>) -> Output {
