@@ -194,6 +194,27 @@ const OTB_MAN_GT: [[f64; 4]; 10] = [
     [71.0, 50.0, 26.0, 39.0],
 ];
 
+/// Observes fixture frame 1, initialises on frame 2 from the ground truth and tracks frames 3-10:
+/// the IoU of each box to the ground truth, their mean and the worst.
+fn otb_man_ious(t: &mut Tracker) -> (Vec<f64>, f64, f64) {
+    let gt = |i: usize| {
+        BBox::new(
+            OTB_MAN_GT[i][0],
+            OTB_MAN_GT[i][1],
+            OTB_MAN_GT[i][2],
+            OTB_MAN_GT[i][3],
+        )
+    };
+    with_frame(0, |f| t.observe(f).unwrap());
+    with_frame(1, |f| t.init(f, gt(1)).unwrap());
+    let ious: Vec<f64> = (2..10)
+        .map(|i| with_frame(i, |f| t.track(f).unwrap()).bbox.iou(&gt(i)))
+        .collect();
+    let mean = ious.iter().sum::<f64>() / ious.len() as f64;
+    let worst = ious.iter().cloned().fold(1.0, f64::min);
+    (ious, mean, worst)
+}
+
 /// The shipped model in its default mode (`Mode::snn(T)`: the time-stepped clock with the model's
 /// memory neurons) on the fixture frames: the accuracy floor, mean and worst IoU to the ground truth
 /// of frames 3-10 (tracking from the box on frame 2; the model's time-stepped accuracy floor).
@@ -204,21 +225,7 @@ fn shipped_time_stepped_snn_holds_otb_man() {
     let neuron = m.config.snn.neuron;
     let mut snn = Tracker::with_model_config(m, Mode::snn(t)).unwrap();
     assert_eq!(snn.mode(), Mode::snn(t));
-    let gt = |i: usize| {
-        BBox::new(
-            OTB_MAN_GT[i][0],
-            OTB_MAN_GT[i][1],
-            OTB_MAN_GT[i][2],
-            OTB_MAN_GT[i][3],
-        )
-    };
-    with_frame(0, |f| snn.observe(f).unwrap());
-    with_frame(1, |f| snn.init(f, gt(1)).unwrap());
-    let ious: Vec<f64> = (2..10)
-        .map(|i| with_frame(i, |f| snn.track(f).unwrap()).bbox.iou(&gt(i)))
-        .collect();
-    let mean = ious.iter().sum::<f64>() / ious.len() as f64;
-    let worst = ious.iter().cloned().fold(1.0, f64::min);
+    let (ious, mean, worst) = otb_man_ious(&mut snn);
     println!("time-stepped T = {t}, {neuron:?} neurons: IoU to the ground truth {ious:.3?}, mean {mean:.3}");
     // measured: memory neurons 0.785 mean (0.708 worst, the box drifting off slowly); the same
     // weights with plain IF neurons 0.592 (0.493), which this floor rejects
@@ -238,21 +245,7 @@ fn hybrid_model_holds_otb_man_on_the_clock() {
     assert!(m.config.architecture.fusion.is_none());
     let t = m.config.snn.timesteps;
     let mut snn = Tracker::with_model_config(m, Mode::snn(t)).unwrap();
-    let gt = |i: usize| {
-        BBox::new(
-            OTB_MAN_GT[i][0],
-            OTB_MAN_GT[i][1],
-            OTB_MAN_GT[i][2],
-            OTB_MAN_GT[i][3],
-        )
-    };
-    with_frame(0, |f| snn.observe(f).unwrap());
-    with_frame(1, |f| snn.init(f, gt(1)).unwrap());
-    let ious: Vec<f64> = (2..10)
-        .map(|i| with_frame(i, |f| snn.track(f).unwrap()).bbox.iou(&gt(i)))
-        .collect();
-    let mean = ious.iter().sum::<f64>() / ious.len() as f64;
-    let worst = ious.iter().cloned().fold(1.0, f64::min);
+    let (ious, mean, worst) = otb_man_ious(&mut snn);
     println!(
         "hybrid model, time-stepped T = {t}: IoU to the ground truth {ious:.3?}, mean {mean:.3}"
     );
