@@ -26,7 +26,6 @@ import time
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
@@ -79,7 +78,7 @@ def main():
     batches = [tuple(torch.from_numpy(v) for v in g.sample(8)[:4]) for _ in range(a.batches)]
 
     def loss(c, r, rc, rr):
-        return float(F.mse_loss(c, rc) + F.mse_loss(torch.log(r), torch.log(rr)))
+        return float(hybrid.loss_fn(c, r, rc, rr))
 
     lines = ['| method | T | held-out loss | spikes per neuron and step |', '|---|---|---|---|']
     with torch.no_grad():
