@@ -2,7 +2,7 @@
 // No framework, no build step beyond web/build.sh (the wasm package in web/pkg).
 //
 // State for tests and debugging is on `window.spiketrack`: `log` holds one entry per tracked frame
-// ({n, box, score, energy_j, ann_energy_j, macs, acs, membrane_updates, ms, tag}; ms: the tracker's own stage times summed). With `?tags=1` the page reads a 16-bit frame index
+// ({n, box, score, phase, energy_j, ann_energy_j, macs, acs, membrane_updates, ms, tag}; ms: the tracker's own stage times summed). With `?tags=1` the page reads a 16-bit frame index
 // drawn into the frame's top-left corner (16 cells of 4x4 px, most significant first, white = 1), as
 // the end-to-end test's synthetic camera clips carry; a real camera has no tags.
 import { RobotLink } from './robot.js';
@@ -10,11 +10,9 @@ import { setupAudio } from './audio.js';
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
-const LOST_SCORE = 0.3; // below this for LOST_FRAMES frames: the target is lost, the robot gets zero
-const LOST_FRAMES = 10;
 const state = {
   worker: null, configured: null, inFlight: false, stream: null, frames: 0, tracked: 0,
-  lastResultAt: 0, fps: 0, lowScore: 0, phase: 'idle', tag: null, log: [], errors: [],
+  lastResultAt: 0, fps: 0, phase: 'idle', tag: null, log: [], errors: [],
 };
 window.spiketrack = state;
 
@@ -82,8 +80,9 @@ function onWorkerMessage(e) {
   } else if (m.type === 'frame') {
     state.inFlight = false;
     state.phase = m.phase;
-    if (m.result) onResult(m);
-    else if (m.phase === 'idle') drawOverlay(null);
+    if (m.record && m.record.score !== null) onResult(m);
+    else drawOverlay(null);
+    if (m.phase === 'idle' && link.following && !(state.audio && state.audio.turning)) link.zero();
   }
 }
 
@@ -169,7 +168,8 @@ function onVideoFrame() {
     state.tag = params.get('tags') === '1' ? readTag(img.data, w) : null;
     state.inFlight = true;
     const buf = img.data.buffer;
-    state.worker.postMessage({ type: 'frame', id: state.frames, width: w, height: h, rgba: buf, views: true }, [buf]);
+    state.worker.postMessage({ type: 'frame', id: state.frames, width: w, height: h, rgba: buf, views: true,
+                               t_s: performance.now() / 1000 }, [buf]);
   }
   scheduleFrame();
 }
@@ -206,11 +206,10 @@ overlay.addEventListener('pointerup', (e) => {
 });
 
 function select(box) {
-  state.lowScore = 0;
   state.log = [];
   state.selected = box;
   state.worker.postMessage({ type: 'select', box });
-  $('hint').textContent = 'Tracking (the first two frames initialise motion and the template).';
+  $('hint').textContent = 'Tracking (the next frame gives the template, with the motion since the frame before).';
 }
 
 function drawOverlay(r) {
@@ -220,27 +219,29 @@ function drawOverlay(r) {
     overlayCtx.strokeStyle = '#ff0';
     overlayCtx.strokeRect(drag.a.x, drag.a.y, drag.b.x - drag.a.x, drag.b.y - drag.a.y);
   }
-  if (r) {
-    overlayCtx.strokeStyle = state.lowScore > 0 ? '#f80' : '#0f0';
-    overlayCtx.strokeRect(r.x, r.y, r.w, r.h);
+  if (r && r.box) {
+    const [x, y, w, h] = r.box;
+    overlayCtx.strokeStyle = r.phase === 'lost' ? '#f80' : '#0f0';
+    overlayCtx.strokeRect(x, y, w, h);
     overlayCtx.fillStyle = overlayCtx.strokeStyle;
     overlayCtx.font = '14px system-ui';
-    overlayCtx.fillText(r.score.toFixed(2), r.x, Math.max(12, r.y - 4));
+    overlayCtx.fillText(`${r.score.toFixed(2)} ${r.phase}`, x, Math.max(12, y - 4));
   }
 }
 
 const si = (v) => (v >= 1e6 ? `${(v / 1e6).toFixed(1)} M` : v >= 1e3 ? `${(v / 1e3).toFixed(1)} k` : `${v}`);
+// One record per tracked frame (the core's per-frame record; its `phase` carries the lost-target
+// rule, defined once in the core's Session).
 function onResult(m) {
-  const r = m.result;
+  const r = m.record;
   const now = performance.now();
   if (state.lastResultAt) state.fps = state.fps ? 0.9 * state.fps + 0.1 * (1000 / (now - state.lastResultAt)) : 1000 / (now - state.lastResultAt);
   state.lastResultAt = now;
   state.tracked += 1;
-  state.lowScore = r.score < LOST_SCORE ? state.lowScore + 1 : 0;
-  state.log.push({ n: state.tracked, tag: state.tag, box: [r.x, r.y, r.w, r.h], score: r.score,
+  const ms = r.ms.crop + r.ms.motion + r.ms.fusion + r.ms.network + r.ms.decode;
+  state.log.push({ n: state.tracked, tag: state.tag, box: r.box, score: r.score, phase: r.phase,
                    energy_j: r.energy_j, ann_energy_j: r.ann_energy_j,
-                   macs: r.macs, acs: r.acs, membrane_updates: r.membrane_updates,
-                   ms: r.crop_ms + r.motion_ms + r.fusion_ms + r.network_ms + r.decode_ms });
+                   macs: r.macs, acs: r.acs, membrane_updates: r.membrane_updates, ms });
   drawOverlay(r);
   $('s-fps').textContent = state.fps.toFixed(1);
   $('s-score').textContent = r.score.toFixed(3);
@@ -250,14 +251,14 @@ function onResult(m) {
     + ` the ANN (${(r.ann_energy_j * 1e3).toFixed(3)} mJ)`;
   $('s-ops').textContent = `${si(r.macs)} / ${si(r.acs)} / ${si(r.membrane_updates)}`;
   $('s-spikes').textContent = si(r.spikes);
-  $('s-ms').textContent = `${r.crop_ms.toFixed(1)} / ${r.motion_ms.toFixed(1)} / ${r.fusion_ms.toFixed(1)} / ${r.network_ms.toFixed(1)}`;
+  $('s-ms').textContent = `${r.ms.crop.toFixed(1)} / ${r.ms.motion.toFixed(1)} / ${r.ms.fusion.toFixed(1)} / ${r.ms.network.toFixed(1)}`;
   if (m.motion) drawView($('motion'), new Uint8ClampedArray(m.motion), frameCanvas.width, frameCanvas.height);
   if (m.mask && m.maskSize) drawView($('mask'), new Uint8ClampedArray(m.mask), m.maskSize, m.maskSize);
-  if (state.lowScore >= LOST_FRAMES) {
+  if (r.phase === 'lost') {
     $('hint').textContent = 'Target lost (low score): the robot is told to stop. Drag a new box to re-select.';
     link.zero();
   } else if (link.following && !(state.audio && state.audio.turning)) { // a wake's turn has the robot
-    link.command(r.linear_x, r.angular_z);
+    link.command(r.cmd.linear_x, r.cmd.angular_z);
   }
   $('robot-cmd').textContent = link.following
     ? `v ${link.cmd.linear.x.toFixed(2)} m/s, w ${link.cmd.angular.z.toFixed(2)} rad/s` : '-';

@@ -1,61 +1,48 @@
-// The tracker's Web Worker: every computation is the wasm core's (web/pkg, built by web/build.sh).
+// The tracker's Web Worker: every computation is the wasm core's `Session` (web/pkg, built by
+// web/build.sh); this file only moves messages.
 // Messages in:  {type: 'configure', mode ('snn', 'snn:layerwise' or 'ann'), timesteps, fusion, model: null | {json, weights}}
-//               {type: 'select', box: {x, y, w, h}}  the next two frames initialise motion and the
-//                                                    template; tracking starts at the third
-//               {type: 'reset'}
-//               {type: 'frame', id, width, height, rgba: ArrayBuffer}  (transferred)
+//               {type: 'select', box: {x, y, w, h}}  the next frame gives the template (the frames
+//                                                    before it fed the motion source); tracking
+//                                                    starts on the one after
+//               {type: 'listen'} | {type: 'stop'} | {type: 'reset'}
+//               {type: 'wake', bearing_rad}          a wake from the audio worker (taken while listening)
+//               {type: 'odometry', yaw_rad}          NaN: none
+//               {type: 'tick', t_s}                  -> {type: 'turn', cmd} while turning
+//               {type: 'frame', id, width, height, rgba: ArrayBuffer, t_s, views}  (transferred)
 // Messages out: {type: 'ready', model, mode, timesteps, schedule, fusion}
-//               {type: 'frame', id, phase, result?, motion?, mask?, rgba}  (one reply per frame: back-pressure;
-//               the frame buffer is handed back for reuse)
+//               {type: 'frame', id, phase, record?, motion?, mask?, rgba}  (one reply per frame:
+//               back-pressure; `record` is the core's per-frame record; the buffer is handed back)
 //               {type: 'error', message, during}
-import init, { WebTracker } from './pkg/spiketrack_web.js';
+import init, { WebSession } from './pkg/spiketrack_web.js';
 
 const ready = init();
-let tracker = null;
-let phase = 'idle'; // idle -> observe -> init -> track
-let box = null;
+let session = null;
 
 function fail(during, e) {
   postMessage({ type: 'error', during, message: (e && e.message) || String(e) });
 }
 
 function configure(m) {
-  const old = tracker;
-  const t = m.model
-    ? new WebTracker(m.model.json, new Uint8Array(m.model.weights), m.mode, m.timesteps)
-    : WebTracker.default_model(m.mode, m.timesteps);
-  if (!m.fusion && t.fusion) t.enable_fusion(false);
-  tracker = t;
+  const old = session;
+  const s = m.model
+    ? new WebSession(m.model.json, new Uint8Array(m.model.weights), m.mode, m.timesteps)
+    : WebSession.default_model(m.mode, m.timesteps);
+  if (!m.fusion && s.fusion) s.enable_fusion(false);
+  session = s;
   if (old) old.free();
-  phase = 'idle';
-  postMessage({ type: 'ready', model: t.model_name, mode: t.mode, timesteps: t.timesteps, schedule: t.schedule, fusion: t.fusion });
+  postMessage({ type: 'ready', model: s.model_name, mode: s.mode, timesteps: s.timesteps, schedule: s.schedule, fusion: s.fusion });
 }
 
 function onFrame(m) {
-  const px = new Uint8Array(m.rgba);
-  const reply = { type: 'frame', id: m.id, phase };
-  if (!tracker) return reply;
-  if (phase === 'observe') {
-    tracker.observe(px, m.width, m.height);
-    phase = 'init';
-  } else if (phase === 'init') {
-    phase = 'idle'; // until init succeeds
-    tracker.init(px, m.width, m.height, box.x, box.y, box.w, box.h);
-    phase = 'track';
-  } else if (phase === 'track') {
-    const r = tracker.track(px, m.width, m.height);
-    reply.result = {
-      x: r.x, y: r.y, w: r.w, h: r.h, score: r.score, energy_j: r.energy_j, ann_energy_j: r.ann_energy_j,
-      macs: r.macs, acs: r.acs, membrane_updates: r.membrane_updates, spikes: r.spikes, crop_ms: r.crop_ms, motion_ms: r.motion_ms,
-      fusion_ms: r.fusion_ms, network_ms: r.network_ms, decode_ms: r.decode_ms, linear_x: r.linear_x, angular_z: r.angular_z,
-      bearing_rad: r.bearing_rad, distance_m: r.distance_m,
-    };
-    r.free();
-    if (m.views) {
-      reply.motion = tracker.motion_rgba().buffer;
-      reply.mask = tracker.mask_rgba().buffer;
-      reply.maskSize = tracker.mask_size;
-    }
+  const reply = { type: 'frame', id: m.id, phase: session ? session.phase : 'idle' };
+  if (!session) return reply;
+  const r = session.frame(new Uint8Array(m.rgba), m.width, m.height, m.t_s);
+  reply.record = r;
+  reply.phase = r.phase;
+  if (m.views && r.score !== null) {
+    reply.motion = session.motion_rgba().buffer;
+    reply.mask = session.mask_rgba().buffer;
+    reply.maskSize = session.mask_size;
   }
   return reply;
 }
@@ -70,20 +57,25 @@ onmessage = async (e) => {
   }
   try {
     if (m.type === 'configure') configure(m);
-    else if (m.type === 'select') { box = m.box; phase = 'observe'; }
-    else if (m.type === 'reset') { phase = 'idle'; if (tracker) tracker.reset(); }
-    else if (m.type === 'frame') {
+    else if (!session) return;
+    else if (m.type === 'select') session.select(m.box.x, m.box.y, m.box.w, m.box.h);
+    else if (m.type === 'reset') session.reset();
+    else if (m.type === 'listen') session.listen();
+    else if (m.type === 'stop') session.stop();
+    else if (m.type === 'wake') session.wake(m.bearing_rad);
+    else if (m.type === 'odometry') session.odometry(m.yaw_rad);
+    else if (m.type === 'tick') {
+      const cmd = session.tick(m.t_s);
+      if (cmd) postMessage({ type: 'turn', cmd, phase: session.phase });
+    } else if (m.type === 'frame') {
       let reply;
       try {
         reply = onFrame(m);
       } catch (err) {
-        const during = phase === 'idle' ? 'starting the track' : 'tracking';
-        phase = 'idle';
-        if (tracker) tracker.reset();
-        fail(during, err);
-        reply = { type: 'frame', id: m.id, phase: 'idle' };
+        // the session dropped the target: the page sends zero
+        fail(session.phase === 'idle' ? 'starting the track' : 'tracking', err);
+        reply = { type: 'frame', id: m.id, phase: session.phase };
       }
-      reply.phase = phase;
       reply.rgba = m.rgba;
       const transfer = [m.rgba];
       if (reply.motion) transfer.push(reply.motion);

@@ -5,8 +5,9 @@ use crate::model;
 use crate::source::{load_image, OwnedFrame, Sequence};
 use anyhow::{bail, Context, Result};
 use serde::Serialize;
+use spiketrack::session::{FrameRecord, Session, SessionConfig};
 use spiketrack::snn::Schedule;
-use spiketrack::{Mode, Track};
+use spiketrack::Mode;
 use std::io::Write;
 use std::path::PathBuf;
 
@@ -163,34 +164,43 @@ pub fn run(a: BenchArgs) -> Result<()> {
     let mut layer_table = String::new();
     for mode in modes {
         let mode_name = mode.label();
-        let mut tr = model::build_with(model::load(a.model.as_deref())?, mode, &a.motion)?;
+        let tr = model::build_with(model::load(a.model.as_deref())?, mode, &a.motion)?;
         let name = tr.model().config.name.clone();
-        tr.init(&views[0], init).context("init")?;
-        for k in 0..a.warmup {
-            tr.track(&views[1 + k % (views.len() - 1)])?;
-        }
-        let (mut tmpl, mut samples): (Vec<f64>, Vec<Track>) = (Vec::new(), Vec::new());
+        let energy_model = *tr.energy_model();
+        let mut session = Session::new(tr, SessionConfig::default())?;
+        let started = std::time::Instant::now();
+        session.set_clock(std::sync::Arc::new(move || {
+            started.elapsed().as_secs_f64() * 1e3
+        }));
+        // the template on frame 1, then the search frames: one rep
+        let rep = |session: &mut Session, n: usize| -> Result<(f64, Vec<FrameRecord>)> {
+            session.select(init)?;
+            let r = session.frame(&views[0], 0.0).context("init")?;
+            let out = (0..n)
+                .map(|k| session.frame(&views[1 + k % (views.len() - 1)], (k + 1) as f64 / 30.0))
+                .collect::<spiketrack::Result<Vec<_>>>()?;
+            Ok((r.ms.total, out))
+        };
+        rep(&mut session, a.warmup)?;
+        let (mut tmpl, mut samples): (Vec<f64>, Vec<FrameRecord>) = (Vec::new(), Vec::new());
         for _ in 0..a.reps {
-            let c = std::time::Instant::now();
-            tr.init(&views[0], init)?;
-            tmpl.push(c.elapsed().as_secs_f64() * 1e3);
-            for v in &views[1..] {
-                samples.push(tr.track(v)?);
-            }
+            let (t, s) = rep(&mut session, views.len() - 1)?;
+            tmpl.push(t);
+            samples.extend(s);
         }
-        let m = |f: &dyn Fn(&Track) -> f64| median(samples.iter().map(f).collect());
-        let total = m(&|t| t.timings.total_ms());
         if samples.is_empty() {
             bail!("no samples");
         }
+        let m = |f: &dyn Fn(&FrameRecord) -> f64| median(samples.iter().map(f).collect());
+        let total = m(&|t| t.ms.crop + t.ms.motion + t.ms.fusion + t.ms.network + t.ms.decode);
         if a.layers {
             layer_table.push_str(&layers_markdown(
                 &format!("{name}, {mode_name}"),
                 &samples,
-                &tr.model().config.tracker.energy,
+                &energy_model,
             ));
         }
-        let mean_u64 = |f: &dyn Fn(&Track) -> u64| {
+        let mean_u64 = |f: &dyn Fn(&FrameRecord) -> u64| {
             (samples.iter().map(|t| f(t) as f64).sum::<f64>() / samples.len() as f64).round() as u64
         };
         rows.push(Row {
@@ -199,20 +209,19 @@ pub fn run(a: BenchArgs) -> Result<()> {
             mode: mode_name,
             frame_size: [frames[0].width, frames[0].height],
             template_ms: median(tmpl),
-            crop_ms: m(&|t| t.timings.crop_ms),
-            motion_ms: m(&|t| t.timings.motion_ms),
-            fusion_ms: m(&|t| t.timings.fusion_ms),
-            backbone_ms: m(&|t| t.timings.backbone_ms),
-            head_ms: m(&|t| t.timings.head_ms),
-            decode_ms: m(&|t| t.timings.decode_ms),
+            crop_ms: m(&|t| t.ms.crop),
+            motion_ms: m(&|t| t.ms.motion),
+            fusion_ms: m(&|t| t.ms.fusion),
+            backbone_ms: m(&|t| t.ms.backbone),
+            head_ms: m(&|t| t.ms.head),
+            decode_ms: m(&|t| t.ms.decode),
             total_ms: total,
             fps: 1e3 / total,
-            macs: mean_u64(&|t| t.energy.macs),
-            acs: mean_u64(&|t| t.energy.acs),
-            membrane_updates: mean_u64(&|t| t.energy.membrane_updates),
-            spikes: mean_u64(&|t| t.energy.spikes),
-            energy_uj: samples.iter().map(|t| t.energy.joules).sum::<f64>() / samples.len() as f64
-                * 1e6,
+            macs: mean_u64(&|t| t.macs),
+            acs: mean_u64(&|t| t.acs),
+            membrane_updates: mean_u64(&|t| t.membrane_updates),
+            spikes: mean_u64(&|t| t.spikes),
+            energy_uj: samples.iter().map(|t| t.energy_j).sum::<f64>() / samples.len() as f64 * 1e6,
             samples: samples.len(),
         });
     }
@@ -233,7 +242,11 @@ pub fn run(a: BenchArgs) -> Result<()> {
 }
 
 /// Per-layer means over `samples` (the search pass of each frame) as a markdown table.
-fn layers_markdown(title: &str, samples: &[Track], model: &spiketrack::EnergyModel) -> String {
+fn layers_markdown(
+    title: &str,
+    samples: &[FrameRecord],
+    model: &spiketrack::EnergyModel,
+) -> String {
     let n = samples.len().max(1) as f64;
     let mut s = format!(
         "\n{title}: per layer, mean per search frame (energy = 4.6 pJ x MACs + 0.9 pJ x (ACs + membrane updates), the model's constants)\n\n| layer | MACs | synaptic ACs | membrane updates | spikes / neuron / step | energy µJ |\n|---|---|---|---|---|---|\n"
@@ -241,8 +254,8 @@ fn layers_markdown(title: &str, samples: &[Track], model: &spiketrack::EnergyMod
     let Some(first) = samples.first() else {
         return s;
     };
-    for (i, l) in first.energy.ops.layers.iter().enumerate() {
-        let all = || samples.iter().filter_map(|t| t.energy.ops.layers.get(i));
+    for (i, l) in first.ops.layers.iter().enumerate() {
+        let all = || samples.iter().filter_map(|t| t.ops.layers.get(i));
         let macs = all().map(|l| l.macs as f64).sum::<f64>() / n;
         let acs = all().map(|l| l.acs as f64).sum::<f64>() / n;
         let upd = all().map(|l| l.membrane_updates as f64).sum::<f64>() / n;

@@ -9,7 +9,8 @@ use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
 use spiketrack::eval::vot::{self, Entry, Step, SupervisedConfig, Supervisor, VotScore};
 use spiketrack::eval::{otb, text, vot_overlap, Region};
-use spiketrack::{BBox, Tracker};
+use spiketrack::session::{Session, SessionConfig};
+use spiketrack::BBox;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -194,7 +195,10 @@ fn run_tracker(
             mode,
             timesteps,
             motion,
-        } => Some(model::build(model.as_deref(), mode, *timesteps, motion)?),
+        } => Some(Session::new(
+            model::build(model.as_deref(), mode, *timesteps, motion)?,
+            SessionConfig::default(),
+        )?),
         Source::Files(d) if !d.is_dir() => bail!("results folder {} does not exist", d.display()),
         Source::Files(_) => None,
     };
@@ -296,25 +300,32 @@ fn create(dir: &Path, file: &str) -> Result<std::io::LineWriter<std::fs::File>> 
     ))
 }
 
-fn otb_run(t: &mut Tracker, seq: &Sequence, out: &Path, pr: &mut Progress) -> Result<SeqResult> {
+/// One-pass evaluation: the session starts on frame 1's ground truth (no frame before it: an empty
+/// motion map) and tracks every later frame.
+fn otb_run(t: &mut Session, seq: &Sequence, out: &Path, pr: &mut Progress) -> Result<SeqResult> {
     let gt = seq.gt()?;
     let mut file = create(out, &format!("{}.txt", seq.name))?;
     let mut boxes = Vec::with_capacity(gt.len());
     let mut busy = 0.0;
+    t.reset();
     for (i, path) in seq.frames.iter().enumerate() {
         let frame = load_image(path)?;
         let view = frame.view().with_context(|| path.display().to_string())?;
         let clock = std::time::Instant::now();
-        let b = if i == 0 {
-            let b = gt[0].bbox();
-            t.init(&view, b)
-                .with_context(|| format!("{}: cannot start on {b}", path.display()))?;
-            b
-        } else {
-            t.track(&view)
-                .with_context(|| path.display().to_string())?
-                .bbox
-        };
+        if i == 0 {
+            t.select(gt[0].bbox())?;
+        }
+        let r = t.frame(&view, i as f64 / 30.0).with_context(|| {
+            if i == 0 {
+                format!("{}: cannot start on {}", path.display(), gt[0].bbox())
+            } else {
+                path.display().to_string()
+            }
+        })?;
+        let [x, y, w, h] = r
+            .bbox
+            .ok_or_else(|| anyhow!("{}: the session lost its box", path.display()))?;
+        let b = BBox::new(x, y, w, h);
         busy += clock.elapsed().as_secs_f64();
         writeln!(file, "{}", text::otb_line(&b))?;
         boxes.push(b);
@@ -335,7 +346,9 @@ fn otb_score(seq: &Sequence, boxes: Vec<BBox>, fps: f64) -> Result<SeqResult> {
     })
 }
 
-fn vot_run(t: &mut Tracker, seq: &Sequence, out: &Path, pr: &mut Progress) -> Result<SeqResult> {
+/// VOT's supervised experiment: the session re-starts on the ground truth after each failure; the
+/// frame before a re-start goes through the session idle, priming the motion source.
+fn vot_run(t: &mut Session, seq: &Sequence, out: &Path, pr: &mut Progress) -> Result<SeqResult> {
     let gt = seq.gt()?;
     let bounds = frame_size(seq)?;
     let config = SupervisedConfig::default();
@@ -353,24 +366,29 @@ fn vot_run(t: &mut Tracker, seq: &Sequence, out: &Path, pr: &mut Progress) -> Re
         let path = &seq.frames[i];
         let frame = load_image(path)?;
         let view = frame.view().with_context(|| path.display().to_string())?;
-        if init && i > 0 && t.fusion_enabled() {
-            // the frame before a (re-)initialisation primes the motion source
-            let prev = load_image(&seq.frames[i - 1])?;
-            t.observe(&prev.view()?)
-                .with_context(|| seq.frames[i - 1].display().to_string())?;
+        let t_s = i as f64 / 30.0;
+        if init {
+            t.reset();
+            if i > 0 && t.tracker().fusion_enabled() {
+                let prev = load_image(&seq.frames[i - 1])?;
+                t.frame(&prev.view()?, t_s - 1.0 / 30.0)
+                    .with_context(|| seq.frames[i - 1].display().to_string())?;
+            }
         }
         let clock = std::time::Instant::now();
         if init {
             let b = gt[i].bbox();
-            t.init(&view, b)
+            t.select(b)?;
+            t.frame(&view, t_s)
                 .with_context(|| format!("{}: cannot start on {b}", path.display()))?;
             sup.initialised();
         } else {
-            let b = t
-                .track(&view)
+            let [x, y, w, h] = t
+                .frame(&view, t_s)
                 .with_context(|| path.display().to_string())?
-                .bbox;
-            let r = Region::Rect(b);
+                .bbox
+                .ok_or_else(|| anyhow!("{}: the session lost its box", path.display()))?;
+            let r = Region::Rect(BBox::new(x, y, w, h));
             let o = vot_overlap(Some(&r), Some(&gt[i]), Some(bounds));
             sup.tracked(Some(r), o);
         }

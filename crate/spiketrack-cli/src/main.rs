@@ -45,6 +45,34 @@ struct ModelArgs {
     motion: model::MotionOpts,
 }
 
+/// Camera and target settings of the pursuit controller; unset ones keep
+/// `spiketrack::control::PursuitConfig::default()` (the one home of the defaults).
+#[derive(clap::Args, Clone)]
+pub struct PursuitArgs {
+    /// Camera horizontal field of view, degrees (default 60).
+    #[arg(long)]
+    hfov: Option<f64>,
+    /// Assumed real height of the target, metres (default 1.7).
+    #[arg(long)]
+    target_height: Option<f64>,
+    /// Stop distance of the pursuit controller, metres (default 1.5).
+    #[arg(long)]
+    stop_distance: Option<f64>,
+}
+
+impl PursuitArgs {
+    /// The controller's settings: the defaults with the given values.
+    pub fn config(&self) -> spiketrack::control::PursuitConfig {
+        let d = spiketrack::control::PursuitConfig::default();
+        spiketrack::control::PursuitConfig {
+            hfov_deg: self.hfov.unwrap_or(d.hfov_deg),
+            target_height_m: self.target_height.unwrap_or(d.target_height_m),
+            stop_distance_m: self.stop_distance.unwrap_or(d.stop_distance_m),
+            ..d
+        }
+    }
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// Track one target through a sequence folder (OTB or VOT layout), an image folder, or a Y4M
@@ -54,9 +82,14 @@ enum Command {
         input: String,
         #[command(flatten)]
         model: ModelArgs,
-        /// Initial box x,y,w,h (0-based, top-left; default: the first ground-truth box).
+        /// Initial box x,y,w,h (0-based, top-left; default: the ground-truth box of --init-frame).
         #[arg(long)]
         init: Option<String>,
+        /// The frame (0-based) the initial box belongs to: the template is taken from it, frames
+        /// before it only feed the motion source (1 = the paper's manual start: motion from frame
+        /// 1, the box on frame 2, tracking from frame 3). OTB/VOT start on 0.
+        #[arg(long, default_value_t = 0)]
+        init_frame: usize,
         /// Write one x,y,w,h line per frame (OTB result format; the first line is the init box).
         #[arg(long)]
         output: Option<PathBuf>,
@@ -70,21 +103,15 @@ enum Command {
         /// Column order of --events: txyp or xytp.
         #[arg(long, default_value = "txyp")]
         event_order: String,
-        /// Frame rate that places frame k at t = k / fps seconds for --events.
+        /// The frame clock: frame k is at t = k / fps seconds (the records' `t_s`; the intervals
+        /// --events are split into).
         #[arg(long, default_value_t = 30.0)]
         fps: f64,
         /// Save per-frame views (motion map, fusion mask) as PNGs in this folder.
         #[arg(long)]
         views: Option<PathBuf>,
-        /// Camera horizontal field of view (degrees) for the velocity command in --json.
-        #[arg(long, default_value_t = 60.0)]
-        hfov: f64,
-        /// Assumed real height of the target (metres) for the distance in --json.
-        #[arg(long, default_value_t = 1.7)]
-        target_height: f64,
-        /// Stop distance (metres) of the pursuit controller.
-        #[arg(long, default_value_t = 1.5)]
-        stop_distance: f64,
+        #[command(flatten)]
+        pursuit: PursuitArgs,
     },
     /// Evaluate on a dataset: OTB one-pass (success, precision) or VOT supervised (accuracy,
     /// robustness, EAO); writes result files, a markdown table and SVG plots.
@@ -133,15 +160,14 @@ fn run(cli: Cli) -> Result<()> {
             input,
             model,
             init,
+            init_frame,
             output,
             json,
             events,
             event_order,
             fps,
             views,
-            hfov,
-            target_height,
-            stop_distance,
+            pursuit,
         } => track::run(track::TrackArgs {
             input,
             model: model.model,
@@ -149,18 +175,15 @@ fn run(cli: Cli) -> Result<()> {
             timesteps: model.timesteps,
             motion: model.motion,
             init: init.as_deref().map(track::parse_box).transpose()?,
+            init_frame,
             output,
             json,
             events: events
                 .map(|p| track::EventInput::new(p, &event_order, fps))
                 .transpose()?,
             views,
-            pursuit: spiketrack::control::PursuitConfig {
-                hfov_deg: hfov,
-                target_height_m: target_height,
-                stop_distance_m: stop_distance,
-                ..Default::default()
-            },
+            pursuit: pursuit.config(),
+            fps,
         }),
         Command::Eval {
             dataset,

@@ -70,7 +70,7 @@ pub fn mode_spec(mode: &str, schedule: Option<&str>) -> String {
 
 /// A tracker over `model` with its shipped hyper-parameters and a wall clock for stage timings.
 pub fn tracker(model: SiamRpn, mode: Mode) -> Result<Tracker> {
-    let mut t = Tracker::with_model_config(model, mode)?;
+    let mut t = Tracker::new(model, mode)?;
     let t0 = std::time::Instant::now();
     t.set_clock(Box::new(move || t0.elapsed().as_secs_f64() * 1e3));
     Ok(t)

@@ -2,10 +2,10 @@
 use crate::model;
 use crate::source::{load_image, OwnedFrame, Sequence, Y4m};
 use anyhow::{anyhow, bail, Context, Result};
-use serde::Serialize;
 use spiketrack::eval::text;
 use spiketrack::motion::events::{self, ColumnOrder, Event, EventAccumulator};
-use spiketrack::{BBox, Track, Tracker};
+use spiketrack::session::{PhaseName, Session, SessionConfig};
+use spiketrack::{BBox, Tracker};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -17,11 +17,15 @@ pub struct TrackArgs {
     pub timesteps: Option<u32>,
     pub motion: model::MotionOpts,
     pub init: Option<BBox>,
+    /// The frame (0-based) the initial box belongs to; frames before it only feed the motion source.
+    pub init_frame: usize,
     pub output: Option<PathBuf>,
     pub json: bool,
     pub events: Option<EventInput>,
     pub views: Option<PathBuf>,
     pub pursuit: spiketrack::control::PursuitConfig,
+    /// The frame clock: frame k is at k / fps seconds (records' `t_s`, `--events` intervals).
+    pub fps: f64,
 }
 
 /// `--events`: a text event stream and the frame clock that splits it.
@@ -58,7 +62,7 @@ fn frame_time(k: usize, fps: f64) -> f64 {
 }
 
 /// Writes the motion map and fusion masks of the last frame as PNGs.
-fn save_views(dir: &Path, i: usize, t: &Tracker) -> Result<()> {
+fn save_views(dir: &Path, i: usize, phase: PhaseName, t: &Tracker) -> Result<()> {
     let v = t.views();
     let save = |name: String, w: usize, h: usize, px: Vec<u8>, grey: bool| -> Result<()> {
         let p = dir.join(name);
@@ -79,10 +83,10 @@ fn save_views(dir: &Path, i: usize, t: &Tracker) -> Result<()> {
             false,
         )?;
     }
-    let mask = if i == 0 {
-        &v.template_mask
-    } else {
-        &v.search_mask
+    let mask = match phase {
+        PhaseName::Initialising => &v.template_mask,
+        PhaseName::Tracking | PhaseName::Holding | PhaseName::Lost => &v.search_mask,
+        _ => &None,
     };
     if let Some(m) = mask {
         let (h, w) = m.dim();
@@ -95,44 +99,6 @@ fn save_views(dir: &Path, i: usize, t: &Tracker) -> Result<()> {
         )?;
     }
     Ok(())
-}
-
-/// One line of `--json` output.
-#[derive(Serialize)]
-struct FrameReport<'a> {
-    frame: usize,
-    #[serde(rename = "box")]
-    bbox: [f64; 4],
-    /// `None` on the initialisation frame.
-    score: Option<f32>,
-    energy_j: f64,
-    macs: u64,
-    acs: u64,
-    spikes: u64,
-    /// Membrane updates (one add per IF neuron per step; in `energy_j` at the AC energy).
-    membrane_updates: u64,
-    ms: Stages,
-    mode: &'a str,
-    /// SNN simulation length (absent for the ANN).
-    #[serde(skip_serializing_if = "Option::is_none")]
-    timesteps: Option<u32>,
-    /// The SNN schedule that made this frame's numbers: `time_stepped` or `layerwise`.
-    #[serde(skip_serializing_if = "Option::is_none")]
-    schedule: Option<&'static str>,
-    /// The pursuit controller's velocity command for this frame (REP 103: m/s, rad/s).
-    cmd: spiketrack::control::Twist,
-    /// Bearing (rad, positive right) and distance (m) of the target, when usable.
-    target: Option<spiketrack::control::TargetGeometry>,
-}
-
-#[derive(Serialize, Default)]
-struct Stages {
-    crop: f64,
-    motion: f64,
-    fusion: f64,
-    network: f64,
-    decode: f64,
-    total: f64,
 }
 
 /// Parses `x,y,w,h`.
@@ -182,31 +148,34 @@ impl Frames {
     }
 }
 
-fn bbox_arr(b: &BBox) -> [f64; 4] {
-    [b.x, b.y, b.w, b.h]
-}
-
 /// Runs `track`; results written before an error are kept (each line is flushed).
 pub fn run(args: TrackArgs) -> Result<()> {
-    let (mut frames, gt_init) = if args.input == "-" {
+    if !(args.fps.is_finite() && args.fps > 0.0) {
+        bail!("--fps {} must be positive", args.fps);
+    }
+    let (mut frames, gt) = if args.input == "-" {
         let y = Y4m::new(std::io::BufReader::new(std::io::stdin())).context("stdin")?;
         (Frames::Stream(Box::new(y)), None)
     } else {
         let seq = Sequence::open(Path::new(&args.input))?;
-        let init = seq
-            .groundtruth
-            .as_ref()
-            .and_then(|g| g.first())
-            .map(|r| r.bbox());
-        (Frames::Files(seq.frames), init)
+        (Frames::Files(seq.frames), seq.groundtruth)
     };
-    let init = args.init.or(gt_init).ok_or_else(|| {
-        anyhow!(
-            "{}: no ground truth to start from; pass --init x,y,w,h",
-            args.input
-        )
-    })?;
-    let mut tracker = model::build(
+    let k0 = args.init_frame;
+    let init = match args.init {
+        Some(b) => b,
+        None => gt
+            .as_ref()
+            .and_then(|g| g.get(k0))
+            .map(|r| r.bbox())
+            .ok_or_else(|| {
+                anyhow!(
+                    "{}: no ground truth for frame {} to start from; pass --init x,y,w,h",
+                    args.input,
+                    k0 + 1
+                )
+            })?,
+    };
+    let tracker = model::build(
         args.model.as_deref(),
         &args.mode,
         args.timesteps,
@@ -221,8 +190,16 @@ pub fn run(args: TrackArgs) -> Result<()> {
         }
         None => None,
     };
+    let cfg = SessionConfig {
+        pursuit: args.pursuit.clone(),
+        ..SessionConfig::default()
+    };
+    let mut session = Session::new(tracker, cfg)?;
+    let started = std::time::Instant::now();
+    session.set_clock(std::sync::Arc::new(move || {
+        started.elapsed().as_secs_f64() * 1e3
+    }));
     let mut acc: Option<EventAccumulator> = None;
-    let mut pursuit = spiketrack::control::Pursuit::new(args.pursuit.clone())?;
     if let Some(d) = &args.views {
         std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
     }
@@ -233,14 +210,7 @@ pub fn run(args: TrackArgs) -> Result<()> {
         None => None,
     };
     let stdout = std::io::stdout();
-    let mode = tracker.mode();
-    let mode_name = if mode == spiketrack::Mode::Ann {
-        "ann"
-    } else {
-        "snn"
-    };
     let mut i = 0;
-    let started = std::time::Instant::now();
     while let Some((frame, label)) = frames.next(i)? {
         let view = frame.view().with_context(|| label.clone())?;
         // the event map of this frame's interval ((k-1)/fps, k/fps] (frame 0: everything up to 0)
@@ -258,61 +228,43 @@ pub fn run(args: TrackArgs) -> Result<()> {
             }
             None => None,
         };
-        let report = if i == 0 {
+        if i == k0 {
             check_init(&init, &frame, &label)?;
-            let t = std::time::Instant::now();
-            match &map {
-                Some(m) => tracker.init_with_motion(&view, init, m),
-                None => tracker.init(&view, init),
-            }
-            .with_context(|| format!("{label}: cannot start on {init}"))?;
-            let ops = tracker.template_ops().cloned().unwrap_or_default();
-            let e = spiketrack::Energy::from_ops(ops, &tracker.model().config.tracker.energy);
-            FrameReport {
-                frame: 0,
-                bbox: bbox_arr(&init),
-                score: None,
-                energy_j: e.joules,
-                macs: e.macs,
-                acs: e.acs,
-                spikes: e.spikes,
-                membrane_updates: e.membrane_updates,
-                ms: Stages {
-                    total: t.elapsed().as_secs_f64() * 1e3,
-                    ..Stages::default()
-                },
-                mode: mode_name,
-                timesteps: timesteps_of(mode),
-                schedule: mode.schedule().map(|s| s.name()),
-                cmd: spiketrack::control::Twist::default(),
-                target: None,
-            }
-        } else {
-            let t: Track = match &map {
-                Some(m) => tracker.track_with_motion(&view, m),
-                None => tracker.track(&view),
-            }
-            .with_context(|| label.clone())?;
-            let c = pursuit.update(Some((&t.bbox, t.score)), view.width(), view.height());
-            frame_report(i, &t, mode, c)
-        };
-        if let Some(d) = &args.views {
-            save_views(d, i, &tracker)?;
+            session.select(init)?;
         }
-        if let Some(o) = out.as_mut() {
-            let [x, y, w, h] = report.bbox;
+        let t_s = i as f64 / args.fps;
+        let rec = session
+            .frame_with_motion(&view, map.as_ref(), t_s)
+            .with_context(|| {
+                if i == k0 {
+                    format!("{label}: cannot start on {init}")
+                } else {
+                    label.clone()
+                }
+            })?;
+        if let Some(d) = &args.views {
+            save_views(d, i, rec.phase, session.tracker())?;
+        }
+        if let (Some(o), Some([x, y, w, h])) = (out.as_mut(), rec.bbox) {
             writeln!(o, "{}", text::otb_line(&BBox::new(x, y, w, h)))
                 .context("cannot write --output")?;
         }
         if args.json {
             let mut l = stdout.lock();
-            serde_json::to_writer(&mut l, &report)?;
+            serde_json::to_writer(&mut l, &rec)?;
             writeln!(l)?;
         }
         i += 1;
     }
     if i == 0 {
         bail!("{}: no frames", args.input);
+    }
+    if i <= k0 {
+        bail!(
+            "{}: {i} frames, fewer than --init-frame {} + 1",
+            args.input,
+            k0
+        );
     }
     if let Some(a) = acc.as_ref().filter(|a| a.dropped > 0) {
         eprintln!(
@@ -324,51 +276,9 @@ pub fn run(args: TrackArgs) -> Result<()> {
     eprintln!(
         "{i} frames in {secs:.2} s ({:.1} fps, {})",
         i as f64 / secs,
-        describe(&tracker)
+        describe(session.tracker())
     );
     Ok(())
-}
-
-fn frame_report(
-    i: usize,
-    t: &Track,
-    mode: spiketrack::Mode,
-    c: spiketrack::control::Command,
-) -> FrameReport<'static> {
-    FrameReport {
-        frame: i,
-        bbox: bbox_arr(&t.bbox),
-        score: Some(t.score),
-        energy_j: t.energy.joules,
-        macs: t.energy.macs,
-        acs: t.energy.acs,
-        spikes: t.energy.spikes,
-        membrane_updates: t.energy.membrane_updates,
-        ms: Stages {
-            crop: t.timings.crop_ms,
-            motion: t.timings.motion_ms,
-            fusion: t.timings.fusion_ms,
-            network: t.timings.network_ms,
-            decode: t.timings.decode_ms,
-            total: t.timings.total_ms(),
-        },
-        mode: if mode == spiketrack::Mode::Ann {
-            "ann"
-        } else {
-            "snn"
-        },
-        timesteps: timesteps_of(mode),
-        schedule: mode.schedule().map(|s| s.name()),
-        cmd: c.twist,
-        target: c.target,
-    }
-}
-
-fn timesteps_of(mode: spiketrack::Mode) -> Option<u32> {
-    match mode {
-        spiketrack::Mode::Ann => None,
-        spiketrack::Mode::Snn { timesteps, .. } => Some(timesteps),
-    }
 }
 
 /// `name (mode)` of a tracker, for messages.

@@ -137,6 +137,55 @@ fn tracks_an_otb_folder_and_writes_otb_results_and_json() {
         &run(&track_ann(seq.to_str().unwrap(), &out, &["--hfov", "200"])),
         "pursuit settings",
     );
+    // the session's records: phases, frame clock, the ANN-equivalent energy of tracked frames
+    assert_eq!(lines[0]["phase"], "initialising");
+    assert!(lines[0]["score"].is_null() && lines[0]["ann_energy_j"].is_null());
+    assert!(lines[3]["phase"] == "tracking" || lines[3]["phase"] == "holding");
+    assert!((lines[3]["t_s"].as_f64().unwrap() - 0.1).abs() < 1e-12);
+    assert!(lines[3]["ann_energy_j"].as_f64().unwrap() > 0.0);
+    assert_eq!(lines[3]["detections"].as_array().unwrap().len(), 0);
+}
+
+#[test]
+fn init_frame_starts_on_a_later_frame_like_the_paper_manual_mode() {
+    let seq = otb_sequence("later", &MAN_GT);
+    let out = seq.parent().unwrap().join("res.txt");
+    let o = run(&track_ann(
+        seq.to_str().unwrap(),
+        &out,
+        &["--json", "--init-frame", "1"],
+    ));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 10);
+    // frame 1 feeds the motion source, frame 2 gives the template (its ground truth), 3 tracks
+    assert_eq!(lines[0]["phase"], "idle");
+    assert!(lines[0]["box"].is_null());
+    assert_eq!(lines[1]["phase"], "initialising");
+    let gt2: Vec<f64> = MAN_GT[1].split(',').map(|v| v.parse().unwrap()).collect();
+    assert_eq!(
+        lines[1]["box"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect::<Vec<_>>(),
+        gt2
+    );
+    assert!(lines[2]["score"].as_f64().is_some());
+    // the result file has a line per frame with a box: from the init frame on
+    assert_eq!(boxes(&out).len(), 9);
+    fails_with(
+        &run(&track_ann(
+            seq.to_str().unwrap(),
+            &out,
+            &["--init-frame", "10"],
+        )),
+        "no ground truth for frame 11",
+    );
 }
 
 #[test]

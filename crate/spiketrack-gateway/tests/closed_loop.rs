@@ -153,8 +153,7 @@ async fn robot_follows_the_target_with_the_real_tracker() {
     // in real time at 10 Hz, and the time-stepped schedule's frame (1.46 s in this test build on a
     // loaded 2-core machine) leaves the robot driving on a stale box: it overshot to 0.54 m.
     let timesteps = model.config.snn.timesteps;
-    let t =
-        Tracker::with_model_config(model, Mode::snn_on(timesteps, Schedule::Layerwise)).unwrap();
+    let t = Tracker::new(model, Mode::snn_on(timesteps, Schedule::Layerwise)).unwrap();
     let (d, bearing) = closed_loop(Source::Tracker(Box::new(t)), 120).await;
     assert!((d - 1.5).abs() <= 0.3, "distance {d}");
     assert!(bearing.abs() < 0.15, "bearing {bearing}");

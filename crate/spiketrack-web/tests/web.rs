@@ -1,7 +1,8 @@
 //! The bindings under wasm32-unknown-unknown (Node via wasm-bindgen-test-runner): the same boxes as
 //! the core, errors as JS exceptions, views.
 #![cfg(all(target_arch = "wasm32", target_os = "unknown"))]
-use spiketrack_web::WebTracker;
+use spiketrack_web::WebSession;
+use wasm_bindgen::JsValue;
 use wasm_bindgen_test::wasm_bindgen_test as test;
 
 const JSON: &str = include_str!("../../spiketrack/tests/fixtures/alex_fusion/model.json");
@@ -21,6 +22,19 @@ fn rgba(i: usize) -> (Vec<u8>, u32, u32) {
     (img.into_raw(), w, h)
 }
 
+fn get(v: &JsValue, k: &str) -> JsValue {
+    js_sys::Reflect::get(v, &JsValue::from_str(k)).unwrap()
+}
+
+fn num(v: &JsValue, k: &str) -> f64 {
+    get(v, k).as_f64().unwrap_or(f64::NAN)
+}
+
+fn bbox(v: &JsValue) -> Vec<f64> {
+    let b = js_sys::Array::from(&get(v, "box"));
+    b.iter().map(|x| x.as_f64().unwrap()).collect()
+}
+
 #[test]
 fn tracks_like_the_pytorch_reference_and_shows_views() {
     let track: Vec<&str> = TRACK.split("\"bbox\": [").skip(1).collect();
@@ -31,51 +45,73 @@ fn tracks_like_the_pytorch_reference_and_shows_views() {
         .split(',')
         .map(|v| v.trim().parse().unwrap())
         .collect();
-    let mut t = WebTracker::new(JSON, WEIGHTS, "ann", 0).unwrap();
+    let mut t = WebSession::new(JSON, WEIGHTS, "ann", 0).unwrap();
     assert!(t.fusion());
+    assert_eq!(t.phase(), "idle");
     let (f0, w, h) = rgba(0);
-    t.observe(&f0, w, h).unwrap();
+    let r = t.frame(&f0, w, h, 0.0).unwrap();
+    assert_eq!(get(&r, "phase").as_string().unwrap(), "idle");
+    assert!(get(&r, "box").is_null());
+    t.select(70.0, 50.0, 26.0, 39.0).unwrap();
     let (f1, _, _) = rgba(1);
-    t.init(&f1, w, h, 70.0, 50.0, 26.0, 39.0).unwrap();
+    let r = t.frame(&f1, w, h, 0.033).unwrap();
+    assert_eq!(get(&r, "phase").as_string().unwrap(), "initialising");
     let (f2, _, _) = rgba(2);
-    let r = t.track(&f2, w, h).unwrap();
-    for (got, want) in [r.x, r.y, r.w, r.h].iter().zip(&want) {
+    let r = t.frame(&f2, w, h, 0.067).unwrap();
+    for (got, want) in bbox(&r).iter().zip(&want) {
         assert!((got - want).abs() <= 0.01, "{got} vs {want}");
     }
-    assert!(r.macs > 0.0 && r.energy_j > 0.0 && r.score > 0.0);
-    assert!(r.linear_x.is_finite() && r.angular_z.is_finite());
+    assert!(num(&r, "macs") > 0.0 && num(&r, "energy_j") > 0.0 && num(&r, "score") > 0.0);
+    assert!(num(&r, "ann_energy_j") > 0.0);
+    let cmd = get(&r, "cmd");
+    assert!(num(&cmd, "linear_x").is_finite() && num(&cmd, "angular_z").is_finite());
+    assert!(num(&get(&r, "ms"), "network") >= 0.0);
     assert_eq!(t.motion_rgba().len(), (w * h * 4) as usize);
     assert_eq!(
         t.mask_rgba().len(),
         (t.mask_size() * t.mask_size() * 4) as usize
     );
+    let macs = num(&r, "macs");
     t.enable_fusion(false).unwrap();
-    t.init(&f1, w, h, 70.0, 50.0, 26.0, 39.0).unwrap();
-    assert!(t.track(&f2, w, h).unwrap().macs < r.macs);
+    t.select(70.0, 50.0, 26.0, 39.0).unwrap();
+    t.frame(&f1, w, h, 0.1).unwrap();
+    assert!(num(&t.frame(&f2, w, h, 0.13).unwrap(), "macs") < macs);
 }
 
 #[test]
 fn bad_inputs_are_errors_not_panics() {
-    assert!(WebTracker::new("{", WEIGHTS, "ann", 0).is_err());
-    assert!(WebTracker::new(JSON, &WEIGHTS[..100], "ann", 0).is_err());
-    assert!(WebTracker::new(JSON, WEIGHTS, "fast", 0).is_err());
-    let mut t = WebTracker::new(JSON, WEIGHTS, "snn", 4).unwrap();
+    assert!(WebSession::new("{", WEIGHTS, "ann", 0).is_err());
+    assert!(WebSession::new(JSON, &WEIGHTS[..100], "ann", 0).is_err());
+    assert!(WebSession::new(JSON, WEIGHTS, "fast", 0).is_err());
+    let mut t = WebSession::new(JSON, WEIGHTS, "snn", 4).unwrap();
     let (f, w, h) = rgba(0);
-    assert!(t.track(&f, w, h).is_err(), "track before init");
-    assert!(
-        t.init(&f, w, h, 10.0, 10.0, 0.0, 5.0).is_err(),
-        "zero-size box"
-    );
-    assert!(
-        t.init(&f, w, h, 1e6, 10.0, 5.0, 5.0).is_err(),
-        "box outside the frame"
-    );
-    assert!(
-        t.init(&f[..100], w, h, 10.0, 10.0, 5.0, 5.0).is_err(),
-        "short buffer"
-    );
-    t.init(&f, w, h, 70.0, 50.0, 26.0, 39.0).unwrap();
-    assert!(t.track(&f, w + 1, h).is_err(), "wrong frame size");
-    assert!(t.track(&f, w, h).is_ok(), "still usable after errors");
+    assert!(t.select(10.0, 10.0, 0.0, 5.0).is_err(), "zero-size box");
+    t.select(1e6, 10.0, 5.0, 5.0).unwrap();
+    assert!(t.frame(&f, w, h, 0.0).is_err(), "box outside the frame");
+    assert_eq!(t.phase(), "idle");
+    assert!(t.frame(&f[..100], w, h, 0.0).is_err(), "short buffer");
+    t.select(70.0, 50.0, 26.0, 39.0).unwrap();
+    t.frame(&f, w, h, 0.0).unwrap();
+    assert!(t.frame(&f, w + 1, h, 0.1).is_err(), "wrong frame size");
+    assert_eq!(t.phase(), "idle", "an error drops the target");
+    assert!(t.frame(&f, w, h, 0.2).is_ok(), "still usable after errors");
     assert!(t.set_pursuit(190.0, 1.7, 1.5).is_err());
+    assert!(t.wake(f64::NAN).is_err());
+    assert!(t.tick(0.0).unwrap().is_null(), "not turning");
+}
+
+#[test]
+fn a_wake_turns_with_odometry() {
+    let mut t = WebSession::new(JSON, WEIGHTS, "ann", 0).unwrap();
+    assert!(!t.wake(1.0).unwrap(), "not listening");
+    t.listen();
+    assert_eq!(t.phase(), "listening");
+    t.odometry(0.0);
+    assert!(t.wake(1.0).unwrap());
+    assert_eq!(t.phase(), "turning");
+    t.tick(0.0).unwrap();
+    let c = t.tick(0.1).unwrap();
+    assert!(num(&c, "angular_z") > 0.0);
+    t.stop();
+    assert_eq!(t.phase(), "idle");
 }

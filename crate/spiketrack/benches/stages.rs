@@ -39,7 +39,7 @@ fn main() {
         ] {
             let model =
                 SiamRpn::load(ModelConfig::from_json(json).expect("cfg"), bytes).expect("model");
-            let mut tr = Tracker::with_model_config(model, mode).expect("tracker");
+            let mut tr = Tracker::new(model, mode).expect("tracker");
             tr.set_clock(Box::new(clock));
             tr.init(&f, BBox::new(69.0, 48.0, 26.0, 39.0))
                 .expect("init");

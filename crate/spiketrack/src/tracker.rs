@@ -93,7 +93,6 @@ pub type Clock = Box<dyn Fn() -> f64 + Send + Sync>;
 /// A single-object tracker over a [`SiamRpn`].
 pub struct Tracker {
     model: SiamRpn,
-    config: TrackerConfig,
     mode: Mode,
     anchors: Vec<Anchor>,
     window: Vec<f64>,
@@ -121,18 +120,18 @@ impl std::fmt::Debug for Tracker {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Tracker")
             .field("mode", &self.mode)
-            .field("config", &self.config)
+            .field("config", &self.model.config.tracker)
             .finish_non_exhaustive()
     }
 }
 
 impl Tracker {
-    /// A tracker running `model` with hyper-parameters `config` in `mode`.
-    pub fn new(model: SiamRpn, config: TrackerConfig, mode: Mode) -> Result<Self> {
+    /// A tracker running `model` in `mode` with the hyper-parameters of the model's config
+    /// (`model.config.tracker`: the one configuration; change it there before building a tracker).
+    pub fn new(model: SiamRpn, mode: Mode) -> Result<Self> {
         mode.validate()?;
-        let mut mc = model.config.clone();
-        mc.tracker = config.clone();
-        mc.validate()?;
+        model.config.validate()?;
+        let config = &model.config.tracker;
         let s = config.score_size();
         let anchors = anchors::generate(&config.anchor, s);
         let n_anchors = model.config.architecture.head.anchor_num();
@@ -145,7 +144,6 @@ impl Tracker {
         };
         Ok(Tracker {
             model,
-            config,
             mode,
             anchors,
             window,
@@ -158,10 +156,14 @@ impl Tracker {
         })
     }
 
-    /// A tracker with the hyper-parameters shipped in the model's config.
-    pub fn with_model_config(model: SiamRpn, mode: Mode) -> Result<Self> {
-        let c = model.config.tracker.clone();
-        Tracker::new(model, c, mode)
+    /// The tracker's hyper-parameters (the model's `tracker` section).
+    pub fn config(&self) -> &TrackerConfig {
+        &self.model.config.tracker
+    }
+
+    /// The energy constants every joule of this tracker is priced with.
+    pub fn energy_model(&self) -> &crate::energy::EnergyModel {
+        &self.model.config.tracker.energy
     }
 
     /// Sets the clock used for [`Timings`] (milliseconds, any origin).
@@ -226,13 +228,35 @@ impl Tracker {
     }
 
     /// Feeds `frame` to the motion source without tracking (frames before `init`, frames the VOT
-    /// protocol skips). Does nothing without fusion.
-    pub fn observe(&mut self, frame: &Frame<'_>) -> Result<()> {
-        if let Some(m) = self.motion.as_mut() {
-            let (map, _) = m.step(frame)?;
-            self.views.motion = Some(map);
+    /// protocol skips) and returns the motion source's operations. Does nothing without fusion.
+    pub fn observe(&mut self, frame: &Frame<'_>) -> Result<OpCounts> {
+        match self.motion.as_mut() {
+            Some(m) => {
+                let (map, ops) = match m.step(frame) {
+                    Err(Error::FrameChanged { .. }) => {
+                        // a stream of another size: a new start for the motion source
+                        m.reset();
+                        m.step(frame)?
+                    }
+                    r => r?,
+                };
+                self.views.motion = Some(map);
+                Ok(ops)
+            }
+            None => Ok(OpCounts::default()),
         }
-        Ok(())
+    }
+
+    /// Joules one search pass of this model costs as an ANN (every operation a MAC), under the
+    /// tracker's energy model: dense op counts do not depend on the pixels, so zero crops of the
+    /// configured sizes give them exactly. Motion and fusion are not included.
+    pub fn ann_search_joules(&self) -> Result<f64> {
+        let t = self.config();
+        let z = Array3::<f32>::zeros((3, t.exemplar_size, t.exemplar_size));
+        let x = Array3::<f32>::zeros((3, t.instance_size, t.instance_size));
+        let tz = self.model.template(&z, Mode::Ann)?;
+        let out = self.model.track(&tz, &x, Mode::Ann)?;
+        Ok(t.energy.joules(&out.ops))
     }
 
     /// The motion map of `frame` from the internal source (and its ops), `None` without fusion.
@@ -317,12 +341,13 @@ impl Tracker {
     }
 
     fn crop_sizes(&self, size: (f64, f64)) -> (f64, f64) {
-        let ctx = self.config.context_amount * (size.0 + size.1);
+        let ctx = self.model.config.tracker.context_amount * (size.0 + size.1);
         let (w_z, h_z) = (size.0 + ctx, size.1 + ctx);
         let s_z = (w_z * h_z).sqrt();
         (
             s_z,
-            s_z * self.config.instance_size as f64 / self.config.exemplar_size as f64,
+            s_z * self.model.config.tracker.instance_size as f64
+                / self.model.config.tracker.exemplar_size as f64,
         )
     }
 
@@ -333,7 +358,7 @@ impl Tracker {
         get_subwindow(
             frame,
             Window::new(bbox.center(), round_half_even(s_z)),
-            self.config.exemplar_size,
+            self.model.config.tracker.exemplar_size,
             pad,
         )
     }
@@ -345,7 +370,7 @@ impl Tracker {
         Ok(get_subwindow(
             frame,
             Window::new(st.center, round_half_even(s_x)),
-            self.config.instance_size,
+            self.model.config.tracker.instance_size,
             st.pad,
         ))
     }
@@ -404,12 +429,24 @@ impl Tracker {
             mask: zmask,
             ops: zops,
             ..
-        } = self.crop(frame, map, zwin, self.config.exemplar_size, pad)?;
+        } = self.crop(
+            frame,
+            map,
+            zwin,
+            self.model.config.tracker.exemplar_size,
+            pad,
+        )?;
         if matches!(self.mode, Mode::Snn { .. }) && self.model.thresholds.is_empty() {
             // No shipped thresholds: data-based normalisation on the init frame's own crops.
             let xwin = Window::new(center, round_half_even(s_x));
             let x = self
-                .crop(frame, map, xwin, self.config.instance_size, pad)?
+                .crop(
+                    frame,
+                    map,
+                    xwin,
+                    self.model.config.tracker.instance_size,
+                    pad,
+                )?
                 .x;
             let norm = self.model.config.snn.normalisation;
             self.model.thresholds = self.model.calibrate(&[(z.clone(), x)], norm)?;
@@ -478,7 +515,7 @@ impl Tracker {
     ) -> Result<Track> {
         let st = self.state.as_ref().ok_or(Error::NotInitialised)?;
         let (s_z, s_x) = self.crop_sizes(st.size);
-        let scale_z = self.config.exemplar_size as f64 / s_z;
+        let scale_z = self.model.config.tracker.exemplar_size as f64 / s_z;
         let Crop {
             x,
             mask,
@@ -488,7 +525,7 @@ impl Tracker {
             frame,
             map,
             Window::new(st.center, round_half_even(s_x)),
-            self.config.instance_size,
+            self.model.config.tracker.instance_size,
             st.pad,
         )?;
         let st = self.state.as_ref().ok_or(Error::NotInitialised)?;
@@ -511,7 +548,7 @@ impl Tracker {
         mark(None, t2);
         let score = decode::scores(&out.cls, self.n_anchors)?;
         let pred = if self.model.config.architecture.head.anchor_free() {
-            decode::point_boxes(&out.loc, self.config.anchor.stride)?
+            decode::point_boxes(&out.loc, self.model.config.tracker.anchor.stride)?
         } else {
             decode::boxes(&out.loc, &self.anchors, self.n_anchors)?
         };
@@ -527,7 +564,10 @@ impl Tracker {
         }
         let target = sz(st.size.0 * scale_z, st.size.1 * scale_z);
         let ratio = st.size.0 / st.size.1;
-        let (k, wi) = (self.config.penalty_k, self.config.window_influence);
+        let (k, wi) = (
+            self.model.config.tracker.penalty_k,
+            self.model.config.tracker.window_influence,
+        );
         let mut best = (f64::NEG_INFINITY, 0usize, 0.0f64);
         for (i, (p, &s)) in pred.iter().zip(&score).enumerate() {
             let (w, h) = (p[2] as f64, p[3] as f64);
@@ -548,7 +588,7 @@ impl Tracker {
             p[2] as f64 / scale_z,
             p[3] as f64 / scale_z,
         ];
-        let lr = penalty * sc as f64 * self.config.lr;
+        let lr = penalty * sc as f64 * self.model.config.tracker.lr;
         let (fw, fh) = (st.width as f64, st.height as f64);
         let mut cx = bbox[0] + st.center.0;
         let mut cy = bbox[1] + st.center.1;
@@ -566,7 +606,7 @@ impl Tracker {
         let mut ops = motion_ops;
         ops.merge(fusion_ops);
         ops.merge(out.ops);
-        let energy = Energy::from_ops(ops, &self.config.energy);
+        let energy = Energy::from_ops(ops, &self.model.config.tracker.energy);
         self.views.search_mask = mask;
         if let Some(st) = self.state.as_mut() {
             st.center = (cx, cy);

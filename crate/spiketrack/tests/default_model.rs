@@ -69,7 +69,7 @@ fn shipped_model_is_the_compact_spiking_architecture() {
 fn follow(qcfs: bool, track: &str, stages: &[u8], tolerance: f64, exact: bool) -> f64 {
     let track: serde_json::Value = serde_json::from_str(track).unwrap();
     let mut st = Weights::from_safetensors(stages).unwrap();
-    let mut tr = Tracker::with_model_config(model(qcfs), Mode::Ann).unwrap();
+    let mut tr = Tracker::new(model(qcfs), Mode::Ann).unwrap();
     with_frame(0, |f| tr.observe(f).unwrap());
     with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());
     let x = with_frame(2, |f| tr.search_crop(f).unwrap());
@@ -146,10 +146,8 @@ fn shipped_snn_at_its_t_tracks_like_its_ann() {
     let track: serde_json::Value = serde_json::from_str(QCFS_TRACK).unwrap();
     let m = model(true);
     let t = m.config.snn.timesteps;
-    let mut ann = Tracker::with_model_config(model(true), Mode::Ann).unwrap();
-    let mut snn =
-        Tracker::with_model_config(m, Mode::snn_on(t, spiketrack::snn::Schedule::Layerwise))
-            .unwrap();
+    let mut ann = Tracker::new(model(true), Mode::Ann).unwrap();
+    let mut snn = Tracker::new(m, Mode::snn_on(t, spiketrack::snn::Schedule::Layerwise)).unwrap();
     for tr in [&mut ann, &mut snn] {
         with_frame(0, |f| tr.observe(f).unwrap());
         with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());
@@ -223,7 +221,7 @@ fn shipped_time_stepped_snn_holds_otb_man() {
     let m = model(true);
     let t = m.config.snn.timesteps;
     let neuron = m.config.snn.neuron;
-    let mut snn = Tracker::with_model_config(m, Mode::snn(t)).unwrap();
+    let mut snn = Tracker::new(m, Mode::snn(t)).unwrap();
     assert_eq!(snn.mode(), Mode::snn(t));
     let (ious, mean, worst) = otb_man_ious(&mut snn);
     println!("time-stepped T = {t}, {neuron:?} neurons: IoU to the ground truth {ious:.3?}, mean {mean:.3}");
@@ -244,7 +242,7 @@ fn hybrid_model_holds_otb_man_on_the_clock() {
     let m = SiamRpn::load(ModelConfig::from_json(json).unwrap(), weights).unwrap();
     assert!(m.config.architecture.fusion.is_none());
     let t = m.config.snn.timesteps;
-    let mut snn = Tracker::with_model_config(m, Mode::snn(t)).unwrap();
+    let mut snn = Tracker::new(m, Mode::snn(t)).unwrap();
     let (ious, mean, worst) = otb_man_ious(&mut snn);
     println!(
         "hybrid model, time-stepped T = {t}: IoU to the ground truth {ious:.3?}, mean {mean:.3}"

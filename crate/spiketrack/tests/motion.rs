@@ -68,7 +68,7 @@ fn fusion_stages_match_pytorch() {
     let fx = fusion_fixture();
     let track: serde_json::Value = serde_json::from_str(fx.track).unwrap();
     let mut st = stages(&fx);
-    let mut tr = Tracker::with_model_config(load(&fx), Mode::Ann).unwrap();
+    let mut tr = Tracker::new(load(&fx), Mode::Ann).unwrap();
     assert!(tr.fusion_enabled());
     let bbox = init_box(&track);
     with_frame(0, |f| tr.observe(f).unwrap());
@@ -139,7 +139,7 @@ fn fusion_stages_match_pytorch() {
 fn fused_tracker_follows_pytorch_on_a_real_sequence() {
     let fx = fusion_fixture();
     let track: serde_json::Value = serde_json::from_str(fx.track).unwrap();
-    let mut tr = Tracker::with_model_config(load(&fx), Mode::Ann).unwrap();
+    let mut tr = Tracker::new(load(&fx), Mode::Ann).unwrap();
     with_frame(0, |f| tr.observe(f).unwrap());
     with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());
     for step in track["steps"].as_array().unwrap() {
@@ -154,7 +154,7 @@ fn ablation_switch_and_bad_motion_inputs() {
     let fx = fusion_fixture();
     let track: serde_json::Value = serde_json::from_str(fx.track).unwrap();
     let run = |fusion: bool| {
-        let mut tr = Tracker::with_model_config(load(&fx), Mode::Ann).unwrap();
+        let mut tr = Tracker::new(load(&fx), Mode::Ann).unwrap();
         tr.set_fusion(fusion).unwrap();
         with_frame(0, |f| tr.observe(f).unwrap());
         with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());
@@ -178,11 +178,11 @@ fn ablation_switch_and_bad_motion_inputs() {
     );
     // a model without fusion cannot switch it on
     let plain = &fixtures()[0];
-    let mut tr = Tracker::with_model_config(load(plain), Mode::Ann).unwrap();
+    let mut tr = Tracker::new(load(plain), Mode::Ann).unwrap();
     assert!(!tr.fusion_enabled());
     assert!(matches!(tr.set_fusion(true), Err(Error::Config(_))));
     // an external map of the wrong size, or one given while fusion is off, is refused
-    let mut tr = Tracker::with_model_config(load(&fx), Mode::Ann).unwrap();
+    let mut tr = Tracker::new(load(&fx), Mode::Ann).unwrap();
     let bad = spiketrack::motion::MotionMap::empty(10, 10);
     let e = with_frame(1, |f| tr.init_with_motion(f, init_box(&track), &bad));
     assert!(matches!(e, Err(Error::Shape { .. })), "{e:?}");
@@ -198,7 +198,7 @@ fn ablation_switch_and_bad_motion_inputs() {
 fn fused_snn_tracker_runs_and_counts_fusion_as_macs() {
     let fx = fusion_fixture();
     let track: serde_json::Value = serde_json::from_str(fx.track).unwrap();
-    let mut tr = Tracker::with_model_config(load(&fx), Mode::snn(8)).unwrap();
+    let mut tr = Tracker::new(load(&fx), Mode::snn(8)).unwrap();
     with_frame(0, |f| tr.observe(f).unwrap());
     with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());
     assert!(tr.calibrated_at_init());
@@ -258,9 +258,8 @@ fn event_stream_round_trip_tracks_like_the_emulator() {
 
     let fx = fusion_fixture();
     let track: serde_json::Value = serde_json::from_str(fx.track).unwrap();
-    let mut internal =
-        Tracker::with_model_config(with_motion(&fx, MotionConfig::Dvs(cfg)), Mode::Ann).unwrap();
-    let mut external = Tracker::with_model_config(load(&fx), Mode::Ann).unwrap();
+    let mut internal = Tracker::new(with_motion(&fx, MotionConfig::Dvs(cfg)), Mode::Ann).unwrap();
+    let mut external = Tracker::new(load(&fx), Mode::Ann).unwrap();
     let mut acc = EventAccumulator::new(w, h).unwrap();
     with_frame(0, |f| internal.observe(f).unwrap());
     acc.map(&back, -1.0, times[0]);

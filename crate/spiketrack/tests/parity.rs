@@ -13,7 +13,7 @@ fn crops_are_byte_identical_to_pysot_with_cv2() {
     for fx in fixtures() {
         let track: serde_json::Value = serde_json::from_str(fx.track).unwrap();
         let st = stages(&fx);
-        let mut tr = Tracker::with_model_config(load(&fx), Mode::Ann).unwrap();
+        let mut tr = Tracker::new(load(&fx), Mode::Ann).unwrap();
         let bbox = init_box(&track);
         let z = with_frame(0, |f| {
             tr.init(f, bbox).unwrap();
@@ -67,7 +67,7 @@ fn ann_stages_match_pytorch() {
 fn converted_pysot_checkpoints_track_a_real_sequence_like_pysot() {
     for fx in fixtures() {
         let track: serde_json::Value = serde_json::from_str(fx.track).unwrap();
-        let mut tr = Tracker::with_model_config(load(&fx), Mode::Ann).unwrap();
+        let mut tr = Tracker::new(load(&fx), Mode::Ann).unwrap();
         with_frame(0, |f| tr.init(f, init_box(&track)).unwrap());
         for step in track["steps"].as_array().unwrap() {
             let i = step["frame"].as_u64().unwrap() as usize - 1;

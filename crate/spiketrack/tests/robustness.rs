@@ -31,7 +31,7 @@ proptest! {
             Err(e) => { let ok = matches!(e, Error::FrameSize { .. } | Error::EmptyFrame { .. }); prop_assert!(ok, "{:?}", e) }
             Ok(f) => {
                 let fx = &fixtures()[0];
-                let mut tr = Tracker::with_model_config(load(fx), Mode::Ann).unwrap();
+                let mut tr = Tracker::new(load(fx), Mode::Ann).unwrap();
                 if tr.init(&f, BBox::new(bx, by, bw, bh)).is_ok() {
                     prop_assert!(tr.track(&f).is_ok());
                 }
@@ -89,10 +89,10 @@ fn named_errors_for_bad_inputs() {
     assert!(matches!(no_anchors.validate(), Err(Error::Config(_))));
     let model = load(fx);
     assert!(matches!(
-        Tracker::with_model_config(model, Mode::snn(0)),
+        Tracker::new(model, Mode::snn(0)),
         Err(Error::ZeroTimesteps)
     ));
-    let mut tr = Tracker::with_model_config(load(fx), Mode::Ann).unwrap();
+    let mut tr = Tracker::new(load(fx), Mode::Ann).unwrap();
     let px = vec![0u8; 50 * 40 * 3];
     let f = Frame::new(&px, 50, 40, PixelFormat::Rgb).unwrap();
     assert!(matches!(tr.track(&f), Err(Error::NotInitialised)));
@@ -113,7 +113,7 @@ fn named_errors_for_bad_inputs() {
     let f2 = Frame::new(&px2, 51, 40, PixelFormat::Rgb).unwrap();
     assert!(matches!(tr.track(&f2), Err(Error::FrameChanged { .. })));
     // SNN mode on a model without thresholds calibrates on the init frame instead of failing.
-    let mut snn = Tracker::with_model_config(load(fx), Mode::snn(4)).unwrap();
+    let mut snn = Tracker::new(load(fx), Mode::snn(4)).unwrap();
     with_frame(0, |f| {
         snn.init(f, BBox::new(69.0, 48.0, 26.0, 39.0)).unwrap()
     });

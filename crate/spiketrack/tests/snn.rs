@@ -279,8 +279,8 @@ fn every_pysot_fixture_runs_on_the_clock() {
     use spiketrack::Tracker;
     for fx in fixtures() {
         let track: serde_json::Value = serde_json::from_str(fx.track).unwrap();
-        let mut ann = Tracker::with_model_config(load(&fx), Mode::Ann).unwrap();
-        let mut snn = Tracker::with_model_config(load(&fx), Mode::snn(16)).unwrap();
+        let mut ann = Tracker::new(load(&fx), Mode::Ann).unwrap();
+        let mut snn = Tracker::new(load(&fx), Mode::snn(16)).unwrap();
         let mut ious = Vec::new();
         for tr in [&mut ann, &mut snn] {
             with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());

@@ -131,7 +131,7 @@ fn per_step_spikes_and_outputs_follow_the_pytorch_twin() {
     let (ec, el) = (rel_err(&out.cls, &cls), rel_err(&out.loc, &loc));
     println!("head outputs: cls relative error {ec:.3e}, loc {el:.3e}");
     assert!(ec < 0.2 && el < 0.2, "cls {ec}, loc {el}");
-    let mut tr = Tracker::with_model_config(model(&track), Mode::snn(t)).unwrap();
+    let mut tr = Tracker::new(model(&track), Mode::snn(t)).unwrap();
     with_frame(0, |f| tr.observe(f).unwrap());
     with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());
     let mut worst = 0.0f64;
