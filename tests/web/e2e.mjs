@@ -119,7 +119,7 @@ const e0 = Date.now();
 await page.click('#estop');
 await sleep(600);
 const after = pubs(e0);
-check(after.length > 0 && after.every((g) => isZero(g.m.msg)), 'the e-stop sends a zero Twist and nothing else after it');
+check(after.length > 0 && after.every((g) => isZero(g.m.msg)), `the e-stop sends a zero Twist and nothing else after it (${after.length} after it, non-zero: ${JSON.stringify(after.filter((g) => !isZero(g.m.msg)).slice(0, 2).map((g) => g.m.msg))})`);
 check(got.some((g) => g.t >= e0 && g.m.op === 'call_service' && g.m.service === '/gateway/estop'), 'the e-stop calls the gateway e-stop service');
 await page.click('#follow');
 await sleep(500);

@@ -7,6 +7,7 @@ use crate::report;
 use crate::source::{dataset, load_image, Sequence};
 use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
+use spiketrack::eval::robot::RobotAccuracy;
 use spiketrack::eval::vot::{self, Entry, Step, SupervisedConfig, Supervisor, VotScore};
 use spiketrack::eval::{otb, text, vot_overlap, Region};
 use spiketrack::session::{Session, SessionConfig};
@@ -80,6 +81,8 @@ pub struct SeqResult {
     /// Tracker frames per second (tracking calls only; NaN for scored files).
     pub fps: f64,
     pub otb: Option<otb::OtbScore>,
+    /// The paper's robot accuracy TP / (TP + FP + FN) (OTB protocol; `spiketrack::eval::robot`).
+    pub robot: Option<RobotAccuracy>,
     pub vot: Option<VotScore>,
     /// EAO fragments of this sequence (VOT).
     #[serde(skip)]
@@ -92,6 +95,8 @@ pub struct TrackerResult {
     pub name: String,
     pub sequences: Vec<SeqResult>,
     pub otb_mean: Option<otb::OtbScore>,
+    /// Robot accuracy over all frames of all sequences (counts summed).
+    pub robot_total: Option<RobotAccuracy>,
     pub vot_mean: Option<VotScore>,
     pub eao: Option<f64>,
     /// False when the sequences are shorter than the EAO interval (the EAO is illustrative).
@@ -258,6 +263,7 @@ fn summarise(name: &str, seqs: Vec<SeqResult>, p: Protocol) -> Result<TrackerRes
     let mut r = TrackerResult {
         name: name.to_string(),
         otb_mean: None,
+        robot_total: None,
         vot_mean: None,
         eao: None,
         eao_complete: None,
@@ -268,6 +274,8 @@ fn summarise(name: &str, seqs: Vec<SeqResult>, p: Protocol) -> Result<TrackerRes
         Protocol::Otb => {
             let scores: Vec<_> = seqs.iter().filter_map(|s| s.otb.clone()).collect();
             r.otb_mean = Some(otb::mean(&scores)?);
+            let robot: Vec<_> = seqs.iter().filter_map(|s| s.robot).collect();
+            r.robot_total = Some(RobotAccuracy::total(&robot));
         }
         Protocol::Vot => {
             let scores: Vec<_> = seqs.iter().filter_map(|s| s.vot.clone()).collect();
@@ -341,6 +349,7 @@ fn otb_score(seq: &Sequence, boxes: Vec<BBox>, fps: f64) -> Result<SeqResult> {
         frames: gt.len(),
         fps,
         otb: Some(otb::score_sequence(&boxes, &gt)?),
+        robot: Some(RobotAccuracy::sequence(&boxes, &gt)?),
         vot: None,
         fragments: Vec::new(),
     })
@@ -418,6 +427,7 @@ fn vot_score(
         frames: gt.len(),
         fps,
         otb: None,
+        robot: None,
         vot: Some(VotScore::sequence(&entries, &ov, config.burnin)),
         fragments: vot::fragments(&entries, &ov),
     })

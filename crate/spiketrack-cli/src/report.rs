@@ -3,6 +3,7 @@ use crate::eval::{Protocol, SeqResult, TrackerResult};
 use anyhow::{anyhow, Context, Result};
 use plotters::prelude::*;
 use spiketrack::eval::otb;
+use spiketrack::eval::robot::RobotAccuracy;
 use spiketrack::eval::vot::VotScore;
 use std::fmt::Write;
 use std::path::Path;
@@ -64,52 +65,73 @@ fn vot_cell(v: Option<&VotScore>) -> String {
 pub fn markdown(all: &[TrackerResult], p: Protocol) -> String {
     let mut s = String::new();
     match p {
-        Protocol::Otb => table(
-            &mut s,
-            all,
-            "OTB one-pass evaluation: success AUC / precision@20px (fps)",
-            "mean",
-            &|r| {
-                let fps = if r.fps.is_finite() {
-                    format!(" ({:.0})", r.fps)
-                } else {
-                    String::new()
-                };
-                otb_cell(r.otb.as_ref()) + &fps
-            },
-            &|t| otb_cell(t.otb_mean.as_ref()),
-        ),
-        Protocol::Vot => {
-            table(
-                &mut s,
-                all,
-                "VOT supervised experiment (skip 5, burn-in 10): accuracy / failures",
-                "all",
-                &|r| vot_cell(r.vot.as_ref()),
-                &|t| vot_cell(t.vot_mean.as_ref()),
-            );
-            let _ = writeln!(s, "\n| tracker | accuracy | failures | failures / 100 frames | EAO [100, 356] |\n|---|---|---|---|---|");
-            for t in all {
-                if let Some(v) = &t.vot_mean {
-                    let note = if t.eao_complete == Some(false) {
-                        " (illustrative: sequences shorter than 356 frames)"
-                    } else {
-                        ""
-                    };
-                    let _ = writeln!(
-                        s,
-                        "| {} | {} | {} | {:.2} | {}{note} |",
-                        t.name,
-                        f3(v.accuracy),
-                        v.failures,
-                        v.failures_per_100,
-                        f3(t.eao.unwrap_or(f64::NAN))
-                    );
-                }
-            }
-        }
+        Protocol::Otb => otb_tables(&mut s, all),
+        Protocol::Vot => vot_tables(&mut s, all),
     }
     s
+}
+
+fn robot_cell(r: Option<&RobotAccuracy>) -> String {
+    r.map_or("-".into(), |r| {
+        format!("{} ({}/{}/{})", f3(r.accuracy), r.tp, r.fp, r.fn_)
+    })
+}
+
+fn otb_tables(s: &mut String, all: &[TrackerResult]) {
+    table(
+        s,
+        all,
+        "OTB one-pass evaluation: success AUC / precision@20px (fps)",
+        "mean",
+        &|r| {
+            let fps = if r.fps.is_finite() {
+                format!(" ({:.0})", r.fps)
+            } else {
+                String::new()
+            };
+            otb_cell(r.otb.as_ref()) + &fps
+        },
+        &|t| otb_cell(t.otb_mean.as_ref()),
+    );
+    s.push('\n');
+    table(
+            s,
+            all,
+            "The paper's robot accuracy TP / (TP + FP + FN) (TP: IoU >= 0.5; FP: a box on an absent target or IoU < 0.5; FN: no box on a present target): accuracy (TP/FP/FN)",
+            "all frames",
+            &|r| robot_cell(r.robot.as_ref()),
+            &|t| robot_cell(t.robot_total.as_ref()),
+        );
+}
+
+fn vot_tables(s: &mut String, all: &[TrackerResult]) {
+    table(
+        s,
+        all,
+        "VOT supervised experiment (skip 5, burn-in 10): accuracy / failures",
+        "all",
+        &|r| vot_cell(r.vot.as_ref()),
+        &|t| vot_cell(t.vot_mean.as_ref()),
+    );
+    let _ = writeln!(s, "\n| tracker | accuracy | failures | failures / 100 frames | EAO [100, 356] |\n|---|---|---|---|---|");
+    for t in all {
+        if let Some(v) = &t.vot_mean {
+            let note = if t.eao_complete == Some(false) {
+                " (illustrative: sequences shorter than 356 frames)"
+            } else {
+                ""
+            };
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} | {:.2} | {}{note} |",
+                t.name,
+                f3(v.accuracy),
+                v.failures,
+                v.failures_per_100,
+                f3(t.eao.unwrap_or(f64::NAN))
+            );
+        }
+    }
 }
 
 const COLOURS: [RGBColor; 6] = [

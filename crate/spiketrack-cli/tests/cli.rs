@@ -392,6 +392,33 @@ fn eval_writes_results_tables_plots_and_scores_them_again() {
         first[0]["otb_mean"]["success"],
         second[0]["otb_mean"]["success"]
     );
+    // the paper's robot accuracy: every frame has a target and a box, so TP + FP = 10, FN = 0,
+    // and TP / 10 is the fraction of frames at IoU >= 0.5 of the written boxes
+    let robot = &first[0]["sequences"][0]["robot"];
+    let (tp, fp) = (robot["tp"].as_u64().unwrap(), robot["fp"].as_u64().unwrap());
+    assert_eq!((tp + fp, robot["fn_"].as_u64().unwrap()), (10, 0), "{robot}");
+    let gt: Vec<[f64; 4]> = MAN_GT
+        .iter()
+        .map(|l| {
+            let v: Vec<f64> = l.split(',').map(|x| x.parse().unwrap()).collect();
+            [v[0], v[1], v[2], v[3]]
+        })
+        .collect();
+    let written = boxes(&report.join("otb/spiketrack/OTB_Man.txt"));
+    let iou = |a: &[f64; 4], b: &[f64; 4]| {
+        let iw = ((a[0] + a[2]).min(b[0] + b[2]) - a[0].max(b[0])).max(0.0);
+        let ih = ((a[1] + a[3]).min(b[1] + b[3]) - a[1].max(b[1])).max(0.0);
+        iw * ih / (a[2] * a[3] + b[2] * b[3] - iw * ih)
+    };
+    let hits = written
+        .iter()
+        .zip(&gt)
+        .filter(|(p, g)| iou(p, g) >= 0.5)
+        .count() as u64;
+    assert_eq!(tp, hits);
+    assert_eq!(second[0]["robot_total"], first[0]["robot_total"]);
+    let md = std::fs::read_to_string(report.join("otb/summary.md")).unwrap();
+    assert!(md.contains("robot accuracy TP / (TP + FP + FN)"), "{md}");
     let o = run(&[
         "eval",
         seq.to_str().unwrap(),
