@@ -76,100 +76,188 @@ fn read_full(r: &mut dyn Read, buf: &mut [u8]) -> std::io::Result<usize> {
 /// Largest WAV header read before giving up (chunks before `data`: LIST, bext, ...).
 const MAX_HEADER: usize = 1 << 20;
 
+/// A microphone array's stream: a WAV file, or raw PCM / a WAV stream on stdin, decoded to
+/// interleaved float samples block by block (shared by `listen` and `robot`).
+pub struct AudioStream {
+    input: Input,
+    /// Rate and channels.
+    pub spec: PcmSpec,
+    format: SampleFormat,
+    remaining: Option<u64>,
+    pending: Vec<u8>,
+    buf: Vec<u8>,
+    eof: bool,
+    /// Sample frames decoded so far.
+    pub frames: u64,
+}
+
+/// How to open an [`AudioStream`].
+pub struct AudioOpts<'a> {
+    /// A WAV file, or `-` for stdin.
+    pub input: &'a str,
+    /// Raw PCM even from a file.
+    pub raw: bool,
+    pub rate: Option<u32>,
+    pub channels: Option<usize>,
+    /// Raw sample format (s16le, s24_3le, s32le, f32le).
+    pub format: &'a str,
+}
+
+impl AudioStream {
+    /// Opens the input and reads its header (a WAV) or takes the raw settings; `mics` is the
+    /// array's channel count (the raw default).
+    pub fn open(o: &AudioOpts<'_>, mics: usize) -> Result<AudioStream> {
+        let mut input = if o.input == "-" {
+            Input {
+                name: "stdin".into(),
+                reader: Box::new(std::io::stdin().lock()),
+            }
+        } else {
+            let p = PathBuf::from(o.input);
+            let f =
+                std::fs::File::open(&p).with_context(|| format!("{}: cannot open", p.display()))?;
+            Input {
+                name: p.display().to_string(),
+                reader: Box::new(std::io::BufReader::with_capacity(1 << 16, f)),
+            }
+        };
+        let name = input.name.clone();
+        // the first bytes decide: a RIFF header or raw samples
+        let mut head = vec![0u8; 12];
+        let got =
+            read_full(&mut input.reader, &mut head).with_context(|| format!("{name}: read"))?;
+        head.truncate(got);
+        let is_wav = !o.raw && head.starts_with(b"RIFF");
+        let (spec, format, remaining, pending) = if is_wav {
+            let (info, rest) = read_wav_header(&mut input, head)?;
+            if let Some(r) = o.rate.filter(|&r| r != info.spec.rate) {
+                bail!(
+                    "{name}: the WAV is at {} Hz, not --rate {r}",
+                    info.spec.rate
+                );
+            }
+            if let Some(c) = o.channels.filter(|&c| c != info.spec.channels) {
+                bail!(
+                    "{name}: the WAV has {} channels, not --channels {c}",
+                    info.spec.channels
+                );
+            }
+            (info.spec, info.format, info.data_len, rest)
+        } else {
+            if o.input != "-" && !o.raw {
+                bail!(
+                    "{name}: not a WAV file (no RIFF/WAVE header); for raw PCM add --raw (or pipe it to `-`)"
+                );
+            }
+            let spec = PcmSpec {
+                rate: o.rate.unwrap_or(16000),
+                channels: o.channels.unwrap_or(mics),
+            };
+            let format = SampleFormat::parse(o.format).with_context(|| format!("{name}: --format"))?;
+            (spec, format, None, head)
+        };
+        spec.validate().with_context(|| name.clone())?;
+        Ok(AudioStream {
+            input,
+            spec,
+            format,
+            remaining,
+            pending,
+            buf: Vec::new(),
+            eof: false,
+            frames: 0,
+        })
+    }
+
+    /// The input's name, for messages.
+    pub fn name(&self) -> &str {
+        &self.input.name
+    }
+
+    /// Reads up to `max_frames` sample frames (blocking until they arrive or the stream ends) into
+    /// `out` as interleaved floats; returns the frames read (0 at the end). A stream that ends
+    /// inside a sample frame or short of its WAV header's length is an error.
+    pub fn read(&mut self, max_frames: usize, out: &mut Vec<f32>) -> Result<usize> {
+        let name = self.input.name.clone();
+        let frame_bytes = self.format.bytes() * self.spec.channels;
+        let block = frame_bytes * max_frames.max(1);
+        let want = self.remaining.map_or(block, |r| (r as usize).min(block));
+        if self.buf.len() < block {
+            self.buf.resize(block, 0);
+        }
+        while self.pending.len() < want && !self.eof {
+            let n = read_some(&mut self.input.reader, &mut self.buf[..want - self.pending.len()])
+                .with_context(|| format!("{name}: read"))?;
+            match n {
+                0 => self.eof = true,
+                k => self.pending.extend_from_slice(&self.buf[..k]),
+            }
+        }
+        let take = self.pending.len().min(want) / frame_bytes * frame_bytes;
+        out.clear();
+        if take == 0 {
+            if let Some(r) = self.remaining.filter(|&r| r > 0) {
+                let have = self.frames * frame_bytes as u64;
+                bail!(
+                    "{name}: truncated: the WAV header announces {} bytes of samples, the file holds {have}{}",
+                    have + r,
+                    if self.pending.is_empty() {
+                        String::new()
+                    } else {
+                        format!(" and {} bytes of a partial frame", self.pending.len())
+                    }
+                );
+            }
+            if !self.pending.is_empty() {
+                bail!(
+                    "{name}: truncated: {} trailing bytes are not a whole {}-channel sample frame",
+                    self.pending.len(),
+                    self.spec.channels
+                );
+            }
+            return Ok(0);
+        }
+        self.format.decode(&self.pending[..take], out)?;
+        self.pending.drain(..take);
+        if let Some(r) = self.remaining.as_mut() {
+            *r -= take as u64;
+        }
+        let n = take / frame_bytes;
+        self.frames += n as u64;
+        Ok(n)
+    }
+}
+
 pub fn run(a: ListenArgs) -> Result<()> {
     let array = load_array(&a.array)?;
     let cfg: ListenConfig = match &a.config {
         Some(j) => serde_json::from_str(j).context("--config")?,
         None => ListenConfig::default(),
     };
-    let mut input = if a.input == "-" {
-        Input {
-            name: "stdin".into(),
-            reader: Box::new(std::io::stdin().lock()),
-        }
-    } else {
-        let p = PathBuf::from(&a.input);
-        let f = std::fs::File::open(&p).with_context(|| format!("{}: cannot open", p.display()))?;
-        Input {
-            name: p.display().to_string(),
-            reader: Box::new(std::io::BufReader::with_capacity(1 << 16, f)),
-        }
-    };
-    let name = input.name.clone();
-    // the first bytes decide: a RIFF header or raw samples
-    let mut head = vec![0u8; 12];
-    let got = read_full(&mut input.reader, &mut head).with_context(|| format!("{name}: read"))?;
-    head.truncate(got);
-    let is_wav = !a.raw && head.starts_with(b"RIFF");
-    let (spec, format, mut remaining, mut pending) = if is_wav {
-        let (info, rest) = read_wav_header(&mut input, head)?;
-        if let Some(r) = a.rate.filter(|&r| r != info.spec.rate) {
-            bail!(
-                "{name}: the WAV is at {} Hz, not --rate {r}",
-                info.spec.rate
-            );
-        }
-        if let Some(c) = a.channels.filter(|&c| c != info.spec.channels) {
-            bail!(
-                "{name}: the WAV has {} channels, not --channels {c}",
-                info.spec.channels
-            );
-        }
-        (info.spec, info.format, info.data_len, rest)
-    } else {
-        if a.input != "-" && !a.raw {
-            bail!(
-                "{name}: not a WAV file (no RIFF/WAVE header); for raw PCM add --raw (or pipe it to `-`)"
-            );
-        }
-        let spec = PcmSpec {
-            rate: a.rate.unwrap_or(16000),
-            channels: a.channels.unwrap_or(array.mics.len()),
-        };
-        let format = SampleFormat::parse(&a.format).with_context(|| format!("{name}: --format"))?;
-        (spec, format, None, head)
-    };
-    spec.validate().with_context(|| name.clone())?;
+    let mut input = AudioStream::open(
+        &AudioOpts {
+            input: &a.input,
+            raw: a.raw,
+            rate: a.rate,
+            channels: a.channels,
+            format: &a.format,
+        },
+        array.mics.len(),
+    )?;
+    let name = input.name().to_string();
+    let spec = input.spec;
     let mut listener = Listener::new(array.clone(), spec, cfg)
         .with_context(|| format!("{name}: --array {}", a.array))?;
-    let frame_bytes = format.bytes() * spec.channels;
-    let block = frame_bytes * 4096;
     let stdout = std::io::stdout();
     let mut out = std::io::BufWriter::new(stdout.lock());
-    let (mut frames, mut wakes) = (0u64, 0usize);
+    let mut wakes = 0usize;
     let mut samples = Vec::new();
-    let mut buf = vec![0u8; block];
-    let mut eof = false;
-    let mut truncated = None;
-    loop {
-        // fill `pending` with up to one block (never past the announced data)
-        let want = remaining.map_or(block, |r| (r as usize).min(block));
-        while pending.len() < want && !eof {
-            let n = read_some(&mut input.reader, &mut buf[..want - pending.len()])
-                .with_context(|| format!("{name}: read"))?;
-            match n {
-                0 => eof = true,
-                k => pending.extend_from_slice(&buf[..k]),
-            }
+    let result = loop {
+        match input.read(4096, &mut samples) {
+            Ok(0) => break Ok(()),
+            Ok(_) => {}
+            Err(e) => break Err(e),
         }
-        let take = pending.len().min(want) / frame_bytes * frame_bytes;
-        if take == 0 {
-            if !pending.is_empty() {
-                truncated = Some(format!(
-                    "{name}: truncated: {} trailing bytes are not a whole {}-channel sample frame",
-                    pending.len(),
-                    spec.channels
-                ));
-            }
-            break;
-        }
-        samples.clear();
-        format.decode(&pending[..take], &mut samples)?;
-        pending.drain(..take);
-        if let Some(r) = remaining.as_mut() {
-            *r -= take as u64;
-        }
-        frames += (take / frame_bytes) as u64;
         for h in listener.push_f32(&samples).with_context(|| name.clone())? {
             match h {
                 Heard::Frame(f) if a.json && !a.wakes_only => writeln!(
@@ -185,31 +273,17 @@ pub fn run(a: ListenArgs) -> Result<()> {
                 }
             }
         }
-        if remaining == Some(0) {
-            break;
-        }
-    }
+    };
     out.flush()?;
-    if let Some(r) = remaining.filter(|&r| r > 0) {
-        let have = frames * frame_bytes as u64;
-        truncated = Some(format!(
-            "{name}: truncated: the WAV header announces {} bytes of samples, the file holds {have}{}",
-            have + r,
-            if pending.is_empty() { String::new() } else { format!(" and {} bytes of a partial frame", pending.len()) }
-        ));
-    }
     eprintln!(
         "listened to {:.2} s of {}-channel audio at {} Hz ({}): {wakes} wake{}",
-        frames as f64 / spec.rate as f64,
+        input.frames as f64 / spec.rate as f64,
         spec.channels,
         spec.rate,
         array.name,
         if wakes == 1 { "" } else { "s" }
     );
-    match truncated {
-        Some(m) => Err(anyhow!(m)),
-        None => Ok(()),
-    }
+    result
 }
 
 fn print_wake(out: &mut impl Write, w: &Wake, array: &MicArray, json: bool) -> Result<()> {
@@ -231,7 +305,7 @@ fn print_wake(out: &mut impl Write, w: &Wake, array: &MicArray, json: bool) -> R
 }
 
 /// A preset name, or a JSON file's path.
-fn load_array(spec: &str) -> Result<MicArray> {
+pub fn load_array(spec: &str) -> Result<MicArray> {
     if spiketrack::audio::array::PRESETS.contains(&spec) {
         return Ok(MicArray::preset(spec)?);
     }

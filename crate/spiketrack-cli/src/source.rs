@@ -249,6 +249,8 @@ pub struct Y4m<R> {
     reader: R,
     pub width: usize,
     pub height: usize,
+    /// The header's frame rate (`F30000:1001`), if it gives a valid one.
+    pub fps: Option<f64>,
     chroma: spiketrack::yuv::Chroma,
     range: spiketrack::yuv::YuvRange,
     frame: usize,
@@ -283,7 +285,7 @@ impl<R: BufRead> Y4m<R> {
         if parts.next() != Some("YUV4MPEG2") {
             bail!("not a Y4M stream: the header does not start with `YUV4MPEG2`");
         }
-        let (mut w, mut h) = (None, None);
+        let (mut w, mut h, mut fps) = (None, None, None);
         let mut chroma = Chroma::C420;
         let mut range = YuvRange::Limited;
         for p in parts.filter(|p| !p.is_empty()) {
@@ -291,6 +293,13 @@ impl<R: BufRead> Y4m<R> {
             match tag {
                 "W" => w = val.parse::<usize>().ok().filter(|&v| v > 0),
                 "H" => h = val.parse::<usize>().ok().filter(|&v| v > 0),
+                "F" => {
+                    fps = val
+                        .split_once(':')
+                        .and_then(|(n, d)| Some((n.parse::<f64>().ok()?, d.parse::<f64>().ok()?)))
+                        .map(|(n, d)| n / d)
+                        .filter(|f| f.is_finite() && *f > 0.0)
+                }
                 "C" => {
                     chroma = match val {
                         "420jpeg" | "420paldv" | "420mpeg2" | "420" => Chroma::C420,
@@ -313,6 +322,7 @@ impl<R: BufRead> Y4m<R> {
             reader,
             width,
             height,
+            fps,
             chroma,
             range,
             frame: 0,
