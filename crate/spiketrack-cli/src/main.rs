@@ -1,6 +1,7 @@
 //! `spiketrack`: the tracker on the command line, native and under WASI (wasm32-wasip1), from one
 //! source. Under WASI, files are reached through the runtime's preopened folders.
 mod bench;
+mod detect;
 mod eval;
 mod listen;
 mod model;
@@ -18,7 +19,7 @@ use std::path::PathBuf;
 #[command(
     name = "spiketrack",
     version,
-    about = "Spike-based SiamRPN tracker: track, eval, bench, motion, events"
+    about = "Spike-based SiamRPN tracker: track, eval, bench, motion, events, listen, detect"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -115,6 +116,9 @@ enum Command {
     /// Wake on speech from a microphone array (WAV file or raw PCM on stdin): each wake's direction
     /// (GCC-PHAT / SRP-PHAT), confidence and times.
     Listen(listen::ListenArgs),
+    /// Detect objects (FastestDet, as an SNN or an ANN) in an image or a folder of images: boxes,
+    /// scores, classes, energy and op counts per image.
+    Detect(detect::DetectArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -185,5 +189,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::Motion(args) => motion::run(args),
         Command::Events(args) => motion::events(args),
         Command::Listen(args) => listen::run(args),
+        Command::Detect(args) => detect::run(args),
     }
 }

@@ -21,6 +21,7 @@ pub mod anchors;
 pub mod audio;
 pub mod control;
 pub mod decode;
+pub mod detect;
 pub mod energy;
 pub mod error;
 pub mod eval;
@@ -35,6 +36,7 @@ pub mod subwindow;
 pub mod tracker;
 pub mod yuv;
 
+pub use detect::{Detection, Detections, Detector, DetectorConfig};
 pub use energy::{Energy, EnergyModel, OpCounts};
 pub use error::{Error, Result};
 pub use frame::{BBox, Frame, PixelFormat};

@@ -6,6 +6,7 @@
 pub mod alexnet;
 pub mod ban;
 pub mod config;
+pub mod fastestdet;
 pub mod head;
 pub mod mobilenet_v2;
 pub mod mobilenet_v3;

@@ -93,3 +93,21 @@ pub fn avg_pool(x: &Array3<f32>, p: Pool) -> Result<Array3<f32>> {
         s / area
     }))
 }
+
+/// Average pooling of `c` channels as the depthwise conv it is: weights `1 / k^2`, no bias, the
+/// pool's stride and zero padding, so it equals [`avg_pool`] (`count_include_pad = True`) and runs
+/// through the runner's synapses (event-driven on spikes).
+///
+/// ```
+/// use ndarray::Array3;
+/// use spiketrack::nn::{avg_pool, pool::avg_pool_conv, Pool};
+/// let p = Pool { kernel: 3, stride: 2, padding: 1 };
+/// let x = Array3::from_shape_fn((2, 4, 5), |(c, y, x)| (c * 20 + y * 5 + x) as f32);
+/// let y = avg_pool_conv(2, p).unwrap().forward(&x).unwrap();
+/// assert!((y - avg_pool(&x, p).unwrap()).iter().all(|d| d.abs() < 1e-5));
+/// ```
+pub fn avg_pool_conv(c: usize, p: Pool) -> Result<crate::nn::Conv2d> {
+    let k = p.kernel;
+    let w = ndarray::Array4::from_elem((c, 1, k, k), 1.0 / (k * k) as f32);
+    crate::nn::Conv2d::new(w, None, p.stride, p.padding, 1, c)
+}

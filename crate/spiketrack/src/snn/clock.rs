@@ -17,6 +17,11 @@
 //! * **max pooling** of a current: each window forwards, at step `t`, the current of the neuron whose
 //!   current summed over steps `0..=t` is largest (first in the window on ties; causal, and exact for
 //!   a constant current);
+//! * **routing** (channel concatenation, split, shuffle, nearest upsampling: `snn::route`): each
+//!   spike of step `t` arrives unchanged, at step `t`, at every neuron routed from its neuron; no
+//!   operation is counted (the next conv counts the fan-out of the routed map);
+//! * **average pooling**: a depthwise conv with fixed weights `1 / k^2` (`nn::pool::avg_pool_conv`,
+//!   PyTorch's `count_include_pad = True`), accumulated from the step's spikes like any conv;
 //! * **centre crop**: synaptic inhibition, spikes outside the window never transmit;
 //! * **a linear value with no pair** (pysot's adjust layers, AlexNet's conv5, the correlations, the
 //!   channel attention): its per-step current is handed on as it is, and a conv on it counts MACs;

@@ -5,6 +5,7 @@ pub mod clock;
 pub mod convert;
 pub mod layer;
 pub mod neuron;
+pub mod route;
 pub mod run;
 pub mod synapse;
 

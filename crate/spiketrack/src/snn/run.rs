@@ -17,6 +17,11 @@
 //!   they fire (`integrate`) is driven by the rate-decoded `b + W rate(x)`. At `T = L` and
 //!   `v_init = 1/2` this schedule is the QCFS ANN evaluated with spike counts.
 //!
+//! Routing (channel concatenation, split and shuffle, nearest upsampling: [`Runner::route`]) moves
+//! spikes unchanged on either schedule ([`crate::snn::route`]); average pooling is a fixed-weight
+//! depthwise conv ([`crate::nn::pool::avg_pool_conv`]) that goes through [`Runner::conv`] like any
+//! other synapse.
+//!
 //! On either schedule, operations on analog input are counted as MACs (dense), operations on spikes
 //! as ACs (spikes x fan-out, counted exactly), and every IF neuron's membrane update (one add per
 //! neuron per step) as a membrane update.
@@ -30,6 +35,7 @@ use crate::snn::layer::{
     conv_acs, integrate_and_fire, spike_conv, spike_max_pool, OnOffPair, SpikeTrain,
 };
 use crate::snn::neuron::{step_memory, step_population, step_signed, NeuronModel};
+use crate::snn::route::Route;
 use crate::snn::synapse::{accumulate, Layout, StepMap, StepSpikes};
 use ndarray::Array3;
 
@@ -913,6 +919,34 @@ impl<'a> Runner<'a> {
                 size,
             )?))),
         }
+    }
+
+    /// Routes `parts` through `route` ([`crate::snn::route`]): concatenation, channel selection or
+    /// nearest upsampling. On spikes (either schedule) every spike arrives unchanged at each output
+    /// neuron routed from its neuron, in the same step; no operation is counted.
+    pub fn route(&mut self, parts: &[&Signal], route: &Route) -> Result<Signal> {
+        route.signal(parts)
+    }
+
+    /// Channel concatenation of `parts` (`torch.cat(dim=1)`), see [`Runner::route`].
+    pub fn concat(&mut self, parts: &[&Signal]) -> Result<Signal> {
+        let sizes: Vec<usize> = parts.iter().map(|s| s.dim().0).collect();
+        self.route(parts, &Route::concat(&sizes))
+    }
+
+    /// The channels `list` of `x`, in that order (a split, a shuffle), see [`Runner::route`].
+    pub fn channels(
+        &mut self,
+        x: &Signal,
+        list: impl IntoIterator<Item = usize>,
+    ) -> Result<Signal> {
+        self.route(&[x], &Route::select(list))
+    }
+
+    /// Nearest upsampling of `x` by `factor` (`nn.Upsample(mode='nearest')`), see [`Runner::route`].
+    pub fn upsample(&mut self, x: &Signal, factor: usize) -> Result<Signal> {
+        let c = x.dim().0;
+        self.route(&[x], &Route::upsample(c, factor))
     }
 
     /// A residual add (MobileNetV2's `x + conv(x)` with linear bottleneck): layerwise, the sum of

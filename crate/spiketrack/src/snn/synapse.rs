@@ -55,7 +55,7 @@ fn transpose(a: &[f32], rows: usize, cols: usize) -> Vec<f32> {
 
 /// `(pixel, channel)` of index `i` in a `c`-channel map of `hw` pixels.
 #[inline(always)]
-fn split(layout: Layout, i: usize, c: usize, hw: usize) -> (usize, usize) {
+pub(crate) fn split(layout: Layout, i: usize, c: usize, hw: usize) -> (usize, usize) {
     match layout {
         Layout::Hwc => (i / c, i % c),
         Layout::Chw => (i % hw, i / hw),
@@ -64,7 +64,7 @@ fn split(layout: Layout, i: usize, c: usize, hw: usize) -> (usize, usize) {
 
 /// Index of `(pixel, channel)` in a `c`-channel map of `hw` pixels.
 #[inline(always)]
-fn join(layout: Layout, p: usize, ch: usize, c: usize, hw: usize) -> usize {
+pub(crate) fn join(layout: Layout, p: usize, ch: usize, c: usize, hw: usize) -> usize {
     match layout {
         Layout::Hwc => p * c + ch,
         Layout::Chw => ch * hw + p,

@@ -1,0 +1,264 @@
+//! `spiketrack detect`: the spiking FastestDet on images (one line per image), and `--calibrate`,
+//! which writes the detector's weights with SNN thresholds calibrated on the given images.
+use crate::source;
+use anyhow::{anyhow, bail, Context, Result};
+use serde::Serialize;
+use spiketrack::detect::{Detector, DetectorConfig};
+use spiketrack::model::fastestdet::LinearDw;
+use spiketrack::model::weights::{Tensor, Weights, THRESHOLD_PREFIX};
+use spiketrack::snn::{Normalisation, Schedule};
+use spiketrack::Mode;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+#[cfg(detector_model)]
+const SHIPPED: Option<(&str, &[u8])> = Some((
+    include_str!("../../../models/detector/fastestdet.json"),
+    include_bytes!("../../../models/detector/fastestdet.safetensors"),
+));
+#[cfg(not(detector_model))]
+const SHIPPED: Option<(&str, &[u8])> = None;
+
+#[derive(clap::Args, Clone)]
+pub struct DetectArgs {
+    /// An image, or a folder of images (every .jpg/.jpeg/.png/.bmp in it, by name).
+    pub input: PathBuf,
+    /// Detector: a .safetensors file with its .json beside it (default: the embedded
+    /// models/detector/fastestdet).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    /// snn (integrate-and-fire neurons) or ann (the same network with ReLUs).
+    #[arg(long, default_value = "snn")]
+    pub mode: String,
+    /// SNN simulation length T (default: the model's).
+    #[arg(long)]
+    pub timesteps: Option<u32>,
+    /// SNN schedule: time_stepped or layerwise (default: the model's).
+    #[arg(long)]
+    pub schedule: Option<String>,
+    /// Only detections of this class (a name of the model's class list, e.g. person).
+    #[arg(long)]
+    pub class: Option<String>,
+    /// One JSON object per image on stdout.
+    #[arg(long)]
+    pub json: bool,
+    /// Instead of detecting: calibrate SNN thresholds on the input images (the ANN's activations,
+    /// the model's normalisation) and write the weights with them to this .safetensors file.
+    #[arg(long)]
+    pub calibrate: Option<PathBuf>,
+    /// With --calibrate: the percentile of each channel's activations (default: the model's
+    /// normalisation).
+    #[arg(long)]
+    pub percentile: Option<f32>,
+}
+
+/// The model's JSON and weights bytes.
+fn read_model(path: Option<&Path>) -> Result<(String, Vec<u8>, String)> {
+    match path {
+        Some(p) => {
+            let (jp, wp) = (p.with_extension("json"), p.with_extension("safetensors"));
+            let json = std::fs::read_to_string(&jp)
+                .with_context(|| format!("cannot read the detector config {}", jp.display()))?;
+            let w = std::fs::read(&wp)
+                .with_context(|| format!("cannot read the detector weights {}", wp.display()))?;
+            Ok((json, w, wp.display().to_string()))
+        }
+        None => {
+            let (j, w) = SHIPPED.ok_or_else(|| {
+                anyhow!("no detector is built into this binary (models/detector/fastestdet.* was absent at build time); pass --model PATH")
+            })?;
+            Ok((j.to_string(), w.to_vec(), "embedded detector".into()))
+        }
+    }
+}
+
+fn mode(args: &DetectArgs, cfg: &DetectorConfig) -> Result<Mode> {
+    match args.mode.as_str() {
+        "ann" => Ok(Mode::Ann),
+        "snn" => {
+            let t = args.timesteps.unwrap_or(cfg.snn.timesteps);
+            crate::model::check_timesteps(t)?;
+            let s = match &args.schedule {
+                Some(s) => Schedule::parse(s).map_err(|e| anyhow!("--schedule: {e}"))?,
+                None => cfg.snn.schedule,
+            };
+            Ok(Mode::snn_on(t, s))
+        }
+        other => bail!("unknown --mode `{other}` (expected snn or ann)"),
+    }
+}
+
+#[derive(Serialize)]
+struct Det<'a> {
+    #[serde(rename = "box")]
+    bbox: [f64; 4],
+    score: f32,
+    class: &'a str,
+}
+
+#[derive(Serialize)]
+struct Line<'a> {
+    image: String,
+    width: usize,
+    height: usize,
+    detections: Vec<Det<'a>>,
+    energy_j: f64,
+    macs: u64,
+    acs: u64,
+    spikes: u64,
+    membrane_updates: u64,
+    ms: f64,
+    mode: &'static str,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    timesteps: Option<u32>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    schedule: Option<&'static str>,
+}
+
+pub fn run(args: DetectArgs) -> Result<()> {
+    let (json, weights, wname) = read_model(args.model.as_deref())?;
+    let mut cfg = DetectorConfig::from_json(&json).map_err(|e| anyhow!("{wname}: {e}"))?;
+    let images = if args.input.is_dir() {
+        let v = source::images_in(&args.input)?;
+        if v.is_empty() {
+            bail!("no images in {}", args.input.display());
+        }
+        v
+    } else {
+        vec![args.input.clone()]
+    };
+    if let Some(out) = &args.calibrate {
+        // every site the SNN may use (the ON/OFF pairs' too) is recorded
+        cfg.linear_dw = LinearDw::OnOff;
+        return calibrate(&args, cfg, &weights, &images, out);
+    }
+    let m = mode(&args, &cfg)?;
+    let class =
+        match &args.class {
+            Some(name) => Some(cfg.class_names.iter().position(|c| c == name).ok_or_else(
+                || {
+                    anyhow!(
+                        "--class `{name}`: not a class of the model (e.g. {})",
+                        cfg.class_names[0]
+                    )
+                },
+            )?),
+            None => None,
+        };
+    let mut det = Detector::load(cfg, &weights, m).map_err(|e| anyhow!("{wname}: {e}"))?;
+    for path in &images {
+        let img = source::load_image(path)?;
+        let t0 = std::time::Instant::now();
+        let out = det
+            .detect(&img.view()?)
+            .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+        let ms = t0.elapsed().as_secs_f64() * 1e3;
+        let dets: Vec<Det<'_>> = out
+            .detections
+            .iter()
+            .filter(|d| class.is_none_or(|c| d.class == c))
+            .map(|d| Det {
+                bbox: [d.bbox.x, d.bbox.y, d.bbox.w, d.bbox.h],
+                score: d.score,
+                class: det.class_name(d.class).unwrap_or("?"),
+            })
+            .collect();
+        let e = &out.energy;
+        if args.json {
+            let line = Line {
+                image: path.display().to_string(),
+                width: out.width,
+                height: out.height,
+                detections: dets,
+                energy_j: e.joules,
+                macs: e.macs,
+                acs: e.acs,
+                spikes: e.spikes,
+                membrane_updates: e.membrane_updates,
+                ms,
+                mode: if m == Mode::Ann { "ann" } else { "snn" },
+                timesteps: match m {
+                    Mode::Snn { timesteps, .. } => Some(timesteps),
+                    Mode::Ann => None,
+                },
+                schedule: m.schedule().map(|s| s.name()),
+            };
+            println!("{}", serde_json::to_string(&line)?);
+        } else {
+            let list: Vec<String> = dets
+                .iter()
+                .map(|d| {
+                    format!(
+                        "{} {:.2} [{:.0}, {:.0}, {:.0}, {:.0}]",
+                        d.class, d.score, d.bbox[0], d.bbox[1], d.bbox[2], d.bbox[3]
+                    )
+                })
+                .collect();
+            println!(
+                "{} ({}x{}, {}): {} detection(s){}{}; {:.3} mJ, {:.1} ms",
+                path.display(),
+                out.width,
+                out.height,
+                m.label(),
+                dets.len(),
+                if list.is_empty() { "" } else { ": " },
+                list.join(", "),
+                e.joules * 1e3,
+                ms
+            );
+        }
+    }
+    Ok(())
+}
+
+fn calibrate(
+    args: &DetectArgs,
+    cfg: DetectorConfig,
+    weights: &[u8],
+    images: &[PathBuf],
+    out: &Path,
+) -> Result<()> {
+    let norm = match args.percentile {
+        Some(p) if p > 0.0 && p <= 100.0 => Normalisation::Percentile {
+            p,
+            channel_wise: true,
+        },
+        Some(p) => bail!("--percentile {p}: expected (0, 100]"),
+        None => cfg.snn.normalisation,
+    };
+    let det = Detector::load(cfg, weights, Mode::Ann)?;
+    let mut inputs = Vec::new();
+    for p in images {
+        let img = source::load_image(p)?;
+        inputs.push(det.preprocess(&img.view()?)?);
+    }
+    let th = det.calibrate(&inputs, norm)?;
+    // the weights as they are, minus old thresholds, plus the new ones
+    let mut tensors = BTreeMap::new();
+    let mut parsed = Weights::from_safetensors(weights)?;
+    let names: Vec<String> = parsed.remaining().map(str::to_string).collect();
+    for name in names {
+        if !name.starts_with(THRESHOLD_PREFIX) {
+            let t = parsed.take_any(&name)?;
+            tensors.insert(name, t);
+        }
+    }
+    for (site, v) in &th.0 {
+        tensors.insert(
+            format!("{THRESHOLD_PREFIX}{site}"),
+            Tensor {
+                shape: vec![v.len()],
+                data: v.clone(),
+            },
+        );
+    }
+    std::fs::write(out, Weights::to_safetensors(&tensors)?)
+        .with_context(|| format!("cannot write {}", out.display()))?;
+    eprintln!(
+        "calibrated {} sites on {} images ({norm:?}) -> {}",
+        th.0.len(),
+        inputs.len(),
+        out.display()
+    );
+    Ok(())
+}

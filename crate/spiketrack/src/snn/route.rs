@@ -1,0 +1,330 @@
+//! Routing: channel concatenation, channel selection (ShuffleNet's split and shuffle) and nearest
+//! upsampling, defined once for every kind of [`Signal`].
+//!
+//! A route moves values without computing anything: output neuron `(k, y, x)` shows what source
+//! neuron `(ch, y / up, x / up)` of part `p` shows, where `(p, ch) = channels[k]`. On spikes that is
+//! an axon that branches: each spike of a source neuron arrives unchanged (same step, same value
+//! `scale[ch]`, ON or OFF) at every output neuron routed from it, so the next layer's event-driven
+//! accumulation counts the fan-out the routed map gives it (for a nearest x2 upsample: the four
+//! positions' taps). No neuron, no operation and no energy is added by the route itself. On analog
+//! values and per-step currents it is the same gather of values; a route over parts of different
+//! kinds (spikes and a current) hands on the values as a current ([`Signal::Flow`] on the clock,
+//! [`Signal::Analog`] layerwise), which a conv then counts as MACs.
+
+use crate::error::{Error, Result};
+use crate::snn::layer::{OnOffPair, SpikeTrain};
+use crate::snn::run::Signal;
+use crate::snn::synapse::{join, split, StepMap, StepSpikes};
+use ndarray::Array3;
+
+/// Where each output channel comes from, and the upsampling factor.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Route {
+    /// `(part, channel)` of each output channel.
+    pub channels: Vec<(usize, usize)>,
+    /// Nearest upsampling factor (1: none).
+    pub up: usize,
+}
+
+impl Route {
+    /// Concatenation of parts of `sizes` channels, in order (`torch.cat(dim=1)`).
+    ///
+    /// ```
+    /// use spiketrack::snn::route::Route;
+    /// assert_eq!(Route::concat(&[1, 2]).channels, vec![(0, 0), (1, 0), (1, 1)]);
+    /// ```
+    pub fn concat(sizes: &[usize]) -> Route {
+        Route {
+            channels: sizes
+                .iter()
+                .enumerate()
+                .flat_map(|(p, &n)| (0..n).map(move |c| (p, c)))
+                .collect(),
+            up: 1,
+        }
+    }
+
+    /// The channels `list` of one part, in that order.
+    pub fn select(list: impl IntoIterator<Item = usize>) -> Route {
+        Route {
+            channels: list.into_iter().map(|c| (0, c)).collect(),
+            up: 1,
+        }
+    }
+
+    /// Nearest upsampling of one `c`-channel part by `factor`.
+    pub fn upsample(c: usize, factor: usize) -> Route {
+        Route {
+            channels: (0..c).map(|k| (0, k)).collect(),
+            up: factor,
+        }
+    }
+
+    /// Output `(C, H, W)` for parts of `dims`, checked.
+    fn out_dim(&self, dims: &[(usize, usize, usize)]) -> Result<(usize, usize, usize)> {
+        let bad = |detail: String| Error::Shape {
+            op: "route",
+            detail,
+        };
+        let &(_, h, w) = dims.first().ok_or_else(|| bad("no input".into()))?;
+        if dims.iter().any(|d| (d.1, d.2) != (h, w)) {
+            return Err(bad(format!("parts of different sizes {dims:?}")));
+        }
+        if self.up == 0 {
+            return Err(bad("upsampling by 0".into()));
+        }
+        for &(p, c) in &self.channels {
+            if dims.get(p).is_none_or(|d| c >= d.0) {
+                return Err(bad(format!("channel {c} of part {p} from {dims:?}")));
+            }
+        }
+        Ok((self.channels.len(), h * self.up, w * self.up))
+    }
+
+    /// The flat `[C, H, W]` source index (in its part) of each output neuron, in `[C, H, W]` order.
+    fn sources(&self, h: usize, w: usize) -> impl Iterator<Item = (usize, usize)> + '_ {
+        let (oh, ow, up) = (h * self.up, w * self.up, self.up);
+        self.channels.iter().flat_map(move |&(p, c)| {
+            (0..oh).flat_map(move |y| (0..ow).map(move |x| (p, (c * h + y / up) * w + x / up)))
+        })
+    }
+
+    /// Routes analog `[C, H, W]` tensors.
+    pub fn analog(&self, parts: &[&Array3<f32>]) -> Result<Array3<f32>> {
+        let dims: Vec<_> = parts.iter().map(|a| a.dim()).collect();
+        let (c, oh, ow) = self.out_dim(&dims)?;
+        let flat: Vec<Vec<f32>> = parts.iter().map(|a| a.iter().copied().collect()).collect();
+        let (h, w) = (dims[0].1, dims[0].2);
+        let data = self.sources(h, w).map(|(p, i)| flat[p][i]).collect();
+        Array3::from_shape_vec((c, oh, ow), data).map_err(|e| Error::Shape {
+            op: "route",
+            detail: e.to_string(),
+        })
+    }
+
+    /// Routes one step's spikes: the output keeps part 0's layout, its indices ascending.
+    pub fn step(&self, parts: &[&StepSpikes]) -> Result<StepSpikes> {
+        let dims: Vec<_> = parts.iter().map(|s| s.dim()).collect();
+        let (c, oh, ow) = self.out_dim(&dims)?;
+        let (h, w) = (dims[0].1, dims[0].2);
+        // per part, in [C, H, W] order: bit 0 an ON spike, bit 1 an OFF spike this step
+        let fired: Vec<Vec<u8>> = parts
+            .iter()
+            .map(|s| {
+                let (pc, hw) = (s.c.max(1), (s.h * s.w).max(1));
+                let mut f = vec![0u8; s.c * s.h * s.w];
+                for (list, bit) in [(&s.on, 1u8), (&s.off, 2)] {
+                    for &i in list.iter() {
+                        let (px, ch) = split(s.layout, i as usize, pc, hw);
+                        if let Some(v) = f.get_mut(ch * hw + px) {
+                            *v |= bit;
+                        }
+                    }
+                }
+                f
+            })
+            .collect();
+        let layout = parts[0].layout;
+        let ohw = oh * ow;
+        let (mut on, mut off) = (Vec::new(), Vec::new());
+        for (o, (p, i)) in self.sources(h, w).enumerate() {
+            let bits = fired[p][i];
+            if bits != 0 {
+                let (k, px) = (o / ohw.max(1), o % ohw.max(1));
+                let j = join(layout, px, k, c, ohw) as u32;
+                if bits & 1 != 0 {
+                    on.push(j);
+                }
+                if bits & 2 != 0 {
+                    off.push(j);
+                }
+            }
+        }
+        on.sort_unstable();
+        off.sort_unstable();
+        let scale = self
+            .channels
+            .iter()
+            .map(|&(p, ch)| parts[p].scale.get(ch).copied().unwrap_or(0.0))
+            .collect();
+        Ok(StepSpikes {
+            c,
+            h: oh,
+            w: ow,
+            layout,
+            on,
+            off,
+            scale,
+        })
+    }
+
+    /// Routes one step's currents (as `[C, H, W]`).
+    pub fn flow(&self, parts: &[&StepMap]) -> Result<StepMap> {
+        let chw: Vec<Array3<f32>> = parts.iter().map(|m| m.to_chw()).collect();
+        let refs: Vec<&Array3<f32>> = chw.iter().collect();
+        Ok(StepMap::from_chw(&self.analog(&refs)?))
+    }
+
+    /// Routes spike trains over all `T` steps (layerwise).
+    pub fn trains(&self, parts: &[&SpikeTrain]) -> Result<SpikeTrain> {
+        let dims: Vec<_> = parts.iter().map(|s| (s.c, s.h, s.w)).collect();
+        let (c, oh, ow) = self.out_dim(&dims)?;
+        let t = parts[0].t;
+        if parts.iter().any(|s| s.t != t) {
+            return Err(Error::Shape {
+                op: "route",
+                detail: "spike trains of different lengths".into(),
+            });
+        }
+        let scale = self
+            .channels
+            .iter()
+            .map(|&(p, ch)| parts[p].scale.get(ch).copied().unwrap_or(0.0))
+            .collect();
+        let mut out = SpikeTrain::silent(t, c, oh, ow, scale);
+        let (h, w) = (dims[0].1, dims[0].2);
+        for (o, (p, i)) in self.sources(h, w).enumerate() {
+            let src = parts[p];
+            if src.counts().get(i).copied().unwrap_or(0) == 0 {
+                continue;
+            }
+            for step in 0..t {
+                if src.fired(step, i) {
+                    out.set(step, o, true);
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// Routes signals of any kind (see the module doc for mixed kinds).
+    pub fn signal(&self, parts: &[&Signal]) -> Result<Signal> {
+        if let Some(steps) = parts
+            .iter()
+            .map(|s| match s {
+                Signal::Step(x) => Some(x),
+                _ => None,
+            })
+            .collect::<Option<Vec<_>>>()
+        {
+            return self.step(&steps).map(Signal::Step);
+        }
+        if let Some(trains) = parts
+            .iter()
+            .map(|s| match s {
+                Signal::Spikes(x) => Some(x),
+                _ => None,
+            })
+            .collect::<Option<Vec<_>>>()
+        {
+            return self.trains(&trains).map(Signal::Spikes);
+        }
+        if let Some(pairs) = parts
+            .iter()
+            .map(|s| match s {
+                Signal::OnOff(x) => Some(x),
+                _ => None,
+            })
+            .collect::<Option<Vec<_>>>()
+        {
+            let on: Vec<_> = pairs.iter().map(|p| &p.on).collect();
+            let off: Vec<_> = pairs.iter().map(|p| &p.off).collect();
+            return Ok(Signal::OnOff(Box::new(OnOffPair::new(
+                self.trains(&on)?,
+                self.trains(&off)?,
+            )?)));
+        }
+        let on_clock = parts
+            .iter()
+            .any(|s| matches!(s, Signal::Step(_) | Signal::Flow(_)));
+        if on_clock {
+            let maps: Vec<StepMap> = parts
+                .iter()
+                .map(|s| match s {
+                    Signal::Flow(f) => f.clone(),
+                    Signal::Step(x) => x.value(x.layout),
+                    other => StepMap::from_chw(&other.value()),
+                })
+                .collect();
+            let refs: Vec<&StepMap> = maps.iter().collect();
+            return self.flow(&refs).map(Signal::Flow);
+        }
+        let values: Vec<Array3<f32>> = parts.iter().map(|s| s.value()).collect();
+        let refs: Vec<&Array3<f32>> = values.iter().collect();
+        self.analog(&refs).map(Signal::Analog)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::snn::synapse::Layout;
+
+    fn spikes(layout: Layout) -> StepSpikes {
+        // 2 channels, 1x2: ON at (c0, x1) and (c1, x0), OFF at (c1, x1)
+        let idx = |c: usize, x: usize| join(layout, x, c, 2, 2) as u32;
+        let mut on = vec![idx(0, 1), idx(1, 0)];
+        on.sort_unstable();
+        StepSpikes {
+            c: 2,
+            h: 1,
+            w: 2,
+            layout,
+            on,
+            off: vec![idx(1, 1)],
+            scale: vec![0.5, 2.0],
+        }
+    }
+
+    /// Routing spikes and routing their values agree, in both layouts, for concat, selection and
+    /// upsampling.
+    #[test]
+    fn spikes_route_like_their_values() {
+        for layout in [Layout::Chw, Layout::Hwc] {
+            let s = spikes(layout);
+            let v = s.value(Layout::Chw).to_chw();
+            for route in [
+                Route::concat(&[2, 2]),
+                Route::select([1, 0, 1]),
+                Route::upsample(2, 2),
+            ] {
+                let parts: Vec<&StepSpikes> =
+                    vec![&s; route.channels.iter().map(|c| c.0 + 1).max().unwrap()];
+                let r = route.step(&parts).unwrap();
+                let vals: Vec<&Array3<f32>> = vec![&v; parts.len()];
+                assert_eq!(r.value(Layout::Chw).to_chw(), route.analog(&vals).unwrap());
+                assert_eq!(r.count() as usize, {
+                    let per: usize = route
+                        .channels
+                        .iter()
+                        .map(|&(_, c)| if c == 0 { 1 } else { 2 })
+                        .sum();
+                    per * route.up * route.up
+                });
+            }
+        }
+    }
+
+    #[test]
+    fn trains_route_like_their_rates() {
+        let mut t = SpikeTrain::silent(4, 2, 1, 2, vec![1.0, 3.0]);
+        t.set(0, 1, true);
+        t.set(2, 1, true);
+        t.set(3, 2, true);
+        let r = Route::upsample(2, 2);
+        let up = r.trains(&[&t]).unwrap();
+        assert_eq!(up.rate(), r.analog(&[&t.rate()]).unwrap());
+        assert!(up.fired(2, 2) && up.fired(2, 7) && !up.fired(1, 2));
+        let sel = Route::select([1]).trains(&[&t]).unwrap();
+        assert_eq!(sel.count(), 1);
+    }
+
+    #[test]
+    fn bad_routes_are_errors() {
+        let a = Array3::<f32>::zeros((2, 2, 2));
+        let b = Array3::<f32>::zeros((2, 3, 2));
+        assert!(Route::concat(&[2, 2]).analog(&[&a, &b]).is_err());
+        assert!(Route::select([2]).analog(&[&a]).is_err());
+        assert!(Route::upsample(2, 0).analog(&[&a]).is_err());
+    }
+}
