@@ -15,7 +15,9 @@ use crate::error::{Error, Result};
 
 /// `(source index, weight)` taps of each output pixel along one axis (area mode).
 fn area_taps(src: usize, dst: usize) -> Vec<Vec<(usize, f32)>> {
-    let scale = src as f64 / dst as f64;
+    // OpenCV's `scale_x = 1 / inv_scale_x`: products like `x scale` land on either side of an
+    // integer as they do there
+    let scale = 1.0 / (dst as f64 / src as f64);
     (0..dst)
         .map(|d| {
             let fs1 = d as f64 * scale;
@@ -42,8 +44,8 @@ fn area_taps(src: usize, dst: usize) -> Vec<Vec<(usize, f32)>> {
 /// `(sx, alpha0, alpha1)` in 11-bit fixed point of each output pixel along one axis (linear mode
 /// with INTER_AREA's coefficients).
 fn linear_taps(src: usize, dst: usize) -> Vec<(usize, i32, i32)> {
-    let scale = src as f64 / dst as f64;
-    let inv = 1.0 / scale;
+    let inv = dst as f64 / src as f64;
+    let scale = 1.0 / inv;
     (0..dst)
         .map(|d| {
             let mut sx = (d as f64 * scale).floor() as i64;

@@ -1,0 +1,258 @@
+//! The detector (FastestDet): parity with onnxruntime on the author's ONNX, preprocessing against
+//! cv2's INTER_AREA, decoding, NMS, errors, and the SNN's op counts.
+//!
+//! Fixtures (`fixtures/fastestdet/`) come from `models/reference/make_fastestdet_fixture.py`:
+//! `*_input.png` = cv2.resize(image, (352, 352), INTER_AREA) in BGR (written by cv2.imwrite, so
+//! its decoded RGB planes are B, G, R swapped back), `outputs.safetensors` = onnxruntime 1.32's
+//! output of `FastestDet.onnx` on that input / 255, and the `resize.*` cases of cv2 5.1.
+
+use ndarray::Array3;
+use spiketrack::detect::{nms, resize::resize_area, Detection, Detector, DetectorConfig};
+use spiketrack::model::weights::Weights;
+use spiketrack::snn::Schedule;
+use spiketrack::{BBox, Error, Frame, Mode, PixelFormat};
+
+const JSON: &str = include_str!("../../../models/detector/fastestdet.json");
+const WEIGHTS: &[u8] = include_bytes!("../../../models/detector/fastestdet.safetensors");
+const OUTPUTS: &[u8] = include_bytes!("fixtures/fastestdet/outputs.safetensors");
+const SAMPLE_3: &[u8] = include_bytes!("fixtures/fastestdet/sample_3_input.png");
+const MAN: &[u8] = include_bytes!("fixtures/fastestdet/otb_man_0001_input.png");
+const MAN_SOURCE: &[u8] = include_bytes!("fixtures/fastestdet/otb_man_0001_source.png");
+
+fn rgb(png: &[u8]) -> (Vec<u8>, usize, usize) {
+    let img = image::load_from_memory(png).unwrap().to_rgb8();
+    let (w, h) = img.dimensions();
+    (img.into_raw(), w as usize, h as usize)
+}
+
+/// The network input of a fixture: its BGR planes / 255.
+fn input(png: &[u8]) -> Array3<f32> {
+    let (px, w, h) = rgb(png);
+    Array3::from_shape_fn((3, h, w), |(c, y, x)| {
+        px[(y * w + x) * 3 + 2 - c] as f32 / 255.0
+    })
+}
+
+fn outputs() -> Weights {
+    Weights::from_safetensors(OUTPUTS).unwrap()
+}
+
+fn detector(mode: Mode) -> Detector {
+    Detector::from_json(JSON, WEIGHTS, mode).unwrap()
+}
+
+#[test]
+fn ann_matches_onnxruntime() {
+    let mut out = outputs();
+    let mut det = detector(Mode::Ann);
+    for (name, png) in [("sample_3", SAMPLE_3), ("otb_man_0001", MAN)] {
+        let want = out.take(name, &[Some(85), Some(22), Some(22)]).unwrap();
+        let (got, ops) = det.forward(&input(png)).unwrap();
+        let err = got
+            .iter()
+            .zip(&want.data)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0f32, f32::max);
+        eprintln!("{name}: max abs error {err:.2e}, {} MACs", ops.macs());
+        assert!(err <= 1e-4, "{name}: max abs error {err}");
+        assert_eq!((ops.acs(), ops.spikes(), ops.membrane_updates()), (0, 0, 0));
+    }
+}
+
+#[test]
+fn sample_3_gives_two_people_at_about_0_9() {
+    let (px, w, h) = rgb(SAMPLE_3);
+    // the fixture is the 352x352 input in BGR: a BGR frame of that size is its own input
+    let bgr: Vec<u8> = px
+        .chunks_exact(3)
+        .flat_map(|p| [p[2], p[1], p[0]])
+        .collect();
+    let frame = Frame::new(&bgr, w, h, PixelFormat::Bgr).unwrap();
+    let mut det = detector(Mode::Ann);
+    let d = det.detect(&frame).unwrap();
+    let person = det.class_index("person").unwrap();
+    assert_eq!((person, det.class_name(0)), (0, Some("person")));
+    let people: Vec<&Detection> = d.detections.iter().filter(|d| d.class == person).collect();
+    assert!(people.len() >= 2, "{:?}", d.detections);
+    for p in &people[..2] {
+        assert!((p.score - 0.9).abs() < 0.02, "{p:?}");
+    }
+    assert!(people[0].bbox.iou(&people[1].bbox) < 0.1);
+    assert!(d.detections.iter().all(|d| d.score > 0.65));
+    assert_eq!((d.width, d.height), (352, 352));
+}
+
+#[test]
+fn preprocessing_matches_cv2_inter_area() {
+    let mut out = outputs();
+    for i in 0.. {
+        let Ok(src) = out.take_any(&format!("resize.{i}.src")) else {
+            assert!(i >= 7);
+            break;
+        };
+        let dst = out.take_any(&format!("resize.{i}.dst")).unwrap();
+        let size = out.take_any(&format!("resize.{i}.size")).unwrap();
+        let (sh, sw) = (src.shape[0], src.shape[1]);
+        let (dw, dh) = (size.data[0] as usize, size.data[1] as usize);
+        let s: Vec<u8> = src.data.iter().map(|&v| v as u8).collect();
+        let got = resize_area(&s, sw, sh, dw, dh).unwrap();
+        let worst = got
+            .iter()
+            .zip(&dst.data)
+            .map(|(&a, &b)| (a as f32 - b).abs())
+            .fold(0.0f32, f32::max);
+        assert!(
+            worst <= 1.0,
+            "case {i}: {sw}x{sh} -> {dw}x{dh}: off by {worst}"
+        );
+    }
+    // a real frame, through the detector's own preprocessing (RGB frame in, BGR / 255 out)
+    let (px, w, h) = rgb(MAN_SOURCE);
+    let det = detector(Mode::Ann);
+    let x = det
+        .preprocess(&Frame::new(&px, w, h, PixelFormat::Rgb).unwrap())
+        .unwrap();
+    let want = input(MAN);
+    let worst = (&x - &want).iter().fold(0.0f32, |m, d| m.max(d.abs()));
+    assert!(
+        worst <= 1.0 / 255.0 + 1e-6,
+        "OTB_Man frame 1: off by {}",
+        worst * 255.0
+    );
+}
+
+fn d(x: f64, score: f32, class: usize) -> Detection {
+    Detection {
+        bbox: BBox::new(x, 0.0, 10.0, 10.0),
+        score,
+        class,
+    }
+}
+
+#[test]
+fn nms_is_per_class_greedy_and_strict() {
+    assert!(nms(Vec::new(), 0.45).is_empty());
+    // IoU of boxes shifted by 10 / 3 px: 0.5 > 0.45 suppressed; at threshold 0.5 kept (strict >)
+    let shift = 10.0 / 3.0;
+    let pair = vec![d(0.0, 0.9, 0), d(shift, 0.8, 0)];
+    assert_eq!(nms(pair.clone(), 0.45).len(), 1);
+    assert_eq!(nms(pair, 0.5 + 1e-6).len(), 2);
+    // another class is never suppressed; a suppressed box does not suppress others
+    let kept = nms(
+        vec![
+            d(0.0, 0.9, 0),
+            d(3.0, 0.8, 0),
+            d(6.0, 0.7, 0),
+            d(0.0, 0.95, 1),
+        ],
+        0.45,
+    );
+    let scores: Vec<f32> = kept.iter().map(|k| k.score).collect();
+    assert_eq!(scores, vec![0.95, 0.9, 0.7]);
+}
+
+#[test]
+fn bad_weights_and_inputs_are_typed_errors() {
+    let cfg = DetectorConfig::from_json(JSON).unwrap();
+    for cut in [0, 7, WEIGHTS.len() / 2, WEIGHTS.len() - 1] {
+        let r = Detector::load(cfg.clone(), &WEIGHTS[..cut], Mode::Ann);
+        assert!(
+            matches!(r, Err(Error::CorruptWeights(_))),
+            "cut at {cut}: {r:?}"
+        );
+    }
+    // weights of another network
+    let tiny = include_bytes!("fixtures/alex_tiny/model.safetensors");
+    assert!(matches!(
+        Detector::load(cfg.clone(), tiny, Mode::Ann),
+        Err(Error::MissingTensor(_))
+    ));
+    // a class list that does not fit the head
+    let mut few = cfg.clone();
+    few.class_names.truncate(3);
+    assert!(matches!(
+        Detector::load(few, WEIGHTS, Mode::Ann),
+        Err(Error::TensorShape { .. })
+    ));
+    let mut bad = cfg.clone();
+    bad.input_size = 350;
+    assert!(matches!(
+        Detector::load(bad, WEIGHTS, Mode::Ann),
+        Err(Error::Config(_))
+    ));
+    assert!(matches!(
+        Detector::load(cfg.clone(), WEIGHTS, Mode::snn(0)),
+        Err(Error::ZeroTimesteps)
+    ));
+    assert!(DetectorConfig::from_json("{}").is_err());
+    let mut det = Detector::load(cfg, WEIGHTS, Mode::Ann).unwrap();
+    assert!(matches!(
+        det.forward(&Array3::zeros((3, 320, 352))),
+        Err(Error::Shape { .. })
+    ));
+    assert!(matches!(
+        det.forward(&Array3::zeros((1, 352, 352))),
+        Err(Error::Shape { .. })
+    ));
+    assert!(matches!(
+        Frame::new(&[0u8; 10], 2, 2, PixelFormat::Rgb),
+        Err(Error::FrameSize { .. })
+    ));
+    // tiny and thin frames still detect (nothing, or something), without panicking
+    for (w, h) in [(1, 1), (1, 500), (700, 2)] {
+        let px = vec![128u8; w * h * 4];
+        let f = Frame::new(&px, w, h, PixelFormat::Rgba).unwrap();
+        let r = det.detect(&f).unwrap();
+        assert_eq!((r.width, r.height), (w, h));
+    }
+}
+
+#[test]
+fn shipped_weights_fit_and_carry_thresholds() {
+    let det = detector(Mode::snn(16));
+    let th = det.thresholds();
+    // every firing site of the SNN (68 with the ON/OFF pairs' sites) has one positive value per channel
+    assert!(th.0.len() >= 60, "{} sites", th.0.len());
+    assert!(th.0.values().flatten().all(|&t| t > 0.0 && t.is_finite()));
+    assert_eq!(det.config().input_size, 352);
+    assert_eq!(det.config().class_names.len(), 80);
+    assert_eq!(
+        det.config().snn_mode(),
+        Mode::snn_on(16, Schedule::TimeStepped)
+    );
+}
+
+/// On the clock: the first layer's MACs once, ACs from spikes, membrane updates = neurons x T, and
+/// the people of sample_3 found. (Heavy: run with --release.)
+#[test]
+fn time_stepped_snn_runs_and_counts() {
+    let t = 8;
+    let mut det = detector(Mode::snn(t));
+    let x = input(SAMPLE_3);
+    let (map, ops) = det.forward(&x).unwrap();
+    let mut ann = detector(Mode::Ann);
+    let (want, aops) = ann.forward(&x).unwrap();
+    assert!(ops.acs() > 0 && ops.spikes() > 0);
+    let neurons: u64 = ops.layers.iter().map(|l| l.neurons).sum();
+    assert_eq!(ops.membrane_updates(), neurons * t as u64);
+    let stem = &ops.layers[0];
+    assert_eq!(stem.name, "backbone.first_conv.0");
+    assert_eq!(stem.macs, aops.layers[0].macs);
+    for l in &ops.layers {
+        if l.neurons > 0 {
+            assert_eq!(l.step_spikes.len(), t as usize, "{}", l.name);
+            assert_eq!(l.step_spikes.iter().sum::<u64>(), l.spikes, "{}", l.name);
+        }
+    }
+    assert_eq!(map.dim(), want.dim());
+    assert!(map.iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn layerwise_snn_runs() {
+    let mut det = detector(Mode::snn_on(4, Schedule::Layerwise));
+    let (map, ops) = det.forward(&input(MAN)).unwrap();
+    assert_eq!(map.dim(), (85, 22, 22));
+    assert!(map.iter().all(|v| v.is_finite()));
+    assert!(ops.acs() > 0 && ops.membrane_updates() > 0);
+}
