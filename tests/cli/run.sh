@@ -16,7 +16,7 @@ WASM=target/wasm32-wasip1/release/spiketrack.wasm
 # the CLI tests of the bounds (issue items 12-15) again, each case natively, under node:wasi and
 # under wasmtime: exit 1 with the bound in the message, no abort, panic or trap
 SPIKETRACK_WASM=$PWD/$WASM cargo test -q -p spiketrack-cli --test cli -- \
-  absurd_counts event_rates ground_truth_lines frame_sizes
+  absurd_counts event_rates ground_truth_lines frame_sizes detect_finds_people
 echo "ok: bounds and ground-truth checks natively, under node:wasi and under wasmtime"
 
 DATA=$(realpath -m "${SPIKETRACK_DATA:-../shared/data}")

@@ -1017,3 +1017,61 @@ fn negative_event_times_oversized_init_boxes_and_unnamed_trackers_are_errors() {
         );
     }
 }
+
+/// `detect` with the embedded detector on the author's sample (the fixture is sample_3.jpg as the
+/// 352x352 network input, `models/reference/make_fastestdet_fixture.py`): the two people at about
+/// 0.9 in the ANN, one JSON line with the op counts, the SNN's fields; bad inputs exit 1 naming
+/// them. Natively and, with SPIKETRACK_WASM, under node:wasi and wasmtime.
+#[test]
+fn detect_finds_people_and_fails_cleanly() {
+    let img = fixtures().join("fastestdet/sample_3_input.png");
+    let img = img.to_str().unwrap();
+    let dir = tmp("detect");
+    let bad = dir.join("bad.safetensors");
+    std::fs::write(&bad, b"not a safetensors file").unwrap();
+    std::fs::copy(
+        repo().join("models/detector/fastestdet.json"),
+        dir.join("bad.json"),
+    )
+    .unwrap();
+    for rt in runtimes() {
+        let (o, _) = run_on(rt, &["detect", img, "--mode", "ann", "--json"], b"");
+        assert!(o.status.success(), "{rt:?}: {}", String::from_utf8_lossy(&o.stderr));
+        let line: serde_json::Value =
+            serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+        assert_eq!((line["width"].as_u64(), line["height"].as_u64()), (Some(352), Some(352)));
+        assert_eq!(line["mode"], "ann");
+        assert!(line["macs"].as_u64().unwrap() > 100_000_000);
+        let people: Vec<&serde_json::Value> = line["detections"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|d| d["class"] == "person")
+            .collect();
+        assert!(people.len() >= 2, "{rt:?}: {line}");
+        for p in &people[..2] {
+            let s = p["score"].as_f64().unwrap();
+            assert!((s - 0.9).abs() < 0.02, "{rt:?}: {p}");
+            assert_eq!(p["box"].as_array().unwrap().len(), 4);
+        }
+        let (o, _) = run_on(
+            rt,
+            &["detect", img, "--timesteps", "2", "--class", "person", "--json"],
+            b"",
+        );
+        assert!(o.status.success(), "{rt:?}: {}", String::from_utf8_lossy(&o.stderr));
+        let line: serde_json::Value =
+            serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
+        assert_eq!((line["mode"].as_str(), line["timesteps"].as_u64()), (Some("snn"), Some(2)));
+        assert_eq!(line["schedule"], "time_stepped");
+        assert!(line["acs"].as_u64().unwrap() > 0 && line["membrane_updates"].as_u64().unwrap() > 0);
+        let (o, _) = run_on(rt, &["detect", "/nonexistent/x.jpg"], b"");
+        fails_cleanly(rt, &o, "/nonexistent/x.jpg");
+        let (o, _) = run_on(rt, &["detect", img, "--class", "unicorn"], b"");
+        fails_cleanly(rt, &o, "unicorn");
+        let (o, _) = run_on(rt, &["detect", img, "--model", bad.to_str().unwrap()], b"");
+        fails_cleanly(rt, &o, "corrupt weights");
+        let (o, _) = run_on(rt, &["detect", img, "--timesteps", "0"], b"");
+        fails_cleanly(rt, &o, "timesteps");
+    }
+}
