@@ -24,6 +24,8 @@ node tests/web/robot_link_test.mjs target/release/spiketrack-gateway
 bash tests/web/e2e.sh
 # the model pipeline: training stages and export on a few frames, the export run by the tracker
 bash models/train/smoke.sh
+# the detector's quality script on 3 frames (the full table: models/detector/MODEL_CARD.md)
+bash tests/detect/smoke.sh
 # the CLI on real sequences: native = node:wasi = wasmtime, eval/bench smoke, metric cross-check
 bash tests/cli/run.sh
 

@@ -1036,10 +1036,17 @@ fn detect_finds_people_and_fails_cleanly() {
     .unwrap();
     for rt in runtimes() {
         let (o, _) = run_on(rt, &["detect", img, "--mode", "ann", "--json"], b"");
-        assert!(o.status.success(), "{rt:?}: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "{rt:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         let line: serde_json::Value =
             serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
-        assert_eq!((line["width"].as_u64(), line["height"].as_u64()), (Some(352), Some(352)));
+        assert_eq!(
+            (line["width"].as_u64(), line["height"].as_u64()),
+            (Some(352), Some(352))
+        );
         assert_eq!(line["mode"], "ann");
         assert!(line["macs"].as_u64().unwrap() > 100_000_000);
         let people: Vec<&serde_json::Value> = line["detections"]
@@ -1056,15 +1063,32 @@ fn detect_finds_people_and_fails_cleanly() {
         }
         let (o, _) = run_on(
             rt,
-            &["detect", img, "--timesteps", "2", "--class", "person", "--json"],
+            &[
+                "detect",
+                img,
+                "--timesteps",
+                "2",
+                "--class",
+                "person",
+                "--json",
+            ],
             b"",
         );
-        assert!(o.status.success(), "{rt:?}: {}", String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "{rt:?}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
         let line: serde_json::Value =
             serde_json::from_str(String::from_utf8_lossy(&o.stdout).trim()).unwrap();
-        assert_eq!((line["mode"].as_str(), line["timesteps"].as_u64()), (Some("snn"), Some(2)));
+        assert_eq!(
+            (line["mode"].as_str(), line["timesteps"].as_u64()),
+            (Some("snn"), Some(2))
+        );
         assert_eq!(line["schedule"], "time_stepped");
-        assert!(line["acs"].as_u64().unwrap() > 0 && line["membrane_updates"].as_u64().unwrap() > 0);
+        assert!(
+            line["acs"].as_u64().unwrap() > 0 && line["membrane_updates"].as_u64().unwrap() > 0
+        );
         let (o, _) = run_on(rt, &["detect", "/nonexistent/x.jpg"], b"");
         fails_cleanly(rt, &o, "/nonexistent/x.jpg");
         let (o, _) = run_on(rt, &["detect", img, "--class", "unicorn"], b"");

@@ -259,7 +259,7 @@ impl Detector {
         let mut th = cal.thresholds(norm);
         for v in th.0.values_mut() {
             for t in v.iter_mut() {
-                if !(*t > 0.0) {
+                if t.is_nan() || *t <= 0.0 {
                     *t = SILENT_THRESHOLD;
                 }
             }
@@ -319,7 +319,7 @@ pub fn decode(
                 }
             }
             let score = map[[0, h, w]].max(0.0).powf(0.6) * best.max(0.0).powf(0.4);
-            if !(score > threshold) {
+            if score.is_nan() || score <= threshold {
                 continue;
             }
             let cx = (w as f32 + map[[1, h, w]].tanh()) / gw as f32;
