@@ -153,7 +153,8 @@ impl AudioStream {
                 rate: o.rate.unwrap_or(16000),
                 channels: o.channels.unwrap_or(mics),
             };
-            let format = SampleFormat::parse(o.format).with_context(|| format!("{name}: --format"))?;
+            let format =
+                SampleFormat::parse(o.format).with_context(|| format!("{name}: --format"))?;
             (spec, format, None, head)
         };
         spec.validate().with_context(|| name.clone())?;
@@ -186,8 +187,11 @@ impl AudioStream {
             self.buf.resize(block, 0);
         }
         while self.pending.len() < want && !self.eof {
-            let n = read_some(&mut self.input.reader, &mut self.buf[..want - self.pending.len()])
-                .with_context(|| format!("{name}: read"))?;
+            let n = read_some(
+                &mut self.input.reader,
+                &mut self.buf[..want - self.pending.len()],
+            )
+            .with_context(|| format!("{name}: read"))?;
             match n {
                 0 => self.eof = true,
                 k => self.pending.extend_from_slice(&self.buf[..k]),

@@ -38,6 +38,7 @@ pub mod subwindow;
 pub mod tracker;
 pub mod yuv;
 
+pub use detect::{Detection, Detections, Detector, DetectorConfig};
 pub use energy::{Energy, EnergyModel, OpCounts};
 pub use error::{Error, Result};
 pub use frame::{BBox, Frame, PixelFormat};

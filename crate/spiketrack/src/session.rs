@@ -62,6 +62,18 @@ pub trait Detect: Send {
     fn class_name(&self, class: usize) -> Option<&str>;
 }
 
+impl Detect for crate::detect::Detector {
+    fn detect(&mut self, frame: &Frame<'_>) -> Result<Detections> {
+        crate::detect::Detector::detect(self, frame)
+    }
+    fn class_index(&self, name: &str) -> Option<usize> {
+        crate::detect::Detector::class_index(self, name)
+    }
+    fn class_name(&self, class: usize) -> Option<&str> {
+        crate::detect::Detector::class_name(self, class)
+    }
+}
+
 /// The lost-target rule.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
