@@ -73,19 +73,43 @@ fn read_model(path: Option<&Path>) -> Result<(String, Vec<u8>, String)> {
 }
 
 fn mode(args: &DetectArgs, cfg: &DetectorConfig) -> Result<Mode> {
-    match args.mode.as_str() {
+    mode_of(&args.mode, args.timesteps, args.schedule.as_deref(), cfg)
+}
+
+/// `ann`, or `snn` with `timesteps` on `schedule` (defaults: the model's).
+fn mode_of(
+    name: &str,
+    timesteps: Option<u32>,
+    schedule: Option<&str>,
+    cfg: &DetectorConfig,
+) -> Result<Mode> {
+    match name {
         "ann" => Ok(Mode::Ann),
         "snn" => {
-            let t = args.timesteps.unwrap_or(cfg.snn.timesteps);
+            let t = timesteps.unwrap_or(cfg.snn.timesteps);
             crate::model::check_timesteps(t)?;
-            let s = match &args.schedule {
+            let s = match schedule {
                 Some(s) => Schedule::parse(s).map_err(|e| anyhow!("--schedule: {e}"))?,
                 None => cfg.snn.schedule,
             };
             Ok(Mode::snn_on(t, s))
         }
-        other => bail!("unknown --mode `{other}` (expected snn or ann)"),
+        other => bail!("unknown detector mode `{other}` (expected snn or ann)"),
     }
+}
+
+/// The detector for another command (`robot`): the model at `path` (default: the embedded one) in
+/// mode `name` (`ann` or `snn`, with the model's T and schedule unless given).
+pub fn load(
+    path: Option<&Path>,
+    name: &str,
+    timesteps: Option<u32>,
+    schedule: Option<&str>,
+) -> Result<Detector> {
+    let (json, weights, wname) = read_model(path)?;
+    let cfg = DetectorConfig::from_json(&json).map_err(|e| anyhow!("{wname}: {e}"))?;
+    let m = mode_of(name, timesteps, schedule, &cfg)?;
+    Detector::load(cfg, &weights, m).map_err(|e| anyhow!("{wname}: {e}"))
 }
 
 #[derive(Serialize)]

@@ -8,6 +8,7 @@ mod model;
 mod motion;
 mod progress;
 mod report;
+mod robot;
 mod source;
 mod track;
 
@@ -27,23 +28,23 @@ struct Cli {
 }
 
 #[derive(clap::Args, Clone)]
-struct ModelArgs {
+pub struct ModelArgs {
     /// Model: a .safetensors file with its .json beside it (default: the embedded model).
     #[arg(long)]
-    model: Option<PathBuf>,
+    pub model: Option<PathBuf>,
     /// snn (integrate-and-fire neurons) or ann (the same network with ReLUs).
     #[arg(long, default_value = "snn")]
-    mode: String,
+    pub mode: String,
     /// SNN simulation length T (default: the model's).
     #[arg(long)]
-    timesteps: Option<u32>,
+    pub timesteps: Option<u32>,
     /// SNN schedule: time_stepped (the global clock: every layer takes the spikes of the same step)
     /// or layerwise (integrate-then-fire: each layer waits for its whole input train; the QCFS ANN
     /// evaluated with spike counts). Default: the model's (time_stepped).
     #[arg(long)]
-    schedule: Option<String>,
+    pub schedule: Option<String>,
     #[command(flatten)]
-    motion: model::MotionOpts,
+    pub motion: model::MotionOpts,
 }
 
 /// Camera and target settings of the pursuit controller; unset ones keep
@@ -64,12 +65,19 @@ pub struct PursuitArgs {
 impl PursuitArgs {
     /// The controller's settings: the defaults with the given values.
     pub fn config(&self) -> spiketrack::control::PursuitConfig {
-        let d = spiketrack::control::PursuitConfig::default();
+        self.apply(spiketrack::control::PursuitConfig::default())
+    }
+
+    /// `base` with the given values.
+    pub fn apply(
+        &self,
+        base: spiketrack::control::PursuitConfig,
+    ) -> spiketrack::control::PursuitConfig {
         spiketrack::control::PursuitConfig {
-            hfov_deg: self.hfov.unwrap_or(d.hfov_deg),
-            target_height_m: self.target_height.unwrap_or(d.target_height_m),
-            stop_distance_m: self.stop_distance.unwrap_or(d.stop_distance_m),
-            ..d
+            hfov_deg: self.hfov.unwrap_or(base.hfov_deg),
+            target_height_m: self.target_height.unwrap_or(base.target_height_m),
+            stop_distance_m: self.stop_distance.unwrap_or(base.stop_distance_m),
+            ..base
         }
     }
 }
@@ -146,6 +154,9 @@ enum Command {
     /// Detect objects (FastestDet, as an SNN or an ANN) in an image or a folder of images: boxes,
     /// scores, classes, energy and op counts per image.
     Detect(detect::DetectArgs),
+    /// The whole robot loop on an edge box: Y4M video, the array's audio, a rosbridge gateway;
+    /// wake, turn, detect, track, follow, hold at the stop distance; zero when lost or on errors.
+    Robot(robot::RobotArgs),
 }
 
 fn main() -> std::process::ExitCode {
@@ -212,6 +223,7 @@ fn run(cli: Cli) -> Result<()> {
         Command::Motion(args) => motion::run(args),
         Command::Events(args) => motion::events(args),
         Command::Listen(args) => listen::run(args),
+        Command::Robot(args) => robot::run(args),
         Command::Detect(args) => detect::run(args),
     }
 }

@@ -146,6 +146,22 @@ pub enum PhaseName {
     Lost,
 }
 
+impl PhaseName {
+    /// The name as records write it (`tracking`, ...).
+    pub fn name(&self) -> &'static str {
+        match self {
+            PhaseName::Idle => "idle",
+            PhaseName::Listening => "listening",
+            PhaseName::Turning => "turning",
+            PhaseName::Detecting => "detecting",
+            PhaseName::Initialising => "initialising",
+            PhaseName::Tracking => "tracking",
+            PhaseName::Holding => "holding",
+            PhaseName::Lost => "lost",
+        }
+    }
+}
+
 #[derive(Debug)]
 enum State {
     Idle,

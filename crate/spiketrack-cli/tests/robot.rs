@@ -1,0 +1,368 @@
+//! `spiketrack robot` end to end: Y4M video of the fixture clip (OTB_Man, a person), the array's
+//! audio (the committed pyroomacoustics clip), the rosbridge operations written as JSON lines
+//! (natively, and under node:wasi and wasmtime when `SPIKETRACK_WASM` names the wasm32-wasip1
+//! build), and natively a websocket to a rosbridge peer that integrates the commands into a yaw and
+//! publishes it as /odom, so the robot turns toward the sound before it detects. The tracker runs
+//! as the layerwise SNN and the detector as the ANN (the time-stepped SNN is too slow for a test).
+mod common;
+
+use common::{command, repo, runtimes, Runtime};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Output, Stdio};
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("spiketrack-robot-{}", std::process::id()));
+    std::fs::create_dir_all(&d).unwrap();
+    d.join(name)
+}
+
+/// The fixture clip's 10 frames, repeated to `n`, as 4:4:4 Y4M (BT.601, limited range).
+fn y4m(n: usize) -> Vec<u8> {
+    let dir = repo().join("crate/spiketrack/tests/fixtures/frames/OTB_Man");
+    let frames: Vec<image::RgbImage> = (1..=10)
+        .map(|i| {
+            image::open(dir.join(format!("{i:04}.png")))
+                .unwrap()
+                .to_rgb8()
+        })
+        .collect();
+    let (w, h) = frames[0].dimensions();
+    let mut out = format!("YUV4MPEG2 W{w} H{h} F30:1 C444\n").into_bytes();
+    for k in 0..n {
+        // forwards then backwards: the person moves smoothly
+        let i = if (k / 10) % 2 == 0 {
+            k % 10
+        } else {
+            9 - k % 10
+        };
+        out.extend_from_slice(b"FRAME\n");
+        let px: Vec<[f64; 3]> = frames[i]
+            .pixels()
+            .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64])
+            .collect();
+        let planes: [&dyn Fn(&[f64; 3]) -> f64; 3] = [
+            &|p| 16.0 + (65.481 * p[0] + 128.553 * p[1] + 24.966 * p[2]) / 255.0,
+            &|p| 128.0 + (-37.797 * p[0] - 74.203 * p[1] + 112.0 * p[2]) / 255.0,
+            &|p| 128.0 + (112.0 * p[0] - 93.786 * p[1] - 18.214 * p[2]) / 255.0,
+        ];
+        for f in planes {
+            out.extend(px.iter().map(|p| f(p).round().clamp(0.0, 255.0) as u8));
+        }
+    }
+    out
+}
+
+fn run(rt: Runtime, args: &[&str], stdin: Option<&[u8]>) -> Output {
+    let mut c = command(rt);
+    c.arg("robot")
+        .args(args)
+        .args([
+            "--mode",
+            "snn",
+            "--schedule",
+            "layerwise",
+            "--detector-mode",
+            "ann",
+        ])
+        .stdin(if stdin.is_some() {
+            Stdio::piped()
+        } else {
+            Stdio::null()
+        })
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
+    let mut child = c.spawn().unwrap();
+    if let Some(data) = stdin {
+        let mut s = child.stdin.take().unwrap();
+        let data = data.to_vec();
+        std::thread::spawn(move || {
+            let _ = s.write_all(&data);
+        });
+    }
+    child.wait_with_output().unwrap()
+}
+
+fn text(b: &[u8]) -> String {
+    String::from_utf8_lossy(b).into_owned()
+}
+
+fn lines(s: &str) -> Vec<serde_json::Value> {
+    s.lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect()
+}
+
+fn twists(ops: &[serde_json::Value]) -> Vec<(f64, f64)> {
+    ops.iter()
+        .filter(|o| o["op"] == "publish" && o["topic"] == "/cmd_vel")
+        .map(|o| {
+            (
+                o["msg"]["linear"]["x"].as_f64().unwrap(),
+                o["msg"]["angular"]["z"].as_f64().unwrap(),
+            )
+        })
+        .collect()
+}
+
+fn phases(recs: &[serde_json::Value]) -> Vec<String> {
+    let mut p: Vec<String> = Vec::new();
+    for r in recs {
+        let s = r["phase"].as_str().unwrap().to_string();
+        if p.last() != Some(&s) {
+            p.push(s);
+        }
+    }
+    p
+}
+
+fn ops_file(p: &Path) -> Vec<serde_json::Value> {
+    lines(&std::fs::read_to_string(p).unwrap())
+}
+
+#[test]
+fn from_a_bearing_it_detects_tracks_and_follows_then_stops() {
+    let video = tmp("clip30.y4m");
+    std::fs::write(&video, y4m(30)).unwrap();
+    let mut all = Vec::new();
+    for rt in runtimes() {
+        let ops = tmp(&format!("ops-{rt:?}.jsonl"));
+        let o = run(
+            rt,
+            &[
+                "--video",
+                video.to_str().unwrap(),
+                "--gateway",
+                ops.to_str().unwrap(),
+                "--bearing",
+                "0",
+                "--json",
+            ],
+            None,
+        );
+        assert!(o.status.success(), "{rt:?}: {}", text(&o.stderr));
+        let recs = lines(&text(&o.stdout));
+        assert_eq!(recs.len(), 30);
+        assert_eq!(
+            phases(&recs)[..2],
+            ["initialising".to_string(), "tracking".to_string()],
+            "{rt:?}"
+        );
+        let first = &recs[0];
+        assert_eq!(first["detections"][0]["class"], "person");
+        assert_eq!(first["selected"][1], "sound");
+        let ops = ops_file(&ops);
+        assert_eq!(ops[0]["op"], "advertise");
+        assert_eq!(ops[0]["type"], "geometry_msgs/Twist");
+        assert_eq!(ops[1]["op"], "subscribe");
+        assert_eq!(ops[1]["topic"], "/odom");
+        let tw = twists(&ops);
+        // a zero first, one command per frame, a zero last
+        assert_eq!(tw.len(), 1 + 30 + 1);
+        assert_eq!((tw[0], tw[31]), ((0.0, 0.0), (0.0, 0.0)));
+        // the person is far (a small box): the robot drives toward them
+        assert!(tw[10].0 > 0.0, "{:?}", tw[10]);
+        all.push(
+            recs.iter()
+                .map(|r| r["box"].to_string())
+                .collect::<Vec<_>>(),
+        );
+    }
+    // native, node:wasi and wasmtime give the same boxes
+    assert!(all.windows(2).all(|w| w[0] == w[1]));
+}
+
+#[test]
+fn a_wake_in_the_audio_starts_the_detection() {
+    // the clip: "hello robot" 0.61-1.37 s from 87 degrees (to the left, out of view)
+    let wav = repo().join("crate/spiketrack/tests/fixtures/audio/respeaker4_white.wav");
+    let video = y4m(75);
+    for rt in runtimes() {
+        let ops = tmp(&format!("wake-{rt:?}.jsonl"));
+        let o = run(
+            rt,
+            &[
+                "--video",
+                "-",
+                "--audio",
+                wav.to_str().unwrap(),
+                "--array",
+                "respeaker4",
+                "--gateway",
+                ops.to_str().unwrap(),
+                "--json",
+            ],
+            Some(&video),
+        );
+        assert!(o.status.success(), "{rt:?}: {}", text(&o.stderr));
+        assert!(text(&o.stderr).contains("wake "), "{}", text(&o.stderr));
+        let recs = lines(&text(&o.stdout));
+        let p = phases(&recs);
+        // no odometry in this link: no turn; the detector looks at once
+        assert_eq!(
+            p[..3],
+            [
+                "listening".to_string(),
+                "initialising".to_string(),
+                "tracking".to_string()
+            ],
+            "{rt:?} {p:?}"
+        );
+        let k = recs
+            .iter()
+            .position(|r| r["phase"] == "initialising")
+            .unwrap();
+        let t = recs[k]["t_s"].as_f64().unwrap();
+        assert!((1.37..1.8).contains(&t), "woke at {t} s");
+        // the sound was out of view: the most confident person near the centre
+        assert_eq!(recs[k]["selected"][1], "centre");
+        assert!(twists(&ops_file(&ops))[..k + 1]
+            .iter()
+            .all(|t| *t == (0.0, 0.0)));
+    }
+}
+
+#[test]
+fn bad_input_stops_the_robot_and_names_the_problem() {
+    let mut video = y4m(5);
+    video.truncate(video.len() - 1000);
+    for rt in runtimes() {
+        let ops = tmp(&format!("bad-{rt:?}.jsonl"));
+        let o = run(
+            rt,
+            &[
+                "--video",
+                "-",
+                "--gateway",
+                ops.to_str().unwrap(),
+                "--bearing",
+                "0",
+            ],
+            Some(&video),
+        );
+        assert!(!o.status.success());
+        assert!(text(&o.stderr).contains("frame 5"), "{}", text(&o.stderr));
+        let tw = twists(&ops_file(&ops));
+        assert_eq!(tw.last(), Some(&(0.0, 0.0)));
+        assert_eq!(tw.len(), 1 + 4 + 1);
+        // nothing to start from; two ways in at once; a bad bearing
+        let o = run(
+            rt,
+            &["--video", "-", "--gateway", ops.to_str().unwrap()],
+            Some(&video),
+        );
+        assert!(text(&o.stderr).contains("nothing starts the session"));
+        let o = run(
+            rt,
+            &[
+                "--video",
+                "-",
+                "--gateway",
+                "-",
+                "--bearing",
+                "0",
+                "--init",
+                "1,1,5,5",
+            ],
+            Some(&video),
+        );
+        assert!(text(&o.stderr).contains("give one"), "{}", text(&o.stderr));
+    }
+    if let Some(rt) = runtimes().into_iter().find(|r| *r != Runtime::Native) {
+        let o = run(
+            rt,
+            &[
+                "--video",
+                "-",
+                "--gateway",
+                "ws://127.0.0.1:9",
+                "--bearing",
+                "0",
+            ],
+            Some(&video),
+        );
+        assert!(
+            text(&o.stderr).contains("WASI has no sockets"),
+            "{}",
+            text(&o.stderr)
+        );
+    }
+}
+
+/// A rosbridge peer for one client: a robot that turns exactly as commanded (dt = 1 / 30 s per
+/// command, the clip's frame clock) and answers every command with its /odom.
+#[cfg(not(target_os = "wasi"))]
+fn rosbridge_peer() -> (String, std::thread::JoinHandle<Vec<serde_json::Value>>) {
+    let server = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let url = format!("ws://{}", server.local_addr().unwrap());
+    let h = std::thread::spawn(move || {
+        let (s, _) = server.accept().unwrap();
+        let mut ws = tungstenite::accept(s).unwrap();
+        let (mut yaw, mut got) = (0.0f64, Vec::new());
+        loop {
+            let m = match ws.read() {
+                Ok(tungstenite::Message::Text(t)) => t,
+                Ok(tungstenite::Message::Close(_)) | Err(_) => break,
+                Ok(_) => continue,
+            };
+            let v: serde_json::Value = serde_json::from_str(&m).unwrap();
+            got.push(v.clone());
+            if v["op"] == "publish" && v["topic"] == "/cmd_vel" {
+                yaw += v["msg"]["angular"]["z"].as_f64().unwrap() / 30.0;
+                let odom = serde_json::json!({"op": "publish", "topic": "/odom", "msg": {"pose": {"pose": {
+                    "position": {"x": 0.0, "y": 0.0, "z": 0.0},
+                    "orientation": {"x": 0.0, "y": 0.0, "z": (yaw / 2.0).sin(), "w": (yaw / 2.0).cos()}}}}});
+                if ws
+                    .send(tungstenite::Message::Text(odom.to_string().into()))
+                    .is_err()
+                {
+                    break;
+                }
+            }
+        }
+        got.push(serde_json::json!({"yaw": yaw}));
+        got
+    });
+    (url, h)
+}
+
+#[cfg(not(target_os = "wasi"))]
+#[test]
+fn over_a_websocket_the_robot_turns_to_the_bearing_with_odometry_first() {
+    let (url, peer) = rosbridge_peer();
+    let o = run(
+        Runtime::Native,
+        &[
+            "--video",
+            "-",
+            "--gateway",
+            &url,
+            "--bearing",
+            "40",
+            "--json",
+        ],
+        Some(&y4m(150)),
+    );
+    assert!(o.status.success(), "{}", text(&o.stderr));
+    let got = peer.join().unwrap();
+    let recs = lines(&text(&o.stdout));
+    let p = phases(&recs);
+    // the wake is taken on frame 1 (odometry is in): turn, then detect, then track
+    assert_eq!(p[0], "turning", "{p:?}");
+    let i = p.iter().position(|x| x == "initialising").unwrap();
+    assert_eq!(p[i - 1], "detecting", "{p:?}");
+    assert!(p[i + 1] == "tracking" || p[i + 1] == "holding", "{p:?}");
+    let turned = recs
+        .iter()
+        .filter_map(|r| r["turn"]["goal_rad"].as_f64())
+        .next()
+        .unwrap();
+    assert!((turned - 40f64.to_radians()).abs() < 1e-9);
+    let last_turn = recs.iter().rev().find(|r| r["turn"].is_object()).unwrap();
+    assert!(last_turn["turn"]["error_rad"].as_f64().unwrap().abs() < 3f64.to_radians());
+    let tw = twists(&got);
+    assert_eq!(tw.last(), Some(&(0.0, 0.0)), "the last command is a zero");
+    assert!(got
+        .iter()
+        .any(|v| v["op"] == "subscribe" && v["topic"] == "/odom"));
+}
