@@ -6,13 +6,14 @@
 // drawn into the frame's top-left corner (16 cells of 4x4 px, most significant first, white = 1), as
 // the end-to-end test's synthetic camera clips carry; a real camera has no tags.
 import { RobotLink } from './robot.js';
-import { setupAudio } from './audio.js';
+import { setupAudio, OdomFeed } from './audio.js';
 
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
 const state = {
   worker: null, configured: null, inFlight: false, stream: null, frames: 0, tracked: 0,
   lastResultAt: 0, fps: 0, phase: 'idle', tag: null, log: [], errors: [],
+  auto: false, phases: [], detections: [], odom: null,
 };
 window.spiketrack = state;
 
@@ -35,7 +36,8 @@ function clearError() { $('error').hidden = true; }
 // ---------------------------------------------------------------- the worker
 function settings() {
   const t = Number($('timesteps').value);
-  return { mode: $('mode').value, timesteps: Number.isInteger(t) && t >= 0 ? t : 0, fusion: $('fusion').checked };
+  return { mode: $('mode').value, timesteps: Number.isInteger(t) && t >= 0 ? t : 0, fusion: $('fusion').checked,
+           detector: state.auto ? $('detector-mode').value : null };
 }
 
 function startWorker() {
@@ -71,6 +73,11 @@ function onWorkerMessage(e) {
       (m.fusion ? ', motion fusion on' : ', RGB only');
     if (m.mode === 'snn') $('timesteps').placeholder = String(m.timesteps); // the T in use when the field is empty
     state.ready = m;
+    if (state.auto) state.worker.postMessage({ type: 'listen' });
+  } else if (m.type === 'turn') {
+    if (link.following) link.command(m.cmd.linear_x, m.cmd.angular_z);
+  } else if (m.type === 'woke') {
+    if (m.taken) $('hint').textContent = m.phase === 'turning' ? 'Heard a voice: turning toward it.' : 'Heard a voice: looking for the speaker.';
   } else if (m.type === 'error') {
     showError(`Error while ${m.during}: ${m.message}`);
     if (m.during === 'loading the model' && state.configured && state.configured.model) {
@@ -79,10 +86,20 @@ function onWorkerMessage(e) {
     }
   } else if (m.type === 'frame') {
     state.inFlight = false;
+    if (m.phase !== state.phase) {
+      state.phases.push({ phase: m.phase, tag: state.tag, t: performance.now() });
+      $('phase').textContent = m.phase;
+    }
     state.phase = m.phase;
-    if (m.record && m.record.score !== null) onResult(m);
-    else drawOverlay(null);
-    if (m.phase === 'idle' && link.following && !(state.audio && state.audio.turning)) link.zero();
+    const r = m.record;
+    state.detections = r && r.detections.length ? r.detections : state.detections;
+    if (r && r.score !== null) onResult(m);
+    else drawOverlay(r || null);
+    if (r && r.phase === 'initialising') $('hint').textContent = 'Found the person: tracking.';
+    if (r && r.score === null && link.following && !(state.audio && state.audio.turning)) {
+      // listening, turning, detecting, initialising: the session's command (zero unless turning)
+      link.command(r.cmd.linear_x, r.cmd.angular_z);
+    }
   }
 }
 
@@ -219,7 +236,16 @@ function drawOverlay(r) {
     overlayCtx.strokeStyle = '#ff0';
     overlayCtx.strokeRect(drag.a.x, drag.a.y, drag.b.x - drag.a.x, drag.b.y - drag.a.y);
   }
-  if (r && r.box) {
+  if (r && r.detections) {
+    overlayCtx.font = '12px system-ui';
+    r.detections.forEach((d, i) => {
+      const chosen = r.selected && r.selected[0] === i;
+      overlayCtx.strokeStyle = overlayCtx.fillStyle = chosen ? '#0ff' : '#48f';
+      overlayCtx.strokeRect(d.box[0], d.box[1], d.box[2], d.box[3]);
+      overlayCtx.fillText(`${d.class} ${d.score.toFixed(2)}${chosen ? ` (${r.selected[1]})` : ''}`, d.box[0], Math.max(12, d.box[1] - 4));
+    });
+  }
+  if (r && r.box && r.score !== null) {
     const [x, y, w, h] = r.box;
     overlayCtx.strokeStyle = r.phase === 'lost' ? '#f80' : '#0f0';
     overlayCtx.strokeRect(x, y, w, h);
@@ -315,6 +341,48 @@ $('apply').onclick = async () => {
   configure({ json: await json.text(), weights: await weights.arrayBuffer() });
 };
 
+// ---------------------------------------------------------------- auto mode
+// listen -> (wake) turn -> detect -> pick -> follow, all in the worker's Session; the page forwards
+// wakes from the audio worker, the gateway's odometry and a 10 Hz tick (the turn between frames).
+function autoWake(bearingDeg) {
+  if (!state.auto) return false;
+  state.worker.postMessage({ type: 'wake', bearing_rad: (bearingDeg * Math.PI) / 180 });
+  return true;
+}
+window.spiketrack.autoWake = autoWake;
+let autoTimer = null;
+function startAuto() {
+  clearError();
+  state.auto = true;
+  state.phases = [];
+  configure(state.configured ? state.configured.model : null);
+  $('auto-start').disabled = true;
+  $('auto-stop').disabled = false;
+  $('hint').textContent = state.audio && state.audio.state === 'listening'
+    ? 'Auto: waiting for a voice.' : 'Auto: press Listen (or the robot waits for a voice forever).';
+  if (link.state === 'connected' && !state.odom) state.odom = new OdomFeed(link.url);
+  autoTimer = setInterval(() => {
+    if (link.state === 'connected' && !state.odom) state.odom = new OdomFeed(link.url);
+    state.worker.postMessage({ type: 'odometry', yaw_rad: state.odom ? state.odom.current() : NaN });
+    if (state.phase === 'turning') {
+      if (link.state === 'connected' && !link.following) link.follow();
+      state.worker.postMessage({ type: 'tick', t_s: performance.now() / 1000 });
+    }
+  }, 100);
+}
+function stopAuto() {
+  state.auto = false;
+  clearInterval(autoTimer);
+  autoTimer = null;
+  if (state.odom) { state.odom.close(); state.odom = null; }
+  link.zero();
+  configure(state.configured ? state.configured.model : null);
+  $('auto-start').disabled = false;
+  $('auto-stop').disabled = true;
+}
+$('auto-start').onclick = startAuto;
+$('auto-stop').onclick = stopAuto;
+
 startWorker();
 configure(null);
-setupAudio({ link, showError, setHint: (t) => { $('hint').textContent = t; } });
+state.audio = setupAudio({ link, showError, setHint: (t) => { $('hint').textContent = t; }, onWake: (w) => autoWake(w.bearing_deg) });

@@ -3,7 +3,8 @@
 // audio worker (audio-worker.js: the wasm core's listener) -> a level meter, a direction dial and
 // wakes. With the robot panel connected, a wake turns the robot by its bearing through the core's
 // turn phase (odometry yaw from the gateway's /odom as feedback, the link's 10 Hz commands), then
-// hands over to target selection (the page's hint for now; the `select` issue's step when it lands).
+// hands over to target selection: in auto mode the tracker worker's Session turns, detects and picks
+// the speaker (app.js); otherwise the user drags a box.
 //
 // State for tests and debugging on `window.spiketrack.audio`: {state, channels, rate, array, blocks,
 // wakes: [{azimuth_deg, bearing_deg, confidence, start_s, end_s, t_s}], turns: [{bearing_deg,
@@ -13,7 +14,7 @@ const MAX_ANGULAR = 1.0; // rad/s: the gateway's default --max-angular
 const ODOM_STALE_MS = 500;
 
 /** The robot's yaw from the gateway's /odom (a read-only second socket: the link keeps commanding). */
-class OdomFeed {
+export class OdomFeed {
   constructor(url) {
     this.yaw = NaN; this.at = 0; this.ws = null;
     try { this.ws = new WebSocket(url); } catch { return; }
@@ -34,7 +35,7 @@ class OdomFeed {
   close() { if (this.ws) this.ws.close(); }
 }
 
-export function setupAudio({ link, showError, setHint }) {
+export function setupAudio({ link, showError, setHint, onWake: wakeHook }) {
   const $ = (id) => document.getElementById(id);
   const st = { state: 'idle', channels: 0, rate: 0, array: null, blocks: 0, wakes: [], turns: [], turning: false,
                errors: [], lastLevel: null, linear: false, forward: 0 };
@@ -126,6 +127,8 @@ export function setupAudio({ link, showError, setHint }) {
 
   // ------------------------------------------------------------ turning to a wake
   function onWake(w) {
+    // auto mode: the tracker worker's session takes the wake (it turns, then detects)
+    if ($('listen-turn').checked && wakeHook && wakeHook(w)) return;
     if (!$('listen-turn').checked || link.state !== 'connected' || st.turning) return;
     if (!odom) odom = new OdomFeed(link.url);
     const t0 = performance.now();

@@ -1,6 +1,7 @@
 // The tracker's Web Worker: every computation is the wasm core's `Session` (web/pkg, built by
 // web/build.sh); this file only moves messages.
-// Messages in:  {type: 'configure', mode ('snn', 'snn:layerwise' or 'ann'), timesteps, fusion, model: null | {json, weights}}
+// Messages in:  {type: 'configure', mode ('snn', 'snn:layerwise' or 'ann'), timesteps, fusion, model: null | {json, weights},
+//                detector: null | 'ann' | 'snn' (the embedded FastestDet for auto mode)}
 //               {type: 'select', box: {x, y, w, h}}  the next frame gives the template (the frames
 //                                                    before it fed the motion source); tracking
 //                                                    starts on the one after
@@ -28,9 +29,10 @@ function configure(m) {
     ? new WebSession(m.model.json, new Uint8Array(m.model.weights), m.mode, m.timesteps)
     : WebSession.default_model(m.mode, m.timesteps);
   if (!m.fusion && s.fusion) s.enable_fusion(false);
+  if (m.detector) s.use_detector('', new Uint8Array(0), m.detector, 0);
   session = s;
   if (old) old.free();
-  postMessage({ type: 'ready', model: s.model_name, mode: s.mode, timesteps: s.timesteps, schedule: s.schedule, fusion: s.fusion });
+  postMessage({ type: 'ready', model: s.model_name, mode: s.mode, timesteps: s.timesteps, schedule: s.schedule, fusion: s.fusion, detector: s.detector });
 }
 
 function onFrame(m) {
@@ -39,7 +41,7 @@ function onFrame(m) {
   const r = session.frame(new Uint8Array(m.rgba), m.width, m.height, m.t_s);
   reply.record = r;
   reply.phase = r.phase;
-  if (m.views && r.score !== null) {
+  if (m.views && r.score !== null && r.phase !== 'initialising') {
     reply.motion = session.motion_rgba().buffer;
     reply.mask = session.mask_rgba().buffer;
     reply.maskSize = session.mask_size;
@@ -62,7 +64,7 @@ onmessage = async (e) => {
     else if (m.type === 'reset') session.reset();
     else if (m.type === 'listen') session.listen();
     else if (m.type === 'stop') session.stop();
-    else if (m.type === 'wake') session.wake(m.bearing_rad);
+    else if (m.type === 'wake') postMessage({ type: 'woke', taken: session.wake(m.bearing_rad), phase: session.phase });
     else if (m.type === 'odometry') session.odometry(m.yaw_rad);
     else if (m.type === 'tick') {
       const cmd = session.tick(m.t_s);

@@ -129,6 +129,21 @@ await sleep(500);
 const last = pubs(c0);
 check(last.length > 0 && isZero(last[last.length - 1].m.msg), 'a zero Twist is the last message before the socket closes');
 
+// auto mode: a given bearing (the page's test hook; a wake from the microphone takes the same path,
+// tests/web/audio_e2e.mjs), no robot connected (no odometry: no turn), the detector finds the man,
+// the session picks him and tracks
+await page.click('#auto-start');
+await page.waitForFunction(() => window.spiketrack.ready && window.spiketrack.ready.detector, null, { timeout: 60000 });
+await sleep(300);
+await page.evaluate(() => window.spiketrack.autoWake(0));
+await page.waitForFunction(() => window.spiketrack.phases.some((p) => p.phase === 'tracking' || p.phase === 'holding'), null, { timeout: 60000 });
+const autoPhases = await page.evaluate(() => window.spiketrack.phases.map((p) => p.phase));
+const autoDets = await page.evaluate(() => window.spiketrack.detections);
+const iDet = autoPhases.indexOf('detecting'), iInit = autoPhases.indexOf('initialising');
+check(iDet >= 0 && iInit > iDet && autoDets.some((d) => d.class === 'person'),
+      `auto mode: listening, a wake, detecting, the person picked, tracking (${autoPhases.join(' > ')}; ${autoDets.length} detection(s))`);
+await page.click('#auto-stop');
+
 // bad inputs
 const before = (await errors()).length;
 await page.locator('#overlay').scrollIntoViewIfNeeded();

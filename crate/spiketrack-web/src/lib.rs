@@ -36,6 +36,9 @@ pub struct WebSession {
 /// The default model (`models/default.{json,safetensors}`), embedded at build time.
 const DEFAULT_JSON: &str = include_str!("../../../models/default.json");
 const DEFAULT_WEIGHTS: &[u8] = include_bytes!("../../../models/default.safetensors");
+/// The person detector (`models/detector/fastestdet.*`, see its MODEL_CARD.md), embedded.
+const DETECTOR_JSON: &str = include_str!("../../../models/detector/fastestdet.json");
+const DETECTOR_WEIGHTS: &[u8] = include_bytes!("../../../models/detector/fastestdet.safetensors");
 
 fn frame(rgba: &[u8], width: u32, height: u32) -> Result<Frame<'_>, JsError> {
     Frame::new(rgba, width as usize, height as usize, PixelFormat::Rgba).map_err(js)
@@ -211,6 +214,48 @@ impl WebSession {
         };
         let r = self.inner.frame(&f, t_s).map_err(js)?;
         record(&r)
+    }
+
+    /// Adds the person detector for automatic selection (after a wake) and re-detection of a lost
+    /// target: a detector's JSON and safetensors bytes, or the embedded FastestDet when both are
+    /// empty; `mode` is `"ann"` or `"snn"` (the detector's T and schedule; `timesteps` 0 = its T).
+    pub fn use_detector(
+        &mut self,
+        json: &str,
+        weights: &[u8],
+        mode: &str,
+        timesteps: u32,
+    ) -> Result<(), JsError> {
+        let (json, weights) = if json.is_empty() && weights.is_empty() {
+            (DETECTOR_JSON, DETECTOR_WEIGHTS)
+        } else {
+            (json, weights)
+        };
+        let cfg = spiketrack::detect::DetectorConfig::from_json(json).map_err(js)?;
+        let m = match mode {
+            "ann" => Mode::Ann,
+            "snn" => Mode::snn_on(
+                if timesteps == 0 {
+                    cfg.snn.timesteps
+                } else {
+                    timesteps
+                },
+                cfg.snn.schedule,
+            ),
+            other => {
+                return Err(JsError::new(&format!(
+                    "detector mode `{other}`: expected snn or ann"
+                )))
+            }
+        };
+        let d = spiketrack::detect::Detector::load(cfg, weights, m).map_err(js)?;
+        self.inner.set_detector(Box::new(d)).map_err(js)
+    }
+
+    /// Whether a detector is attached.
+    #[wasm_bindgen(getter)]
+    pub fn detector(&self) -> bool {
+        self.inner.has_detector()
     }
 
     /// Forgets the target; the velocity command returns to zero.

@@ -115,3 +115,31 @@ fn a_wake_turns_with_odometry() {
     t.stop();
     assert_eq!(t.phase(), "idle");
 }
+
+#[test]
+fn the_embedded_detector_finds_the_person_after_a_given_bearing() {
+    let mut t = WebSession::new(JSON, WEIGHTS, "ann", 0).unwrap();
+    assert!(!t.detector());
+    assert!(t.use_detector("", &[], "fast", 0).is_err());
+    assert!(t.use_detector("{", &[1, 2], "ann", 0).is_err());
+    t.use_detector("", &[], "ann", 0).unwrap();
+    assert!(t.detector());
+    t.listen();
+    // no odometry: no turn, the detector looks at once
+    assert!(t.wake(0.0).unwrap());
+    assert_eq!(t.phase(), "detecting");
+    let (f0, w, h) = rgba(0);
+    let r = t.frame(&f0, w, h, 0.0).unwrap();
+    assert_eq!(get(&r, "phase").as_string().unwrap(), "initialising");
+    let dets = js_sys::Array::from(&get(&r, "detections"));
+    assert!(dets.length() >= 1);
+    let d = dets.get(0);
+    assert_eq!(get(&d, "class").as_string().unwrap(), "person");
+    assert!(num(&d, "score") > 0.65);
+    // the detection's box (the whole man) contains the ground truth's face box (70, 50, 26, 39)
+    let b = bbox(&r);
+    assert!(b[0] <= 70.0 && b[1] <= 50.0 && b[0] + b[2] >= 96.0 && b[1] + b[3] >= 89.0, "{b:?}");
+    let (f1, _, _) = rgba(1);
+    let r = t.frame(&f1, w, h, 0.033).unwrap();
+    assert!(num(&r, "score") > 0.0);
+}

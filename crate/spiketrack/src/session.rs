@@ -347,6 +347,12 @@ impl Session {
     /// Adds the detector that finds targets after a wake and re-detects lost ones; the configured
     /// class must be one of its classes.
     pub fn with_detector(mut self, d: Box<dyn Detect>) -> Result<Session> {
+        self.set_detector(d)?;
+        Ok(self)
+    }
+
+    /// [`Session::with_detector`] in place (replaces any detector; on an error the old one stays).
+    pub fn set_detector(&mut self, d: Box<dyn Detect>) -> Result<()> {
         let c = d.class_index(&self.cfg.select.class).ok_or_else(|| {
             Error::Config(format!(
                 "the detector has no class `{}`",
@@ -355,7 +361,7 @@ impl Session {
         })?;
         self.class = Some(c);
         self.detector = Some(d);
-        Ok(self)
+        Ok(())
     }
 
     /// Adds a listener whose wakes ([`Session::audio_f32`], [`Session::audio_i16`]) start turns.
