@@ -9,7 +9,7 @@ cargo clippy --workspace --all-targets -- -D warnings
 cargo test --workspace
 # node:wasi runs with --no-turbo-fast-api-calls (tests/wasm/env.sh): Node 20's WASI fast calls segfault (nodejs/node#53087).
 cargo test --target wasm32-wasip1 -p spiketrack --lib --tests
-cargo test --target wasm32-unknown-unknown -p spiketrack --test parity --test snn --test motion --test default_model --test stepped --test audio
+cargo test --target wasm32-unknown-unknown -p spiketrack --test parity --test snn --test motion --test default_model --test stepped --test audio --test session
 # the wasm-bindgen bindings: their tests in Node, then the generated packages (web and Node)
 cargo test --target wasm32-unknown-unknown -p spiketrack-web
 # the same binding tests in headless Chromium (wasm-bindgen-test-runner drives it through chromedriver)
@@ -35,6 +35,9 @@ bash tests/cli/run.sh
 # inputs named
 cargo build -q --release --target wasm32-wasip1 -p spiketrack-cli
 SPIKETRACK_WASM=$PWD/target/wasm32-wasip1/release/spiketrack.wasm cargo test -p spiketrack-cli --test listen
+# the robot command (one Session: video, audio, detector, tracker, rosbridge) natively = node:wasi =
+# wasmtime, and natively over a websocket with odometry
+SPIKETRACK_WASM=$PWD/target/wasm32-wasip1/release/spiketrack.wasm cargo test -p spiketrack-cli --test robot
 # the page's listening path in headless Chromium with a fake microphone (needs web/pkg and the gateway)
 cargo build -q --release -p spiketrack-gateway
 node tests/web/audio_e2e.mjs target/release/spiketrack-gateway target/e2e-audio

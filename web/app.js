@@ -75,8 +75,11 @@ function onWorkerMessage(e) {
     state.ready = m;
     if (state.auto) state.worker.postMessage({ type: 'listen' });
   } else if (m.type === 'turn') {
+    state.phase = m.phase; // the turn runs between frames too (no camera needed)
+    $('phase').textContent = m.phase;
     if (link.following) link.command(m.cmd.linear_x, m.cmd.angular_z);
   } else if (m.type === 'woke') {
+    if (m.taken) { state.phase = m.phase; $('phase').textContent = m.phase; }
     if (m.taken) $('hint').textContent = m.phase === 'turning' ? 'Heard a voice: turning toward it.' : 'Heard a voice: looking for the speaker.';
   } else if (m.type === 'error') {
     showError(`Error while ${m.during}: ${m.message}`);
@@ -96,6 +99,7 @@ function onWorkerMessage(e) {
     if (r && r.score !== null) onResult(m);
     else drawOverlay(r || null);
     if (r && r.phase === 'initialising') $('hint').textContent = 'Found the person: tracking.';
+    if (r && r.selected) state.selected = { index: r.selected[0], reason: r.selected[1], box: r.box, tag: state.tag };
     if (r && r.score === null && link.following && !(state.audio && state.audio.turning)) {
       // listening, turning, detecting, initialising: the session's command (zero unless turning)
       link.command(r.cmd.linear_x, r.cmd.angular_z);

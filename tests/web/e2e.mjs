@@ -139,9 +139,15 @@ await page.evaluate(() => window.spiketrack.autoWake(0));
 await page.waitForFunction(() => window.spiketrack.phases.some((p) => p.phase === 'tracking' || p.phase === 'holding'), null, { timeout: 60000 });
 const autoPhases = await page.evaluate(() => window.spiketrack.phases.map((p) => p.phase));
 const autoDets = await page.evaluate(() => window.spiketrack.detections);
-const iDet = autoPhases.indexOf('detecting'), iInit = autoPhases.indexOf('initialising');
-check(iDet >= 0 && iInit > iDet && autoDets.some((d) => d.class === 'person'),
-      `auto mode: listening, a wake, detecting, the person picked, tracking (${autoPhases.join(' > ')}; ${autoDets.length} detection(s))`);
+const picked = await page.evaluate(() => window.spiketrack.selected);
+// the wake at bearing 0 (no odometry: no turn) puts the session in `detecting`; the frame that finds
+// the man is already `initialising`
+const iListen = autoPhases.indexOf('listening'), iInit = autoPhases.indexOf('initialising');
+const man = picked && picked.tag !== null ? gt.gt[picked.tag] : null;
+const inside = man && picked.box[0] <= man[0] + 2 && picked.box[1] <= man[1] + 2
+  && picked.box[0] + picked.box[2] >= man[0] + man[2] - 2;
+check(iListen >= 0 && iInit > iListen && autoDets.some((d) => d.class === 'person') && picked && picked.reason === 'sound' && inside,
+      `auto mode: listening, a wake, the person detected and picked at the sound's bearing (${picked && picked.reason}), tracking (${autoPhases.join(' > ')}; ${autoDets.length} detection(s); box ${picked && picked.box.map((v) => v.toFixed(0))} around the ground truth's face ${man})`);
 await page.click('#auto-stop');
 
 // bad inputs

@@ -2,6 +2,7 @@
 //! multichannel WAV file or raw PCM on stdin (`arecord -D hw:1 -c 4 -r 16000 -f S16_LE | spiketrack
 //! listen - --array respeaker4`). Every number comes from the core's `audio::Listener`; this file
 //! reads bytes, checks them against the array and prints.
+use crate::source::read_some;
 use anyhow::{anyhow, bail, Context, Result};
 use spiketrack::audio::{
     parse_wav_header, Heard, ListenConfig, Listener, MicArray, PcmSpec, SampleFormat, Wake,
@@ -46,20 +47,6 @@ pub struct ListenArgs {
 struct Input {
     name: String,
     reader: Box<dyn Read>,
-}
-
-/// One `read`, retried on `Interrupted` and on `WouldBlock`: Node's WASI hands a piped stdin over
-/// non-blocking, so a read before the writer has written fails with EAGAIN instead of waiting.
-fn read_some(r: &mut dyn Read, buf: &mut [u8]) -> std::io::Result<usize> {
-    loop {
-        match r.read(buf) {
-            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
-            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
-                std::thread::sleep(std::time::Duration::from_millis(1))
-            }
-            other => return other,
-        }
-    }
 }
 
 fn read_full(r: &mut dyn Read, buf: &mut [u8]) -> std::io::Result<usize> {

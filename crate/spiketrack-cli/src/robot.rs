@@ -12,7 +12,7 @@
 //! `websocat ws://robot:9090`), and without odometry the session does not turn: the detector looks
 //! for the speaker at the sound's bearing in view (the core's rule).
 use crate::listen::{load_array, AudioOpts, AudioStream};
-use crate::source::Y4m;
+use crate::source::{Waiting, Y4m};
 use anyhow::{anyhow, bail, Context, Result};
 use serde_json::{json, Value};
 use spiketrack::audio::{ListenConfig, Listener};
@@ -334,7 +334,7 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
         started.elapsed().as_secs_f64() * 1e3
     }));
     let reader: Box<dyn std::io::BufRead> = if a.video == "-" {
-        Box::new(std::io::BufReader::new(std::io::stdin()))
+        Box::new(std::io::BufReader::new(Waiting(std::io::stdin())))
     } else {
         let f =
             std::fs::File::open(&a.video).with_context(|| format!("{}: cannot open", a.video))?;

@@ -4,7 +4,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use spiketrack::eval::{text, Region};
 use spiketrack::limits::{self, MAX_FRAME_PIXELS, MAX_FRAME_SIDE};
 use spiketrack::{Frame, PixelFormat};
-use std::io::BufRead;
+use std::io::{BufRead, Read};
 use std::path::{Path, PathBuf};
 
 /// A decoded frame that owns its pixels.
@@ -242,6 +242,30 @@ pub fn dataset(dir: &Path) -> Result<Vec<Sequence>> {
         bail!("no sequences with ground truth under {}", dir.display());
     }
     Ok(out)
+}
+
+/// One `read`, retried on `Interrupted` and on `WouldBlock`: Node's WASI hands a piped stdin over
+/// non-blocking, so a read before the writer has written fails with EAGAIN instead of waiting.
+pub fn read_some(r: &mut dyn Read, buf: &mut [u8]) -> std::io::Result<usize> {
+    loop {
+        match r.read(buf) {
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                std::thread::sleep(std::time::Duration::from_millis(1))
+            }
+            other => return other,
+        }
+    }
+}
+
+/// A reader whose reads wait instead of failing with `WouldBlock` ([`read_some`]): stdin under
+/// Node's WASI.
+pub struct Waiting<R>(pub R);
+
+impl<R: Read> Read for Waiting<R> {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        read_some(&mut self.0, buf)
+    }
 }
 
 /// A Y4M (YUV4MPEG2) stream: what `ffmpeg -i SRC -f yuv4mpegpipe -` writes.

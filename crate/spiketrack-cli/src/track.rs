@@ -1,6 +1,6 @@
 //! `spiketrack track`: one pass over a sequence, an image folder or a Y4M stream on stdin.
 use crate::model;
-use crate::source::{load_image, OwnedFrame, Sequence, Y4m};
+use crate::source::{load_image, OwnedFrame, Sequence, Waiting, Y4m};
 use anyhow::{anyhow, bail, Context, Result};
 use spiketrack::eval::text;
 use spiketrack::motion::events::{self, ColumnOrder, Event, EventAccumulator};
@@ -130,7 +130,7 @@ pub fn check_init(b: &BBox, frame: &OwnedFrame, label: &str) -> Result<()> {
 
 enum Frames {
     Files(Vec<PathBuf>),
-    Stream(Box<Y4m<std::io::BufReader<std::io::Stdin>>>),
+    Stream(Box<Y4m<std::io::BufReader<Waiting<std::io::Stdin>>>>),
 }
 
 impl Frames {
@@ -154,7 +154,7 @@ pub fn run(args: TrackArgs) -> Result<()> {
         bail!("--fps {} must be positive", args.fps);
     }
     let (mut frames, gt) = if args.input == "-" {
-        let y = Y4m::new(std::io::BufReader::new(std::io::stdin())).context("stdin")?;
+        let y = Y4m::new(std::io::BufReader::new(Waiting(std::io::stdin()))).context("stdin")?;
         (Frames::Stream(Box::new(y)), None)
     } else {
         let seq = Sequence::open(Path::new(&args.input))?;

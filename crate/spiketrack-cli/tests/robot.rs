@@ -164,12 +164,27 @@ fn from_a_bearing_it_detects_tracks_and_follows_then_stops() {
         assert!(tw[10].0 > 0.0, "{:?}", tw[10]);
         all.push(
             recs.iter()
-                .map(|r| r["box"].to_string())
+                .flat_map(|r| {
+                    r["box"]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .map(|v| v.as_f64().unwrap())
+                        .collect::<Vec<_>>()
+                })
                 .collect::<Vec<_>>(),
         );
     }
-    // native, node:wasi and wasmtime give the same boxes
-    assert!(all.windows(2).all(|w| w[0] == w[1]));
+    // native, node:wasi and wasmtime give the same boxes (to 0.01 px: the detector's decoding uses
+    // exp / tanh / powf, whose last bits differ between the platforms' maths libraries)
+    for w in all.windows(2) {
+        let d = w[0]
+            .iter()
+            .zip(&w[1])
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(d <= 0.01, "boxes differ by {d} px between runtimes");
+    }
 }
 
 #[test]

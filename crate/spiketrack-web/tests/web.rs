@@ -138,7 +138,10 @@ fn the_embedded_detector_finds_the_person_after_a_given_bearing() {
     assert!(num(&d, "score") > 0.65);
     // the detection's box (the whole man) contains the ground truth's face box (70, 50, 26, 39)
     let b = bbox(&r);
-    assert!(b[0] <= 70.0 && b[1] <= 50.0 && b[0] + b[2] >= 96.0 && b[1] + b[3] >= 89.0, "{b:?}");
+    assert!(
+        b[0] <= 70.0 && b[1] <= 50.0 && b[0] + b[2] >= 96.0 && b[1] + b[3] >= 89.0,
+        "{b:?}"
+    );
     let (f1, _, _) = rgba(1);
     let r = t.frame(&f1, w, h, 0.033).unwrap();
     assert!(num(&r, "score") > 0.0);
