@@ -116,22 +116,22 @@ impl Link for Lines {
     }
 }
 
-/// Yaw of a quaternion (REP 103: z up).
-fn yaw_of(q: &Value) -> Option<f64> {
-    let g = |k: &str| q.get(k).and_then(Value::as_f64);
-    let (x, y, z, w) = (g("x")?, g("y")?, g("z")?, g("w")?);
-    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
-    yaw.is_finite().then_some(yaw)
-}
-
 #[cfg(not(target_os = "wasi"))]
 mod ws {
-    use super::{yaw_of, Link};
+    use super::Link;
     use anyhow::{anyhow, Context, Result};
     use serde_json::Value;
     use std::net::TcpStream;
     use std::time::{Duration, Instant};
     use tungstenite::{stream::MaybeTlsStream, Message, WebSocket};
+
+    /// Yaw of a quaternion (REP 103: z up).
+    pub fn yaw_of(q: &Value) -> Option<f64> {
+        let g = |k: &str| q.get(k).and_then(Value::as_f64);
+        let (x, y, z, w) = (g("x")?, g("y")?, g("z")?, g("w")?);
+        let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+        yaw.is_finite().then_some(yaw)
+    }
 
     /// A rosbridge v2 websocket: publishes, and keeps the latest `/odom` yaw.
     pub struct Ws {

@@ -41,13 +41,17 @@ fn y4m(n: usize) -> Vec<u8> {
             .pixels()
             .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64])
             .collect();
-        let planes: [&dyn Fn(&[f64; 3]) -> f64; 3] = [
-            &|p| 16.0 + (65.481 * p[0] + 128.553 * p[1] + 24.966 * p[2]) / 255.0,
-            &|p| 128.0 + (-37.797 * p[0] - 74.203 * p[1] + 112.0 * p[2]) / 255.0,
-            &|p| 128.0 + (112.0 * p[0] - 93.786 * p[1] - 18.214 * p[2]) / 255.0,
+        // Y, Cb, Cr rows of the BT.601 limited-range matrix
+        let planes = [
+            (16.0, [65.481, 128.553, 24.966]),
+            (128.0, [-37.797, -74.203, 112.0]),
+            (128.0, [112.0, -93.786, -18.214]),
         ];
-        for f in planes {
-            out.extend(px.iter().map(|p| f(p).round().clamp(0.0, 255.0) as u8));
+        for (off, m) in planes {
+            out.extend(px.iter().map(|p| {
+                let v = off + (m[0] * p[0] + m[1] * p[1] + m[2] * p[2]) / 255.0;
+                v.round().clamp(0.0, 255.0) as u8
+            }));
         }
     }
     out
