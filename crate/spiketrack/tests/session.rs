@@ -425,3 +425,46 @@ fn records_serialise_with_the_documented_keys() {
     assert_eq!(v["schedule"], "time_stepped");
     assert!(v["ann_energy_j"].as_f64().unwrap() > 0.0);
 }
+
+#[test]
+fn a_spoken_wake_in_the_audio_starts_the_turn_toward_the_talker() {
+    use spiketrack::audio::{parse_wav_header, ListenConfig, Listener, MicArray};
+    // pyroomacoustics: "hello robot" from 87.3 degrees, 0.61-1.37 s (fixtures/audio/meta.json)
+    let wav: &[u8] = include_bytes!("fixtures/audio/respeaker4_white.wav");
+    let info = parse_wav_header(wav).unwrap();
+    let mut samples = Vec::new();
+    info.format
+        .decode(&wav[info.data_offset..], &mut samples)
+        .unwrap();
+    let array = MicArray::preset("respeaker4").unwrap();
+    let l = Listener::new(array, info.spec, ListenConfig::default()).unwrap();
+    let mut s = session(SessionConfig::default()).with_listener(l);
+    s.odometry(Some(0.0));
+    // not armed: the wake is heard and reported, but nothing turns
+    let block = 4 * 1600;
+    let mut heard = Vec::new();
+    for c in samples.chunks(block) {
+        heard.extend(s.audio_f32(c).unwrap());
+    }
+    assert_eq!(heard.len(), 1, "{heard:?}");
+    assert_eq!(s.phase(), PhaseName::Idle);
+    // armed: the same audio turns the robot by the wake's bearing
+    let l = Listener::new(
+        MicArray::preset("respeaker4").unwrap(),
+        info.spec,
+        ListenConfig::default(),
+    )
+    .unwrap();
+    let mut s = session(SessionConfig::default()).with_listener(l);
+    s.odometry(Some(0.0));
+    s.listen();
+    for c in samples.chunks(block) {
+        s.audio_f32(c).unwrap();
+    }
+    assert_eq!(s.phase(), PhaseName::Turning);
+    let r = run(&mut s, 0);
+    let goal = r.turn.unwrap().goal_rad.to_degrees();
+    assert!((goal - 87.3).abs() < 10.0, "turning to {goal} degrees");
+    // a bad block is an error, not a panic
+    assert!(s.audio_f32(&[0.0; 3]).is_err());
+}
