@@ -7,17 +7,20 @@
 //!
 //! `LOOP_TRACE=1` prints every step (pose, box seen, the renderer's box).
 //!
-//! The box comes from the tracker under test: `Oracle` (the renderer's own projection of the target,
-//! so the loop, the controller, the gateway and the robot are tested without a trained network) or
-//! `Tracker` (the real tracker on the rendered frames: the shipped default model as an SNN at its
-//! T on the layerwise schedule, or `SPIKETRACK_MODEL=path.safetensors`; the time-stepped schedule
-//! is too slow for this real-time loop, see the test).
+//! The command comes from `Oracle` (the renderer's own projection of the target through the pursuit
+//! controller, so the loop, the controller, the gateway and the robot are tested without a trained
+//! network) or `Session` (the core's one per-frame loop, `spiketrack::session::Session`, with the
+//! real tracker on the rendered frames: the oracle box selected on the first frame, then
+//! `Session::frame` per frame, its record's command sent; the shipped default model as an SNN at
+//! its T on the layerwise schedule, or `SPIKETRACK_MODEL=path.safetensors`; the time-stepped
+//! schedule is too slow for this real-time loop, see the test).
 mod scene;
 
 use futures_util::SinkExt;
 use scene::Scene;
 use serde_json::json;
-use spiketrack::control::{Pursuit, PursuitConfig};
+use spiketrack::control::{Pursuit, PursuitConfig, Twist};
+use spiketrack::session::{Session, SessionConfig};
 use spiketrack::snn::Schedule;
 use spiketrack::{Frame, Mode, ModelConfig, PixelFormat, SiamRpn, Tracker};
 use spiketrack_gateway::robot::{SimLimits, SimRobot};
@@ -36,7 +39,17 @@ const SCENE: Scene = Scene {
 
 enum Source {
     Oracle,
-    Tracker(Box<Tracker>),
+    Session(Box<Session>),
+}
+
+/// The scene's camera and target height; no score threshold (the lost-target rule does not apply).
+fn pursuit_config() -> PursuitConfig {
+    PursuitConfig {
+        hfov_deg: SCENE.hfov_deg,
+        target_height_m: SCENE.target_h,
+        min_score: 0.0,
+        ..PursuitConfig::default()
+    }
 }
 
 /// Runs the loop in real time at 10 Hz; returns the final distance to the target's surface and the
@@ -54,13 +67,7 @@ async fn closed_loop(mut src: Source, steps_per_phase: usize) -> (f64, f64) {
     let (mut ws, _) = tokio_tungstenite::connect_async(format!("ws://{}", s.addr))
         .await
         .unwrap();
-    let mut pursuit = Pursuit::new(PursuitConfig {
-        hfov_deg: SCENE.hfov_deg,
-        target_height_m: SCENE.target_h,
-        min_score: 0.0,
-        ..PursuitConfig::default()
-    })
-    .unwrap();
+    let mut pursuit = Pursuit::new(pursuit_config()).unwrap();
     let pose = || {
         let o = s.hub.odometry().unwrap();
         (o.x, o.y, o.theta)
@@ -84,29 +91,38 @@ async fn closed_loop(mut src: Source, steps_per_phase: usize) -> (f64, f64) {
         let p = pose();
         let px = SCENE.render(p, target);
         let frame = Frame::new(&px, SCENE.w, SCENE.h, PixelFormat::Rgb).unwrap();
-        let seen = match &mut src {
-            Source::Oracle => SCENE.oracle(p, target).map(|b| (b, 1.0f32)),
-            Source::Tracker(t) => {
+        // the box seen (`[x, y, w, h]`) and its score, for the trace, and the command
+        let (seen, score, cmd) = match &mut src {
+            Source::Oracle => {
+                let seen = SCENE.oracle(p, target);
+                let c = pursuit.update(seen.as_ref().map(|b| (b, 1.0)), SCENE.w, SCENE.h);
+                (seen.map(|b| [b.x, b.y, b.w, b.h]), Some(1.0), c.twist)
+            }
+            Source::Session(session) => {
                 if !inited {
-                    let b = SCENE.oracle(p, target).unwrap();
-                    t.init(&frame, b).unwrap();
+                    // the template comes from this frame, tracking starts on the next
+                    session.select(SCENE.oracle(p, target).unwrap()).unwrap();
                     inited = true;
-                    Some((b, 1.0))
-                } else {
-                    t.track(&frame).ok().map(|r| (r.bbox, r.score))
+                }
+                match session.frame(&frame, step as f64 * 0.1) {
+                    Ok(r) => (r.bbox, r.score, r.cmd),
+                    Err(e) => {
+                        // the session has dropped the target: zero from now on
+                        eprintln!("step {step}: {e}");
+                        (None, None, Twist::default())
+                    }
                 }
             }
         };
         if std::env::var("LOOP_TRACE").is_ok() {
             let o = SCENE.oracle(p, target);
             eprintln!(
-                "step {step} pose ({:.2},{:.2},{:.2}) seen {:?} oracle {:?}",
-                p.0, p.1, p.2, seen, o
+                "step {step} pose ({:.2},{:.2},{:.2}) seen {:?} score {:?} oracle {:?}",
+                p.0, p.1, p.2, seen, score, o
             );
         }
-        let cmd = pursuit.update(seen.as_ref().map(|(b, sc)| (b, *sc)), SCENE.w, SCENE.h);
         let m = json!({"op": "publish", "topic": "/cmd_vel",
-                       "msg": {"linear": {"x": cmd.twist.linear_x}, "angular": {"z": cmd.twist.angular_z}}});
+                       "msg": {"linear": {"x": cmd.linear_x}, "angular": {"z": cmd.angular_z}}});
         ws.send(Message::Text(m.to_string().into())).await.unwrap();
     }
     let p = pose();
@@ -154,7 +170,15 @@ async fn robot_follows_the_target_with_the_real_tracker() {
     // loaded 2-core machine) leaves the robot driving on a stale box: it overshot to 0.54 m.
     let timesteps = model.config.snn.timesteps;
     let t = Tracker::new(model, Mode::snn_on(timesteps, Schedule::Layerwise)).unwrap();
-    let (d, bearing) = closed_loop(Source::Tracker(Box::new(t)), 120).await;
+    let session = Session::new(
+        t,
+        SessionConfig {
+            pursuit: pursuit_config(),
+            ..SessionConfig::default()
+        },
+    )
+    .unwrap();
+    let (d, bearing) = closed_loop(Source::Session(Box::new(session)), 120).await;
     assert!((d - 1.5).abs() <= 0.3, "distance {d}");
     assert!(bearing.abs() < 0.15, "bearing {bearing}");
 }
