@@ -62,6 +62,18 @@ pub trait Detect: Send {
     fn class_name(&self, class: usize) -> Option<&str>;
 }
 
+impl Detect for crate::detect::Detector {
+    fn detect(&mut self, frame: &Frame<'_>) -> Result<Detections> {
+        crate::detect::Detector::detect(self, frame)
+    }
+    fn class_index(&self, name: &str) -> Option<usize> {
+        crate::detect::Detector::class_index(self, name)
+    }
+    fn class_name(&self, class: usize) -> Option<&str> {
+        crate::detect::Detector::class_name(self, class)
+    }
+}
+
 /// The lost-target rule.
 #[derive(Debug, Clone, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -132,6 +144,22 @@ pub enum PhaseName {
     Holding,
     /// The target is lost: zero command.
     Lost,
+}
+
+impl PhaseName {
+    /// The name as records write it (`tracking`, ...).
+    pub fn name(&self) -> &'static str {
+        match self {
+            PhaseName::Idle => "idle",
+            PhaseName::Listening => "listening",
+            PhaseName::Turning => "turning",
+            PhaseName::Detecting => "detecting",
+            PhaseName::Initialising => "initialising",
+            PhaseName::Tracking => "tracking",
+            PhaseName::Holding => "holding",
+            PhaseName::Lost => "lost",
+        }
+    }
 }
 
 #[derive(Debug)]
