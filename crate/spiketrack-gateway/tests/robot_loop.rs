@@ -14,9 +14,12 @@
 //! would on a robot.
 //!
 //! The tracker: `models/default.*` as an SNN at its T on the layerwise schedule (the time-stepped
-//! schedule's frame is too slow for a 10 Hz loop; see closed_loop.rs). The detector: the renderer's
-//! own projection of the billboard as a `person` detection at 0.9 (a stand-in until the FastestDet
-//! detector is on main).
+//! schedule's frame is too slow for a 10 Hz loop; see closed_loop.rs). The detector: the shipped
+//! FastestDet (`models/detector/fastestdet.*`) as an ANN (its SNNs lose most persons:
+//! models/detector/MODEL_CARD.md); `ROBOT_LOOP_DETECTOR=layerwise` runs it as an SNN at its T on
+//! the layerwise schedule, `ROBOT_LOOP_DETECTOR=projection` puts the renderer's own projection of
+//! the billboard in its place as a `person` at 0.9 (the stand-in the test was written with, to
+//! tell the loop's faults from the detector's).
 //!
 //! Camera: 240 x 320 (portrait) at 0.85 m, hfov 60 degrees. A 320 x 240 landscape frame at hfov 60
 //! has a vertical field of view of 46.8 degrees: a 1.7 m person fits in it only from 1.96 m, so at
@@ -96,6 +99,30 @@ impl Detect for Projection {
     fn class_name(&self, c: usize) -> Option<&str> {
         (c == 0).then_some("person")
     }
+}
+
+/// The detector `ROBOT_LOOP_DETECTOR` names (`ann`, the default; `layerwise`; `projection`) and
+/// its label.
+fn detector(seen: &Arc<Mutex<Option<BBox>>>) -> (Box<dyn Detect>, String) {
+    let which = std::env::var("ROBOT_LOOP_DETECTOR").unwrap_or_else(|_| "ann".into());
+    if which == "projection" {
+        let d = Projection { seen: seen.clone() };
+        return (Box::new(d), "the renderer's projection (stand-in)".into());
+    }
+    let dir = concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../models/detector/fastestdet"
+    );
+    let json = std::fs::read_to_string(format!("{dir}.json")).unwrap();
+    let weights = std::fs::read(format!("{dir}.safetensors")).unwrap();
+    let cfg = spiketrack::detect::DetectorConfig::from_json(&json).unwrap();
+    let mode = match which.as_str() {
+        "ann" => Mode::Ann,
+        "layerwise" => Mode::snn_on(cfg.snn.timesteps, Schedule::Layerwise),
+        other => panic!("ROBOT_LOOP_DETECTOR={other}: ann, layerwise or projection"),
+    };
+    let d = spiketrack::detect::Detector::load(cfg, &weights, mode).unwrap();
+    (Box::new(d), format!("FastestDet, {mode:?}"))
 }
 
 fn tracker() -> Tracker {
@@ -225,11 +252,14 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
         },
         ..SessionConfig::default()
     };
+    let (det, det_name) = detector(&seen);
     let mut session = Session::new(tracker(), cfg)
         .unwrap()
-        .with_detector(Box::new(Projection { seen: seen.clone() }))
+        .with_detector(det)
         .unwrap()
         .with_listener(Listener::new(array.clone(), spec, ListenConfig::default()).unwrap());
+    let epoch = Instant::now();
+    session.set_clock(Arc::new(move || epoch.elapsed().as_secs_f64() * 1e3));
     let load_s = t_load.elapsed().as_secs_f64();
     // what the array hears at the start pose (the robot stands still until the wake): 1 s of noise,
     // the 1.2 s utterance, 0.6 s of noise
@@ -241,6 +271,9 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
     let mut fed = 0usize; // audio frames fed
     let mut frame_ms: Vec<(PhaseName, f64)> = Vec::new();
     let mut last_box = None;
+    // the frame the target was selected on: its detections, the choice and the renderer's box
+    let mut chosen = None;
+    let mut detect_ms = Vec::new();
     let mut tick = tokio::time::interval(Duration::from_millis(50));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
     let started = Instant::now();
@@ -287,6 +320,12 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
             tx.send(cmd_vel(rec.cmd)).await.unwrap();
             timeline.note(rec.phase, t);
             frame_ms.push((rec.phase, ms));
+            if rec.ms.detect > 0.0 {
+                detect_ms.push(rec.ms.detect);
+            }
+            if rec.phase == PhaseName::Initialising && chosen.is_none() {
+                chosen = Some((rec.detections.clone(), rec.selected, oracle));
+            }
             last_box = rec.bbox;
             if std::env::var("LOOP_TRACE").is_ok() {
                 eprintln!(
@@ -309,11 +348,13 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
     tx.send(cmd_vel(Twist::default())).await.unwrap();
     tokio::time::sleep(Duration::from_millis(300)).await;
     let out = s.hub.output();
-    let p = truth();
+    let rest = s.hub.odometry().unwrap();
+    let p = (rest.x, rest.y, rest.theta);
     let (dist, bearing) = SCENE.billboard_range(p, &person);
 
     println!(
-        "robot loop: session loaded in {load_s:.2} s; {} frames in {end_t:.2} s ({:.1} Hz)",
+        "robot loop: tracker {:?}, detector {det_name}; session loaded in {load_s:.2} s; {} frames in {end_t:.2} s ({:.1} Hz)",
+        session.tracker().mode(),
         frame_ms.len(),
         frame_ms.len() as f64 / end_t
     );
@@ -335,6 +376,10 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
             ms.len()
         );
     }
+    if let Some((d, sel, o)) = &chosen {
+        println!("  selected {sel:?} of {d:?}; the renderer's box {o:?}");
+    }
+    println!("  detector runs {detect_ms:.0?} ms");
     for w in &wakes {
         println!(
             "  wake at {:.2} s ({:.0} ms after the end of speech), azimuth {:.1} deg, bearing {:.1} deg (true {:.1})",
@@ -346,7 +391,7 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
         );
     }
     println!(
-        "  end at {end_t:.2} s: robot at ({:.2}, {:.2}, {:.2} rad), person at ({:.2}, {:.2}): {dist:.3} m, bearing {bearing:.3} rad; last box {last_box:?}; gateway output ({}, {}); wall {:.1} s",
+        "  end at {end_t:.2} s: robot at ({:.2}, {:.2}, {:.2} rad), person at ({:.2}, {:.2}): {dist:.3} m, bearing {bearing:.3} rad; last box {last_box:?}; gateway output ({}, {}), robot speed ({:.3}, {:.3}); wall {:.1} s",
         p.0,
         p.1,
         p.2,
@@ -354,6 +399,8 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
         at.1,
         out.linear_x,
         out.angular_z,
+        rest.v,
+        rest.w,
         wall.elapsed().as_secs_f64()
     );
 
@@ -392,4 +439,8 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
     assert!((dist - 1.5).abs() <= 0.3, "distance {dist}");
     assert!(bearing.abs() < 0.15, "bearing {bearing}");
     assert!(out.linear_x == 0.0 && out.angular_z == 0.0, "{out:?}");
+    assert!(
+        rest.v.abs() < 1e-9 && rest.w.abs() < 1e-9,
+        "still moving: {rest:?}"
+    );
 }
