@@ -15,11 +15,13 @@
 //!
 //! The tracker: `models/default.*` as an SNN at its T on the layerwise schedule (the time-stepped
 //! schedule's frame is too slow for a 10 Hz loop; see closed_loop.rs). The detector: the shipped
-//! FastestDet (`models/detector/fastestdet.*`) as an ANN (its SNNs lose most persons:
-//! models/detector/MODEL_CARD.md); `ROBOT_LOOP_DETECTOR=layerwise` runs it as an SNN at its T on
-//! the layerwise schedule, `ROBOT_LOOP_DETECTOR=projection` puts the renderer's own projection of
-//! the billboard in its place as a `person` at 0.9 (the stand-in the test was written with, to
-//! tell the loop's faults from the detector's).
+//! FastestDet (`models/detector/fastestdet.*`) as an ANN: its SNNs find fewer persons (recall 0.306
+//! layerwise and 0.140 time-stepped at T = 16, against the ANN's 0.529 on the person sequences of
+//! models/detector/MODEL_CARD.md) and the time-stepped one takes seconds per frame.
+//! `ROBOT_LOOP_DETECTOR=layerwise` runs it as an SNN at its T on the layerwise schedule,
+//! `ROBOT_LOOP_DETECTOR=projection` puts the renderer's own projection of the billboard in its
+//! place as a `person` at 0.9 (the stand-in the test was written with, to tell the loop's faults
+//! from the detector's).
 //!
 //! Camera: 240 x 320 (portrait) at 0.85 m, hfov 60 degrees. A 320 x 240 landscape frame at hfov 60
 //! has a vertical field of view of 46.8 degrees: a 1.7 m person fits in it only from 1.96 m, so at
@@ -52,7 +54,7 @@ const SCENE: Scene = Scene {
     hfov_deg: 60.0,
     cam_h: 0.85,
     target_r: 0.0,
-    target_h: 1.7,
+    target_h: PERSON_H,
 };
 
 /// The person's height, metres (the billboard's and the pursuit's `target_height_m`).
