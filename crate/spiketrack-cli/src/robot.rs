@@ -12,7 +12,7 @@
 //! `websocat ws://robot:9090`), and without odometry the session does not turn: the detector looks
 //! for the speaker at the sound's bearing in view (the core's rule).
 use crate::listen::{load_array, AudioOpts, AudioStream};
-use crate::source::Y4m;
+use crate::source::{Waiting, Y4m};
 use anyhow::{anyhow, bail, Context, Result};
 use serde_json::{json, Value};
 use spiketrack::audio::{ListenConfig, Listener};
@@ -116,22 +116,22 @@ impl Link for Lines {
     }
 }
 
-/// Yaw of a quaternion (REP 103: z up).
-fn yaw_of(q: &Value) -> Option<f64> {
-    let g = |k: &str| q.get(k).and_then(Value::as_f64);
-    let (x, y, z, w) = (g("x")?, g("y")?, g("z")?, g("w")?);
-    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
-    yaw.is_finite().then_some(yaw)
-}
-
 #[cfg(not(target_os = "wasi"))]
 mod ws {
-    use super::{yaw_of, Link};
+    use super::Link;
     use anyhow::{anyhow, Context, Result};
     use serde_json::Value;
     use std::net::TcpStream;
     use std::time::{Duration, Instant};
     use tungstenite::{stream::MaybeTlsStream, Message, WebSocket};
+
+    /// Yaw of a quaternion (REP 103: z up).
+    pub fn yaw_of(q: &Value) -> Option<f64> {
+        let g = |k: &str| q.get(k).and_then(Value::as_f64);
+        let (x, y, z, w) = (g("x")?, g("y")?, g("z")?, g("w")?);
+        let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+        yaw.is_finite().then_some(yaw)
+    }
 
     /// A rosbridge v2 websocket: publishes, and keeps the latest `/odom` yaw.
     pub struct Ws {
@@ -334,7 +334,7 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
         started.elapsed().as_secs_f64() * 1e3
     }));
     let reader: Box<dyn std::io::BufRead> = if a.video == "-" {
-        Box::new(std::io::BufReader::new(std::io::stdin()))
+        Box::new(std::io::BufReader::new(Waiting(std::io::stdin())))
     } else {
         let f =
             std::fs::File::open(&a.video).with_context(|| format!("{}: cannot open", a.video))?;

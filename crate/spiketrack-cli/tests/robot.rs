@@ -41,13 +41,17 @@ fn y4m(n: usize) -> Vec<u8> {
             .pixels()
             .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64])
             .collect();
-        let planes: [fn(&[f64; 3]) -> f64; 3] = [
-            |p| 16.0 + (65.481 * p[0] + 128.553 * p[1] + 24.966 * p[2]) / 255.0,
-            |p| 128.0 + (-37.797 * p[0] - 74.203 * p[1] + 112.0 * p[2]) / 255.0,
-            |p| 128.0 + (112.0 * p[0] - 93.786 * p[1] - 18.214 * p[2]) / 255.0,
+        // Y, Cb, Cr rows of the BT.601 limited-range matrix
+        let planes = [
+            (16.0, [65.481, 128.553, 24.966]),
+            (128.0, [-37.797, -74.203, 112.0]),
+            (128.0, [112.0, -93.786, -18.214]),
         ];
-        for f in planes {
-            out.extend(px.iter().map(|p| f(p).round().clamp(0.0, 255.0) as u8));
+        for (off, m) in planes {
+            out.extend(px.iter().map(|p| {
+                let v = off + (m[0] * p[0] + m[1] * p[1] + m[2] * p[2]) / 255.0;
+                v.round().clamp(0.0, 255.0) as u8
+            }));
         }
     }
     out
@@ -164,12 +168,27 @@ fn from_a_bearing_it_detects_tracks_and_follows_then_stops() {
         assert!(tw[10].0 > 0.0, "{:?}", tw[10]);
         all.push(
             recs.iter()
-                .map(|r| r["box"].to_string())
+                .flat_map(|r| {
+                    r["box"]
+                        .as_array()
+                        .unwrap()
+                        .iter()
+                        .map(|v| v.as_f64().unwrap())
+                        .collect::<Vec<_>>()
+                })
                 .collect::<Vec<_>>(),
         );
     }
-    // native, node:wasi and wasmtime give the same boxes
-    assert!(all.windows(2).all(|w| w[0] == w[1]));
+    // native, node:wasi and wasmtime give the same boxes (to 0.01 px: the detector's decoding uses
+    // exp / tanh / powf, whose last bits differ between the platforms' maths libraries)
+    for w in all.windows(2) {
+        let d = w[0]
+            .iter()
+            .zip(&w[1])
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(d <= 0.01, "boxes differ by {d} px between runtimes");
+    }
 }
 
 #[test]
