@@ -28,6 +28,8 @@ bash models/train/smoke.sh
 bash tests/detect/smoke.sh
 # the CLI on real sequences: native = node:wasi = wasmtime, eval/bench smoke, metric cross-check
 bash tests/cli/run.sh
+# one record type: the CLI (native) and the web bindings (wasm in Node) give equal per-frame records
+node tests/web/record_parity.cjs target/release/spiketrack
 
 # listening (wake, direction, turn): the core audio tests and the wake closed loop
 # (crate/spiketrack-gateway/tests/wake_loop.rs) ran above natively and under WASI, and in wasm32

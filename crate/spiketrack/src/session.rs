@@ -238,8 +238,10 @@ pub struct FrameRecord {
     pub frame: u64,
     /// The caller's time of the frame, seconds.
     pub t_s: f64,
-    /// The phase this frame ran in (after a phase change, the new one: `initialising` on the
-    /// template's frame, `lost` on the frame that lost the target).
+    /// The phase after this frame: `initialising` on the template's frame (also when a detection
+    /// on it chose the target: a successful detection frame is never `detecting`), `lost` on the
+    /// frame that lost the target, `detecting` on the frame whose turn ended (the detector runs
+    /// from the next frame, so that record has no detections).
     pub phase: PhaseName,
     /// The target's box on this frame (the selected box when initialising), `[x, y, w, h]`.
     #[serde(rename = "box")]
