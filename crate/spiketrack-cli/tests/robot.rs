@@ -155,6 +155,9 @@ fn from_a_bearing_it_detects_tracks_and_follows_then_stops() {
         let first = &recs[0];
         assert_eq!(first["detections"][0]["class"], "person");
         assert_eq!(first["selected"][1], "sound");
+        // the record says which mode made the detections (the tracker's mode is `mode`)
+        assert_eq!(first["detector_mode"], "ann");
+        assert!(recs[1].get("detector_mode").is_none());
         let ops = ops_file(&ops);
         assert_eq!(ops[0]["op"], "advertise");
         assert_eq!(ops[0]["type"], "geometry_msgs/Twist");

@@ -101,6 +101,9 @@ impl Detect for Projection {
     fn class_name(&self, c: usize) -> Option<&str> {
         (c == 0).then_some("person")
     }
+    fn mode(&self) -> Mode {
+        Mode::Ann
+    }
 }
 
 /// The detector `ROBOT_LOOP_DETECTOR` names (`ann`, the default; `layerwise`; `projection`) and

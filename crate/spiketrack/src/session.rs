@@ -60,6 +60,8 @@ pub trait Detect: Send {
     fn class_index(&self, name: &str) -> Option<usize>;
     /// The name of a class index.
     fn class_name(&self, class: usize) -> Option<&str>;
+    /// The mode it runs in (records say which made their detections and energy).
+    fn mode(&self) -> Mode;
 }
 
 impl Detect for crate::detect::Detector {
@@ -71,6 +73,9 @@ impl Detect for crate::detect::Detector {
     }
     fn class_name(&self, class: usize) -> Option<&str> {
         crate::detect::Detector::class_name(self, class)
+    }
+    fn mode(&self) -> Mode {
+        crate::detect::Detector::mode(self)
     }
 }
 
@@ -277,6 +282,11 @@ pub struct FrameRecord {
     /// The SNN schedule that made this frame's numbers.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub schedule: Option<&'static str>,
+    /// The detector's mode when it ran on this frame (`ann`, `snn T=16 time_stepped`): its
+    /// operations are in this frame's energy too. `mode`, `timesteps` and `schedule` are the
+    /// tracker's.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub detector_mode: Option<String>,
     /// The velocity command (REP 103: m/s, rad/s).
     pub cmd: Twist,
     /// Bearing (rad, positive right) and distance (m) of the target, when usable.
@@ -630,6 +640,7 @@ impl Session {
             mode,
             timesteps,
             schedule,
+            detector_mode: None,
             cmd: Twist::default(),
             target: None,
             turn: None,
@@ -734,6 +745,7 @@ impl Session {
             return Ok(Vec::new());
         };
         let d = det.detect(frame)?;
+        rec.detector_mode = Some(det.mode().label());
         rec.detections = d
             .detections
             .iter()

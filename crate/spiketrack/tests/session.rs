@@ -41,6 +41,9 @@ impl Detect for Scripted {
     fn class_name(&self, c: usize) -> Option<&str> {
         ["person", "dog"].get(c).copied()
     }
+    fn mode(&self) -> Mode {
+        Mode::Ann
+    }
 }
 
 fn person(b: BBox, score: f32) -> Detection {
@@ -211,6 +214,7 @@ fn wake_turn_detect_initialise_track() {
     assert_eq!(r.phase, PhaseName::Initialising);
     assert_eq!(r.detections.len(), 1);
     assert_eq!(r.detections[0].class, "person");
+    assert_eq!(r.detector_mode.as_deref(), Some("ann"));
     assert_eq!(r.selected.map(|x| x.0), Some(0));
     assert_eq!(r.bbox, Some([MAN.x, MAN.y, MAN.w, MAN.h]));
     assert_eq!(seen.load(std::sync::atomic::Ordering::SeqCst), 2);
