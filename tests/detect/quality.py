@@ -15,7 +15,8 @@ Detections: score > 0.65 after NMS 0.45 (the shipped config), class person. Ener
 `--set KEY=VALUE` (repeatable) edits the model JSON for every spiking row (a copy; e.g.
 `snn.neuron=if`, `linear_dw=on_off`, `snn.v_init=0.5`); `--weights` points at other weights (e.g.
 calibrated at another percentile); `--split train_extra` measures on the person sequences of
-../shared/data/train_extra instead (what the settings were chosen on).
+../shared/data/train_extra instead (it shares frames with the 18 calibration frames), `--split tune`
+on the tuning split of tests/detect/sweep.py (source repositories the calibration frames do not come from).
 """
 import argparse
 import json
@@ -33,9 +34,19 @@ sys.path.insert(0, os.path.join(ROOT, "models", "reference"))
 # OTB_DragonBaby, whose box is the child's head)
 EVAL = ["OTB_Skating1", "OTB_Skiing", "OTB_Woman", "otb_Crossing",
         "otb_Human3_first199", "uav123_10fps_person11"]
-# train_extra's person sequences (the calibration frames come from the first six)
+# train_extra's person sequences (the calibration frames come from the first six: --split train_extra
+# shares frames with them, frame 0 of each sequence at least)
 TRAIN = ["OTB_Basketball", "OTB_BlurBody", "OTB_Singer1", "VOT2014_bolt", "OTB_Skating2",
          "VOT2013_bicycle", "DTB70_MountainBike6"]
+# the tuning split (tests/detect/sweep.py): train_extra's person sequences from source repositories
+# none of the calibration frames come from (train_extra/sequences.json's source_repo: all
+# vision4robotics/*; the calibration frames' repositories are aarentai, zemplenyib, WilliamLiPro,
+# lenartrupnik and NIPC-Project), whole-body boxes (OTB_Girl and OTB_Surfer are faces); group1_4 and
+# group3_2 left out: the ANN finds their person on none of their frames (every 5th), so they cannot
+# tell SNN settings apart
+TUNE = ["DTB70_MountainBike6", "UAV123_10fps_group1_1", "UAV123_10fps_group2_2", "UAV123_10fps_bike1",
+        "UAV123_10fps_wakeboard3", "UAV123_10fps_wakeboard4", "UAV123_10fps_wakeboard5"]
+SPLITS = {"eval": EVAL, "train_extra": TRAIN, "tune": TUNE}
 
 
 def read_gt(path):
@@ -126,7 +137,7 @@ def main():
     ap.add_argument("--weights", default=None, help="other weights for the model JSON")
     ap.add_argument("--data", default=os.environ.get("SPIKETRACK_DATA", os.path.join(ROOT, "..", "shared", "data")))
     ap.add_argument("--fastestdet", default=os.path.join(ROOT, "..", "shared", "weights", "fastestdet"))
-    ap.add_argument("--split", default="eval", choices=["eval", "train_extra"])
+    ap.add_argument("--split", default="eval", choices=sorted(SPLITS))
     ap.add_argument("--every", type=int, default=10)
     ap.add_argument("--limit", type=int, default=0, help="at most this many frames (smoke test)")
     ap.add_argument("--timesteps", default="8,16,32")
@@ -136,7 +147,7 @@ def main():
     ap.add_argument("--out", default=None)
     ap.add_argument("--json-out", default=None)
     a = ap.parse_args()
-    items = frames(a.data, a.split, EVAL if a.split == "eval" else TRAIN, a.every, a.limit)
+    items = frames(a.data, a.split, SPLITS[a.split], a.every, a.limit)
     gts = {k: g for k, _, g in items}
     tmp = tempfile.mkdtemp(prefix="detect_quality_")
     try:
