@@ -16,4 +16,6 @@ case $stage in
       --run "T=16 neuron=memory linear_dw=current" --run "T=16 neuron=if linear_dw=current" ;;
 2) sw --run "T=16 neuron=memory linear_dw=on_off pct=99.9 recal=1" --run "T=16 neuron=memory linear_dw=on_off pct=99" --run "T=16 neuron=memory linear_dw=on_off pct=99.99" \
       --run "T=16 neuron=memory linear_dw=on_off pct=100" ;;
+3) sw --run "T=16 neuron=memory linear_dw=on_off v_init=0" --run "T=16 neuron=memory linear_dw=on_off readout_from=4" \
+      --run "T=8 neuron=memory linear_dw=on_off" --run "T=32 neuron=memory linear_dw=on_off" ;;
 esac
