@@ -9,7 +9,8 @@ another percentile are written by the CLI itself on the same 18 calibration fram
 
 Each `--run` is one configuration, `key=value` pairs separated by spaces (defaults: the shipped
 JSON's): `T=16 schedule=time_stepped neuron=memory linear_dw=composed pct=99.9 v_init=0.5
-readout_from=0 recal=0`, or `ann` for the ANN; `recal=1` recalibrates even at the shipped percentile
+readout_from=0 recal=0 score=0.65` (`score`: the detection threshold, a diagnostic, not an SNN
+setting), or `ann` for the ANN; `recal=1` recalibrates even at the shipped percentile
 (the shipped thresholds are used otherwise). Each run appends one CSV row (recall, precision, energy, op
 counts, ms per frame), so an interrupted sweep keeps what it measured:
 
@@ -33,7 +34,7 @@ sys.path.insert(0, HERE)
 import quality as q  # noqa: E402
 
 FIELDS = ["split", "frames", "sequences", "mode", "T", "schedule", "neuron", "linear_dw", "percentile",
-          "v_init", "readout_from", "recall", "precision", "with_detection", "energy_mj", "macs_m", "acs_m",
+          "v_init", "readout_from", "score_threshold", "recall", "precision", "with_detection", "energy_mj", "macs_m", "acs_m",
           "membrane_updates_m", "spikes_m", "ms_per_frame", "wall_s"]
 
 
@@ -41,7 +42,8 @@ def parse_run(text, cfg):
     snn = cfg["snn"]
     r = {"T": snn["timesteps"], "schedule": snn.get("schedule", "time_stepped"), "neuron": snn.get("neuron", "if"),
          "linear_dw": cfg.get("linear_dw", "composed"), "pct": snn["normalisation"].get("p", 100.0),
-         "v_init": snn.get("v_init", 0.5), "readout_from": snn.get("readout_from", 0), "mode": "snn", "recal": 0}
+         "v_init": snn.get("v_init", 0.5), "readout_from": snn.get("readout_from", 0), "mode": "snn", "recal": 0,
+         "score": cfg["score_threshold"]}
     for tok in text.split():
         if tok == "ann":
             r["mode"] = "ann"
@@ -108,6 +110,7 @@ def main():
                               timesteps=r["T"], schedule=r["schedule"])
             cfg["snn"]["normalisation"] = {"method": "percentile", "p": r["pct"], "channel_wise": True}
             cfg["linear_dw"] = r["linear_dw"]
+            cfg["score_threshold"] = r["score"]
             d = tempfile.mkdtemp(dir=tmp)
             model = os.path.join(d, "model.json")
             json.dump(cfg, open(model, "w"))
@@ -124,7 +127,7 @@ def main():
                    "T": "" if ann else r["T"], "schedule": "" if ann else r["schedule"],
                    "neuron": "" if ann else r["neuron"], "linear_dw": "" if ann else r["linear_dw"],
                    "percentile": "" if ann else (f"{r['pct']:g}" + (" (recalibrated)" if r["recal"] or r["pct"] != shipped_p else " (shipped)")), "v_init": "" if ann else r["v_init"],
-                   "readout_from": "" if ann else r["readout_from"],
+                   "readout_from": "" if ann else r["readout_from"], "score_threshold": r["score"],
                    "recall": f"{rec:.4f}", "precision": f"{prec:.4f}", "with_detection": wd,
                    "energy_mj": f"{cost['energy_j'] * 1e3:.4f}", "macs_m": f"{cost['macs'] / 1e6:.2f}",
                    "acs_m": f"{cost['acs'] / 1e6:.2f}", "membrane_updates_m": f"{cost['membrane_updates'] / 1e6:.2f}",
