@@ -36,7 +36,7 @@ FRAMES_PER_SEQUENCE = 3
 PERCENTILE = 99.9
 
 SNN = {
-    "timesteps": 16,
+    "timesteps": 32,
     "schedule": "time_stepped",
     "neuron": "memory",
     "v_init": 0.5,
@@ -74,7 +74,7 @@ def main():
         "class_names": names,
         "energy": {"mac_pj": 4.6, "ac_pj": 0.9},
         "snn": snn,
-        "linear_dw": "composed",
+        "linear_dw": "on_off",
         "calibration": {
             "method": f"spiketrack detect --calibrate (ANN activations, {a.percentile}th percentile per channel)",
             "frames": [os.path.relpath(f, a.data) for f in frames],

@@ -218,7 +218,7 @@ fn shipped_weights_fit_and_carry_thresholds() {
     assert_eq!(det.config().class_names.len(), 80);
     assert_eq!(
         det.config().snn_mode(),
-        Mode::snn_on(16, Schedule::TimeStepped)
+        Mode::snn_on(32, Schedule::TimeStepped)
     );
 }
 
