@@ -75,8 +75,9 @@ pub struct RobotArgs {
     /// The person detector: a .safetensors with its .json (default: the embedded FastestDet).
     #[arg(long)]
     detector: Option<PathBuf>,
-    /// Detector mode: snn or ann.
-    #[arg(long, default_value = "snn")]
+    /// Detector mode: ann (default: the detector's SNN finds far fewer people today, person recall
+    /// 0.281 against the ANN's 0.529 at its T = 32, models/detector/MODEL_CARD.md) or snn.
+    #[arg(long, default_value = "ann")]
     detector_mode: String,
     /// Detector SNN length T (default: the detector's).
     #[arg(long)]
