@@ -11,6 +11,9 @@ use spiketrack::session::{Detect, LostConfig, PhaseName, Session, SessionConfig}
 use spiketrack::{BBox, Error, Frame, Mode, PixelFormat, Tracker};
 use std::collections::VecDeque;
 
+#[cfg(all(target_arch = "wasm32", target_os = "unknown"))]
+use wasm_bindgen_test::wasm_bindgen_test as test;
+
 /// The man in the fixture clip (ground truth of frame 1).
 const MAN: BBox = BBox {
     x: 69.0,
