@@ -98,7 +98,7 @@ function onWorkerMessage(e) {
     state.detections = r && r.detections.length ? r.detections : state.detections;
     if (r && r.score !== null) onResult(m);
     else drawOverlay(r || null);
-    if (r && r.phase === 'initialising') $('hint').textContent = 'Found the person: tracking.';
+    if (r && r.phase === 'initialising' && state.auto) $('hint').textContent = 'Found the person: tracking.';
     if (r && r.selected) state.selected = { index: r.selected[0], reason: r.selected[1], box: r.box, tag: state.tag };
     if (r && r.score === null && link.following && !(state.audio && state.audio.turning)) {
       // listening, turning, detecting, initialising: the session's command (zero unless turning)
