@@ -6,7 +6,7 @@ use serde::Serialize;
 use spiketrack::detect::{Detector, DetectorConfig};
 use spiketrack::model::fastestdet::LinearDw;
 use spiketrack::model::weights::{Tensor, Weights, THRESHOLD_PREFIX};
-use spiketrack::snn::{Normalisation, Schedule};
+use spiketrack::snn::Normalisation;
 use spiketrack::Mode;
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -73,29 +73,8 @@ fn read_model(path: Option<&Path>) -> Result<(String, Vec<u8>, String)> {
 }
 
 fn mode(args: &DetectArgs, cfg: &DetectorConfig) -> Result<Mode> {
-    mode_of(&args.mode, args.timesteps, args.schedule.as_deref(), cfg)
-}
-
-/// `ann`, or `snn` with `timesteps` on `schedule` (defaults: the model's).
-fn mode_of(
-    name: &str,
-    timesteps: Option<u32>,
-    schedule: Option<&str>,
-    cfg: &DetectorConfig,
-) -> Result<Mode> {
-    match name {
-        "ann" => Ok(Mode::Ann),
-        "snn" => {
-            let t = timesteps.unwrap_or(cfg.snn.timesteps);
-            crate::model::check_timesteps(t)?;
-            let s = match schedule {
-                Some(s) => Schedule::parse(s).map_err(|e| anyhow!("--schedule: {e}"))?,
-                None => cfg.snn.schedule,
-            };
-            Ok(Mode::snn_on(t, s))
-        }
-        other => bail!("unknown detector mode `{other}` (expected snn or ann)"),
-    }
+    let spec = crate::model::mode_spec(&args.mode, args.schedule.as_deref());
+    crate::model::mode(&spec, args.timesteps, &cfg.snn)
 }
 
 /// The detector for another command (`robot`): the model at `path` (default: the embedded one) in
@@ -108,7 +87,8 @@ pub fn load(
 ) -> Result<Detector> {
     let (json, weights, wname) = read_model(path)?;
     let cfg = DetectorConfig::from_json(&json).map_err(|e| anyhow!("{wname}: {e}"))?;
-    let m = mode_of(name, timesteps, schedule, &cfg)?;
+    let spec = crate::model::mode_spec(name, schedule);
+    let m = crate::model::mode(&spec, timesteps, &cfg.snn)?;
     Detector::load(cfg, &weights, m).map_err(|e| anyhow!("{wname}: {e}"))
 }
 

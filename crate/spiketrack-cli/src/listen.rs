@@ -10,6 +10,20 @@ use spiketrack::audio::{
 use std::io::{Read, Write};
 use std::path::PathBuf;
 
+/// How raw PCM is laid out (`listen`, `robot`); a WAV header says its own and must agree.
+#[derive(clap::Args)]
+pub struct PcmArgs {
+    /// Sample rate of raw PCM, Hz (a WAV header says its own; given with a WAV it must agree).
+    #[arg(long)]
+    pub rate: Option<u32>,
+    /// Channels of raw PCM (default: the array's microphones; with a WAV it must agree).
+    #[arg(long)]
+    pub channels: Option<usize>,
+    /// Sample format of raw PCM: s16le, s24_3le, s32le or f32le.
+    #[arg(long, default_value = "s16le")]
+    pub format: String,
+}
+
 #[derive(clap::Args)]
 pub struct ListenArgs {
     /// A WAV file (16/24/32-bit PCM or 32-bit float, one channel per microphone), or `-` for stdin
@@ -19,15 +33,8 @@ pub struct ListenArgs {
     /// `{"mics": [[x, y], ...], "forward_deg": 0}` (metres, channel order).
     #[arg(long)]
     array: String,
-    /// Sample rate of raw PCM, Hz (a WAV header says its own; given with a WAV it must agree).
-    #[arg(long)]
-    rate: Option<u32>,
-    /// Channels of raw PCM (default: the array's microphones; with a WAV it must agree).
-    #[arg(long)]
-    channels: Option<usize>,
-    /// Sample format of raw PCM: s16le, s24_3le, s32le or f32le.
-    #[arg(long, default_value = "s16le")]
-    format: String,
+    #[command(flatten)]
+    pcm: PcmArgs,
     /// Read INPUT as raw PCM even when it is a file.
     #[arg(long)]
     raw: bool,
@@ -78,29 +85,19 @@ pub struct AudioStream {
     pub frames: u64,
 }
 
-/// How to open an [`AudioStream`].
-pub struct AudioOpts<'a> {
-    /// A WAV file, or `-` for stdin.
-    pub input: &'a str,
-    /// Raw PCM even from a file.
-    pub raw: bool,
-    pub rate: Option<u32>,
-    pub channels: Option<usize>,
-    /// Raw sample format (s16le, s24_3le, s32le, f32le).
-    pub format: &'a str,
-}
-
 impl AudioStream {
-    /// Opens the input and reads its header (a WAV) or takes the raw settings; `mics` is the
-    /// array's channel count (the raw default).
-    pub fn open(o: &AudioOpts<'_>, mics: usize) -> Result<AudioStream> {
-        let mut input = if o.input == "-" {
+    /// Opens `input` (a WAV file, or `-` for stdin) and reads its header (a WAV) or takes the raw
+    /// settings (`raw`: raw PCM even from a file); `mics` is the array's channel count (the raw
+    /// default).
+    pub fn open(input: &str, raw: bool, o: &PcmArgs, mics: usize) -> Result<AudioStream> {
+        let path = input;
+        let mut input = if path == "-" {
             Input {
                 name: "stdin".into(),
                 reader: Box::new(std::io::stdin().lock()),
             }
         } else {
-            let p = PathBuf::from(o.input);
+            let p = PathBuf::from(path);
             let f =
                 std::fs::File::open(&p).with_context(|| format!("{}: cannot open", p.display()))?;
             Input {
@@ -114,7 +111,7 @@ impl AudioStream {
         let got =
             read_full(&mut input.reader, &mut head).with_context(|| format!("{name}: read"))?;
         head.truncate(got);
-        let is_wav = !o.raw && head.starts_with(b"RIFF");
+        let is_wav = !raw && head.starts_with(b"RIFF");
         let (spec, format, remaining, pending) = if is_wav {
             let (info, rest) = read_wav_header(&mut input, head)?;
             if let Some(r) = o.rate.filter(|&r| r != info.spec.rate) {
@@ -131,7 +128,7 @@ impl AudioStream {
             }
             (info.spec, info.format, info.data_len, rest)
         } else {
-            if o.input != "-" && !o.raw {
+            if path != "-" && !raw {
                 bail!(
                     "{name}: not a WAV file (no RIFF/WAVE header); for raw PCM add --raw (or pipe it to `-`)"
                 );
@@ -141,7 +138,7 @@ impl AudioStream {
                 channels: o.channels.unwrap_or(mics),
             };
             let format =
-                SampleFormat::parse(o.format).with_context(|| format!("{name}: --format"))?;
+                SampleFormat::parse(&o.format).with_context(|| format!("{name}: --format"))?;
             (spec, format, None, head)
         };
         spec.validate().with_context(|| name.clone())?;
@@ -225,16 +222,7 @@ pub fn run(a: ListenArgs) -> Result<()> {
         Some(j) => serde_json::from_str(j).context("--config")?,
         None => ListenConfig::default(),
     };
-    let mut input = AudioStream::open(
-        &AudioOpts {
-            input: &a.input,
-            raw: a.raw,
-            rate: a.rate,
-            channels: a.channels,
-            format: &a.format,
-        },
-        array.mics.len(),
-    )?;
+    let mut input = AudioStream::open(&a.input, a.raw, &a.pcm, array.mics.len())?;
     let name = input.name().to_string();
     let spec = input.spec;
     let mut listener = Listener::new(array.clone(), spec, cfg)

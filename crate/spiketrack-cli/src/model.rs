@@ -1,5 +1,6 @@
 //! Loading a model: a `.safetensors` file and the `.json` beside it, or the embedded default.
 use anyhow::{anyhow, bail, Context, Result};
+use spiketrack::model::SnnConfig;
 use spiketrack::motion::{DvsConfig, MfeConfig, MotionConfig};
 use spiketrack::snn::Schedule;
 use spiketrack::{Mode, ModelConfig, SiamRpn, Tracker};
@@ -38,7 +39,8 @@ pub fn load(path: Option<&Path>) -> Result<SiamRpn> {
 
 /// The mode from the command line: `ann`, or `snn[:SCHEDULE]` with `timesteps` (default: the
 /// model's `T`) on `SCHEDULE` (`time_stepped` or `layerwise`; default: the model's).
-pub fn mode(name: &str, timesteps: Option<u32>, model: &SiamRpn) -> Result<Mode> {
+/// `snn` is the SNN settings whose `T` and schedule are the defaults (a tracker's or a detector's).
+pub fn mode(name: &str, timesteps: Option<u32>, snn: &SnnConfig) -> Result<Mode> {
     let (kind, schedule) = match name.split_once(':') {
         Some((k, s)) => (
             k,
@@ -49,12 +51,9 @@ pub fn mode(name: &str, timesteps: Option<u32>, model: &SiamRpn) -> Result<Mode>
     match kind {
         "ann" => Ok(Mode::Ann),
         "snn" => {
-            let t = timesteps.unwrap_or(model.config.snn.timesteps);
+            let t = timesteps.unwrap_or(snn.timesteps);
             check_timesteps(t)?;
-            Ok(Mode::snn_on(
-                t,
-                schedule.unwrap_or(model.config.snn.schedule),
-            ))
+            Ok(Mode::snn_on(t, schedule.unwrap_or(snn.schedule)))
         }
         other => bail!("unknown --mode `{other}` (expected snn or ann)"),
     }
@@ -132,7 +131,7 @@ pub fn build(
     motion: &MotionOpts,
 ) -> Result<Tracker> {
     let net = load(path)?;
-    let m = self::mode(mode, timesteps, &net)?;
+    let m = self::mode(mode, timesteps, &net.config.snn)?;
     build_with(net, m, motion)
 }
 

@@ -11,7 +11,7 @@
 //! path writes the rosbridge operations as JSON lines (pipe them to a websocket client, e.g.
 //! `websocat ws://robot:9090`), and without odometry the session does not turn: the detector looks
 //! for the speaker at the sound's bearing in view (the core's rule).
-use crate::listen::{load_array, AudioOpts, AudioStream};
+use crate::listen::{load_array, AudioStream, PcmArgs};
 use crate::source::{Waiting, Y4m};
 use anyhow::{anyhow, bail, Context, Result};
 use serde_json::{json, Value};
@@ -33,13 +33,8 @@ pub struct RobotArgs {
     /// The microphone array: a preset (stereo, respeaker4, respeaker6) or a JSON file.
     #[arg(long, default_value = "respeaker4")]
     array: String,
-    /// Raw PCM: sample rate (Hz), channels (default: the array's microphones), format.
-    #[arg(long)]
-    rate: Option<u32>,
-    #[arg(long)]
-    channels: Option<usize>,
-    #[arg(long, default_value = "s16le")]
-    format: String,
+    #[command(flatten)]
+    pcm: PcmArgs,
     /// Where the robot is: a rosbridge v2 websocket (`ws://HOST:9090`, native builds), or `-` /
     /// a file path for the rosbridge operations as JSON lines (no odometry).
     #[arg(long)]
@@ -302,16 +297,7 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
     let mut audio = match &a.audio {
         Some(input) => {
             let array = load_array(&a.array)?;
-            let s = AudioStream::open(
-                &AudioOpts {
-                    input,
-                    raw: false,
-                    rate: a.rate,
-                    channels: a.channels,
-                    format: &a.format,
-                },
-                array.mics.len(),
-            )?;
+            let s = AudioStream::open(input, false, &a.pcm, array.mics.len())?;
             let l = Listener::new(array, s.spec, ListenConfig::default())
                 .with_context(|| format!("{}: --array {}", s.name(), a.array))?;
             session = session.with_listener(l);

@@ -4,10 +4,10 @@
 //! 10 lines of OTB_Man's groundtruth_rect.txt (OTB-100).
 mod common;
 
-use common::{bin, command, repo, runtimes, Runtime};
+use common::{bin, command, output, repo, runtimes, Runtime};
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Output};
 
 const MAN_GT: [&str; 10] = [
     "69,48,26,39",
@@ -80,15 +80,9 @@ fn track_ann(input: &str, out: &Path, extra: &[&str]) -> Vec<String> {
 }
 
 fn run_stdin<S: AsRef<std::ffi::OsStr>>(args: &[S], input: &[u8]) -> Output {
-    let mut c = Command::new(bin())
-        .args(args)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    c.stdin.take().unwrap().write_all(input).unwrap();
-    c.wait_with_output().unwrap()
+    let mut c = Command::new(bin());
+    c.args(args);
+    output(c, Some(input))
 }
 
 fn fails_with(o: &Output, needle: &str) {
@@ -586,19 +580,9 @@ fn run_on(rt: Runtime, args: &[&str], input: &[u8]) -> (Output, Option<f64>) {
     } else {
         command(rt)
     };
-    let mut child = c
-        .args(args)
-        .stdin(Stdio::piped())
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut si = child.stdin.take().unwrap();
-    let input = input.to_vec();
-    // the binary may stop reading early (a bad header): a broken pipe is not the test's business
-    let feed = std::thread::spawn(move || drop(si.write_all(&input)));
-    let o = child.wait_with_output().unwrap();
-    feed.join().unwrap();
+    c.args(args);
+    // the binary may stop reading early (a bad header): `output` ignores a broken pipe
+    let o = output(c, Some(input));
     let rss = measured.then(|| {
         // the last line is `%M` (KiB); a line before it reports a non-zero exit or a signal
         let t = std::fs::read_to_string(&rss_file).unwrap_or_default();

@@ -5,10 +5,9 @@
 //! `SPIKETRACK_WASM` names the wasm32-wasip1 build (tests/cli/run.sh sets it), with identical output.
 mod common;
 
-use common::{command, repo, runtimes, Runtime};
-use std::io::Write;
+use common::{command, output, repo, runtimes, Runtime};
 use std::path::PathBuf;
-use std::process::{Output, Stdio};
+use std::process::Output;
 
 fn clip(name: &str) -> PathBuf {
     repo()
@@ -19,23 +18,7 @@ fn clip(name: &str) -> PathBuf {
 fn run(rt: Runtime, args: &[&str], stdin: Option<&[u8]>) -> Output {
     let mut c = command(rt);
     c.arg("listen").args(args);
-    c.stdin(if stdin.is_some() {
-        Stdio::piped()
-    } else {
-        Stdio::null()
-    })
-    .stdout(Stdio::piped())
-    .stderr(Stdio::piped());
-    let mut child = c.spawn().unwrap();
-    if let Some(data) = stdin {
-        let mut s = child.stdin.take().unwrap();
-        let data = data.to_vec();
-        // write from a thread: the child's stdout must be drained at the same time
-        std::thread::spawn(move || {
-            let _ = s.write_all(&data);
-        });
-    }
-    child.wait_with_output().unwrap()
+    output(c, stdin)
 }
 
 fn tmp(name: &str) -> PathBuf {

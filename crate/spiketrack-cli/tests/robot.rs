@@ -6,10 +6,9 @@
 //! as the layerwise SNN and the detector as the ANN (the time-stepped SNN is too slow for a test).
 mod common;
 
-use common::{command, repo, runtimes, Runtime};
-use std::io::Write;
+use common::{command, output, repo, runtimes, Runtime};
 use std::path::{Path, PathBuf};
-use std::process::{Output, Stdio};
+use std::process::Output;
 
 fn tmp(name: &str) -> PathBuf {
     let d = std::env::temp_dir().join(format!("spiketrack-robot-{}", std::process::id()));
@@ -59,32 +58,15 @@ fn y4m(n: usize) -> Vec<u8> {
 
 fn run(rt: Runtime, args: &[&str], stdin: Option<&[u8]>) -> Output {
     let mut c = command(rt);
-    c.arg("robot")
-        .args(args)
-        .args([
-            "--mode",
-            "snn",
-            "--schedule",
-            "layerwise",
-            "--detector-mode",
-            "ann",
-        ])
-        .stdin(if stdin.is_some() {
-            Stdio::piped()
-        } else {
-            Stdio::null()
-        })
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
-    let mut child = c.spawn().unwrap();
-    if let Some(data) = stdin {
-        let mut s = child.stdin.take().unwrap();
-        let data = data.to_vec();
-        std::thread::spawn(move || {
-            let _ = s.write_all(&data);
-        });
-    }
-    child.wait_with_output().unwrap()
+    c.arg("robot").args(args).args([
+        "--mode",
+        "snn",
+        "--schedule",
+        "layerwise",
+        "--detector-mode",
+        "ann",
+    ]);
+    output(c, stdin)
 }
 
 fn text(b: &[u8]) -> String {

@@ -1,7 +1,8 @@
 //! What the CLI's end-to-end tests share: the runtimes the binary runs under (native, and the
 //! wasm32-wasip1 build under node:wasi and wasmtime when `SPIKETRACK_WASM` names it).
+use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Output, Stdio};
 
 /// Where the binary runs.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -64,4 +65,25 @@ pub fn command(rt: Runtime) -> Command {
             c
         }
     }
+}
+
+/// Runs `c` to the end with `stdin` piped in (or none) and its output captured.
+pub fn output(mut c: Command, stdin: Option<&[u8]>) -> Output {
+    c.stdin(if stdin.is_some() {
+        Stdio::piped()
+    } else {
+        Stdio::null()
+    })
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped());
+    let mut child = c.spawn().unwrap();
+    if let Some(data) = stdin {
+        let mut s = child.stdin.take().unwrap();
+        let data = data.to_vec();
+        // write from a thread: the child's stdout must be drained at the same time
+        std::thread::spawn(move || {
+            let _ = s.write_all(&data);
+        });
+    }
+    child.wait_with_output().unwrap()
 }
