@@ -7,6 +7,7 @@ pub mod audio;
 
 use serde::Serialize;
 use spiketrack::control::PursuitConfig;
+use spiketrack::model::SnnConfig;
 use spiketrack::session::{FrameRecord, Session, SessionConfig};
 use spiketrack::snn::Schedule;
 use spiketrack::{BBox, Frame, Mode, ModelConfig, PixelFormat, SiamRpn, Tracker};
@@ -44,6 +45,27 @@ fn frame(rgba: &[u8], width: u32, height: u32) -> Result<Frame<'_>, JsError> {
     Frame::new(rgba, width as usize, height as usize, PixelFormat::Rgba).map_err(js)
 }
 
+/// `ann`, `snn` or `snn:SCHEDULE` with `timesteps` (0 = the default) over `snn`'s T and schedule
+/// (a tracker's or a detector's).
+fn parse_mode(spec: &str, timesteps: u32, snn: &SnnConfig) -> Result<Mode, JsError> {
+    let t = if timesteps == 0 {
+        snn.timesteps
+    } else {
+        timesteps
+    };
+    let (kind, schedule) = match spec.split_once(':') {
+        Some((k, s)) => (k, Schedule::parse(s).map_err(js)?),
+        None => (spec, snn.schedule),
+    };
+    match kind {
+        "ann" => Ok(Mode::Ann),
+        "snn" => Ok(Mode::snn_on(t, schedule)),
+        other => Err(JsError::new(&format!(
+            "mode `{other}`: expected snn, snn:time_stepped, snn:layerwise or ann"
+        ))),
+    }
+}
+
 fn record(r: &FrameRecord) -> Result<JsValue, JsError> {
     r.serialize(&serde_wasm_bindgen::Serializer::json_compatible())
         .map_err(|e| JsError::new(&format!("cannot hand over the frame record: {e}")))
@@ -61,24 +83,7 @@ impl WebSession {
         timesteps: u32,
     ) -> Result<WebSession, JsError> {
         let cfg = ModelConfig::from_json(model_json).map_err(js)?;
-        let t = if timesteps == 0 {
-            cfg.snn.timesteps
-        } else {
-            timesteps
-        };
-        let (kind, schedule) = match mode.split_once(':') {
-            Some((k, s)) => (k, Schedule::parse(s).map_err(js)?),
-            None => (mode, cfg.snn.schedule),
-        };
-        let mode = match kind {
-            "ann" => Mode::Ann,
-            "snn" => Mode::snn_on(t, schedule),
-            other => {
-                return Err(JsError::new(&format!(
-                    "mode `{other}`: expected snn, snn:time_stepped, snn:layerwise or ann"
-                )))
-            }
-        };
+        let mode = parse_mode(mode, timesteps, &cfg.snn)?;
         let model = SiamRpn::load(cfg, weights).map_err(js)?;
         let tracker = Tracker::new(model, mode).map_err(js)?;
         let mut inner = Session::new(tracker, SessionConfig::default()).map_err(js)?;
@@ -136,10 +141,7 @@ impl WebSession {
     /// `holding` or `lost`.
     #[wasm_bindgen(getter)]
     pub fn phase(&self) -> String {
-        serde_json::to_value(self.inner.phase())
-            .ok()
-            .and_then(|v| v.as_str().map(String::from))
-            .unwrap_or_default()
+        self.inner.phase().name().to_string()
     }
 
     /// Switches fusion on or off (ablation); forgets the target.
@@ -218,7 +220,8 @@ impl WebSession {
 
     /// Adds the person detector for automatic selection (after a wake) and re-detection of a lost
     /// target: a detector's JSON and safetensors bytes, or the embedded FastestDet when both are
-    /// empty; `mode` is `"ann"` or `"snn"` (the detector's T and schedule; `timesteps` 0 = its T).
+    /// empty; `mode` as for the tracker (`"ann"`, `"snn"`, `"snn:layerwise"`; by default the
+    /// detector's T and schedule, `timesteps` 0 = its T).
     pub fn use_detector(
         &mut self,
         json: &str,
@@ -232,22 +235,7 @@ impl WebSession {
             (json, weights)
         };
         let cfg = spiketrack::detect::DetectorConfig::from_json(json).map_err(js)?;
-        let m = match mode {
-            "ann" => Mode::Ann,
-            "snn" => Mode::snn_on(
-                if timesteps == 0 {
-                    cfg.snn.timesteps
-                } else {
-                    timesteps
-                },
-                cfg.snn.schedule,
-            ),
-            other => {
-                return Err(JsError::new(&format!(
-                    "detector mode `{other}`: expected snn or ann"
-                )))
-            }
-        };
+        let m = parse_mode(mode, timesteps, &cfg.snn)?;
         let d = spiketrack::detect::Detector::load(cfg, weights, m).map_err(js)?;
         self.inner.set_detector(Box::new(d)).map_err(js)
     }
