@@ -23,7 +23,10 @@ the stem as the same current every step: direct encoding) and at the readout. Th
   and a[t] = g[t] * p[t] (a per-channel synaptic gain; its products are MACs);
 * a layer with no firing site after it that feeds another layer (p, a) hands its per-step current on;
 * the readout: the prediction convs' currents averaged over the T steps (a non-firing integrator):
-  cls = mean_t c[t], reg = exp(mean_t r[t]).
+  cls = mean_t c[t], reg = exp(mean_t r[t]);
+* a calibrated site (snn.bias.<site>, snn.potential.<site>: bias and potential calibration, Li et al.
+  2021, models/train/calibrate.py): I[t] + b_c at every step, V[-1] = v_init theta_c + p_c (an OFF
+  population: driven by -(I[t] + b_c), from v_init theta_c - p_c).
 
 Everything here runs layer after layer over all T steps at once (each layer sees its whole input
 train before the next starts). For a feed-forward network with these causal rules that gives the same
@@ -72,6 +75,15 @@ def threshold(q):
     return th.reshape(1, -1, 1, 1)
 
 
+def calibration(q):
+    """The site's calibration for the time-stepped schedule (Li et al. 2021, models/train/calibrate.py),
+    shaped [1, C, 1, 1]: `bias`, a current added to the site's input at every step, and `potential`,
+    added to its membranes' initial value (snn.bias.<site>, snn.potential.<site>; zeros, i.e. None,
+    when the model ships none). A signed site's OFF population gets both negated."""
+    b, p = getattr(q, 'snn_bias', None), getattr(q, 'snn_potential', None)
+    return (None if b is None else b.reshape(1, -1, 1, 1)), (None if p is None else p.reshape(1, -1, 1, 1))
+
+
 class Stats:
     """Spikes per site and step over a pass (both populations of a pair; summed over the batch):
     `steps[site]` a list of T counts; `rates` the mean spikes per neuron and step of every site fired
@@ -88,9 +100,14 @@ class Stats:
         self.steps[name] = per if old is None else old + per
 
 
-def if_steps(current, th, v_init, grad=False):
+def rest(th, v_init, potential=None):
+    """The membranes' initial value v_init * theta (+ the site's calibrated potential)."""
+    return v_init * th if potential is None else v_init * th + potential
+
+
+def if_steps(current, th, v_init, grad=False, potential=None):
     """IF neurons over `current` [T, B, C, H, W] -> their spikes s [T, B, C, H, W] (0/1)."""
-    v = v_init * th + torch.zeros_like(current[0])
+    v = rest(th, v_init, potential) + torch.zeros_like(current[0])
     out = []
     for t in range(current.shape[0]):
         v = v + current[t]
@@ -100,10 +117,10 @@ def if_steps(current, th, v_init, grad=False):
     return torch.stack(out)
 
 
-def burst_steps(current, th, v_init, k):
+def burst_steps(current, th, v_init, k, potential=None):
     """Burst spikes (Li and Zeng, IJCAI 2022), an experiment: IF neurons that may fire up to `k` spikes
     in a step, s = clamp(floor(V / theta), 0, k), V -= s theta (no surrogate gradient)."""
-    v = v_init * th + torch.zeros_like(current[0])
+    v = rest(th, v_init, potential) + torch.zeros_like(current[0])
     out = []
     for t in range(current.shape[0]):
         v = v + current[t]
@@ -113,13 +130,13 @@ def burst_steps(current, th, v_init, k):
     return torch.stack(out)
 
 
-def memory_steps(current, th, v_init, signed, grad=False):
+def memory_steps(current, th, v_init, signed, grad=False, potential=None):
     """Signed IF neurons with memory (Wang et al., IJCAI 2022) over `current` [T, B, ...] -> spikes in
     {-1, 0, 1}: fire +1 at V >= theta (V -= theta); fire -1 at V < 0 (V += theta) when the neuron has a
     spike to take back (net count > 0), or always for a signed value (`signed`: one neuron in place of
     an ON/OFF pair). From V = v_init theta the net count n tracks floor(v_init + sum I / theta)
     (clamped at 0 unless signed), one event per step."""
-    v = v_init * th + torch.zeros_like(current[0])
+    v = rest(th, v_init, potential) + torch.zeros_like(current[0])
     n = torch.zeros_like(v)
     out = []
     for t in range(current.shape[0]):
@@ -149,29 +166,36 @@ class Clock:
         self.readout_from = min(readout_from, T - 1)
 
     def fire(self, q, current):
-        """The site `q` (a QCFS module) driven by `current` [T, B, ...] -> the output value theta * s."""
+        """The site `q` (a QCFS module) driven by `current` [T, B, ...] -> the output value theta * s.
+        A calibrated site (`calibration`) adds its bias to the current of every step and its
+        potential to the initial membranes (negated for the OFF population of a pair)."""
         th = threshold(q)
         name = self.names.get(q, '?')
+        bias, pot = calibration(q)
+        if bias is not None:
+            current = current + bias
+        neg = None if pot is None else -pot
         if self.burst > 1:
             if q.signed:
-                s = burst_steps(current, th, self.v_init, self.burst) - burst_steps(-current, th, self.v_init, self.burst)
+                s = (burst_steps(current, th, self.v_init, self.burst, pot)
+                     - burst_steps(-current, th, self.v_init, self.burst, neg))
             else:
-                s = burst_steps(current, th, self.v_init, self.burst)
+                s = burst_steps(current, th, self.v_init, self.burst, pot)
             if self.stats is not None:
                 self.stats.add(name, s.abs())
             return th * s
         if self.memory:
-            s = memory_steps(current, th, self.v_init, q.signed, self.grad)
+            s = memory_steps(current, th, self.v_init, q.signed, self.grad, pot)
             if self.stats is not None:
                 self.stats.add(name, s.abs())
             return th * s
         if q.signed:
-            on = if_steps(current, th, self.v_init, self.grad)
-            off = if_steps(-current, th, self.v_init, self.grad)
+            on = if_steps(current, th, self.v_init, self.grad, pot)
+            off = if_steps(-current, th, self.v_init, self.grad, neg)
             if self.stats is not None:
                 self.stats.add(name, on + off)
             return th * (on - off)
-        s = if_steps(current, th, self.v_init, self.grad)
+        s = if_steps(current, th, self.v_init, self.grad, pot)
         if self.stats is not None:
             self.stats.add(name, s)
         return th * s

@@ -139,6 +139,9 @@ def main():
     ap.add_argument('--out', default=os.path.join(ROOT, 'models', '.cache', 'eval'))
     ap.add_argument('--timesteps', default=None, help="comma-separated T of the time-stepped SNN (default: the model's)")
     ap.add_argument('--no-peers', action='store_true', help='skip the OpenCV peers')
+    ap.add_argument('--only', default=None,
+                    help='comma-separated subset of our runs: ann, snn (the time-stepped T of --timesteps), '
+                         'layerwise, rgb_only (default: all)')
     ap.add_argument('--reuse', action='store_true',
                     help="keep our results of an earlier run in --out (each run's stats.json) instead of tracking again")
     a = ap.parse_args()
@@ -153,6 +156,10 @@ def main():
     runs[f'ours_layerwise_t{T}'] = ['--mode', 'snn', '--schedule', 'layerwise']
     if 'fusion' in cfg['architecture']:
         runs['ours_rgb_only_switch'] = ['--mode', 'ann', '--no-fusion']
+    if a.only:
+        keep = set(a.only.split(','))
+        kind = lambda n: 'snn' if n.startswith('ours_snn_t') else n[len('ours_'):].replace('_switch', '').split('_t')[0]  # noqa: E731
+        runs = {n: r for n, r in runs.items() if kind(n) in keep}
     dirs, extra = {}, {}
     for name, args in runs.items():
         dirs[name], extra[name] = run_ours(a.exe, a.model, seqs, a.out, name, args, a.reuse)

@@ -310,3 +310,114 @@ fn every_pysot_fixture_runs_on_the_clock() {
         );
     }
 }
+
+#[test]
+fn time_stepped_corrections_shift_the_current_and_the_initial_membrane() {
+    // Bias and potential calibration (snn::Corrections): on the clock, a site with bias b_c and
+    // potential p_c = k theta_c fires exactly as the uncorrected site fed I[t] + b_c with membranes
+    // from (v_init + k) theta_c, for plain IF, memory and signed (ON/OFF) neurons; the layerwise
+    // schedule ignores them.
+    use spiketrack::snn::run::Quantisation;
+    use spiketrack::snn::{
+        Act, Corrections, Current, Layout, NeuronModel, Runner, Signal, StepMap, Thresholds,
+    };
+    let (t_steps, n) = (16usize, 40usize);
+    let theta = vec![1.0f32, 0.5];
+    let th = Thresholds([("site".to_string(), theta.clone())].into_iter().collect());
+    let bias = vec![0.125f32, -0.0625];
+    let k = 0.25f32;
+    let mut corr = Corrections::default();
+    corr.bias.insert("site".into(), bias.clone());
+    corr.potential
+        .insert("site".into(), theta.iter().map(|t| k * t).collect());
+    let current = |t: usize, shifted: bool| {
+        let data = (0..2 * n)
+            .map(|i| {
+                let x = ((i * 7 + t * 3) % 23) as f32 / 23.0 - 0.45;
+                if shifted {
+                    x + bias[i / n]
+                } else {
+                    x
+                }
+            })
+            .collect();
+        StepMap {
+            c: 2,
+            h: 1,
+            w: n,
+            layout: Layout::Chw,
+            data,
+        }
+    };
+    let q = Quantisation::default();
+    let mode = Mode::snn(t_steps as u32);
+    for (neuron, signed) in [
+        (NeuronModel::If, false),
+        (NeuronModel::Memory, false),
+        (NeuronModel::Memory, true),
+    ] {
+        let mut a = Runner::new(mode, &th, 0.5, q)
+            .unwrap()
+            .with_neuron(neuron)
+            .with_corrections(&corr);
+        let mut b = Runner::new(mode, &th, 0.5 + k, q)
+            .unwrap()
+            .with_neuron(neuron);
+        let mut fired = 0usize;
+        for t in 0..t_steps {
+            a.begin_step(t);
+            b.begin_step(t);
+            let (sa, sb) = if signed {
+                (
+                    a.fire_on_off("site", Current::Step(current(t, false))),
+                    b.fire_on_off("site", Current::Step(current(t, true))),
+                )
+            } else {
+                (
+                    a.fire("site", Current::Step(current(t, false)), Act::Relu),
+                    b.fire("site", Current::Step(current(t, true)), Act::Relu),
+                )
+            };
+            let (Signal::Step(sa), Signal::Step(sb)) = (sa.unwrap(), sb.unwrap()) else {
+                panic!("spikes on the clock")
+            };
+            assert_eq!((&sa.on, &sa.off), (&sb.on, &sb.off), "{neuron:?} step {t}");
+            fired += sa.on.len() + sa.off.len();
+        }
+        assert!(fired > 0, "{neuron:?}: the test drives spikes");
+    }
+    // the corrections change the clock's spikes, and the layerwise schedule ignores them
+    let constant = Array3::from_shape_fn((2, 1, n), |(c, _, i)| {
+        (i as f32) / n as f32 - 0.3 * c as f32
+    });
+    let lw = Mode::snn_on(t_steps as u32, LAYERWISE);
+    let with = Runner::new(lw, &th, 0.5, q)
+        .unwrap()
+        .with_corrections(&corr)
+        .fire("site", Current::Constant(constant.clone()), Act::Relu)
+        .unwrap()
+        .into_value();
+    let without = Runner::new(lw, &th, 0.5, q)
+        .unwrap()
+        .fire("site", Current::Constant(constant), Act::Relu)
+        .unwrap()
+        .into_value();
+    assert_eq!(with, without);
+}
+
+#[test]
+fn corrections_must_name_a_site_with_as_many_channels() {
+    use spiketrack::snn::{Corrections, Thresholds};
+    let th = Thresholds([("site".to_string(), vec![1.0, 2.0])].into_iter().collect());
+    let mut ok = Corrections::default();
+    ok.bias.insert("site".into(), vec![0.1, -0.1]);
+    assert!(ok.validate(&th).is_ok());
+    let mut unknown = Corrections::default();
+    unknown.potential.insert("other".into(), vec![0.1, 0.1]);
+    let e = unknown.validate(&th).unwrap_err().to_string();
+    assert!(e.contains("snn.potential.other"), "{e}");
+    let mut short = Corrections::default();
+    short.bias.insert("site".into(), vec![0.1]);
+    let e = short.validate(&th).unwrap_err().to_string();
+    assert!(e.contains("1 values for 2 channels"), "{e}");
+}

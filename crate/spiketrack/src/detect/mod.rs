@@ -23,7 +23,7 @@ use crate::model::config::SnnConfig;
 use crate::model::fastestdet::{sigmoid, FastestDet, LinearDw};
 use crate::model::Weights;
 use crate::snn::run::Quantisation;
-use crate::snn::{Calibration, Mode, Normalisation, Runner, Thresholds};
+use crate::snn::{Calibration, Corrections, Mode, Normalisation, Runner, Thresholds};
 use ndarray::Array3;
 
 /// One detected object.
@@ -129,18 +129,22 @@ pub struct Detector {
     config: DetectorConfig,
     net: FastestDet,
     thresholds: Thresholds,
+    corrections: Corrections,
     mode: Mode,
 }
 
 impl Detector {
     /// Builds the detector from its config and safetensors bytes (the author's `state_dict` keys,
-    /// plus `snn.threshold.*` for the SNN). Missing or misshapen tensors, corrupt bytes, and an SNN
+    /// plus `snn.threshold.*` for the SNN and optionally the time-stepped corrections `snn.bias.*`,
+    /// `snn.potential.*`). Missing or misshapen tensors, corrupt bytes, and an SNN
     /// mode without thresholds are errors.
     pub fn load(cfg: DetectorConfig, weights: &[u8], mode: Mode) -> Result<Detector> {
         cfg.validate()?;
         mode.validate()?;
         let mut w = Weights::from_safetensors(weights)?;
         let thresholds = w.take_thresholds();
+        let corrections = w.take_corrections();
+        corrections.validate(&thresholds)?;
         let net = FastestDet::load(&mut w, cfg.class_names.len(), cfg.linear_dw)?;
         if mode != Mode::Ann && thresholds.is_empty() {
             return Err(Error::MissingThreshold(
@@ -151,6 +155,7 @@ impl Detector {
             config: cfg,
             net,
             thresholds,
+            corrections,
             mode,
         })
     }
@@ -203,7 +208,8 @@ impl Detector {
             Quantisation::default(),
         )?
         .with_neuron(self.config.snn.neuron)
-        .with_readout_from(self.config.snn.readout_from))
+        .with_readout_from(self.config.snn.readout_from)
+        .with_corrections(&self.corrections))
     }
 
     /// The raw `[5 + classes, S/16, S/16]` output map of a preprocessed input (`[3, S, S]`, BGR / 255):

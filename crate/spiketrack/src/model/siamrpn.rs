@@ -8,7 +8,7 @@ use crate::model::head::{Head, HeadKernels};
 use crate::model::neck::Neck;
 use crate::model::{load_backbone, Backbone, ModelConfig, Weights};
 use crate::snn::run::Quantisation;
-use crate::snn::{Calibration, Mode, Normalisation, Runner, Signal, Thresholds};
+use crate::snn::{Calibration, Corrections, Mode, Normalisation, Runner, Signal, Thresholds};
 use ndarray::Array3;
 
 /// A loaded SiamRPN model.
@@ -22,6 +22,9 @@ pub struct SiamRpn {
     head: Head,
     /// SNN thresholds (shipped with the weights, or calibrated).
     pub thresholds: Thresholds,
+    /// The time-stepped schedule's bias and potential corrections (`snn.bias.*`, `snn.potential.*`;
+    /// empty when the weights ship none).
+    pub corrections: Corrections,
 }
 
 /// What the template branch leaves for the search branch: the head's template kernels.
@@ -69,6 +72,8 @@ impl SiamRpn {
     pub fn from_weights(config: ModelConfig, w: &mut Weights) -> Result<Self> {
         config.validate()?;
         let thresholds = w.take_thresholds();
+        let corrections = w.take_corrections();
+        corrections.validate(&thresholds)?;
         let fusion = config
             .architecture
             .fusion
@@ -104,6 +109,7 @@ impl SiamRpn {
             neck,
             head,
             thresholds,
+            corrections,
         })
     }
 
@@ -130,7 +136,8 @@ impl SiamRpn {
             },
         )?
         .with_neuron(self.config.snn.neuron)
-        .with_readout_from(self.config.snn.readout_from))
+        .with_readout_from(self.config.snn.readout_from)
+        .with_corrections(&self.corrections))
     }
 
     /// Backbone and neck features of a crop.

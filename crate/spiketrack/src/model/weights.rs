@@ -3,12 +3,16 @@
 
 use crate::error::{Error, Result};
 use crate::nn::{BatchNorm, Conv2d};
-use crate::snn::Thresholds;
+use crate::snn::{Corrections, Thresholds};
 use ndarray::{Array1, Array4};
 use std::collections::BTreeMap;
 
 /// Prefix of the tensors holding SNN thresholds: `snn.threshold.<site>`, one value per channel.
 pub const THRESHOLD_PREFIX: &str = "snn.threshold.";
+/// Prefix of the time-stepped bias corrections: `snn.bias.<site>` ([`Corrections`]).
+pub const BIAS_PREFIX: &str = "snn.bias.";
+/// Prefix of the time-stepped potential corrections: `snn.potential.<site>` ([`Corrections`]).
+pub const POTENTIAL_PREFIX: &str = "snn.potential.";
 
 /// A tensor: shape and row-major f32 data.
 #[derive(Debug, Clone, PartialEq)]
@@ -244,19 +248,32 @@ impl Weights {
 
     /// Takes every `snn.threshold.*` tensor.
     pub fn take_thresholds(&mut self) -> Thresholds {
+        Thresholds(self.take_prefixed(THRESHOLD_PREFIX))
+    }
+
+    /// Takes every `snn.bias.*` and `snn.potential.*` tensor (the time-stepped corrections).
+    pub fn take_corrections(&mut self) -> Corrections {
+        Corrections {
+            bias: self.take_prefixed(BIAS_PREFIX),
+            potential: self.take_prefixed(POTENTIAL_PREFIX),
+        }
+    }
+
+    /// Takes every tensor named `prefix<site>`, by site, flattened.
+    fn take_prefixed(&mut self, prefix: &str) -> BTreeMap<String, Vec<f32>> {
         let names: Vec<String> = self
             .tensors
             .keys()
-            .filter(|k| k.starts_with(THRESHOLD_PREFIX))
+            .filter(|k| k.starts_with(prefix))
             .cloned()
             .collect();
-        let mut th = BTreeMap::new();
+        let mut out = BTreeMap::new();
         for n in names {
             if let Some(t) = self.tensors.remove(&n) {
-                th.insert(n[THRESHOLD_PREFIX.len()..].to_string(), t.data);
+                out.insert(n[prefix.len()..].to_string(), t.data);
             }
         }
-        Thresholds(th)
+        out
     }
 
     /// Takes a tensor of any shape.

@@ -9,6 +9,9 @@
 //! * **IF population**: `V += I[t]`, fire at `V >= V_thr`, `V -= V_thr` ([`crate::snn::neuron`]);
 //!   membranes persist across the steps of a pass and start at `v_init V_thr`; a spike carries
 //!   `V_thr`;
+//! * **calibrated site** (bias and potential calibration, [`crate::snn::Corrections`]): `I[t] + b_c`
+//!   every step and membranes from `v_init V_thr + p_c` (an OFF population: driven by
+//!   `-(I[t] + b_c)`, from `v_init V_thr - p_c`);
 //! * **conv on spikes**: `I[t] = b + sum of the synapse columns of the step's spikes`
 //!   ([`crate::snn::synapse::accumulate`]: ACs);
 //! * **ON/OFF pair** on a linear value `y[t]`: two IF populations driven by `y[t]` and `-y[t]`; OFF
@@ -128,13 +131,15 @@ impl Clock {
     }
 
     /// The membranes and thresholds of population `site` (`n` neurons, `[H, W, C]`), at rest on its
-    /// first use. The second value says whether it was created now.
+    /// first use (`v_init V_thr`, plus the site's calibrated `potential` per channel when it has
+    /// one: [`crate::snn::Corrections`]). The second value says whether it was created now.
     pub(crate) fn population(
         &mut self,
         site: &str,
         like: &StepMap,
         thresholds: &[f32],
         v_init: f32,
+        potential: Option<&[f32]>,
     ) -> Result<(&mut Vec<f32>, &[f32], bool)> {
         let n = like.data.len();
         let fresh = !self.sites.contains_key(site);
@@ -142,7 +147,7 @@ impl Clock {
             self.sites.insert(site.to_string(), {
                 let thr = per_neuron(like, thresholds);
                 Site::Population {
-                    v: rest(&thr, v_init),
+                    v: initial(like, &thr, v_init, potential, 1.0),
                     thr,
                 }
             });
@@ -161,17 +166,17 @@ impl Clock {
         like: &StepMap,
         thresholds: &[f32],
         v_init: f32,
+        potential: Option<&[f32]>,
     ) -> Result<(&mut Vec<f32>, &mut Vec<f32>, &[f32], bool)> {
         let n = like.data.len();
         let fresh = !self.sites.contains_key(site);
         if fresh {
             let thr = per_neuron(like, thresholds);
-            let v = rest(&thr, v_init);
             self.sites.insert(
                 site.to_string(),
                 Site::Pair {
-                    on: v.clone(),
-                    off: v,
+                    on: initial(like, &thr, v_init, potential, 1.0),
+                    off: initial(like, &thr, v_init, potential, -1.0),
                     thr,
                 },
             );
@@ -193,6 +198,7 @@ impl Clock {
         like: &StepMap,
         thresholds: &[f32],
         v_init: f32,
+        potential: Option<&[f32]>,
     ) -> Result<(&mut Vec<f32>, &mut Vec<i32>, &[f32], bool)> {
         let n = like.data.len();
         let fresh = !self.sites.contains_key(site);
@@ -200,7 +206,7 @@ impl Clock {
             self.sites.insert(site.to_string(), {
                 let thr = per_neuron(like, thresholds);
                 Site::Memory {
-                    v: rest(&thr, v_init),
+                    v: initial(like, &thr, v_init, potential, 1.0),
                     n: vec![0; n],
                     thr,
                 }
@@ -322,6 +328,41 @@ fn per_neuron(like: &StepMap, thresholds: &[f32]) -> Vec<f32> {
             .for_each(|&t| out.extend(std::iter::repeat_n(t, hw))),
     }
     out
+}
+
+/// Membranes at rest ([`rest`]) for a population shaped like `like`, plus `sign` times the site's
+/// per-channel `potential` (for neurons that can fire).
+fn initial(
+    like: &StepMap,
+    thr: &[f32],
+    v_init: f32,
+    potential: Option<&[f32]>,
+    sign: f32,
+) -> Vec<f32> {
+    let mut v = rest(thr, v_init);
+    if let Some(p) = potential {
+        let per: Vec<f32> = p.iter().map(|&x| sign * x).collect();
+        add_per_channel(like.layout, like.c, like.h * like.w, &mut v, &per);
+        for (m, &t) in v.iter_mut().zip(thr) {
+            if !t.is_finite() {
+                *m = 0.0;
+            }
+        }
+    }
+    v
+}
+
+/// Adds `per[c]` to every value of channel `c` of `data` (`c` channels of `hw` pixels in `layout`).
+pub(crate) fn add_per_channel(layout: Layout, c: usize, hw: usize, data: &mut [f32], per: &[f32]) {
+    match layout {
+        Layout::Hwc => data
+            .chunks_exact_mut(c.max(1))
+            .for_each(|px| px.iter_mut().zip(per).for_each(|(v, &b)| *v += b)),
+        Layout::Chw => data
+            .chunks_exact_mut(hw.max(1))
+            .zip(per)
+            .for_each(|(plane, &b)| plane.iter_mut().for_each(|v| *v += b)),
+    }
 }
 
 fn clash(site: &str) -> Error {

@@ -59,6 +59,51 @@ impl Thresholds {
     }
 }
 
+/// Per-site, per-channel corrections of the time-stepped schedule: bias and potential calibration
+/// (Li et al. 2021, "A Free Lunch From ANN"; fitted layer by layer by `models/train/calibrate.py`
+/// so that each site's mean output over the readout steps matches the QCFS ANN's).
+///
+/// At a site with a bias `b_c`, every step's current is `I[t] + b_c` (it joins the constant part of
+/// the current, the bias of the conv the site follows: no operation of its own); with a potential
+/// `p_c`, the membranes start at `v_init theta_c + p_c` (an ON/OFF pair's OFF population at
+/// `v_init theta_c - p_c`, as it is driven by `-I[t]`). Shipped as `snn.bias.<site>` and
+/// `snn.potential.<site>`, one value per channel; the ANN and the layerwise schedule ignore them.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Corrections {
+    /// The per-step bias current of each corrected site.
+    pub bias: BTreeMap<String, Vec<f32>>,
+    /// The initial-membrane offset of each corrected site.
+    pub potential: BTreeMap<String, Vec<f32>>,
+}
+
+impl Corrections {
+    /// Whether no site is corrected.
+    pub fn is_empty(&self) -> bool {
+        self.bias.is_empty() && self.potential.is_empty()
+    }
+
+    /// Checks that every corrected site has thresholds with as many channels.
+    pub fn validate(&self, thresholds: &Thresholds) -> Result<()> {
+        for (kind, map) in [("bias", &self.bias), ("potential", &self.potential)] {
+            for (site, v) in map {
+                let th = thresholds.0.get(site).ok_or_else(|| {
+                    Error::Config(format!(
+                        "snn.{kind}.{site}: the model has no threshold at that site"
+                    ))
+                })?;
+                if th.len() != v.len() {
+                    return Err(Error::Config(format!(
+                        "snn.{kind}.{site}: {} values for {} channels",
+                        v.len(),
+                        th.len()
+                    )));
+                }
+            }
+        }
+        Ok(())
+    }
+}
+
 /// Records ANN activations per site during calibration runs.
 #[derive(Debug, Clone, Default)]
 pub struct Calibration {

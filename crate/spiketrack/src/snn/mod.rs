@@ -10,7 +10,7 @@ pub mod run;
 pub mod synapse;
 
 pub use clock::Schedule;
-pub use convert::{Calibration, Normalisation, Thresholds};
+pub use convert::{Calibration, Corrections, Normalisation, Thresholds};
 pub use layer::{OnOffPair, SpikeTrain};
 pub use neuron::{if_step, IfParams, NeuronModel, Reset};
 pub use run::{Act, Current, Mode, Runner, Signal};

@@ -29,8 +29,8 @@
 use crate::energy::{LayerOps, OpCounts};
 use crate::error::{Error, Result};
 use crate::nn::{self, Conv2d, Pool};
-use crate::snn::clock::{Clock, Schedule};
-use crate::snn::convert::{Calibration, Thresholds};
+use crate::snn::clock::{add_per_channel, Clock, Schedule};
+use crate::snn::convert::{Calibration, Corrections, Thresholds};
 use crate::snn::layer::{
     conv_acs, integrate_and_fire, spike_conv, spike_max_pool, OnOffPair, SpikeTrain,
 };
@@ -331,6 +331,8 @@ pub struct Quantisation {
 pub struct Runner<'a> {
     mode: Mode,
     thresholds: &'a Thresholds,
+    /// The time-stepped bias and potential corrections of the sites, when the model ships some.
+    corrections: Option<&'a Corrections>,
     /// Initial membrane as a fraction of the threshold (0.5 = half-threshold initialisation).
     v_init: f32,
     quant: Quantisation,
@@ -355,6 +357,7 @@ impl<'a> Runner<'a> {
         Ok(Runner {
             mode,
             thresholds,
+            corrections: None,
             v_init,
             quant,
             calibration: None,
@@ -373,6 +376,13 @@ impl<'a> Runner<'a> {
     /// Runs the firing sites as `neuron`s on the clock (default: plain IF).
     pub fn with_neuron(mut self, neuron: NeuronModel) -> Self {
         self.neuron = neuron;
+        self
+    }
+
+    /// Applies the sites' time-stepped `corrections` (bias and potential calibration; the
+    /// time-stepped schedule only).
+    pub fn with_corrections(mut self, corrections: &'a Corrections) -> Self {
+        self.corrections = (!corrections.is_empty()).then_some(corrections);
         self
     }
 
@@ -588,6 +598,29 @@ impl<'a> Runner<'a> {
         Ok(th)
     }
 
+    /// `site`'s time-stepped corrections, checked against `c` channels: its bias added to `cur`
+    /// (every step), and its potential (for the membranes' first step).
+    fn correct(&self, site: &str, cur: &mut StepMap) -> Result<Option<&'a [f32]>> {
+        let Some(k) = self.corrections else {
+            return Ok(None);
+        };
+        let check = |v: &'a Vec<f32>| -> Result<&'a [f32]> {
+            if v.len() != cur.c {
+                return Err(Error::Shape {
+                    op: "fire",
+                    detail: format!("{} corrections for {} channels at {site}", v.len(), cur.c),
+                });
+            }
+            Ok(v.as_slice())
+        };
+        if let Some(b) = k.bias.get(site) {
+            let b = check(b)?;
+            let (c, hw, layout) = (cur.c, cur.h * cur.w, cur.layout);
+            add_per_channel(layout, c, hw, &mut cur.data, b);
+        }
+        k.potential.get(site).map(check).transpose()
+    }
+
     /// The membrane updates of one step of a population of `n` neurons at `site` (one add per
     /// neuron), its size counted once per pass (`fresh`) and its spikes.
     fn count_step(&mut self, site: &str, n: usize, fresh: bool, spikes: u64) {
@@ -640,7 +673,7 @@ impl<'a> Runner<'a> {
                 schedule: Schedule::TimeStepped,
                 ..
             } => {
-                let Current::Step(cur) = current else {
+                let Current::Step(mut cur) = current else {
                     return Err(Error::Shape {
                         op: "fire",
                         detail: format!("a layerwise current at {site} on the clock"),
@@ -648,15 +681,17 @@ impl<'a> Runner<'a> {
                 };
                 let (c, h, w) = cur.dim();
                 let th = self.site_thresholds(site, c)?;
+                let pot = self.correct(site, &mut cur)?;
                 let n = cur.data.len();
                 let (mut on, mut off) = (Vec::new(), Vec::new());
                 if self.neuron == NeuronModel::Memory {
                     // one signed neuron per value
-                    let (v, _, eff, fresh) = self.clock.memory(site, &cur, th, self.v_init)?;
+                    let (v, _, eff, fresh) = self.clock.memory(site, &cur, th, self.v_init, pot)?;
                     let spikes = step_signed(v, &cur.data, eff, &mut on, &mut off);
                     self.count_step(site, n, fresh, spikes);
                 } else {
-                    let (v_on, v_off, eff, fresh) = self.clock.pair(site, &cur, th, self.v_init)?;
+                    let (v_on, v_off, eff, fresh) =
+                        self.clock.pair(site, &cur, th, self.v_init, pot)?;
                     let spikes = step_population(v_on, &cur.data, 1.0, eff, &mut on)
                         + step_population(v_off, &cur.data, -1.0, eff, &mut off);
                     self.count_step(site, 2 * n, fresh, spikes);
@@ -723,7 +758,7 @@ impl<'a> Runner<'a> {
                 schedule: Schedule::TimeStepped,
                 ..
             } => {
-                let Current::Step(cur) = current else {
+                let Current::Step(mut cur) = current else {
                     return Err(Error::Shape {
                         op: "fire",
                         detail: format!("a layerwise current at {site} on the clock"),
@@ -731,14 +766,17 @@ impl<'a> Runner<'a> {
                 };
                 let (c, h, w) = cur.dim();
                 let th = self.site_thresholds(site, c)?;
+                let pot = self.correct(site, &mut cur)?;
                 let n = cur.data.len();
                 let (mut on, mut off) = (Vec::new(), Vec::new());
                 if self.neuron == NeuronModel::Memory {
-                    let (v, cnt, eff, fresh) = self.clock.memory(site, &cur, th, self.v_init)?;
+                    let (v, cnt, eff, fresh) =
+                        self.clock.memory(site, &cur, th, self.v_init, pot)?;
                     let spikes = step_memory(v, cnt, &cur.data, eff, &mut on, &mut off);
                     self.count_step(site, n, fresh, spikes);
                 } else {
-                    let (v, eff, fresh) = self.clock.population(site, &cur, th, self.v_init)?;
+                    let (v, eff, fresh) =
+                        self.clock.population(site, &cur, th, self.v_init, pot)?;
                     let spikes = step_population(v, &cur.data, 1.0, eff, &mut on);
                     self.count_step(site, n, fresh, spikes);
                 }
