@@ -9,8 +9,10 @@ with the shipped snn.threshold.* tensors as the IF thresholds, exactly). The tra
 (pysot_ref.SiamRPNTracker with the fusion in front, motion_ref.FusedSiamRPNTracker, Algorithm 1 at the
 model's thresholds) over stepped.SteppedModel: observe frame 1, init on frame 2 with its ground truth,
 track frames 3..10. Writes DIR/track.json (boxes, scores, chosen points per step; per site of the
-template pass and of the first search pass, the spikes of each of the T steps; the stem neurons at a
-float32 tie, whose trains float32 and float64 arithmetic disagree on) and
+template pass and of the first search pass, the spikes of each of the T steps, and the neurons whose
+charged membrane lay within stepped.EDGE theta of a firing edge at each step, where float32 sums in
+another order may flip a spike; the stem neurons at a float32 tie, whose trains float32 and float64
+arithmetic disagree on) and
 DIR/stages.safetensors (the first search step's cls and loc maps; the fused template and search
 inputs, so the Rust test can run the network on exactly these currents). SpikingJelly's IFNode (PyPI,
 multi-step, soft reset) is checked against stepped.if_steps on the fixture's stem current when it is
@@ -83,10 +85,13 @@ def stem_ties(model, x, T, v_init, memory):
         c64 = bn64(conv64(x.double()))
         stem[0].float(), stem[1].float()
         th = stepped.threshold(q)
-        run = (lambda c, t: stepped.memory_steps(c, t, v_init, q.signed)) if memory else \
-            (lambda c, t: stepped.if_steps(c, t, v_init))
-        a = run(c32.unsqueeze(0).expand(T, *c32.shape), th)
-        b = run(c64.unsqueeze(0).expand(T, *c64.shape), th.double())
+        bias, pot = stepped.calibration(q)  # a calibrated stem's bias and potential, as the clock adds them
+        if bias is not None:
+            c32, c64 = c32 + bias, c64 + bias.double()
+        run = (lambda c, t, p: stepped.memory_steps(c, t, v_init, q.signed, potential=p)) if memory else \
+            (lambda c, t, p: stepped.if_steps(c, t, v_init, potential=p))
+        a = run(c32.unsqueeze(0).expand(T, *c32.shape), th, pot)
+        b = run(c64.unsqueeze(0).expand(T, *c64.shape), th.double(), None if pot is None else pot.double())
     d = (a != b.to(a.dtype))
     steps = d.reshape(T, -1).any(1).nonzero()
     return int(d.any(0).sum()), (int(steps[0]) if len(steps) else None)
@@ -108,6 +113,7 @@ def main():
     sm = stepped.SteppedModel(model, T, cfg['snn'].get('v_init', 0.5),
                               memory=cfg['snn'].get('neuron') == 'memory',
                               readout_from=cfg['snn'].get('readout_from', 0)).eval()
+    sm.edges = True
     frames = [cv2.imread(os.path.join(FIX, 'frames', 'OTB_Man', '%04d.png' % (i + 1))) for i in range(10)]
     inner_template, inner_track = sm.template, sm.track
 
@@ -130,6 +136,7 @@ def main():
                 'template': {k: v.tolist() for k, v in sm.stats[0].steps.items()},
                 'search': {k: v.tolist() for k, v in sm.stats[1].steps.items()},
             }
+            edges = {'template': sm.stats[0].edges, 'search': sm.stats[1].edges}
             st = {'cls': t.last['cls'][0].float().contiguous(), 'loc': t.last['loc'][0].float().contiguous(),
                   'template_input': sm.z_in[0].float().contiguous(),
                   'search_input': sm.x_in[0].float().contiguous()}
@@ -145,7 +152,8 @@ def main():
     json.dump({'sequence': 'OTB_Man', 'observe_frame': 1, 'init_frame': 2, 'init_bbox': make_default_fixture.GT[1],
                'timesteps': T, 'neuron': cfg['snn'].get('neuron', 'if'),
                'readout_from': cfg['snn'].get('readout_from', 0), 'model': cfg['name'], 'steps': steps, 'spikes': first, 'spikingjelly_stem_check': sj,
-               'stem_ties': ties,
+               'stem_ties': ties, 'edge_tolerance': stepped.EDGE,
+               'edges': {p: {k: v for k, v in e.items() if any(v)} for p, e in edges.items()},
                'script': 'models/reference/make_stepped_fixture.py ' + ' '.join(sys.argv[1:]),
                'torch': torch.__version__, 'opencv': cv2.__version__},
               open(os.path.join(a.out, 'track.json'), 'w'), indent=1)

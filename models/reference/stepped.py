@@ -89,9 +89,16 @@ class Stats:
     `steps[site]` a list of T counts; `rates` the mean spikes per neuron and step of every site fired
     (the firing-rate regulariser's terms, differentiable)."""
 
-    def __init__(self):
+    def __init__(self, edges=False):
         self.steps = {}
         self.rates = []
+        # with edges=True, per site and step: neurons whose charged membrane lies within EDGE theta of
+        # a firing edge (theta, or 0 for a take-back), where float32 sums in another order may flip a spike
+        self.edges = {} if edges else None
+
+    def add_edges(self, name, per_step):
+        old = self.edges.get(name)
+        self.edges[name] = per_step if old is None else [a + b for a, b in zip(old, per_step)]
 
     def add(self, name, spikes):
         self.rates.append(spikes.mean())
@@ -100,17 +107,31 @@ class Stats:
         self.steps[name] = per if old is None else old + per
 
 
+EDGE = 2e-6  # relative to theta: about 16 float32 ulps of a membrane near its threshold
+
+
+def near_edge(v, th, down):
+    """How many membranes `v` lie within EDGE theta of theta (or of 0 too, `down`: neurons that can fire -1)."""
+    n = ((v - th).abs() <= EDGE * th).sum()
+    if down:
+        n = n + (v.abs() <= EDGE * th).sum()
+    return int(n)
+
+
 def rest(th, v_init, potential=None):
     """The membranes' initial value v_init * theta (+ the site's calibrated potential)."""
     return v_init * th if potential is None else v_init * th + potential
 
 
-def if_steps(current, th, v_init, grad=False, potential=None):
-    """IF neurons over `current` [T, B, C, H, W] -> their spikes s [T, B, C, H, W] (0/1)."""
+def if_steps(current, th, v_init, grad=False, potential=None, edges=None):
+    """IF neurons over `current` [T, B, C, H, W] -> their spikes s [T, B, C, H, W] (0/1); `edges`, a list,
+    gets each step's near_edge count."""
     v = rest(th, v_init, potential) + torch.zeros_like(current[0])
     out = []
     for t in range(current.shape[0]):
         v = v + current[t]
+        if edges is not None:
+            edges.append(near_edge(v.detach(), th, False))
         s = SpikeFn.apply(v, th) if grad else (v >= th).to(v.dtype)
         v = v - s * th
         out.append(s)
@@ -130,7 +151,7 @@ def burst_steps(current, th, v_init, k, potential=None):
     return torch.stack(out)
 
 
-def memory_steps(current, th, v_init, signed, grad=False, potential=None):
+def memory_steps(current, th, v_init, signed, grad=False, potential=None, edges=None):
     """Signed IF neurons with memory (Wang et al., IJCAI 2022) over `current` [T, B, ...] -> spikes in
     {-1, 0, 1}: fire +1 at V >= theta (V -= theta); fire -1 at V < 0 (V += theta) when the neuron has a
     spike to take back (net count > 0), or always for a signed value (`signed`: one neuron in place of
@@ -141,6 +162,8 @@ def memory_steps(current, th, v_init, signed, grad=False, potential=None):
     out = []
     for t in range(current.shape[0]):
         v = v + current[t]
+        if edges is not None:
+            edges.append(near_edge(v.detach(), th, True))
         up = SpikeFn.apply(v, th) if grad else (v >= th).to(v.dtype)
         down = (v < 0).to(v.dtype)  # retractions carry no surrogate gradient
         if not signed:
@@ -175,6 +198,8 @@ class Clock:
         if bias is not None:
             current = current + bias
         neg = None if pot is None else -pot
+        track = self.stats is not None and self.stats.edges is not None
+        e_on, e_off = ([] if track else None), ([] if track else None)
         if self.burst > 1:
             if q.signed:
                 s = (burst_steps(current, th, self.v_init, self.burst, pot)
@@ -185,20 +210,22 @@ class Clock:
                 self.stats.add(name, s.abs())
             return th * s
         if self.memory:
-            s = memory_steps(current, th, self.v_init, q.signed, self.grad, pot)
-            if self.stats is not None:
-                self.stats.add(name, s.abs())
-            return th * s
-        if q.signed:
-            on = if_steps(current, th, self.v_init, self.grad, pot)
-            off = if_steps(-current, th, self.v_init, self.grad, neg)
-            if self.stats is not None:
-                self.stats.add(name, on + off)
-            return th * (on - off)
-        s = if_steps(current, th, self.v_init, self.grad, pot)
+            s = memory_steps(current, th, self.v_init, q.signed, self.grad, pot, e_on)
+            out, counted = th * s, s.abs()
+        elif q.signed:
+            on = if_steps(current, th, self.v_init, self.grad, pot, e_on)
+            off = if_steps(-current, th, self.v_init, self.grad, neg, e_off)
+            out, counted = th * (on - off), on + off
+            if track:
+                e_on = [a + b for a, b in zip(e_on, e_off)]
+        else:
+            s = if_steps(current, th, self.v_init, self.grad, pot, e_on)
+            out, counted = th * s, s
         if self.stats is not None:
-            self.stats.add(name, s)
-        return th * s
+            self.stats.add(name, counted)
+            if track:
+                self.stats.add_edges(name, e_on)
+        return out
 
 
 def per_step(m, x):
@@ -320,17 +347,18 @@ class SteppedModel(nn.Module):
         self.inner, self.T, self.v_init, self.memory = model, T, v_init, memory
         self.readout_from = readout_from
         self.names = names_of(model)
+        self.edges = False  # True: the stats also count near-edge membranes (Stats(edges=True))
         self.stats = (Stats(), Stats())
         if hasattr(model, 'fusion'):
             self.fusion = model.fusion
 
     def template(self, z):
-        self.stats = (Stats(), self.stats[1])
+        self.stats = (Stats(self.edges), self.stats[1])
         ck = Clock(self.T, self.v_init, False, self.stats[0], self.names, self.memory, 1, self.readout_from)
         self.K = kernels_steps(self.inner.ban_head, backbone_steps(self.inner.backbone, z, ck), ck)
 
     def track(self, x):
-        self.stats = (self.stats[0], Stats())
+        self.stats = (self.stats[0], Stats(self.edges))
         cx = Clock(self.T, self.v_init, False, self.stats[1], self.names, self.memory, 1, self.readout_from)
         cls, loc = ban_steps(self.inner.ban_head, self.K, backbone_steps(self.inner.backbone, x, cx), cx)
         return {'cls': cls, 'loc': loc}

@@ -143,6 +143,7 @@ def main():
     ap.add_argument('--iters', type=int, default=2)
     ap.add_argument('--rounds', type=int, default=1)
     ap.add_argument('--val-batches', type=int, default=2, help='held-out batches of 8 pairs (0: skip)')
+    ap.add_argument('--frames', type=int, default=None, help='frames per sequence in the caches (smoke)')
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--threads', type=int, default=2)
     ap.add_argument('-o', '--out', required=True)
@@ -154,7 +155,7 @@ def main():
     cal_cache, va_cache = os.path.join(a.work, 'calib.npz'), os.path.join(a.work, 'val.npz')
     for names, path, every in ((tr_names, cal_cache, 10), (va_names, va_cache, 3)):
         if not os.path.exists(path):
-            hybrid.build_cache(names, path, every)
+            hybrid.build_cache(names, path, every, a.frames)
     model, cfg = make_default_fixture.load(a.base)
     T = a.timesteps or cfg['snn'].get('timesteps', 16)
     memory = cfg['snn'].get('neuron') == 'memory'

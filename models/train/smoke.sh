@@ -26,7 +26,10 @@ test "$(wc -l < "$work/ban_boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.tx
 # hybrid conversion: the time-stepped SNN trained through its steps (memory neurons, no fusion)
 "$PY" models/train/hybrid.py --work "$work/hybrid" --base models/default --timesteps 2 --steps 2 --batch 2 --search 191 \
   --frames 6 --eval-batches 1 --memory --no-fusion -o "$work/hybrid_model" | tail -1
-for m in on_off on_off8 kd_rpn hybrid_model; do
+# bias calibration of the time-stepped schedule (calibrate.py), on the hybrid smoke's validation cache
+"$PY" models/train/calibrate.py --work "$work/hybrid" --base models/default --timesteps 2 --pairs 2 --val-batches 1 \
+  --frames 20 -o "$work/calibrated" | tail -1
+for m in on_off on_off8 kd_rpn hybrid_model calibrated; do
   target/release/spiketrack track "$seq" --model "$work/$m.safetensors" --timesteps 2 --output "$work/${m}_boxes.txt" | tail -1
   test "$(wc -l < "$work/${m}_boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.txt")"
 done

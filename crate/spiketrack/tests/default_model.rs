@@ -59,8 +59,11 @@ fn shipped_model_is_the_compact_spiking_architecture() {
     assert_eq!(c.tracker.score_size(), 16);
     // every firing site ships its thresholds, and nothing else is left over
     let mut w = Weights::from_safetensors(WEIGHTS).unwrap();
-    let _ = SiamRpn::from_weights(c.clone(), &mut w).unwrap();
+    let m = SiamRpn::from_weights(c.clone(), &mut w).unwrap();
     assert_eq!(w.remaining().count(), 0, "unused tensors");
+    // and its time-stepped bias calibration (models/train/calibrate.py), one per site
+    assert_eq!(m.corrections.bias.len(), m.thresholds.0.len());
+    assert!(m.corrections.potential.is_empty());
     assert!(WEIGHTS.len() < 4 << 20, "a few MB");
 }
 
@@ -225,8 +228,9 @@ fn shipped_time_stepped_snn_holds_otb_man() {
     assert_eq!(snn.mode(), Mode::snn(t));
     let (ious, mean, worst) = otb_man_ious(&mut snn);
     println!("time-stepped T = {t}, {neuron:?} neurons: IoU to the ground truth {ious:.3?}, mean {mean:.3}");
-    // measured: memory neurons 0.785 mean (0.708 worst, the box drifting off slowly); the same
-    // weights with plain IF neurons 0.592 (0.493), which this floor rejects
+    // measured: memory neurons with the shipped bias calibration 0.815 mean (0.686 worst); without
+    // the calibration 0.785 (0.708, the box drifting off slowly); with plain IF neurons 0.592
+    // (0.493), which this floor rejects
     assert!(
         mean > 0.72 && worst > 0.6,
         "IoU to the ground truth {ious:?}"
