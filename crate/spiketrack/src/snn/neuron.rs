@@ -200,8 +200,8 @@ pub fn step_signed(
 }
 
 /// The two-sided step of [`step_memory`] (with net counts `n`) and [`step_signed`] (without), in
-/// blocks: a branch-free charge with an event flag per neuron (`+1`, `-1` or 0), then a scan of the
-/// flag words that hold an event.
+/// blocks: a branch-free charge with an event flag per neuron (`+1`, `-1` or 0), then the flags'
+/// indices appended to the event lists ([`append_events`]).
 fn signed_blocks(
     v: &mut [f32],
     mut n: Option<&mut [i32]>,
@@ -216,6 +216,7 @@ fn signed_blocks(
     }
     let before = on.len() + off.len();
     let mut flags = [0i8; BLOCK];
+    let mut bufs = [[0u32; BLOCK]; 2];
     let mut o = 0usize;
     while o < len {
         let m = BLOCK.min(len - o);
@@ -261,28 +262,69 @@ fn signed_blocks(
                 }
             }
         }
-        for (k, word) in flags[..m].chunks(8).enumerate() {
-            let mut bits = 0u64;
-            for (b, &f) in word.iter().enumerate() {
-                bits |= (f as u8 as u64) << (8 * b);
-            }
-            while bits != 0 {
-                let byte = bits.trailing_zeros() as usize / 8;
-                let j = k * 8 + byte;
-                if (bits >> (8 * byte)) & 0xff == 1 {
-                    on.push((o + j) as u32);
-                } else {
-                    off.push((o + j) as u32);
-                }
-                bits &= !(0xffu64 << (8 * byte));
-            }
-        }
+        append_events(&flags[..m], o, &mut bufs, on, off);
         o += m;
     }
     (on.len() + off.len() - before) as u64
 }
 
-/// Neurons charged per block of [`step_population`].
+/// Appends `base + j` to `on` for each flag `flags[j] = +1` and to `off` for each `-1`, in ascending
+/// order, through the block buffers `bufs` (`flags.len() <= BLOCK`; flags past `BLOCK` are
+/// ignored). Per 64 flags, a bit mask of each sign ([`sign_bits`]), then one store per set bit. (A
+/// converted network's neurons fire about once in three steps, so nearly every word holds events,
+/// and a branch per event on its sign mispredicts.)
+#[inline]
+fn append_events(
+    flags: &[i8],
+    base: usize,
+    bufs: &mut [[u32; BLOCK]; 2],
+    on: &mut Vec<u32>,
+    off: &mut Vec<u32>,
+) {
+    let (mut a, mut b) = (0usize, 0usize);
+    for (k, word) in flags.chunks(64).take(BLOCK / 64).enumerate() {
+        let (mut up, mut down) = (0u64, 0u64);
+        for (j, byte8) in word.chunks(8).enumerate() {
+            let mut le = [0u8; 8];
+            for (d, &f) in le.iter_mut().zip(byte8) {
+                *d = f as u8;
+            }
+            let (u, n) = sign_bits(u64::from_le_bytes(le));
+            up |= u << (8 * j);
+            down |= n << (8 * j);
+        }
+        let o = base + 64 * k;
+        // at most BLOCK events per list: the mask only lets the compiler drop the bounds check
+        while up != 0 {
+            bufs[0][a & (BLOCK - 1)] = (o + up.trailing_zeros() as usize) as u32;
+            a += 1;
+            up &= up - 1;
+        }
+        while down != 0 {
+            bufs[1][b & (BLOCK - 1)] = (o + down.trailing_zeros() as usize) as u32;
+            b += 1;
+            down &= down - 1;
+        }
+    }
+    on.extend_from_slice(&bufs[0][..a.min(BLOCK)]);
+    off.extend_from_slice(&bufs[1][..b.min(BLOCK)]);
+}
+
+/// The flags `+1` and `-1` among 8 packed flag bytes (`0x01`, `0xff` or 0, byte `j` little-endian)
+/// as two 8-bit masks (bit `j` for byte `j`): bit 0 of a byte is set for either sign, bit 7 only for
+/// `-1`; the multiply gathers bit `8 j` to bit `56 + j` (the partial products never overlap).
+#[inline(always)]
+fn sign_bits(x: u64) -> (u64, u64) {
+    const LOW: u64 = 0x0101_0101_0101_0101;
+    const GATHER: u64 = 0x0102_0408_1020_4080;
+    let any = x & LOW;
+    let neg = (x >> 7) & LOW;
+    let gather = |v: u64| v.wrapping_mul(GATHER) >> 56;
+    (gather(any & !neg), gather(neg))
+}
+
+/// Neurons charged per block of [`step_population`] and [`signed_blocks`] (a power of two:
+/// [`append_events`]).
 const BLOCK: usize = 256;
 
 /// Bits per word of a neuron's packed spike history (layerwise schedule).
@@ -597,6 +639,20 @@ mod tests {
             }
             assert_eq!((&vm, &cm, &vs), (&vm2, &cm2, &vs2));
             assert!(vm.iter().chain(&vs).all(|v| v.is_finite()));
+        }
+    }
+
+    proptest! {
+        /// The event lists of a block of flags are the plain filter of its indices by sign.
+        #[test]
+        fn events_are_the_flags_filtered_by_sign(
+            flags in proptest::collection::vec(-1i8..=1, 0..=BLOCK), base in 0usize..10_000,
+        ) {
+            let (mut on, mut off) = (vec![7], Vec::new());
+            append_events(&flags, base, &mut [[0; BLOCK]; 2], &mut on, &mut off);
+            let of = |s: i8| flags.iter().enumerate().filter(move |&(_, &f)| f == s).map(|(j, _)| (base + j) as u32);
+            prop_assert_eq!(on, std::iter::once(7).chain(of(1)).collect::<Vec<_>>());
+            prop_assert_eq!(off, of(-1).collect::<Vec<_>>());
         }
     }
 
