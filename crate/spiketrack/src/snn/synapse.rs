@@ -256,9 +256,49 @@ impl StepSpikes {
     /// The value of this step in `layout`: `scale[c]` where an ON spike is, `-scale[c]` at an OFF
     /// spike, else 0.
     pub fn value(&self, layout: Layout) -> StepMap {
+        if self.layout == Layout::Hwc && layout == Layout::Chw {
+            return self.value_hwc_as_chw();
+        }
         let mut v = StepMap::zeros(self.c, self.h, self.w, layout);
         self.add_to(&mut v);
         v
+    }
+
+    /// [`StepSpikes::value`] of `[H, W, C]` spikes in `[C, H, W]` (a depthwise conv's input), the same
+    /// adds onto zeros in the same order: a tile of pixels is summed in its own `[H, W, C]` order,
+    /// then each channel's run of the tile is copied into its plane. (Adding a spike at a time into
+    /// the `[C, H, W]` map writes to a different plane at every spike and missed the cache on
+    /// nearly every add.)
+    fn value_hwc_as_chw(&self) -> StepMap {
+        const TILE: usize = 16;
+        let (c, hw) = (self.c, self.h * self.w);
+        let mut out = StepMap::zeros(c, self.h, self.w, Layout::Chw);
+        if c == 0 || hw == 0 {
+            return out;
+        }
+        let mut tile = vec![0f32; TILE * c];
+        let (mut on, mut off) = (self.on.as_slice(), self.off.as_slice());
+        for p0 in (0..hw).step_by(TILE) {
+            let np = TILE.min(hw - p0);
+            let (base, end) = (p0 * c, (p0 + np) * c);
+            tile.fill(0.0);
+            for (list, sign) in [(&mut on, 1.0f32), (&mut off, -1.0)] {
+                // the tile's spikes: a run of the ascending list
+                let k = list.iter().take_while(|&&i| (i as usize) < end).count();
+                for_each_split(&list[..k], Layout::Hwc, c, hw, |i, _, ch| {
+                    if let (Some(o), Some(&v)) = (tile.get_mut(i - base), self.scale.get(ch)) {
+                        *o += sign * v;
+                    }
+                });
+                *list = &list[k..];
+            }
+            for (plane, ch) in out.data.chunks_exact_mut(hw).zip(0..c) {
+                for (d, px) in plane[p0..p0 + np].iter_mut().zip(tile.chunks_exact(c)) {
+                    *d = px[ch];
+                }
+            }
+        }
+        out
     }
 
     /// `out += value()` (`out` of the same shape, any layout).
