@@ -102,6 +102,21 @@ fn for_each_split(
     }
 }
 
+/// Calls `f(q, run)` for each run of the ascending `list` whose indices `i` share `q = i / len`
+/// (one division per run, not per index).
+#[inline(always)]
+fn for_each_run(list: &[u32], len: usize, mut f: impl FnMut(usize, &[u32])) {
+    let len = len.max(1);
+    let mut list = list;
+    while let Some(&first) = list.first() {
+        let q = first as usize / len;
+        let end = (q + 1) * len;
+        let k = list.iter().take_while(|&&i| (i as usize) < end).count();
+        f(q, &list[..k]);
+        list = &list[k..];
+    }
+}
+
 impl StepMap {
     /// Zeros.
     pub fn zeros(c: usize, h: usize, w: usize, layout: Layout) -> StepMap {
@@ -471,9 +486,19 @@ pub fn spike_acs(conv: &Conv2d, s: &StepSpikes) -> Result<u64> {
     let taps: Vec<u64> = (0..s.h * s.w).map(|p| ty[p / w] * tx[p % w]).collect();
     let mut n = 0u64;
     for list in [&s.on, &s.off] {
-        for_each_split(list, s.layout, s.c, s.h * s.w, |_, p, _| {
-            n += taps.get(p).copied().unwrap_or(0)
-        });
+        match s.layout {
+            // a run of the list: one pixel's spikes
+            Layout::Hwc => for_each_run(list, s.c, |p, run| {
+                n += taps.get(p).copied().unwrap_or(0) * run.len() as u64
+            }),
+            // a run: one channel's spikes, at pixels `i - start`
+            Layout::Chw => for_each_run(list, s.h * s.w, |ch, run| {
+                let start = ch * s.h * s.w;
+                for &i in run {
+                    n += taps.get(i as usize - start).copied().unwrap_or(0);
+                }
+            }),
+        }
     }
     Ok(n * (co / conv.groups) as u64)
 }
