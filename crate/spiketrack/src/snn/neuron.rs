@@ -215,6 +215,10 @@ fn signed_blocks(
         return 0;
     }
     let before = on.len() + off.len();
+    // room for a busy step's events at once (a converted network's neurons fire about once in three
+    // steps), sparing most of the copies of a list grown by doubling
+    on.reserve(len / 2);
+    off.reserve(len / 4);
     let mut flags = [0i8; BLOCK];
     let mut bufs = [[0u32; BLOCK]; 2];
     let mut o = 0usize;

@@ -558,8 +558,14 @@ pub fn accumulate(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
     let bias: Vec<f32> = (0..co)
         .map(|o| conv.bias.as_ref().map_or(0.0, |b| b[o]))
         .collect();
-    for _ in 0..oh * ow {
+    // the bias in every pixel: one row, then doubling copies (not a copy call per pixel)
+    let n = oh * ow * co;
+    if n > 0 {
         out.data.extend_from_slice(&bias);
+        while out.data.len() < n {
+            out.data
+                .extend_from_within(..out.data.len().min(n - out.data.len()));
+        }
     }
     accumulate_into(conv, s, &mut out.data)?;
     Ok((out, acs))
