@@ -709,6 +709,29 @@ mod tests {
         }
     }
 
+    proptest! {
+        /// The tiled `[C, H, W]` value of `[H, W, C]` spikes is the spikes added one at a time onto
+        /// zeros (the plain twin), bit for bit, an index firing ON and OFF included.
+        #[test]
+        fn the_tiled_value_is_the_spikes_added_onto_zeros(
+            c in 1usize..40, h in 1usize..9, w in 1usize..40, seed in any::<u64>(),
+        ) {
+            let mut r = seed | 1;
+            let mut next = || { r ^= r << 13; r ^= r >> 7; r ^= r << 17; r };
+            let n = (c * h * w) as u32;
+            let on: Vec<u32> = (0..n).filter(|_| next() % 3 == 0).collect();
+            let off: Vec<u32> = (0..n).filter(|_| next() % 4 == 0).collect();
+            let scale = (0..c).map(|_| (next() % 1000) as f32 / 300.0).collect();
+            let s = StepSpikes { c, h, w, layout: Layout::Hwc, on, off, scale };
+            let mut plain = StepMap::zeros(c, h, w, Layout::Chw);
+            s.add_to(&mut plain);
+            let tiled = s.value(Layout::Chw);
+            prop_assert_eq!(tiled.layout, Layout::Chw);
+            let bits = |m: &StepMap| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            prop_assert_eq!(bits(&tiled), bits(&plain));
+        }
+    }
+
     #[test]
     fn a_cached_column_set_is_rebuilt_for_another_scale() {
         let w = Array4::from_shape_vec((1, 1, 1, 1), vec![2.0]).unwrap();
