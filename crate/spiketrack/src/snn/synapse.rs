@@ -102,6 +102,21 @@ fn for_each_split(
     }
 }
 
+/// Calls `f(q, run)` for each run of the ascending `list` whose indices `i` share `q = i / len`
+/// (one division per run, not per index).
+#[inline(always)]
+fn for_each_run(list: &[u32], len: usize, mut f: impl FnMut(usize, &[u32])) {
+    let len = len.max(1);
+    let mut list = list;
+    while let Some(&first) = list.first() {
+        let q = first as usize / len;
+        let end = (q + 1) * len;
+        let k = list.iter().take_while(|&&i| (i as usize) < end).count();
+        f(q, &list[..k]);
+        list = &list[k..];
+    }
+}
+
 impl StepMap {
     /// Zeros.
     pub fn zeros(c: usize, h: usize, w: usize, layout: Layout) -> StepMap {
@@ -256,9 +271,49 @@ impl StepSpikes {
     /// The value of this step in `layout`: `scale[c]` where an ON spike is, `-scale[c]` at an OFF
     /// spike, else 0.
     pub fn value(&self, layout: Layout) -> StepMap {
+        if self.layout == Layout::Hwc && layout == Layout::Chw {
+            return self.value_hwc_as_chw();
+        }
         let mut v = StepMap::zeros(self.c, self.h, self.w, layout);
         self.add_to(&mut v);
         v
+    }
+
+    /// [`StepSpikes::value`] of `[H, W, C]` spikes in `[C, H, W]` (a depthwise conv's input), the same
+    /// adds onto zeros in the same order: a tile of pixels is summed in its own `[H, W, C]` order,
+    /// then each channel's run of the tile is copied into its plane. (Adding a spike at a time into
+    /// the `[C, H, W]` map writes to a different plane at every spike and missed the cache on
+    /// nearly every add.)
+    fn value_hwc_as_chw(&self) -> StepMap {
+        const TILE: usize = 16;
+        let (c, hw) = (self.c, self.h * self.w);
+        let mut out = StepMap::zeros(c, self.h, self.w, Layout::Chw);
+        if c == 0 || hw == 0 {
+            return out;
+        }
+        let mut tile = vec![0f32; TILE * c];
+        let (mut on, mut off) = (self.on.as_slice(), self.off.as_slice());
+        for p0 in (0..hw).step_by(TILE) {
+            let np = TILE.min(hw - p0);
+            let (base, end) = (p0 * c, (p0 + np) * c);
+            tile.fill(0.0);
+            for (list, sign) in [(&mut on, 1.0f32), (&mut off, -1.0)] {
+                // the tile's spikes: a run of the ascending list
+                let k = list.iter().take_while(|&&i| (i as usize) < end).count();
+                for_each_split(&list[..k], Layout::Hwc, c, hw, |i, _, ch| {
+                    if let (Some(o), Some(&v)) = (tile.get_mut(i - base), self.scale.get(ch)) {
+                        *o += sign * v;
+                    }
+                });
+                *list = &list[k..];
+            }
+            for (plane, ch) in out.data.chunks_exact_mut(hw).zip(0..c) {
+                for (d, px) in plane[p0..p0 + np].iter_mut().zip(tile.chunks_exact(c)) {
+                    *d = px[ch];
+                }
+            }
+        }
+        out
     }
 
     /// `out += value()` (`out` of the same shape, any layout).
@@ -431,9 +486,19 @@ pub fn spike_acs(conv: &Conv2d, s: &StepSpikes) -> Result<u64> {
     let taps: Vec<u64> = (0..s.h * s.w).map(|p| ty[p / w] * tx[p % w]).collect();
     let mut n = 0u64;
     for list in [&s.on, &s.off] {
-        for_each_split(list, s.layout, s.c, s.h * s.w, |_, p, _| {
-            n += taps.get(p).copied().unwrap_or(0)
-        });
+        match s.layout {
+            // a run of the list: one pixel's spikes
+            Layout::Hwc => for_each_run(list, s.c, |p, run| {
+                n += taps.get(p).copied().unwrap_or(0) * run.len() as u64
+            }),
+            // a run: one channel's spikes, at pixels `i - start`
+            Layout::Chw => for_each_run(list, s.h * s.w, |ch, run| {
+                let start = ch * s.h * s.w;
+                for &i in run {
+                    n += taps.get(i as usize - start).copied().unwrap_or(0);
+                }
+            }),
+        }
     }
     Ok(n * (co / conv.groups) as u64)
 }
@@ -493,8 +558,14 @@ pub fn accumulate(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
     let bias: Vec<f32> = (0..co)
         .map(|o| conv.bias.as_ref().map_or(0.0, |b| b[o]))
         .collect();
-    for _ in 0..oh * ow {
+    // the bias in every pixel: one row, then doubling copies (not a copy call per pixel)
+    let n = oh * ow * co;
+    if n > 0 {
         out.data.extend_from_slice(&bias);
+        while out.data.len() < n {
+            out.data
+                .extend_from_within(..out.data.len().min(n - out.data.len()));
+        }
     }
     accumulate_into(conv, s, &mut out.data)?;
     Ok((out, acs))
@@ -635,6 +706,29 @@ mod tests {
             for (a, b) in cur.to_chw().iter().zip(base.to_chw().iter()) {
                 prop_assert!((a - b).abs() < 1e-4 * (1.0 + b.abs()));
             }
+        }
+    }
+
+    proptest! {
+        /// The tiled `[C, H, W]` value of `[H, W, C]` spikes is the spikes added one at a time onto
+        /// zeros (the plain twin), bit for bit, an index firing ON and OFF included.
+        #[test]
+        fn the_tiled_value_is_the_spikes_added_onto_zeros(
+            c in 1usize..40, h in 1usize..9, w in 1usize..40, seed in any::<u64>(),
+        ) {
+            let mut r = seed | 1;
+            let mut next = || { r ^= r << 13; r ^= r >> 7; r ^= r << 17; r };
+            let n = (c * h * w) as u32;
+            let on: Vec<u32> = (0..n).filter(|_| next() % 3 == 0).collect();
+            let off: Vec<u32> = (0..n).filter(|_| next() % 4 == 0).collect();
+            let scale = (0..c).map(|_| (next() % 1000) as f32 / 300.0).collect();
+            let s = StepSpikes { c, h, w, layout: Layout::Hwc, on, off, scale };
+            let mut plain = StepMap::zeros(c, h, w, Layout::Chw);
+            s.add_to(&mut plain);
+            let tiled = s.value(Layout::Chw);
+            prop_assert_eq!(tiled.layout, Layout::Chw);
+            let bits = |m: &StepMap| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            prop_assert_eq!(bits(&tiled), bits(&plain));
         }
     }
 
