@@ -598,7 +598,7 @@ impl<'a> Runner<'a> {
         Ok(th)
     }
 
-    /// `site`'s time-stepped corrections, checked against `c` channels: its bias added to `cur`
+    /// `site`'s time-stepped corrections, checked against `cur`'s channels: its bias added to `cur`
     /// (every step), and its potential (for the membranes' first step).
     fn correct(&self, site: &str, cur: &mut StepMap) -> Result<Option<&'a [f32]>> {
         let Some(k) = self.corrections else {
