@@ -86,15 +86,14 @@ class CalibratingClock(stepped.Clock):
         if want is None:
             return super().fire(q, current)
         c = want.shape[1]
+        w = 0.5 if self.kind == 'both' else 1.0
         for _ in range(self.iters):
             got = super().fire(q, current)[self.readout_from:].mean(0)
-            e = (want - got).mean((0, 2, 3))
+            e = w * (want - got).mean((0, 2, 3))
             if self.kind in ('bias', 'both'):
-                w = 0.5 if self.kind == 'both' else 1.0
-                q.snn_bias = getattr(q, 'snn_bias', torch.zeros(c)) + w * e
+                q.snn_bias = getattr(q, 'snn_bias', torch.zeros(c)) + e
             if self.kind in ('potential', 'both'):
-                w = 0.5 if self.kind == 'both' else 1.0
-                q.snn_potential = getattr(q, 'snn_potential', torch.zeros(c)) + w * (self.T - self.readout_from) * e
+                q.snn_potential = getattr(q, 'snn_potential', torch.zeros(c)) + (self.T - self.readout_from) * e
         out = super().fire(q, current)
         got = out[self.readout_from:].mean(0)
         self.log.append((self.names.get(q, '?'), float((want - got).mean((0, 2, 3)).abs().mean()),
@@ -171,7 +170,6 @@ def main():
                 return model.fusion(z, zm)[0], model.fusion(x, xm)[0]
         return z, x
 
-    ev = []
     if a.val_batches:
         g = data.Pairs(va_cache, seed=1234)
         batches = [tuple(torch.from_numpy(v) for v in g.sample(8)[:4]) for _ in range(a.val_batches)]
@@ -181,7 +179,6 @@ def main():
         t0 = time.time()
         l0, r0 = held_out(model, batches, refs, T, v_init, memory, readout_from)
         print(f'held-out (validation pairs) loss before {l0:.4f}, rate {r0:.4f} ({time.time() - t0:.0f} s)', flush=True)
-        ev.append((l0, r0))
     z, zm, x, xm = (torch.from_numpy(v) for v in data.Pairs(cal_cache, seed=a.seed + 11).sample(a.pairs)[:4])
     z, x = fused(z, zm, x, xm)
     t0 = time.time()
@@ -191,13 +188,12 @@ def main():
     prov['calibration'] = 'models/train/calibrate.py ' + ' '.join(sys.argv[1:])
     if a.val_batches:
         l1, r1 = held_out(model, batches, refs, T, v_init, memory, readout_from)
-        print(f'held-out (validation pairs) loss after {l1:.4f} (before {ev[0][0]:.4f}), rate {r1:.4f} '
-              f'(before {ev[0][1]:.4f})', flush=True)
-        prov['calibration_held_out'] = {'timesteps': T, 'loss_before': round(ev[0][0], 4), 'loss_after': round(l1, 4),
-                                        'rate_before': round(ev[0][1], 4), 'rate_after': round(r1, 4)}
+        print(f'held-out (validation pairs) loss after {l1:.4f} (before {l0:.4f}), rate {r1:.4f} '
+              f'(before {r0:.4f})', flush=True)
+        prov['calibration_held_out'] = {'timesteps': T, 'loss_before': round(l0, 4), 'loss_after': round(l1, 4),
+                                        'rate_before': round(r0, 4), 'rate_after': round(r1, 4)}
     cfg['provenance'] = prov
-    fusion = {}
-    nets.export(model, cfg, a.out, extra=fusion)
+    nets.export(model, cfg, a.out)  # the fusion's tensors, when it has one, are in the state_dict
     print('wrote', a.out + '.json', a.out + '.safetensors', flush=True)
 
 

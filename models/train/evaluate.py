@@ -150,16 +150,14 @@ def main():
     cfg = json.load(open(a.model[:-len('.safetensors')] + '.json'))
     T = cfg['snn']['timesteps']
     ts = [int(t) for t in a.timesteps.split(',')] if a.timesteps else [T]
-    runs = {'ours_ann': ['--mode', 'ann']}
+    runs = {'ours_ann': ('ann', ['--mode', 'ann'])}  # name: (kind for --only, flags)
     for t in ts:
-        runs[f'ours_snn_t{t}'] = ['--mode', 'snn', '--schedule', 'time_stepped', '--timesteps', str(t)]
-    runs[f'ours_layerwise_t{T}'] = ['--mode', 'snn', '--schedule', 'layerwise']
+        runs[f'ours_snn_t{t}'] = ('snn', ['--mode', 'snn', '--schedule', 'time_stepped', '--timesteps', str(t)])
+    runs[f'ours_layerwise_t{T}'] = ('layerwise', ['--mode', 'snn', '--schedule', 'layerwise'])
     if 'fusion' in cfg['architecture']:
-        runs['ours_rgb_only_switch'] = ['--mode', 'ann', '--no-fusion']
-    if a.only:
-        keep = set(a.only.split(','))
-        kind = lambda n: 'snn' if n.startswith('ours_snn_t') else n[len('ours_'):].replace('_switch', '').split('_t')[0]  # noqa: E731
-        runs = {n: r for n, r in runs.items() if kind(n) in keep}
+        runs['ours_rgb_only_switch'] = ('rgb_only', ['--mode', 'ann', '--no-fusion'])
+    keep = set(a.only.split(',')) if a.only else {kind for kind, _ in runs.values()}
+    runs = {n: args for n, (kind, args) in runs.items() if kind in keep}
     dirs, extra = {}, {}
     for name, args in runs.items():
         dirs[name], extra[name] = run_ours(a.exe, a.model, seqs, a.out, name, args, a.reuse)
