@@ -72,6 +72,8 @@ function onWorkerMessage(e) {
     $('model-info').textContent = `${m.model}: ${m.mode === 'snn' ? `SNN, T = ${m.timesteps}, ${schedule}` : 'ANN'}` +
       (m.fusion ? ', motion fusion on' : ', RGB only');
     if (m.mode === 'snn') $('timesteps').placeholder = String(m.timesteps); // the T in use when the field is empty
+    $('fusion').disabled = !m.hasFusion; // an RGB-only model (the default) has no fusion to switch
+    $('fusion').title = m.hasFusion ? '' : 'this model has no fusion module (RGB only)';
     state.ready = m;
     if (state.auto) state.worker.postMessage({ type: 'listen' });
   } else if (m.type === 'turn') {

@@ -10,7 +10,8 @@
 //               {type: 'odometry', yaw_rad}          NaN: none
 //               {type: 'tick', t_s}                  -> {type: 'turn', cmd} while turning
 //               {type: 'frame', id, width, height, rgba: ArrayBuffer, t_s, views}  (transferred)
-// Messages out: {type: 'ready', model, mode, timesteps, schedule, fusion}
+// Messages out: {type: 'ready', model, mode, timesteps, schedule, fusion, hasFusion}  (hasFusion: the
+//                model has a fusion module; the default is RGB only)
 //               {type: 'frame', id, phase, record?, motion?, mask?, rgba}  (one reply per frame:
 //               back-pressure; `record` is the core's per-frame record; the buffer is handed back)
 //               {type: 'error', message, during}
@@ -32,7 +33,8 @@ function configure(m) {
   if (m.detector) s.use_detector('', new Uint8Array(0), m.detector, 0);
   session = s;
   if (old) old.free();
-  postMessage({ type: 'ready', model: s.model_name, mode: s.mode, timesteps: s.timesteps, schedule: s.schedule, fusion: s.fusion, detector: s.detector });
+  postMessage({ type: 'ready', model: s.model_name, mode: s.mode, timesteps: s.timesteps, schedule: s.schedule, fusion: s.fusion,
+                hasFusion: s.mask_size > 0, detector: s.detector });
 }
 
 function onFrame(m) {

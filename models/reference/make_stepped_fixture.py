@@ -6,15 +6,15 @@ on the OTB_Man fixture frames, for crate/spiketrack/tests/stepped.rs.
 
 MODEL (default models/default) is loaded into its PyTorch twin (make_default_fixture.load: nets.build
 with the shipped snn.threshold.* tensors as the IF thresholds, exactly). The tracker is pysot's
-(pysot_ref.SiamRPNTracker with the fusion in front, motion_ref.FusedSiamRPNTracker, Algorithm 1 at the
-model's thresholds) over stepped.SteppedModel: observe frame 1, init on frame 2 with its ground truth,
+(pysot_ref.SiamRPNTracker; for a model with a fusion module with it in front,
+motion_ref.FusedSiamRPNTracker, Algorithm 1 at the model's thresholds) over stepped.SteppedModel: observe frame 1, init on frame 2 with its ground truth,
 track frames 3..10. Writes DIR/track.json (boxes, scores, chosen points per step; per site of the
 template pass and of the first search pass, the spikes of each of the T steps, and the neurons whose
 charged membrane lay within stepped.EDGE theta of a firing edge at each step, where float32 sums in
 another order may flip a spike; the stem neurons at a float32 tie, whose trains float32 and float64
 arithmetic disagree on) and
-DIR/stages.safetensors (the first search step's cls and loc maps; the fused template and search
-inputs, so the Rust test can run the network on exactly these currents). SpikingJelly's IFNode (PyPI,
+DIR/stages.safetensors (the first search step's cls and loc maps; the template and search inputs
+(after the fusion, if any), so the Rust test can run the network on exactly these currents). SpikingJelly's IFNode (PyPI,
 multi-step, soft reset) is checked against stepped.if_steps on the fixture's stem current when it is
 installed.
 """

@@ -4,12 +4,12 @@
     python models/train/make_default_fixture.py [models/default] [--out DIR]
 
 Loads models/default.{json,safetensors} into the PyTorch twin (nets.build: pysot_ref + mobilenet_v3,
-QCFS thresholds from snn.threshold.*), runs pysot's tracking step with the fusion in front
-(motion_ref.FusedSiamRPNTracker, Algorithm 1 at the model's thresholds) on the OTB_Man fixture frames:
-observe frame 1, init on frame 2 with its ground truth, track frames 3..10. Writes, for the model as shipped (qcfs/) and with its QCFS activations replaced by ReLUs (relu/),
-track.json (boxes,
-scores, anchors) and stages.safetensors (template and first search crops with their motion
-crops, cls, loc of that step) for tests/default_model.rs.
+QCFS thresholds from snn.threshold.*), runs pysot's tracking step (for a model with a fusion module
+with it in front: motion_ref.FusedSiamRPNTracker, Algorithm 1 at the model's thresholds) on the
+OTB_Man fixture frames: observe frame 1, init on frame 2 with its ground truth, track frames 3..10.
+Writes, for the model as shipped (qcfs/) and with its QCFS activations replaced by ReLUs (relu/),
+track.json (boxes, scores, anchors) and stages.safetensors (template and first search crops, with
+their motion crops for a fusion model, cls, loc of that step) for tests/default_model.rs.
 """
 import json
 import os
@@ -96,8 +96,9 @@ def write(base, qcfs, d):
         if i == 2:
             u8 = lambda a: torch.from_numpy(np.ascontiguousarray(a).astype(np.uint8))  # noqa: E731
             st = {'search_crop': u8(t.x_patch), 'template_crop': u8(t.z_patch),
-                  'template_motion': u8(t.z_motion), 'search_motion': u8(t.x_motion),
                   'cls': t.last['cls'][0].float().contiguous(), 'loc': t.last['loc'][0].float().contiguous()}
+            if 'fusion' in cfg['architecture']:
+                st.update(template_motion=u8(t.z_motion), search_motion=u8(t.x_motion))
         steps.append({'frame': i + 1, 'bbox': r['bbox'], 'score': r['best_score'], 'best_idx': r['best_idx']})
     os.makedirs(d, exist_ok=True)
     save_file(st, os.path.join(d, 'stages.safetensors'))

@@ -57,6 +57,9 @@ const errors = () => page.evaluate(() => window.spiketrack.errors.slice());
 await page.goto(`${base}/?tags=1`);
 await page.waitForFunction(() => /spiketrack_nano/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
 check(true, `the default model loads in the worker: ${await page.textContent('#model-info')}`);
+// the default is RGB only (its fusion module was taken out): the page says so and offers no switch
+check(/RGB only/.test(await page.textContent('#model-info')) && await page.isDisabled('#fusion'),
+  'the default model is RGB only and the fusion switch is disabled');
 await page.click('#camera-start');
 await page.waitForFunction(() => window.spiketrack.frames > 2, null, { timeout: 20000 });
 

@@ -1,12 +1,13 @@
 //! The shipped default model (`models/default.{json,safetensors}`: models/train/train.py's distilled
-//! spiking backbone and fusion under NanoTrack v2's head, composed by models/train/compose_ban.py):
-//! it loads, fits the architecture budget, its Rust outputs follow the PyTorch twin on real frames
-//! (fixtures by models/train/make_default_fixture.py), its layerwise SNN at the shipped T tracks like
-//! its ANN, and its time-stepped SNN (the default mode) holds OTB_Man above a floor.
+//! spiking backbone under NanoTrack v2's head, composed by models/train/compose_ban.py; its fusion
+//! module taken out, `models/fused/` keeps it): it loads, fits the architecture budget, its Rust
+//! outputs follow the PyTorch twin on real frames (fixtures by models/train/make_default_fixture.py),
+//! its layerwise SNN at the shipped T tracks like its ANN, its time-stepped SNN (the default mode)
+//! holds OTB_Man above a floor, and the variant with the fusion tracks exactly as it does.
 
 mod common;
 
-use common::{hwc_to_chw, init_box, rel_err, to_array2, to_array3, with_frame};
+use common::{hwc_to_chw, init_box, rel_err, to_array3, with_frame};
 use spiketrack::model::weights::Weights;
 use spiketrack::model::{BackboneConfig, HeadConfig};
 use spiketrack::{BBox, Mode, ModelConfig, SiamRpn, Tracker};
@@ -53,7 +54,8 @@ fn shipped_model_is_the_compact_spiking_architecture() {
         }
     ));
     assert!(c.architecture.head.anchor_free());
-    assert!(c.architecture.fusion.is_some());
+    // RGB only: the fusion left the default (`fused_variant_tracks_as_the_default_on_the_clock`)
+    assert!(c.architecture.fusion.is_none());
     let levels = c.snn.qcfs_levels.expect("trained with QCFS");
     assert_eq!(c.snn.timesteps, levels, "shipped T = L");
     assert_eq!(c.tracker.score_size(), 16);
@@ -85,21 +87,14 @@ fn follow(qcfs: bool, track: &str, stages: &[u8], tolerance: f64, exact: bool) -
         let got = with_frame(i, |f| tr.track(f).unwrap());
         if k == 0 {
             let m = tr.model();
-            let fusion = m.fusion().unwrap();
-            let zm = to_array2(&st.take_any("template_motion").unwrap());
-            let xm = to_array2(&st.take_any("search_motion").unwrap());
             let z = hwc_to_chw(&st.take_any("template_crop").unwrap());
-            let tz = m
-                .template(&fusion.apply(z, &zm).unwrap().0, Mode::Ann)
-                .unwrap();
-            let out = m
-                .track(&tz, &fusion.apply(x.clone(), &xm).unwrap().0, Mode::Ann)
-                .unwrap();
+            let tz = m.template(&z, Mode::Ann).unwrap();
+            let out = m.track(&tz, &x, Mode::Ann).unwrap();
             for (name, got, want) in [("cls", &out.cls, &cls), ("loc", &out.loc, &loc)] {
                 let e = rel_err(got, want);
                 assert!(e <= tolerance, "{name}: relative error {e:e}");
             }
-            // the budget: at most ~150 M operations per search frame (motion + fusion included)
+            // the budget: at most ~150 M operations per search frame
             let ops = got.energy.macs + got.energy.acs;
             assert!(ops <= 150_000_000, "{ops} operations per frame");
         }
@@ -175,8 +170,8 @@ fn shipped_snn_at_its_t_tracks_like_its_ann() {
         mean > 0.85,
         "mean IoU of SNN and ANN boxes {mean}: {ious:?}"
     );
-    // the analog work left in the SNN: Algorithm 1, the fusion, the stem, the channel attention and
-    // each tower's first depthwise conv (about a fifth of the ANN's MACs)
+    // the analog work left in the SNN: the stem, the channel attention and each tower's first
+    // depthwise conv (about a sixth of the ANN's MACs)
     assert!(ms * 4 < ma, "SNN MACs {ms} vs ANN MACs {ma}");
     assert!(es < 0.75 * ea, "SNN energy {es} J vs ANN {ea} J");
 }
@@ -256,4 +251,39 @@ fn hybrid_model_holds_otb_man_on_the_clock() {
         mean > 0.8 && worst > 0.7,
         "IoU to the ground truth {ious:?}"
     );
+}
+
+/// The default as it was until the fusion left it (`models/fused/`: the same tensors plus the paper's
+/// RGB/motion fusion in front, Algorithm 1 at threshold 25): on the clock the fusion changes no box
+/// (measured on all 1468 validation frames, MODEL_CARD.md), here on the OTB_Man fixture frames, while
+/// each search frame costs Algorithm 1 and the fusion's MACs more.
+#[test]
+fn fused_variant_tracks_as_the_default_on_the_clock() {
+    let json = include_str!("../../../models/fused/spiketrack_nanoban_onoff_fusion.json");
+    let weights =
+        include_bytes!("../../../models/fused/spiketrack_nanoban_onoff_fusion.safetensors");
+    let fused = SiamRpn::load(ModelConfig::from_json(json).unwrap(), weights).unwrap();
+    assert!(fused.fusion().is_some());
+    let t = fused.config.snn.timesteps;
+    let mut with = Tracker::new(fused, Mode::snn(t)).unwrap();
+    let mut without = Tracker::new(model(true), Mode::snn(t)).unwrap();
+    assert!(with.fusion_enabled() && !without.fusion_enabled());
+    let init = BBox::new(70.0, 50.0, 26.0, 39.0);
+    for tr in [&mut with, &mut without] {
+        with_frame(0, |f| tr.observe(f).unwrap());
+        with_frame(1, |f| tr.init(f, init).unwrap());
+    }
+    for i in 2..10 {
+        let a = with_frame(i, |f| with.track(f).unwrap());
+        let b = with_frame(i, |f| without.track(f).unwrap());
+        assert_eq!(a.bbox, b.bbox, "frame {}", i + 1);
+        // Algorithm 1 and the fusion: about 11 M MACs per search frame
+        assert!(
+            a.energy.macs > b.energy.macs + 5_000_000,
+            "frame {}: {} vs {} MACs",
+            i + 1,
+            a.energy.macs,
+            b.energy.macs
+        );
+    }
 }
