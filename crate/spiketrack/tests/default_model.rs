@@ -171,7 +171,7 @@ fn shipped_snn_at_its_t_tracks_like_its_ann() {
         "mean IoU of SNN and ANN boxes {mean}: {ious:?}"
     );
     // the analog work left in the SNN: the stem, the channel attention and each tower's first
-    // depthwise conv (about a sixth of the ANN's MACs)
+    // depthwise conv (about a tenth of the ANN's MACs: 7.5 M of 78.0 M on validation)
     assert!(ms * 4 < ma, "SNN MACs {ms} vs ANN MACs {ma}");
     assert!(es < 0.75 * ea, "SNN energy {es} J vs ANN {ea} J");
 }
