@@ -6,8 +6,8 @@ format.
 
     python models/train/distil_rpn.py --work models/.cache/train_kd --steps 3000 --qcfs-steps 400 -o models/.cache/kd_rpn
 
-The backbone (with its per-channel QCFS thresholds) and the fusion come from --base (the shipped
-default, models/default) and stay frozen. The head is pysot's: neck (1x1 48 -> 64 + BN), per branch
+The backbone (with its per-channel QCFS thresholds) and the fusion, when --base has one, come from
+--base (the shipped default, models/default, has none since 2026-12-18) and stay frozen. The head is pysot's: neck (1x1 48 -> 64 + BN), per branch
 conv 3x3 + BN + ReLU on template (8x8 -> 6x6) and search (16x16 -> 14x14), depthwise cross-correlation
 (9x9), 1x1 + BN + ReLU, 1x1 to 2A (cls) or 4A (loc) channels; anchors of stride 16, ratios 0.33-3,
 scale 4 (64 px at ratio 1), on a 9x9 grid whose points coincide with NanoTrack's 16x16 points 4..12.
@@ -45,18 +45,24 @@ TRACK = {'penalty_k': 0.148, 'window_influence': 0.462, 'lr': 0.39}
 
 
 def build(a):
-    """The anchor-RPN model: backbone and fusion of --base (frozen), a fresh neck and DepthwiseRPN."""
+    """The anchor-RPN model: backbone and fusion (if any) of --base (frozen), a fresh neck and
+    DepthwiseRPN."""
     base, bcfg = make_default_fixture.load(a.base)
     a.levels = a.levels or bcfg['snn'].get('qcfs_levels')
-    cfg = nets.config(a.name, fusion=True, levels=a.levels, tracker=TRACK)
+    fused = hasattr(base, 'fusion')
+    cfg = nets.config(a.name, fusion=fused, levels=a.levels, tracker=TRACK)
     cfg['architecture']['backbone'] = dict(bcfg['architecture']['backbone'])  # its ON/OFF flag too
     torch.manual_seed(a.seed)
     model = nets.build(cfg)
     model.backbone = base.backbone
     nets.set_levels(model.backbone, a.levels)
-    model.fusion = base.fusion
-    for p in list(model.backbone.parameters()) + list(model.fusion.parameters()):
+    if fused:
+        model.fusion = base.fusion
+    for p in model.backbone.parameters():
         p.requires_grad = False
+    if fused:
+        for p in model.fusion.parameters():
+            p.requires_grad = False
     return model, cfg
 
 
@@ -65,10 +71,12 @@ def head_modules(model):
 
 
 def features(model, z, zm, x, xm):
-    """Backbone features of the fused crops (no gradient: the backbone is frozen)."""
+    """Backbone features of the (fused, with a fusion module) crops (no gradient: the backbone is
+    frozen)."""
     with torch.no_grad():
-        z, _ = model.fusion(z, zm)
-        x, _ = model.fusion(x, xm)
+        if hasattr(model, 'fusion'):
+            z, _ = model.fusion(z, zm)
+            x, _ = model.fusion(x, xm)
         return model.backbone(z), model.backbone(x)
 
 
@@ -123,7 +131,8 @@ def stage(a, name, model, ref, pairs, steps, groups, lr):
     def step(i):
         model.train()
         model.backbone.eval()
-        model.fusion.eval()
+        if hasattr(model, 'fusion'):
+            model.fusion.eval()
         z, zm, x, xm, boxes, pos = (pairs.sample(a.batch))
         label, delta, weight = targets.batch_targets(anc, boxes, pos, S, data.INSTANCE, rng)
         zt, xt = torch.from_numpy(z), torch.from_numpy(x)
@@ -193,7 +202,7 @@ def main():
     model.eval()
     prov = {'backbone': 'the shipped default\'s spiking MobileNetV3-small student (' + os.path.basename(a.base) + '), frozen',
             'head': 'pysot DepthwiseRPN trained on the train split against ground truth and NanoTrack v2 (Apache-2.0) outputs',
-            'fusion': 'the shipped default\'s', 'script': 'models/train/distil_rpn.py ' + ' '.join(sys.argv[1:])}
+            'fusion': 'the base\'s' if hasattr(model, 'fusion') else 'none (RGB only)', 'script': 'models/train/distil_rpn.py ' + ' '.join(sys.argv[1:])}
     cfg['provenance'] = prov
     nets.export(model, cfg, a.out)
     print('wrote', a.out + '.json', a.out + '.safetensors', flush=True)

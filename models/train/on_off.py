@@ -37,10 +37,12 @@ from mobilenet_v3 import QCFS  # noqa: E402
 
 
 def forward(model, z, zm, x, xm):
-    """Fusion (frozen), backbone, NanoTrack's head: (cls logits, reg distances)."""
-    with torch.no_grad():
-        z, _ = model.fusion(z, zm)
-        x, _ = model.fusion(x, xm)
+    """Fusion (frozen; when the model has one), backbone, NanoTrack's head: (cls logits, reg
+    distances)."""
+    if hasattr(model, 'fusion'):
+        with torch.no_grad():
+            z, _ = model.fusion(z, zm)
+            x, _ = model.fusion(x, xm)
     return model.ban_head(model.backbone(z), model.backbone(x))
 
 
@@ -87,7 +89,7 @@ def main():
         mobilenet_v3.calibrate_per_channel(model, run, only=lambda n, m: n in new)
     nets.set_levels(model, levels)
     ref = compose_ban.teacher(a)
-    for p in model.fusion.parameters():
+    for p in (model.fusion.parameters() if hasattr(model, 'fusion') else ()):
         p.requires_grad = False
     thetas = [p for n, p in model.named_parameters() if n.endswith('.theta')]
     rest = [p for n, p in model.named_parameters() if p.requires_grad and not n.endswith('.theta')]
