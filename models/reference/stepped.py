@@ -151,12 +151,13 @@ def burst_steps(current, th, v_init, k, potential=None):
     return torch.stack(out)
 
 
-def memory_steps(current, th, v_init, signed, grad=False, potential=None, edges=None):
+def memory_steps(current, th, v_init, signed, grad=False, potential=None, edges=None, take_back=0.0):
     """Signed IF neurons with memory (Wang et al., IJCAI 2022) over `current` [T, B, ...] -> spikes in
     {-1, 0, 1}: fire +1 at V >= theta (V -= theta); fire -1 at V < 0 (V += theta) when the neuron has a
     spike to take back (net count > 0), or always for a signed value (`signed`: one neuron in place of
     an ON/OFF pair). From V = v_init theta the net count n tracks floor(v_init + sum I / theta)
-    (clamped at 0 unless signed), one event per step."""
+    (clamped at 0 unless signed), one event per step. `take_back` = h > 0 (a study of
+    conversion_study.py, not in the engine) takes back only at V < -h theta: a hysteresis band."""
     v = rest(th, v_init, potential) + torch.zeros_like(current[0])
     n = torch.zeros_like(v)
     out = []
@@ -165,7 +166,7 @@ def memory_steps(current, th, v_init, signed, grad=False, potential=None, edges=
         if edges is not None:
             edges.append(near_edge(v.detach(), th, True))
         up = SpikeFn.apply(v, th) if grad else (v >= th).to(v.dtype)
-        down = (v < 0).to(v.dtype)  # retractions carry no surrogate gradient
+        down = (v < -take_back * th).to(v.dtype)  # retractions carry no surrogate gradient
         if not signed:
             down = down * (n > 0).to(v.dtype)
         s = up - down * (1 - up)
@@ -179,8 +180,10 @@ class Clock:
     """The T-step schedule of one pass: fires QCFS sites as IF populations (ON/OFF pairs for signed
     ones), records spike counts, and knows the names of the sites (nets.all_sites)."""
 
-    def __init__(self, T, v_init=0.5, grad=False, stats=None, names=None, memory=False, burst=1, readout_from=0):
+    def __init__(self, T, v_init=0.5, grad=False, stats=None, names=None, memory=False, burst=1, readout_from=0,
+                 take_back=0.0):
         self.T, self.v_init, self.grad = T, v_init, grad
+        self.take_back = take_back  # memory_steps' hysteresis (a study; 0 = the engine's rule)
         self.stats = stats
         self.names = names or {}
         self.memory = memory
@@ -210,7 +213,7 @@ class Clock:
                 self.stats.add(name, s.abs())
             return th * s
         if self.memory:
-            s = memory_steps(current, th, self.v_init, q.signed, self.grad, pot, e_on)
+            s = memory_steps(current, th, self.v_init, q.signed, self.grad, pot, e_on, self.take_back)
             out, counted = th * s, s.abs()
         elif q.signed:
             on = if_steps(current, th, self.v_init, self.grad, pot, e_on)
@@ -316,7 +319,7 @@ def names_of(model):
 
 
 def track_steps(model, z, x, T, v_init=0.5, grad=False, stats=None, zm=None, xm=None, memory=False,
-                template_grad=True, burst=1, readout_from=0):
+                template_grad=True, burst=1, readout_from=0, take_back=0.0):
     """One tracking step of a BAN model (compose_ban.BanModel or nets.build's ModelBuilder), time-stepped:
     the template pass and the search pass (each T steps), the fusion in front when the model has one
     (analog, on the frame: it sets the input current). `stats`: a (template, search) pair of Stats,
@@ -328,11 +331,11 @@ def track_steps(model, z, x, T, v_init=0.5, grad=False, stats=None, zm=None, xm=
         x, _ = model.fusion(x, xm)
     sz, sx = stats if isinstance(stats, tuple) else (stats, stats)
     names = names_of(model)
-    ck = Clock(T, v_init, grad and template_grad, sz, names, memory, burst, readout_from)
+    ck = Clock(T, v_init, grad and template_grad, sz, names, memory, burst, readout_from, take_back)
     with torch.set_grad_enabled(torch.is_grad_enabled() and template_grad):
         zs = backbone_steps(model.backbone, z, ck)
         K = kernels_steps(model.ban_head, zs, ck)
-    cx = Clock(T, v_init, grad, sx, names, memory, burst, readout_from)
+    cx = Clock(T, v_init, grad, sx, names, memory, burst, readout_from, take_back)
     xs = backbone_steps(model.backbone, x, cx)
     return ban_steps(model.ban_head, K, xs, cx)
 

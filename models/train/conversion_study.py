@@ -16,7 +16,9 @@ over the firing sites of the search pass.
 
 Methods: plain IF neurons at v_init = theta / 2 and 0; IF neurons with memory (signed neurons that
 take back an earlier spike below 0, Wang et al. 2022; stepped.memory_steps); burst spikes (up to K
-spikes per neuron and step, stepped.burst_steps); the readout averaged from a later step (a burn-in).
+spikes per neuron and step, stepped.burst_steps); the readout averaged from a later step (a burn-in);
+a take-back hysteresis (memory neurons that take a spike back only below -h theta: fewer events,
+a study of the twin only).
 Writes <work>/conversion_study.md and prints it.
 """
 import argparse
@@ -52,6 +54,8 @@ ROWS = [
     ('plain IF, readout from step 4', 16, dict(readout_from=4)),
     ('memory neurons, readout from step 4', 16, dict(memory=True, readout_from=4)),
     ('memory neurons, readout from step 8', 16, dict(memory=True, readout_from=8)),
+    ('memory neurons, take-back below -theta/4', 16, dict(memory=True, take_back=0.25)),
+    ('memory neurons, take-back below -theta/2', 16, dict(memory=True, take_back=0.5)),
 ]
 
 
