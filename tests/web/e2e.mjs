@@ -4,7 +4,8 @@
 // back from the page and scores them against the ground truth; then the robot panel against a
 // recording rosbridge server (Twists at the set rate while following, a zero after the e-stop and
 // before the socket closes); then the bad inputs (a box of zero size, a corrupt model file, the
-// worker crashing, a denied camera) leave the page saying what happened and usable. Saves a
+// worker crashing, a denied camera) leave the page saying what happened and usable, and a fusion
+// model (models/fused/) turns the fusion switch on. Saves a
 // screenshot. Usage: node tests/web/e2e.mjs CLIP.y4m CLIP.json OUT_DIR
 import { createRequire } from 'node:module';
 import fs from 'node:fs';
@@ -169,7 +170,16 @@ await page.click('#apply');
 await page.waitForFunction(() => window.spiketrack.errors.some((m) => /loading the model/.test(m)), null, { timeout: 20000 });
 await page.waitForFunction(() => /spiketrack_nano/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
 check(true, 'a corrupt model file is reported and the page falls back to the default model');
+// a fusion model (models/fused/: the default with the paper's fusion in front) enables the switch
+const fused = path.join(root, '..', 'models', 'fused', 'spiketrack_nanoban_onoff_fusion');
+await page.setInputFiles('#model-file', [fused + '.json', fused + '.safetensors']);
+await page.click('#apply');
+await page.waitForFunction(() => /_fusion: .*motion fusion on/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
+check(!(await page.isDisabled('#fusion')), `a fusion model runs with the fusion and its switch enabled: ${await page.textContent('#model-info')}`);
 await page.setInputFiles('#model-file', []);
+await page.click('#apply');
+await page.waitForFunction(() => /RGB only/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
+check(await page.isDisabled('#fusion'), 'back on the default, the switch is disabled again');
 await page.evaluate(() => window.spiketrack.worker.dispatchEvent(new ErrorEvent('error', { message: 'simulated crash' })));
 await page.waitForFunction(() => window.spiketrack.errors.some((m) => /worker stopped/.test(m)), null, { timeout: 5000 });
 await page.waitForFunction(() => /spiketrack_nano/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
