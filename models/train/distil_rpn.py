@@ -58,11 +58,8 @@ def build(a):
     nets.set_levels(model.backbone, a.levels)
     if fused:
         model.fusion = base.fusion
-    for p in model.backbone.parameters():
+    for p in list(model.backbone.parameters()) + (list(model.fusion.parameters()) if fused else []):
         p.requires_grad = False
-    if fused:
-        for p in model.fusion.parameters():
-            p.requires_grad = False
     return model, cfg
 
 
