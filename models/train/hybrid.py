@@ -3,7 +3,9 @@
 from the converted (QCFS, ON/OFF) network and train it *as an SNN*, through its T steps, with a
 surrogate gradient (backpropagation through time), so that the time-stepped network's readouts match
 NanoTrack v2's own outputs (the teacher: cls logits and log reg distances, MSE, as compose_ban.py and
-on_off.py distil), with a firing-rate regulariser.
+on_off.py distil; with --target ann, the base model's own QCFS ANN's outputs instead), with a
+firing-rate regulariser. With --part head only the head learns: the backbone's spike trains are fixed
+inputs (no gradients through them), a fraction of the cost of a step.
 
     python models/train/hybrid.py --timesteps 16 --steps 600 -o models/.cache/hybrid16
 
@@ -18,6 +20,7 @@ Data: the pre-crop cache of the training split of models/split.json (built with 
 validation split's cache (--val-cache). Seeded; resumable from <work>/<name>.pt.
 """
 import argparse
+import copy
 import json
 import os
 import sys
@@ -78,6 +81,16 @@ def main():
                     help="signed neurons with memory (stepped.memory_steps; the model's snn.neuron = memory)")
     ap.add_argument('--readout-from', type=int, default=None,
                     help="the first clock step the readouts average (default: the base model's snn.readout_from)")
+    ap.add_argument('--part', choices=('all', 'head'), default='all',
+                    help="what learns: the whole network, or the head only (the backbone, its calibration "
+                         "included, frozen and run without gradients: its spike trains are fixed inputs, "
+                         "so a step costs a fraction; the template pass is fixed either way)")
+    ap.add_argument('--target', choices=('teacher', 'ann'), default='teacher',
+                    help="what the readouts learn to match: NanoTrack v2's outputs, or the base model's own QCFS "
+                         "ANN (a frozen copy: self-distillation, the gap the conversion left)")
+    ap.add_argument('--train-cache', default=None,
+                    help='a pre-crop cache to train on instead of <work>/train.npz (e.g. calibrate.py\'s '
+                         'calib.npz: every 10th frame of the training split)')
     ap.add_argument('--frames', type=int, default=None, help='frames per sequence in the cache (smoke)')
     ap.add_argument('--eval-batches', type=int, default=4)
     ap.add_argument('--seed', type=int, default=0)
@@ -91,9 +104,10 @@ def main():
     torch.manual_seed(a.seed)
     os.makedirs(a.work, exist_ok=True)
     tr_names, va_names = split()
-    tr_cache, va_cache = os.path.join(a.work, 'train.npz'), os.path.join(a.work, 'val.npz')
+    tr_cache, va_cache = a.train_cache or os.path.join(a.work, 'train.npz'), os.path.join(a.work, 'val.npz')
     for names, path, every in ((tr_names, tr_cache, 2), (va_names, va_cache, 3)):
         if not os.path.exists(path):
+            assert path != a.train_cache, f'--train-cache {path} does not exist'
             build_cache(names, path, every, a.frames)
     model, cfg = make_default_fixture.load(a.base)
     T = a.timesteps
@@ -102,14 +116,36 @@ def main():
     if a.no_fusion and hasattr(model, 'fusion'):
         del model.fusion
         cfg['architecture'].pop('fusion', None)
-    ref = compose_ban.teacher(a)
+    if a.target == 'teacher':
+        ref = compose_ban.teacher(a)
+    else:
+        ann = copy.deepcopy(model).eval()
+        for p in ann.parameters():
+            p.requires_grad = False
+
+        def ref(z, x):
+            return ann.ban_head(ann.backbone(z), ann.backbone(x))
     pairs = data.Pairs(tr_cache, seed=a.seed + 7)
     names = stepped.names_of(model)
 
     def forward(z, zm, x, xm, grad, stats=None):
+        if a.part == 'head':
+            return head_forward(z, x, grad, stats)
         return stepped.track_steps(model, z, x, T, cfg['snn'].get('v_init', 0.5), grad, stats,
                                    zm if hasattr(model, 'fusion') else None, xm, memory=a.memory,
                                    template_grad=False, readout_from=readout_from)
+
+    def head_forward(z, x, grad, stats):
+        # the backbone's spike trains (template and search) and the template kernels as fixed inputs;
+        # the search pass's head runs with gradients (stepped.track_steps' rules, split at the head)
+        v_init = cfg['snn'].get('v_init', 0.5)
+        sz, sx = stats if isinstance(stats, tuple) else (stats, stats)
+        with torch.no_grad():
+            ck = stepped.Clock(T, v_init, False, sz, names, a.memory, 1, readout_from)
+            K = stepped.kernels_steps(model.ban_head, stepped.backbone_steps(model.backbone, z, ck), ck)
+            xs = stepped.backbone_steps(model.backbone, x, stepped.Clock(T, v_init, False, None, names, a.memory))
+        cx = stepped.Clock(T, v_init, grad, sx, names, a.memory, 1, readout_from)
+        return stepped.ban_steps(model.ban_head, K, xs, cx)
 
     def centre(x):
         o = (x.shape[-1] - a.search) // 2
@@ -139,10 +175,16 @@ def main():
     if hasattr(model, 'fusion'):
         for p in model.fusion.parameters():
             p.requires_grad = False
-    thetas = [p for n, p in model.named_parameters() if n.endswith('.theta')]
+    if a.part == 'head':
+        for p in model.backbone.parameters():
+            p.requires_grad = False
+        for corr in (model.ban_head.corr_pw_cls, model.ban_head.corr_pw_reg):
+            # the template side runs without gradients: its kernels stay as converted
+            for p in list(corr.conv_kernel.parameters()) + list(corr.q_kernel.parameters()):
+                p.requires_grad = False
+    # what learns is what the freezing above left trainable (the thresholds at their own rate)
+    thetas = [p for n, p in model.named_parameters() if p.requires_grad and n.endswith('.theta')]
     rest = [p for n, p in model.named_parameters() if p.requires_grad and not n.endswith('.theta')]
-    for p in thetas:
-        p.requires_grad = True
     st = train.Stage(name, a.work, {'model': model}, [{'params': rest, 'lr': a.lr}, {'params': thetas, 'lr': a.theta_lr}],
                      a.steps, a.lr, every=25)
     rng = np.random.default_rng(a.seed + 7)

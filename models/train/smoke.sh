@@ -26,10 +26,26 @@ test "$(wc -l < "$work/ban_boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.tx
 # hybrid conversion: the time-stepped SNN trained through its steps (memory neurons, no fusion)
 "$PY" models/train/hybrid.py --work "$work/hybrid" --base models/default --timesteps 2 --steps 2 --batch 2 --search 191 \
   --frames 6 --eval-batches 1 --memory --no-fusion -o "$work/hybrid_model" | tail -1
+# the head alone trained through the steps (--part head) towards the base's own QCFS ANN (--target
+# ann): the backbone, the template side and the calibration stay the base's, tensor for tensor
+"$PY" models/train/hybrid.py --work "$work/hybrid" --base models/default --timesteps 2 --steps 2 --batch 2 --search 191 \
+  --frames 6 --eval-batches 1 --memory --no-fusion --part head --target ann --name head -o "$work/hybrid_head" | tail -1
+"$PY" - models/default.safetensors "$work/hybrid_head.safetensors" <<'PYEOF'
+import sys
+from safetensors.numpy import load_file
+a, b = (load_file(p) for p in sys.argv[1:])
+assert set(a) == set(b), set(a) ^ set(b)
+fixed = [k for k in a if k.startswith('backbone.') or 'kernel' in k or k.startswith('snn.bias.')
+         or (k.startswith('snn.threshold.') and not k.startswith('snn.threshold.ban_head.'))]
+assert all((a[k] == b[k]).all() for k in fixed), [k for k in fixed if not (a[k] == b[k]).all()]
+moved = [k for k in a if k.startswith('ban_head.') and not (a[k] == b[k]).all()]
+assert moved, 'the head did not learn'
+print(f'smoke: hybrid --part head kept {len(fixed)} tensors and moved {len(moved)} of the head')
+PYEOF
 # bias calibration of the time-stepped schedule (calibrate.py), on the hybrid smoke's validation cache
 "$PY" models/train/calibrate.py --work "$work/hybrid" --base models/default --timesteps 2 --pairs 2 --val-batches 1 \
   --frames 20 -o "$work/calibrated" | tail -1
-for m in on_off on_off8 kd_rpn hybrid_model calibrated; do
+for m in on_off on_off8 kd_rpn hybrid_model hybrid_head calibrated; do
   target/release/spiketrack track "$seq" --model "$work/$m.safetensors" --timesteps 2 --output "$work/${m}_boxes.txt" | tail -1
   test "$(wc -l < "$work/${m}_boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.txt")"
 done
