@@ -36,10 +36,12 @@ node tests/web/record_parity.cjs target/release/spiketrack
 # under Node with the others; the CLI's listen subcommand natively = node:wasi = wasmtime, bad
 # inputs named
 cargo build -q --release --target wasm32-wasip1 -p spiketrack-cli
-SPIKETRACK_WASM=$PWD/target/wasm32-wasip1/release/spiketrack.wasm cargo test -p spiketrack-cli --test listen
+# (`--workspace --test X` reuses the build of `cargo test --workspace` above: `-p spiketrack-cli`
+# alone resolves other dependency features and compiles the core crate again, ~1.5 min on 2 cores)
+SPIKETRACK_WASM=$PWD/target/wasm32-wasip1/release/spiketrack.wasm cargo test --workspace --test listen
 # the robot command (one Session: video, audio, detector, tracker, rosbridge) natively = node:wasi =
 # wasmtime, and natively over a websocket with odometry
-SPIKETRACK_WASM=$PWD/target/wasm32-wasip1/release/spiketrack.wasm cargo test -p spiketrack-cli --test robot
+SPIKETRACK_WASM=$PWD/target/wasm32-wasip1/release/spiketrack.wasm cargo test --workspace --test robot
 # the page's listening path in headless Chromium with a fake microphone (needs web/pkg and the gateway)
 cargo build -q --release -p spiketrack-gateway
 node tests/web/audio_e2e.mjs target/release/spiketrack-gateway target/e2e-audio

@@ -15,7 +15,9 @@ WASM=target/wasm32-wasip1/release/spiketrack.wasm
 
 # the CLI tests of the bounds (issue items 12-15) again, each case natively, under node:wasi and
 # under wasmtime: exit 1 with the bound in the message, no abort, panic or trap
-SPIKETRACK_WASM=$PWD/$WASM cargo test -q -p spiketrack-cli --test cli -- \
+# (--workspace --test: the build of `cargo test --workspace` is reused; `-p spiketrack-cli` alone
+# resolves other dependency features and compiles the core crate again)
+SPIKETRACK_WASM=$PWD/$WASM cargo test -q --workspace --test cli -- \
   absurd_counts event_rates ground_truth_lines frame_sizes detect_finds_people
 echo "ok: bounds and ground-truth checks natively, under node:wasi and under wasmtime"
 
