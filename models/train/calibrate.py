@@ -150,11 +150,7 @@ def main():
     torch.set_num_threads(a.threads)
     torch.manual_seed(a.seed)
     os.makedirs(a.work, exist_ok=True)
-    tr_names, va_names = hybrid.split()
-    cal_cache, va_cache = os.path.join(a.work, 'calib.npz'), os.path.join(a.work, 'val.npz')
-    for names, path, every in ((tr_names, cal_cache, 10), (va_names, va_cache, 3)):
-        if not os.path.exists(path):
-            hybrid.build_cache(names, path, every, a.frames)
+    cal_cache, va_cache = hybrid.calibration_caches(a.work, a.frames)
     model, cfg = make_default_fixture.load(a.base)
     T = a.timesteps or cfg['snn'].get('timesteps', 16)
     memory = cfg['snn'].get('neuron') == 'memory'

@@ -57,6 +57,17 @@ def build_cache(names, path, step, frames=None, log=print):
     data.build_cache(seqs, path, step=step, limit=frames, log=log)
 
 
+def calibration_caches(work, frames=None):
+    """<work>/calib.npz (every 10th frame of the training split) and <work>/val.npz (every 3rd of the
+    validation split), built when missing: the caches of calibrate.py and sparsify.py."""
+    tr_names, va_names = split()
+    cal_cache, va_cache = os.path.join(work, 'calib.npz'), os.path.join(work, 'val.npz')
+    for names, path, every in ((tr_names, cal_cache, 10), (va_names, va_cache, 3)):
+        if not os.path.exists(path):
+            build_cache(names, path, every, frames)
+    return cal_cache, va_cache
+
+
 def loss_fn(c, r, rc, rr):
     return F.mse_loss(c, rc) + F.mse_loss(torch.log(r), torch.log(rr))
 

@@ -45,7 +45,17 @@ PYEOF
 # bias calibration of the time-stepped schedule (calibrate.py), on the hybrid smoke's validation cache
 "$PY" models/train/calibrate.py --work "$work/hybrid" --base models/default --timesteps 2 --pairs 2 --val-batches 1 \
   --frames 20 -o "$work/calibrated" | tail -1
-for m in on_off on_off8 kd_rpn hybrid_model hybrid_head calibrated; do
+# firing-rate regularisation at the QCFS level (sparsify.py): a strong penalty must lower the
+# expected search-pass ACs on the held-out pairs within 2 steps
+"$PY" models/train/sparsify.py --work "$work/hybrid" --base models/default --steps 2 --batch 2 --eval-batches 1 \
+  --rate-reg 5 --theta-lr 0.05 --frames 20 -o "$work/sparse" | tail -2
+"$PY" - "$work/sparse.json" <<'PYEOF'
+import json, sys
+r = json.load(open(sys.argv[1]))['provenance']['sparsify_held_out']['expected_acs_ratio']
+assert r < 1, f'the rate penalty did not lower the expected ACs: {r}'
+print(f'smoke: sparsify.py lowered the expected ACs to {r} of the base')
+PYEOF
+for m in on_off on_off8 kd_rpn hybrid_model hybrid_head calibrated sparse; do
   target/release/spiketrack track "$seq" --model "$work/$m.safetensors" --timesteps 2 --output "$work/${m}_boxes.txt" | tail -1
   test "$(wc -l < "$work/${m}_boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.txt")"
 done
