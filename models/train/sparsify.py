@@ -12,13 +12,14 @@ v2 with --target teacher) while its search pass emits fewer synaptic events:
 with fan_out(s) the synapses a spike of s reaches (out_channels / groups * k^2 for each Conv2d that
 takes s's output; the template's cells for the search features that the pixel-wise correlation
 reads; 0 for the template side, which runs once per sequence), ACs_0 the base's value on the first
-held-out batch (a scale only), and lambda = --rate-reg. Floor has a straight-through gradient, so the penalty pulls each
-site's input down (d n / d a = L / theta) and its threshold up (d n / d theta = -|a| L / theta^2).
+held-out batch (a scale only), and lambda = --rate-reg. Floor has a straight-through gradient, so
+the penalty pulls each site's input down (d n / d a = L / theta) and its threshold up
+(d n / d theta = -|a| L / theta^2).
 Unlike hybrid.py's regulariser (mean spikes per neuron and step of the time-stepped network, through
 T steps with a surrogate gradient) a step costs one ANN pass; the memory neurons of the time-stepped
 schedule fire about these counts plus their take-backs.
 
-    python models/train/sparsify.py --base models/default --rate-reg 0.5 --steps 300 -o OUT
+    python models/train/sparsify.py --base models/default --rate-reg 0.3 --steps 300 -o OUT
     python models/train/calibrate.py --base OUT --kind bias --pairs 16 --iters 2 --rounds 2 -o OUT_cal
 
 The export drops the base's time-stepped calibration (snn.bias.*: fitted to the old weights); run
@@ -115,7 +116,7 @@ def main():
     ap.add_argument('--weights', default=os.path.join(MODELS, '..', '..', 'shared', 'weights'))
     ap.add_argument('--target', choices=('ann', 'teacher'), default='ann',
                     help="the outputs to keep: the base's own QCFS ANN (a frozen copy) or NanoTrack v2's")
-    ap.add_argument('--rate-reg', type=float, default=0.5, help='lambda: the weight of ACs / ACs_0')
+    ap.add_argument('--rate-reg', type=float, default=0.3, help='lambda: the weight of ACs / ACs_0')
     ap.add_argument('--steps', type=int, default=300)
     ap.add_argument('--batch', type=int, default=8)
     ap.add_argument('--lr', type=float, default=5e-5)
