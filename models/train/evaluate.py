@@ -14,7 +14,8 @@ computes mean IoU here (same box convention: 0-based x, y, w, h). fps = frames /
 (our per-frame `ms.total`; the peers' update time). Energy per frame from the `--json` op counts:
 4.6 pJ x MACs + 0.9 pJ x (synaptic ACs + membrane updates). The validation sequences may live in
 ../shared/data/sequences or ../shared/data/train_extra/sequences (models/split.json).
-Writes <out>/results.json and <out>/table.md and prints the table.
+Writes <out>/results.json and <out>/table.md (the table, then the success AUC of every run on every
+sequence, for paired comparisons) and prints them. --sequences runs a subset of the split (a smoke).
 """
 import argparse
 import json
@@ -42,6 +43,9 @@ def iou(a, b):
 def val_folder(out, names, root):
     d = os.path.join(out, 'sequences')
     os.makedirs(d, exist_ok=True)
+    for n in os.listdir(d):  # an earlier run's links to other sequences (--sequences)
+        if n not in names and os.path.islink(os.path.join(d, n)):
+            os.unlink(os.path.join(d, n))
     for n in names:
         link = os.path.join(d, n)
         if not os.path.exists(link):
@@ -142,11 +146,18 @@ def main():
     ap.add_argument('--only', default=None,
                     help='comma-separated subset of our runs: ann, snn (the time-stepped T of --timesteps), '
                          'layerwise, rgb_only (default: all)')
+    ap.add_argument('--sequences', default=None,
+                    help='comma-separated subset of the validation split (a smoke; the table says which)')
     ap.add_argument('--reuse', action='store_true',
                     help="keep our results of an earlier run in --out (each run's stats.json) instead of tracking again")
     a = ap.parse_args()
     split = json.load(open(os.path.join(ROOT, 'models', 'split.json')))
-    seqs = val_folder(a.out, split['validation'], a.data)
+    names = split['validation']
+    if a.sequences:
+        names = a.sequences.split(',')
+        unknown = sorted(set(names) - set(split['validation']))
+        assert not unknown, f'not in the validation split: {unknown}'
+    seqs = val_folder(a.out, names, a.data)
     cfg = json.load(open(a.model[:-len('.safetensors')] + '.json'))
     T = cfg['snn']['timesteps']
     ts = [int(t) for t in a.timesteps.split(',')] if a.timesteps else [T]
@@ -177,16 +188,23 @@ def main():
     rows, results = [], {}
     for name in dirs:
         m = scores[name]['otb_mean']
-        r = {'auc': m['auc'], 'precision_20': m['precision_20'], 'mean_iou': mean_iou(seqs, dirs[name]), **extra[name]}
+        per = {q['sequence']: q['otb']['auc'] for q in scores[name]['sequences']}
+        r = {'auc': m['auc'], 'precision_20': m['precision_20'], 'mean_iou': mean_iou(seqs, dirs[name]), **extra[name],
+             'auc_per_sequence': per}
         results[name] = r
         e = (f"{r['macs'] / 1e6:.1f} M / {r['acs'] / 1e6:.1f} M / {r['membrane_updates'] / 1e6:.1f} M / "
              f"{r['joules'] * 1e3:.3f} mJ") if 'macs' in r else '-'
         rows.append(f"| {label[name]} | {r['auc']:.3f} | {r['precision_20']:.3f} | {r['mean_iou']:.3f} | {r['fps']:.0f} | {e} |")
-    frames = sum(len(os.listdir(os.path.join(seqs, s, 'img'))) for s in os.listdir(seqs))
-    table = '\n'.join([f"Validation split: {len(split['validation'])} sequences, {frames} frames ({', '.join(split['validation'])}).", '',
+    frames = sum(len(os.listdir(os.path.join(seqs, s, 'img'))) for s in names)
+    what = 'Validation split' if names == split['validation'] else 'A subset of the validation split'
+    # success AUC per sequence, one column per run (a paired comparison: which sequences moved)
+    per_seq = ['| sequence | ' + ' | '.join(label[n] for n in dirs) + ' |', '|---' * (len(dirs) + 1) + '|']
+    per_seq += [f'| {q} | ' + ' | '.join(f"{results[n]['auc_per_sequence'].get(q, float('nan')):.3f}" for n in dirs) + ' |'
+                for q in sorted(names)]
+    table = '\n'.join([f"{what}: {len(names)} sequences, {frames} frames ({', '.join(names)}).", '',
                        '| tracker | success AUC | precision@20 | mean IoU | fps | MACs / ACs / membrane updates / energy per frame |',
-                       '|---|---|---|---|---|---|'] + rows)
-    json.dump({'model': cfg['name'], 'results': results, 'validation': split['validation']},
+                       '|---|---|---|---|---|---|'] + rows + ['', 'Success AUC per sequence:', ''] + per_seq)
+    json.dump({'model': cfg['name'], 'results': results, 'validation': names},
               open(os.path.join(a.out, 'results.json'), 'w'), indent=1)
     open(os.path.join(a.out, 'table.md'), 'w').write(table + '\n')
     print(table)

@@ -81,4 +81,17 @@ for x, y in zip(a, b):
     assert x['best_idx'] == y['best_idx'] and max(abs(u - v) for u, v in zip(x['bbox'], y['bbox'])) < 3, (x, y)
 print('smoke: the time-stepped fixture regenerates (%d steps)' % len(a))
 PYEOF
+# the validation table's script (evaluate.py) on one validation sequence: the shipped file as an ANN
+# and time-stepped at T = 2, scored by `spiketrack eval`, with the per-sequence table
+"$PY" models/train/evaluate.py --sequences OTB_Man --only ann,snn --timesteps 2 --no-peers --out "$work/eval" | tail -3
+"$PY" - "$work/eval/results.json" <<'PYEOF'
+import json, sys
+r = json.load(open(sys.argv[1]))['results']
+assert set(r) == {'ours_ann', 'ours_snn_t2'}, set(r)
+for name, v in r.items():
+    assert abs(v['auc'] - v['auc_per_sequence']['OTB_Man']) < 1e-9, (name, v)
+assert r['ours_ann']['auc'] > 0.7, r['ours_ann']  # the ANN tracks OTB_Man (0.810 when written)
+assert r['ours_snn_t2']['acs'] > 0 and r['ours_ann']['acs'] == 0, r
+print(f"smoke: evaluate.py on OTB_Man: ANN {r['ours_ann']['auc']:.3f}, time-stepped T = 2 {r['ours_snn_t2']['auc']:.3f}")
+PYEOF
 echo "model pipeline smoke: ok"
