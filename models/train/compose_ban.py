@@ -26,6 +26,7 @@ import data  # noqa: E402
 import mobilenet_v3  # noqa: E402
 import nanotrack_ban  # noqa: E402
 import nets  # noqa: E402
+import train  # noqa: E402
 from mobilenet_v3 import QCFS  # noqa: E402
 
 # NanoTrack v2's tracking hyper-parameters (its configv2.yaml): the head was trained for them
@@ -132,10 +133,7 @@ def fine_tune(a, model, ref, pairs):
     thetas = [p for n, p in model.named_parameters() if n.endswith('.theta')]
     rest = [p for n, p in model.named_parameters() if p.requires_grad and not n.endswith('.theta')]
     opt = torch.optim.Adam([{'params': rest, 'lr': 1e-4}, {'params': thetas, 'lr': 5e-3}])
-    model.train()
-    for m in model.modules():
-        if isinstance(m, nn.BatchNorm2d):
-            m.eval()
+    train.train_keeping_bn_statistics(model)
     for step in range(a.steps):
         z, _, x, _ = (torch.from_numpy(v) for v in pairs.sample(a.batch)[:4])
         with torch.no_grad():

@@ -201,10 +201,7 @@ def main():
     rng = np.random.default_rng(a.seed + 7)
 
     def step(i):
-        model.train()
-        for m in model.modules():
-            if isinstance(m, nn.BatchNorm2d):
-                m.eval()
+        train.train_keeping_bn_statistics(model)
         z, zm, x, xm = (torch.from_numpy(v) for v in pairs.sample(a.batch)[:4])
         x, xm = centre(x), centre(xm)
         with torch.no_grad():

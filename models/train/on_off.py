@@ -20,7 +20,6 @@ import sys
 
 import numpy as np
 import torch
-import torch.nn as nn
 import torch.nn.functional as F
 from safetensors import safe_open
 
@@ -33,7 +32,6 @@ import make_default_fixture  # noqa: E402
 import mobilenet_v3  # noqa: E402
 import nets  # noqa: E402
 import train  # noqa: E402
-from mobilenet_v3 import QCFS  # noqa: E402
 
 
 def forward(model, z, zm, x, xm):
@@ -113,10 +111,7 @@ def main():
     print(f'{name}: held-out loss before fine-tuning {evaluate():.4f}', flush=True)
 
     def step(i):
-        model.train()
-        for m in model.modules():
-            if isinstance(m, nn.BatchNorm2d):
-                m.eval()
+        train.train_keeping_bn_statistics(model)
         z, zm, x, xm = (torch.from_numpy(v) for v in pairs.sample(a.batch)[:4])
         with torch.no_grad():
             rc, rr = ref(z, x)

@@ -184,10 +184,6 @@ def main():
     l0, t0_, n0 = evaluate()
     print(f'{a.name}: held-out (validation pairs) loss against the {a.target} {l0:.4f}, against NanoTrack v2 '
           f'{t0_:.4f}; expected search-pass ACs {n0 / 1e6:.1f} M per crop ({len(cost.fan)} sites)', flush=True)
-    for m in model.modules():
-        if isinstance(m, nn.BatchNorm2d):
-            for p in m.parameters():
-                p.requires_grad = True
     thetas = [p for n, p in model.named_parameters() if p.requires_grad and n.endswith('.theta')]
     rest = [p for n, p in model.named_parameters() if p.requires_grad and not n.endswith('.theta')]
     st = train.Stage(a.name, a.work, {'model': model}, [{'params': rest, 'lr': a.lr}, {'params': thetas, 'lr': a.theta_lr}],
@@ -195,10 +191,7 @@ def main():
     rng = np.random.default_rng(a.seed + 8)
 
     def step(i):
-        model.train()
-        for m in model.modules():
-            if isinstance(m, nn.BatchNorm2d):
-                m.eval()
+        train.train_keeping_bn_statistics(model)
         z, _, x, _ = (torch.from_numpy(v) for v in pairs.sample(a.batch)[:4])
         with torch.no_grad():
             rc, rr = ref(z, x)

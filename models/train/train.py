@@ -44,6 +44,15 @@ def log(*a):
     print(*a, flush=True)
 
 
+def train_keeping_bn_statistics(model):
+    """Training mode, but every BatchNorm2d in eval mode: its running statistics stay the base's
+    (normalised by them, not by the batch's), its affine parameters still learn."""
+    model.train()
+    for m in model.modules():
+        if isinstance(m, torch.nn.BatchNorm2d):
+            m.eval()
+
+
 class Stage:
     """A resumable training loop: `step(i)` returns a dict of losses; checkpoints every `every` steps."""
 
