@@ -11,6 +11,7 @@ network's cls/reg maps match NanoTrack v2's own on training pairs (blocks 0-5 fr
 Without --levels the export is the plain ReLU/ReLU6 network (ANN only; the engine calibrates SNN
 thresholds at init)."""
 import argparse
+import copy
 import os
 import sys
 
@@ -120,6 +121,15 @@ def teacher(a):
     """NanoTrack v2 itself (its MobileNetV3 with SE and HardSwish, and its head)."""
     ck = os.path.join(a.weights, 'nanotrack', 'pretrained', 'nanotrackv2.pth')
     return BanModel(mobilenet_v3.load_teacher(ck), nanotrack_ban.load_teacher_head(ck)).eval()
+
+
+def own_ann(model):
+    """A frozen copy of `model` run as its QCFS ANN: z, x -> (cls logits, reg distances), the target
+    of self-distillation (hybrid.py and sparsify.py with --target ann)."""
+    ann = copy.deepcopy(model).eval()
+    for p in ann.parameters():
+        p.requires_grad = False
+    return lambda z, x: ann.ban_head(ann.backbone(z), ann.backbone(x))
 
 
 def fine_tune(a, model, ref, pairs):

@@ -20,7 +20,6 @@ Data: the pre-crop cache of the training split of models/split.json (built with 
 validation split's cache (--val-cache). Seeded; resumable from <work>/<name>.pt.
 """
 import argparse
-import copy
 import json
 import os
 import sys
@@ -127,15 +126,7 @@ def main():
     if a.no_fusion and hasattr(model, 'fusion'):
         del model.fusion
         cfg['architecture'].pop('fusion', None)
-    if a.target == 'teacher':
-        ref = compose_ban.teacher(a)
-    else:
-        ann = copy.deepcopy(model).eval()
-        for p in ann.parameters():
-            p.requires_grad = False
-
-        def ref(z, x):
-            return ann.ban_head(ann.backbone(z), ann.backbone(x))
+    ref = compose_ban.teacher(a) if a.target == 'teacher' else compose_ban.own_ann(model)
     pairs = data.Pairs(tr_cache, seed=a.seed + 7)
     names = stepped.names_of(model)
 

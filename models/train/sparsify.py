@@ -29,7 +29,6 @@ train_extra included; val.npz: the validation split, held-out loss and counts on
 stay the base's. Seeded; resumable from <work>/<name>.pt.
 """
 import argparse
-import copy
 import os
 import sys
 import time
@@ -138,16 +137,8 @@ def main():
         for kind in ('snn_bias', 'snn_potential'):
             if hasattr(m, kind):
                 delattr(m, kind)
-    if a.target == 'ann':
-        ann = copy.deepcopy(model).eval()
-        for p in ann.parameters():
-            p.requires_grad = False
-
-        def ref(z, x):
-            return ann.ban_head(ann.backbone(z), ann.backbone(x))
-    else:
-        ref = compose_ban.teacher(a)
-    teacher = ref if a.target == 'teacher' else compose_ban.teacher(a)
+    teacher = compose_ban.teacher(a)
+    ref = teacher if a.target == 'teacher' else compose_ban.own_ann(model)
     cost = SpikeCost(model)
 
     def forward(z, x):
@@ -162,7 +153,7 @@ def main():
     g = data.Pairs(va_cache, seed=1234)
     held = [tuple(torch.from_numpy(v) for v in g.sample(8)[:4]) for _ in range(a.eval_batches)]
     with torch.no_grad():
-        refs = [(ref(z, x), teacher(z, x)) for z, _, x, _ in held]
+        refs = [(r, r if ref is teacher else teacher(z, x)) for z, _, x, _ in held for r in [ref(z, x)]]
         (c, r), acs0 = forward(held[0][0], held[0][2])  # learns the fan-out map
     cost.learn = False
     unmapped = sorted(n for n, f in cost.fan.items() if f == 0 and not n.endswith('q_kernel'))
