@@ -375,6 +375,18 @@ impl Tracker {
         ))
     }
 
+    /// The search crop pysot's `track` takes from `frame` when the previous box was `bbox` (its
+    /// centre, its size's context; the frame's mean colour as padding): calibration crops.
+    pub fn search_crop_for(&self, frame: &Frame<'_>, bbox: &BBox) -> Array3<f32> {
+        let (_, s_x) = self.crop_sizes((bbox.w, bbox.h));
+        get_subwindow(
+            frame,
+            Window::new(bbox.center(), round_half_even(s_x)),
+            self.model.config.tracker.instance_size,
+            pad_colour(frame.channel_mean_bgr()),
+        )
+    }
+
     /// Starts tracking the target in `bbox` on `frame` (with fusion, the motion since the frame
     /// last seen, or an empty map when none was).
     pub fn init(&mut self, frame: &Frame<'_>, bbox: BBox) -> Result<()> {

@@ -421,3 +421,45 @@ fn corrections_must_name_a_site_with_as_many_channels() {
     let e = short.validate(&th).unwrap_err().to_string();
     assert!(e.contains("1 values for 2 channels"), "{e}");
 }
+
+#[test]
+fn bias_calibration_brings_the_clock_closer_to_its_ann() {
+    // every fixture preset (random weights, max-normalised thresholds) on its own crop pair, on the
+    // clock with memory neurons; the layerwise schedule never reads the biases. Natively all three
+    // (alex 4 s, r50 20 s, mobilev2 38 s here); under wasm alex alone.
+    let all = fixtures();
+    let presets = if cfg!(target_arch = "wasm32") {
+        &all[..1]
+    } else {
+        &all[..]
+    };
+    for fx in presets {
+        let (mut model, z, x) = calibrated(fx);
+        model.config.snn.neuron = spiketrack::snn::NeuronModel::Memory;
+        let mode = Mode::snn_on(8, Schedule::TimeStepped);
+        let layerwise = Mode::snn_on(8, LAYERWISE);
+        let (before, _) = cls_err(&model, &z, &x, mode);
+        let (lw_before, _) = cls_err(&model, &z, &x, layerwise);
+        let report = model
+            .calibrate_bias(&[(z.clone(), x.clone())], mode, 4, |_| {})
+            .unwrap();
+        let (after, _) = cls_err(&model, &z, &x, mode);
+        let (lw_after, _) = cls_err(&model, &z, &x, layerwise);
+        println!(
+            "{}: {} sites, mean |channel error| {:.4} -> {:.4}; cls/loc error vs ANN {before:.4} -> {after:.4}",
+            fx.name, report.sites, report.error_before, report.error_after
+        );
+        assert!(
+            report.sites > 0 && !model.corrections.bias.is_empty(),
+            "{}",
+            fx.name
+        );
+        assert!(
+            report.error_after < 0.5 * report.error_before,
+            "{}: {report:?}",
+            fx.name
+        );
+        assert!(after < before, "{}: {before} -> {after}", fx.name);
+        assert_eq!(lw_before, lw_after, "{}", fx.name);
+    }
+}

@@ -22,8 +22,12 @@ use crate::frame::{BBox, Frame};
 use crate::model::config::SnnConfig;
 use crate::model::fastestdet::{sigmoid, FastestDet, LinearDw};
 use crate::model::Weights;
+use crate::snn::calibrate::past_horizon;
 use crate::snn::run::Quantisation;
-use crate::snn::{Calibration, Corrections, Mode, Normalisation, Runner, Thresholds};
+use crate::snn::{
+    calibrate_bias, BiasReport, Calibration, Corrections, Mode, Normalisation, Probe, Runner,
+    Schedule, SiteMeans, Thresholds,
+};
 use ndarray::Array3;
 
 /// One detected object.
@@ -201,15 +205,77 @@ impl Detector {
     }
 
     fn runner(&self) -> Result<Runner<'_>> {
+        self.runner_with(self.mode, &self.corrections)
+    }
+
+    fn runner_with<'a>(&'a self, mode: Mode, corrections: &'a Corrections) -> Result<Runner<'a>> {
         Ok(Runner::new(
-            self.mode,
+            mode,
             &self.thresholds,
             self.config.snn.v_init,
             Quantisation::default(),
         )?
         .with_neuron(self.config.snn.neuron)
         .with_readout_from(self.config.snn.readout_from)
-        .with_corrections(&self.corrections))
+        .with_corrections(corrections))
+    }
+
+    /// Bias calibration of the time-stepped schedule on preprocessed `inputs`
+    /// ([`crate::snn::calibrate`], Li et al. 2021): the ANN's outputs at every firing site, clipped
+    /// to its thresholds, are the targets; the fitted biases replace the detector's (its potential
+    /// corrections are kept); each site is corrected `iters` times. Needs the
+    /// time-stepped schedule; the ANN and the layerwise schedule never read the biases.
+    pub fn calibrate_bias(
+        &mut self,
+        inputs: &[Array3<f32>],
+        iters: usize,
+        log: impl FnMut(&str),
+    ) -> Result<BiasReport> {
+        if self.mode.schedule() != Some(Schedule::TimeStepped) {
+            return Err(Error::Config(format!(
+                "bias calibration runs the time-stepped schedule, not {}",
+                self.mode.label()
+            )));
+        }
+        if inputs.is_empty() {
+            return Err(Error::Config("bias calibration: no inputs".into()));
+        }
+        let none = Corrections::default();
+        let mut targets = Probe::new();
+        for x in inputs {
+            let mut r = self.runner_with(Mode::Ann, &none)?.with_probe(&mut targets);
+            self.net.forward(x, &mut r)?;
+        }
+        let mut fitted = Corrections {
+            bias: Default::default(),
+            potential: self.corrections.potential.clone(),
+        };
+        let measure = |c: &Corrections, horizon: Option<&[String]>| -> Result<SiteMeans> {
+            let mut probe = horizon.map_or_else(Probe::new, Probe::up_to);
+            for x in inputs {
+                let mut r = self.runner_with(self.mode, c)?.with_probe(&mut probe);
+                for step in 0..r.clock_steps() {
+                    r.begin_step(step);
+                    past_horizon(self.net.forward(x, &mut r))?;
+                }
+            }
+            Ok(probe.means)
+        };
+        let report = calibrate_bias(
+            &targets.means,
+            &self.thresholds,
+            &mut fitted,
+            iters,
+            measure,
+            log,
+        )?;
+        self.corrections = fitted;
+        Ok(report)
+    }
+
+    /// The time-stepped corrections it runs with (`snn.bias.*`, `snn.potential.*`).
+    pub fn corrections(&self) -> &Corrections {
+        &self.corrections
     }
 
     /// The raw `[5 + classes, S/16, S/16]` output map of a preprocessed input (`[3, S, S]`, BGR / 255):

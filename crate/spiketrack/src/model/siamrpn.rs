@@ -7,9 +7,14 @@ use crate::fusion::Fusion;
 use crate::model::head::{Head, HeadKernels};
 use crate::model::neck::Neck;
 use crate::model::{load_backbone, Backbone, ModelConfig, Weights};
+use crate::snn::calibrate::past_horizon;
 use crate::snn::run::Quantisation;
-use crate::snn::{Calibration, Corrections, Mode, Normalisation, Runner, Signal, Thresholds};
+use crate::snn::{
+    calibrate_bias, BiasReport, Calibration, Corrections, Mode, Normalisation, Probe, Runner,
+    Schedule, Signal, SiteMeans, Thresholds,
+};
 use ndarray::Array3;
+use std::collections::HashSet;
 
 /// A loaded SiamRPN model.
 #[derive(Debug)]
@@ -120,6 +125,10 @@ impl SiamRpn {
 
     /// A runner for this model's thresholds and conversion settings.
     pub fn runner(&self, mode: Mode) -> Result<Runner<'_>> {
+        self.runner_with(mode, &self.corrections)
+    }
+
+    fn runner_with<'a>(&'a self, mode: Mode, corrections: &'a Corrections) -> Result<Runner<'a>> {
         if let Mode::Snn { .. } = mode {
             if self.thresholds.is_empty() {
                 return Err(Error::MissingThreshold(
@@ -137,7 +146,7 @@ impl SiamRpn {
         )?
         .with_neuron(self.config.snn.neuron)
         .with_readout_from(self.config.snn.readout_from)
-        .with_corrections(&self.corrections))
+        .with_corrections(corrections))
     }
 
     /// Backbone and neck features of a crop.
@@ -234,5 +243,73 @@ impl SiamRpn {
             self.head.forward(&kernels, &xf, &mut r)?;
         }
         Ok(cal.thresholds(norm))
+    }
+
+    /// Bias calibration of the time-stepped schedule in `mode` on `(template, search)` crop pairs
+    /// ([`crate::snn::calibrate`], Li et al. 2021): the ANN's outputs at every firing site, clipped to
+    /// its thresholds (QCFS already is), are the targets; the template-only sites (those the search
+    /// pass never reaches, e.g. the head's template-kernel layers) are fitted on the template pass
+    /// and come first, every other site on the search pass, whose template kernels are recomputed
+    /// with the current biases at every pass (so the backbone's biases, fitted on search crops, also
+    /// drive the template pass). The fitted biases replace the model's (its potential corrections
+    /// are kept); each site is corrected `iters` times.
+    pub fn calibrate_bias(
+        &mut self,
+        pairs: &[(Array3<f32>, Array3<f32>)],
+        mode: Mode,
+        iters: usize,
+        log: impl FnMut(&str),
+    ) -> Result<BiasReport> {
+        if mode.schedule() != Some(Schedule::TimeStepped) {
+            return Err(Error::Config(format!(
+                "bias calibration runs the time-stepped schedule, not {}",
+                mode.label()
+            )));
+        }
+        if pairs.is_empty() {
+            return Err(Error::Config("bias calibration: no crop pairs".into()));
+        }
+        let none = Corrections::default();
+        let (mut tz, mut tx) = (Probe::new(), Probe::new());
+        for (z, x) in pairs {
+            let mut r = self.runner_with(Mode::Ann, &none)?.with_probe(&mut tz);
+            let zf = self.features(z, &mut r)?;
+            let kernels = self.head.kernels(&zf, &mut r)?;
+            let mut r = self.runner_with(Mode::Ann, &none)?.with_probe(&mut tx);
+            let xf = self.features(x, &mut r)?;
+            self.head.forward(&kernels, &xf, &mut r)?;
+        }
+        let searched: HashSet<String> = tx.means.order().iter().cloned().collect();
+        let template_only = |s: &str| !searched.contains(s);
+        let targets = SiteMeans::joined(&tz.means, &template_only, &tx.means);
+        let mut fitted = Corrections {
+            bias: Default::default(),
+            potential: self.corrections.potential.clone(),
+        };
+        let measure = |c: &Corrections, horizon: Option<&[String]>| -> Result<SiteMeans> {
+            let (mut pz, mut px) = (Probe::new(), horizon.map_or_else(Probe::new, Probe::up_to));
+            for (z, x) in pairs {
+                let mut r = self.runner_with(mode, c)?.with_probe(&mut pz);
+                let mut kernels = None;
+                for step in 0..r.clock_steps() {
+                    r.begin_step(step);
+                    let zf = self.features(z, &mut r)?;
+                    kernels = Some(self.head.kernels(&zf, &mut r)?);
+                }
+                let kernels = kernels.ok_or(Error::ZeroTimesteps)?;
+                let mut r = self.runner_with(mode, c)?.with_probe(&mut px);
+                for step in 0..r.clock_steps() {
+                    r.begin_step(step);
+                    past_horizon(
+                        self.features(x, &mut r)
+                            .and_then(|xf| self.head.forward(&kernels, &xf, &mut r)),
+                    )?;
+                }
+            }
+            Ok(SiteMeans::joined(&pz.means, &template_only, &px.means))
+        };
+        let report = calibrate_bias(&targets, &self.thresholds, &mut fitted, iters, measure, log)?;
+        self.corrections = fitted;
+        Ok(report)
     }
 }

@@ -256,6 +256,12 @@ impl Clock {
         Ok(h)
     }
 
+    /// Whether the present step counts towards the readouts (from [`Clock::readout_from`] on,
+    /// clamped to the last step).
+    pub(crate) fn in_readout(&self) -> bool {
+        self.t >= self.readout_from.min(self.steps.saturating_sub(1))
+    }
+
     /// Adds `value` to readout `site`'s sum and returns the mean over the steps so far, from
     /// [`Clock::readout_from`] on (before it: `value` itself, left out of the sum).
     pub(crate) fn readout(&mut self, site: &str, value: &StepMap) -> Result<StepMap> {

@@ -1,6 +1,7 @@
 //! The spiking side: integrate-and-fire neurons, spike trains, spiking layers, ANN-to-SNN conversion
 //! and the runner that executes a network in ANN or SNN mode.
 
+pub mod calibrate;
 pub mod clock;
 pub mod convert;
 pub mod layer;
@@ -9,6 +10,7 @@ pub mod route;
 pub mod run;
 pub mod synapse;
 
+pub use calibrate::{calibrate_bias, BiasReport, Probe, SiteMeans};
 pub use clock::Schedule;
 pub use convert::{Calibration, Corrections, Normalisation, Thresholds};
 pub use layer::{OnOffPair, SpikeTrain};

@@ -29,6 +29,7 @@
 use crate::energy::{LayerOps, OpCounts};
 use crate::error::{Error, Result};
 use crate::nn::{self, Conv2d, Pool};
+use crate::snn::calibrate::Probe;
 use crate::snn::clock::{add_per_channel, Clock, Schedule};
 use crate::snn::convert::{Calibration, Corrections, Thresholds};
 use crate::snn::layer::{
@@ -337,6 +338,8 @@ pub struct Runner<'a> {
     v_init: f32,
     quant: Quantisation,
     calibration: Option<&'a mut Calibration>,
+    /// What bias calibration records at the firing sites, and its horizon.
+    probe: Option<&'a mut Probe>,
     /// The pass's state on the global clock (time-stepped schedule).
     clock: Clock,
     /// The neurons of the firing sites on the clock.
@@ -361,6 +364,7 @@ impl<'a> Runner<'a> {
             v_init,
             quant,
             calibration: None,
+            probe: None,
             clock: Clock::new(mode.clock_steps()),
             neuron: NeuronModel::If,
             ops: OpCounts::default(),
@@ -389,6 +393,14 @@ impl<'a> Runner<'a> {
     /// Records every ANN activation into `cal` (ANN mode only).
     pub fn with_calibration(mut self, cal: &'a mut Calibration) -> Self {
         self.calibration = Some(cal);
+        self
+    }
+
+    /// Records every firing site's output into `probe` (the ANN's clipped to the site's
+    /// thresholds; on the clock the readout steps' spikes) and ends each step at its horizon
+    /// (bias calibration, [`crate::snn::calibrate`]).
+    pub fn with_probe(mut self, probe: &'a mut Probe) -> Self {
+        self.probe = Some(probe);
         self
     }
 
@@ -665,6 +677,9 @@ impl<'a> Runner<'a> {
                 if let Some(cal) = self.calibration.as_deref_mut() {
                     cal.record(site, &y.mapv(f32::abs));
                 }
+                if let Some(p) = self.probe.as_deref_mut() {
+                    p.record_value(site, &y, self.thresholds.get(site).ok(), true);
+                }
                 let neurons = 2 * y.len() as u64;
                 self.entry(site).neurons += neurons;
                 Ok(Signal::Analog(y))
@@ -679,6 +694,9 @@ impl<'a> Runner<'a> {
                         detail: format!("a layerwise current at {site} on the clock"),
                     });
                 };
+                if let Some(p) = self.probe.as_deref() {
+                    p.admit(site)?;
+                }
                 let (c, h, w) = cur.dim();
                 let th = self.site_thresholds(site, c)?;
                 let pot = self.correct(site, &mut cur)?;
@@ -696,7 +714,7 @@ impl<'a> Runner<'a> {
                         + step_population(v_off, &cur.data, -1.0, eff, &mut off);
                     self.count_step(site, 2 * n, fresh, spikes);
                 }
-                Ok(Signal::Step(StepSpikes {
+                let spikes = StepSpikes {
                     c,
                     h,
                     w,
@@ -704,7 +722,11 @@ impl<'a> Runner<'a> {
                     on,
                     off,
                     scale: th.to_vec(),
-                }))
+                };
+                if let Some(p) = self.probe.as_deref_mut() {
+                    p.record_spikes(site, &spikes, self.clock.in_readout());
+                }
+                Ok(Signal::Step(spikes))
             }
             Mode::Snn { .. } => {
                 let negated = match &current {
@@ -749,6 +771,9 @@ impl<'a> Runner<'a> {
                 if let Some(cal) = self.calibration.as_deref_mut() {
                     cal.record(site, &y);
                 }
+                if let Some(p) = self.probe.as_deref_mut() {
+                    p.record_value(site, &y, self.thresholds.get(site).ok(), false);
+                }
                 let neurons = y.len() as u64;
                 let e = self.entry(site);
                 e.neurons += neurons;
@@ -764,6 +789,9 @@ impl<'a> Runner<'a> {
                         detail: format!("a layerwise current at {site} on the clock"),
                     });
                 };
+                if let Some(p) = self.probe.as_deref() {
+                    p.admit(site)?;
+                }
                 let (c, h, w) = cur.dim();
                 let th = self.site_thresholds(site, c)?;
                 let pot = self.correct(site, &mut cur)?;
@@ -780,7 +808,7 @@ impl<'a> Runner<'a> {
                     let spikes = step_population(v, &cur.data, 1.0, eff, &mut on);
                     self.count_step(site, n, fresh, spikes);
                 }
-                Ok(Signal::Step(StepSpikes {
+                let spikes = StepSpikes {
                     c,
                     h,
                     w,
@@ -788,7 +816,11 @@ impl<'a> Runner<'a> {
                     on,
                     off,
                     scale: th.to_vec(),
-                }))
+                };
+                if let Some(p) = self.probe.as_deref_mut() {
+                    p.record_spikes(site, &spikes, self.clock.in_readout());
+                }
+                Ok(Signal::Step(spikes))
             }
             Mode::Snn { timesteps, .. } => {
                 let th = self.thresholds.get(site)?;
