@@ -1,11 +1,12 @@
-//! `spiketrack detect`: the spiking FastestDet on images (one line per image), and `--calibrate`,
-//! which writes the detector's weights with SNN thresholds calibrated on the given images.
+//! `spiketrack detect`: the spiking FastestDet on images (one line per image); `--calibrate`,
+//! which writes the detector's weights with SNN thresholds calibrated on the given images, and
+//! `--calibrate-bias`, which writes them with the time-stepped schedule's bias calibration.
 use crate::source;
 use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
 use spiketrack::detect::{Detector, DetectorConfig};
 use spiketrack::model::fastestdet::LinearDw;
-use spiketrack::model::weights::{Tensor, Weights, THRESHOLD_PREFIX};
+use spiketrack::model::weights::{Tensor, Weights, BIAS_PREFIX, THRESHOLD_PREFIX};
 use spiketrack::snn::Normalisation;
 use spiketrack::Mode;
 use std::collections::BTreeMap;
@@ -50,6 +51,16 @@ pub struct DetectArgs {
     /// normalisation).
     #[arg(long)]
     pub percentile: Option<f32>,
+    /// Instead of detecting: fit the time-stepped schedule's bias calibration (Li et al. 2021, one
+    /// bias current per channel at every firing site, site by site against the ANN's outputs) on
+    /// the input images at the model's T (or --timesteps), and write the weights with these
+    /// `snn.bias.*` tensors (in place of any it had) to this .safetensors file.
+    #[arg(long)]
+    pub calibrate_bias: Option<PathBuf>,
+    /// With --calibrate-bias: corrections per site (in consecutive passes, each with the upstream
+    /// sites' latest biases).
+    #[arg(long, default_value_t = 4)]
+    pub iters: usize,
 }
 
 /// The model's JSON and weights bytes.
@@ -135,6 +146,9 @@ pub fn run(args: DetectArgs) -> Result<()> {
         // every site the SNN may use (the ON/OFF pairs' too) is recorded
         cfg.linear_dw = LinearDw::OnOff;
         return calibrate(&args, cfg, &weights, &images, out);
+    }
+    if let Some(out) = &args.calibrate_bias {
+        return calibrate_bias(&args, cfg, &weights, &images, out);
     }
     let m = mode(&args, &cfg)?;
     let class =
@@ -262,6 +276,60 @@ fn calibrate(
         "calibrated {} sites on {} images ({norm:?}) -> {}",
         th.0.len(),
         inputs.len(),
+        out.display()
+    );
+    Ok(())
+}
+
+/// `--calibrate-bias`: the detector in the requested time-stepped mode, its biases fitted on
+/// `images`, written with the other tensors unchanged.
+fn calibrate_bias(
+    args: &DetectArgs,
+    cfg: DetectorConfig,
+    weights: &[u8],
+    images: &[PathBuf],
+    out: &Path,
+) -> Result<()> {
+    let m = mode(args, &cfg)?;
+    let mut det = Detector::load(cfg, weights, m)?;
+    let mut inputs = Vec::new();
+    for p in images {
+        let img = source::load_image(p)?;
+        inputs.push(det.preprocess(&img.view()?)?);
+    }
+    let t0 = std::time::Instant::now();
+    let report = det.calibrate_bias(&inputs, args.iters, |line| {
+        eprintln!("calibrate-bias: {line}")
+    })?;
+    let mut tensors = BTreeMap::new();
+    let mut parsed = Weights::from_safetensors(weights)?;
+    let names: Vec<String> = parsed.remaining().map(str::to_string).collect();
+    for name in names {
+        if !name.starts_with(BIAS_PREFIX) {
+            let t = parsed.take_any(&name)?;
+            tensors.insert(name, t);
+        }
+    }
+    for (site, v) in &det.corrections().bias {
+        tensors.insert(
+            format!("{BIAS_PREFIX}{site}"),
+            Tensor {
+                shape: vec![v.len()],
+                data: v.clone(),
+            },
+        );
+    }
+    std::fs::write(out, Weights::to_safetensors(&tensors)?)
+        .with_context(|| format!("cannot write {}", out.display()))?;
+    eprintln!(
+        "bias-calibrated {} sites on {} images ({}) in {} passes, {:.0} s: mean |channel error| {:.3e} -> {:.3e}; -> {}",
+        report.sites,
+        inputs.len(),
+        m.label(),
+        report.passes,
+        t0.elapsed().as_secs_f64(),
+        report.error_before,
+        report.error_after,
         out.display()
     );
     Ok(())

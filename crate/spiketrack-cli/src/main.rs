@@ -1,6 +1,7 @@
 //! `spiketrack`: the tracker on the command line, native and under WASI (wasm32-wasip1), from one
 //! source. Under WASI, files are reached through the runtime's preopened folders.
 mod bench;
+mod calibrate;
 mod detect;
 mod eval;
 mod listen;
@@ -154,6 +155,10 @@ enum Command {
     /// Detect objects (FastestDet, as an SNN or an ANN) in an image or a folder of images: boxes,
     /// scores, classes, energy and op counts per image.
     Detect(detect::DetectArgs),
+    /// Fit the time-stepped schedule's bias calibration of a tracker model (one bias current per
+    /// channel at every firing site, site by site against its ANN) on crop pairs of sequences with
+    /// ground truth; writes a new model pair.
+    Calibrate(calibrate::CalibrateArgs),
     /// The whole robot loop on an edge box: Y4M video, the array's audio, a rosbridge gateway;
     /// wake, turn, detect, track, follow, hold at the stop distance; zero when lost or on errors.
     Robot(robot::RobotArgs),
@@ -225,5 +230,6 @@ fn run(cli: Cli) -> Result<()> {
         Command::Listen(args) => listen::run(args),
         Command::Robot(args) => robot::run(args),
         Command::Detect(args) => detect::run(args),
+        Command::Calibrate(args) => calibrate::run(args),
     }
 }

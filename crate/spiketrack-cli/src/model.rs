@@ -16,25 +16,49 @@ const DEFAULT: Option<(&str, &[u8])> = None;
 
 /// Reads the model at `path` (either file of the pair; the other is found by its extension).
 pub fn load(path: Option<&Path>) -> Result<SiamRpn> {
-    let (json, weights) = match path {
+    let f = read(path)?;
+    let cfg = ModelConfig::from_json(&f.json).map_err(|e| anyhow!("{}: {e}", f.json_name))?;
+    SiamRpn::load(cfg, &f.weights).map_err(|e| anyhow!("{}: {e}", f.weights_name))
+}
+
+/// A model's two files as read, with the names its messages give them.
+pub struct ModelFiles {
+    pub json: String,
+    pub weights: Vec<u8>,
+    pub json_name: String,
+    pub weights_name: String,
+}
+
+/// The model pair at `path`, or the embedded default.
+pub fn read(path: Option<&Path>) -> Result<ModelFiles> {
+    match path {
         Some(p) => {
             let json_path = p.with_extension("json");
             let weights_path = p.with_extension("safetensors");
             let json = std::fs::read_to_string(&json_path)
                 .with_context(|| format!("cannot read the model config {}", json_path.display()))?;
-            let weights = std::fs::read(&weights_path)
-                .with_context(|| format!("cannot read the model weights {}", weights_path.display()))?;
-            let cfg = ModelConfig::from_json(&json)
-                .map_err(|e| anyhow!("{}: {e}", json_path.display()))?;
-            return SiamRpn::load(cfg, &weights)
-                .map_err(|e| anyhow!("{}: {e}", weights_path.display()));
+            let weights = std::fs::read(&weights_path).with_context(|| {
+                format!("cannot read the model weights {}", weights_path.display())
+            })?;
+            Ok(ModelFiles {
+                json,
+                weights,
+                json_name: json_path.display().to_string(),
+                weights_name: weights_path.display().to_string(),
+            })
         }
-        None => DEFAULT.ok_or_else(|| {
-            anyhow!("no default model is built into this binary (models/default.* was absent at build time); pass --model PATH")
-        })?,
-    };
-    let cfg = ModelConfig::from_json(json).map_err(|e| anyhow!("embedded default model: {e}"))?;
-    SiamRpn::load(cfg, weights).map_err(|e| anyhow!("embedded default model: {e}"))
+        None => {
+            let (j, w) = DEFAULT.ok_or_else(|| {
+                anyhow!("no default model is built into this binary (models/default.* was absent at build time); pass --model PATH")
+            })?;
+            Ok(ModelFiles {
+                json: j.to_string(),
+                weights: w.to_vec(),
+                json_name: "embedded default model".into(),
+                weights_name: "embedded default model".into(),
+            })
+        }
+    }
 }
 
 /// The mode from the command line: `ann`, or `snn[:SCHEDULE]` with `timesteps` (default: the

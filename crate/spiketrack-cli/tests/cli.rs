@@ -1163,3 +1163,156 @@ fn detect_finds_people_and_fails_cleanly() {
         fails_cleanly(rt, &o, "timesteps");
     }
 }
+
+/// The tensor names of a safetensors file (its JSON header).
+fn tensor_names(p: &Path) -> Vec<String> {
+    let b = std::fs::read(p).unwrap();
+    let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+    let h: serde_json::Value = serde_json::from_slice(&b[8..8 + n]).unwrap();
+    h.as_object()
+        .unwrap()
+        .keys()
+        .filter(|k| *k != "__metadata__")
+        .cloned()
+        .collect()
+}
+
+#[test]
+fn bias_calibration_writes_models_that_run_and_refuses_bad_requests() {
+    // the tracker: the fixture preset (no thresholds: it gets them from the same pairs) on the
+    // fixture sequence, T = 4, 2 pairs (frames 3 and 6 against frame 0)
+    let seq = otb_sequence("calibrate", &MAN_GT);
+    let dir = tmp("calibrate-out");
+    let out = dir.join("cal");
+    let o = run(&[
+        "calibrate",
+        seq.to_str().unwrap(),
+        "--model",
+        &model(),
+        "--timesteps",
+        "4",
+        "--every",
+        "3",
+        "--pairs",
+        "2",
+        "-o",
+        out.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("bias-calibrated") && err.contains("on 2 pairs"),
+        "{err}"
+    );
+    let names = tensor_names(&out.with_extension("safetensors"));
+    let biases = names.iter().filter(|n| n.starts_with("snn.bias.")).count();
+    let thresholds = names
+        .iter()
+        .filter(|n| n.starts_with("snn.threshold."))
+        .count();
+    assert!(
+        biases > 0 && biases == thresholds,
+        "{biases} biases, {thresholds} thresholds"
+    );
+    let cfg: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.with_extension("json")).unwrap())
+            .unwrap();
+    let prov = &cfg["provenance"]["bias_calibration"];
+    assert_eq!(prov["pairs"], serde_json::json!(["OTB_Man:3", "OTB_Man:6"]));
+    assert!(
+        prov["report"]["error_after"].as_f64().unwrap()
+            < prov["report"]["error_before"].as_f64().unwrap()
+    );
+    let res = dir.join("res.txt");
+    let o = run(&[
+        "track",
+        seq.to_str().unwrap(),
+        "--model",
+        out.with_extension("safetensors").to_str().unwrap(),
+        "--timesteps",
+        "4",
+        "--output",
+        res.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert_eq!(boxes(&res).len(), 10);
+    let base = ["calibrate", seq.to_str().unwrap(), "--model"];
+    let o = run(&[&base[..], &[&model(), "--pairs", "0", "-o", "x"]].concat());
+    fails_with(&o, "--pairs");
+    let o = run(&[&base[..], &[&fusion_model(), "-o", "x"]].concat());
+    fails_with(&o, "fusion");
+    let o = run(&[&base[..], &[&model(), "--every", "20", "-o", "x"]].concat());
+    fails_with(&o, "shorter than --every 20");
+    let bare = tmp("calibrate-bare");
+    std::fs::copy(
+        fixtures().join("frames/OTB_Man/0001.png"),
+        bare.join("0001.png"),
+    )
+    .unwrap();
+    let o = run(&[
+        "calibrate",
+        bare.to_str().unwrap(),
+        "--model",
+        &model(),
+        "-o",
+        "x",
+    ]);
+    fails_with(&o, "ground truth");
+
+    // the detector: one image at T = 2, written beside a copy of its JSON, then run from it
+    let img = fixtures().join("fastestdet/sample_3_input.png");
+    let img = img.to_str().unwrap();
+    let det = dir.join("det.safetensors");
+    std::fs::copy(
+        repo().join("models/detector/fastestdet.json"),
+        det.with_extension("json"),
+    )
+    .unwrap();
+    let o = run(&[
+        "detect",
+        img,
+        "--timesteps",
+        "2",
+        "--calibrate-bias",
+        det.to_str().unwrap(),
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    assert!(
+        err.contains("bias-calibrated 68 sites on 1 images"),
+        "{err}"
+    );
+    let names = tensor_names(&det);
+    assert_eq!(
+        names.iter().filter(|n| n.starts_with("snn.bias.")).count(),
+        68
+    );
+    let o = run(&[
+        "detect",
+        img,
+        "--model",
+        det.to_str().unwrap(),
+        "--timesteps",
+        "2",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let o = run(&[
+        "detect",
+        img,
+        "--mode",
+        "ann",
+        "--calibrate-bias",
+        det.to_str().unwrap(),
+    ]);
+    fails_with(&o, "time-stepped");
+    let o = run(&[
+        "detect",
+        img,
+        "--schedule",
+        "layerwise",
+        "--calibrate-bias",
+        det.to_str().unwrap(),
+    ]);
+    fails_with(&o, "time-stepped");
+}
