@@ -6,7 +6,7 @@
 //! its decoded RGB planes are B, G, R swapped back), `outputs.safetensors` = onnxruntime 1.32's
 //! output of `FastestDet.onnx` on that input / 255, and the `resize.*` cases of cv2 5.1.
 
-use ndarray::Array3;
+use ndarray::{Array3, Axis};
 use spiketrack::detect::{nms, resize::resize_area, Detection, Detector, DetectorConfig};
 use spiketrack::model::weights::Weights;
 use spiketrack::snn::Schedule;
@@ -255,4 +255,51 @@ fn layerwise_snn_runs() {
     assert_eq!(map.dim(), (85, 22, 22));
     assert!(map.iter().all(|v| v.is_finite()));
     assert!(ops.acs() > 0 && ops.membrane_updates() > 0);
+}
+
+/// The shipped weights without their `snn.bias.*` tensors (the time-stepped bias calibration).
+fn weights_without_biases() -> Vec<u8> {
+    use spiketrack::model::weights::BIAS_PREFIX;
+    let mut w = Weights::from_safetensors(WEIGHTS).unwrap();
+    let names: Vec<String> = w.remaining().map(str::to_string).collect();
+    let mut kept = std::collections::BTreeMap::new();
+    for n in names.into_iter().filter(|n| !n.starts_with(BIAS_PREFIX)) {
+        let t = w.take_any(&n).unwrap();
+        kept.insert(n, t);
+    }
+    Weights::to_safetensors(&kept).unwrap()
+}
+
+/// The shipped bias calibration (every firing site, fitted at T = 32 on 6 train_extra frames)
+/// brings the time-stepped SNN's objectness closer to the ANN's where the ANN sees objects, on both
+/// fixture frames, which it was not fitted on. (Heavy: four T = 32 passes.)
+#[test]
+fn shipped_bias_calibration_brings_the_clock_closer_to_the_ann() {
+    let det = detector(Mode::snn(32));
+    assert_eq!(det.corrections().bias.len(), det.thresholds().0.len());
+    let mut plain = Detector::from_json(JSON, &weights_without_biases(), Mode::snn(32)).unwrap();
+    assert!(plain.corrections().bias.is_empty());
+    for (name, frame) in [("sample_3", SAMPLE_3), ("OTB_Man 1", MAN)] {
+        let x = input(frame);
+        let (want, _) = detector(Mode::Ann).forward(&x).unwrap();
+        let err = |d: &mut Detector| {
+            let (map, _) = d.forward(&x).unwrap();
+            let (o, w) = (map.index_axis(Axis(0), 0), want.index_axis(Axis(0), 0));
+            // over the cells where the ANN sees an object (objectness > 0.3)
+            let d: Vec<f32> = o
+                .iter()
+                .zip(w.iter())
+                .filter(|(_, b)| **b > 0.3)
+                .map(|(a, b)| (a - b).abs())
+                .collect();
+            assert!(!d.is_empty(), "{name}: the ANN sees objects");
+            d.iter().sum::<f32>() / d.len() as f32
+        };
+        let (with, without) = (err(&mut detector(Mode::snn(32))), err(&mut plain));
+        println!(
+            "{name}: mean |objectness - ANN's| where the ANN's > 0.3: {without:.4} without the biases, {with:.4} with"
+        );
+        // measured: 0.122 -> 0.104 (sample_3), 0.359 -> 0.301 (OTB_Man 1)
+        assert!(with < 0.9 * without, "{name}: {without} -> {with}");
+    }
 }
