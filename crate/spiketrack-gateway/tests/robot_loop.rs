@@ -15,9 +15,10 @@
 //!
 //! The tracker: `models/default.*` as an SNN at its T on the layerwise schedule (the time-stepped
 //! schedule's frame is too slow for a 10 Hz loop; see closed_loop.rs). The detector: the shipped
-//! FastestDet (`models/detector/fastestdet.*`) as an ANN: its SNNs find fewer persons (recall 0.306
-//! layerwise and 0.140 time-stepped at T = 16, against the ANN's 0.529 on the person sequences of
-//! models/detector/MODEL_CARD.md) and the time-stepped one takes seconds per frame.
+//! FastestDet (`models/detector/fastestdet.*`) as an ANN: its SNNs find fewer persons (recall 0.512
+//! layerwise and 0.421 time-stepped, bias-calibrated, at its T = 32, against the ANN's 0.529 on the
+//! person sequences of models/detector/MODEL_CARD.md) and the time-stepped one takes seconds per
+//! frame.
 //! `ROBOT_LOOP_DETECTOR=layerwise` runs it as an SNN at its T on the layerwise schedule,
 //! `ROBOT_LOOP_DETECTOR=projection` puts the renderer's own projection of the billboard in its
 //! place as a `person` at 0.9 (the stand-in the test was written with, to tell the loop's faults
