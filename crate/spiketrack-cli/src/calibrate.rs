@@ -4,7 +4,7 @@
 use crate::{model, source};
 use anyhow::{anyhow, bail, Context, Result};
 use spiketrack::detect::SILENT_THRESHOLD;
-use spiketrack::model::weights::{Tensor, Weights, BIAS_PREFIX, THRESHOLD_PREFIX};
+use spiketrack::model::weights::{Weights, BIAS_PREFIX, THRESHOLD_PREFIX};
 use spiketrack::snn::Schedule;
 use spiketrack::{Mode, Tracker};
 use std::collections::BTreeMap;
@@ -101,36 +101,21 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
     let report = net.calibrate_bias(&pairs, mode, args.iters, |line| {
         eprintln!("calibrate: {line}")
     })?;
-    // the weights: every tensor but the old biases, then the new ones
-    let mut tensors = BTreeMap::new();
-    let mut parsed = Weights::from_safetensors(&files.weights)?;
-    let names: Vec<String> = parsed.remaining().map(str::to_string).collect();
-    for name in names {
-        if !name.starts_with(BIAS_PREFIX) {
-            let t = parsed.take_any(&name)?;
-            tensors.insert(name, t);
-        }
-    }
-    if fresh_thresholds {
-        for (site, v) in &net.thresholds.0 {
-            tensors.insert(
-                format!("{THRESHOLD_PREFIX}{site}"),
-                Tensor {
-                    shape: vec![v.len()],
-                    data: v.clone(),
-                },
-            );
-        }
-    }
-    for (site, v) in &net.corrections.bias {
-        tensors.insert(
-            format!("{BIAS_PREFIX}{site}"),
-            Tensor {
-                shape: vec![v.len()],
-                data: v.clone(),
-            },
-        );
-    }
+    // the weights: every tensor but the old biases (and, when fitted here, thresholds), then the
+    // new ones
+    let none = BTreeMap::new();
+    let thresholds = if fresh_thresholds {
+        &net.thresholds.0
+    } else {
+        &none
+    };
+    let weights = Weights::with_sites(
+        &files.weights,
+        &[
+            (BIAS_PREFIX, &net.corrections.bias),
+            (THRESHOLD_PREFIX, thresholds),
+        ],
+    )?;
     let mut cfg: serde_json::Value =
         serde_json::from_str(&files.json).map_err(|e| anyhow!("{}: {e}", files.json_name))?;
     let command = format!(
@@ -163,8 +148,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
         args.out.with_extension("safetensors"),
         args.out.with_extension("json"),
     );
-    std::fs::write(&wp, Weights::to_safetensors(&tensors)?)
-        .with_context(|| format!("cannot write {}", wp.display()))?;
+    std::fs::write(&wp, weights).with_context(|| format!("cannot write {}", wp.display()))?;
     std::fs::write(&jp, serde_json::to_string_pretty(&cfg)? + "\n")
         .with_context(|| format!("cannot write {}", jp.display()))?;
     eprintln!(

@@ -6,10 +6,9 @@ use anyhow::{anyhow, bail, Context, Result};
 use serde::Serialize;
 use spiketrack::detect::{Detector, DetectorConfig};
 use spiketrack::model::fastestdet::LinearDw;
-use spiketrack::model::weights::{Tensor, Weights, BIAS_PREFIX, THRESHOLD_PREFIX};
+use spiketrack::model::weights::{Weights, BIAS_PREFIX, THRESHOLD_PREFIX};
 use spiketrack::snn::Normalisation;
 use spiketrack::Mode;
-use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 #[cfg(detector_model)]
@@ -252,26 +251,8 @@ fn calibrate(
     }
     let th = det.calibrate(&inputs, norm)?;
     // the weights as they are, minus old thresholds, plus the new ones
-    let mut tensors = BTreeMap::new();
-    let mut parsed = Weights::from_safetensors(weights)?;
-    let names: Vec<String> = parsed.remaining().map(str::to_string).collect();
-    for name in names {
-        if !name.starts_with(THRESHOLD_PREFIX) {
-            let t = parsed.take_any(&name)?;
-            tensors.insert(name, t);
-        }
-    }
-    for (site, v) in &th.0 {
-        tensors.insert(
-            format!("{THRESHOLD_PREFIX}{site}"),
-            Tensor {
-                shape: vec![v.len()],
-                data: v.clone(),
-            },
-        );
-    }
-    std::fs::write(out, Weights::to_safetensors(&tensors)?)
-        .with_context(|| format!("cannot write {}", out.display()))?;
+    let bytes = Weights::with_sites(weights, &[(THRESHOLD_PREFIX, &th.0)])?;
+    std::fs::write(out, bytes).with_context(|| format!("cannot write {}", out.display()))?;
     eprintln!(
         "calibrated {} sites on {} images ({norm:?}) -> {}",
         th.0.len(),
@@ -301,26 +282,8 @@ fn calibrate_bias(
     let report = det.calibrate_bias(&inputs, args.iters, |line| {
         eprintln!("calibrate-bias: {line}")
     })?;
-    let mut tensors = BTreeMap::new();
-    let mut parsed = Weights::from_safetensors(weights)?;
-    let names: Vec<String> = parsed.remaining().map(str::to_string).collect();
-    for name in names {
-        if !name.starts_with(BIAS_PREFIX) {
-            let t = parsed.take_any(&name)?;
-            tensors.insert(name, t);
-        }
-    }
-    for (site, v) in &det.corrections().bias {
-        tensors.insert(
-            format!("{BIAS_PREFIX}{site}"),
-            Tensor {
-                shape: vec![v.len()],
-                data: v.clone(),
-            },
-        );
-    }
-    std::fs::write(out, Weights::to_safetensors(&tensors)?)
-        .with_context(|| format!("cannot write {}", out.display()))?;
+    let bytes = Weights::with_sites(weights, &[(BIAS_PREFIX, &det.corrections().bias)])?;
+    std::fs::write(out, bytes).with_context(|| format!("cannot write {}", out.display()))?;
     eprintln!(
         "bias-calibrated {} sites on {} images ({}) in {} passes, {:.0} s: mean |channel error| {:.3e} -> {:.3e}; -> {}",
         report.sites,

@@ -260,14 +260,7 @@ fn layerwise_snn_runs() {
 /// The shipped weights without their `snn.bias.*` tensors (the time-stepped bias calibration).
 fn weights_without_biases() -> Vec<u8> {
     use spiketrack::model::weights::BIAS_PREFIX;
-    let mut w = Weights::from_safetensors(WEIGHTS).unwrap();
-    let names: Vec<String> = w.remaining().map(str::to_string).collect();
-    let mut kept = std::collections::BTreeMap::new();
-    for n in names.into_iter().filter(|n| !n.starts_with(BIAS_PREFIX)) {
-        let t = w.take_any(&n).unwrap();
-        kept.insert(n, t);
-    }
-    Weights::to_safetensors(&kept).unwrap()
+    Weights::with_sites(WEIGHTS, &[(BIAS_PREFIX, &Default::default())]).unwrap()
 }
 
 /// The shipped bias calibration (every firing site, fitted at T = 32 on 6 train_extra frames)

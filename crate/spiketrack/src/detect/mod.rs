@@ -243,8 +243,10 @@ impl Detector {
         let none = Corrections::default();
         let mut targets = Probe::new();
         for x in inputs {
-            let mut r = self.runner_with(Mode::Ann, &none)?.with_probe(&mut targets);
-            self.net.forward(x, &mut r)?;
+            self.pass(
+                x,
+                &mut self.runner_with(Mode::Ann, &none)?.with_probe(&mut targets),
+            )?;
         }
         let mut fitted = Corrections {
             bias: Default::default(),
@@ -253,11 +255,10 @@ impl Detector {
         let measure = |c: &Corrections, horizon: Option<&[String]>| -> Result<SiteMeans> {
             let mut probe = horizon.map_or_else(Probe::new, Probe::up_to);
             for x in inputs {
-                let mut r = self.runner_with(self.mode, c)?.with_probe(&mut probe);
-                for step in 0..r.clock_steps() {
-                    r.begin_step(step);
-                    past_horizon(self.net.forward(x, &mut r))?;
-                }
+                self.pass(
+                    x,
+                    &mut self.runner_with(self.mode, c)?.with_probe(&mut probe),
+                )?;
             }
             Ok(probe.means)
         };
@@ -290,12 +291,22 @@ impl Detector {
             });
         }
         let mut r = self.runner()?;
+        let out = self.pass(input, &mut r)?;
+        Ok((out.ok_or(Error::ZeroTimesteps)?, r.ops))
+    }
+
+    /// The network on `r` (every step of its clock): its output map at the last step, `None` when
+    /// every step ended at a calibration probe's horizon ([`crate::snn::calibrate`]; only
+    /// calibration passes set one).
+    fn pass(&self, input: &Array3<f32>, r: &mut Runner<'_>) -> Result<Option<Array3<f32>>> {
         let mut out = None;
         for step in 0..r.clock_steps() {
             r.begin_step(step);
-            out = Some(self.net.forward(input, &mut r)?);
+            if let Some(o) = past_horizon(self.net.forward(input, r))? {
+                out = Some(o);
+            }
         }
-        Ok((out.ok_or(Error::ZeroTimesteps)?, r.ops))
+        Ok(out)
     }
 
     /// All classes above the config's score threshold, after NMS, boxes in frame pixels.

@@ -168,17 +168,48 @@ impl SiamRpn {
     /// own over the `T` steps; the head's template kernels are read out at its last step.
     pub fn template(&self, z: &Array3<f32>, mode: Mode) -> Result<TemplateFeatures> {
         let mut r = self.runner(mode)?;
-        let mut kernels = None;
-        for step in 0..r.clock_steps() {
-            r.begin_step(step);
-            let zf = self.features(z, &mut r)?;
-            kernels = Some(self.head.kernels(&zf, &mut r)?);
-        }
+        let kernels = self.template_pass(z, &mut r)?;
         Ok(TemplateFeatures {
-            kernels: kernels.ok_or(Error::ZeroTimesteps)?,
+            kernels,
             mode,
             ops: r.ops,
         })
+    }
+
+    /// The template pass on `r` (every step of its clock): the head's template kernels.
+    fn template_pass(&self, z: &Array3<f32>, r: &mut Runner<'_>) -> Result<HeadKernels> {
+        let mut kernels = None;
+        for step in 0..r.clock_steps() {
+            r.begin_step(step);
+            let zf = self.features(z, r)?;
+            kernels = Some(self.head.kernels(&zf, r)?);
+        }
+        kernels.ok_or(Error::ZeroTimesteps)
+    }
+
+    /// The search pass on `r` (every step of its clock), calling `mark` as each part starts: the
+    /// head's outputs at the last step, `None` when every step ended at a calibration probe's
+    /// horizon ([`crate::snn::calibrate`]; only calibration passes set one).
+    fn search_pass(
+        &self,
+        kernels: &HeadKernels,
+        x: &Array3<f32>,
+        r: &mut Runner<'_>,
+        mut mark: impl FnMut(Part),
+    ) -> Result<Option<(Array3<f32>, Array3<f32>)>> {
+        let mut out = None;
+        for step in 0..r.clock_steps() {
+            r.begin_step(step);
+            mark(Part::Backbone);
+            let step_out = self.features(x, r).and_then(|xf| {
+                mark(Part::Head);
+                self.head.forward(kernels, &xf, r)
+            });
+            if let Some(o) = past_horizon(step_out)? {
+                out = Some(o);
+            }
+        }
+        Ok(out)
     }
 
     /// Runs the search branch and the head (per frame).
@@ -194,17 +225,10 @@ impl SiamRpn {
         t: &TemplateFeatures,
         x: &Array3<f32>,
         mode: Mode,
-        mut mark: impl FnMut(Part),
+        mark: impl FnMut(Part),
     ) -> Result<HeadOutput> {
         let mut r = self.runner(mode)?;
-        let mut out = None;
-        for step in 0..r.clock_steps() {
-            r.begin_step(step);
-            mark(Part::Backbone);
-            let xf = self.features(x, &mut r)?;
-            mark(Part::Head);
-            out = Some(self.head.forward(&t.kernels, &xf, &mut r)?);
-        }
+        let out = self.search_pass(&t.kernels, x, &mut r, mark)?;
         let (cls, loc) = out.ok_or(Error::ZeroTimesteps)?;
         Ok(HeadOutput {
             cls,
@@ -272,12 +296,12 @@ impl SiamRpn {
         let none = Corrections::default();
         let (mut tz, mut tx) = (Probe::new(), Probe::new());
         for (z, x) in pairs {
-            let mut r = self.runner_with(Mode::Ann, &none)?.with_probe(&mut tz);
-            let zf = self.features(z, &mut r)?;
-            let kernels = self.head.kernels(&zf, &mut r)?;
+            let kernels = self.template_pass(
+                z,
+                &mut self.runner_with(Mode::Ann, &none)?.with_probe(&mut tz),
+            )?;
             let mut r = self.runner_with(Mode::Ann, &none)?.with_probe(&mut tx);
-            let xf = self.features(x, &mut r)?;
-            self.head.forward(&kernels, &xf, &mut r)?;
+            self.search_pass(&kernels, x, &mut r, |_| {})?;
         }
         let searched: HashSet<String> = tx.means.order().iter().cloned().collect();
         let template_only = |s: &str| !searched.contains(s);
@@ -289,22 +313,10 @@ impl SiamRpn {
         let measure = |c: &Corrections, horizon: Option<&[String]>| -> Result<SiteMeans> {
             let (mut pz, mut px) = (Probe::new(), horizon.map_or_else(Probe::new, Probe::up_to));
             for (z, x) in pairs {
-                let mut r = self.runner_with(mode, c)?.with_probe(&mut pz);
-                let mut kernels = None;
-                for step in 0..r.clock_steps() {
-                    r.begin_step(step);
-                    let zf = self.features(z, &mut r)?;
-                    kernels = Some(self.head.kernels(&zf, &mut r)?);
-                }
-                let kernels = kernels.ok_or(Error::ZeroTimesteps)?;
+                let kernels =
+                    self.template_pass(z, &mut self.runner_with(mode, c)?.with_probe(&mut pz))?;
                 let mut r = self.runner_with(mode, c)?.with_probe(&mut px);
-                for step in 0..r.clock_steps() {
-                    r.begin_step(step);
-                    past_horizon(
-                        self.features(x, &mut r)
-                            .and_then(|xf| self.head.forward(&kernels, &xf, &mut r)),
-                    )?;
-                }
+                self.search_pass(&kernels, x, &mut r, |_| {})?;
             }
             Ok(SiteMeans::joined(&pz.means, &template_only, &px.means))
         };

@@ -148,6 +148,28 @@ impl Weights {
         safetensors::serialize(views, None).map_err(|e| Error::CorruptWeights(e.to_string()))
     }
 
+    /// `weights` (safetensors bytes) with every tensor under each `prefix` replaced by one
+    /// `prefix<site>` vector per entry of its map (an empty map drops the prefix's tensors): how a
+    /// calibration writes its thresholds or biases; every other tensor is kept as it is.
+    pub fn with_sites(
+        weights: &[u8],
+        replace: &[(&str, &BTreeMap<String, Vec<f32>>)],
+    ) -> Result<Vec<u8>> {
+        let mut parsed = Weights::from_safetensors(weights)?;
+        let mut tensors = std::mem::take(&mut parsed.tensors);
+        tensors.retain(|name, _| !replace.iter().any(|(p, _)| name.starts_with(p)));
+        for (prefix, sites) in replace {
+            for (site, v) in sites.iter() {
+                let t = Tensor {
+                    shape: vec![v.len()],
+                    data: v.clone(),
+                };
+                tensors.insert(format!("{prefix}{site}"), t);
+            }
+        }
+        Weights::to_safetensors(&tensors)
+    }
+
     /// Names of the tensors not taken yet.
     pub fn remaining(&self) -> impl Iterator<Item = &str> {
         self.tensors.keys().map(|s| s.as_str())
@@ -294,6 +316,44 @@ mod tests {
         assert_eq!(f16_to_f32(0xc000), -2.0);
         assert_eq!(f16_to_f32(0x0001), 2f32.powi(-24));
         assert!(f16_to_f32(0x7c00).is_infinite());
+    }
+
+    #[test]
+    fn a_calibration_replaces_its_prefix_and_keeps_the_rest() {
+        let t = |v: Vec<f32>| Tensor {
+            shape: vec![v.len()],
+            data: v,
+        };
+        let m: BTreeMap<String, Tensor> = [
+            ("conv.weight", t(vec![1.0, 2.0])),
+            ("snn.bias.a", t(vec![0.1])),
+            ("snn.bias.old", t(vec![0.2])),
+            ("snn.threshold.a", t(vec![3.0])),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        let bytes = Weights::to_safetensors(&m).unwrap();
+        let new: BTreeMap<String, Vec<f32>> =
+            [("a".to_string(), vec![0.5]), ("b".to_string(), vec![0.6])].into();
+        let out = Weights::with_sites(&bytes, &[(BIAS_PREFIX, &new)]).unwrap();
+        let mut w = Weights::from_safetensors(&out).unwrap();
+        let names: Vec<&str> = w.remaining().collect();
+        assert_eq!(
+            names,
+            ["conv.weight", "snn.bias.a", "snn.bias.b", "snn.threshold.a"]
+        );
+        assert_eq!(w.take_any("snn.bias.a").unwrap().data, [0.5]);
+        assert_eq!(w.take_any("conv.weight").unwrap().data, [1.0, 2.0]);
+        let dropped = Weights::with_sites(&bytes, &[(BIAS_PREFIX, &BTreeMap::new())]).unwrap();
+        assert_eq!(
+            Weights::from_safetensors(&dropped)
+                .unwrap()
+                .remaining()
+                .count(),
+            2
+        );
+        assert!(Weights::with_sites(b"junk", &[]).is_err());
     }
 
     #[test]
