@@ -3,6 +3,7 @@
 //! `--calibrate-bias`, which writes them with the time-stepped schedule's bias calibration.
 use crate::source;
 use anyhow::{anyhow, bail, Context, Result};
+use ndarray::Array3;
 use serde::Serialize;
 use spiketrack::detect::{Detector, DetectorConfig};
 use spiketrack::model::fastestdet::LinearDw;
@@ -228,6 +229,17 @@ pub fn run(args: DetectArgs) -> Result<()> {
     Ok(())
 }
 
+/// The detector's input tensors of `images` (each loaded and preprocessed): what both
+/// calibrations fit on.
+fn inputs(det: &Detector, images: &[PathBuf]) -> Result<Vec<Array3<f32>>> {
+    let mut out = Vec::with_capacity(images.len());
+    for p in images {
+        let img = source::load_image(p)?;
+        out.push(det.preprocess(&img.view()?)?);
+    }
+    Ok(out)
+}
+
 fn calibrate(
     args: &DetectArgs,
     cfg: DetectorConfig,
@@ -244,11 +256,7 @@ fn calibrate(
         None => cfg.snn.normalisation,
     };
     let det = Detector::load(cfg, weights, Mode::Ann)?;
-    let mut inputs = Vec::new();
-    for p in images {
-        let img = source::load_image(p)?;
-        inputs.push(det.preprocess(&img.view()?)?);
-    }
+    let inputs = inputs(&det, images)?;
     let th = det.calibrate(&inputs, norm)?;
     // the weights as they are, minus old thresholds, plus the new ones
     let bytes = Weights::with_sites(weights, &[(THRESHOLD_PREFIX, &th.0)])?;
@@ -273,11 +281,7 @@ fn calibrate_bias(
 ) -> Result<()> {
     let m = mode(args, &cfg)?;
     let mut det = Detector::load(cfg, weights, m)?;
-    let mut inputs = Vec::new();
-    for p in images {
-        let img = source::load_image(p)?;
-        inputs.push(det.preprocess(&img.view()?)?);
-    }
+    let inputs = inputs(&det, images)?;
     let t0 = std::time::Instant::now();
     let report = det.calibrate_bias(&inputs, args.iters, |line| {
         eprintln!("calibrate-bias: {line}")
