@@ -1177,6 +1177,100 @@ fn tensor_names(p: &Path) -> Vec<String> {
         .collect()
 }
 
+/// The little-endian f32 values of tensor `name` in the safetensors file `p`.
+fn tensor_f32(p: &Path, name: &str) -> Vec<f32> {
+    let b = std::fs::read(p).unwrap();
+    let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
+    let h: serde_json::Value = serde_json::from_slice(&b[8..8 + n]).unwrap();
+    assert_eq!(h[name]["dtype"], "F32", "{name}");
+    let off = &h[name]["data_offsets"];
+    let (a, z) = (
+        off[0].as_u64().unwrap() as usize,
+        off[1].as_u64().unwrap() as usize,
+    );
+    b[8 + n + a..8 + n + z]
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
+        .collect()
+}
+
+#[test]
+fn detector_threshold_calibration_writes_a_detector_that_runs_and_refuses_bad_percentiles() {
+    // one image; thresholds at the channel-wise 99th percentile and at the maximum (100)
+    let img = fixtures().join("fastestdet/sample_3_input.png");
+    let img = img.to_str().unwrap();
+    let dir = tmp("detect-calibrate");
+    let mut files = Vec::new();
+    for pct in ["99", "100"] {
+        let out = dir.join(format!("det_{pct}.safetensors"));
+        std::fs::copy(
+            repo().join("models/detector/fastestdet.json"),
+            out.with_extension("json"),
+        )
+        .unwrap();
+        let o = run(&[
+            "detect",
+            img,
+            "--calibrate",
+            out.to_str().unwrap(),
+            "--percentile",
+            pct,
+        ]);
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{err}");
+        assert!(err.contains("calibrated 68 sites on 1 images"), "{err}");
+        let names = tensor_names(&out);
+        assert_eq!(
+            names
+                .iter()
+                .filter(|n| n.starts_with("snn.threshold."))
+                .count(),
+            68
+        );
+        files.push((out, names));
+    }
+    // per channel, a percentile is at most the maximum, and below it somewhere
+    let (mut below, mut total) = (0usize, 0usize);
+    for name in files[0]
+        .1
+        .iter()
+        .filter(|n| n.starts_with("snn.threshold."))
+    {
+        let (p99, max) = (tensor_f32(&files[0].0, name), tensor_f32(&files[1].0, name));
+        assert_eq!(p99.len(), max.len(), "{name}");
+        for (a, b) in p99.iter().zip(&max) {
+            assert!(
+                a.is_finite() && *a > 0.0 && a <= b,
+                "{name}: {a} against {b}"
+            );
+            below += usize::from(a < b);
+            total += 1;
+        }
+    }
+    assert!(
+        below * 2 > total,
+        "{below} of {total} channels below the maximum"
+    );
+    // the written detector runs in the time-stepped mode
+    let o = run(&[
+        "detect",
+        img,
+        "--model",
+        files[0].0.to_str().unwrap(),
+        "--timesteps",
+        "2",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let out = dir.join("bad.safetensors");
+    for pct in ["0", "100.5", "-3"] {
+        let flag = format!("--percentile={pct}");
+        let o = run(&["detect", img, "--calibrate", out.to_str().unwrap(), &flag]);
+        fails_with(&o, "--percentile");
+        assert!(!out.exists(), "--percentile {pct} wrote {}", out.display());
+    }
+}
+
 #[test]
 fn bias_calibration_writes_models_that_run_and_refuses_bad_requests() {
     // the tracker: the fixture preset (no thresholds: it gets them from the same pairs) on the

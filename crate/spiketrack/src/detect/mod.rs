@@ -329,8 +329,8 @@ impl Detector {
 
     /// Data-based normalisation: runs the ANN over preprocessed `inputs`, records every firing site
     /// (the tracker's [`Calibration`]) and returns the thresholds `norm` gives. A channel that never
-    /// fired gets a tiny positive threshold (it stays silent in practice) so that the thresholds can
-    /// be shipped (`snn.threshold.*` must be > 0).
+    /// activated gets [`SILENT_THRESHOLD`] (it never fires) so that the thresholds can be shipped
+    /// (`snn.threshold.*` must be > 0).
     pub fn calibrate(&self, inputs: &[Array3<f32>], norm: Normalisation) -> Result<Thresholds> {
         let mut cal = Calibration::new(norm);
         let empty = Thresholds::default();

@@ -144,8 +144,10 @@ impl Calibration {
         }
     }
 
-    /// The thresholds for `norm`. A channel that never activated gets threshold 0, which the IF layer
-    /// treats as "never fires" (it carries no information either way).
+    /// The thresholds for `norm`: per channel the maximum, or the `p`-th percentile of its values
+    /// (where that is 0, a channel active on under `100 - p` % of them, its maximum). A channel
+    /// that never activated gets threshold 0, which the IF layer treats as "never fires" (it
+    /// carries no information either way).
     pub fn thresholds(&self, norm: Normalisation) -> Thresholds {
         let mut out = BTreeMap::new();
         for (site, maxima) in &self.maxima {
@@ -153,11 +155,25 @@ impl Calibration {
                 Normalisation::Max { channel_wise } => (maxima.clone(), channel_wise),
                 Normalisation::Percentile { p, channel_wise } => {
                     let vals = self.sites.get(site).cloned().unwrap_or_default();
+                    // a channel active on fewer than (100 - p) % of its values has a percentile of
+                    // 0: it gets its maximum instead (the percentile clips outliers; it must not
+                    // silence a channel the ANN uses)
                     if channel_wise {
-                        (vals.into_iter().map(|v| percentile(v, p)).collect(), true)
+                        let mut vals = vals.into_iter();
+                        let th = maxima
+                            .iter()
+                            .map(|&m| match percentile(vals.next().unwrap_or_default(), p) {
+                                l if l > 0.0 => l,
+                                _ => m,
+                            })
+                            .collect();
+                        (th, true)
                     } else {
                         let all: Vec<f32> = vals.into_iter().flatten().collect();
-                        let l = percentile(all, p);
+                        let l = match percentile(all, p) {
+                            l if l > 0.0 => l,
+                            _ => maxima.iter().cloned().fold(0.0, f32::max),
+                        };
                         (vec![l; maxima.len()], true)
                     }
                 }
@@ -192,4 +208,46 @@ pub fn percentile(mut v: Vec<f32>, p: f32) -> f32 {
     let hi = pos.ceil() as usize;
     let frac = (pos - lo as f64) as f32;
     v[lo] + (v[hi.min(v.len() - 1)] - v[lo]) * frac
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One site of three channels over 1000 positions: a rare channel (one value of 5.0, the rest
+    /// 0), a dense one (1, 2, ..., 1000) and a silent one.
+    fn calibration(norm: Normalisation) -> Calibration {
+        let mut x = Array3::<f32>::zeros((3, 1, 1000));
+        x[[0, 0, 10]] = 5.0;
+        for i in 0..1000 {
+            x[[1, 0, i]] = (i + 1) as f32;
+        }
+        let mut cal = Calibration::new(norm);
+        cal.record("s", &x);
+        cal
+    }
+
+    #[test]
+    fn a_percentile_of_zero_falls_back_to_the_channel_maximum() {
+        let p = Normalisation::Percentile {
+            p: 99.0,
+            channel_wise: true,
+        };
+        let th = calibration(p).thresholds(p);
+        let th = &th.0["s"];
+        assert_eq!(th[0], 5.0, "the rare channel keeps its maximum");
+        assert_eq!(
+            th[1],
+            percentile((1..=1000).map(|i| i as f32).collect(), 99.0)
+        );
+        assert!(th[1] < 1000.0);
+        assert_eq!(th[2], 0.0, "a channel that never activated stays at 0");
+        // layer-wise: the site's percentile is positive (the dense channel), so no fallback
+        let l = Normalisation::Percentile {
+            p: 99.0,
+            channel_wise: false,
+        };
+        let th = calibration(l).thresholds(l);
+        assert!(th.0["s"].iter().all(|&t| t > 0.0 && t < 1000.0));
+    }
 }
