@@ -5,6 +5,7 @@
 mod common;
 
 use common::{bin, command, output, repo, runtimes, Runtime};
+use spiketrack::model::weights::Weights;
 use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -1177,23 +1178,6 @@ fn tensor_names(p: &Path) -> Vec<String> {
         .collect()
 }
 
-/// The little-endian f32 values of tensor `name` in the safetensors file `p`.
-fn tensor_f32(p: &Path, name: &str) -> Vec<f32> {
-    let b = std::fs::read(p).unwrap();
-    let n = u64::from_le_bytes(b[..8].try_into().unwrap()) as usize;
-    let h: serde_json::Value = serde_json::from_slice(&b[8..8 + n]).unwrap();
-    assert_eq!(h[name]["dtype"], "F32", "{name}");
-    let off = &h[name]["data_offsets"];
-    let (a, z) = (
-        off[0].as_u64().unwrap() as usize,
-        off[1].as_u64().unwrap() as usize,
-    );
-    b[8 + n + a..8 + n + z]
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes(c.try_into().unwrap()))
-        .collect()
-}
-
 #[test]
 fn detector_threshold_calibration_writes_a_detector_that_runs_and_refuses_bad_percentiles() {
     // one image; thresholds at the channel-wise 99th percentile and at the maximum (100)
@@ -1219,26 +1203,20 @@ fn detector_threshold_calibration_writes_a_detector_that_runs_and_refuses_bad_pe
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(o.status.success(), "{err}");
         assert!(err.contains("calibrated 68 sites on 1 images"), "{err}");
-        let names = tensor_names(&out);
-        assert_eq!(
-            names
-                .iter()
-                .filter(|n| n.starts_with("snn.threshold."))
-                .count(),
-            68
-        );
-        files.push((out, names));
+        // the core's own reader: the snn.threshold.<site> tensors, by site
+        let th = Weights::from_safetensors(&std::fs::read(&out).unwrap())
+            .unwrap()
+            .take_thresholds()
+            .0;
+        assert_eq!(th.len(), 68);
+        files.push((out, th));
     }
     // per channel, a percentile is at most the maximum, and below it somewhere
     let (mut below, mut total) = (0usize, 0usize);
-    for name in files[0]
-        .1
-        .iter()
-        .filter(|n| n.starts_with("snn.threshold."))
-    {
-        let (p99, max) = (tensor_f32(&files[0].0, name), tensor_f32(&files[1].0, name));
+    for (name, p99) in &files[0].1 {
+        let max = &files[1].1[name];
         assert_eq!(p99.len(), max.len(), "{name}");
-        for (a, b) in p99.iter().zip(&max) {
+        for (a, b) in p99.iter().zip(max) {
             assert!(
                 a.is_finite() && *a > 0.0 && a <= b,
                 "{name}: {a} against {b}"
