@@ -3,7 +3,6 @@
 //! ground truth, written as a new model pair with the fitted `snn.bias.*` tensors.
 use crate::{model, source};
 use anyhow::{anyhow, bail, Context, Result};
-use spiketrack::detect::SILENT_THRESHOLD;
 use spiketrack::model::weights::{Weights, BIAS_PREFIX, THRESHOLD_PREFIX};
 use spiketrack::snn::Schedule;
 use spiketrack::{Mode, Tracker};
@@ -90,13 +89,10 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
     // tracker would at init (the model's normalisation); they are written with the biases
     let fresh_thresholds = net.thresholds.is_empty();
     if fresh_thresholds {
-        net.thresholds = net.calibrate(&pairs, net.config.snn.normalisation)?;
         // a channel that never activated on them stays silent (a shipped threshold must be > 0)
-        for t in net.thresholds.0.values_mut().flatten() {
-            if t.is_nan() || *t <= 0.0 {
-                *t = SILENT_THRESHOLD;
-            }
-        }
+        net.thresholds = net
+            .calibrate(&pairs, net.config.snn.normalisation)?
+            .for_shipping();
     }
     let report = net.calibrate_bias(&pairs, mode, args.iters, |line| {
         eprintln!("calibrate: {line}")

@@ -329,8 +329,7 @@ impl Detector {
 
     /// Data-based normalisation: runs the ANN over preprocessed `inputs`, records every firing site
     /// (the tracker's [`Calibration`]) and returns the thresholds `norm` gives. A channel that never
-    /// activated gets [`SILENT_THRESHOLD`] (it never fires) so that the thresholds can be shipped
-    /// (`snn.threshold.*` must be > 0).
+    /// activated gets [`crate::snn::convert::SILENT_THRESHOLD`] ([`Thresholds::for_shipping`]).
     pub fn calibrate(&self, inputs: &[Array3<f32>], norm: Normalisation) -> Result<Thresholds> {
         let mut cal = Calibration::new(norm);
         let empty = Thresholds::default();
@@ -339,20 +338,9 @@ impl Detector {
                 .with_calibration(&mut cal);
             self.net.forward(x, &mut r)?;
         }
-        let mut th = cal.thresholds(norm);
-        for v in th.0.values_mut() {
-            for t in v.iter_mut() {
-                if t.is_nan() || *t <= 0.0 {
-                    *t = SILENT_THRESHOLD;
-                }
-            }
-        }
-        Ok(th)
+        Ok(cal.thresholds(norm).for_shipping())
     }
 }
-
-/// The threshold of a channel that never fired in calibration.
-pub const SILENT_THRESHOLD: f32 = 1e6;
 
 /// [`Detector::preprocess`] for a given input side.
 pub fn preprocess(frame: &Frame<'_>, size: usize) -> Result<Array3<f32>> {

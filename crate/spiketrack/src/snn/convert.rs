@@ -57,7 +57,22 @@ impl Thresholds {
     pub fn is_empty(&self) -> bool {
         self.0.is_empty()
     }
+
+    /// The thresholds as a model file ships them (`snn.threshold.*` must be > 0): a channel that
+    /// never activated in calibration (threshold 0, or NaN) gets [`SILENT_THRESHOLD`] (it never
+    /// fires).
+    pub fn for_shipping(mut self) -> Thresholds {
+        for t in self.0.values_mut().flatten() {
+            if t.is_nan() || *t <= 0.0 {
+                *t = SILENT_THRESHOLD;
+            }
+        }
+        self
+    }
 }
+
+/// The shipped threshold of a channel that never activated in calibration.
+pub const SILENT_THRESHOLD: f32 = 1e6;
 
 /// Per-site, per-channel corrections of the time-stepped schedule: bias and potential calibration
 /// (Li et al. 2021, "A Free Lunch From ANN"; fitted layer by layer by `models/train/calibrate.py`
