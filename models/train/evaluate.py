@@ -14,8 +14,9 @@ computes mean IoU here (same box convention: 0-based x, y, w, h). fps = frames /
 (our per-frame `ms.total`; the peers' update time). Energy per frame from the `--json` op counts:
 4.6 pJ x MACs + 0.9 pJ x (synaptic ACs + membrane updates). The validation sequences may live in
 ../shared/data/sequences or ../shared/data/train_extra/sequences (models/split.json).
-Writes <out>/results.json and <out>/table.md (the table, then the success AUC of every run on every
-sequence, for paired comparisons) and prints them. --sequences runs a subset of the split (a smoke).
+Writes <out>/results.json and <out>/table.md (the table, the success AUC of every run on every
+sequence, then each of our runs against our ANN and NanoTrack v2: the mean difference with its 95 %
+bootstrap interval over sequences and sign-flip p-value, models/train/paired.py) and prints them. --sequences runs a subset of the split (a smoke).
 """
 import argparse
 import json
@@ -31,6 +32,7 @@ HERE = os.path.dirname(os.path.abspath(__file__))
 ROOT = os.path.dirname(os.path.dirname(HERE))
 sys.path.insert(0, HERE)
 import data  # noqa: E402
+import paired  # noqa: E402
 
 
 def iou(a, b):
@@ -201,9 +203,13 @@ def main():
     per_seq = ['| sequence | ' + ' | '.join(label[n] for n in dirs) + ' |', '|---' * (len(dirs) + 1) + '|']
     per_seq += [f'| {q} | ' + ' | '.join(f"{results[n]['auc_per_sequence'].get(q, float('nan')):.3f}" for n in dirs) + ' |'
                 for q in sorted(names)]
+    # how sure each difference of mean AUC is (paired.py: bootstrap over sequences, sign-flip test)
+    diffs = paired.rows(results, label, ['ours_ann', 'nanotrack_v2'])
     table = '\n'.join([f"{what}: {len(names)} sequences, {frames} frames ({', '.join(names)}).", '',
                        '| tracker | success AUC | precision@20 | mean IoU | fps | MACs / ACs / membrane updates / energy per frame |',
-                       '|---|---|---|---|---|---|'] + rows + ['', 'Success AUC per sequence:', ''] + per_seq)
+                       '|---|---|---|---|---|---|'] + rows + ['', 'Success AUC per sequence:', ''] + per_seq
+                      + ['', 'Paired differences of success AUC over the same sequences (models/train/paired.py):', '']
+                      + diffs)
     json.dump({'model': cfg['name'], 'results': results, 'validation': names},
               open(os.path.join(a.out, 'results.json'), 'w'), indent=1)
     open(os.path.join(a.out, 'table.md'), 'w').write(table + '\n')

@@ -103,3 +103,5 @@ PY
 echo "ok: motion selectivity on VOT2015_ball1"
 
 $METRICS_PY tests/metrics/crosscheck.py --bin $NATIVE --data "$DATA/sequences" --model "$MODEL" 2>/dev/null
+# the validation tables' paired comparisons (models/train/paired.py) against scipy.stats
+$METRICS_PY tests/metrics/paired_check.py
