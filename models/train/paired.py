@@ -15,9 +15,11 @@ differences d_i = a_i - b_i (i = 1..n), this gives:
   * how many sequences A wins, loses and ties (|d_i| < 5e-4, below the tables' rounding).
 
     python3 models/train/paired.py RESULTS.json [--against ours_ann] [--reps 10000]
+    python3 models/train/paired.py --pair A/results.json:ours_snn_t16 B/results.json:ours_snn_t16
 
 reads evaluate.py's results.json and compares each of our runs with our ANN (and with OpenCV NanoTrack v2
-when it ran); evaluate.py writes the same table under its results. tests/metrics/paired_check.py checks
+when it ran), or (--pair) one run of one results.json with one of another, e.g. two models'
+time-stepped runs; evaluate.py writes the first table under its results. tests/metrics/paired_check.py checks
 the numbers against scipy.stats (bootstrap, permutation_test).
 """
 import argparse
@@ -98,11 +100,24 @@ def rows(results, labels, against, reps=10000):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument('results', help="evaluate.py's results.json")
+    ap.add_argument('results', nargs='?', help="evaluate.py's results.json")
     ap.add_argument('--against', default='ours_ann,nanotrack_v2',
                     help='comma-separated runs every other run is compared with')
+    ap.add_argument('--pair', nargs=2, metavar=('A.json:RUN', 'B.json:RUN'),
+                    help='compare one run of one results.json with one run of another (two models)')
     ap.add_argument('--reps', type=int, default=10000)
     a = ap.parse_args()
+    if a.pair:
+        runs = []
+        for spec in a.pair:
+            path, _, run = spec.rpartition(':')
+            res = json.load(open(path))
+            runs.append((f"{res.get('model', path)} {run}", res['results'][run]))
+        results = {'ours_a': runs[0][1], 'ours_b': runs[1][1]}
+        print('\n'.join(rows(results, {'ours_a': runs[0][0], 'ours_b': runs[1][0]}, ['ours_b'], a.reps)))
+        return
+    if not a.results:
+        ap.error('give a results.json, or --pair')
     results = json.load(open(a.results))['results']
     print('\n'.join(rows(results, {}, a.against.split(','), a.reps)))
 
