@@ -85,7 +85,9 @@ def stem_ties(model, x, T, v_init, memory):
         c64 = bn64(conv64(x.double()))
         stem[0].float(), stem[1].float()
         th = stepped.threshold(q)
-        bias, pot = stepped.calibration(q)  # a calibrated stem's bias and potential, as the clock adds them
+        gain, bias, pot = stepped.calibration(q)  # a calibrated stem's corrections, as the clock applies them
+        if gain is not None:
+            c32, c64 = c32 * gain, c64 * gain.double()
         if bias is not None:
             c32, c64 = c32 + bias, c64 + bias.double()
         run = (lambda c, t, p: stepped.memory_steps(c, t, v_init, q.signed, potential=p)) if memory else \

@@ -24,9 +24,9 @@ the stem as the same current every step: direct encoding) and at the readout. Th
 * a layer with no firing site after it that feeds another layer (p, a) hands its per-step current on;
 * the readout: the prediction convs' currents averaged over the T steps (a non-firing integrator):
   cls = mean_t c[t], reg = exp(mean_t r[t]);
-* a calibrated site (snn.bias.<site>, snn.potential.<site>: bias and potential calibration, Li et al.
-  2021, models/train/calibrate.py): I[t] + b_c at every step, V[-1] = v_init theta_c + p_c (an OFF
-  population: driven by -(I[t] + b_c), from v_init theta_c - p_c).
+* a calibrated site (snn.gain.<site>, snn.bias.<site>, snn.potential.<site>: gain, bias and potential
+  calibration, Li et al. 2021, models/train/calibrate.py): g_c I[t] + b_c at every step, V[-1] =
+  v_init theta_c + p_c (an OFF population: driven by -(g_c I[t] + b_c), from v_init theta_c - p_c).
 
 Everything here runs layer after layer over all T steps at once (each layer sees its whole input
 train before the next starts). For a feed-forward network with these causal rules that gives the same
@@ -77,11 +77,12 @@ def threshold(q):
 
 def calibration(q):
     """The site's calibration for the time-stepped schedule (Li et al. 2021, models/train/calibrate.py),
-    shaped [1, C, 1, 1]: `bias`, a current added to the site's input at every step, and `potential`,
-    added to its membranes' initial value (snn.bias.<site>, snn.potential.<site>; zeros, i.e. None,
-    when the model ships none). A signed site's OFF population gets both negated."""
-    b, p = getattr(q, 'snn_bias', None), getattr(q, 'snn_potential', None)
-    return (None if b is None else b.reshape(1, -1, 1, 1)), (None if p is None else p.reshape(1, -1, 1, 1))
+    each shaped [1, C, 1, 1] or None when the model ships none: `gain`, scaling the site's input
+    current, `bias`, a current added to it at every step (after the gain), and `potential`, added to
+    its membranes' initial value (snn.gain.<site>, snn.bias.<site>, snn.potential.<site>). A signed
+    site's OFF population gets the bias and the potential negated (it is driven by -(g I + b))."""
+    g, b, p = (getattr(q, 'snn_' + k, None) for k in ('gain', 'bias', 'potential'))
+    return tuple(None if v is None else v.reshape(1, -1, 1, 1) for v in (g, b, p))
 
 
 class Stats:
@@ -193,11 +194,14 @@ class Clock:
 
     def fire(self, q, current):
         """The site `q` (a QCFS module) driven by `current` [T, B, ...] -> the output value theta * s.
-        A calibrated site (`calibration`) adds its bias to the current of every step and its
-        potential to the initial membranes (negated for the OFF population of a pair)."""
+        A calibrated site (`calibration`) scales the current of every step by its gain and adds its
+        bias, and adds its potential to the initial membranes (negated for the OFF population of a
+        pair)."""
         th = threshold(q)
         name = self.names.get(q, '?')
-        bias, pot = calibration(q)
+        gain, bias, pot = calibration(q)
+        if gain is not None:
+            current = current * gain
         if bias is not None:
             current = current + bias
         neg = None if pot is None else -pot

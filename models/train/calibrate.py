@@ -19,12 +19,18 @@ calibrated ones):
   T b_c / theta_c, the mean output by b_c);
 * `potential` (PC): the initial membrane V_c[-1] = v_init theta_c + p_c, p_c += (T - readout_from) e_c
   (the same charge, all of it before the first step);
-* `both`: each half of the error through each.
+* `both`: each half of the error through each;
+* `gain` (gain and bias): for each gain of `--gains` (relative to the site's gain so far, 1 at
+  first) a bias is fitted as above, and each channel keeps the gain (and its bias) whose mean output
+  is closest to the ANN's in mean squared error over the batch and the map, E[(a_ann - theta_c
+  mean_t s_t)^2]: the bias matches the mean, the gain the spread (the channels of a site are
+  independent given its input current, so one pass per gain serves them all).
 
 Each site is corrected `--iters` times (the neurons clip at 0 and at one event per step, so the
 first correction under-shoots); `--rounds` repeats the whole pass. The result ships as
-snn.bias.<site> / snn.potential.<site> tensors (one value per channel; the engine adds them in
-time-stepped mode only: the ANN and the layerwise schedule of the same file are unchanged).
+snn.gain.<site> / snn.bias.<site> / snn.potential.<site> tensors (one value per channel; the engine
+applies them in time-stepped mode only: the ANN and the layerwise schedule of the same file are
+unchanged).
 
 Held-out loss before and after (the loss of conversion_study.py: MSE of cls logits + MSE of log reg
 against NanoTrack v2's outputs, on pairs of the validation split's cache) is printed and recorded in
@@ -77,15 +83,43 @@ class CalibratingClock(stepped.Clock):
     """A stepped.Clock that, at each site with a target, corrects the site's bias / potential until its
     mean output over the readout steps matches the target's per channel, then fires it."""
 
-    def __init__(self, T, v_init, names, memory, readout_from, targets, kind, iters, log):
+    def __init__(self, T, v_init, names, memory, readout_from, targets, kind, iters, log, gains=(1.0,)):
         super().__init__(T, v_init, False, None, names, memory, 1, readout_from)
         self.targets, self.kind, self.iters, self.log = targets, kind, iters, log
+        self.gains = gains
+
+    def mean_out(self, q, current):
+        return super().fire(q, current)[self.readout_from:].mean(0)
+
+    def fit_gain(self, q, current, want):
+        """Per channel, the gain of self.gains (times the site's gain so far) and its fitted bias
+        whose mean output has the least squared error against `want`."""
+        c = want.shape[1]
+        g0 = getattr(q, 'snn_gain', torch.ones(c)).clone()
+        b0 = getattr(q, 'snn_bias', torch.zeros(c)).clone()
+        best = (torch.full((c,), float('inf')), g0, b0)
+        for m in self.gains:
+            q.snn_gain, q.snn_bias = g0 * m, b0.clone()
+            for _ in range(self.iters):
+                q.snn_bias = q.snn_bias + (want - self.mean_out(q, current)).mean((0, 2, 3))
+            err = ((want - self.mean_out(q, current)) ** 2).mean((0, 2, 3))
+            keep = err < best[0]
+            best = (torch.where(keep, err, best[0]), torch.where(keep, q.snn_gain, best[1]),
+                    torch.where(keep, q.snn_bias, best[2]))
+        q.snn_gain, q.snn_bias = best[1], best[2]
 
     def fire(self, q, current):
         want = self.targets.get(q)
         if want is None:
             return super().fire(q, current)
         c = want.shape[1]
+        if self.kind == 'gain':
+            self.fit_gain(q, current, want)
+            out = super().fire(q, current)
+            got = out[self.readout_from:].mean(0)
+            self.log.append((self.names.get(q, '?'), float((want - got).mean((0, 2, 3)).abs().mean()),
+                             float((want - got).abs().mean())))
+            return out
         w = 0.5 if self.kind == 'both' else 1.0
         for _ in range(self.iters):
             got = super().fire(q, current)[self.readout_from:].mean(0)
@@ -101,7 +135,7 @@ class CalibratingClock(stepped.Clock):
         return out
 
 
-def calibrate(model, cfg, z, x, T, kind, iters, rounds, memory):
+def calibrate(model, cfg, z, x, T, kind, iters, rounds, memory, gains=(1.0,)):
     """Calibrates `model`'s sites in place on template crops z and search crops x (after the fusion)."""
     v_init = cfg['snn'].get('v_init', 0.5)
     readout_from = cfg['snn'].get('readout_from', 0)
@@ -110,9 +144,9 @@ def calibrate(model, cfg, z, x, T, kind, iters, rounds, memory):
         tz, tx = ann_outputs(model, z, x)
         for r in range(rounds):
             log = []
-            ck = CalibratingClock(T, v_init, names, memory, readout_from, tz, kind, iters, log)
+            ck = CalibratingClock(T, v_init, names, memory, readout_from, tz, kind, iters, log, gains)
             K = stepped.kernels_steps(model.ban_head, stepped.backbone_steps(model.backbone, z, ck), ck)
-            cx = CalibratingClock(T, v_init, names, memory, readout_from, tx, kind, iters, log)
+            cx = CalibratingClock(T, v_init, names, memory, readout_from, tx, kind, iters, log, gains)
             stepped.ban_steps(model.ban_head, K, stepped.backbone_steps(model.backbone, x, cx), cx)
             worst = max(log, key=lambda e: e[1])
             print(f'round {r + 1}: {len(log)} sites calibrated; after correction, mean |channel error| '
@@ -136,7 +170,9 @@ def main():
     ap.add_argument('--base', default=os.path.join(MODELS, 'default'))
     ap.add_argument('--work', default=os.path.join(MODELS, '.cache', 'hybrid'))
     ap.add_argument('--weights', default=os.path.join(MODELS, '..', '..', 'shared', 'weights'))
-    ap.add_argument('--kind', choices=['bias', 'potential', 'both'], default='bias')
+    ap.add_argument('--kind', choices=['bias', 'potential', 'both', 'gain'], default='bias')
+    ap.add_argument('--gains', default='0.85,0.9,0.95,1,1.05,1.1,1.15',
+                    help="--kind gain: the gains tried per site and round, relative to the site's gain so far")
     ap.add_argument('--timesteps', type=int, default=None, help="default: the model's snn.timesteps")
     ap.add_argument('--pairs', type=int, default=16, help='calibration pairs (one batch)')
     ap.add_argument('--iters', type=int, default=2)
@@ -156,7 +192,7 @@ def main():
     memory = cfg['snn'].get('neuron') == 'memory'
     v_init, readout_from = cfg['snn'].get('v_init', 0.5), cfg['snn'].get('readout_from', 0)
     for m in model.modules():  # start from an uncalibrated model
-        for kind in ('snn_bias', 'snn_potential'):
+        for kind in ('snn_gain', 'snn_bias', 'snn_potential'):
             if hasattr(m, kind):
                 delattr(m, kind)
 
@@ -178,7 +214,9 @@ def main():
     z, zm, x, xm = (torch.from_numpy(v) for v in data.Pairs(cal_cache, seed=a.seed + 11).sample(a.pairs)[:4])
     z, x = fused(z, zm, x, xm)
     t0 = time.time()
-    calibrate(model, cfg, z, x, T, a.kind, a.iters, a.rounds, memory)
+    gains = tuple(float(g) for g in a.gains.split(','))
+    assert all(g > 0 for g in gains), f'gains must be > 0: {gains}'
+    calibrate(model, cfg, z, x, T, a.kind, a.iters, a.rounds, memory, gains)
     print(f'calibrated ({a.kind}) in {time.time() - t0:.0f} s', flush=True)
     prov = dict(cfg.get('provenance', {}))
     prov['calibration'] = 'models/train/calibrate.py ' + ' '.join(sys.argv[1:])

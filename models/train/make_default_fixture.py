@@ -55,7 +55,7 @@ def load(base, qcfs=True, on_off=False):
                 mods[q].theta.data.copy_(th - 1e-3)
             else:
                 mods[q].theta.data.fill_(float(th[0]) - 1e-3)
-        for kind in ('bias', 'potential'):  # the time-stepped calibration (stepped.calibration)
+        for kind in ('gain', 'bias', 'potential'):  # the time-stepped calibration (stepped.calibration)
             v = sd.pop(f'snn.{kind}.' + site, None)
             if v is not None:
                 setattr(mods[q], 'snn_' + kind, v.clone())

@@ -131,8 +131,8 @@ def export(model, cfg, out, extra=None):
     """Writes out.safetensors (the state_dict, plus `extra` tensors) and out.json; QCFS thresholds are
     written when cfg has qcfs_levels, one per output channel of each site (a layer's single theta
     repeated, or the per-channel thetas of QCFS.per_channel), and a site's time-stepped calibration
-    (`snn_bias`, `snn_potential` of its QCFS module, models/train/calibrate.py) as snn.bias.<site>,
-    snn.potential.<site>."""
+    (`snn_gain`, `snn_bias`, `snn_potential` of its QCFS module, models/train/calibrate.py) as
+    snn.gain.<site>, snn.bias.<site>, snn.potential.<site>."""
     sd = {k: v.detach().float().contiguous().clone() for k, v in model.state_dict().items()
           if not k.endswith('num_batches_tracked') and not k.endswith('.theta')}
     if cfg['snn'].get('qcfs_levels'):
@@ -146,7 +146,7 @@ def export(model, cfg, out, extra=None):
                 sd['snn.threshold.' + site] = (t.abs().float() + 1e-3).expand(c).contiguous()
     mods = dict(model.named_modules())
     for q, site in all_sites(model).items():  # the time-stepped calibration, when a site has one
-        for kind in ('bias', 'potential'):
+        for kind in ('gain', 'bias', 'potential'):
             v = getattr(mods[q], 'snn_' + kind, None)
             if v is not None:
                 sd[f'snn.{kind}.{site}'] = v.detach().float().reshape(-1).contiguous().clone()

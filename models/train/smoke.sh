@@ -45,6 +45,18 @@ PYEOF
 # bias calibration of the time-stepped schedule (calibrate.py), on the hybrid smoke's validation cache
 "$PY" models/train/calibrate.py --work "$work/hybrid" --base models/default --timesteps 2 --pairs 2 --val-batches 1 \
   --frames 20 -o "$work/calibrated" | tail -1
+# the gain calibration (--kind gain): per-channel gains from the grid, then biases; the export runs in the engine below
+"$PY" models/train/calibrate.py --work "$work/hybrid" --base models/default --timesteps 2 --pairs 2 --val-batches 1 \
+  --frames 20 --kind gain --gains 0.5,1,2 --rounds 1 -o "$work/gain" | tail -1
+"$PY" - "$work/gain.safetensors" <<'PYEOF'
+import sys
+from safetensors.numpy import load_file
+t = load_file(sys.argv[1])
+g = [t[k] for k in t if k.startswith('snn.gain.')]
+assert len(g) == 52 and all(((v > 0) & (v < 2.01)).all() for v in g), len(g)
+assert any((v != 1).any() for v in g), 'no gain moved'
+print(f'smoke: calibrate.py --kind gain wrote {len(g)} gain tensors')
+PYEOF
 # firing-rate regularisation at the QCFS level (sparsify.py): a strong penalty must lower the
 # expected search-pass ACs on the held-out pairs within 2 steps
 "$PY" models/train/sparsify.py --work "$work/hybrid" --base models/default --steps 2 --batch 2 --eval-batches 1 \
@@ -55,7 +67,7 @@ r = json.load(open(sys.argv[1]))['provenance']['sparsify_held_out']['expected_ac
 assert r < 1, f'the rate penalty did not lower the expected ACs: {r}'
 print(f'smoke: sparsify.py lowered the expected ACs to {r} of the base')
 PYEOF
-for m in on_off on_off8 kd_rpn hybrid_model hybrid_head calibrated sparse; do
+for m in on_off on_off8 kd_rpn hybrid_model hybrid_head calibrated gain sparse; do
   target/release/spiketrack track "$seq" --model "$work/$m.safetensors" --timesteps 2 --output "$work/${m}_boxes.txt" | tail -1
   test "$(wc -l < "$work/${m}_boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.txt")"
 done

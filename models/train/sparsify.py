@@ -134,7 +134,7 @@ def main():
     model, cfg = make_default_fixture.load(a.base)
     assert not hasattr(model, 'fusion'), 'sparsify.py takes a model without the fusion'
     for m in model.modules():  # the time-stepped calibration belongs to the old weights
-        for kind in ('snn_bias', 'snn_potential'):
+        for kind in ('snn_gain', 'snn_bias', 'snn_potential'):
             if hasattr(m, kind):
                 delattr(m, kind)
     teacher = compose_ban.teacher(a)

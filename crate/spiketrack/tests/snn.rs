@@ -312,11 +312,11 @@ fn every_pysot_fixture_runs_on_the_clock() {
 }
 
 #[test]
-fn time_stepped_corrections_shift_the_current_and_the_initial_membrane() {
-    // Bias and potential calibration (snn::Corrections): on the clock, a site with bias b_c and
-    // potential p_c = k theta_c fires exactly as the uncorrected site fed I[t] + b_c with membranes
-    // from (v_init + k) theta_c, for plain IF, memory and signed (ON/OFF) neurons; the layerwise
-    // schedule ignores them.
+fn time_stepped_corrections_scale_and_shift_the_current_and_the_initial_membrane() {
+    // Gain, bias and potential calibration (snn::Corrections): on the clock, a site with gain g_c,
+    // bias b_c and potential p_c = k theta_c fires exactly as the uncorrected site fed g_c I[t] +
+    // b_c with membranes from (v_init + k) theta_c, for plain IF, memory and signed (ON/OFF)
+    // neurons; the layerwise schedule ignores them.
     use spiketrack::snn::run::Quantisation;
     use spiketrack::snn::{
         Act, Corrections, Current, Layout, NeuronModel, Runner, Signal, StepMap, Thresholds,
@@ -325,8 +325,10 @@ fn time_stepped_corrections_shift_the_current_and_the_initial_membrane() {
     let theta = vec![1.0f32, 0.5];
     let th = Thresholds([("site".to_string(), theta.clone())].into_iter().collect());
     let bias = vec![0.125f32, -0.0625];
+    let gain = vec![1.25f32, 0.75];
     let k = 0.25f32;
     let mut corr = Corrections::default();
+    corr.gain.insert("site".into(), gain.clone());
     corr.bias.insert("site".into(), bias.clone());
     corr.potential
         .insert("site".into(), theta.iter().map(|t| k * t).collect());
@@ -335,7 +337,7 @@ fn time_stepped_corrections_shift_the_current_and_the_initial_membrane() {
             .map(|i| {
                 let x = ((i * 7 + t * 3) % 23) as f32 / 23.0 - 0.45;
                 if shifted {
-                    x + bias[i / n]
+                    x * gain[i / n] + bias[i / n]
                 } else {
                     x
                 }
@@ -420,6 +422,23 @@ fn corrections_must_name_a_site_with_as_many_channels() {
     short.bias.insert("site".into(), vec![0.1]);
     let e = short.validate(&th).unwrap_err().to_string();
     assert!(e.contains("1 values for 2 channels"), "{e}");
+    let mut short = Corrections::default();
+    short.gain.insert("site".into(), vec![1.1]);
+    let e = short.validate(&th).unwrap_err().to_string();
+    assert!(e.contains("snn.gain.site: 1 values for 2 channels"), "{e}");
+    // a gain must be finite and positive: 0 would silence a channel, a negative one flip its sign
+    for bad in [0.0f32, -1.0, f32::NAN, f32::INFINITY] {
+        let mut g = Corrections::default();
+        g.gain.insert("site".into(), vec![1.0, bad]);
+        let e = g.validate(&th).unwrap_err().to_string();
+        assert!(
+            e.contains("snn.gain.site") && e.contains("> 0"),
+            "{bad}: {e}"
+        );
+    }
+    let mut g = ok.clone();
+    g.gain.insert("site".into(), vec![0.9, 1.2]);
+    assert!(g.validate(&th).is_ok());
 }
 
 #[test]

@@ -249,6 +249,7 @@ impl Detector {
             )?;
         }
         let mut fitted = Corrections {
+            gain: self.corrections.gain.clone(),
             bias: Default::default(),
             potential: self.corrections.potential.clone(),
         };

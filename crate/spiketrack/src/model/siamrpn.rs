@@ -307,6 +307,7 @@ impl SiamRpn {
         let template_only = |s: &str| !searched.contains(s);
         let targets = SiteMeans::joined(&tz.means, &template_only, &tx.means);
         let mut fitted = Corrections {
+            gain: self.corrections.gain.clone(),
             bias: Default::default(),
             potential: self.corrections.potential.clone(),
         };

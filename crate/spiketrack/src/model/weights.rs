@@ -9,6 +9,8 @@ use std::collections::BTreeMap;
 
 /// Prefix of the tensors holding SNN thresholds: `snn.threshold.<site>`, one value per channel.
 pub const THRESHOLD_PREFIX: &str = "snn.threshold.";
+/// Prefix of the time-stepped gain corrections: `snn.gain.<site>` ([`Corrections`]).
+pub const GAIN_PREFIX: &str = "snn.gain.";
 /// Prefix of the time-stepped bias corrections: `snn.bias.<site>` ([`Corrections`]).
 pub const BIAS_PREFIX: &str = "snn.bias.";
 /// Prefix of the time-stepped potential corrections: `snn.potential.<site>` ([`Corrections`]).
@@ -273,9 +275,11 @@ impl Weights {
         Thresholds(self.take_prefixed(THRESHOLD_PREFIX))
     }
 
-    /// Takes every `snn.bias.*` and `snn.potential.*` tensor (the time-stepped corrections).
+    /// Takes every `snn.gain.*`, `snn.bias.*` and `snn.potential.*` tensor (the time-stepped
+    /// corrections).
     pub fn take_corrections(&mut self) -> Corrections {
         Corrections {
+            gain: self.take_prefixed(GAIN_PREFIX),
             bias: self.take_prefixed(BIAS_PREFIX),
             potential: self.take_prefixed(POTENTIAL_PREFIX),
         }

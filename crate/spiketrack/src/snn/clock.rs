@@ -358,6 +358,26 @@ fn initial(
     v
 }
 
+/// Multiplies every value of channel `c` of `data` by `per[c]` (`c` channels of `hw` pixels in
+/// `layout`).
+pub(crate) fn scale_per_channel(
+    layout: Layout,
+    c: usize,
+    hw: usize,
+    data: &mut [f32],
+    per: &[f32],
+) {
+    match layout {
+        Layout::Hwc => data
+            .chunks_exact_mut(c.max(1))
+            .for_each(|px| px.iter_mut().zip(per).for_each(|(v, &g)| *v *= g)),
+        Layout::Chw => data
+            .chunks_exact_mut(hw.max(1))
+            .zip(per)
+            .for_each(|(plane, &g)| plane.iter_mut().for_each(|v| *v *= g)),
+    }
+}
+
 /// Adds `per[c]` to every value of channel `c` of `data` (`c` channels of `hw` pixels in `layout`).
 pub(crate) fn add_per_channel(layout: Layout, c: usize, hw: usize, data: &mut [f32], per: &[f32]) {
     match layout {

@@ -74,17 +74,24 @@ impl Thresholds {
 /// The shipped threshold of a channel that never activated in calibration.
 pub const SILENT_THRESHOLD: f32 = 1e6;
 
-/// Per-site, per-channel corrections of the time-stepped schedule: bias and potential calibration
-/// (Li et al. 2021, "A Free Lunch From ANN"; fitted layer by layer by `models/train/calibrate.py`
-/// so that each site's mean output over the readout steps matches the QCFS ANN's).
+/// Per-site, per-channel corrections of the time-stepped schedule: gain, bias and potential
+/// calibration (Li et al. 2021, "A Free Lunch From ANN"; fitted layer by layer by
+/// `models/train/calibrate.py` so that each site's mean output over the readout steps matches the
+/// QCFS ANN's).
 ///
-/// At a site with a bias `b_c`, every step's current is `I[t] + b_c` (it joins the constant part of
-/// the current, the bias of the conv the site follows: no operation of its own); with a potential
-/// `p_c`, the membranes start at `v_init theta_c + p_c` (an ON/OFF pair's OFF population at
-/// `v_init theta_c - p_c`, as it is driven by `-I[t]`). Shipped as `snn.bias.<site>` and
-/// `snn.potential.<site>`, one value per channel; the ANN and the layerwise schedule ignore them.
+/// At a site with a gain `g_c` and a bias `b_c`, every step's current is `g_c I[t] + b_c`. The bias
+/// joins the constant part of the current (the bias of the conv the site follows); the gain scales
+/// every synapse into the site (the conv's weights and bias, a residual's identity synapse), so on a
+/// chip both fold into the synapses and cost no operation of their own (the engine multiplies the
+/// step's current; it is not counted). Equivalently, the site fires at `theta_c / g_c` while its
+/// spikes still carry `theta_c`. With a potential `p_c`, the membranes start at `v_init theta_c +
+/// p_c` (an ON/OFF pair's OFF population at `v_init theta_c - p_c`, as it is driven by `-I[t]`).
+/// Shipped as `snn.gain.<site>`, `snn.bias.<site>` and `snn.potential.<site>`, one value per
+/// channel; the ANN and the layerwise schedule ignore them.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Corrections {
+    /// The gain of each corrected site's current (finite, > 0; absent = 1).
+    pub gain: BTreeMap<String, Vec<f32>>,
     /// The per-step bias current of each corrected site.
     pub bias: BTreeMap<String, Vec<f32>>,
     /// The initial-membrane offset of each corrected site.
@@ -94,12 +101,24 @@ pub struct Corrections {
 impl Corrections {
     /// Whether no site is corrected.
     pub fn is_empty(&self) -> bool {
-        self.bias.is_empty() && self.potential.is_empty()
+        self.gain.is_empty() && self.bias.is_empty() && self.potential.is_empty()
     }
 
-    /// Checks that every corrected site has thresholds with as many channels.
+    /// Checks that every corrected site has thresholds with as many channels, and that every gain is
+    /// finite and positive (a gain of 0 would silence a channel, a negative one flip its sign).
     pub fn validate(&self, thresholds: &Thresholds) -> Result<()> {
-        for (kind, map) in [("bias", &self.bias), ("potential", &self.potential)] {
+        for (site, g) in &self.gain {
+            if let Some(bad) = g.iter().find(|v| !(v.is_finite() && **v > 0.0)) {
+                return Err(Error::Config(format!(
+                    "snn.gain.{site}: gain {bad} (gains must be finite and > 0)"
+                )));
+            }
+        }
+        for (kind, map) in [
+            ("gain", &self.gain),
+            ("bias", &self.bias),
+            ("potential", &self.potential),
+        ] {
             for (site, v) in map {
                 let th = thresholds.0.get(site).ok_or_else(|| {
                     Error::Config(format!(

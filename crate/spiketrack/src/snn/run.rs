@@ -30,7 +30,7 @@ use crate::energy::{LayerOps, OpCounts};
 use crate::error::{Error, Result};
 use crate::nn::{self, Conv2d, Pool};
 use crate::snn::calibrate::Probe;
-use crate::snn::clock::{add_per_channel, Clock, Schedule};
+use crate::snn::clock::{add_per_channel, scale_per_channel, Clock, Schedule};
 use crate::snn::convert::{Calibration, Corrections, Thresholds};
 use crate::snn::layer::{
     conv_acs, integrate_and_fire, spike_conv, spike_max_pool, OnOffPair, SpikeTrain,
@@ -610,8 +610,9 @@ impl<'a> Runner<'a> {
         Ok(th)
     }
 
-    /// `site`'s time-stepped corrections, checked against `cur`'s channels: its bias added to `cur`
-    /// (every step), and its potential (for the membranes' first step).
+    /// `site`'s time-stepped corrections, checked against `cur`'s channels: `cur` scaled by its gain
+    /// and its bias added (every step: `g_c I[t] + b_c`), and its potential (for the membranes'
+    /// first step).
     fn correct(&self, site: &str, cur: &mut StepMap) -> Result<Option<&'a [f32]>> {
         let Some(k) = self.corrections else {
             return Ok(None);
@@ -625,9 +626,13 @@ impl<'a> Runner<'a> {
             }
             Ok(v.as_slice())
         };
+        let (c, hw, layout) = (cur.c, cur.h * cur.w, cur.layout);
+        if let Some(g) = k.gain.get(site) {
+            let g = check(g)?;
+            scale_per_channel(layout, c, hw, &mut cur.data, g);
+        }
         if let Some(b) = k.bias.get(site) {
             let b = check(b)?;
-            let (c, hw, layout) = (cur.c, cur.h * cur.w, cur.layout);
             add_per_channel(layout, c, hw, &mut cur.data, b);
         }
         k.potential.get(site).map(check).transpose()
