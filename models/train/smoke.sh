@@ -57,6 +57,12 @@ assert len(g) == 52 and all(((v > 0) & (v < 2.01)).all() for v in g), len(g)
 assert any((v != 1).any() for v in g), 'no gain moved'
 print(f'smoke: calibrate.py --kind gain wrote {len(g)} gain tensors')
 PYEOF
+# the noise study (noise_study.py): the ANN tracks OTB_Man noiseless and with head-output noise of the
+# size of the time-stepped SNN's error (measured on the smoke's held-out pairs)
+"$PY" models/train/noise_study.py --model models/default --work "$work/hybrid" --out "$work/noise" \
+  --sequences OTB_Man --scales 0,1 --seeds 0 --exe target/release/spiketrack | sed -n 1,6p
+awk -F'|' '$2 ~ /^ 0 $/ { ok = ($4 + 0 > 0.7) } END { exit !ok }' "$work/noise/noise_study.md"
+grep -q '^| 1 | 0 | ' "$work/noise/noise_study.md"
 # firing-rate regularisation at the QCFS level (sparsify.py): a strong penalty must lower the
 # expected search-pass ACs on the held-out pairs within 2 steps
 "$PY" models/train/sparsify.py --work "$work/hybrid" --base models/default --steps 2 --batch 2 --eval-batches 1 \

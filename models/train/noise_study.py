@@ -1,0 +1,163 @@
+#!/usr/bin/env python3
+"""What the time-stepped SNN's gap to its ANN is made of: the QCFS ANN tracking with noise of the size
+of the SNN's error added to its head outputs (the model card's "noise study").
+
+    python3 models/train/noise_study.py [--model models/default] [--scales 0,0.25,0.5,1] [--seeds 0,1]
+
+1. The error: the time-stepped twin (models/reference/stepped.py, memory neurons, the model's T and
+   calibration) and the QCFS ANN on held-out pairs of the validation split's cache (as
+   conversion_study.py: 2 batches of 8); per head output, the std of (SNN - ANN) over every element
+   (cls logits s_c; log reg distances s_r) and the correlation of the error between horizontal
+   neighbours of the 16x16 map.
+2. Tracking: pysot's tracker (models/reference/pysot_ref.py) runs the ANN on every validation
+   sequence (models/split.json) from the first ground-truth box; at every frame Gaussian noise with
+   std k s_c / k s_r (k in --scales, one run per seed) is added to the cls logits and to the log reg
+   distances, spatially correlated by a 3x3 box blur of white noise rescaled to that std (a
+   neighbour correlation of 2/3, near the measured one). k = 0 is the noiseless PyTorch ANN (it
+   differs from the engine's ANN only by float rounding).
+3. `spiketrack eval` scores every run (success AUC) and paired.py compares each noisy run with k = 0
+   over the sequences.
+
+The noise is independent from frame to frame and the SNN's error is a deterministic function of the
+crop, so this is a model of the gap, not the gap. Writes <out>/noise_study.md and prints it.
+"""
+import argparse
+import json
+import os
+import subprocess
+import sys
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+ROOT = os.path.dirname(os.path.dirname(HERE))
+sys.path.insert(0, HERE)
+sys.path.insert(0, os.path.join(ROOT, 'models', 'reference'))
+import cv2  # noqa: E402
+import data  # noqa: E402
+import evaluate  # noqa: E402
+import hybrid  # noqa: E402
+import make_default_fixture  # noqa: E402
+import paired  # noqa: E402
+import stepped  # noqa: E402
+
+BLUR = torch.ones(1, 1, 3, 3) / 9.0
+
+
+def measured_error(model, cfg, work, batches=2):
+    """(s_c, s_r, neighbour correlation of the cls error, of the log reg error) on held-out pairs."""
+    va_cache = os.path.join(work, 'val.npz')
+    if not os.path.exists(va_cache):
+        hybrid.build_cache(hybrid.split()[1], va_cache, 3)
+    g = data.Pairs(va_cache, seed=1234)
+    T, v_init = cfg['snn']['timesteps'], cfg['snn'].get('v_init', 0.5)
+    memory = cfg['snn'].get('neuron') == 'memory'
+    ec, er = [], []
+    with torch.no_grad():
+        for _ in range(batches):
+            z, _, x, _ = (torch.from_numpy(v) for v in g.sample(8)[:4])
+            c, r = model.ban_head(model.backbone(z), model.backbone(x))
+            cs, rs = stepped.track_steps(model, z, x, T, v_init, memory=memory,
+                                         readout_from=cfg['snn'].get('readout_from', 0))
+            ec.append(cs - c)
+            er.append(torch.log(rs) - torch.log(r))
+    ec, er = torch.cat(ec), torch.cat(er)
+
+    def neighbour(e):
+        return float(np.corrcoef(e[..., :-1].reshape(-1), e[..., 1:].reshape(-1))[0, 1])
+    return float(ec.std()), float(er.std()), neighbour(ec), neighbour(er)
+
+
+def correlated_noise(shape, std, gen):
+    """White noise blurred by a 3x3 box (per map) and rescaled to `std`."""
+    b, c, h, w = shape
+    n = torch.randn(shape, generator=gen)
+    m = F.conv2d(n.reshape(b * c, 1, h, w), BLUR, padding=1).reshape(shape)
+    return m / m.std().clamp_min(1e-12) * std
+
+
+def track_all(model, cfg, seqs, out, s_c, s_r, seed):
+    """pysot's tracker on every sequence of `seqs` with head-output noise of std (s_c, s_r)."""
+    gen = torch.Generator().manual_seed(seed)
+    inner = type(model).track
+
+    def noisy(x):
+        o = inner(model, x)
+        if s_c > 0 or s_r > 0:
+            o['cls'] = o['cls'] + correlated_noise(o['cls'].shape, s_c, gen)
+            o['loc'] = torch.exp(torch.log(o['loc']) + correlated_noise(o['loc'].shape, s_r, gen))
+        return o
+    model.track = noisy
+    os.makedirs(out, exist_ok=True)
+    try:
+        with torch.no_grad():
+            for name, frames, boxes in seqs:
+                t = make_default_fixture.tracker(model, cfg)
+                x, y, w, h = boxes[0]
+                t.init(cv2.imread(frames[0]), [float(x), float(y), float(w), float(h)])
+                lines = [f'{x},{y},{w},{h}']
+                for f in frames[1:]:
+                    lines.append(','.join('%.3f' % v for v in t.track(cv2.imread(f))['bbox']))
+                with open(os.path.join(out, name + '.txt'), 'w') as fh:
+                    fh.write('\n'.join(lines) + '\n')
+    finally:
+        del model.track
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('--model', default=os.path.join(ROOT, 'models', 'default'))
+    ap.add_argument('--exe', default=os.path.join(ROOT, 'target', 'release', 'spiketrack'))
+    ap.add_argument('--data', default=data.data_dir())
+    ap.add_argument('--work', default=os.path.join(ROOT, 'models', '.cache', 'hybrid'))
+    ap.add_argument('--out', default=os.path.join(ROOT, 'models', '.cache', 'noise_study'))
+    ap.add_argument('--scales', default='0,0.25,0.5,1')
+    ap.add_argument('--seeds', default='0,1')
+    ap.add_argument('--sequences', default=None, help='comma-separated subset of the validation split (a smoke)')
+    ap.add_argument('--threads', type=int, default=1)
+    a = ap.parse_args()
+    torch.set_num_threads(a.threads)
+    model, cfg = make_default_fixture.load(a.model)
+    if hasattr(model, 'fusion'):
+        del model.fusion
+    s_c, s_r, n_c, n_r = measured_error(model, cfg, a.work)
+    names = json.load(open(os.path.join(ROOT, 'models', 'split.json')))['validation']
+    if a.sequences:
+        names = a.sequences.split(',')
+    folder = evaluate.val_folder(a.out, names, a.data)
+    seqs = [s for s in data.sequences(a.out) if s[0] in names]
+    scales = [float(k) for k in a.scales.split(',')]
+    seeds = [int(s) for s in a.seeds.split(',')]
+    runs = {}
+    for k in scales:
+        for seed in (seeds if k > 0 else [0]):
+            name = f'k{k:g}_seed{seed}' if k > 0 else 'k0'
+            track_all(model, cfg, seqs, os.path.join(a.out, name), k * s_c, k * s_r, seed)
+            runs[name] = os.path.join(a.out, name)
+            print('tracked', name, flush=True)
+    scores = evaluate.score(a.exe, folder, runs, a.out)
+    per = {n: {q['sequence']: q['otb']['auc'] for q in scores[n]['sequences']} for n in runs}
+    lines = [f"Held-out error of the time-stepped SNN (T = {cfg['snn']['timesteps']}) against its ANN: "
+             f"cls logits std {s_c:.3f} (neighbour correlation {n_c:.2f}), log reg std {s_r:.3f} ({n_r:.2f}).", '',
+             '| noise (x the SNN error std) | seed | success AUC | vs noiseless: mean difference | 95 % bootstrap interval '
+             '| sign-flip p | better / worse / tied |', '|---|---|---|---|---|---|---|']
+    for n in runs:
+        auc = scores[n]['otb_mean']['auc']
+        if n == 'k0':
+            lines.append(f'| 0 | - | {auc:.3f} | - | - | - | - |')
+            continue
+        c = paired.compare(per[n], per['k0'])
+        k, seed = n[1:].split('_seed')
+        lines.append(f"| {k} | {seed} | {auc:.3f} | {c['mean']:+.3f} | [{c['ci95'][0]:+.3f}, {c['ci95'][1]:+.3f}] | "
+                     f"{paired.p_text(c['p_sign_flip'])} | {c['wins']} / {c['losses']} / {c['ties']} |")
+    lines += ['', 'Success AUC per sequence:', '', '| sequence | ' + ' | '.join(runs) + ' |', '|---' * (len(runs) + 1) + '|']
+    lines += [f'| {q} | ' + ' | '.join(f'{per[n].get(q, float("nan")):.3f}' for n in runs) + ' |' for q in sorted(names)]
+    with open(os.path.join(a.out, 'noise_study.md'), 'w') as f:
+        f.write('\n'.join(lines) + '\n')
+    print('\n'.join(lines))
+
+
+if __name__ == '__main__':
+    main()
