@@ -358,8 +358,29 @@ fn initial(
     v
 }
 
-/// Multiplies every value of channel `c` of `data` by `per[c]` (`c` channels of `hw` pixels in
-/// `layout`).
+/// Applies `op(value, per[c])` to every value of channel `c` of `data` (`c` channels of `hw` pixels
+/// in `layout`).
+#[inline]
+fn per_channel(
+    layout: Layout,
+    c: usize,
+    hw: usize,
+    data: &mut [f32],
+    per: &[f32],
+    op: impl Fn(&mut f32, f32),
+) {
+    match layout {
+        Layout::Hwc => data
+            .chunks_exact_mut(c.max(1))
+            .for_each(|px| px.iter_mut().zip(per).for_each(|(v, &k)| op(v, k))),
+        Layout::Chw => data
+            .chunks_exact_mut(hw.max(1))
+            .zip(per)
+            .for_each(|(plane, &k)| plane.iter_mut().for_each(|v| op(v, k))),
+    }
+}
+
+/// Multiplies every value of channel `c` of `data` by `per[c]` (a per-channel gain).
 pub(crate) fn scale_per_channel(
     layout: Layout,
     c: usize,
@@ -367,28 +388,12 @@ pub(crate) fn scale_per_channel(
     data: &mut [f32],
     per: &[f32],
 ) {
-    match layout {
-        Layout::Hwc => data
-            .chunks_exact_mut(c.max(1))
-            .for_each(|px| px.iter_mut().zip(per).for_each(|(v, &g)| *v *= g)),
-        Layout::Chw => data
-            .chunks_exact_mut(hw.max(1))
-            .zip(per)
-            .for_each(|(plane, &g)| plane.iter_mut().for_each(|v| *v *= g)),
-    }
+    per_channel(layout, c, hw, data, per, |v, g| *v *= g)
 }
 
-/// Adds `per[c]` to every value of channel `c` of `data` (`c` channels of `hw` pixels in `layout`).
+/// Adds `per[c]` to every value of channel `c` of `data` (a per-channel bias).
 pub(crate) fn add_per_channel(layout: Layout, c: usize, hw: usize, data: &mut [f32], per: &[f32]) {
-    match layout {
-        Layout::Hwc => data
-            .chunks_exact_mut(c.max(1))
-            .for_each(|px| px.iter_mut().zip(per).for_each(|(v, &b)| *v += b)),
-        Layout::Chw => data
-            .chunks_exact_mut(hw.max(1))
-            .zip(per)
-            .for_each(|(plane, &b)| plane.iter_mut().for_each(|v| *v += b)),
-    }
+    per_channel(layout, c, hw, data, per, |v, b| *v += b)
 }
 
 fn clash(site: &str) -> Error {
