@@ -442,6 +442,40 @@ fn corrections_must_name_a_site_with_as_many_channels() {
 }
 
 #[test]
+fn a_model_file_with_a_bad_gain_fails_to_load() {
+    // snn.gain.<site> tensors are read at load: a gain that is not finite and positive, one for a
+    // site the model does not have or with the wrong channel count, is an error naming the tensor;
+    // a valid one loads
+    use spiketrack::model::weights::{Weights, GAIN_PREFIX};
+    use std::collections::BTreeMap;
+    const JSON: &str = include_str!("../../../models/default.json");
+    const WEIGHTS: &[u8] = include_bytes!("../../../models/default.safetensors");
+    let site = "backbone.features.0.0";
+    let cfg = || spiketrack::ModelConfig::from_json(JSON).unwrap();
+    let with_gain = |site: &str, v: Vec<f32>| {
+        let gains: BTreeMap<String, Vec<f32>> = [(site.to_string(), v)].into_iter().collect();
+        Weights::with_sites(WEIGHTS, &[(GAIN_PREFIX, &gains)]).unwrap()
+    };
+    let c = {
+        let mut w = Weights::from_safetensors(WEIGHTS).unwrap();
+        w.take_thresholds().0[site].len()
+    };
+    let mut bad = vec![1.0f32; c];
+    bad[c - 1] = f32::NAN;
+    for (name, gains) in [
+        (site, bad),
+        (site, vec![0.0; c]),
+        (site, vec![1.0; c - 1]),
+        ("no.such.site", vec![1.0; c]),
+    ] {
+        // (a non-finite value is already refused by the safetensors reader, naming the tensor)
+        let e = SiamRpn::load(cfg(), &with_gain(name, gains)).unwrap_err();
+        assert!(e.to_string().contains("snn.gain."), "{e}");
+    }
+    assert!(SiamRpn::load(cfg(), &with_gain(site, vec![1.1; c])).is_ok());
+}
+
+#[test]
 fn bias_calibration_brings_the_clock_closer_to_its_ann() {
     // every fixture preset (random weights, max-normalised thresholds) on its own crop pair, on the
     // clock with memory neurons; the layerwise schedule never reads the biases. Natively all three
