@@ -3,6 +3,7 @@
 of the SNN's error added to its head outputs (the model card's "noise study").
 
     python3 models/train/noise_study.py [--model models/default] [--scales 0,0.25,0.5,1] [--seeds 0,1]
+                                        [--parts cls,reg]
 
 1. The error: the time-stepped twin (models/reference/stepped.py, memory neurons, the model's T and
    calibration) and the QCFS ANN on held-out pairs of the validation split's cache (as
@@ -13,8 +14,9 @@ of the SNN's error added to its head outputs (the model card's "noise study").
    sequence (models/split.json) from the first ground-truth box; at every frame Gaussian noise with
    std k s_c / k s_r (k in --scales, one run per seed) is added to the cls logits and to the log reg
    distances, spatially correlated by a 3x3 box blur of white noise rescaled to that std (a
-   neighbour correlation of 2/3, near the measured one). k = 0 is the noiseless PyTorch ANN (it
-   differs from the engine's ANN only by float rounding).
+   neighbour correlation of 2/3, near the measured one); `--parts cls` or `reg` adds it to one
+   output only. k = 0 is the noiseless PyTorch ANN (it differs from the engine's ANN only by float
+   rounding).
 3. `spiketrack eval` scores every run (success AUC) and paired.py compares each noisy run with k = 0
    over the sequences.
 
@@ -79,14 +81,16 @@ def correlated_noise(shape, std, gen):
 
 
 def track_all(model, cfg, seqs, out, s_c, s_r, seed):
-    """pysot's tracker on every sequence of `seqs` with head-output noise of std (s_c, s_r)."""
+    """pysot's tracker on every sequence of `seqs` with head-output noise of std (s_c, s_r); a std
+    of 0 leaves that output as it is."""
     gen = torch.Generator().manual_seed(seed)
     inner = type(model).track
 
     def noisy(x):
         o = inner(model, x)
-        if s_c > 0 or s_r > 0:
+        if s_c > 0:
             o['cls'] = o['cls'] + correlated_noise(o['cls'].shape, s_c, gen)
+        if s_r > 0:
             o['loc'] = torch.exp(torch.log(o['loc']) + correlated_noise(o['loc'].shape, s_r, gen))
         return o
     model.track = noisy
@@ -115,6 +119,7 @@ def main():
     ap.add_argument('--out', default=os.path.join(ROOT, 'models', '.cache', 'noise_study'))
     ap.add_argument('--scales', default='0,0.25,0.5,1')
     ap.add_argument('--seeds', default='0,1')
+    ap.add_argument('--parts', default='cls,reg', help='the head outputs the noise is added to: cls, reg or both')
     ap.add_argument('--sequences', default=None, help='comma-separated subset of the validation split (a smoke)')
     ap.add_argument('--threads', type=int, default=1)
     a = ap.parse_args()
@@ -122,7 +127,8 @@ def main():
     model, cfg = make_default_fixture.load(a.model)
     if hasattr(model, 'fusion'):
         del model.fusion
-    s_c, s_r, n_c, n_r = measured_error(model, cfg, a.work)
+    e_c, e_r, n_c, n_r = measured_error(model, cfg, a.work)
+    s_c, s_r = e_c, e_r
     names = json.load(open(os.path.join(ROOT, 'models', 'split.json')))['validation']
     if a.sequences:
         names = a.sequences.split(',')
@@ -130,6 +136,9 @@ def main():
     seqs = [s for s in data.sequences(a.out) if s[0] in names]
     scales = [float(k) for k in a.scales.split(',')]
     seeds = [int(s) for s in a.seeds.split(',')]
+    parts = set(a.parts.split(','))
+    assert parts and parts <= {'cls', 'reg'}, f'--parts: cls and/or reg, not {a.parts}'
+    s_c, s_r = (s_c if 'cls' in parts else 0.0), (s_r if 'reg' in parts else 0.0)
     runs = {}
     for k in scales:
         for seed in (seeds if k > 0 else [0]):
@@ -140,7 +149,8 @@ def main():
     scores = evaluate.score(a.exe, folder, runs, a.out)
     per = {n: {q['sequence']: q['otb']['auc'] for q in scores[n]['sequences']} for n in runs}
     lines = [f"Held-out error of the time-stepped SNN (T = {cfg['snn']['timesteps']}) against its ANN: "
-             f"cls logits std {s_c:.3f} (neighbour correlation {n_c:.2f}), log reg std {s_r:.3f} ({n_r:.2f}).", '',
+             f"cls logits std {e_c:.3f} (neighbour correlation {n_c:.2f}), log reg std {e_r:.3f} ({n_r:.2f}); "
+             f"noise added to: {' and '.join(sorted(parts))}.", '',
              '| noise (x the SNN error std) | seed | success AUC | vs noiseless: mean difference | 95 % bootstrap interval '
              '| sign-flip p | better / worse / tied |', '|---|---|---|---|---|---|---|']
     for n in runs:
