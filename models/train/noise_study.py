@@ -124,11 +124,11 @@ def main():
     ap.add_argument('--threads', type=int, default=1)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
+    os.makedirs(a.work, exist_ok=True)
     model, cfg = make_default_fixture.load(a.model)
     if hasattr(model, 'fusion'):
         del model.fusion
     e_c, e_r, n_c, n_r = measured_error(model, cfg, a.work)
-    s_c, s_r = e_c, e_r
     names = json.load(open(os.path.join(ROOT, 'models', 'split.json')))['validation']
     if a.sequences:
         names = a.sequences.split(',')
@@ -138,7 +138,7 @@ def main():
     seeds = [int(s) for s in a.seeds.split(',')]
     parts = set(a.parts.split(','))
     assert parts and parts <= {'cls', 'reg'}, f'--parts: cls and/or reg, not {a.parts}'
-    s_c, s_r = (s_c if 'cls' in parts else 0.0), (s_r if 'reg' in parts else 0.0)
+    s_c, s_r = (e_c if 'cls' in parts else 0.0), (e_r if 'reg' in parts else 0.0)
     runs = {}
     for k in scales:
         for seed in (seeds if k > 0 else [0]):
