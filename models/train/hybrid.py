@@ -3,8 +3,8 @@
 from the converted (QCFS, ON/OFF) network and train it *as an SNN*, through its T steps, with a
 surrogate gradient (backpropagation through time), so that the time-stepped network's readouts match
 NanoTrack v2's own outputs (the teacher: cls logits and log reg distances, MSE, as compose_ban.py and
-on_off.py distil; with --target ann, the base model's own QCFS ANN's outputs instead), with a
-firing-rate regulariser. With --part head only the head learns: the backbone's spike trains are fixed
+on_off.py distil; with --target ann, the base model's own QCFS ANN's outputs instead; --reg-weight
+w weighs the log reg term w times), with a firing-rate regulariser. With --part head only the head learns: the backbone's spike trains are fixed
 inputs (no gradients through them), a fraction of the cost of a step.
 
     python models/train/hybrid.py --timesteps 16 --steps 600 -o models/.cache/hybrid16
@@ -67,8 +67,11 @@ def calibration_caches(work, frames=None):
     return cal_cache, va_cache
 
 
-def loss_fn(c, r, rc, rr):
-    return F.mse_loss(c, rc) + F.mse_loss(torch.log(r), torch.log(rr))
+def loss_fn(c, r, rc, rr, reg_weight=1.0):
+    """MSE(cls logits) + reg_weight MSE(log reg distances). With the default weight the cls term
+    dominates (the SNN's cls error variance is about 27x its log reg error's), while tracking is
+    hurt by the reg error (noise_study.py --parts)."""
+    return F.mse_loss(c, rc) + reg_weight * F.mse_loss(torch.log(r), torch.log(rr))
 
 
 def main():
@@ -81,6 +84,9 @@ def main():
     ap.add_argument('--batch', type=int, default=8)
     ap.add_argument('--lr', type=float, default=1e-4)
     ap.add_argument('--theta-lr', type=float, default=2e-3)
+    ap.add_argument('--reg-weight', type=float, default=1.0,
+                    help='weight of the log reg term in the training loss (the held-out loss printed stays '
+                         'the unweighted one)')
     ap.add_argument('--rate-reg', type=float, default=0.0,
                     help='weight of the firing-rate regulariser: mean spikes per neuron and step over the sites')
     ap.add_argument('--no-fusion', action='store_true', help='drop the fusion module (the crop drives the stem directly)')
@@ -156,7 +162,7 @@ def main():
     def evaluate():
         model.eval()
         g = data.Pairs(va_cache, seed=1234)
-        tot, rates = 0.0, []
+        tot, tot_r, rates = 0.0, 0.0, []
         with torch.no_grad():
             for _ in range(a.eval_batches):
                 z, zm, x, xm = (torch.from_numpy(v) for v in g.sample(8)[:4])
@@ -164,12 +170,13 @@ def main():
                 st = stepped.Stats()
                 c, r = forward(z, zm, x, xm, False, (None, st))
                 tot += float(loss_fn(c, r, rc, rr))
+                tot_r += float(F.mse_loss(torch.log(r), torch.log(rr)))
                 rates.append(float(torch.stack(st.rates).mean()))
-        return tot / a.eval_batches, float(np.mean(rates))
-    l0, r0 = (float('nan'), float('nan')) if a.export_only else evaluate()
+        return tot / a.eval_batches, tot_r / a.eval_batches, float(np.mean(rates))
+    l0, lr0, r0 = (float('nan'),) * 3 if a.export_only else evaluate()
     if not a.export_only:
-        print(f'{name}: held-out (validation pairs) time-stepped loss before {l0:.4f}, mean firing rate {r0:.4f}',
-              flush=True)
+        print(f'{name}: held-out (validation pairs) time-stepped loss before {l0:.4f} (its log reg MSE {lr0:.4f}), '
+              f'mean firing rate {r0:.4f}', flush=True)
     for m in model.modules():
         if isinstance(m, nn.BatchNorm2d):
             for p in m.parameters():
@@ -199,7 +206,7 @@ def main():
             rc, rr = ref(z, x)
         stats = stepped.Stats()
         c, r = forward(z, zm, x, xm, True, stats)
-        fit = loss_fn(c, r, rc, rr)
+        fit = loss_fn(c, r, rc, rr, a.reg_weight)
         rate = torch.stack(stats.rates).mean()
         loss = fit + a.rate_reg * rate
         st.opt.zero_grad()
@@ -213,9 +220,9 @@ def main():
         cfg.setdefault('provenance', {})['hybrid_steps_done'] = int(ck['step'])
     else:
         st.run(step, rng)
-        l1, r1 = evaluate()
-        print(f'{name}: held-out time-stepped loss after {l1:.4f} (before {l0:.4f}), mean firing rate {r1:.4f} '
-              f'(before {r0:.4f}); {time.time() - t0:.0f} s', flush=True)
+        l1, lr1, r1 = evaluate()
+        print(f'{name}: held-out time-stepped loss after {l1:.4f} (before {l0:.4f}), its log reg MSE {lr1:.4f} '
+              f'(before {lr0:.4f}), mean firing rate {r1:.4f} (before {r0:.4f}); {time.time() - t0:.0f} s', flush=True)
     cfg['name'] = 'spiketrack_nanoban_stepped'
     cfg['snn']['timesteps'] = T
     cfg['snn']['schedule'] = 'time_stepped'

@@ -4,6 +4,7 @@ of the SNN's error added to its head outputs (the model card's "noise study").
 
     python3 models/train/noise_study.py [--model models/default] [--scales 0,0.25,0.5,1] [--seeds 0,1]
                                         [--parts cls,reg]
+    python3 models/train/noise_study.py --attribute
 
 1. The error: the time-stepped twin (models/reference/stepped.py, memory neurons, the model's T and
    calibration) and the QCFS ANN on held-out pairs of the validation split's cache (as
@@ -19,6 +20,9 @@ of the SNN's error added to its head outputs (the model card's "noise study").
    rounding).
 3. `spiketrack eval` scores every run (success AUC) and paired.py compares each noisy run with k = 0
    over the sequences.
+
+`--attribute` only measures where the error arises (attribution(): the time-stepped backbone into
+the ANN head, the ANN backbone into the time-stepped head, the whole network) and prints it.
 
 The noise is independent from frame to frame and the SNN's error is a deterministic function of the
 crop, so this is a model of the gap, not the gap. Writes <out>/noise_study.md and prints it.
@@ -48,12 +52,17 @@ import stepped  # noqa: E402
 BLUR = torch.ones(1, 1, 3, 3) / 9.0
 
 
-def measured_error(model, cfg, work, batches=2):
-    """(s_c, s_r, neighbour correlation of the cls error, of the log reg error) on held-out pairs."""
+def held_out_pairs(work):
+    """The held-out pairs (seeded) of the validation split's cache <work>/val.npz, built when missing."""
     va_cache = os.path.join(work, 'val.npz')
     if not os.path.exists(va_cache):
         hybrid.build_cache(hybrid.split()[1], va_cache, 3)
-    g = data.Pairs(va_cache, seed=1234)
+    return data.Pairs(va_cache, seed=1234)
+
+
+def measured_error(model, cfg, work, batches=2):
+    """(s_c, s_r, neighbour correlation of the cls error, of the log reg error) on held-out pairs."""
+    g = held_out_pairs(work)
     T, v_init = cfg['snn']['timesteps'], cfg['snn'].get('v_init', 0.5)
     memory = cfg['snn'].get('neuron') == 'memory'
     ec, er = [], []
@@ -70,6 +79,40 @@ def measured_error(model, cfg, work, batches=2):
     def neighbour(e):
         return float(np.corrcoef(e[..., :-1].reshape(-1), e[..., 1:].reshape(-1))[0, 1])
     return float(ec.std()), float(er.std()), neighbour(ec), neighbour(er)
+
+
+def attribution(model, cfg, work, batches=2):
+    """Where the SNN's head-output error arises, on the pairs of measured_error: the std of the cls
+    and log reg error against the QCFS ANN (i) of the whole time-stepped network, (ii) of its
+    backbone alone (the time-stepped backbone's features, averaged over the readout steps, into the
+    ANN head), (iii) of its head alone (the ANN backbone's features as a constant current every step
+    into the time-stepped head). Returns {row: (cls std, log reg std)}."""
+    g = held_out_pairs(work)
+    T, v_init = cfg['snn']['timesteps'], cfg['snn'].get('v_init', 0.5)
+    memory = cfg['snn'].get('neuron') == 'memory'
+    rf = min(cfg['snn'].get('readout_from', 0), T - 1)
+    names = stepped.names_of(model)
+
+    def clock():
+        return stepped.Clock(T, v_init, False, None, names, memory, 1, rf)
+    err = {k: ([], []) for k in ('whole network', 'backbone only', 'head only')}
+    with torch.no_grad():
+        for _ in range(batches):
+            z, _, x, _ = (torch.from_numpy(v) for v in g.sample(8)[:4])
+            fz, fx = model.backbone(z), model.backbone(x)
+            c, r = model.ban_head(fz, fx)
+            cz, cx = clock(), clock()
+            zs = stepped.backbone_steps(model.backbone, z, cz)
+            xs = stepped.backbone_steps(model.backbone, x, cx)
+            whole = stepped.ban_steps(model.ban_head, stepped.kernels_steps(model.ban_head, zs, cz), xs, cx)
+            backbone = model.ban_head(zs[rf:].mean(0), xs[rf:].mean(0))
+            hz, hx = clock(), clock()
+            kz = stepped.kernels_steps(model.ban_head, fz.unsqueeze(0).expand(T, *fz.shape), hz)
+            head = stepped.ban_steps(model.ban_head, kz, fx.unsqueeze(0).expand(T, *fx.shape), hx)
+            for k, (cs, rs) in zip(err, (whole, backbone, head)):
+                err[k][0].append(cs - c)
+                err[k][1].append(torch.log(rs) - torch.log(r))
+    return {k: (float(torch.cat(a).std()), float(torch.cat(b).std())) for k, (a, b) in err.items()}
 
 
 def correlated_noise(shape, std, gen):
@@ -122,12 +165,19 @@ def main():
     ap.add_argument('--parts', default='cls,reg', help='the head outputs the noise is added to: cls, reg or both')
     ap.add_argument('--sequences', default=None, help='comma-separated subset of the validation split (a smoke)')
     ap.add_argument('--threads', type=int, default=1)
+    ap.add_argument('--attribute', action='store_true',
+                    help='only print where the error arises (backbone or head; no tracking)')
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     os.makedirs(a.work, exist_ok=True)
     model, cfg = make_default_fixture.load(a.model)
     if hasattr(model, 'fusion'):
         del model.fusion
+    if a.attribute:
+        print('| time-stepped part (the rest QCFS ANN) | cls logits error std | log reg error std |\n|---|---|---|')
+        for k, (sc, sr) in attribution(model, cfg, a.work).items():
+            print(f'| {k} | {sc:.3f} | {sr:.3f} |')
+        return
     e_c, e_r, n_c, n_r = measured_error(model, cfg, a.work)
     names = json.load(open(os.path.join(ROOT, 'models', 'split.json')))['validation']
     if a.sequences:

@@ -29,7 +29,8 @@ test "$(wc -l < "$work/ban_boxes.txt")" -eq "$(wc -l < "$seq/groundtruth_rect.tx
 # the head alone trained through the steps (--part head) towards the base's own QCFS ANN (--target
 # ann): the backbone, the template side and the calibration stay the base's, tensor for tensor
 "$PY" models/train/hybrid.py --work "$work/hybrid" --base models/default --timesteps 2 --steps 2 --batch 2 --search 191 \
-  --frames 6 --eval-batches 1 --memory --no-fusion --part head --target ann --name head -o "$work/hybrid_head" | tail -1
+  --frames 6 --eval-batches 1 --memory --no-fusion --part head --target ann --reg-weight 25 --name head \
+  -o "$work/hybrid_head" | tail -1
 "$PY" - models/default.safetensors "$work/hybrid_head.safetensors" <<'PYEOF'
 import sys
 from safetensors.numpy import load_file
@@ -63,6 +64,10 @@ PYEOF
   --sequences OTB_Man --scales 0,1 --seeds 0 --exe target/release/spiketrack | sed -n 1,6p
 awk -F'|' '$2 ~ /^ 0 $/ { ok = ($4 + 0 > 0.7) } END { exit !ok }' "$work/noise/noise_study.md"
 grep -q '^| 1 | 0 | ' "$work/noise/noise_study.md"
+# where the error arises (--attribute): three rows of positive error stds
+"$PY" models/train/noise_study.py --model models/default --work "$work/hybrid" --attribute | tee "$work/attribution.md"
+awk -F'|' '$2 ~ /whole network|backbone only|head only/ && $3 + 0 > 0 && $4 + 0 > 0 { n++ } END { exit n != 3 }' \
+  "$work/attribution.md"
 # firing-rate regularisation at the QCFS level (sparsify.py): a strong penalty must lower the
 # expected search-pass ACs on the held-out pairs within 2 steps
 "$PY" models/train/sparsify.py --work "$work/hybrid" --base models/default --steps 2 --batch 2 --eval-batches 1 \
