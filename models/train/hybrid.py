@@ -4,8 +4,9 @@ from the converted (QCFS, ON/OFF) network and train it *as an SNN*, through its 
 surrogate gradient (backpropagation through time), so that the time-stepped network's readouts match
 NanoTrack v2's own outputs (the teacher: cls logits and log reg distances, MSE, as compose_ban.py and
 on_off.py distil; with --target ann, the base model's own QCFS ANN's outputs instead; --reg-weight
-w weighs the log reg term w times), with a firing-rate regulariser. With --part head only the head learns: the backbone's spike trains are fixed
-inputs (no gradients through them), a fraction of the cost of a step.
+w weighs the log reg term w times), with a firing-rate regulariser. With --part head only the head
+learns: the backbone's spike trains are fixed inputs (no gradients through them), a fraction of the
+cost of a step.
 
     python models/train/hybrid.py --timesteps 16 --steps 600 -o models/.cache/hybrid16
 
