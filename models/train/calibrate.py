@@ -89,6 +89,7 @@ class CalibratingClock(stepped.Clock):
         self.gains = gains
 
     def mean_out(self, q, current):
+        """The site's mean output over the readout steps under its current corrections."""
         return super().fire(q, current)[self.readout_from:].mean(0)
 
     def fit_gain(self, q, current, want):
@@ -113,21 +114,16 @@ class CalibratingClock(stepped.Clock):
         if want is None:
             return super().fire(q, current)
         c = want.shape[1]
+        w = 0.5 if self.kind == 'both' else 1.0
         if self.kind == 'gain':
             self.fit_gain(q, current, want)
-            out = super().fire(q, current)
-            got = out[self.readout_from:].mean(0)
-            self.log.append((self.names.get(q, '?'), float((want - got).mean((0, 2, 3)).abs().mean()),
-                             float((want - got).abs().mean())))
-            return out
-        w = 0.5 if self.kind == 'both' else 1.0
-        for _ in range(self.iters):
-            got = super().fire(q, current)[self.readout_from:].mean(0)
-            e = w * (want - got).mean((0, 2, 3))
-            if self.kind in ('bias', 'both'):
-                q.snn_bias = getattr(q, 'snn_bias', torch.zeros(c)) + e
-            if self.kind in ('potential', 'both'):
-                q.snn_potential = getattr(q, 'snn_potential', torch.zeros(c)) + (self.T - self.readout_from) * e
+        else:
+            for _ in range(self.iters):
+                e = w * (want - self.mean_out(q, current)).mean((0, 2, 3))
+                if self.kind in ('bias', 'both'):
+                    q.snn_bias = getattr(q, 'snn_bias', torch.zeros(c)) + e
+                if self.kind in ('potential', 'both'):
+                    q.snn_potential = getattr(q, 'snn_potential', torch.zeros(c)) + (self.T - self.readout_from) * e
         out = super().fire(q, current)
         got = out[self.readout_from:].mean(0)
         self.log.append((self.names.get(q, '?'), float((want - got).mean((0, 2, 3)).abs().mean()),

@@ -60,33 +60,15 @@ def held_out_pairs(work):
     return data.Pairs(va_cache, seed=1234)
 
 
-def measured_error(model, cfg, work, batches=2):
-    """(s_c, s_r, neighbour correlation of the cls error, of the log reg error) on held-out pairs."""
-    g = held_out_pairs(work)
-    T, v_init = cfg['snn']['timesteps'], cfg['snn'].get('v_init', 0.5)
-    memory = cfg['snn'].get('neuron') == 'memory'
-    ec, er = [], []
-    with torch.no_grad():
-        for _ in range(batches):
-            z, _, x, _ = (torch.from_numpy(v) for v in g.sample(8)[:4])
-            c, r = model.ban_head(model.backbone(z), model.backbone(x))
-            cs, rs = stepped.track_steps(model, z, x, T, v_init, memory=memory,
-                                         readout_from=cfg['snn'].get('readout_from', 0))
-            ec.append(cs - c)
-            er.append(torch.log(rs) - torch.log(r))
-    ec, er = torch.cat(ec), torch.cat(er)
-
-    def neighbour(e):
-        return float(np.corrcoef(e[..., :-1].reshape(-1), e[..., 1:].reshape(-1))[0, 1])
-    return float(ec.std()), float(er.std()), neighbour(ec), neighbour(er)
+ROWS = ('whole network', 'backbone only', 'head only')
 
 
-def attribution(model, cfg, work, batches=2):
-    """Where the SNN's head-output error arises, on the pairs of measured_error: the std of the cls
-    and log reg error against the QCFS ANN (i) of the whole time-stepped network, (ii) of its
-    backbone alone (the time-stepped backbone's features, averaged over the readout steps, into the
-    ANN head), (iii) of its head alone (the ANN backbone's features as a constant current every step
-    into the time-stepped head). Returns {row: (cls std, log reg std)}."""
+def error_maps(model, cfg, work, rows=ROWS, batches=2):
+    """The time-stepped SNN's head-output error against its QCFS ANN on held-out pairs, {row: (cls
+    logits error, log reg error)} for the rows asked: 'whole network' (the time-stepped twin);
+    'backbone only' (the time-stepped backbone's features, averaged over the readout steps, into the
+    ANN head); 'head only' (the ANN backbone's features as a constant current every step into the
+    time-stepped head)."""
     g = held_out_pairs(work)
     T, v_init = cfg['snn']['timesteps'], cfg['snn'].get('v_init', 0.5)
     memory = cfg['snn'].get('neuron') == 'memory'
@@ -95,24 +77,47 @@ def attribution(model, cfg, work, batches=2):
 
     def clock():
         return stepped.Clock(T, v_init, False, None, names, memory, 1, rf)
-    err = {k: ([], []) for k in ('whole network', 'backbone only', 'head only')}
+
+    def steps(f):
+        return f.unsqueeze(0).expand(T, *f.shape)
+    err = {k: ([], []) for k in rows}
     with torch.no_grad():
         for _ in range(batches):
             z, _, x, _ = (torch.from_numpy(v) for v in g.sample(8)[:4])
             fz, fx = model.backbone(z), model.backbone(x)
             c, r = model.ban_head(fz, fx)
-            cz, cx = clock(), clock()
-            zs = stepped.backbone_steps(model.backbone, z, cz)
-            xs = stepped.backbone_steps(model.backbone, x, cx)
-            whole = stepped.ban_steps(model.ban_head, stepped.kernels_steps(model.ban_head, zs, cz), xs, cx)
-            backbone = model.ban_head(zs[rf:].mean(0), xs[rf:].mean(0))
-            hz, hx = clock(), clock()
-            kz = stepped.kernels_steps(model.ban_head, fz.unsqueeze(0).expand(T, *fz.shape), hz)
-            head = stepped.ban_steps(model.ban_head, kz, fx.unsqueeze(0).expand(T, *fx.shape), hx)
-            for k, (cs, rs) in zip(err, (whole, backbone, head)):
+            out = {}
+            if 'whole network' in rows or 'backbone only' in rows:
+                cz, cx = clock(), clock()
+                zs = stepped.backbone_steps(model.backbone, z, cz)
+                xs = stepped.backbone_steps(model.backbone, x, cx)
+                out['whole network'] = stepped.ban_steps(
+                    model.ban_head, stepped.kernels_steps(model.ban_head, zs, cz), xs, cx)
+                out['backbone only'] = model.ban_head(zs[rf:].mean(0), xs[rf:].mean(0))
+            if 'head only' in rows:
+                hz, hx = clock(), clock()
+                out['head only'] = stepped.ban_steps(
+                    model.ban_head, stepped.kernels_steps(model.ban_head, steps(fz), hz), steps(fx), hx)
+            for k in rows:
+                cs, rs = out[k]
                 err[k][0].append(cs - c)
                 err[k][1].append(torch.log(rs) - torch.log(r))
-    return {k: (float(torch.cat(a).std()), float(torch.cat(b).std())) for k, (a, b) in err.items()}
+    return {k: (torch.cat(a), torch.cat(b)) for k, (a, b) in err.items()}
+
+
+def measured_error(model, cfg, work):
+    """(s_c, s_r, neighbour correlation of the cls error, of the log reg error) of the whole
+    time-stepped network on held-out pairs."""
+    ec, er = error_maps(model, cfg, work, ('whole network',))['whole network']
+
+    def neighbour(e):
+        return float(np.corrcoef(e[..., :-1].reshape(-1), e[..., 1:].reshape(-1))[0, 1])
+    return float(ec.std()), float(er.std()), neighbour(ec), neighbour(er)
+
+
+def attribution(model, cfg, work):
+    """Where the SNN's head-output error arises (error_maps' rows): {row: (cls std, log reg std)}."""
+    return {k: (float(ec.std()), float(er.std())) for k, (ec, er) in error_maps(model, cfg, work).items()}
 
 
 def correlated_noise(shape, std, gen):
