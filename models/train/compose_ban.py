@@ -76,6 +76,9 @@ def main():
     ap.add_argument('--fusion-from', default=None,
                     help="where the trained fusion.* tensors come from: a .safetensors, or a train.py checkpoint "
                          "(default: <work>/fuse.pt, train.py's fuse stage)")
+    ap.add_argument('--no-fusion', action='store_true', help='RGB only: no fusion tensors (the default since 2026-12-18)')
+    ap.add_argument('--grey', type=float, default=0.0, help='probability of a grey training pair')
+    ap.add_argument('--dark', type=float, default=0.0, help='probability of a low-light training pair')
     ap.add_argument('--levels', type=int, default=None)
     ap.add_argument('--steps', type=int, default=0, help='QCFS fine-tuning steps (with --levels)')
     ap.add_argument('--batch', type=int, default=8)
@@ -88,14 +91,16 @@ def main():
     torch.manual_seed(a.seed)
     model = build(a)
     src = a.fusion_from or os.path.join(a.work, 'fuse.pt')
-    if src.endswith('.safetensors'):
+    if a.no_fusion:
+        fusion = {}
+    elif src.endswith('.safetensors'):
         fusion = {k: v for k, v in load_file(src).items() if k.startswith('fusion.')}
     else:
         sd = torch.load(src, map_location='cpu', weights_only=False)['modules']['model']
         fusion = {k: v.float() for k, v in sd.items() if k.startswith('fusion.')}
-    assert fusion, 'no fusion.* tensors in ' + src
+    assert fusion or a.no_fusion, 'no fusion.* tensors in ' + src
     if a.levels:
-        pairs = data.Pairs(os.path.join(a.work, 'cache.npz'), seed=a.seed + 3)
+        pairs = data.Pairs(os.path.join(a.work, 'cache.npz'), seed=a.seed + 3, grey=a.grey, dark=a.dark)
 
         def run():
             with torch.no_grad():
@@ -111,9 +116,13 @@ def main():
             fine_tune(a, model, teacher(a), pairs)
     provenance = {'backbone': 'spiking MobileNetV3-small student distilled from NanoTrack v2 (models/train/train.py distil)',
                   'head': 'NanoTrack v2 ban_head (pretrained/nanotrackv2.pth, Apache-2.0)',
-                  'fusion': 'RGB-DVS fusion trained in models/train/train.py fuse (' + os.path.basename(src) + ')',
+                  'fusion': 'none (RGB only)' if a.no_fusion else
+                  'RGB-DVS fusion trained in models/train/train.py fuse (' + os.path.basename(src) + ')',
                   'script': 'models/train/compose_ban.py ' + ' '.join(sys.argv[1:])}
-    nets.export(model, config(a.name, a.levels, provenance=provenance), a.out, extra=fusion)
+    cfg = config(a.name, a.levels, provenance=provenance)
+    if a.no_fusion:
+        del cfg['architecture']['fusion']
+    nets.export(model, cfg, a.out, extra=fusion)
     print('wrote', a.out + '.json', a.out + '.safetensors')
 
 

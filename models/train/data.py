@@ -84,6 +84,33 @@ def split(names):
     return [n for n in names if n not in val], val
 
 
+def catalogue(root=None):
+    """{name: entry} of `root/sequences.json` and `root/train_extra/sequences.json` (source_repo, frames, ...)."""
+    root = root or data_dir()
+    out = {}
+    for f in (os.path.join(root, 'sequences.json'), os.path.join(root, 'train_extra', 'sequences.json')):
+        if os.path.exists(f):
+            out.update({e['name']: e for e in json.load(open(f))})
+    return out
+
+
+def test_split(split, root=None):
+    """The test split's rule (models/split.json `test_rule`), recomputed: the source repositories outside
+    `validation_repositories`, in the order of the sha256 hex digest of their name, taken whole until
+    the split holds >= 8 sequences and >= 750 frames. Returns (repositories, sorted sequence names)."""
+    import hashlib
+    cat = catalogue(root)
+    held = set(split['validation_repositories'])
+    repos = sorted({e['source_repo'] for e in cat.values()} - held, key=lambda r: hashlib.sha256(r.encode()).hexdigest())
+    taken, names = [], []
+    for r in repos:
+        if len(names) >= 8 and sum(cat[n]['frames'] for n in names) >= 750:
+            break
+        taken.append(r)
+        names += [n for n, e in cat.items() if e['source_repo'] == r]
+    return taken, sorted(names)
+
+
 def precrop(img, box, size=CROP, motion=None):
     """The pysot pre-crop of `img` (BGR) around `box` at template scale, and the same window of `motion`."""
     import pysot_ref  # the reference crop (needs torch; the sequence readers above do not)
@@ -125,32 +152,50 @@ def build_cache(seqs, out, step=1, limit=None, log=print):
              seq=np.array(sidx), frame=np.array(fidx))
 
 
-def video_frames(root=None, every=4):
-    """Label-free frames (BGR) of `root/videos` for distillation: every `every`-th frame."""
-    d = os.path.join(root or data_dir(), 'videos')
-    for name in sorted(os.listdir(d)):
-        p = os.path.join(d, name)
-        if os.path.isdir(p):
-            for i, f in enumerate(sorted(os.listdir(p))):
-                if i % every == 0:
-                    yield cv2.imread(os.path.join(p, f), cv2.IMREAD_COLOR)
+def video_frames(root=None, every=4, extra=False):
+    """Label-free frames (BGR) of `root/videos` (and, with `extra`, of `root/train_extra/videos`) for
+    distillation: every `every`-th frame."""
+    root = root or data_dir()
+    dirs = [os.path.join(root, 'videos')] + ([os.path.join(root, 'train_extra', 'videos')] if extra else [])
+    for d in dirs:
+        if not os.path.isdir(d):
             continue
-        cap = cv2.VideoCapture(p)
-        i = 0
-        while True:
-            ok, fr = cap.read()
-            if not ok:
-                break
-            if i % every == 0:
-                yield fr
-            i += 1
+        for name in sorted(os.listdir(d)):
+            p = os.path.join(d, name)
+            if os.path.isdir(p):
+                for i, f in enumerate(sorted(os.listdir(p))):
+                    if i % every == 0:
+                        yield cv2.imread(os.path.join(p, f), cv2.IMREAD_COLOR)
+                continue
+            if not name.lower().endswith(('.avi', '.mp4', '.mkv', '.mov', '.y4m')):
+                continue
+            cap = cv2.VideoCapture(p)
+            i = 0
+            while True:
+                ok, fr = cap.read()
+                if not ok:
+                    break
+                if i % every == 0:
+                    yield fr
+                i += 1
+
+
+def low_light(img, gamma, sigma, rng):
+    """A low-light camera's view of `img` (u8): 255 (img / 255)^gamma plus Gaussian noise of std `sigma`."""
+    dark = 255.0 * (img.astype(np.float32) / 255.0) ** gamma
+    return np.clip(dark + rng.normal(0.0, sigma, img.shape), 0, 255).astype(np.uint8)
 
 
 class Pairs:
     """SiamRPN training pairs from a pre-crop cache (pysot's TrkDataset + Augmentation)."""
 
-    def __init__(self, cache, frame_range=100, neg=0.2, seed=0):
+    def __init__(self, cache, frame_range=100, neg=0.2, seed=0, grey=0.0, dark=0.0):
+        """`grey`: the probability that a pair is turned grey (pysot's GRAY); `dark`: that a pair is
+        darkened like a low-light camera (both crops: gamma 1.5-3, then Gaussian sensor noise of
+        sigma 2-8 grey levels). Both 0 (the default) draw no random numbers, so a seed gives the same
+        pairs as before they existed."""
         z = np.load(cache)
+        self.grey, self.dark = grey, dark
         self.crops, self.motion, self.sizes = z['crops'], z['motion'], z['sizes']
         self.seq, self.frame = z['seq'], z['frame']
         self.by_seq = {s: np.nonzero(self.seq == s)[0] for s in np.unique(self.seq)}
@@ -201,6 +246,11 @@ class Pairs:
                 j = near[r.integers(len(near))]
             z, m1, _ = self._cut(i, EXEMPLAR, 4, 0.05, 0, True)
             x, m2, b = self._cut(j, INSTANCE, 64, 0.18, 0.2, True)
+            if self.grey and r.random() < self.grey:
+                z, x = (cv2.cvtColor(cv2.cvtColor(c, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR) for c in (z, x))
+            if self.dark and r.random() < self.dark:
+                gamma, sigma = r.uniform(1.5, 3.0), r.uniform(2.0, 8.0)
+                z, x = (low_light(c, gamma, sigma, r) for c in (z, x))
             zs.append(z), zm.append(m1), xs.append(x), xm.append(m2), boxes.append(b), pos.append(not negative)
         f = lambda a: np.ascontiguousarray(np.stack(a).transpose(0, 3, 1, 2), np.float32)  # noqa: E731
         g = lambda a: np.stack(a)[:, None].astype(np.float32)  # noqa: E731

@@ -148,17 +148,20 @@ def main():
     ap.add_argument('--only', default=None,
                     help='comma-separated subset of our runs: ann, snn (the time-stepped T of --timesteps), '
                          'layerwise, rgb_only (default: all)')
+    ap.add_argument('--split', choices=['validation', 'test'], default='validation',
+                    help="models/split.json's split to score: validation (tuned on) or test (whole source "
+                         "repositories nothing else uses: score each shipped model on it once)")
     ap.add_argument('--sequences', default=None,
-                    help='comma-separated subset of the validation split (a smoke; the table says which)')
+                    help='comma-separated subset of the split (a smoke; the table says which)')
     ap.add_argument('--reuse', action='store_true',
                     help="keep our results of an earlier run in --out (each run's stats.json) instead of tracking again")
     a = ap.parse_args()
     split = json.load(open(os.path.join(ROOT, 'models', 'split.json')))
-    names = split['validation']
+    names = split[a.split]
     if a.sequences:
         names = a.sequences.split(',')
-        unknown = sorted(set(names) - set(split['validation']))
-        assert not unknown, f'not in the validation split: {unknown}'
+        unknown = sorted(set(names) - set(split[a.split]))
+        assert not unknown, f'not in the {a.split} split: {unknown}'
     seqs = val_folder(a.out, names, a.data)
     cfg = json.load(open(a.model[:-len('.safetensors')] + '.json'))
     T = cfg['snn']['timesteps']
@@ -198,7 +201,7 @@ def main():
              f"{r['joules'] * 1e3:.3f} mJ") if 'macs' in r else '-'
         rows.append(f"| {label[name]} | {r['auc']:.3f} | {r['precision_20']:.3f} | {r['mean_iou']:.3f} | {r['fps']:.0f} | {e} |")
     frames = sum(len(os.listdir(os.path.join(seqs, s, 'img'))) for s in names)
-    what = 'Validation split' if names == split['validation'] else 'A subset of the validation split'
+    what = f'{a.split.capitalize()} split' if names == split[a.split] else f'A subset of the {a.split} split'
     # success AUC per sequence, one column per run (a paired comparison: which sequences moved)
     per_seq = ['| sequence | ' + ' | '.join(label[n] for n in dirs) + ' |', '|---' * (len(dirs) + 1) + '|']
     per_seq += [f'| {q} | ' + ' | '.join(f"{results[n]['auc_per_sequence'].get(q, float('nan')):.3f}" for n in dirs) + ' |'
@@ -210,7 +213,7 @@ def main():
                        '|---|---|---|---|---|---|'] + rows + ['', 'Success AUC per sequence:', ''] + per_seq
                       + ['', 'Paired differences of success AUC over the same sequences (models/train/paired.py):', '']
                       + diffs)
-    json.dump({'model': cfg['name'], 'results': results, 'validation': names},
+    json.dump({'model': cfg['name'], 'results': results, 'split': a.split, a.split: names},
               open(os.path.join(a.out, 'results.json'), 'w'), indent=1)
     open(os.path.join(a.out, 'table.md'), 'w').write(table + '\n')
     print(table)

@@ -54,6 +54,11 @@ def main():
     ap.add_argument('--lr', type=float, default=1e-4)
     ap.add_argument('--levels', type=int, default=None,
                     help="QCFS levels L = the shipped T (default: the base model's); the thresholds keep their meaning (the clip value)")
+    ap.add_argument('--grey', type=float, default=0.0, help='probability of a grey training pair')
+    ap.add_argument('--dark', type=float, default=0.0, help='probability of a low-light training pair')
+    ap.add_argument('--held-out', default=None,
+                    help='a pre-crop cache of other sequences (e.g. hybrid.py --build-cache val.npz) for the held-out loss '
+                         '(default: the training cache with another seed)')
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--calibrate', type=int, default=8, help='batches of 8 training pairs for the threshold calibration')
     ap.add_argument('--threads', type=int, default=2)
@@ -66,7 +71,7 @@ def main():
     model, cfg = make_default_fixture.load(a.base, on_off=True)
     levels = a.levels or cfg['snn']['qcfs_levels']
     cfg['snn']['qcfs_levels'] = cfg['snn']['timesteps'] = levels
-    pairs = data.Pairs(os.path.join(a.work, 'cache.npz'), seed=a.seed + 6)
+    pairs = data.Pairs(os.path.join(a.work, 'cache.npz'), seed=a.seed + 6, grey=a.grey, dark=a.dark)
     shipped = set(safe_open(a.base + '.safetensors', 'pt').keys())
     # the pairs the base does not have yet (all of them, from the default; none from an ON/OFF base)
     new = {q: s for q, s in nets.on_off_sites(model).items() if 'snn.threshold.' + s not in shipped}
@@ -99,7 +104,7 @@ def main():
 
     def evaluate():
         model.eval()
-        g = data.Pairs(os.path.join(a.work, 'cache.npz'), seed=1234)
+        g = data.Pairs(a.held_out or os.path.join(a.work, 'cache.npz'), seed=1234)
         with torch.no_grad():
             tot = 0.0
             for _ in range(4):

@@ -117,4 +117,32 @@ assert r['ours_ann']['auc'] > 0.7, r['ours_ann']  # the ANN tracks OTB_Man (0.81
 assert r['ours_snn_t2']['acs'] > 0 and r['ours_ann']['acs'] == 0, r
 print(f"smoke: evaluate.py on OTB_Man: ANN {r['ours_ann']['auc']:.3f}, time-stepped T = 2 {r['ours_snn_t2']['auc']:.3f}")
 PYEOF
+# the data split: the test split is what its written rule gives (data.test_split), and no sequence is in
+# two splits or in none
+PYTHONPATH=models/train "$PY" - <<'PYEOF'
+import json
+import data
+s = json.load(open('models/split.json'))
+repos, names = data.test_split(s)
+assert sorted(repos) == sorted(s['test_repositories']) and names == sorted(s['test']), (repos, names)
+tr, va, te = (set(s[k]) for k in ('train', 'validation', 'test'))
+assert not (tr & va or tr & te or va & te), (tr & va, tr & te, va & te)
+assert tr | va | te == set(data.catalogue()), set(data.catalogue()) ^ (tr | va | te)
+print(f'smoke: split.json: {len(tr)} train, {len(va)} validation, {len(te)} test sequences, disjoint, the test rule holds')
+PYEOF
+# the one entry point (models/pipeline.py): every stage from the cache to the calibrated model at T = 4
+# (QCFS 8 -> 4) and its validation row, on a few frames and steps
+"$PY" models/pipeline.py fewsteps --levels 8,4 --smoke --work "$work/pipeline" --exe target/release/spiketrack | tail -2
+"$PY" - "$work/pipeline" <<'PYEOF'
+import json, os, sys
+w = sys.argv[1]
+cfg = json.load(open(os.path.join(w, 'final4.json')))
+assert (cfg['snn']['timesteps'], cfg['snn']['qcfs_levels'], cfg['snn']['schedule'], cfg['snn']['neuron']) == \
+    (4, 4, 'time_stepped', 'memory'), cfg['snn']
+assert 'fusion' not in cfg['architecture'], cfg['architecture']
+r = json.load(open(os.path.join(w, 'eval', 'results.json')))
+assert r['split'] == 'validation' and r['validation'] == ['OTB_Man'], r
+assert {'ours_ann', 'ours_snn_t4'} <= set(r['results']), set(r['results'])
+print('smoke: pipeline.py fewsteps wrote a time-stepped T = 4 model and its validation rows')
+PYEOF
 echo "model pipeline smoke: ok"

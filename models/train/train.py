@@ -121,7 +121,8 @@ def cmd_cache(a):
         log(f'cache: {path} exists')
         return
     train, _ = split_names(a)
-    seqs = [s for s in data.sequences(a.data) if s[0] in train]
+    # the training split of both folders (../shared/data/sequences and train_extra/sequences)
+    seqs = [s for s in data.all_sequences(a.data) if s[0] in train]
     data.build_cache(seqs, path, step=1, limit=a.frames, log=log)
 
 
@@ -131,7 +132,7 @@ def teacher(a):
 
 def distil_batches(a, pairs, rng):
     """Search and template crops from the train pairs, and random windows of the label-free videos."""
-    frames = list(data.video_frames(a.data, every=4 if not a.smoke else 40))
+    frames = list(data.video_frames(a.data, every=4 if not a.smoke else 40, extra=True))
 
     def video_crop():
         f = frames[rng.integers(len(frames))]
@@ -151,7 +152,7 @@ def distil_batches(a, pairs, rng):
 def cmd_distil(a):
     rng = np.random.default_rng(a.seed)
     torch.manual_seed(a.seed)
-    pairs = data.Pairs(os.path.join(a.work, 'cache.npz'), seed=a.seed)
+    pairs = data.Pairs(os.path.join(a.work, 'cache.npz'), seed=a.seed, grey=a.grey, dark=a.dark)
     t = teacher(a)
     s = mobilenet_v3.student_from_teacher(t)
     batch = distil_batches(a, pairs, rng)
@@ -310,6 +311,8 @@ def main(argv=None):
     ap.add_argument('--theta-lr', type=float, default=50.0, help='QCFS threshold learning rate / weight learning rate')
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--frames', type=int, default=None, help='frames per sequence in the cache (all)')
+    ap.add_argument('--grey', type=float, default=0.0, help='probability of a grey pair (distil)')
+    ap.add_argument('--dark', type=float, default=0.0, help='probability of a low-light pair (distil)')
     ap.add_argument('--smoke', action='store_true', help='a few frames and steps per stage')
     ap.add_argument('--tracker', help='JSON of tuned tracker hyper-parameters (export)')
     ap.add_argument('--name', default='spiketrack_nano')

@@ -1,0 +1,130 @@
+#!/usr/bin/env python3
+"""One entry point for the tracker's training pipeline: every stage from the pre-crop cache to a
+calibrated model file and its validation table, each stage resumable and skipped when its output
+exists (a stage's log is <work>/<stage>.log).
+
+    python3 models/pipeline.py fewsteps --levels 16,8,4 --work ~/.cache/spiketrack/fewsteps
+    python3 models/pipeline.py fewsteps --levels 4 --smoke --work /tmp/p    # a few frames and steps (CI)
+
+Stages (models/README.md says what each does):
+  cache     train.py cache: pysot pre-crops of the training split of models/split.json, both data folders
+  distil    train.py distil: the ReLU student <- NanoTrack v2's backbone features (+ the label-free videos)
+  compose   compose_ban.py: the student under NanoTrack v2's head, QCFS at the first level, fine-tuned
+  on_off    on_off.py: ON/OFF pairs at the linear values, the whole network fine-tuned towards NanoTrack v2
+  lower     on_off.py --levels L: taken on to each next level of --levels, fine-tuned at each (Fast-SNN's
+            progressive lowering)
+  snn       the time-stepped schedule with IF neurons with memory at T = L written into the JSON
+  calibrate calibrate.py --kind bias: the time-stepped bias calibration (Li et al. 2021) at T = L
+  evaluate  evaluate.py on the validation split: the ANN, the time-stepped and the layerwise SNN at T = L
+The test split (models/split.json `test`) is scored only with --test, once per model that ships.
+
+Work lives in --work (default ~/.cache/spiketrack/<recipe>: outside the checkout, so that a new
+checkout on the same machine resumes it). Data: $SPIKETRACK_DATA or ../shared/data.
+"""
+import argparse
+import json
+import os
+import shutil
+import subprocess
+import sys
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+TRAIN = os.path.join(HERE, 'train')
+
+
+def run(work, stage, args, done):
+    """Runs models/train/<args[0]> with args[1:] unless `done` exists; its output goes to <work>/<stage>.log."""
+    if os.path.exists(done):
+        print(f'{stage}: done ({os.path.relpath(done, work)})', flush=True)
+        return
+    print(f'{stage}: running (log: {os.path.join(work, stage + ".log")})', flush=True)
+    cmd = [sys.executable, os.path.join(TRAIN, args[0])] + [str(v) for v in args[1:]]
+    with open(os.path.join(work, stage + '.log'), 'a') as log:
+        log.write('$ ' + ' '.join(cmd) + '\n')
+        log.flush()
+        p = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT)
+    if p.returncode != 0:
+        sys.exit(f'{stage} failed (exit {p.returncode}); see {os.path.join(work, stage + ".log")}')
+    if not os.path.exists(done):
+        sys.exit(f'{stage} finished without writing {done}')
+
+
+def snn_stage(src, dst, levels, cmd):
+    """The model of `src` with the time-stepped schedule, IF neurons with memory and T = L in its JSON
+    (the tensors unchanged)."""
+    cfg = json.load(open(src + '.json'))
+    cfg['snn'].update({'timesteps': levels, 'qcfs_levels': levels, 'schedule': 'time_stepped', 'neuron': 'memory',
+                       'readout_from': 0})
+    cfg.setdefault('provenance', {})['pipeline'] = cmd
+    shutil.copyfile(src + '.safetensors', dst + '.safetensors.tmp')
+    os.replace(dst + '.safetensors.tmp', dst + '.safetensors')
+    json.dump(cfg, open(dst + '.json', 'w'), indent=1)
+
+
+def fewsteps(a):
+    levels = [int(v) for v in a.levels.split(',')]
+    w = os.path.abspath(os.path.expanduser(a.work))
+    os.makedirs(w, exist_ok=True)
+    smoke = ['--smoke'] if a.smoke else []
+    aug = ['--grey', a.grey, '--dark', a.dark]
+    steps = (lambda n: 4) if a.smoke else (lambda n: n)
+    batch = 4 if a.smoke else 16
+    threads = ['--threads', a.threads]
+    run(w, 'cache', ['train.py', 'cache', '--work', w] + smoke + threads, os.path.join(w, 'cache.npz'))
+    run(w, 'distil', ['train.py', 'distil', '--work', w, '--steps', steps(a.distil_steps)] + aug + smoke + threads,
+        os.path.join(w, 'distil.pt'))
+    first = os.path.join(w, f'compose{levels[0]}')
+    run(w, 'compose', ['compose_ban.py', '--work', w, '--no-fusion', '--levels', levels[0], '--steps',
+                       steps(a.compose_steps), '--batch', batch, '-o', first] + aug + threads, first + '.json')
+    prev = os.path.join(w, f'on_off{levels[0]}_model')
+    run(w, 'on_off', ['on_off.py', '--work', w, '--base', first, '--steps', steps(a.on_off_steps), '--batch', batch,
+                      '-o', prev] + aug + threads, prev + '.json')
+    for lv in levels[1:]:
+        out = os.path.join(w, f'on_off{lv}_model')
+        run(w, f'lower{lv}', ['on_off.py', '--work', w, '--base', prev, '--levels', lv, '--steps',
+                              steps(a.lower_steps), '--batch', batch, '-o', out] + aug + threads, out + '.json')
+        prev = out
+    lv = levels[-1]
+    snn = os.path.join(w, f'snn{lv}')
+    if not os.path.exists(snn + '.json'):
+        snn_stage(prev, snn, lv, 'models/pipeline.py ' + ' '.join(sys.argv[1:]))
+    final = os.path.join(w, f'final{lv}')
+    cal = ['calibrate.py', '--base', snn, '--work', os.path.join(w, 'calib'), '--kind', 'bias', '--pairs',
+           4 if a.smoke else 16, '--iters', 1 if a.smoke else 2, '--rounds', 1 if a.smoke else 2, '-o', final] + threads
+    if a.smoke:
+        cal += ['--frames', 4, '--val-batches', 1]
+    run(w, 'calibrate', cal, final + '.json')
+    ev = ['evaluate.py', '--model', final + '.safetensors', '--timesteps', lv, '--out', os.path.join(w, 'eval')]
+    if a.smoke:
+        ev += ['--no-peers', '--sequences', 'OTB_Man']
+    if a.exe:
+        ev += ['--exe', a.exe]
+    run(w, 'evaluate', ev, os.path.join(w, 'eval', 'table.md'))
+    if a.test:
+        tv = ev[:ev.index('--out') + 1] + [os.path.join(w, 'test'), '--split', 'test'] + ev[ev.index('--out') + 2:]
+        run(w, 'test', tv, os.path.join(w, 'test', 'table.md'))
+    print(f'model: {final}.json / .safetensors; validation table: {os.path.join(w, "eval", "table.md")}')
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument('recipe', choices=['fewsteps'])
+    ap.add_argument('--work', default=None, help='default: ~/.cache/spiketrack/<recipe>')
+    ap.add_argument('--levels', default='16,8,4', help='QCFS levels, first to last (the last is the shipped T)')
+    ap.add_argument('--distil-steps', type=int, default=1500)
+    ap.add_argument('--compose-steps', type=int, default=600)
+    ap.add_argument('--on-off-steps', type=int, default=800)
+    ap.add_argument('--lower-steps', type=int, default=300)
+    ap.add_argument('--grey', type=float, default=0.1, help='probability of a grey training pair')
+    ap.add_argument('--dark', type=float, default=0.1, help='probability of a low-light training pair')
+    ap.add_argument('--threads', type=int, default=2)
+    ap.add_argument('--exe', default=None, help='the spiketrack binary for evaluate.py (default: target/release)')
+    ap.add_argument('--test', action='store_true', help='also score the test split (once per shipped model)')
+    ap.add_argument('--smoke', action='store_true', help='a few frames and steps of each stage (CI)')
+    a = ap.parse_args()
+    a.work = a.work or os.path.join('~', '.cache', 'spiketrack', a.recipe)
+    fewsteps(a)
+
+
+if __name__ == '__main__':
+    main()
