@@ -33,8 +33,11 @@ TRAIN = os.path.join(HERE, 'train')
 
 
 def run(work, stage, args, done):
-    """Runs models/train/<args[0]> with args[1:] unless `done` exists; its output goes to <work>/<stage>.log."""
-    if os.path.exists(done):
+    """Runs models/train/<args[0]> with args[1:] unless it finished before (<work>/<stage>.done, written
+    after it exited 0 having written `done`: a training stage's checkpoint exists before it has
+    finished); its output goes to <work>/<stage>.log."""
+    marker = os.path.join(work, stage + '.done')
+    if os.path.exists(marker) and os.path.exists(done):
         print(f'{stage}: done ({os.path.relpath(done, work)})', flush=True)
         return
     print(f'{stage}: running (log: {os.path.join(work, stage + ".log")})', flush=True)
@@ -47,6 +50,7 @@ def run(work, stage, args, done):
         sys.exit(f'{stage} failed (exit {p.returncode}); see {os.path.join(work, stage + ".log")}')
     if not os.path.exists(done):
         sys.exit(f'{stage} finished without writing {done}')
+    open(marker, 'w').write(' '.join(cmd) + '\n')
 
 
 def snn_stage(src, dst, levels, cmd):
