@@ -167,46 +167,102 @@ struct Bucket {
     at: Instant,
 }
 
-/// Failed token attempts per peer address: a token bucket of `burst` failures refilled at `rate`
-/// per second. An address over its budget is refused without its token being compared, so a
-/// guesser gets at most `rate` tries a second.
+impl Bucket {
+    fn full(burst: f64, at: Instant) -> Bucket {
+        Bucket { tokens: burst, at }
+    }
+
+    fn refill(&mut self, rate: f64, burst: f64, now: Instant) {
+        self.tokens = (self.tokens + (now - self.at).as_secs_f64() * rate).min(burst);
+        self.at = now;
+    }
+}
+
+#[derive(Debug)]
+struct Throttled {
+    /// Per address; the last failure's time is the bucket's `at`.
+    per_ip: HashMap<IpAddr, Bucket>,
+    /// All addresses together.
+    global: Bucket,
+    /// Addresses that presented the right token, and when (exempt from the global budget).
+    trusted: HashMap<IpAddr, Instant>,
+}
+
+/// Failed token attempts: a token bucket of failures per peer address (`burst` at once, refilled at
+/// `rate` a second), and one for all addresses together, so a guesser with many source addresses
+/// (on loopback, all of 127.0.0.0/8) gets no more than the global rate. An attempt over either
+/// budget is refused without its token being compared. An address that presented the right token
+/// in the last [`TRUSTED_FOR`] is exempt from the global budget (not from its own), so a guessing
+/// flood from other addresses does not lock its user out: the worst case is the global rate plus
+/// the per-address rate of each of at most [`TRUSTED_ENTRIES`] such addresses.
+///
+/// The per-address table holds at most [`THROTTLE_ENTRIES`] addresses; a new one evicts the entry
+/// that carries least (the most budget left, the oldest among equals), never the whole table, so
+/// fresh addresses cannot wash a throttled one out.
 #[derive(Debug)]
 pub struct AuthThrottle {
     rate: f64,
     burst: f64,
-    map: Mutex<HashMap<IpAddr, Bucket>>,
+    global_rate: f64,
+    global_burst: f64,
+    capacity: usize,
+    state: Mutex<Throttled>,
 }
 
-/// Addresses remembered at most (older full buckets are forgotten first).
-const THROTTLE_ENTRIES: usize = 4096;
+/// Addresses remembered at most.
+pub const THROTTLE_ENTRIES: usize = 4096;
+/// Addresses exempt from the global budget at most (the most recent successes).
+pub const TRUSTED_ENTRIES: usize = 16;
+/// How long a right token exempts its address from the global budget.
+pub const TRUSTED_FOR: std::time::Duration = std::time::Duration::from_secs(3600);
 
 impl AuthThrottle {
-    /// `rate` failures per second per address, bursts of `burst`.
-    pub fn new(rate: f64, burst: f64) -> AuthThrottle {
+    /// `(rate, burst)` failures per second per address and for all addresses together.
+    pub fn new(per_ip: (f64, f64), global: (f64, f64)) -> AuthThrottle {
+        AuthThrottle::with_capacity(per_ip, global, THROTTLE_ENTRIES)
+    }
+
+    /// [`AuthThrottle::new`] remembering at most `capacity` addresses.
+    pub fn with_capacity(per_ip: (f64, f64), global: (f64, f64), capacity: usize) -> AuthThrottle {
+        let burst = per_ip.1.max(1.0);
+        let global_burst = global.1.max(1.0);
         AuthThrottle {
-            rate: rate.max(0.0),
-            burst: burst.max(1.0),
-            map: Mutex::new(HashMap::new()),
+            rate: per_ip.0.max(0.0),
+            burst,
+            global_rate: global.0.max(0.0),
+            global_burst,
+            capacity: capacity.max(1),
+            state: Mutex::new(Throttled {
+                per_ip: HashMap::new(),
+                global: Bucket::full(global_burst, Instant::now()),
+                trusted: HashMap::new(),
+            }),
         }
     }
 
-    fn lock(&self) -> MutexGuard<'_, HashMap<IpAddr, Bucket>> {
-        self.map.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
-    fn refill(&self, b: &mut Bucket, now: Instant) {
-        b.tokens = (b.tokens + (now - b.at).as_secs_f64() * self.rate).min(self.burst);
-        b.at = now;
+    fn lock(&self) -> MutexGuard<'_, Throttled> {
+        self.state.lock().unwrap_or_else(|p| p.into_inner())
     }
 
     /// Whether `ip` may try a token now.
     pub fn allowed(&self, ip: IpAddr) -> bool {
         let now = Instant::now();
-        let mut m = self.lock();
-        match m.get_mut(&ip) {
+        let mut s = self.lock();
+        let trusted = s
+            .trusted
+            .get(&ip)
+            .is_some_and(|t| now.duration_since(*t) < TRUSTED_FOR);
+        if !trusted {
+            let (r, b) = (self.global_rate, self.global_burst);
+            s.global.refill(r, b, now);
+            if s.global.tokens < 1.0 {
+                return false;
+            }
+        }
+        match s.per_ip.get_mut(&ip) {
             None => true,
             Some(b) => {
-                self.refill(b, now);
+                b.refill(self.rate, self.burst, now);
                 b.tokens >= 1.0
             }
         }
@@ -215,21 +271,53 @@ impl AuthThrottle {
     /// `ip` presented a wrong token.
     pub fn failed(&self, ip: IpAddr) {
         let now = Instant::now();
-        let mut m = self.lock();
-        if m.len() >= THROTTLE_ENTRIES && !m.contains_key(&ip) {
+        let mut s = self.lock();
+        let trusted = s
+            .trusted
+            .get(&ip)
+            .is_some_and(|t| now.duration_since(*t) < TRUSTED_FOR);
+        if !trusted {
+            let (r, b) = (self.global_rate, self.global_burst);
+            s.global.refill(r, b, now);
+            s.global.tokens = (s.global.tokens - 1.0).max(0.0);
+        }
+        if s.per_ip.len() >= self.capacity && !s.per_ip.contains_key(&ip) {
             let (rate, burst) = (self.rate, self.burst);
-            m.retain(|_, b| b.tokens + (now - b.at).as_secs_f64() * rate < burst);
-            if m.len() >= THROTTLE_ENTRIES {
-                // still full of active guessers: forget them all rather than grow
-                m.clear();
+            // the entry that carries least: the most budget left (a refilled bucket holds nothing),
+            // the oldest among equals; a throttled address is the last to go
+            let left = |x: &Bucket| (x.tokens + (now - x.at).as_secs_f64() * rate).min(burst);
+            let victim = s
+                .per_ip
+                .iter()
+                .min_by(|a, b| left(b.1).total_cmp(&left(a.1)).then(a.1.at.cmp(&b.1.at)))
+                .map(|(ip, _)| *ip);
+            if let Some(v) = victim {
+                s.per_ip.remove(&v);
             }
         }
-        let b = m.entry(ip).or_insert(Bucket {
-            tokens: self.burst,
-            at: now,
-        });
-        self.refill(b, now);
+        let b = s
+            .per_ip
+            .entry(ip)
+            .or_insert(Bucket::full(self.burst, now));
+        b.refill(self.rate, self.burst, now);
         b.tokens = (b.tokens - 1.0).max(0.0);
+    }
+
+    /// `ip` presented the right token: exempt from the global budget for [`TRUSTED_FOR`].
+    pub fn succeeded(&self, ip: IpAddr) {
+        let now = Instant::now();
+        let mut s = self.lock();
+        if s.trusted.len() >= TRUSTED_ENTRIES && !s.trusted.contains_key(&ip) {
+            if let Some(oldest) = s.trusted.iter().min_by_key(|e| *e.1).map(|e| *e.0) {
+                s.trusted.remove(&oldest);
+            }
+        }
+        s.trusted.insert(ip, now);
+    }
+
+    /// Addresses remembered now (for tests and the status).
+    pub fn entries(&self) -> usize {
+        self.lock().per_ip.len()
     }
 }
 
@@ -327,7 +415,7 @@ mod tests {
 
     #[test]
     fn failed_tokens_are_throttled_per_address() {
-        let t = AuthThrottle::new(1.0, 3.0);
+        let t = AuthThrottle::new((1.0, 3.0), (100.0, 100.0));
         let ip: IpAddr = [127, 0, 0, 1].into();
         let other: IpAddr = [127, 0, 0, 2].into();
         for _ in 0..3 {
@@ -338,6 +426,49 @@ mod tests {
         assert!(t.allowed(other));
         std::thread::sleep(std::time::Duration::from_millis(1100));
         assert!(t.allowed(ip));
+    }
+
+    #[test]
+    fn the_global_budget_bounds_many_addresses_and_spares_trusted_ones() {
+        let t = AuthThrottle::new((1.0, 10.0), (5.0, 20.0));
+        let user: IpAddr = [127, 0, 0, 1].into();
+        t.succeeded(user);
+        let mut checked = 0;
+        for i in 0..1000u32 {
+            let ip: IpAddr = [127, 1, (i >> 8) as u8, i as u8].into();
+            if t.allowed(ip) {
+                checked += 1;
+                t.failed(ip);
+            }
+        }
+        assert!((20..=21).contains(&checked), "{checked} checked");
+        assert!(t.allowed(user), "an address that had the token is not locked out");
+        for _ in 0..10 {
+            t.failed(user);
+        }
+        assert!(!t.allowed(user), "but its own budget still applies");
+    }
+
+    #[test]
+    fn a_full_table_evicts_one_entry_never_the_throttled() {
+        let t = AuthThrottle::with_capacity((1.0, 10.0), (1e9, 1e9), 100);
+        let throttled: IpAddr = [127, 0, 0, 9].into();
+        for _ in 0..10 {
+            t.failed(throttled);
+        }
+        assert!(!t.allowed(throttled));
+        for i in 0..4100u32 {
+            t.failed([127, 2, (i >> 8) as u8, i as u8].into());
+            assert!(t.entries() <= 100);
+        }
+        // the throttled address has the oldest entry: evicting by age alone would give it a fresh
+        // budget
+        let mut fresh = 0;
+        while t.allowed(throttled) && fresh < 20 {
+            t.failed(throttled);
+            fresh += 1;
+        }
+        assert!(fresh <= 2, "{fresh} fresh tries after 4100 other failures");
     }
 
     #[test]

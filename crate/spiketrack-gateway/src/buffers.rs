@@ -6,8 +6,9 @@
 //!   and a read that would exceed it fails (that connection closes). With the per-message limit
 //!   and the connection cap this bounds what all connections' unfinished frames can hold;
 //! * outbound ([`Outbox`]): each connection's queue of messages waiting for the socket is bounded
-//!   in bytes (`max_queued_bytes`); past it, data is dropped, never queued. A small urgent lane
-//!   (safety answers, refusals, close) is sent before data.
+//!   in bytes (`max_queued_bytes`), urgent messages and data together; past it, data is dropped,
+//!   never queued. A small urgent lane (safety answers, refusals, close) is sent before data and
+//!   may take the room of queued data (the newest is dropped), never more than the budget.
 use std::collections::VecDeque;
 use std::io;
 use std::pin::Pin;
@@ -22,8 +23,19 @@ use tokio_tungstenite::tungstenite::Message;
 /// (so a budget exhausted by others never blocks a small command).
 pub const FREE_INBOUND: usize = 4096;
 
-/// Urgent messages queued at most per connection (they are small and rate-limited at the source).
+/// Urgent messages queued at most per connection. The e-stop is exempt from the rate limit, so its
+/// answers are bounded here, in count and (with the data) in bytes: see [`Outbox`].
 pub const URGENT_MAX: usize = 64;
+
+/// Gives the memory the allocator holds free back to the system (glibc keeps what freed
+/// connections used in its arenas otherwise: 1 GB stayed resident after a flood had closed).
+pub fn return_free_memory() {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    // SAFETY: malloc_trim only releases free pages of the allocator's own arenas.
+    unsafe {
+        libc::malloc_trim(0);
+    }
+}
 
 /// Inbound accounting of one connection (shared with its reader).
 #[derive(Debug)]
@@ -203,7 +215,10 @@ fn size(m: &Message) -> usize {
 struct OutState {
     urgent: VecDeque<Message>,
     data: VecDeque<Message>,
+    /// Bytes queued, urgent and data.
     bytes: usize,
+    /// Of which urgent.
+    urgent_bytes: usize,
     dropped: u64,
     closed: bool,
 }
@@ -249,16 +264,25 @@ impl Outbox {
         Ok(())
     }
 
-    /// Queues an urgent message ahead of all data (dropped if [`URGENT_MAX`] are already waiting:
-    /// the client is not reading). Returns whether it was queued.
+    /// Queues an urgent message ahead of all data, dropping the newest data if the byte budget
+    /// needs the room; dropped itself if [`URGENT_MAX`] urgent messages or the whole budget in
+    /// urgent bytes are already waiting (the client is not reading). Returns whether it was queued.
     pub fn push_urgent(&self, m: Message) -> bool {
         let n = size(&m);
         let mut s = self.lock();
-        if s.closed || s.urgent.len() >= URGENT_MAX {
+        if s.closed || s.urgent.len() >= URGENT_MAX || s.urgent_bytes + n > self.limit {
             s.dropped += 1;
             return false;
         }
+        while s.bytes + n > self.limit {
+            let Some(d) = s.data.pop_back() else { break };
+            let k = size(&d);
+            s.bytes -= k;
+            self.total.fetch_sub(k, Ordering::AcqRel);
+            s.dropped += 1;
+        }
         s.bytes += n;
+        s.urgent_bytes += n;
         self.total.fetch_add(n, Ordering::AcqRel);
         s.urgent.push_back(m);
         drop(s);
@@ -274,8 +298,8 @@ impl Outbox {
         }
         s.data.clear();
         let freed = std::mem::take(&mut s.bytes);
-        let urgent: usize = s.urgent.iter().map(size).sum();
-        s.bytes = urgent + 2;
+        s.bytes = s.urgent_bytes + 2;
+        s.urgent_bytes += 2;
         self.total.fetch_sub(freed, Ordering::AcqRel);
         self.total.fetch_add(s.bytes, Ordering::AcqRel);
         s.urgent.push_back(m);
@@ -289,7 +313,13 @@ impl Outbox {
         loop {
             {
                 let mut s = self.lock();
-                let m = s.urgent.pop_front().or_else(|| s.data.pop_front());
+                let m = match s.urgent.pop_front() {
+                    Some(u) => {
+                        s.urgent_bytes = s.urgent_bytes.saturating_sub(size(&u));
+                        Some(u)
+                    }
+                    None => s.data.pop_front(),
+                };
                 if let Some(m) = m {
                     let n = size(&m).min(s.bytes);
                     s.bytes -= n;
@@ -334,15 +364,41 @@ mod tests {
         assert!(o.push_data(Message::text("a".repeat(60))).is_ok());
         assert!(o.push_data(Message::text("b".repeat(60))).is_err());
         assert!(o.push_data(Message::text("c".repeat(40))).is_ok());
+        // the urgent message takes the room of the newest data (c)
         assert!(o.push_urgent(Message::text("stop")));
-        assert_eq!(total.load(Ordering::Acquire), 104);
+        assert_eq!(total.load(Ordering::Acquire), 64);
         assert_eq!(o.pop().await, Some(Message::text("stop")));
         assert_eq!(o.pop().await, Some(Message::text("a".repeat(60))));
         o.close_with(Message::Close(None));
         assert!(o.push_data(Message::text("late")).is_err());
         assert_eq!(o.pop().await, Some(Message::Close(None)));
         assert_eq!(o.pop().await, None);
-        assert_eq!(o.dropped(), 2);
+        assert_eq!(o.dropped(), 3);
+        drop(o);
+        assert_eq!(total.load(Ordering::Acquire), 0);
+    }
+
+    #[tokio::test]
+    async fn urgent_messages_count_against_the_byte_budget() {
+        let total = Arc::new(AtomicUsize::new(0));
+        let o = Outbox::new(1000, total.clone());
+        assert!(o.push_data(Message::text("d".repeat(600))).is_ok());
+        assert!(o.push_data(Message::text("e".repeat(300))).is_ok());
+        // room is made by dropping the newest data, never by exceeding the budget
+        assert!(o.push_urgent(Message::text("u".repeat(300))));
+        assert_eq!((o.bytes(), o.dropped()), (900, 1));
+        let mut queued = 0;
+        for _ in 0..10 {
+            if o.push_urgent(Message::text("v".repeat(300))) {
+                queued += 1;
+            }
+            assert!(o.bytes() <= 1000, "{}", o.bytes());
+        }
+        assert_eq!(queued, 2, "urgent bytes are bounded too");
+        assert_eq!(total.load(Ordering::Acquire), o.bytes());
+        assert_eq!(o.pop().await, Some(Message::text("u".repeat(300))));
+        assert!(o.push_urgent(Message::text("w".repeat(300))), "freed room is reusable");
+        o.close_with(Message::Close(None));
         drop(o);
         assert_eq!(total.load(Ordering::Acquire), 0);
     }

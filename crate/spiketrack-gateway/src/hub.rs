@@ -5,8 +5,10 @@ use crate::msgs::{now_stamp, Twist};
 use crate::origin::{OriginPattern, PatternError};
 use crate::robot::Backend;
 use crate::safety::{Limiter, Limits};
+use crate::secret::Secret;
 use crate::web::{WebRoot, WebRootError};
 use serde_json::{json, Value};
+use std::collections::BTreeSet;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -35,7 +37,7 @@ pub struct GatewayConfig {
     /// Token every connection must present (query `?token=`, `Authorization: Bearer`, or a first
     /// `auth` op) before any other op; `None` = no authentication. At least
     /// [`crate::admission::MIN_TOKEN_LEN`] characters: an empty or short token is refused.
-    pub token: Option<String>,
+    pub token: Option<Secret>,
     /// Allowed browser origins: `scheme://host[:port]` or `scheme://host:*` (parsed and compared
     /// as scheme, host and port; see [`crate::origin`]). Requests without an `Origin` header
     /// (non-browser clients) pass; several `Origin` headers, or one that is not UTF-8 or not an
@@ -72,6 +74,12 @@ pub struct GatewayConfig {
     /// Failed token attempts per second per client address, and the burst; past it, attempts are
     /// refused without being checked.
     pub auth_failures: (f64, f64),
+    /// Failed token attempts per second from all addresses together, and the burst: what bounds a
+    /// guesser that has many source addresses (all of 127.0.0.0/8 on loopback). Addresses that
+    /// presented the right token recently are exempt (see [`crate::admission::AuthThrottle`]).
+    pub auth_failures_global: (f64, f64),
+    /// Who may release a latched e-stop.
+    pub estop_release: EStopRelease,
     /// Odometry older than this is not published.
     pub odom_timeout: Duration,
     /// Messages per second per connection (token bucket), and the burst.
@@ -120,7 +128,7 @@ impl GatewayConfig {
     /// Checks the token, the origin patterns, the web folder and the limits.
     pub fn check(&self) -> Result<Checked, ConfigError> {
         if let Some(t) = &self.token {
-            check_token(t)?;
+            check_token(t.expose())?;
         }
         let origins = self
             .allow_origins
@@ -172,6 +180,8 @@ impl Default for GatewayConfig {
             auth_timeout: Duration::from_secs(5),
             idle_timeout: Duration::from_secs(30),
             auth_failures: (1.0, 10.0),
+            auth_failures_global: (5.0, 20.0),
+            estop_release: EStopRelease::Owner,
             odom_timeout: Duration::from_millis(500),
             rate_limit: (200.0, 400.0),
             watchdog: Duration::from_millis(500),
@@ -184,6 +194,23 @@ impl Default for GatewayConfig {
     }
 }
 
+/// Who may release a latched e-stop.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum EStopRelease {
+    /// Every connection that engaged it must release it (lockout, as each worker's own padlock):
+    /// another client's release is refused while any of them is connected; once all of them have
+    /// closed, any client may release it.
+    #[default]
+    Owner,
+    /// Any authenticated client may release it.
+    Any,
+}
+
+/// A release the e-stop policy refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("the e-stop is held by connection(s) {0:?}: only they can release it (or it is released once they have all closed)")]
+pub struct EStopHeld(pub Vec<u64>);
+
 /// Why a command was not taken.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum CommandError {
@@ -195,9 +222,13 @@ pub enum CommandError {
         "another client (connection {0}) is commanding the robot; this connection is read-only"
     )]
     Busy(u64),
-    /// The robot is unreachable (a remote robot's link is down).
-    #[error("the robot link is down: command ignored, the robot was sent zero")]
-    LinkDown,
+    /// The robot is unreachable (a remote robot's link is down). Says what was last written to the
+    /// robot, never more: `Some(seconds ago)` a zero, `None` no zero yet.
+    #[error("the robot link is down: command ignored; {}", match .0 {
+        Some(s) => format!("the last command written to the robot was zero ({s:.1} s ago)"),
+        None => "no zero has been written to the robot yet: it is the first thing written when the link is back".to_string(),
+    })]
+    LinkDown(Option<f64>),
 }
 
 impl CommandError {
@@ -206,7 +237,7 @@ impl CommandError {
         match self {
             CommandError::EStopped(_) => "estop",
             CommandError::Busy(_) => "busy",
-            CommandError::LinkDown => "link_down",
+            CommandError::LinkDown(_) => "link_down",
         }
     }
 }
@@ -223,6 +254,10 @@ pub enum StopReason {
     EStop,
     /// The backend's link to the robot went down.
     LinkDown,
+    /// The commanding client sent a `/cmd_vel` message the gateway refused (unreadable, repeated
+    /// keys, not finite numbers): its intent is unknown, so the robot does not keep moving on the
+    /// previous command.
+    InvalidCommand,
 }
 
 struct State {
@@ -231,6 +266,8 @@ struct State {
     commander: Option<u64>,
     last_cmd: Option<(Instant, Twist)>,
     estop: bool,
+    /// The connections that engaged the e-stop and are still connected ([`EStopRelease::Owner`]).
+    estop_holders: BTreeSet<u64>,
     output: Twist,
     last_stop: Option<(StopReason, Instant)>,
     link_up: bool,
@@ -257,6 +294,8 @@ pub struct Hub {
     pub buffered_bytes: Arc<AtomicUsize>,
     /// Outgoing bytes queued, all connections.
     pub queued_bytes: Arc<AtomicUsize>,
+    /// Connections closed since start (memory is given back after closes).
+    pub closed: AtomicUsize,
 }
 
 impl Hub {
@@ -264,12 +303,13 @@ impl Hub {
     pub fn new(config: GatewayConfig, backend: Box<dyn Backend>) -> Arc<Hub> {
         let limiter = Limiter::new(config.limits);
         let admission = Admission::new(config.max_connections, config.reserved_connections);
-        let auth_throttle = AuthThrottle::new(config.auth_failures.0, config.auth_failures.1);
+        let auth_throttle = AuthThrottle::new(config.auth_failures, config.auth_failures_global);
         Arc::new(Hub {
             admission,
             auth_throttle,
             buffered_bytes: Arc::new(AtomicUsize::new(0)),
             queued_bytes: Arc::new(AtomicUsize::new(0)),
+            closed: AtomicUsize::new(0),
             config,
             state: Mutex::new(State {
                 backend,
@@ -277,6 +317,7 @@ impl Hub {
                 commander: None,
                 last_cmd: None,
                 estop: false,
+                estop_holders: BTreeSet::new(),
                 output: Twist::default(),
                 last_stop: None,
                 link_up: true,
@@ -311,7 +352,13 @@ impl Hub {
         }
         if !s.link_up || !s.backend.link_up() {
             s.rejected += 1;
-            return Err(CommandError::LinkDown);
+            let zero = s
+                .backend
+                .delivery()
+                .and_then(|d| *d.borrow())
+                .filter(|d| d.twist.is_zero())
+                .map(|d| d.at.elapsed().as_secs_f64());
+            return Err(CommandError::LinkDown(zero));
         }
         match s.commander {
             Some(c) if c != conn => {
@@ -321,7 +368,7 @@ impl Hub {
             _ => {}
         }
         if s.commander.is_none() {
-            tracing::info!(conn, "commander acquired");
+            crate::log_limited!("commander", info, conn, "commander acquired");
         }
         s.commander = Some(conn);
         s.last_cmd = Some((Instant::now(), t));
@@ -335,29 +382,62 @@ impl Hub {
         s.last_cmd = None;
         s.commander = None;
         s.last_stop = Some((reason, Instant::now()));
-        tracing::warn!(reason = ?reason, "robot stopped");
+        crate::log_limited!("robot-stopped", warn, reason = ?reason, "robot stopped");
         let _ = self.status.send(status_frame(&self.status_of(s)));
     }
 
-    /// Connection `conn` is gone: if it was commanding, the robot stops now.
+    /// Connection `conn` is gone: if it was commanding, the robot stops now; it no longer holds the
+    /// e-stop (which stays latched).
     pub fn disconnect(&self, conn: u64) {
         let mut s = self.lock();
+        s.estop_holders.remove(&conn);
         if s.commander == Some(conn) {
             self.stop(&mut s, StopReason::Disconnect);
         }
     }
 
-    /// Engages (latched) or releases the e-stop.
-    pub fn set_estop(&self, engaged: bool) {
+    /// The commanding client's `/cmd_vel` message was refused: if `conn` commands, the robot stops
+    /// (its intent is unknown; it must not keep moving on the previous command).
+    pub fn invalid_command(&self, conn: u64) {
         let mut s = self.lock();
-        if engaged {
-            s.estop = true;
-            self.stop(&mut s, StopReason::EStop);
-        } else if s.estop {
-            s.estop = false;
-            tracing::warn!("e-stop released");
-            let _ = self.status.send(status_frame(&self.status_of(&s)));
+        s.rejected += 1;
+        if s.commander == Some(conn) {
+            self.stop(&mut s, StopReason::InvalidCommand);
         }
+    }
+
+    /// Engages the e-stop (latched), on behalf of connection `by` if any (it then holds it).
+    pub fn engage_estop(&self, by: Option<u64>) {
+        let mut s = self.lock();
+        if let Some(c) = by {
+            s.estop_holders.insert(c);
+        }
+        if s.estop && s.output.is_zero() && s.commander.is_none() {
+            return; // already stopped: no new stop, status or log line for a repeat
+        }
+        s.estop = true;
+        self.stop(&mut s, StopReason::EStop);
+    }
+
+    /// Releases the e-stop for connection `by`, as [`GatewayConfig::estop_release`] allows. With
+    /// [`EStopRelease::Owner`], `by` gives up its own hold, and the e-stop is released only when no
+    /// other connected client holds it.
+    pub fn release_estop(&self, by: u64) -> Result<(), EStopHeld> {
+        let mut s = self.lock();
+        if !s.estop {
+            return Ok(());
+        }
+        if self.config.estop_release == EStopRelease::Owner {
+            s.estop_holders.remove(&by);
+            if !s.estop_holders.is_empty() {
+                return Err(EStopHeld(s.estop_holders.iter().copied().collect()));
+            }
+        }
+        s.estop = false;
+        s.estop_holders.clear();
+        crate::log_limited!("estop-released", warn, conn = by, "e-stop released");
+        let _ = self.status.send(status_frame(&self.status_of(&s)));
+        Ok(())
     }
 
     /// Whether the e-stop is engaged.
@@ -391,9 +471,18 @@ impl Hub {
     /// `true` for a backend that applies commands at once).
     pub async fn stop_for_shutdown(&self, wait: Duration) -> bool {
         let since = Instant::now();
-        self.set_estop(true);
-        let Some(mut rx) = self.lock().backend.delivery() else {
-            return true;
+        self.engage_estop(None);
+        let mut rx = {
+            let mut s = self.lock();
+            let out = s.limiter.stop();
+            s.output = out;
+            s.backend.command(out, 0.0);
+            // written whatever the link's state (a held-back link, or one that reconnects first)
+            s.backend.write_now();
+            match s.backend.delivery() {
+                Some(rx) => rx,
+                None => return true,
+            }
         };
         let sent = |d: &Option<crate::robot::Delivered>| {
             d.is_some_and(|d| d.at >= since && d.twist.is_zero())
@@ -418,6 +507,10 @@ impl Hub {
             "queued_bytes": self.queued_bytes.load(Ordering::Acquire),
             "buffered_bytes": self.buffered_bytes.load(Ordering::Acquire),
             "estop": s.estop,
+            "estop_held_by": s.estop_holders,
+            "robot_last_written": s.backend.delivery().and_then(|d| *d.borrow()).map(|d| json!({
+                "linear_x": d.twist.linear_x, "angular_z": d.twist.angular_z,
+                "seconds_ago": d.at.elapsed().as_secs_f64()})),
             "commander": s.commander,
             "output": {"linear_x": s.output.linear_x, "angular_z": s.output.angular_z},
             "last_stop": s.last_stop.map(|(r, t)| json!({"reason": r, "seconds_ago": t.elapsed().as_secs_f64()})),
@@ -449,10 +542,10 @@ impl Hub {
         if up != s.link_up {
             s.link_up = up;
             if up {
-                tracing::info!(backend = %s.backend.name(), "robot link up");
+                crate::log_limited!("link-up", info, backend = %s.backend.name(), "robot link up");
                 let _ = self.status.send(status_frame(&self.status_of(&s)));
             } else {
-                tracing::error!(backend = %s.backend.name(), "robot link down: stopped");
+                crate::log_limited!("link-down", error, backend = %s.backend.name(), "robot link down: stopped");
                 self.stop(&mut s, StopReason::LinkDown);
                 return;
             }
@@ -515,7 +608,22 @@ impl Hub {
                 let _ = h.status.send(status_frame(&h.status_json()));
             }
         });
-        vec![control, odom, status]
+        let h = self.clone();
+        let housekeeping = tokio::spawn(async move {
+            let mut tick = tokio::time::interval(Duration::from_secs(1));
+            let mut closed = 0;
+            loop {
+                tick.tick().await;
+                crate::logs::summarise();
+                // what closed connections freed goes back to the system, not only to the allocator
+                let now = h.closed.load(Ordering::Acquire);
+                if now != closed {
+                    closed = now;
+                    crate::buffers::return_free_memory();
+                }
+            }
+        });
+        vec![control, odom, status, housekeeping]
     }
 }
 
@@ -613,7 +721,7 @@ mod tests {
         assert!(last.lock().unwrap().is_zero() && h.output().is_zero());
         assert_eq!(h.last_stop().unwrap().0, StopReason::LinkDown);
         assert_eq!(h.status_json()["backend_link"], "down");
-        assert_eq!(h.command(a, GO), Err(CommandError::LinkDown));
+        assert!(matches!(h.command(a, GO), Err(CommandError::LinkDown(_))));
         up.store(true, std::sync::atomic::Ordering::Release);
         h.control_step(0.02);
         assert!(last.lock().unwrap().is_zero(), "nothing resumes by itself");
@@ -640,17 +748,42 @@ mod tests {
     }
 
     #[test]
+    fn every_holder_must_release_the_estop_or_be_gone() {
+        let h = hub();
+        let (a, b, c) = (h.connect(), h.connect(), h.connect());
+        h.engage_estop(Some(a));
+        h.engage_estop(Some(b));
+        assert_eq!(h.release_estop(c), Err(EStopHeld(vec![a, b])));
+        assert_eq!(h.release_estop(a), Err(EStopHeld(vec![b])));
+        assert!(h.estop_engaged());
+        h.disconnect(b);
+        assert!(h.estop_engaged(), "a holder leaving does not release it");
+        h.release_estop(c).unwrap();
+        assert!(!h.estop_engaged());
+        let any = Hub::new(
+            GatewayConfig {
+                estop_release: EStopRelease::Any,
+                ..GatewayConfig::default()
+            },
+            Box::new(SimRobot::new(SimLimits::default())),
+        );
+        any.engage_estop(Some(a));
+        any.release_estop(b).unwrap();
+        assert!(!any.estop_engaged());
+    }
+
+    #[test]
     fn estop_latches_until_released_and_watchdog_fires() {
         let h = hub();
         let a = h.connect();
         h.command(a, GO).unwrap();
         h.control_step(0.02);
-        h.set_estop(true);
+        h.engage_estop(Some(a));
         assert!(h.output().is_zero());
         assert!(matches!(h.command(a, GO), Err(CommandError::EStopped(_))));
         h.control_step(0.02);
         assert!(h.output().is_zero());
-        h.set_estop(false);
+        h.release_estop(a).unwrap();
         h.command(a, GO).unwrap();
         h.control_step(0.02);
         assert!(h.output().linear_x > 0.0);

@@ -5,6 +5,8 @@
 //! * [`admission`]: the connection cap with its reserve, failed-token throttling, token checks;
 //! * [`origin`]: browser `Origin` checks on parsed scheme, host and port;
 //! * [`buffers`]: byte budgets for inbound frames and outgoing queues;
+//! * [`logs`]: rate-limited log lines (a client's flood of messages is not a flood of log);
+//! * [`secret`]: tokens that never print, and URLs with their credentials redacted;
 //! * [`web`]: the static files (`--web`), confined to their folder, with security headers;
 //! * [`msgs`]: `geometry_msgs/Twist`, `nav_msgs/Odometry` (subset), `std_msgs` helpers;
 //! * [`safety`]: limits, the glob allow-lists, the per-connection rate limit;
@@ -15,11 +17,13 @@
 pub mod admission;
 pub mod buffers;
 pub mod hub;
+pub mod logs;
 pub mod msgs;
 pub mod origin;
 pub mod protocol;
 pub mod robot;
 pub mod safety;
+pub mod secret;
 pub mod server;
 pub mod upstream;
 pub mod web;

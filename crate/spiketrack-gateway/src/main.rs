@@ -1,8 +1,10 @@
 //! `spiketrack-gateway`: the rosbridge v2 compatible robot gateway.
 use anyhow::{bail, Context, Result};
 use clap::Parser;
+use spiketrack_gateway::hub::EStopRelease;
 use spiketrack_gateway::robot::{Backend, SimLimits, SimRobot};
 use spiketrack_gateway::safety::Limits;
+use spiketrack_gateway::secret::{redact_url, Secret};
 use spiketrack_gateway::upstream::{Upstream, UpstreamConfig};
 use spiketrack_gateway::GatewayConfig;
 use std::path::PathBuf;
@@ -18,14 +20,20 @@ struct Args {
     /// Address to listen on (loopback by default).
     #[arg(long, default_value = "127.0.0.1:9090")]
     bind: std::net::SocketAddr,
-    /// `sim` (built-in simulated robot) or a real robot's rosbridge URL (`ws://robot:9090`).
+    /// `sim` (built-in simulated robot) or a real robot's rosbridge URL (`ws://robot:9090`). Its
+    /// credentials (user information, query values) are redacted in logs and the status; prefer
+    /// SPIKETRACK_BACKEND_TOKEN or --backend-token-file for a token.
     #[arg(long, default_value = "sim")]
     backend: String,
+    /// A file holding the token for the robot's rosbridge (sent as `Authorization: Bearer`; one
+    /// line, surrounding whitespace ignored). The variable SPIKETRACK_BACKEND_TOKEN does the same.
+    #[arg(long)]
+    backend_token_file: Option<PathBuf>,
     /// Token clients must present (`?token=`, `Authorization: Bearer`, or an `auth` op), at least
     /// 16 characters (an empty or short one is refused). Required when binding to a non-loopback
     /// address unless --insecure-no-auth. Prefer the environment variable: arguments are visible
     /// to every user of the machine.
-    #[arg(long, env = "SPIKETRACK_GATEWAY_TOKEN")]
+    #[arg(long, env = "SPIKETRACK_GATEWAY_TOKEN", hide_env_values = true)]
     token: Option<String>,
     /// Allow a non-loopback bind without a token.
     #[arg(long)]
@@ -73,6 +81,14 @@ struct Args {
     /// Failed token attempts per second per client address (bursts of 10).
     #[arg(long, default_value_t = 1.0)]
     auth_failures_per_s: f64,
+    /// Failed token attempts per second from all addresses together (bursts of four seconds' worth);
+    /// addresses that presented the right token in the last hour are exempt.
+    #[arg(long, default_value_t = 5.0)]
+    auth_failures_global_per_s: f64,
+    /// Who may release a latched e-stop: `owner` (every connection that engaged it, or anyone once
+    /// they have all closed) or `any` authenticated client.
+    #[arg(long, value_enum, default_value_t = Release::Owner)]
+    estop_release: Release,
     /// Messages per second per connection.
     #[arg(long, default_value_t = 200.0)]
     rate_limit: f64,
@@ -112,6 +128,32 @@ struct Args {
     /// Logs as JSON lines (default: human-readable).
     #[arg(long)]
     log_json: bool,
+}
+
+#[derive(Clone, Copy, clap::ValueEnum)]
+enum Release {
+    Owner,
+    Any,
+}
+
+/// The upstream token: from --backend-token-file, else SPIKETRACK_BACKEND_TOKEN (never an argument:
+/// arguments are visible to every user of the machine).
+fn backend_token(file: Option<&std::path::Path>) -> Result<Option<Secret>> {
+    let t = match file {
+        Some(f) => Some(
+            std::fs::read_to_string(f)
+                .with_context(|| format!("--backend-token-file {}", f.display()))?
+                .trim()
+                .to_string(),
+        ),
+        None => std::env::var("SPIKETRACK_BACKEND_TOKEN").ok(),
+    };
+    match t {
+        Some(t) if t.is_empty() => {
+            bail!("the backend token is empty (--backend-token-file or SPIKETRACK_BACKEND_TOKEN)")
+        }
+        t => Ok(t.map(Secret::from)),
+    }
 }
 
 /// Resolves on SIGINT, SIGTERM or SIGHUP (systemd and docker stop with SIGTERM), naming it.
@@ -168,6 +210,7 @@ async fn main() -> Result<()> {
         ("--max-angular-accel", a.max_angular_accel),
         ("--rate-limit", a.rate_limit),
         ("--auth-failures-per-s", a.auth_failures_per_s),
+        ("--auth-failures-global-per-s", a.auth_failures_global_per_s),
     ] {
         if !(v.is_finite() && v >= 0.0) {
             bail!("{n} {v} must be a finite non-negative number");
@@ -179,7 +222,7 @@ async fn main() -> Result<()> {
     let ms = Duration::from_millis;
     let mut cfg = GatewayConfig {
         bind: a.bind,
-        token: a.token,
+        token: a.token.map(Secret::from),
         max_message_bytes: a.max_message_bytes,
         max_preauth_bytes: a.max_preauth_bytes,
         max_buffered_bytes: a.max_buffered_bytes,
@@ -192,6 +235,14 @@ async fn main() -> Result<()> {
         auth_timeout: ms(a.auth_timeout_ms),
         idle_timeout: ms(a.idle_timeout_ms),
         auth_failures: (a.auth_failures_per_s, 10.0),
+        auth_failures_global: (
+            a.auth_failures_global_per_s,
+            (4.0 * a.auth_failures_global_per_s).max(1.0),
+        ),
+        estop_release: match a.estop_release {
+            Release::Owner => EStopRelease::Owner,
+            Release::Any => EStopRelease::Any,
+        },
         odom_timeout: ms(a.odom_timeout_ms),
         odom_hz: a.odom_hz,
         rate_limit: (a.rate_limit, (2.0 * a.rate_limit).max(1.0)),
@@ -213,6 +264,7 @@ async fn main() -> Result<()> {
     }
     // refuse a bad configuration before connecting to a robot
     cfg.check()?;
+    let upstream_token = backend_token(a.backend_token_file.as_deref())?;
     let backend: Box<dyn Backend> = match a.backend.as_str() {
         "sim" => Box::new(SimRobot::new(SimLimits::default())),
         url if url.starts_with("ws://") || url.starts_with("wss://") => {
@@ -223,11 +275,16 @@ async fn main() -> Result<()> {
                     suspect_after: ms(600).min(ms(a.upstream_timeout_ms) / 2),
                     handshake_timeout: ms(a.upstream_handshake_timeout_ms),
                     odom_timeout: ms(a.odom_timeout_ms),
+                    max_message_bytes: a.max_message_bytes,
+                    token: upstream_token,
                     ..UpstreamConfig::default()
                 },
             ))
         }
-        other => bail!("--backend `{other}`: expected sim or ws://host:port"),
+        other => bail!(
+            "--backend `{}`: expected sim or ws://host:port",
+            redact_url(other)
+        ),
     };
     let server = spiketrack_gateway::serve(cfg, backend)
         .await
@@ -239,15 +296,19 @@ async fn main() -> Result<()> {
         .hub
         .stop_for_shutdown(ms(a.shutdown_timeout_ms))
         .await;
-    if sent {
-        tracing::info!(signal = sig, "stopped the robot; exiting");
-    } else {
+    server.shutdown();
+    if !sent {
+        // the operator (systemd, docker) must learn that the robot may still be moving
         tracing::error!(
             signal = sig,
             timeout_ms = a.shutdown_timeout_ms,
-            "could not confirm the zero command reached the robot; exiting"
+            "could not write the zero command to the robot; exiting with an error"
+        );
+        bail!(
+            "{sig}: the zero command could not be written to the robot within {} ms",
+            a.shutdown_timeout_ms
         );
     }
-    server.shutdown();
+    tracing::info!(signal = sig, "stopped the robot; exiting");
     Ok(())
 }

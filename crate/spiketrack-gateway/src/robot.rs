@@ -22,6 +22,10 @@ pub trait Backend: Send {
     fn delivery(&self) -> Option<tokio::sync::watch::Receiver<Option<Delivered>>> {
         None
     }
+    /// For a backend that sends asynchronously: write the current command now, whatever the
+    /// link's state (held back for silence, or reconnecting), as a shutdown must. Nothing to do for
+    /// one whose commands take effect in [`Backend::command`].
+    fn write_now(&mut self) {}
 }
 
 /// A command as written to a remote robot.

@@ -9,9 +9,10 @@ use crate::hub::{
 };
 use crate::msgs::{estop_request, EStopRequest, Twist};
 use crate::origin::{origin_allowed, OriginPattern};
-use crate::protocol::{self, normalise_type, Id, Incoming, Level, Op};
+use crate::protocol::{self, normalise_type, Id, Incoming, Level, Op, Refused};
 use crate::robot::Backend;
 use crate::safety::{allowed, RateLimit};
+use crate::secret::Secret;
 use crate::web::{plain, serve_file, WebRoot};
 use axum::body::Body;
 use axum::extract::{ConnectInfo, Request, State};
@@ -24,7 +25,8 @@ use hyper_util::rt::{TokioIo, TokioTimer};
 use serde_json::{json, Value};
 use std::collections::{HashMap, VecDeque};
 use std::net::SocketAddr;
-use std::sync::{Arc, Mutex, OnceLock};
+use std::sync::atomic::Ordering;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use tokio_tungstenite::tungstenite::protocol::frame::coding::CloseCode;
 use tokio_tungstenite::tungstenite::protocol::{CloseFrame, Role, WebSocketConfig};
@@ -145,32 +147,12 @@ pub async fn serve(
     Ok(Server { addr, hub, tasks })
 }
 
-/// At most one log line per second per kind: returns how many were suppressed since the last.
-fn log_due(kind: &'static str) -> Option<u64> {
-    static LAST: OnceLock<Mutex<HashMap<&'static str, (Instant, u64)>>> = OnceLock::new();
-    let mut m = LAST
-        .get_or_init(Default::default)
-        .lock()
-        .unwrap_or_else(|p| p.into_inner());
-    let e = m
-        .entry(kind)
-        .or_insert((Instant::now() - Duration::from_secs(2), 0));
-    if e.0.elapsed() >= Duration::from_secs(1) {
-        let n = e.1;
-        *e = (Instant::now(), 0);
-        Some(n)
-    } else {
-        e.1 += 1;
-        None
-    }
-}
-
 async fn accept_loop(listener: tokio::net::TcpListener, router: Router, hub: Arc<Hub>) {
     loop {
         let (tcp, peer) = match listener.accept().await {
             Ok(c) => c,
             Err(e) => {
-                if let Some(n) = log_due("accept") {
+                if let Some(n) = crate::logs::due("accept") {
                     tracing::error!(error = %e, suppressed = n, "accept failed");
                 }
                 // out of descriptors or similar: do not spin
@@ -182,7 +164,7 @@ async fn accept_loop(listener: tokio::net::TcpListener, router: Router, hub: Arc
             let _ = tcp.try_write(
                 b"HTTP/1.1 503 Service Unavailable\r\ncontent-length: 0\r\nconnection: close\r\n\r\n",
             );
-            if let Some(n) = log_due("refused") {
+            if let Some(n) = crate::logs::due("refused") {
                 tracing::warn!(%peer, suppressed = n, "connection refused: every slot is held by authenticated clients");
             }
             continue;
@@ -342,7 +324,7 @@ async fn root(State(app): State<Arc<App>>, mut req: Request) -> Response {
         &app.origins,
         h.get_all(header::ORIGIN).iter().map(|v| v.as_bytes()),
     ) {
-        if let Some(n) = log_due("origin") {
+        if let Some(n) = crate::logs::due("origin") {
             tracing::warn!(%peer, why, suppressed = n, "origin refused");
         }
         return refuse(StatusCode::FORBIDDEN, "origin not allowed\n");
@@ -358,10 +340,13 @@ async fn root(State(app): State<Arc<App>>, mut req: Request) -> Response {
                 );
             }
             match presented {
-                Ok(Some(p)) if token_matches(&p, t) => true,
+                Ok(Some(p)) if token_matches(&p, t.expose()) => {
+                    hub.auth_throttle.succeeded(peer.ip());
+                    true
+                }
                 _ => {
                     hub.auth_throttle.failed(peer.ip());
-                    if let Some(n) = log_due("token") {
+                    if let Some(n) = crate::logs::due("token") {
                         tracing::warn!(%peer, suppressed = n, "wrong token in the handshake");
                     }
                     return refuse(StatusCode::UNAUTHORIZED, "wrong token\n");
@@ -522,23 +507,24 @@ impl Conn {
         }
     }
 
-    fn authenticate(&mut self, parsed: &Result<Incoming, (protocol::ProtocolError, Id)>) {
+    fn authenticate(&mut self, parsed: &Result<Incoming, Refused>) {
         let (token, id) = match parsed {
             Ok(Incoming {
                 op: Op::Auth { token },
                 id,
             }) => (Some(token), id.clone()),
             Ok(Incoming { id, .. }) => (None, id.clone()),
-            Err((_, id)) => (None, id.clone()),
+            Err(r) => (None, r.id.clone()),
         };
         let ip = self.peer.ip();
-        let expected = self.hub.config.token.as_deref().unwrap_or("");
+        let expected = self.hub.config.token.as_ref().map(Secret::expose).unwrap_or("");
         let msg = match token {
             None => "authentication failed: a valid token is required before any op (send {\"op\": \"auth\", \"token\": ...} first)",
             Some(_) if !self.hub.auth_throttle.allowed(ip) => {
-                "authentication refused: too many failed token attempts from this address; retry later"
+                "authentication refused: too many failed token attempts; retry later"
             }
-            Some(t) if token_matches(t, expected) => {
+            Some(t) if token_matches(t.expose(), expected) => {
+                self.hub.auth_throttle.succeeded(ip);
                 self.authed = true;
                 self.status(Level::Info, "authenticated", &id);
                 return;
@@ -548,11 +534,32 @@ impl Conn {
                 "authentication failed: wrong token"
             }
         };
-        if let Some(n) = log_due("auth-op") {
+        if let Some(n) = crate::logs::due("auth-op") {
             tracing::warn!(conn = self.id, peer = %self.peer, suppressed = n, "{msg}");
         }
         self.send_urgent(&protocol::status(Level::Error, msg, &id));
         self.closing = Some((CloseCode::Policy, "authentication failed"));
+    }
+
+    /// A message the gateway could not read: an error status, and, failing closed, an e-stop for one
+    /// that mentions the e-stop and a stop for one that mentions `/cmd_vel` from the commander.
+    fn refused(&mut self, r: Refused) {
+        if r.mentions.estop {
+            self.hub.engage_estop(Some(self.id));
+            self.send_urgent(&protocol::status(
+                Level::Error,
+                &format!(
+                    "{ESTOP_SERVICE}: {}: e-stop engaged as a precaution",
+                    r.error
+                ),
+                &r.id,
+            ));
+            return;
+        }
+        if r.mentions.cmd_vel {
+            self.hub.invalid_command(self.id);
+        }
+        self.status(Level::Error, &r.error.to_string(), &r.id);
     }
 
     fn handle(&mut self, text: &str, t0: Instant) {
@@ -561,9 +568,11 @@ impl Conn {
             self.authenticate(&parsed);
             return;
         }
-        // the e-stop (topic or service) is never rate-limited
+        // the e-stop (topic or service, or a message naming it that cannot be read) is never
+        // rate-limited
         let safety = matches!(&parsed, Ok(Incoming { op: Op::Publish { topic, .. }, .. }) if topic == ESTOP_TOPIC.0)
-            || matches!(&parsed, Ok(Incoming { op: Op::CallService { service, .. }, .. }) if service == ESTOP_SERVICE);
+            || matches!(&parsed, Ok(Incoming { op: Op::CallService { service, .. }, .. }) if service == ESTOP_SERVICE)
+            || matches!(&parsed, Err(r) if r.mentions.estop);
         if !safety && !self.rate.admit(secs(t0)) {
             self.dropped += 1;
             let due = self
@@ -585,8 +594,8 @@ impl Conn {
         }
         let Incoming { op, id } = match parsed {
             Ok(i) => i,
-            Err((e, id)) => {
-                self.status(Level::Error, &e.to_string(), &id);
+            Err(r) => {
+                self.refused(r);
                 return;
             }
         };
@@ -636,7 +645,11 @@ impl Conn {
         }
         if topic == CMD_VEL.0 {
             match Twist::from_json(msg) {
-                Err(e) => self.status(Level::Error, &format!("/cmd_vel dropped: {e}"), id),
+                Err(e) => {
+                    // its intent is unknown: the robot does not keep moving on the last command
+                    self.hub.invalid_command(self.id);
+                    self.status(Level::Error, &format!("/cmd_vel dropped: {e}"), id)
+                }
                 Ok(t) => {
                     if let Err(e) = self.hub.command(self.id, t) {
                         self.refusal(e.reason(), &e.to_string(), id);
@@ -645,7 +658,7 @@ impl Conn {
             }
         } else if topic == ESTOP_TOPIC.0 {
             match estop_request(msg) {
-                EStopRequest::Engage => self.hub.set_estop(true),
+                EStopRequest::Engage => self.hub.engage_estop(Some(self.id)),
                 EStopRequest::Release => {
                     if self.hub.estop_engaged() {
                         self.refusal(
@@ -658,7 +671,7 @@ impl Conn {
                     }
                 }
                 EStopRequest::Unclear => {
-                    self.hub.set_estop(true);
+                    self.hub.engage_estop(Some(self.id));
                     self.send_urgent(&protocol::status(
                         Level::Error,
                         &format!(
@@ -775,16 +788,24 @@ impl Conn {
         match service {
             s if s == ESTOP_SERVICE => {
                 let (result, values) = match estop_request(args) {
-                    EStopRequest::Release => {
-                        self.hub.set_estop(false);
-                        (true, json!({"success": true, "message": "e-stop released"}))
-                    }
+                    EStopRequest::Release => match self.hub.release_estop(self.id) {
+                        Ok(()) => (true, json!({"success": true, "message": "e-stop released"})),
+                        Err(held) => {
+                            let m = held.to_string();
+                            self.send_urgent(&protocol::status(
+                                Level::Error,
+                                &format!("{service}: {m}"),
+                                id,
+                            ));
+                            (true, json!({"success": false, "message": m}))
+                        }
+                    },
                     EStopRequest::Engage => {
-                        self.hub.set_estop(true);
+                        self.hub.engage_estop(Some(self.id));
                         (true, json!({"success": true, "message": "e-stop engaged"}))
                     }
                     EStopRequest::Unclear => {
-                        self.hub.set_estop(true);
+                        self.hub.engage_estop(Some(self.id));
                         let m = "request not understood (want {\"data\": true} or {\"data\": false}): e-stop engaged as a precaution";
                         self.send_urgent(&protocol::status(
                             Level::Error,
@@ -837,7 +858,7 @@ async fn connection(
     peer: SocketAddr,
 ) {
     let id = hub.connect();
-    tracing::info!(conn = id, %peer, authed, "connected");
+    crate::log_limited!("connected", info, conn = id, %peer, authed, "connected");
     let (mut sink, mut stream) = ws.split();
     let out = Outbox::new(hub.config.max_queued_bytes, hub.queued_bytes.clone());
     let idle = hub.config.idle_timeout;
@@ -908,32 +929,45 @@ async fn connection(
                         if c.authed {
                             c.status(Level::Error, "binary frames are not supported", &None)
                         } else {
-                            c.authenticate(&Err((protocol::ProtocolError::NoOp, None)));
+                            c.authenticate(&Err(Refused {
+                                error: protocol::ProtocolError::NoOp,
+                                id: None,
+                                mentions: Default::default(),
+                            }));
                         }
                     }
                     Some(Ok(Message::Close(_))) | None => break,
                     Some(Ok(_)) => {}
                     Some(Err(tungstenite::Error::Capacity(e))) => {
-                        tracing::warn!(conn = id, error = %e, "message too big: closed");
+                        crate::log_limited!("too-big", warn, conn = id, error = %e, "message too big: closed");
                         c.closing = Some((CloseCode::Size, "message too big"));
                     }
                     Some(Err(tungstenite::Error::Io(e))) if matches!(e.kind(), std::io::ErrorKind::InvalidData | std::io::ErrorKind::OutOfMemory) => {
-                        tracing::warn!(conn = id, error = %e, "inbound byte limit: closed");
+                        crate::log_limited!("byte-limit", warn, conn = id, error = %e, "inbound byte limit: closed");
                         let code = if c.authed { CloseCode::Size } else { CloseCode::Policy };
                         c.closing = Some((code, "byte limit reached"));
                     }
+                    // RFC 6455 section 7.4.1: the peer learns why
+                    Some(Err(tungstenite::Error::Protocol(e))) => {
+                        crate::log_limited!("protocol-error", info, conn = id, error = %e, "websocket protocol error: closed");
+                        c.closing = Some((CloseCode::Protocol, "protocol error"));
+                    }
+                    Some(Err(tungstenite::Error::Utf8(_))) => {
+                        crate::log_limited!("protocol-error", info, conn = id, "text frame not UTF-8: closed");
+                        c.closing = Some((CloseCode::Invalid, "text frame not UTF-8"));
+                    }
                     Some(Err(e)) => {
-                        tracing::info!(conn = id, error = %e, "connection error");
+                        crate::log_limited!("connection-error", info, conn = id, error = %e, "connection error");
                         break;
                     }
                 }
             }
             _ = tokio::time::sleep_until(deadline) => {
                 if c.authed {
-                    tracing::info!(conn = id, "idle timeout: closed");
+                    crate::log_limited!("idle", info, conn = id, "idle timeout: closed");
                     c.closing = Some((CloseCode::Away, "idle timeout"));
                 } else {
-                    tracing::info!(conn = id, %peer, "no authentication in time: closed");
+                    crate::log_limited!("auth-timeout", info, conn = id, %peer, "no authentication in time: closed");
                     c.send_urgent(&protocol::status(Level::Error, "authentication timeout: no valid token in time", &None));
                     c.closing = Some((CloseCode::Policy, "authentication timeout"));
                 }
@@ -957,7 +991,7 @@ async fn connection(
     }
     hub.disconnect(id);
     drop(c);
-    out.close_with(Message::Close(None));
+    out.close_with(close(CloseCode::Normal, ""));
     if !writer_done
         && tokio::time::timeout(Duration::from_secs(1), &mut writer)
             .await
@@ -965,5 +999,7 @@ async fn connection(
     {
         writer.abort();
     }
-    tracing::info!(conn = id, "disconnected");
+    drop(out);
+    hub.closed.fetch_add(1, Ordering::AcqRel);
+    crate::log_limited!("disconnected", info, conn = id, "disconnected");
 }

@@ -44,7 +44,21 @@ pub enum WebRootError {
     /// It is not a directory.
     #[error("--web {0}: not a directory")]
     NotADirectory(PathBuf),
+    /// The file system's root or a system folder (it would serve the machine's files).
+    #[error("--web {0}: refusing to serve the system folder {1}")]
+    SystemFolder(PathBuf, PathBuf),
+    /// A folder without an `index.html` is not a web shell (and could be any folder).
+    #[error("--web {0}: no index.html in it (a web folder is served, not any folder)")]
+    NoIndex(PathBuf),
 }
+
+/// Folders never served, nor anything under them: the machine's configuration, state and secrets.
+const SYSTEM_TREES: &[&str] = &["/etc", "/proc", "/sys", "/dev", "/boot", "/root", "/run"];
+/// Folders never served themselves (their subfolders may be web folders, e.g. `/var/www`).
+const SYSTEM_FOLDERS: &[&str] = &[
+    "/", "/bin", "/sbin", "/lib", "/lib64", "/usr", "/var", "/home", "/opt", "/srv", "/tmp", "/mnt",
+    "/media",
+];
 
 /// The served folder, canonicalised once at start.
 #[derive(Debug, Clone)]
@@ -77,12 +91,24 @@ fn component(raw: &str) -> Option<String> {
 }
 
 impl WebRoot {
-    /// Checks that `dir` is a readable directory and canonicalises it.
+    /// Checks that `dir` is a readable directory holding an `index.html` (a regular file inside
+    /// it), neither the file system's root nor a system folder, and canonicalises it.
     pub fn new(dir: &Path) -> Result<WebRoot, WebRootError> {
         let root = std::fs::canonicalize(dir).map_err(|e| WebRootError::Missing(dir.into(), e))?;
         let meta = std::fs::metadata(&root).map_err(|e| WebRootError::Missing(dir.into(), e))?;
         if !meta.is_dir() {
             return Err(WebRootError::NotADirectory(dir.into()));
+        }
+        let system = SYSTEM_FOLDERS.iter().any(|f| root == Path::new(f))
+            || SYSTEM_TREES.iter().any(|t| root.starts_with(t));
+        if system {
+            return Err(WebRootError::SystemFolder(dir.into(), root));
+        }
+        let index = std::fs::canonicalize(root.join("index.html"))
+            .ok()
+            .filter(|i| i.starts_with(&root) && i.is_file());
+        if index.is_none() {
+            return Err(WebRootError::NoIndex(dir.into()));
         }
         Ok(WebRoot { root })
     }
@@ -142,6 +168,24 @@ pub async fn serve_file(root: &WebRoot, req: axum::extract::Request) -> Response
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn system_folders_and_folders_without_an_index_are_refused() {
+        for d in ["/", "/etc", "/usr", "/proc/self", "/tmp"] {
+            assert!(
+                matches!(WebRoot::new(Path::new(d)), Err(WebRootError::SystemFolder(..))),
+                "{d}"
+            );
+        }
+        let dir = std::env::temp_dir().join(format!("spiketrack-webroot-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(dir.join("index.html")).unwrap(); // a folder, not a file
+        assert!(matches!(WebRoot::new(&dir), Err(WebRootError::NoIndex(_))));
+        std::fs::remove_dir(dir.join("index.html")).unwrap();
+        std::fs::write(dir.join("index.html"), "<title>x</title>").unwrap();
+        assert!(WebRoot::new(&dir).is_ok());
+        let _ = std::fs::remove_dir_all(dir);
+    }
 
     #[test]
     fn components_that_could_escape_are_refused() {

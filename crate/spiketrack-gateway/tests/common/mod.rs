@@ -79,9 +79,18 @@ fn command(args: &[&str], nofile: Option<u32>, env: &[(&str, &str)]) -> Command 
 /// Starts the gateway on a free loopback port with `args`, optionally under an open-file limit;
 /// resolves once it listens.
 pub async fn start(args: &[&str], nofile: Option<u32>) -> Gw {
+    start_full(args, nofile, &[]).await
+}
+
+/// [`start`] with environment variables (`RUST_LOG`, tokens), without an open-file limit.
+pub async fn start_env(args: &[&str], env: &[(&str, &str)]) -> Gw {
+    start_full(args, None, env).await
+}
+
+async fn start_full(args: &[&str], nofile: Option<u32>, env: &[(&str, &str)]) -> Gw {
     let mut full = vec!["--bind", "127.0.0.1:0"];
     full.extend_from_slice(args);
-    let mut child = command(&full, nofile, &[]).spawn().expect("spawn gateway");
+    let mut child = command(&full, nofile, env).spawn().expect("spawn gateway");
     let pid = child.id().expect("pid");
     let stderr = child.stderr.take().expect("stderr");
     let log = Arc::new(Mutex::new(String::new()));
@@ -341,8 +350,13 @@ pub struct FakeRobot {
 
 impl FakeRobot {
     pub async fn start() -> FakeRobot {
+        FakeRobot::start_on("127.0.0.1:0".parse().unwrap()).await
+    }
+
+    /// [`FakeRobot::start`] on a given address (a port the gateway already tries).
+    pub async fn start_on(at: SocketAddr) -> FakeRobot {
         use std::sync::atomic::Ordering;
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let listener = tokio::net::TcpListener::bind(at).await.unwrap();
         let addr = listener.local_addr().unwrap();
         let cmds = Arc::new(Mutex::new(Vec::new()));
         let frozen = Arc::new(std::sync::atomic::AtomicBool::new(false));
