@@ -94,7 +94,8 @@ pub struct GatewayConfig {
     pub odom_hz: f64,
     /// Status publish rate, Hz (also on every change).
     pub status_hz: f64,
-    /// Serve this folder over HTTP on the same port (the web shell); it must exist.
+    /// Serve this folder over HTTP on the same port (the web shell): it must hold an `index.html`
+    /// and be neither `/` nor a system folder.
     pub web_dir: Option<PathBuf>,
 }
 
@@ -107,7 +108,7 @@ pub enum ConfigError {
     /// An origin pattern does not parse.
     #[error("--allow-origin: {0}")]
     Origin(#[from] PatternError),
-    /// The web folder is missing or not a folder.
+    /// The web folder is missing, not a folder, a system folder, or has no `index.html`.
     #[error(transparent)]
     Web(#[from] WebRootError),
     /// A limit out of range.

@@ -63,6 +63,20 @@ pub fn summarise() -> u64 {
     counts.iter().map(|c| c.1).sum()
 }
 
+/// Crates that log whole websocket messages (an `auth` op's token) and handshake requests (an
+/// upstream URL's token, its `Authorization` header) at trace level.
+pub const CONTENT_LOGGERS: &[&str] = &["tungstenite", "tokio_tungstenite"];
+
+/// Whether a line may be written whatever `RUST_LOG` asks: not a trace line of
+/// [`CONTENT_LOGGERS`] (secrets never reach the log, at any level).
+pub fn secret_safe(meta: &tracing::Metadata<'_>) -> bool {
+    let t = meta.target();
+    *meta.level() != tracing::Level::TRACE
+        || !CONTENT_LOGGERS
+            .iter()
+            .any(|c| t.strip_prefix(c).is_some_and(|r| r.is_empty() || r.starts_with("::")))
+}
+
 /// `tracing`'s `$level!` for a line of `$kind`, written only when [`due`] says so, with the count of
 /// the lines of that kind left out before it as the field `suppressed`.
 #[macro_export]

@@ -7,8 +7,10 @@ use spiketrack_gateway::safety::Limits;
 use spiketrack_gateway::secret::{redact_url, Secret};
 use spiketrack_gateway::upstream::{Upstream, UpstreamConfig};
 use spiketrack_gateway::GatewayConfig;
+use std::io::IsTerminal;
 use std::path::PathBuf;
 use std::time::Duration;
+use tracing_subscriber::prelude::*;
 
 #[derive(Parser)]
 #[command(
@@ -122,7 +124,8 @@ struct Args {
     /// upstream robot before exiting, ms.
     #[arg(long, default_value_t = 1000)]
     shutdown_timeout_ms: u64,
-    /// Serve this folder over HTTP on the same port (the web shell); it must exist.
+    /// Serve this folder over HTTP on the same port (the web shell): it must hold an index.html and
+    /// be neither / nor a system folder (/etc, /usr, ...).
     #[arg(long)]
     web: Option<PathBuf>,
     /// Logs as JSON lines (default: human-readable).
@@ -181,16 +184,23 @@ async fn main() -> Result<()> {
     let a = Args::parse();
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    // never the lines that carry message contents (tokens), whatever RUST_LOG asks
+    let safe = tracing_subscriber::filter::filter_fn(spiketrack_gateway::logs::secret_safe);
     if a.log_json {
         tracing_subscriber::fmt()
             .json()
             .with_env_filter(filter)
             .with_writer(std::io::stderr)
+            .finish()
+            .with(safe)
             .init();
     } else {
         tracing_subscriber::fmt()
+            .with_ansi(std::io::stderr().is_terminal())
             .with_env_filter(filter)
             .with_writer(std::io::stderr)
+            .finish()
+            .with(safe)
             .init();
     }
     if let Some(t) = &a.token {

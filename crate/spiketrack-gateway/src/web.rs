@@ -53,11 +53,11 @@ pub enum WebRootError {
 }
 
 /// Folders never served, nor anything under them: the machine's configuration, state and secrets.
-const SYSTEM_TREES: &[&str] = &["/etc", "/proc", "/sys", "/dev", "/boot", "/root", "/run"];
+const SYSTEM_TREES: &[&str] = &["/etc", "/proc", "/sys", "/dev", "/boot", "/run"];
 /// Folders never served themselves (their subfolders may be web folders, e.g. `/var/www`).
 const SYSTEM_FOLDERS: &[&str] = &[
-    "/", "/bin", "/sbin", "/lib", "/lib64", "/usr", "/var", "/home", "/opt", "/srv", "/tmp", "/mnt",
-    "/media",
+    "/", "/bin", "/sbin", "/lib", "/lib64", "/usr", "/var", "/home", "/root", "/opt", "/srv",
+    "/tmp", "/mnt", "/media",
 ];
 
 /// The served folder, canonicalised once at start.
