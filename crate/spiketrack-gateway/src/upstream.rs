@@ -149,12 +149,14 @@ impl Upstream {
         let task = tokio::spawn(async move {
             let mut backoff = Duration::from_millis(500);
             let mut force = force_rx;
+            let mut lingering = None;
             loop {
                 let r = link(
                     &u,
                     &shown2,
                     cmd_rx.clone(),
                     &mut force,
+                    &mut lingering,
                     &odom_tx,
                     &del_tx,
                     &up2,
@@ -195,6 +197,39 @@ impl Upstream {
     }
 }
 
+/// A lingering link's task, ended when this is dropped.
+struct Linger(tokio::task::JoinHandle<()>);
+
+impl Drop for Linger {
+    fn drop(&mut self) {
+        self.0.abort();
+    }
+}
+
+/// How long a link declared down for silence is held open (see [`linger`]).
+pub const LINGER_FOR: Duration = Duration::from_secs(60);
+
+/// Holds a link declared down for silence open instead of closing it, so that a frozen peer that
+/// resumes reads its whole backlog, which ends in zero: closed, its replies to our pings would be
+/// reset, and a peer whose pong fails stops reading (tungstenite does) before the zero. Once it
+/// answers: one more zero, a moment to read what it still sends, then the close.
+async fn linger<W, R>(mut tx: W, mut rx: R, zero: Message)
+where
+    W: futures_util::Sink<Message> + Unpin,
+    R: futures_util::Stream<Item = Result<Message, tungstenite::Error>> + Unpin,
+{
+    let answered = matches!(
+        tokio::time::timeout(LINGER_FOR, rx.next()).await,
+        Ok(Some(Ok(_)))
+    );
+    if answered {
+        let _ = tokio::time::timeout(Duration::from_secs(1), tx.send(zero)).await;
+        let drain = async { while let Some(Ok(_)) = rx.next().await {} };
+        let _ = tokio::time::timeout(Duration::from_secs(1), drain).await;
+    }
+    let _ = tokio::time::timeout(Duration::from_secs(1), tx.close()).await;
+}
+
 impl Drop for Upstream {
     fn drop(&mut self) {
         self.task.abort();
@@ -208,6 +243,7 @@ async fn link(
     shown: &str,
     mut cmd: watch::Receiver<Twist>,
     force: &mut watch::Receiver<u64>,
+    lingering: &mut Option<Linger>,
     odom: &watch::Sender<Option<(Odom, Instant)>>,
     delivered: &watch::Sender<Option<Delivered>>,
     up: &AtomicBool,
@@ -274,6 +310,8 @@ async fn link(
             r = force.changed() => { if r.is_err() { return Ok(()) } forced = true; }
             _ = ping.tick() => {
                 if heard.elapsed() > cfg.link_timeout {
+                    // held open, not closed: a frozen peer that resumes reads up to the zero
+                    *lingering = Some(Linger(tokio::spawn(linger(tx, rx, publish(zero)))));
                     return Err(LinkError::Silent(cfg.link_timeout));
                 }
                 write!(Message::Ping(Vec::new().into()));
