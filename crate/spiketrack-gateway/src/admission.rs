@@ -295,10 +295,7 @@ impl AuthThrottle {
                 s.per_ip.remove(&v);
             }
         }
-        let b = s
-            .per_ip
-            .entry(ip)
-            .or_insert(Bucket::full(self.burst, now));
+        let b = s.per_ip.entry(ip).or_insert(Bucket::full(self.burst, now));
         b.refill(self.rate, self.burst, now);
         b.tokens = (b.tokens - 1.0).max(0.0);
     }
@@ -442,7 +439,10 @@ mod tests {
             }
         }
         assert!((20..=21).contains(&checked), "{checked} checked");
-        assert!(t.allowed(user), "an address that had the token is not locked out");
+        assert!(
+            t.allowed(user),
+            "an address that had the token is not locked out"
+        );
         for _ in 0..10 {
             t.failed(user);
         }

@@ -397,7 +397,10 @@ mod tests {
         assert_eq!(queued, 2, "urgent bytes are bounded too");
         assert_eq!(total.load(Ordering::Acquire), o.bytes());
         assert_eq!(o.pop().await, Some(Message::text("u".repeat(300))));
-        assert!(o.push_urgent(Message::text("w".repeat(300))), "freed room is reusable");
+        assert!(
+            o.push_urgent(Message::text("w".repeat(300))),
+            "freed room is reusable"
+        );
         o.close_with(Message::Close(None));
         drop(o);
         assert_eq!(total.load(Ordering::Acquire), 0);

@@ -72,9 +72,10 @@ pub const CONTENT_LOGGERS: &[&str] = &["tungstenite", "tokio_tungstenite"];
 pub fn secret_safe(meta: &tracing::Metadata<'_>) -> bool {
     let t = meta.target();
     *meta.level() != tracing::Level::TRACE
-        || !CONTENT_LOGGERS
-            .iter()
-            .any(|c| t.strip_prefix(c).is_some_and(|r| r.is_empty() || r.starts_with("::")))
+        || !CONTENT_LOGGERS.iter().any(|c| {
+            t.strip_prefix(c)
+                .is_some_and(|r| r.is_empty() || r.starts_with("::"))
+        })
 }
 
 /// `tracing`'s `$level!` for a line of `$kind`, written only when [`due`] says so, with the count of

@@ -507,20 +507,27 @@ mod tests {
         let r = parse(r#"{"op":"auth","token":"a","token":"b"}"#).unwrap_err();
         assert_eq!(r.error, ProtocolError::DuplicateKey("token".into()));
         // unreadable JSON naming the e-stop still counts as meant for it
-        assert!(parse(r#"{"op":"call_service","service":"/gateway/estop","#)
-            .unwrap_err()
-            .mentions
-            .estop);
+        assert!(
+            parse(r#"{"op":"call_service","service":"/gateway/estop","#)
+                .unwrap_err()
+                .mentions
+                .estop
+        );
         // the same keys in different objects are fine
-        assert!(parse(r#"{"op":"publish","topic":"/cmd_vel","msg":{"linear":{"x":1},"angular":{"x":0}}}"#).is_ok());
+        assert!(parse(
+            r#"{"op":"publish","topic":"/cmd_vel","msg":{"linear":{"x":1},"angular":{"x":0}}}"#
+        )
+        .is_ok());
     }
 
     #[test]
     fn echoed_strings_are_bounded() {
         let long = "i".repeat(MAX_FIELD_BYTES + 1);
         let ok = "i".repeat(MAX_FIELD_BYTES);
-        let r = parse(&json!({"op": "call_service", "service": "/gateway/estop", "id": long}).to_string())
-            .unwrap_err();
+        let r = parse(
+            &json!({"op": "call_service", "service": "/gateway/estop", "id": long}).to_string(),
+        )
+        .unwrap_err();
         assert_eq!((r.error, r.id), (ProtocolError::TooLong("id"), None));
         assert!(r.mentions.estop);
         assert!(parse(&json!({"op": "status", "id": ok}).to_string()).is_ok());
@@ -529,7 +536,8 @@ mod tests {
             ProtocolError::TooLong("op")
         );
         for field in ["topic", "type"] {
-            let mut m = json!({"op": "advertise", "topic": "/cmd_vel", "type": "geometry_msgs/Twist"});
+            let mut m =
+                json!({"op": "advertise", "topic": "/cmd_vel", "type": "geometry_msgs/Twist"});
             m[field] = json!(long);
             let (e, _) = err(&m.to_string());
             assert!(matches!(e, ProtocolError::Value { .. }), "{field}: {e:?}");

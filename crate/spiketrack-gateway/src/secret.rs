@@ -114,7 +114,10 @@ mod tests {
     fn urls_lose_their_credentials() {
         for (url, want) in [
             ("ws://robot:9090", "ws://robot:9090"),
-            ("ws://robot:9090/?token=SECRET", "ws://robot:9090/?token=***"),
+            (
+                "ws://robot:9090/?token=SECRET",
+                "ws://robot:9090/?token=***",
+            ),
             (
                 "wss://u:pw@robot/rb?a=1&token=SECRET&x",
                 "wss://***@robot/rb?a=***&token=***&***",

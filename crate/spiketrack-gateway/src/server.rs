@@ -517,7 +517,13 @@ impl Conn {
             Err(r) => (None, r.id.clone()),
         };
         let ip = self.peer.ip();
-        let expected = self.hub.config.token.as_ref().map(Secret::expose).unwrap_or("");
+        let expected = self
+            .hub
+            .config
+            .token
+            .as_ref()
+            .map(Secret::expose)
+            .unwrap_or("");
         let msg = match token {
             None => "authentication failed: a valid token is required before any op (send {\"op\": \"auth\", \"token\": ...} first)",
             Some(_) if !self.hub.auth_throttle.allowed(ip) => {

@@ -4,10 +4,11 @@
 //! The link is watched: the gateway pings the robot's rosbridge every `ping_interval`; with
 //! nothing received (pong, odometry, anything) for `suspect_after` it stops writing commands (a
 //! frozen peer would otherwise find a backlog of them in its socket when it resumes), and after
-//! `link_timeout` it declares the link down, closes it and reconnects at once (a frozen peer's
-//! kernel still accepts, so the new handshake completes as soon as it resumes). A handshake that
-//! does not complete within `handshake_timeout` is abandoned and retried at once; a refused or
-//! closed connection is retried with back-off. While the link is down [`Backend::link_up`] is false
+//! `link_timeout` it declares the link down and reconnects at once (a frozen peer's kernel still
+//! accepts, so the new handshake completes as soon as it resumes), holding the old socket open a
+//! while ([`LINGER_FOR`]) rather than closing it, so that a peer that resumes reads up to the
+//! zero. A handshake that does not complete within `handshake_timeout` is abandoned and retried at
+//! once; a refused or closed connection is retried with back-off. While the link is down [`Backend::link_up`] is false
 //! (the hub stops and refuses commands), odometry is not reported (none older than `odom_timeout`
 //! ever is), and nothing is queued.
 //!
@@ -15,7 +16,8 @@
 //! never be left reading a non-zero command last. The first publish on every connection is a zero
 //! (written with the advertise, before anything else); when the link goes silent the only command
 //! written is one zero (a frozen peer that resumes reads its backlog ending in zero, not stale
-//! speeds); [`Backend::write_now`] (shutdown) writes the current command whatever the link's state,
+//! speeds; the backlog's first 600 ms of commands are written before the silence is noticed);
+//! [`Backend::write_now`] (shutdown) writes the current command whatever the link's state,
 //! reconnecting first if needed. [`Backend::delivery`] reports only what was written.
 //!
 //! The link has the clients' frame and message limits (`max_message_bytes`): a backend cannot make
@@ -268,7 +270,8 @@ async fn link(
     let (mut tx, mut rx) = ws.split();
     let write_timeout = cfg.link_timeout;
     let text = |v: serde_json::Value| Message::Text(v.to_string().into());
-    let publish = |t: Twist| text(json!({"op": "publish", "topic": "/cmd_vel", "msg": t.to_json()}));
+    let publish =
+        |t: Twist| text(json!({"op": "publish", "topic": "/cmd_vel", "msg": t.to_json()}));
     // the first thing on every connection: the advertise and a zero, in one write
     let zero = Twist::default();
     let first = async {

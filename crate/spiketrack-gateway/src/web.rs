@@ -173,7 +173,10 @@ mod tests {
     fn system_folders_and_folders_without_an_index_are_refused() {
         for d in ["/", "/etc", "/usr", "/proc/self", "/tmp"] {
             assert!(
-                matches!(WebRoot::new(Path::new(d)), Err(WebRootError::SystemFolder(..))),
+                matches!(
+                    WebRoot::new(Path::new(d)),
+                    Err(WebRootError::SystemFolder(..))
+                ),
                 "{d}"
             );
         }

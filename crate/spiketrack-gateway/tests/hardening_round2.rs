@@ -70,20 +70,23 @@ async fn the_urgent_lane_is_bounded_in_bytes_and_memory_comes_back() {
         peak / 1000,
         queued as f64 / 1e6
     );
-    assert_eq!(st["estop"], true, "an unreadable e-stop call must engage it");
+    assert_eq!(
+        st["estop"], true,
+        "an unreadable e-stop call must engage it"
+    );
     assert!(
         queued <= conns * (256 << 10),
         "{queued} bytes queued for {conns} connections"
     );
-    assert!(
-        peak < base + 40_000,
-        "resident memory {base} -> {peak} kB"
-    );
+    assert!(peak < base + 40_000, "resident memory {base} -> {peak} kB");
     drop(socks);
     let back = wait_for(5000, async || g.rss_kb() < base + 15_000).await;
     let after = g.rss_kb();
     println!("after they closed: {} MB", after / 1000);
-    assert!(back, "resident memory after the connections closed: {after} kB (from {base})");
+    assert!(
+        back,
+        "resident memory after the connections closed: {after} kB (from {base})"
+    );
 }
 
 /// Item 1: the upstream link has the clients' frame and message limits: a backend streaming a
@@ -130,10 +133,17 @@ async fn the_upstream_link_has_the_client_limits() {
 }
 
 /// Sends 0.4 m/s at 20 Hz until `stop` is set.
-fn drive(mut ws: Ws, stop: std::sync::Arc<std::sync::atomic::AtomicBool>) -> tokio::task::JoinHandle<Ws> {
+fn drive(
+    mut ws: Ws,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> tokio::task::JoinHandle<Ws> {
     tokio::spawn(async move {
         while !stop.load(Ordering::Acquire) {
-            if ws.send(Message::Text(twist(0.4, 0.0).to_string().into())).await.is_err() {
+            if ws
+                .send(Message::Text(twist(0.4, 0.0).to_string().into()))
+                .await
+                .is_err()
+            {
                 break;
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
@@ -183,7 +193,10 @@ async fn a_frozen_robot_resumes_on_a_zero() {
         .iter()
         .find(|c| c.1 >= thawed && c.2 == 0.0)
         .map(|c| c.1 - thawed);
-    let new_link = cmds.iter().find(|c| c.0 > first_conn).map(|c| (c.1 - thawed, c.2));
+    let new_link = cmds
+        .iter()
+        .find(|c| c.0 > first_conn)
+        .map(|c| (c.1 - thawed, c.2));
     println!(
         "after the thaw: old link's backlog {backlog:?}; first zero after {first_zero:?}; new link's first command {new_link:?}"
     );
@@ -276,7 +289,11 @@ async fn sigterm_writes_the_zero_whatever_the_link_or_fails() {
     };
     // reconnecting: nothing listened at first (back-off), the robot is back just before SIGTERM
     let reconnecting = async {
-        let port = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap().local_addr().unwrap();
+        let port = tokio::net::TcpListener::bind("127.0.0.1:0")
+            .await
+            .unwrap()
+            .local_addr()
+            .unwrap();
         let g = start(&["--backend", &format!("ws://{port}")], None).await;
         tokio::time::sleep(Duration::from_millis(4000)).await; // in a 4 s back-off by now
         let robot = FakeRobot::start_on(port).await;
@@ -336,12 +353,30 @@ async fn repeated_keys_never_release_or_drive() {
     let release = json!({"op": "call_service", "service": "/gateway/estop", "id": "off", "args": {"data": false}});
     let mut wrong = Vec::new();
     for (what, raw) in [
-        ("true then false", r#"{"op":"call_service","service":"/gateway/estop","id":"d1","args":{"data":true,"data":false}}"#),
-        ("false twice", r#"{"op":"call_service","service":"/gateway/estop","id":"d2","args":{"data":false,"data":false}}"#),
-        ("args twice", r#"{"op":"call_service","service":"/gateway/estop","id":"d3","args":{"data":true},"args":{"data":false}}"#),
-        ("escaped name", r#"{"op":"call_service","service":"\/gateway\/estop","id":"d4","args":{"data":false,"data":false}}"#),
-        ("service twice", r#"{"op":"call_service","service":"/gateway/nope","service":"/gateway/estop","id":"d5","args":{"data":false}}"#),
-        ("topic", r#"{"op":"publish","topic":"/gateway/estop","msg":{"data":false,"data":false}}"#),
+        (
+            "true then false",
+            r#"{"op":"call_service","service":"/gateway/estop","id":"d1","args":{"data":true,"data":false}}"#,
+        ),
+        (
+            "false twice",
+            r#"{"op":"call_service","service":"/gateway/estop","id":"d2","args":{"data":false,"data":false}}"#,
+        ),
+        (
+            "args twice",
+            r#"{"op":"call_service","service":"/gateway/estop","id":"d3","args":{"data":true},"args":{"data":false}}"#,
+        ),
+        (
+            "escaped name",
+            r#"{"op":"call_service","service":"\/gateway\/estop","id":"d4","args":{"data":false,"data":false}}"#,
+        ),
+        (
+            "service twice",
+            r#"{"op":"call_service","service":"/gateway/nope","service":"/gateway/estop","id":"d5","args":{"data":false}}"#,
+        ),
+        (
+            "topic",
+            r#"{"op":"publish","topic":"/gateway/estop","msg":{"data":false,"data":false}}"#,
+        ),
     ] {
         // engaged: a repeated-key release leaves it engaged
         send_raw(&mut a, raw).await;
@@ -366,10 +401,22 @@ async fn repeated_keys_never_release_or_drive() {
         send(&mut a, twist(0.3, 0.0)).await;
         tokio::time::sleep(Duration::from_millis(30)).await;
     }
-    assert!(g.status("").await["output"]["linear_x"].as_f64().unwrap_or(0.0) > 0.0);
-    send_raw(&mut a, r#"{"op":"publish","topic":"/cmd_vel","msg":{"linear":{"x":0.5,"x":0.0}}}"#).await;
+    assert!(
+        g.status("").await["output"]["linear_x"]
+            .as_f64()
+            .unwrap_or(0.0)
+            > 0.0
+    );
+    send_raw(
+        &mut a,
+        r#"{"op":"publish","topic":"/cmd_vel","msg":{"linear":{"x":0.5,"x":0.0}}}"#,
+    )
+    .await;
     let st = g.status("").await;
-    println!("repeated-key Twist: output {}, last stop {}", st["output"], st["last_stop"]);
+    println!(
+        "repeated-key Twist: output {}, last stop {}",
+        st["output"], st["last_stop"]
+    );
     // the reason tells it from the watchdog's stop
     if !(st["output"]["linear_x"] == 0.0 && st["last_stop"]["reason"] == "invalid_command") {
         wrong.push(format!("a repeated-key Twist kept the robot moving: {st}"));
@@ -383,8 +430,15 @@ async fn repeated_keys_never_release_or_drive() {
     ] {
         let mut w = connect(&ga.url("")).await.unwrap();
         send_raw(&mut w, &raw).await;
-        send(&mut w, json!({"op": "call_service", "service": "/gateway/get_status", "id": "st"})).await;
-        if next_where(&mut w, 1500, |v| v["op"] == "service_response").await.is_some() {
+        send(
+            &mut w,
+            json!({"op": "call_service", "service": "/gateway/get_status", "id": "st"}),
+        )
+        .await;
+        if next_where(&mut w, 1500, |v| v["op"] == "service_response")
+            .await
+            .is_some()
+        {
             wrong.push(format!("authenticated by {raw}"));
         }
     }
@@ -400,14 +454,22 @@ async fn backend_credentials_stay_out_of_status_and_logs() {
     let url = format!("ws://robotuser:PASSWORD-xyz@{}/?token={TOKEN}", back.addr);
     let front = start_env(&["--backend", &url], &[("RUST_LOG", "debug")]).await;
     assert!(
-        wait_for(10_000, async || front.status("").await["backend_link"] == "up").await,
+        wait_for(10_000, async || front.status("").await["backend_link"]
+            == "up")
+        .await,
         "the front never reached the back: {}",
         front.log()
     );
     let st = front.status("").await;
     let mut ws = connect(&front.url("")).await.unwrap();
-    send(&mut ws, json!({"op": "subscribe", "topic": "/gateway/status"})).await;
-    let topic = next_where(&mut ws, 3000, |v| v["op"] == "publish").await.unwrap();
+    send(
+        &mut ws,
+        json!({"op": "subscribe", "topic": "/gateway/status"}),
+    )
+    .await;
+    let topic = next_where(&mut ws, 3000, |v| v["op"] == "publish")
+        .await
+        .unwrap();
     println!("backend shown as {}", st["backend"]);
     for (what, text) in [
         ("get_status", st.to_string()),
@@ -419,13 +481,30 @@ async fn backend_credentials_stay_out_of_status_and_logs() {
             "{what} shows the backend's credentials: {text}"
         );
     }
-    assert!(st["backend"].as_str().unwrap_or("").contains(&back.addr.to_string()));
+    assert!(st["backend"]
+        .as_str()
+        .unwrap_or("")
+        .contains(&back.addr.to_string()));
     // from the environment, and from a file
-    let file = std::env::temp_dir().join(format!("spiketrack-backend-token-{}", std::process::id()));
+    let file =
+        std::env::temp_dir().join(format!("spiketrack-backend-token-{}", std::process::id()));
     std::fs::write(&file, format!("{TOKEN}\n")).unwrap();
     let plain = format!("ws://{}", back.addr);
-    let env = start_env(&["--backend", &plain], &[("SPIKETRACK_BACKEND_TOKEN", TOKEN)]).await;
-    let from_file = start(&["--backend", &plain, "--backend-token-file", file.to_str().unwrap()], None).await;
+    let env = start_env(
+        &["--backend", &plain],
+        &[("SPIKETRACK_BACKEND_TOKEN", TOKEN)],
+    )
+    .await;
+    let from_file = start(
+        &[
+            "--backend",
+            &plain,
+            "--backend-token-file",
+            file.to_str().unwrap(),
+        ],
+        None,
+    )
+    .await;
     let without = start(&["--backend", &plain], None).await;
     for (what, g) in [("environment", &env), ("file", &from_file)] {
         assert!(
@@ -436,7 +515,11 @@ async fn backend_credentials_stay_out_of_status_and_logs() {
         assert!(!g.log().contains(TOKEN), "{what}: {}", g.log());
     }
     tokio::time::sleep(Duration::from_millis(500)).await;
-    assert_eq!(without.status("").await["backend_link"], "down", "the back took no token");
+    assert_eq!(
+        without.status("").await["backend_link"],
+        "down",
+        "the back took no token"
+    );
     let _ = std::fs::remove_file(file);
 }
 
@@ -449,8 +532,14 @@ async fn tokens_are_not_logged_at_any_level() {
     let mut a = connect(&g.url(&format!("?token={TOKEN}"))).await.unwrap();
     send(&mut a, json!({"op": "auth", "token": TOKEN})).await;
     send(&mut a, json!({"op": "auth", "mac": TOKEN, "client": "x"})).await;
-    send(&mut a, json!({"op": "call_service", "service": "/gateway/get_status", "id": 1})).await;
-    assert!(next_where(&mut a, 3000, |v| v["op"] == "service_response").await.is_some());
+    send(
+        &mut a,
+        json!({"op": "call_service", "service": "/gateway/get_status", "id": 1}),
+    )
+    .await;
+    assert!(next_where(&mut a, 3000, |v| v["op"] == "service_response")
+        .await
+        .is_some());
     let mut b = connect(&g.url("")).await.unwrap();
     send(&mut b, json!({"op": "auth", "token": wrong})).await;
     let _ = closed_within(&mut b, 3000).await;
@@ -458,10 +547,19 @@ async fn tokens_are_not_logged_at_any_level() {
     tokio::time::sleep(Duration::from_millis(300)).await;
     let log = g.log();
     println!("{} bytes of trace log", log.len());
-    assert!(log.contains("Auth {"), "no debug line for the auth op: {log}");
+    assert!(
+        log.contains("Auth {"),
+        "no debug line for the auth op: {log}"
+    );
     for t in [TOKEN, wrong] {
-        let at = log.find(t).map(|i| &log[i.saturating_sub(200)..(i + 100).min(log.len())]);
-        assert!(at.is_none(), "a token in the log: ...{}...", at.unwrap_or(""));
+        let at = log
+            .find(t)
+            .map(|i| &log[i.saturating_sub(200)..(i + 100).min(log.len())]);
+        assert!(
+            at.is_none(),
+            "a token in the log: ...{}...",
+            at.unwrap_or("")
+        );
     }
 }
 
@@ -480,7 +578,11 @@ async fn handshake_from(addr: SocketAddr, src: IpAddr, query: &str) -> String {
     }
     let mut buf = [0u8; 256];
     match tokio::time::timeout(Duration::from_secs(3), s.read(&mut buf)).await {
-        Ok(Ok(n)) => String::from_utf8_lossy(&buf[..n]).lines().next().unwrap_or("").to_string(),
+        Ok(Ok(n)) => String::from_utf8_lossy(&buf[..n])
+            .lines()
+            .next()
+            .unwrap_or("")
+            .to_string(),
         _ => String::new(),
     }
 }
@@ -496,7 +598,14 @@ fn source(block: u8, i: u32) -> IpAddr {
 #[tokio::test]
 async fn fresh_addresses_do_not_wash_out_a_throttled_one() {
     let g = start(
-        &["--token", TOKEN, "--auth-failures-per-s", "0.01", "--auth-failures-global-per-s", "1000000"],
+        &[
+            "--token",
+            TOKEN,
+            "--auth-failures-per-s",
+            "0.01",
+            "--auth-failures-global-per-s",
+            "1000000",
+        ],
         None,
     )
     .await;
@@ -505,7 +614,10 @@ async fn fresh_addresses_do_not_wash_out_a_throttled_one() {
         handshake_from(g.addr, victim, &format!("?token=victim-guess-{k:016}")).await;
     }
     let before = handshake_from(g.addr, victim, "?token=victim-guess-x").await;
-    assert!(before.contains(" 429"), "the victim is not throttled: {before}");
+    assert!(
+        before.contains(" 429"),
+        "the victim is not throttled: {before}"
+    );
     let t0 = Instant::now();
     let addr = g.addr;
     let mut checked = 0;
@@ -528,12 +640,18 @@ async fn fresh_addresses_do_not_wash_out_a_throttled_one() {
     let took = t0.elapsed();
     let mut fresh = 0;
     for k in 0..10 {
-        if handshake_from(g.addr, victim, &format!("?token=after-{k:016}")).await.contains(" 401") {
+        if handshake_from(g.addr, victim, &format!("?token=after-{k:016}"))
+            .await
+            .contains(" 401")
+        {
             fresh += 1;
         }
     }
     println!("4,100 fresh addresses with one wrong token each in {took:?} ({checked} checked): the throttled address then got {fresh} of 10 tries checked");
-    assert!(checked >= 4000, "only {checked} of the fresh addresses' tokens were checked");
+    assert!(
+        checked >= 4000,
+        "only {checked} of the fresh addresses' tokens were checked"
+    );
     assert!(fresh <= 1, "{fresh} fresh tries for a throttled address");
 }
 
@@ -543,7 +661,9 @@ async fn fresh_addresses_do_not_wash_out_a_throttled_one() {
 async fn token_guessing_is_bounded_across_source_addresses() {
     let g = start(&["--token", TOKEN], None).await;
     let me: IpAddr = [127, 0, 0, 1].into();
-    assert!(handshake_from(g.addr, me, &format!("?token={TOKEN}")).await.contains(" 101"));
+    assert!(handshake_from(g.addr, me, &format!("?token={TOKEN}"))
+        .await
+        .contains(" 101"));
     let (addrs, per) = (400u32, 2);
     let t0 = Instant::now();
     let (mut checked, mut throttled, mut other) = (0, 0, 0);
@@ -581,11 +701,18 @@ async fn floods_do_not_flood_the_log() {
     tokio::time::sleep(Duration::from_millis(300)).await;
     let before = g.log().len();
     let mut a = connect(&g.url("")).await.unwrap();
-    let engage = json!({"op": "publish", "topic": "/gateway/estop", "msg": {"data": true}}).to_string();
-    let release = json!({"op": "call_service", "service": "/gateway/estop", "args": {"data": false}}).to_string();
+    let engage =
+        json!({"op": "publish", "topic": "/gateway/estop", "msg": {"data": true}}).to_string();
+    let release =
+        json!({"op": "call_service", "service": "/gateway/estop", "args": {"data": false}})
+            .to_string();
     let t0 = Instant::now();
     for i in 0..16_000 {
-        let m = if i < 10_000 || i % 2 == 0 { &engage } else { &release };
+        let m = if i < 10_000 || i % 2 == 0 {
+            &engage
+        } else {
+            &release
+        };
         a.feed(Message::Text(m.clone().into())).await.unwrap();
     }
     a.flush().await.unwrap();
@@ -594,8 +721,14 @@ async fn floods_do_not_flood_the_log() {
         let _ = c.close(None).await;
     }
     // everything read: a status answer comes after all of it on this connection
-    send(&mut a, json!({"op": "call_service", "service": "/gateway/get_status", "id": "end"})).await;
-    assert!(next_where(&mut a, 20_000, |v| v["id"] == "end").await.is_some());
+    send(
+        &mut a,
+        json!({"op": "call_service", "service": "/gateway/get_status", "id": "end"}),
+    )
+    .await;
+    assert!(next_where(&mut a, 20_000, |v| v["id"] == "end")
+        .await
+        .is_some());
     let took = t0.elapsed();
     tokio::time::sleep(Duration::from_millis(2500)).await;
     let log = g.log();
@@ -605,7 +738,10 @@ async fn floods_do_not_flood_the_log() {
         "16,000 e-stop messages and 200 connections in {took:?}: {} bytes, {lines} lines of log",
         grown.len()
     );
-    let summary = grown.lines().find(|l| l.contains("left out")).unwrap_or("none");
+    let summary = grown
+        .lines()
+        .find(|l| l.contains("left out"))
+        .unwrap_or("none");
     println!("summary: {summary}");
     // unlimited, each of the 13,000 engages alone wrote a line (about 2 MB)
     assert!(grown.len() < 64 << 10, "{} bytes of log", grown.len());
@@ -662,7 +798,12 @@ async fn protocol_errors_close_with_their_codes() {
     let g = start(&[], None).await;
     let masked = |first: u8, payload: &[u8]| {
         let mut f = vec![first, 0x80 | payload.len() as u8, 1, 2, 3, 4];
-        f.extend(payload.iter().enumerate().map(|(i, b)| b ^ [1, 2, 3, 4][i % 4]));
+        f.extend(
+            payload
+                .iter()
+                .enumerate()
+                .map(|(i, b)| b ^ [1, 2, 3, 4][i % 4]),
+        );
         f
     };
     let cases: Vec<(&str, Vec<u8>, u16)> = vec![
@@ -702,9 +843,17 @@ async fn system_folders_are_not_served() {
     std::fs::write(empty.join("notes.txt"), "private").unwrap();
     let mut wrong = Vec::new();
     for dir in ["/", "/etc", "/usr", "/proc/self", empty.to_str().unwrap()] {
-        let (code, err) = refuses(&["--bind", "127.0.0.1:0", "--web", dir], &[], Duration::from_secs(5)).await;
+        let (code, err) = refuses(
+            &["--bind", "127.0.0.1:0", "--web", dir],
+            &[],
+            Duration::from_secs(5),
+        )
+        .await;
         if !(code.is_some_and(|c| c != 0) && err.contains("--web")) {
-            wrong.push(format!("--web {dir}: {code:?} {}", err.lines().last().unwrap_or("")));
+            wrong.push(format!(
+                "--web {dir}: {code:?} {}",
+                err.lines().last().unwrap_or("")
+            ));
         }
     }
     let _ = std::fs::remove_dir_all(&empty);
@@ -728,19 +877,35 @@ async fn only_the_holders_release_the_estop() {
     estop_call(&mut a, true, "a-on").await;
     let r = estop_call(&mut b, false, "b-off").await;
     assert_eq!(r["values"]["success"], false, "{r}");
-    assert_eq!(g.status("").await["estop"], true, "another client released the e-stop");
+    assert_eq!(
+        g.status("").await["estop"],
+        true,
+        "another client released the e-stop"
+    );
     // both hold it: each must release
     estop_call(&mut b, true, "b-on").await;
     estop_call(&mut a, false, "a-off").await;
-    assert_eq!(g.status("").await["estop"], true, "released while b still holds it");
+    assert_eq!(
+        g.status("").await["estop"],
+        true,
+        "released while b still holds it"
+    );
     let r = estop_call(&mut b, false, "b-off2").await;
     assert_eq!(r["values"]["success"], true, "{r}");
     assert_eq!(g.status("").await["estop"], false);
     // a holder that has closed does not block the release
     estop_call(&mut a, true, "a-on2").await;
     drop(a);
-    assert!(wait_for(3000, async || g.status("").await["estop_held_by"] == json!([])).await);
-    assert_eq!(g.status("").await["estop"], true, "closing does not release it");
+    assert!(
+        wait_for(3000, async || g.status("").await["estop_held_by"]
+            == json!([]))
+        .await
+    );
+    assert_eq!(
+        g.status("").await["estop"],
+        true,
+        "closing does not release it"
+    );
     let r = estop_call(&mut b, false, "b-off3").await;
     assert_eq!(r["values"]["success"], true, "{r}");
     // the old policy, by choice
