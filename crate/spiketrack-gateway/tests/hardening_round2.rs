@@ -597,18 +597,13 @@ fn source(block: u8, i: u32) -> IpAddr {
 /// global budget is lifted here (and the per-address refill slowed) to fill the 4,096-entry table.
 #[tokio::test]
 async fn fresh_addresses_do_not_wash_out_a_throttled_one() {
-    let g = start(
-        &[
-            "--token",
-            TOKEN,
-            "--auth-failures-per-s",
-            "0.01",
-            "--auth-failures-global-per-s",
-            "1000000",
-        ],
-        None,
-    )
-    .await;
+    let mut args = vec!["--token", TOKEN, "--auth-failures-per-s", "0.01"];
+    // a build without the global budget (SPIKETRACK_GATEWAY_BIN=old/build) runs without the flag
+    let help = std::process::Command::new(bin()).arg("--help").output();
+    if help.is_ok_and(|o| String::from_utf8_lossy(&o.stdout).contains("--auth-failures-global")) {
+        args.extend(["--auth-failures-global-per-s", "1000000"]);
+    }
+    let g = start(&args, None).await;
     let victim: IpAddr = [127, 0, 0, 9].into();
     for k in 0..10 {
         handshake_from(g.addr, victim, &format!("?token=victim-guess-{k:016}")).await;
