@@ -209,7 +209,7 @@ pub enum EStopRelease {
 
 /// A release the e-stop policy refused.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
-#[error("the e-stop is held by connection(s) {0:?}: only they can release it (or it is released once they have all closed)")]
+#[error("the e-stop is held by connection(s) {0:?}: only they can release it (any client can once they have all closed)")]
 pub struct EStopHeld(pub Vec<u64>);
 
 /// Why a command was not taken.
