@@ -159,23 +159,29 @@ fn backend_token(file: Option<&std::path::Path>) -> Result<Option<Secret>> {
     }
 }
 
-/// Resolves on SIGINT, SIGTERM or SIGHUP (systemd and docker stop with SIGTERM), naming it.
-async fn stop_signal() -> Result<&'static str> {
+/// Installs the SIGINT, SIGTERM and SIGHUP handlers now (systemd and docker stop with SIGTERM), so a
+/// signal right after start is not fatal; the future resolves on the first, naming it.
+fn stop_signals() -> Result<impl std::future::Future<Output = &'static str>> {
     #[cfg(unix)]
     {
         use tokio::signal::unix::{signal, SignalKind};
+        let mut int = signal(SignalKind::interrupt()).context("SIGINT handler")?;
         let mut term = signal(SignalKind::terminate()).context("SIGTERM handler")?;
         let mut hup = signal(SignalKind::hangup()).context("SIGHUP handler")?;
-        tokio::select! {
-            r = tokio::signal::ctrl_c() => { r.context("SIGINT handler")?; Ok("SIGINT") }
-            _ = term.recv() => Ok("SIGTERM"),
-            _ = hup.recv() => Ok("SIGHUP"),
-        }
+        Ok(async move {
+            tokio::select! {
+                _ = int.recv() => "SIGINT",
+                _ = term.recv() => "SIGTERM",
+                _ = hup.recv() => "SIGHUP",
+            }
+        })
     }
     #[cfg(not(unix))]
     {
-        tokio::signal::ctrl_c().await.context("Ctrl-C handler")?;
-        Ok("Ctrl-C")
+        Ok(async {
+            let _ = tokio::signal::ctrl_c().await;
+            "Ctrl-C"
+        })
     }
 }
 
@@ -296,11 +302,12 @@ async fn main() -> Result<()> {
             redact_url(other)
         ),
     };
+    let stop = stop_signals()?;
     let server = spiketrack_gateway::serve(cfg, backend)
         .await
         .with_context(|| format!("cannot serve on {}", a.bind))?;
     eprintln!("spiketrack-gateway listening on ws://{}", server.addr);
-    let sig = stop_signal().await?;
+    let sig = stop.await;
     // stop the robot first, and for a remote robot make sure the zero went out
     let sent = server
         .hub
