@@ -221,9 +221,7 @@ pub fn events(a: EventsArgs) -> Result<()> {
     use spiketrack::motion::dvs::quantise_ns;
     use spiketrack::motion::{DvsConfig, DvsEmulator};
     use std::io::Write;
-    if !(a.fps.is_finite() && a.fps > 0.0) {
-        bail!("--fps {} must be positive", a.fps);
-    }
+    spiketrack::limits::check_fps("--fps", a.fps)?;
     check_event_rate("--leak-hz", a.leak_hz)?;
     check_event_rate("--shot-noise-hz", a.shot_noise_hz)?;
     let seq = crate::source::Sequence::open(&a.input)?;

@@ -20,6 +20,7 @@ use spiketrack::control::Twist;
 use spiketrack::session::{Session, SessionConfig};
 use std::io::Write;
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 
 #[derive(clap::Args)]
 pub struct RobotArgs {
@@ -60,6 +61,13 @@ pub struct RobotArgs {
     /// Odometry older than this is not used, ms.
     #[arg(long, default_value_t = 500)]
     odom_timeout_ms: u64,
+    /// Longest wait for the gateway's TCP connection and websocket handshake together, ms.
+    #[arg(long, default_value_t = 5000)]
+    connect_timeout_ms: u64,
+    /// The link is dead (the robot stops, the exit status is 1) when the gateway leaves a websocket
+    /// ping unanswered this long, or a command cannot be written for this long, ms.
+    #[arg(long, default_value_t = 2000)]
+    link_timeout_ms: u64,
     /// One JSON record per frame on stdout (with `-` as --gateway: on stderr).
     #[arg(long)]
     json: bool,
@@ -96,7 +104,7 @@ trait Link {
 }
 
 /// rosbridge operations as JSON lines (stdout or a file).
-struct Lines(Box<dyn Write>);
+struct Lines(Box<dyn Write + Send>);
 
 impl Link for Lines {
     fn send(&mut self, op: &Value) -> Result<()> {
@@ -115,11 +123,11 @@ impl Link for Lines {
 #[cfg(not(target_os = "wasi"))]
 mod ws {
     use super::Link;
-    use anyhow::{anyhow, Context, Result};
+    use anyhow::{anyhow, bail, Context, Result};
     use serde_json::Value;
-    use std::net::TcpStream;
+    use std::net::{TcpStream, ToSocketAddrs};
     use std::time::{Duration, Instant};
-    use tungstenite::{stream::MaybeTlsStream, Message, WebSocket};
+    use tungstenite::{HandshakeError, Message, WebSocket};
 
     /// Yaw of a quaternion (REP 103: z up).
     pub fn yaw_of(q: &Value) -> Option<f64> {
@@ -129,14 +137,35 @@ mod ws {
         yaw.is_finite().then_some(yaw)
     }
 
-    /// A rosbridge v2 websocket: publishes, and keeps the latest `/odom` yaw.
+    /// A rosbridge v2 websocket: publishes, keeps the latest `/odom` yaw, and watches that the
+    /// gateway is alive: a ping every quarter of the link timeout, and the link is dead when one
+    /// stays unanswered for the whole timeout (a gateway that stopped reading, or was stopped).
     pub struct Ws {
-        sock: WebSocket<MaybeTlsStream<TcpStream>>,
+        sock: WebSocket<TcpStream>,
         yaw: Option<(f64, Instant)>,
+        timeout: Duration,
+        /// When the last ping went out, and whether its pong is still awaited.
+        pinged: Instant,
+        awaiting: bool,
+    }
+
+    fn timed_out(e: &std::io::Error) -> bool {
+        matches!(
+            e.kind(),
+            std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+        )
     }
 
     impl Ws {
-        pub fn connect(url: &str, token: Option<&str>) -> Result<Ws> {
+        /// Connects within `connect` (TCP connection and websocket handshake together; a gateway
+        /// that accepts and never answers is an error, not a hang); `timeout` is the link's
+        /// liveness bound afterwards.
+        pub fn connect(
+            url: &str,
+            token: Option<&str>,
+            connect: Duration,
+            timeout: Duration,
+        ) -> Result<Ws> {
             let mut req = tungstenite::client::IntoClientRequest::into_client_request(url)
                 .with_context(|| format!("--gateway {url}"))?;
             if let Some(t) = token {
@@ -147,13 +176,126 @@ mod ws {
                         .map_err(|_| anyhow!("the token is not a valid header value"))?,
                 );
             }
-            let (sock, _) =
-                tungstenite::connect(req).with_context(|| format!("cannot connect to {url}"))?;
-            if let MaybeTlsStream::Plain(s) = sock.get_ref() {
-                // reads must not wait: odometry is polled between frames
-                s.set_nonblocking(true)?;
+            let uri = req.uri().clone();
+            if uri.scheme_str() != Some("ws") {
+                bail!("--gateway {url}: this build has no TLS: use ws:// (e.g. through an ssh tunnel)");
             }
-            Ok(Ws { sock, yaw: None })
+            let host = uri
+                .host()
+                .ok_or_else(|| anyhow!("--gateway {url}: no host"))?
+                .trim_start_matches('[')
+                .trim_end_matches(']');
+            let port = uri.port_u16().unwrap_or(80);
+            let ms = connect.as_millis();
+            let deadline = Instant::now() + connect;
+            let left = || {
+                deadline
+                    .checked_duration_since(Instant::now())
+                    .filter(|d| !d.is_zero())
+            };
+            let mut last = None;
+            let mut stream = None;
+            for addr in (host, port)
+                .to_socket_addrs()
+                .with_context(|| format!("--gateway {url}: cannot resolve {host}"))?
+            {
+                let Some(d) = left() else { break };
+                match TcpStream::connect_timeout(&addr, d) {
+                    Ok(s) => {
+                        stream = Some(s);
+                        break;
+                    }
+                    Err(e) => last = Some(e),
+                }
+            }
+            let stream = match (stream, last) {
+                (Some(s), _) => s,
+                (None, Some(e)) if !timed_out(&e) => {
+                    return Err(e).with_context(|| format!("cannot connect to {url}"))
+                }
+                _ => bail!("cannot connect to {url}: no TCP connection within {ms} ms (--connect-timeout-ms)"),
+            };
+            stream.set_nodelay(true)?;
+            let handshake_timeout =
+                || anyhow!("cannot connect to {url}: no websocket handshake within {ms} ms (--connect-timeout-ms)");
+            let bound = |s: &TcpStream| -> Result<()> {
+                let d = left().ok_or_else(handshake_timeout)?;
+                s.set_read_timeout(Some(d))?;
+                s.set_write_timeout(Some(d))?;
+                Ok(())
+            };
+            bound(&stream)?;
+            // a read that times out interrupts the handshake; it goes on while time is left
+            let mut step = tungstenite::client(req, stream);
+            let sock = loop {
+                match step {
+                    Ok((sock, _)) => break sock,
+                    Err(HandshakeError::Interrupted(mid)) => {
+                        bound(mid.get_ref().get_ref())?;
+                        step = mid.handshake();
+                    }
+                    Err(HandshakeError::Failure(tungstenite::Error::Io(e))) if timed_out(&e) => {
+                        return Err(handshake_timeout())
+                    }
+                    Err(HandshakeError::Failure(e)) => {
+                        return Err(anyhow!("cannot connect to {url}: {e}"))
+                    }
+                }
+            };
+            let s = sock.get_ref();
+            s.set_read_timeout(None)?;
+            s.set_write_timeout(None)?;
+            // reads must not wait: odometry is polled between frames
+            s.set_nonblocking(true)?;
+            Ok(Ws {
+                sock,
+                yaw: None,
+                timeout,
+                pinged: Instant::now(),
+                awaiting: false,
+            })
+        }
+
+        /// The link's liveness, after everything that has arrived was read: a ping unanswered for
+        /// the timeout is a dead link; otherwise a new ping when a quarter of it has passed.
+        fn alive(&mut self) -> Result<()> {
+            let since = self.pinged.elapsed();
+            if self.awaiting {
+                if since > self.timeout {
+                    bail!(
+                        "the gateway left a ping unanswered for {} ms (--link-timeout-ms {}): the link is dead",
+                        since.as_millis(),
+                        self.timeout.as_millis()
+                    );
+                }
+            } else if since >= self.timeout / 4 {
+                match self.sock.send(Message::Ping(Vec::new().into())) {
+                    Ok(()) => {}
+                    Err(e) if would_block(&e) => {} // queued: goes out with the next write
+                    Err(e) => return Err(anyhow!("the gateway: {e}")),
+                }
+                self.pinged = Instant::now();
+                self.awaiting = true;
+            }
+            Ok(())
+        }
+
+        /// Flushes what is queued within the link timeout (a gateway that stopped reading errors).
+        fn flush(&mut self) -> Result<()> {
+            let until = Instant::now() + self.timeout;
+            loop {
+                match self.sock.flush() {
+                    Ok(()) => return Ok(()),
+                    Err(e) if would_block(&e) && Instant::now() < until => {
+                        std::thread::sleep(Duration::from_millis(1))
+                    }
+                    Err(e) if would_block(&e) => bail!(
+                        "the gateway took no data for {} ms (--link-timeout-ms): the link is dead",
+                        self.timeout.as_millis()
+                    ),
+                    Err(e) => return Err(anyhow!("the gateway: {e}")),
+                }
+            }
         }
     }
 
@@ -166,19 +308,8 @@ mod ws {
             let m = Message::Text(op.to_string().into());
             match self.sock.send(m) {
                 Ok(()) => Ok(()),
-                Err(e) if would_block(&e) => {
-                    // queued: flush until it is out (a stalled gateway errors out)
-                    let until = Instant::now() + Duration::from_secs(2);
-                    loop {
-                        match self.sock.flush() {
-                            Ok(()) => return Ok(()),
-                            Err(e) if would_block(&e) && Instant::now() < until => {
-                                std::thread::sleep(Duration::from_millis(1))
-                            }
-                            Err(e) => return Err(anyhow!("the gateway: {e}")),
-                        }
-                    }
-                }
+                // queued: flush until it is out
+                Err(e) if would_block(&e) => self.flush(),
                 Err(e) => Err(anyhow!("the gateway: {e}")),
             }
         }
@@ -198,12 +329,14 @@ mod ws {
                             eprintln!("gateway: {}", v["msg"]);
                         }
                     }
+                    Ok(Message::Pong(_)) => self.awaiting = false,
                     Ok(Message::Close(_)) => return Err(anyhow!("the gateway closed the link")),
                     Ok(_) => {}
                     Err(e) if would_block(&e) => break,
                     Err(e) => return Err(anyhow!("the gateway: {e}")),
                 }
             }
+            self.alive()?;
             Ok(self.yaw.map(|(y, at)| (y, at.elapsed())))
         }
 
@@ -232,16 +365,22 @@ fn twist_op(t: Twist) -> Value {
                    "angular": {"x": 0.0, "y": 0.0, "z": t.angular_z}}})
 }
 
-fn open_link(a: &RobotArgs) -> Result<Box<dyn Link>> {
+fn open_link(a: &RobotArgs) -> Result<Box<dyn Link + Send>> {
     let g = a.gateway.as_str();
-    let mut link: Box<dyn Link> = if g.starts_with("ws://") || g.starts_with("wss://") {
+    let mut link: Box<dyn Link + Send> = if g.starts_with("ws://") || g.starts_with("wss://") {
         #[cfg(not(target_os = "wasi"))]
         {
             let token = a
                 .token
                 .clone()
                 .or_else(|| std::env::var("SPIKETRACK_GATEWAY_TOKEN").ok());
-            Box::new(ws::Ws::connect(g, token.as_deref())?)
+            let ms = std::time::Duration::from_millis;
+            Box::new(ws::Ws::connect(
+                g,
+                token.as_deref(),
+                ms(a.connect_timeout_ms),
+                ms(a.link_timeout_ms),
+            )?)
         }
         #[cfg(target_os = "wasi")]
         {
@@ -266,8 +405,83 @@ fn open_link(a: &RobotArgs) -> Result<Box<dyn Link>> {
 }
 
 pub fn run(a: RobotArgs) -> Result<()> {
-    let mut link = open_link(&a)?;
-    let r = run_loop(&a, link.as_mut());
+    check_args(&a)?;
+    let link = open_link(&a)?;
+    guarded(Shared(Arc::new(Mutex::new(link))), |link| run_loop(&a, link))
+}
+
+/// What can be checked before the link opens: the numbers of the flags.
+fn check_args(a: &RobotArgs) -> Result<()> {
+    use spiketrack::limits;
+    if let Some(b) = a.bearing {
+        limits::check_angle_deg("--bearing (degrees)", b)?;
+    }
+    if let Some(f) = a.fps {
+        limits::check_fps("--fps", f)?;
+    }
+    for (flag, ms) in [
+        ("--connect-timeout-ms", a.connect_timeout_ms),
+        ("--link-timeout-ms", a.link_timeout_ms),
+    ] {
+        if !(1..=3_600_000).contains(&ms) {
+            bail!("{flag} {ms}: 1 ms to one hour");
+        }
+    }
+    Ok(())
+}
+
+/// The link, shared with the panic hook of [`guarded`].
+#[derive(Clone)]
+struct Shared(Arc<Mutex<Box<dyn Link + Send>>>);
+
+impl Shared {
+    fn lock(&self) -> std::sync::MutexGuard<'_, Box<dyn Link + Send>> {
+        // a panic while it was held (the hook sent what it could): the link itself is still usable
+        self.0.lock().unwrap_or_else(|p| p.into_inner())
+    }
+}
+
+impl Link for Shared {
+    fn send(&mut self, op: &Value) -> Result<()> {
+        self.lock().send(op)
+    }
+    fn yaw(&mut self) -> Result<Option<(f64, std::time::Duration)>> {
+        self.lock().yaw()
+    }
+    fn has_odometry(&self) -> bool {
+        self.lock().has_odometry()
+    }
+    fn close(&mut self) {
+        self.lock().close()
+    }
+}
+
+/// Runs `body` on the link so that the robot gets a zero last on every way out: after `body`
+/// returns (an error or not), and on a panic, from the panic hook (before the stack unwinds, so
+/// also where panics abort, as on wasm32) and again after `body` is unwound natively, the panic
+/// becoming an error. A panic inside a link call (the link locked) leaves the hook nothing to send
+/// on; the natively unwound path still sends its zero.
+fn guarded(mut link: Shared, body: impl FnOnce(&mut dyn Link) -> Result<()>) -> Result<()> {
+    type Hook = dyn Fn(&std::panic::PanicHookInfo<'_>) + Send + Sync;
+    let before: Arc<Hook> = Arc::from(std::panic::take_hook());
+    let (hook_link, hook_before) = (link.clone(), before.clone());
+    std::panic::set_hook(Box::new(move |info| {
+        if let Ok(mut l) = hook_link.0.try_lock() {
+            let _ = l.send(&twist_op(Twist::default()));
+        }
+        hook_before(info);
+    }));
+    let mut inner = link.clone();
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| body(&mut inner)));
+    std::panic::set_hook(Box::new(move |info| before(info)));
+    let r = r.unwrap_or_else(|p| {
+        let what = p
+            .downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| p.downcast_ref::<String>().cloned())
+            .unwrap_or_default();
+        Err(anyhow!("internal error (a panic, the robot was stopped): {what}"))
+    });
     // whatever happened, the robot stops
     let zero = link.send(&twist_op(Twist::default()));
     link.close();
@@ -328,10 +542,8 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
         Box::new(std::io::BufReader::new(f))
     };
     let mut video = Y4m::new(reader).with_context(|| a.video.clone())?;
+    // the header's rate is checked by the reader, --fps by check_args
     let fps = video.fps.or(a.fps).unwrap_or(30.0);
-    if !(fps.is_finite() && fps > 0.0) {
-        bail!("--fps {fps} must be positive");
-    }
     if link.has_odometry() {
         // a turn needs the robot's yaw: give the gateway's /odom a moment to arrive
         let until = std::time::Instant::now() + std::time::Duration::from_secs(1);
@@ -371,7 +583,10 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
                 if n == 0 {
                     break;
                 }
-                for w in session.audio_f32(&samples)? {
+                for w in session
+                    .audio_f32(&samples)
+                    .with_context(|| s.name().to_string())?
+                {
                     wakes += 1;
                     eprintln!(
                         "wake {:.2}-{:.2} s at azimuth {:.1} deg (confidence {:.2}): {}",
@@ -419,4 +634,93 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
         session.phase().name()
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A link that records what it is sent.
+    struct Record(Arc<Mutex<Vec<Value>>>);
+
+    impl Link for Record {
+        fn send(&mut self, op: &Value) -> Result<()> {
+            self.0.lock().unwrap().push(op.clone());
+            Ok(())
+        }
+        fn yaw(&mut self) -> Result<Option<(f64, std::time::Duration)>> {
+            Ok(None)
+        }
+        fn has_odometry(&self) -> bool {
+            false
+        }
+    }
+
+    fn zero() -> Value {
+        twist_op(Twist::default())
+    }
+
+    fn go() -> Value {
+        twist_op(Twist {
+            linear_x: 0.5,
+            angular_z: 0.2,
+        })
+    }
+
+    fn recorded() -> (Shared, Arc<Mutex<Vec<Value>>>) {
+        let ops = Arc::new(Mutex::new(Vec::new()));
+        let link: Box<dyn Link + Send> = Box::new(Record(ops.clone()));
+        (Shared(Arc::new(Mutex::new(link))), ops)
+    }
+
+    /// The panic hook is the process's: these tests take turns.
+    static SERIAL: Mutex<()> = Mutex::new(());
+
+    #[test]
+    fn a_panic_in_the_loop_sends_a_zero_from_the_hook_and_again_after_it() {
+        let _turn = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+        let (link, ops) = recorded();
+        /// Marks when unwinding reaches the loop's frame.
+        struct Unwound(Arc<Mutex<Vec<Value>>>);
+        impl Drop for Unwound {
+            fn drop(&mut self) {
+                self.0.lock().unwrap().push(json!("unwound"));
+            }
+        }
+        let mark = ops.clone();
+        let r = guarded(link, move |l| {
+            let _u = Unwound(mark);
+            l.send(&go())?;
+            panic!("a bug in the loop");
+        });
+        let e = r.unwrap_err().to_string();
+        assert!(e.contains("a panic, the robot was stopped"), "{e}");
+        assert!(e.contains("a bug in the loop"), "{e}");
+        // the hook's zero comes before the stack unwinds (so also where panics abort), and the
+        // final zero after
+        assert_eq!(
+            *ops.lock().unwrap(),
+            [go(), zero(), json!("unwound"), zero()]
+        );
+    }
+
+    #[test]
+    fn errors_and_clean_ends_get_a_zero_last_and_keep_the_error() {
+        let _turn = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+        for fail in [false, true] {
+            let (link, ops) = recorded();
+            let r = guarded(link, |l| {
+                l.send(&go())?;
+                if fail {
+                    bail!("frame 3: truncated");
+                }
+                Ok(())
+            });
+            assert_eq!(r.is_err(), fail);
+            if fail {
+                assert_eq!(r.unwrap_err().to_string(), "frame 3: truncated");
+            }
+            assert_eq!(*ops.lock().unwrap(), [go(), zero()]);
+        }
+    }
 }

@@ -298,50 +298,86 @@ fn read_line_limited<R: BufRead>(r: &mut R, what: &str) -> Result<Option<Vec<u8>
     Ok(Some(line))
 }
 
+/// A Y4M header's `F` value `N:D` (integers) as frames per second: `None` for `0:0` (unknown);
+/// an error for anything else that is not a rate within [`limits::check_fps`].
+fn parse_rate(val: &[u8]) -> Result<Option<f64>> {
+    let shown = String::from_utf8_lossy(val);
+    let parse = |v: &[u8]| std::str::from_utf8(v).ok()?.parse::<u64>().ok();
+    let Some((n, d)) = val
+        .iter()
+        .position(|&b| b == b':')
+        .and_then(|i| Some((parse(&val[..i])?, parse(&val[i + 1..])?)))
+    else {
+        bail!("Y4M header: the frame rate `F{shown}` is not two whole numbers N:D");
+    };
+    if (n, d) == (0, 0) {
+        return Ok(None);
+    }
+    if d == 0 {
+        bail!("Y4M header: the frame rate `F{shown}` divides by zero");
+    }
+    let fps = n as f64 / d as f64;
+    limits::check_fps(&format!("Y4M header: the frame rate F{shown} (fps)"), fps)?;
+    Ok(Some(fps))
+}
+
 impl<R: BufRead> Y4m<R> {
-    /// Reads and checks the stream header.
+    /// Reads and checks the stream header. The header is parsed as bytes (a tag is its first
+    /// byte, whatever follows it), so no header, however odd, can panic; the frame rate must lie in
+    /// [`limits::MIN_FPS`] ..= [`limits::MAX_FPS`] and the size in [`limits::MIN_FRAME_SIDE`] ..=
+    /// [`MAX_FRAME_SIDE`] (`F0:0`, an unknown rate, leaves it to the caller).
     pub fn new(mut reader: R) -> Result<Y4m<R>> {
         use spiketrack::yuv::{Chroma, YuvRange};
         let line = read_line_limited(&mut reader, "Y4M header")?
             .ok_or_else(|| anyhow!("Y4M stream is empty"))?;
-        let line = String::from_utf8(line).map_err(|_| anyhow!("Y4M header is not text"))?;
-        let mut parts = line.split(' ');
-        if parts.next() != Some("YUV4MPEG2") {
+        let shown = || String::from_utf8_lossy(&line[..line.len().min(200)]).into_owned();
+        let mut parts = line.split(|&b| b == b' ');
+        if parts.next() != Some(b"YUV4MPEG2") {
             bail!("not a Y4M stream: the header does not start with `YUV4MPEG2`");
         }
         let (mut w, mut h, mut fps) = (None, None, None);
         let mut chroma = Chroma::C420;
         let mut range = YuvRange::Limited;
+        let text = |v: &[u8]| std::str::from_utf8(v).ok();
         for p in parts.filter(|p| !p.is_empty()) {
-            let (tag, val) = p.split_at(1);
+            let (tag, val) = (p[0], &p[1..]);
+            if !tag.is_ascii_alphabetic() {
+                // a tag is one ASCII letter: anything else is a damaged header, not a tag to skip
+                bail!(
+                    "Y4M header: `{}` is not a tag (one letter and its value): `{}`",
+                    String::from_utf8_lossy(p),
+                    shown()
+                );
+            }
             match tag {
-                "W" => w = val.parse::<usize>().ok().filter(|&v| v > 0),
-                "H" => h = val.parse::<usize>().ok().filter(|&v| v > 0),
-                "F" => {
-                    fps = val
-                        .split_once(':')
-                        .and_then(|(n, d)| Some((n.parse::<f64>().ok()?, d.parse::<f64>().ok()?)))
-                        .map(|(n, d)| n / d)
-                        .filter(|f| f.is_finite() && *f > 0.0)
-                }
-                "C" => {
+                b'W' => w = text(val).and_then(|v| v.parse::<usize>().ok()).filter(|&v| v > 0),
+                b'H' => h = text(val).and_then(|v| v.parse::<usize>().ok()).filter(|&v| v > 0),
+                b'F' => fps = parse_rate(val)?,
+                b'C' => {
                     chroma = match val {
-                        "420jpeg" | "420paldv" | "420mpeg2" | "420" => Chroma::C420,
-                        "422" => Chroma::C422,
-                        "444" => Chroma::C444,
-                        "mono" => Chroma::Mono,
-                        other => bail!("Y4M colour space `C{other}` is not supported (8-bit 420, 422, 444 or mono)"),
+                        b"420jpeg" | b"420paldv" | b"420mpeg2" | b"420" => Chroma::C420,
+                        b"422" => Chroma::C422,
+                        b"444" => Chroma::C444,
+                        b"mono" => Chroma::Mono,
+                        other => bail!(
+                            "Y4M colour space `C{}` is not supported (8-bit 420, 422, 444 or mono)",
+                            String::from_utf8_lossy(other)
+                        ),
                     }
                 }
-                "X" if val == "COLORRANGE=FULL" => range = YuvRange::Full,
+                b'X' if val == b"COLORRANGE=FULL" => range = YuvRange::Full,
                 _ => {}
             }
         }
         let (width, height) = match (w, h) {
             (Some(w), Some(h)) => (w, h),
-            _ => bail!("Y4M header lacks a valid W (width) or H (height): `{line}`"),
+            _ => bail!(
+                "Y4M header lacks a valid W (width) or H (height): `{}`",
+                shown()
+            ),
         };
         limits::check_frame_size(width, height).map_err(|e| anyhow!("Y4M header: {e}"))?;
+        limits::check_frame_min(width, height).map_err(|e| anyhow!("Y4M header: {e}"))?;
         Ok(Y4m {
             reader,
             width,
@@ -417,10 +453,10 @@ mod tests {
 
     #[test]
     fn reads_frames_until_the_end() {
-        let data = clip("YUV4MPEG2 W5 H3 F30:1 Ip A1:1 C420jpeg", 2, 5, 3);
+        let data = clip("YUV4MPEG2 W17 H16 F30:1 Ip A1:1 C420jpeg", 2, 17, 16);
         let mut y = Y4m::new(&data[..]).unwrap();
-        assert_eq!((y.width, y.height), (5, 3));
-        assert_eq!(y.next_frame().unwrap().unwrap().data.len(), 45);
+        assert_eq!((y.width, y.height, y.fps), (17, 16, Some(30.0)));
+        assert_eq!(y.next_frame().unwrap().unwrap().data.len(), 17 * 16 * 3);
         assert!(y.next_frame().unwrap().is_some());
         assert!(y.next_frame().unwrap().is_none());
     }
@@ -455,10 +491,84 @@ mod tests {
             e(b"YUV4MPEG2 W20000 H20000\n").contains("frame width = 20000 exceeds the limit 16384")
         );
         assert!(e(b"YUV4MPEG2 W16384 H16384\n").contains("exceeds the limit 67108864"));
-        let mut data = clip("YUV4MPEG2 W4 H4", 1, 4, 4);
+        let mut data = clip("YUV4MPEG2 W16 H16", 1, 16, 16);
         data.truncate(data.len() - 3);
         let mut y = Y4m::new(&data[..]).unwrap();
         let err = y.next_frame().err().unwrap().to_string();
-        assert!(err.contains("frame 1 is truncated: 21 of 24"), "{err}");
+        assert!(err.contains("frame 1 is truncated: 381 of 384"), "{err}");
+    }
+
+    fn header_error(d: &[u8]) -> String {
+        match Y4m::new(d) {
+            Ok(_) => String::new(),
+            Err(e) => format!("{e:#}"),
+        }
+    }
+
+    #[test]
+    fn any_header_bytes_give_an_error_or_a_stream_never_a_panic() {
+        // a tag that starts with a multi-byte character (the old `str::split_at(1)` panicked),
+        // split characters, invalid UTF-8 and control bytes
+        for tail in [
+            &b"\xc3\xa9x"[..],
+            b"\xc3",
+            b"\xe2\x82\xac",
+            b"W\xc3\xa9",
+            b"F\xff:1",
+            b"C\xc3\xa9",
+            b"X\xf0\x9f\x98\x80",
+            b"\x00",
+        ] {
+            let mut h = b"YUV4MPEG2 W320 H240 ".to_vec();
+            h.extend_from_slice(tail);
+            h.push(b'\n');
+            let _ = header_error(&h);
+        }
+        let e = header_error(b"YUV4MPEG2 W320 H240 \xc3\xa9x\n");
+        assert!(e.contains("`\u{e9}x` is not a tag"), "{e}");
+        // an unknown letter is skipped, as the format says
+        let y = Y4m::new(&b"YUV4MPEG2 W320 H240 Qwhatever\n"[..]).unwrap();
+        assert_eq!((y.width, y.height), (320, 240));
+        // every single-byte tag with every kind of value, and each byte as a whole token
+        for b in 0..=255u8 {
+            for val in [&b""[..], b"1", b"\xc3\xa9", b"0:0", b"30:1"] {
+                let mut h = b"YUV4MPEG2 W32 H32 ".to_vec();
+                h.push(b);
+                h.extend_from_slice(val);
+                h.push(b'\n');
+                let _ = header_error(&h);
+            }
+        }
+    }
+
+    #[test]
+    fn frame_rates_and_sizes_are_bounded() {
+        let e = header_error;
+        let rate = |f: &str| {
+            Y4m::new(format!("YUV4MPEG2 W32 H32 F{f}\n").as_bytes())
+                .map(|y| y.fps)
+                .map_err(|e| format!("{e:#}"))
+        };
+        assert_eq!(rate("30000:1001").unwrap(), Some(30000.0 / 1001.0));
+        assert_eq!(rate("1:10").unwrap(), Some(0.1));
+        assert_eq!(rate("1000:1").unwrap(), Some(1000.0));
+        assert_eq!(rate("0:0").unwrap(), None);
+        let slow = rate("1:100000").unwrap_err();
+        assert!(
+            slow.contains("F1:100000 (fps) = 0.00001 is outside [0.1, 1000]"),
+            "{slow}"
+        );
+        assert!(rate("100001:100").unwrap_err().contains("outside [0.1, 1000]"));
+        assert!(rate("0:1").unwrap_err().contains("outside"));
+        assert!(rate("1:0").unwrap_err().contains("divides by zero"));
+        for bad in ["30", "abc", "1e5:1", "-1:1", "30:", ":1"] {
+            assert!(rate(bad).unwrap_err().contains("two whole numbers"), "{bad}");
+        }
+        let tiny = e(b"YUV4MPEG2 W1 H1\n");
+        assert!(
+            tiny.contains("frame is 1x1: the tracker needs at least 16x16"),
+            "{tiny}"
+        );
+        assert!(e(b"YUV4MPEG2 W640 H15\n").contains("16x16"));
     }
 }

@@ -43,9 +43,7 @@ impl EventInput {
             "xytp" => ColumnOrder::Xytp,
             o => bail!("--event-order `{o}`: expected txyp or xytp"),
         };
-        if !(fps.is_finite() && fps > 0.0) {
-            bail!("--fps {fps} must be positive");
-        }
+        spiketrack::limits::check_fps("--fps", fps)?;
         Ok(EventInput { path, order, fps })
     }
 

@@ -987,6 +987,59 @@ fn thresholds_and_qcfs_levels_are_checked() {
         &run(&["track", s, "--model", &q0, "--mode", "ann"]),
         "qcfs0.json: invalid model config: snn.qcfs_levels = 0 must be >= 1",
     );
+    // issue item 13: a count past its bound (it loaded before)
+    let qmax = model_variant(&dir, "qcfsmax", &default_model_base(), |c| {
+        c["snn"]["qcfs_levels"] = u32::MAX.into()
+    });
+    fails_cleanly(
+        Runtime::Native,
+        &run(&["track", s, "--model", &qmax, "--mode", "ann"]),
+        "qcfsmax.json: snn.qcfs_levels = 4294967295 exceeds the limit 1024",
+    );
+}
+
+/// Issue items 11 and 13: a Y4M header tag that starts with a multi-byte character used to panic
+/// (exit 101); a sequence of 1x1 images used to "track" a 10x10 box at a high score. Both are
+/// errors naming the input now, in every runtime.
+#[test]
+fn damaged_y4m_headers_and_tiny_frames_are_errors() {
+    let out = tmp("tiny-out").join("out.txt");
+    for rt in runtimes() {
+        let o = run_on(
+            rt,
+            &["track", "-", "--mode", "ann", "--init", "1,1,5,5"],
+            b"YUV4MPEG2 W320 H240 \xc3\xa9x\nFRAME\n",
+        )
+        .0;
+        assert_eq!(o.status.code(), Some(1), "{rt:?}: {}", String::from_utf8_lossy(&o.stderr));
+        fails_cleanly(rt, &o, "is not a tag");
+        let o = run_on(
+            rt,
+            &["track", "-", "--mode", "ann", "--init", "0,0,1,1"],
+            b"YUV4MPEG2 W1 H1 C444\nFRAME\n\x80\x80\x80FRAME\n\x80\x80\x80",
+        )
+        .0;
+        fails_cleanly(rt, &o, "frame is 1x1: the tracker needs at least 16x16 pixels");
+    }
+    // image folders: the tracker refuses the frame, naming it
+    let d = tmp("tiny-seq");
+    for i in 1..=3 {
+        image::RgbImage::from_pixel(1, 1, image::Rgb([128, 128, 128]))
+            .save(d.join(format!("{i:04}.png")))
+            .unwrap();
+    }
+    let o = run(&track_ann(d.to_str().unwrap(), &out, &["--init", "0,0,1,1"]));
+    fails_with(&o, "frame is 1x1: the tracker needs at least 16x16 pixels");
+    fails_with(&o, "0001.png");
+    // the smallest frame it takes is tracked
+    let d = tmp("small-seq");
+    for i in 1..=3 {
+        image::RgbImage::from_fn(16, 16, |x, y| image::Rgb([(x * 16) as u8, (y * 16) as u8, 90]))
+            .save(d.join(format!("{i:04}.png")))
+            .unwrap();
+    }
+    let o = run(&track_ann(d.to_str().unwrap(), &out, &["--init", "4,4,8,8"]));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
 /// Issue 16: a negative event time names its line; an initial box larger than the frame and

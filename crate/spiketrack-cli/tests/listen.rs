@@ -243,3 +243,84 @@ fn bad_inputs_exit_1_naming_the_input() {
         assert!(text(&o.stderr).contains("stdin"), "{}", text(&o.stderr));
     }
 }
+
+/// Issue item 13: an array file with `forward_deg: 1e308` used to turn a wake into an arbitrary
+/// bearing, and NaN or infinite float samples used to be heard as silence (0 wakes, no word); both
+/// are errors naming the input now.
+#[test]
+fn angles_beyond_a_turn_and_non_finite_samples_are_errors() {
+    let wav = clip("respeaker4_white.wav");
+    let w = wav.to_str().unwrap();
+    let geometry = |fwd: &str| {
+        let p = tmp(&format!("fwd-{fwd}.json"));
+        std::fs::write(
+            &p,
+            format!(
+                r#"{{"mics": [[0.0405, 0], [0, 0.0405], [-0.0405, 0], [0, -0.0405]], "forward_deg": {fwd}}}"#
+            ),
+        )
+        .unwrap();
+        p.to_str().unwrap().to_string()
+    };
+    let bearing = |o: &Output| -> f64 {
+        let l = text(&o.stdout);
+        let wake: serde_json::Value = serde_json::from_str(l.lines().next().unwrap()).unwrap();
+        wake["bearing_deg"].as_f64().unwrap()
+    };
+    let bytes = std::fs::read(&wav).unwrap();
+    let info = spiketrack::audio::parse_wav_header(&bytes).unwrap();
+    let floats = |bad: Option<(usize, f32)>| -> Vec<u8> {
+        let mut v: Vec<f32> = bytes[info.data_offset..]
+            .chunks_exact(2)
+            .map(|b| i16::from_le_bytes([b[0], b[1]]) as f32 / 32768.0)
+            .collect();
+        if let Some((i, x)) = bad {
+            v[i] = x;
+        }
+        v.iter().flat_map(|x| x.to_le_bytes()).collect()
+    };
+    for rt in runtimes() {
+        // a full turn either way is the same array as the preset
+        let base = run(rt, &[w, "--array", "respeaker4", "--json", "--wakes-only"], None);
+        assert!(base.status.success(), "{}", text(&base.stderr));
+        for fwd in ["360", "-360"] {
+            let o = run(rt, &[w, "--array", &geometry(fwd), "--json", "--wakes-only"], None);
+            assert!(o.status.success(), "{rt:?} {fwd}: {}", text(&o.stderr));
+            assert!((bearing(&o) - bearing(&base)).abs() < 1e-9, "{rt:?} {fwd}");
+        }
+        for fwd in ["1e308", "361", "-1000"] {
+            let g = geometry(fwd);
+            let o = run(rt, &[w, "--array", &g], None);
+            let err = text(&o.stderr);
+            assert_eq!(o.status.code(), Some(1), "{rt:?} {fwd}: {err}");
+            assert!(err.contains(&format!("fwd-{fwd}.json")), "{err}");
+            assert!(
+                err.contains("forward_deg = ") && err.contains("is outside [-360, 360]"),
+                "{rt:?} {fwd}: {err}"
+            );
+        }
+        // the float samples themselves hear the wake; one NaN or infinity is an error at its place
+        let o = run(
+            rt,
+            &["-", "--array", "respeaker4", "--format", "f32le", "--json", "--wakes-only"],
+            Some(&floats(None)),
+        );
+        assert!(o.status.success(), "{rt:?}: {}", text(&o.stderr));
+        assert!((bearing(&o) - bearing(&base)).abs() < 1.0, "{rt:?}");
+        for (bad, shown) in [(f32::NAN, "NaN"), (f32::INFINITY, "inf"), (f32::NEG_INFINITY, "-inf")] {
+            let o = run(
+                rt,
+                &["-", "--array", "respeaker4", "--format", "f32le"],
+                Some(&floats(Some((4 * 1000 + 2, bad)))),
+            );
+            let err = text(&o.stderr);
+            assert_eq!(o.status.code(), Some(1), "{rt:?} {shown}: {err}");
+            assert!(
+                err.contains(&format!(
+                    "stdin: audio sample frame 1000, channel 2 is {shown}: samples must be finite"
+                )),
+                "{rt:?}: {err}"
+            );
+        }
+    }
+}

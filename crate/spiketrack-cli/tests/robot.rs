@@ -370,3 +370,274 @@ fn over_a_websocket_the_robot_turns_to_the_bearing_with_odometry_first() {
         .iter()
         .any(|v| v["op"] == "subscribe" && v["topic"] == "/odom"));
 }
+
+/// Runs the native binary to its end or to `limit` (then kills it: a hang), with `stdin` piped in;
+/// returns the output, whether it was killed, and how long it ran.
+fn run_bounded(
+    args: &[&str],
+    stdin: Option<&[u8]>,
+    limit: std::time::Duration,
+) -> (Output, bool, std::time::Duration) {
+    use std::io::{Read, Write};
+    use std::process::Stdio;
+    let mut c = command(Runtime::Native);
+    c.arg("robot").args(args).args([
+        "--mode",
+        "snn",
+        "--schedule",
+        "layerwise",
+        "--detector-mode",
+        "ann",
+    ]);
+    c.stdin(if stdin.is_some() {
+        Stdio::piped()
+    } else {
+        Stdio::null()
+    })
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped());
+    let t0 = std::time::Instant::now();
+    let mut child = c.spawn().unwrap();
+    if let Some(data) = stdin {
+        let mut s = child.stdin.take().unwrap();
+        let data = data.to_vec();
+        std::thread::spawn(move || {
+            let _ = s.write_all(&data);
+        });
+    }
+    let drain = |mut r: Box<dyn Read + Send>| {
+        std::thread::spawn(move || {
+            let mut v = Vec::new();
+            let _ = r.read_to_end(&mut v);
+            v
+        })
+    };
+    let out = drain(Box::new(child.stdout.take().unwrap()));
+    let err = drain(Box::new(child.stderr.take().unwrap()));
+    let mut killed = false;
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if t0.elapsed() > limit {
+            let _ = child.kill();
+            killed = true;
+            break child.wait().unwrap();
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    let ran = t0.elapsed();
+    let o = Output {
+        status,
+        stdout: out.join().unwrap(),
+        stderr: err.join().unwrap(),
+    };
+    (o, killed, ran)
+}
+
+/// Issue item 10: a gateway that accepts the TCP connection and never answers the handshake. The
+/// robot used to wait forever; now it gives up after --connect-timeout-ms (default 5 s) and exits 1.
+#[cfg(not(target_os = "wasi"))]
+#[test]
+fn a_gateway_that_never_answers_the_handshake_is_an_error_within_the_connect_timeout() {
+    let server = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let url = format!("ws://{}", server.local_addr().unwrap());
+    let (done, wait) = std::sync::mpsc::channel::<()>();
+    let peer = std::thread::spawn(move || {
+        // accept, then hold the socket without a byte until the test is over (at most 60 s)
+        let (s, _) = server.accept().unwrap();
+        let _ = wait.recv_timeout(std::time::Duration::from_secs(60));
+        drop(s);
+    });
+    let (o, killed, ran) = run_bounded(
+        &["--video", "-", "--gateway", &url, "--bearing", "0"],
+        Some(&y4m(3)),
+        std::time::Duration::from_secs(40),
+    );
+    let _ = done.send(());
+    peer.join().unwrap();
+    assert!(!killed, "still waiting after {ran:?}: no handshake timeout");
+    assert_eq!(o.status.code(), Some(1), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stderr).contains("no websocket handshake within 5000 ms"),
+        "{}",
+        text(&o.stderr)
+    );
+    // the default bound, plus start-up: not much more
+    assert!(ran < std::time::Duration::from_secs(20), "{ran:?}");
+    // a short bound is a short wait; a port where nobody listens fails at once
+    let server = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let url = format!("ws://{}", server.local_addr().unwrap());
+    let (o, killed, ran) = run_bounded(
+        &[
+            "--video",
+            "-",
+            "--gateway",
+            &url,
+            "--bearing",
+            "0",
+            "--connect-timeout-ms",
+            "300",
+        ],
+        Some(&y4m(3)),
+        std::time::Duration::from_secs(40),
+    );
+    drop(server);
+    assert!(!killed && o.status.code() == Some(1), "{}", text(&o.stderr));
+    assert!(text(&o.stderr).contains("within 300 ms"), "{}", text(&o.stderr));
+    assert!(ran < std::time::Duration::from_secs(10), "{ran:?}");
+}
+
+/// Issue item 10: a gateway that completes the handshake and then never reads nor answers (hung,
+/// or SIGSTOPped). The robot used to run the whole clip and exit 0; now the unanswered ping ends it
+/// within --link-timeout-ms (default 2 s) with exit 1, and its last command is still a zero.
+#[cfg(not(target_os = "wasi"))]
+#[test]
+fn a_gateway_that_stops_reading_ends_the_run_with_an_error_and_a_zero_last() {
+    let server = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let url = format!("ws://{}", server.local_addr().unwrap());
+    let (done, wait) = std::sync::mpsc::channel::<()>();
+    let peer = std::thread::spawn(move || {
+        let (s, _) = server.accept().unwrap();
+        let mut ws = tungstenite::accept(s).unwrap();
+        // silent until the robot is gone (at most 90 s), then read what it left in the socket
+        let _ = wait.recv_timeout(std::time::Duration::from_secs(90));
+        let mut got = Vec::new();
+        while let Ok(m) = ws.read() {
+            if let tungstenite::Message::Text(t) = m {
+                got.push(serde_json::from_str::<serde_json::Value>(&t).unwrap());
+            }
+        }
+        got
+    });
+    let frames = 300;
+    let (o, killed, ran) = run_bounded(
+        &["--video", "-", "--gateway", &url, "--bearing", "0", "--json"],
+        Some(&y4m(frames)),
+        std::time::Duration::from_secs(80),
+    );
+    let _ = done.send(());
+    let got = peer.join().unwrap();
+    assert!(!killed, "{ran:?}: {}", text(&o.stderr));
+    let err = text(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("left a ping unanswered") && err.contains("--link-timeout-ms 2000"),
+        "{err}"
+    );
+    let recs = lines(&text(&o.stdout));
+    assert!(recs.len() < frames, "ran all {} frames", recs.len());
+    let tw = twists(&got);
+    assert!(tw.len() >= 2, "{got:?}");
+    assert_eq!(tw.last(), Some(&(0.0, 0.0)), "the last command is a zero");
+}
+
+/// Issue item 11: a Y4M header whose tag starts with a multi-byte character used to panic (exit
+/// 101) before the final zero; now it is an error naming the tag, and the robot's last command is
+/// a zero.
+#[test]
+fn a_damaged_y4m_header_is_an_error_and_the_robot_still_gets_its_zero() {
+    let bad = b"YUV4MPEG2 W320 H240 \xc3\xa9x\n".to_vec();
+    let video = tmp("damaged.y4m");
+    std::fs::write(&video, &bad).unwrap();
+    for rt in runtimes() {
+        let ops = tmp(&format!("damaged-{rt:?}.jsonl"));
+        let o = run(
+            rt,
+            &[
+                "--video",
+                video.to_str().unwrap(),
+                "--gateway",
+                ops.to_str().unwrap(),
+                "--bearing",
+                "0",
+            ],
+            None,
+        );
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{rt:?}: {err}");
+        assert!(err.contains("damaged.y4m"), "{err}");
+        assert!(err.contains("`\u{e9}x` is not a tag"), "{err}");
+        assert!(!err.contains("panicked"), "{err}");
+        let tw = twists(&ops_file(&ops));
+        assert_eq!(tw, [(0.0, 0.0), (0.0, 0.0)], "{rt:?}: a zero first and last");
+    }
+}
+
+/// Issue item 12: `--pace` with a header rate of F1:100000 used to sleep 1e5 s per frame; frame
+/// rates outside 0.1-1000 fps (header or --fps) are now errors, before any frame, with a zero last.
+#[test]
+fn frame_rates_outside_the_bounds_are_errors_not_sleeps() {
+    let good = y4m(3);
+    let nl = good.iter().position(|&b| b == b'\n').unwrap();
+    let header = String::from_utf8(good[..nl].to_vec()).unwrap();
+    assert!(header.contains(" F30:1 "), "{header}");
+    let mut slow = header.replace(" F30:1 ", " F1:100000 ").into_bytes();
+    slow.extend_from_slice(&good[nl..]);
+    let ops = tmp("slow.jsonl");
+    let o_ops = ops.to_str().unwrap();
+    let (o, killed, ran) = run_bounded(
+        &["--video", "-", "--gateway", o_ops, "--bearing", "0", "--pace"],
+        Some(&slow),
+        std::time::Duration::from_secs(60),
+    );
+    assert!(!killed, "still sleeping after {ran:?}");
+    let err = text(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("the frame rate F1:100000 (fps) = 0.00001 is outside [0.1, 1000]"),
+        "{err}"
+    );
+    assert_eq!(twists(&ops_file(&ops)).last(), Some(&(0.0, 0.0)));
+    // --fps (for a header without a rate) is bounded alike
+    for fps in ["0.01", "5000", "NaN"] {
+        let o = run(
+            Runtime::Native,
+            &["--video", "-", "--gateway", o_ops, "--bearing", "0", "--fps", fps],
+            Some(&good),
+        );
+        assert_eq!(o.status.code(), Some(1), "{fps}");
+        assert!(
+            text(&o.stderr).contains("--fps = ") && text(&o.stderr).contains("[0.1, 1000]"),
+            "{fps}: {}",
+            text(&o.stderr)
+        );
+    }
+}
+
+/// Issue item 13: `--bearing 1e308` used to start a turn (wrapped to an arbitrary angle); angles
+/// beyond a full turn, and frames smaller than the tracker takes, are errors.
+#[test]
+fn bearings_beyond_a_turn_and_tiny_videos_are_refused() {
+    let video = y4m(3);
+    let ops = tmp("bearing.jsonl");
+    for b in ["1e308", "361", "-400", "inf"] {
+        for rt in runtimes() {
+            let o = run(
+                rt,
+                &["--video", "-", "--gateway", ops.to_str().unwrap(), "--bearing", b],
+                Some(&video),
+            );
+            let err = text(&o.stderr);
+            assert_eq!(o.status.code(), Some(1), "{rt:?} {b}: {err}");
+            assert!(
+                err.contains("--bearing (degrees) = ") && err.contains("outside [-360, 360]"),
+                "{rt:?} {b}: {err}"
+            );
+        }
+    }
+    // a 1x1 video: nothing to track in it
+    let mut tiny = b"YUV4MPEG2 W1 H1 F30:1 C444\n".to_vec();
+    for _ in 0..3 {
+        tiny.extend_from_slice(b"FRAME\n\x80\x80\x80");
+    }
+    let o = run(
+        Runtime::Native,
+        &["--video", "-", "--gateway", ops.to_str().unwrap(), "--init", "0,0,1,1"],
+        Some(&tiny),
+    );
+    let err = text(&o.stderr);
+    assert_eq!(o.status.code(), Some(1), "{err}");
+    assert!(err.contains("frame is 1x1: the tracker needs at least 16x16"), "{err}");
+    assert_eq!(twists(&ops_file(&ops)).last(), Some(&(0.0, 0.0)));
+}

@@ -78,6 +78,7 @@ impl PursuitConfig {
             && nonneg(self.k_linear)
             && nonneg(self.k_angular)
             && nonneg(self.bearing_deadband_rad)
+            && self.bearing_deadband_rad <= crate::limits::MAX_ANGLE_DEG.to_radians()
             && nonneg(self.max_linear)
             && nonneg(self.max_angular)
             && pos(self.smoothing)
@@ -365,11 +366,8 @@ impl Turn {
     /// A turn by `bearing_rad` (counter-clockwise positive) from the current odometry yaw.
     pub fn new(cfg: TurnConfig, yaw_rad: f64, bearing_rad: f64) -> Result<Turn> {
         cfg.validate()?;
-        if !(yaw_rad.is_finite() && bearing_rad.is_finite()) {
-            return Err(Error::Config(format!(
-                "turn from yaw {yaw_rad} by bearing {bearing_rad}: not finite"
-            )));
-        }
+        crate::limits::check_angle_rad("turn yaw", yaw_rad)?;
+        crate::limits::check_angle_rad("turn bearing", bearing_rad)?;
         Ok(Turn {
             cfg,
             goal: wrap_angle(yaw_rad + bearing_rad),

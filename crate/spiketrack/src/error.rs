@@ -107,6 +107,31 @@ pub enum Error {
         value: f64,
         limit: f64,
     },
+    /// A value outside the range [`crate::limits`] sets for it (a frame rate, an angle): refused
+    /// rather than clamped or wrapped.
+    #[error("{what} = {value} is outside [{min}, {max}]")]
+    OutOfRange {
+        /// What was given (`--fps`, `forward_deg`, ...).
+        what: String,
+        value: f64,
+        min: f64,
+        max: f64,
+    },
+    /// A frame too small to start tracking on ([`crate::limits::MIN_FRAME_SIDE`]).
+    #[error("frame is {width}x{height}: the tracker needs at least {min}x{min} pixels")]
+    FrameTooSmall {
+        width: usize,
+        height: usize,
+        min: usize,
+    },
+    /// A NaN or infinite audio sample (`frame` counts sample frames from the start of the stream,
+    /// 0-based): the block is refused whole, nothing of it is taken.
+    #[error("audio sample frame {frame}, channel {channel} is {value}: samples must be finite")]
+    NonFiniteSample {
+        frame: u64,
+        channel: usize,
+        value: f32,
+    },
     /// Image decoding failed (only with the `image` feature).
     #[error("cannot decode image: {0}")]
     Decode(String),

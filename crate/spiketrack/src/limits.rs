@@ -39,6 +39,34 @@ pub const MAX_EVENT_RATE_HZ: f32 = 100.0;
 /// [`crate::motion::DvsEmulator::step_events`] stops collecting and returns an error.
 pub const MAX_EVENTS_PER_FRAME: usize = 1 << 22;
 
+/// Most QCFS levels `L` of a model trained with QCFS activations (`snn.qcfs_levels`). The
+/// conversion is exact at `T = L` and `T` stops at [`MAX_TIMESTEPS`], so a larger `L` could never
+/// be run at its exact point; shipped models use 4 to 16.
+pub const MAX_QCFS_LEVELS: u32 = MAX_TIMESTEPS;
+
+/// Most channels of any layer a model's JSON names (neck, head, tower widths, template cells):
+/// four times ResNet-50's widest stage (2048).
+pub const MAX_CHANNELS: usize = 8192;
+
+/// Most residual blocks in one ResNet stage (`blocks`; ResNet-152 has 36).
+pub const MAX_BLOCKS_PER_STAGE: usize = 64;
+
+/// Smallest frame side the tracker starts on, pixels: the default backbone's stride (16). A frame
+/// narrower than one score-map cell leaves the template and search crops almost all padding,
+/// resampled up to 127 and 255 pixels, and the tracker would "track" that padding.
+pub const MIN_FRAME_SIDE: usize = 16;
+
+/// Slowest frame rate a video may give (frames per second): one frame every 10 s.
+pub const MIN_FPS: f64 = 0.1;
+
+/// Fastest frame rate a video may give (frames per second): past every camera's.
+pub const MAX_FPS: f64 = 1000.0;
+
+/// Largest angle an input may give, degrees, either sign: a bearing, a forward azimuth, a gate.
+/// One full turn; anything beyond is a unit mistake (radians for degrees, or garbage), and wrapping
+/// it would turn the robot somewhere arbitrary (`1e308` degrees wraps to -116).
+pub const MAX_ANGLE_DEG: f64 = 360.0;
+
 fn over(what: impl Into<String>, value: f64, limit: f64) -> Error {
     Error::OverLimit {
         what: what.into(),
@@ -106,6 +134,77 @@ pub fn check_event_rate(what: &str, hz: f32) -> Result<()> {
 pub fn check_count(what: &str, n: usize, limit: usize) -> Result<()> {
     if n > limit {
         return Err(over(what, n as f64, limit as f64));
+    }
+    Ok(())
+}
+
+fn out_of_range(what: &str, value: f64, min: f64, max: f64) -> Result<()> {
+    if (min..=max).contains(&value) {
+        Ok(())
+    } else {
+        Err(Error::OutOfRange {
+            what: what.into(),
+            value,
+            min,
+            max,
+        })
+    }
+}
+
+/// Checks a frame rate named `what`: finite and in [`MIN_FPS`] ..= [`MAX_FPS`].
+///
+/// ```
+/// use spiketrack::limits::check_fps;
+/// assert!(check_fps("--fps", 30.0).is_ok());
+/// let e = check_fps("Y4M frame rate", 1e-5).unwrap_err().to_string();
+/// assert_eq!(e, "Y4M frame rate = 0.00001 is outside [0.1, 1000]");
+/// assert!(check_fps("--fps", f64::NAN).is_err());
+/// ```
+pub fn check_fps(what: &str, fps: f64) -> Result<()> {
+    out_of_range(what, fps, MIN_FPS, MAX_FPS)
+}
+
+/// Checks an angle in degrees named `what`: finite and within `±`[`MAX_ANGLE_DEG`].
+///
+/// ```
+/// use spiketrack::limits::check_angle_deg;
+/// assert!(check_angle_deg("forward_deg", -90.0).is_ok());
+/// assert!(check_angle_deg("forward_deg", 360.0).is_ok());
+/// let e = check_angle_deg("forward_deg", 1e308).unwrap_err().to_string();
+/// assert_eq!(e, format!("forward_deg = {} is outside [-360, 360]", 1e308));
+/// assert!(check_angle_deg("forward_deg", f64::INFINITY).is_err());
+/// ```
+pub fn check_angle_deg(what: &str, deg: f64) -> Result<()> {
+    out_of_range(what, deg, -MAX_ANGLE_DEG, MAX_ANGLE_DEG)
+}
+
+/// [`check_angle_deg`] for an angle in radians (within `±2π`); the message gives degrees.
+///
+/// ```
+/// use spiketrack::limits::check_angle_rad;
+/// assert!(check_angle_rad("bearing", 1.0).is_ok());
+/// assert!(check_angle_rad("bearing", 7.0).is_err());
+/// assert!(check_angle_rad("bearing", f64::NAN).is_err());
+/// ```
+pub fn check_angle_rad(what: &str, rad: f64) -> Result<()> {
+    check_angle_deg(&format!("{what} (degrees)"), rad.to_degrees())
+}
+
+/// Checks that a frame is large enough to start tracking on: both sides at least [`MIN_FRAME_SIDE`].
+///
+/// ```
+/// use spiketrack::limits::check_frame_min;
+/// assert!(check_frame_min(16, 16).is_ok());
+/// let e = check_frame_min(1, 1).unwrap_err().to_string();
+/// assert_eq!(e, "frame is 1x1: the tracker needs at least 16x16 pixels");
+/// ```
+pub fn check_frame_min(width: usize, height: usize) -> Result<()> {
+    if width < MIN_FRAME_SIDE || height < MIN_FRAME_SIDE {
+        return Err(Error::FrameTooSmall {
+            width,
+            height,
+            min: MIN_FRAME_SIDE,
+        });
     }
     Ok(())
 }

@@ -49,6 +49,7 @@ impl SelectConfig {
             && self.min_score.is_finite()
             && self.bearing_gate_deg.is_finite()
             && self.bearing_gate_deg >= 0.0
+            && self.bearing_gate_deg <= crate::limits::MAX_ANGLE_DEG
             && self.centre_fraction.is_finite()
             && (0.0..=1.0).contains(&self.centre_fraction)
             && self.give_up_frames >= 1;

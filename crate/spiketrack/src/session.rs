@@ -504,17 +504,16 @@ impl Session {
         self.drop_target();
     }
 
-    /// The latest odometry yaw (radians, counter-clockwise; `None`: none or stale).
+    /// The latest odometry yaw (radians, counter-clockwise; `None`: none or stale). A yaw that is
+    /// not finite or beyond a full turn (`±2π`, [`crate::limits::check_angle_rad`]) counts as none.
     pub fn odometry(&mut self, yaw_rad: Option<f64>) {
-        self.yaw = yaw_rad.filter(|y| y.is_finite());
+        self.yaw = yaw_rad.filter(|&y| crate::limits::check_angle_rad("yaw", y).is_ok());
     }
 
     /// A sound to turn to, `bearing_rad` counter-clockwise from straight ahead (a wake from a
     /// listener elsewhere, or a given bearing). Taken only while listening; returns whether it was.
     pub fn wake(&mut self, bearing_rad: f64) -> Result<bool> {
-        if !bearing_rad.is_finite() {
-            return Err(Error::Config(format!("wake bearing {bearing_rad}")));
-        }
+        crate::limits::check_angle_rad("wake bearing", bearing_rad)?;
         if !matches!(self.state, State::Listening) || self.pending.is_some() {
             return Ok(false);
         }

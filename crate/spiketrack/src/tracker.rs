@@ -388,8 +388,10 @@ impl Tracker {
     }
 
     /// Starts tracking the target in `bbox` on `frame` (with fusion, the motion since the frame
-    /// last seen, or an empty map when none was).
+    /// last seen, or an empty map when none was). Frames below [`crate::limits::MIN_FRAME_SIDE`] a
+    /// side are refused ([`Error::FrameTooSmall`]).
     pub fn init(&mut self, frame: &Frame<'_>, bbox: BBox) -> Result<()> {
+        crate::limits::check_frame_min(frame.width(), frame.height())?;
         bbox.validate(frame.width(), frame.height())?;
         let (map, ops) = match self.next_motion(frame) {
             Err(Error::FrameChanged { .. }) => {
@@ -417,6 +419,7 @@ impl Tracker {
         bbox: BBox,
         map: &MotionMap,
     ) -> Result<()> {
+        crate::limits::check_frame_min(frame.width(), frame.height())?;
         bbox.validate(frame.width(), frame.height())?;
         self.check_external(frame, map)?;
         self.init_inner(frame, bbox, Some(map), OpCounts::default())?;

@@ -148,12 +148,16 @@ impl MicArray {
                 self.name
             )));
         }
-        if !self.forward_deg.is_finite() || self.mics.iter().flatten().any(|v| !v.is_finite()) {
+        if self.mics.iter().flatten().any(|v| !v.is_finite()) {
             return Err(Error::MicArray(format!(
-                "`{}` has a non-finite position or forward azimuth",
+                "`{}` has a non-finite position",
                 self.name
             )));
         }
+        crate::limits::check_angle_deg(
+            &format!("microphone array `{}`: forward_deg", self.name),
+            self.forward_deg,
+        )?;
         for (i, j) in self.pairs() {
             let d = self.distance(i, j);
             if !(0.001..=2.0).contains(&d) {

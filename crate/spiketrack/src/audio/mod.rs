@@ -171,6 +171,8 @@ pub struct Listener {
     vad: Vad,
     pool: Pool,
     frames_done: u64,
+    /// Sample frames taken so far (for [`Error::NonFiniteSample`]).
+    samples_in: u64,
     converted: Vec<f32>,
 }
 
@@ -247,6 +249,7 @@ impl Listener {
             map: vec![0.0; grid_len],
             pool: Pool::default(),
             frames_done: 0,
+            samples_in: 0,
             converted: Vec::new(),
             cfg,
             array,
@@ -298,7 +301,9 @@ impl Listener {
     }
 
     /// Takes an interleaved block of float samples (full scale 1: beyond it they are clipped to
-    /// `[-1, 1]`; NaN counts as 0).
+    /// `[-1, 1]`). A NaN or infinite sample refuses the whole block with
+    /// [`Error::NonFiniteSample`] naming its sample frame (counted from the stream's start) and
+    /// channel, before any of it is taken: a broken capture is an error, not silence.
     pub fn push_f32(&mut self, block: &[f32]) -> Result<Vec<Heard>> {
         let c = self.spec.channels;
         if block.len() % c != 0 {
@@ -307,11 +312,19 @@ impl Listener {
                 block.len()
             )));
         }
+        if let Some(i) = block.iter().position(|s| !s.is_finite()) {
+            return Err(Error::NonFiniteSample {
+                frame: self.samples_in + (i / c) as u64,
+                channel: i % c,
+                value: block[i],
+            });
+        }
+        self.samples_in += (block.len() / c) as u64;
         let mut heard = Vec::new();
         for chunk in block.chunks(self.hop * c) {
             for f in chunk.chunks_exact(c) {
                 for (p, &s) in self.pending.iter_mut().zip(f) {
-                    p.push(if s.is_nan() { 0.0 } else { s.clamp(-1.0, 1.0) });
+                    p.push(s.clamp(-1.0, 1.0));
                 }
             }
             while self.pending[0].len() >= self.frame {
@@ -594,8 +607,8 @@ mod tests {
         assert!(l.push_f32(&[0.0; 5]).is_err());
         let junk: Vec<f32> = (0..4 * 44100)
             .map(|i| match i % 7 {
-                0 => f32::NAN,
-                1 => f32::INFINITY,
+                0 => f32::MAX,
+                1 => f32::MIN,
                 2 => 1e30,
                 _ => -1.0,
             })
@@ -606,5 +619,40 @@ mod tests {
             }
         }
         assert!(l.push_f32(&[]).unwrap().is_empty());
+    }
+
+    #[test]
+    fn non_finite_samples_are_refused_by_position_and_nothing_is_taken() {
+        let a = MicArray::preset("stereo").unwrap();
+        let spec = PcmSpec {
+            rate: 16000,
+            channels: 2,
+        };
+        let mut l = Listener::new(a, spec, ListenConfig::default()).unwrap();
+        l.push_f32(&[0.0; 2 * 1000]).unwrap();
+        for (bad, channel) in [(f32::NAN, 1), (f32::INFINITY, 0), (f32::NEG_INFINITY, 1)] {
+            let mut block = vec![0.0f32; 2 * 100];
+            block[2 * 37 + channel] = bad;
+            match l.push_f32(&block) {
+                Err(Error::NonFiniteSample {
+                    frame,
+                    channel: c,
+                    value,
+                }) => {
+                    assert_eq!((frame, c), (1037, channel));
+                    assert_eq!(value.to_bits(), bad.to_bits());
+                }
+                other => panic!("{bad}: {other:?}"),
+            }
+        }
+        // the refused blocks were not taken: the count goes on from 1000
+        l.push_f32(&[0.0; 2 * 10]).unwrap();
+        let mut block = vec![0.0f32; 2 * 5];
+        block[0] = f32::NAN;
+        let e = l.push_f32(&block).unwrap_err().to_string();
+        assert_eq!(
+            e,
+            "audio sample frame 1010, channel 0 is NaN: samples must be finite"
+        );
     }
 }

@@ -4,7 +4,10 @@
 use crate::energy::EnergyModel;
 use crate::error::{Error, Result};
 use crate::fusion::FusionConfig;
-use crate::limits::{self, MAX_ANCHORS, MAX_SCORE_SIZE, MAX_TIMESTEPS, MAX_TOWER_CONVS};
+use crate::limits::{
+    self, MAX_ANCHORS, MAX_BLOCKS_PER_STAGE, MAX_CHANNELS, MAX_QCFS_LEVELS, MAX_SCORE_SIZE,
+    MAX_TIMESTEPS, MAX_TOWER_CONVS,
+};
 use crate::motion::MotionConfig;
 use crate::snn::Normalisation;
 
@@ -399,6 +402,62 @@ impl ModelConfig {
         Ok(c)
     }
 
+    /// Checks every count the architecture names against [`crate::limits`]: channels
+    /// ([`MAX_CHANNELS`]), ResNet blocks per stage ([`MAX_BLOCKS_PER_STAGE`]), the neck's centre
+    /// ([`MAX_SCORE_SIZE`]) and the number of used layers (the backbone's outputs), so an absurd
+    /// JSON is refused by name before any size is computed from it.
+    fn check_counts(&self) -> Result<()> {
+        let ch = |what: &str, n: usize| limits::check_count(what, n, MAX_CHANNELS);
+        let chs = |what: &str, v: &[usize]| v.iter().try_for_each(|&n| ch(what, n));
+        match &self.architecture.backbone {
+            BackboneConfig::Resnet50 {
+                used_layers,
+                blocks,
+                base_width,
+            } => {
+                limits::check_count("architecture.backbone.used_layers (entries)", used_layers.len(), 5)?;
+                for &b in blocks {
+                    limits::check_count("architecture.backbone.blocks", b, MAX_BLOCKS_PER_STAGE)?;
+                }
+                // the widest stage is 8 base_width x 4 (expansion)
+                ch("architecture.backbone.base_width x 32", base_width.saturating_mul(32))?;
+            }
+            BackboneConfig::MobilenetV2 { used_layers, .. } => {
+                limits::check_count("architecture.backbone.used_layers (entries)", used_layers.len(), 8)?;
+            }
+            BackboneConfig::AlexnetLegacy { .. } | BackboneConfig::MobilenetV3Small { .. } => {}
+        }
+        if let Some(n) = &self.architecture.neck {
+            chs("architecture.neck.in_channels", &n.in_channels)?;
+            chs("architecture.neck.out_channels", &n.out_channels)?;
+            limits::check_count("architecture.neck.center_size", n.center_size, MAX_SCORE_SIZE)?;
+        }
+        match &self.architecture.head {
+            HeadConfig::DepthwiseRpn {
+                in_channels,
+                out_channels,
+                ..
+            } => {
+                ch("architecture.head.in_channels", *in_channels)?;
+                ch("architecture.head.out_channels", *out_channels)?;
+            }
+            HeadConfig::MultiRpn { in_channels, .. } => {
+                chs("architecture.head.in_channels", in_channels)?;
+            }
+            HeadConfig::PixelwiseBan {
+                in_channels,
+                cells,
+                hidden,
+                ..
+            } => {
+                ch("architecture.head.in_channels", *in_channels)?;
+                ch("architecture.head.cells", *cells)?;
+                ch("architecture.head.hidden", *hidden)?;
+            }
+        }
+        Ok(())
+    }
+
     /// Checks the settings fit together.
     pub fn validate(&self) -> Result<()> {
         let bad = |m: String| Err(Error::Config(m));
@@ -425,6 +484,7 @@ impl ModelConfig {
         if t.anchor.stride == 0 {
             return bad("anchor stride must be >= 1".into());
         }
+        limits::check_count("tracker.anchor.stride", t.anchor.stride, t.instance_size)?;
         limits::check_count("tracker.base_size", t.base_size, MAX_SCORE_SIZE)?;
         limits::check_count(
             "tracker score map side ((instance - exemplar) / stride + 1 + base_size)",
@@ -475,6 +535,10 @@ impl ModelConfig {
         if self.snn.qcfs_levels == Some(0) {
             return bad("snn.qcfs_levels = 0 must be >= 1".into());
         }
+        if let Some(l) = self.snn.qcfs_levels {
+            limits::check_count("snn.qcfs_levels", l as usize, MAX_QCFS_LEVELS as usize)?;
+        }
+        self.check_counts()?;
         if !(0.0..=1.0).contains(&self.snn.v_init) {
             return bad(format!(
                 "snn.v_init = {} must be in [0, 1]",
@@ -594,6 +658,74 @@ mod tests {
         let mut c = base;
         c.snn.qcfs_levels = Some(0);
         assert!(matches!(c.validate(), Err(Error::Config(m)) if m.contains("qcfs_levels")));
+    }
+
+    #[test]
+    fn every_count_field_is_bounded() {
+        let alex = ModelConfig::preset("siamrpn_alex_dwxcorr").unwrap();
+        let r50 = ModelConfig::preset("siamrpn_r50_l234_dwxcorr").unwrap();
+        let mut c = alex.clone();
+        c.snn.qcfs_levels = Some(MAX_QCFS_LEVELS);
+        assert!(c.validate().is_ok());
+        c.snn.qcfs_levels = Some(u32::MAX);
+        over(&c, "snn.qcfs_levels");
+        let mut c = alex.clone();
+        c.tracker.anchor.stride = usize::MAX;
+        over(&c, "tracker.anchor.stride");
+        let mut c = alex.clone();
+        if let HeadConfig::DepthwiseRpn { out_channels, .. } = &mut c.architecture.head {
+            *out_channels = usize::MAX;
+        }
+        over(&c, "architecture.head.out_channels");
+        let mut c = r50.clone();
+        if let BackboneConfig::Resnet50 { blocks, .. } = &mut c.architecture.backbone {
+            blocks[2] = 1 << 40;
+        }
+        over(&c, "architecture.backbone.blocks");
+        let mut c = r50.clone();
+        if let BackboneConfig::Resnet50 { base_width, .. } = &mut c.architecture.backbone {
+            *base_width = usize::MAX;
+        }
+        over(&c, "architecture.backbone.base_width x 32");
+        let mut c = r50.clone();
+        if let BackboneConfig::Resnet50 { used_layers, .. } = &mut c.architecture.backbone {
+            *used_layers = vec![4; 1000];
+        }
+        over(&c, "architecture.backbone.used_layers (entries)");
+        let mut c = r50.clone();
+        c.architecture.neck.as_mut().unwrap().in_channels[0] = 1 << 20;
+        over(&c, "architecture.neck.in_channels");
+        let mut c = r50.clone();
+        c.architecture.neck.as_mut().unwrap().center_size = usize::MAX;
+        over(&c, "architecture.neck.center_size");
+        let mut c = r50;
+        if let HeadConfig::MultiRpn { in_channels, .. } = &mut c.architecture.head {
+            in_channels[1] = usize::MAX;
+        }
+        over(&c, "architecture.head.in_channels");
+        let json = include_str!("../../../../models/default.json");
+        for field in ["in_channels", "cells", "hidden"] {
+            let mut c = ModelConfig::from_json(json).unwrap();
+            if let HeadConfig::PixelwiseBan {
+                in_channels,
+                cells,
+                hidden,
+                ..
+            } = &mut c.architecture.head
+            {
+                *match field {
+                    "in_channels" => in_channels,
+                    "cells" => cells,
+                    _ => hidden,
+                } = MAX_CHANNELS + 1;
+            }
+            over(&c, &format!("architecture.head.{field}"));
+        }
+        // the shipped model and every preset stay within the bounds
+        assert!(ModelConfig::from_json(json).is_ok());
+        for p in PRESETS {
+            assert!(ModelConfig::preset(p).is_ok(), "{p}");
+        }
     }
 
     #[test]
