@@ -338,9 +338,16 @@ impl<R: BufRead> Y4m<R> {
         let (mut w, mut h, mut fps) = (None, None, None);
         let mut chroma = Chroma::C420;
         let mut range = YuvRange::Limited;
-        let text = |v: &[u8]| std::str::from_utf8(v).ok();
-        for p in parts.filter(|p| !p.is_empty()) {
-            let (tag, val) = (p[0], &p[1..]);
+        let side = |v: &[u8]| {
+            std::str::from_utf8(v)
+                .ok()
+                .and_then(|v| v.parse::<usize>().ok())
+                .filter(|&v| v > 0)
+        };
+        for p in parts {
+            let Some((&tag, val)) = p.split_first() else {
+                continue; // two spaces in a row
+            };
             if !tag.is_ascii_alphabetic() {
                 // a tag is one ASCII letter: anything else is a damaged header, not a tag to skip
                 bail!(
@@ -350,8 +357,8 @@ impl<R: BufRead> Y4m<R> {
                 );
             }
             match tag {
-                b'W' => w = text(val).and_then(|v| v.parse::<usize>().ok()).filter(|&v| v > 0),
-                b'H' => h = text(val).and_then(|v| v.parse::<usize>().ok()).filter(|&v| v > 0),
+                b'W' => w = side(val),
+                b'H' => h = side(val),
                 b'F' => fps = parse_rate(val)?,
                 b'C' => {
                     chroma = match val {
@@ -558,11 +565,16 @@ mod tests {
             slow.contains("F1:100000 (fps) = 0.00001 is outside [0.1, 1000]"),
             "{slow}"
         );
-        assert!(rate("100001:100").unwrap_err().contains("outside [0.1, 1000]"));
+        assert!(rate("100001:100")
+            .unwrap_err()
+            .contains("outside [0.1, 1000]"));
         assert!(rate("0:1").unwrap_err().contains("outside"));
         assert!(rate("1:0").unwrap_err().contains("divides by zero"));
         for bad in ["30", "abc", "1e5:1", "-1:1", "30:", ":1"] {
-            assert!(rate(bad).unwrap_err().contains("two whole numbers"), "{bad}");
+            assert!(
+                rate(bad).unwrap_err().contains("two whole numbers"),
+                "{bad}"
+            );
         }
         let tiny = e(b"YUV4MPEG2 W1 H1\n");
         assert!(
