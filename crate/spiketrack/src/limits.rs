@@ -178,16 +178,30 @@ pub fn check_angle_deg(what: &str, deg: f64) -> Result<()> {
     out_of_range(what, deg, -MAX_ANGLE_DEG, MAX_ANGLE_DEG)
 }
 
-/// [`check_angle_deg`] for an angle in radians (within `±2π`); the message gives degrees.
+/// [`check_angle_deg`] for an angle in radians (within `±2π`, compared in radians, so any angle
+/// [`check_angle_deg`] takes passes here once converted); the message gives degrees.
 ///
 /// ```
 /// use spiketrack::limits::check_angle_rad;
 /// assert!(check_angle_rad("bearing", 1.0).is_ok());
-/// assert!(check_angle_rad("bearing", 7.0).is_err());
+/// assert!(check_angle_rad("bearing", 360f64.to_radians()).is_ok());
+/// assert!(check_angle_rad("bearing", (-360f64).to_radians()).is_ok());
+/// let e = check_angle_rad("bearing", 7.0).unwrap_err().to_string();
+/// assert!(e.starts_with("bearing (degrees) = 401.07"), "{e}");
 /// assert!(check_angle_rad("bearing", f64::NAN).is_err());
+/// assert!(check_angle_rad("bearing", f64::NEG_INFINITY).is_err());
 /// ```
 pub fn check_angle_rad(what: &str, rad: f64) -> Result<()> {
-    check_angle_deg(&format!("{what} (degrees)"), rad.to_degrees())
+    let max = MAX_ANGLE_DEG.to_radians();
+    if (-max..=max).contains(&rad) {
+        return Ok(());
+    }
+    Err(Error::OutOfRange {
+        what: format!("{what} (degrees)"),
+        value: rad.to_degrees(),
+        min: -MAX_ANGLE_DEG,
+        max: MAX_ANGLE_DEG,
+    })
 }
 
 /// Checks that a frame is large enough to start tracking on: both sides at least [`MIN_FRAME_SIDE`].

@@ -591,7 +591,10 @@ impl Session {
     }
 
     /// Runs one frame at time `t_s` (seconds): observes, turns, detects, initialises or tracks as
-    /// the phase says, and returns its record (with the velocity command to send).
+    /// the phase says, and returns its record (with the velocity command to send). A frame below
+    /// [`crate::limits::MIN_FRAME_SIDE`] a side is refused in every phase
+    /// ([`Error::FrameTooSmall`]; the target is dropped, as on any error): nothing in it can be
+    /// detected, tracked or followed.
     pub fn frame(&mut self, frame: &Frame<'_>, t_s: f64) -> Result<FrameRecord> {
         self.frame_with_motion(frame, None, t_s)
     }
@@ -618,6 +621,7 @@ impl Session {
         map: Option<&MotionMap>,
         t_s: f64,
     ) -> Result<FrameRecord> {
+        crate::limits::check_frame_min(frame.width(), frame.height())?;
         let t0 = self.now();
         let (mode, timesteps, schedule) = self.mode_fields();
         let mut rec = FrameRecord {

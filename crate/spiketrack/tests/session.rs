@@ -371,10 +371,23 @@ fn errors_drop_the_target_and_leave_a_zero_command() {
     let r = s.frame(&f, 1.1).unwrap();
     assert_eq!(r.phase, PhaseName::Idle);
     assert!(zero(r.cmd));
+    // a frame too small to detect or track in is refused in any phase (harden2 item 13)
+    s.listen();
+    for (w, h) in [(1, 1), (15, 40), (40, 15)] {
+        let tiny = vec![0u8; w * h * 3];
+        let f = Frame::new(&tiny, w, h, PixelFormat::Rgb).unwrap();
+        let e = s.frame(&f, 1.2).unwrap_err();
+        assert!(matches!(e, Error::FrameTooSmall { .. }), "{w}x{h}: {e}");
+    }
+    assert_eq!(s.frame(&f, 1.3).unwrap().phase, PhaseName::Listening);
     // bad boxes, bearings and settings are typed errors
     assert!(s.select(BBox::new(f64::NAN, 0.0, 1.0, 1.0)).is_err());
     assert!(s.select(BBox::new(0.0, 0.0, 0.0, 1.0)).is_err());
     assert!(s.wake(f64::INFINITY).is_err());
+    // a bearing beyond a full turn is refused, not wrapped (harden2 item 13)
+    for b in [1e308, 7.0, -7.0] {
+        assert!(matches!(s.wake(b), Err(Error::OutOfRange { .. })), "{b}");
+    }
     let mut bad = SessionConfig::default();
     bad.lost.lost_frames = 0;
     let fx = &fixtures()[0];
