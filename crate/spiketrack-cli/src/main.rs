@@ -189,10 +189,6 @@ fn run(cli: Cli) -> Result<()> {
             views,
             pursuit,
         } => track::run(track::TrackArgs {
-            fps: {
-                spiketrack::limits::check_fps("--fps", fps)?;
-                fps
-            },
             input,
             model: model.model,
             mode: model::mode_spec(&model.mode, model.schedule.as_deref()),
@@ -207,6 +203,7 @@ fn run(cli: Cli) -> Result<()> {
                 .transpose()?,
             views,
             pursuit: pursuit.config(),
+            fps,
         }),
         Command::Eval {
             dataset,

@@ -148,9 +148,7 @@ impl Frames {
 
 /// Runs `track`; results written before an error are kept (each line is flushed).
 pub fn run(args: TrackArgs) -> Result<()> {
-    if !(args.fps.is_finite() && args.fps > 0.0) {
-        bail!("--fps {} must be positive", args.fps);
-    }
+    spiketrack::limits::check_fps("--fps", args.fps)?;
     let (mut frames, gt) = if args.input == "-" {
         let y = Y4m::new(std::io::BufReader::new(Waiting(std::io::stdin()))).context("stdin")?;
         (Frames::Stream(Box::new(y)), None)
