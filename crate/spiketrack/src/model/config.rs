@@ -415,22 +415,37 @@ impl ModelConfig {
                 blocks,
                 base_width,
             } => {
-                limits::check_count("architecture.backbone.used_layers (entries)", used_layers.len(), 5)?;
+                limits::check_count(
+                    "architecture.backbone.used_layers (entries)",
+                    used_layers.len(),
+                    5,
+                )?;
                 for &b in blocks {
                     limits::check_count("architecture.backbone.blocks", b, MAX_BLOCKS_PER_STAGE)?;
                 }
                 // the widest stage is 8 base_width x 4 (expansion)
-                ch("architecture.backbone.base_width x 32", base_width.saturating_mul(32))?;
+                ch(
+                    "architecture.backbone.base_width x 32",
+                    base_width.saturating_mul(32),
+                )?;
             }
             BackboneConfig::MobilenetV2 { used_layers, .. } => {
-                limits::check_count("architecture.backbone.used_layers (entries)", used_layers.len(), 8)?;
+                limits::check_count(
+                    "architecture.backbone.used_layers (entries)",
+                    used_layers.len(),
+                    8,
+                )?;
             }
             BackboneConfig::AlexnetLegacy { .. } | BackboneConfig::MobilenetV3Small { .. } => {}
         }
         if let Some(n) = &self.architecture.neck {
             chs("architecture.neck.in_channels", &n.in_channels)?;
             chs("architecture.neck.out_channels", &n.out_channels)?;
-            limits::check_count("architecture.neck.center_size", n.center_size, MAX_SCORE_SIZE)?;
+            limits::check_count(
+                "architecture.neck.center_size",
+                n.center_size,
+                MAX_SCORE_SIZE,
+            )?;
         }
         match &self.architecture.head {
             HeadConfig::DepthwiseRpn {
