@@ -216,6 +216,16 @@ impl AudioStream {
     }
 }
 
+/// `block` (interleaved, `channels` samples a frame) split before the sample frame that holds its
+/// first NaN or infinite sample: the frames before it, to be taken first so that what they give is
+/// not lost, and the rest, which the listener refuses ([`spiketrack::Error::NonFiniteSample`]).
+pub fn finite_prefix(block: &[f32], channels: usize) -> (&[f32], &[f32]) {
+    match block.iter().position(|s| !s.is_finite()) {
+        Some(i) => block.split_at(i - i % channels.max(1)),
+        None => (block, &[]),
+    }
+}
+
 pub fn run(a: ListenArgs) -> Result<()> {
     let array = load_array(&a.array)?;
     let cfg: ListenConfig = match &a.config {
@@ -231,14 +241,21 @@ pub fn run(a: ListenArgs) -> Result<()> {
     let mut out = std::io::BufWriter::new(stdout.lock());
     let mut wakes = 0usize;
     let mut samples = Vec::new();
-    let result = loop {
+    let result = 'read: loop {
         match input.read(4096, &mut samples) {
             Ok(0) => break Ok(()),
             Ok(_) => {}
             Err(e) => break Err(e),
         }
-        for h in listener.push_f32(&samples).with_context(|| name.clone())? {
-            match h {
+        // the frames before a NaN or infinite sample are heard (and printed) before its error
+        let (good, bad) = finite_prefix(&samples, spec.channels);
+        for part in [good, bad].into_iter().filter(|p| !p.is_empty()) {
+            let heard = match listener.push_f32(part).with_context(|| name.clone()) {
+                Ok(h) => h,
+                Err(e) => break 'read Err(e),
+            };
+            for h in heard {
+                match h {
                 Heard::Frame(f) if a.json && !a.wakes_only => writeln!(
                     out,
                     "{{\"event\":\"block\",\"t_s\":{:.3},\"level_db\":{:.2},\"floor_db\":{:.2},\"voiced\":{},\"azimuth_deg\":{:.1},\"coherence\":{:.3}}}",
@@ -250,6 +267,7 @@ pub fn run(a: ListenArgs) -> Result<()> {
                     print_wake(&mut out, &w, &array, a.json)?;
                     out.flush()?;
                 }
+            }
             }
         }
     };

@@ -11,7 +11,7 @@
 //! path writes the rosbridge operations as JSON lines (pipe them to a websocket client, e.g.
 //! `websocat ws://robot:9090`), and without odometry the session does not turn: the detector looks
 //! for the speaker at the sound's bearing in view (the core's rule).
-use crate::listen::{load_array, AudioStream, PcmArgs};
+use crate::listen::{finite_prefix, load_array, AudioStream, PcmArgs};
 use crate::source::{Waiting, Y4m};
 use anyhow::{anyhow, bail, Context, Result};
 use serde_json::{json, Value};
@@ -45,8 +45,8 @@ pub struct RobotArgs {
     #[arg(long)]
     token: Option<String>,
     /// Start as if a wake came from this bearing (degrees, counter-clockwise from straight ahead)
-    /// instead of listening for one.
-    #[arg(long)]
+    /// instead of listening for one; within +-360 (negative: to the right, `--bearing -30`).
+    #[arg(long, allow_negative_numbers = true)]
     bearing: Option<f64>,
     /// Start from this box x,y,w,h on the second frame instead (the paper's manual mode: motion
     /// from frame 1, the template from frame 2, tracking from frame 3).
@@ -216,8 +216,9 @@ mod ws {
                 _ => bail!("cannot connect to {url}: no TCP connection within {ms} ms (--connect-timeout-ms)"),
             };
             stream.set_nodelay(true)?;
-            let handshake_timeout =
-                || anyhow!("cannot connect to {url}: no websocket handshake within {ms} ms (--connect-timeout-ms)");
+            let handshake_timeout = || {
+                anyhow!("cannot connect to {url}: no websocket handshake within {ms} ms (--connect-timeout-ms)")
+            };
             let bound = |s: &TcpStream| -> Result<()> {
                 let d = left().ok_or_else(handshake_timeout)?;
                 s.set_read_timeout(Some(d))?;
@@ -407,7 +408,9 @@ fn open_link(a: &RobotArgs) -> Result<Box<dyn Link + Send>> {
 pub fn run(a: RobotArgs) -> Result<()> {
     check_args(&a)?;
     let link = open_link(&a)?;
-    guarded(Shared(Arc::new(Mutex::new(link))), |link| run_loop(&a, link))
+    guarded(Shared(Arc::new(Mutex::new(link))), |link| {
+        run_loop(&a, link)
+    })
 }
 
 /// What can be checked before the link opens: the numbers of the flags.
@@ -456,13 +459,37 @@ impl Link for Shared {
     }
 }
 
-/// Runs `body` on the link so that the robot gets a zero last on every way out: after `body`
-/// returns (an error or not), and on a panic, from the panic hook (before the stack unwinds, so
-/// also where panics abort, as on wasm32) and again after `body` is unwound natively, the panic
-/// becoming an error. A panic inside a link call (the link locked) leaves the hook nothing to send
-/// on; the natively unwound path still sends its zero.
-fn guarded(mut link: Shared, body: impl FnOnce(&mut dyn Link) -> Result<()>) -> Result<()> {
+/// The robot's last zero, and the link's close, when this is dropped or [`Stop::now`] is called
+/// (whichever comes first): so a `?`, an error, a clean end and an unwinding panic all leave the
+/// robot stopped.
+struct Stop(Option<Shared>);
+
+impl Stop {
+    /// Sends the zero and closes the link now; the zero's error when it could not be written.
+    fn now(&mut self) -> Result<()> {
+        let Some(mut link) = self.0.take() else {
+            return Ok(());
+        };
+        let zero = link.send(&twist_op(Twist::default()));
+        link.close();
+        zero
+    }
+}
+
+impl Drop for Stop {
+    fn drop(&mut self) {
+        let _ = self.now();
+    }
+}
+
+/// Runs `body` on the link so that the robot gets a zero last on every way out: a drop guard
+/// ([`Stop`]) sends it after `body` returns (an error or not) or unwinds; and on a panic the panic
+/// hook sends one before the stack unwinds (so also where panics abort, as on wasm32), the panic
+/// becoming an error natively. A panic inside a link call (the link locked) leaves the hook
+/// nothing to send on; the guard still sends its zero where the panic unwinds.
+fn guarded(link: Shared, body: impl FnOnce(&mut dyn Link) -> Result<()>) -> Result<()> {
     type Hook = dyn Fn(&std::panic::PanicHookInfo<'_>) + Send + Sync;
+    let mut stop = Stop(Some(link.clone()));
     let before: Arc<Hook> = Arc::from(std::panic::take_hook());
     let (hook_link, hook_before) = (link.clone(), before.clone());
     std::panic::set_hook(Box::new(move |info| {
@@ -471,7 +498,7 @@ fn guarded(mut link: Shared, body: impl FnOnce(&mut dyn Link) -> Result<()>) -> 
         }
         hook_before(info);
     }));
-    let mut inner = link.clone();
+    let mut inner = link;
     let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| body(&mut inner)));
     std::panic::set_hook(Box::new(move |info| before(info)));
     let r = r.unwrap_or_else(|p| {
@@ -480,12 +507,26 @@ fn guarded(mut link: Shared, body: impl FnOnce(&mut dyn Link) -> Result<()>) -> 
             .map(|s| s.to_string())
             .or_else(|| p.downcast_ref::<String>().cloned())
             .unwrap_or_default();
-        Err(anyhow!("internal error (a panic, the robot was stopped): {what}"))
+        Err(anyhow!(
+            "internal error (a panic, the robot was stopped): {what}"
+        ))
     });
     // whatever happened, the robot stops
-    let zero = link.send(&twist_op(Twist::default()));
-    link.close();
+    let zero = stop.now();
     r.and(zero)
+}
+
+/// Waits until `t_s` seconds after `started` (--pace), reading the link meanwhile so that its
+/// liveness is watched while the frame waits (a slow frame rate is no blind spot).
+fn pace(link: &mut dyn Link, started: std::time::Instant, t_s: f64) -> Result<()> {
+    loop {
+        let ahead = t_s - started.elapsed().as_secs_f64();
+        if !(ahead.is_finite() && ahead > 0.0) {
+            return Ok(());
+        }
+        std::thread::sleep(std::time::Duration::from_secs_f64(ahead.min(0.05)));
+        link.yaw()?;
+    }
 }
 
 fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
@@ -565,10 +606,7 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
     {
         let t = k as f64 / fps;
         if a.pace {
-            let ahead = t - started.elapsed().as_secs_f64();
-            if ahead > 0.0 {
-                std::thread::sleep(std::time::Duration::from_secs_f64(ahead));
-            }
+            pace(link, started, t)?;
         }
         let yaw = link
             .yaw()?
@@ -583,19 +621,23 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
                 if n == 0 {
                     break;
                 }
-                for w in session
-                    .audio_f32(&samples)
-                    .with_context(|| s.name().to_string())?
-                {
-                    wakes += 1;
-                    eprintln!(
-                        "wake {:.2}-{:.2} s at azimuth {:.1} deg (confidence {:.2}): {}",
-                        w.start_s,
-                        w.end_s,
-                        w.azimuth_deg,
-                        w.confidence,
-                        session.phase().name()
-                    );
+                // the frames before a NaN or infinite sample are heard before its error
+                let (good, bad) = finite_prefix(&samples, s.spec.channels);
+                for part in [good, bad].into_iter().filter(|p| !p.is_empty()) {
+                    for w in session
+                        .audio_f32(part)
+                        .with_context(|| s.name().to_string())?
+                    {
+                        wakes += 1;
+                        eprintln!(
+                            "wake {:.2}-{:.2} s at azimuth {:.1} deg (confidence {:.2}): {}",
+                            w.start_s,
+                            w.end_s,
+                            w.azimuth_deg,
+                            w.confidence,
+                            session.phase().name()
+                        );
+                    }
                 }
             }
         }
