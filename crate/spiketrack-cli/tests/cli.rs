@@ -998,28 +998,58 @@ fn thresholds_and_qcfs_levels_are_checked() {
     );
 }
 
-/// Issue items 11 and 13: a Y4M header tag that starts with a multi-byte character used to panic
-/// (exit 101); a sequence of 1x1 images used to "track" a 10x10 box at a high score. Both are
-/// errors naming the input now, in every runtime.
+/// Issue item 11: a Y4M header tag that starts with a multi-byte character used to panic (exit
+/// 101, `str::split_at(1)`); the header is read as bytes now, and any odd tag is an error naming it,
+/// in every runtime.
 #[test]
-fn damaged_y4m_headers_and_tiny_frames_are_errors() {
+fn damaged_y4m_headers_are_errors_not_panics() {
+    for rt in runtimes() {
+        for (header, needle) in [
+            (
+                &b"YUV4MPEG2 W320 H240 \xc3\xa9x"[..],
+                "`\u{e9}x` is not a tag",
+            ),
+            (b"YUV4MPEG2 W320 H240 \xe2\x82\xac", "is not a tag"),
+            (b"YUV4MPEG2 W320 H240 \xff", "is not a tag"),
+            (b"YUV4MPEG2 W\xc3\xa9 H240", "lacks a valid W (width)"),
+            (
+                b"YUV4MPEG2 W320 H240 F\xc3\xa9:1",
+                "is not two whole numbers N:D",
+            ),
+            (b"YUV4MPEG2 W320 H240 C\xc3\xa9", "is not supported"),
+        ] {
+            let mut input = header.to_vec();
+            input.extend_from_slice(b"\nFRAME\n");
+            let o = run_on(
+                rt,
+                &["track", "-", "--mode", "ann", "--init", "1,1,5,5"],
+                &input,
+            )
+            .0;
+            fails_cleanly(rt, &o, needle);
+            fails_cleanly(rt, &o, "stdin: ");
+        }
+    }
+}
+
+/// Issue item 13: a sequence of 1x1 images used to "track" a 10x10 box at a high score (the
+/// tracker's minimum box on a frame with nothing in it). Frames below 16x16 are errors naming the
+/// input now, in every runtime; 16x16 is tracked.
+#[test]
+fn frames_smaller_than_the_tracker_takes_are_errors() {
     let out = tmp("tiny-out").join("out.txt");
     for rt in runtimes() {
-        let o = run_on(
-            rt,
-            &["track", "-", "--mode", "ann", "--init", "1,1,5,5"],
-            b"YUV4MPEG2 W320 H240 \xc3\xa9x\nFRAME\n",
-        )
-        .0;
-        assert_eq!(o.status.code(), Some(1), "{rt:?}: {}", String::from_utf8_lossy(&o.stderr));
-        fails_cleanly(rt, &o, "is not a tag");
         let o = run_on(
             rt,
             &["track", "-", "--mode", "ann", "--init", "0,0,1,1"],
             b"YUV4MPEG2 W1 H1 C444\nFRAME\n\x80\x80\x80FRAME\n\x80\x80\x80",
         )
         .0;
-        fails_cleanly(rt, &o, "frame is 1x1: the tracker needs at least 16x16 pixels");
+        fails_cleanly(
+            rt,
+            &o,
+            "frame is 1x1: the tracker needs at least 16x16 pixels",
+        );
     }
     // image folders: the tracker refuses the frame, naming it
     let d = tmp("tiny-seq");
@@ -1028,17 +1058,27 @@ fn damaged_y4m_headers_and_tiny_frames_are_errors() {
             .save(d.join(format!("{i:04}.png")))
             .unwrap();
     }
-    let o = run(&track_ann(d.to_str().unwrap(), &out, &["--init", "0,0,1,1"]));
+    let o = run(&track_ann(
+        d.to_str().unwrap(),
+        &out,
+        &["--init", "0,0,1,1"],
+    ));
     fails_with(&o, "frame is 1x1: the tracker needs at least 16x16 pixels");
     fails_with(&o, "0001.png");
     // the smallest frame it takes is tracked
     let d = tmp("small-seq");
     for i in 1..=3 {
-        image::RgbImage::from_fn(16, 16, |x, y| image::Rgb([(x * 16) as u8, (y * 16) as u8, 90]))
-            .save(d.join(format!("{i:04}.png")))
-            .unwrap();
+        image::RgbImage::from_fn(16, 16, |x, y| {
+            image::Rgb([(x * 16) as u8, (y * 16) as u8, 90])
+        })
+        .save(d.join(format!("{i:04}.png")))
+        .unwrap();
     }
-    let o = run(&track_ann(d.to_str().unwrap(), &out, &["--init", "4,4,8,8"]));
+    let o = run(&track_ann(
+        d.to_str().unwrap(),
+        &out,
+        &["--init", "4,4,8,8"],
+    ));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 

@@ -244,29 +244,78 @@ fn bad_inputs_exit_1_naming_the_input() {
     }
 }
 
-/// Issue item 13: an array file with `forward_deg: 1e308` used to turn a wake into an arbitrary
-/// bearing, and NaN or infinite float samples used to be heard as silence (0 wakes, no word); both
-/// are errors naming the input now.
+/// An array file with the respeaker4 preset's microphones and `forward_deg` as given.
+fn geometry(fwd: &str) -> String {
+    let p = tmp(&format!("fwd-{fwd}.json"));
+    std::fs::write(
+        &p,
+        format!(
+            r#"{{"mics": [[0.0405, 0], [0, 0.0405], [-0.0405, 0], [0, -0.0405]], "forward_deg": {fwd}}}"#
+        ),
+    )
+    .unwrap();
+    p.to_str().unwrap().to_string()
+}
+
+/// The first wake line's field `key`.
+fn first_wake(o: &Output, key: &str) -> f64 {
+    let l = text(&o.stdout);
+    let line = l
+        .lines()
+        .next()
+        .unwrap_or_else(|| panic!("no wake: {}", text(&o.stderr)));
+    let wake: serde_json::Value = serde_json::from_str(line).unwrap();
+    wake[key].as_f64().unwrap()
+}
+
+/// Issue item 13: an array file with `forward_deg: 1e308` used to turn the wake at 83.2 degrees
+/// into a bearing of -116 (the angle wrapped); angles beyond a full turn are errors naming the file
+/// now, and a full turn either way is the same array as the preset.
 #[test]
-fn angles_beyond_a_turn_and_non_finite_samples_are_errors() {
+fn forward_angles_beyond_a_turn_are_errors() {
     let wav = clip("respeaker4_white.wav");
     let w = wav.to_str().unwrap();
-    let geometry = |fwd: &str| {
-        let p = tmp(&format!("fwd-{fwd}.json"));
-        std::fs::write(
-            &p,
-            format!(
-                r#"{{"mics": [[0.0405, 0], [0, 0.0405], [-0.0405, 0], [0, -0.0405]], "forward_deg": {fwd}}}"#
-            ),
-        )
-        .unwrap();
-        p.to_str().unwrap().to_string()
-    };
-    let bearing = |o: &Output| -> f64 {
-        let l = text(&o.stdout);
-        let wake: serde_json::Value = serde_json::from_str(l.lines().next().unwrap()).unwrap();
-        wake["bearing_deg"].as_f64().unwrap()
-    };
+    for rt in runtimes() {
+        let base = run(
+            rt,
+            &[w, "--array", "respeaker4", "--json", "--wakes-only"],
+            None,
+        );
+        assert!(base.status.success(), "{}", text(&base.stderr));
+        for fwd in ["360", "-360"] {
+            let o = run(
+                rt,
+                &[w, "--array", &geometry(fwd), "--json", "--wakes-only"],
+                None,
+            );
+            assert!(o.status.success(), "{rt:?} {fwd}: {}", text(&o.stderr));
+            let (b, b0) = (
+                first_wake(&o, "bearing_deg"),
+                first_wake(&base, "bearing_deg"),
+            );
+            assert!((b - b0).abs() < 1e-9, "{rt:?} {fwd}: {b} against {b0}");
+        }
+        for fwd in ["1e308", "361", "-1000", "-360.5"] {
+            let g = geometry(fwd);
+            let o = run(rt, &[w, "--array", &g], None);
+            let err = text(&o.stderr);
+            assert_eq!(o.status.code(), Some(1), "{rt:?} {fwd}: {err}");
+            assert!(err.contains(&format!("fwd-{fwd}.json")), "{err}");
+            assert!(
+                err.contains("forward_deg = ") && err.contains("is outside [-360, 360]"),
+                "{rt:?} {fwd}: {err}"
+            );
+            assert!(o.stdout.is_empty(), "{rt:?} {fwd}: {}", text(&o.stdout));
+        }
+    }
+}
+
+/// Issue item 13: NaN or infinite float samples used to be heard as silence (0 wakes, exit 0, no
+/// word); each is an error now naming the input, the sample frame and the channel, and what came
+/// before it is still heard (a wake decided in the same read block is printed before the error).
+#[test]
+fn non_finite_samples_are_errors_after_what_came_before() {
+    let wav = clip("respeaker4_white.wav");
     let bytes = std::fs::read(&wav).unwrap();
     let info = spiketrack::audio::parse_wav_header(&bytes).unwrap();
     let floats = |bad: Option<(usize, f32)>| -> Vec<u8> {
@@ -279,40 +328,27 @@ fn angles_beyond_a_turn_and_non_finite_samples_are_errors() {
         }
         v.iter().flat_map(|x| x.to_le_bytes()).collect()
     };
+    let args = [
+        "-",
+        "--array",
+        "respeaker4",
+        "--format",
+        "f32le",
+        "--json",
+        "--wakes-only",
+    ];
     for rt in runtimes() {
-        // a full turn either way is the same array as the preset
-        let base = run(rt, &[w, "--array", "respeaker4", "--json", "--wakes-only"], None);
-        assert!(base.status.success(), "{}", text(&base.stderr));
-        for fwd in ["360", "-360"] {
-            let o = run(rt, &[w, "--array", &geometry(fwd), "--json", "--wakes-only"], None);
-            assert!(o.status.success(), "{rt:?} {fwd}: {}", text(&o.stderr));
-            assert!((bearing(&o) - bearing(&base)).abs() < 1e-9, "{rt:?} {fwd}");
-        }
-        for fwd in ["1e308", "361", "-1000"] {
-            let g = geometry(fwd);
-            let o = run(rt, &[w, "--array", &g], None);
-            let err = text(&o.stderr);
-            assert_eq!(o.status.code(), Some(1), "{rt:?} {fwd}: {err}");
-            assert!(err.contains(&format!("fwd-{fwd}.json")), "{err}");
-            assert!(
-                err.contains("forward_deg = ") && err.contains("is outside [-360, 360]"),
-                "{rt:?} {fwd}: {err}"
-            );
-        }
-        // the float samples themselves hear the wake; one NaN or infinity is an error at its place
-        let o = run(
-            rt,
-            &["-", "--array", "respeaker4", "--format", "f32le", "--json", "--wakes-only"],
-            Some(&floats(None)),
-        );
-        assert!(o.status.success(), "{rt:?}: {}", text(&o.stderr));
-        assert!((bearing(&o) - bearing(&base)).abs() < 1.0, "{rt:?}");
-        for (bad, shown) in [(f32::NAN, "NaN"), (f32::INFINITY, "inf"), (f32::NEG_INFINITY, "-inf")] {
-            let o = run(
-                rt,
-                &["-", "--array", "respeaker4", "--format", "f32le"],
-                Some(&floats(Some((4 * 1000 + 2, bad)))),
-            );
+        // the float samples themselves hear the wake
+        let base = run(rt, &args, Some(&floats(None)));
+        assert!(base.status.success(), "{rt:?}: {}", text(&base.stderr));
+        let decided = (first_wake(&base, "decided_s") * 16000.0).round() as usize;
+        for (bad, shown) in [
+            (f32::NAN, "NaN"),
+            (f32::INFINITY, "inf"),
+            (f32::NEG_INFINITY, "-inf"),
+        ] {
+            // early, before any wake: nothing heard, the error
+            let o = run(rt, &args, Some(&floats(Some((4 * 1000 + 2, bad)))));
             let err = text(&o.stderr);
             assert_eq!(o.status.code(), Some(1), "{rt:?} {shown}: {err}");
             assert!(
@@ -321,6 +357,28 @@ fn angles_beyond_a_turn_and_non_finite_samples_are_errors() {
                 )),
                 "{rt:?}: {err}"
             );
+            assert!(o.stdout.is_empty(), "{rt:?}: {}", text(&o.stdout));
         }
+        // just after the wake was decided, in the same 4096-frame read block (a block refused
+        // whole would lose it): the wake, then the error
+        let at = (decided + 1).max(decided / 4096 * 4096 + 4096 - 16);
+        assert_eq!(
+            at / 4096,
+            decided / 4096,
+            "the clip changed: decided at {decided}"
+        );
+        let o = run(rt, &args, Some(&floats(Some((4 * at, f32::NAN)))));
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{rt:?}: {err}");
+        assert!(
+            err.contains(&format!("stdin: audio sample frame {at}, channel 0 is NaN")),
+            "{rt:?}: {err}"
+        );
+        assert_eq!(
+            text(&o.stdout),
+            text(&base.stdout),
+            "{rt:?}: the wake is kept"
+        );
+        assert!(err.contains("1 wake"), "{rt:?}: {err}");
     }
 }

@@ -465,7 +465,8 @@ fn a_gateway_that_never_answers_the_handshake_is_an_error_within_the_connect_tim
     );
     // the default bound, plus start-up: not much more
     assert!(ran < std::time::Duration::from_secs(20), "{ran:?}");
-    // a short bound is a short wait; a port where nobody listens fails at once
+    // a short bound is a short wait (a listener that never accepts: the kernel completes the TCP
+    // connection, nobody answers the handshake)
     let server = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let url = format!("ws://{}", server.local_addr().unwrap());
     let (o, killed, ran) = run_bounded(
@@ -484,7 +485,30 @@ fn a_gateway_that_never_answers_the_handshake_is_an_error_within_the_connect_tim
     );
     drop(server);
     assert!(!killed && o.status.code() == Some(1), "{}", text(&o.stderr));
-    assert!(text(&o.stderr).contains("within 300 ms"), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stderr).contains("no websocket handshake within 300 ms"),
+        "{}",
+        text(&o.stderr)
+    );
+    assert!(ran < std::time::Duration::from_secs(10), "{ran:?}");
+    // a port where nobody listens is refused at once, naming the gateway
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let url = format!("ws://127.0.0.1:{port}");
+    let (o, killed, ran) = run_bounded(
+        &["--video", "-", "--gateway", &url, "--bearing", "0"],
+        Some(&y4m(3)),
+        std::time::Duration::from_secs(40),
+    );
+    assert!(!killed && o.status.code() == Some(1), "{}", text(&o.stderr));
+    assert!(
+        text(&o.stderr).contains(&format!("cannot connect to {url}")),
+        "{}",
+        text(&o.stderr)
+    );
     assert!(ran < std::time::Duration::from_secs(10), "{ran:?}");
 }
 
@@ -498,10 +522,20 @@ fn a_gateway_that_stops_reading_ends_the_run_with_an_error_and_a_zero_last() {
     let url = format!("ws://{}", server.local_addr().unwrap());
     let (done, wait) = std::sync::mpsc::channel::<()>();
     let peer = std::thread::spawn(move || {
+        use std::io::Read;
         let (s, _) = server.accept().unwrap();
-        let mut ws = tungstenite::accept(s).unwrap();
-        // silent until the robot is gone (at most 90 s), then read what it left in the socket
+        let mut raw = tungstenite::accept(s).unwrap().into_inner();
+        // silent until the robot is gone (at most 90 s), then read what it left in the socket, to
+        // its end, without writing a byte (a pong to a closed peer could reset the connection and
+        // lose what is still unread), and decode it offline
         let _ = wait.recv_timeout(std::time::Duration::from_secs(90));
+        let mut bytes = Vec::new();
+        let _ = raw.read_to_end(&mut bytes);
+        let mut ws = tungstenite::WebSocket::from_raw_socket(
+            Replay(std::io::Cursor::new(bytes)),
+            tungstenite::protocol::Role::Server,
+            None,
+        );
         let mut got = Vec::new();
         while let Ok(m) = ws.read() {
             if let tungstenite::Message::Text(t) = m {
@@ -510,9 +544,19 @@ fn a_gateway_that_stops_reading_ends_the_run_with_an_error_and_a_zero_last() {
         }
         got
     });
+    // paced at 30 fps, the clip lasts 10 s whatever the machine's speed: well past the 2 s bound
     let frames = 300;
     let (o, killed, ran) = run_bounded(
-        &["--video", "-", "--gateway", &url, "--bearing", "0", "--json"],
+        &[
+            "--video",
+            "-",
+            "--gateway",
+            &url,
+            "--bearing",
+            "0",
+            "--json",
+            "--pace",
+        ],
         Some(&y4m(frames)),
         std::time::Duration::from_secs(80),
     );
@@ -527,9 +571,39 @@ fn a_gateway_that_stops_reading_ends_the_run_with_an_error_and_a_zero_last() {
     );
     let recs = lines(&text(&o.stdout));
     assert!(recs.len() < frames, "ran all {} frames", recs.len());
+    // the bound plus a frame or two, not the clip's 10 s (start-up and model load on top)
+    assert!(ran < std::time::Duration::from_secs(40), "{ran:?}");
     let tw = twists(&got);
-    assert!(tw.len() >= 2, "{got:?}");
+    // the opening zero, one command per frame run, and the last zero
+    assert!(
+        tw.len() >= recs.len() + 2,
+        "{} twists, {} records",
+        tw.len(),
+        recs.len()
+    );
     assert_eq!(tw.last(), Some(&(0.0, 0.0)), "the last command is a zero");
+}
+
+/// The bytes a peer received, replayed to a websocket that decodes them (what it would write back
+/// is dropped).
+#[cfg(not(target_os = "wasi"))]
+struct Replay(std::io::Cursor<Vec<u8>>);
+
+#[cfg(not(target_os = "wasi"))]
+impl std::io::Read for Replay {
+    fn read(&mut self, buf: &mut [u8]) -> std::io::Result<usize> {
+        self.0.read(buf)
+    }
+}
+
+#[cfg(not(target_os = "wasi"))]
+impl std::io::Write for Replay {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        Ok(buf.len())
+    }
+    fn flush(&mut self) -> std::io::Result<()> {
+        Ok(())
+    }
 }
 
 /// Issue item 11: a Y4M header whose tag starts with a multi-byte character used to panic (exit
@@ -560,7 +634,11 @@ fn a_damaged_y4m_header_is_an_error_and_the_robot_still_gets_its_zero() {
         assert!(err.contains("`\u{e9}x` is not a tag"), "{err}");
         assert!(!err.contains("panicked"), "{err}");
         let tw = twists(&ops_file(&ops));
-        assert_eq!(tw, [(0.0, 0.0), (0.0, 0.0)], "{rt:?}: a zero first and last");
+        assert_eq!(
+            tw,
+            [(0.0, 0.0), (0.0, 0.0)],
+            "{rt:?}: a zero first and last"
+        );
     }
 }
 
@@ -577,7 +655,15 @@ fn frame_rates_outside_the_bounds_are_errors_not_sleeps() {
     let ops = tmp("slow.jsonl");
     let o_ops = ops.to_str().unwrap();
     let (o, killed, ran) = run_bounded(
-        &["--video", "-", "--gateway", o_ops, "--bearing", "0", "--pace"],
+        &[
+            "--video",
+            "-",
+            "--gateway",
+            o_ops,
+            "--bearing",
+            "0",
+            "--pace",
+        ],
         Some(&slow),
         std::time::Duration::from_secs(60),
     );
@@ -593,7 +679,16 @@ fn frame_rates_outside_the_bounds_are_errors_not_sleeps() {
     for fps in ["0.01", "5000", "NaN"] {
         let o = run(
             Runtime::Native,
-            &["--video", "-", "--gateway", o_ops, "--bearing", "0", "--fps", fps],
+            &[
+                "--video",
+                "-",
+                "--gateway",
+                o_ops,
+                "--bearing",
+                "0",
+                "--fps",
+                fps,
+            ],
             Some(&good),
         );
         assert_eq!(o.status.code(), Some(1), "{fps}");
@@ -615,7 +710,14 @@ fn bearings_beyond_a_turn_and_tiny_videos_are_refused() {
         for rt in runtimes() {
             let o = run(
                 rt,
-                &["--video", "-", "--gateway", ops.to_str().unwrap(), "--bearing", b],
+                &[
+                    "--video",
+                    "-",
+                    "--gateway",
+                    ops.to_str().unwrap(),
+                    "--bearing",
+                    b,
+                ],
                 Some(&video),
             );
             let err = text(&o.stderr);
@@ -626,6 +728,22 @@ fn bearings_beyond_a_turn_and_tiny_videos_are_refused() {
             );
         }
     }
+    // a negative bearing is a flag value (a turn to the right), and a full turn is in bounds
+    for b in ["-90", "-360"] {
+        let o = run(
+            Runtime::Native,
+            &[
+                "--video",
+                "-",
+                "--gateway",
+                ops.to_str().unwrap(),
+                "--bearing",
+                b,
+            ],
+            Some(&video),
+        );
+        assert!(o.status.success(), "{b}: {}", text(&o.stderr));
+    }
     // a 1x1 video: nothing to track in it
     let mut tiny = b"YUV4MPEG2 W1 H1 F30:1 C444\n".to_vec();
     for _ in 0..3 {
@@ -633,11 +751,88 @@ fn bearings_beyond_a_turn_and_tiny_videos_are_refused() {
     }
     let o = run(
         Runtime::Native,
-        &["--video", "-", "--gateway", ops.to_str().unwrap(), "--init", "0,0,1,1"],
+        &[
+            "--video",
+            "-",
+            "--gateway",
+            ops.to_str().unwrap(),
+            "--init",
+            "0,0,1,1",
+        ],
         Some(&tiny),
     );
     let err = text(&o.stderr);
     assert_eq!(o.status.code(), Some(1), "{err}");
-    assert!(err.contains("frame is 1x1: the tracker needs at least 16x16"), "{err}");
+    assert!(
+        err.contains("frame is 1x1: the tracker needs at least 16x16"),
+        "{err}"
+    );
     assert_eq!(twists(&ops_file(&ops)).last(), Some(&(0.0, 0.0)));
+}
+
+/// `samples` (interleaved) as a 32-bit float WAV.
+fn float_wav(samples: &[f32], channels: u16, rate: u32) -> Vec<u8> {
+    let data = (samples.len() * 4) as u32;
+    let mut v = Vec::new();
+    v.extend_from_slice(b"RIFF");
+    v.extend_from_slice(&(36 + data).to_le_bytes());
+    v.extend_from_slice(b"WAVEfmt ");
+    v.extend_from_slice(&16u32.to_le_bytes());
+    v.extend_from_slice(&3u16.to_le_bytes()); // IEEE float
+    v.extend_from_slice(&channels.to_le_bytes());
+    v.extend_from_slice(&rate.to_le_bytes());
+    v.extend_from_slice(&(rate * channels as u32 * 4).to_le_bytes());
+    v.extend_from_slice(&(channels * 4).to_le_bytes());
+    v.extend_from_slice(&32u16.to_le_bytes());
+    v.extend_from_slice(b"data");
+    v.extend_from_slice(&data.to_le_bytes());
+    v.extend(samples.iter().flat_map(|s| s.to_le_bytes()));
+    v
+}
+
+/// Issue item 13: a NaN or infinite audio sample used to be heard as silence (the robot ran on,
+/// exit 0); it ends the run now with exit 1 naming the file, the sample frame and the channel, and
+/// the robot's last command is a zero.
+#[test]
+fn a_non_finite_audio_sample_stops_the_robot_with_an_error() {
+    let video = tmp("nan-audio.y4m");
+    std::fs::write(&video, y4m(10)).unwrap();
+    let bytes =
+        std::fs::read(repo().join("crate/spiketrack/tests/fixtures/audio/respeaker4_white.wav"))
+            .unwrap();
+    let info = spiketrack::audio::parse_wav_header(&bytes).unwrap();
+    let mut samples: Vec<f32> = bytes[info.data_offset..]
+        .chunks_exact(2)
+        .map(|b| i16::from_le_bytes([b[0], b[1]]) as f32 / 32768.0)
+        .collect();
+    // sample frame 1000 (62.5 ms: before the video's third frame), microphone 3
+    samples[4 * 1000 + 2] = f32::NAN;
+    let wav = tmp("nan-audio.wav");
+    std::fs::write(&wav, float_wav(&samples, 4, 16000)).unwrap();
+    for rt in runtimes() {
+        let ops = tmp(&format!("nan-audio-{rt:?}.jsonl"));
+        let o = run(
+            rt,
+            &[
+                "--video",
+                video.to_str().unwrap(),
+                "--audio",
+                wav.to_str().unwrap(),
+                "--array",
+                "respeaker4",
+                "--gateway",
+                ops.to_str().unwrap(),
+            ],
+            None,
+        );
+        let err = text(&o.stderr);
+        assert_eq!(o.status.code(), Some(1), "{rt:?}: {err}");
+        assert!(
+            err.contains("nan-audio.wav: audio sample frame 1000, channel 2 is NaN"),
+            "{rt:?}: {err}"
+        );
+        let tw = twists(&ops_file(&ops));
+        assert!(tw.len() >= 2, "{rt:?}: {tw:?}");
+        assert_eq!(tw.last(), Some(&(0.0, 0.0)), "{rt:?}");
+    }
 }
