@@ -482,14 +482,14 @@ impl Drop for Stop {
     }
 }
 
-/// Runs `body` on the link so that the robot gets a zero last on every way out: a drop guard
-/// ([`Stop`]) sends it after `body` returns (an error or not) or unwinds; and on a panic the panic
-/// hook sends one before the stack unwinds (so also where panics abort, as on wasm32), the panic
-/// becoming an error natively. A panic inside a link call (the link locked) leaves the hook
-/// nothing to send on; the guard still sends its zero where the panic unwinds.
+/// Runs `body` on the link so that the robot gets a zero last on every way out. A drop guard
+/// ([`Stop`]) sends it when `body` returns (an error or not; the zero's own error is returned when
+/// `body` succeeded) and, natively, when a panic unwinds out of `body`, the panic becoming an
+/// error (exit 1). The panic hook also sends one before anything unwinds, which is the zero where
+/// panics abort (wasm32). A panic inside a link call (the link locked) leaves the hook nothing to
+/// send on; the guard still sends its zero as the panic unwinds.
 fn guarded(link: Shared, body: impl FnOnce(&mut dyn Link) -> Result<()>) -> Result<()> {
     type Hook = dyn Fn(&std::panic::PanicHookInfo<'_>) + Send + Sync;
-    let mut stop = Stop(Some(link.clone()));
     let before: Arc<Hook> = Arc::from(std::panic::take_hook());
     let (hook_link, hook_before) = (link.clone(), before.clone());
     std::panic::set_hook(Box::new(move |info| {
@@ -499,9 +499,15 @@ fn guarded(link: Shared, body: impl FnOnce(&mut dyn Link) -> Result<()>) -> Resu
         hook_before(info);
     }));
     let mut inner = link;
-    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| body(&mut inner)));
+    let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        let mut stop = Stop(Some(inner.clone()));
+        let r = body(&mut inner);
+        // whatever happened, the robot stops (on a panic: in `stop`'s drop, as it unwinds)
+        let zero = stop.now();
+        r.and(zero)
+    }));
     std::panic::set_hook(Box::new(move |info| before(info)));
-    let r = r.unwrap_or_else(|p| {
+    r.unwrap_or_else(|p| {
         let what = p
             .downcast_ref::<&str>()
             .map(|s| s.to_string())
@@ -510,10 +516,7 @@ fn guarded(link: Shared, body: impl FnOnce(&mut dyn Link) -> Result<()>) -> Resu
         Err(anyhow!(
             "internal error (a panic, the robot was stopped): {what}"
         ))
-    });
-    // whatever happened, the robot stops
-    let zero = stop.now();
-    r.and(zero)
+    })
 }
 
 /// Waits until `t_s` seconds after `started` (--pace), reading the link meanwhile so that its
@@ -739,11 +742,45 @@ mod tests {
         assert!(e.contains("a panic, the robot was stopped"), "{e}");
         assert!(e.contains("a bug in the loop"), "{e}");
         // the hook's zero comes before the stack unwinds (so also where panics abort), and the
-        // final zero after
+        // drop guard's as it unwinds past `body`
         assert_eq!(
             *ops.lock().unwrap(),
             [go(), zero(), json!("unwound"), zero()]
         );
+    }
+
+    /// A link whose `send` panics on a `"boom"` operation (after recording it).
+    struct Boom(Arc<Mutex<Vec<Value>>>);
+
+    impl Link for Boom {
+        fn send(&mut self, op: &Value) -> Result<()> {
+            self.0.lock().unwrap().push(op.clone());
+            if op == &json!("boom") {
+                panic!("a bug in the link");
+            }
+            Ok(())
+        }
+        fn yaw(&mut self) -> Result<Option<(f64, std::time::Duration)>> {
+            Ok(None)
+        }
+        fn has_odometry(&self) -> bool {
+            false
+        }
+    }
+
+    #[test]
+    fn a_panic_inside_a_link_call_still_gets_the_drop_guards_zero() {
+        let _turn = SERIAL.lock().unwrap_or_else(|p| p.into_inner());
+        let ops = Arc::new(Mutex::new(Vec::new()));
+        let link: Box<dyn Link + Send> = Box::new(Boom(ops.clone()));
+        let r = guarded(Shared(Arc::new(Mutex::new(link))), |l| {
+            l.send(&go())?;
+            l.send(&json!("boom"))
+        });
+        let e = r.unwrap_err().to_string();
+        assert!(e.contains("a bug in the link"), "{e}");
+        // the hook found the link locked (the panic was inside it): only the guard's zero
+        assert_eq!(*ops.lock().unwrap(), [go(), json!("boom"), zero()]);
     }
 
     #[test]

@@ -720,7 +720,7 @@ fn event_rates_and_events_per_frame_are_bounded() {
     let d = tmp("rates-out");
     for rt in runtimes() {
         let ev = d.join(format!("{rt:?}.txt")).display().to_string();
-        let cases: [(&[&str], &[&str], f64); 4] = [
+        let cases: [(&[&str], &[&str], f64); 5] = [
             (
                 &["--leak-hz", "10000"],
                 &["--leak-hz = 10000 exceeds the limit 100"],
@@ -736,15 +736,22 @@ fn event_rates_and_events_per_frame_are_bounded() {
                 &["--shot-noise-hz = 1000 exceeds the limit 100"],
                 100.0,
             ),
-            // within the rate bound but at 0.01 fps: 1e4 leak events per pixel and frame, 4.7e8
-            // in the second frame; collecting stops at the 2^22 bound (64 MiB of events)
+            // within the rate bound but at the slowest frame rate, 0.1 fps: 1e3 leak events per
+            // pixel and frame, 4.7e7 in the second frame; collecting stops at the 2^22 bound
+            // (64 MiB of events)
             (
-                &["--leak-hz", "100", "--fps", "0.01"],
+                &["--leak-hz", "100", "--fps", "0.1"],
                 &[
                     "0002.png: DVS events in one frame interval = ",
                     "exceeds the limit 4194304",
                 ],
                 160.0,
+            ),
+            // slower than that is refused by name (harden2 item 12: frame rates are bounded)
+            (
+                &["--leak-hz", "100", "--fps", "0.01"],
+                &["--fps = 0.01 is outside [0.1, 1000]"],
+                100.0,
             ),
         ];
         for (extra, needles, mib) in cases {
