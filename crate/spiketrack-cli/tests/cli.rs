@@ -720,7 +720,7 @@ fn event_rates_and_events_per_frame_are_bounded() {
     let d = tmp("rates-out");
     for rt in runtimes() {
         let ev = d.join(format!("{rt:?}.txt")).display().to_string();
-        let cases: [(&[&str], &[&str], f64); 4] = [
+        let cases: [(&[&str], &[&str], f64); 5] = [
             (
                 &["--leak-hz", "10000"],
                 &["--leak-hz = 10000 exceeds the limit 100"],
@@ -736,15 +736,22 @@ fn event_rates_and_events_per_frame_are_bounded() {
                 &["--shot-noise-hz = 1000 exceeds the limit 100"],
                 100.0,
             ),
-            // within the rate bound but at 0.01 fps: 1e4 leak events per pixel and frame, 4.7e8
-            // in the second frame; collecting stops at the 2^22 bound (64 MiB of events)
+            // within the rate bound but at the slowest frame rate, 0.1 fps: 1e3 leak events per
+            // pixel and frame, 4.7e7 in the second frame; collecting stops at the 2^22 bound
+            // (64 MiB of events)
             (
-                &["--leak-hz", "100", "--fps", "0.01"],
+                &["--leak-hz", "100", "--fps", "0.1"],
                 &[
                     "0002.png: DVS events in one frame interval = ",
                     "exceeds the limit 4194304",
                 ],
                 160.0,
+            ),
+            // slower than that is refused by name (harden2 item 12: frame rates are bounded)
+            (
+                &["--leak-hz", "100", "--fps", "0.01"],
+                &["--fps = 0.01 is outside [0.1, 1000]"],
+                100.0,
             ),
         ];
         for (extra, needles, mib) in cases {
@@ -987,6 +994,99 @@ fn thresholds_and_qcfs_levels_are_checked() {
         &run(&["track", s, "--model", &q0, "--mode", "ann"]),
         "qcfs0.json: invalid model config: snn.qcfs_levels = 0 must be >= 1",
     );
+    // issue item 13: a count past its bound (it loaded before)
+    let qmax = model_variant(&dir, "qcfsmax", &default_model_base(), |c| {
+        c["snn"]["qcfs_levels"] = u32::MAX.into()
+    });
+    fails_cleanly(
+        Runtime::Native,
+        &run(&["track", s, "--model", &qmax, "--mode", "ann"]),
+        "qcfsmax.json: snn.qcfs_levels = 4294967295 exceeds the limit 1024",
+    );
+}
+
+/// Issue item 11: a Y4M header tag that starts with a multi-byte character used to panic (exit
+/// 101, `str::split_at(1)`); the header is read as bytes now, and any odd tag is an error naming it,
+/// in every runtime.
+#[test]
+fn damaged_y4m_headers_are_errors_not_panics() {
+    for rt in runtimes() {
+        for (header, needle) in [
+            (
+                &b"YUV4MPEG2 W320 H240 \xc3\xa9x"[..],
+                "`\u{e9}x` is not a tag",
+            ),
+            (b"YUV4MPEG2 W320 H240 \xe2\x82\xac", "is not a tag"),
+            (b"YUV4MPEG2 W320 H240 \xff", "is not a tag"),
+            (b"YUV4MPEG2 W\xc3\xa9 H240", "lacks a valid W (width)"),
+            (
+                b"YUV4MPEG2 W320 H240 F\xc3\xa9:1",
+                "is not two whole numbers N:D",
+            ),
+            (b"YUV4MPEG2 W320 H240 C\xc3\xa9", "is not supported"),
+        ] {
+            let mut input = header.to_vec();
+            input.extend_from_slice(b"\nFRAME\n");
+            let o = run_on(
+                rt,
+                &["track", "-", "--mode", "ann", "--init", "1,1,5,5"],
+                &input,
+            )
+            .0;
+            fails_cleanly(rt, &o, needle);
+            fails_cleanly(rt, &o, "stdin: ");
+        }
+    }
+}
+
+/// Issue item 13: a sequence of 1x1 images used to "track" a 10x10 box at a high score (the
+/// tracker's minimum box on a frame with nothing in it). Frames below 16x16 are errors naming the
+/// input now, in every runtime; 16x16 is tracked.
+#[test]
+fn frames_smaller_than_the_tracker_takes_are_errors() {
+    let out = tmp("tiny-out").join("out.txt");
+    for rt in runtimes() {
+        let o = run_on(
+            rt,
+            &["track", "-", "--mode", "ann", "--init", "0,0,1,1"],
+            b"YUV4MPEG2 W1 H1 C444\nFRAME\n\x80\x80\x80FRAME\n\x80\x80\x80",
+        )
+        .0;
+        fails_cleanly(
+            rt,
+            &o,
+            "frame is 1x1: the tracker needs at least 16x16 pixels",
+        );
+    }
+    // image folders: the tracker refuses the frame, naming it
+    let d = tmp("tiny-seq");
+    for i in 1..=3 {
+        image::RgbImage::from_pixel(1, 1, image::Rgb([128, 128, 128]))
+            .save(d.join(format!("{i:04}.png")))
+            .unwrap();
+    }
+    let o = run(&track_ann(
+        d.to_str().unwrap(),
+        &out,
+        &["--init", "0,0,1,1"],
+    ));
+    fails_with(&o, "frame is 1x1: the tracker needs at least 16x16 pixels");
+    fails_with(&o, "0001.png");
+    // the smallest frame it takes is tracked
+    let d = tmp("small-seq");
+    for i in 1..=3 {
+        image::RgbImage::from_fn(16, 16, |x, y| {
+            image::Rgb([(x * 16) as u8, (y * 16) as u8, 90])
+        })
+        .save(d.join(format!("{i:04}.png")))
+        .unwrap();
+    }
+    let o = run(&track_ann(
+        d.to_str().unwrap(),
+        &out,
+        &["--init", "4,4,8,8"],
+    ));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
 }
 
 /// Issue 16: a negative event time names its line; an initial box larger than the frame and

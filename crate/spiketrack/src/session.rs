@@ -504,17 +504,16 @@ impl Session {
         self.drop_target();
     }
 
-    /// The latest odometry yaw (radians, counter-clockwise; `None`: none or stale).
+    /// The latest odometry yaw (radians, counter-clockwise; `None`: none or stale). A yaw that is
+    /// not finite or beyond a full turn (`±2π`, [`crate::limits::check_angle_rad`]) counts as none.
     pub fn odometry(&mut self, yaw_rad: Option<f64>) {
-        self.yaw = yaw_rad.filter(|y| y.is_finite());
+        self.yaw = yaw_rad.filter(|&y| crate::limits::check_angle_rad("yaw", y).is_ok());
     }
 
     /// A sound to turn to, `bearing_rad` counter-clockwise from straight ahead (a wake from a
     /// listener elsewhere, or a given bearing). Taken only while listening; returns whether it was.
     pub fn wake(&mut self, bearing_rad: f64) -> Result<bool> {
-        if !bearing_rad.is_finite() {
-            return Err(Error::Config(format!("wake bearing {bearing_rad}")));
-        }
+        crate::limits::check_angle_rad("wake bearing", bearing_rad)?;
         if !matches!(self.state, State::Listening) || self.pending.is_some() {
             return Ok(false);
         }
@@ -592,7 +591,10 @@ impl Session {
     }
 
     /// Runs one frame at time `t_s` (seconds): observes, turns, detects, initialises or tracks as
-    /// the phase says, and returns its record (with the velocity command to send).
+    /// the phase says, and returns its record (with the velocity command to send). A frame below
+    /// [`crate::limits::MIN_FRAME_SIDE`] a side is refused in every phase
+    /// ([`Error::FrameTooSmall`]; the target is dropped, as on any error): nothing in it can be
+    /// detected, tracked or followed.
     pub fn frame(&mut self, frame: &Frame<'_>, t_s: f64) -> Result<FrameRecord> {
         self.frame_with_motion(frame, None, t_s)
     }
@@ -619,6 +621,7 @@ impl Session {
         map: Option<&MotionMap>,
         t_s: f64,
     ) -> Result<FrameRecord> {
+        crate::limits::check_frame_min(frame.width(), frame.height())?;
         let t0 = self.now();
         let (mode, timesteps, schedule) = self.mode_fields();
         let mut rec = FrameRecord {
