@@ -168,6 +168,15 @@ fn main() -> std::process::ExitCode {
     match run(Cli::parse()) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
+            if let Some(s) = e.downcast_ref::<robot::signals::Signalled>() {
+                // the robot loop's way out: its last zero went out (else the error says so)
+                if e.chain().count() == 1 {
+                    eprintln!("{e}: the robot was sent its last zero and the link closed");
+                } else {
+                    eprintln!("error: {e:#}");
+                }
+                return std::process::ExitCode::from(s.exit_code());
+            }
             eprintln!("error: {e:#}");
             std::process::ExitCode::FAILURE
         }

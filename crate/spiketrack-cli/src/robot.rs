@@ -91,6 +91,80 @@ pub struct RobotArgs {
     pub pursuit: crate::PursuitArgs,
 }
 
+/// The stop signals (SIGINT, SIGTERM, SIGHUP: Ctrl-C, `kill`, systemd, docker stop). Their
+/// handlers only record the first one that came (one atomic operation: async-signal-safe); the
+/// loop looks at it every frame and in its waits, stops the robot through its normal way out (the
+/// drop guard's zero last, the link closed) and the process exits with 128 + the signal's number.
+/// A later signal changes nothing, so it cannot cut the zero short. WASI has no signals.
+pub mod signals {
+    use std::sync::atomic::{AtomicI32, Ordering};
+
+    /// The first stop signal caught, 0 while none.
+    static CAUGHT: AtomicI32 = AtomicI32::new(0);
+
+    /// Installs the handlers (natively, on Unix; elsewhere there is nothing to catch).
+    pub fn install() -> anyhow::Result<()> {
+        #[cfg(unix)]
+        for sig in [libc::SIGINT, libc::SIGTERM, libc::SIGHUP] {
+            // SAFETY: the action is a single lock-free atomic compare-exchange: no allocation, no
+            // lock, no I/O, so it is async-signal-safe
+            unsafe {
+                signal_hook_registry::register(sig, move || {
+                    let _ = CAUGHT.compare_exchange(0, sig, Ordering::SeqCst, Ordering::SeqCst);
+                })
+            }
+            .map_err(|e| anyhow::anyhow!("cannot install the {} handler: {e}", name(sig)))?;
+        }
+        Ok(())
+    }
+
+    /// The stop signal caught so far.
+    pub fn caught() -> Option<Signalled> {
+        match CAUGHT.load(Ordering::SeqCst) {
+            0 => None,
+            sig => Some(Signalled(sig)),
+        }
+    }
+
+    /// The stop signal caught so far, as the error that ends the run.
+    pub fn check() -> anyhow::Result<()> {
+        caught().map_or(Ok(()), |s| Err(s.into()))
+    }
+
+    #[cfg(unix)]
+    fn name(sig: i32) -> String {
+        match sig {
+            libc::SIGINT => "SIGINT".into(),
+            libc::SIGTERM => "SIGTERM".into(),
+            libc::SIGHUP => "SIGHUP".into(),
+            n => format!("signal {n}"),
+        }
+    }
+
+    #[cfg(not(unix))]
+    fn name(sig: i32) -> String {
+        format!("signal {sig}")
+    }
+
+    /// The run was ended by a stop signal: the exit status is 128 + its number.
+    #[derive(Debug)]
+    pub struct Signalled(pub i32);
+
+    impl Signalled {
+        pub fn exit_code(&self) -> u8 {
+            (128 + self.0).clamp(0, 255) as u8
+        }
+    }
+
+    impl std::fmt::Display for Signalled {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            write!(f, "stopped by {} (exit {})", name(self.0), self.exit_code())
+        }
+    }
+
+    impl std::error::Error for Signalled {}
+}
+
 /// Where the velocity commands go and the odometry comes from.
 trait Link {
     /// Sends one rosbridge operation.
@@ -200,6 +274,7 @@ mod ws {
                 .with_context(|| format!("--gateway {url}: cannot resolve {host}"))?
             {
                 let Some(d) = left() else { break };
+                super::signals::check()?;
                 match TcpStream::connect_timeout(&addr, d) {
                     Ok(s) => {
                         stream = Some(s);
@@ -215,12 +290,16 @@ mod ws {
                 }
                 _ => bail!("cannot connect to {url}: no TCP connection within {ms} ms (--connect-timeout-ms)"),
             };
+            super::signals::check()?;
             stream.set_nodelay(true)?;
             let handshake_timeout = || {
                 anyhow!("cannot connect to {url}: no websocket handshake within {ms} ms (--connect-timeout-ms)")
             };
+            // in steps of at most 50 ms, so that a stop signal is seen while the handshake waits
             let bound = |s: &TcpStream| -> Result<()> {
+                super::signals::check()?;
                 let d = left().ok_or_else(handshake_timeout)?;
+                let d = d.min(Duration::from_millis(50));
                 s.set_read_timeout(Some(d))?;
                 s.set_write_timeout(Some(d))?;
                 Ok(())
@@ -407,10 +486,43 @@ fn open_link(a: &RobotArgs) -> Result<Box<dyn Link + Send>> {
 
 pub fn run(a: RobotArgs) -> Result<()> {
     check_args(&a)?;
-    let link = open_link(&a)?;
-    guarded(Shared(Arc::new(Mutex::new(link))), |link| {
-        run_loop(&a, link)
-    })
+    signals::install()?;
+    let link = Shared(Arc::new(Mutex::new(open_link(&a)?)));
+    watch_signals(link.clone());
+    guarded(link, |link| run_loop(&a, link))
+}
+
+/// How long the loop has to stop after a signal before [`watch_signals`] stops the robot itself.
+#[cfg(unix)]
+const STUCK: std::time::Duration = std::time::Duration::from_secs(3);
+
+/// The fallback for a loop that cannot look at the signal flag: a read of the video or the audio
+/// that blocks (a stalled `--video -` pipe; the handlers restart interrupted reads). When the loop
+/// has not ended [`STUCK`] after a signal, this thread sends the zero itself, holding the link so
+/// that nothing can follow it, closes the link and exits with the signal's status.
+fn watch_signals(link: Shared) {
+    #[cfg(unix)]
+    std::thread::spawn(move || {
+        let caught = loop {
+            if let Some(s) = signals::caught() {
+                break s;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(50));
+        };
+        std::thread::sleep(STUCK);
+        let mut l = link.lock();
+        let zero = l.send(&twist_op(Twist::default()));
+        l.close();
+        match zero {
+            Ok(()) => eprintln!(
+                "{caught}: the loop was waiting for input; the robot was sent its last zero and the link closed"
+            ),
+            Err(z) => eprintln!("error: the last zero could not be written: {z:#}: {caught}"),
+        }
+        std::process::exit(caught.exit_code().into());
+    });
+    #[cfg(not(unix))]
+    let _ = link;
 }
 
 /// What can be checked before the link opens: the numbers of the flags.
@@ -504,7 +616,13 @@ fn guarded(link: Shared, body: impl FnOnce(&mut dyn Link) -> Result<()>) -> Resu
         let r = body(&mut inner);
         // whatever happened, the robot stops (on a panic: in `stop`'s drop, as it unwinds)
         let zero = stop.now();
-        r.and(zero)
+        match (r, zero) {
+            // the run's error first; the zero's after it (a signal's exit status is kept)
+            (Err(e), Err(z)) => {
+                Err(e.context(format!("the last zero could not be written: {z:#}")))
+            }
+            (r, zero) => r.and(zero),
+        }
     }));
     std::panic::set_hook(Box::new(move |info| before(info)));
     r.unwrap_or_else(|p| {
@@ -520,9 +638,11 @@ fn guarded(link: Shared, body: impl FnOnce(&mut dyn Link) -> Result<()>) -> Resu
 }
 
 /// Waits until `t_s` seconds after `started` (--pace), reading the link meanwhile so that its
-/// liveness is watched while the frame waits (a slow frame rate is no blind spot).
+/// liveness is watched while the frame waits (a slow frame rate is no blind spot), and ends at a
+/// stop signal.
 fn pace(link: &mut dyn Link, started: std::time::Instant, t_s: f64) -> Result<()> {
     loop {
+        signals::check()?;
         let ahead = t_s - started.elapsed().as_secs_f64();
         if !(ahead.is_finite() && ahead > 0.0) {
             return Ok(());
@@ -592,6 +712,7 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
         // a turn needs the robot's yaw: give the gateway's /odom a moment to arrive
         let until = std::time::Instant::now() + std::time::Duration::from_secs(1);
         while link.yaw()?.is_none() && std::time::Instant::now() < until {
+            signals::check()?;
             std::thread::sleep(std::time::Duration::from_millis(5));
         }
         if link.yaw()?.is_none() {
@@ -607,6 +728,8 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
         .next_frame()
         .with_context(|| format!("{} frame {}", a.video, k + 1))?
     {
+        // a stop signal ends the run here (the guard's zero is the last command)
+        signals::check()?;
         let t = k as f64 / fps;
         if a.pace {
             pace(link, started, t)?;
@@ -669,6 +792,8 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
         }
         k += 1;
     }
+    // a signal that came while the last frame was read (Ctrl-C also ends an ffmpeg upstream)
+    signals::check()?;
     if k == 0 {
         return Err(anyhow!("{}: no frames", a.video));
     }

@@ -297,8 +297,22 @@ fn bad_input_stops_the_robot_and_names_the_problem() {
 /// command, the clip's frame clock) and answers every command with its /odom.
 #[cfg(not(target_os = "wasi"))]
 fn rosbridge_peer() -> (String, std::thread::JoinHandle<Vec<serde_json::Value>>) {
+    let (url, _, h) = rosbridge_peer_watched();
+    (url, h)
+}
+
+/// [`rosbridge_peer`], with what it has received so far in view while the robot runs.
+#[cfg(not(target_os = "wasi"))]
+#[allow(clippy::type_complexity)]
+fn rosbridge_peer_watched() -> (
+    String,
+    std::sync::Arc<std::sync::Mutex<Vec<serde_json::Value>>>,
+    std::thread::JoinHandle<Vec<serde_json::Value>>,
+) {
     let server = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
     let url = format!("ws://{}", server.local_addr().unwrap());
+    let seen = std::sync::Arc::new(std::sync::Mutex::new(Vec::new()));
+    let so_far = seen.clone();
     let h = std::thread::spawn(move || {
         let (s, _) = server.accept().unwrap();
         let mut ws = tungstenite::accept(s).unwrap();
@@ -311,6 +325,7 @@ fn rosbridge_peer() -> (String, std::thread::JoinHandle<Vec<serde_json::Value>>)
             };
             let v: serde_json::Value = serde_json::from_str(&m).unwrap();
             got.push(v.clone());
+            so_far.lock().unwrap().push(v.clone());
             if v["op"] == "publish" && v["topic"] == "/cmd_vel" {
                 yaw += v["msg"]["angular"]["z"].as_f64().unwrap() / 30.0;
                 let odom = serde_json::json!({"op": "publish", "topic": "/odom", "msg": {"pose": {"pose": {
@@ -327,7 +342,7 @@ fn rosbridge_peer() -> (String, std::thread::JoinHandle<Vec<serde_json::Value>>)
         got.push(serde_json::json!({"yaw": yaw}));
         got
     });
-    (url, h)
+    (url, seen, h)
 }
 
 #[cfg(not(target_os = "wasi"))]
@@ -835,4 +850,184 @@ fn a_non_finite_audio_sample_stops_the_robot_with_an_error() {
         assert!(tw.len() >= 2, "{rt:?}: {tw:?}");
         assert_eq!(tw.last(), Some(&(0.0, 0.0)), "{rt:?}");
     }
+}
+
+/// SIGTERM and SIGINT (`kill`, systemd, docker stop, Ctrl-C) used to kill the robot loop before
+/// its last zero, so the robot kept its last command; now the loop stops at the signal, the drop
+/// guard's zero is the last command the gateway gets, and the exit status is 128 + the signal's
+/// number (143, 130).
+#[cfg(unix)]
+#[test]
+fn a_stop_signal_ends_the_run_with_a_zero_last_and_128_plus_the_signal() {
+    use std::io::Read;
+    use std::process::Stdio;
+    use std::time::{Duration, Instant};
+    // paced at 30 fps, 20 s of video at the least (longer on a slow machine): the signal comes first
+    let video = tmp("signal.y4m");
+    std::fs::write(&video, y4m(600)).unwrap();
+    for (sig, name, code) in [("-TERM", "SIGTERM", 143), ("-INT", "SIGINT", 130)] {
+        let (url, seen, peer) = rosbridge_peer_watched();
+        let mut c = command(Runtime::Native);
+        c.arg("robot")
+            .args([
+                "--video",
+                video.to_str().unwrap(),
+                "--gateway",
+                &url,
+                "--bearing",
+                "0",
+                "--pace",
+            ])
+            .args([
+                "--mode",
+                "snn",
+                "--schedule",
+                "layerwise",
+                "--detector-mode",
+                "ann",
+            ])
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped());
+        let mut child = c.spawn().unwrap();
+        let mut stderr = child.stderr.take().unwrap();
+        let err = std::thread::spawn(move || {
+            let mut s = String::new();
+            let _ = stderr.read_to_string(&mut s);
+            s
+        });
+        // until the robot drives: several non-zero commands received (start-up and model load on a
+        // loaded machine: a generous bound)
+        let t0 = Instant::now();
+        let moving = |seen: &std::sync::Mutex<Vec<serde_json::Value>>| {
+            twists(&seen.lock().unwrap())
+                .iter()
+                .filter(|t| **t != (0.0, 0.0))
+                .count()
+        };
+        while moving(&seen) < 3 {
+            if t0.elapsed() > Duration::from_secs(180) || child.try_wait().unwrap().is_some() {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!("{name}: the robot never drove: {}", err.join().unwrap());
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let sent = Instant::now();
+        let k = std::process::Command::new("kill")
+            .args([sig, &child.id().to_string()])
+            .status()
+            .unwrap();
+        assert!(k.success(), "kill {sig}");
+        let status = loop {
+            if let Some(s) = child.try_wait().unwrap() {
+                break s;
+            }
+            if sent.elapsed() > Duration::from_secs(60) {
+                let _ = child.kill();
+                let _ = child.wait();
+                panic!("{name}: still running 60 s after the signal");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        };
+        let took = sent.elapsed();
+        let err = err.join().unwrap();
+        let got = peer.join().unwrap();
+        assert_eq!(status.code(), Some(code), "{name}: {status:?}: {err}");
+        // a frame or two, the zero and the close: a few seconds even on a loaded machine
+        assert!(took < Duration::from_secs(10), "{name}: {took:?}: {err}");
+        assert!(
+            err.contains(&format!("stopped by {name} (exit {code})")),
+            "{name}: {err}"
+        );
+        let tw = twists(&got);
+        assert!(tw.iter().any(|t| *t != (0.0, 0.0)), "{name}: {tw:?}");
+        assert_eq!(
+            tw.last(),
+            Some(&(0.0, 0.0)),
+            "{name}: the last command is a zero"
+        );
+    }
+}
+
+/// A stop signal while the loop waits for input (a `--video -` pipe that stalled: the read does not
+/// return, the loop cannot look at the signal): the robot still gets its zero last, within a few
+/// seconds, and the exit status is 143.
+#[cfg(unix)]
+#[test]
+fn a_stop_signal_while_the_video_pipe_stalls_still_sends_the_zero() {
+    use std::io::{Read, Write};
+    use std::process::Stdio;
+    use std::time::{Duration, Instant};
+    let (url, seen, peer) = rosbridge_peer_watched();
+    let mut c = command(Runtime::Native);
+    c.arg("robot")
+        .args(["--video", "-", "--gateway", &url, "--bearing", "0"])
+        .args([
+            "--mode",
+            "snn",
+            "--schedule",
+            "layerwise",
+            "--detector-mode",
+            "ann",
+        ])
+        .stdin(Stdio::piped())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    let mut child = c.spawn().unwrap();
+    // 20 frames, then the pipe stays open without another byte
+    let mut input = child.stdin.take().unwrap();
+    input.write_all(&y4m(20)).unwrap();
+    input.flush().unwrap();
+    let mut stderr = child.stderr.take().unwrap();
+    let err = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = stderr.read_to_string(&mut s);
+        s
+    });
+    let t0 = Instant::now();
+    // the 20 frames' commands, the robot moving: it now waits for frame 21
+    while twists(&seen.lock().unwrap()).len() < 1 + 20 {
+        if t0.elapsed() > Duration::from_secs(180) || child.try_wait().unwrap().is_some() {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!(
+                "the robot did not run its 20 frames: {}",
+                err.join().unwrap()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(twists(&seen.lock().unwrap())
+        .iter()
+        .any(|t| *t != (0.0, 0.0)));
+    let sent = Instant::now();
+    let k = std::process::Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(k.success());
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if sent.elapsed() > Duration::from_secs(60) {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("still running 60 s after SIGTERM");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    };
+    let took = sent.elapsed();
+    drop(input);
+    let err = err.join().unwrap();
+    let got = peer.join().unwrap();
+    assert_eq!(status.code(), Some(143), "{status:?}: {err}");
+    assert!(took < Duration::from_secs(15), "{took:?}: {err}");
+    assert!(err.contains("stopped by SIGTERM (exit 143)"), "{err}");
+    assert_eq!(
+        twists(&got).last(),
+        Some(&(0.0, 0.0)),
+        "the last command is a zero"
+    );
 }
