@@ -13,12 +13,30 @@ SNR = mean power of the speech image over its active part / mean power of the no
 over the array's microphones. A recording: 1.0-2.0 s of noise, the utterance, 1.0 s of noise.
 Noise-only recordings (no talker) of the same kinds measure false wakes.
 
+Directional noise (`--noises dir-band,dir-tones,dir-babble`): a second point source 60-150 degrees
+from the talker (either side) and 1.5-3 m from the arrays, playing for the whole recording (a
+television, a radio, a fan), on top of the white sensor noise at `--snr`:
+  * dir-band: Gaussian noise band-limited to 200-4000 Hz (4th-order Butterworth);
+  * dir-tones: music-like notes (a fundamental of 110-880 Hz and 4 harmonics, 0.15-0.6 s each);
+  * dir-babble: one espeak-ng talker after another from that one place (a talk show).
+Its level is `--dir-snr` dB below the speech (speech image power over its active part / the source's
+image power, both over the array's microphones). Its direction, in the array frame, is the case's
+`noise_azimuth_deg`. The noise-only recordings of these kinds hold the source and the white sensor
+noise 15 dB below it. The directional source's place and signals come from their own random stream
+(seeded by `--seed`, the RT60 and the room), so adding these kinds leaves the other cases as they were.
+
+Phrases: `--phrases commands` takes commands with commas ("robot, follow me please") instead of the
+default sentences; `--pause S` synthesises each comma-separated part alone and joins them with S
+seconds of silence (the pause inside a phrase; default: espeak-ng's own comma pause, about 0.2 s).
+
 Writes OUT/meta.json (every case with its ground truth: azimuth in the array frame, degrees
 counter-clockwise from its +x axis; the speech interval at the array, direct-path arrival included)
 and 16-bit WAVs. Fixed seed: the same command writes the same files.
 
   python tests/audio/generate.py --out target/audio-eval --rooms 20 --seed 1   # the report set (26 min on 2 cores)
   python tests/audio/generate.py --fixtures crate/spiketrack/tests/fixtures/audio   # the committed clips
+  python tests/audio/generate.py --out target/audio-dir --rooms 6 --rt60 0.3,0.5 --snr 15 --arrays respeaker4 \
+      --noises white,dir-band,dir-tones,dir-babble --dir-snr 5,10 --phrases commands --pause 0.4 --noise-minutes 2 --seed 11
 """
 import argparse
 import json
@@ -47,6 +65,16 @@ SENTENCES = [
     "come to the kitchen",
     "please turn toward my voice",
 ]
+COMMANDS = [
+    "robot, follow me please",
+    "robot, come here",
+    "hey robot, turn around",
+    "excuse me, robot, look at me",
+    "robot, over here, please",
+    "okay robot, stop there",
+    "robot, follow me",
+    "listen, robot, come to the kitchen",
+]
 VOICES = ["en-us", "en-gb", "en-us+f3", "en-gb+m3", "en-us+f4", "en-gb-scotland", "en-029+f2", "en-gb-x-rp+m5"]
 
 
@@ -59,7 +87,12 @@ def arrays():
     return {k: np.array(v, dtype=float) for k, v in a.items()}
 
 
-def say(text, voice, speed):
+def say(text, voice, speed, pause=None):
+    """espeak-ng's `text`, trimmed; with `pause`, each comma-separated part alone, `pause` s apart."""
+    if pause is not None and "," in text:
+        parts = [say(t.strip(), voice, speed) for t in text.split(",") if t.strip()]
+        gap = np.zeros(int(pause * FS))
+        return np.concatenate([x for p in parts for x in (p, gap)][:-1])
     with tempfile.TemporaryDirectory() as d:
         f = os.path.join(d, "s.wav")
         subprocess.run(["espeak-ng", "-v", voice, "-s", str(speed), "-w", f, text], check=True,
@@ -99,6 +132,31 @@ def fan_noise(rng, seconds):
     return x
 
 
+def band_noise(rng, seconds):
+    b, a = sps.butter(4, [200 / (FS / 2), 4000 / (FS / 2)], btype="band")
+    return sps.lfilter(b, a, rng.standard_normal(int(seconds * FS)))
+
+
+def tones(rng, seconds):
+    """Music-like: notes of 0.15-0.6 s, a fundamental of 110-880 Hz with 4 decaying harmonics."""
+    n, out = int(seconds * FS), []
+    while sum(len(o) for o in out) < n:
+        m = int(rng.uniform(0.15, 0.6) * FS)
+        t = np.arange(m) / FS
+        f0 = 110 * 2 ** rng.uniform(0, 3)
+        env = np.minimum(1, t / 0.01) * np.exp(-t / rng.uniform(0.2, 1.0))
+        out.append(env * sum(0.6 ** h * np.sin(2 * np.pi * (h + 1) * f0 * t + rng.uniform(0, 6.3)) for h in range(5)))
+    return np.concatenate(out)[:n] + 0.01 * rng.standard_normal(n)
+
+
+def directional_signal(rng, kind, seconds):
+    if kind == "dir-band":
+        return band_noise(rng, seconds)
+    if kind == "dir-tones":
+        return tones(rng, seconds)
+    return babble_track(rng, seconds, None)
+
+
 def place(rng, room, centre, margin=0.4):
     while True:
         p = np.array([rng.uniform(margin, room[0] - margin), rng.uniform(margin, room[1] - margin),
@@ -110,7 +168,7 @@ def place(rng, room, centre, margin=0.4):
 class Room:
     """One shoebox with the arrays at `centre` and the RIRs of its sources to all microphones."""
 
-    def __init__(self, rng, rt60, talker_az, talker_dist):
+    def __init__(self, rng, rt60, talker_az, talker_dist, drng=None):
         arr = arrays()
         while True:
             dim = np.array([rng.uniform(4, 8), rng.uniform(3.5, 6), rng.uniform(2.5, 3.2)])
@@ -136,6 +194,17 @@ class Room:
         for k in range(4):
             self.sources.append((f"babble{k}", place(rng, dim, centre)))
         self.sources.append(("fan", place(rng, dim, centre)))
+        self.noise_az = None
+        if drng is not None:
+            # the directional source: 60-150 degrees from the talker, 1.5-3 m away, inside the room
+            for _ in range(1000):
+                az = (talker_az if talker_az is not None else 0.0) + drng.choice([-1, 1]) * drng.uniform(60, 150)
+                d = drng.uniform(1.5, 3.0)
+                p = centre + [d * np.cos(np.radians(az)), d * np.sin(np.radians(az)), drng.uniform(0.0, 0.5)]
+                if 0.3 < p[0] < dim[0] - 0.3 and 0.3 < p[1] < dim[1] - 0.3:
+                    break
+            self.noise_az = float((az + 180) % 360 - 180)
+            self.sources.append(("directional", p))
         for _, p in self.sources:
             self.room.add_source(p)
         self.room.compute_rir()
@@ -168,34 +237,51 @@ def speech_cases(rng, args, out_dir):
             az = float(rng.uniform(-180, 180))
             dist = float(rng.uniform(1, 4))
             voice = VOICES[rng.integers(len(VOICES))]
-            text = SENTENCES[rng.integers(len(SENTENCES))]
-            speech = say(text, voice, int(rng.integers(140, 190)))
+            phrases = COMMANDS if args.phrases == "commands" else SENTENCES
+            text = phrases[rng.integers(len(phrases))]
+            speech = say(text, voice, int(rng.integers(140, 190)), args.pause)
             lead = rng.uniform(1.0, 2.0)
             n = int(lead * FS) + len(speech) + FS
-            room = Room(rng, rt60, az, dist)
+            dirs = [k for k in args.noises if k.startswith("dir-")]
+            drng = np.random.default_rng([args.seed, int(round(rt60 * 100)), r]) if dirs else None
+            room = Room(rng, rt60, az, dist, drng)
             sig = np.zeros(n)
             sig[int(lead * FS): int(lead * FS) + len(speech)] = speech
             talker = room.image("talker", sig, n)
-            babble = sum(room.image(f"babble{k}", babble_track(rng, n / FS + 0.5, voice)[:n], n) for k in range(4))
-            fan = room.image("fan", fan_noise(rng, n / FS), n)
+            babble = fan = None
+            if "babble" in args.noises:
+                babble = sum(room.image(f"babble{k}", babble_track(rng, n / FS + 0.5, voice)[:n], n) for k in range(4))
+            if "fan" in args.noises:
+                fan = room.image("fan", fan_noise(rng, n / FS), n)
             white = rng.standard_normal(talker.shape)
+            directional = {k: room.image("directional", directional_signal(drng, k, n / FS + 0.5)[:n], n) for k in dirs}
             for name, sl in room.slices.items():
                 if args.arrays and name not in args.arrays:
                     continue
                 d0 = room.direct_delay("talker", sl.start)
                 on = (int(lead * FS) + d0, int(lead * FS) + d0 + len(speech))
                 p_s = np.mean(talker[sl, on[0]:on[1]] ** 2)
-                for noise_name, noise in [("white", white), ("babble", babble), ("fan", fan)]:
+                kinds = [(k, v) for k, v in [("white", white), ("babble", babble), ("fan", fan)] if k in args.noises]
+                for noise_name, noise in kinds + [(k, white) for k in dirs]:
                     p_n = np.mean(noise[sl] ** 2)
                     for snr in args.snr:
-                        x = talker[sl] + noise[sl] * np.sqrt(p_s / p_n * 10 ** (-snr / 10))
-                        x *= 0.3 / np.max(np.abs(x))
-                        cid = f"{name}_rt{rt60:.1f}_{noise_name}_snr{snr:g}_r{r:03d}"
-                        f = f"cases/{cid}.wav"
-                        write(os.path.join(out_dir, f), x)
-                        cases.append({"id": cid, "array": name, "rt60": rt60, "noise": noise_name, "snr_db": snr,
-                                      "file": f, "azimuth_deg": az, "distance_m": dist, "voice": voice, "text": text,
-                                      "speech_s": [on[0] / FS, on[1] / FS], "seconds": n / FS})
+                        base = talker[sl] + noise[sl] * np.sqrt(p_s / p_n * 10 ** (-snr / 10))
+                        for dsnr in (args.dir_snr if noise_name.startswith("dir-") else [None]):
+                            x = base.copy()
+                            extra = {}
+                            cid = f"{name}_rt{rt60:.1f}_{noise_name}_snr{snr:g}_r{r:03d}"
+                            if dsnr is not None:
+                                dn = directional[noise_name][sl]
+                                x += dn * np.sqrt(p_s / np.mean(dn ** 2) * 10 ** (-dsnr / 10))
+                                extra = {"dir_snr_db": dsnr, "noise_azimuth_deg": room.noise_az}
+                                cid += f"_d{dsnr:g}"
+                            x *= 0.3 / np.max(np.abs(x))
+                            f = f"cases/{cid}.wav"
+                            write(os.path.join(out_dir, f), x)
+                            cases.append({"id": cid, "array": name, "rt60": rt60, "noise": noise_name, "snr_db": snr,
+                                          "file": f, "azimuth_deg": az, "distance_m": dist, "voice": voice,
+                                          "text": text, "speech_s": [on[0] / FS, on[1] / FS], "seconds": n / FS,
+                                          **extra})
             print(f"rt60 {rt60} room {r + 1}/{args.rooms}: {text!r} by {voice} at {az:.1f} deg, {dist:.2f} m", flush=True)
     return cases
 
@@ -203,14 +289,21 @@ def speech_cases(rng, args, out_dir):
 def noise_cases(rng, args, out_dir):
     cases = []
     secs = args.noise_minutes * 60
+    dirs = [k for k in args.noises if k.startswith("dir-")]
     for rt60 in args.rt60:
-        room = Room(rng, rt60, None, None)
+        drng = np.random.default_rng([args.seed, int(round(rt60 * 100)), 9999]) if dirs else None
+        room = Room(rng, rt60, None, None, drng)
         n = int(secs * FS)
-        parts = {
-            "white": rng.standard_normal((len(room.room.rir), n)),
-            "babble": sum(room.image(f"babble{k}", babble_track(rng, secs, None), n) for k in range(4)),
-            "fan": room.image("fan", fan_noise(rng, secs), n),
+        makers = {
+            "white": lambda: rng.standard_normal((len(room.room.rir), n)),
+            "babble": lambda: sum(room.image(f"babble{k}", babble_track(rng, secs, None), n) for k in range(4)),
+            "fan": lambda: room.image("fan", fan_noise(rng, secs), n),
         }
+        parts = {k: f() for k, f in makers.items() if k in args.noises}
+        for k in dirs:
+            d = room.image("directional", directional_signal(drng, k, secs), n)
+            w = drng.standard_normal(d.shape)
+            parts[k] = d + w * np.sqrt(np.mean(d ** 2) / np.mean(w ** 2) * 10 ** (-15 / 10))
         for name, sl in room.slices.items():
             if args.arrays and name not in args.arrays:
                 continue
@@ -218,7 +311,8 @@ def noise_cases(rng, args, out_dir):
                 x = x[sl] * (0.1 / np.max(np.abs(x[sl])))
                 f = f"noise/{name}_rt{rt60:.1f}_{noise_name}.wav"
                 write(os.path.join(out_dir, f), x)
-                cases.append({"array": name, "rt60": rt60, "noise": noise_name, "file": f, "seconds": secs})
+                cases.append({"array": name, "rt60": rt60, "noise": noise_name, "file": f, "seconds": secs,
+                              **({"noise_azimuth_deg": room.noise_az} if noise_name.startswith("dir-") else {})})
         print(f"noise-only rt60 {rt60}: {secs:.0f} s", flush=True)
     return cases
 
@@ -292,6 +386,12 @@ def main():
     ap.add_argument("--arrays", type=lambda s: s.split(","), default=None)
     ap.add_argument("--noise-minutes", type=float, default=4.0, help="noise-only minutes per RT60 and noise type")
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--noises", type=lambda s: s.split(","), default=["white", "babble", "fan"],
+                    help="noise kinds: white, babble, fan, dir-band, dir-tones, dir-babble")
+    ap.add_argument("--dir-snr", type=lambda s: [float(v) for v in s.split(",")], default=[5.0, 10.0],
+                    help="dB of the directional source below the speech")
+    ap.add_argument("--phrases", choices=["sentences", "commands"], default="sentences")
+    ap.add_argument("--pause", type=float, default=None, help="seconds of silence at each comma (default: espeak-ng's)")
     ap.add_argument("--fixtures", help="write the committed test clips here instead")
     args = ap.parse_args()
     if args.fixtures:

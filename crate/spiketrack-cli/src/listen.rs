@@ -5,7 +5,7 @@
 use crate::source::read_some;
 use anyhow::{anyhow, bail, Context, Result};
 use spiketrack::audio::{
-    parse_wav_header, Heard, ListenConfig, Listener, MicArray, PcmSpec, SampleFormat, Wake,
+    parse_wav_header, Heard, ListenConfig, Listener, MicArray, PcmSpec, Piece, SampleFormat, Wake,
 };
 use std::io::{Read, Write};
 use std::path::PathBuf;
@@ -44,6 +44,10 @@ pub struct ListenArgs {
     /// With --json: wake lines only.
     #[arg(long)]
     wakes_only: bool,
+    /// With --json: also one line per piece (a detector event; an utterance's words split by
+    /// pauses are several pieces and one wake), `{"event":"piece",...}`, even with --wakes-only.
+    #[arg(long)]
+    pieces: bool,
     /// Listener settings as JSON (`audio::ListenConfig`: frame_s, hop_s, band_hz, vad {...}, srp {...});
     /// unset fields keep their defaults.
     #[arg(long)]
@@ -237,7 +241,8 @@ pub fn run(a: ListenArgs) -> Result<()> {
             Ok(_) => {}
             Err(e) => break Err(e),
         }
-        for h in listener.push_f32(&samples).with_context(|| name.clone())? {
+        let heard = listener.push_f32(&samples).with_context(|| name.clone())?;
+        for h in heard {
             match h {
                 Heard::Frame(f) if a.json && !a.wakes_only => writeln!(
                     out,
@@ -245,6 +250,8 @@ pub fn run(a: ListenArgs) -> Result<()> {
                     f.t_s, f.level_db, f.floor_db, f.voiced, f.azimuth_deg, f.coherence
                 )?,
                 Heard::Frame(_) => {}
+                Heard::Piece(p) if a.json && a.pieces => print_piece(&mut out, &p, &array)?,
+                Heard::Piece(_) => {}
                 Heard::Wake(w) => {
                     wakes += 1;
                     print_wake(&mut out, &w, &array, a.json)?;
@@ -253,6 +260,15 @@ pub fn run(a: ListenArgs) -> Result<()> {
             }
         }
     };
+    // the end of the stream closes the open utterance
+    if result.is_ok() {
+        for h in listener.finish() {
+            if let Heard::Wake(w) = h {
+                wakes += 1;
+                print_wake(&mut out, &w, &array, a.json)?;
+            }
+        }
+    }
     out.flush()?;
     eprintln!(
         "listened to {:.2} s of {}-channel audio at {} Hz ({}): {wakes} wake{}",
@@ -270,8 +286,8 @@ fn print_wake(out: &mut impl Write, w: &Wake, array: &MicArray, json: bool) -> R
     if json {
         writeln!(
             out,
-            "{{\"event\":\"wake\",\"azimuth_deg\":{:.1},\"bearing_deg\":{:.1},\"confidence\":{:.3},\"start_s\":{:.3},\"end_s\":{:.3},\"decided_s\":{:.3},\"frames\":{}}}",
-            w.azimuth_deg, bearing, w.confidence, w.start_s, w.end_s, w.decided_s, w.frames
+            "{{\"event\":\"wake\",\"azimuth_deg\":{:.1},\"bearing_deg\":{:.1},\"confidence\":{:.3},\"start_s\":{:.3},\"end_s\":{:.3},\"decided_s\":{:.3},\"frames\":{},\"pieces\":{},\"noise_share\":{:.3}}}",
+            w.azimuth_deg, bearing, w.confidence, w.start_s, w.end_s, w.decided_s, w.frames, w.pieces, w.noise_share
         )?;
     } else {
         writeln!(
@@ -280,6 +296,24 @@ fn print_wake(out: &mut impl Write, w: &Wake, array: &MicArray, json: bool) -> R
             w.start_s, w.end_s, w.azimuth_deg, bearing, w.confidence
         )?;
     }
+    Ok(())
+}
+
+fn print_piece(out: &mut impl Write, p: &Piece, array: &MicArray) -> Result<()> {
+    writeln!(
+        out,
+        "{{\"event\":\"piece\",\"azimuth_deg\":{:.1},\"bearing_deg\":{:.1},\"confidence\":{:.3},\"start_s\":{:.3},\"end_s\":{:.3},\"decided_s\":{:.3},\"frames\":{},\"speech\":{},\"noise_share\":{:.3},\"refractory\":{}}}",
+        p.azimuth_deg,
+        array.bearing_deg(p.azimuth_deg),
+        p.confidence,
+        p.start_s,
+        p.end_s,
+        p.decided_s,
+        p.frames,
+        p.speech,
+        p.noise_share,
+        p.refractory
+    )?;
     Ok(())
 }
 

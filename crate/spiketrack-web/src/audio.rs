@@ -94,6 +94,7 @@ impl WebListener {
                     u.azimuth_deg = f.azimuth_deg;
                     u.coherence = f.coherence;
                 }
+                Heard::Piece(_) => {}
                 Heard::Wake(w) => {
                     u.wake = true;
                     u.wake_azimuth_deg = w.azimuth_deg;

@@ -92,6 +92,7 @@ fn listen(c: &Clip, blocks: &[usize]) -> Vec<Heard> {
         at += n;
         k += 1;
     }
+    out.extend(l.finish());
     out
 }
 
@@ -131,7 +132,7 @@ fn each_clip_wakes_once_from_the_talkers_direction() {
         let (s0, s1) = (speech[0].as_f64().unwrap(), speech[1].as_f64().unwrap());
         assert!((w.start_s - s0).abs() < 0.15, "{name}: start {w:?} vs {s0}");
         assert!(
-            w.end_s > s1 - 0.2 && w.decided_s < s1 + 0.3,
+            w.end_s > s1 - 0.2 && w.decided_s < s1 + 0.9,
             "{name}: {w:?} vs end {s1}"
         );
         assert!(w.confidence > 0.2 && w.confidence <= 1.0);

@@ -90,5 +90,11 @@ pub fn listen(array: &MicArray, samples: &[f32]) -> Vec<Wake> {
             }
         }
     }
+    // the end of the clip closes the utterance
+    for h in l.finish() {
+        if let Heard::Wake(w) = h {
+            wakes.push(w);
+        }
+    }
     wakes
 }

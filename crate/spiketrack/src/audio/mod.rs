@@ -14,22 +14,30 @@
 //!    bin's power, `N_k` its noise power learnt while nothing is voiced), so noisy bins count less
 //!    in the phase transform (an SNR-weighted GCC-PHAT; [`ListenConfig::snr_weighting`]);
 //! 5. computes the steered response over the azimuth grid ([`srp_phat`], all pairs' GCC-PHAT);
+//!    Before that, with [`ListenConfig::noise_field`], the bins where the frame looks like the
+//!    learnt directional noise are masked ([`noise`]: the spatial covariance of the frames the
+//!    detector calls noise, per bin);
 //! 6. pools the responses over an event (a frame whose response at the event's direction is below
-//!    a quarter of the pooled one does not keep the event going: [`ListenConfig::direction_gate`])
-//!    and, when the detector takes it as speech, reports one [`Wake`] ([`wake`]).
+//!    a quarter of the pooled one does not keep the event going: [`ListenConfig::direction_gate`]);
+//!    each event is a [`Piece`];
+//! 7. joins the pieces split by pauses shorter than [`ListenConfig::utterance_gap_s`] into one
+//!    utterance and reports one [`Wake`] for it, decided once the gap has passed ([`utterance`]).
 //!
 //! Conventions: azimuth in degrees counter-clockwise from the array's +x axis ([`array`]); 2-mic
 //! (linear) arrays report the front half-plane only; times are seconds from the first sample.
 pub mod array;
 pub mod gcc_phat;
+pub mod noise;
 pub mod pcm;
 pub mod srp_phat;
+pub mod utterance;
 pub mod vad;
 pub mod wake;
 
 pub use array::MicArray;
 pub use pcm::{parse_wav_header, wav_header, PcmSpec, SampleFormat, WavInfo};
 pub use srp_phat::{AzimuthGrid, Srp, SrpConfig};
+pub use utterance::Piece;
 pub use vad::{Vad, VadConfig, VadState};
 pub use wake::Wake;
 
@@ -65,6 +73,18 @@ pub struct ListenConfig {
     /// 90th-percentile delay to the wake at 10 dB SNR from 128 to 119 ms without losing a wake;
     /// 0.5 cut it more at 20-30 dB but lost a tenth of the wakes at 10 dB.
     pub direction_gate: f32,
+    /// Longest pause inside one utterance, seconds (0.6): pieces split by shorter pauses give one
+    /// wake, decided this long after the last voiced frame ([`utterance`]).
+    pub utterance_gap_s: f64,
+    /// Seconds after a wake's decision during which new pieces are dropped (1.0: the robot turns).
+    pub refractory_s: f64,
+    /// Learn the noise's spatial covariance and mask the bins that look like it ([`noise`]).
+    pub noise_field: bool,
+    /// Time constant of the noise field, seconds (2).
+    pub noise_field_s: f64,
+    /// Largest pooled noise share that still wakes (0.6); above it the utterance is taken for the
+    /// directional noise itself.
+    pub noise_reject: f32,
     /// Direction search.
     pub srp: SrpConfig,
     /// Detector.
@@ -81,6 +101,11 @@ impl Default for ListenConfig {
             noise_psd_s: 1.0,
             direction_gate: 0.25,
             min_voiced_s: 0.2,
+            utterance_gap_s: 0.6,
+            refractory_s: 1.0,
+            noise_field: true,
+            noise_field_s: 2.0,
+            noise_reject: 0.6,
             srp: SrpConfig::default(),
             vad: VadConfig::default(),
         }
@@ -101,17 +126,27 @@ impl ListenConfig {
             && self.noise_psd_s > 0.0
             && (0.0..=1.0).contains(&self.direction_gate)
             && self.min_voiced_s.is_finite()
-            && self.min_voiced_s >= 0.0;
+            && self.min_voiced_s >= 0.0
+            && (0.0..=10.0).contains(&self.utterance_gap_s)
+            && (0.0..=60.0).contains(&self.refractory_s)
+            && self.noise_field_s.is_finite()
+            && self.noise_field_s > 0.0
+            && (0.0..=1.0).contains(&self.noise_reject);
         if !ok {
             return Err(Error::Config(format!(
                 "listener settings out of range: frame {} s, hop {} s, band {:?} Hz, noise {} s, \
-                 direction gate {}, min voiced {} s",
+                 direction gate {}, min voiced {} s, utterance gap {} s, refractory {} s, \
+                 noise field {} s, noise reject {}",
                 self.frame_s,
                 self.hop_s,
                 self.band_hz,
                 self.noise_psd_s,
                 self.direction_gate,
-                self.min_voiced_s
+                self.min_voiced_s,
+                self.utterance_gap_s,
+                self.refractory_s,
+                self.noise_field_s,
+                self.noise_reject
             )));
         }
         self.srp.validate()?;
@@ -143,7 +178,9 @@ pub struct FrameReport {
 pub enum Heard {
     /// An analysis frame.
     Frame(FrameReport),
-    /// A wake (after the frame that closed its event).
+    /// A detector event (after the frame that ended it).
+    Piece(Piece),
+    /// A wake (after the frame that closed its utterance).
     Wake(Wake),
 }
 
@@ -170,10 +207,14 @@ pub struct Listener {
     map: Vec<f32>,
     vad: Vad,
     pool: Pool,
+    field: Option<NoiseField>,
+    group: Grouper,
     frames_done: u64,
     converted: Vec<f32>,
 }
 
+use noise::NoiseField;
+use utterance::{Closed, GroupConfig, Grouper};
 use wake::Pool;
 
 impl std::fmt::Debug for Listener {
@@ -235,6 +276,18 @@ impl Listener {
         let srp = Srp::new(&array, spec.rate, n_fft, bins.clone(), &cfg.srp)?;
         let vad = Vad::new(cfg.vad.clone(), hop as f64 / rate, frame as f64 / rate)?;
         let grid_len = srp.grid().len;
+        let hop_s = hop as f64 / rate;
+        let frames_of = |s: f64| (s / hop_s).round().max(0.0) as u64;
+        let group = Grouper::new(GroupConfig {
+            gap: frames_of(cfg.utterance_gap_s),
+            refractory: frames_of(cfg.refractory_s),
+            max_frames: frames_of(cfg.vad.max_duration_s),
+            min_voiced: (cfg.min_voiced_s / hop_s - 1e-9).ceil().max(0.0) as u32,
+            noise_reject: cfg.noise_reject,
+        });
+        let field = cfg
+            .noise_field
+            .then(|| NoiseField::new(spec.channels, bins.len()));
         Ok(Listener {
             level_scale: 2.0 / (n_fft as f64 * wsum),
             scratch: fft.make_input_vec(),
@@ -246,6 +299,8 @@ impl Listener {
             noise: None,
             map: vec![0.0; grid_len],
             pool: Pool::default(),
+            field,
+            group,
             frames_done: 0,
             converted: Vec::new(),
             cfg,
@@ -361,7 +416,17 @@ impl Listener {
                 self.weights.clear();
             }
         }
-        self.srp.map(&self.spectra, &self.weights, &mut self.map);
+        // the learnt directional noise out of the weights (its share of them pooled with the frame)
+        let share = match &self.field {
+            Some(field) => field.mask(&self.spectra, bins.clone(), &mut self.weights),
+            None => 0.0,
+        };
+        if share > 0.0 && self.weights.iter().sum::<f32>() < 1e-3 {
+            // everything looked like the noise: no direction from this frame
+            self.map.iter_mut().for_each(|v| *v = 0.0);
+        } else {
+            self.srp.map(&self.spectra, &self.weights, &mut self.map);
+        }
         // a frame continues an event only if its sound comes from the event's direction (once a
         // few frames have set it): its response there is at least `direction_gate` of the pooled one
         let consistent = match self.pool.best() {
@@ -379,13 +444,14 @@ impl Listener {
             for (n, p) in noise.iter_mut().zip(&self.power) {
                 *n += a * (p - *n);
             }
+            if let Some(field) = self.field.as_mut() {
+                let a = (1.0 - (-hop_s / self.cfg.noise_field_s).exp()) as f32;
+                field.learn(&self.spectra, bins.clone(), a);
+            }
         }
         let (azimuth_deg, coherence) = self.srp.grid().peak(&self.map).unwrap_or((0.0, 0.0));
         let f = self.frames_done;
         self.frames_done += 1;
-        let t_end = |frame: u64| {
-            (frame as f64 * self.hop as f64 + self.frame as f64) / self.spec.rate as f64
-        };
         // a merged event's pool goes on over its gap, but the gap's frames are not pooled
         let in_event = matches!(step.state, VadState::Onset { .. } | VadState::Active { .. });
         match step.edge {
@@ -395,10 +461,10 @@ impl Listener {
         }
         if in_event && step.voiced {
             let w = wake::frame_weight(level - step.floor_db, self.cfg.vad.offset_db);
-            self.pool.add(&self.map, w);
+            self.pool.add_masked(&self.map, w, share);
         }
         heard.push(Heard::Frame(FrameReport {
-            t_s: t_end(f),
+            t_s: self.t_end(f),
             level_db: level as f32,
             floor_db: step.floor_db as f32,
             voiced: step.voiced,
@@ -407,22 +473,66 @@ impl Listener {
             coherence,
         }));
         if let vad::VadEdge::Ended { start, end, speech } = step.edge {
-            let voiced_s = self.pool.frames() as f64 * hop_s;
-            if speech && voiced_s >= self.cfg.min_voiced_s {
+            // an event longer than the longest is a change of the noise, not a piece
+            if self.vad.span_s(start, end) <= self.cfg.vad.max_duration_s {
+                let (closed, kept) = self.group.piece(start, end, &self.pool, speech, f);
+                if let Some(c) = closed {
+                    self.report(&c, f, heard);
+                }
                 if let Some((az, conf)) = self.pool.peak(self.srp.grid()) {
-                    heard.push(Heard::Wake(Wake {
+                    heard.push(Heard::Piece(Piece {
                         azimuth_deg: az,
                         confidence: conf,
-                        start_s: start as f64 * self.hop as f64 / self.spec.rate as f64,
-                        end_s: t_end(end),
-                        decided_s: t_end(f),
+                        start_s: self.t_start(start),
+                        end_s: self.t_end(end),
+                        decided_s: self.t_end(f),
                         frames: self.pool.frames(),
+                        speech,
+                        noise_share: self.pool.noise_share(),
+                        refractory: !kept,
                     }));
                 }
             }
             self.pool.clear();
         }
+        let busy = match step.state {
+            VadState::Onset { start, .. }
+            | VadState::Active { start, .. }
+            | VadState::Gap { start, .. } => Some(start),
+            _ => None,
+        };
+        if let Some(c) = self.group.tick(f, busy) {
+            self.report(&c, f, heard);
+        }
         Ok(())
+    }
+
+    /// Start of frame `f`, seconds.
+    fn t_start(&self, f: u64) -> f64 {
+        f as f64 * self.hop as f64 / self.spec.rate as f64
+    }
+
+    /// End of frame `f`, seconds.
+    fn t_end(&self, f: u64) -> f64 {
+        (f as f64 * self.hop as f64 + self.frame as f64) / self.spec.rate as f64
+    }
+
+    fn report(&self, c: &Closed, now: u64, heard: &mut Vec<Heard>) {
+        let grid = self.srp.grid();
+        if let Some(w) = c.wake(grid, |f| self.t_start(f), |f| self.t_end(f), now) {
+            heard.push(Heard::Wake(w));
+        }
+    }
+
+    /// The end of the stream: closes the open utterance (its wake, if it wakes, is decided at the
+    /// last frame analysed).
+    pub fn finish(&mut self) -> Vec<Heard> {
+        let mut heard = Vec::new();
+        let now = self.frames_done.saturating_sub(1);
+        if let Some(c) = self.group.close(now) {
+            self.report(&c, now, &mut heard);
+        }
+        heard
     }
 }
 
@@ -489,9 +599,9 @@ mod tests {
             let x = scene(
                 &a,
                 16000,
-                4.0,
+                5.5,
                 az,
-                &[(1.0, 1.8), (2.5, 2.6), (3.0, 3.6)],
+                &[(1.0, 1.8), (2.6, 2.7), (3.6, 4.2)],
                 10.0,
                 5,
             );
@@ -507,7 +617,7 @@ mod tests {
             }
             // the 0.1 s burst is too short to be speech
             assert_eq!(wakes.len(), 2, "{name}: {wakes:?}");
-            for (w, (s, e)) in wakes.iter().zip([(1.0, 1.8), (3.0, 3.6)]) {
+            for (w, (s, e)) in wakes.iter().zip([(1.0, 1.8), (3.6, 4.2)]) {
                 assert!(
                     array::wrap_deg(w.azimuth_deg - az).abs() < 3.0,
                     "{name}: {w:?}"
@@ -517,7 +627,9 @@ mod tests {
                     (w.start_s - s).abs() < 0.05 && (w.end_s - e).abs() < 0.05,
                     "{w:?}"
                 );
-                assert!(w.decided_s - e < 0.15, "{w:?}");
+                // decided one utterance gap (0.6 s) and a frame after the end
+                assert!(w.decided_s - e < 0.7 && w.decided_s - e > 0.55, "{w:?}");
+                assert_eq!(w.pieces, 1);
             }
         }
     }
@@ -563,6 +675,115 @@ mod tests {
             ..ListenConfig::default()
         };
         assert!(Listener::new(a, spec, bad).is_err());
+    }
+
+    /// Interleaved samples of plane waves: `(azimuth, rms, seed, sines, on)` each a sum of `sines`
+    /// random tones in 300-3500 Hz switched on in the `on` intervals (empty: always), plus white
+    /// sensor noise of standard deviation `sensor`.
+    fn sources(
+        array: &MicArray,
+        secs: f64,
+        srcs: &[(f64, f64, u64, usize, &[(f64, f64)])],
+        sensor: f64,
+    ) -> Vec<f32> {
+        let rate = 16000.0;
+        let n = (secs * rate) as usize;
+        let mut r = crate::motion::rng::SplitMix64::new(99);
+        let tau = std::f64::consts::TAU;
+        let parts: Vec<(Vec<(f64, f64)>, Vec<f64>, f64, &[(f64, f64)])> = srcs
+            .iter()
+            .map(|&(az, rms, seed, k, on)| {
+                let mut q = crate::motion::rng::SplitMix64::new(seed);
+                let comps = (0..k)
+                    .map(|_| (300.0 + 3200.0 * q.uniform(), tau * q.uniform()))
+                    .collect();
+                let t0 = f64::to_radians(az);
+                let d = array
+                    .mics
+                    .iter()
+                    .map(|p| -(p[0] * t0.cos() + p[1] * t0.sin()) / 343.0)
+                    .collect();
+                (comps, d, rms / (k as f64 / 2.0).sqrt(), on)
+            })
+            .collect();
+        let mut out = Vec::with_capacity(n * array.mics.len());
+        for i in 0..n {
+            for m in 0..array.mics.len() {
+                let mut v = sensor * r.normal();
+                for (comps, d, g, on) in &parts {
+                    let t = i as f64 / rate - d[m];
+                    if on.is_empty() || on.iter().any(|&(a, b)| t >= a && t < b) {
+                        v += g * comps
+                            .iter()
+                            .map(|(f, p)| (tau * f * t + p).sin())
+                            .sum::<f64>();
+                    }
+                }
+                out.push(v as f32);
+            }
+        }
+        out
+    }
+
+    fn wakes_of(x: &[f32], cfg: ListenConfig) -> Vec<Wake> {
+        let a = MicArray::preset("respeaker4").unwrap();
+        let spec = PcmSpec {
+            rate: 16000,
+            channels: 4,
+        };
+        let mut l = Listener::new(a, spec, cfg).unwrap();
+        let mut h = l.push_f32(x).unwrap();
+        h.extend(l.finish());
+        h.into_iter()
+            .filter_map(|h| match h {
+                Heard::Wake(w) => Some(w),
+                _ => None,
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_directional_noise_is_learnt_and_taken_out() {
+        let a = MicArray::preset("respeaker4").unwrap();
+        let off = ListenConfig {
+            noise_field: false,
+            ..ListenConfig::default()
+        };
+        // a talker at 100 degrees (two words, 0.3 s apart) over a steady source at -20 degrees
+        // 11 dB below it and sensor noise 25 dB below
+        let words: &[(f64, f64)] = &[(2.0, 2.5), (2.8, 3.4)];
+        let x = sources(
+            &a,
+            5.0,
+            &[(100.0, 0.05, 1, 60, words), (-20.0, 0.014, 2, 300, &[])],
+            0.003,
+        );
+        let on = wakes_of(&x, ListenConfig::default());
+        let plain = wakes_of(&x, off.clone());
+        println!("noise field: {on:?}\nwithout: {plain:?}");
+        assert_eq!(on.len(), 1, "{on:?}");
+        assert_eq!(on[0].pieces, 2);
+        let err = |w: &Wake| array::wrap_deg(w.azimuth_deg - 100.0).abs();
+        assert!(err(&on[0]) < 4.0, "{on:?}");
+        assert!(
+            plain.is_empty() || err(&on[0]) < err(&plain[0]),
+            "{plain:?}"
+        );
+        // the source alone, getting louder by 11 dB for 0.8 s (a television's loud scene): with
+        // the field it is the learnt noise and does not wake; without it, it wakes
+        let loud: &[(f64, f64)] = &[(2.5, 3.3)];
+        let y = sources(
+            &a,
+            5.0,
+            &[(-20.0, 0.014, 2, 300, &[]), (-20.0, 0.05, 3, 60, loud)],
+            0.003,
+        );
+        let on = wakes_of(&y, ListenConfig::default());
+        let plain = wakes_of(&y, off);
+        println!("noise alone: {on:?}\nwithout the field: {plain:?}");
+        assert!(on.is_empty(), "{on:?}");
+        assert_eq!(plain.len(), 1, "{plain:?}");
+        assert!(array::wrap_deg(plain[0].azimuth_deg + 20.0).abs() < 5.0);
     }
 
     #[test]

@@ -25,6 +25,10 @@ pub struct Wake {
     pub decided_s: f64,
     /// Voiced frames pooled.
     pub frames: u32,
+    /// Pieces (detector events split by pauses) the utterance joined ([`super::utterance`]).
+    pub pieces: u32,
+    /// Pooled share of the band's weight the noise mask took ([`super::noise`]), `[0, 1]`.
+    pub noise_share: f32,
 }
 
 /// The running pooled response of one event.
@@ -33,6 +37,7 @@ pub struct Pool {
     sum: Vec<f32>,
     weight: f32,
     frames: u32,
+    noise: f32,
 }
 
 impl Pool {
@@ -41,6 +46,7 @@ impl Pool {
         self.sum.iter_mut().for_each(|v| *v = 0.0);
         self.weight = 0.0;
         self.frames = 0;
+        self.noise = 0.0;
     }
 
     /// Adds a frame's map with weight `w` (ignored unless finite and positive).
@@ -56,6 +62,11 @@ impl Pool {
     /// assert!(az > 90.0 && az < 180.0 && (conf - 0.6).abs() < 1e-6);
     /// ```
     pub fn add(&mut self, map: &[f32], w: f32) {
+        self.add_masked(map, w, 0.0);
+    }
+
+    /// [`Pool::add`] for a frame whose noise mask took `share` of its weight (pooled with `w`).
+    pub fn add_masked(&mut self, map: &[f32], w: f32, share: f32) {
         if !(w.is_finite() && w > 0.0) {
             return;
         }
@@ -69,6 +80,45 @@ impl Pool {
         }
         self.weight += w;
         self.frames += 1;
+        if share.is_finite() {
+            self.noise += w * share.clamp(0.0, 1.0);
+        }
+    }
+
+    /// Adds another pool: `S = (sum_a + sum_b) / (W_a + W_b)`.
+    pub fn absorb(&mut self, other: &Pool) {
+        if other.weight <= 0.0 {
+            return;
+        }
+        if self.sum.len() != other.sum.len() {
+            if self.weight > 0.0 {
+                return;
+            }
+            self.sum = vec![0.0; other.sum.len()];
+        }
+        for (s, v) in self.sum.iter_mut().zip(&other.sum) {
+            *s += v;
+        }
+        self.weight += other.weight;
+        self.frames += other.frames;
+        self.noise += other.noise;
+    }
+
+    /// The pooled map's value at grid index `i`.
+    pub fn value(&self, i: usize) -> Option<f32> {
+        if self.weight <= 0.0 {
+            return None;
+        }
+        self.sum.get(i).map(|s| s / self.weight)
+    }
+
+    /// The pooled noise share (weighted by the frames' weights), `[0, 1]`.
+    pub fn noise_share(&self) -> f32 {
+        if self.weight > 0.0 {
+            (self.noise / self.weight).clamp(0.0, 1.0)
+        } else {
+            0.0
+        }
     }
 
     /// The pooled map's best grid index and its value; `None` with nothing added.

@@ -1,0 +1,371 @@
+//! Utterances: the detector's events (pieces) joined across the pauses of a spoken phrase, one wake
+//! each.
+//!
+//! Rules (frames are the listener's hops; the defaults are in `ListenConfig`):
+//! * a piece joins the open utterance when it starts at most `gap` after the utterance's last
+//!   voiced frame (`utterance_gap_s`, 0.6 s: the pause at a comma or between the words of a command
+//!   is 0.2-0.5 s; a new command after a longer silence is a new utterance) and comes from its
+//!   direction: the piece's pooled response at the utterance's pooled peak `i*` is at least half its
+//!   own peak, `S_piece(i*) >= 0.5 max S_piece` (another talker starts a new utterance);
+//! * the utterance closes `gap` after its last voiced frame, unless a piece that started within the
+//!   gap is still going (then when that piece ends and no other follows), or when it would pass
+//!   `max_frames` (the detector's longest event);
+//! * its direction pools every piece's responses, `S = sum_p sum_f w_f S_f / sum_p sum_f w_f`;
+//! * it wakes when one of its pieces was speech by itself (the detector's minimum duration), it
+//!   pooled `min_voiced` frames, its pooled noise share is at most `noise_reject`, and it started
+//!   `refractory` or more after the previous wake was decided (the robot is turning).
+//!
+//! Latency: the wake is decided `gap` plus one hop after the last voiced frame (0.62 s by default,
+//! against 0.11 s for a wake per piece): the price of knowing that no further word follows.
+use super::srp_phat::AzimuthGrid;
+use super::wake::{Pool, Wake};
+
+/// Half the piece's own peak: the direction test of the module doc.
+const SAME_DIRECTION: f32 = 0.5;
+
+/// One detector event, as reported (`--json --pieces`).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Piece {
+    /// The piece's own pooled direction, degrees.
+    pub azimuth_deg: f64,
+    /// Its pooled response there, `[0, 1]`.
+    pub confidence: f32,
+    /// Start of its first frame, seconds.
+    pub start_s: f64,
+    /// End of its last voiced frame, seconds.
+    pub end_s: f64,
+    /// When it ended (one hangover after `end_s`), seconds.
+    pub decided_s: f64,
+    /// Voiced frames pooled.
+    pub frames: u32,
+    /// Long enough to be speech by itself.
+    pub speech: bool,
+    /// Its pooled noise share.
+    pub noise_share: f32,
+    /// It started within the refractory time after a wake and was dropped.
+    pub refractory: bool,
+}
+
+/// The grouping's settings in frames.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GroupConfig {
+    /// Longest pause inside an utterance, frames.
+    pub gap: u64,
+    /// Frames after a wake's decision during which new pieces are dropped.
+    pub refractory: u64,
+    /// Longest utterance, frames.
+    pub max_frames: u64,
+    /// Fewest voiced frames pooled to wake.
+    pub min_voiced: u32,
+    /// Largest pooled noise share that wakes.
+    pub noise_reject: f32,
+}
+
+/// A closed utterance.
+#[derive(Debug, Clone)]
+pub struct Closed {
+    /// First frame.
+    pub start: u64,
+    /// Last voiced frame.
+    pub end: u64,
+    /// The pooled responses.
+    pub pool: Pool,
+    /// Pieces joined.
+    pub pieces: u32,
+    /// Whether one piece was speech by itself.
+    pub speech: bool,
+    /// Whether it wakes (the rules of the module doc).
+    pub wakes: bool,
+}
+
+#[derive(Debug, Clone)]
+struct Open {
+    start: u64,
+    end: u64,
+    pool: Pool,
+    pieces: u32,
+    speech: bool,
+}
+
+/// The open utterance and the refractory time.
+#[derive(Debug, Clone)]
+pub struct Grouper {
+    cfg: GroupConfig,
+    open: Option<Open>,
+    /// The refractory frames `[from, until)` after the last wake's decision.
+    quiet: Option<(u64, u64)>,
+}
+
+impl Grouper {
+    /// A grouper with these settings.
+    pub fn new(cfg: GroupConfig) -> Grouper {
+        Grouper {
+            cfg,
+            open: None,
+            quiet: None,
+        }
+    }
+
+    /// Whether a piece starting at frame `start` falls in the refractory time of the last wake
+    /// (it started at or after the wake's decision and less than `refractory` later).
+    pub fn refractory(&self, start: u64) -> bool {
+        self.quiet.is_some_and(|(a, b)| start >= a && start < b)
+    }
+
+    /// Takes a piece (frames `start..=end`, its pool, `speech` by itself) that ended at frame
+    /// `now`; returns the utterance it closed, if any (the open one, when the piece does not join
+    /// it). A piece in the refractory time is dropped (returns `None`, and `false` in the tuple).
+    pub fn piece(
+        &mut self,
+        start: u64,
+        end: u64,
+        pool: &Pool,
+        speech: bool,
+        now: u64,
+    ) -> (Option<Closed>, bool) {
+        if self.refractory(start) {
+            return (None, false);
+        }
+        let joins = self.open.as_ref().is_some_and(|o| {
+            start <= o.end + self.cfg.gap
+                && end.saturating_sub(o.start) <= self.cfg.max_frames
+                && same_direction(&o.pool, pool)
+        });
+        let mut closed = None;
+        if joins {
+            if let Some(o) = self.open.as_mut() {
+                o.end = o.end.max(end);
+                o.pool.absorb(pool);
+                o.pieces += 1;
+                o.speech |= speech;
+            }
+        } else {
+            closed = self.close(now);
+            if self.refractory(start) {
+                return (closed, false);
+            }
+            let mut p = Pool::default();
+            p.absorb(pool);
+            self.open = Some(Open {
+                start,
+                end,
+                pool: p,
+                pieces: 1,
+                speech,
+            });
+        }
+        (closed, true)
+    }
+
+    /// Called every frame `now`, with the start of the detector's event in progress (if any):
+    /// closes the open utterance once `gap` has passed since its last voiced frame and no piece
+    /// that started within the gap is going on.
+    pub fn tick(&mut self, now: u64, busy_since: Option<u64>) -> Option<Closed> {
+        let o = self.open.as_ref()?;
+        let deadline = o.end + self.cfg.gap;
+        let pending = busy_since.is_some_and(|s| s <= deadline);
+        if now >= deadline && !pending {
+            self.close(now)
+        } else {
+            None
+        }
+    }
+
+    /// Closes the open utterance now (end of stream, or the rules above).
+    pub fn close(&mut self, now: u64) -> Option<Closed> {
+        let o = self.open.take()?;
+        let c = &self.cfg;
+        let wakes = o.speech
+            && o.pool.frames() >= c.min_voiced
+            && o.pool.noise_share() <= c.noise_reject
+            && o.pool.best().is_some();
+        if wakes {
+            self.quiet = Some((now, now + c.refractory));
+        }
+        Some(Closed {
+            start: o.start,
+            end: o.end,
+            pool: o.pool,
+            pieces: o.pieces,
+            speech: o.speech,
+            wakes,
+        })
+    }
+}
+
+/// The piece's response at the utterance's pooled peak is at least half its own peak.
+fn same_direction(utterance: &Pool, piece: &Pool) -> bool {
+    match (utterance.best(), piece.best()) {
+        (Some((i, _)), Some((_, own))) => piece
+            .value(i)
+            .is_some_and(|v| own <= 0.0 || v >= SAME_DIRECTION * own),
+        _ => true,
+    }
+}
+
+impl Closed {
+    /// The wake of a closed utterance that wakes, with times from frame indices (`t0(f)` the
+    /// start of frame `f`, `t1(f)` its end) and `now` the frame that decided it.
+    pub fn wake(
+        &self,
+        grid: &AzimuthGrid,
+        t0: impl Fn(u64) -> f64,
+        t1: impl Fn(u64) -> f64,
+        now: u64,
+    ) -> Option<Wake> {
+        if !self.wakes {
+            return None;
+        }
+        let (az, conf) = self.pool.peak(grid)?;
+        Some(Wake {
+            azimuth_deg: az,
+            confidence: conf,
+            start_s: t0(self.start),
+            end_s: t1(self.end),
+            decided_s: t1(now),
+            frames: self.pool.frames(),
+            pieces: self.pieces,
+            noise_share: self.pool.noise_share(),
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GRID: AzimuthGrid = AzimuthGrid {
+        start_deg: 0.0,
+        step_deg: 10.0,
+        len: 36,
+        circular: true,
+    };
+
+    /// A pool of `frames` frames peaking at `deg` (a cosine lobe), each with noise share `noise`.
+    fn pool(deg: f64, frames: u32, noise: f32) -> Pool {
+        let map: Vec<f32> = (0..36)
+            .map(|i| (0.8 * ((i as f64 * 10.0 - deg).to_radians().cos()).max(0.0)) as f32)
+            .collect();
+        let mut p = Pool::default();
+        for _ in 0..frames {
+            p.add_masked(&map, 1.0, noise);
+        }
+        p
+    }
+
+    fn cfg() -> GroupConfig {
+        GroupConfig {
+            gap: 37,
+            refractory: 16,
+            max_frames: 500,
+            min_voiced: 12,
+            noise_reject: 0.6,
+        }
+    }
+
+    /// Runs pieces `(start, end, deg, speech)` (each reported 6 frames after its end) through a
+    /// grouper up to frame `until`; the closed utterances with the frame that closed them.
+    fn run(pieces: &[(u64, u64, f64, bool)], until: u64, c: GroupConfig) -> Vec<(u64, Closed)> {
+        let mut g = Grouper::new(c);
+        let mut out = Vec::new();
+        for now in 0..until {
+            let busy = pieces
+                .iter()
+                .find(|p| p.0 <= now && now < p.1 + 6)
+                .map(|p| p.0);
+            for &(s, e, deg, sp) in pieces.iter().filter(|p| p.1 + 6 == now) {
+                let (closed, _) = g.piece(s, e, &pool(deg, (e - s) as u32 / 2, 0.0), sp, now);
+                out.extend(closed.map(|c| (now, c)));
+            }
+            out.extend(g.tick(now, busy).map(|c| (now, c)));
+        }
+        out
+    }
+
+    #[test]
+    fn pieces_split_by_short_pauses_are_one_utterance() {
+        // "robot," (0.4 s) + 0.35 s pause + "follow me please" (0.8 s): one wake, decided a gap
+        // after the last voiced frame, pooling both pieces
+        let u = run(
+            &[(100, 125, 40.0, true), (147, 197, 50.0, true)],
+            400,
+            cfg(),
+        );
+        assert_eq!(u.len(), 1, "{u:?}");
+        let (at, c) = &u[0];
+        assert_eq!(
+            (*at, c.start, c.end, c.pieces, c.wakes),
+            (197 + 37, 100, 197, 2, true)
+        );
+        let w = c.wake(&GRID, |f| f as f64, |f| f as f64, *at).unwrap();
+        // pooled between the two pieces' directions, nearer the longer one
+        assert!(w.azimuth_deg > 42.0 && w.azimuth_deg < 50.0, "{w:?}");
+        assert_eq!(w.pieces, 2);
+        // a short first piece (not speech by itself) joins a speech piece
+        let u = run(
+            &[(100, 110, 40.0, false), (130, 180, 40.0, true)],
+            400,
+            cfg(),
+        );
+        assert_eq!(u.len(), 1);
+        assert!(u[0].1.wakes);
+        // the same pieces 0.8 s apart (past the gap): two utterances, the short one does not wake
+        let u = run(
+            &[(100, 110, 40.0, false), (160, 210, 40.0, true)],
+            400,
+            cfg(),
+        );
+        assert_eq!(u.len(), 2, "{u:?}");
+        assert_eq!((u[0].1.wakes, u[1].1.wakes), (false, true));
+        assert_eq!(u[0].0, 110 + 37);
+        // a second talker 180 degrees away right after: not joined
+        let u = run(
+            &[(100, 140, 40.0, true), (150, 190, 220.0, true)],
+            400,
+            cfg(),
+        );
+        assert_eq!(u.len(), 2, "{u:?}");
+        // a piece still going at the deadline holds the utterance open until it ends
+        let mut g = Grouper::new(cfg());
+        g.piece(100, 130, &pool(40.0, 15, 0.0), true, 136);
+        assert!(g.tick(167, Some(160)).is_none()); // the deadline, a piece since 160 going on
+        let (c, _) = g.piece(160, 200, &pool(40.0, 20, 0.0), true, 206);
+        assert!(c.is_none());
+        assert!(g.tick(236, None).is_none());
+        assert_eq!(g.tick(237, None).map(|c| c.pieces), Some(2));
+    }
+
+    #[test]
+    fn refractory_noise_and_voicing_rules() {
+        // two utterances 1.0 s apart (past the gap): with a refractory time of 2 s the second one,
+        // starting 0.4 s after the first wake's decision, is dropped; with 0.25 s it wakes
+        let two = [(100, 150, 40.0, true), (212, 262, 40.0, true)];
+        let u = run(&two, 500, cfg());
+        assert_eq!(u.iter().filter(|c| c.1.wakes).count(), 2);
+        let long = GroupConfig {
+            refractory: 125,
+            ..cfg()
+        };
+        let u = run(&two, 500, long);
+        assert_eq!(u.len(), 1, "{u:?}");
+        // an utterance whose pooled noise share is above the limit does not wake
+        let mut g = Grouper::new(cfg());
+        g.piece(100, 150, &pool(40.0, 25, 0.8), true, 156);
+        let c = g.close(200).unwrap();
+        assert!(!c.wakes);
+        assert!(c.wake(&GRID, |f| f as f64, |f| f as f64, 200).is_none());
+        // nor one with too few voiced frames, nor one without a speech piece
+        g.piece(300, 350, &pool(40.0, 5, 0.0), true, 356);
+        assert!(!g.close(400).unwrap().wakes);
+        g.piece(500, 520, &pool(40.0, 20, 0.0), false, 526);
+        assert!(!g.close(600).unwrap().wakes);
+        // an utterance that would pass the longest duration is cut
+        let c = GroupConfig {
+            max_frames: 100,
+            ..cfg()
+        };
+        let u = run(&[(100, 160, 40.0, true), (180, 240, 40.0, true)], 400, c);
+        assert_eq!(u.len(), 2, "{u:?}");
+        assert!(Grouper::new(cfg()).close(10).is_none());
+    }
+}
