@@ -5,7 +5,10 @@ For each speech recording: our listener runs on the whole file (the CLI with --j
 a wake whose event overlaps the utterance (its ground-truth interval at the array, widened by 0.2 s
 before and 0.5 s after) counts as the utterance waking; the azimuth error is that of the first such
 wake; the latency is the `decided_s` of the wake that closes the utterance (the first overlapping
-wake whose event ends no earlier than 0.3 s before the end of speech) minus the end of speech.
+wake whose event ends no earlier than 0.3 s before the end of speech) minus the end of speech;
+wakes per utterance counts the wakes overlapping it (the goal: exactly one). With a directional
+noise (generate.py's dir-* kinds) a first wake within 15 degrees of the noise source counts as
+"at the noise".
 pyroomacoustics' SRP and NormMUSIC (`pra.doa.algorithms`, 1-degree grid, 300-3500 Hz, nfft 512)
 get the STFT frames of the ground-truth utterance interval: they are told when the speech is, we
 are not. Linear arrays (stereo) are scored on the half-plane they can hear: the true azimuth is
@@ -47,6 +50,9 @@ def err(a, b):
     return abs((a - b + 180) % 360 - 180)
 
 
+NOISES = ["white", "babble", "fan", "dir-band", "dir-tones", "dir-babble"]
+
+
 def pct(v, q):
     return float(np.percentile(v, q)) if len(v) else float("nan")
 
@@ -77,7 +83,9 @@ def main():
         false_wakes.append(("speech", c["array"], c["noise"], len(wakes) - len(hit), c["seconds"] - (s1 - s0)))
         closing = [w for w in hit if w["end_s"] >= s1 - 0.3]
         r = {"id": c["id"], "array": c["array"], "rt60": c["rt60"], "snr_db": c["snr_db"], "noise": c["noise"],
-             "woke": bool(hit), "wakes": len(hit),
+             "dir_snr_db": c.get("dir_snr_db"), "woke": bool(hit), "wakes": len(hit),
+             "at_noise": bool(hit) and c.get("noise_azimuth_deg") is not None
+             and err(hit[0]["azimuth_deg"], fold(c["noise_azimuth_deg"], linear)) <= 15,
              "error": err(hit[0]["azimuth_deg"], truth) if hit else None,
              "latency": closing[0]["decided_s"] - s1 if closing else None}
         if not args.no_peers:
@@ -108,10 +116,11 @@ def main():
     p("Azimuth error in degrees (median / 90th percentile; ours over the utterances that woke); wake: share of "
       "utterances with a wake overlapping them; latency: end of speech to the closing wake, ms (median / 90th).")
     p("")
-    hdr = "| array | RT60 s | SNR dB | noise | n | ours med / p90 | wake % | latency ms med / p90 |"
-    sep = "|---|---|---|---|---|---|---|---|"
+    hdr = ("| array | RT60 s | SNR dB | noise | noise below speech dB | n | wakes / utt. | one wake % | wake % | "
+           "first wake err med / p90 / <= 15 deg % | at the noise | latency ms med / p90 |")
+    sep = "|---|---|---|---|---|---|---|---|---|---|---|---|"
     if not args.no_peers:
-        hdr += " pra SRP-PHAT med / p90 | pra NormMUSIC med / p90 |"
+        hdr += " pra SRP-PHAT med / p90 / <= 15 % | pra NormMUSIC med / p90 / <= 15 % |"
         sep += "---|---|"
     p(hdr)
     p(sep)
@@ -119,30 +128,41 @@ def main():
     def line(sel, label):
         e = [r["error"] for r in sel if r["error"] is not None]
         lat = [1000 * r["latency"] for r in sel if r["latency"] is not None]
-        s = (f"| {label} | {len(sel)} | {pct(e, 50):.1f} / {pct(e, 90):.1f} | "
-             f"{100 * np.mean([r['woke'] for r in sel]):.0f} | {pct(lat, 50):.0f} / {pct(lat, 90):.0f} |")
+        within = 100 * np.mean([r["error"] is not None and r["error"] <= 15 for r in sel])
+        s = (f"| {label} | {len(sel)} | {np.mean([r['wakes'] for r in sel]):.2f} | "
+             f"{100 * np.mean([r['wakes'] == 1 for r in sel]):.0f} | {100 * np.mean([r['woke'] for r in sel]):.0f} | "
+             f"{pct(e, 50):.1f} / {pct(e, 90):.1f} / {within:.0f} | {sum(r.get('at_noise', False) for r in sel)} | "
+             f"{pct(lat, 50):.0f} / {pct(lat, 90):.0f} |")
         if not args.no_peers:
             for algo in ["SRP", "NormMUSIC"]:
                 v = [r[algo] for r in sel]
-                s += f" {pct(v, 50):.1f} / {pct(v, 90):.1f} |"
+                s += f" {pct(v, 50):.1f} / {pct(v, 90):.1f} / {100 * np.mean([x <= 15 for x in v]):.0f} |"
         return s
 
     for a in sorted({r["array"] for r in rows}, key=["respeaker4", "respeaker6", "stereo"].index):
         for rt in sorted({r["rt60"] for r in rows}):
             for snr in sorted({r["snr_db"] for r in rows}):
                 sel = [r for r in rows if (r["array"], r["rt60"], r["snr_db"]) == (a, rt, snr)]
-                for nz in ["white", "babble", "fan"]:
-                    s2 = [r for r in sel if r["noise"] == nz]
-                    if s2:
-                        p(line(s2, f"{a} | {rt:.1f} | {snr:g} | {nz}"))
-                p(line(sel, f"{a} | {rt:.1f} | {snr:g} | **all**"))
+                for nz in NOISES:
+                    for d in sorted({r["dir_snr_db"] for r in sel if r["noise"] == nz}, key=lambda v: v or 0):
+                        s2 = [r for r in sel if r["noise"] == nz and r["dir_snr_db"] == d]
+                        if s2:
+                            p(line(s2, f"{a} | {rt:.1f} | {snr:g} | {nz} | {'-' if d is None else f'{d:g}'}"))
+                if len({r["noise"] for r in sel}) > 1:
+                    p(line(sel, f"{a} | {rt:.1f} | {snr:g} | **all** | "))
+    for group, label in [("dir-", "directional (all)"), ("", "all")]:
+        sel = [r for r in rows if r["noise"].startswith(group)]
+        if sel and len({r["noise"] for r in rows}) > 1:
+            p(line(sel, f"**{label}** | | | | "))
     p("")
     p("False wakes (wakes on noise alone, and wakes outside the utterance in the speech recordings):")
     p("")
     p("| array | noise | noise-only minutes | false wakes | per min | per 10 min | + outside utterances (minutes of noise) |")
     p("|---|---|---|---|---|---|---|")
     for a in sorted({f[1] for f in false_wakes}, key=["respeaker4", "respeaker6", "stereo"].index):
-        for nz in ["white", "babble", "fan"]:
+        for nz in NOISES:
+            if not any(x[1] == a and x[2] == nz for x in false_wakes):
+                continue
             f = [x for x in false_wakes if x[1] == a and x[2] == nz and x[0] == "noise"]
             g = [x for x in false_wakes if x[1] == a and x[2] == nz and x[0] == "speech"]
             mins = sum(x[4] for x in f) / 60

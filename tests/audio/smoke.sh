@@ -2,7 +2,7 @@
 # CI smoke of the listening evaluation (the full report is outside CI: see the README's "Listening"
 # section): a tiny set from tests/audio/generate.py (2 rooms at RT60 0.4 s, SNR 10 dB, 4-mic array,
 # 20 s of noise per kind), scored by tests/audio/report.py beside pyroomacoustics' SRP-PHAT and
-# NormMUSIC; then the WASI build's speed under node:wasi on 60 s of 4-channel audio.
+# NormMUSIC; a directional-noise set of 2 utterances and 30 s of the noise alone; then the WASI build's speed under node:wasi on 60 s of 4-channel audio.
 # Needs the venv .ci/run makes (target/venv-audio: pyroomacoustics, numpy, scipy) and espeak-ng.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -22,6 +22,24 @@ assert len(woke) >= 4, f"only {len(woke)} of {len(r)} utterances woke"
 assert errs[len(errs) // 2] < 15, errs
 assert all(x["SRP"] is not None and x["NormMUSIC"] is not None for x in r)
 print(f"ok: audio report smoke: {len(woke)}/{len(r)} utterances woke, median error {errs[len(errs) // 2]:.1f} deg")
+PY
+# directional noise: band-limited noise 7 dB below the speech from 60-150 degrees away, commands
+# with commas; one wake per utterance, from the talker, and none from the noise alone (30 s)
+DIR=target/audio-smoke-dir
+rm -rf "$DIR"
+"$PY" tests/audio/generate.py --out "$DIR" --rooms 2 --rt60 0.4 --snr 15 --arrays respeaker4 --noises dir-band \
+  --dir-snr 7 --phrases commands --noise-minutes 0.5 --seed 7 > /dev/null
+"$PY" tests/audio/report.py --data "$DIR" --json-out "$DIR/report.json" --out "$DIR/report.md" > /dev/null
+"$PY" - "$DIR/report.json" <<'PY'
+import json, sys
+j = json.load(open(sys.argv[1]))
+r, fw = j["rows"], j["false_wakes"]
+assert len(r) == 2, len(r)
+assert all(x["wakes"] == 1 for x in r), [x["wakes"] for x in r]
+assert all(x["error"] < 15 for x in r), [x["error"] for x in r]
+alone = sum(x[3] for x in fw if x[0] == "noise")
+assert alone == 0, f"{alone} wakes on the directional noise alone"
+print(f"ok: directional-noise smoke: one wake per utterance, errors {[round(x['error'], 1) for x in r]} deg, no wake on the noise alone")
 PY
 # processing speed in wasm under Node, one thread: 60 s of 4-channel 16 kHz audio
 cargo build -q --release --target wasm32-wasip1 -p spiketrack-cli

@@ -85,6 +85,10 @@ pub struct ListenConfig {
     /// Largest pooled noise share that still wakes (0.6); above it the utterance is taken for the
     /// directional noise itself.
     pub noise_reject: f32,
+    /// The learnt noise's direction: `(least peak of its steered response, half-width in
+    /// degrees)`, (0.2, 30); an utterance from within it is the noise source and does not wake
+    /// ([`utterance`]).
+    pub noise_direction: (f32, f64),
     /// Direction search.
     pub srp: SrpConfig,
     /// Detector.
@@ -106,6 +110,7 @@ impl Default for ListenConfig {
             noise_field: true,
             noise_field_s: 2.0,
             noise_reject: 0.6,
+            noise_direction: (0.2, 30.0),
             srp: SrpConfig::default(),
             vad: VadConfig::default(),
         }
@@ -131,7 +136,9 @@ impl ListenConfig {
             && (0.0..=60.0).contains(&self.refractory_s)
             && self.noise_field_s.is_finite()
             && self.noise_field_s > 0.0
-            && (0.0..=1.0).contains(&self.noise_reject);
+            && (0.0..=1.0).contains(&self.noise_reject)
+            && (0.0..=1.0).contains(&self.noise_direction.0)
+            && (0.0..=180.0).contains(&self.noise_direction.1);
         if !ok {
             return Err(Error::Config(format!(
                 "listener settings out of range: frame {} s, hop {} s, band {:?} Hz, noise {} s, \
@@ -208,6 +215,7 @@ pub struct Listener {
     vad: Vad,
     pool: Pool,
     field: Option<NoiseField>,
+    noise_map: Vec<f32>,
     group: Grouper,
     frames_done: u64,
     converted: Vec<f32>,
@@ -278,13 +286,18 @@ impl Listener {
         let grid_len = srp.grid().len;
         let hop_s = hop as f64 / rate;
         let frames_of = |s: f64| (s / hop_s).round().max(0.0) as u64;
-        let group = Grouper::new(GroupConfig {
-            gap: frames_of(cfg.utterance_gap_s),
-            refractory: frames_of(cfg.refractory_s),
-            max_frames: frames_of(cfg.vad.max_duration_s),
-            min_voiced: (cfg.min_voiced_s / hop_s - 1e-9).ceil().max(0.0) as u32,
-            noise_reject: cfg.noise_reject,
-        });
+        let group = Grouper::new(
+            GroupConfig {
+                gap: frames_of(cfg.utterance_gap_s),
+                refractory: frames_of(cfg.refractory_s),
+                max_frames: frames_of(cfg.vad.max_duration_s),
+                min_voiced: (cfg.min_voiced_s / hop_s - 1e-9).ceil().max(0.0) as u32,
+                noise_reject: cfg.noise_reject,
+                noise_min: cfg.noise_direction.0,
+                noise_width: cfg.noise_direction.1,
+            },
+            *srp.grid(),
+        );
         let field = cfg
             .noise_field
             .then(|| NoiseField::new(spec.channels, bins.len()));
@@ -300,6 +313,7 @@ impl Listener {
             map: vec![0.0; grid_len],
             pool: Pool::default(),
             field,
+            noise_map: vec![0.0; grid_len],
             group,
             frames_done: 0,
             converted: Vec::new(),
@@ -447,6 +461,16 @@ impl Listener {
             if let Some(field) = self.field.as_mut() {
                 let a = (1.0 - (-hop_s / self.cfg.noise_field_s).exp()) as f32;
                 field.learn(&self.spectra, bins.clone(), a);
+                // the noise's own steered response, every 8 learnt frames
+                if field.learnt() >= noise::MIN_FRAMES && field.learnt() % 8 == 0 {
+                    let total = field.directivity().len() as f32;
+                    self.srp.map_with(
+                        |i, j, g| field.coherence(i, j, g),
+                        total,
+                        &mut self.noise_map,
+                    );
+                    self.group.set_noise(self.srp.grid(), &self.noise_map);
+                }
             }
         }
         let (azimuth_deg, coherence) = self.srp.grid().peak(&self.map).unwrap_or((0.0, 0.0));

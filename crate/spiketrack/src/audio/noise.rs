@@ -143,6 +143,28 @@ impl NoiseField {
         }
     }
 
+    /// The coherence of microphones `i` and `j` in every band bin, `R_ij / sqrt(R_ii R_jj)` (into
+    /// `g`; `false` before [`MIN_FRAMES`] frames): its steered response peaks at a directional
+    /// noise's azimuth with about the noise's coherent share of the power, and stays near 0 for
+    /// diffuse noise.
+    pub fn coherence(&self, i: usize, j: usize, g: &mut Vec<Complex32>) -> bool {
+        let m = self.m;
+        if self.learnt < MIN_FRAMES || i >= m || j >= m {
+            return false;
+        }
+        g.clear();
+        for k in 0..self.bins {
+            let r = &self.cov[k * m * m..(k + 1) * m * m];
+            let d = (r[i * m + i].re * r[j * m + j].re).sqrt();
+            g.push(if d > 0.0 && d.is_finite() {
+                r[i * m + j] / d
+            } else {
+                Complex32::new(0.0, 0.0)
+            });
+        }
+        true
+    }
+
     /// Multiplies `weights` (the band's, empty = all 1) by the mask `m_k` of the module doc for
     /// this frame's spectra and returns the masked share of the weight, `[0, 1]` (0 until the field
     /// is learnt).

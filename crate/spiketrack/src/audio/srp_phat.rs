@@ -207,19 +207,44 @@ impl Srp {
     /// from the channels' spectra (full `n_fft / 2 + 1` bins each, channel order = microphone order)
     /// and per-bin weights over the band (empty: all 1).
     pub fn map(&mut self, spectra: &[Vec<Complex32>], weights: &[f32], out: &mut [f32]) {
-        let width = 2 * self.lags.max_lag + 1;
         let total: f32 = if weights.is_empty() {
             self.lags.bins.len() as f32
         } else {
             weights.iter().sum()
         };
+        let bins = self.lags.bins.clone();
+        self.map_with(
+            |i, j, g| match (spectra.get(i), spectra.get(j)) {
+                (Some(xi), Some(xj)) => {
+                    phat_into(xi, xj, bins.clone(), weights, g);
+                    true
+                }
+                _ => false,
+            },
+            total,
+            out,
+        );
+    }
+
+    /// The steered response of given cross-spectra: `fill(i, j, g)` writes pair `(i, j)`'s band
+    /// (`G_k`, one per band bin; `false` to skip the pair), normalised by the pairs and `total`
+    /// (the band's weight): `S(theta) = sum_ij R_ij(tau_ij(theta)) / (P total)`.
+    pub fn map_with(
+        &mut self,
+        mut fill: impl FnMut(usize, usize, &mut Vec<Complex32>) -> bool,
+        total: f32,
+        out: &mut [f32],
+    ) {
+        let width = 2 * self.lags.max_lag + 1;
         let norm = 1.0 / (self.pairs.len() as f32 * total.max(1e-6));
         out.iter_mut().for_each(|v| *v = 0.0);
         for (p, &(i, j)) in self.pairs.iter().enumerate() {
-            let (Some(xi), Some(xj)) = (spectra.get(i), spectra.get(j)) else {
+            self.g.clear();
+            if !fill(i, j, &mut self.g) {
                 continue;
-            };
-            phat_into(xi, xj, self.lags.bins.clone(), weights, &mut self.g);
+            }
+            self.g
+                .resize(self.lags.bins.len(), Complex32::new(0.0, 0.0));
             let curve = &mut self.curves[p * width..(p + 1) * width];
             self.lags.correlate(&self.g, self.pair_lags[p], curve);
             let n = self.grid.len;

@@ -12,8 +12,12 @@
 //!   `max_frames` (the detector's longest event);
 //! * its direction pools every piece's responses, `S = sum_p sum_f w_f S_f / sum_p sum_f w_f`;
 //! * it wakes when one of its pieces was speech by itself (the detector's minimum duration), it
-//!   pooled `min_voiced` frames, its pooled noise share is at most `noise_reject`, and it started
-//!   `refractory` or more after the previous wake was decided (the robot is turning).
+//!   pooled `min_voiced` frames, its pooled noise share is at most `noise_reject`, it does not come
+//!   from the learnt noise's direction (with a noise field whose steered response `N` peaks at
+//!   `N(theta_n) >= noise_min`, an utterance whose pooled peak is within `noise_width` degrees of
+//!   `theta_n` is the noise source itself: a television's speech or music; a talker that close to
+//!   the source is not heard), and it started `refractory` or more
+//!   after the previous wake was decided (the robot is turning).
 //!
 //! Latency: the wake is decided `gap` plus one hop after the last voiced frame (0.62 s by default,
 //! against 0.11 s for a wake per piece): the price of knowing that no further word follows.
@@ -59,6 +63,10 @@ pub struct GroupConfig {
     pub min_voiced: u32,
     /// Largest pooled noise share that wakes.
     pub noise_reject: f32,
+    /// Least peak of the noise field's steered response for its direction to count.
+    pub noise_min: f32,
+    /// Half-width of the noise's direction, degrees.
+    pub noise_width: f64,
 }
 
 /// A closed utterance.
@@ -91,18 +99,39 @@ struct Open {
 #[derive(Debug, Clone)]
 pub struct Grouper {
     cfg: GroupConfig,
+    grid: AzimuthGrid,
     open: Option<Open>,
     /// The refractory frames `[from, until)` after the last wake's decision.
     quiet: Option<(u64, u64)>,
+    /// The noise field's steered response and its peak.
+    noise: Option<(f64, f32)>,
 }
 
 impl Grouper {
     /// A grouper with these settings.
-    pub fn new(cfg: GroupConfig) -> Grouper {
+    pub fn new(cfg: GroupConfig, grid: AzimuthGrid) -> Grouper {
         Grouper {
             cfg,
+            grid,
             open: None,
             quiet: None,
+            noise: None,
+        }
+    }
+
+    /// The learnt noise's steered response over `grid` (its peak is the noise's direction).
+    pub fn set_noise(&mut self, grid: &AzimuthGrid, map: &[f32]) {
+        self.noise = grid.peak(map);
+    }
+
+    /// Whether a pool's direction is the learnt noise's (module doc).
+    pub fn at_noise(&self, grid: &AzimuthGrid, pool: &Pool) -> bool {
+        match (self.noise, pool.peak(grid)) {
+            (Some((az, peak)), Some((a, _))) => {
+                peak >= self.cfg.noise_min
+                    && super::array::wrap_deg(a - az).abs() <= self.cfg.noise_width
+            }
+            _ => false,
         }
     }
 
@@ -178,7 +207,8 @@ impl Grouper {
         let wakes = o.speech
             && o.pool.frames() >= c.min_voiced
             && o.pool.noise_share() <= c.noise_reject
-            && o.pool.best().is_some();
+            && o.pool.best().is_some()
+            && !self.at_noise(&self.grid, &o.pool);
         if wakes {
             self.quiet = Some((now, now + c.refractory));
         }
@@ -260,13 +290,15 @@ mod tests {
             max_frames: 500,
             min_voiced: 12,
             noise_reject: 0.6,
+            noise_min: 0.2,
+            noise_width: 30.0,
         }
     }
 
     /// Runs pieces `(start, end, deg, speech)` (each reported 6 frames after its end) through a
     /// grouper up to frame `until`; the closed utterances with the frame that closed them.
     fn run(pieces: &[(u64, u64, f64, bool)], until: u64, c: GroupConfig) -> Vec<(u64, Closed)> {
-        let mut g = Grouper::new(c);
+        let mut g = Grouper::new(c, GRID);
         let mut out = Vec::new();
         for now in 0..until {
             let busy = pieces
@@ -326,7 +358,7 @@ mod tests {
         );
         assert_eq!(u.len(), 2, "{u:?}");
         // a piece still going at the deadline holds the utterance open until it ends
-        let mut g = Grouper::new(cfg());
+        let mut g = Grouper::new(cfg(), GRID);
         g.piece(100, 130, &pool(40.0, 15, 0.0), true, 136);
         assert!(g.tick(167, Some(160)).is_none()); // the deadline, a piece since 160 going on
         let (c, _) = g.piece(160, 200, &pool(40.0, 20, 0.0), true, 206);
@@ -349,7 +381,7 @@ mod tests {
         let u = run(&two, 500, long);
         assert_eq!(u.len(), 1, "{u:?}");
         // an utterance whose pooled noise share is above the limit does not wake
-        let mut g = Grouper::new(cfg());
+        let mut g = Grouper::new(cfg(), GRID);
         g.piece(100, 150, &pool(40.0, 25, 0.8), true, 156);
         let c = g.close(200).unwrap();
         assert!(!c.wakes);
@@ -366,6 +398,20 @@ mod tests {
         };
         let u = run(&[(100, 160, 40.0, true), (180, 240, 40.0, true)], 400, c);
         assert_eq!(u.len(), 2, "{u:?}");
-        assert!(Grouper::new(cfg()).close(10).is_none());
+        assert!(Grouper::new(cfg(), GRID).close(10).is_none());
+        // a learnt noise at 220 degrees: an utterance from there does not wake, one from 40 does
+        let mut g = Grouper::new(cfg(), GRID);
+        let noise: Vec<f32> = (0..36)
+            .map(|i| (0.5 * ((i as f64 * 10.0 - 220.0).to_radians().cos()).max(0.0)) as f32)
+            .collect();
+        g.set_noise(&GRID, &noise);
+        g.piece(100, 150, &pool(225.0, 25, 0.0), true, 156);
+        assert!(!g.close(200).unwrap().wakes);
+        g.piece(300, 350, &pool(40.0, 25, 0.0), true, 356);
+        assert!(g.close(400).unwrap().wakes);
+        // a weak (diffuse) noise field marks no direction
+        g.set_noise(&GRID, &noise.iter().map(|v| v * 0.2).collect::<Vec<_>>());
+        g.piece(500, 550, &pool(225.0, 25, 0.0), true, 556);
+        assert!(g.close(600).unwrap().wakes);
     }
 }
