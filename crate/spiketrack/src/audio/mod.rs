@@ -85,8 +85,8 @@ pub struct ListenConfig {
     /// Largest pooled noise share that still wakes (0.6); above it the utterance is taken for the
     /// directional noise itself.
     pub noise_reject: f32,
-    /// The learnt noise's direction: `(least peak of its steered response, half-width in
-    /// degrees)`, (0.2, 30); an utterance from within it is the noise source and does not wake
+    /// The learnt noise's direction: `(least contrast of its steered response (peak - mean),
+    /// half-width in degrees)`, (0.06, 30; directional noise gave 0.1-0.3 on the tuning set); an utterance from within it is the noise source and does not wake
     /// ([`utterance`]).
     pub noise_direction: (f32, f64),
     /// Direction search.
@@ -110,7 +110,7 @@ impl Default for ListenConfig {
             noise_field: true,
             noise_field_s: 2.0,
             noise_reject: 0.6,
-            noise_direction: (0.2, 30.0),
+            noise_direction: (0.06, 30.0),
             srp: SrpConfig::default(),
             vad: VadConfig::default(),
         }
@@ -216,12 +216,17 @@ pub struct Listener {
     pool: Pool,
     field: Option<NoiseField>,
     noise_map: Vec<f32>,
+    coherent_from: usize,
+    noise_at_start: Option<(f64, f32)>,
     group: Grouper,
     frames_done: u64,
     converted: Vec<f32>,
 }
 
 use noise::NoiseField;
+
+/// Time constant of the remembered noise direction's contrast, seconds.
+const NOISE_MEMORY_S: f64 = 60.0;
 use utterance::{Closed, GroupConfig, Grouper};
 use wake::Pool;
 
@@ -314,6 +319,9 @@ impl Listener {
             pool: Pool::default(),
             field,
             noise_map: vec![0.0; grid_len],
+            noise_at_start: None,
+            coherent_from: ((1000.0 * n_fft as f64 / rate).ceil() as usize)
+                .saturating_sub(bins.start),
             group,
             frames_done: 0,
             converted: Vec::new(),
@@ -458,18 +466,25 @@ impl Listener {
             for (n, p) in noise.iter_mut().zip(&self.power) {
                 *n += a * (p - *n);
             }
-            if let Some(field) = self.field.as_mut() {
+            // the field only from frames within 3 dB of the floor: the rising edge of a word,
+            // not yet voiced, would otherwise teach it the talker's direction
+            let calm = level < step.floor_db + 3.0;
+            if let Some(field) = self.field.as_mut().filter(|_| calm) {
                 let a = (1.0 - (-hop_s / self.cfg.noise_field_s).exp()) as f32;
                 field.learn(&self.spectra, bins.clone(), a);
                 // the noise's own steered response, every 8 learnt frames
                 if field.learnt() >= noise::MIN_FRAMES && field.learnt() % 8 == 0 {
-                    let total = field.directivity().len() as f32;
+                    let from = self.coherent_from;
+                    let total = field.directivity().len().saturating_sub(from).max(1) as f32;
                     self.srp.map_with(
-                        |i, j, g| field.coherence(i, j, g),
+                        |i, j, g| field.coherence(i, j, from, g),
                         total,
                         &mut self.noise_map,
                     );
-                    self.group.set_noise(self.srp.grid(), &self.noise_map);
+                    // remembered for about a minute (module `utterance`)
+                    let decay = (-8.0 * hop_s / NOISE_MEMORY_S).exp() as f32;
+                    self.group
+                        .set_noise(self.srp.grid(), &self.noise_map, decay);
                 }
             }
         }
@@ -479,7 +494,10 @@ impl Listener {
         // a merged event's pool goes on over its gap, but the gap's frames are not pooled
         let in_event = matches!(step.state, VadState::Onset { .. } | VadState::Active { .. });
         match step.edge {
-            vad::VadEdge::Candidate => self.pool.clear(),
+            vad::VadEdge::Candidate => {
+                self.pool.clear();
+                self.noise_at_start = self.group.noise();
+            }
             vad::VadEdge::Dropped => self.pool.clear(),
             _ => {}
         }
@@ -499,7 +517,8 @@ impl Listener {
         if let vad::VadEdge::Ended { start, end, speech } = step.edge {
             // an event longer than the longest is a change of the noise, not a piece
             if self.vad.span_s(start, end) <= self.cfg.vad.max_duration_s {
-                let (closed, kept) = self.group.piece(start, end, &self.pool, speech, f);
+                let noise = self.noise_at_start;
+                let (closed, kept) = self.group.piece(start, end, &self.pool, speech, f, noise);
                 if let Some(c) = closed {
                     self.report(&c, f, heard);
                 }
@@ -514,6 +533,8 @@ impl Listener {
                         speech,
                         noise_share: self.pool.noise_share(),
                         refractory: !kept,
+                        noise_azimuth_deg: noise.map(|n| n.0),
+                        noise_contrast: noise.map_or(0.0, |n| n.1),
                     }));
                 }
             }

@@ -23,8 +23,8 @@
 //! music) and not reported.
 use realfft::num_complex::Complex32;
 
-/// Learnt frames before the mask is used (0.5 s at the default hop).
-pub const MIN_FRAMES: u32 = 32;
+/// Learnt frames before the mask and the noise's direction are used (0.77 s at the default hop).
+pub const MIN_FRAMES: u32 = 48;
 /// Learnt frames between refreshes of the eigenvectors.
 const REFRESH: u32 = 8;
 /// Power iterations per refresh.
@@ -143,11 +143,12 @@ impl NoiseField {
         }
     }
 
-    /// The coherence of microphones `i` and `j` in every band bin, `R_ij / sqrt(R_ii R_jj)` (into
-    /// `g`; `false` before [`MIN_FRAMES`] frames): its steered response peaks at a directional
-    /// noise's azimuth with about the noise's coherent share of the power, and stays near 0 for
-    /// diffuse noise.
-    pub fn coherence(&self, i: usize, j: usize, g: &mut Vec<Complex32>) -> bool {
+    /// The coherence of microphones `i` and `j` in the band's bins from index `from` on, `R_ij /
+    /// sqrt(R_ii R_jj)` (into `g`, 0 below `from`; `false` before [`MIN_FRAMES`] frames): its
+    /// steered response peaks at a directional noise's azimuth with about the noise's coherent
+    /// share of the power, and stays near 0 for diffuse noise. The listener starts at 1 kHz: below
+    /// it every field is coherent across a small array, whatever its direction.
+    pub fn coherence(&self, i: usize, j: usize, from: usize, g: &mut Vec<Complex32>) -> bool {
         let m = self.m;
         if self.learnt < MIN_FRAMES || i >= m || j >= m {
             return false;
@@ -156,7 +157,7 @@ impl NoiseField {
         for k in 0..self.bins {
             let r = &self.cov[k * m * m..(k + 1) * m * m];
             let d = (r[i * m + i].re * r[j * m + j].re).sqrt();
-            g.push(if d > 0.0 && d.is_finite() {
+            g.push(if k >= from && d > 0.0 && d.is_finite() {
                 r[i * m + j] / d
             } else {
                 Complex32::new(0.0, 0.0)

@@ -14,7 +14,7 @@
 //! * it wakes when one of its pieces was speech by itself (the detector's minimum duration), it
 //!   pooled `min_voiced` frames, its pooled noise share is at most `noise_reject`, it does not come
 //!   from the learnt noise's direction (with a noise field whose steered response `N` peaks at
-//!   `N(theta_n) >= noise_min`, an utterance whose pooled peak is within `noise_width` degrees of
+//!   `theta_n` with `N(theta_n) - mean N >= noise_min`, an utterance whose pooled peak is within `noise_width` degrees of
 //!   `theta_n` is the noise source itself: a television's speech or music; a talker that close to
 //!   the source is not heard), and it started `refractory` or more
 //!   after the previous wake was decided (the robot is turning).
@@ -48,6 +48,10 @@ pub struct Piece {
     pub noise_share: f32,
     /// It started within the refractory time after a wake and was dropped.
     pub refractory: bool,
+    /// The learnt noise's direction when it started ([`Grouper::noise`]), degrees.
+    pub noise_azimuth_deg: Option<f64>,
+    /// The contrast (peak minus mean) of the noise field's steered response.
+    pub noise_contrast: f32,
 }
 
 /// The grouping's settings in frames.
@@ -63,7 +67,8 @@ pub struct GroupConfig {
     pub min_voiced: u32,
     /// Largest pooled noise share that wakes.
     pub noise_reject: f32,
-    /// Least peak of the noise field's steered response for its direction to count.
+    /// Least contrast (peak minus mean) of the noise field's steered response for its direction
+    /// to count.
     pub noise_min: f32,
     /// Half-width of the noise's direction, degrees.
     pub noise_width: f64,
@@ -88,6 +93,9 @@ pub struct Closed {
 
 #[derive(Debug, Clone)]
 struct Open {
+    /// The learnt noise's direction and contrast when the utterance began (not after it: the
+    /// speech's reverberant tail may leak into the field).
+    noise: Option<(f64, f32)>,
     start: u64,
     end: u64,
     pool: Pool,
@@ -119,14 +127,32 @@ impl Grouper {
         }
     }
 
-    /// The learnt noise's steered response over `grid` (its peak is the noise's direction).
-    pub fn set_noise(&mut self, grid: &AzimuthGrid, map: &[f32]) {
-        self.noise = grid.peak(map);
+    /// The learnt noise's steered response over `grid`: its peak is the noise's direction, and
+    /// the peak's height above the map's mean its contrast (a low-frequency or diffuse field is
+    /// coherent in every direction alike, so its map is high but flat). The direction is
+    /// remembered: a new estimate with less contrast than the remembered one times `decay` (`<=
+    /// 1`, the forgetting since the last call) only lowers the remembered contrast by `decay`, so
+    /// a television whose pauses are all the field hears between its loud parts stays known.
+    pub fn set_noise(&mut self, grid: &AzimuthGrid, map: &[f32], decay: f32) {
+        let finite = map.iter().filter(|v| v.is_finite());
+        let (sum, n) = finite.fold((0.0f32, 0usize), |(s, n), v| (s + v, n + 1));
+        let mean = if n > 0 { sum / n as f32 } else { 0.0 };
+        let new = grid.peak(map).map(|(az, v)| (az, v - mean));
+        self.noise = match (self.noise, new) {
+            (Some((az, c)), Some((_, cn))) if cn < c * decay => Some((az, c * decay)),
+            (old, None) => old,
+            (_, new) => new,
+        };
     }
 
-    /// Whether a pool's direction is the learnt noise's (module doc).
-    pub fn at_noise(&self, grid: &AzimuthGrid, pool: &Pool) -> bool {
-        match (self.noise, pool.peak(grid)) {
+    /// The learnt noise's direction and contrast, if any.
+    pub fn noise(&self) -> Option<(f64, f32)> {
+        self.noise
+    }
+
+    /// Whether a pool's direction is that of the noise `noise` (module doc).
+    pub fn at_noise(&self, noise: Option<(f64, f32)>, pool: &Pool) -> bool {
+        match (noise, pool.peak(&self.grid)) {
             (Some((az, peak)), Some((a, _))) => {
                 peak >= self.cfg.noise_min
                     && super::array::wrap_deg(a - az).abs() <= self.cfg.noise_width
@@ -142,8 +168,9 @@ impl Grouper {
     }
 
     /// Takes a piece (frames `start..=end`, its pool, `speech` by itself) that ended at frame
-    /// `now`; returns the utterance it closed, if any (the open one, when the piece does not join
-    /// it). A piece in the refractory time is dropped (returns `None`, and `false` in the tuple).
+    /// `now`, with the noise's direction and contrast when it started ([`Grouper::noise`] then);
+    /// returns the utterance it closed, if any (the open one, when the piece does not join it). A
+    /// piece in the refractory time is dropped (`false` in the tuple).
     pub fn piece(
         &mut self,
         start: u64,
@@ -151,6 +178,7 @@ impl Grouper {
         pool: &Pool,
         speech: bool,
         now: u64,
+        noise: Option<(f64, f32)>,
     ) -> (Option<Closed>, bool) {
         if self.refractory(start) {
             return (None, false);
@@ -176,6 +204,7 @@ impl Grouper {
             let mut p = Pool::default();
             p.absorb(pool);
             self.open = Some(Open {
+                noise,
                 start,
                 end,
                 pool: p,
@@ -208,7 +237,7 @@ impl Grouper {
             && o.pool.frames() >= c.min_voiced
             && o.pool.noise_share() <= c.noise_reject
             && o.pool.best().is_some()
-            && !self.at_noise(&self.grid, &o.pool);
+            && !self.at_noise(o.noise, &o.pool);
         if wakes {
             self.quiet = Some((now, now + c.refractory));
         }
@@ -306,7 +335,7 @@ mod tests {
                 .find(|p| p.0 <= now && now < p.1 + 6)
                 .map(|p| p.0);
             for &(s, e, deg, sp) in pieces.iter().filter(|p| p.1 + 6 == now) {
-                let (closed, _) = g.piece(s, e, &pool(deg, (e - s) as u32 / 2, 0.0), sp, now);
+                let (closed, _) = g.piece(s, e, &pool(deg, (e - s) as u32 / 2, 0.0), sp, now, None);
                 out.extend(closed.map(|c| (now, c)));
             }
             out.extend(g.tick(now, busy).map(|c| (now, c)));
@@ -359,9 +388,9 @@ mod tests {
         assert_eq!(u.len(), 2, "{u:?}");
         // a piece still going at the deadline holds the utterance open until it ends
         let mut g = Grouper::new(cfg(), GRID);
-        g.piece(100, 130, &pool(40.0, 15, 0.0), true, 136);
+        g.piece(100, 130, &pool(40.0, 15, 0.0), true, 136, g.noise());
         assert!(g.tick(167, Some(160)).is_none()); // the deadline, a piece since 160 going on
-        let (c, _) = g.piece(160, 200, &pool(40.0, 20, 0.0), true, 206);
+        let (c, _) = g.piece(160, 200, &pool(40.0, 20, 0.0), true, 206, g.noise());
         assert!(c.is_none());
         assert!(g.tick(236, None).is_none());
         assert_eq!(g.tick(237, None).map(|c| c.pieces), Some(2));
@@ -382,14 +411,14 @@ mod tests {
         assert_eq!(u.len(), 1, "{u:?}");
         // an utterance whose pooled noise share is above the limit does not wake
         let mut g = Grouper::new(cfg(), GRID);
-        g.piece(100, 150, &pool(40.0, 25, 0.8), true, 156);
+        g.piece(100, 150, &pool(40.0, 25, 0.8), true, 156, g.noise());
         let c = g.close(200).unwrap();
         assert!(!c.wakes);
         assert!(c.wake(&GRID, |f| f as f64, |f| f as f64, 200).is_none());
         // nor one with too few voiced frames, nor one without a speech piece
-        g.piece(300, 350, &pool(40.0, 5, 0.0), true, 356);
+        g.piece(300, 350, &pool(40.0, 5, 0.0), true, 356, g.noise());
         assert!(!g.close(400).unwrap().wakes);
-        g.piece(500, 520, &pool(40.0, 20, 0.0), false, 526);
+        g.piece(500, 520, &pool(40.0, 20, 0.0), false, 526, g.noise());
         assert!(!g.close(600).unwrap().wakes);
         // an utterance that would pass the longest duration is cut
         let c = GroupConfig {
@@ -404,14 +433,24 @@ mod tests {
         let noise: Vec<f32> = (0..36)
             .map(|i| (0.5 * ((i as f64 * 10.0 - 220.0).to_radians().cos()).max(0.0)) as f32)
             .collect();
-        g.set_noise(&GRID, &noise);
-        g.piece(100, 150, &pool(225.0, 25, 0.0), true, 156);
+        g.set_noise(&GRID, &noise, 1.0);
+        g.piece(100, 150, &pool(225.0, 25, 0.0), true, 156, g.noise());
         assert!(!g.close(200).unwrap().wakes);
-        g.piece(300, 350, &pool(40.0, 25, 0.0), true, 356);
+        g.piece(300, 350, &pool(40.0, 25, 0.0), true, 356, g.noise());
         assert!(g.close(400).unwrap().wakes);
         // a weak (diffuse) noise field marks no direction
-        g.set_noise(&GRID, &noise.iter().map(|v| v * 0.2).collect::<Vec<_>>());
-        g.piece(500, 550, &pool(225.0, 25, 0.0), true, 556);
+        let weak: Vec<f32> = noise.iter().map(|v| v * 0.2).collect();
+        // remembered: a weaker estimate only lowers the remembered contrast by the decay
+        let (_, c0) = g.noise().unwrap();
+        g.set_noise(&GRID, &weak, 0.9);
+        let (az, c) = g.noise().unwrap();
+        assert!(
+            super::super::array::wrap_deg(az - 220.0).abs() < 1e-6 && (c - 0.9 * c0).abs() < 1e-6,
+            "{az} {c} {c0}"
+        );
+        let mut g = Grouper::new(cfg(), GRID);
+        g.set_noise(&GRID, &weak, 1.0);
+        g.piece(500, 550, &pool(225.0, 25, 0.0), true, 556, g.noise());
         assert!(g.close(600).unwrap().wakes);
     }
 }
