@@ -722,20 +722,25 @@ mod tests {
         assert!(Listener::new(a, spec, bad).is_err());
     }
 
+    /// A test source: `(azimuth, rms, seed, sines, on)`.
+    type Source<'a> = (f64, f64, u64, usize, &'a [(f64, f64)]);
+    /// A source's tones `(f, phase)`, per-microphone delays, tone gain and on intervals.
+    type Tones<'a> = (Vec<(f64, f64)>, Vec<f64>, f64, &'a [(f64, f64)]);
+
     /// Interleaved samples of plane waves: `(azimuth, rms, seed, sines, on)` each a sum of `sines`
     /// random tones in 300-3500 Hz switched on in the `on` intervals (empty: always), plus white
     /// sensor noise of standard deviation `sensor`.
     fn sources(
         array: &MicArray,
         secs: f64,
-        srcs: &[(f64, f64, u64, usize, &[(f64, f64)])],
+        srcs: &[Source],
         sensor: f64,
     ) -> Vec<f32> {
         let rate = 16000.0;
         let n = (secs * rate) as usize;
         let mut r = crate::motion::rng::SplitMix64::new(99);
         let tau = std::f64::consts::TAU;
-        let parts: Vec<(Vec<(f64, f64)>, Vec<f64>, f64, &[(f64, f64)])> = srcs
+        let parts: Vec<Tones> = srcs
             .iter()
             .map(|&(az, rms, seed, k, on)| {
                 let mut q = crate::motion::rng::SplitMix64::new(seed);
