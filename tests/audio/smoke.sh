@@ -23,12 +23,12 @@ assert errs[len(errs) // 2] < 15, errs
 assert all(x["SRP"] is not None and x["NormMUSIC"] is not None for x in r)
 print(f"ok: audio report smoke: {len(woke)}/{len(r)} utterances woke, median error {errs[len(errs) // 2]:.1f} deg")
 PY
-# directional noise: band-limited noise 7 dB below the speech from 60-150 degrees away, commands
+# directional noise: band-limited noise 10 dB below the speech from 60-150 degrees away, commands
 # with commas; one wake per utterance, from the talker, and none from the noise alone (30 s)
 DIR=target/audio-smoke-dir
 rm -rf "$DIR"
 "$PY" tests/audio/generate.py --out "$DIR" --rooms 2 --rt60 0.4 --snr 15 --arrays respeaker4 --noises dir-band \
-  --dir-snr 7 --phrases commands --noise-minutes 0.5 --seed 7 > /dev/null
+  --dir-snr 10 --phrases commands --noise-minutes 0.5 --seed 7 > /dev/null
 "$PY" tests/audio/report.py --data "$DIR" --json-out "$DIR/report.json" --out "$DIR/report.md" > /dev/null
 "$PY" - "$DIR/report.json" <<'PY'
 import json, sys

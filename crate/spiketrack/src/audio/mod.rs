@@ -730,12 +730,7 @@ mod tests {
     /// Interleaved samples of plane waves: `(azimuth, rms, seed, sines, on)` each a sum of `sines`
     /// random tones in 300-3500 Hz switched on in the `on` intervals (empty: always), plus white
     /// sensor noise of standard deviation `sensor`.
-    fn sources(
-        array: &MicArray,
-        secs: f64,
-        srcs: &[Source],
-        sensor: f64,
-    ) -> Vec<f32> {
+    fn sources(array: &MicArray, secs: f64, srcs: &[Source], sensor: f64) -> Vec<f32> {
         let rate = 16000.0;
         let n = (secs * rate) as usize;
         let mut r = crate::motion::rng::SplitMix64::new(99);
