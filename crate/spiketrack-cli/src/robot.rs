@@ -347,6 +347,7 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
     let mut samples = Vec::new();
     let mut k = 0usize;
     let mut wakes = 0usize;
+    let mut audio_ended = false;
     while let Some(frame) = video
         .next_frame()
         .with_context(|| format!("{} frame {}", a.video, k + 1))?
@@ -368,10 +369,16 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
             let want = (t * s.spec.rate as f64).round() as u64;
             while s.frames < want {
                 let n = s.read((want - s.frames).min(4096) as usize, &mut samples)?;
-                if n == 0 {
-                    break;
-                }
-                for w in session.audio_f32(&samples)? {
+                let heard = if n > 0 {
+                    session.audio_f32(&samples)?
+                } else if !audio_ended {
+                    // the end of the audio closes the open utterance
+                    audio_ended = true;
+                    session.audio_end()?
+                } else {
+                    Vec::new()
+                };
+                for w in heard {
                     wakes += 1;
                     eprintln!(
                         "wake {:.2}-{:.2} s at azimuth {:.1} deg (confidence {:.2}): {}",
@@ -381,6 +388,9 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
                         w.confidence,
                         session.phase().name()
                     );
+                }
+                if n == 0 {
+                    break;
                 }
             }
         }

@@ -556,6 +556,17 @@ impl Session {
         self.heard(h)
     }
 
+    /// The end of the audio stream: the listener closes its open utterance, whose wake (if it
+    /// wakes) starts a turn while listening. Errors without a listener.
+    pub fn audio_end(&mut self) -> Result<Vec<Wake>> {
+        let l = self
+            .listener
+            .as_mut()
+            .ok_or_else(|| Error::Config("this session has no listener".into()))?;
+        let h = l.finish();
+        self.heard(h)
+    }
+
     /// [`Session::audio_f32`] for 16-bit samples.
     pub fn audio_i16(&mut self, block: &[i16]) -> Result<Vec<Wake>> {
         let l = self

@@ -453,6 +453,8 @@ fn a_spoken_wake_in_the_audio_starts_the_turn_toward_the_talker() {
     for c in samples.chunks(block) {
         heard.extend(s.audio_f32(c).unwrap());
     }
+    // the clip ends 0.4 s after the speech, within the utterance gap: its end decides the wake
+    heard.extend(s.audio_end().unwrap());
     assert_eq!(heard.len(), 1, "{heard:?}");
     assert_eq!(s.phase(), PhaseName::Idle);
     // armed: the same audio turns the robot by the wake's bearing
@@ -468,6 +470,7 @@ fn a_spoken_wake_in_the_audio_starts_the_turn_toward_the_talker() {
     for c in samples.chunks(block) {
         s.audio_f32(c).unwrap();
     }
+    s.audio_end().unwrap();
     assert_eq!(s.phase(), PhaseName::Turning);
     let r = run(&mut s, 0);
     let goal = r.turn.unwrap().goal_rad.to_degrees();
