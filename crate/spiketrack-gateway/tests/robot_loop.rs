@@ -275,6 +275,7 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
     let mut timeline = Timeline::default();
     let mut wakes = Vec::new();
     let mut fed = 0usize; // audio frames fed
+    let mut audio_ended = false;
     let mut frame_ms: Vec<(PhaseName, f64)> = Vec::new();
     let mut last_box = None;
     // the frame the target was selected on: its detections, the choice and the renderer's box
@@ -298,6 +299,14 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
             let n = 256.min(due - fed);
             let w = session.audio_f32(&audio[fed * ch..(fed + n) * ch]).unwrap();
             fed += n;
+            // the clip's end (0.6 s after the speech, within the utterance gap) closes it, as a
+            // microphone's next silence would
+            let w = if fed == audio.len() / ch && !audio_ended {
+                audio_ended = true;
+                [w, session.audio_end().unwrap()].concat()
+            } else {
+                w
+            };
             if !w.is_empty() {
                 wakes.extend(w);
                 timeline.note(session.phase(), t);
