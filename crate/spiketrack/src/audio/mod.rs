@@ -86,7 +86,7 @@ pub struct ListenConfig {
     /// directional noise itself.
     pub noise_reject: f32,
     /// The learnt noise's direction: `(least contrast of its steered response (peak - mean),
-    /// half-width in degrees)`, (0.06, 20; directional noise gave 0.1-0.3 on the tuning sets, its direction within 7 degrees); an utterance from within it is the noise source and does not wake
+    /// half-width in degrees)`, (0.08, 20: on the tuning sets directional noise gave 0.1-0.3, its direction within 7 degrees, and white noise up to 0.075); an utterance from within it is the noise source and does not wake
     /// ([`utterance`]).
     pub noise_direction: (f32, f64),
     /// Direction search.
@@ -110,7 +110,7 @@ impl Default for ListenConfig {
             noise_field: true,
             noise_field_s: 2.0,
             noise_reject: 0.6,
-            noise_direction: (0.06, 20.0),
+            noise_direction: (0.08, 20.0),
             srp: SrpConfig::default(),
             vad: VadConfig::default(),
         }
