@@ -724,6 +724,7 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
     let mut samples = Vec::new();
     let mut k = 0usize;
     let mut wakes = 0usize;
+    let mut audio_ended = false;
     while let Some(frame) = video
         .next_frame()
         .with_context(|| format!("{} frame {}", a.video, k + 1))?
@@ -744,26 +745,46 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
             let want = (t * s.spec.rate as f64).round() as u64;
             while s.frames < want {
                 let n = s.read((want - s.frames).min(4096) as usize, &mut samples)?;
+                // the frames before a NaN or infinite sample are heard (and their wakes printed)
+                // before its error
+                let mut refused = None;
+                let heard = if n > 0 {
+                    let (good, bad) = finite_prefix(&samples, s.spec.channels);
+                    let mut heard = Vec::new();
+                    for part in [good, bad].into_iter().filter(|p| !p.is_empty()) {
+                        match session.audio_f32(part) {
+                            Ok(h) => heard.extend(h),
+                            Err(e) => {
+                                refused =
+                                    Some(anyhow::Error::from(e).context(s.name().to_string()));
+                                break;
+                            }
+                        }
+                    }
+                    heard
+                } else if !audio_ended {
+                    // the end of the audio closes the open utterance
+                    audio_ended = true;
+                    session.audio_end()?
+                } else {
+                    Vec::new()
+                };
+                for w in heard {
+                    wakes += 1;
+                    eprintln!(
+                        "wake {:.2}-{:.2} s at azimuth {:.1} deg (confidence {:.2}): {}",
+                        w.start_s,
+                        w.end_s,
+                        w.azimuth_deg,
+                        w.confidence,
+                        session.phase().name()
+                    );
+                }
+                if let Some(e) = refused {
+                    return Err(e);
+                }
                 if n == 0 {
                     break;
-                }
-                // the frames before a NaN or infinite sample are heard before its error
-                let (good, bad) = finite_prefix(&samples, s.spec.channels);
-                for part in [good, bad].into_iter().filter(|p| !p.is_empty()) {
-                    for w in session
-                        .audio_f32(part)
-                        .with_context(|| s.name().to_string())?
-                    {
-                        wakes += 1;
-                        eprintln!(
-                            "wake {:.2}-{:.2} s at azimuth {:.1} deg (confidence {:.2}): {}",
-                            w.start_s,
-                            w.end_s,
-                            w.azimuth_deg,
-                            w.confidence,
-                            session.phase().name()
-                        );
-                    }
                 }
             }
         }
