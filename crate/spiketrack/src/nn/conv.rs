@@ -5,6 +5,7 @@
 
 use crate::error::{Error, Result};
 use crate::nn::gemm::gemm_acc;
+use crate::nn::wide::host_wide;
 use ndarray::{Array1, Array3, Array4};
 use std::sync::OnceLock;
 
@@ -26,6 +27,8 @@ pub struct Conv2d {
     /// The weights as synapse columns for event-driven accumulation (`snn::synapse`), scaled by the
     /// value each input channel's spike carries: built on first use and kept with that scale.
     pub(crate) columns: OnceLock<(Vec<f32>, Vec<f32>)>,
+    /// Where its input neurons land (`snn::landing`), for the first two input sizes it meets.
+    pub(crate) landing: [OnceLock<crate::snn::landing::Landing>; 2],
 }
 
 impl PartialEq for Conv2d {
@@ -50,6 +53,7 @@ impl Conv2d {
         Conv2d {
             bias: None,
             columns: OnceLock::new(),
+            landing: Default::default(),
             ..self.clone()
         }
     }
@@ -102,6 +106,7 @@ impl Conv2d {
             dilation,
             groups,
             columns: OnceLock::new(),
+            landing: Default::default(),
         })
     }
 
@@ -320,6 +325,35 @@ fn gemm_kernel(
 /// (`acc += sum_v W[u, v] P_v`), so `acc` is read and written once per kernel row.
 #[allow(clippy::too_many_arguments)]
 fn depthwise_kernel(
+    cv: &Conv2d,
+    xs: &[f32],
+    h: usize,
+    w: usize,
+    ws: &[f32],
+    out: &mut [f32],
+    oh: usize,
+    ow: usize,
+) {
+    depthwise_wide(cv, xs, h, w, ws, out, oh, ow)
+}
+
+host_wide!(
+    #[allow(clippy::too_many_arguments)]
+    fn depthwise_wide(
+        cv: &Conv2d,
+        xs: &[f32],
+        h: usize,
+        w: usize,
+        ws: &[f32],
+        out: &mut [f32],
+        oh: usize,
+        ow: usize,
+    ) = depthwise_body
+);
+
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn depthwise_body(
     cv: &Conv2d,
     xs: &[f32],
     h: usize,

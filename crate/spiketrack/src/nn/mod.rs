@@ -8,6 +8,7 @@ pub mod gemm;
 pub mod norm;
 pub mod pool;
 pub mod shape;
+pub(crate) mod wide;
 pub mod xcorr;
 
 pub use activation::{qcfs, relu, relu6, softmax2};

@@ -380,44 +380,14 @@ pub(crate) fn integrate_and_fire(
     Ok((train, total))
 }
 
-/// For input row `y`, the number of kernel taps that land on an output (used for exact AC counts).
-fn valid_taps(n: usize, on: usize, s: usize, p: usize, k: usize, d: usize) -> Vec<u64> {
-    (0..n)
-        .map(|y| {
-            (0..k)
-                .filter(|&u| {
-                    let t = y as i64 + p as i64 - (u * d) as i64;
-                    t >= 0 && t % s as i64 == 0 && ((t / s as i64) as usize) < on
-                })
-                .count() as u64
-        })
-        .collect()
-}
-
 /// Exact accumulate count of a conv over per-neuron spike counts `counts` (`[C, H, W]` flattened):
-/// `sum_{c,y,x} counts * taps_y(y) * taps_x(x) * C_out / groups`.
+/// `sum_{c,y,x} counts * taps_y(y) * taps_x(x) * C_out / groups` ([`crate::snn::landing`]).
 pub fn conv_acs(conv: &Conv2d, counts: &[u32], h: usize, w: usize) -> u64 {
-    let Ok((oh, ow)) = conv.out_size(h, w) else {
-        return 0;
-    };
-    let (co, _, kh, kw) = conv.weight.dim();
-    let ty = valid_taps(h, oh, conv.stride, conv.padding, kh, conv.dilation);
-    let tx = valid_taps(w, ow, conv.stride, conv.padding, kw, conv.dilation);
-    let cog = (co / conv.groups) as u64;
-    let mut acs = 0u64;
-    if w == 0 || h == 0 {
+    if conv.out_size(h, w).is_err() {
         return 0;
     }
-    for plane in counts.chunks(h * w) {
-        for (row, &wy) in plane.chunks(w).zip(&ty) {
-            if wy == 0 {
-                continue;
-            }
-            let r: u64 = row.iter().zip(&tx).map(|(&n, &wx)| n as u64 * wx).sum();
-            acs += r * wy;
-        }
-    }
-    acs * cog
+    let cog = conv.out_channels() / conv.groups;
+    crate::snn::landing::landing(conv, h, w).acs_of_counts(counts, cog)
 }
 
 /// Event-driven convolution of every step of `train`: returns the input current of each step,

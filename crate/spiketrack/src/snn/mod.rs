@@ -4,6 +4,8 @@
 pub mod calibrate;
 pub mod clock;
 pub mod convert;
+mod depthwise;
+pub mod landing;
 pub mod layer;
 pub mod neuron;
 pub mod route;

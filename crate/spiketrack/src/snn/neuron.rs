@@ -13,6 +13,7 @@
 
 use crate::error::{Error, Result};
 use crate::nn::activation::{at_least, at_most, floor_small, small_int};
+use crate::nn::wide::host_wide;
 
 /// How the membrane is reset after a spike.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -102,6 +103,27 @@ pub fn rest(thr: &[f32], v_init: f32) -> Vec<f32> {
 /// assert_eq!(v, vec![0.0, 1.5, 0.8, 0.0]);
 /// ```
 pub fn step_population(
+    v: &mut [f32],
+    current: &[f32],
+    sign: f32,
+    thr: &[f32],
+    fired: &mut Vec<u32>,
+) -> u64 {
+    population_wide(v, current, sign, thr, fired)
+}
+
+host_wide!(
+    fn population_wide(
+        v: &mut [f32],
+        current: &[f32],
+        sign: f32,
+        thr: &[f32],
+        fired: &mut Vec<u32>,
+    ) -> u64 = population_body
+);
+
+#[inline(always)]
+fn population_body(
     v: &mut [f32],
     current: &[f32],
     sign: f32,
@@ -204,6 +226,29 @@ pub fn step_signed(
 /// indices appended to the event lists ([`append_events`]).
 fn signed_blocks(
     v: &mut [f32],
+    n: Option<&mut [i32]>,
+    current: &[f32],
+    thr: &[f32],
+    on: &mut Vec<u32>,
+    off: &mut Vec<u32>,
+) -> u64 {
+    signed_wide(v, n, current, thr, on, off)
+}
+
+host_wide!(
+    fn signed_wide(
+        v: &mut [f32],
+        n: Option<&mut [i32]>,
+        current: &[f32],
+        thr: &[f32],
+        on: &mut Vec<u32>,
+        off: &mut Vec<u32>,
+    ) -> u64 = signed_body
+);
+
+#[inline(always)]
+fn signed_body(
+    v: &mut [f32],
     mut n: Option<&mut [i32]>,
     current: &[f32],
     thr: &[f32],
@@ -274,10 +319,10 @@ fn signed_blocks(
 
 /// Appends `base + j` to `on` for each flag `flags[j] = +1` and to `off` for each `-1`, in ascending
 /// order, through the block buffers `bufs` (`flags.len() <= BLOCK`; flags past `BLOCK` are
-/// ignored). Per 64 flags, a bit mask of each sign ([`sign_bits`]), then one store per set bit. (A
-/// converted network's neurons fire about once in three steps, so nearly every word holds events,
-/// and a branch per event on its sign mispredicts.)
-#[inline]
+/// ignored). Per 64 flags, a bit mask of each sign (a vector compare and a byte mask where the
+/// host has one), then one store per set bit. (A converted network's neurons fire about once in
+/// three steps, so nearly every word holds events, and a branch per event on its sign mispredicts.)
+#[inline(always)]
 fn append_events(
     flags: &[i8],
     base: usize,
@@ -287,16 +332,14 @@ fn append_events(
 ) {
     let (mut a, mut b) = (0usize, 0usize);
     for (k, word) in flags.chunks(64).take(BLOCK / 64).enumerate() {
-        let (mut up, mut down) = (0u64, 0u64);
-        for (j, byte8) in word.chunks(8).enumerate() {
-            let mut le = [0u8; 8];
-            for (d, &f) in le.iter_mut().zip(byte8) {
-                *d = f as u8;
+        let (mut up, mut down) = match <&[i8; 64]>::try_from(word) {
+            Ok(w) => sign_masks(w),
+            Err(_) => {
+                let mut w = [0i8; 64];
+                w[..word.len()].copy_from_slice(word);
+                sign_masks(&w)
             }
-            let (u, n) = sign_bits(u64::from_le_bytes(le));
-            up |= u << (8 * j);
-            down |= n << (8 * j);
-        }
+        };
         let o = base + 64 * k;
         // at most BLOCK events per list: the mask only lets the compiler drop the bounds check
         while up != 0 {
@@ -314,17 +357,15 @@ fn append_events(
     off.extend_from_slice(&bufs[1][..b.min(BLOCK)]);
 }
 
-/// The flags `+1` and `-1` among 8 packed flag bytes (`0x01`, `0xff` or 0, byte `j` little-endian)
-/// as two 8-bit masks (bit `j` for byte `j`): bit 0 of a byte is set for either sign, bit 7 only for
-/// `-1`; the multiply gathers bit `8 j` to bit `56 + j` (the partial products never overlap).
+/// The masks of the flags `> 0` and `< 0` among 64 (bit `j` for flag `j`).
 #[inline(always)]
-fn sign_bits(x: u64) -> (u64, u64) {
-    const LOW: u64 = 0x0101_0101_0101_0101;
-    const GATHER: u64 = 0x0102_0408_1020_4080;
-    let any = x & LOW;
-    let neg = (x >> 7) & LOW;
-    let gather = |v: u64| v.wrapping_mul(GATHER) >> 56;
-    (gather(any & !neg), gather(neg))
+fn sign_masks(w: &[i8; 64]) -> (u64, u64) {
+    let (mut up, mut down) = (0u64, 0u64);
+    for (j, &f) in w.iter().enumerate() {
+        up |= ((f > 0) as u64) << j;
+        down |= ((f < 0) as u64) << j;
+    }
+    (up, down)
 }
 
 /// Neurons charged per block of [`step_population`] and [`signed_blocks`] (a power of two:

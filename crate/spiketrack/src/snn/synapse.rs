@@ -12,7 +12,10 @@
 //! half of an ON/OFF pair) subtract the column.
 
 use crate::error::{Error, Result};
+use crate::nn::wide::host_wide;
 use crate::nn::Conv2d;
+use crate::snn::depthwise::depthwise_hwc;
+use crate::snn::landing::landing;
 use ndarray::Array3;
 
 /// How a per-step map is laid out.
@@ -316,6 +319,18 @@ impl StepSpikes {
         out
     }
 
+    /// `out += value()` for `out` of the spikes' own shape and layout.
+    pub(crate) fn add_to_slice(&self, out: &mut [f32]) {
+        let (c, hw) = (self.c.max(1), (self.h * self.w).max(1));
+        for (list, sign) in [(&self.on, 1.0f32), (&self.off, -1.0)] {
+            for_each_split(list, self.layout, c, hw, |i, _, ch| {
+                if let (Some(o), Some(&v)) = (out.get_mut(i), self.scale.get(ch)) {
+                    *o += sign * v;
+                }
+            });
+        }
+    }
+
     /// `out += value()` (`out` of the same shape, any layout).
     pub fn add_to(&self, out: &mut StepMap) {
         let (c, hw) = (self.c.max(1), (self.h * self.w).max(1));
@@ -455,52 +470,33 @@ fn columns<'c>(conv: &'c Conv2d, scale: &[f32]) -> std::borrow::Cow<'c, [f32]> {
     }
 }
 
-/// For input coordinate `y`, the taps `u` that land on an output and that output: `(u, oy)`.
-fn landing(y: usize, n_out: usize, k: usize, s: usize, p: usize, d: usize) -> Vec<(usize, usize)> {
-    (0..k)
-        .filter_map(|u| {
-            let t = y as i64 + p as i64 - (u * d) as i64;
-            (t >= 0 && t % s as i64 == 0 && ((t / s as i64) as usize) < n_out)
-                .then_some((u, (t / s as i64) as usize))
-        })
-        .collect()
-}
-
 /// Exact accumulates of `conv` on the step's spikes: `sum over spikes of landing taps x C_out /
-/// groups` (what an event-driven evaluation performs).
+/// groups` (what an event-driven evaluation performs; [`crate::snn::landing`]).
 pub fn spike_acs(conv: &Conv2d, s: &StepSpikes) -> Result<u64> {
-    let (oh, ow) = conv.out_size(s.h, s.w)?;
+    conv.out_size(s.h, s.w)?;
     let (co, _, kh, kw) = conv.weight.dim();
+    let cog = (co / conv.groups) as u64;
     if kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0 {
         // every spike lands on exactly one output
-        return Ok(s.count() * (co / conv.groups) as u64);
+        return Ok(s.count() * cog);
     }
-    let (st, pd, dl) = (conv.stride, conv.padding, conv.dilation);
-    let ty: Vec<u64> = (0..s.h)
-        .map(|y| landing(y, oh, kh, st, pd, dl).len() as u64)
-        .collect();
-    let tx: Vec<u64> = (0..s.w)
-        .map(|x| landing(x, ow, kw, st, pd, dl).len() as u64)
-        .collect();
-    let w = s.w.max(1);
-    let taps: Vec<u64> = (0..s.h * s.w).map(|p| ty[p / w] * tx[p % w]).collect();
+    let land = landing(conv, s.h, s.w);
+    let hw = s.h * s.w;
     let mut n = 0u64;
     for list in [&s.on, &s.off] {
         match s.layout {
             // a run of the list: one pixel's spikes
-            Layout::Hwc => for_each_run(list, s.c, |p, run| {
-                n += taps.get(p).copied().unwrap_or(0) * run.len() as u64
-            }),
+            Layout::Hwc => for_each_run(list, s.c, |p, run| n += land.taps(p) * run.len() as u64),
             // a run: one channel's spikes, at pixels `i - start`
-            Layout::Chw => for_each_run(list, s.h * s.w, |ch, run| {
-                let start = ch * s.h * s.w;
+            Layout::Chw => for_each_run(list, hw, |ch, run| {
+                let start = ch * hw;
                 for &i in run {
-                    n += taps.get(i as usize - start).copied().unwrap_or(0);
+                    n += land.taps(i as usize - start);
                 }
             }),
         }
     }
-    Ok(n * (co / conv.groups) as u64)
+    Ok(n * cog)
 }
 
 /// The current `conv` receives from one step's spikes, `I = b + W * value` (`[H_out, W_out, C_out]`
@@ -535,8 +531,10 @@ pub fn accumulate(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
     let co = conv.out_channels();
     let acs = spike_acs(conv, s)?;
     if conv.is_depthwise() {
-        let v = s.value(Layout::Chw);
-        let data = conv.forward_slice(&v.data, s.h, s.w)?;
+        if s.layout == Layout::Hwc {
+            return Ok((depthwise_hwc(conv, s)?, acs));
+        }
+        let data = conv.forward_slice(&s.value(Layout::Chw).data, s.h, s.w)?;
         return Ok((
             StepMap {
                 c: co,
@@ -574,6 +572,16 @@ pub fn accumulate(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
 /// The event-driven accumulation of the step's spikes into an `[H_out, W_out, C_out]` buffer (no
 /// bias).
 fn accumulate_into(conv: &Conv2d, s: &StepSpikes, out: &mut [f32]) -> Result<()> {
+    accumulate_wide(conv, s, out)
+}
+
+host_wide!(
+    fn accumulate_wide(conv: &Conv2d, s: &StepSpikes, out: &mut [f32]) -> Result<()> =
+        accumulate_body
+);
+
+#[inline(always)]
+fn accumulate_body(conv: &Conv2d, s: &StepSpikes, out: &mut [f32]) -> Result<()> {
     let (oh, ow) = conv.out_size(s.h, s.w)?;
     let (co, cig, kh, kw) = conv.weight.dim();
     if out.len() != oh * ow * co {
@@ -608,19 +616,15 @@ fn accumulate_into(conv: &Conv2d, s: &StepSpikes, out: &mut [f32]) -> Result<()>
         }
         return Ok(());
     }
-    let (st, pd, dl) = (conv.stride, conv.padding, conv.dilation);
-    let ty: Vec<Vec<(usize, usize)>> = (0..s.h).map(|y| landing(y, oh, kh, st, pd, dl)).collect();
-    let tx: Vec<Vec<(usize, usize)>> = (0..w).map(|x| landing(x, ow, kw, st, pd, dl)).collect();
+    let land = landing(conv, s.h, s.w);
     for (list, sub) in [(&s.on, false), (&s.off, true)] {
         for &i in list.iter() {
             let (p, ch) = split(s.layout, i as usize, c, hw);
             let (y, x) = (p / w, p % w);
             let g = ch / cig;
-            let (Some(tys), Some(txs)) = (ty.get(y), tx.get(x)) else {
-                continue; // unreachable: the population's own indices
-            };
-            for &(u, oy) in tys {
-                for &(v, ox) in txs {
+            for &(u, oy) in land.rows(y) {
+                for &(v, ox) in land.cols(x) {
+                    let (u, oy, v, ox) = (u as usize, oy as usize, v as usize, ox as usize);
                     let (a, b) = (
                         ((ch * kh + u) * kw + v) * cog,
                         (oy * ow + ox) * co + g * cog,

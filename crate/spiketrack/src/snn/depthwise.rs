@@ -1,0 +1,249 @@
+//! A depthwise conv of one step's spikes, in the spikes' own `[H, W, C]` layout: the step's value
+//! map is the spikes added onto zeros (no transpose), and the conv runs vectorised over the
+//! channels, bit for bit the dense `[C, H, W]` kernel of `nn::conv` (see [`depthwise_hwc`]).
+//!
+//! (An event-driven evaluation, a spike's `k x k` column scattered into the output planes, gives
+//! the same bits but ran 1.5x slower than the dense kernel: a converted network's neurons fire
+//! about once in three steps, so nearly every input row holds spikes.)
+
+use crate::error::{Error, Result};
+use crate::nn::wide::host_wide;
+use crate::nn::Conv2d;
+use crate::snn::synapse::{Layout, StepMap, StepSpikes};
+use std::cell::RefCell;
+
+thread_local! {
+    /// Per-thread scratch: the step's value map, the transposed weights, two rows of `C`.
+    static SCRATCH: RefCell<[Vec<f32>; 3]> = const { RefCell::new([Vec::new(), Vec::new(), Vec::new()]) };
+}
+
+/// The current of depthwise `conv` from one step's `[H, W, C]` spikes `s`: `b + W * value(s)`,
+/// `[H_out, W_out, C]`. Its accumulates are counted by the caller.
+pub(crate) fn depthwise_hwc(conv: &Conv2d, s: &StepSpikes) -> Result<StepMap> {
+    let (c, h, w) = s.dim();
+    let (oh, ow) = conv.out_size(h, w)?;
+    let (co, _, kh, kw) = conv.weight.dim();
+    let ws = conv.weight.as_slice();
+    let bias = conv.bias.as_ref().map(|b| b.as_slice());
+    let (Some(ws), Layout::Hwc, true) = (ws, s.layout, co == c) else {
+        return Err(Error::Shape {
+            op: "depthwise",
+            detail: format!("{c} channels into a depthwise conv of {co}"),
+        });
+    };
+    if bias.is_some_and(|b| b.is_none()) {
+        return Err(Error::Shape {
+            op: "depthwise",
+            detail: "non-contiguous bias".into(),
+        });
+    }
+    let bias = bias.flatten();
+    let mut out = StepMap {
+        c,
+        h: oh,
+        w: ow,
+        layout: Layout::Hwc,
+        data: vec![0f32; c * oh * ow],
+    };
+    SCRATCH.with(|cell| {
+        let mut guard = cell.try_borrow_mut().map_err(|_| Error::Shape {
+            op: "depthwise",
+            detail: "re-entered".into(),
+        })?;
+        let [x, wt, rows] = &mut *guard;
+        x.clear();
+        x.resize(c * h * w, 0.0);
+        s.add_to_slice(x);
+        wt.clear();
+        wt.resize(kh * kw * c, 0.0);
+        for (ch, taps) in ws.chunks_exact(kh * kw).enumerate() {
+            for (t, &v) in taps.iter().enumerate() {
+                wt[t * c + ch] = v;
+            }
+        }
+        rows.clear();
+        rows.resize(2 * c, 0.0);
+        let (acc, row) = rows.split_at_mut(c);
+        depthwise_hwc_wide(
+            x,
+            (c, h, w),
+            wt,
+            bias,
+            (kh, kw, conv.stride, conv.padding, conv.dilation),
+            (oh, ow),
+            (acc, row),
+            &mut out.data,
+        );
+        Ok(out)
+    })
+}
+
+host_wide!(
+    #[allow(clippy::too_many_arguments)]
+    fn depthwise_hwc_wide(
+        x: &[f32],
+        chw: (usize, usize, usize),
+        wt: &[f32],
+        bias: Option<&[f32]>,
+        geometry: (usize, usize, usize, usize, usize),
+        out_size: (usize, usize),
+        scratch: (&mut [f32], &mut [f32]),
+        out: &mut [f32],
+    ) = depthwise_hwc_body
+);
+
+/// `b + W * value` of a depthwise conv on a `[H, W, C]` value map `x`, in `[H_out, W_out, C]`,
+/// vectorised over the channels: per output, `acc = sum_u r_u` from 0 (rows in order) with, for a
+/// kernel 3 or 5 wide, `r_u = W[u,0] x_0 + W[u,1] x_1 + ...` left to right, else the taps added to
+/// `acc` one at a time; then `b + acc`. These are the dense `[C, H, W]` kernel's operations per
+/// output with the taps that fall in the zero padding left out (each adds `+-0`, which changes no
+/// partial sum that is not itself zero, and `acc` is never `-0`), so the bits are the same.
+/// `wt[(u kw + v) C + c] = W[c, 0, u, v]`; `acc` and `row` are scratch of `C` values each.
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn depthwise_hwc_body(
+    x: &[f32],
+    (c, h, w): (usize, usize, usize),
+    wt: &[f32],
+    bias: Option<&[f32]>,
+    (kh, kw, s, p, d): (usize, usize, usize, usize, usize),
+    (oh, ow): (usize, usize),
+    (acc, row): (&mut [f32], &mut [f32]),
+    out: &mut [f32],
+) {
+    if x.len() != c * h * w
+        || out.len() != c * oh * ow
+        || wt.len() != kh * kw * c
+        || acc.len() != c
+        || row.len() != c
+    {
+        return;
+    }
+    let grouped = kw == 3 || kw == 5;
+    let at = |iy: usize, ix: usize| &x[(iy * w + ix) * c..(iy * w + ix + 1) * c];
+    let tap = |u: usize, v: usize| &wt[(u * kw + v) * c..(u * kw + v + 1) * c];
+    for oy in 0..oh {
+        for ox in 0..ow {
+            acc.fill(0.0);
+            for u in 0..kh {
+                let Some(iy) = (oy * s + u * d).checked_sub(p).filter(|&iy| iy < h) else {
+                    continue;
+                };
+                // the taps of this row inside the input
+                let valid = |v: usize| (ox * s + v * d).checked_sub(p).filter(|&ix| ix < w);
+                let full = (0..kw).all(|v| valid(v).is_some());
+                if grouped && full {
+                    let ix = |v: usize| ox * s + v * d - p;
+                    if kw == 3 {
+                        let (a0, a1, a2) = (at(iy, ix(0)), at(iy, ix(1)), at(iy, ix(2)));
+                        let (w0, w1, w2) = (tap(u, 0), tap(u, 1), tap(u, 2));
+                        for k in 0..c {
+                            acc[k] += w0[k] * a0[k] + w1[k] * a1[k] + w2[k] * a2[k];
+                        }
+                    } else {
+                        let (a0, a1, a2, a3, a4) = (
+                            at(iy, ix(0)),
+                            at(iy, ix(1)),
+                            at(iy, ix(2)),
+                            at(iy, ix(3)),
+                            at(iy, ix(4)),
+                        );
+                        let (w0, w1, w2, w3, w4) =
+                            (tap(u, 0), tap(u, 1), tap(u, 2), tap(u, 3), tap(u, 4));
+                        for k in 0..c {
+                            acc[k] += w0[k] * a0[k]
+                                + w1[k] * a1[k]
+                                + w2[k] * a2[k]
+                                + w3[k] * a3[k]
+                                + w4[k] * a4[k];
+                        }
+                    }
+                } else if grouped {
+                    // a row cut by the padding: its valid taps summed left to right, then added
+                    let mut taps = (0..kw).filter_map(|v| valid(v).map(|ix| (v, ix)));
+                    let Some((v0, i0)) = taps.next() else {
+                        continue;
+                    };
+                    let (a0, w0) = (at(iy, i0), tap(u, v0));
+                    for k in 0..c {
+                        row[k] = w0[k] * a0[k];
+                    }
+                    for (v, ix) in taps {
+                        let (a, wv) = (at(iy, ix), tap(u, v));
+                        for k in 0..c {
+                            row[k] += wv[k] * a[k];
+                        }
+                    }
+                    for k in 0..c {
+                        acc[k] += row[k];
+                    }
+                } else {
+                    for v in 0..kw {
+                        let Some(ix) = valid(v) else {
+                            continue;
+                        };
+                        let (a, wv) = (at(iy, ix), tap(u, v));
+                        for k in 0..c {
+                            acc[k] += wv[k] * a[k];
+                        }
+                    }
+                }
+            }
+            let o = &mut out[(oy * ow + ox) * c..(oy * ow + ox + 1) * c];
+            match bias {
+                Some(b) if b.len() == c => {
+                    for k in 0..c {
+                        o[k] = b[k] + acc[k];
+                    }
+                }
+                _ => {
+                    for k in 0..c {
+                        o[k] = 0.0 + acc[k];
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::depthwise_hwc;
+    use crate::nn::Conv2d;
+    use crate::snn::synapse::{Layout, StepSpikes};
+    use ndarray::{Array1, Array4};
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(200))]
+        /// The `[H, W, C]` depthwise conv of the spikes is the dense `[C, H, W]` conv of their value
+        /// map bit for bit, for kernels 1 to 6 wide, any stride, padding and dilation, with indices
+        /// that fire ON and OFF together and weights of either sign (and zeros).
+        #[test]
+        fn the_hwc_conv_is_the_dense_depthwise_conv_bit_for_bit(
+            c in 1usize..11, k in 1usize..7, kh in 1usize..6, st in 1usize..4, p in 0usize..3,
+            d in 1usize..3, h in 1usize..12, w in 1usize..12, bias in any::<bool>(), seed in any::<u64>(),
+        ) {
+            let mut r = seed | 1;
+            let mut next = || { r ^= r << 13; r ^= r >> 7; r ^= r << 17; r };
+            let wt = Array4::from_shape_fn((c, 1, kh, k), |_| match next() % 7 {
+                0 => 0.0,
+                _ => (next() % 2001) as f32 / 997.0 - 1.0,
+            });
+            let b = bias.then(|| Array1::from_shape_fn(c, |_| (next() % 200) as f32 / 77.0 - 1.0));
+            let conv = Conv2d::new(wt, b, st, p, d, c).unwrap();
+            prop_assume!(conv.out_size(h, w).is_ok());
+            let n = (c * h * w) as u32;
+            let sparse = next() % 3 + 1;
+            let on: Vec<u32> = (0..n).filter(|_| next() % (3 * sparse) == 0).collect();
+            let off: Vec<u32> = (0..n).filter(|_| next() % (4 * sparse) == 0).collect();
+            let scale = (0..c).map(|_| (next() % 1000) as f32 / 311.0 + 0.01).collect();
+            let s = StepSpikes { c, h, w, layout: Layout::Hwc, on, off, scale };
+            let got = depthwise_hwc(&conv, &s).unwrap();
+            prop_assert_eq!(got.layout, Layout::Hwc);
+            let dense = conv.forward_slice(&s.value(Layout::Chw).data, h, w).unwrap();
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            prop_assert_eq!(bits(&got.into_layout(Layout::Chw).data), bits(&dense));
+        }
+    }
+}
