@@ -556,6 +556,13 @@ pub fn accumulate(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
     let bias: Vec<f32> = (0..co)
         .map(|o| conv.bias.as_ref().map_or(0.0, |b| b[o]))
         .collect();
+    let (_, _, kh, kw) = conv.weight.dim();
+    let pointwise = kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0 && conv.groups == 1;
+    if pointwise && s.layout == Layout::Hwc && oh * ow == s.h * s.w {
+        out.data.resize(oh * ow * co, 0.0);
+        pointwise_wide(&bias, &columns(conv, &s.scale), s, &mut out.data);
+        return Ok((out, acs));
+    }
     // the bias in every pixel: one row, then doubling copies (not a copy call per pixel)
     let n = oh * ow * co;
     if n > 0 {
@@ -567,6 +574,77 @@ pub fn accumulate(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
     }
     accumulate_into(conv, s, &mut out.data)?;
     Ok((out, acs))
+}
+
+host_wide!(
+    fn pointwise_wide(bias: &[f32], cols: &[f32], s: &StepSpikes, out: &mut [f32]) =
+        pointwise_body
+);
+
+/// Output channels a pixel's sum keeps in registers while its spikes' columns are added.
+const TILE: usize = 32;
+
+/// A 1x1 conv (one group) of `[H, W, C]` spikes into `out` (`[H, W, C_out]`): per pixel `p` and
+/// tile of output channels, `b`, plus the columns of `p`'s ON spikes in ascending channel, minus
+/// those of its OFF spikes, kept in registers until the pixel's last spike (the same sums, in the
+/// same order, as adding each spike's column into the buffer).
+#[inline(always)]
+fn pointwise_body(bias: &[f32], cols: &[f32], s: &StepSpikes, out: &mut [f32]) {
+    let (c, co, hw) = (s.c.max(1), bias.len(), s.h * s.w);
+    if out.len() != hw * co || cols.len() != c * co {
+        return;
+    }
+    let (mut on, mut off) = (s.on.as_slice(), s.off.as_slice());
+    for (p, dst) in out.chunks_exact_mut(co.max(1)).enumerate().take(hw) {
+        let end = ((p + 1) * c) as u64;
+        let n_on = on.iter().take_while(|&&i| (i as u64) < end).count();
+        let n_off = off.iter().take_while(|&&i| (i as u64) < end).count();
+        let (run_on, rest_on) = on.split_at(n_on);
+        let (run_off, rest_off) = off.split_at(n_off);
+        (on, off) = (rest_on, rest_off);
+        let base = p * c;
+        let mut o0 = 0;
+        while o0 < co {
+            let n = TILE.min(co - o0);
+            if n == TILE {
+                let mut acc = [0f32; TILE];
+                acc.copy_from_slice(&bias[o0..o0 + TILE]);
+                for &i in run_on {
+                    let ch = (i as usize).wrapping_sub(base).min(c - 1);
+                    let col: &[f32; TILE] = match cols[ch * co + o0..][..TILE].try_into() {
+                        Ok(a) => a,
+                        Err(_) => continue,
+                    };
+                    for k in 0..TILE {
+                        acc[k] += col[k];
+                    }
+                }
+                for &i in run_off {
+                    let ch = (i as usize).wrapping_sub(base).min(c - 1);
+                    let col: &[f32; TILE] = match cols[ch * co + o0..][..TILE].try_into() {
+                        Ok(a) => a,
+                        Err(_) => continue,
+                    };
+                    for k in 0..TILE {
+                        acc[k] -= col[k];
+                    }
+                }
+                dst[o0..o0 + TILE].copy_from_slice(&acc);
+            } else {
+                let d = &mut dst[o0..o0 + n];
+                d.copy_from_slice(&bias[o0..o0 + n]);
+                for &i in run_on {
+                    let ch = (i as usize).wrapping_sub(base).min(c - 1);
+                    add_into(d, &cols[ch * co + o0..][..n]);
+                }
+                for &i in run_off {
+                    let ch = (i as usize).wrapping_sub(base).min(c - 1);
+                    sub_into(d, &cols[ch * co + o0..][..n]);
+                }
+            }
+            o0 += n;
+        }
+    }
 }
 
 /// The event-driven accumulation of the step's spikes into an `[H_out, W_out, C_out]` buffer (no
@@ -733,6 +811,40 @@ mod tests {
             prop_assert_eq!(tiled.layout, Layout::Chw);
             let bits = |m: &StepMap| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
             prop_assert_eq!(bits(&tiled), bits(&plain));
+        }
+    }
+
+    proptest! {
+        /// A 1x1 conv of `[H, W, C]` spikes (each pixel's sum kept in registers) gives the bits of the
+        /// same spikes in `[C, H, W]` order added a column at a time.
+        #[test]
+        fn the_tiled_pointwise_conv_is_the_column_by_column_sum(
+            c in 1usize..40, co in 1usize..80, h in 1usize..6, w in 1usize..6, seed in any::<u64>(),
+        ) {
+            let mut r = seed | 1;
+            let mut next = || { r ^= r << 13; r ^= r >> 7; r ^= r << 17; r };
+            let wt = Array4::from_shape_fn((co, c, 1, 1), |_| (next() % 2001) as f32 / 997.0 - 1.0);
+            let b = Array1::from_shape_fn(co, |_| (next() % 100) as f32 / 37.0);
+            let conv = Conv2d::new(wt, Some(b), 1, 0, 1, 1).unwrap();
+            let n = (c * h * w) as u32;
+            let on: Vec<u32> = (0..n).filter(|_| next() % 3 == 0).collect();
+            let off: Vec<u32> = (0..n).filter(|_| next() % 4 == 0).collect();
+            let scale: Vec<f32> = (0..c).map(|_| (next() % 1000) as f32 / 300.0).collect();
+            let hwc = StepSpikes { c, h, w, layout: Layout::Hwc, on, off, scale };
+            let to_chw = |v: &[u32]| {
+                let mut o: Vec<u32> = v
+                    .iter()
+                    .map(|&i| { let (p, ch) = split(Layout::Hwc, i as usize, c, h * w); join(Layout::Chw, p, ch, c, h * w) as u32 })
+                    .collect();
+                o.sort_unstable();
+                o
+            };
+            let chw = StepSpikes { layout: Layout::Chw, on: to_chw(&hwc.on), off: to_chw(&hwc.off), ..hwc.clone() };
+            let (a, n1) = accumulate(&conv, &hwc).unwrap();
+            let (b, n2) = accumulate(&conv, &chw).unwrap();
+            let bits = |m: &StepMap| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            prop_assert_eq!(bits(&a), bits(&b));
+            prop_assert_eq!(n1, n2);
         }
     }
 
