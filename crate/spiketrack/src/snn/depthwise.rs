@@ -9,6 +9,8 @@
 use crate::error::{Error, Result};
 use crate::nn::wide::host_wide;
 use crate::nn::Conv2d;
+use crate::snn::landing::landing;
+use crate::snn::step::for_each_split;
 use crate::snn::synapse::{Layout, StepMap, StepSpikes};
 use std::cell::RefCell;
 
@@ -18,8 +20,9 @@ thread_local! {
 }
 
 /// The current of depthwise `conv` from one step's `[H, W, C]` spikes `s`: `b + W * value(s)`,
-/// `[H_out, W_out, C]`. Its accumulates are counted by the caller.
-pub(crate) fn depthwise_hwc(conv: &Conv2d, s: &StepSpikes) -> Result<StepMap> {
+/// `[H_out, W_out, C]`, and its accumulates (each spike's landing taps, counted as the value map is
+/// built: [`crate::snn::landing`]).
+pub(crate) fn depthwise_hwc(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
     let (c, h, w) = s.dim();
     let (oh, ow) = conv.out_size(h, w)?;
     let (co, _, kh, kw) = conv.weight.dim();
@@ -53,7 +56,16 @@ pub(crate) fn depthwise_hwc(conv: &Conv2d, s: &StepSpikes) -> Result<StepMap> {
         let [x, wt, rows] = &mut *guard;
         x.clear();
         x.resize(c * h * w, 0.0);
-        s.add_to_slice(x);
+        let land = landing(conv, h, w);
+        let mut acs = 0u64;
+        for (list, sign) in [(&s.on, 1.0f32), (&s.off, -1.0)] {
+            for_each_split(list, Layout::Hwc, c, h * w, |i, p, ch| {
+                if let (Some(o), Some(&v)) = (x.get_mut(i), s.scale.get(ch)) {
+                    *o += sign * v;
+                    acs += land.taps(p);
+                }
+            });
+        }
         wt.clear();
         wt.resize(kh * kw * c, 0.0);
         for (ch, taps) in ws.chunks_exact(kh * kw).enumerate() {
@@ -74,7 +86,7 @@ pub(crate) fn depthwise_hwc(conv: &Conv2d, s: &StepSpikes) -> Result<StepMap> {
             (acc, row),
             &mut out.data,
         );
-        Ok(out)
+        Ok((out, acs))
     })
 }
 
@@ -239,7 +251,8 @@ mod tests {
             let off: Vec<u32> = (0..n).filter(|_| next() % (4 * sparse) == 0).collect();
             let scale = (0..c).map(|_| (next() % 1000) as f32 / 311.0 + 0.01).collect();
             let s = StepSpikes { c, h, w, layout: Layout::Hwc, on, off, scale };
-            let got = depthwise_hwc(&conv, &s).unwrap();
+            let (got, acs) = depthwise_hwc(&conv, &s).unwrap();
+            prop_assert_eq!(acs, crate::snn::synapse::spike_acs(&conv, &s).unwrap());
             prop_assert_eq!(got.layout, Layout::Hwc);
             let dense = conv.forward_slice(&s.value(Layout::Chw).data, h, w).unwrap();
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();

@@ -7,9 +7,13 @@ pub mod convert;
 mod depthwise;
 pub mod landing;
 pub mod layer;
+pub mod mode;
 pub mod neuron;
+mod pool;
 pub mod route;
 pub mod run;
+pub mod signal;
+pub mod step;
 pub mod synapse;
 
 pub use calibrate::{calibrate_bias, BiasReport, Probe, SiteMeans};

@@ -13,7 +13,7 @@
 
 use crate::error::{Error, Result};
 use crate::snn::layer::{OnOffPair, SpikeTrain};
-use crate::snn::run::Signal;
+use crate::snn::signal::Signal;
 use crate::snn::synapse::{join, split, StepMap, StepSpikes};
 use ndarray::Array3;
 
