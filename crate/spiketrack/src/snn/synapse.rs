@@ -166,7 +166,8 @@ host_wide!(
         pointwise_body
 );
 
-/// Output channels a pixel's sum keeps in registers while its spikes' columns are added.
+/// Output channels a pixel's sum keeps in registers while its spikes' columns are added (the
+/// widest tile).
 const TILE: usize = 32;
 
 /// A 1x1 conv (one group) of `[H, W, C]` spikes into `out` (`[H, W, C_out]`): per pixel `p` and
@@ -189,47 +190,64 @@ fn pointwise_body(bias: &[f32], cols: &[f32], s: &StepSpikes, out: &mut [f32]) {
         (on, off) = (rest_on, rest_off);
         let base = p * c;
         let mut o0 = 0;
-        while o0 < co {
-            let n = TILE.min(co - o0);
-            if n == TILE {
-                let mut acc = [0f32; TILE];
-                acc.copy_from_slice(&bias[o0..o0 + TILE]);
-                for &i in run_on {
-                    let ch = (i as usize).wrapping_sub(base).min(c - 1);
-                    let col: &[f32; TILE] = match cols[ch * co + o0..][..TILE].try_into() {
-                        Ok(a) => a,
-                        Err(_) => continue,
-                    };
-                    for k in 0..TILE {
-                        acc[k] += col[k];
-                    }
-                }
-                for &i in run_off {
-                    let ch = (i as usize).wrapping_sub(base).min(c - 1);
-                    let col: &[f32; TILE] = match cols[ch * co + o0..][..TILE].try_into() {
-                        Ok(a) => a,
-                        Err(_) => continue,
-                    };
-                    for k in 0..TILE {
-                        acc[k] -= col[k];
-                    }
-                }
-                dst[o0..o0 + TILE].copy_from_slice(&acc);
-            } else {
-                let d = &mut dst[o0..o0 + n];
-                d.copy_from_slice(&bias[o0..o0 + n]);
-                for &i in run_on {
-                    let ch = (i as usize).wrapping_sub(base).min(c - 1);
-                    add_into(d, &cols[ch * co + o0..][..n]);
-                }
-                for &i in run_off {
-                    let ch = (i as usize).wrapping_sub(base).min(c - 1);
-                    sub_into(d, &cols[ch * co + o0..][..n]);
-                }
+        // tiles of 32, 16 and 8 channels in registers, then the rest a column at a time
+        while co - o0 >= TILE {
+            tile::<TILE>(bias, cols, (c, co, base), (run_on, run_off), o0, dst);
+            o0 += TILE;
+        }
+        if co - o0 >= 16 {
+            tile::<16>(bias, cols, (c, co, base), (run_on, run_off), o0, dst);
+            o0 += 16;
+        }
+        if co - o0 >= 8 {
+            tile::<8>(bias, cols, (c, co, base), (run_on, run_off), o0, dst);
+            o0 += 8;
+        }
+        if o0 < co {
+            let d = &mut dst[o0..co];
+            d.copy_from_slice(&bias[o0..co]);
+            for &i in run_on {
+                let ch = (i as usize).wrapping_sub(base).min(c - 1);
+                add_into(d, &cols[ch * co + o0..(ch + 1) * co]);
             }
-            o0 += n;
+            for &i in run_off {
+                let ch = (i as usize).wrapping_sub(base).min(c - 1);
+                sub_into(d, &cols[ch * co + o0..(ch + 1) * co]);
+            }
         }
     }
+}
+
+/// Output channels `o0 .. o0 + N` of one pixel: the bias plus its ON spikes' columns minus its OFF
+/// spikes', in registers (`dst` and `bias` hold `C_out` values, `cols` `C x C_out`).
+#[inline(always)]
+fn tile<const N: usize>(
+    bias: &[f32],
+    cols: &[f32],
+    (c, co, base): (usize, usize, usize),
+    (run_on, run_off): (&[u32], &[u32]),
+    o0: usize,
+    dst: &mut [f32],
+) {
+    let mut acc = [0f32; N];
+    acc.copy_from_slice(&bias[o0..o0 + N]);
+    for &i in run_on {
+        let ch = (i as usize).wrapping_sub(base).min(c - 1);
+        if let Ok(col) = <&[f32; N]>::try_from(&cols[ch * co + o0..ch * co + o0 + N]) {
+            for k in 0..N {
+                acc[k] += col[k];
+            }
+        }
+    }
+    for &i in run_off {
+        let ch = (i as usize).wrapping_sub(base).min(c - 1);
+        if let Ok(col) = <&[f32; N]>::try_from(&cols[ch * co + o0..ch * co + o0 + N]) {
+            for k in 0..N {
+                acc[k] -= col[k];
+            }
+        }
+    }
+    dst[o0..o0 + N].copy_from_slice(&acc);
 }
 
 /// The event-driven accumulation of the step's spikes into an `[H_out, W_out, C_out]` buffer (no
