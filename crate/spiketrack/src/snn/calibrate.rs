@@ -340,7 +340,8 @@ mod tests {
             &StepSpikes {
                 on: vec![],
                 off: vec![],
-                ..s.clone()
+                scale: s.scale.clone(),
+                ..s
             },
         );
         // channel 0: two ON spikes of 0.5 over 2 pixels x 2 steps; channel 1: one ON, one OFF

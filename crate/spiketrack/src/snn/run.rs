@@ -36,6 +36,7 @@ use crate::snn::layer::{conv_acs, integrate_and_fire, spike_conv, OnOffPair, Spi
 use crate::snn::neuron::{step_memory, step_population, step_signed, NeuronModel};
 use crate::snn::route::Route;
 use crate::snn::signal::{last_step, slice, CLOSED_FORM_STEPS};
+use crate::snn::step::spike_list;
 use crate::snn::synapse::{accumulate, Layout, StepMap, StepSpikes};
 use ndarray::Array3;
 
@@ -428,7 +429,7 @@ impl<'a> Runner<'a> {
                 let th = self.site_thresholds(site, c)?;
                 let pot = self.correct(site, &mut cur)?;
                 let n = cur.data.len();
-                let (mut on, mut off) = (Vec::new(), Vec::new());
+                let (mut on, mut off) = (spike_list(), spike_list());
                 if self.neuron == NeuronModel::Memory {
                     // one signed neuron per value
                     let (v, _, eff, fresh) = self.clock.memory(site, &cur, th, self.v_init, pot)?;
@@ -523,7 +524,7 @@ impl<'a> Runner<'a> {
                 let th = self.site_thresholds(site, c)?;
                 let pot = self.correct(site, &mut cur)?;
                 let n = cur.data.len();
-                let (mut on, mut off) = (Vec::new(), Vec::new());
+                let (mut on, mut off) = (spike_list(), spike_list());
                 if self.neuron == NeuronModel::Memory {
                     let (v, cnt, eff, fresh) =
                         self.clock.memory(site, &cur, th, self.v_init, pot)?;

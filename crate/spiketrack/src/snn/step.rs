@@ -247,6 +247,42 @@ pub struct StepSpikes {
     pub scale: Vec<f32>,
 }
 
+thread_local! {
+    /// The storage of spent spike lists (a list of a busy step is large, and a fresh one is paged in
+    /// as it fills): [`spike_list`] hands it out again.
+    static SPENT: std::cell::RefCell<Vec<Vec<u32>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// Spent lists kept per thread.
+const SPENT_LISTS: usize = 16;
+
+/// An empty spike list, with the storage of a spent one when there is one.
+pub(crate) fn spike_list() -> Vec<u32> {
+    SPENT
+        .with(|s| s.try_borrow_mut().ok().and_then(|mut s| s.pop()))
+        .unwrap_or_default()
+}
+
+impl Drop for StepSpikes {
+    /// Keeps the storage of its lists for the next step's ([`spike_list`]).
+    fn drop(&mut self) {
+        for list in [&mut self.on, &mut self.off] {
+            if list.capacity() == 0 {
+                continue;
+            }
+            let mut v = std::mem::take(list);
+            v.clear();
+            SPENT.with(|s| {
+                if let Ok(mut s) = s.try_borrow_mut() {
+                    if s.len() < SPENT_LISTS {
+                        s.push(v);
+                    }
+                }
+            });
+        }
+    }
+}
+
 impl StepSpikes {
     /// `(C, H, W)`.
     pub fn dim(&self) -> (usize, usize, usize) {
@@ -339,11 +375,13 @@ impl StepSpikes {
             out
         };
         StepSpikes {
+            c: self.c,
             h: hh,
             w: ww,
+            layout: self.layout,
             on: keep(&self.on),
             off: keep(&self.off),
-            ..self.clone()
+            scale: self.scale.clone(),
         }
     }
 }

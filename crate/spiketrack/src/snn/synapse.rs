@@ -443,7 +443,7 @@ mod tests {
                 o.sort_unstable();
                 o
             };
-            let chw = StepSpikes { layout: Layout::Chw, on: to_chw(&hwc.on), off: to_chw(&hwc.off), ..hwc.clone() };
+            let chw = StepSpikes { c, h, w, layout: Layout::Chw, on: to_chw(&hwc.on), off: to_chw(&hwc.off), scale: hwc.scale.clone() };
             let (a, n1) = accumulate(&conv, &hwc).unwrap();
             let (b, n2) = accumulate(&conv, &chw).unwrap();
             let bits = |m: &StepMap| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
@@ -484,7 +484,7 @@ mod tests {
                 scale: vec![1.0, 2.0],
             };
             let k = s.inhibit_outside(1, 1, 1, 1);
-            assert_eq!((k.on, k.off, k.h, k.w), (vec![0, 1], vec![1], 1, 1));
+            assert_eq!((&k.on, &k.off, k.h, k.w), (&vec![0, 1], &vec![1], 1, 1));
         }
     }
 
