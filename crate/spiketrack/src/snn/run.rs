@@ -28,297 +28,20 @@
 
 use crate::energy::{LayerOps, OpCounts};
 use crate::error::{Error, Result};
-use crate::nn::{self, Conv2d, Pool};
+use crate::nn::{self, Conv2d};
 use crate::snn::calibrate::Probe;
 use crate::snn::clock::{add_per_channel, scale_per_channel, Clock, Schedule};
 use crate::snn::convert::{Calibration, Corrections, Thresholds};
-use crate::snn::layer::{
-    conv_acs, integrate_and_fire, spike_conv, spike_max_pool, OnOffPair, SpikeTrain,
-};
+use crate::snn::layer::{conv_acs, integrate_and_fire, spike_conv, OnOffPair, SpikeTrain};
 use crate::snn::neuron::{step_memory, step_population, step_signed, NeuronModel};
 use crate::snn::route::Route;
+use crate::snn::signal::{last_step, slice, CLOSED_FORM_STEPS};
+use crate::snn::step::spike_list;
 use crate::snn::synapse::{accumulate, Layout, StepMap, StepSpikes};
 use ndarray::Array3;
 
-/// How the network is executed.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(tag = "mode", rename_all = "snake_case")]
-pub enum Mode {
-    /// The analog network.
-    Ann,
-    /// The converted spiking network, run for `timesteps` steps on `schedule`.
-    Snn {
-        /// Simulation length `T` (>= 1).
-        timesteps: u32,
-        /// How the `T` steps are scheduled (default: time-stepped).
-        #[serde(default)]
-        schedule: Schedule,
-    },
-}
-
-impl Mode {
-    /// The time-stepped SNN with `T` steps.
-    pub fn snn(timesteps: u32) -> Mode {
-        Mode::Snn {
-            timesteps,
-            schedule: Schedule::TimeStepped,
-        }
-    }
-
-    /// The SNN with `T` steps on `schedule`.
-    pub fn snn_on(timesteps: u32, schedule: Schedule) -> Mode {
-        Mode::Snn {
-            timesteps,
-            schedule,
-        }
-    }
-
-    /// Checks `1 <= T <= limits::MAX_TIMESTEPS`.
-    pub fn validate(&self) -> Result<()> {
-        match self {
-            Mode::Snn { timesteps: 0, .. } => Err(Error::ZeroTimesteps),
-            Mode::Snn { timesteps, .. } => crate::limits::check_timesteps(*timesteps),
-            Mode::Ann => Ok(()),
-        }
-    }
-
-    /// The SNN's schedule (`None` for the ANN).
-    pub fn schedule(&self) -> Option<Schedule> {
-        match self {
-            Mode::Ann => None,
-            Mode::Snn { schedule, .. } => Some(*schedule),
-        }
-    }
-
-    /// Steps of the global clock a pass runs: `T` when time-stepped, else 1.
-    pub fn clock_steps(&self) -> usize {
-        match self {
-            Mode::Snn {
-                timesteps,
-                schedule: Schedule::TimeStepped,
-            } => *timesteps as usize,
-            _ => 1,
-        }
-    }
-
-    /// A short label: `ann`, `snn T=16 time_stepped`.
-    pub fn label(&self) -> String {
-        match self {
-            Mode::Ann => "ann".into(),
-            Mode::Snn {
-                timesteps,
-                schedule,
-            } => format!("snn T={timesteps} {}", schedule.name()),
-        }
-    }
-}
-
-/// The ANN activation at a firing site.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Act {
-    /// `max(x, 0)`.
-    Relu,
-    /// `min(max(x, 0), 6)`.
-    Relu6,
-}
-
-/// A signal between layers.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Signal {
-    /// An analog tensor, constant over the timesteps (all of the ANN; rate-decoded values in the
-    /// layerwise SNN; the network's input on the time-stepped clock).
-    Analog(Array3<f32>),
-    /// A spike train over all `T` steps (layerwise).
-    Spikes(SpikeTrain),
-    /// An ON/OFF pair on a signed value over all `T` steps (layerwise): `on` fired by `x`, `off` by
-    /// `-x` (its spikes carry `-V_thr`: [`SpikeTrain::inverted`]); the value is `rate(on) + rate(off)`.
-    OnOff(Box<OnOffPair>),
-    /// One step's spikes of a population or an ON/OFF pair (time-stepped).
-    Step(StepSpikes),
-    /// One step's analog current handed on by a layer that no neuron follows (time-stepped).
-    Flow(StepMap),
-}
-
-impl Signal {
-    /// `(C, H, W)`.
-    pub fn dim(&self) -> (usize, usize, usize) {
-        match self {
-            Signal::Analog(a) => a.dim(),
-            Signal::Spikes(s) => (s.c, s.h, s.w),
-            Signal::OnOff(p) => (p.on.c, p.on.h, p.on.w),
-            Signal::Step(s) => s.dim(),
-            Signal::Flow(f) => f.dim(),
-        }
-    }
-    /// The analog value: itself, the rate-decoded spike train(s), or this step's value.
-    pub fn value(&self) -> Array3<f32> {
-        match self {
-            Signal::Analog(a) => a.clone(),
-            Signal::Spikes(s) => s.rate(),
-            Signal::OnOff(p) => p.value().clone(),
-            Signal::Step(s) => s.value(Layout::Chw).to_chw(),
-            Signal::Flow(f) => f.to_chw(),
-        }
-    }
-    /// Consumes the signal into its analog value.
-    pub fn into_value(self) -> Array3<f32> {
-        match self {
-            Signal::Analog(a) => a,
-            Signal::Spikes(s) => s.rate(),
-            Signal::OnOff(p) => p.into_value(),
-            other => other.value(),
-        }
-    }
-    /// This step's value (time-stepped signals, in their own layout; an analog one as it is).
-    fn step_value(&self) -> StepMap {
-        match self {
-            Signal::Step(s) => s.value(s.layout),
-            Signal::Flow(f) => f.clone(),
-            other => StepMap::from_chw(&other.value()),
-        }
-    }
-    /// The spike trains it carries (none for an analog signal).
-    fn trains(&self) -> Vec<&SpikeTrain> {
-        match self {
-            Signal::Spikes(s) => vec![s],
-            Signal::OnOff(p) => vec![&p.on, &p.off],
-            _ => Vec::new(),
-        }
-    }
-    /// The value of step `t` (`None` for an analog signal, the same at every step).
-    fn dense_step(&self, t: usize) -> Option<Array3<f32>> {
-        let mut trains = self.trains().into_iter();
-        let first = trains.next()?.dense_step(t);
-        Some(trains.fold(first, |acc, s| acc + s.dense_step(t)))
-    }
-}
-
-/// Input current into a layer of neurons.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Current {
-    /// The same current every step (from an analog input).
-    Constant(Array3<f32>),
-    /// One current per step (from spikes, layerwise).
-    PerStep(Vec<Array3<f32>>),
-    /// The current of the clock's present step (time-stepped), `[H, W, C]`.
-    Step(StepMap),
-}
-
-impl Current {
-    /// `self + other`, step by step.
-    pub fn add_current(self, other: Current) -> Result<Current> {
-        Ok(match (self, other) {
-            (Current::Constant(a), Current::Constant(b)) => Current::Constant(nn::add(&a, &b)?),
-            (Current::Constant(a), Current::PerStep(v))
-            | (Current::PerStep(v), Current::Constant(a)) => {
-                Current::PerStep(v.iter().map(|b| nn::add(&a, b)).collect::<Result<_>>()?)
-            }
-            (Current::PerStep(a), Current::PerStep(b)) => {
-                if a.len() != b.len() {
-                    return Err(Error::Shape {
-                        op: "current add",
-                        detail: format!("{} vs {} steps", a.len(), b.len()),
-                    });
-                }
-                Current::PerStep(
-                    a.iter()
-                        .zip(&b)
-                        .map(|(x, y)| nn::add(x, y))
-                        .collect::<Result<_>>()?,
-                )
-            }
-            (Current::Step(mut a), Current::Step(b)) => {
-                a.add_assign(&b)?;
-                Current::Step(a)
-            }
-            _ => {
-                return Err(Error::Shape {
-                    op: "current add",
-                    detail: "a time-stepped current and a layerwise one".into(),
-                })
-            }
-        })
-    }
-
-    /// `self + other` where `other` is a signal (a residual connection): spikes add their values
-    /// step by step, analog signals add to every step.
-    pub fn add_signal(self, other: &Signal) -> Result<Current> {
-        let check = |a: (usize, usize, usize), b: (usize, usize, usize)| {
-            if a != b {
-                Err(Error::Shape {
-                    op: "residual add",
-                    detail: format!("{a:?} + {b:?}"),
-                })
-            } else {
-                Ok(())
-            }
-        };
-        match (self, other) {
-            (Current::Step(mut a), s) => {
-                check(a.dim(), s.dim())?;
-                match s {
-                    Signal::Step(sp) => sp.add_to(&mut a),
-                    other => a.add_assign(&other.step_value())?,
-                }
-                Ok(Current::Step(a))
-            }
-            (_, Signal::Step(_) | Signal::Flow(_)) => Err(Error::Shape {
-                op: "residual add",
-                detail: "a layerwise current and a time-stepped signal".into(),
-            }),
-            (Current::Constant(a), Signal::Analog(b)) => Ok(Current::Constant(nn::add(&a, b)?)),
-            (Current::PerStep(v), Signal::Analog(b)) => v
-                .iter()
-                .map(|a| nn::add(a, b))
-                .collect::<Result<Vec<_>>>()
-                .map(Current::PerStep),
-            (Current::Constant(a), spikes) => {
-                check(a.dim(), spikes.dim())?;
-                let t = spikes.trains().first().map_or(0, |s| s.t);
-                Ok(Current::PerStep(
-                    (0..t)
-                        .map(|t| spikes.dense_step(t).map_or_else(|| a.clone(), |d| &a + &d))
-                        .collect(),
-                ))
-            }
-            (Current::PerStep(v), spikes) => {
-                if let Some(a) = v.first() {
-                    check(a.dim(), spikes.dim())?;
-                }
-                Ok(Current::PerStep(
-                    v.into_iter()
-                        .enumerate()
-                        .map(|(t, a)| spikes.dense_step(t).map_or_else(|| a.clone(), |d| &a + &d))
-                        .collect(),
-                ))
-            }
-        }
-    }
-}
-
-/// The ANN's value of a current: the constant, or the last step.
-fn last_step(current: Current) -> Result<Array3<f32>> {
-    match current {
-        Current::Constant(a) => Ok(a),
-        Current::PerStep(mut v) => v.pop().ok_or(Error::Shape {
-            op: "fire",
-            detail: "empty current".into(),
-        }),
-        Current::Step(h) => Ok(h.to_chw()),
-    }
-}
-
-/// Simulation lengths below which constant currents use the closed form
-/// ([`crate::snn::neuron::constant_count`], exact in `f32` below `2^23` steps).
-const CLOSED_FORM_STEPS: usize = 1 << 23;
-
-/// The values of a current tensor (the runner only makes standard-layout ones).
-fn slice(a: &Array3<f32>) -> Result<&[f32]> {
-    a.as_slice().ok_or(Error::Shape {
-        op: "fire",
-        detail: "non-contiguous current".into(),
-    })
-}
+pub use crate::snn::mode::{Act, Mode};
+pub use crate::snn::signal::{Current, Signal};
 
 /// ANN-side activation options of a converted model.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -341,7 +64,7 @@ pub struct Runner<'a> {
     /// What bias calibration records at the firing sites, and its horizon.
     probe: Option<&'a mut Probe>,
     /// The pass's state on the global clock (time-stepped schedule).
-    clock: Clock,
+    pub(crate) clock: Clock,
     /// The neurons of the firing sites on the clock.
     neuron: NeuronModel,
     /// Operation counts of every layer run so far.
@@ -706,7 +429,7 @@ impl<'a> Runner<'a> {
                 let th = self.site_thresholds(site, c)?;
                 let pot = self.correct(site, &mut cur)?;
                 let n = cur.data.len();
-                let (mut on, mut off) = (Vec::new(), Vec::new());
+                let (mut on, mut off) = (spike_list(), spike_list());
                 if self.neuron == NeuronModel::Memory {
                     // one signed neuron per value
                     let (v, _, eff, fresh) = self.clock.memory(site, &cur, th, self.v_init, pot)?;
@@ -801,7 +524,7 @@ impl<'a> Runner<'a> {
                 let th = self.site_thresholds(site, c)?;
                 let pot = self.correct(site, &mut cur)?;
                 let n = cur.data.len();
-                let (mut on, mut off) = (Vec::new(), Vec::new());
+                let (mut on, mut off) = (spike_list(), spike_list());
                 if self.neuron == NeuronModel::Memory {
                     let (v, cnt, eff, fresh) =
                         self.clock.memory(site, &cur, th, self.v_init, pot)?;
@@ -900,82 +623,6 @@ impl<'a> Runner<'a> {
         self.clock.running_mean(site, &v)
     }
 
-    /// Max pooling: dense in the ANN; spike-count-gated on spike trains.
-    pub fn max_pool(&mut self, x: Signal, p: Pool) -> Result<Signal> {
-        match x {
-            Signal::Analog(a) => Ok(Signal::Analog(nn::max_pool(&a, p)?)),
-            Signal::Spikes(s) => Ok(Signal::Spikes(spike_max_pool(&s, p)?)),
-            _ => Err(Error::Shape {
-                op: "pool",
-                detail: "max pooling of an ON/OFF pair or a time-stepped signal".into(),
-            }),
-        }
-    }
-
-    /// Max pooling of a layer's input current at `site`, before its neurons fire (`maxpool(ReLU(y)) =
-    /// ReLU(maxpool(y))`, so this is pysot's own order conv, BN, maxpool, ReLU). A constant current is
-    /// pooled exactly. For per-step currents each window forwards the current of the neuron whose
-    /// current summed over the steps is largest: layerwise over all `T` steps (the whole input is at
-    /// hand), on the clock over the steps so far (causal); the pooled rate converges to the ANN's
-    /// maximum. (Pooling spikes after the neurons, gated by spike counts, loses spikes when neighbours
-    /// fire at similar rates: see `snn::layer::spike_max_pool`.)
-    pub fn max_pool_current(&mut self, site: &str, cur: Current, p: Pool) -> Result<Current> {
-        match cur {
-            Current::Constant(a) => Ok(Current::Constant(nn::max_pool(&a, p)?)),
-            Current::Step(a) => {
-                if self.clock.is_input(site) {
-                    // the input layer's current is the same every step: so is its pooling
-                    let pooled = self.clock.once(site, || {
-                        pool_by_largest(&a.clone().into_layout(Layout::Chw), None, p)
-                    })?;
-                    return Ok(Current::Step(pooled));
-                }
-                let a = a.into_layout(Layout::Chw);
-                let total = self.clock.running_sum(site, &a)?;
-                Ok(Current::Step(pool_by_largest(&a, Some(&total), p)?))
-            }
-            Current::PerStep(v) => {
-                let first = v.first().ok_or(Error::Shape {
-                    op: "pool",
-                    detail: "empty current".into(),
-                })?;
-                let (c, h, w) = first.dim();
-                let (oh, ow) = p.out_size(h, w)?;
-                let mut total = Array3::<f32>::zeros((c, h, w));
-                for a in &v {
-                    total += a;
-                }
-                let mut winner = vec![(0usize, 0usize); c * oh * ow];
-                for k in 0..c {
-                    for i in 0..oh {
-                        for j in 0..ow {
-                            let (ys, xs) = p.window(h, w, i, j);
-                            let mut best = (f32::NEG_INFINITY, (ys.start, xs.start));
-                            for y in ys {
-                                for x in xs.clone() {
-                                    if total[[k, y, x]] > best.0 {
-                                        best = (total[[k, y, x]], (y, x));
-                                    }
-                                }
-                            }
-                            winner[(k * oh + i) * ow + j] = best.1;
-                        }
-                    }
-                }
-                Ok(Current::PerStep(
-                    v.iter()
-                        .map(|a| {
-                            Array3::from_shape_fn((c, oh, ow), |(k, i, j)| {
-                                let (y, x) = winner[(k * oh + i) * ow + j];
-                                a[[k, y, x]]
-                            })
-                        })
-                        .collect(),
-                ))
-            }
-        }
-    }
-
     /// pysot's centre crop; on spikes it is synaptic inhibition (neurons outside never transmit).
     pub fn centre_crop(&mut self, x: Signal, size: usize) -> Result<Signal> {
         let (_, h, w) = x.dim();
@@ -1044,48 +691,6 @@ impl<'a> Runner<'a> {
         }
         Ok(Signal::Analog(nn::add(&a.into_value(), &b.value())?))
     }
-}
-
-/// Max pooling of a `[C, H, W]` current `a` on the clock: each window forwards the value of `a` at the
-/// neuron where `by` (the current summed over the steps so far; `a` itself when `None`) is largest,
-/// the first in the window on ties.
-fn pool_by_largest(a: &StepMap, by: Option<&StepMap>, p: Pool) -> Result<StepMap> {
-    let by = by.unwrap_or(a);
-    let (c, h, w) = a.dim();
-    let (oh, ow) = p.out_size(h, w)?;
-    if by.dim() != a.dim() || a.layout != Layout::Chw || by.layout != Layout::Chw {
-        return Err(Error::Shape {
-            op: "pool",
-            detail: format!("{:?} pooled by {:?}", a.dim(), by.dim()),
-        });
-    }
-    let mut out = StepMap::zeros(c, oh, ow, Layout::Chw);
-    for (k, (plane, key)) in a
-        .data
-        .chunks_exact(h * w)
-        .zip(by.data.chunks_exact(h * w))
-        .enumerate()
-    {
-        let dst = &mut out.data[k * oh * ow..(k + 1) * oh * ow];
-        for i in 0..oh {
-            for j in 0..ow {
-                let (ys, xs) = p.window(h, w, i, j);
-                let mut best = (f32::NEG_INFINITY, usize::MAX);
-                for y in ys {
-                    let row = &key[y * w..(y + 1) * w];
-                    for x in xs.clone() {
-                        if best.1 == usize::MAX || row[x] > best.0 {
-                            best = (row[x], y * w + x);
-                        }
-                    }
-                }
-                if let Some(&v) = plane.get(best.1) {
-                    dst[i * ow + j] = v;
-                }
-            }
-        }
-    }
-    Ok(out)
 }
 
 fn unreachable_current(site: &str) -> Result<(SpikeTrain, u64)> {

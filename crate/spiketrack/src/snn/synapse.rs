@@ -4,421 +4,20 @@
 //! A spike of channel `c` at `(y, x)` adds its synapse column `scale[c] W[o, c, u, v]` (all output
 //! channels `o` of its group, contiguous) to the output `(oy, ox)` of every tap `(u, v)` that lands
 //! (`oy s = y + p - u d`): no multiplications, and the work is exactly the accumulates (ACs) the energy
-//! model counts. The adds run over output channels 4 lanes at a time (SSE natively, simd128 in wasm),
-//! so the currents of event-driven convs are `[H, W, C]` (channel fastest). A depthwise conv has a
-//! single output channel per spike and tap, so it is evaluated as a dense plane-by-plane conv of the
-//! step's spike map instead (`[C, H, W]`, vectorised over x, as `nn::conv` does); its ACs are still
-//! counted per spike and landing tap, as an event-driven chip performs them. OFF spikes (the negative
-//! half of an ON/OFF pair) subtract the column.
+//! model counts. The adds run over output channels several lanes at a time (SSE2 or AVX2 natively,
+//! simd128 in wasm), so the currents of event-driven convs are `[H, W, C]` (channel fastest). A
+//! depthwise conv has a single output channel per spike and tap, so it is evaluated as a dense conv
+//! of the step's value map in the spikes' own layout (`snn::depthwise`); its ACs are still counted per spike and landing tap
+//! (`snn::landing`), as an event-driven chip performs them. OFF spikes (the negative half of an
+//! ON/OFF pair) subtract the column. (The value types live in `snn::step`.)
 
 use crate::error::{Error, Result};
+use crate::nn::wide::host_wide;
 use crate::nn::Conv2d;
-use ndarray::Array3;
-
-/// How a per-step map is laid out.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Layout {
-    /// `[H, W, C]`, channel fastest: index `(y w + x) c + ch` (event-driven currents).
-    Hwc,
-    /// `[C, H, W]`: index `ch h w + y w + x` (dense convs: the input layer, depthwise convs).
-    Chw,
-}
-
-/// A per-step map of a layer (a current, or a value), in either [`Layout`].
-#[derive(Debug, Clone, PartialEq)]
-pub struct StepMap {
-    /// Channels.
-    pub c: usize,
-    /// Height.
-    pub h: usize,
-    /// Width.
-    pub w: usize,
-    /// The order of `data`.
-    pub layout: Layout,
-    /// The values.
-    pub data: Vec<f32>,
-}
-
-/// The transpose of a row-major `[rows, cols]` matrix.
-fn transpose(a: &[f32], rows: usize, cols: usize) -> Vec<f32> {
-    let mut t = vec![0f32; a.len()];
-    if rows == 0 || cols == 0 || a.len() != rows * cols {
-        return t;
-    }
-    for (r, row) in a.chunks_exact(cols).enumerate() {
-        for (k, &v) in row.iter().enumerate() {
-            t[k * rows + r] = v;
-        }
-    }
-    t
-}
-
-/// `(pixel, channel)` of index `i` in a `c`-channel map of `hw` pixels.
-#[inline(always)]
-pub(crate) fn split(layout: Layout, i: usize, c: usize, hw: usize) -> (usize, usize) {
-    match layout {
-        Layout::Hwc => (i / c, i % c),
-        Layout::Chw => (i % hw, i / hw),
-    }
-}
-
-/// Index of `(pixel, channel)` in a `c`-channel map of `hw` pixels.
-#[inline(always)]
-pub(crate) fn join(layout: Layout, p: usize, ch: usize, c: usize, hw: usize) -> usize {
-    match layout {
-        Layout::Hwc => p * c + ch,
-        Layout::Chw => ch * hw + p,
-    }
-}
-
-/// Calls `f(i, pixel, channel)` for each index of the ascending list `list` (a `c`-channel map of
-/// `hw` pixels in `layout`), dividing only when the index leaves the run of the previous one.
-#[inline(always)]
-fn for_each_split(
-    list: &[u32],
-    layout: Layout,
-    c: usize,
-    hw: usize,
-    mut f: impl FnMut(usize, usize, usize),
-) {
-    let (c, hw) = (c.max(1), hw.max(1));
-    let run = match layout {
-        Layout::Hwc => c,
-        Layout::Chw => hw,
-    };
-    let (mut start, mut end, mut q) = (0usize, 0usize, 0usize);
-    for &i in list {
-        let i = i as usize;
-        if i >= end || i < start {
-            q = i / run;
-            start = q * run;
-            end = start + run;
-        }
-        let r = i - start;
-        match layout {
-            Layout::Hwc => f(i, q, r),
-            Layout::Chw => f(i, r, q),
-        }
-    }
-}
-
-/// Calls `f(q, run)` for each run of the ascending `list` whose indices `i` share `q = i / len`
-/// (one division per run, not per index).
-#[inline(always)]
-fn for_each_run(list: &[u32], len: usize, mut f: impl FnMut(usize, &[u32])) {
-    let len = len.max(1);
-    let mut list = list;
-    while let Some(&first) = list.first() {
-        let q = first as usize / len;
-        let end = (q + 1) * len;
-        let k = list.iter().take_while(|&&i| (i as usize) < end).count();
-        f(q, &list[..k]);
-        list = &list[k..];
-    }
-}
-
-impl StepMap {
-    /// Zeros.
-    pub fn zeros(c: usize, h: usize, w: usize, layout: Layout) -> StepMap {
-        StepMap {
-            c,
-            h,
-            w,
-            layout,
-            data: vec![0.0; c * h * w],
-        }
-    }
-
-    /// A `[C, H, W]` array as a map (no reordering).
-    pub fn from_chw(a: &Array3<f32>) -> StepMap {
-        let (c, h, w) = a.dim();
-        StepMap {
-            c,
-            h,
-            w,
-            layout: Layout::Chw,
-            data: a.iter().copied().collect(),
-        }
-    }
-
-    /// As a `[C, H, W]` array.
-    ///
-    /// ```
-    /// use ndarray::Array3;
-    /// use spiketrack::snn::synapse::{Layout, StepMap};
-    /// let a = Array3::from_shape_vec((2, 1, 2), vec![1.0, 2.0, 3.0, 4.0]).unwrap();
-    /// let m = StepMap::from_chw(&a).into_layout(Layout::Hwc);
-    /// assert_eq!(m.data, vec![1.0, 3.0, 2.0, 4.0]);
-    /// assert_eq!(m.to_chw(), a);
-    /// ```
-    pub fn to_chw(&self) -> Array3<f32> {
-        let data = match self.layout {
-            Layout::Chw => self.data.clone(),
-            Layout::Hwc => transpose(&self.data, self.h * self.w, self.c),
-        };
-        Array3::from_shape_vec((self.c, self.h, self.w), data)
-            .unwrap_or_else(|_| Array3::zeros((0, 0, 0)))
-    }
-
-    /// The same map in `layout`.
-    pub fn into_layout(self, layout: Layout) -> StepMap {
-        let (hw, c) = (self.h * self.w, self.c);
-        let data = match (self.layout, layout) {
-            (a, b) if a == b => return self,
-            (Layout::Hwc, _) => transpose(&self.data, hw, c),
-            (Layout::Chw, _) => transpose(&self.data, c, hw),
-        };
-        StepMap {
-            layout,
-            data,
-            ..self
-        }
-    }
-
-    /// `(C, H, W)`.
-    pub fn dim(&self) -> (usize, usize, usize) {
-        (self.c, self.h, self.w)
-    }
-
-    /// The channel of element `i`.
-    #[inline]
-    pub fn channel(&self, i: usize) -> usize {
-        split(self.layout, i, self.c.max(1), (self.h * self.w).max(1)).1
-    }
-
-    /// `self += other` (same shape; either layout).
-    pub fn add_assign(&mut self, other: &StepMap) -> Result<()> {
-        if self.dim() != other.dim() {
-            return Err(Error::Shape {
-                op: "current add",
-                detail: format!("{:?} + {:?}", self.dim(), other.dim()),
-            });
-        }
-        if self.layout == other.layout {
-            add_into(&mut self.data, &other.data);
-        } else {
-            let (c, hw) = (self.c.max(1), (self.h * self.w).max(1));
-            for (i, &v) in other.data.iter().enumerate() {
-                let (p, ch) = split(other.layout, i, c, hw);
-                self.data[join(self.layout, p, ch, c, hw)] += v;
-            }
-        }
-        Ok(())
-    }
-
-    /// Multiplies channel `c` by `gain[c]`.
-    pub fn scale_channels(&mut self, gain: &[f32]) {
-        let (c, hw) = (self.c.max(1), (self.h * self.w).max(1));
-        match self.layout {
-            Layout::Hwc => {
-                for px in self.data.chunks_exact_mut(c) {
-                    for (v, g) in px.iter_mut().zip(gain) {
-                        *v *= g;
-                    }
-                }
-            }
-            Layout::Chw => {
-                for (plane, g) in self.data.chunks_exact_mut(hw).zip(gain) {
-                    plane.iter_mut().for_each(|v| *v *= g);
-                }
-            }
-        }
-    }
-
-    /// The spatial mean of each channel.
-    pub fn channel_means(&self) -> Vec<f32> {
-        self.to_chw()
-            .outer_iter()
-            .map(|p| p.sum() / (self.h * self.w).max(1) as f32)
-            .collect()
-    }
-}
-
-/// The spikes one population emitted in one step of the global clock.
-///
-/// A spike of channel `c` carries `scale[c]` (its neuron's threshold: threshold balancing); `on` and
-/// `off` hold the indices (in `layout`, ascending) of the neurons that fired; `off` holds the spikes of
-/// the OFF population of an ON/OFF pair, which carry `-scale[c]`.
-#[derive(Debug, Clone, PartialEq)]
-pub struct StepSpikes {
-    /// Channels.
-    pub c: usize,
-    /// Height.
-    pub h: usize,
-    /// Width.
-    pub w: usize,
-    /// The order of the indices.
-    pub layout: Layout,
-    /// Neurons that fired `+scale` this step.
-    pub on: Vec<u32>,
-    /// Neurons that fired `-scale` this step (an ON/OFF pair's OFF population; empty otherwise).
-    pub off: Vec<u32>,
-    /// The value one spike of each channel carries.
-    pub scale: Vec<f32>,
-}
-
-impl StepSpikes {
-    /// `(C, H, W)`.
-    pub fn dim(&self) -> (usize, usize, usize) {
-        (self.c, self.h, self.w)
-    }
-
-    /// Spikes this step (both populations).
-    pub fn count(&self) -> u64 {
-        (self.on.len() + self.off.len()) as u64
-    }
-
-    /// The value of this step in `layout`: `scale[c]` where an ON spike is, `-scale[c]` at an OFF
-    /// spike, else 0.
-    pub fn value(&self, layout: Layout) -> StepMap {
-        if self.layout == Layout::Hwc && layout == Layout::Chw {
-            return self.value_hwc_as_chw();
-        }
-        let mut v = StepMap::zeros(self.c, self.h, self.w, layout);
-        self.add_to(&mut v);
-        v
-    }
-
-    /// [`StepSpikes::value`] of `[H, W, C]` spikes in `[C, H, W]` (a depthwise conv's input), the same
-    /// adds onto zeros in the same order: a tile of pixels is summed in its own `[H, W, C]` order,
-    /// then each channel's run of the tile is copied into its plane. (Adding a spike at a time into
-    /// the `[C, H, W]` map writes to a different plane at every spike and missed the cache on
-    /// nearly every add.)
-    fn value_hwc_as_chw(&self) -> StepMap {
-        const TILE: usize = 16;
-        let (c, hw) = (self.c, self.h * self.w);
-        let mut out = StepMap::zeros(c, self.h, self.w, Layout::Chw);
-        if c == 0 || hw == 0 {
-            return out;
-        }
-        let mut tile = vec![0f32; TILE * c];
-        let (mut on, mut off) = (self.on.as_slice(), self.off.as_slice());
-        for p0 in (0..hw).step_by(TILE) {
-            let np = TILE.min(hw - p0);
-            let (base, end) = (p0 * c, (p0 + np) * c);
-            tile.fill(0.0);
-            for (list, sign) in [(&mut on, 1.0f32), (&mut off, -1.0)] {
-                // the tile's spikes: a run of the ascending list
-                let k = list.iter().take_while(|&&i| (i as usize) < end).count();
-                for_each_split(&list[..k], Layout::Hwc, c, hw, |i, _, ch| {
-                    if let (Some(o), Some(&v)) = (tile.get_mut(i - base), self.scale.get(ch)) {
-                        *o += sign * v;
-                    }
-                });
-                *list = &list[k..];
-            }
-            for (plane, ch) in out.data.chunks_exact_mut(hw).zip(0..c) {
-                for (d, px) in plane[p0..p0 + np].iter_mut().zip(tile.chunks_exact(c)) {
-                    *d = px[ch];
-                }
-            }
-        }
-        out
-    }
-
-    /// `out += value()` (`out` of the same shape, any layout).
-    pub fn add_to(&self, out: &mut StepMap) {
-        let (c, hw) = (self.c.max(1), (self.h * self.w).max(1));
-        let same = out.layout == self.layout;
-        let (layout, data, scale) = (out.layout, &mut out.data, &self.scale);
-        for (list, sign) in [(&self.on, 1.0f32), (&self.off, -1.0)] {
-            for_each_split(list, self.layout, c, hw, |i, p, ch| {
-                let j = if same { i } else { join(layout, p, ch, c, hw) };
-                if let (Some(o), Some(&v)) = (data.get_mut(j), scale.get(ch)) {
-                    *o += sign * v;
-                }
-            });
-        }
-    }
-
-    /// Only the spikes inside the window `[y0, y0 + hh) x [x0, x0 + ww)`, re-indexed to it (the
-    /// paper's synaptic inhibition for pysot's centre crop: neurons outside never transmit).
-    pub fn inhibit_outside(&self, y0: usize, x0: usize, hh: usize, ww: usize) -> StepSpikes {
-        let (c, w, hw) = (self.c.max(1), self.w.max(1), (self.h * self.w).max(1));
-        let keep = |v: &[u32]| -> Vec<u32> {
-            let mut out: Vec<u32> = v
-                .iter()
-                .filter_map(|&i| {
-                    let (p, ch) = split(self.layout, i as usize, c, hw);
-                    let (y, x) = (p / w, p % w);
-                    (y >= y0 && y < y0 + hh && x >= x0 && x < x0 + ww)
-                        .then(|| join(self.layout, (y - y0) * ww + (x - x0), ch, c, hh * ww) as u32)
-                })
-                .collect();
-            out.sort_unstable();
-            out
-        };
-        StepSpikes {
-            h: hh,
-            w: ww,
-            on: keep(&self.on),
-            off: keep(&self.off),
-            ..self.clone()
-        }
-    }
-}
-
-/// `dst += src`, elementwise (the same adds in the same order on every target).
-#[inline]
-pub fn add_into(dst: &mut [f32], src: &[f32]) {
-    #[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
-    {
-        lanes_wasm::<false>(dst, src);
-    }
-    #[cfg(not(all(target_arch = "wasm32", target_feature = "simd128")))]
-    {
-        for (a, &b) in dst.iter_mut().zip(src) {
-            *a += b;
-        }
-    }
-}
-
-/// `dst -= src`, elementwise.
-#[inline]
-pub fn sub_into(dst: &mut [f32], src: &[f32]) {
-    #[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
-    {
-        lanes_wasm::<true>(dst, src);
-    }
-    #[cfg(not(all(target_arch = "wasm32", target_feature = "simd128")))]
-    {
-        for (a, &b) in dst.iter_mut().zip(src) {
-            *a -= b;
-        }
-    }
-}
-
-/// [`add_into`] / [`sub_into`] with `f32x4` intrinsics (LLVM leaves short slice loops scalar in the
-/// wasm-bindgen build; see `nn::gemm`).
-#[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
-#[inline(always)]
-fn lanes_wasm<const SUB: bool>(dst: &mut [f32], src: &[f32]) {
-    use core::arch::wasm32::{f32x4_add, f32x4_sub, v128, v128_load, v128_store};
-    let n = dst.len().min(src.len());
-    let n4 = n / 4 * 4;
-    let mut i = 0;
-    while i < n4 {
-        // SAFETY: `i + 4 <= n` for both slices; wasm allows unaligned loads and stores.
-        unsafe {
-            let a = v128_load(dst.as_ptr().add(i) as *const v128);
-            let b = v128_load(src.as_ptr().add(i) as *const v128);
-            let r = if SUB {
-                f32x4_sub(a, b)
-            } else {
-                f32x4_add(a, b)
-            };
-            v128_store(dst.as_mut_ptr().add(i) as *mut v128, r);
-        }
-        i += 4;
-    }
-    for j in i..n {
-        if SUB {
-            dst[j] -= src[j];
-        } else {
-            dst[j] += src[j];
-        }
-    }
-}
+use crate::snn::depthwise::depthwise_hwc;
+use crate::snn::landing::landing;
+pub use crate::snn::step::{add_into, sub_into, Layout, StepMap, StepSpikes};
+pub(crate) use crate::snn::step::{for_each_run, for_each_split, join, split};
 
 /// The synapse columns of `conv` for input spikes carrying `scale[c]`: `cols[((c kh + u) kw + v) cog
 /// + o] = scale[c] W[g cog + o, c - g cig, u, v]` (`cog = C_out / groups`, `g` the group of `c`).
@@ -455,52 +54,33 @@ fn columns<'c>(conv: &'c Conv2d, scale: &[f32]) -> std::borrow::Cow<'c, [f32]> {
     }
 }
 
-/// For input coordinate `y`, the taps `u` that land on an output and that output: `(u, oy)`.
-fn landing(y: usize, n_out: usize, k: usize, s: usize, p: usize, d: usize) -> Vec<(usize, usize)> {
-    (0..k)
-        .filter_map(|u| {
-            let t = y as i64 + p as i64 - (u * d) as i64;
-            (t >= 0 && t % s as i64 == 0 && ((t / s as i64) as usize) < n_out)
-                .then_some((u, (t / s as i64) as usize))
-        })
-        .collect()
-}
-
 /// Exact accumulates of `conv` on the step's spikes: `sum over spikes of landing taps x C_out /
-/// groups` (what an event-driven evaluation performs).
+/// groups` (what an event-driven evaluation performs; [`crate::snn::landing`]).
 pub fn spike_acs(conv: &Conv2d, s: &StepSpikes) -> Result<u64> {
-    let (oh, ow) = conv.out_size(s.h, s.w)?;
+    conv.out_size(s.h, s.w)?;
     let (co, _, kh, kw) = conv.weight.dim();
+    let cog = (co / conv.groups) as u64;
     if kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0 {
         // every spike lands on exactly one output
-        return Ok(s.count() * (co / conv.groups) as u64);
+        return Ok(s.count() * cog);
     }
-    let (st, pd, dl) = (conv.stride, conv.padding, conv.dilation);
-    let ty: Vec<u64> = (0..s.h)
-        .map(|y| landing(y, oh, kh, st, pd, dl).len() as u64)
-        .collect();
-    let tx: Vec<u64> = (0..s.w)
-        .map(|x| landing(x, ow, kw, st, pd, dl).len() as u64)
-        .collect();
-    let w = s.w.max(1);
-    let taps: Vec<u64> = (0..s.h * s.w).map(|p| ty[p / w] * tx[p % w]).collect();
+    let land = landing(conv, s.h, s.w);
+    let hw = s.h * s.w;
     let mut n = 0u64;
     for list in [&s.on, &s.off] {
         match s.layout {
             // a run of the list: one pixel's spikes
-            Layout::Hwc => for_each_run(list, s.c, |p, run| {
-                n += taps.get(p).copied().unwrap_or(0) * run.len() as u64
-            }),
+            Layout::Hwc => for_each_run(list, s.c, |p, run| n += land.taps(p) * run.len() as u64),
             // a run: one channel's spikes, at pixels `i - start`
-            Layout::Chw => for_each_run(list, s.h * s.w, |ch, run| {
-                let start = ch * s.h * s.w;
+            Layout::Chw => for_each_run(list, hw, |ch, run| {
+                let start = ch * hw;
                 for &i in run {
-                    n += taps.get(i as usize - start).copied().unwrap_or(0);
+                    n += land.taps(i as usize - start);
                 }
             }),
         }
     }
-    Ok(n * (co / conv.groups) as u64)
+    Ok(n * cog)
 }
 
 /// The current `conv` receives from one step's spikes, `I = b + W * value` (`[H_out, W_out, C_out]`
@@ -533,10 +113,13 @@ pub fn accumulate(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
     }
     let (oh, ow) = conv.out_size(s.h, s.w)?;
     let co = conv.out_channels();
+    if conv.is_depthwise() && s.layout == Layout::Hwc {
+        // one output channel per tap: its accumulates are the spikes' landing taps
+        return depthwise_hwc(conv, s);
+    }
     let acs = spike_acs(conv, s)?;
     if conv.is_depthwise() {
-        let v = s.value(Layout::Chw);
-        let data = conv.forward_slice(&v.data, s.h, s.w)?;
+        let data = conv.forward_slice(&s.value(Layout::Chw).data, s.h, s.w)?;
         return Ok((
             StepMap {
                 c: co,
@@ -558,6 +141,13 @@ pub fn accumulate(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
     let bias: Vec<f32> = (0..co)
         .map(|o| conv.bias.as_ref().map_or(0.0, |b| b[o]))
         .collect();
+    let (_, _, kh, kw) = conv.weight.dim();
+    let pointwise = kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0 && conv.groups == 1;
+    if pointwise && s.layout == Layout::Hwc && oh * ow == s.h * s.w {
+        out.data.resize(oh * ow * co, 0.0);
+        pointwise_wide(&bias, &columns(conv, &s.scale), s, &mut out.data);
+        return Ok((out, acs));
+    }
     // the bias in every pixel: one row, then doubling copies (not a copy call per pixel)
     let n = oh * ow * co;
     if n > 0 {
@@ -571,9 +161,108 @@ pub fn accumulate(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
     Ok((out, acs))
 }
 
+host_wide!(
+    fn pointwise_wide(bias: &[f32], cols: &[f32], s: &StepSpikes, out: &mut [f32]) =
+        pointwise_body
+);
+
+/// Output channels a pixel's sum keeps in registers while its spikes' columns are added (the
+/// widest tile).
+const TILE: usize = 32;
+
+/// A 1x1 conv (one group) of `[H, W, C]` spikes into `out` (`[H, W, C_out]`): per pixel `p` and
+/// tile of output channels, `b`, plus the columns of `p`'s ON spikes in ascending channel, minus
+/// those of its OFF spikes, kept in registers until the pixel's last spike (the same sums, in the
+/// same order, as adding each spike's column into the buffer).
+#[inline(always)]
+fn pointwise_body(bias: &[f32], cols: &[f32], s: &StepSpikes, out: &mut [f32]) {
+    let (c, co, hw) = (s.c.max(1), bias.len(), s.h * s.w);
+    if out.len() != hw * co || cols.len() != c * co {
+        return;
+    }
+    let (mut on, mut off) = (s.on.as_slice(), s.off.as_slice());
+    for (p, dst) in out.chunks_exact_mut(co.max(1)).enumerate().take(hw) {
+        let end = ((p + 1) * c) as u64;
+        let n_on = on.iter().take_while(|&&i| (i as u64) < end).count();
+        let n_off = off.iter().take_while(|&&i| (i as u64) < end).count();
+        let (run_on, rest_on) = on.split_at(n_on);
+        let (run_off, rest_off) = off.split_at(n_off);
+        (on, off) = (rest_on, rest_off);
+        let base = p * c;
+        let mut o0 = 0;
+        // tiles of 32, 16 and 8 channels in registers, then the rest a column at a time
+        while co - o0 >= TILE {
+            tile::<TILE>(bias, cols, (c, co, base), (run_on, run_off), o0, dst);
+            o0 += TILE;
+        }
+        if co - o0 >= 16 {
+            tile::<16>(bias, cols, (c, co, base), (run_on, run_off), o0, dst);
+            o0 += 16;
+        }
+        if co - o0 >= 8 {
+            tile::<8>(bias, cols, (c, co, base), (run_on, run_off), o0, dst);
+            o0 += 8;
+        }
+        if o0 < co {
+            let d = &mut dst[o0..co];
+            d.copy_from_slice(&bias[o0..co]);
+            for &i in run_on {
+                let ch = (i as usize).wrapping_sub(base).min(c - 1);
+                add_into(d, &cols[ch * co + o0..(ch + 1) * co]);
+            }
+            for &i in run_off {
+                let ch = (i as usize).wrapping_sub(base).min(c - 1);
+                sub_into(d, &cols[ch * co + o0..(ch + 1) * co]);
+            }
+        }
+    }
+}
+
+/// Output channels `o0 .. o0 + N` of one pixel: the bias plus its ON spikes' columns minus its OFF
+/// spikes', in registers (`dst` and `bias` hold `C_out` values, `cols` `C x C_out`).
+#[inline(always)]
+fn tile<const N: usize>(
+    bias: &[f32],
+    cols: &[f32],
+    (c, co, base): (usize, usize, usize),
+    (run_on, run_off): (&[u32], &[u32]),
+    o0: usize,
+    dst: &mut [f32],
+) {
+    let mut acc = [0f32; N];
+    acc.copy_from_slice(&bias[o0..o0 + N]);
+    for &i in run_on {
+        let ch = (i as usize).wrapping_sub(base).min(c - 1);
+        if let Ok(col) = <&[f32; N]>::try_from(&cols[ch * co + o0..ch * co + o0 + N]) {
+            for k in 0..N {
+                acc[k] += col[k];
+            }
+        }
+    }
+    for &i in run_off {
+        let ch = (i as usize).wrapping_sub(base).min(c - 1);
+        if let Ok(col) = <&[f32; N]>::try_from(&cols[ch * co + o0..ch * co + o0 + N]) {
+            for k in 0..N {
+                acc[k] -= col[k];
+            }
+        }
+    }
+    dst[o0..o0 + N].copy_from_slice(&acc);
+}
+
 /// The event-driven accumulation of the step's spikes into an `[H_out, W_out, C_out]` buffer (no
 /// bias).
 fn accumulate_into(conv: &Conv2d, s: &StepSpikes, out: &mut [f32]) -> Result<()> {
+    accumulate_wide(conv, s, out)
+}
+
+host_wide!(
+    fn accumulate_wide(conv: &Conv2d, s: &StepSpikes, out: &mut [f32]) -> Result<()> =
+        accumulate_body
+);
+
+#[inline(always)]
+fn accumulate_body(conv: &Conv2d, s: &StepSpikes, out: &mut [f32]) -> Result<()> {
     let (oh, ow) = conv.out_size(s.h, s.w)?;
     let (co, cig, kh, kw) = conv.weight.dim();
     if out.len() != oh * ow * co {
@@ -608,19 +297,15 @@ fn accumulate_into(conv: &Conv2d, s: &StepSpikes, out: &mut [f32]) -> Result<()>
         }
         return Ok(());
     }
-    let (st, pd, dl) = (conv.stride, conv.padding, conv.dilation);
-    let ty: Vec<Vec<(usize, usize)>> = (0..s.h).map(|y| landing(y, oh, kh, st, pd, dl)).collect();
-    let tx: Vec<Vec<(usize, usize)>> = (0..w).map(|x| landing(x, ow, kw, st, pd, dl)).collect();
+    let land = landing(conv, s.h, s.w);
     for (list, sub) in [(&s.on, false), (&s.off, true)] {
         for &i in list.iter() {
             let (p, ch) = split(s.layout, i as usize, c, hw);
             let (y, x) = (p / w, p % w);
             let g = ch / cig;
-            let (Some(tys), Some(txs)) = (ty.get(y), tx.get(x)) else {
-                continue; // unreachable: the population's own indices
-            };
-            for &(u, oy) in tys {
-                for &(v, ox) in txs {
+            for &(u, oy) in land.rows(y) {
+                for &(v, ox) in land.cols(x) {
+                    let (u, oy, v, ox) = (u as usize, oy as usize, v as usize, ox as usize);
                     let (a, b) = (
                         ((ch * kh + u) * kw + v) * cog,
                         (oy * ow + ox) * co + g * cog,
@@ -653,6 +338,7 @@ pub fn accumulate_dense(conv: &Conv2d, s: &StepSpikes) -> Result<StepMap> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use ndarray::Array3;
     use ndarray::{Array1, Array4};
     use proptest::prelude::*;
 
@@ -732,6 +418,40 @@ mod tests {
         }
     }
 
+    proptest! {
+        /// A 1x1 conv of `[H, W, C]` spikes (each pixel's sum kept in registers) gives the bits of the
+        /// same spikes in `[C, H, W]` order added a column at a time.
+        #[test]
+        fn the_tiled_pointwise_conv_is_the_column_by_column_sum(
+            c in 1usize..40, co in 1usize..80, h in 1usize..6, w in 1usize..6, seed in any::<u64>(),
+        ) {
+            let mut r = seed | 1;
+            let mut next = || { r ^= r << 13; r ^= r >> 7; r ^= r << 17; r };
+            let wt = Array4::from_shape_fn((co, c, 1, 1), |_| (next() % 2001) as f32 / 997.0 - 1.0);
+            let b = Array1::from_shape_fn(co, |_| (next() % 100) as f32 / 37.0);
+            let conv = Conv2d::new(wt, Some(b), 1, 0, 1, 1).unwrap();
+            let n = (c * h * w) as u32;
+            let on: Vec<u32> = (0..n).filter(|_| next() % 3 == 0).collect();
+            let off: Vec<u32> = (0..n).filter(|_| next() % 4 == 0).collect();
+            let scale: Vec<f32> = (0..c).map(|_| (next() % 1000) as f32 / 300.0).collect();
+            let hwc = StepSpikes { c, h, w, layout: Layout::Hwc, on, off, scale };
+            let to_chw = |v: &[u32]| {
+                let mut o: Vec<u32> = v
+                    .iter()
+                    .map(|&i| { let (p, ch) = split(Layout::Hwc, i as usize, c, h * w); join(Layout::Chw, p, ch, c, h * w) as u32 })
+                    .collect();
+                o.sort_unstable();
+                o
+            };
+            let chw = StepSpikes { c, h, w, layout: Layout::Chw, on: to_chw(&hwc.on), off: to_chw(&hwc.off), scale: hwc.scale.clone() };
+            let (a, n1) = accumulate(&conv, &hwc).unwrap();
+            let (b, n2) = accumulate(&conv, &chw).unwrap();
+            let bits = |m: &StepMap| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+            prop_assert_eq!(bits(&a), bits(&b));
+            prop_assert_eq!(n1, n2);
+        }
+    }
+
     #[test]
     fn a_cached_column_set_is_rebuilt_for_another_scale() {
         let w = Array4::from_shape_vec((1, 1, 1, 1), vec![2.0]).unwrap();
@@ -764,7 +484,7 @@ mod tests {
                 scale: vec![1.0, 2.0],
             };
             let k = s.inhibit_outside(1, 1, 1, 1);
-            assert_eq!((k.on, k.off, k.h, k.w), (vec![0, 1], vec![1], 1, 1));
+            assert_eq!((&k.on, &k.off, k.h, k.w), (&vec![0, 1], &vec![1], 1, 1));
         }
     }
 
