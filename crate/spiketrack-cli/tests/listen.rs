@@ -312,7 +312,7 @@ fn forward_angles_beyond_a_turn_are_errors() {
 
 /// Issue item 13: NaN or infinite float samples used to be heard as silence (0 wakes, exit 0, no
 /// word); each is an error now naming the input, the sample frame and the channel, and what came
-/// before it is still heard (a wake decided in the same read block is printed before the error).
+/// before it is still heard (the utterance it ended is printed before the error).
 #[test]
 fn non_finite_samples_are_errors_after_what_came_before() {
     let wav = clip("respeaker4_white.wav");
@@ -359,13 +359,14 @@ fn non_finite_samples_are_errors_after_what_came_before() {
             );
             assert!(o.stdout.is_empty(), "{rt:?}: {}", text(&o.stdout));
         }
-        // just after the wake was decided, in the same 4096-frame read block (a block refused
-        // whole would lose it): the wake, then the error
-        let at = (decided + 1).max(decided / 4096 * 4096 + 4096 - 16);
-        assert_eq!(
-            at / 4096,
-            decided / 4096,
-            "the clip changed: decided at {decided}"
+        // after the speech ended, before its wake is decided (one utterance gap later): the
+        // stream's error closes the open utterance, so the wake is still printed, with the same
+        // direction and interval, then the error
+        let ended = (first_wake(&base, "end_s") * 16000.0).round() as usize;
+        let at = ended + 3200; // 0.2 s: past the VAD hangover (96 ms), within the utterance gap
+        assert!(
+            4 * at < (bytes.len() - info.data_offset) / 2,
+            "the clip changed: the speech ends at frame {ended}"
         );
         let o = run(rt, &args, Some(&floats(Some((4 * at, f32::NAN)))));
         let err = text(&o.stderr);
@@ -375,10 +376,18 @@ fn non_finite_samples_are_errors_after_what_came_before() {
             "{rt:?}: {err}"
         );
         assert_eq!(
-            text(&o.stdout),
-            text(&base.stdout),
-            "{rt:?}: the wake is kept"
+            text(&o.stdout).lines().count(),
+            1,
+            "{rt:?}: {}",
+            text(&o.stdout)
         );
+        for key in ["azimuth_deg", "start_s", "end_s"] {
+            assert_eq!(
+                first_wake(&o, key),
+                first_wake(&base, key),
+                "{rt:?}: the wake is kept ({key})"
+            );
+        }
         assert!(err.contains("1 wake"), "{rt:?}: {err}");
     }
 }
