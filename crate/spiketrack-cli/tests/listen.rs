@@ -341,7 +341,6 @@ fn non_finite_samples_are_errors_after_what_came_before() {
         // the float samples themselves hear the wake
         let base = run(rt, &args, Some(&floats(None)));
         assert!(base.status.success(), "{rt:?}: {}", text(&base.stderr));
-        let decided = (first_wake(&base, "decided_s") * 16000.0).round() as usize;
         for (bad, shown) in [
             (f32::NAN, "NaN"),
             (f32::INFINITY, "inf"),
