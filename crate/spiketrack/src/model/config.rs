@@ -694,7 +694,7 @@ mod tests {
         over(&c, "architecture.head.out_channels");
         let mut c = r50.clone();
         if let BackboneConfig::Resnet50 { blocks, .. } = &mut c.architecture.backbone {
-            blocks[2] = 1 << 40;
+            blocks[2] = usize::MAX;
         }
         over(&c, "architecture.backbone.blocks");
         let mut c = r50.clone();
