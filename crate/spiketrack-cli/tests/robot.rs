@@ -852,6 +852,67 @@ fn a_non_finite_audio_sample_stops_the_robot_with_an_error() {
     }
 }
 
+/// `robot` natively on `video` against the rosbridge at `url`, turning to bearing 0, the layerwise
+/// tracker and the ANN detector (fast enough on a loaded machine), stderr piped.
+#[cfg(unix)]
+fn signal_run(video: &str, url: &str, extra: &[&str]) -> std::process::Command {
+    use std::process::Stdio;
+    let mut c = command(Runtime::Native);
+    c.arg("robot")
+        .args(["--video", video, "--gateway", url, "--bearing", "0"])
+        .args(extra)
+        .args([
+            "--mode",
+            "snn",
+            "--schedule",
+            "layerwise",
+            "--detector-mode",
+            "ann",
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped());
+    c
+}
+
+/// The child's stderr, read to the end on a thread.
+#[cfg(unix)]
+fn stderr_of(child: &mut std::process::Child) -> std::thread::JoinHandle<String> {
+    use std::io::Read;
+    let mut stderr = child.stderr.take().unwrap();
+    std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = stderr.read_to_string(&mut s);
+        s
+    })
+}
+
+/// Sends `sig` (`-TERM`, `-INT`) to the child and waits for its exit (killed and failed after 60 s);
+/// the status and the time from the signal to the exit.
+#[cfg(unix)]
+fn signal_and_wait(
+    child: &mut std::process::Child,
+    sig: &str,
+) -> (std::process::ExitStatus, std::time::Duration) {
+    use std::time::{Duration, Instant};
+    let sent = Instant::now();
+    let k = std::process::Command::new("kill")
+        .args([sig, &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(k.success(), "kill {sig}");
+    loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break (s, sent.elapsed());
+        }
+        if sent.elapsed() > Duration::from_secs(60) {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("still running 60 s after kill {sig}");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
 /// SIGTERM and SIGINT (`kill`, systemd, docker stop, Ctrl-C) used to kill the robot loop before
 /// its last zero, so the robot kept its last command; now the loop stops at the signal, the drop
 /// guard's zero is the last command the gateway gets, and the exit status is 128 + the signal's
@@ -859,7 +920,6 @@ fn a_non_finite_audio_sample_stops_the_robot_with_an_error() {
 #[cfg(unix)]
 #[test]
 fn a_stop_signal_ends_the_run_with_a_zero_last_and_128_plus_the_signal() {
-    use std::io::Read;
     use std::process::Stdio;
     use std::time::{Duration, Instant};
     // paced at 30 fps, 20 s of video at the least (longer on a slow machine): the signal comes first
@@ -867,35 +927,11 @@ fn a_stop_signal_ends_the_run_with_a_zero_last_and_128_plus_the_signal() {
     std::fs::write(&video, y4m(600)).unwrap();
     for (sig, name, code) in [("-TERM", "SIGTERM", 143), ("-INT", "SIGINT", 130)] {
         let (url, seen, peer) = rosbridge_peer_watched();
-        let mut c = command(Runtime::Native);
-        c.arg("robot")
-            .args([
-                "--video",
-                video.to_str().unwrap(),
-                "--gateway",
-                &url,
-                "--bearing",
-                "0",
-                "--pace",
-            ])
-            .args([
-                "--mode",
-                "snn",
-                "--schedule",
-                "layerwise",
-                "--detector-mode",
-                "ann",
-            ])
+        let mut child = signal_run(video.to_str().unwrap(), &url, &["--pace"])
             .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::piped());
-        let mut child = c.spawn().unwrap();
-        let mut stderr = child.stderr.take().unwrap();
-        let err = std::thread::spawn(move || {
-            let mut s = String::new();
-            let _ = stderr.read_to_string(&mut s);
-            s
-        });
+            .spawn()
+            .unwrap();
+        let err = stderr_of(&mut child);
         // until the robot drives: several non-zero commands received (start-up and model load on a
         // loaded machine: a generous bound)
         let t0 = Instant::now();
@@ -913,24 +949,7 @@ fn a_stop_signal_ends_the_run_with_a_zero_last_and_128_plus_the_signal() {
             }
             std::thread::sleep(Duration::from_millis(20));
         }
-        let sent = Instant::now();
-        let k = std::process::Command::new("kill")
-            .args([sig, &child.id().to_string()])
-            .status()
-            .unwrap();
-        assert!(k.success(), "kill {sig}");
-        let status = loop {
-            if let Some(s) = child.try_wait().unwrap() {
-                break s;
-            }
-            if sent.elapsed() > Duration::from_secs(60) {
-                let _ = child.kill();
-                let _ = child.wait();
-                panic!("{name}: still running 60 s after the signal");
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        };
-        let took = sent.elapsed();
+        let (status, took) = signal_and_wait(&mut child, sig);
         let err = err.join().unwrap();
         let got = peer.join().unwrap();
         assert_eq!(status.code(), Some(code), "{name}: {status:?}: {err}");
@@ -956,35 +975,19 @@ fn a_stop_signal_ends_the_run_with_a_zero_last_and_128_plus_the_signal() {
 #[cfg(unix)]
 #[test]
 fn a_stop_signal_while_the_video_pipe_stalls_still_sends_the_zero() {
-    use std::io::{Read, Write};
+    use std::io::Write;
     use std::process::Stdio;
     use std::time::{Duration, Instant};
     let (url, seen, peer) = rosbridge_peer_watched();
-    let mut c = command(Runtime::Native);
-    c.arg("robot")
-        .args(["--video", "-", "--gateway", &url, "--bearing", "0"])
-        .args([
-            "--mode",
-            "snn",
-            "--schedule",
-            "layerwise",
-            "--detector-mode",
-            "ann",
-        ])
+    let mut child = signal_run("-", &url, &[])
         .stdin(Stdio::piped())
-        .stdout(Stdio::null())
-        .stderr(Stdio::piped());
-    let mut child = c.spawn().unwrap();
+        .spawn()
+        .unwrap();
     // 20 frames, then the pipe stays open without another byte
     let mut input = child.stdin.take().unwrap();
     input.write_all(&y4m(20)).unwrap();
     input.flush().unwrap();
-    let mut stderr = child.stderr.take().unwrap();
-    let err = std::thread::spawn(move || {
-        let mut s = String::new();
-        let _ = stderr.read_to_string(&mut s);
-        s
-    });
+    let err = stderr_of(&mut child);
     let t0 = Instant::now();
     // the 20 frames' commands, the robot moving: it now waits for frame 21
     while twists(&seen.lock().unwrap()).len() < 1 + 20 {
@@ -1001,24 +1004,7 @@ fn a_stop_signal_while_the_video_pipe_stalls_still_sends_the_zero() {
     assert!(twists(&seen.lock().unwrap())
         .iter()
         .any(|t| *t != (0.0, 0.0)));
-    let sent = Instant::now();
-    let k = std::process::Command::new("kill")
-        .args(["-TERM", &child.id().to_string()])
-        .status()
-        .unwrap();
-    assert!(k.success());
-    let status = loop {
-        if let Some(s) = child.try_wait().unwrap() {
-            break s;
-        }
-        if sent.elapsed() > Duration::from_secs(60) {
-            let _ = child.kill();
-            let _ = child.wait();
-            panic!("still running 60 s after SIGTERM");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    };
-    let took = sent.elapsed();
+    let (status, took) = signal_and_wait(&mut child, "-TERM");
     drop(input);
     let err = err.join().unwrap();
     let got = peer.join().unwrap();
