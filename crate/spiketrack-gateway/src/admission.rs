@@ -244,18 +244,31 @@ impl AuthThrottle {
         self.state.lock().unwrap_or_else(|p| p.into_inner())
     }
 
-    /// Whether `ip` may try a token now.
-    pub fn allowed(&self, ip: IpAddr) -> bool {
-        let now = Instant::now();
-        let mut s = self.lock();
+    /// The global budget refilled to `now`, or `None` when `ip` is exempt from it (it presented the
+    /// right token within [`TRUSTED_FOR`]).
+    fn global_for<'s>(
+        &self,
+        s: &'s mut Throttled,
+        ip: IpAddr,
+        now: Instant,
+    ) -> Option<&'s mut Bucket> {
         let trusted = s
             .trusted
             .get(&ip)
             .is_some_and(|t| now.duration_since(*t) < TRUSTED_FOR);
-        if !trusted {
-            let (r, b) = (self.global_rate, self.global_burst);
-            s.global.refill(r, b, now);
-            if s.global.tokens < 1.0 {
+        if trusted {
+            return None;
+        }
+        s.global.refill(self.global_rate, self.global_burst, now);
+        Some(&mut s.global)
+    }
+
+    /// Whether `ip` may try a token now.
+    pub fn allowed(&self, ip: IpAddr) -> bool {
+        let now = Instant::now();
+        let mut s = self.lock();
+        if let Some(g) = self.global_for(&mut s, ip, now) {
+            if g.tokens < 1.0 {
                 return false;
             }
         }
@@ -272,14 +285,8 @@ impl AuthThrottle {
     pub fn failed(&self, ip: IpAddr) {
         let now = Instant::now();
         let mut s = self.lock();
-        let trusted = s
-            .trusted
-            .get(&ip)
-            .is_some_and(|t| now.duration_since(*t) < TRUSTED_FOR);
-        if !trusted {
-            let (r, b) = (self.global_rate, self.global_burst);
-            s.global.refill(r, b, now);
-            s.global.tokens = (s.global.tokens - 1.0).max(0.0);
+        if let Some(g) = self.global_for(&mut s, ip, now) {
+            g.tokens = (g.tokens - 1.0).max(0.0);
         }
         if s.per_ip.len() >= self.capacity && !s.per_ip.contains_key(&ip) {
             let (rate, burst) = (self.rate, self.burst);

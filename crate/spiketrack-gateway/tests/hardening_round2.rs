@@ -220,14 +220,7 @@ async fn a_frozen_robot_resumes_on_a_zero() {
         "{refusal}"
     );
     // a backend that never completes the handshake was never written a zero: not claimed
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-    let url = format!("ws://{}", listener.local_addr().unwrap());
-    let holder = tokio::spawn(async move {
-        let mut held = Vec::new();
-        while let Ok((s, _)) = listener.accept().await {
-            held.push(s);
-        }
-    });
+    let (url, holder) = silent_backend().await;
     let g2 = start(&["--backend", &url], None).await;
     let mut b = connect(&g2.url("")).await.unwrap();
     send(&mut b, twist(0.2, 0.0)).await;
@@ -306,14 +299,7 @@ async fn sigterm_writes_the_zero_whatever_the_link_or_fails() {
     };
     // unreachable: it accepts TCP and never completes the handshake
     let unreachable = async {
-        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
-        let url = format!("ws://{}", listener.local_addr().unwrap());
-        let holder = tokio::spawn(async move {
-            let mut held = Vec::new();
-            while let Ok((s, _)) = listener.accept().await {
-                held.push(s);
-            }
-        });
+        let (url, holder) = silent_backend().await;
         let g = start(&["--backend", &url], None).await;
         let (code, took, _) = exit_of(g, Duration::from_secs(5)).await;
         holder.abort();
@@ -339,6 +325,20 @@ async fn sigterm_writes_the_zero_whatever_the_link_or_fails() {
 }
 
 /// A raw text frame (the tungstenite client would serialise a `Value`, which has no duplicates).
+/// A backend that accepts TCP and never completes the websocket handshake (it holds every
+/// connection): its URL and the task to abort.
+async fn silent_backend() -> (String, tokio::task::JoinHandle<()>) {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let url = format!("ws://{}", listener.local_addr().unwrap());
+    let holder = tokio::spawn(async move {
+        let mut held = Vec::new();
+        while let Ok((s, _)) = listener.accept().await {
+            held.push(s);
+        }
+    });
+    (url, holder)
+}
+
 async fn send_raw(ws: &mut Ws, s: &str) {
     ws.send(Message::Text(s.to_string().into())).await.unwrap();
 }
