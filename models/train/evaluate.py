@@ -66,7 +66,8 @@ def run_ours(exe, model, seqs, out, name, extra, reuse=False):
         return d, json.load(open(stats))
     frames, ms, macs, acs, upd, joules = 0, 0.0, 0, 0, 0, 0.0
     for s in sorted(os.listdir(seqs)):
-        p = subprocess.run([exe, 'track', os.path.join(seqs, s), '--model', model, '--json',
+        # one thread: the fps of the tables are one-thread figures (the boxes are the same for any count)
+        p = subprocess.run([exe, '--threads', '1', 'track', os.path.join(seqs, s), '--model', model, '--json',
                             '--output', os.path.join(d, s + '.txt')] + extra, capture_output=True, text=True, check=True)
         for line in p.stdout.splitlines():
             r = json.loads(line)

@@ -58,6 +58,8 @@ pub struct BenchArgs {
 #[derive(Serialize)]
 pub struct Row {
     runtime: String,
+    /// Threads of the kernels (`--threads`).
+    threads: usize,
     model: String,
     mode: String,
     frame_size: [usize; 2],
@@ -75,6 +77,10 @@ pub struct Row {
     membrane_updates: u64,
     spikes: u64,
     energy_uj: f64,
+    /// Synaptic ACs per second of frame time (`acs / total_ms`).
+    acs_per_s: f64,
+    /// Frame time per membrane update, ns (`total_ms / membrane_updates`).
+    ns_per_update: f64,
     samples: usize,
 }
 
@@ -203,8 +209,10 @@ pub fn run(a: BenchArgs) -> Result<()> {
         let mean_u64 = |f: &dyn Fn(&FrameRecord) -> u64| {
             (samples.iter().map(|t| f(t) as f64).sum::<f64>() / samples.len() as f64).round() as u64
         };
+        let (acs, updates) = (mean_u64(&|t| t.acs), mean_u64(&|t| t.membrane_updates));
         rows.push(Row {
             runtime: runtime.clone(),
+            threads: spiketrack::par::threads(),
             model: name,
             mode: mode_name,
             frame_size: [frames[0].width, frames[0].height],
@@ -218,10 +226,16 @@ pub fn run(a: BenchArgs) -> Result<()> {
             total_ms: total,
             fps: 1e3 / total,
             macs: mean_u64(&|t| t.macs),
-            acs: mean_u64(&|t| t.acs),
-            membrane_updates: mean_u64(&|t| t.membrane_updates),
+            acs,
+            membrane_updates: updates,
             spikes: mean_u64(&|t| t.spikes),
             energy_uj: samples.iter().map(|t| t.energy_j).sum::<f64>() / samples.len() as f64 * 1e6,
+            acs_per_s: acs as f64 / total * 1e3,
+            ns_per_update: if updates > 0 {
+                total * 1e6 / updates as f64
+            } else {
+                f64::NAN
+            },
             samples: samples.len(),
         });
     }
@@ -272,12 +286,12 @@ fn layers_markdown(
 /// The rows as a markdown table (medians per frame; energy per search frame).
 pub fn markdown(rows: &[Row]) -> String {
     let mut s = String::from(
-        "| runtime | model | mode | template ms | crop ms | motion ms | fusion ms | backbone ms | head ms | decode ms | frame ms | fps | MACs | ACs | membrane updates | energy µJ |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "| runtime | threads | model | mode | template ms | crop ms | motion ms | fusion ms | backbone ms | head ms | decode ms | frame ms | fps | MACs | ACs | membrane updates | energy µJ | ACs / s | ns / update |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         s += &format!(
-            "| {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {} | {} | {:.1} |\n",
-            r.runtime, r.model, r.mode, r.template_ms, r.crop_ms, r.motion_ms, r.fusion_ms, r.backbone_ms, r.head_ms, r.decode_ms, r.total_ms, r.fps, r.macs, r.acs, r.membrane_updates, r.energy_uj
+            "| {} | {} | {} | {} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.2} | {:.1} | {} | {} | {} | {:.1} | {:.3e} | {:.2} |\n",
+            r.runtime, r.threads, r.model, r.mode, r.template_ms, r.crop_ms, r.motion_ms, r.fusion_ms, r.backbone_ms, r.head_ms, r.decode_ms, r.total_ms, r.fps, r.macs, r.acs, r.membrane_updates, r.energy_uj, r.acs_per_s, r.ns_per_update
         );
     }
     s

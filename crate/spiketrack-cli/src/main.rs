@@ -11,6 +11,7 @@ mod progress;
 mod report;
 mod robot;
 mod source;
+mod threads;
 mod track;
 
 use anyhow::Result;
@@ -24,6 +25,10 @@ use std::path::PathBuf;
     about = "Spike-based SiamRPN tracker: track, eval, bench, motion, events, listen, detect"
 )]
 struct Cli {
+    /// Threads of the tracker's kernels (natively; the same spikes and boxes for every count).
+    /// Default: the available cores natively, 1 under WASI (which has no threads).
+    #[arg(long, global = true)]
+    threads: Option<usize>,
     #[command(subcommand)]
     command: Command,
 }
@@ -165,7 +170,8 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
-    match run(Cli::parse()) {
+    let cli = Cli::parse();
+    match threads::pool(cli.threads).and_then(|pool| threads::install(pool, || run(cli))) {
         Ok(()) => std::process::ExitCode::SUCCESS,
         Err(e) => {
             if let Some(s) = e.downcast_ref::<robot::signals::Signalled>() {

@@ -2,8 +2,9 @@
 //!
 //! The core of a spike-based single-object tracker: pysot's SiamRPN whose ReLUs become
 //! integrate-and-fire neurons by ANN-to-SNN conversion, with per-frame energy accounting.
-//! Pure Rust: no I/O, no clock, no threads; frames are `&[u8]` plus a size, weights are safetensors
-//! bytes. Builds for the host, `wasm32-unknown-unknown` and `wasm32-wasip1`.
+//! Pure Rust: no I/O, no clock; frames are `&[u8]` plus a size, weights are safetensors bytes. With
+//! the `threads` feature (native) the kernels split their outputs across a rayon pool ([`par`]), bit
+//! for bit the one-thread result. Builds for the host, `wasm32-unknown-unknown` and `wasm32-wasip1`.
 //!
 //! Conventions (stated once, here and in the README):
 //! * boxes are `[x, y, w, h]`, 0-based, top-left corner, pixels ([`BBox`]); centres follow pysot,
@@ -31,6 +32,7 @@ pub mod limits;
 pub mod model;
 pub mod motion;
 pub mod nn;
+pub mod par;
 pub mod select;
 pub mod session;
 pub mod snn;

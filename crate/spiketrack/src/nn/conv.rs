@@ -334,7 +334,12 @@ fn depthwise_kernel(
     oh: usize,
     ow: usize,
 ) {
-    depthwise_wide(cv, xs, h, w, ws, out, oh, ow)
+    // channels in parts, one per thread (crate::par)
+    let (_, _, kh, kw) = cv.weight.dim();
+    let work = out.len() * kh * kw;
+    crate::par::for_parts(out, oh * ow, work, |c0, part| {
+        depthwise_wide(cv, xs, h, w, ws, (c0, part), oh, ow)
+    })
 }
 
 host_wide!(
@@ -345,11 +350,13 @@ host_wide!(
         h: usize,
         w: usize,
         ws: &[f32],
-        out: &mut [f32],
+        out: (usize, &mut [f32]),
         oh: usize,
         ow: usize,
     ) = depthwise_body
 );
+
+/// Channels `c0 .. c0 + out.len() / (H_out W_out)` of [`depthwise_kernel`] into `out` (their planes).
 
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
@@ -359,11 +366,11 @@ fn depthwise_body(
     h: usize,
     w: usize,
     ws: &[f32],
-    out: &mut [f32],
+    (c0, out): (usize, &mut [f32]),
     oh: usize,
     ow: usize,
 ) {
-    let (co, _, kh, kw) = cv.weight.dim();
+    let (_, _, kh, kw) = cv.weight.dim();
     let (s, p, d) = (cv.stride, cv.padding, cv.dilation);
     if oh == 0 || ow == 0 {
         return;
@@ -380,8 +387,11 @@ fn depthwise_body(
         .map(|ix| ((ix + p) % s) * plane_len + (ix + p) / s)
         .collect();
     // every channel writes the same cells of `phases`; the padding around them stays zero
-    for c in 0..co {
-        let src = &xs[c * h * w..(c + 1) * h * w];
+    for (k, dst) in out.chunks_exact_mut(oh * ow).enumerate() {
+        let c = c0 + k;
+        let Some(src) = xs.get(c * h * w..(c + 1) * h * w) else {
+            return;
+        };
         for (iy, row) in src.chunks_exact(w).enumerate() {
             let py = iy + p;
             let base = (py % s) * s * plane_len + (py / s) * q;
@@ -429,7 +439,6 @@ fn depthwise_body(
                 }
             }
         }
-        let dst = &mut out[c * oh * ow..(c + 1) * oh * ow];
         for (i, row) in dst.chunks_exact_mut(ow).enumerate() {
             for (y, &a) in row.iter_mut().zip(&acc[i * q..i * q + ow]) {
                 *y += a;

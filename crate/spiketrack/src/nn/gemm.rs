@@ -14,11 +14,23 @@ const NR: usize = 8;
 /// reads `k (MR + NR)` floats for `k MR NR` multiply-adds instead of streaming the output rows once
 /// per `k`. The fixed-size inner loops vectorise to 4-lane SSE natively and to wasm simd128.
 /// Inlined into its callers: as a call of its own it ran 2x slower under V8 on large `n`.
+///
+/// The output rows are computed in parts, one per thread ([`crate::par`]): each element's sum is
+/// the same `k`-ordered sum whichever rows share its tile, so the bits do not depend on the split.
 #[inline]
 pub(crate) fn gemm_acc(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) {
-    if m == 0 || n == 0 || k == 0 {
+    if m == 0 || n == 0 || k == 0 || out.len() < m * n || w.len() < m * k || col.len() < k * n {
         return;
     }
+    crate::par::for_parts(&mut out[..m * n], n, m * n * k, |o0, part| {
+        let rows = part.len() / n;
+        gemm_rows(part, &w[o0 * k..(o0 + rows) * k], col, rows, k, n)
+    });
+}
+
+/// [`gemm_acc`] in the calling thread.
+#[inline]
+fn gemm_rows(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) {
     let mb = m.div_ceil(MR);
     // weights packed as [mb][k][MR], zero rows past m
     let mut wp = vec![0f32; mb * k * MR];

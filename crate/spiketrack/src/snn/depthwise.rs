@@ -11,12 +11,12 @@ use crate::nn::wide::host_wide;
 use crate::nn::Conv2d;
 use crate::snn::landing::landing;
 use crate::snn::step::for_each_split;
-use crate::snn::synapse::{Layout, StepMap, StepSpikes};
+use crate::snn::step::{Layout, StepMap, StepSpikes};
 use std::cell::RefCell;
 
 thread_local! {
-    /// Per-thread scratch: the step's value map, the transposed weights, two rows of `C`.
-    static SCRATCH: RefCell<[Vec<f32>; 3]> = const { RefCell::new([Vec::new(), Vec::new(), Vec::new()]) };
+    /// Per-thread scratch: the step's value map and the transposed weights.
+    static SCRATCH: RefCell<[Vec<f32>; 2]> = const { RefCell::new([Vec::new(), Vec::new()]) };
 }
 
 /// The current of depthwise `conv` from one step's `[H, W, C]` spikes `s`: `b + W * value(s)`,
@@ -53,7 +53,7 @@ pub(crate) fn depthwise_hwc(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u
             op: "depthwise",
             detail: "re-entered".into(),
         })?;
-        let [x, wt, rows] = &mut *guard;
+        let [x, wt] = &mut *guard;
         x.clear();
         x.resize(c * h * w, 0.0);
         let land = landing(conv, h, w);
@@ -73,19 +73,23 @@ pub(crate) fn depthwise_hwc(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u
                 wt[t * c + ch] = v;
             }
         }
-        rows.clear();
-        rows.resize(2 * c, 0.0);
-        let (acc, row) = rows.split_at_mut(c);
-        depthwise_hwc_wide(
-            x,
-            (c, h, w),
-            wt,
-            bias,
-            (kh, kw, conv.stride, conv.padding, conv.dilation),
-            (oh, ow),
-            (acc, row),
-            &mut out.data,
-        );
+        let (x, wt) = (&*x, &*wt);
+        // output rows in parts, one per thread (each with its own two rows of scratch)
+        let work = oh * ow * c * kh * kw;
+        crate::par::for_parts(&mut out.data, ow * c, work, |oy0, part| {
+            let mut rows = vec![0f32; 2 * c];
+            let (acc, row) = rows.split_at_mut(c);
+            depthwise_hwc_wide(
+                x,
+                (c, h, w),
+                wt,
+                bias,
+                (kh, kw, conv.stride, conv.padding, conv.dilation),
+                (oy0, ow),
+                (acc, row),
+                part,
+            );
+        });
         Ok((out, acs))
     })
 }
@@ -98,7 +102,7 @@ host_wide!(
         wt: &[f32],
         bias: Option<&[f32]>,
         geometry: (usize, usize, usize, usize, usize),
-        out_size: (usize, usize),
+        rows_from: (usize, usize),
         scratch: (&mut [f32], &mut [f32]),
         out: &mut [f32],
     ) = depthwise_hwc_body
@@ -110,7 +114,8 @@ host_wide!(
 /// `acc` one at a time; then `b + acc`. These are the dense `[C, H, W]` kernel's operations per
 /// output with the taps that fall in the zero padding left out (each adds `+-0`, which changes no
 /// partial sum that is not itself zero, and `acc` is never `-0`), so the bits are the same.
-/// `wt[(u kw + v) C + c] = W[c, 0, u, v]`; `acc` and `row` are scratch of `C` values each.
+/// `wt[(u kw + v) C + c] = W[c, 0, u, v]`; `acc` and `row` are scratch of `C` values each. `out`
+/// holds the output rows `oy0 .. oy0 + out.len() / (W_out C)` (a part of the map: [`crate::par`]).
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn depthwise_hwc_body(
@@ -119,12 +124,13 @@ fn depthwise_hwc_body(
     wt: &[f32],
     bias: Option<&[f32]>,
     (kh, kw, s, p, d): (usize, usize, usize, usize, usize),
-    (oh, ow): (usize, usize),
+    (oy0, ow): (usize, usize),
     (acc, row): (&mut [f32], &mut [f32]),
     out: &mut [f32],
 ) {
     if x.len() != c * h * w
-        || out.len() != c * oh * ow
+        || ow * c == 0
+        || out.len() % (ow * c) != 0
         || wt.len() != kh * kw * c
         || acc.len() != c
         || row.len() != c
@@ -134,7 +140,8 @@ fn depthwise_hwc_body(
     let grouped = kw == 3 || kw == 5;
     let at = |iy: usize, ix: usize| &x[(iy * w + ix) * c..(iy * w + ix + 1) * c];
     let tap = |u: usize, v: usize| &wt[(u * kw + v) * c..(u * kw + v + 1) * c];
-    for oy in 0..oh {
+    for (r, dst) in out.chunks_exact_mut(ow * c).enumerate() {
+        let oy = oy0 + r;
         for ox in 0..ow {
             acc.fill(0.0);
             for u in 0..kh {
@@ -201,7 +208,7 @@ fn depthwise_hwc_body(
                     }
                 }
             }
-            let o = &mut out[(oy * ow + ox) * c..(oy * ow + ox + 1) * c];
+            let o = &mut dst[ox * c..(ox + 1) * c];
             match bias {
                 Some(b) if b.len() == c => {
                     for k in 0..c {

@@ -145,7 +145,15 @@ pub fn accumulate(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
     let pointwise = kh == 1 && kw == 1 && conv.stride == 1 && conv.padding == 0 && conv.groups == 1;
     if pointwise && s.layout == Layout::Hwc && oh * ow == s.h * s.w {
         out.data.resize(oh * ow * co, 0.0);
-        pointwise_wide(&bias, &columns(conv, &s.scale), s, &mut out.data);
+        let cols = columns(conv, &s.scale);
+        let (c, cols) = (s.c.max(1) as u64, &*cols);
+        // pixels in parts, one per thread (crate::par), each with its pixels' spikes
+        let work = (s.on.len() + s.off.len()) * co;
+        crate::par::for_parts(&mut out.data, co, work, |p0, part| {
+            let (a, b) = (p0 as u64 * c, (p0 + part.len() / co.max(1)) as u64 * c);
+            let spikes = (within(&s.on, a, b), within(&s.off, a, b));
+            pointwise_wide(&bias, cols, (s.c, p0), spikes, part)
+        });
         return Ok((out, acs));
     }
     // the bias in every pixel: one row, then doubling copies (not a copy call per pixel)
@@ -161,9 +169,21 @@ pub fn accumulate(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
     Ok((out, acs))
 }
 
+/// The indices `a <= i < b` of an ascending list.
+fn within(list: &[u32], a: u64, b: u64) -> &[u32] {
+    let lo = list.partition_point(|&i| (i as u64) < a);
+    let hi = list.partition_point(|&i| (i as u64) < b);
+    &list[lo..hi.max(lo)]
+}
+
 host_wide!(
-    fn pointwise_wide(bias: &[f32], cols: &[f32], s: &StepSpikes, out: &mut [f32]) =
-        pointwise_body
+    fn pointwise_wide(
+        bias: &[f32],
+        cols: &[f32],
+        at: (usize, usize),
+        spikes: (&[u32], &[u32]),
+        out: &mut [f32],
+    ) = pointwise_body
 );
 
 /// Output channels a pixel's sum keeps in registers while its spikes' columns are added (the
@@ -173,15 +193,26 @@ const TILE: usize = 32;
 /// A 1x1 conv (one group) of `[H, W, C]` spikes into `out` (`[H, W, C_out]`): per pixel `p` and
 /// tile of output channels, `b`, plus the columns of `p`'s ON spikes in ascending channel, minus
 /// those of its OFF spikes, kept in registers until the pixel's last spike (the same sums, in the
-/// same order, as adding each spike's column into the buffer).
+/// same order, as adding each spike's column into the buffer). `at = (C, p0)`: `out` holds the
+/// pixels `p0 ..` (a part of the map: [`crate::par`]) and `spikes` the ON and OFF indices of
+/// those pixels (ascending).
 #[inline(always)]
-fn pointwise_body(bias: &[f32], cols: &[f32], s: &StepSpikes, out: &mut [f32]) {
-    let (c, co, hw) = (s.c.max(1), bias.len(), s.h * s.w);
-    if out.len() != hw * co || cols.len() != c * co {
+fn pointwise_body(
+    bias: &[f32],
+    cols: &[f32],
+    (c, p0): (usize, usize),
+    (mut on, mut off): (&[u32], &[u32]),
+    out: &mut [f32],
+) {
+    let (c, co) = (c.max(1), bias.len());
+    if co == 0 || out.len() % co != 0 || cols.len() != c * co {
         return;
     }
-    let (mut on, mut off) = (s.on.as_slice(), s.off.as_slice());
-    for (p, dst) in out.chunks_exact_mut(co.max(1)).enumerate().take(hw) {
+    for (p, dst) in out
+        .chunks_exact_mut(co)
+        .enumerate()
+        .map(|(k, d)| (p0 + k, d))
+    {
         let end = ((p + 1) * c) as u64;
         let n_on = on.iter().take_while(|&&i| (i as u64) < end).count();
         let n_off = off.iter().take_while(|&&i| (i as u64) < end).count();

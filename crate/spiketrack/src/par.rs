@@ -1,0 +1,131 @@
+//! Data parallelism of the kernels: an output buffer split into consecutive parts, one per thread
+//! of the current rayon pool (the `threads` feature, native builds), each part computed by the same
+//! code, in the same order, as the whole buffer would be in one thread. Every output element's
+//! operations are therefore those of the sequential kernel, and the result is bit for bit the same
+//! for any number of threads.
+//!
+//! Without the feature (wasm, or a caller that wants none) and in a pool of one thread, the work
+//! runs in the calling thread. A caller picks the thread count with
+//! `rayon::ThreadPool::install`; outside one, rayon's global pool (every core) is used.
+
+/// Below this many multiply-adds (or equivalent element operations) a kernel stays in one thread:
+/// handing work to another thread costs a few microseconds.
+pub const MIN_PARALLEL_WORK: usize = 1 << 15;
+
+/// The threads a kernel may use now: those of the current rayon pool (`threads` feature), else 1.
+pub fn threads() -> usize {
+    #[cfg(feature = "threads")]
+    {
+        rayon::current_num_threads()
+    }
+    #[cfg(not(feature = "threads"))]
+    {
+        1
+    }
+}
+
+/// Runs `f(first_unit, part)` over `out` viewed as `out.len() / unit` units of `unit` elements
+/// (e.g. the output rows of a matrix), split into consecutive parts of whole units, one part per
+/// thread (at most [`threads`] parts; one part, the whole of `out`, when `work` is below
+/// [`MIN_PARALLEL_WORK`] or there is one thread). `first_unit` is the index of `part`'s first unit.
+/// The parts are disjoint, so `f` may write its part freely; what it reads must not depend on the
+/// other parts' writes.
+pub fn for_parts<T, F>(out: &mut [T], unit: usize, work: usize, f: F)
+where
+    T: Send,
+    F: Fn(usize, &mut [T]) + Sync + Send,
+{
+    let units = out.len().checked_div(unit).unwrap_or(0);
+    let parts = threads().min(units);
+    if parts <= 1 || work < MIN_PARALLEL_WORK {
+        f(0, out);
+        return;
+    }
+    let per = units.div_ceil(parts);
+    #[cfg(feature = "threads")]
+    {
+        use rayon::prelude::*;
+        out.par_chunks_mut(per * unit)
+            .enumerate()
+            .for_each(|(i, part)| f(i * per, part));
+    }
+    #[cfg(not(feature = "threads"))]
+    {
+        for (i, part) in out.chunks_mut(per * unit).enumerate() {
+            f(i * per, part);
+        }
+    }
+}
+
+/// Runs `f(range)` on `n` items split into consecutive ranges, one per thread (as [`for_parts`]),
+/// and returns the results in the ranges' order (so that lists the ranges produce concatenate into
+/// the sequential kernel's list).
+pub fn map_ranges<R, F>(n: usize, work: usize, f: F) -> Vec<R>
+where
+    R: Send,
+    F: Fn(std::ops::Range<usize>) -> R + Sync + Send,
+{
+    let parts = threads().min(n);
+    if parts <= 1 || work < MIN_PARALLEL_WORK {
+        return vec![f(0..n)];
+    }
+    let per = n.div_ceil(parts);
+    let ranges: Vec<_> = (0..n).step_by(per).map(|a| a..(a + per).min(n)).collect();
+    #[cfg(feature = "threads")]
+    {
+        use rayon::prelude::*;
+        ranges.into_par_iter().map(f).collect()
+    }
+    #[cfg(not(feature = "threads"))]
+    {
+        ranges.into_iter().map(f).collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parts_cover_the_buffer_in_order() {
+        let mut out = vec![0usize; 10 * 3];
+        for_parts(&mut out, 3, usize::MAX, |first, part| {
+            for (k, row) in part.chunks_exact_mut(3).enumerate() {
+                row.fill(first + k);
+            }
+        });
+        let rows: Vec<usize> = out.chunks_exact(3).map(|r| r[0]).collect();
+        assert_eq!(rows, (0..10).collect::<Vec<_>>());
+        let lists = map_ranges(10, usize::MAX, |r| r.collect::<Vec<_>>());
+        assert_eq!(lists.concat(), (0..10).collect::<Vec<_>>());
+    }
+
+    #[test]
+    fn small_or_empty_work_stays_whole() {
+        let mut out = vec![1u8; 8];
+        let mut calls = std::sync::atomic::AtomicUsize::new(0);
+        for_parts(&mut out, 2, 10, |first, part| {
+            assert_eq!((first, part.len()), (0, 8));
+            calls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        });
+        assert_eq!(*calls.get_mut(), 1);
+        for_parts(&mut [] as &mut [u8], 0, usize::MAX, |_, part| {
+            assert!(part.is_empty())
+        });
+        assert_eq!(map_ranges(0, usize::MAX, |r| r.len()), vec![0]);
+    }
+
+    #[cfg(feature = "threads")]
+    #[test]
+    fn a_pool_of_two_splits_in_two() {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        pool.install(|| {
+            assert_eq!(threads(), 2);
+            let lens = map_ranges(9, usize::MAX, |r| r.len());
+            assert_eq!(lens, vec![5, 4]);
+        });
+    }
+}
