@@ -2,14 +2,18 @@
 //! and the runner that executes a network in ANN or SNN mode.
 
 pub mod calibrate;
+mod charge;
 pub mod clock;
 pub mod convert;
 mod depthwise;
+mod events;
 pub mod landing;
 pub mod layer;
+mod layerwise;
 pub mod mode;
 pub mod neuron;
 mod pool;
+mod population;
 pub mod route;
 pub mod run;
 pub mod signal;

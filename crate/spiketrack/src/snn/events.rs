@@ -1,0 +1,80 @@
+//! The spike-list helpers of the blocked neuron steps: a block's event flags appended, by sign, to
+//! the ON and OFF index lists.
+
+/// Neurons charged per block of [`step_population`] and [`signed_blocks`] (a power of two:
+/// [`append_events`]).
+///
+/// [`step_population`]: crate::snn::neuron::step_population
+/// [`signed_blocks`]: crate::snn::population::signed_blocks
+pub(super) const BLOCK: usize = 256;
+
+/// Appends `base + j` to `on` for each flag `flags[j] = +1` and to `off` for each `-1`, in ascending
+/// order, through the block buffers `bufs` (`flags.len() <= BLOCK`; flags past `BLOCK` are
+/// ignored). Per 64 flags, a bit mask of each sign (a vector compare and a byte mask where the
+/// host has one), then one store per set bit. (A converted network's neurons fire about once in
+/// three steps, so nearly every word holds events, and a branch per event on its sign mispredicts.)
+#[inline(always)]
+pub(super) fn append_events(
+    flags: &[i8],
+    base: usize,
+    bufs: &mut [[u32; BLOCK]; 2],
+    on: &mut Vec<u32>,
+    off: &mut Vec<u32>,
+) {
+    let (mut a, mut b) = (0usize, 0usize);
+    for (k, word) in flags.chunks(64).take(BLOCK / 64).enumerate() {
+        let (mut up, mut down) = match <&[i8; 64]>::try_from(word) {
+            Ok(w) => sign_masks(w),
+            Err(_) => {
+                let mut w = [0i8; 64];
+                w[..word.len()].copy_from_slice(word);
+                sign_masks(&w)
+            }
+        };
+        let o = base + 64 * k;
+        // at most BLOCK events per list: the mask only lets the compiler drop the bounds check
+        while up != 0 {
+            bufs[0][a & (BLOCK - 1)] = (o + up.trailing_zeros() as usize) as u32;
+            a += 1;
+            up &= up - 1;
+        }
+        while down != 0 {
+            bufs[1][b & (BLOCK - 1)] = (o + down.trailing_zeros() as usize) as u32;
+            b += 1;
+            down &= down - 1;
+        }
+    }
+    on.extend_from_slice(&bufs[0][..a.min(BLOCK)]);
+    off.extend_from_slice(&bufs[1][..b.min(BLOCK)]);
+}
+
+/// The masks of the flags `> 0` and `< 0` among 64 (bit `j` for flag `j`).
+#[inline(always)]
+fn sign_masks(w: &[i8; 64]) -> (u64, u64) {
+    let (mut up, mut down) = (0u64, 0u64);
+    for (j, &f) in w.iter().enumerate() {
+        up |= ((f > 0) as u64) << j;
+        down |= ((f < 0) as u64) << j;
+    }
+    (up, down)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        /// The event lists of a block of flags are the plain filter of its indices by sign.
+        #[test]
+        fn events_are_the_flags_filtered_by_sign(
+            flags in proptest::collection::vec(-1i8..=1, 0..=BLOCK), base in 0usize..10_000,
+        ) {
+            let (mut on, mut off) = (vec![7], Vec::new());
+            append_events(&flags, base, &mut [[0; BLOCK]; 2], &mut on, &mut off);
+            let of = |s: i8| flags.iter().enumerate().filter(move |&(_, &f)| f == s).map(|(j, _)| (base + j) as u32);
+            prop_assert_eq!(on, std::iter::once(7).chain(of(1)).collect::<Vec<_>>());
+            prop_assert_eq!(off, of(-1).collect::<Vec<_>>());
+        }
+    }
+}
