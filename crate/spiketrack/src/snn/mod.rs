@@ -19,11 +19,12 @@ pub mod run;
 pub mod signal;
 pub mod step;
 pub mod synapse;
+pub mod train;
 
 pub use calibrate::{calibrate_bias, BiasReport, Probe, SiteMeans};
 pub use clock::Schedule;
 pub use convert::{Calibration, Corrections, Normalisation, Thresholds};
-pub use layer::{OnOffPair, SpikeTrain};
 pub use neuron::{if_step, IfParams, NeuronModel, Reset};
 pub use run::{Act, Current, Mode, Runner, Signal};
 pub use synapse::{Layout, StepMap, StepSpikes};
+pub use train::{OnOffPair, SpikeTrain};

@@ -12,9 +12,9 @@
 //! [`Signal::Analog`] layerwise), which a conv then counts as MACs.
 
 use crate::error::{Error, Result};
-use crate::snn::layer::{OnOffPair, SpikeTrain};
 use crate::snn::signal::Signal;
 use crate::snn::synapse::{join, split, StepMap, StepSpikes};
+use crate::snn::train::{OnOffPair, SpikeTrain};
 use ndarray::Array3;
 
 /// Where each output channel comes from, and the upsampling factor.

@@ -32,12 +32,13 @@ use crate::nn::{self, Conv2d};
 use crate::snn::calibrate::Probe;
 use crate::snn::clock::{add_per_channel, scale_per_channel, Clock, Schedule};
 use crate::snn::convert::{Calibration, Corrections, Thresholds};
-use crate::snn::layer::{conv_acs, integrate_and_fire, spike_conv, OnOffPair, SpikeTrain};
+use crate::snn::layer::{conv_acs, spike_conv};
 use crate::snn::neuron::{step_memory, step_population, step_signed, NeuronModel};
 use crate::snn::route::Route;
 use crate::snn::signal::{last_step, slice, CLOSED_FORM_STEPS};
 use crate::snn::step::spike_list;
 use crate::snn::synapse::{accumulate, Layout, StepMap, StepSpikes};
+use crate::snn::train::{integrate_and_fire, OnOffPair, SpikeTrain};
 use ndarray::Array3;
 
 pub use crate::snn::mode::{Act, Mode};

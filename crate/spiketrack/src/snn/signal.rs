@@ -4,8 +4,8 @@
 
 use crate::error::{Error, Result};
 use crate::nn;
-use crate::snn::layer::{OnOffPair, SpikeTrain};
 use crate::snn::synapse::{Layout, StepMap, StepSpikes};
+use crate::snn::train::{OnOffPair, SpikeTrain};
 use ndarray::Array3;
 
 /// A signal between layers.
