@@ -16,6 +16,8 @@ mod pool;
 mod population;
 pub mod route;
 pub mod run;
+mod run_conv;
+mod run_fire;
 pub mod signal;
 pub mod step;
 pub mod synapse;

@@ -1,0 +1,328 @@
+//! The [`Runner`]'s firing sites: a current fired as IF neurons (`fire`) or as an ON/OFF pair
+//! (`fire_on_off`, `pair`) in ANN mode and on either schedule, with the site's thresholds and
+//! corrections and its neurons, spikes and membrane updates counted.
+
+use crate::error::{Error, Result};
+use crate::nn;
+use crate::snn::clock::{add_per_channel, scale_per_channel, Schedule};
+use crate::snn::mode::{Act, Mode};
+use crate::snn::neuron::{step_memory, step_population, step_signed, NeuronModel};
+use crate::snn::run::Runner;
+use crate::snn::signal::{last_step, slice, Current, Signal, CLOSED_FORM_STEPS};
+use crate::snn::step::spike_list;
+use crate::snn::synapse::{StepMap, StepSpikes};
+use crate::snn::train::{integrate_and_fire, OnOffPair, SpikeTrain};
+use ndarray::Array3;
+
+impl<'a> Runner<'a> {
+    /// Applies `f(value, threshold)` to each channel of `y` with the site's thresholds (a channel
+    /// whose threshold is not positive never activated in calibration: 0).
+    fn per_channel(
+        &self,
+        site: &str,
+        y: &mut Array3<f32>,
+        f: impl Fn(f32, f32) -> f32,
+    ) -> Result<()> {
+        let th = self.thresholds.get(site)?;
+        let (c, _, _) = y.dim();
+        if th.len() != c {
+            return Err(Error::Shape {
+                op: "qcfs",
+                detail: format!("{} thresholds for {c} channels at {site}", th.len()),
+            });
+        }
+        for (mut plane, &t) in y.outer_iter_mut().zip(th) {
+            plane.mapv_inplace(|v| if t > 0.0 { f(v, t) } else { 0.0 });
+        }
+        Ok(())
+    }
+
+    /// The site's thresholds, checked against `c` channels.
+    fn site_thresholds(&self, site: &str, c: usize) -> Result<&'a [f32]> {
+        let th = self.thresholds.get(site)?;
+        if th.len() != c {
+            return Err(Error::Shape {
+                op: "fire",
+                detail: format!("{} thresholds for {c} channels at {site}", th.len()),
+            });
+        }
+        Ok(th)
+    }
+
+    /// `site`'s time-stepped corrections, checked against `cur`'s channels: `cur` scaled by its gain
+    /// and its bias added (every step: `g_c I[t] + b_c`), and its potential (for the membranes'
+    /// first step).
+    fn correct(&self, site: &str, cur: &mut StepMap) -> Result<Option<&'a [f32]>> {
+        let Some(k) = self.corrections else {
+            return Ok(None);
+        };
+        let check = |v: &'a Vec<f32>| -> Result<&'a [f32]> {
+            if v.len() != cur.c {
+                return Err(Error::Shape {
+                    op: "fire",
+                    detail: format!("{} corrections for {} channels at {site}", v.len(), cur.c),
+                });
+            }
+            Ok(v.as_slice())
+        };
+        let (c, hw, layout) = (cur.c, cur.h * cur.w, cur.layout);
+        if let Some(g) = k.gain.get(site) {
+            let g = check(g)?;
+            scale_per_channel(layout, c, hw, &mut cur.data, g);
+        }
+        if let Some(b) = k.bias.get(site) {
+            let b = check(b)?;
+            add_per_channel(layout, c, hw, &mut cur.data, b);
+        }
+        k.potential.get(site).map(check).transpose()
+    }
+
+    /// The membrane updates of one step of a population of `n` neurons at `site` (one add per
+    /// neuron), its size counted once per pass (`fresh`) and its spikes.
+    fn count_step(&mut self, site: &str, n: usize, fresh: bool, spikes: u64) {
+        let t = self.clock.t;
+        let e = self.entry(site);
+        if e.step_spikes.len() <= t {
+            e.step_spikes.resize(t + 1, 0);
+        }
+        e.step_spikes[t] += spikes;
+        e.spikes += spikes;
+        e.membrane_updates += n as u64;
+        if fresh {
+            e.neurons += n as u64;
+        }
+    }
+
+    /// A linear value `y` as it leaves `site` through an ON/OFF pair ([`Self::fire_on_off`]).
+    pub fn pair(&mut self, site: &str, y: Signal) -> Result<Signal> {
+        let current = match y {
+            Signal::Flow(f) => Current::Step(f),
+            other if self.stepped() => Current::Step(other.step_value()),
+            other => Current::Constant(other.into_value()),
+        };
+        self.fire_on_off(site, current)
+    }
+
+    /// A linear value fired as an ON/OFF pair at `site` (one threshold per channel, shared by both
+    /// populations). ANN: the identity, or with QCFS `q(x) - q(-x)` (`qcfs` with the site's
+    /// thresholds on `x` and on `-x`). SNN: IF neurons driven by `x` (ON) and by `-x` (OFF), soft
+    /// reset, fire at `>=`, membranes from `v_init * threshold`; layerwise, a constant current counts
+    /// in closed form and at `T = L`, `v_init = 1/2` the pair's value is the ANN's exactly; on the
+    /// clock both populations step with the present step's current.
+    pub fn fire_on_off(&mut self, site: &str, current: Current) -> Result<Signal> {
+        match self.mode {
+            Mode::Ann => {
+                let mut y = last_step(current)?;
+                if let Some(levels) = self.quant.qcfs_levels {
+                    self.per_channel(site, &mut y, |v, t| {
+                        nn::qcfs(v, t, levels) - nn::qcfs(-v, t, levels)
+                    })?;
+                }
+                if let Some(cal) = self.calibration.as_deref_mut() {
+                    cal.record(site, &y.mapv(f32::abs));
+                }
+                if let Some(p) = self.probe.as_deref_mut() {
+                    p.record_value(site, &y, self.thresholds.get(site).ok(), true);
+                }
+                let neurons = 2 * y.len() as u64;
+                self.entry(site).neurons += neurons;
+                Ok(Signal::Analog(y))
+            }
+            Mode::Snn {
+                schedule: Schedule::TimeStepped,
+                ..
+            } => {
+                let Current::Step(mut cur) = current else {
+                    return Err(Error::Shape {
+                        op: "fire",
+                        detail: format!("a layerwise current at {site} on the clock"),
+                    });
+                };
+                if let Some(p) = self.probe.as_deref() {
+                    p.admit(site)?;
+                }
+                let (c, h, w) = cur.dim();
+                let th = self.site_thresholds(site, c)?;
+                let pot = self.correct(site, &mut cur)?;
+                let n = cur.data.len();
+                let (mut on, mut off) = (spike_list(), spike_list());
+                if self.neuron == NeuronModel::Memory {
+                    // one signed neuron per value
+                    let (v, _, eff, fresh) = self.clock.memory(site, &cur, th, self.v_init, pot)?;
+                    let spikes = step_signed(v, &cur.data, eff, &mut on, &mut off);
+                    self.count_step(site, n, fresh, spikes);
+                } else {
+                    let (v_on, v_off, eff, fresh) =
+                        self.clock.pair(site, &cur, th, self.v_init, pot)?;
+                    let spikes = step_population(v_on, &cur.data, 1.0, eff, &mut on)
+                        + step_population(v_off, &cur.data, -1.0, eff, &mut off);
+                    self.count_step(site, 2 * n, fresh, spikes);
+                }
+                let spikes = StepSpikes {
+                    c,
+                    h,
+                    w,
+                    layout: cur.layout,
+                    on,
+                    off,
+                    scale: th.to_vec(),
+                };
+                if let Some(p) = self.probe.as_deref_mut() {
+                    p.record_spikes(site, &spikes, self.clock.in_readout());
+                }
+                Ok(Signal::Step(spikes))
+            }
+            Mode::Snn { .. } => {
+                let negated = match &current {
+                    Current::Constant(a) => Current::Constant(-a),
+                    Current::PerStep(v) => Current::PerStep(v.iter().map(|a| -a).collect()),
+                    Current::Step(_) => {
+                        return Err(Error::Shape {
+                            op: "fire",
+                            detail: format!("a time-stepped current at {site} off the clock"),
+                        })
+                    }
+                };
+                let on = self.fire(site, current, Act::Relu)?;
+                let off = self.fire(site, negated, Act::Relu)?;
+                match (on, off) {
+                    (Signal::Spikes(on), Signal::Spikes(off)) => {
+                        Ok(Signal::OnOff(Box::new(OnOffPair::new(on, off.inverted())?)))
+                    }
+                    _ => Err(Error::Shape {
+                        op: "fire",
+                        detail: "ON/OFF pair without spikes".into(),
+                    }),
+                }
+            }
+        }
+    }
+
+    /// The activation at `site`: ReLU-family in the ANN, IF neurons with the site's thresholds in
+    /// the SNN (soft reset, fire at `>=`, membrane starting at `v_init * threshold`).
+    pub fn fire(&mut self, site: &str, current: Current, act: Act) -> Result<Signal> {
+        match self.mode {
+            Mode::Ann => {
+                let mut y = last_step(current)?;
+                if let Some(levels) = self.quant.qcfs_levels {
+                    self.per_channel(site, &mut y, |v, t| nn::qcfs(v, t, levels))?;
+                } else {
+                    match act {
+                        Act::Relu => nn::relu(&mut y),
+                        Act::Relu6 => nn::relu6(&mut y),
+                    }
+                }
+                if let Some(cal) = self.calibration.as_deref_mut() {
+                    cal.record(site, &y);
+                }
+                if let Some(p) = self.probe.as_deref_mut() {
+                    p.record_value(site, &y, self.thresholds.get(site).ok(), false);
+                }
+                let neurons = y.len() as u64;
+                let e = self.entry(site);
+                e.neurons += neurons;
+                Ok(Signal::Analog(y))
+            }
+            Mode::Snn {
+                schedule: Schedule::TimeStepped,
+                ..
+            } => {
+                let Current::Step(mut cur) = current else {
+                    return Err(Error::Shape {
+                        op: "fire",
+                        detail: format!("a layerwise current at {site} on the clock"),
+                    });
+                };
+                if let Some(p) = self.probe.as_deref() {
+                    p.admit(site)?;
+                }
+                let (c, h, w) = cur.dim();
+                let th = self.site_thresholds(site, c)?;
+                let pot = self.correct(site, &mut cur)?;
+                let n = cur.data.len();
+                let (mut on, mut off) = (spike_list(), spike_list());
+                if self.neuron == NeuronModel::Memory {
+                    let (v, cnt, eff, fresh) =
+                        self.clock.memory(site, &cur, th, self.v_init, pot)?;
+                    let spikes = step_memory(v, cnt, &cur.data, eff, &mut on, &mut off);
+                    self.count_step(site, n, fresh, spikes);
+                } else {
+                    let (v, eff, fresh) =
+                        self.clock.population(site, &cur, th, self.v_init, pot)?;
+                    let spikes = step_population(v, &cur.data, 1.0, eff, &mut on);
+                    self.count_step(site, n, fresh, spikes);
+                }
+                let spikes = StepSpikes {
+                    c,
+                    h,
+                    w,
+                    layout: cur.layout,
+                    on,
+                    off,
+                    scale: th.to_vec(),
+                };
+                if let Some(p) = self.probe.as_deref_mut() {
+                    p.record_spikes(site, &spikes, self.clock.in_readout());
+                }
+                Ok(Signal::Step(spikes))
+            }
+            Mode::Snn { timesteps, .. } => {
+                let th = self.thresholds.get(site)?;
+                let t = timesteps as usize;
+                let dim = match &current {
+                    Current::Constant(a) => a.dim(),
+                    Current::PerStep(vs) => vs.first().map(|a| a.dim()).ok_or(Error::Shape {
+                        op: "fire",
+                        detail: "empty current".into(),
+                    })?,
+                    Current::Step(_) => {
+                        return Err(Error::Shape {
+                            op: "fire",
+                            detail: format!("a time-stepped current at {site} off the clock"),
+                        })
+                    }
+                };
+                if th.len() != dim.0 {
+                    return Err(Error::Shape {
+                        op: "fire",
+                        detail: format!("{} thresholds for {} channels at {site}", th.len(), dim.0),
+                    });
+                }
+                let (train, spikes) = match current {
+                    // a constant current (from an analog input): the count in closed form
+                    Current::Constant(a) if t < CLOSED_FORM_STEPS => {
+                        SpikeTrain::constant_drive(t, a, th, self.v_init)?
+                    }
+                    Current::Constant(a) => {
+                        integrate_and_fire(&vec![slice(&a)?; t], dim, th, self.v_init)?
+                    }
+                    // one current per step (from spikes): step by step
+                    Current::PerStep(vs) => {
+                        if vs.len() != t {
+                            return Err(Error::Shape {
+                                op: "fire",
+                                detail: format!("{} steps of current for T = {t}", vs.len()),
+                            });
+                        }
+                        let steps = vs.iter().map(slice).collect::<Result<Vec<_>>>()?;
+                        integrate_and_fire(&steps, dim, th, self.v_init)?
+                    }
+                    Current::Step(_) => unreachable_current(site)?,
+                };
+                let n = train.neurons() as u64;
+                let e = self.entry(site);
+                e.spikes += spikes;
+                e.neurons += n;
+                e.membrane_updates += n * t as u64;
+                Ok(Signal::Spikes(train))
+            }
+        }
+    }
+}
+
+fn unreachable_current(site: &str) -> Result<(SpikeTrain, u64)> {
+    Err(Error::Shape {
+        op: "fire",
+        detail: format!("a time-stepped current at {site} off the clock"),
+    })
+}
