@@ -5,7 +5,7 @@
 /// [`append_events`]).
 ///
 /// [`step_population`]: crate::snn::neuron::step_population
-/// [`signed_blocks`]: crate::snn::population::signed_blocks
+/// [`signed_blocks`]: crate::snn::population
 pub(super) const BLOCK: usize = 256;
 
 /// Appends `base + j` to `on` for each flag `flags[j] = +1` and to `off` for each `-1`, in ascending
