@@ -57,6 +57,35 @@ where
     }
 }
 
+/// How many parts `n` items of `work` operations in all are split into now: [`threads`] (at most
+/// `n`), or 1 below [`MIN_PARALLEL_WORK`].
+pub fn parts(n: usize, work: usize) -> usize {
+    if work < MIN_PARALLEL_WORK {
+        1
+    } else {
+        threads().min(n).max(1)
+    }
+}
+
+/// `f` of each item, one item per thread, the results in the items' order (the items are usually
+/// disjoint parts of buffers, from [`parts`]).
+pub fn map<T, R, F>(items: Vec<T>, f: F) -> Vec<R>
+where
+    T: Send,
+    R: Send,
+    F: Fn(T) -> R + Sync + Send,
+{
+    #[cfg(feature = "threads")]
+    {
+        use rayon::prelude::*;
+        items.into_par_iter().map(f).collect()
+    }
+    #[cfg(not(feature = "threads"))]
+    {
+        items.into_iter().map(f).collect()
+    }
+}
+
 /// Runs `f(range)` on `n` items split into consecutive ranges, one per thread (as [`for_parts`]),
 /// and returns the results in the ranges' order (so that lists the ranges produce concatenate into
 /// the sequential kernel's list).

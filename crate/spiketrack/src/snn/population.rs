@@ -124,7 +124,9 @@ pub fn step_signed(
 
 /// The two-sided step of [`step_memory`] (with net counts `n`) and [`step_signed`] (without), in
 /// blocks: a branch-free charge with an event flag per neuron (`+1`, `-1` or 0), then the flags'
-/// indices appended to the event lists ([`append_events`]).
+/// indices appended to the event lists ([`append_events`]). Large populations are stepped in
+/// parts of whole blocks, one per thread ([`crate::par`]), each part's lists appended in order:
+/// the same lists as one pass.
 fn signed_blocks(
     v: &mut [f32],
     n: Option<&mut [i32]>,
@@ -133,7 +135,36 @@ fn signed_blocks(
     on: &mut Vec<u32>,
     off: &mut Vec<u32>,
 ) -> u64 {
-    signed_wide(v, n, current, thr, on, off)
+    let len = v.len();
+    if current.len() != len || thr.len() != len || n.as_ref().is_some_and(|n| n.len() != len) {
+        return 0;
+    }
+    let parts = crate::par::parts(len.div_ceil(BLOCK), 8 * len);
+    if parts <= 1 {
+        return signed_wide(v, n, current, thr, 0, on, off);
+    }
+    let per = len.div_ceil(parts).div_ceil(BLOCK) * BLOCK;
+    let counts: Vec<Option<&mut [i32]>> = match n {
+        Some(n) => n.chunks_mut(per).map(Some).collect(),
+        None => (0..len.div_ceil(per)).map(|_| None).collect(),
+    };
+    let items: Vec<_> = v
+        .chunks_mut(per)
+        .zip(counts)
+        .zip(current.chunks(per).zip(thr.chunks(per)))
+        .enumerate()
+        .collect();
+    let lists = crate::par::map(items, |(k, ((v, n), (c, t)))| {
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        signed_wide(v, n, c, t, k * per, &mut a, &mut b);
+        (a, b)
+    });
+    let before = on.len() + off.len();
+    for (a, b) in lists {
+        on.extend_from_slice(&a);
+        off.extend_from_slice(&b);
+    }
+    (on.len() + off.len() - before) as u64
 }
 
 host_wide!(
@@ -142,17 +173,20 @@ host_wide!(
         n: Option<&mut [i32]>,
         current: &[f32],
         thr: &[f32],
+        base: usize,
         on: &mut Vec<u32>,
         off: &mut Vec<u32>,
     ) -> u64 = signed_body
 );
 
+/// [`signed_blocks`] of neurons `base ..` (their indices in the lists count from `base`).
 #[inline(always)]
 fn signed_body(
     v: &mut [f32],
     mut n: Option<&mut [i32]>,
     current: &[f32],
     thr: &[f32],
+    base: usize,
     on: &mut Vec<u32>,
     off: &mut Vec<u32>,
 ) -> u64 {
@@ -212,7 +246,7 @@ fn signed_body(
                 }
             }
         }
-        append_events(&flags[..m], o, &mut bufs, on, off);
+        append_events(&flags[..m], base + o, &mut bufs, on, off);
         o += m;
     }
     (on.len() + off.len() - before) as u64
