@@ -16,7 +16,8 @@ Stages (models/README.md says what each does):
   snn       the time-stepped schedule with IF neurons with memory at T = L written into the JSON
   calibrate calibrate.py --kind bias: the time-stepped bias calibration (Li et al. 2021) at T = L
   evaluate  evaluate.py on the validation split: the ANN, the time-stepped and the layerwise SNN at T = L
-The test split (models/split.json `test`) is scored only with --test, once per model that ships.
+The last three run for each level of --tables (default: the last level), into snn<L>, final<L> and
+eval<L>/. The test split (models/split.json `test`) is scored only with --test, once per model that ships.
 
 Work lives in --work (default ~/.cache/spiketrack/<recipe>: outside the checkout, so that a new
 checkout on the same machine resumes it). Data: $SPIKETRACK_DATA or ../shared/data.
@@ -88,26 +89,38 @@ def fewsteps(a):
         run(w, f'lower{lv}', ['on_off.py', '--work', w, '--base', prev, '--levels', lv, '--steps',
                               steps(a.lower_steps), '--batch', batch, '-o', out] + aug + threads, out + '.json')
         prev = out
-    lv = levels[-1]
+    tables = [int(v) for v in a.tables.split(',')] if a.tables else [levels[-1]]
+    for lv in tables:
+        if lv not in levels:
+            sys.exit(f'--tables {lv}: not one of --levels {a.levels}')
+        level_stages(a, w, lv, smoke, threads)
+
+
+def level_stages(a, w, lv, smoke, threads):
+    """The shipped form of the network at level `lv` (the on_off / lower stage's output): the
+    time-stepped schedule at T = L, its bias calibration, its validation table (and with --test the
+    test split's)."""
+    src = os.path.join(w, f'on_off{lv}_model')
     snn = os.path.join(w, f'snn{lv}')
     if not os.path.exists(snn + '.json'):
-        snn_stage(prev, snn, lv, 'models/pipeline.py ' + ' '.join(sys.argv[1:]))
+        snn_stage(src, snn, lv, 'models/pipeline.py ' + ' '.join(sys.argv[1:]))
     final = os.path.join(w, f'final{lv}')
     cal = ['calibrate.py', '--base', snn, '--work', os.path.join(w, 'calib'), '--kind', 'bias', '--pairs',
            4 if a.smoke else 16, '--iters', 1 if a.smoke else 2, '--rounds', 1 if a.smoke else 2, '-o', final] + threads
     if a.smoke:
         cal += ['--frames', 4, '--val-batches', 1]
-    run(w, 'calibrate', cal, final + '.json')
-    ev = ['evaluate.py', '--model', final + '.safetensors', '--timesteps', lv, '--out', os.path.join(w, 'eval')]
+    run(w, f'calibrate{lv}', cal, final + '.json')
+    out = os.path.join(w, f'eval{lv}')
+    ev = ['evaluate.py', '--model', final + '.safetensors', '--timesteps', lv, '--out', out]
     if a.smoke:
         ev += ['--no-peers', '--sequences', 'OTB_Man']
     if a.exe:
         ev += ['--exe', a.exe]
-    run(w, 'evaluate', ev, os.path.join(w, 'eval', 'table.md'))
+    run(w, f'evaluate{lv}', ev, os.path.join(out, 'table.md'))
     if a.test:
-        tv = ev[:ev.index('--out') + 1] + [os.path.join(w, 'test'), '--split', 'test'] + ev[ev.index('--out') + 2:]
-        run(w, 'test', tv, os.path.join(w, 'test', 'table.md'))
-    print(f'model: {final}.json / .safetensors; validation table: {os.path.join(w, "eval", "table.md")}')
+        tv = ev[:ev.index('--out') + 1] + [os.path.join(w, f'test{lv}'), '--split', 'test'] + ev[ev.index('--out') + 2:]
+        run(w, f'test{lv}', tv, os.path.join(w, f'test{lv}', 'table.md'))
+    print(f'T = {lv}: model {final}.json / .safetensors; validation table {os.path.join(out, "table.md")}')
 
 
 def main():
@@ -115,6 +128,8 @@ def main():
     ap.add_argument('recipe', choices=['fewsteps'])
     ap.add_argument('--work', default=None, help='default: ~/.cache/spiketrack/<recipe>')
     ap.add_argument('--levels', default='16,8,4', help='QCFS levels, first to last (the last is the shipped T)')
+    ap.add_argument('--tables', default=None,
+                    help='levels (of --levels) to ship and score: snn, calibrate, evaluate for each (default: the last)')
     ap.add_argument('--distil-steps', type=int, default=1500)
     ap.add_argument('--compose-steps', type=int, default=600)
     ap.add_argument('--on-off-steps', type=int, default=800)

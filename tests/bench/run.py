@@ -1,9 +1,11 @@
 """The tracker benchmark in one run: `spiketrack bench` natively, under Node (node:wasi) and under
 wasmtime (wasm32-wasip1, simd128), then the OpenCV peers (tests/bench/peers.py) on the same frames,
-one thread each. Writes a markdown table with ratios to the native ANN and to NanoTrack v2.
+one thread each, and natively again with each further count of --threads (the kernels split across
+a thread pool: the same boxes). Writes a markdown table with ratios to the native one-thread ANN and
+to NanoTrack v2, and the synaptic ACs per second and the frame time per membrane update.
 
 Usage: python3 tests/bench/run.py [--model M] [--fusion-model F] [--sequence DIR] [--frames 20]
-       [--reps 3] [--timesteps 4,8] [--out docs/bench.md]
+       [--reps 3] [--timesteps 4,8] [--threads 1,2] [--out docs/bench.md]
        [--video FILE --size WxH --init x,y,w,h]
 With --video the frames are the video's first ones resized to WxH (cv2.INTER_AREA, written as PNG
 under target/bench/), started from --init: the edge box's camera resolution, e.g. 640x480.
@@ -62,6 +64,7 @@ def main():
     ap.add_argument("--warmup", type=int, default=5)
     ap.add_argument("--reps", type=int, default=3)
     ap.add_argument("--timesteps", default="4,8")
+    ap.add_argument("--threads", default="1,2", help="native thread counts, comma-separated (the first is the baseline)")
     ap.add_argument("--schedule", default=None,
                     help="SNN schedules to measure, comma-separated: time_stepped, layerwise (default: the model's)")
     ap.add_argument("--out", default=os.path.join(ROOT, "docs", "bench.md"))
@@ -89,9 +92,12 @@ def main():
     node = ["node", "--no-warnings", "--no-turbo-fast-api-calls", "--no-liftoff", "tests/wasi/run.mjs", wasm]
     # Each model with fusion right after its RGB twin in the same runtime, so the pair shares the
     # machine's state (this VM drifts by tens of percent over a run).
-    results = rows(native + args + ["--runtime", "native"])
+    counts = [int(n) for n in a.threads.split(",")]
+    results = rows(native + ["--threads", str(counts[0])] + args + ["--runtime", "native"])
     if a.fusion_model:
-        results += rows(native + fargs + ["--runtime", "native"])
+        results += rows(native + ["--threads", str(counts[0])] + fargs + ["--runtime", "native"])
+    for n in counts[1:]:
+        results += rows(native + ["--threads", str(n)] + args + ["--runtime", "native"])
     results += rows(node + args + ["--runtime", f"wasm32-wasip1, Node {node_v}"])
     if a.fusion_model:
         results += rows(node + fargs + ["--runtime", f"wasm32-wasip1, Node {node_v}"])
@@ -113,28 +119,32 @@ def main():
         onnx, fx = "tests/bench/alex_tiny_search.onnx", "crate/spiketrack/tests/fixtures/alex_tiny/stages.safetensors"
     peers += rows([py, "tests/bench/onnx_peer.py", os.path.join(ROOT, onnx), os.path.join(ROOT, fx),
                    str(a.frames * a.reps), str(a.warmup)])
-    ann = next(r for r in results if r["runtime"] == "native" and r["mode"] == "ann")
+    ann = next(r for r in results if r["runtime"] == "native" and r["mode"] == "ann")  # the first count's
     nano = next((p for p in peers if "NanoTrack" in p["model"]), None)
     lines = [
         (f"Video {os.path.basename(a.video)} resized to " if a.video else "Sequence ")
         + f"{os.path.basename(a.sequence)} ({results[0]['frame_size'][0]}x{results[0]['frame_size'][1]}), "
         + (f"from box {a.init}, " if a.init else "")
         + 
-        f"{a.frames} frames x {a.reps} reps after {a.warmup} warm-up frames; medians per search frame; one thread.",
+        f"{a.frames} frames x {a.reps} reps after {a.warmup} warm-up frames; medians per search frame; "
+        f"threads as the column says (the peers and wasm: one).",
         "",
-        "| runtime | tracker | mode | template ms | crop ms | MFE ms | fusion ms | backbone ms | head ms | decode ms | frame ms | fps | x native ANN time | x NanoTrack time | MACs | ACs | membrane updates | energy µJ | energy / ANN |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| runtime | threads | tracker | mode | template ms | crop ms | MFE ms | fusion ms | backbone ms | head ms | decode ms | frame ms | fps | x native ANN time | x NanoTrack time | MACs | ACs | membrane updates | energy µJ | energy / ANN | ACs / s | ns / update |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in results:
+        nspu = r.get("ns_per_update")
         lines.append(
-            f"| {r['runtime']} | {r['model']} | {r['mode']} | {r['template_ms']:.2f} | {r['crop_ms']:.2f} | {r['motion_ms']:.2f} | {r['fusion_ms']:.2f} | {r['backbone_ms']:.2f} | "
+            f"| {r['runtime']} | {r.get('threads', 1)} | {r['model']} | {r['mode']} | {r['template_ms']:.2f} | {r['crop_ms']:.2f} | {r['motion_ms']:.2f} | {r['fusion_ms']:.2f} | {r['backbone_ms']:.2f} | "
             f"{r['head_ms']:.2f} | {r['decode_ms']:.2f} | {r['total_ms']:.2f} | {r['fps']:.1f} | {r['total_ms'] / ann['total_ms']:.2f} | "
             + (f"{r['total_ms'] / nano['total_ms']:.1f}" if nano else "-")
-            + f" | {r['macs']} | {r['acs']} | {r.get('membrane_updates', 0)} | {r['energy_uj']:.1f} | {r['energy_uj'] / ann['energy_uj']:.2f} |")
+            + f" | {r['macs']} | {r['acs']} | {r.get('membrane_updates', 0)} | {r['energy_uj']:.1f} | {r['energy_uj'] / ann['energy_uj']:.2f} | "
+            + (f"{r['acs_per_s']:.3g} | " if r.get("acs") else "- | ")
+            + (f"{nspu:.2f} |" if nspu is not None and nspu == nspu else "- |"))
     for p in peers:
         tmpl = "-" if p["template_ms"] != p["template_ms"] else f"{p['template_ms']:.2f}"
-        lines.append(f"| {p['runtime']} | {p['model']} | {p['mode']} | {tmpl} | - | - | - | - | - | - | {p['total_ms']:.2f} | {p['fps']:.1f} | "
-                     f"{p['total_ms'] / ann['total_ms']:.2f} | " + (f"{p['total_ms'] / nano['total_ms']:.1f}" if nano else "-") + " | - | - | - | - | - |")
+        lines.append(f"| {p['runtime']} | 1 | {p['model']} | {p['mode']} | {tmpl} | - | - | - | - | - | - | {p['total_ms']:.2f} | {p['fps']:.1f} | "
+                     f"{p['total_ms'] / ann['total_ms']:.2f} | " + (f"{p['total_ms'] / nano['total_ms']:.1f}" if nano else "-") + " | - | - | - | - | - | - | - |")
     md = "\n".join(lines) + "\n"
     with open(a.out, "w") as f:
         f.write(md)

@@ -1488,3 +1488,49 @@ fn bias_calibration_writes_models_that_run_and_refuses_bad_requests() {
     ]);
     fails_with(&o, "time-stepped");
 }
+
+/// `--threads`: the default model's time-stepped boxes and per-frame op counts are the same with 1
+/// and 2 threads natively, under WASI only one thread is accepted, and 0 or too many are refused.
+#[test]
+fn threads_change_no_box_and_bad_counts_are_refused() {
+    let seq = otb_sequence("threads", &MAN_GT);
+    let mut got = Vec::new();
+    for n in ["1", "2"] {
+        let out = seq.parent().unwrap().join(format!("res{n}.txt"));
+        let o = run(&[
+            "--threads",
+            n,
+            "track",
+            seq.to_str().unwrap(),
+            "--timesteps",
+            "4",
+            "--json",
+            "--output",
+            out.to_str().unwrap(),
+        ]);
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        // the records without their timings
+        let counts: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .map(|l| {
+                let mut r: serde_json::Value = serde_json::from_str(l).unwrap();
+                r.as_object_mut().unwrap().remove("ms");
+                r
+            })
+            .collect();
+        assert_eq!(counts.len(), 10);
+        got.push((std::fs::read_to_string(&out).unwrap(), counts));
+    }
+    assert_eq!(got[0], got[1]);
+    fails_with(
+        &run(&["--threads", "0", "track", "x"]),
+        "--threads 0: must be 1 to 256",
+    );
+    fails_with(&run(&["track", "x", "--threads", "257"]), "--threads 257");
+    for rt in runtimes().into_iter().filter(|&r| r != Runtime::Native) {
+        let mut c = command(rt);
+        c.args(["--threads", "2", "track", "x"]);
+        let o = output(c, None);
+        fails_with(&o, "has no threads");
+    }
+}

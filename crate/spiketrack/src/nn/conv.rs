@@ -357,7 +357,6 @@ host_wide!(
 );
 
 /// Channels `c0 .. c0 + out.len() / (H_out W_out)` of [`depthwise_kernel`] into `out` (their planes).
-
 #[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn depthwise_body(
