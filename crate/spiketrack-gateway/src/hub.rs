@@ -12,8 +12,10 @@ use std::collections::BTreeSet;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::{Duration, Instant};
+use std::time::Duration;
+// tokio's clock (the system's, or a test's paused one: the closed loops run in lockstep with it)
 use tokio::sync::broadcast;
+use tokio::time::Instant;
 use tokio_tungstenite::tungstenite::Utf8Bytes;
 
 /// Inbound topics (clients publish): name and type.
@@ -471,7 +473,8 @@ impl Hub {
     /// most `wait` until a zero has been written to the robot. Returns whether it was (always
     /// `true` for a backend that applies commands at once).
     pub async fn stop_for_shutdown(&self, wait: Duration) -> bool {
-        let since = Instant::now();
+        // the backend stamps its deliveries with the system clock
+        let since = std::time::Instant::now();
         self.engage_estop(None);
         let mut rx = {
             let mut s = self.lock();

@@ -11,9 +11,11 @@
 //! controller, so the loop, the controller, the gateway and the robot are tested without a trained
 //! network) or `Session` (the core's one per-frame loop, `spiketrack::session::Session`, with the
 //! real tracker on the rendered frames: the oracle box selected on the first frame, then
-//! `Session::frame` per frame, its record's command sent; the shipped default model as an SNN at
-//! its T on the layerwise schedule, or `SPIKETRACK_MODEL=path.safetensors`; the time-stepped
-//! schedule is too slow for this real-time loop, see the test).
+//! `Session::frame` per frame, its record's command sent; the shipped default model in its own
+//! mode, the time-stepped SNN at its T, or `SPIKETRACK_MODEL=path.safetensors`). With the real
+//! tracker the loop runs in lockstep: on tokio's paused clock (`start_paused`), which the gateway's
+//! control loop and watchdog read, each 100 ms tick is 100 ms of the simulated robot's time however
+//! long the frame takes here, so the result does not depend on the machine's speed.
 mod scene;
 
 use futures_util::SinkExt;
@@ -148,7 +150,7 @@ async fn robot_follows_the_target_to_the_stop_distance() {
     assert!(bearing.abs() < 0.15, "bearing {bearing}");
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn robot_follows_the_target_with_the_real_tracker() {
     let path = std::env::var("SPIKETRACK_MODEL").unwrap_or_else(|_| {
         concat!(
@@ -165,11 +167,10 @@ async fn robot_follows_the_target_with_the_real_tracker() {
         &std::fs::read(p.with_extension("safetensors")).unwrap(),
     )
     .unwrap();
-    // The layerwise schedule (the same weights and thresholds, spike counts per layer): the loop runs
-    // in real time at 10 Hz, and the time-stepped schedule's frame (1.46 s in this test build on a
-    // loaded 2-core machine) leaves the robot driving on a stale box: it overshot to 0.54 m.
-    let timesteps = model.config.snn.timesteps;
-    let t = Tracker::new(model, Mode::snn_on(timesteps, Schedule::Layerwise)).unwrap();
+    // the shipped mode: the SNN at the model's T on the model's schedule (time-stepped)
+    let mode = Mode::snn_on(model.config.snn.timesteps, model.config.snn.schedule);
+    assert_eq!(mode.schedule(), Some(Schedule::TimeStepped));
+    let t = Tracker::new(model, mode).unwrap();
     let session = Session::new(
         t,
         SessionConfig {

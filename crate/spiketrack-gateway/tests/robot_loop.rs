@@ -10,11 +10,12 @@
 //! Rates, as on a robot: the loop runs at 20 Hz; audio goes in as it would arrive (16 ms blocks up
 //! to the loop's clock), a frame is rendered and run through `Session::frame` every 100 ms (10 Hz;
 //! one that comes due while a slow frame still runs is dropped), and `Session::tick` gives the turn
-//! commands between frames. The frames' work runs inline, so a slow frame delays the loop, as it
-//! would on a robot.
+//! commands between frames. The loop runs in lockstep: on tokio's paused clock (`start_paused`),
+//! which the loop and the gateway's control loop and watchdog read, a frame
+//! takes no simulated time however long it takes here, so the result does not depend on the
+//! machine's speed (the frame times printed are this machine's).
 //!
-//! The tracker: `models/default.*` as an SNN at its T on the layerwise schedule (the time-stepped
-//! schedule's frame is too slow for a 10 Hz loop; see closed_loop.rs). The detector: the shipped
+//! The tracker: `models/default.*` in its own mode, the time-stepped SNN at its T. The detector: the shipped
 //! FastestDet (`models/detector/fastestdet.*`) as an ANN: its SNNs find fewer persons (recall 0.512
 //! layerwise and 0.421 time-stepped, bias-calibrated, at its T = 32, against the ANN's 0.529 on the
 //! person sequences of models/detector/MODEL_CARD.md) and the time-stepped one takes seconds per
@@ -47,6 +48,8 @@ use spiketrack_gateway::robot::{SimLimits, SimRobot};
 use spiketrack_gateway::{serve, GatewayConfig};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+// the loop's clock: tokio's, paused (std's `Instant` measures this machine's compute times)
+use tokio::time::Instant as SimInstant;
 use tokio_tungstenite::tungstenite::Message;
 
 const SCENE: Scene = Scene {
@@ -140,8 +143,9 @@ fn tracker() -> Tracker {
     let cfg = ModelConfig::from_json(&std::fs::read_to_string(p.with_extension("json")).unwrap())
         .unwrap();
     let model = SiamRpn::load(cfg, &std::fs::read(p).unwrap()).unwrap();
-    let timesteps = model.config.snn.timesteps;
-    Tracker::new(model, Mode::snn_on(timesteps, Schedule::Layerwise)).unwrap()
+    let mode = Mode::snn_on(model.config.snn.timesteps, model.config.snn.schedule);
+    assert_eq!(mode.schedule(), Some(Schedule::TimeStepped));
+    Tracker::new(model, mode).unwrap()
 }
 
 fn cmd_vel(t: Twist) -> Message {
@@ -171,7 +175,7 @@ impl Timeline {
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+#[tokio::test(start_paused = true)]
 async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
     let wall = Instant::now();
     let s = serve(
@@ -217,7 +221,7 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
     ))
     .await
     .unwrap();
-    let odom: Arc<Mutex<Option<(Instant, Odom)>>> = Arc::default();
+    let odom: Arc<Mutex<Option<(SimInstant, Odom)>>> = Arc::default();
     let o2 = odom.clone();
     tokio::spawn(async move {
         while let Some(Ok(m)) = rx.next().await {
@@ -225,7 +229,7 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
             let v: Value = serde_json::from_str(&t).unwrap_or(Value::Null);
             if v["op"] == "publish" && v["topic"] == "/odom" {
                 if let Some(o) = Odom::from_json(&v["msg"]) {
-                    *o2.lock().unwrap() = Some((Instant::now(), o));
+                    *o2.lock().unwrap() = Some((SimInstant::now(), o));
                 }
             }
         }
@@ -236,7 +240,7 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
             .filter(|(at, _)| at.elapsed() < ODOM_STALE)
             .map(|(_, o)| o.theta)
     };
-    let t_odom = Instant::now();
+    let t_odom = SimInstant::now();
     while yaw().is_none() {
         assert!(t_odom.elapsed() < Duration::from_secs(5), "no /odom");
         tokio::time::sleep(Duration::from_millis(10)).await;
@@ -264,6 +268,7 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
         .with_detector(det)
         .unwrap()
         .with_listener(Listener::new(array.clone(), spec, ListenConfig::default()).unwrap());
+    // the session's clock times its stages only: this machine's
     let epoch = Instant::now();
     session.set_clock(Arc::new(move || epoch.elapsed().as_secs_f64() * 1e3));
     let load_s = t_load.elapsed().as_secs_f64();
@@ -283,7 +288,7 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
     let mut detect_ms = Vec::new();
     let mut tick = tokio::time::interval(Duration::from_millis(50));
     tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Skip);
-    let started = Instant::now();
+    let started = SimInstant::now();
     session.listen();
     timeline.note(session.phase(), 0.0);
     // frames are due every 100 ms of the clock; one that comes due while a slow frame runs is
@@ -323,7 +328,7 @@ async fn the_robot_hears_turns_detects_tracks_and_stops_before_the_person() {
             let oracle = SCENE.billboard_box(pose, &person);
             *seen.lock().unwrap() = oracle;
             let t0 = Instant::now();
-            let r = tokio::task::block_in_place(|| session.frame(&frame, t));
+            let r = session.frame(&frame, t);
             let ms = t0.elapsed().as_secs_f64() * 1e3;
             let rec = match r {
                 Ok(rec) => rec,
