@@ -1,5 +1,7 @@
 //! Dense matrix products: the register-tiled kernel behind the convolutions and the fusion's
-//! attention (one definition, vectorised for SSE natively and simd128 in wasm).
+//! attention (one definition, vectorised for SSE or AVX2 natively and simd128 in wasm).
+
+use crate::nn::wide::host_wide;
 
 /// Output channels per register tile of [`gemm_acc`].
 const MR: usize = 4;
@@ -24,12 +26,17 @@ pub(crate) fn gemm_acc(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usi
     }
     crate::par::for_parts(&mut out[..m * n], n, m * n * k, |o0, part| {
         let rows = part.len() / n;
-        gemm_rows(part, &w[o0 * k..(o0 + rows) * k], col, rows, k, n)
+        gemm_wide(part, &w[o0 * k..(o0 + rows) * k], col, rows, k, n)
     });
 }
 
-/// [`gemm_acc`] in the calling thread.
-#[inline]
+host_wide!(
+    fn gemm_wide(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) = gemm_rows
+);
+
+/// [`gemm_acc`] in the calling thread (at the host's width: [`host_wide!`], the same operations per
+/// element as the 4-lane build).
+#[inline(always)]
 fn gemm_rows(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) {
     let mb = m.div_ceil(MR);
     // weights packed as [mb][k][MR], zero rows past m
