@@ -64,7 +64,7 @@ def run_ours(exe, model, seqs, out, name, extra, reuse=False):
     stats = os.path.join(d, 'stats.json')
     if reuse and os.path.exists(stats):
         return d, json.load(open(stats))
-    frames, ms, macs, acs, upd, joules = 0, 0.0, 0, 0, 0, 0.0
+    frames, ms, macs, acs, upd, joules, spikes = 0, 0.0, 0, 0, 0, 0.0, 0
     for s in sorted(os.listdir(seqs)):
         # one thread: the fps of the tables are one-thread figures (the boxes are the same for any count)
         p = subprocess.run([exe, '--threads', '1', 'track', os.path.join(seqs, s), '--model', model, '--json',
@@ -77,8 +77,9 @@ def run_ours(exe, model, seqs, out, name, extra, reuse=False):
             ms += r['ms']['total']
             macs, acs, joules = macs + r['macs'], acs + r['acs'], joules + r['energy_j']
             upd += r.get('membrane_updates', 0)
+            spikes += r.get('spikes', 0)
     r = {'fps': 1e3 * frames / ms, 'macs': macs / frames, 'acs': acs / frames,
-         'membrane_updates': upd / frames, 'joules': joules / frames, 'args': extra}
+         'membrane_updates': upd / frames, 'spikes': spikes / frames, 'joules': joules / frames, 'args': extra}
     json.dump(r, open(stats, 'w'))
     return d, r
 

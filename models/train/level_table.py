@@ -5,7 +5,9 @@ the evaluate.py runs in <work>/eval<L>/ (or test<L>/ with --split test): success
 paired difference (models/train/paired.py) of each SNN against its own ANN and against NanoTrack v2,
 energy per search frame in the paper's FP32 convention (4.6 pJ a MAC, 0.9 pJ an AC or membrane
 update: what the engine reports) and in an INT8 one (0.2 pJ a MAC, 0.03 pJ an AC or membrane
-update; the same counts), and fps natively, one thread (evaluate.py's per-frame `ms.total`).
+update; the same counts), events (spikes of either sign) per membrane update, i.e. per neuron and
+step (from runs that record spikes), and fps natively, one thread (evaluate.py's per-frame
+`ms.total`).
 
     python3 models/train/level_table.py --work ~/.cache/spiketrack/fewsteps-full --levels 16,8,4,3,2
 """
@@ -26,9 +28,17 @@ def energy(r, pj):
     return r['macs'] * pj[0] + (r['acs'] + r['membrane_updates']) * pj[1]
 
 
+def rate(r):
+    """Events per membrane update of run `r` ('-' for the ANN or a run without a spike count)."""
+    if not r.get('membrane_updates') or 'spikes' not in r:
+        return '-'
+    return f"{r['spikes'] / r['membrane_updates']:.3f}"
+
+
 def table(work, levels, split='validation'):
     head = ('| T = L | run | success AUC | P@20 | - its ANN (95 % CI, p) | - NanoTrack v2 (95 % CI, p) | '
-            'MACs / ACs / updates (M) | energy FP32, mJ | energy INT8, mJ | x below its ANN (FP32 / INT8) | fps |')
+            'MACs / ACs / updates (M) | energy FP32, mJ | energy INT8, mJ | x below its ANN (FP32 / INT8) | '
+            'events per neuron and step | fps |')
     out = [head, '|' + '---|' * (head.count('|') - 1)]
     for lv in levels:
         d = os.path.join(work, f'eval{lv}' if split == 'validation' else f'test{lv}')
@@ -51,9 +61,9 @@ def table(work, levels, split='validation'):
             ratio = f'{energy(ann, FP32) / f32:.2f} / {energy(ann, INT8) / i8:.2f}'
             out.append(f"| {lv} | {label} | {x['auc']:.3f} | {x['precision_20']:.3f} | {vs(ann)} | {vs(nano)} | "
                        f"{x['macs'] / 1e6:.1f} / {x['acs'] / 1e6:.1f} / {x['membrane_updates'] / 1e6:.1f} | "
-                       f"{f32 * 1e3:.3f} | {i8 * 1e3:.4f} | {ratio} | {x['fps']:.0f} |")
+                       f"{f32 * 1e3:.3f} | {i8 * 1e3:.4f} | {ratio} | {rate(x)} | {x['fps']:.0f} |")
     if nano is not None:
-        out.append(f"| - | OpenCV NanoTrack v2 | {nano['auc']:.3f} | {nano['precision_20']:.3f} | | | | | | | {nano['fps']:.0f} |")
+        out.append(f"| - | OpenCV NanoTrack v2 | {nano['auc']:.3f} | {nano['precision_20']:.3f} | | | | | | | | {nano['fps']:.0f} |")
     return '\n'.join(out) + '\n'
 
 

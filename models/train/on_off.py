@@ -12,7 +12,7 @@ The new pairs get one threshold per channel (the 99.9th percentile of |x| on tra
 the base model's levels (or --levels: a base that has the pairs already is taken on to fewer levels); then the whole network (all blocks, the head; BN statistics kept, the
 fusion frozen) is fine-tuned so that its cls logits and log-reg maps match NanoTrack v2's own on
 training pairs (compose_ban.py's loss), with thresholds learning at 5e-3 and weights at --lr.
-Seeded; resumes from <work>/on_off<L>.pt.
+Seeded; resumes from <work>/<the output's name>.pt (e.g. -o W/on_off4_model: W/on_off4_model.pt).
 """
 import argparse
 import os
@@ -76,7 +76,8 @@ def main():
     # the pairs the base does not have yet (all of them, from the default; none from an ON/OFF base)
     new = {q: s for q, s in nets.on_off_sites(model).items() if 'snn.threshold.' + s not in shipped}
     mods = dict(model.named_modules())
-    name = f'on_off{levels}'
+    # the checkpoint is the output's (two runs at the same level into different outputs keep apart)
+    name = os.path.basename(a.out)
     ck_path = os.path.join(a.work, name + '.pt')
     if not new:
         pass

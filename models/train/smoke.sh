@@ -160,6 +160,7 @@ for t in (8, 4):
     r = json.load(open(os.path.join(w, f'eval{t}', 'results.json')))['results'][f'ours_snn_t{t}']
     row = next(l for l in md if l.startswith(f'| {t} | SNN, time-stepped |'))
     assert abs(float(row.split('|')[8]) - r['joules'] * 1e3) < 1e-3, (row, r['joules'])
-print('smoke: level_table.py: T = 8 and T = 4 rows, FP32 energy = the engine\'s')
+    assert abs(float(row.split('|')[11]) - r['spikes'] / r['membrane_updates']) < 1e-3, (row, r)
+print('smoke: level_table.py: T = 8 and T = 4 rows, FP32 energy and events per neuron and step = the engine\'s')
 PYEOF
 echo "model pipeline smoke: ok"
