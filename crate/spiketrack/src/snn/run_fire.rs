@@ -14,6 +14,16 @@ use crate::snn::synapse::{StepMap, StepSpikes};
 use crate::snn::train::{integrate_and_fire, OnOffPair, SpikeTrain};
 use ndarray::Array3;
 
+/// A firing site's input at one step of the clock ([`Runner::step_input`]).
+struct StepInput<'a> {
+    /// The current, corrected.
+    cur: StepMap,
+    /// The site's per-channel thresholds.
+    th: &'a [f32],
+    /// Its potential correction, if any.
+    pot: Option<&'a [f32]>,
+}
+
 impl<'a> Runner<'a> {
     /// Applies `f(value, threshold)` to each channel of `y` with the site's thresholds (a channel
     /// whose threshold is not positive never activated in calibration: 0).
@@ -52,6 +62,49 @@ impl<'a> Runner<'a> {
     /// `site`'s time-stepped corrections, checked against `cur`'s channels: `cur` scaled by its gain
     /// and its bias added (every step: `g_c I[t] + b_c`), and its potential (for the membranes'
     /// first step).
+    /// What a firing site takes on the clock at one step: its current (an error for a layerwise
+    /// one), admitted by the probe, with the site's thresholds and its current corrected
+    /// ([`Runner::correct`]; the potential correction, if any, is returned).
+    fn step_input(&mut self, site: &str, current: Current) -> Result<StepInput<'a>> {
+        let Current::Step(mut cur) = current else {
+            return Err(Error::Shape {
+                op: "fire",
+                detail: format!("a layerwise current at {site} on the clock"),
+            });
+        };
+        if let Some(p) = self.probe.as_deref() {
+            p.admit(site)?;
+        }
+        let th = self.site_thresholds(site, cur.dim().0)?;
+        let pot = self.correct(site, &mut cur)?;
+        Ok(StepInput { cur, th, pot })
+    }
+
+    /// What a site fired at one step, `(on, off)`: its [`StepSpikes`] in its current's layout, each
+    /// spike carrying its channel's threshold, recorded by the probe.
+    fn step_output(
+        &mut self,
+        site: &str,
+        cur: &StepMap,
+        th: &[f32],
+        (on, off): (Vec<u32>, Vec<u32>),
+    ) -> Signal {
+        let (c, h, w) = cur.dim();
+        let spikes = StepSpikes {
+            c,
+            h,
+            w,
+            layout: cur.layout,
+            on,
+            off,
+            scale: th.to_vec(),
+        };
+        if let Some(p) = self.probe.as_deref_mut() {
+            p.record_spikes(site, &spikes, self.clock.in_readout());
+        }
+        Signal::Step(spikes)
+    }
+
     fn correct(&self, site: &str, cur: &mut StepMap) -> Result<Option<&'a [f32]>> {
         let Some(k) = self.corrections else {
             return Ok(None);
@@ -132,18 +185,7 @@ impl<'a> Runner<'a> {
                 schedule: Schedule::TimeStepped,
                 ..
             } => {
-                let Current::Step(mut cur) = current else {
-                    return Err(Error::Shape {
-                        op: "fire",
-                        detail: format!("a layerwise current at {site} on the clock"),
-                    });
-                };
-                if let Some(p) = self.probe.as_deref() {
-                    p.admit(site)?;
-                }
-                let (c, h, w) = cur.dim();
-                let th = self.site_thresholds(site, c)?;
-                let pot = self.correct(site, &mut cur)?;
+                let StepInput { cur, th, pot } = self.step_input(site, current)?;
                 let n = cur.data.len();
                 let (mut on, mut off) = (spike_list(), spike_list());
                 if self.neuron == NeuronModel::Memory {
@@ -158,19 +200,7 @@ impl<'a> Runner<'a> {
                         + step_population(v_off, &cur.data, -1.0, eff, &mut off);
                     self.count_step(site, 2 * n, fresh, spikes);
                 }
-                let spikes = StepSpikes {
-                    c,
-                    h,
-                    w,
-                    layout: cur.layout,
-                    on,
-                    off,
-                    scale: th.to_vec(),
-                };
-                if let Some(p) = self.probe.as_deref_mut() {
-                    p.record_spikes(site, &spikes, self.clock.in_readout());
-                }
-                Ok(Signal::Step(spikes))
+                Ok(self.step_output(site, &cur, th, (on, off)))
             }
             Mode::Snn { .. } => {
                 let negated = match &current {
@@ -227,18 +257,7 @@ impl<'a> Runner<'a> {
                 schedule: Schedule::TimeStepped,
                 ..
             } => {
-                let Current::Step(mut cur) = current else {
-                    return Err(Error::Shape {
-                        op: "fire",
-                        detail: format!("a layerwise current at {site} on the clock"),
-                    });
-                };
-                if let Some(p) = self.probe.as_deref() {
-                    p.admit(site)?;
-                }
-                let (c, h, w) = cur.dim();
-                let th = self.site_thresholds(site, c)?;
-                let pot = self.correct(site, &mut cur)?;
+                let StepInput { cur, th, pot } = self.step_input(site, current)?;
                 let n = cur.data.len();
                 let (mut on, mut off) = (spike_list(), spike_list());
                 if self.neuron == NeuronModel::Memory {
@@ -252,19 +271,7 @@ impl<'a> Runner<'a> {
                     let spikes = step_population(v, &cur.data, 1.0, eff, &mut on);
                     self.count_step(site, n, fresh, spikes);
                 }
-                let spikes = StepSpikes {
-                    c,
-                    h,
-                    w,
-                    layout: cur.layout,
-                    on,
-                    off,
-                    scale: th.to_vec(),
-                };
-                if let Some(p) = self.probe.as_deref_mut() {
-                    p.record_spikes(site, &spikes, self.clock.in_readout());
-                }
-                Ok(Signal::Step(spikes))
+                Ok(self.step_output(site, &cur, th, (on, off)))
             }
             Mode::Snn { timesteps, .. } => {
                 let th = self.thresholds.get(site)?;
