@@ -22,7 +22,6 @@ use crate::frame::{BBox, Frame};
 use crate::model::config::SnnConfig;
 use crate::model::fastestdet::{sigmoid, FastestDet, LinearDw};
 use crate::model::Weights;
-use crate::snn::calibrate::past_horizon;
 use crate::snn::run::Quantisation;
 use crate::snn::{
     calibrate_bias, BiasReport, Calibration, Corrections, Mode, Normalisation, Probe, Runner,
@@ -300,14 +299,7 @@ impl Detector {
     /// every step ended at a calibration probe's horizon ([`crate::snn::calibrate`]; only
     /// calibration passes set one).
     fn pass(&self, input: &Array3<f32>, r: &mut Runner<'_>) -> Result<Option<Array3<f32>>> {
-        let mut out = None;
-        for step in 0..r.clock_steps() {
-            r.begin_step(step);
-            if let Some(o) = past_horizon(self.net.forward(input, r))? {
-                out = Some(o);
-            }
-        }
-        Ok(out)
+        r.run_clock(|r| self.net.forward(input, r))
     }
 
     /// All classes above the config's score threshold, after NMS, boxes in frame pixels.

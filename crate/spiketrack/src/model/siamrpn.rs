@@ -7,7 +7,6 @@ use crate::fusion::Fusion;
 use crate::model::head::{Head, HeadKernels};
 use crate::model::neck::Neck;
 use crate::model::{load_backbone, Backbone, ModelConfig, Weights};
-use crate::snn::calibrate::past_horizon;
 use crate::snn::run::Quantisation;
 use crate::snn::{
     calibrate_bias, BiasReport, Calibration, Corrections, Mode, Normalisation, Probe, Runner,
@@ -178,13 +177,11 @@ impl SiamRpn {
 
     /// The template pass on `r` (every step of its clock): the head's template kernels.
     fn template_pass(&self, z: &Array3<f32>, r: &mut Runner<'_>) -> Result<HeadKernels> {
-        let mut kernels = None;
-        for step in 0..r.clock_steps() {
-            r.begin_step(step);
+        r.run_clock(|r| {
             let zf = self.features(z, r)?;
-            kernels = Some(self.head.kernels(&zf, r)?);
-        }
-        kernels.ok_or(Error::ZeroTimesteps)
+            self.head.kernels(&zf, r)
+        })?
+        .ok_or(Error::ZeroTimesteps)
     }
 
     /// The search pass on `r` (every step of its clock), calling `mark` as each part starts: the
@@ -197,19 +194,12 @@ impl SiamRpn {
         r: &mut Runner<'_>,
         mut mark: impl FnMut(Part),
     ) -> Result<Option<(Array3<f32>, Array3<f32>)>> {
-        let mut out = None;
-        for step in 0..r.clock_steps() {
-            r.begin_step(step);
+        r.run_clock(|r| {
             mark(Part::Backbone);
-            let step_out = self.features(x, r).and_then(|xf| {
-                mark(Part::Head);
-                self.head.forward(kernels, &xf, r)
-            });
-            if let Some(o) = past_horizon(step_out)? {
-                out = Some(o);
-            }
-        }
-        Ok(out)
+            let xf = self.features(x, r)?;
+            mark(Part::Head);
+            self.head.forward(kernels, &xf, r)
+        })
     }
 
     /// Runs the search branch and the head (per frame).

@@ -421,17 +421,12 @@ mod tests {
             .with_neuron(NeuronModel::Memory)
             .with_corrections(corr)
             .with_probe(probe);
-        for t in 0..r.clock_steps() {
-            r.begin_step(t);
-            let step = |r: &mut Runner<'_>| -> Result<()> {
-                let i1 = r.conv("conv1", &Signal::Analog(x.clone()), &c1)?;
-                let a = r.fire("a", i1, Act::Relu)?;
-                let i2 = r.conv("conv2", &a, &c2)?;
-                r.fire("b", i2, Act::Relu)?;
-                Ok(())
-            };
-            past_horizon(step(&mut r))?;
-        }
+        r.run_clock(|r| {
+            let i1 = r.conv("conv1", &Signal::Analog(x.clone()), &c1)?;
+            let a = r.fire("a", i1, Act::Relu)?;
+            let i2 = r.conv("conv2", &a, &c2)?;
+            r.fire("b", i2, Act::Relu)
+        })?;
         Ok(())
     }
 
