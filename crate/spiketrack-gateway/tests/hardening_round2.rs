@@ -173,8 +173,8 @@ async fn a_frozen_robot_resumes_on_a_zero() {
     let mut a = driver.await.unwrap();
     // after the link is down, a command is refused, saying what was written (nothing more)
     assert!(wait_for(4000, async || g.status("").await["backend_link"] == "down").await);
-    // the silent link's zero is written just after the link is declared down (on a loaded machine
-    // the refusal could come between the two): wait until the status says it was written
+    // the silent link's zero is written just after the link is declared down: wait until the
+    // status says it was written
     assert!(
         wait_for(2000, async || g.status("").await["robot_last_written"]
             ["linear_x"]
@@ -183,6 +183,10 @@ async fn a_frozen_robot_resumes_on_a_zero() {
         "no zero written after the link went down: {}",
         g.status("").await
     );
+    // refusals of the driver's last commands (if the link went down before it stopped) said what
+    // was written then: read them away for 1.1 s (refusal notices are limited to one a second per
+    // reason), so that the status read next answers this command
+    let _ = next_where(&mut a, 1100, |_| false).await;
     send(&mut a, twist(0.2, 0.0)).await;
     let refusal = next_where(&mut a, 3000, |v| v["op"] == "status")
         .await
