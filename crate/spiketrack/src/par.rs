@@ -36,8 +36,8 @@ where
     F: Fn(usize, &mut [T]) + Sync + Send,
 {
     let units = out.len().checked_div(unit).unwrap_or(0);
-    let parts = threads().min(units);
-    if parts <= 1 || work < MIN_PARALLEL_WORK {
+    let parts = parts(units, work);
+    if parts <= 1 {
         f(0, out);
         return;
     }
@@ -86,31 +86,6 @@ where
     }
 }
 
-/// Runs `f(range)` on `n` items split into consecutive ranges, one per thread (as [`for_parts`]),
-/// and returns the results in the ranges' order (so that lists the ranges produce concatenate into
-/// the sequential kernel's list).
-pub fn map_ranges<R, F>(n: usize, work: usize, f: F) -> Vec<R>
-where
-    R: Send,
-    F: Fn(std::ops::Range<usize>) -> R + Sync + Send,
-{
-    let parts = threads().min(n);
-    if parts <= 1 || work < MIN_PARALLEL_WORK {
-        return vec![f(0..n)];
-    }
-    let per = n.div_ceil(parts);
-    let ranges: Vec<_> = (0..n).step_by(per).map(|a| a..(a + per).min(n)).collect();
-    #[cfg(feature = "threads")]
-    {
-        use rayon::prelude::*;
-        ranges.into_par_iter().map(f).collect()
-    }
-    #[cfg(not(feature = "threads"))]
-    {
-        ranges.into_iter().map(f).collect()
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -125,8 +100,8 @@ mod tests {
         });
         let rows: Vec<usize> = out.chunks_exact(3).map(|r| r[0]).collect();
         assert_eq!(rows, (0..10).collect::<Vec<_>>());
-        let lists = map_ranges(10, usize::MAX, |r| r.collect::<Vec<_>>());
-        assert_eq!(lists.concat(), (0..10).collect::<Vec<_>>());
+        let items = map((0..10).collect(), |i: usize| 2 * i);
+        assert_eq!(items, (0..10).map(|i| 2 * i).collect::<Vec<_>>());
     }
 
     #[test]
@@ -141,7 +116,8 @@ mod tests {
         for_parts(&mut [] as &mut [u8], 0, usize::MAX, |_, part| {
             assert!(part.is_empty())
         });
-        assert_eq!(map_ranges(0, usize::MAX, |r| r.len()), vec![0]);
+        assert_eq!(parts(0, usize::MAX), 1);
+        assert_eq!(parts(10, 10), 1);
     }
 
     #[cfg(feature = "threads")]
@@ -152,9 +128,18 @@ mod tests {
             .build()
             .unwrap();
         pool.install(|| {
-            assert_eq!(threads(), 2);
-            let lens = map_ranges(9, usize::MAX, |r| r.len());
-            assert_eq!(lens, vec![5, 4]);
+            assert_eq!(
+                (threads(), parts(9, usize::MAX), parts(1, usize::MAX)),
+                (2, 2, 1)
+            );
+            let mut out = vec![0usize; 9];
+            let firsts = std::sync::Mutex::new(Vec::new());
+            for_parts(&mut out, 1, usize::MAX, |first, part| {
+                firsts.lock().unwrap().push((first, part.len()))
+            });
+            let mut firsts = firsts.into_inner().unwrap();
+            firsts.sort();
+            assert_eq!(firsts, vec![(0, 5), (5, 4)]);
         });
     }
 }

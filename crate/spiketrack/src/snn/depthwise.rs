@@ -17,6 +17,8 @@ use std::cell::RefCell;
 thread_local! {
     /// Per-thread scratch: the step's value map and the transposed weights.
     static SCRATCH: RefCell<[Vec<f32>; 2]> = const { RefCell::new([Vec::new(), Vec::new()]) };
+    /// Per-thread scratch of each part of the output: two rows of `C`.
+    static ROWS: RefCell<Vec<f32>> = const { RefCell::new(Vec::new()) };
 }
 
 /// The current of depthwise `conv` from one step's `[H, W, C]` spikes `s`: `b + W * value(s)`,
@@ -74,21 +76,28 @@ pub(crate) fn depthwise_hwc(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u
             }
         }
         let (x, wt) = (&*x, &*wt);
-        // output rows in parts, one per thread (each with its own two rows of scratch)
+        // output rows in parts, one per thread, each with its thread's two rows of scratch
         let work = oh * ow * c * kh * kw;
         crate::par::for_parts(&mut out.data, ow * c, work, |oy0, part| {
-            let mut rows = vec![0f32; 2 * c];
-            let (acc, row) = rows.split_at_mut(c);
-            depthwise_hwc_wide(
-                x,
-                (c, h, w),
-                wt,
-                bias,
-                (kh, kw, conv.stride, conv.padding, conv.dilation),
-                (oy0, ow),
-                (acc, row),
-                part,
-            );
+            let mut run = |rows: &mut Vec<f32>| {
+                rows.clear();
+                rows.resize(2 * c, 0.0);
+                let (acc, row) = rows.split_at_mut(c);
+                depthwise_hwc_wide(
+                    x,
+                    (c, h, w),
+                    wt,
+                    bias,
+                    (kh, kw, conv.stride, conv.padding, conv.dilation),
+                    (oy0, ow),
+                    (acc, row),
+                    part,
+                )
+            };
+            ROWS.with(|cell| match cell.try_borrow_mut() {
+                Ok(mut rows) => run(&mut rows),
+                Err(_) => run(&mut Vec::new()), // unreachable: a part calls no other part
+            })
         });
         Ok((out, acs))
     })
