@@ -393,8 +393,7 @@ fn run_bounded(
     stdin: Option<&[u8]>,
     limit: std::time::Duration,
 ) -> (Output, bool, std::time::Duration) {
-    use std::io::{Read, Write};
-    use std::process::Stdio;
+    use std::io::Read;
     let mut c = command(Runtime::Native);
     c.arg("robot").args(args).args([
         "--mode",
@@ -404,22 +403,8 @@ fn run_bounded(
         "--detector-mode",
         "ann",
     ]);
-    c.stdin(if stdin.is_some() {
-        Stdio::piped()
-    } else {
-        Stdio::null()
-    })
-    .stdout(Stdio::piped())
-    .stderr(Stdio::piped());
     let t0 = std::time::Instant::now();
-    let mut child = c.spawn().unwrap();
-    if let Some(data) = stdin {
-        let mut s = child.stdin.take().unwrap();
-        let data = data.to_vec();
-        std::thread::spawn(move || {
-            let _ = s.write_all(&data);
-        });
-    }
+    let mut child = common::spawn(c, stdin);
     let drain = |mut r: Box<dyn Read + Send>| {
         std::thread::spawn(move || {
             let mut v = Vec::new();

@@ -2,7 +2,7 @@
 //! wasm32-wasip1 build under node:wasi and wasmtime when `SPIKETRACK_WASM` names it).
 use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Child, Command, Output, Stdio};
 
 /// Where the binary runs.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -68,7 +68,12 @@ pub fn command(rt: Runtime) -> Command {
 }
 
 /// Runs `c` to the end with `stdin` piped in (or none) and its output captured.
-pub fn output(mut c: Command, stdin: Option<&[u8]>) -> Output {
+pub fn output(c: Command, stdin: Option<&[u8]>) -> Output {
+    spawn(c, stdin).wait_with_output().unwrap()
+}
+
+/// Starts `c` with `stdin` written to it from a thread (or none) and its output piped.
+pub fn spawn(mut c: Command, stdin: Option<&[u8]>) -> Child {
     c.stdin(if stdin.is_some() {
         Stdio::piped()
     } else {
@@ -85,5 +90,5 @@ pub fn output(mut c: Command, stdin: Option<&[u8]>) -> Output {
             let _ = s.write_all(&data);
         });
     }
-    child.wait_with_output().unwrap()
+    child
 }
