@@ -72,7 +72,7 @@ def check_spikingjelly(model, z, T):
             'differ': int((ours != theirs).sum())}
 
 
-def stem_ties(model, x, T, v_init, memory):
+def stem_ties(model, x, T, v_init, neuron):
     """Neurons of the stem whose spike train under float32 arithmetic differs from the same neuron in
     float64 (the exact value): the stem's current (a dense conv of the input) lies within float32
     rounding of a firing edge there, so two float32 implementations that sum in different orders can
@@ -90,8 +90,15 @@ def stem_ties(model, x, T, v_init, memory):
             c32, c64 = c32 * gain, c64 * gain.double()
         if bias is not None:
             c32, c64 = c32 + bias, c64 + bias.double()
-        run = (lambda c, t, p: stepped.memory_steps(c, t, v_init, q.signed, potential=p)) if memory else \
-            (lambda c, t, p: stepped.if_steps(c, t, v_init, potential=p))
+        if neuron == 'burst':
+            def run(c, t, p):
+                return stepped.memory_burst_steps(c, t, v_init, q.signed, potential=p)
+        elif neuron == 'memory':
+            def run(c, t, p):
+                return stepped.memory_steps(c, t, v_init, q.signed, potential=p)
+        else:
+            def run(c, t, p):
+                return stepped.if_steps(c, t, v_init, potential=p)
         a = run(c32.unsqueeze(0).expand(T, *c32.shape), th, pot)
         b = run(c64.unsqueeze(0).expand(T, *c64.shape), th.double(), None if pot is None else pot.double())
     d = (a != b.to(a.dtype))
@@ -103,7 +110,8 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument('model', nargs='?', default=os.path.join(ROOT, 'models', 'default'))
     ap.add_argument('--timesteps', type=int, default=None, help="T (default: the model's)")
-    ap.add_argument('--neuron', choices=('if', 'memory'), default=None, help="the neuron model (default: the model's)")
+    ap.add_argument('--neuron', choices=('if', 'memory', 'burst'), default=None,
+                    help="the neuron model (default: the model's)")
     ap.add_argument('--out', default=os.path.join(FIX, 'stepped_default'))
     a = ap.parse_args()
     torch.set_num_threads(2)
@@ -112,8 +120,9 @@ def main():
     T = a.timesteps or cfg['snn']['timesteps']
     if a.neuron:
         cfg['snn']['neuron'] = a.neuron
+    neuron = cfg['snn'].get('neuron', 'if')
     sm = stepped.SteppedModel(model, T, cfg['snn'].get('v_init', 0.5),
-                              memory=cfg['snn'].get('neuron') == 'memory',
+                              memory=neuron in ('memory', 'burst'), burst=0 if neuron == 'burst' else 1,
                               readout_from=cfg['snn'].get('readout_from', 0)).eval()
     sm.edges = True
     frames = [cv2.imread(os.path.join(FIX, 'frames', 'OTB_Man', '%04d.png' % (i + 1))) for i in range(10)]
@@ -145,9 +154,8 @@ def main():
         steps.append({'frame': i + 1, 'bbox': r['bbox'], 'score': r['best_score'], 'best_idx': r['best_idx']})
     sj = check_spikingjelly(model, torch.from_numpy(np.ascontiguousarray(t.z_patch.transpose(2, 0, 1))[None]
                                                     .astype(np.float32)), T)
-    memory = cfg['snn'].get('neuron') == 'memory'
     ties = {pass_: dict(zip(('neurons', 'first_step'), stem_ties(model, st[pass_ + '_input'][None], T,
-                                                                  cfg['snn'].get('v_init', 0.5), memory)))
+                                                                  cfg['snn'].get('v_init', 0.5), neuron)))
             for pass_ in ('template', 'search')}
     os.makedirs(a.out, exist_ok=True)
     save_file(st, os.path.join(a.out, 'stages.safetensors'))

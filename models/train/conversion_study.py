@@ -56,6 +56,9 @@ ROWS = [
     ('memory neurons, readout from step 8', 16, dict(memory=True, readout_from=8)),
     ('memory neurons, take-back below -theta/4', 16, dict(memory=True, take_back=0.25)),
     ('memory neurons, take-back below -theta/2', 16, dict(memory=True, take_back=0.5)),
+    ('burst neurons: bursts to catch up, take-back deferred to the last step (exact after it)', 16,
+     dict(memory=True, burst=0)),
+    ('burst neurons taking back at once (exact tracking)', 16, dict(memory=True, burst=-1)),
 ]
 
 
@@ -67,6 +70,7 @@ def main():
     ap.add_argument('--batches', type=int, default=2, help='held-out batches of 8 pairs')
     ap.add_argument('--rows', default=None, help='comma-separated row numbers (default: all)')
     ap.add_argument('--threads', type=int, default=2)
+    ap.add_argument('--steps', type=int, default=None, help="every row's T (default: the row's own)")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     os.makedirs(a.work, exist_ok=True)
@@ -89,11 +93,12 @@ def main():
         refs = [ref(z, x) for z, _, x, _ in batches]
         ann = np.mean([loss(*model.ban_head(model.backbone(z), model.backbone(x)), *rr)
                        for (z, _, x, _), rr in zip(batches, refs)])
-        lines.append(f'| QCFS ANN (= layerwise SNN at T = L = 16) | - | {ann:.3f} | - |')
+        lines.append(f'| QCFS ANN (= layerwise SNN at T = L) | - | {ann:.3f} | - |')
         print(lines[-1], flush=True)
         pick = range(len(ROWS)) if a.rows is None else [int(i) for i in a.rows.split(',')]
         for i in pick:
             label, T, kw = ROWS[i]
+            T = a.steps or T
             kw = dict(kw)
             v_init = kw.pop('v_init', cfg['snn'].get('v_init', 0.5))
             t0, st = time.time(), stepped.Stats()

@@ -19,7 +19,9 @@ use crate::nn::activation::{at_least, at_most, floor_small, small_int};
 
 pub use crate::snn::charge::{charge_fire, effective_threshold, rest};
 pub(crate) use crate::snn::layerwise::{population_over_steps, WORD};
-pub use crate::snn::population::{step_memory, step_population, step_signed};
+pub use crate::snn::population::{
+    step_burst, step_memory, step_population, step_signed, BurstStep,
+};
 
 /// How the membrane is reset after a spike.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -81,6 +83,12 @@ pub enum NeuronModel {
     /// net count then follows `floor(v_init + sum I / V_thr)` at every step (one event a step), so
     /// early over-firing is corrected.
     Memory,
+    /// Burst neurons ([`step_burst`]): IF neurons with memory that may emit several spikes in a step
+    /// to catch up with their input (burst spikes, Li and Zeng, IJCAI 2022) and take spikes back only
+    /// at the last step; a signed value is one such neuron with both signs. After the last step of a
+    /// pass a neuron's net count is QCFS's at `L = T` of its summed current, so the time-stepped
+    /// network ends with its ANN's counts wherever the sites between are linear in them.
+    Burst,
 }
 
 /// Currents within this fraction below the threshold fire every step ([`constant_count`]).

@@ -107,17 +107,18 @@ impl Route {
         let dims: Vec<_> = parts.iter().map(|s| s.dim()).collect();
         let (c, oh, ow) = self.out_dim(&dims)?;
         let (h, w) = (dims[0].1, dims[0].2);
-        // per part, in [C, H, W] order: bit 0 an ON spike, bit 1 an OFF spike this step
-        let fired: Vec<Vec<u8>> = parts
+        // per part, in [C, H, W] order: the neuron's ON and OFF spikes this step (a burst neuron
+        // sends at most `t + 1 <= limits::MAX_TIMESTEPS` in a step)
+        let fired: Vec<Vec<[u16; 2]>> = parts
             .iter()
             .map(|s| {
                 let (pc, hw) = (s.c.max(1), (s.h * s.w).max(1));
-                let mut f = vec![0u8; s.c * s.h * s.w];
-                for (list, bit) in [(&s.on, 1u8), (&s.off, 2)] {
+                let mut f = vec![[0u16; 2]; s.c * s.h * s.w];
+                for (list, sign) in [(&s.on, 0usize), (&s.off, 1)] {
                     for &i in list.iter() {
                         let (px, ch) = split(s.layout, i as usize, pc, hw);
                         if let Some(v) = f.get_mut(ch * hw + px) {
-                            *v |= bit;
+                            v[sign] = v[sign].saturating_add(1);
                         }
                     }
                 }
@@ -128,16 +129,12 @@ impl Route {
         let ohw = oh * ow;
         let (mut on, mut off) = (Vec::new(), Vec::new());
         for (o, (p, i)) in self.sources(h, w).enumerate() {
-            let bits = fired[p][i];
-            if bits != 0 {
+            let [up, down] = fired[p][i];
+            if up + down != 0 {
                 let (k, px) = (o / ohw.max(1), o % ohw.max(1));
                 let j = join(layout, px, k, c, ohw) as u32;
-                if bits & 1 != 0 {
-                    on.push(j);
-                }
-                if bits & 2 != 0 {
-                    off.push(j);
-                }
+                on.extend(std::iter::repeat_n(j, up as usize));
+                off.extend(std::iter::repeat_n(j, down as usize));
             }
         }
         on.sort_unstable();
@@ -261,9 +258,9 @@ mod tests {
     use crate::snn::synapse::Layout;
 
     fn spikes(layout: Layout) -> StepSpikes {
-        // 2 channels, 1x2: ON at (c0, x1) and (c1, x0), OFF at (c1, x1)
+        // 2 channels, 1x2: ON at (c0, x1) twice (a burst) and (c1, x0), OFF at (c1, x1)
         let idx = |c: usize, x: usize| join(layout, x, c, 2, 2) as u32;
-        let mut on = vec![idx(0, 1), idx(1, 0)];
+        let mut on = vec![idx(0, 1), idx(1, 0), idx(0, 1)];
         on.sort_unstable();
         StepSpikes {
             c: 2,
@@ -277,7 +274,7 @@ mod tests {
     }
 
     /// Routing spikes and routing their values agree, in both layouts, for concat, selection and
-    /// upsampling.
+    /// upsampling; a burst arrives whole.
     #[test]
     fn spikes_route_like_their_values() {
         for layout in [Layout::Chw, Layout::Hwc] {
@@ -297,7 +294,7 @@ mod tests {
                     let per: usize = route
                         .channels
                         .iter()
-                        .map(|&(_, c)| if c == 0 { 1 } else { 2 })
+                        .map(|_| 2) // channel 0: a burst of two; channel 1: one ON, one OFF
                         .sum();
                     per * route.up * route.up
                 });

@@ -6,7 +6,9 @@ use crate::error::{Error, Result};
 use crate::nn;
 use crate::snn::clock::{add_per_channel, scale_per_channel, Schedule};
 use crate::snn::mode::{Act, Mode};
-use crate::snn::neuron::{step_memory, step_population, step_signed, NeuronModel};
+use crate::snn::neuron::{
+    step_burst, step_memory, step_population, step_signed, BurstStep, NeuronModel,
+};
 use crate::snn::run::Runner;
 use crate::snn::signal::{last_step, slice, Current, Signal, CLOSED_FORM_STEPS};
 use crate::snn::step::spike_list;
@@ -132,6 +134,15 @@ impl<'a> Runner<'a> {
 
     /// The membrane updates of one step of a population of `n` neurons at `site` (one add per
     /// neuron), its size counted once per pass (`fresh`) and its spikes.
+    /// The clock's present step for a burst population (`signed`: one neuron per signed value).
+    fn burst_step(&self, signed: bool) -> BurstStep {
+        BurstStep {
+            t: self.clock.t,
+            steps: self.clock.steps,
+            signed,
+        }
+    }
+
     fn count_step(&mut self, site: &str, n: usize, fresh: bool, spikes: u64) {
         let t = self.clock.t;
         let e = self.entry(site);
@@ -188,7 +199,13 @@ impl<'a> Runner<'a> {
                 let StepInput { cur, th, pot } = self.step_input(site, current)?;
                 let n = cur.data.len();
                 let (mut on, mut off) = (spike_list(), spike_list());
-                if self.neuron == NeuronModel::Memory {
+                if self.neuron == NeuronModel::Burst {
+                    let step = self.burst_step(true);
+                    let (v, cnt, eff, fresh) =
+                        self.clock.memory(site, &cur, th, self.v_init, pot)?;
+                    let spikes = step_burst(v, cnt, &cur.data, eff, step, &mut on, &mut off);
+                    self.count_step(site, n, fresh, spikes);
+                } else if self.neuron == NeuronModel::Memory {
                     // one signed neuron per value
                     let (v, _, eff, fresh) = self.clock.memory(site, &cur, th, self.v_init, pot)?;
                     let spikes = step_signed(v, &cur.data, eff, &mut on, &mut off);
@@ -260,7 +277,13 @@ impl<'a> Runner<'a> {
                 let StepInput { cur, th, pot } = self.step_input(site, current)?;
                 let n = cur.data.len();
                 let (mut on, mut off) = (spike_list(), spike_list());
-                if self.neuron == NeuronModel::Memory {
+                if self.neuron == NeuronModel::Burst {
+                    let step = self.burst_step(false);
+                    let (v, cnt, eff, fresh) =
+                        self.clock.memory(site, &cur, th, self.v_init, pot)?;
+                    let spikes = step_burst(v, cnt, &cur.data, eff, step, &mut on, &mut off);
+                    self.count_step(site, n, fresh, spikes);
+                } else if self.neuron == NeuronModel::Memory {
                     let (v, cnt, eff, fresh) =
                         self.clock.memory(site, &cur, th, self.v_init, pot)?;
                     let spikes = step_memory(v, cnt, &cur.data, eff, &mut on, &mut off);
