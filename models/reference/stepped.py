@@ -20,7 +20,8 @@ the stem as the same current every step: direct encoding) and at the readout. Th
 * the pixel-wise correlation: p[t] = K^T o_search[t] (a 1x1 conv whose filters are the template cells);
 * the channel attention (CAModule): the gate of step t is computed from the running mean of the
   spatial means of p over steps 0..t, g[t] = sigmoid(fc2(relu(fc1(mean_{tau<=t} mean_yx p[tau])))),
-  and a[t] = g[t] * p[t] (a per-channel synaptic gain; its products are MACs);
+  and a[t] = g[t] * p[t] (a per-channel synaptic gain; its products are MACs), or with burst neurons
+  a[t] = g[t] P[t] - g[t-1] P[t-1] with P[t] = sum_{tau<=t} p[tau] (the pass ends at the ANN's value);
 * a layer with no firing site after it that feeds another layer (p, a) hands its per-step current on;
 * the readout: the prediction convs' currents averaged over the T steps (a non-firing integrator):
   cls = mean_t c[t], reg = exp(mean_t r[t]);
@@ -322,7 +323,8 @@ def template_kernel(corr, zs, clk):
 
 def correlation_steps(corr, K, xs, clk):
     """conv_search (pair), the pixel-wise correlation with the template kernel K, the channel
-    attention with the running-mean gate: a[t] [T, B, hz wz, H, W]."""
+    attention with the running-mean gate: a[t] [T, B, hz wz, H, W] (with burst neurons in its ending
+    form, the engine's Clock::gated_change)."""
     s = per_step(corr.conv_search, xs)
     if isinstance(corr.q_search, QCFS):
         s = clk.fire(corr.q_search, s)
@@ -333,6 +335,11 @@ def correlation_steps(corr, K, xs, clk):
     m = p.mean((3, 4))  # [T, B, n]
     run = m.cumsum(0) / torch.arange(1, T + 1, dtype=m.dtype).view(T, 1, 1)
     g = torch.sigmoid(ca.fc2(torch.relu(ca.fc1(run.reshape(T * B, -1, 1, 1))))).reshape(T, B, -1, 1, 1)
+    if clk.memory and clk.burst == 0:
+        # burst neurons: the change of the gated cumulative input, g[t] P[t] - g[t-1] P[t-1], so the
+        # pass's outputs sum to g[T-1] P[T-1] (the ANN's gate of the whole input times it)
+        G = g * p.cumsum(0)
+        return G - torch.cat([torch.zeros_like(G[:1]), G[:-1]])
     return p * g
 
 

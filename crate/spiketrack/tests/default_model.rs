@@ -54,7 +54,7 @@ fn shipped_model_is_the_compact_spiking_architecture() {
         }
     ));
     assert!(c.architecture.head.anchor_free());
-    // RGB only: the fusion left the default (`fused_variant_tracks_as_the_default_on_the_clock`)
+    // RGB only: the fusion left the default (`fused_variant_tracks_as_without_its_fusion_on_the_clock`)
     assert!(c.architecture.fusion.is_none());
     let levels = c.snn.qcfs_levels.expect("trained with QCFS");
     assert_eq!(c.snn.timesteps, levels, "shipped T = L");
@@ -63,9 +63,9 @@ fn shipped_model_is_the_compact_spiking_architecture() {
     let mut w = Weights::from_safetensors(WEIGHTS).unwrap();
     let m = SiamRpn::from_weights(c.clone(), &mut w).unwrap();
     assert_eq!(w.remaining().count(), 0, "unused tensors");
-    // and its time-stepped bias calibration (models/train/calibrate.py), one per site
-    assert_eq!(m.corrections.bias.len(), m.thresholds.0.len());
-    assert!(m.corrections.potential.is_empty());
+    // burst neurons, which end each pass with the ANN's counts: no time-stepped calibration
+    assert_eq!(c.snn.neuron, spiketrack::snn::NeuronModel::Burst);
+    assert!(m.corrections.bias.is_empty() && m.corrections.potential.is_empty());
     assert!(WEIGHTS.len() < 4 << 20, "a few MB");
 }
 
@@ -176,6 +176,47 @@ fn shipped_snn_at_its_t_tracks_like_its_ann() {
     assert!(es < 0.75 * ea, "SNN energy {es} J vs ANN {ea} J");
 }
 
+/// The shipped neurons' promise (`snn::neuron::step_burst`): on the clock at `T = L`, a pass ends with
+/// the QCFS ANN's counts wherever the sites between are linear in them, and the channel attention
+/// in its ending form (`Runner::channel_gate`) ends at the ANN's gated value, so the time-stepped
+/// head's outputs are the ANN's but for float rounding (a sum in another order can move a membrane
+/// across a firing edge); memory neurons (one event a step), on the same weights, stay far off.
+/// And the time-stepped frame costs less energy than the ANN's (the shipped energy ratio).
+#[test]
+fn shipped_time_stepped_snn_ends_its_passes_at_its_anns_outputs() {
+    let mut st = Weights::from_safetensors(QCFS_STAGES).unwrap();
+    let z = hwc_to_chw(&st.take_any("template_crop").unwrap());
+    let x = hwc_to_chw(&st.take_any("search_crop").unwrap());
+    let run = |neuron: Option<spiketrack::snn::NeuronModel>, mode: Mode| {
+        let mut c = config(true);
+        if let Some(n) = neuron {
+            c.snn.neuron = n;
+        }
+        let m = SiamRpn::load(c, WEIGHTS).unwrap();
+        let tz = m.template(&z, mode).unwrap();
+        m.track(&tz, &x, mode).unwrap()
+    };
+    let t = config(true).snn.timesteps;
+    let ann = run(None, Mode::Ann);
+    let burst = run(None, Mode::snn(t));
+    let memory = run(Some(spiketrack::snn::NeuronModel::Memory), Mode::snn(t));
+    let err = |o: &spiketrack::model::siamrpn::HeadOutput| {
+        (rel_err(&o.cls, &ann.cls), rel_err(&o.loc, &ann.loc))
+    };
+    let (bc, bl) = err(&burst);
+    let (mc, ml) = err(&memory);
+    println!("relative error to the ANN at T = {t}: burst cls {bc:.3e} loc {bl:.3e}; memory cls {mc:.3e} loc {ml:.3e}");
+    // measured: burst 1.4e-6 / 8.5e-7, memory 0.82 / 0.36
+    assert!(bc < 1e-4 && bl < 1e-4, "burst: cls {bc}, loc {bl}");
+    assert!(mc > 0.1 && ml > 0.1, "memory: cls {mc}, loc {ml}");
+    let joules = |o: &spiketrack::model::siamrpn::HeadOutput| {
+        spiketrack::energy::EnergyModel::FLOAT32.joules(&o.ops)
+    };
+    let (eb, ea) = (joules(&burst), joules(&ann));
+    println!("energy per search pass: time-stepped {eb:.3e} J, ANN {ea:.3e} J");
+    assert!(eb < 0.8 * ea, "time-stepped {eb} J vs ANN {ea} J");
+}
+
 /// OTB_Man's ground truth for the fixture frames 1-10 (0-based x, y, w, h; `groundtruth_rect.txt`).
 const OTB_MAN_GT: [[f64; 4]; 10] = [
     [69.0, 48.0, 26.0, 39.0],
@@ -212,7 +253,7 @@ fn otb_man_ious(t: &mut Tracker) -> (Vec<f64>, f64, f64) {
 }
 
 /// The shipped model in its default mode (`Mode::snn(T)`: the time-stepped clock with the model's
-/// memory neurons) on the fixture frames: the accuracy floor, mean and worst IoU to the ground truth
+/// burst neurons) on the fixture frames: the accuracy floor, mean and worst IoU to the ground truth
 /// of frames 3-10 (tracking from the box on frame 2; the model's time-stepped accuracy floor).
 #[test]
 fn shipped_time_stepped_snn_holds_otb_man() {
@@ -223,11 +264,12 @@ fn shipped_time_stepped_snn_holds_otb_man() {
     assert_eq!(snn.mode(), Mode::snn(t));
     let (ious, mean, worst) = otb_man_ious(&mut snn);
     println!("time-stepped T = {t}, {neuron:?} neurons: IoU to the ground truth {ious:.3?}, mean {mean:.3}");
-    // measured: memory neurons with the shipped bias calibration 0.815 mean (0.686 worst); without
-    // the calibration 0.785 (0.708, the box drifting off slowly); with plain IF neurons 0.592
-    // (0.493), which this floor rejects
+    // measured: the T = 8 default's burst neurons 0.866 mean (0.814 worst); the previous default
+    // (T = 16, memory neurons and a bias calibration) 0.815 (0.686), without the calibration 0.785
+    // (0.708, the box drifting off slowly), with plain IF neurons 0.592 (0.493), which this floor
+    // rejects
     assert!(
-        mean > 0.72 && worst > 0.6,
+        mean > 0.8 && worst > 0.7,
         "IoU to the ground truth {ious:?}"
     );
 }
@@ -253,20 +295,23 @@ fn hybrid_model_holds_otb_man_on_the_clock() {
     );
 }
 
-/// The default as it was until the fusion left it (`models/fused/`: the same tensors plus the paper's
-/// RGB/motion fusion in front, Algorithm 1 at threshold 25): on the clock the fusion changes no box
-/// (measured on all 1468 validation frames, MODEL_CARD.md), here on the OTB_Man fixture frames, while
-/// each search frame costs Algorithm 1 and the fusion's MACs more.
+/// The previous default as it was until the fusion left it (`models/fused/`: the T = 16 memory-neuron
+/// model plus the paper's RGB/motion fusion in front, Algorithm 1 at threshold 25): on the clock the
+/// fusion changes no box (measured on all 1468 validation frames, MODEL_CARD.md), here on the OTB_Man
+/// fixture frames against the same file with its fusion switched off, while each search frame costs
+/// Algorithm 1 and the fusion's MACs more.
 #[test]
-fn fused_variant_tracks_as_the_default_on_the_clock() {
+fn fused_variant_tracks_as_without_its_fusion_on_the_clock() {
     let json = include_str!("../../../models/fused/spiketrack_nanoban_onoff_fusion.json");
     let weights =
         include_bytes!("../../../models/fused/spiketrack_nanoban_onoff_fusion.safetensors");
-    let fused = SiamRpn::load(ModelConfig::from_json(json).unwrap(), weights).unwrap();
+    let load = || SiamRpn::load(ModelConfig::from_json(json).unwrap(), weights).unwrap();
+    let fused = load();
     assert!(fused.fusion().is_some());
     let t = fused.config.snn.timesteps;
     let mut with = Tracker::new(fused, Mode::snn(t)).unwrap();
-    let mut without = Tracker::new(model(true), Mode::snn(t)).unwrap();
+    let mut without = Tracker::new(load(), Mode::snn(t)).unwrap();
+    without.set_fusion(false).unwrap();
     assert!(with.fusion_enabled() && !without.fusion_enabled());
     let init = BBox::new(70.0, 50.0, 26.0, 39.0);
     for tr in [&mut with, &mut without] {

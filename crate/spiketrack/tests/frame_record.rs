@@ -1,7 +1,9 @@
 //! The time-stepped engine's record of a frame, pinned: the shipped model tracking the OTB_Man
 //! fixture frames gives, per tracked frame, the same box (bit for bit) and the same per-layer counts
-//! (MACs, ACs, spikes per step, membrane updates, neurons) as commit 6920cb1 gave. The expected
-//! values were written by that commit's engine:
+//! (MACs, ACs, spikes per step, membrane updates, neurons) as pinned, for its own neurons (burst) and
+//! for memory and plain IF neurons on the same weights. The expected values were written by the
+//! engine of commit 5a8841c (whose engine still gave, bit for bit, the record that commit 6920cb1
+//! had pinned for the previous default) when the T = 8 default shipped:
 //!
 //! `SPIKETRACK_WRITE_FRAME_RECORD=1 cargo test -p spiketrack --test frame_record`
 //!
@@ -21,8 +23,9 @@ const WEIGHTS: &[u8] = include_bytes!("../../../models/default.safetensors");
 const RECORD: &str = include_str!("fixtures/frame_record/record.json");
 
 /// The runs pinned: `(label, T, neuron model, tracked frames)`.
-const RUNS: [(&str, u32, Option<NeuronModel>, usize); 2] = [
-    ("default_t16", 16, None, 2),
+const RUNS: [(&str, u32, Option<NeuronModel>, usize); 3] = [
+    ("default_t8", 8, None, 2),
+    ("memory_t16", 16, Some(NeuronModel::Memory), 2),
     ("if_t4", 4, Some(NeuronModel::If), 2),
 ];
 

@@ -172,10 +172,15 @@ fn per_step_spikes_and_outputs_follow_the_pytorch_twin() {
     println!(
         "before a point flip: box max |difference| {worst:.4} px; after: IoU >= {worst_iou:.3}"
     );
-    // measured: 0.46 px at most before the flip (frame 6), IoU 0.805 after
+    // Burst neurons end each pass at the QCFS ANN's counts, and inherit its level flips: a
+    // pre-activation within float rounding of a level edge that rounds the other way moves the
+    // later layers by a level (as `default_model.rs` allows the ANN), so the boxes follow as the
+    // ANN's do. Measured (the T = 8 burst default): 1.54 px at most before the flip (frame 4), IoU
+    // 0.790 after; memory neurons (the previous default, T = 16): 0.46 px, IoU 0.805.
+    let before = if track["neuron"] == "burst" { 2.5 } else { 1.0 };
     assert!(
-        worst < 1.0,
-        "boxes within 1 px of PyTorch's before a point flips: {worst}"
+        worst < before,
+        "boxes within {before} px of PyTorch's before a point flips: {worst}"
     );
     assert!(
         worst_iou > 0.7,

@@ -19,7 +19,9 @@
 //! conv_kernel pair's spikes read out over the template pass (`count V_thr / T`), fixed synapses
 //! afterwards; the correlation `p[t]` is the accumulation of the search pair's spikes of step `t` into
 //! those synapses (ACs); the attention gate of step `t` is computed from the mean of `mean_yx p` over
-//! steps `0..=t` (causal), and `a[t] = gate[t] * p[t]` (MACs); the first depthwise conv of each tower
+//! steps `0..=t` (causal), and `a[t] = gate[t] * p[t]` (MACs; with burst neurons the change of the
+//! gated cumulative input, `gate[t] P[t] - gate[t-1] P[t-1]`, so the pass ends at the ANN's gated
+//! value: [`Runner::channel_gate`]); the first depthwise conv of each tower
 //! takes that current (MACs); the predictions are read out as the mean of their currents over the
 //! steps. Layerwise, the depthwise conv of a block integrates its input spikes and hands on the
 //! rate-decoded value, and the correlation and attention multiply analog values (MACs).
@@ -72,9 +74,8 @@ impl ChannelAttention {
     fn apply(&self, site: &str, x: Signal, r: &mut Runner<'_>) -> Result<Signal> {
         let (c, h, w) = x.dim();
         let macs = self.fc1.macs(1, 1) + self.fc2.macs(1, 1) + 2 * (c * h * w) as u64;
-        if let Signal::Flow(mut f) = x {
-            let m = r.running_mean(site, f.channel_means())?;
-            f.scale_channels(&self.gate(&m)?);
+        if let Signal::Flow(f) = x {
+            let f = r.channel_gate(site, f, |m| self.gate(m))?;
             r.count_macs(site, macs);
             return Ok(Signal::Flow(f));
         }

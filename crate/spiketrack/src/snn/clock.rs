@@ -29,6 +29,10 @@
 //! * **a linear value with no pair** (pysot's adjust layers, AlexNet's conv5, the correlations, the
 //!   channel attention): its per-step current is handed on as it is, and a conv on it counts MACs;
 //! * **running mean** (the channel attention's gate): at step `t`, the mean over steps `0..=t`;
+//!   with plain IF or memory neurons the gate of step `t` scales that step's input, with burst
+//!   neurons the gate hands on the change of the gated cumulative input, `g[t] P[t] - g[t-1]
+//!   P[t-1]` ([`Clock::gated_change`]), so a pass ends at the ANN's gated value as the burst
+//!   neurons end at the ANN's counts;
 //! * **readout**: the mean over the steps so far of what reaches it (the last prediction conv's
 //!   current, or a population's spikes as `count V_thr / T`: the template's features in the head),
 //!   from step `readout_from` on (`snn.readout_from`, default 0: a burn-in that leaves the network's
@@ -298,6 +302,38 @@ impl Clock {
                     *a += b;
                 }
                 Ok(s.iter().map(|&a| a / steps).collect())
+            }
+            _ => Err(clash(site)),
+        }
+    }
+
+    /// The step's output of a channel gate at `site` in its ending form (with burst neurons): with
+    /// `P[t] = sum_{s<=t} p[s]` the cumulative input and `g[t]` the gate of step `t`, it hands on
+    /// `g[t] P[t] - g[t-1] P[t-1]`, so that the outputs of a pass sum to `g[T-1] P[T-1]`: at the
+    /// end of the pass the gate of the whole input times the whole input, the ANN's
+    /// `gate(mean p) mean p` times `T` (a gate on each step's own input, `g[t] p[t]`, does not sum
+    /// to it).
+    pub(crate) fn gated_change(
+        &mut self,
+        site: &str,
+        p: &StepMap,
+        gate: &[f32],
+    ) -> Result<StepMap> {
+        let cum = self.running_sum(&format!("{site}#gated_input"), p)?;
+        let mut gated = cum;
+        gated.scale_channels(gate);
+        let e = self
+            .sites
+            .entry(format!("{site}#gated"))
+            .or_insert_with(|| Site::Sum(StepMap::zeros(p.c, p.h, p.w, p.layout)));
+        match e {
+            Site::Sum(prev) if prev.dim() == gated.dim() && prev.layout == gated.layout => {
+                let mut out = gated.clone();
+                for (o, &q) in out.data.iter_mut().zip(&prev.data) {
+                    *o -= q;
+                }
+                *prev = gated;
+                Ok(out)
             }
             _ => Err(clash(site)),
         }

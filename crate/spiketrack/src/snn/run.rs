@@ -213,6 +213,26 @@ impl<'a> Runner<'a> {
         self.clock.running_mean(site, &v)
     }
 
+    /// A channel gate on one step's current at `site` (on the clock): the gate `gate(m)` of the
+    /// running mean `m` of the channel means, applied to the step's current, or with burst neurons in
+    /// its ending form ([`crate::snn::clock::Clock::gated_change`], whose cumulative sum and
+    /// difference are counted here as `2 C H W` more MACs). Returns the gated current.
+    pub fn channel_gate(
+        &mut self,
+        site: &str,
+        mut f: StepMap,
+        gate: impl FnOnce(&[f32]) -> Result<Vec<f32>>,
+    ) -> Result<StepMap> {
+        let m = self.clock.running_mean(site, &f.channel_means())?;
+        let g = gate(&m)?;
+        if self.neuron == NeuronModel::Burst {
+            self.count_macs(site, 2 * f.data.len() as u64);
+            return self.clock.gated_change(site, &f, &g);
+        }
+        f.scale_channels(&g);
+        Ok(f)
+    }
+
     /// pysot's centre crop; on spikes it is synaptic inhibition (neurons outside never transmit).
     pub fn centre_crop(&mut self, x: Signal, size: usize) -> Result<Signal> {
         let (_, h, w) = x.dim();
