@@ -1,8 +1,9 @@
 #!/usr/bin/env python3
 """One entry point for the tracker's training pipeline: every stage from the pre-crop cache to a
-calibrated model file and its validation table, each stage resumable and skipped when its output
-exists (a stage's log is <work>/<stage>.log).
+model file and its validation table, each stage resumable and skipped when its output exists (a
+stage's log is <work>/<stage>.log).
 
+    python3 models/pipeline.py default                                    # rebuilds models/default.*
     python3 models/pipeline.py fewsteps --levels 16,8,4 --work ~/.cache/spiketrack/fewsteps
     python3 models/pipeline.py fewsteps --levels 4 --smoke --work /tmp/p    # a few frames and steps (CI)
 
@@ -13,11 +14,17 @@ Stages (models/README.md says what each does):
   on_off    on_off.py: ON/OFF pairs at the linear values, the whole network fine-tuned towards NanoTrack v2
   lower     on_off.py --levels L: taken on to each next level of --levels, fine-tuned at each (Fast-SNN's
             progressive lowering)
-  snn       the time-stepped schedule with IF neurons with memory at T = L written into the JSON
-  calibrate calibrate.py --kind bias: the time-stepped bias calibration (Li et al. 2021) at T = L
+  burst     the time-stepped schedule at T = L with burst neurons written into the JSON (the tensors
+            unchanged; a pass ends at the ANN's outputs, so no calibration) -> burst<L>
   evaluate  evaluate.py on the validation split: the ANN, the time-stepped and the layerwise SNN at T = L
-The last three run for each level of --tables (default: the last level), into snn<L>, final<L> and
-eval<L>/. The test split (models/split.json `test`) is scored only with --test, once per model that ships.
+            -> eval_burst<L>/
+With --neuron memory the level stages are the earlier ones instead: snn (IF neurons with memory,
+-> snn<L>), calibrate (calibrate.py --kind bias, Li et al. 2021 -> final<L>), evaluate (-> eval<L>/).
+They run for each level of --tables (default: the last level). The test split (models/split.json
+`test`) is scored only with --test, once per model that ships.
+
+The `default` recipe is fewsteps at --levels 16,8 with burst neurons, and then writes the T = 8 file
+as models/default.{json,safetensors} (`--check`: only compares its tensors with the committed ones).
 
 Work lives in --work (default ~/.cache/spiketrack/<recipe>: outside the checkout, so that a new
 checkout on the same machine resumes it). Data: $SPIKETRACK_DATA or ../shared/data.
@@ -54,11 +61,11 @@ def run(work, stage, args, done):
     open(marker, 'w').write(' '.join(cmd) + '\n')
 
 
-def snn_stage(src, dst, levels, cmd):
-    """The model of `src` with the time-stepped schedule, IF neurons with memory and T = L in its JSON
-    (the tensors unchanged)."""
+def snn_stage(src, dst, levels, cmd, neuron):
+    """The model of `src` with the time-stepped schedule, `neuron`s (burst or memory) and T = L in its
+    JSON (the tensors unchanged)."""
     cfg = json.load(open(src + '.json'))
-    cfg['snn'].update({'timesteps': levels, 'qcfs_levels': levels, 'schedule': 'time_stepped', 'neuron': 'memory',
+    cfg['snn'].update({'timesteps': levels, 'qcfs_levels': levels, 'schedule': 'time_stepped', 'neuron': neuron,
                        'readout_from': 0})
     cfg.setdefault('provenance', {})['pipeline'] = cmd
     shutil.copyfile(src + '.safetensors', dst + '.safetensors.tmp')
@@ -90,42 +97,83 @@ def fewsteps(a):
                               steps(a.lower_steps), '--batch', batch, '-o', out] + aug + threads, out + '.json')
         prev = out
     tables = [int(v) for v in a.tables.split(',')] if a.tables else [levels[-1]]
+    finals = []
     for lv in tables:
         if lv not in levels:
             sys.exit(f'--tables {lv}: not one of --levels {a.levels}')
-        level_stages(a, w, lv, smoke, threads)
+        finals.append(level_stages(a, w, lv, smoke, threads))
+    return finals
 
 
 def level_stages(a, w, lv, smoke, threads):
     """The shipped form of the network at level `lv` (the on_off / lower stage's output): the
-    time-stepped schedule at T = L, its bias calibration, its validation table (and with --test the
-    test split's)."""
+    time-stepped schedule at T = L with burst neurons (or memory neurons and their bias calibration),
+    its validation table (and with --test the test split's). Returns the model's path (no suffix)."""
     src = os.path.join(w, f'on_off{lv}_model')
-    snn = os.path.join(w, f'snn{lv}')
-    if not os.path.exists(snn + '.json'):
-        snn_stage(src, snn, lv, 'models/pipeline.py ' + ' '.join(sys.argv[1:]))
-    final = os.path.join(w, f'final{lv}')
-    cal = ['calibrate.py', '--base', snn, '--work', os.path.join(w, 'calib'), '--kind', 'bias', '--pairs',
-           4 if a.smoke else 16, '--iters', 1 if a.smoke else 2, '--rounds', 1 if a.smoke else 2, '-o', final] + threads
-    if a.smoke:
-        cal += ['--frames', 4, '--val-batches', 1]
-    run(w, f'calibrate{lv}', cal, final + '.json')
-    out = os.path.join(w, f'eval{lv}')
+    cmd = 'models/pipeline.py ' + ' '.join(sys.argv[1:])
+    if a.neuron == 'burst':
+        final = os.path.join(w, f'burst{lv}')
+        if not os.path.exists(final + '.json'):
+            snn_stage(src, final, lv, cmd, 'burst')
+        out, tag = os.path.join(w, f'eval_burst{lv}'), f'_burst{lv}'
+    else:
+        snn = os.path.join(w, f'snn{lv}')
+        if not os.path.exists(snn + '.json'):
+            snn_stage(src, snn, lv, cmd, 'memory')
+        final = os.path.join(w, f'final{lv}')
+        cal = ['calibrate.py', '--base', snn, '--work', os.path.join(w, 'calib'), '--kind', 'bias', '--pairs',
+               4 if a.smoke else 16, '--iters', 1 if a.smoke else 2, '--rounds', 1 if a.smoke else 2,
+               '-o', final] + threads
+        if a.smoke:
+            cal += ['--frames', 4, '--val-batches', 1]
+        run(w, f'calibrate{lv}', cal, final + '.json')
+        out, tag = os.path.join(w, f'eval{lv}'), str(lv)
     ev = ['evaluate.py', '--model', final + '.safetensors', '--timesteps', lv, '--out', out]
     if a.smoke:
         ev += ['--no-peers', '--sequences', 'OTB_Man']
     if a.exe:
         ev += ['--exe', a.exe]
-    run(w, f'evaluate{lv}', ev, os.path.join(out, 'table.md'))
+    run(w, f'evaluate{tag}', ev, os.path.join(out, 'table.md'))
     if a.test:
-        tv = ev[:ev.index('--out') + 1] + [os.path.join(w, f'test{lv}'), '--split', 'test'] + ev[ev.index('--out') + 2:]
-        run(w, f'test{lv}', tv, os.path.join(w, f'test{lv}', 'table.md'))
+        test = os.path.join(w, f'test{tag}')
+        tv = ev[:ev.index('--out') + 1] + [test, '--split', 'test'] + ev[ev.index('--out') + 2:]
+        run(w, f'test{tag}', tv, os.path.join(test, 'table.md'))
     print(f'T = {lv}: model {final}.json / .safetensors; validation table {os.path.join(out, "table.md")}')
+    return final
+
+
+#: The shipped default's name and T (models/default.*, models/MODEL_CARD.md).
+DEFAULT_NAME, DEFAULT_LEVELS = 'spiketrack_nanoban_t8', '16,8'
+
+
+def default(a):
+    """fewsteps at 16 -> 8 with burst neurons, then the T = 8 file as models/default.* (or, with
+    --check, its tensors compared with the committed ones: equal, or the largest difference)."""
+    a.levels, a.tables, a.neuron = DEFAULT_LEVELS, DEFAULT_LEVELS.split(',')[-1], 'burst'
+    final = fewsteps(a)[-1]
+    dst = os.path.join(HERE, 'default')
+    if a.check:
+        from safetensors.numpy import load_file
+        got, want = load_file(final + '.safetensors'), load_file(dst + '.safetensors')
+        assert sorted(got) == sorted(want), sorted(set(got) ^ set(want))
+        worst = max(float(abs(got[k].astype('float64') - want[k]).max()) if got[k].size else 0.0 for k in got)
+        print(f'default: {len(got)} tensors, largest difference to models/default.safetensors {worst:.3g}')
+        return
+    cfg = json.load(open(final + '.json'))
+    cfg['name'] = DEFAULT_NAME
+    p = cfg.setdefault('provenance', {})
+    p['neuron'] = ('snn.neuron = burst (IF neurons with memory and burst spikes, deferred take-back: '
+                   'snn::neuron::step_burst), chosen over memory neurons by the level table on the validation '
+                   'split (models/MODEL_CARD.md); no calibration')
+    p['shipped'] = f'models/pipeline.py default (work {a.work}): {os.path.basename(final)} as models/default'
+    shutil.copyfile(final + '.safetensors', dst + '.safetensors')
+    json.dump(cfg, open(dst + '.json', 'w'), indent=2)
+    print(f'default: wrote {dst}.json / .safetensors from {final}')
 
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument('recipe', choices=['fewsteps'])
+    ap.add_argument('recipe', choices=['fewsteps', 'default'])
     ap.add_argument('--work', default=None, help='default: ~/.cache/spiketrack/<recipe>')
     ap.add_argument('--levels', default='16,8,4', help='QCFS levels, first to last (the last is the shipped T)')
     ap.add_argument('--tables', default=None,
@@ -140,9 +188,16 @@ def main():
     ap.add_argument('--exe', default=None, help='the spiketrack binary for evaluate.py (default: target/release)')
     ap.add_argument('--test', action='store_true', help='also score the test split (once per shipped model)')
     ap.add_argument('--smoke', action='store_true', help='a few frames and steps of each stage (CI)')
+    ap.add_argument('--neuron', choices=['burst', 'memory'], default='burst',
+                    help='the time-stepped neurons of the level stages (memory: with the bias calibration)')
+    ap.add_argument('--check', action='store_true',
+                    help='default: compare the rebuilt tensors with models/default.safetensors, write nothing')
     a = ap.parse_args()
     a.work = a.work or os.path.join('~', '.cache', 'spiketrack', a.recipe)
-    fewsteps(a)
+    if a.recipe == 'default':
+        default(a)
+    else:
+        fewsteps(a)
 
 
 if __name__ == '__main__':

@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """The one table of a lowering: for each level L (T = L) that models/pipeline.py shipped and scored
 (`--tables`), the network's QCFS ANN, its time-stepped and its layerwise SNN on the same split, from
-the evaluate.py runs in <work>/eval<L>/ (or test<L>/ with --split test): success AUC, P@20, the
+the evaluate.py runs in <work>/<prefix><L>/ (--prefix: eval_burst for the pipeline's burst neurons,
+eval with --neuron memory; test... in place of eval... with --split test): success AUC, P@20, the
 paired difference (models/train/paired.py) of each SNN against its own ANN and against NanoTrack v2,
 energy per search frame in the paper's FP32 convention (4.6 pJ a MAC, 0.9 pJ an AC or membrane
 update: what the engine reports) and in an INT8 one (0.2 pJ a MAC, 0.03 pJ an AC or membrane
@@ -9,7 +10,8 @@ update; the same counts), events (spikes of either sign) per membrane update, i.
 step (from runs that record spikes), and fps natively, one thread (evaluate.py's per-frame
 `ms.total`).
 
-    python3 models/train/level_table.py --work ~/.cache/spiketrack/fewsteps-full --levels 16,8,4,3,2
+    python3 models/train/level_table.py --work ~/.cache/spiketrack/fewsteps-full --levels 16,8,4,3,2 \
+        [--also 'eval_burst=SNN, time-stepped, burst neurons']
 """
 import argparse
 import json
@@ -35,19 +37,26 @@ def rate(r):
     return f"{r['spikes'] / r['membrane_updates']:.3f}"
 
 
-def table(work, levels, split='validation'):
+def table(work, levels, split='validation', also=(), prefix='eval'):
     head = ('| T = L | run | success AUC | P@20 | - its ANN (95 % CI, p) | - NanoTrack v2 (95 % CI, p) | '
             'MACs / ACs / updates (M) | energy FP32, mJ | energy INT8, mJ | x below its ANN (FP32 / INT8) | '
             'events per neuron and step | fps |')
     out = [head, '|' + '---|' * (head.count('|') - 1)]
     for lv in levels:
-        d = os.path.join(work, f'eval{lv}' if split == 'validation' else f'test{lv}')
+        d = os.path.join(work, f'{prefix}{lv}' if split == 'validation' else prefix.replace('eval', 'test', 1) + str(lv))
         res = json.load(open(os.path.join(d, 'results.json')))
         assert res['split'] == split, (d, res['split'])
-        r = res['results']
+        r = dict(res['results'])
         ann, nano = r['ours_ann'], r.get('nanotrack_v2')
-        for key, label in (('ours_ann', 'ANN (QCFS)'), (f'ours_snn_t{lv}', 'SNN, time-stepped'),
-                           (f'ours_layerwise_t{lv}', 'SNN, layerwise')):
+        rows = [('ours_ann', 'ANN (QCFS)'), (f'ours_snn_t{lv}', 'SNN, time-stepped'),
+                (f'ours_layerwise_t{lv}', 'SNN, layerwise')]
+        for prefix, label in also:
+            # another run of the same weights (e.g. another neuron model): its time-stepped row
+            other = json.load(open(os.path.join(work, f'{prefix}{lv}', 'results.json')))
+            assert other['split'] == split, (prefix, other['split'])
+            r[f'{prefix}:{lv}'] = other['results'][f'ours_snn_t{lv}']
+            rows.append((f'{prefix}:{lv}', label))
+        for key, label in rows:
             if key not in r:
                 continue
             x = r[key]
@@ -72,8 +81,14 @@ def main():
     ap.add_argument('--work', required=True)
     ap.add_argument('--levels', default='16,8,4')
     ap.add_argument('--split', choices=['validation', 'test'], default='validation')
+    ap.add_argument('--also', action='append', default=[], metavar='PREFIX=LABEL',
+                    help='also the time-stepped row of <work>/<PREFIX><L>/ (the same weights run another way, '
+                         'e.g. eval_burst=SNN, time-stepped, burst neurons), labelled LABEL')
+    ap.add_argument('--prefix', default='eval',
+                    help="the runs' folders, <work>/<prefix><L>/ (pipeline.py: eval_burst, or eval with --neuron memory)")
     a = ap.parse_args()
-    print(table(os.path.expanduser(a.work), [int(v) for v in a.levels.split(',')], a.split), end='')
+    also = [tuple(x.split('=', 1)) for x in a.also]
+    print(table(os.path.expanduser(a.work), [int(v) for v in a.levels.split(',')], a.split, also, a.prefix), end='')
 
 
 if __name__ == '__main__':

@@ -134,30 +134,30 @@ assert not (tr & va or tr & te or va & te), (tr & va, tr & te, va & te)
 assert tr | va | te == set(data.catalogue()), set(data.catalogue()) ^ (tr | va | te)
 print(f'smoke: split.json: {len(tr)} train, {len(va)} validation, {len(te)} test sequences, disjoint, the test rule holds')
 PYEOF
-# the one entry point (models/pipeline.py): every stage from the cache to the calibrated models at T = 8
-# and T = 4 (QCFS 8 -> 4) and their validation rows, on a few frames and steps
+# the one entry point (models/pipeline.py): every stage from the cache to the burst-neuron models at
+# T = 8 and T = 4 (QCFS 8 -> 4) and their validation rows, on a few frames and steps
 "$PY" models/pipeline.py fewsteps --levels 8,4 --tables 8,4 --smoke --work "$work/pipeline" --exe target/release/spiketrack | tail -2
 "$PY" - "$work/pipeline" <<'PYEOF'
 import json, os, sys
 w = sys.argv[1]
 for t in (8, 4):
-    cfg = json.load(open(os.path.join(w, f'final{t}.json')))
+    cfg = json.load(open(os.path.join(w, f'burst{t}.json')))
     assert (cfg['snn']['timesteps'], cfg['snn']['qcfs_levels'], cfg['snn']['schedule'], cfg['snn']['neuron']) == \
-        (t, t, 'time_stepped', 'memory'), cfg['snn']
+        (t, t, 'time_stepped', 'burst'), cfg['snn']
     assert 'fusion' not in cfg['architecture'], cfg['architecture']
-    r = json.load(open(os.path.join(w, f'eval{t}', 'results.json')))
+    r = json.load(open(os.path.join(w, f'eval_burst{t}', 'results.json')))
     assert r['split'] == 'validation' and r['validation'] == ['OTB_Man'], r
     assert {'ours_ann', f'ours_snn_t{t}'} <= set(r['results']), set(r['results'])
 print('smoke: pipeline.py fewsteps wrote time-stepped T = 8 and T = 4 models and their validation rows')
 PYEOF
 # the lowering's one table (level_table.py) over both levels: each energy in the FP32 convention is the
 # engine's own report
-"$PY" models/train/level_table.py --work "$work/pipeline" --levels 8,4 > "$work/levels.md"
+"$PY" models/train/level_table.py --work "$work/pipeline" --levels 8,4 --prefix eval_burst > "$work/levels.md"
 "$PY" - "$work/pipeline" "$work/levels.md" <<'PYEOF'
 import json, os, sys
 w, md = sys.argv[1], open(sys.argv[2]).read().splitlines()
 for t in (8, 4):
-    r = json.load(open(os.path.join(w, f'eval{t}', 'results.json')))['results'][f'ours_snn_t{t}']
+    r = json.load(open(os.path.join(w, f'eval_burst{t}', 'results.json')))['results'][f'ours_snn_t{t}']
     row = next(l for l in md if l.startswith(f'| {t} | SNN, time-stepped |'))
     assert abs(float(row.split('|')[8]) - r['joules'] * 1e3) < 1e-3, (row, r['joules'])
     assert abs(float(row.split('|')[11]) - r['spikes'] / r['membrane_updates']) < 1e-3, (row, r)

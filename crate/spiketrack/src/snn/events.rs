@@ -48,6 +48,36 @@ pub(super) fn append_events(
     off.extend_from_slice(&bufs[1][..b.min(BLOCK)]);
 }
 
+/// [`append_events`] for a block with bursts: `base + j` appended `|ks[j]|` times, to `on` for
+/// `ks[j] > 0` and to `off` for `ks[j] < 0` (`flags[j]` its sign), in ascending order. Only the set
+/// bits of each 64 flags' masks are visited.
+#[inline(always)]
+pub(super) fn append_counts(
+    ks: &[i32],
+    flags: &[i8],
+    base: usize,
+    on: &mut Vec<u32>,
+    off: &mut Vec<u32>,
+) {
+    for (k, word) in flags.chunks(64).enumerate() {
+        let mut w = [0i8; 64];
+        w[..word.len()].copy_from_slice(word);
+        let (up, down) = sign_masks(&w);
+        for (mut bits, list) in [(up, &mut *on), (down, &mut *off)] {
+            while bits != 0 {
+                let j = 64 * k + bits.trailing_zeros() as usize;
+                let times = ks.get(j).map_or(0, |c| c.unsigned_abs() as usize);
+                if times == 1 {
+                    list.push((base + j) as u32);
+                } else {
+                    list.extend(std::iter::repeat_n((base + j) as u32, times));
+                }
+                bits &= bits - 1;
+            }
+        }
+    }
+}
+
 /// The masks of the flags `> 0` and `< 0` among 64 (bit `j` for flag `j`).
 #[inline(always)]
 fn sign_masks(w: &[i8; 64]) -> (u64, u64) {

@@ -5,7 +5,7 @@
 use crate::nn::activation::{at_least, at_most};
 use crate::nn::wide::host_wide;
 use crate::snn::charge::charge_fire;
-use crate::snn::events::{append_events, BLOCK};
+use crate::snn::events::{append_counts, append_events, BLOCK};
 
 /// One step of a population on the global clock: neuron `i` charges with `sign * current[i]` and
 /// fires through [`charge_fire`] at `thr[i]` (its channel's threshold from [`effective_threshold`],
@@ -310,27 +310,24 @@ pub fn step_burst(
     let hi = (step.t + 1) as f32;
     let lo = if step.signed { -hi } else { 0.0 };
     let last = step.t + 1 >= step.steps;
-    let mut ks = [0i32; BLOCK];
+    let (mut ks, mut flags) = ([0i32; BLOCK], [0i8; BLOCK]);
+    let mut bufs = [[0u32; BLOCK]; 2];
     let mut o = 0usize;
     while o < len {
         let m = BLOCK.min(len - o);
-        burst_block(
+        let bursts = burst_block(
             &mut v[o..o + m],
             &mut n[o..o + m],
             &current[o..o + m],
             &thr[o..o + m],
             (lo, hi, last),
-            &mut ks[..m],
+            (&mut ks[..m], &mut flags[..m]),
         );
-        for (j, &k) in ks[..m].iter().enumerate() {
-            if k != 0 {
-                let (list, times) = if k > 0 {
-                    (&mut *on, k as usize)
-                } else {
-                    (&mut *off, k.unsigned_abs() as usize)
-                };
-                list.extend(std::iter::repeat_n((o + j) as u32, times));
-            }
+        if !bursts {
+            // one event at most per neuron (most blocks): the branch-free lists of the flags
+            append_events(&flags[..m], o, &mut bufs, on, off);
+        } else {
+            append_counts(&ks[..m], &flags[..m], o, on, off);
         }
         o += m;
     }
@@ -344,13 +341,14 @@ host_wide!(
         current: &[f32],
         thr: &[f32],
         bounds: (f32, f32, bool),
-        ks: &mut [i32],
-    ) = burst_body
+        out: (&mut [i32], &mut [i8]),
+    ) -> bool = burst_body
 );
 
-/// [`step_burst`]'s charge and counts for one block (`ks`: each neuron's `k`), branch-free. The
-/// `f32` operations are the twin's (`models/reference/stepped.py` `memory_burst_steps`): `V + I`,
-/// `floor(V / thr)`, the clamps, `V - k thr`.
+/// [`step_burst`]'s charge and counts for one block (`ks`: each neuron's `k`; `flags`: its sign),
+/// branch-free; returns whether some `|k| > 1`. The `f32` operations are the twin's
+/// (`models/reference/stepped.py` `memory_burst_steps`): `V + I`, `floor(V / thr)`, the clamps,
+/// `V - k thr`.
 #[inline(always)]
 fn burst_body(
     v: &mut [f32],
@@ -358,34 +356,38 @@ fn burst_body(
     current: &[f32],
     thr: &[f32],
     (lo, hi, last): (f32, f32, bool),
-    ks: &mut [i32],
-) {
-    for (((((vi, ni), &ci), &ti), ki), _) in v
+    (ks, flags): (&mut [i32], &mut [i8]),
+) -> bool {
+    let mut bursts = false;
+    for (((((vi, ni), &ci), &ti), ki), fi) in v
         .iter_mut()
         .zip(n.iter_mut())
         .zip(current)
         .zip(thr)
         .zip(ks.iter_mut())
-        .zip(0..)
+        .zip(flags.iter_mut())
     {
         *vi += ci;
         let nf = *ni as f32;
-        // k = floor(V / thr) = m - n, within the bounds; a NaN membrane (or inf / inf) fires nothing
+        // k = floor(V / thr) = m - n, within the bounds; a NaN membrane (or inf / inf) fires
+        // nothing. Selects, not branches, so that the block's loop vectorises.
         let q = (*vi / ti).floor();
         let q = if q.is_nan() { 0.0 } else { q };
         let k = at_most(at_least(q, lo - nf), hi - nf);
-        let k = if !last && ((nf > 0.0 && k < 0.0) || (nf < 0.0 && k > 0.0)) {
-            0.0
-        } else {
-            k
-        };
-        let k = k as i32;
-        if k != 0 {
-            *vi -= k as f32 * ti;
-        }
+        let early = !last & (((nf > 0.0) & (k < 0.0)) | ((nf < 0.0) & (k > 0.0)));
+        let k = if early { 0.0 } else { k };
+        // (k = 0 leaves V alone: 0 x inf is NaN for a silent channel)
+        *vi -= if k != 0.0 { k * ti } else { 0.0 };
+        *fi = (k > 0.0) as i8 - (k < 0.0) as i8;
+        bursts |= k.abs() > 1.0;
+        // SAFETY: `k` is integral and finite: a floor (not NaN: replaced above) clamped between
+        // the finite bounds `lo - n` and `hi - n`, so `|k| <= 2 (t + 1) <= 2 MAX_TIMESTEPS` fits an
+        // i32. (The saturating `as` kept the loop from vectorising: 3x the time a neuron.)
+        let k = unsafe { k.to_int_unchecked::<i32>() };
         *ni += k;
         *ki = k;
     }
+    bursts
 }
 
 #[cfg(test)]
