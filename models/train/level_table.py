@@ -50,12 +50,12 @@ def table(work, levels, split='validation', also=(), prefix='eval'):
         ann, nano = r['ours_ann'], r.get('nanotrack_v2')
         rows = [('ours_ann', 'ANN (QCFS)'), (f'ours_snn_t{lv}', 'SNN, time-stepped'),
                 (f'ours_layerwise_t{lv}', 'SNN, layerwise')]
-        for prefix, label in also:
+        for other_prefix, label in also:
             # another run of the same weights (e.g. another neuron model): its time-stepped row
-            other = json.load(open(os.path.join(work, f'{prefix}{lv}', 'results.json')))
-            assert other['split'] == split, (prefix, other['split'])
-            r[f'{prefix}:{lv}'] = other['results'][f'ours_snn_t{lv}']
-            rows.append((f'{prefix}:{lv}', label))
+            other = json.load(open(os.path.join(work, f'{other_prefix}{lv}', 'results.json')))
+            assert other['split'] == split, (other_prefix, other['split'])
+            r[f'{other_prefix}:{lv}'] = other['results'][f'ours_snn_t{lv}']
+            rows.append((f'{other_prefix}:{lv}', label))
         for key, label in rows:
             if key not in r:
                 continue

@@ -99,8 +99,8 @@ console.log(`the worker's tracker: median ${ms[ms.length >> 1].toFixed(1)} ms pe
 console.log('first frames:', pass.slice(0, 3).map((e) => `tag ${e.tag} box ${e.box.map((v) => v.toFixed(0))} gt ${gt.gt[e.tag]}`).join('; '));
 check(pass.length >= 10, 'the page tracked at least 10 frames of the clip');
 check(good >= 0.7 * pass.length, 'IoU >= 0.5 with the ground truth on most (70 %) of the tracked frames');
-// the energy is 4.6 pJ per MAC + 0.9 pJ per AC and membrane update (the shipped time-stepped SNN with
-// memory neurons spends more than its ANN: models/MODEL_CARD.md), and the ANN's beside it
+// the energy is 4.6 pJ per MAC + 0.9 pJ per AC and membrane update (models/MODEL_CARD.md), and the
+// ANN's beside it
 const joules = (e) => (4.6 * e.macs + 0.9 * (e.acs + e.membrane_updates)) * 1e-12;
 check(pass.every((e) => e.ann_energy_j > 0 && e.acs > 0 && e.membrane_updates > 0
                  && Math.abs(e.energy_j - joules(e)) <= 1e-9 * e.energy_j),
@@ -122,8 +122,14 @@ const isZero = (m) => m.linear.x === 0 && m.angular.z === 0;
 const e0 = Date.now();
 await page.click('#estop');
 await sleep(600);
+// e0 is taken before the click is dispatched, so one tick of the follow timer may land between e0 and
+// the click's handler; from the e-stop's own zero on, nothing but zeros
 const after = pubs(e0);
-check(after.length > 0 && after.every((g) => isZero(g.m.msg)), `the e-stop sends a zero Twist and nothing else after it (${after.length} after it, non-zero: ${JSON.stringify(after.filter((g) => !isZero(g.m.msg)).slice(0, 2).map((g) => g.m.msg))})`);
+const stopAt = after.findIndex((g) => isZero(g.m.msg));
+const early = after.slice(0, Math.max(stopAt, 0));
+check(stopAt >= 0 && after.slice(stopAt).every((g) => isZero(g.m.msg))
+      && early.length <= 1 && early.every((g) => g.t - e0 < 250),
+      `the e-stop sends a zero Twist and nothing else after it (${after.length} after the click began, ${early.length} tick(s) before its zero, non-zero after it: ${JSON.stringify(after.slice(Math.max(stopAt, 0)).filter((g) => !isZero(g.m.msg)).slice(0, 2).map((g) => g.m.msg))})`);
 check(got.some((g) => g.t >= e0 && g.m.op === 'call_service' && g.m.service === '/gateway/estop'), 'the e-stop calls the gateway e-stop service');
 await page.click('#follow');
 await sleep(500);

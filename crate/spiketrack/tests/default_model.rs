@@ -1,9 +1,9 @@
-//! The shipped default model (`models/default.{json,safetensors}`: models/train/train.py's distilled
-//! spiking backbone under NanoTrack v2's head, composed by models/train/compose_ban.py; its fusion
-//! module taken out, `models/fused/` keeps it): it loads, fits the architecture budget, its Rust
-//! outputs follow the PyTorch twin on real frames (fixtures by models/train/make_default_fixture.py),
-//! its layerwise SNN at the shipped T tracks like its ANN, its time-stepped SNN (the default mode)
-//! holds OTB_Man above a floor, and the variant with the fusion tracks exactly as it does.
+//! The shipped default model (`models/default.{json,safetensors}`: the T = 8 file of
+//! `models/pipeline.py default`, a distilled spiking backbone under NanoTrack v2's head, burst
+//! neurons): it loads, fits the architecture budget, its Rust outputs follow the PyTorch twin on real
+//! frames (fixtures by models/train/make_default_fixture.py), its layerwise SNN at the shipped T
+//! tracks like its ANN, its time-stepped SNN (the default mode) ends its passes at the ANN's outputs
+//! and holds OTB_Man above a floor, and the previous default with its fusion tracks as without it.
 
 mod common;
 
@@ -58,6 +58,8 @@ fn shipped_model_is_the_compact_spiking_architecture() {
     assert!(c.architecture.fusion.is_none());
     let levels = c.snn.qcfs_levels.expect("trained with QCFS");
     assert_eq!(c.snn.timesteps, levels, "shipped T = L");
+    // the shipped T (models/MODEL_CARD.md: T = 8 is as accurate as 16 at 0.61x the energy)
+    assert_eq!(c.snn.timesteps, 8);
     assert_eq!(c.tracker.score_size(), 16);
     // every firing site ships its thresholds, and nothing else is left over
     let mut w = Weights::from_safetensors(WEIGHTS).unwrap();
