@@ -318,7 +318,7 @@ fn print_wake(out: &mut impl Write, w: &Wake, array: &MicArray, json: bool) -> R
 fn print_piece(out: &mut impl Write, p: &Piece, array: &MicArray) -> Result<()> {
     writeln!(
         out,
-        "{{\"event\":\"piece\",\"azimuth_deg\":{:.1},\"bearing_deg\":{:.1},\"confidence\":{:.3},\"start_s\":{:.3},\"end_s\":{:.3},\"decided_s\":{:.3},\"frames\":{},\"speech\":{},\"noise_share\":{:.3},\"refractory\":{},\"noise_azimuth_deg\":{},\"noise_contrast\":{:.3}}}",
+        "{{\"event\":\"piece\",\"azimuth_deg\":{:.1},\"bearing_deg\":{:.1},\"confidence\":{:.3},\"start_s\":{:.3},\"end_s\":{:.3},\"decided_s\":{:.3},\"frames\":{},\"speech\":{},\"noise_share\":{:.3},\"line_share\":{:.3},\"refractory\":{},\"noise_azimuth_deg\":{},\"noise_contrast\":{:.3}}}",
         p.azimuth_deg,
         array.bearing_deg(p.azimuth_deg),
         p.confidence,
@@ -328,6 +328,7 @@ fn print_piece(out: &mut impl Write, p: &Piece, array: &MicArray) -> Result<()> 
         p.frames,
         p.speech,
         p.noise_share,
+        p.line_share,
         p.refractory,
         p.noise_azimuth_deg
             .map_or("null".into(), |a| format!("{a:.1}")),

@@ -82,9 +82,18 @@ pub struct ListenConfig {
     pub noise_field: bool,
     /// Time constant of the noise field, seconds (2).
     pub noise_field_s: f64,
+    /// Run the detector on the band's power with the learnt noise's principal direction nulled
+    /// ([`noise::NoiseField::nulled`]; needs `noise_field`; default on): a directional noise then
+    /// does not raise the floor that speech from elsewhere must pass.
+    pub noise_null: bool,
     /// Largest pooled noise share that still wakes (0.6); above it the utterance is taken for the
     /// directional noise itself.
     pub noise_reject: f32,
+    /// Music is not speech: `(bandwidth in Hz of the strongest bins, largest pooled share of the
+    /// power above the noise in them that wakes)`, (250, 0.88): a note and its harmonics put
+    /// nearly all of it into a few lines, speech spreads it ([`wake::line_share`]; on the tuning
+    /// sets, seeds 2, 3 and 12, ...).
+    pub tonal: (f64, f32),
     /// The learnt noise's direction: `(least contrast of its steered response (peak - mean),
     /// half-width in degrees)`, (0.08, 20: on the tuning sets directional noise gave 0.1-0.3, its direction within 7 degrees, and white noise up to 0.075); an utterance from within it is the noise source and does not wake
     /// ([`utterance`]).
@@ -109,7 +118,9 @@ impl Default for ListenConfig {
             refractory_s: 1.0,
             noise_field: true,
             noise_field_s: 2.0,
+            noise_null: true,
             noise_reject: 0.6,
+            tonal: (250.0, 0.86),
             noise_direction: (0.08, 20.0),
             srp: SrpConfig::default(),
             vad: VadConfig::default(),
@@ -137,6 +148,9 @@ impl ListenConfig {
             && self.noise_field_s.is_finite()
             && self.noise_field_s > 0.0
             && (0.0..=1.0).contains(&self.noise_reject)
+            && self.tonal.0.is_finite()
+            && self.tonal.0 > 0.0
+            && (0.0..=1.0).contains(&self.tonal.1)
             && (0.0..=1.0).contains(&self.noise_direction.0)
             && (0.0..=180.0).contains(&self.noise_direction.1);
         if !ok {
@@ -208,6 +222,12 @@ pub struct Listener {
     fft_scratch: Vec<Complex32>,
     spectra: Vec<Vec<Complex32>>,
     power: Vec<f32>,
+    nulled: Vec<f32>,
+    /// Bins in the line share's top ([`ListenConfig::tonal`]).
+    line_bins: usize,
+    line_scratch: Vec<f32>,
+    /// Whether the detector's floor was moved onto the nulled level.
+    rebased: bool,
     noise: Option<Vec<f32>>,
     weights: Vec<f32>,
     srp: Srp,
@@ -300,6 +320,7 @@ impl Listener {
                 max_frames: frames_of(cfg.vad.max_duration_s),
                 min_voiced: (cfg.min_voiced_s / hop_s - 1e-9).ceil().max(0.0) as u32,
                 noise_reject: cfg.noise_reject,
+                tonal_reject: cfg.tonal.1,
                 noise_min: cfg.noise_direction.0,
                 noise_width: cfg.noise_direction.1,
             },
@@ -315,6 +336,10 @@ impl Listener {
             spectra: vec![fft.make_output_vec(); spec.channels],
             pending: vec![Vec::with_capacity(4 * frame); spec.channels],
             power: vec![0.0; bins.len()],
+            nulled: Vec::with_capacity(bins.len()),
+            line_bins: ((cfg.tonal.0 * n_fft as f64 / rate).round() as usize).max(1),
+            line_scratch: Vec::with_capacity(bins.len()),
+            rebased: false,
             weights: Vec::with_capacity(bins.len()),
             noise: None,
             map: vec![0.0; grid_len],
@@ -432,7 +457,26 @@ impl Listener {
         let inv_c = 1.0 / self.spec.channels as f32;
         self.power.iter_mut().for_each(|p| *p *= inv_c);
         let band: f64 = self.power.iter().map(|&p| p as f64).sum();
-        let level = 10.0 * (band * self.level_scale + 1e-12).log10();
+        let raw_level = 10.0 * (band * self.level_scale + 1e-12).log10();
+        // the detector's level: with the learnt directional noise nulled, once the field is learnt
+        // (the floor is moved by the change the first time, so it need not fall to it at 3 dB/s)
+        let level = match self
+            .field
+            .as_ref()
+            .filter(|f| f.ready() && self.cfg.noise_null)
+        {
+            Some(field) => {
+                field.nulled(&self.spectra, bins.clone(), &mut self.nulled);
+                let s: f64 = self.nulled.iter().map(|&p| p as f64).sum();
+                let l = 10.0 * (s * self.level_scale + 1e-12).log10();
+                if !self.rebased {
+                    self.vad.shift_floor(l - raw_level);
+                    self.rebased = true;
+                }
+                l
+            }
+            None => raw_level,
+        };
         let hop_s = self.hop as f64 / self.spec.rate as f64;
         // the per-bin noise (learnt from frames the detector does not hear as voiced, below)
         let noise = self.noise.get_or_insert_with(|| self.power.clone());
@@ -515,8 +559,11 @@ impl Listener {
             _ => {}
         }
         if in_event && step.voiced {
-            let w = wake::frame_weight(level - step.floor_db, self.cfg.vad.offset_db);
+            let w = wake::frame_weight(level - step.floor_db, step.offset_db);
             self.pool.add_masked(&self.map, w, share);
+            let lines =
+                wake::line_share(&self.power, noise, self.line_bins, &mut self.line_scratch);
+            self.pool.add_lines(lines, w);
         }
         heard.push(Heard::Frame(FrameReport {
             t_s: self.t_end(f),
@@ -545,6 +592,7 @@ impl Listener {
                         frames: self.pool.frames(),
                         speech,
                         noise_share: self.pool.noise_share(),
+                        line_share: self.pool.line_share(),
                         refractory: !kept,
                         noise_azimuth_deg: noise.map(|n| n.0),
                         noise_contrast: noise.map_or(0.0, |n| n.1),

@@ -166,6 +166,67 @@ impl NoiseField {
         true
     }
 
+    /// Whether [`MIN_FRAMES`] frames are learnt (the mask, the null and the direction are used).
+    pub fn ready(&self) -> bool {
+        self.learnt >= MIN_FRAMES
+    }
+
+    /// The band's per-bin power with the learnt noise's principal direction nulled in proportion
+    /// to its directivity (into `out`, one value per bin of `band`, the mean over microphones):
+    /// `y_k = (I - D_k u_k u_k^H) x_k`, `|y_k|^2 = |x_k|^2 - D_k (2 - D_k) |u_k^H x_k|^2`, so a
+    /// point source's bins lose its power while sound from elsewhere keeps what the array tells
+    /// apart from it (diffuse noise, `D_k = 0`, is left alone). The detector's level is taken on
+    /// it, so a directional noise does not raise the floor that speech from elsewhere must pass.
+    /// Before the field is [`NoiseField::ready`] (or with a wrong microphone count) it is the plain
+    /// power.
+    ///
+    /// ```
+    /// use realfft::num_complex::Complex32 as C;
+    /// use spiketrack::audio::noise::NoiseField;
+    /// let mut f = NoiseField::new(2, 1);
+    /// let wave = vec![vec![C::new(1.0, 0.0)], vec![C::new(0.0, 1.0)]]; // one bin, a plane wave
+    /// for _ in 0..64 { f.learn(&wave, 0..1, 0.1); }
+    /// let mut out = Vec::new();
+    /// f.nulled(&wave, 0..1, &mut out);
+    /// assert!(out[0] < 1e-6); // the learnt source is gone
+    /// let other = vec![vec![C::new(1.0, 0.0)], vec![C::new(0.0, -1.0)]];
+    /// f.nulled(&other, 0..1, &mut out);
+    /// assert!((out[0] - 1.0).abs() < 1e-5); // orthogonal to it: kept whole
+    /// ```
+    pub fn nulled(
+        &self,
+        spectra: &[Vec<Complex32>],
+        band: std::ops::Range<usize>,
+        out: &mut Vec<f32>,
+    ) {
+        let m = self.m;
+        out.clear();
+        let ready = self.ready() && spectra.len() == m;
+        let inv = 1.0 / spectra.len().max(1) as f32;
+        for (k, b) in band.enumerate() {
+            let energy: f32 = spectra
+                .iter()
+                .map(|c| c.get(b).copied().unwrap_or_default().norm_sqr())
+                .sum();
+            let dk = if ready {
+                self.dir.get(k).copied().unwrap_or(0.0)
+            } else {
+                0.0
+            };
+            let mut p = energy;
+            if dk > 0.0 {
+                let u = &self.u[k * m..(k + 1) * m];
+                let proj: Complex32 = spectra
+                    .iter()
+                    .zip(u)
+                    .map(|(c, uc)| uc.conj() * c.get(b).copied().unwrap_or_default())
+                    .sum();
+                p = (energy - dk * (2.0 - dk) * proj.norm_sqr()).max(0.0);
+            }
+            out.push(p * inv);
+        }
+    }
+
     /// Multiplies `weights` (the band's, empty = all 1) by the mask `m_k` of the module doc for
     /// this frame's spectra and returns the masked share of the weight, `[0, 1]` (0 until the field
     /// is learnt).

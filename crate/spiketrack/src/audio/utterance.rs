@@ -12,7 +12,9 @@
 //!   `max_frames` (the detector's longest event);
 //! * its direction pools every piece's responses, `S = sum_p sum_f w_f S_f / sum_p sum_f w_f`;
 //! * it wakes when one of its pieces was speech by itself (the detector's minimum duration), it
-//!   pooled `min_voiced` frames, its pooled noise share is at most `noise_reject`, it does not come
+//!   pooled `min_voiced` frames, its pooled noise share is at most `noise_reject`, its pooled line
+//!   share (the share of its power above the noise in its strongest bins: music's notes) at most
+//!   `tonal_reject`, it does not come
 //!   from the learnt noise's direction (with a noise field whose steered response `N` peaks at
 //!   `theta_n` with `N(theta_n) - mean N >= noise_min`, an utterance whose pooled peak is within `noise_width` degrees of
 //!   `theta_n` is the noise source itself: a television's speech or music; a talker that close to
@@ -46,6 +48,8 @@ pub struct Piece {
     pub speech: bool,
     /// Its pooled noise share.
     pub noise_share: f32,
+    /// Its pooled line share ([`super::wake::line_share`]).
+    pub line_share: f32,
     /// It started within the refractory time after a wake and was dropped.
     pub refractory: bool,
     /// The learnt noise's direction when it started ([`Grouper::noise`]), degrees.
@@ -67,6 +71,8 @@ pub struct GroupConfig {
     pub min_voiced: u32,
     /// Largest pooled noise share that wakes.
     pub noise_reject: f32,
+    /// Largest pooled line share that wakes (above it: music, not speech).
+    pub tonal_reject: f32,
     /// Least contrast (peak minus mean) of the noise field's steered response for its direction
     /// to count.
     pub noise_min: f32,
@@ -236,6 +242,7 @@ impl Grouper {
         let wakes = o.speech
             && o.pool.frames() >= c.min_voiced
             && o.pool.noise_share() <= c.noise_reject
+            && o.pool.line_share() <= c.tonal_reject
             && o.pool.best().is_some()
             && !self.at_noise(o.noise, &o.pool);
         if wakes {
@@ -319,6 +326,7 @@ mod tests {
             max_frames: 500,
             min_voiced: 12,
             noise_reject: 0.6,
+            tonal_reject: 0.9,
             noise_min: 0.2,
             noise_width: 30.0,
         }

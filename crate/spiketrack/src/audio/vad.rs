@@ -62,6 +62,14 @@ pub struct VadConfig {
     pub floor_down_db_s: f64,
     /// Seconds at the start during which only the floor is learnt.
     pub warmup_s: f64,
+    /// Adaptive thresholds: the onset is `clamp(spread_gain x S, onset_min_db, onset_db)` with `S`
+    /// the noise level's spread below the floor (module doc), the offset scaled with it (0 = the
+    /// fixed `onset_db` and `offset_db`).
+    pub spread_gain: f64,
+    /// Lowest onset, dB (with `spread_gain`).
+    pub onset_min_db: f64,
+    /// Time constants of the spread `S` when it rises and when it falls, seconds.
+    pub spread_s: (f64, f64),
 }
 
 impl Default for VadConfig {
@@ -77,6 +85,9 @@ impl Default for VadConfig {
             floor_up_db_s: 3.0,
             floor_down_db_s: 3.0,
             warmup_s: 0.25,
+            spread_gain: 10.0,
+            onset_min_db: 4.5,
+            spread_s: (0.5, 4.0),
         }
     }
 }
@@ -94,6 +105,14 @@ impl VadConfig {
             && t(self.min_duration_s)
             && t(self.merge_gap_s)
             && t(self.warmup_s)
+            && t(self.spread_gain)
+            && self.onset_min_db.is_finite()
+            && 0.0 < self.onset_min_db
+            && self.onset_min_db <= self.onset_db
+            && self.spread_s.0.is_finite()
+            && self.spread_s.0 > 0.0
+            && self.spread_s.1.is_finite()
+            && self.spread_s.1 > 0.0
             && self.max_duration_s.is_finite()
             && self.max_duration_s > self.min_duration_s
             && self.floor_up_db_s.is_finite()
@@ -176,6 +195,8 @@ pub struct VadStep {
     pub floor_db: f64,
     /// The state after this frame.
     pub state: VadState,
+    /// The offset (dB above the floor that keeps a frame voiced) in force for this frame.
+    pub offset_db: f64,
     /// The transition, if any.
     pub edge: VadEdge,
 }
@@ -190,6 +211,8 @@ pub struct Vad {
     frame: u64,
     state: VadState,
     warm: Vec<f64>,
+    /// The spread `S` of the level below the floor, dB.
+    spread: Option<f64>,
 }
 
 impl Vad {
@@ -209,6 +232,7 @@ impl Vad {
             frame: 0,
             state: VadState::Warmup,
             warm: Vec::new(),
+            spread: None,
         })
     }
 
@@ -224,6 +248,38 @@ impl Vad {
     /// Seconds from the start of frame `start` to the end of frame `end`.
     pub fn span_s(&self, start: u64, end: u64) -> f64 {
         (end.saturating_sub(start)) as f64 * self.hop_s + self.frame_s
+    }
+
+    /// The onset and offset in force, dB above the floor: fixed, or from the spread (module doc).
+    pub fn thresholds(&self) -> (f64, f64) {
+        let c = &self.cfg;
+        match self.spread {
+            Some(s) if c.spread_gain > 0.0 => {
+                let on = (c.spread_gain * s).clamp(c.onset_min_db, c.onset_db);
+                (on, c.offset_db * on / c.onset_db)
+            }
+            _ => (c.onset_db, c.offset_db),
+        }
+    }
+
+    /// Moves the floor (and the warm-up's levels) by `db`: the listener's level changed its
+    /// definition (the noise null came on), not the room. A non-finite `db` is ignored.
+    ///
+    /// ```
+    /// use spiketrack::audio::vad::{Vad, VadConfig};
+    /// let mut v = Vad::new(VadConfig::default(), 0.016, 0.032).unwrap();
+    /// for _ in 0..30 { v.step(-40.0); }
+    /// v.shift_floor(-8.0);
+    /// assert!((v.step(-48.0).floor_db + 48.0).abs() < 1e-9);
+    /// ```
+    pub fn shift_floor(&mut self, db: f64) {
+        if !db.is_finite() {
+            return;
+        }
+        if let Some(f) = self.floor.as_mut() {
+            *f += db;
+        }
+        self.warm.iter_mut().for_each(|l| *l += db);
     }
 
     /// Takes the next frame's band level in dB. A non-finite level counts as silence (-200 dB).
@@ -255,8 +311,16 @@ impl Vad {
         let c = self.cfg.clone();
         let floor = *self.floor.get_or_insert(l);
         let mut edge = VadEdge::None;
-        let loud = l >= floor + c.onset_db;
-        let voiced = l >= floor + c.offset_db;
+        let (onset_db, offset_db) = self.thresholds();
+        let loud = l >= floor + onset_db;
+        let voiced = l >= floor + offset_db;
+        if self.state != VadState::Warmup && l < floor {
+            // the spread below the floor: speech only adds power, so it is the noise's own
+            let (up, down) = c.spread_s;
+            let s = self.spread.get_or_insert(floor - l);
+            let tau = if floor - l > *s { up } else { down };
+            *s += (1.0 - (-self.hop_s / tau).exp()) * (floor - l - *s);
+        }
         let learn = |vad: &mut Vad| {
             let up = vad.cfg.floor_up_db_s * vad.hop_s;
             let down = vad.cfg.floor_down_db_s * vad.hop_s;
@@ -267,7 +331,12 @@ impl Vad {
                 self.warm.push(l);
                 let mut w = self.warm.clone();
                 w.sort_by(f64::total_cmp);
-                self.floor = Some(w[w.len() / 2]);
+                let med = w[w.len() / 2];
+                self.floor = Some(med);
+                let below: Vec<f64> = w.iter().filter(|v| **v < med).map(|v| med - v).collect();
+                if !below.is_empty() {
+                    self.spread = Some(below.iter().sum::<f64>() / below.len() as f64);
+                }
                 if (f + 1) as f64 * self.hop_s >= c.warmup_s {
                     self.state = VadState::Idle;
                 }
@@ -348,6 +417,7 @@ impl Vad {
             }
         }
         VadStep {
+            offset_db,
             voiced: voiced && self.state != VadState::Warmup && f as f64 * self.hop_s >= c.warmup_s,
             floor_db: self.floor.unwrap_or(l),
             state: self.state,

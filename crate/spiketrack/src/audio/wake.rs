@@ -38,6 +38,7 @@ pub struct Pool {
     weight: f32,
     frames: u32,
     noise: f32,
+    lines: f32,
 }
 
 impl Pool {
@@ -47,6 +48,7 @@ impl Pool {
         self.weight = 0.0;
         self.frames = 0;
         self.noise = 0.0;
+        self.lines = 0.0;
     }
 
     /// Adds a frame's map with weight `w` (ignored unless finite and positive).
@@ -85,6 +87,23 @@ impl Pool {
         }
     }
 
+    /// Adds a frame's line share (the share of its power above the noise in its strongest bins,
+    /// [`line_share`]) with the weight `w` its map was pooled with.
+    pub fn add_lines(&mut self, share: f32, w: f32) {
+        if w.is_finite() && w > 0.0 && share.is_finite() {
+            self.lines += w * share.clamp(0.0, 1.0);
+        }
+    }
+
+    /// The pooled line share, `[0, 1]` (0 with nothing added).
+    pub fn line_share(&self) -> f32 {
+        if self.weight > 0.0 {
+            (self.lines / self.weight).clamp(0.0, 1.0)
+        } else {
+            0.0
+        }
+    }
+
     /// Adds another pool: `S = (sum_a + sum_b) / (W_a + W_b)`.
     pub fn absorb(&mut self, other: &Pool) {
         if other.weight <= 0.0 {
@@ -102,6 +121,7 @@ impl Pool {
         self.weight += other.weight;
         self.frames += other.frames;
         self.noise += other.noise;
+        self.lines += other.lines;
     }
 
     /// The pooled map's value at grid index `i`.
@@ -147,6 +167,40 @@ impl Pool {
         let mean: Vec<f32> = self.sum.iter().map(|s| s / self.weight).collect();
         grid.peak(&mean).map(|(a, v)| (a, v.clamp(0.0, 1.0)))
     }
+}
+
+/// The share of a frame's power above the noise that lies in its `top` strongest bins:
+/// `sum_{k in top} Q_k / sum_k Q_k`, `Q_k = max(0, P_k - N_k)` (`power` `P`, `noise` `N`, per bin;
+/// `scratch` a reused buffer). Music's notes (a fundamental and a few harmonics) put nearly all of
+/// it into a few lines; speech spreads it over many harmonics, formants and consonants (on the
+/// tuning set, seed 2, 32 ms frames 6 dB or more above the noise, 16 of 206 bins: speech 0.6-0.9,
+/// median 0.76; notes 0.84-0.98, median 0.94). 0 when nothing is above the noise.
+///
+/// ```
+/// use spiketrack::audio::wake::line_share;
+/// let mut s = Vec::new();
+/// let tone = [0.0, 9.0, 1.0, 0.0, 0.0, 0.0];
+/// assert!((line_share(&tone, &[0.0; 6], 1, &mut s) - 0.9).abs() < 1e-6);
+/// assert_eq!(line_share(&[1.0; 6], &[1.0; 6], 1, &mut s), 0.0);
+/// ```
+pub fn line_share(power: &[f32], noise: &[f32], top: usize, scratch: &mut Vec<f32>) -> f32 {
+    scratch.clear();
+    scratch.extend(
+        power
+            .iter()
+            .zip(noise)
+            .map(|(p, n)| (p - n).max(0.0))
+            .filter(|q| q.is_finite()),
+    );
+    let total: f32 = scratch.iter().sum();
+    if !(total > 0.0 && total.is_finite()) || top == 0 {
+        return 0.0;
+    }
+    let k = top.min(scratch.len());
+    if k < scratch.len() {
+        scratch.select_nth_unstable_by(k - 1, |a, b| b.total_cmp(a));
+    }
+    (scratch[..k].iter().sum::<f32>() / total).clamp(0.0, 1.0)
 }
 
 /// The weight of a frame `above_db` over the floor with the detector's `offset_db` (module doc).
