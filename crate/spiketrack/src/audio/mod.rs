@@ -86,6 +86,14 @@ pub struct ListenConfig {
     /// ([`noise::NoiseField::nulled`]; needs `noise_field`; default on): a directional noise then
     /// does not raise the floor that speech from elsewhere must pass.
     pub noise_null: bool,
+    /// Lowest frequency nulled, Hz (1000): below it the 4-mic square's steering vectors are
+    /// nearly equal, so a null toward the noise takes the speech from elsewhere with it (on the
+    /// tuning sets, RT60 0.5 s, nulling the whole band lowered the speech above the floor).
+    pub noise_null_hz: f64,
+    /// Pieces each too short to be speech wake together when their spans (first to last voiced
+    /// frame) add up to this, seconds (0.4, the detector's minimum duration; 0 = never): at 5 dB
+    /// below a directional noise "robot, come here" is heard as two or three short pieces.
+    pub min_span_s: f64,
     /// Largest pooled noise share that still wakes (0.6); above it the utterance is taken for the
     /// directional noise itself.
     pub noise_reject: f32,
@@ -119,6 +127,8 @@ impl Default for ListenConfig {
             noise_field: true,
             noise_field_s: 2.0,
             noise_null: true,
+            noise_null_hz: 1000.0,
+            min_span_s: 0.4,
             noise_reject: 0.6,
             tonal: (250.0, 0.86),
             noise_direction: (0.08, 20.0),
@@ -148,6 +158,9 @@ impl ListenConfig {
             && self.noise_field_s.is_finite()
             && self.noise_field_s > 0.0
             && (0.0..=1.0).contains(&self.noise_reject)
+            && self.noise_null_hz.is_finite()
+            && self.noise_null_hz >= 0.0
+            && (0.0..=10.0).contains(&self.min_span_s)
             && self.tonal.0.is_finite()
             && self.tonal.0 > 0.0
             && (0.0..=1.0).contains(&self.tonal.1)
@@ -225,6 +238,8 @@ pub struct Listener {
     nulled: Vec<f32>,
     /// Bins in the line share's top ([`ListenConfig::tonal`]).
     line_bins: usize,
+    /// Bins of the band below [`ListenConfig::noise_null_hz`] (not nulled).
+    null_from: usize,
     line_scratch: Vec<f32>,
     /// Whether the detector's floor was moved onto the nulled level.
     rebased: bool,
@@ -320,6 +335,7 @@ impl Listener {
                 max_frames: frames_of(cfg.vad.max_duration_s),
                 min_voiced: (cfg.min_voiced_s / hop_s - 1e-9).ceil().max(0.0) as u32,
                 noise_reject: cfg.noise_reject,
+                min_span: frames_of(cfg.min_span_s),
                 tonal_reject: cfg.tonal.1,
                 noise_min: cfg.noise_direction.0,
                 noise_width: cfg.noise_direction.1,
@@ -339,6 +355,8 @@ impl Listener {
             nulled: Vec::with_capacity(bins.len()),
             line_bins: ((cfg.tonal.0 * n_fft as f64 / rate).round() as usize).max(1),
             line_scratch: Vec::with_capacity(bins.len()),
+            null_from: ((cfg.noise_null_hz * n_fft as f64 / rate).ceil() as usize)
+                .saturating_sub(bins.start),
             rebased: false,
             weights: Vec::with_capacity(bins.len()),
             noise: None,
@@ -467,6 +485,9 @@ impl Listener {
         {
             Some(field) => {
                 field.nulled(&self.spectra, bins.clone(), &mut self.nulled);
+                for (n, p) in self.nulled.iter_mut().zip(&self.power).take(self.null_from) {
+                    *n = *p;
+                }
                 let s: f64 = self.nulled.iter().map(|&p| p as f64).sum();
                 let l = 10.0 * (s * self.level_scale + 1e-12).log10();
                 if !self.rebased {

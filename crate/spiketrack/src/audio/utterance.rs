@@ -11,7 +11,8 @@
 //!   gap is still going (then when that piece ends and no other follows), or when it would pass
 //!   `max_frames` (the detector's longest event);
 //! * its direction pools every piece's responses, `S = sum_p sum_f w_f S_f / sum_p sum_f w_f`;
-//! * it wakes when one of its pieces was speech by itself (the detector's minimum duration), it
+//! * it wakes when one of its pieces was speech by itself (the detector's minimum duration) or
+//!   it joined several pieces whose spans add up to `min_span` (first to last voiced frame), it
 //!   pooled `min_voiced` frames, its pooled noise share is at most `noise_reject`, its pooled line
 //!   share (the share of its power above the noise in its strongest bins: music's notes) at most
 //!   `tonal_reject`, it does not come
@@ -71,6 +72,9 @@ pub struct GroupConfig {
     pub min_voiced: u32,
     /// Largest pooled noise share that wakes.
     pub noise_reject: f32,
+    /// Pieces none of which is speech by itself wake when their spans add up to this many frames
+    /// (0 = never).
+    pub min_span: u64,
     /// Largest pooled line share that wakes (above it: music, not speech).
     pub tonal_reject: f32,
     /// Least contrast (peak minus mean) of the noise field's steered response for its direction
@@ -107,6 +111,8 @@ struct Open {
     pool: Pool,
     pieces: u32,
     speech: bool,
+    /// Frames of its pieces' spans (first to last voiced frame), summed.
+    span: u64,
 }
 
 /// The open utterance and the refractory time.
@@ -201,6 +207,7 @@ impl Grouper {
                 o.pool.absorb(pool);
                 o.pieces += 1;
                 o.speech |= speech;
+                o.span += end.saturating_sub(start) + 1;
             }
         } else {
             closed = self.close(now);
@@ -216,6 +223,7 @@ impl Grouper {
                 pool: p,
                 pieces: 1,
                 speech,
+                span: end.saturating_sub(start) + 1,
             });
         }
         (closed, true)
@@ -239,7 +247,8 @@ impl Grouper {
     pub fn close(&mut self, now: u64) -> Option<Closed> {
         let o = self.open.take()?;
         let c = &self.cfg;
-        let wakes = o.speech
+        let speech = o.speech || (c.min_span > 0 && o.pieces > 1 && o.span >= c.min_span);
+        let wakes = speech
             && o.pool.frames() >= c.min_voiced
             && o.pool.noise_share() <= c.noise_reject
             && o.pool.line_share() <= c.tonal_reject
@@ -253,7 +262,7 @@ impl Grouper {
             end: o.end,
             pool: o.pool,
             pieces: o.pieces,
-            speech: o.speech,
+            speech,
             wakes,
         })
     }
@@ -326,6 +335,7 @@ mod tests {
             max_frames: 500,
             min_voiced: 12,
             noise_reject: 0.6,
+            min_span: 0,
             tonal_reject: 0.9,
             noise_min: 0.2,
             noise_width: 30.0,
