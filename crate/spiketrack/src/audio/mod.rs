@@ -90,6 +90,12 @@ pub struct ListenConfig {
     /// nearly equal, so a null toward the noise takes the speech from elsewhere with it (on the
     /// tuning sets, RT60 0.5 s, nulling the whole band lowered the speech above the floor).
     pub noise_null_hz: f64,
+    /// Subtract the learnt noise's cross-power from each pair's cross-spectrum before the phase
+    /// transform (needs `noise_field`; default on): `G_ij,k = w_k (X_i X_j^* - R_ij,k) / |X_i
+    /// X_j^*|`, whose mean over an utterance's frames is the talker's cross-spectrum alone (PHAT
+    /// weighted by the frame's own magnitude), so a directional noise no longer pulls the pooled
+    /// peak toward itself.
+    pub noise_subtract: bool,
     /// Pieces each too short to be speech wake together when their spans (first to last voiced
     /// frame) add up to this, seconds (0.4, the detector's minimum duration; 0 = never): at 5 dB
     /// below a directional noise "robot, come here" is heard as two or three short pieces.
@@ -128,6 +134,7 @@ impl Default for ListenConfig {
             noise_field_s: 2.0,
             noise_null: true,
             noise_null_hz: 1000.0,
+            noise_subtract: true,
             min_span_s: 0.4,
             noise_reject: 0.6,
             tonal: (250.0, 0.86),
@@ -525,7 +532,40 @@ impl Listener {
             // everything looked like the noise: no direction from this frame
             self.map.iter_mut().for_each(|v| *v = 0.0);
         } else {
-            self.srp.map(&self.spectra, &self.weights, &mut self.map);
+            match self.field.as_ref().filter(|f| f.ready() && self.cfg.noise_subtract) {
+                Some(field) => {
+                    let (spectra, weights) = (&self.spectra, &self.weights);
+                    let total = if weights.is_empty() {
+                        bins.len() as f32
+                    } else {
+                        weights.iter().sum()
+                    };
+                    self.srp.map_with(
+                        |i, j, g| match (spectra.get(i), spectra.get(j)) {
+                            (Some(xi), Some(xj)) => {
+                                g.clear();
+                                for (n, k) in bins.clone().enumerate() {
+                                    let a = xi.get(k).copied().unwrap_or_default();
+                                    let b = xj.get(k).copied().unwrap_or_default();
+                                    let c = a * b.conj();
+                                    let m = c.norm();
+                                    let w = weights.get(n).copied().unwrap_or(1.0);
+                                    g.push(if m > 1e-20 {
+                                        (c - field.cross(n, i, j)) * (w / m)
+                                    } else {
+                                        Complex32::new(0.0, 0.0)
+                                    });
+                                }
+                                true
+                            }
+                            _ => false,
+                        },
+                        total,
+                        &mut self.map,
+                    );
+                }
+                None => self.srp.map(&self.spectra, &self.weights, &mut self.map),
+            }
         }
         // a frame continues an event only if its sound comes from the event's direction (once a
         // few frames have set it): its response there is at least `direction_gate` of the pooled one

@@ -227,6 +227,16 @@ impl NoiseField {
         }
     }
 
+    /// The learnt cross-power `R_ij` of microphones `i` and `j` in band bin `k` (0 before the
+    /// field is [`NoiseField::ready`] or out of range).
+    pub fn cross(&self, k: usize, i: usize, j: usize) -> Complex32 {
+        let m = self.m;
+        if !self.ready() || i >= m || j >= m || k >= self.bins {
+            return Complex32::new(0.0, 0.0);
+        }
+        self.cov[k * m * m + i * m + j]
+    }
+
     /// Multiplies `weights` (the band's, empty = all 1) by the mask `m_k` of the module doc for
     /// this frame's spectra and returns the masked share of the weight, `[0, 1]` (0 until the field
     /// is learnt).
