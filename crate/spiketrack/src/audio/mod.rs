@@ -91,10 +91,11 @@ pub struct ListenConfig {
     /// tuning sets, RT60 0.5 s, nulling the whole band lowered the speech above the floor).
     pub noise_null_hz: f64,
     /// Subtract the learnt noise's cross-power from each pair's cross-spectrum before the phase
-    /// transform (needs `noise_field`; default on): `G_ij,k = w_k (X_i X_j^* - R_ij,k) / |X_i
-    /// X_j^*|`, whose mean over an utterance's frames is the talker's cross-spectrum alone (PHAT
-    /// weighted by the frame's own magnitude), so a directional noise no longer pulls the pooled
-    /// peak toward itself.
+    /// transform (needs `noise_field`; default on): `G_ij,k = w_k D / max(|X_i X_j^*|, |D|)`,
+    /// `D = X_i X_j^* - R_ij,k`, whose mean over an utterance's frames is nearly the talker's
+    /// cross-spectrum alone (PHAT weighted by the frame's own magnitude), so a directional noise
+    /// no longer pulls the pooled peak toward itself (on the tuning sets, seeds 2 and 3, 5 dB
+    /// below the noise: first wakes within 15 degrees 58 and 61 % without, 75 and 69 % with).
     pub noise_subtract: bool,
     /// Pieces each too short to be speech wake together when their spans (first to last voiced
     /// frame) add up to this, seconds (0.4, the detector's minimum duration; 0 = never): at 5 dB
@@ -346,6 +347,7 @@ impl Listener {
                 tonal_reject: cfg.tonal.1,
                 noise_min: cfg.noise_direction.0,
                 noise_width: cfg.noise_direction.1,
+                need_noise: cfg.noise_field,
             },
             *srp.grid(),
         );
@@ -548,10 +550,13 @@ impl Listener {
                                     let a = xi.get(k).copied().unwrap_or_default();
                                     let b = xj.get(k).copied().unwrap_or_default();
                                     let c = a * b.conj();
-                                    let m = c.norm();
                                     let w = weights.get(n).copied().unwrap_or(1.0);
+                                    let d = c - field.cross(n, i, j);
+                                    // where the noise estimate outweighs the frame, the
+                                    // difference's own magnitude: no bin counts more than w_k
+                                    let m = c.norm().max(d.norm());
                                     g.push(if m > 1e-20 {
-                                        (c - field.cross(n, i, j)) * (w / m)
+                                        d * (w / m)
                                     } else {
                                         Complex32::new(0.0, 0.0)
                                     });

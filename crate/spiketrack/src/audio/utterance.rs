@@ -20,7 +20,10 @@
 //!   `theta_n` with `N(theta_n) - mean N >= noise_min`, an utterance whose pooled peak is within `noise_width` degrees of
 //!   `theta_n` is the noise source itself: a television's speech or music; a talker that close to
 //!   the source is not heard), and it started `refractory` or more
-//!   after the previous wake was decided (the robot is turning).
+//!   after the previous wake was decided (the robot is turning), and (with a noise field,
+//!   `need_noise`) the field had learnt the noise's direction by its close (the direction when
+//!   it began, or if none was known then, at its close): a television already talking when the
+//!   listener starts is not taken for a talker.
 //!
 //! Latency: the wake is decided `gap` plus one hop after the last voiced frame (0.62 s by default,
 //! against 0.11 s for a wake per piece): the price of knowing that no further word follows.
@@ -82,6 +85,10 @@ pub struct GroupConfig {
     pub noise_min: f32,
     /// Half-width of the noise's direction, degrees.
     pub noise_width: f64,
+    /// An utterance closed before the noise field was learnt (no noise direction yet) does not
+    /// wake: the listener does not yet know which sound is the room's. (One that began before
+    /// is judged by the direction learnt by its close.)
+    pub need_noise: bool,
 }
 
 /// A closed utterance.
@@ -125,6 +132,8 @@ pub struct Grouper {
     quiet: Option<(u64, u64)>,
     /// The noise field's steered response and its peak.
     noise: Option<(f64, f32)>,
+    /// The contrast the remembered direction had when it was learnt.
+    noise_peak: f32,
 }
 
 impl Grouper {
@@ -136,6 +145,7 @@ impl Grouper {
             open: None,
             quiet: None,
             noise: None,
+            noise_peak: 0.0,
         }
     }
 
@@ -144,7 +154,10 @@ impl Grouper {
     /// coherent in every direction alike, so its map is high but flat). The direction is
     /// remembered: a new estimate with less contrast than the remembered one times `decay` (`<=
     /// 1`, the forgetting since the last call) only lowers the remembered contrast by `decay`, so
-    /// a television whose pauses are all the field hears between its loud parts stays known.
+    /// a television whose pauses are all the field hears between its loud parts stays known; and
+    /// every utterance refused as coming from it restores the contrast it was learnt with
+    /// ([`Grouper::close`]), so a source that keeps sounding from there stays the noise however
+    /// long it plays (a talk show heard only in its pauses was forgotten after about 3 minutes).
     pub fn set_noise(&mut self, grid: &AzimuthGrid, map: &[f32], decay: f32) {
         let finite = map.iter().filter(|v| v.is_finite());
         let (sum, n) = finite.fold((0.0f32, 0usize), |(s, n), v| (s + v, n + 1));
@@ -153,7 +166,10 @@ impl Grouper {
         self.noise = match (self.noise, new) {
             (Some((az, c)), Some((_, cn))) if cn < c * decay => Some((az, c * decay)),
             (old, None) => old,
-            (_, new) => new,
+            (_, new) => {
+                self.noise_peak = new.map_or(0.0, |n| n.1);
+                new
+            }
         };
     }
 
@@ -248,12 +264,23 @@ impl Grouper {
         let o = self.open.take()?;
         let c = &self.cfg;
         let speech = o.speech || (c.min_span > 0 && o.pieces > 1 && o.span >= c.min_span);
+        // the noise's direction when the utterance began, or, if none was known then, now
+        let noise = o.noise.or(self.noise);
         let wakes = speech
             && o.pool.frames() >= c.min_voiced
             && o.pool.noise_share() <= c.noise_reject
             && o.pool.line_share() <= c.tonal_reject
             && o.pool.best().is_some()
-            && !self.at_noise(o.noise, &o.pool);
+            && !self.at_noise(noise, &o.pool)
+            && !(c.need_noise && noise.is_none());
+        if self.at_noise(noise, &o.pool) {
+            // the noise source sounding again: it stays remembered at full strength
+            if let (Some((az, cur)), Some((a, _))) = (self.noise, o.pool.peak(&self.grid)) {
+                if super::array::wrap_deg(a - az).abs() <= c.noise_width {
+                    self.noise = Some((az, cur.max(self.noise_peak)));
+                }
+            }
+        }
         if wakes {
             self.quiet = Some((now, now + c.refractory));
         }
@@ -339,6 +366,7 @@ mod tests {
             tonal_reject: 0.9,
             noise_min: 0.2,
             noise_width: 30.0,
+            need_noise: false,
         }
     }
 

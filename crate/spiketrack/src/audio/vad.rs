@@ -75,7 +75,7 @@ pub struct VadConfig {
 impl Default for VadConfig {
     fn default() -> Self {
         VadConfig {
-            onset_db: 9.0,
+            onset_db: 7.5,
             offset_db: 5.0,
             onset_s: 0.048,
             hangover_s: 0.096,
