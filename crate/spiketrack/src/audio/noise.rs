@@ -23,8 +23,9 @@
 //! music) and not reported.
 use realfft::num_complex::Complex32;
 
-/// Learnt frames before the mask and the noise's direction are used (0.77 s at the default hop).
-pub const MIN_FRAMES: u32 = 48;
+/// Learnt frames before the mask, the null and the noise's direction are used (0.51 s at the
+/// default hop; 48 lost wakes on the tuning sets whose noise sounds from the first second).
+pub const MIN_FRAMES: u32 = 32;
 /// Learnt frames between refreshes of the eigenvectors.
 const REFRESH: u32 = 8;
 /// Power iterations per refresh.
