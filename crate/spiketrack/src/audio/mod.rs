@@ -534,7 +534,11 @@ impl Listener {
             // everything looked like the noise: no direction from this frame
             self.map.iter_mut().for_each(|v| *v = 0.0);
         } else {
-            match self.field.as_ref().filter(|f| f.ready() && self.cfg.noise_subtract) {
+            match self
+                .field
+                .as_ref()
+                .filter(|f| f.ready() && self.cfg.noise_subtract)
+            {
                 Some(field) => {
                     let (spectra, weights) = (&self.spectra, &self.weights);
                     let total = if weights.is_empty() {
@@ -922,12 +926,12 @@ mod tests {
             ..ListenConfig::default()
         };
         // a talker at 100 degrees (two words, 0.3 s apart) over a steady source at -20 degrees
-        // 11 dB below it and sensor noise 25 dB below
+        // 5 dB below it and sensor noise 25 dB below
         let words: &[(f64, f64)] = &[(2.0, 2.5), (2.8, 3.4)];
         let x = sources(
             &a,
             5.0,
-            &[(100.0, 0.05, 1, 60, words), (-20.0, 0.014, 2, 300, &[])],
+            &[(100.0, 0.05, 1, 60, words), (-20.0, 0.028, 2, 300, &[])],
             0.003,
         );
         let on = wakes_of(&x, ListenConfig::default());
@@ -956,6 +960,44 @@ mod tests {
         assert!(on.is_empty(), "{on:?}");
         assert_eq!(plain.len(), 1, "{plain:?}");
         assert!(array::wrap_deg(plain[0].azimuth_deg + 20.0).abs() < 5.0);
+    }
+
+    #[test]
+    fn music_does_not_wake_and_a_quiet_talker_over_a_steady_noise_does() {
+        let a = MicArray::preset("respeaker4").unwrap();
+        // a note (4 partials) at 60 degrees for 0.9 s: nearly all its power in a few bins
+        let note: &[(f64, f64)] = &[(2.0, 2.9)];
+        let x = sources(&a, 4.0, &[(60.0, 0.05, 7, 4, note)], 0.003);
+        assert!(wakes_of(&x, ListenConfig::default()).is_empty());
+        let no_line_test = ListenConfig {
+            tonal: (250.0, 1.0),
+            ..ListenConfig::default()
+        };
+        assert_eq!(wakes_of(&x, no_line_test).len(), 1);
+        // a talker-like source (60 partials) over a steady source from elsewhere, 8 dB above the
+        // floor: heard with the adaptive onset (the fixed 9 dB onset of before misses it)
+        let word: &[(f64, f64)] = &[(2.0, 2.8)];
+        let y = sources(
+            &a,
+            4.0,
+            &[(60.0, 0.03, 1, 60, word), (-90.0, 0.025, 2, 300, &[])],
+            0.002,
+        );
+        let w = wakes_of(&y, ListenConfig::default());
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            array::wrap_deg(w[0].azimuth_deg - 60.0).abs() < 10.0,
+            "{w:?}"
+        );
+        let fixed = ListenConfig {
+            vad: VadConfig {
+                spread_gain: 0.0,
+                onset_db: 9.0,
+                ..VadConfig::default()
+            },
+            ..ListenConfig::default()
+        };
+        assert!(wakes_of(&y, fixed).is_empty());
     }
 
     #[test]

@@ -499,4 +499,56 @@ mod tests {
         g.piece(500, 550, &pool(225.0, 25, 0.0), true, 556, g.noise());
         assert!(g.close(600).unwrap().wakes);
     }
+
+    #[test]
+    fn short_pieces_music_start_up_and_a_persistent_noise() {
+        // two pieces of 15 frames, each too short to be speech, 0.3 s apart from one place: with
+        // `min_span` 25 frames they wake together; one alone does not; without the rule neither
+        let c = GroupConfig {
+            min_span: 25,
+            ..cfg()
+        };
+        let two = [(100, 114, 40.0, false), (133, 147, 45.0, false)];
+        let u = run(&two, 400, c);
+        assert_eq!(u.len(), 1, "{u:?}");
+        assert!(u[0].1.wakes && u[0].1.speech && u[0].1.pieces == 2);
+        assert!(!run(&two[..1], 400, c)[0].1.wakes);
+        assert!(!run(&two, 400, cfg())[0].1.wakes);
+        // music: a pooled line share above `tonal_reject` does not wake
+        let mut g = Grouper::new(cfg(), GRID);
+        let mut notes = pool(40.0, 25, 0.0);
+        notes.add_lines(0.95, 25.0);
+        g.piece(100, 150, &notes, true, 156, None);
+        assert!(!g.close(200).unwrap().wakes);
+        // start-up: with `need_noise`, nothing wakes before a noise direction is known; an
+        // utterance begun before is judged by the direction known at its close
+        let c = GroupConfig {
+            need_noise: true,
+            ..cfg()
+        };
+        let noise: Vec<f32> = (0..36)
+            .map(|i| (0.5 * ((i as f64 * 10.0 - 220.0).to_radians().cos()).max(0.0)) as f32)
+            .collect();
+        let mut g = Grouper::new(c, GRID);
+        g.piece(100, 150, &pool(225.0, 25, 0.0), true, 156, g.noise());
+        assert!(!g.close(200).unwrap().wakes);
+        g.piece(300, 350, &pool(225.0, 25, 0.0), true, 356, g.noise());
+        g.set_noise(&GRID, &noise, 1.0);
+        assert!(!g.close(400).unwrap().wakes, "the noise source itself");
+        g.piece(500, 550, &pool(40.0, 25, 0.0), true, 556, None);
+        assert!(g.close(600).unwrap().wakes);
+        // a source that keeps sounding from the learnt place is remembered at full strength
+        let (_, c0) = g.noise().unwrap();
+        let weak: Vec<f32> = noise.iter().map(|v| v * 0.2).collect();
+        for _ in 0..2 {
+            g.set_noise(&GRID, &weak, 0.8);
+        }
+        let (_, faded) = g.noise().unwrap();
+        assert!(faded < 0.7 * c0, "{faded} {c0}");
+        g.piece(1000, 1050, &pool(215.0, 25, 0.0), true, 1056, g.noise());
+        assert!(!g.close(1100).unwrap().wakes);
+        let (az, back) = g.noise().unwrap();
+        let at = super::super::array::wrap_deg(az - 220.0).abs();
+        assert!((back - c0).abs() < 1e-6 && at < 1e-6, "{az} {back}");
+    }
 }

@@ -447,6 +447,48 @@ mod tests {
     }
 
     #[test]
+    fn the_onset_follows_the_noise_levels_spread() {
+        let mut r = crate::motion::rng::SplitMix64::new(4);
+        // a steady noise (its 32 ms level within about 0.5 dB): a word 6.5 dB above it is heard
+        let steady: Vec<f64> = (0..200).map(|_| -40.0 + 0.4 * r.normal()).collect();
+        let word = [-33.5; 40];
+        let mut v = Vad::new(VadConfig::default(), 0.016, 0.032).unwrap();
+        steady.iter().for_each(|l| {
+            v.step(*l);
+        });
+        let (on, off) = v.thresholds();
+        assert!((4.5..6.5).contains(&on), "{on}");
+        assert!((off - 5.0 * on / 7.5).abs() < 1e-9);
+        let edges: Vec<_> = word.iter().map(|l| v.step(*l).edge).collect();
+        assert!(edges.contains(&VadEdge::Confirmed), "{edges:?}");
+        // a swinging noise (babble: +-5 dB from frame to frame): the onset is the cap, 7.5 dB,
+        // and the same word is not heard
+        let mut v = Vad::new(VadConfig::default(), 0.016, 0.032).unwrap();
+        for i in 0..400 {
+            v.step(-40.0 + 5.0 * r.normal().clamp(-1.0, 1.0) * (i % 2) as f64);
+        }
+        assert_eq!(v.thresholds(), (7.5, 5.0));
+        let edges: Vec<_> = word.iter().map(|l| v.step(*l).edge).collect();
+        assert!(!edges.contains(&VadEdge::Confirmed), "{edges:?}");
+        // off: the fixed thresholds
+        let fixed = VadConfig {
+            spread_gain: 0.0,
+            ..VadConfig::default()
+        };
+        let mut v = Vad::new(fixed, 0.016, 0.032).unwrap();
+        steady.iter().for_each(|l| {
+            v.step(*l);
+        });
+        assert_eq!(v.thresholds(), (7.5, 5.0));
+        // the lowest onset above the cap is refused
+        let bad = VadConfig {
+            onset_min_db: 8.0,
+            ..VadConfig::default()
+        };
+        assert!(Vad::new(bad, 0.016, 0.032).is_err());
+    }
+
+    #[test]
     fn onset_minimum_duration_and_hangover() {
         // 2 loud frames: the onset needs 3, the candidate is dropped
         assert_eq!(

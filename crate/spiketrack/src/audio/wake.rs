@@ -211,3 +211,60 @@ pub fn line_share(power: &[f32], noise: &[f32], top: usize, scratch: &mut Vec<f3
 pub fn frame_weight(above_db: f64, offset_db: f64) -> f32 {
     (((above_db - offset_db) / 10.0).clamp(0.0, 1.0) + 0.1) as f32
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// The plain twin of [`line_share`]: a full sort.
+    fn line_share_sorted(power: &[f32], noise: &[f32], top: usize) -> f32 {
+        let mut q: Vec<f32> = power
+            .iter()
+            .zip(noise)
+            .map(|(p, n)| (p - n).max(0.0))
+            .collect();
+        let total: f32 = q.iter().sum();
+        if total <= 0.0 || top == 0 {
+            return 0.0;
+        }
+        q.sort_by(|a, b| b.total_cmp(a));
+        q.iter().take(top).sum::<f32>() / total
+    }
+
+    proptest! {
+        #[test]
+        fn line_share_agrees_with_a_full_sort(
+            p in proptest::collection::vec(0.0f32..10.0, 1..300),
+            n in 0.0f32..2.0,
+            top in 0usize..40,
+        ) {
+            let noise = vec![n; p.len()];
+            let mut s = Vec::new();
+            let fast = line_share(&p, &noise, top, &mut s);
+            let plain = line_share_sorted(&p, &noise, top);
+            prop_assert!((fast - plain.min(1.0)).abs() < 1e-4, "{} {}", fast, plain);
+        }
+    }
+
+    #[test]
+    fn pooled_line_share_and_bad_input() {
+        let mut p = Pool::default();
+        p.add(&[0.5, 0.2], 1.0);
+        p.add_lines(0.9, 1.0);
+        p.add(&[0.5, 0.2], 3.0);
+        p.add_lines(0.5, 3.0);
+        assert!((p.line_share() - 0.6).abs() < 1e-6);
+        p.add_lines(f32::NAN, 1.0);
+        p.add_lines(0.5, f32::INFINITY);
+        assert!((p.line_share() - 0.6).abs() < 1e-6);
+        let mut q = Pool::default();
+        q.absorb(&p);
+        assert!((q.line_share() - 0.6).abs() < 1e-6);
+        p.clear();
+        assert_eq!(p.line_share(), 0.0);
+        let mut s = Vec::new();
+        assert_eq!(line_share(&[f32::NAN, 1.0], &[0.0, 0.0], 1, &mut s), 1.0);
+        assert_eq!(line_share(&[], &[], 3, &mut s), 0.0);
+    }
+}
