@@ -599,8 +599,11 @@ impl Listener {
             if let Some(field) = self.field.as_mut().filter(|_| calm) {
                 let a = (1.0 - (-hop_s / self.cfg.noise_field_s).exp()) as f32;
                 field.learn(&self.spectra, bins.clone(), a);
+                if field.ready() {
+                    self.group.set_ready();
+                }
                 // the noise's own steered response, every 8 learnt frames
-                if field.learnt() >= noise::MIN_FRAMES && field.learnt() % 8 == 0 {
+                if field.learnt() >= noise::DIRECTION_FRAMES && field.learnt() % 8 == 0 {
                     let from = self.coherent_from;
                     let total = field.directivity().len().saturating_sub(from).max(1) as f32;
                     self.srp.map_with(

@@ -26,6 +26,10 @@ use realfft::num_complex::Complex32;
 /// Learnt frames before the mask, the null and the noise's direction are used (0.51 s at the
 /// default hop; 48 lost wakes on the tuning sets whose noise sounds from the first second).
 pub const MIN_FRAMES: u32 = 32;
+/// Learnt frames before the noise's direction is estimated (0.77 s): the steered response of
+/// fewer frames of white noise can show a false peak (the stereo pair's fixture, 32 frames: a
+/// contrast of 0.10, above the 0.08 that marks a direction).
+pub const DIRECTION_FRAMES: u32 = 48;
 /// Learnt frames between refreshes of the eigenvectors.
 const REFRESH: u32 = 8;
 /// Power iterations per refresh.

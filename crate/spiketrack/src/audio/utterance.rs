@@ -21,9 +21,10 @@
 //!   `theta_n` is the noise source itself: a television's speech or music; a talker that close to
 //!   the source is not heard), and it started `refractory` or more
 //!   after the previous wake was decided (the robot is turning), and (with a noise field,
-//!   `need_noise`) the field had learnt the noise's direction by its close (the direction when
-//!   it began, or if none was known then, at its close): a television already talking when the
-//!   listener starts is not taken for a talker.
+//!   `need_noise`) it began once the noise field was learnt: a television already talking when
+//!   the listener starts is not taken for a talker. (The direction is the one known when the
+//!   utterance began, not at its close: the field may have learnt the talker's reverberant tail
+//!   in between.)
 //!
 //! Latency: the wake is decided `gap` plus one hop after the last voiced frame (0.62 s by default,
 //! against 0.11 s for a wake per piece): the price of knowing that no further word follows.
@@ -85,9 +86,8 @@ pub struct GroupConfig {
     pub noise_min: f32,
     /// Half-width of the noise's direction, degrees.
     pub noise_width: f64,
-    /// An utterance closed before the noise field was learnt (no noise direction yet) does not
-    /// wake: the listener does not yet know which sound is the room's. (One that began before
-    /// is judged by the direction learnt by its close.)
+    /// An utterance that began before the noise field was learnt ([`Grouper::set_ready`]) does
+    /// not wake: the listener does not yet know which sound is the room's.
     pub need_noise: bool,
 }
 
@@ -118,6 +118,8 @@ struct Open {
     pool: Pool,
     pieces: u32,
     speech: bool,
+    /// The noise field was learnt when it began.
+    ready: bool,
     /// Frames of its pieces' spans (first to last voiced frame), summed.
     span: u64,
 }
@@ -134,6 +136,8 @@ pub struct Grouper {
     noise: Option<(f64, f32)>,
     /// The contrast the remembered direction had when it was learnt.
     noise_peak: f32,
+    /// The noise field is learnt ([`Grouper::set_ready`]).
+    ready: bool,
 }
 
 impl Grouper {
@@ -146,6 +150,7 @@ impl Grouper {
             quiet: None,
             noise: None,
             noise_peak: 0.0,
+            ready: false,
         }
     }
 
@@ -171,6 +176,12 @@ impl Grouper {
                 new
             }
         };
+    }
+
+    /// The noise field is learnt (its mask and null are in use): from now on utterances may wake
+    /// (with `need_noise`).
+    pub fn set_ready(&mut self) {
+        self.ready = true;
     }
 
     /// The learnt noise's direction and contrast, if any.
@@ -240,6 +251,7 @@ impl Grouper {
                 pieces: 1,
                 speech,
                 span: end.saturating_sub(start) + 1,
+                ready: self.ready,
             });
         }
         (closed, true)
@@ -264,15 +276,14 @@ impl Grouper {
         let o = self.open.take()?;
         let c = &self.cfg;
         let speech = o.speech || (c.min_span > 0 && o.pieces > 1 && o.span >= c.min_span);
-        // the noise's direction when the utterance began, or, if none was known then, now
-        let noise = o.noise.or(self.noise);
+        let noise = o.noise;
         let wakes = speech
             && o.pool.frames() >= c.min_voiced
             && o.pool.noise_share() <= c.noise_reject
             && o.pool.line_share() <= c.tonal_reject
             && o.pool.best().is_some()
             && !self.at_noise(noise, &o.pool)
-            && !(c.need_noise && noise.is_none());
+            && !(c.need_noise && !o.ready);
         if self.at_noise(noise, &o.pool) {
             // the noise source sounding again: it stays remembered at full strength
             if let (Some((az, cur)), Some((a, _))) = (self.noise, o.pool.peak(&self.grid)) {
@@ -520,8 +531,8 @@ mod tests {
         notes.add_lines(0.95, 25.0);
         g.piece(100, 150, &notes, true, 156, None);
         assert!(!g.close(200).unwrap().wakes);
-        // start-up: with `need_noise`, nothing wakes before a noise direction is known; an
-        // utterance begun before is judged by the direction known at its close
+        // start-up: with `need_noise`, an utterance that began before the field was learnt does
+        // not wake, even when the field is learnt by its close
         let c = GroupConfig {
             need_noise: true,
             ..cfg()
@@ -530,12 +541,13 @@ mod tests {
             .map(|i| (0.5 * ((i as f64 * 10.0 - 220.0).to_radians().cos()).max(0.0)) as f32)
             .collect();
         let mut g = Grouper::new(c, GRID);
-        g.piece(100, 150, &pool(225.0, 25, 0.0), true, 156, g.noise());
+        g.piece(100, 150, &pool(40.0, 25, 0.0), true, 156, g.noise());
+        g.set_ready();
         assert!(!g.close(200).unwrap().wakes);
-        g.piece(300, 350, &pool(225.0, 25, 0.0), true, 356, g.noise());
         g.set_noise(&GRID, &noise, 1.0);
+        g.piece(300, 350, &pool(225.0, 25, 0.0), true, 356, g.noise());
         assert!(!g.close(400).unwrap().wakes, "the noise source itself");
-        g.piece(500, 550, &pool(40.0, 25, 0.0), true, 556, None);
+        g.piece(500, 550, &pool(40.0, 25, 0.0), true, 556, g.noise());
         assert!(g.close(600).unwrap().wakes);
         // a source that keeps sounding from the learnt place is remembered at full strength
         let (_, c0) = g.noise().unwrap();
