@@ -9,19 +9,25 @@
 //! 2. measures the speech band's level (`band_hz`, 300-3500 Hz: the formants and most of the
 //!    consonants' energy below the 4-mic square's worst spatial aliasing; below 300 Hz fans and
 //!    traffic dominate) as the band's mean square in dB re full scale, averaged over channels;
-//! 3. runs the detector ([`vad`]) on that level;
+//! 3. runs the detector ([`vad`]) on that level, taken, once the noise field (5.) is learnt, on
+//!    the power with the learnt noise's principal direction nulled from 1 kHz up
+//!    ([`noise::NoiseField::nulled`], [`ListenConfig::noise_null_hz`]), with an onset that
+//!    follows the noise level's spread;
 //! 4. weights each bin by its estimated share of signal, `w_k = max(0, 1 - N_k / P_k)` (`P_k` the
 //!    bin's power, `N_k` its noise power learnt while nothing is voiced), so noisy bins count less
 //!    in the phase transform (an SNR-weighted GCC-PHAT; [`ListenConfig::snr_weighting`]);
 //! 5. computes the steered response over the azimuth grid ([`srp_phat`], all pairs' GCC-PHAT);
 //!    Before that, with [`ListenConfig::noise_field`], the bins where the frame looks like the
 //!    learnt directional noise are masked ([`noise`]: the spatial covariance of the frames the
-//!    detector calls noise, per bin);
+//!    detector calls noise, per bin) and the noise's learnt cross-power is subtracted from each
+//!    pair's cross-spectrum ([`ListenConfig::noise_subtract`]);
 //! 6. pools the responses over an event (a frame whose response at the event's direction is below
 //!    a quarter of the pooled one does not keep the event going: [`ListenConfig::direction_gate`]);
 //!    each event is a [`Piece`];
 //! 7. joins the pieces split by pauses shorter than [`ListenConfig::utterance_gap_s`] into one
-//!    utterance and reports one [`Wake`] for it, decided once the gap has passed ([`utterance`]).
+//!    utterance and reports one [`Wake`] for it, decided once the gap has passed ([`utterance`]),
+//!    unless it is music (most of its power in a few lines: [`ListenConfig::tonal`]), comes from
+//!    the learnt noise's place, or began before the noise field was learnt.
 //!
 //! Conventions: azimuth in degrees counter-clockwise from the array's +x axis ([`array`]); 2-mic
 //! (linear) arrays report the front half-plane only; times are seconds from the first sample.
@@ -98,16 +104,19 @@ pub struct ListenConfig {
     /// below the noise: first wakes within 15 degrees 58 and 61 % without, 75 and 69 % with).
     pub noise_subtract: bool,
     /// Pieces each too short to be speech wake together when their spans (first to last voiced
-    /// frame) add up to this, seconds (0.4, the detector's minimum duration; 0 = never): at 5 dB
-    /// below a directional noise "robot, come here" is heard as two or three short pieces.
+    /// frame) add up to this, seconds (0.3; 0 = never): at 5 dB below a directional noise "robot,
+    /// come here" is heard as two or three short pieces (on the tuning sets, seeds 2 and 3, 0.3 s
+    /// woke 3 % more of those utterances than 0.4 s; no wake in 16 minutes of each noise alone,
+    /// seed 12).
     pub min_span_s: f64,
     /// Largest pooled noise share that still wakes (0.6); above it the utterance is taken for the
     /// directional noise itself.
     pub noise_reject: f32,
     /// Music is not speech: `(bandwidth in Hz of the strongest bins, largest pooled share of the
-    /// power above the noise in them that wakes)`, (250, 0.88): a note and its harmonics put
+    /// power above the noise in them that wakes)`, (250, 0.86): a note and its harmonics put
     /// nearly all of it into a few lines, speech spreads it ([`wake::line_share`]; on the tuning
-    /// sets, seeds 2, 3 and 12, ...).
+    /// sets, seeds 2 and 3, the speech pieces pooled at most 0.85 and the pieces of music-like
+    /// notes alone at least 0.87; without this rule the notes alone woke 2-12 times in 4 minutes).
     pub tonal: (f64, f32),
     /// The learnt noise's direction: `(least contrast of its steered response (peak - mean),
     /// half-width in degrees)`, (0.08, 20: on the tuning sets directional noise gave 0.1-0.3, its direction within 7 degrees, and white noise up to 0.075); an utterance from within it is the noise source and does not wake
@@ -136,7 +145,7 @@ impl Default for ListenConfig {
             noise_null: true,
             noise_null_hz: 1000.0,
             noise_subtract: true,
-            min_span_s: 0.4,
+            min_span_s: 0.3,
             noise_reject: 0.6,
             tonal: (250.0, 0.86),
             noise_direction: (0.08, 20.0),

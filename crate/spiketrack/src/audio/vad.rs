@@ -12,12 +12,21 @@
 //! * **warm-up** (`warmup_s` 0.25 s): the first frames only set the floor, to the median of their
 //!   levels (a stream may start with a few frames of digital silence or with a burst); no event
 //!   starts.
-//! * **onset**: a frame at `L >= F + onset_db` (9 dB: speech at the goal SNR of 10 dB has
-//!   most syllables above it; stationary noise's 32 ms band level varies by 1-2 dB, babble of
-//!   several talkers by up to about 6 dB) starts a candidate; it becomes an event when `onset_s`
-//!   (48 ms, 3 hops) of consecutive frames are that loud, else it is dropped (clicks, knocks).
-//! * **voiced** while `L >= F + offset_db` (5 dB: hysteresis below the onset, so the quieter ends of
-//!   words stay in the event).
+//! * **onset**: a frame at `L >= F + onset` starts a candidate; it becomes an event when `onset_s`
+//!   (48 ms, 3 hops) of consecutive frames are that loud, else it is dropped (clicks, knocks). The
+//!   onset follows the noise: `onset = clamp(spread_gain S, onset_min_db, onset_db)` (10 S within
+//!   4.5-7.5 dB), with `S` the mean depth of the level below the floor, `E[F - L | L < F]`, an
+//!   exponential mean over the frames below the floor (time constant 0.5 s when it grows, 4 s when
+//!   it shrinks: a noise turning unsteady raises the onset at once), set at the end of the warm-up
+//!   from its frames. Speech only adds power, so the frames below the floor are the noise's own:
+//!   a steady noise (white, a band-limited hiss: `S` 0.2-0.5 dB on the tuning sets) lets a talker
+//!   5 dB above it be heard (a directional noise 5 dB below the speech raises the floor to it:
+//!   a fixed 9 dB onset heard a quarter of those utterances); music and babble (`S` 1-7 dB) keep
+//!   the cap, whose 7.5 dB (from 9) woke 89 and 81 % of the utterances 5 dB over such noise on
+//!   the tuning sets (seeds 2, 3) against 78 and 75 %, with no wake in 16 minutes of each noise
+//!   alone (seed 12); 6.5 dB let the noise wake twice.
+//! * **voiced** while `L >= F + offset` (`offset = offset_db onset / onset_db`, 5 dB at the cap:
+//!   hysteresis below the onset, so the quieter ends of words stay in the event).
 //! * **hangover** (`hangover_s` 96 ms): the event ends once that long has passed without a voiced
 //!   frame; it bridges the short gaps inside words and between words said together, and is the
 //!   main part of the delay from the end of speech to the wake (the goal is 150 ms).
