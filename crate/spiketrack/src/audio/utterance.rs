@@ -283,7 +283,7 @@ impl Grouper {
             && o.pool.line_share() <= c.tonal_reject
             && o.pool.best().is_some()
             && !self.at_noise(noise, &o.pool)
-            && !(c.need_noise && !o.ready);
+            && (!c.need_noise || o.ready);
         if self.at_noise(noise, &o.pool) {
             // the noise source sounding again: it stays remembered at full strength
             if let (Some((az, cur)), Some((a, _))) = (self.noise, o.pool.peak(&self.grid)) {
