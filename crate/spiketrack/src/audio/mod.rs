@@ -210,7 +210,8 @@ impl ListenConfig {
 pub struct FrameReport {
     /// End of the frame, seconds from the first sample.
     pub t_s: f64,
-    /// Speech-band level, dB re full scale.
+    /// Speech-band level the detector sees, dB re full scale (once the noise field is learnt,
+    /// with the learnt noise nulled from 1 kHz up: [`ListenConfig::noise_null`]).
     pub level_db: f32,
     /// Noise floor, dB.
     pub floor_db: f32,
