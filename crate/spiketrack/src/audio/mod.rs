@@ -187,7 +187,8 @@ impl ListenConfig {
             return Err(Error::Config(format!(
                 "listener settings out of range: frame {} s, hop {} s, band {:?} Hz, noise {} s, \
                  direction gate {}, min voiced {} s, utterance gap {} s, refractory {} s, \
-                 noise field {} s, noise reject {}",
+                 noise field {} s, noise reject {}, noise null from {} Hz, min span {} s, \
+                 tonal {:?}, noise direction {:?}",
                 self.frame_s,
                 self.hop_s,
                 self.band_hz,
@@ -197,7 +198,11 @@ impl ListenConfig {
                 self.utterance_gap_s,
                 self.refractory_s,
                 self.noise_field_s,
-                self.noise_reject
+                self.noise_reject,
+                self.noise_null_hz,
+                self.min_span_s,
+                self.tonal,
+                self.noise_direction
             )));
         }
         self.srp.validate()?;
@@ -863,7 +868,28 @@ mod tests {
             min_voiced_s: -0.1,
             ..ListenConfig::default()
         };
-        assert!(Listener::new(a, spec, bad).is_err());
+        assert!(Listener::new(a.clone(), spec, bad).is_err());
+        for bad in [
+            ListenConfig {
+                tonal: (250.0, 1.5),
+                ..ListenConfig::default()
+            },
+            ListenConfig {
+                tonal: (f64::NAN, 0.8),
+                ..ListenConfig::default()
+            },
+            ListenConfig {
+                noise_null_hz: -1.0,
+                ..ListenConfig::default()
+            },
+            ListenConfig {
+                min_span_s: f64::INFINITY,
+                ..ListenConfig::default()
+            },
+        ] {
+            let e = Listener::new(a.clone(), spec, bad).unwrap_err();
+            assert!(matches!(e, Error::Config(_)), "{e}");
+        }
     }
 
     /// A test source: `(azimuth, rms, seed, sines, on)`.
