@@ -9,19 +9,25 @@
 //! 2. measures the speech band's level (`band_hz`, 300-3500 Hz: the formants and most of the
 //!    consonants' energy below the 4-mic square's worst spatial aliasing; below 300 Hz fans and
 //!    traffic dominate) as the band's mean square in dB re full scale, averaged over channels;
-//! 3. runs the detector ([`vad`]) on that level;
+//! 3. runs the detector ([`vad`]) on that level, taken, once the noise field (5.) is learnt, on
+//!    the power with the learnt noise's principal direction nulled from 1 kHz up
+//!    ([`noise::NoiseField::nulled`], [`ListenConfig::noise_null_hz`]), with an onset that
+//!    follows the noise level's spread;
 //! 4. weights each bin by its estimated share of signal, `w_k = max(0, 1 - N_k / P_k)` (`P_k` the
 //!    bin's power, `N_k` its noise power learnt while nothing is voiced), so noisy bins count less
 //!    in the phase transform (an SNR-weighted GCC-PHAT; [`ListenConfig::snr_weighting`]);
 //! 5. computes the steered response over the azimuth grid ([`srp_phat`], all pairs' GCC-PHAT);
 //!    Before that, with [`ListenConfig::noise_field`], the bins where the frame looks like the
 //!    learnt directional noise are masked ([`noise`]: the spatial covariance of the frames the
-//!    detector calls noise, per bin);
+//!    detector calls noise, per bin) and the noise's learnt cross-power is subtracted from each
+//!    pair's cross-spectrum ([`ListenConfig::noise_subtract`]);
 //! 6. pools the responses over an event (a frame whose response at the event's direction is below
 //!    a quarter of the pooled one does not keep the event going: [`ListenConfig::direction_gate`]);
 //!    each event is a [`Piece`];
 //! 7. joins the pieces split by pauses shorter than [`ListenConfig::utterance_gap_s`] into one
-//!    utterance and reports one [`Wake`] for it, decided once the gap has passed ([`utterance`]).
+//!    utterance and reports one [`Wake`] for it, decided once the gap has passed ([`utterance`]),
+//!    unless it is music (most of its power in a few lines: [`ListenConfig::tonal`]), comes from
+//!    the learnt noise's place, or began before the noise field was learnt.
 //!
 //! Conventions: azimuth in degrees counter-clockwise from the array's +x axis ([`array`]); 2-mic
 //! (linear) arrays report the front half-plane only; times are seconds from the first sample.
@@ -82,9 +88,36 @@ pub struct ListenConfig {
     pub noise_field: bool,
     /// Time constant of the noise field, seconds (2).
     pub noise_field_s: f64,
+    /// Run the detector on the band's power with the learnt noise's principal direction nulled
+    /// ([`noise::NoiseField::nulled`]; needs `noise_field`; default on): a directional noise then
+    /// does not raise the floor that speech from elsewhere must pass.
+    pub noise_null: bool,
+    /// Lowest frequency nulled, Hz (1000): below it the 4-mic square's steering vectors are
+    /// nearly equal, so a null toward the noise takes the speech from elsewhere with it (on the
+    /// tuning sets, RT60 0.5 s, nulling the whole band lowered the speech above the floor).
+    pub noise_null_hz: f64,
+    /// Subtract the learnt noise's cross-power from each pair's cross-spectrum before the phase
+    /// transform (needs `noise_field`; default on): `G_ij,k = w_k D / max(|X_i X_j^*|, |D|)`,
+    /// `D = X_i X_j^* - R_ij,k`, whose mean over an utterance's frames is nearly the talker's
+    /// cross-spectrum alone (PHAT weighted by the frame's own magnitude), so a directional noise
+    /// no longer pulls the pooled peak toward itself (on the tuning sets, seeds 2 and 3, 5 dB
+    /// below the noise: first wakes within 15 degrees 58 and 61 % without, 75 and 69 % with).
+    pub noise_subtract: bool,
+    /// Pieces each too short to be speech wake together when their spans (first to last voiced
+    /// frame) add up to this, seconds (0.3; 0 = never): at 5 dB below a directional noise "robot,
+    /// come here" is heard as two or three short pieces (on the tuning sets, seeds 2 and 3, 0.3 s
+    /// woke 3 % more of those utterances than 0.4 s; no wake in 16 minutes of each noise alone,
+    /// seed 12).
+    pub min_span_s: f64,
     /// Largest pooled noise share that still wakes (0.6); above it the utterance is taken for the
     /// directional noise itself.
     pub noise_reject: f32,
+    /// Music is not speech: `(bandwidth in Hz of the strongest bins, largest pooled share of the
+    /// power above the noise in them that wakes)`, (250, 0.86): a note and its harmonics put
+    /// nearly all of it into a few lines, speech spreads it ([`wake::line_share`]; on the tuning
+    /// sets, seeds 2 and 3, the speech pieces pooled at most 0.85 and the pieces of music-like
+    /// notes alone at least 0.87; without this rule the notes alone woke 2-12 times in 4 minutes).
+    pub tonal: (f64, f32),
     /// The learnt noise's direction: `(least contrast of its steered response (peak - mean),
     /// half-width in degrees)`, (0.08, 20: on the tuning sets directional noise gave 0.1-0.3, its direction within 7 degrees, and white noise up to 0.075); an utterance from within it is the noise source and does not wake
     /// ([`utterance`]).
@@ -109,7 +142,12 @@ impl Default for ListenConfig {
             refractory_s: 1.0,
             noise_field: true,
             noise_field_s: 2.0,
+            noise_null: true,
+            noise_null_hz: 1000.0,
+            noise_subtract: true,
+            min_span_s: 0.3,
             noise_reject: 0.6,
+            tonal: (250.0, 0.86),
             noise_direction: (0.08, 20.0),
             srp: SrpConfig::default(),
             vad: VadConfig::default(),
@@ -137,13 +175,20 @@ impl ListenConfig {
             && self.noise_field_s.is_finite()
             && self.noise_field_s > 0.0
             && (0.0..=1.0).contains(&self.noise_reject)
+            && self.noise_null_hz.is_finite()
+            && self.noise_null_hz >= 0.0
+            && (0.0..=10.0).contains(&self.min_span_s)
+            && self.tonal.0.is_finite()
+            && self.tonal.0 > 0.0
+            && (0.0..=1.0).contains(&self.tonal.1)
             && (0.0..=1.0).contains(&self.noise_direction.0)
             && (0.0..=180.0).contains(&self.noise_direction.1);
         if !ok {
             return Err(Error::Config(format!(
                 "listener settings out of range: frame {} s, hop {} s, band {:?} Hz, noise {} s, \
                  direction gate {}, min voiced {} s, utterance gap {} s, refractory {} s, \
-                 noise field {} s, noise reject {}",
+                 noise field {} s, noise reject {}, noise null from {} Hz, min span {} s, \
+                 tonal {:?}, noise direction {:?}",
                 self.frame_s,
                 self.hop_s,
                 self.band_hz,
@@ -153,7 +198,11 @@ impl ListenConfig {
                 self.utterance_gap_s,
                 self.refractory_s,
                 self.noise_field_s,
-                self.noise_reject
+                self.noise_reject,
+                self.noise_null_hz,
+                self.min_span_s,
+                self.tonal,
+                self.noise_direction
             )));
         }
         self.srp.validate()?;
@@ -166,7 +215,8 @@ impl ListenConfig {
 pub struct FrameReport {
     /// End of the frame, seconds from the first sample.
     pub t_s: f64,
-    /// Speech-band level, dB re full scale.
+    /// Speech-band level the detector sees, dB re full scale (once the noise field is learnt,
+    /// with the learnt noise nulled from 1 kHz up: [`ListenConfig::noise_null`]).
     pub level_db: f32,
     /// Noise floor, dB.
     pub floor_db: f32,
@@ -208,6 +258,14 @@ pub struct Listener {
     fft_scratch: Vec<Complex32>,
     spectra: Vec<Vec<Complex32>>,
     power: Vec<f32>,
+    nulled: Vec<f32>,
+    /// Bins in the line share's top ([`ListenConfig::tonal`]).
+    line_bins: usize,
+    /// Bins of the band below [`ListenConfig::noise_null_hz`] (not nulled).
+    null_from: usize,
+    line_scratch: Vec<f32>,
+    /// Whether the detector's floor was moved onto the nulled level.
+    rebased: bool,
     noise: Option<Vec<f32>>,
     weights: Vec<f32>,
     srp: Srp,
@@ -300,8 +358,11 @@ impl Listener {
                 max_frames: frames_of(cfg.vad.max_duration_s),
                 min_voiced: (cfg.min_voiced_s / hop_s - 1e-9).ceil().max(0.0) as u32,
                 noise_reject: cfg.noise_reject,
+                min_span: frames_of(cfg.min_span_s),
+                tonal_reject: cfg.tonal.1,
                 noise_min: cfg.noise_direction.0,
                 noise_width: cfg.noise_direction.1,
+                need_noise: cfg.noise_field,
             },
             *srp.grid(),
         );
@@ -315,6 +376,12 @@ impl Listener {
             spectra: vec![fft.make_output_vec(); spec.channels],
             pending: vec![Vec::with_capacity(4 * frame); spec.channels],
             power: vec![0.0; bins.len()],
+            nulled: Vec::with_capacity(bins.len()),
+            line_bins: ((cfg.tonal.0 * n_fft as f64 / rate).round() as usize).max(1),
+            line_scratch: Vec::with_capacity(bins.len()),
+            null_from: ((cfg.noise_null_hz * n_fft as f64 / rate).ceil() as usize)
+                .saturating_sub(bins.start),
+            rebased: false,
             weights: Vec::with_capacity(bins.len()),
             noise: None,
             map: vec![0.0; grid_len],
@@ -432,7 +499,29 @@ impl Listener {
         let inv_c = 1.0 / self.spec.channels as f32;
         self.power.iter_mut().for_each(|p| *p *= inv_c);
         let band: f64 = self.power.iter().map(|&p| p as f64).sum();
-        let level = 10.0 * (band * self.level_scale + 1e-12).log10();
+        let raw_level = 10.0 * (band * self.level_scale + 1e-12).log10();
+        // the detector's level: with the learnt directional noise nulled, once the field is learnt
+        // (the floor is moved by the change the first time, so it need not fall to it at 3 dB/s)
+        let level = match self
+            .field
+            .as_ref()
+            .filter(|f| f.ready() && self.cfg.noise_null)
+        {
+            Some(field) => {
+                field.nulled(&self.spectra, bins.clone(), &mut self.nulled);
+                for (n, p) in self.nulled.iter_mut().zip(&self.power).take(self.null_from) {
+                    *n = *p;
+                }
+                let s: f64 = self.nulled.iter().map(|&p| p as f64).sum();
+                let l = 10.0 * (s * self.level_scale + 1e-12).log10();
+                if !self.rebased {
+                    self.vad.shift_floor(l - raw_level);
+                    self.rebased = true;
+                }
+                l
+            }
+            None => raw_level,
+        };
         let hop_s = self.hop as f64 / self.spec.rate as f64;
         // the per-bin noise (learnt from frames the detector does not hear as voiced, below)
         let noise = self.noise.get_or_insert_with(|| self.power.clone());
@@ -460,7 +549,47 @@ impl Listener {
             // everything looked like the noise: no direction from this frame
             self.map.iter_mut().for_each(|v| *v = 0.0);
         } else {
-            self.srp.map(&self.spectra, &self.weights, &mut self.map);
+            match self
+                .field
+                .as_ref()
+                .filter(|f| f.ready() && self.cfg.noise_subtract)
+            {
+                Some(field) => {
+                    let (spectra, weights) = (&self.spectra, &self.weights);
+                    let total = if weights.is_empty() {
+                        bins.len() as f32
+                    } else {
+                        weights.iter().sum()
+                    };
+                    self.srp.map_with(
+                        |i, j, g| match (spectra.get(i), spectra.get(j)) {
+                            (Some(xi), Some(xj)) => {
+                                g.clear();
+                                for (n, k) in bins.clone().enumerate() {
+                                    let a = xi.get(k).copied().unwrap_or_default();
+                                    let b = xj.get(k).copied().unwrap_or_default();
+                                    let c = a * b.conj();
+                                    let w = weights.get(n).copied().unwrap_or(1.0);
+                                    let d = c - field.cross(n, i, j);
+                                    // where the noise estimate outweighs the frame, the
+                                    // difference's own magnitude: no bin counts more than w_k
+                                    let m = c.norm().max(d.norm());
+                                    g.push(if m > 1e-20 {
+                                        d * (w / m)
+                                    } else {
+                                        Complex32::new(0.0, 0.0)
+                                    });
+                                }
+                                true
+                            }
+                            _ => false,
+                        },
+                        total,
+                        &mut self.map,
+                    );
+                }
+                None => self.srp.map(&self.spectra, &self.weights, &mut self.map),
+            }
         }
         // a frame continues an event only if its sound comes from the event's direction (once a
         // few frames have set it): its response there is at least `direction_gate` of the pooled one
@@ -485,8 +614,11 @@ impl Listener {
             if let Some(field) = self.field.as_mut().filter(|_| calm) {
                 let a = (1.0 - (-hop_s / self.cfg.noise_field_s).exp()) as f32;
                 field.learn(&self.spectra, bins.clone(), a);
+                if field.ready() {
+                    self.group.set_ready();
+                }
                 // the noise's own steered response, every 8 learnt frames
-                if field.learnt() >= noise::MIN_FRAMES && field.learnt() % 8 == 0 {
+                if field.learnt() >= noise::DIRECTION_FRAMES && field.learnt() % 8 == 0 {
                     let from = self.coherent_from;
                     let total = field.directivity().len().saturating_sub(from).max(1) as f32;
                     self.srp.map_with(
@@ -515,8 +647,11 @@ impl Listener {
             _ => {}
         }
         if in_event && step.voiced {
-            let w = wake::frame_weight(level - step.floor_db, self.cfg.vad.offset_db);
+            let w = wake::frame_weight(level - step.floor_db, step.offset_db);
             self.pool.add_masked(&self.map, w, share);
+            let lines =
+                wake::line_share(&self.power, noise, self.line_bins, &mut self.line_scratch);
+            self.pool.add_lines(lines, w);
         }
         heard.push(Heard::Frame(FrameReport {
             t_s: self.t_end(f),
@@ -545,6 +680,7 @@ impl Listener {
                         frames: self.pool.frames(),
                         speech,
                         noise_share: self.pool.noise_share(),
+                        line_share: self.pool.line_share(),
                         refractory: !kept,
                         noise_azimuth_deg: noise.map(|n| n.0),
                         noise_contrast: noise.map_or(0.0, |n| n.1),
@@ -732,7 +868,28 @@ mod tests {
             min_voiced_s: -0.1,
             ..ListenConfig::default()
         };
-        assert!(Listener::new(a, spec, bad).is_err());
+        assert!(Listener::new(a.clone(), spec, bad).is_err());
+        for bad in [
+            ListenConfig {
+                tonal: (250.0, 1.5),
+                ..ListenConfig::default()
+            },
+            ListenConfig {
+                tonal: (f64::NAN, 0.8),
+                ..ListenConfig::default()
+            },
+            ListenConfig {
+                noise_null_hz: -1.0,
+                ..ListenConfig::default()
+            },
+            ListenConfig {
+                min_span_s: f64::INFINITY,
+                ..ListenConfig::default()
+            },
+        ] {
+            let e = Listener::new(a.clone(), spec, bad).unwrap_err();
+            assert!(matches!(e, Error::Config(_)), "{e}");
+        }
     }
 
     /// A test source: `(azimuth, rms, seed, sines, on)`.
@@ -808,12 +965,12 @@ mod tests {
             ..ListenConfig::default()
         };
         // a talker at 100 degrees (two words, 0.3 s apart) over a steady source at -20 degrees
-        // 11 dB below it and sensor noise 25 dB below
+        // 5 dB below it and sensor noise 25 dB below
         let words: &[(f64, f64)] = &[(2.0, 2.5), (2.8, 3.4)];
         let x = sources(
             &a,
             5.0,
-            &[(100.0, 0.05, 1, 60, words), (-20.0, 0.014, 2, 300, &[])],
+            &[(100.0, 0.05, 1, 60, words), (-20.0, 0.028, 2, 300, &[])],
             0.003,
         );
         let on = wakes_of(&x, ListenConfig::default());
@@ -842,6 +999,44 @@ mod tests {
         assert!(on.is_empty(), "{on:?}");
         assert_eq!(plain.len(), 1, "{plain:?}");
         assert!(array::wrap_deg(plain[0].azimuth_deg + 20.0).abs() < 5.0);
+    }
+
+    #[test]
+    fn music_does_not_wake_and_a_quiet_talker_over_a_steady_noise_does() {
+        let a = MicArray::preset("respeaker4").unwrap();
+        // a note (4 partials) at 60 degrees for 0.9 s: nearly all its power in a few bins
+        let note: &[(f64, f64)] = &[(2.0, 2.9)];
+        let x = sources(&a, 4.0, &[(60.0, 0.05, 7, 4, note)], 0.003);
+        assert!(wakes_of(&x, ListenConfig::default()).is_empty());
+        let no_line_test = ListenConfig {
+            tonal: (250.0, 1.0),
+            ..ListenConfig::default()
+        };
+        assert_eq!(wakes_of(&x, no_line_test).len(), 1);
+        // a talker-like source (60 partials) over a steady source from elsewhere, 8 dB above the
+        // floor: heard with the adaptive onset (the fixed 9 dB onset of before misses it)
+        let word: &[(f64, f64)] = &[(2.0, 2.8)];
+        let y = sources(
+            &a,
+            4.0,
+            &[(60.0, 0.03, 1, 60, word), (-90.0, 0.025, 2, 300, &[])],
+            0.002,
+        );
+        let w = wakes_of(&y, ListenConfig::default());
+        assert_eq!(w.len(), 1, "{w:?}");
+        assert!(
+            array::wrap_deg(w[0].azimuth_deg - 60.0).abs() < 10.0,
+            "{w:?}"
+        );
+        let fixed = ListenConfig {
+            vad: VadConfig {
+                spread_gain: 0.0,
+                onset_db: 9.0,
+                ..VadConfig::default()
+            },
+            ..ListenConfig::default()
+        };
+        assert!(wakes_of(&y, fixed).is_empty());
     }
 
     #[test]

@@ -11,13 +11,20 @@
 //!   gap is still going (then when that piece ends and no other follows), or when it would pass
 //!   `max_frames` (the detector's longest event);
 //! * its direction pools every piece's responses, `S = sum_p sum_f w_f S_f / sum_p sum_f w_f`;
-//! * it wakes when one of its pieces was speech by itself (the detector's minimum duration), it
-//!   pooled `min_voiced` frames, its pooled noise share is at most `noise_reject`, it does not come
+//! * it wakes when one of its pieces was speech by itself (the detector's minimum duration) or
+//!   it joined several pieces whose spans add up to `min_span` (first to last voiced frame), it
+//!   pooled `min_voiced` frames, its pooled noise share is at most `noise_reject`, its pooled line
+//!   share (the share of its power above the noise in its strongest bins: music's notes) at most
+//!   `tonal_reject`, it does not come
 //!   from the learnt noise's direction (with a noise field whose steered response `N` peaks at
 //!   `theta_n` with `N(theta_n) - mean N >= noise_min`, an utterance whose pooled peak is within `noise_width` degrees of
 //!   `theta_n` is the noise source itself: a television's speech or music; a talker that close to
 //!   the source is not heard), and it started `refractory` or more
-//!   after the previous wake was decided (the robot is turning).
+//!   after the previous wake was decided (the robot is turning), and (with a noise field,
+//!   `need_noise`) it began once the noise field was learnt: a television already talking when
+//!   the listener starts is not taken for a talker. (The direction is the one known when the
+//!   utterance began, not at its close: the field may have learnt the talker's reverberant tail
+//!   in between.)
 //!
 //! Latency: the wake is decided `gap` plus one hop after the last voiced frame (0.62 s by default,
 //! against 0.11 s for a wake per piece): the price of knowing that no further word follows.
@@ -46,6 +53,8 @@ pub struct Piece {
     pub speech: bool,
     /// Its pooled noise share.
     pub noise_share: f32,
+    /// Its pooled line share ([`super::wake::line_share`]).
+    pub line_share: f32,
     /// It started within the refractory time after a wake and was dropped.
     pub refractory: bool,
     /// The learnt noise's direction when it started ([`Grouper::noise`]), degrees.
@@ -67,11 +76,19 @@ pub struct GroupConfig {
     pub min_voiced: u32,
     /// Largest pooled noise share that wakes.
     pub noise_reject: f32,
+    /// Pieces none of which is speech by itself wake when their spans add up to this many frames
+    /// (0 = never).
+    pub min_span: u64,
+    /// Largest pooled line share that wakes (above it: music, not speech).
+    pub tonal_reject: f32,
     /// Least contrast (peak minus mean) of the noise field's steered response for its direction
     /// to count.
     pub noise_min: f32,
     /// Half-width of the noise's direction, degrees.
     pub noise_width: f64,
+    /// An utterance that began before the noise field was learnt ([`Grouper::set_ready`]) does
+    /// not wake: the listener does not yet know which sound is the room's.
+    pub need_noise: bool,
 }
 
 /// A closed utterance.
@@ -101,6 +118,10 @@ struct Open {
     pool: Pool,
     pieces: u32,
     speech: bool,
+    /// The noise field was learnt when it began.
+    ready: bool,
+    /// Frames of its pieces' spans (first to last voiced frame), summed.
+    span: u64,
 }
 
 /// The open utterance and the refractory time.
@@ -113,6 +134,10 @@ pub struct Grouper {
     quiet: Option<(u64, u64)>,
     /// The noise field's steered response and its peak.
     noise: Option<(f64, f32)>,
+    /// The contrast the remembered direction had when it was learnt.
+    noise_peak: f32,
+    /// The noise field is learnt ([`Grouper::set_ready`]).
+    ready: bool,
 }
 
 impl Grouper {
@@ -124,6 +149,8 @@ impl Grouper {
             open: None,
             quiet: None,
             noise: None,
+            noise_peak: 0.0,
+            ready: false,
         }
     }
 
@@ -132,7 +159,10 @@ impl Grouper {
     /// coherent in every direction alike, so its map is high but flat). The direction is
     /// remembered: a new estimate with less contrast than the remembered one times `decay` (`<=
     /// 1`, the forgetting since the last call) only lowers the remembered contrast by `decay`, so
-    /// a television whose pauses are all the field hears between its loud parts stays known.
+    /// a television whose pauses are all the field hears between its loud parts stays known; and
+    /// every utterance refused as coming from it restores the contrast it was learnt with
+    /// ([`Grouper::close`]), so a source that keeps sounding from there stays the noise however
+    /// long it plays (a talk show heard only in its pauses was forgotten after about 3 minutes).
     pub fn set_noise(&mut self, grid: &AzimuthGrid, map: &[f32], decay: f32) {
         let finite = map.iter().filter(|v| v.is_finite());
         let (sum, n) = finite.fold((0.0f32, 0usize), |(s, n), v| (s + v, n + 1));
@@ -141,8 +171,17 @@ impl Grouper {
         self.noise = match (self.noise, new) {
             (Some((az, c)), Some((_, cn))) if cn < c * decay => Some((az, c * decay)),
             (old, None) => old,
-            (_, new) => new,
+            (_, new) => {
+                self.noise_peak = new.map_or(0.0, |n| n.1);
+                new
+            }
         };
+    }
+
+    /// The noise field is learnt (its mask and null are in use): from now on utterances may wake
+    /// (with `need_noise`).
+    pub fn set_ready(&mut self) {
+        self.ready = true;
     }
 
     /// The learnt noise's direction and contrast, if any.
@@ -195,6 +234,7 @@ impl Grouper {
                 o.pool.absorb(pool);
                 o.pieces += 1;
                 o.speech |= speech;
+                o.span += end.saturating_sub(start) + 1;
             }
         } else {
             closed = self.close(now);
@@ -210,6 +250,8 @@ impl Grouper {
                 pool: p,
                 pieces: 1,
                 speech,
+                span: end.saturating_sub(start) + 1,
+                ready: self.ready,
             });
         }
         (closed, true)
@@ -233,11 +275,23 @@ impl Grouper {
     pub fn close(&mut self, now: u64) -> Option<Closed> {
         let o = self.open.take()?;
         let c = &self.cfg;
-        let wakes = o.speech
+        let speech = o.speech || (c.min_span > 0 && o.pieces > 1 && o.span >= c.min_span);
+        let noise = o.noise;
+        let wakes = speech
             && o.pool.frames() >= c.min_voiced
             && o.pool.noise_share() <= c.noise_reject
+            && o.pool.line_share() <= c.tonal_reject
             && o.pool.best().is_some()
-            && !self.at_noise(o.noise, &o.pool);
+            && !self.at_noise(noise, &o.pool)
+            && (!c.need_noise || o.ready);
+        if self.at_noise(noise, &o.pool) {
+            // the noise source sounding again: it stays remembered at full strength
+            if let (Some((az, cur)), Some((a, _))) = (self.noise, o.pool.peak(&self.grid)) {
+                if super::array::wrap_deg(a - az).abs() <= c.noise_width {
+                    self.noise = Some((az, cur.max(self.noise_peak)));
+                }
+            }
+        }
         if wakes {
             self.quiet = Some((now, now + c.refractory));
         }
@@ -246,7 +300,7 @@ impl Grouper {
             end: o.end,
             pool: o.pool,
             pieces: o.pieces,
-            speech: o.speech,
+            speech,
             wakes,
         })
     }
@@ -319,8 +373,11 @@ mod tests {
             max_frames: 500,
             min_voiced: 12,
             noise_reject: 0.6,
+            min_span: 0,
+            tonal_reject: 0.9,
             noise_min: 0.2,
             noise_width: 30.0,
+            need_noise: false,
         }
     }
 
@@ -452,5 +509,58 @@ mod tests {
         g.set_noise(&GRID, &weak, 1.0);
         g.piece(500, 550, &pool(225.0, 25, 0.0), true, 556, g.noise());
         assert!(g.close(600).unwrap().wakes);
+    }
+
+    #[test]
+    fn short_pieces_music_start_up_and_a_persistent_noise() {
+        // two pieces of 15 frames, each too short to be speech, 0.3 s apart from one place: with
+        // `min_span` 25 frames they wake together; one alone does not; without the rule neither
+        let c = GroupConfig {
+            min_span: 25,
+            ..cfg()
+        };
+        let two = [(100, 114, 40.0, false), (133, 147, 45.0, false)];
+        let u = run(&two, 400, c);
+        assert_eq!(u.len(), 1, "{u:?}");
+        assert!(u[0].1.wakes && u[0].1.speech && u[0].1.pieces == 2);
+        assert!(!run(&two[..1], 400, c)[0].1.wakes);
+        assert!(!run(&two, 400, cfg())[0].1.wakes);
+        // music: a pooled line share above `tonal_reject` does not wake
+        let mut g = Grouper::new(cfg(), GRID);
+        let mut notes = pool(40.0, 25, 0.0);
+        notes.add_lines(0.95, 25.0);
+        g.piece(100, 150, &notes, true, 156, None);
+        assert!(!g.close(200).unwrap().wakes);
+        // start-up: with `need_noise`, an utterance that began before the field was learnt does
+        // not wake, even when the field is learnt by its close
+        let c = GroupConfig {
+            need_noise: true,
+            ..cfg()
+        };
+        let noise: Vec<f32> = (0..36)
+            .map(|i| (0.5 * ((i as f64 * 10.0 - 220.0).to_radians().cos()).max(0.0)) as f32)
+            .collect();
+        let mut g = Grouper::new(c, GRID);
+        g.piece(100, 150, &pool(40.0, 25, 0.0), true, 156, g.noise());
+        g.set_ready();
+        assert!(!g.close(200).unwrap().wakes);
+        g.set_noise(&GRID, &noise, 1.0);
+        g.piece(300, 350, &pool(225.0, 25, 0.0), true, 356, g.noise());
+        assert!(!g.close(400).unwrap().wakes, "the noise source itself");
+        g.piece(500, 550, &pool(40.0, 25, 0.0), true, 556, g.noise());
+        assert!(g.close(600).unwrap().wakes);
+        // a source that keeps sounding from the learnt place is remembered at full strength
+        let (_, c0) = g.noise().unwrap();
+        let weak: Vec<f32> = noise.iter().map(|v| v * 0.2).collect();
+        for _ in 0..2 {
+            g.set_noise(&GRID, &weak, 0.8);
+        }
+        let (_, faded) = g.noise().unwrap();
+        assert!(faded < 0.7 * c0, "{faded} {c0}");
+        g.piece(1000, 1050, &pool(215.0, 25, 0.0), true, 1056, g.noise());
+        assert!(!g.close(1100).unwrap().wakes);
+        let (az, back) = g.noise().unwrap();
+        let at = super::super::array::wrap_deg(az - 220.0).abs();
+        assert!((back - c0).abs() < 1e-6 && at < 1e-6, "{az} {back}");
     }
 }

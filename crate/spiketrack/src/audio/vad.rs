@@ -12,12 +12,21 @@
 //! * **warm-up** (`warmup_s` 0.25 s): the first frames only set the floor, to the median of their
 //!   levels (a stream may start with a few frames of digital silence or with a burst); no event
 //!   starts.
-//! * **onset**: a frame at `L >= F + onset_db` (9 dB: speech at the issue's goal SNR of 10 dB has
-//!   most syllables above it; stationary noise's 32 ms band level varies by 1-2 dB, babble of
-//!   several talkers by up to about 6 dB) starts a candidate; it becomes an event when `onset_s`
-//!   (48 ms, 3 hops) of consecutive frames are that loud, else it is dropped (clicks, knocks).
-//! * **voiced** while `L >= F + offset_db` (5 dB: hysteresis below the onset, so the quieter ends of
-//!   words stay in the event).
+//! * **onset**: a frame at `L >= F + onset` starts a candidate; it becomes an event when `onset_s`
+//!   (48 ms, 3 hops) of consecutive frames are that loud, else it is dropped (clicks, knocks). The
+//!   onset follows the noise: `onset = clamp(spread_gain S, onset_min_db, onset_db)` (10 S within
+//!   4.5-7.5 dB), with `S` the mean depth of the level below the floor, `E[F - L | L < F]`, an
+//!   exponential mean over the frames below the floor (time constant 0.5 s when it grows, 4 s when
+//!   it shrinks: a noise turning unsteady raises the onset at once), set at the end of the warm-up
+//!   from its frames. Speech only adds power, so the frames below the floor are the noise's own:
+//!   a steady noise (white, a band-limited hiss: `S` 0.2-0.5 dB on the tuning sets) lets a talker
+//!   5 dB above it be heard (a directional noise 5 dB below the speech raises the floor to it:
+//!   a fixed 9 dB onset heard a quarter of those utterances); music and babble (`S` 1-7 dB) keep
+//!   the cap, whose 7.5 dB (from 9) woke 89 and 81 % of the utterances 5 dB over such noise on
+//!   the tuning sets (seeds 2, 3) against 78 and 75 %, with no wake in 16 minutes of each noise
+//!   alone (seed 12); 6.5 dB let the noise wake twice.
+//! * **voiced** while `L >= F + offset` (`offset = offset_db onset / onset_db`, 5 dB at the cap:
+//!   hysteresis below the onset, so the quieter ends of words stay in the event).
 //! * **hangover** (`hangover_s` 96 ms): the event ends once that long has passed without a voiced
 //!   frame; it bridges the short gaps inside words and between words said together, and is the
 //!   main part of the delay from the end of speech to the wake (the goal is 150 ms).
@@ -62,12 +71,20 @@ pub struct VadConfig {
     pub floor_down_db_s: f64,
     /// Seconds at the start during which only the floor is learnt.
     pub warmup_s: f64,
+    /// Adaptive thresholds: the onset is `clamp(spread_gain x S, onset_min_db, onset_db)` with `S`
+    /// the noise level's spread below the floor (module doc), the offset scaled with it (0 = the
+    /// fixed `onset_db` and `offset_db`).
+    pub spread_gain: f64,
+    /// Lowest onset, dB (with `spread_gain`).
+    pub onset_min_db: f64,
+    /// Time constants of the spread `S` when it rises and when it falls, seconds.
+    pub spread_s: (f64, f64),
 }
 
 impl Default for VadConfig {
     fn default() -> Self {
         VadConfig {
-            onset_db: 9.0,
+            onset_db: 7.5,
             offset_db: 5.0,
             onset_s: 0.048,
             hangover_s: 0.096,
@@ -77,6 +94,9 @@ impl Default for VadConfig {
             floor_up_db_s: 3.0,
             floor_down_db_s: 3.0,
             warmup_s: 0.25,
+            spread_gain: 10.0,
+            onset_min_db: 4.5,
+            spread_s: (0.5, 4.0),
         }
     }
 }
@@ -94,6 +114,14 @@ impl VadConfig {
             && t(self.min_duration_s)
             && t(self.merge_gap_s)
             && t(self.warmup_s)
+            && t(self.spread_gain)
+            && self.onset_min_db.is_finite()
+            && 0.0 < self.onset_min_db
+            && self.onset_min_db <= self.onset_db
+            && self.spread_s.0.is_finite()
+            && self.spread_s.0 > 0.0
+            && self.spread_s.1.is_finite()
+            && self.spread_s.1 > 0.0
             && self.max_duration_s.is_finite()
             && self.max_duration_s > self.min_duration_s
             && self.floor_up_db_s.is_finite()
@@ -176,6 +204,8 @@ pub struct VadStep {
     pub floor_db: f64,
     /// The state after this frame.
     pub state: VadState,
+    /// The offset (dB above the floor that keeps a frame voiced) in force for this frame.
+    pub offset_db: f64,
     /// The transition, if any.
     pub edge: VadEdge,
 }
@@ -190,6 +220,8 @@ pub struct Vad {
     frame: u64,
     state: VadState,
     warm: Vec<f64>,
+    /// The spread `S` of the level below the floor, dB.
+    spread: Option<f64>,
 }
 
 impl Vad {
@@ -209,6 +241,7 @@ impl Vad {
             frame: 0,
             state: VadState::Warmup,
             warm: Vec::new(),
+            spread: None,
         })
     }
 
@@ -224,6 +257,38 @@ impl Vad {
     /// Seconds from the start of frame `start` to the end of frame `end`.
     pub fn span_s(&self, start: u64, end: u64) -> f64 {
         (end.saturating_sub(start)) as f64 * self.hop_s + self.frame_s
+    }
+
+    /// The onset and offset in force, dB above the floor: fixed, or from the spread (module doc).
+    pub fn thresholds(&self) -> (f64, f64) {
+        let c = &self.cfg;
+        match self.spread {
+            Some(s) if c.spread_gain > 0.0 => {
+                let on = (c.spread_gain * s).clamp(c.onset_min_db, c.onset_db);
+                (on, c.offset_db * on / c.onset_db)
+            }
+            _ => (c.onset_db, c.offset_db),
+        }
+    }
+
+    /// Moves the floor (and the warm-up's levels) by `db`: the listener's level changed its
+    /// definition (the noise null came on), not the room. A non-finite `db` is ignored.
+    ///
+    /// ```
+    /// use spiketrack::audio::vad::{Vad, VadConfig};
+    /// let mut v = Vad::new(VadConfig::default(), 0.016, 0.032).unwrap();
+    /// for _ in 0..30 { v.step(-40.0); }
+    /// v.shift_floor(-8.0);
+    /// assert!((v.step(-48.0).floor_db + 48.0).abs() < 1e-9);
+    /// ```
+    pub fn shift_floor(&mut self, db: f64) {
+        if !db.is_finite() {
+            return;
+        }
+        if let Some(f) = self.floor.as_mut() {
+            *f += db;
+        }
+        self.warm.iter_mut().for_each(|l| *l += db);
     }
 
     /// Takes the next frame's band level in dB. A non-finite level counts as silence (-200 dB).
@@ -255,8 +320,16 @@ impl Vad {
         let c = self.cfg.clone();
         let floor = *self.floor.get_or_insert(l);
         let mut edge = VadEdge::None;
-        let loud = l >= floor + c.onset_db;
-        let voiced = l >= floor + c.offset_db;
+        let (onset_db, offset_db) = self.thresholds();
+        let loud = l >= floor + onset_db;
+        let voiced = l >= floor + offset_db;
+        if self.state != VadState::Warmup && l < floor {
+            // the spread below the floor: speech only adds power, so it is the noise's own
+            let (up, down) = c.spread_s;
+            let s = self.spread.get_or_insert(floor - l);
+            let tau = if floor - l > *s { up } else { down };
+            *s += (1.0 - (-self.hop_s / tau).exp()) * (floor - l - *s);
+        }
         let learn = |vad: &mut Vad| {
             let up = vad.cfg.floor_up_db_s * vad.hop_s;
             let down = vad.cfg.floor_down_db_s * vad.hop_s;
@@ -267,7 +340,12 @@ impl Vad {
                 self.warm.push(l);
                 let mut w = self.warm.clone();
                 w.sort_by(f64::total_cmp);
-                self.floor = Some(w[w.len() / 2]);
+                let med = w[w.len() / 2];
+                self.floor = Some(med);
+                let below: Vec<f64> = w.iter().filter(|v| **v < med).map(|v| med - v).collect();
+                if !below.is_empty() {
+                    self.spread = Some(below.iter().sum::<f64>() / below.len() as f64);
+                }
                 if (f + 1) as f64 * self.hop_s >= c.warmup_s {
                     self.state = VadState::Idle;
                 }
@@ -348,6 +426,7 @@ impl Vad {
             }
         }
         VadStep {
+            offset_db,
             voiced: voiced && self.state != VadState::Warmup && f as f64 * self.hop_s >= c.warmup_s,
             floor_db: self.floor.unwrap_or(l),
             state: self.state,
@@ -374,6 +453,48 @@ mod tests {
             .iter()
             .flat_map(|&(l, n)| std::iter::repeat_n(l, n))
             .collect()
+    }
+
+    #[test]
+    fn the_onset_follows_the_noise_levels_spread() {
+        let mut r = crate::motion::rng::SplitMix64::new(4);
+        // a steady noise (its 32 ms level within about 0.5 dB): a word 6.5 dB above it is heard
+        let steady: Vec<f64> = (0..200).map(|_| -40.0 + 0.4 * r.normal()).collect();
+        let word = [-33.5; 40];
+        let mut v = Vad::new(VadConfig::default(), 0.016, 0.032).unwrap();
+        steady.iter().for_each(|l| {
+            v.step(*l);
+        });
+        let (on, off) = v.thresholds();
+        assert!((4.5..6.5).contains(&on), "{on}");
+        assert!((off - 5.0 * on / 7.5).abs() < 1e-9);
+        let edges: Vec<_> = word.iter().map(|l| v.step(*l).edge).collect();
+        assert!(edges.contains(&VadEdge::Confirmed), "{edges:?}");
+        // a swinging noise (babble: +-5 dB from frame to frame): the onset is the cap, 7.5 dB,
+        // and the same word is not heard
+        let mut v = Vad::new(VadConfig::default(), 0.016, 0.032).unwrap();
+        for i in 0..400 {
+            v.step(-40.0 + 5.0 * r.normal().clamp(-1.0, 1.0) * (i % 2) as f64);
+        }
+        assert_eq!(v.thresholds(), (7.5, 5.0));
+        let edges: Vec<_> = word.iter().map(|l| v.step(*l).edge).collect();
+        assert!(!edges.contains(&VadEdge::Confirmed), "{edges:?}");
+        // off: the fixed thresholds
+        let fixed = VadConfig {
+            spread_gain: 0.0,
+            ..VadConfig::default()
+        };
+        let mut v = Vad::new(fixed, 0.016, 0.032).unwrap();
+        steady.iter().for_each(|l| {
+            v.step(*l);
+        });
+        assert_eq!(v.thresholds(), (7.5, 5.0));
+        // the lowest onset above the cap is refused
+        let bad = VadConfig {
+            onset_min_db: 8.0,
+            ..VadConfig::default()
+        };
+        assert!(Vad::new(bad, 0.016, 0.032).is_err());
     }
 
     #[test]

@@ -38,6 +38,7 @@ pub struct Pool {
     weight: f32,
     frames: u32,
     noise: f32,
+    lines: f32,
 }
 
 impl Pool {
@@ -47,6 +48,7 @@ impl Pool {
         self.weight = 0.0;
         self.frames = 0;
         self.noise = 0.0;
+        self.lines = 0.0;
     }
 
     /// Adds a frame's map with weight `w` (ignored unless finite and positive).
@@ -85,6 +87,23 @@ impl Pool {
         }
     }
 
+    /// Adds a frame's line share (the share of its power above the noise in its strongest bins,
+    /// [`line_share`]) with the weight `w` its map was pooled with.
+    pub fn add_lines(&mut self, share: f32, w: f32) {
+        if w.is_finite() && w > 0.0 && share.is_finite() {
+            self.lines += w * share.clamp(0.0, 1.0);
+        }
+    }
+
+    /// The pooled line share, `[0, 1]` (0 with nothing added).
+    pub fn line_share(&self) -> f32 {
+        if self.weight > 0.0 {
+            (self.lines / self.weight).clamp(0.0, 1.0)
+        } else {
+            0.0
+        }
+    }
+
     /// Adds another pool: `S = (sum_a + sum_b) / (W_a + W_b)`.
     pub fn absorb(&mut self, other: &Pool) {
         if other.weight <= 0.0 {
@@ -102,6 +121,7 @@ impl Pool {
         self.weight += other.weight;
         self.frames += other.frames;
         self.noise += other.noise;
+        self.lines += other.lines;
     }
 
     /// The pooled map's value at grid index `i`.
@@ -149,6 +169,40 @@ impl Pool {
     }
 }
 
+/// The share of a frame's power above the noise that lies in its `top` strongest bins:
+/// `sum_{k in top} Q_k / sum_k Q_k`, `Q_k = max(0, P_k - N_k)` (`power` `P`, `noise` `N`, per bin;
+/// `scratch` a reused buffer). Music's notes (a fundamental and a few harmonics) put nearly all of
+/// it into a few lines; speech spreads it over many harmonics, formants and consonants (on the
+/// tuning set, seed 2, 32 ms frames 6 dB or more above the noise, 16 of 206 bins: speech 0.6-0.9,
+/// median 0.76; notes 0.84-0.98, median 0.94). 0 when nothing is above the noise.
+///
+/// ```
+/// use spiketrack::audio::wake::line_share;
+/// let mut s = Vec::new();
+/// let tone = [0.0, 9.0, 1.0, 0.0, 0.0, 0.0];
+/// assert!((line_share(&tone, &[0.0; 6], 1, &mut s) - 0.9).abs() < 1e-6);
+/// assert_eq!(line_share(&[1.0; 6], &[1.0; 6], 1, &mut s), 0.0);
+/// ```
+pub fn line_share(power: &[f32], noise: &[f32], top: usize, scratch: &mut Vec<f32>) -> f32 {
+    scratch.clear();
+    scratch.extend(
+        power
+            .iter()
+            .zip(noise)
+            .map(|(p, n)| (p - n).max(0.0))
+            .filter(|q| q.is_finite()),
+    );
+    let total: f32 = scratch.iter().sum();
+    if !(total > 0.0 && total.is_finite()) || top == 0 {
+        return 0.0;
+    }
+    let k = top.min(scratch.len());
+    if k < scratch.len() {
+        scratch.select_nth_unstable_by(k - 1, |a, b| b.total_cmp(a));
+    }
+    (scratch[..k].iter().sum::<f32>() / total).clamp(0.0, 1.0)
+}
+
 /// The weight of a frame `above_db` over the floor with the detector's `offset_db` (module doc).
 ///
 /// ```
@@ -156,4 +210,61 @@ impl Pool {
 /// ```
 pub fn frame_weight(above_db: f64, offset_db: f64) -> f32 {
     (((above_db - offset_db) / 10.0).clamp(0.0, 1.0) + 0.1) as f32
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// The plain twin of [`line_share`]: a full sort.
+    fn line_share_sorted(power: &[f32], noise: &[f32], top: usize) -> f32 {
+        let mut q: Vec<f32> = power
+            .iter()
+            .zip(noise)
+            .map(|(p, n)| (p - n).max(0.0))
+            .collect();
+        let total: f32 = q.iter().sum();
+        if total <= 0.0 || top == 0 {
+            return 0.0;
+        }
+        q.sort_by(|a, b| b.total_cmp(a));
+        q.iter().take(top).sum::<f32>() / total
+    }
+
+    proptest! {
+        #[test]
+        fn line_share_agrees_with_a_full_sort(
+            p in proptest::collection::vec(0.0f32..10.0, 1..300),
+            n in 0.0f32..2.0,
+            top in 0usize..40,
+        ) {
+            let noise = vec![n; p.len()];
+            let mut s = Vec::new();
+            let fast = line_share(&p, &noise, top, &mut s);
+            let plain = line_share_sorted(&p, &noise, top);
+            prop_assert!((fast - plain.min(1.0)).abs() < 1e-4, "{} {}", fast, plain);
+        }
+    }
+
+    #[test]
+    fn pooled_line_share_and_bad_input() {
+        let mut p = Pool::default();
+        p.add(&[0.5, 0.2], 1.0);
+        p.add_lines(0.9, 1.0);
+        p.add(&[0.5, 0.2], 3.0);
+        p.add_lines(0.5, 3.0);
+        assert!((p.line_share() - 0.6).abs() < 1e-6);
+        p.add_lines(f32::NAN, 1.0);
+        p.add_lines(0.5, f32::INFINITY);
+        assert!((p.line_share() - 0.6).abs() < 1e-6);
+        let mut q = Pool::default();
+        q.absorb(&p);
+        assert!((q.line_share() - 0.6).abs() < 1e-6);
+        p.clear();
+        assert_eq!(p.line_share(), 0.0);
+        let mut s = Vec::new();
+        assert_eq!(line_share(&[f32::NAN, 1.0], &[0.0, 0.0], 1, &mut s), 1.0);
+        assert_eq!(line_share(&[], &[], 3, &mut s), 0.0);
+    }
 }
