@@ -306,10 +306,49 @@ pub fn step_burst(
     if current.len() != len || thr.len() != len || n.len() != len {
         return 0;
     }
-    let before = on.len() + off.len();
     let hi = (step.t + 1) as f32;
-    let lo = if step.signed { -hi } else { 0.0 };
-    let last = step.t + 1 >= step.steps;
+    let bounds = (if step.signed { -hi } else { 0.0 }, hi, step.t + 1 >= step.steps);
+    // large populations in parts of whole blocks, one per thread, each part's lists appended in
+    // order: the same lists as one pass (as `signed_blocks`)
+    let parts = crate::par::parts(len.div_ceil(BLOCK), 8 * len);
+    if parts <= 1 {
+        return burst_part(v, n, current, thr, bounds, 0, on, off);
+    }
+    let per = len.div_ceil(parts).div_ceil(BLOCK) * BLOCK;
+    let items: Vec<_> = v
+        .chunks_mut(per)
+        .zip(n.chunks_mut(per))
+        .zip(current.chunks(per).zip(thr.chunks(per)))
+        .enumerate()
+        .collect();
+    let lists = crate::par::map(items, |(k, ((v, n), (c, t)))| {
+        let (mut a, mut b) = (Vec::new(), Vec::new());
+        burst_part(v, n, c, t, bounds, k * per, &mut a, &mut b);
+        (a, b)
+    });
+    let before = on.len() + off.len();
+    for (a, b) in lists {
+        on.extend_from_slice(&a);
+        off.extend_from_slice(&b);
+    }
+    (on.len() + off.len() - before) as u64
+}
+
+/// [`step_burst`] of neurons `base ..` (their indices in the lists count from `base`), block by
+/// block. Returns the number of events.
+#[allow(clippy::too_many_arguments)]
+fn burst_part(
+    v: &mut [f32],
+    n: &mut [i32],
+    current: &[f32],
+    thr: &[f32],
+    bounds: (f32, f32, bool),
+    base: usize,
+    on: &mut Vec<u32>,
+    off: &mut Vec<u32>,
+) -> u64 {
+    let len = v.len();
+    let before = on.len() + off.len();
     let (mut ks, mut flags) = ([0i32; BLOCK], [0i8; BLOCK]);
     let mut bufs = [[0u32; BLOCK]; 2];
     let mut o = 0usize;
@@ -320,14 +359,14 @@ pub fn step_burst(
             &mut n[o..o + m],
             &current[o..o + m],
             &thr[o..o + m],
-            (lo, hi, last),
+            bounds,
             (&mut ks[..m], &mut flags[..m]),
         );
         if !bursts {
             // one event at most per neuron (most blocks): the branch-free lists of the flags
-            append_events(&flags[..m], o, &mut bufs, on, off);
+            append_events(&flags[..m], base + o, &mut bufs, on, off);
         } else {
-            append_counts(&ks[..m], &flags[..m], o, on, off);
+            append_counts(&ks[..m], &flags[..m], base + o, on, off);
         }
         o += m;
     }
@@ -380,14 +419,29 @@ fn burst_body(
         *vi -= if k != 0.0 { k * ti } else { 0.0 };
         *fi = (k > 0.0) as i8 - (k < 0.0) as i8;
         bursts |= k.abs() > 1.0;
-        // SAFETY: `k` is integral and finite: a floor (not NaN: replaced above) clamped between
-        // the finite bounds `lo - n` and `hi - n`, so `|k| <= 2 (t + 1) <= 2 MAX_TIMESTEPS` fits an
-        // i32. (The saturating `as` kept the loop from vectorising: 3x the time a neuron.)
-        let k = unsafe { k.to_int_unchecked::<i32>() };
+        let k = to_count(k);
         *ni += k;
         *ki = k;
     }
     bursts
+}
+
+/// A burst's `k` as an integer: `k` is integral and finite (a floor, not NaN, clamped between the
+/// finite bounds `lo - n` and `hi - n`), so `|k| <= 2 (t + 1) <= 2 MAX_TIMESTEPS` fits an i32 and
+/// both conversions below give the same value. On x86 the saturating `as` kept the block's loop from
+/// vectorising (3x the time a neuron), so it converts unchecked; wasm's vector conversion is the
+/// saturating one (`i32x4.trunc_sat_f32x4_s`), so it keeps `as`.
+#[inline(always)]
+fn to_count(k: f32) -> i32 {
+    #[cfg(not(target_arch = "wasm32"))]
+    {
+        // SAFETY: `k` is finite and within i32's range (above)
+        unsafe { k.to_int_unchecked::<i32>() }
+    }
+    #[cfg(target_arch = "wasm32")]
+    {
+        k as i32
+    }
 }
 
 #[cfg(test)]
