@@ -78,6 +78,21 @@ pub(super) fn append_counts(
     }
 }
 
+/// The event lists of a population stepped in parts (one per thread), appended in the parts'
+/// order: the lists of one pass. Returns the number of events appended.
+pub(super) fn append_parts(
+    lists: Vec<(Vec<u32>, Vec<u32>)>,
+    on: &mut Vec<u32>,
+    off: &mut Vec<u32>,
+) -> u64 {
+    let before = on.len() + off.len();
+    for (a, b) in lists {
+        on.extend_from_slice(&a);
+        off.extend_from_slice(&b);
+    }
+    (on.len() + off.len() - before) as u64
+}
+
 /// The masks of the flags `> 0` and `< 0` among 64 (bit `j` for flag `j`).
 #[inline(always)]
 fn sign_masks(w: &[i8; 64]) -> (u64, u64) {

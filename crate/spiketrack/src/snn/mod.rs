@@ -1,6 +1,7 @@
 //! The spiking side: integrate-and-fire neurons, spike trains, spiking layers, ANN-to-SNN conversion
 //! and the runner that executes a network in ANN or SNN mode.
 
+mod burst;
 pub mod calibrate;
 mod charge;
 pub mod clock;

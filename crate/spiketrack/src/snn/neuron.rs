@@ -17,11 +17,10 @@
 
 use crate::nn::activation::{at_least, at_most, floor_small, small_int};
 
+pub use crate::snn::burst::{step_burst, BurstStep};
 pub use crate::snn::charge::{charge_fire, effective_threshold, rest};
 pub(crate) use crate::snn::layerwise::{population_over_steps, WORD};
-pub use crate::snn::population::{
-    step_burst, step_memory, step_population, step_signed, BurstStep,
-};
+pub use crate::snn::population::{step_memory, step_population, step_signed};
 
 /// How the membrane is reset after a spike.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

@@ -134,13 +134,26 @@ impl<'a> Runner<'a> {
 
     /// The membrane updates of one step of a population of `n` neurons at `site` (one add per
     /// neuron), its size counted once per pass (`fresh`) and its spikes.
-    /// The clock's present step for a burst population (`signed`: one neuron per signed value).
-    fn burst_step(&self, signed: bool) -> BurstStep {
-        BurstStep {
+    /// One step of the burst population at `site` (`signed`: one neuron per signed value) on the
+    /// step's current `cur`, with the site's thresholds and potential correction: its events
+    /// appended to `spikes` (ON, OFF) and counted.
+    fn step_burst_site(
+        &mut self,
+        site: &str,
+        cur: &StepMap,
+        (th, pot): (&[f32], Option<&[f32]>),
+        signed: bool,
+        spikes: (&mut Vec<u32>, &mut Vec<u32>),
+    ) -> Result<()> {
+        let step = BurstStep {
             t: self.clock.t,
             steps: self.clock.steps,
             signed,
-        }
+        };
+        let (v, cnt, eff, fresh) = self.clock.memory(site, cur, th, self.v_init, pot)?;
+        let events = step_burst(v, cnt, &cur.data, eff, step, spikes.0, spikes.1);
+        self.count_step(site, cur.data.len(), fresh, events);
+        Ok(())
     }
 
     fn count_step(&mut self, site: &str, n: usize, fresh: bool, spikes: u64) {
@@ -200,11 +213,7 @@ impl<'a> Runner<'a> {
                 let n = cur.data.len();
                 let (mut on, mut off) = (spike_list(), spike_list());
                 if self.neuron == NeuronModel::Burst {
-                    let step = self.burst_step(true);
-                    let (v, cnt, eff, fresh) =
-                        self.clock.memory(site, &cur, th, self.v_init, pot)?;
-                    let spikes = step_burst(v, cnt, &cur.data, eff, step, &mut on, &mut off);
-                    self.count_step(site, n, fresh, spikes);
+                    self.step_burst_site(site, &cur, (th, pot), true, (&mut on, &mut off))?;
                 } else if self.neuron == NeuronModel::Memory {
                     // one signed neuron per value
                     let (v, _, eff, fresh) = self.clock.memory(site, &cur, th, self.v_init, pot)?;
@@ -278,11 +287,7 @@ impl<'a> Runner<'a> {
                 let n = cur.data.len();
                 let (mut on, mut off) = (spike_list(), spike_list());
                 if self.neuron == NeuronModel::Burst {
-                    let step = self.burst_step(false);
-                    let (v, cnt, eff, fresh) =
-                        self.clock.memory(site, &cur, th, self.v_init, pot)?;
-                    let spikes = step_burst(v, cnt, &cur.data, eff, step, &mut on, &mut off);
-                    self.count_step(site, n, fresh, spikes);
+                    self.step_burst_site(site, &cur, (th, pot), false, (&mut on, &mut off))?;
                 } else if self.neuron == NeuronModel::Memory {
                     let (v, cnt, eff, fresh) =
                         self.clock.memory(site, &cur, th, self.v_init, pot)?;
