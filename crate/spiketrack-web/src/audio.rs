@@ -220,7 +220,9 @@ mod tests {
 
     #[test]
     fn a_stereo_stream_wakes_with_the_cores_numbers() {
-        // a 1 kHz-band burst arriving at the left microphone 3 samples earlier (from the left side)
+        // a 1 kHz-band burst arriving at the left microphone 3 samples earlier (from the left side),
+        // after a second of sensor noise (the listener does not wake before it has learnt the noise
+        // field, about half a second: fail closed at start-up)
         let rate = 48000u32;
         let mut x = Vec::new();
         let mut seed = 1u64;
@@ -231,7 +233,7 @@ mod tests {
             (seed >> 40) as f32 / (1u64 << 24) as f32 - 0.5
         };
         let sig = |t: f64| -> f32 {
-            if !(0.5..1.3).contains(&t) {
+            if !(1.0..1.8).contains(&t) {
                 return 0.0;
             }
             (0..20)
@@ -241,7 +243,7 @@ mod tests {
                 .sum::<f64>() as f32
                 * 0.02
         };
-        for i in 0..(2 * rate) as usize {
+        for i in 0..(5 * rate / 2) as usize {
             let t = i as f64 / rate as f64;
             x.push(sig(t) + 0.002 * noise());
             x.push(sig(t - 3.0 / rate as f64) + 0.002 * noise());
