@@ -132,8 +132,6 @@ impl<'a> Runner<'a> {
         k.potential.get(site).map(check).transpose()
     }
 
-    /// The membrane updates of one step of a population of `n` neurons at `site` (one add per
-    /// neuron), its size counted once per pass (`fresh`) and its spikes.
     /// One step of the burst population at `site` (`signed`: one neuron per signed value) on the
     /// step's current `cur`, with the site's thresholds and potential correction: its events
     /// appended to `spikes` (ON, OFF) and counted.
@@ -156,6 +154,8 @@ impl<'a> Runner<'a> {
         Ok(())
     }
 
+    /// The membrane updates of one step of a population of `n` neurons at `site` (one add per
+    /// neuron), its size counted once per pass (`fresh`) and its spikes.
     fn count_step(&mut self, site: &str, n: usize, fresh: bool, spikes: u64) {
         let t = self.clock.t;
         let e = self.entry(site);
