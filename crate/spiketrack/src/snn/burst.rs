@@ -116,7 +116,7 @@ fn burst_part(
             (&mut ks[..m], &mut flags[..m]),
         );
         if !bursts {
-            // one event at most per neuron (most blocks): the branch-free lists of the flags
+            // no burst in the block (one event at most a neuron): the branch-free lists of the flags
             append_events(&flags[..m], base + o, &mut bufs, on, off);
         } else {
             append_counts(&ks[..m], &flags[..m], base + o, on, off);
