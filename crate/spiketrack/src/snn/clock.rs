@@ -319,20 +319,21 @@ impl Clock {
         p: &StepMap,
         gate: &[f32],
     ) -> Result<StepMap> {
-        let cum = self.running_sum(&format!("{site}#gated_input"), p)?;
-        let mut gated = cum;
-        gated.scale_channels(gate);
+        // `out` starts as g[t] P[t]; `prev` (g[t-1] P[t-1]) takes its value as `out` becomes the
+        // difference
+        let mut out = self.running_sum(&format!("{site}#gated_input"), p)?;
+        out.scale_channels(gate);
         let e = self
             .sites
             .entry(format!("{site}#gated"))
             .or_insert_with(|| Site::Sum(StepMap::zeros(p.c, p.h, p.w, p.layout)));
         match e {
-            Site::Sum(prev) if prev.dim() == gated.dim() && prev.layout == gated.layout => {
-                let mut out = gated.clone();
-                for (o, &q) in out.data.iter_mut().zip(&prev.data) {
-                    *o -= q;
+            Site::Sum(prev) if prev.dim() == out.dim() && prev.layout == out.layout => {
+                for (o, q) in out.data.iter_mut().zip(prev.data.iter_mut()) {
+                    let gated = *o;
+                    *o -= *q;
+                    *q = gated;
                 }
-                *prev = gated;
                 Ok(out)
             }
             _ => Err(clash(site)),

@@ -67,11 +67,7 @@ pub(super) fn append_counts(
             while bits != 0 {
                 let j = 64 * k + bits.trailing_zeros() as usize;
                 let times = ks.get(j).map_or(0, |c| c.unsigned_abs() as usize);
-                if times == 1 {
-                    list.push((base + j) as u32);
-                } else {
-                    list.extend(std::iter::repeat_n((base + j) as u32, times));
-                }
+                list.extend(std::iter::repeat_n((base + j) as u32, times));
                 bits &= bits - 1;
             }
         }
