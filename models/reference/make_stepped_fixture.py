@@ -72,7 +72,7 @@ def check_spikingjelly(model, z, T):
             'differ': int((ours != theirs).sum())}
 
 
-def stem_ties(model, x, T, v_init, neuron):
+def stem_ties(model, x, T, v_init, neuron, levels=None):
     """Neurons of the stem whose spike train under float32 arithmetic differs from the same neuron in
     float64 (the exact value): the stem's current (a dense conv of the input) lies within float32
     rounding of a firing edge there, so two float32 implementations that sum in different orders can
@@ -91,8 +91,11 @@ def stem_ties(model, x, T, v_init, neuron):
         if bias is not None:
             c32, c64 = c32 + bias, c64 + bias.double()
         if neuron == 'burst':
+            L = levels or T
+            th = th * (T / L)
+
             def run(c, t, p):
-                return stepped.memory_burst_steps(c, t, v_init, q.signed, potential=p)
+                return stepped.memory_burst_steps(c, t, v_init, q.signed, potential=p, levels=L)
         elif neuron == 'memory':
             def run(c, t, p):
                 return stepped.memory_steps(c, t, v_init, q.signed, potential=p)
@@ -123,7 +126,8 @@ def main():
     neuron = cfg['snn'].get('neuron', 'if')
     sm = stepped.SteppedModel(model, T, cfg['snn'].get('v_init', 0.5),
                               memory=neuron in ('memory', 'burst'), burst=0 if neuron == 'burst' else 1,
-                              readout_from=cfg['snn'].get('readout_from', 0)).eval()
+                              readout_from=cfg['snn'].get('readout_from', 0),
+                              levels=cfg['snn'].get('qcfs_levels') if neuron == 'burst' else None).eval()
     sm.edges = True
     frames = [cv2.imread(os.path.join(FIX, 'frames', 'OTB_Man', '%04d.png' % (i + 1))) for i in range(10)]
     inner_template, inner_track = sm.template, sm.track
@@ -155,12 +159,13 @@ def main():
     sj = check_spikingjelly(model, torch.from_numpy(np.ascontiguousarray(t.z_patch.transpose(2, 0, 1))[None]
                                                     .astype(np.float32)), T)
     ties = {pass_: dict(zip(('neurons', 'first_step'), stem_ties(model, st[pass_ + '_input'][None], T,
-                                                                  cfg['snn'].get('v_init', 0.5), neuron)))
+                                                                  cfg['snn'].get('v_init', 0.5), neuron,
+                                                                  cfg['snn'].get('qcfs_levels'))))
             for pass_ in ('template', 'search')}
     os.makedirs(a.out, exist_ok=True)
     save_file(st, os.path.join(a.out, 'stages.safetensors'))
     json.dump({'sequence': 'OTB_Man', 'observe_frame': 1, 'init_frame': 2, 'init_bbox': make_default_fixture.GT[1],
-               'timesteps': T, 'neuron': cfg['snn'].get('neuron', 'if'),
+               'timesteps': T, 'neuron': cfg['snn'].get('neuron', 'if'), 'levels': cfg['snn'].get('qcfs_levels'),
                'readout_from': cfg['snn'].get('readout_from', 0), 'model': cfg['name'], 'steps': steps, 'spikes': first, 'spikingjelly_stem_check': sj,
                'stem_ties': ties, 'edge_tolerance': stepped.EDGE,
                'edges': {p: {k: v for k, v in e.items() if any(v)} for p, e in edges.items()},

@@ -154,16 +154,17 @@ def burst_steps(current, th, v_init, k, potential=None):
 
 
 def memory_steps(current, th, v_init, signed, grad=False, potential=None, edges=None, take_back=0.0,
-                 burst=1):
+                 burst=1, levels=None):
     """Signed IF neurons with memory (Wang et al., IJCAI 2022) over `current` [T, B, ...] -> spikes in
     {-1, 0, 1}: fire +1 at V >= theta (V -= theta); fire -1 at V < 0 (V += theta) when the neuron has a
     spike to take back (net count > 0), or always for a signed value (`signed`: one neuron in place of
     an ON/OFF pair). From V = v_init theta the net count n tracks floor(v_init + sum I / theta)
     (clamped at 0 unless signed), one event per step. `take_back` = h > 0 (a study of
     conversion_study.py, not in the engine) takes back only at V < -h theta: a hysteresis band.
-    `burst` 0: the burst neuron (`memory_burst_steps`); -1: the same, taking back at once."""
+    `burst` 0: the burst neuron (`memory_burst_steps`, with `levels`); -1: the same, taking back at
+    once."""
     if burst <= 0:
-        return memory_burst_steps(current, th, v_init, signed, potential, burst == 0, edges)
+        return memory_burst_steps(current, th, v_init, signed, potential, burst == 0, edges, levels)
     v = rest(th, v_init, potential) + torch.zeros_like(current[0])
     n = torch.zeros_like(v)
     out = []
@@ -182,20 +183,22 @@ def memory_steps(current, th, v_init, signed, grad=False, potential=None, edges=
     return torch.stack(out)
 
 
-def memory_burst_steps(current, th, v_init, signed, potential=None, defer=True, edges=None):
+def memory_burst_steps(current, th, v_init, signed, potential=None, defer=True, edges=None, levels=None):
     """IF neurons with burst spikes and a deferred take-back (the engine's `burst` neuron) over
     `current` [T, B, ...] -> signed spike counts per step. The neuron's target after step t is m(t) =
-    clamp(floor(v_init + sum_{s<=t} I[s] / theta), lo(t), t + 1) (lo = 0, or -(t + 1) for a signed
-    value), i.e. floor(V / theta) = m - n from V = v_init theta + sum I - n theta. It emits k events
+    clamp(floor(v_init + sum_{s<=t} I[s] / theta), lo(t), c(t)) with c(t) = floor(L (t + 1) / T) (L =
+    `levels`, default T; c(T-1) = L) and lo = 0, or -c(t) for a signed value), i.e. floor(V / theta) = m - n from V = v_init theta + sum I - n theta. It emits k events
     (V -= k theta, n += k): before the last step only those that take |n| away from 0 (k = m - n
     where m is beyond n, on n's side of 0 or from n = 0; a spike is never taken back early), and at
-    the last step k = m(T-1) - n, so that after it n = clamp(floor(v_init + sum I / theta), lo, T):
-    the QCFS count at L = T of the summed current. The time-stepped counts are then the ANN's wherever
+    the last step k = m(T-1) - n, so that after it n = clamp(floor(v_init + sum I / theta), lo, L):
+    the QCFS count at L levels of the summed current (the caller's theta is then the site's threshold
+    times T / L: Clock.fire). The time-stepped counts are then the ANN's wherever
     the sites between are linear in the counts. `defer` False takes back at once (k = m - n at every
     step: exact tracking, about twice the events). No surrogate gradient. `edges`, a list, gets each
     step's count of charged membranes within EDGE theta of a multiple of theta (where float32 sums in
     another order may change k)."""
     T = current.shape[0]
+    L = levels or T
     v = rest(th, v_init, potential) + torch.zeros_like(current[0])
     n = torch.zeros_like(v)
     out = []
@@ -204,7 +207,7 @@ def memory_burst_steps(current, th, v_init, signed, potential=None, defer=True, 
         if edges is not None:
             r = v.detach() / th
             edges.append(int(((r - torch.round(r)).abs() <= EDGE).sum()))
-        hi = float(t + 1)
+        hi = float(L if t + 1 == T else L * (t + 1) // T)
         lo = -hi if signed else 0.0
         k = torch.minimum(torch.maximum(torch.floor(v / th), lo - n), hi - n)
         if defer and t + 1 < T:
@@ -220,8 +223,10 @@ class Clock:
     ones), records spike counts, and knows the names of the sites (nets.all_sites)."""
 
     def __init__(self, T, v_init=0.5, grad=False, stats=None, names=None, memory=False, burst=1, readout_from=0,
-                 take_back=0.0):
+                 take_back=0.0, levels=None):
         self.T, self.v_init, self.grad = T, v_init, grad
+        # burst neurons' QCFS levels L (default T): a spike is theta T / L, at most L / T a step on average
+        self.levels = levels
         self.take_back = take_back  # memory_steps' hysteresis (a study; 0 = the engine's rule)
         self.stats = stats
         self.names = names or {}
@@ -255,8 +260,10 @@ class Clock:
                 self.stats.add(name, s.abs())
             return th * s
         if self.memory:
+            if self.burst <= 0 and self.levels and self.levels != self.T:
+                th = th * (self.T / self.levels)
             s = memory_steps(current, th, self.v_init, q.signed, self.grad, pot, e_on, self.take_back,
-                             self.burst)
+                             self.burst, self.levels)
             out, counted = th * s, s.abs()
         elif q.signed:
             on = if_steps(current, th, self.v_init, self.grad, pot, e_on)
@@ -394,9 +401,10 @@ class SteppedModel(nn.Module):
     `fusion`), run time-stepped for T steps per pass; `stats` collects the spikes of the last template
     and search passes (Stats)."""
 
-    def __init__(self, model, T, v_init=0.5, memory=False, readout_from=0, burst=1):
+    def __init__(self, model, T, v_init=0.5, memory=False, readout_from=0, burst=1, levels=None):
         super().__init__()
         self.inner, self.T, self.v_init, self.memory = model, T, v_init, memory
+        self.levels = levels  # Clock's: the burst neurons' QCFS levels (default T)
         self.burst = burst  # Clock's: 0 with memory, the engine's burst neurons
         self.readout_from = readout_from
         self.names = names_of(model)
@@ -408,12 +416,12 @@ class SteppedModel(nn.Module):
     def template(self, z):
         self.stats = (Stats(self.edges), self.stats[1])
         ck = Clock(self.T, self.v_init, False, self.stats[0], self.names, self.memory, self.burst,
-                   self.readout_from)
+                   self.readout_from, levels=self.levels)
         self.K = kernels_steps(self.inner.ban_head, backbone_steps(self.inner.backbone, z, ck), ck)
 
     def track(self, x):
         self.stats = (self.stats[0], Stats(self.edges))
         cx = Clock(self.T, self.v_init, False, self.stats[1], self.names, self.memory, self.burst,
-                   self.readout_from)
+                   self.readout_from, levels=self.levels)
         cls, loc = ban_steps(self.inner.ban_head, self.K, backbone_steps(self.inner.backbone, x, cx), cx)
         return {'cls': cls, 'loc': loc}

@@ -178,8 +178,8 @@ fn shipped_snn_at_its_t_tracks_like_its_ann() {
     assert!(es < 0.75 * ea, "SNN energy {es} J vs ANN {ea} J");
 }
 
-/// The shipped neurons' promise (`snn::neuron::step_burst`): on the clock at `T = L`, a pass ends with
-/// the QCFS ANN's counts wherever the sites between are linear in them, and the channel attention
+/// The shipped neurons' promise (`snn::neuron::step_burst`): on the clock at `T = L` (and, with
+/// bursts of up to `L / T` spikes a step, at other `T`), a pass ends with the QCFS ANN's counts wherever the sites between are linear in them, and the channel attention
 /// in its ending form (`Runner::channel_gate`) ends at the ANN's gated value, so the time-stepped
 /// head's outputs are the ANN's but for float rounding (a sum in another order can move a membrane
 /// across a firing edge); memory neurons (one event a step), on the same weights, stay far off.
@@ -211,6 +211,23 @@ fn shipped_time_stepped_snn_ends_its_passes_at_its_anns_outputs() {
     // measured: burst 1.4e-6 / 8.5e-7, memory 0.82 / 0.36
     assert!(bc < 1e-4 && bl < 1e-4, "burst: cls {bc}, loc {bl}");
     assert!(mc > 0.1 && ml > 0.1, "memory: cls {mc}, loc {ml}");
+    // burst neurons of the shipped L levels on fewer or more steps than L (bursts of up to L / T
+    // spikes a step, or fewer spikes than steps): the same ANN outputs, but where a neuron lies
+    // within float rounding of a level edge (about one in a million: a different order of the same
+    // sum moves it across, and the one level it flips spreads downstream). On this crop that
+    // happens at T = 2, 5, 10, 11, 12 of 1..=16 (the same error, 0.18, each time); on the crop
+    // with a little noise added, at other T, T = 8 among them (measured)
+    let mut exact = Vec::new();
+    for steps in 1..=16 {
+        let o = run(None, Mode::snn(steps));
+        let (c, l) = err(&o);
+        assert!(c < 0.3 && l < 0.3, "T = {steps}: cls {c}, loc {l}");
+        if c < 1e-4 && l < 1e-4 {
+            exact.push(steps);
+        }
+    }
+    println!("burst neurons, L = {t} levels: the ANN's outputs to 1e-4 at T = {exact:?}");
+    assert!(exact.len() >= 8, "exact only at T = {exact:?}");
     let joules = |o: &spiketrack::model::siamrpn::HeadOutput| {
         spiketrack::energy::EnergyModel::FLOAT32.joules(&o.ops)
     };

@@ -6,29 +6,54 @@ use crate::nn::activation::{at_least, at_most};
 use crate::nn::wide::host_wide;
 use crate::snn::events::{append_counts, append_events, append_parts, BLOCK};
 
-/// The step of a population on the clock: which step it is, of how many, and whether the value is
-/// signed (for [`step_burst`]).
+/// The step of a population on the clock: which step it is, of how many, the site's QCFS levels and
+/// whether the value is signed (for [`step_burst`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct BurstStep {
     /// The step, `0 .. steps`.
     pub t: usize,
     /// Steps in the pass, `T`.
     pub steps: usize,
-    /// A signed value (one neuron in place of an ON/OFF pair: net counts down to `-(t + 1)`).
+    /// The site's levels `L`: at most `floor(L (t + 1) / T)` net spikes by step `t` (`L = T`: one a
+    /// step on average; `L = 2 T`: two).
+    pub levels: usize,
+    /// A signed value (one neuron in place of an ON/OFF pair: net counts down to `-cap(t)`).
     pub signed: bool,
+}
+
+impl BurstStep {
+    /// The step of a site whose levels are the steps (`L = T`).
+    pub fn at(t: usize, steps: usize, signed: bool) -> BurstStep {
+        BurstStep {
+            t,
+            steps,
+            levels: steps,
+            signed,
+        }
+    }
+
+    /// The most net spikes by the end of this step, `cap(t) = floor(L (t + 1) / T)` (`L` at the
+    /// last step).
+    pub fn cap(&self) -> usize {
+        if self.t + 1 >= self.steps {
+            self.levels
+        } else {
+            self.levels * (self.t + 1) / self.steps.max(1)
+        }
+    }
 }
 
 /// One step of burst neurons: IF neurons that may emit several spikes in a step to catch up, and
 /// take spikes back only at the last step. Neuron `i` charges with `current[i]`; with its net count
 /// `n` (before the step) and `V = v_init thr + sum I - n thr`, its target is
-/// `m = clamp(floor(V / thr) + n, lo, t + 1)` (`lo = 0`, or `-(t + 1)` for a signed value): the net
-/// count `floor(v_init + sum I / thr)` that a neuron without a step limit would have, at most one a
-/// step on average. It emits `k = m - n` events (`V -= k thr`, `n += k`; `k` copies of its index in
+/// `m = clamp(floor(V / thr) + n, lo, c)` with `c = cap(t) = floor(L (t + 1) / T)` (`lo = 0`, or
+/// `-c` for a signed value): the net count `floor(v_init + sum I / thr)` that a neuron without a
+/// step limit would have, at most `L / T` a step on average. It emits `k = m - n` events (`V -= k thr`, `n += k`; `k` copies of its index in
 /// `on`, or `-k` in `off`), except that before the last step it never moves `n` towards 0 (no
 /// spike is taken back early: `k` is dropped when it has the other sign than a non-zero `n`).
 ///
-/// After the last step `n = clamp(floor(v_init + sum I / thr), lo, T)`: QCFS's count at `L = T` of
-/// the summed current, so a network of them ends every pass with its ANN's counts wherever the
+/// After the last step `n = clamp(floor(v_init + sum I / thr), lo, L)`: QCFS's count at `L` levels of
+/// the summed current (the site's `thr` is then `theta T / L`: [`crate::snn::Runner`] scales it), so a network of them ends every pass with its ANN's counts wherever the
 /// sites between are linear in the counts (convs, adds, routing), whatever the order in which the
 /// spikes arrived. (With one event a step, [`step_memory`], a neuron whose input comes late
 /// cannot catch up.) Silent channels (`thr = inf`) never fire. Returns the number of events (a
@@ -40,7 +65,7 @@ pub struct BurstStep {
 /// use spiketrack::snn::neuron::{step_burst, BurstStep};
 /// let (mut v, mut n, thr) = (vec![0.5], vec![0i32], vec![1.0]);
 /// let (mut on, mut off) = (Vec::new(), Vec::new());
-/// let s = |t| BurstStep { t, steps: 3, signed: false };
+/// let s = |t| BurstStep::at(t, 3, false);
 /// step_burst(&mut v, &mut n, &[0.0], &thr, s(0), &mut on, &mut off); // 0.5: nothing yet
 /// step_burst(&mut v, &mut n, &[2.7], &thr, s(1), &mut on, &mut off); // 3.2: two to catch up
 /// assert_eq!((on.clone(), n[0]), (vec![0, 0], 2));
@@ -60,7 +85,7 @@ pub fn step_burst(
     if current.len() != len || thr.len() != len || n.len() != len {
         return 0;
     }
-    let hi = (step.t + 1) as f32;
+    let hi = step.cap() as f32;
     let bounds = (
         if step.signed { -hi } else { 0.0 },
         hi,
@@ -87,10 +112,26 @@ pub fn step_burst(
     append_parts(lists, on, off)
 }
 
-/// [`step_burst`] of neurons `base ..` (their indices in the lists count from `base`), block by
-/// block. Returns the number of events.
+host_wide!(
+    /// [`step_burst`] of neurons `base ..` (their indices in the lists count from `base`), block by
+    /// block. Returns the number of events. (One wide function: the blocks' charge and their event
+    /// lists, whose sign masks are vector compares where the host has them.)
+    #[allow(clippy::too_many_arguments)]
+    fn burst_part(
+        v: &mut [f32],
+        n: &mut [i32],
+        current: &[f32],
+        thr: &[f32],
+        bounds: (f32, f32, bool),
+        base: usize,
+        on: &mut Vec<u32>,
+        off: &mut Vec<u32>,
+    ) -> u64 = burst_part_body
+);
+
+#[inline(always)]
 #[allow(clippy::too_many_arguments)]
-fn burst_part(
+fn burst_part_body(
     v: &mut [f32],
     n: &mut [i32],
     current: &[f32],
@@ -107,7 +148,7 @@ fn burst_part(
     let mut o = 0usize;
     while o < len {
         let m = BLOCK.min(len - o);
-        let bursts = burst_block(
+        let bursts = burst_body(
             &mut v[o..o + m],
             &mut n[o..o + m],
             &current[o..o + m],
@@ -125,17 +166,6 @@ fn burst_part(
     }
     (on.len() + off.len() - before) as u64
 }
-
-host_wide!(
-    fn burst_block(
-        v: &mut [f32],
-        n: &mut [i32],
-        current: &[f32],
-        thr: &[f32],
-        bounds: (f32, f32, bool),
-        out: (&mut [i32], &mut [i8]),
-    ) -> bool = burst_body
-);
 
 /// [`step_burst`]'s charge and counts for one block (`ks`: each neuron's `k`; `flags`: its sign),
 /// branch-free; returns whether some `|k| > 1`. The `f32` operations are the twin's
@@ -180,7 +210,7 @@ fn burst_body(
 }
 
 /// A burst's `k` as an integer: `k` is integral and finite (a floor, not NaN, clamped between the
-/// finite bounds `lo - n` and `hi - n`), so `|k| <= 2 (t + 1) <= 2 MAX_TIMESTEPS` fits an i32 and
+/// finite bounds `lo - n` and `hi - n`), so `|k| <= 2 L <= 2 MAX_QCFS_LEVELS` fits an i32 and
 /// both conversions below give the same value. On x86 the saturating `as` kept the block's loop from
 /// vectorising (3x the time a neuron), so it converts unchecked; wasm's vector conversion is the
 /// saturating one (`i32x4.trunc_sat_f32x4_s`), so it keeps `as`.
@@ -204,14 +234,25 @@ mod tests {
     use crate::snn::population::tests::{thresholds, xorshift};
 
     /// Burst neurons: the scalar rule of [`step_burst`] step by step (events with multiplicity, |n|
-    /// never falling before the last step, at most `t + 1`), and after the last step QCFS's count at
-    /// `L = T` of the summed current, `clamp(floor(v_init + sum I / thr), lo, T)` (in `f64`; only
-    /// values within rounding of an integer may differ), for ReLU and signed sites.
+    /// never falling before the last step, at most `cap(t)`), and after the last step QCFS's count
+    /// at `L` levels of the summed current, `clamp(floor(v_init + sum I / thr), lo, L)` (in `f64`;
+    /// only values within rounding of an integer may differ), for ReLU and signed sites, with `L = T`
+    /// and with more (bursts of up to `L / T` a step) or fewer levels than steps.
     #[test]
     fn burst_neurons_end_at_the_qcfs_count_of_their_summed_current() {
         let mut next = xorshift(0x2545f4914f6cdd1d);
         let (n, v_init) = (600, 0.5f32);
-        for steps in [1usize, 2, 4, 7, 16] {
+        for (steps, levels) in [
+            (1usize, 1usize),
+            (2, 2),
+            (4, 4),
+            (7, 7),
+            (16, 16),
+            (4, 8),
+            (2, 8),
+            (8, 4),
+            (3, 5),
+        ] {
             for signed in [false, true] {
                 let thr = thresholds(n, (11, 5), 0.25, 0.3, 7);
                 let mut v = rest(&thr, v_init);
@@ -227,12 +268,23 @@ mod tests {
                             x * big * thr[i].min(2.0)
                         })
                         .collect();
-                    let step = BurstStep { t, steps, signed };
+                    let step = BurstStep {
+                        t,
+                        steps,
+                        levels,
+                        signed,
+                    };
+                    let cap = if t + 1 == steps {
+                        levels
+                    } else {
+                        levels * (t + 1) / steps
+                    };
+                    assert_eq!(step.cap(), cap);
                     let (mut on, mut off) = (Vec::new(), Vec::new());
                     events += step_burst(&mut v, &mut cnt, &cur, &thr, step, &mut on, &mut off);
                     assert!(on.windows(2).all(|w| w[0] <= w[1]));
                     assert!(off.windows(2).all(|w| w[0] <= w[1]));
-                    let hi = (t + 1) as f32;
+                    let hi = cap as f32;
                     let lo = if signed { -hi } else { 0.0 };
                     for i in 0..n {
                         sum[i] += cur[i] as f64;
@@ -252,7 +304,7 @@ mod tests {
                         let downs = off.iter().filter(|&&j| j as usize == i).count() as i32;
                         assert_eq!(ups - downs, k, "neuron {i} step {t}");
                         assert!(ups == 0 || downs == 0);
-                        assert!(cnt2[i].unsigned_abs() as usize <= t + 1);
+                        assert!(cnt2[i].unsigned_abs() as usize <= cap);
                         if t + 1 < steps && before != 0 {
                             assert!(cnt2[i].abs() >= before.abs(), "taken back early");
                         }
@@ -268,13 +320,16 @@ mod tests {
                         continue;
                     }
                     let x = v_init as f64 + sum[i] / thr[i] as f64;
-                    let lo = if signed { -(steps as f64) } else { 0.0 };
-                    let want = x.floor().clamp(lo, steps as f64) as i32;
+                    let lo = if signed { -(levels as f64) } else { 0.0 };
+                    let want = x.floor().clamp(lo, levels as f64) as i32;
                     if (x - x.round()).abs() < 1e-4 {
                         ties += 1;
                         assert!((cnt[i] - want).abs() <= 1);
                     } else {
-                        assert_eq!(cnt[i], want, "neuron {i}, T = {steps}, signed {signed}");
+                        assert_eq!(
+                            cnt[i], want,
+                            "neuron {i}, T = {steps}, L = {levels}, signed {signed}"
+                        );
                     }
                 }
                 assert!(ties < n / 50, "{ties} ties");

@@ -15,13 +15,15 @@ use crate::snn::step::spike_list;
 use crate::snn::synapse::{StepMap, StepSpikes};
 use crate::snn::train::{integrate_and_fire, OnOffPair, SpikeTrain};
 use ndarray::Array3;
+use std::borrow::Cow;
 
 /// A firing site's input at one step of the clock ([`Runner::step_input`]).
 struct StepInput<'a> {
     /// The current, corrected.
     cur: StepMap,
-    /// The site's per-channel thresholds.
-    th: &'a [f32],
+    /// The site's per-channel thresholds on the clock (burst neurons at `L != T` levels: `theta T /
+    /// L`).
+    th: Cow<'a, [f32]>,
     /// Its potential correction, if any.
     pot: Option<&'a [f32]>,
 }
@@ -77,8 +79,17 @@ impl<'a> Runner<'a> {
         if let Some(p) = self.probe.as_deref() {
             p.admit(site)?;
         }
-        let th = self.site_thresholds(site, cur.dim().0)?;
+        let theta = self.site_thresholds(site, cur.dim().0)?;
         let pot = self.correct(site, &mut cur)?;
+        let (levels, steps) = (self.burst_levels(), self.clock.steps);
+        // a burst site of L levels on T steps: a spike is theta T / L, so that a count n out of L
+        // carries theta n / L over the pass (QCFS at L), at most L / T spikes a step on average
+        let th = if levels == steps || steps == 0 {
+            Cow::Borrowed(theta)
+        } else {
+            let k = steps as f32 / levels as f32;
+            Cow::Owned(theta.iter().map(|&t| t * k).collect())
+        };
         Ok(StepInput { cur, th, pot })
     }
 
@@ -132,6 +143,15 @@ impl<'a> Runner<'a> {
         k.potential.get(site).map(check).transpose()
     }
 
+    /// The levels `L` of the burst sites on the clock: the model's QCFS levels (the steps `T` for
+    /// other neurons, or a model without QCFS).
+    fn burst_levels(&self) -> usize {
+        match (self.neuron, self.quant.qcfs_levels) {
+            (NeuronModel::Burst, Some(l)) => l as usize,
+            _ => self.clock.steps,
+        }
+    }
+
     /// One step of the burst population at `site` (`signed`: one neuron per signed value) on the
     /// step's current `cur`, with the site's thresholds and potential correction: its events
     /// appended to `spikes` (ON, OFF) and counted.
@@ -146,6 +166,7 @@ impl<'a> Runner<'a> {
         let step = BurstStep {
             t: self.clock.t,
             steps: self.clock.steps,
+            levels: self.burst_levels(),
             signed,
         };
         let (v, cnt, eff, fresh) = self.clock.memory(site, cur, th, self.v_init, pot)?;
@@ -213,20 +234,21 @@ impl<'a> Runner<'a> {
                 let n = cur.data.len();
                 let (mut on, mut off) = (spike_list(), spike_list());
                 if self.neuron == NeuronModel::Burst {
-                    self.step_burst_site(site, &cur, (th, pot), true, (&mut on, &mut off))?;
+                    self.step_burst_site(site, &cur, (&th, pot), true, (&mut on, &mut off))?;
                 } else if self.neuron == NeuronModel::Memory {
                     // one signed neuron per value
-                    let (v, _, eff, fresh) = self.clock.memory(site, &cur, th, self.v_init, pot)?;
+                    let (v, _, eff, fresh) =
+                        self.clock.memory(site, &cur, &th, self.v_init, pot)?;
                     let spikes = step_signed(v, &cur.data, eff, &mut on, &mut off);
                     self.count_step(site, n, fresh, spikes);
                 } else {
                     let (v_on, v_off, eff, fresh) =
-                        self.clock.pair(site, &cur, th, self.v_init, pot)?;
+                        self.clock.pair(site, &cur, &th, self.v_init, pot)?;
                     let spikes = step_population(v_on, &cur.data, 1.0, eff, &mut on)
                         + step_population(v_off, &cur.data, -1.0, eff, &mut off);
                     self.count_step(site, 2 * n, fresh, spikes);
                 }
-                Ok(self.step_output(site, &cur, th, (on, off)))
+                Ok(self.step_output(site, &cur, &th, (on, off)))
             }
             Mode::Snn { .. } => {
                 let negated = match &current {
@@ -287,19 +309,19 @@ impl<'a> Runner<'a> {
                 let n = cur.data.len();
                 let (mut on, mut off) = (spike_list(), spike_list());
                 if self.neuron == NeuronModel::Burst {
-                    self.step_burst_site(site, &cur, (th, pot), false, (&mut on, &mut off))?;
+                    self.step_burst_site(site, &cur, (&th, pot), false, (&mut on, &mut off))?;
                 } else if self.neuron == NeuronModel::Memory {
                     let (v, cnt, eff, fresh) =
-                        self.clock.memory(site, &cur, th, self.v_init, pot)?;
+                        self.clock.memory(site, &cur, &th, self.v_init, pot)?;
                     let spikes = step_memory(v, cnt, &cur.data, eff, &mut on, &mut off);
                     self.count_step(site, n, fresh, spikes);
                 } else {
                     let (v, eff, fresh) =
-                        self.clock.population(site, &cur, th, self.v_init, pot)?;
+                        self.clock.population(site, &cur, &th, self.v_init, pot)?;
                     let spikes = step_population(v, &cur.data, 1.0, eff, &mut on);
                     self.count_step(site, n, fresh, spikes);
                 }
-                Ok(self.step_output(site, &cur, th, (on, off)))
+                Ok(self.step_output(site, &cur, &th, (on, off)))
             }
             Mode::Snn { timesteps, .. } => {
                 let th = self.thresholds.get(site)?;
