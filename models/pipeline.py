@@ -14,17 +14,18 @@ Stages (models/README.md says what each does):
   on_off    on_off.py: ON/OFF pairs at the linear values, the whole network fine-tuned towards NanoTrack v2
   lower     on_off.py --levels L: taken on to each next level of --levels, fine-tuned at each (Fast-SNN's
             progressive lowering)
-  burst     the time-stepped schedule at T = L with burst neurons written into the JSON (the tensors
-            unchanged; a pass ends at the ANN's outputs, so no calibration) -> burst<L>
-  evaluate  evaluate.py on the validation split: the ANN, the time-stepped and the layerwise SNN at T = L
-            -> eval_burst<L>/
+  burst     the time-stepped schedule with burst neurons written into the JSON, at T = L or --timesteps
+            (the tensors unchanged; a pass ends at the ANN's outputs, so no calibration) -> burst<L>
+            (burst<L>_t<T>)
+  evaluate  evaluate.py on the validation split: the ANN, the time-stepped SNN at that T and the
+            layerwise SNN at T = L -> eval_burst<L>/ (eval_burst<L>_t<T>/)
 With --neuron memory the level stages are the earlier ones instead: snn (IF neurons with memory,
 -> snn<L>), calibrate (calibrate.py --kind bias, Li et al. 2021 -> final<L>), evaluate (-> eval<L>/).
 They run for each level of --tables (default: the last level). The test split (models/split.json
 `test`) is scored only with --test, once per model that ships.
 
-The `default` recipe is fewsteps at --levels 16,8 with burst neurons, and then writes the T = 8 file
-as models/default.{json,safetensors} (`--check`: only compares its tensors with the committed ones).
+The `default` recipe is fewsteps at --levels 16,8 with burst neurons on T = 4 steps, and then writes
+that file as models/default.{json,safetensors} (`--check`: only compares its tensors with the committed ones).
 
 Work lives in --work (default ~/.cache/spiketrack/<recipe>: outside the checkout, so that a new
 checkout on the same machine resumes it). Data: $SPIKETRACK_DATA or ../shared/data.
@@ -61,12 +62,13 @@ def run(work, stage, args, done):
     open(marker, 'w').write(' '.join(cmd) + '\n')
 
 
-def snn_stage(src, dst, levels, cmd, neuron):
-    """The model of `src` with the time-stepped schedule, `neuron`s (burst or memory) and T = L in its
-    JSON (the tensors unchanged)."""
+def snn_stage(src, dst, levels, cmd, neuron, steps=None):
+    """The model of `src` with the time-stepped schedule, `neuron`s (burst or memory), its QCFS levels L
+    and T = `steps` (default L; burst neurons of L levels on T < L steps fire bursts of up to L / T
+    spikes a step on average) in its JSON (the tensors unchanged)."""
     cfg = json.load(open(src + '.json'))
-    cfg['snn'].update({'timesteps': levels, 'qcfs_levels': levels, 'schedule': 'time_stepped', 'neuron': neuron,
-                       'readout_from': 0})
+    cfg['snn'].update({'timesteps': steps or levels, 'qcfs_levels': levels, 'schedule': 'time_stepped',
+                       'neuron': neuron, 'readout_from': 0})
     cfg.setdefault('provenance', {})['pipeline'] = cmd
     shutil.copyfile(src + '.safetensors', dst + '.safetensors.tmp')
     os.replace(dst + '.safetensors.tmp', dst + '.safetensors')
@@ -112,10 +114,12 @@ def level_stages(a, w, lv, smoke, threads):
     src = os.path.join(w, f'on_off{lv}_model')
     cmd = 'models/pipeline.py ' + ' '.join(sys.argv[1:])
     if a.neuron == 'burst':
-        final = os.path.join(w, f'burst{lv}')
+        steps = a.timesteps or lv
+        sfx = f'{lv}' if steps == lv else f'{lv}_t{steps}'
+        final = os.path.join(w, f'burst{sfx}')
         if not os.path.exists(final + '.json'):
-            snn_stage(src, final, lv, cmd, 'burst')
-        out, tag = os.path.join(w, f'eval_burst{lv}'), f'_burst{lv}'
+            snn_stage(src, final, lv, cmd, 'burst', steps)
+        out, tag = os.path.join(w, f'eval_burst{sfx}'), f'_burst{sfx}'
     else:
         snn = os.path.join(w, f'snn{lv}')
         if not os.path.exists(snn + '.json'):
@@ -128,7 +132,8 @@ def level_stages(a, w, lv, smoke, threads):
             cal += ['--frames', 4, '--val-batches', 1]
         run(w, f'calibrate{lv}', cal, final + '.json')
         out, tag = os.path.join(w, f'eval{lv}'), str(lv)
-    ev = ['evaluate.py', '--model', final + '.safetensors', '--timesteps', lv, '--out', out]
+    ev = ['evaluate.py', '--model', final + '.safetensors', '--timesteps', (a.timesteps or lv) if a.neuron == 'burst' else lv,
+          '--out', out]
     if a.smoke:
         ev += ['--no-peers', '--sequences', 'OTB_Man']
     if a.exe:
@@ -138,18 +143,21 @@ def level_stages(a, w, lv, smoke, threads):
         test = os.path.join(w, f'test{tag}')
         tv = ev[:ev.index('--out') + 1] + [test, '--split', 'test'] + ev[ev.index('--out') + 2:]
         run(w, f'test{tag}', tv, os.path.join(test, 'table.md'))
-    print(f'T = {lv}: model {final}.json / .safetensors; validation table {os.path.join(out, "table.md")}')
+    steps = (a.timesteps or lv) if a.neuron == 'burst' else lv
+    print(f'L = {lv}, T = {steps}: model {final}.json / .safetensors; validation table {os.path.join(out, "table.md")}')
     return final
 
 
-#: The shipped default's name and T (models/default.*, models/MODEL_CARD.md).
-DEFAULT_NAME, DEFAULT_LEVELS = 'spiketrack_nanoban_t8', '16,8'
+#: The shipped default's name, its QCFS levels (first to last) and its T (models/default.*,
+#: models/MODEL_CARD.md).
+DEFAULT_NAME, DEFAULT_LEVELS, DEFAULT_STEPS = 'spiketrack_nanoban_t4', '16,8', 4
 
 
 def default(a):
-    """fewsteps at 16 -> 8 with burst neurons, then the T = 8 file as models/default.* (or, with
-    --check, its tensors compared with the committed ones: equal, or the largest difference)."""
+    """fewsteps at 16 -> 8 with burst neurons on T = 4 steps, then that file as models/default.* (or,
+    with --check, its tensors compared with the committed ones: equal, or the largest difference)."""
     a.levels, a.tables, a.neuron = DEFAULT_LEVELS, DEFAULT_LEVELS.split(',')[-1], 'burst'
+    a.timesteps = DEFAULT_STEPS
     final = fewsteps(a)[-1]
     dst = os.path.join(HERE, 'default')
     if a.check:
@@ -165,6 +173,9 @@ def default(a):
     p['neuron'] = ('snn.neuron = burst (IF neurons with memory and burst spikes, deferred take-back: '
                    'snn::neuron::step_burst), chosen over memory neurons by the level table on the validation '
                    'split (models/MODEL_CARD.md); no calibration')
+    p['timesteps'] = (f'T = {DEFAULT_STEPS} steps of the L = 8 network (bursts of up to L / T = 2 spikes a step on '
+                      'average), chosen on the validation split: the same AUC as T = 8 and its ANN at less energy '
+                      '(models/MODEL_CARD.md)')
     p['shipped'] = f'models/pipeline.py default (work {a.work}): {os.path.basename(final)} as models/default'
     shutil.copyfile(final + '.safetensors', dst + '.safetensors')
     json.dump(cfg, open(dst + '.json', 'w'), indent=2)
@@ -188,6 +199,8 @@ def main():
     ap.add_argument('--exe', default=None, help='the spiketrack binary for evaluate.py (default: target/release)')
     ap.add_argument('--test', action='store_true', help='also score the test split (once per shipped model)')
     ap.add_argument('--smoke', action='store_true', help='a few frames and steps of each stage (CI)')
+    ap.add_argument('--timesteps', type=int, default=None,
+                    help='burst neurons: the T of the shipped schedule (default: T = L at each level of --tables)')
     ap.add_argument('--neuron', choices=['burst', 'memory'], default='burst',
                     help='the time-stepped neurons of the level stages (memory: with the bias calibration)')
     ap.add_argument('--check', action='store_true',

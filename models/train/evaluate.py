@@ -5,7 +5,7 @@
 
 Runs, on the same frames from the same first ground-truth box:
   ours: ANN, the time-stepped SNN at each T of --timesteps (default: the shipped T), the layerwise SNN
-  at the shipped T (--schedule layerwise: the QCFS ANN evaluated with spike counts), and for a fusion
+  at T = the model's QCFS levels L (--schedule layerwise: the QCFS ANN evaluated with spike counts), and for a fusion
   model the RGB-only ablation (fusion switched off; plus a separately trained RGB-only model with
   --rgb-model), through `spiketrack track --json --output` (native release build, one thread);
   peers: OpenCV NanoTrack v2, CSRT and KCF (opencv-contrib-python; tests/bench/peers.py's settings).
@@ -168,10 +168,13 @@ def main():
     cfg = json.load(open(a.model[:-len('.safetensors')] + '.json'))
     T = cfg['snn']['timesteps']
     ts = [int(t) for t in a.timesteps.split(',')] if a.timesteps else [T]
+    # the layerwise schedule is the QCFS ANN with spike counts at T = L (at most one spike a step)
+    L = cfg['snn'].get('qcfs_levels') or T
+    burst = cfg['snn'].get('neuron') == 'burst'
     runs = {'ours_ann': ('ann', ['--mode', 'ann'])}  # name: (kind for --only, flags)
     for t in ts:
         runs[f'ours_snn_t{t}'] = ('snn', ['--mode', 'snn', '--schedule', 'time_stepped', '--timesteps', str(t)])
-    runs[f'ours_layerwise_t{T}'] = ('layerwise', ['--mode', 'snn', '--schedule', 'layerwise'])
+    runs[f'ours_layerwise_t{L}'] = ('layerwise', ['--mode', 'snn', '--schedule', 'layerwise', '--timesteps', str(L)])
     if 'fusion' in cfg['architecture']:
         runs['ours_rgb_only_switch'] = ('rgb_only', ['--mode', 'ann', '--no-fusion'])
     keep = set(a.only.split(',')) if a.only else {kind for kind, _ in runs.values()}
@@ -186,12 +189,13 @@ def main():
             dirs[name], extra[name] = d, e
     scores = score(a.exe, seqs, dirs, a.out)
     label = {'ours_ann': 'spiketrack ANN (QCFS' + (', fusion)' if 'fusion' in cfg['architecture'] else ')'),
-             f'ours_layerwise_t{T}': f'spiketrack SNN, layerwise, T = {T}',
+             f'ours_layerwise_t{L}': f'spiketrack SNN, layerwise, T = {L}',
              'ours_rgb_only_switch': 'spiketrack ANN, fusion switched off',
              'ours_rgb_only_trained': 'spiketrack ANN, trained RGB-only', 'nanotrack_v2': 'OpenCV NanoTrack v2',
              'csrt': 'OpenCV CSRT', 'kcf': 'OpenCV KCF'}
     for t in ts:
-        label[f'ours_snn_t{t}'] = f'spiketrack SNN, time-stepped, T = {t}'
+        # burst neurons of L levels on T != L steps: bursts of up to L / T spikes a step on average
+        label[f'ours_snn_t{t}'] = f'spiketrack SNN, time-stepped, T = {t}' + (f' (L = {L})' if burst and t != L else '')
     rows, results = [], {}
     for name in dirs:
         m = scores[name]['otb_mean']

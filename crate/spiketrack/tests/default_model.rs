@@ -1,7 +1,7 @@
-//! The shipped default model (`models/default.{json,safetensors}`: the T = 8 file of
-//! `models/pipeline.py default`, a distilled spiking backbone under NanoTrack v2's head, burst
-//! neurons): it loads, fits the architecture budget, its Rust outputs follow the PyTorch twin on real
-//! frames (fixtures by models/train/make_default_fixture.py), its layerwise SNN at the shipped T
+//! The shipped default model (`models/default.{json,safetensors}`: the L = 8 network of
+//! `models/pipeline.py default` on T = 4 steps, a distilled spiking backbone under NanoTrack v2's
+//! head, burst neurons): it loads, fits the architecture budget, its Rust outputs follow the PyTorch twin on real
+//! frames (fixtures by models/train/make_default_fixture.py), its layerwise SNN at T = L
 //! tracks like its ANN, its time-stepped SNN (the default mode) ends its passes at the ANN's outputs
 //! and holds OTB_Man above a floor, and the previous default with its fusion tracks as without it.
 
@@ -56,10 +56,10 @@ fn shipped_model_is_the_compact_spiking_architecture() {
     assert!(c.architecture.head.anchor_free());
     // RGB only: the fusion left the default (`fused_variant_tracks_as_without_its_fusion_on_the_clock`)
     assert!(c.architecture.fusion.is_none());
-    let levels = c.snn.qcfs_levels.expect("trained with QCFS");
-    assert_eq!(c.snn.timesteps, levels, "shipped T = L");
-    // the shipped T (models/MODEL_CARD.md: T = 8 is as accurate as 16 at 0.61x the energy)
-    assert_eq!(c.snn.timesteps, 8);
+    // the shipped L and T (models/MODEL_CARD.md: L = 8 is as accurate as 16 at 0.61x the energy,
+    // and its burst neurons on T = 4 steps as accurate as on 8, at 0.84x the energy)
+    assert_eq!(c.snn.qcfs_levels, Some(8), "trained with QCFS at L = 8");
+    assert_eq!(c.snn.timesteps, 4);
     assert_eq!(c.tracker.score_size(), 16);
     // every firing site ships its thresholds, and nothing else is left over
     let mut w = Weights::from_safetensors(WEIGHTS).unwrap();
@@ -142,10 +142,10 @@ fn shipped_model_follows_pytorch_on_real_frames() {
 /// same level flips of float rounding, which can move the choice to a neighbouring point (above):
 /// boxes close frame by frame and on average, and far fewer MACs and less energy.
 #[test]
-fn shipped_snn_at_its_t_tracks_like_its_ann() {
+fn shipped_layerwise_snn_at_t_equal_l_tracks_like_its_ann() {
     let track: serde_json::Value = serde_json::from_str(QCFS_TRACK).unwrap();
     let m = model(true);
-    let t = m.config.snn.timesteps;
+    let t = m.config.snn.qcfs_levels.unwrap_or(m.config.snn.timesteps);
     let mut ann = Tracker::new(model(true), Mode::Ann).unwrap();
     let mut snn = Tracker::new(m, Mode::snn_on(t, spiketrack::snn::Schedule::Layerwise)).unwrap();
     for tr in [&mut ann, &mut snn] {
@@ -178,8 +178,9 @@ fn shipped_snn_at_its_t_tracks_like_its_ann() {
     assert!(es < 0.75 * ea, "SNN energy {es} J vs ANN {ea} J");
 }
 
-/// The shipped neurons' promise (`snn::neuron::step_burst`): on the clock at `T = L` (and, with
-/// bursts of up to `L / T` spikes a step, at other `T`), a pass ends with the QCFS ANN's counts wherever the sites between are linear in them, and the channel attention
+/// The shipped neurons' promise (`snn::neuron::step_burst`): on the clock at any `T` (bursts of up
+/// to `L / T` spikes a step on average; the shipped `T = 4` of `L = 8`), a pass ends with the QCFS
+/// ANN's counts wherever the sites between are linear in them, and the channel attention
 /// in its ending form (`Runner::channel_gate`) ends at the ANN's gated value, so the time-stepped
 /// head's outputs are the ANN's but for float rounding (a sum in another order can move a membrane
 /// across a firing edge); memory neurons (one event a step), on the same weights, stay far off.
@@ -198,17 +199,21 @@ fn shipped_time_stepped_snn_ends_its_passes_at_its_anns_outputs() {
         let tz = m.template(&z, mode).unwrap();
         m.track(&tz, &x, mode).unwrap()
     };
-    let t = config(true).snn.timesteps;
+    let (t, l) = (
+        config(true).snn.timesteps,
+        config(true).snn.qcfs_levels.unwrap_or(0),
+    );
     let ann = run(None, Mode::Ann);
     let burst = run(None, Mode::snn(t));
-    let memory = run(Some(spiketrack::snn::NeuronModel::Memory), Mode::snn(t));
+    // memory neurons (one event a step) at T = L, where they have the steps to reach every level
+    let memory = run(Some(spiketrack::snn::NeuronModel::Memory), Mode::snn(l));
     let err = |o: &spiketrack::model::siamrpn::HeadOutput| {
         (rel_err(&o.cls, &ann.cls), rel_err(&o.loc, &ann.loc))
     };
     let (bc, bl) = err(&burst);
     let (mc, ml) = err(&memory);
-    println!("relative error to the ANN at T = {t}: burst cls {bc:.3e} loc {bl:.3e}; memory cls {mc:.3e} loc {ml:.3e}");
-    // measured: burst 1.4e-6 / 8.5e-7, memory 0.82 / 0.36
+    println!("relative error to the ANN: burst neurons at T = {t} cls {bc:.3e} loc {bl:.3e}; memory neurons at T = {l} cls {mc:.3e} loc {ml:.3e}");
+    // measured: burst at T = 4 4.7e-7 / 1.2e-6 (at T = 8 1.4e-6 / 8.5e-7), memory at T = 8 0.82 / 0.36
     assert!(bc < 1e-4 && bl < 1e-4, "burst: cls {bc}, loc {bl}");
     assert!(mc > 0.1 && ml > 0.1, "memory: cls {mc}, loc {ml}");
     // burst neurons of the shipped L levels on fewer or more steps than L (bursts of up to L / T
@@ -226,14 +231,15 @@ fn shipped_time_stepped_snn_ends_its_passes_at_its_anns_outputs() {
             exact.push(steps);
         }
     }
-    println!("burst neurons, L = {t} levels: the ANN's outputs to 1e-4 at T = {exact:?}");
+    println!("burst neurons, L = {l} levels: the ANN's outputs to 1e-4 at T = {exact:?}");
     assert!(exact.len() >= 8, "exact only at T = {exact:?}");
     let joules = |o: &spiketrack::model::siamrpn::HeadOutput| {
         spiketrack::energy::EnergyModel::FLOAT32.joules(&o.ops)
     };
     let (eb, ea) = (joules(&burst), joules(&ann));
     println!("energy per search pass: time-stepped {eb:.3e} J, ANN {ea:.3e} J");
-    assert!(eb < 0.8 * ea, "time-stepped {eb} J vs ANN {ea} J");
+    // measured: 2.19e-4 J at T = 4 (2.50e-4 at T = 8) against the ANN's 3.59e-4
+    assert!(eb < 0.7 * ea, "time-stepped {eb} J vs ANN {ea} J");
 }
 
 /// OTB_Man's ground truth for the fixture frames 1-10 (0-based x, y, w, h; `groundtruth_rect.txt`).
@@ -283,7 +289,8 @@ fn shipped_time_stepped_snn_holds_otb_man() {
     assert_eq!(snn.mode(), Mode::snn(t));
     let (ious, mean, worst) = otb_man_ious(&mut snn);
     println!("time-stepped T = {t}, {neuron:?} neurons: IoU to the ground truth {ious:.3?}, mean {mean:.3}");
-    // measured: the T = 8 default's burst neurons 0.866 mean (0.814 worst); the previous default
+    // measured: the T = 4 default's burst neurons 0.864 mean (0.844 worst), on T = 8 steps 0.866
+    // (0.814); the previous default
     // (T = 16, memory neurons and a bias calibration) 0.815 (0.686), without the calibration 0.785
     // (0.708, the box drifting off slowly), with plain IF neurons 0.592 (0.493), which this floor
     // rejects

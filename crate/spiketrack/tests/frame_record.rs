@@ -3,7 +3,9 @@
 //! (MACs, ACs, spikes per step, membrane updates, neurons) as pinned, for its own neurons (burst) and
 //! for memory and plain IF neurons on the same weights. The expected values were written by the
 //! engine of commit 5a8841c (whose engine still gave, bit for bit, the record that commit 6920cb1
-//! had pinned for the previous default) when the T = 8 default shipped:
+//! had pinned for the previous default) when the T = 8 default shipped; `default_t4` (its burst
+//! neurons on 4 steps, the shipped T since) was added by the engine of commit 813c473, which gave
+//! the other three bit for bit:
 //!
 //! `SPIKETRACK_WRITE_FRAME_RECORD=1 cargo test -p spiketrack --test frame_record`
 //!
@@ -23,7 +25,8 @@ const WEIGHTS: &[u8] = include_bytes!("../../../models/default.safetensors");
 const RECORD: &str = include_str!("fixtures/frame_record/record.json");
 
 /// The runs pinned: `(label, T, neuron model, tracked frames)`.
-const RUNS: [(&str, u32, Option<NeuronModel>, usize); 3] = [
+const RUNS: [(&str, u32, Option<NeuronModel>, usize); 4] = [
+    ("default_t4", 4, None, 2),
     ("default_t8", 8, None, 2),
     ("memory_t16", 16, Some(NeuronModel::Memory), 2),
     ("if_t4", 4, Some(NeuronModel::If), 2),
