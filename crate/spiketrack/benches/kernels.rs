@@ -1,10 +1,13 @@
 //! Throughput of the convolution kernels on the default model's layer shapes (a micro-benchmark,
 //! not a test): median time per call and GMAC/s; then, per step of the time-stepped clock, the
 //! event-driven accumulation of a step's spikes (`snn::synapse::accumulate`) against the dense
-//! per-step GEMM of the same step (`accumulate_dense`) at several firing rates. Native:
+//! per-step GEMM of the same step (`accumulate_dense`) at several firing rates; then the neuron
+//! steps (burst, memory and signed neurons with their event lists) per neuron, on populations that
+//! fit the cache and on one of the stem's size. Native:
 //! `cargo bench -p spiketrack --bench kernels`; WASI (simd128): `bash tests/bench/stages.sh`.
 use ndarray::{Array1, Array3, Array4};
 use spiketrack::nn::Conv2d;
+use spiketrack::snn::neuron::{step_burst, step_memory, step_signed, BurstStep};
 use spiketrack::snn::synapse::{accumulate, accumulate_dense, Layout, StepSpikes};
 use std::time::Instant;
 
@@ -121,5 +124,63 @@ fn main() {
                 td / te
             );
         }
+    }
+    println!("\nneuron steps on the clock (T = 8 steps, the currents of a site firing about 0.35 a step)");
+    for n in [16 * 1024, 262_144] {
+        let mut r = 0x9e3779b97f4a7c15u64;
+        let mut next = move || {
+            r ^= r << 13;
+            r ^= r >> 7;
+            r ^= r << 17;
+            (r % 10_000) as f32 / 10_000.0
+        };
+        let steps = 8;
+        let cur: Vec<Vec<f32>> = (0..steps)
+            .map(|_| (0..n).map(|_| (next() - 0.3) * 1.2).collect())
+            .collect();
+        let thr = vec![1.0f32; n];
+        let per = |f: &mut dyn FnMut(&[f32], usize, &mut Vec<u32>, &mut Vec<u32>)| {
+            let (mut on, mut off) = (Vec::new(), Vec::new());
+            let t = median_time(21, t0, || {
+                for (t, c) in cur.iter().enumerate() {
+                    on.clear();
+                    off.clear();
+                    f(c, t, &mut on, &mut off);
+                }
+            });
+            t / (steps * n) as f64 * 1e9
+        };
+        let (mut v, mut k) = (vec![0.5f32; n], vec![0i32; n]);
+        let burst = per(&mut |c, t, on, off| {
+            if t == 0 {
+                v.fill(0.5);
+                k.fill(0);
+            }
+            step_burst(
+                &mut v,
+                &mut k,
+                c,
+                &thr,
+                BurstStep::at(t, steps, true),
+                on,
+                off,
+            );
+        });
+        let memory = per(&mut |c, t, on, off| {
+            if t == 0 {
+                v.fill(0.5);
+                k.fill(0);
+            }
+            step_memory(&mut v, &mut k, c, &thr, on, off);
+        });
+        let signed = per(&mut |c, t, on, off| {
+            if t == 0 {
+                v.fill(0.5);
+            }
+            step_signed(&mut v, c, &thr, on, off);
+        });
+        println!(
+            "{n:8} neurons: burst (signed) {burst:5.2} ns | memory {memory:5.2} ns | signed {signed:5.2} ns a neuron and step"
+        );
     }
 }
