@@ -11,6 +11,9 @@ use spiketrack::snn::neuron::{step_burst, step_memory, step_signed, BurstStep};
 use spiketrack::snn::synapse::{accumulate, accumulate_dense, Layout, StepSpikes};
 use std::time::Instant;
 
+/// One step of a population: `(current, step, on, off)`.
+type NeuronStep<'a> = dyn FnMut(&[f32], usize, &mut Vec<u32>, &mut Vec<u32>) + 'a;
+
 /// Median seconds of `f` over `reps` calls after 3 warm-up calls.
 fn median_time(reps: usize, t0: Instant, mut f: impl FnMut()) -> f64 {
     for _ in 0..3 {
@@ -139,7 +142,7 @@ fn main() {
             .map(|_| (0..n).map(|_| (next() - 0.3) * 1.2).collect())
             .collect();
         let thr = vec![1.0f32; n];
-        let per = |f: &mut dyn FnMut(&[f32], usize, &mut Vec<u32>, &mut Vec<u32>)| {
+        let per = |f: &mut NeuronStep| {
             let (mut on, mut off) = (Vec::new(), Vec::new());
             let t = median_time(21, t0, || {
                 for (t, c) in cur.iter().enumerate() {
