@@ -260,10 +260,13 @@ class Clock:
                 self.stats.add(name, s.abs())
             return th * s
         if self.memory:
-            if self.burst <= 0 and self.levels and self.levels != self.T:
-                th = th * (self.T / self.levels)
+            # burst neurons of the site's own QCFS levels (the module's; the Clock's `levels` for a
+            # module without)
+            L = (getattr(q, 'levels', None) or self.levels) if self.burst <= 0 else None
+            if L and L != self.T:
+                th = th * (self.T / L)
             s = memory_steps(current, th, self.v_init, q.signed, self.grad, pot, e_on, self.take_back,
-                             self.burst, self.levels)
+                             self.burst, L)
             out, counted = th * s, s.abs()
         elif q.signed:
             on = if_steps(current, th, self.v_init, self.grad, pot, e_on)

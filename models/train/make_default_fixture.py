@@ -47,7 +47,10 @@ def load(base, qcfs=True, on_off=False):
     levels = cfg['snn'].get('qcfs_levels')
     nets.set_levels(model, levels)
     mods = dict(model.named_modules())
+    own = cfg['snn'].get('site_levels') or {}  # sites with their own QCFS levels
     for q, site in nets.all_sites(model).items():
+        if levels and site in own:
+            mods[q].levels = own[site]
         th = sd.pop('snn.threshold.' + site, None)
         if th is not None:  # QCFS.forward adds 1e-3 back
             if bool((th != th[0]).any()):

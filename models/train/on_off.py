@@ -15,6 +15,7 @@ training pairs (compose_ban.py's loss), with thresholds learning at 5e-3 and wei
 Seeded; resumes from <work>/<the output's name>.pt (e.g. -o W/on_off4_model: W/on_off4_model.pt).
 """
 import argparse
+import fnmatch
 import os
 import sys
 
@@ -54,6 +55,9 @@ def main():
     ap.add_argument('--lr', type=float, default=1e-4)
     ap.add_argument('--levels', type=int, default=None,
                     help="QCFS levels L = the shipped T (default: the base model's); the thresholds keep their meaning (the clip value)")
+    ap.add_argument('--site-levels', action='append', default=[], metavar='PATTERN=L',
+                    help='QCFS levels of the sites whose module names match the fnmatch PATTERN (e.g. '
+                         '"ban_head.bbox*=4"; repeatable; the JSON\'s snn.site_levels, by engine site name)')
     ap.add_argument('--grey', type=float, default=0.0, help='probability of a grey training pair')
     ap.add_argument('--dark', type=float, default=0.0, help='probability of a low-light training pair')
     ap.add_argument('--held-out', default=None,
@@ -92,6 +96,16 @@ def main():
                     forward(model, *(torch.from_numpy(v) for v in pairs.sample(8)[:4]))
         mobilenet_v3.calibrate_per_channel(model, run, only=lambda n, m: n in new)
     nets.set_levels(model, levels)
+    own = dict(cfg['snn'].get('site_levels') or {})  # the base's own site levels stay
+    for q, site in nets.all_sites(model).items():
+        for spec in a.site_levels:
+            pat, lv = spec.rsplit('=', 1)
+            if fnmatch.fnmatch(q, pat):
+                own[site] = int(lv)
+        if site in own:
+            mods[q].levels = own[site]
+    if own:
+        cfg['snn']['site_levels'] = own
     ref = compose_ban.teacher(a)
     for p in (model.fusion.parameters() if hasattr(model, 'fusion') else ()):
         p.requires_grad = False

@@ -8,10 +8,11 @@ The base network runs at --high levels everywhere, then with one group of sites 
 branch, the reg branch, each block or tower stage) at --low, then with every site at --low: each row is
 the loss of that mix on held-out pairs of the validation cache (<work>/val.npz, `conversion_study.py`'s;
 the same batches for every row) and the fraction of the QCFS ANN's activations at the sites it lowers
-(a proxy for the share of spikes a lower level saves). `--single` adds one row per site. Prints a
-Markdown table.
+(a proxy for the share of spikes a lower level saves). `--single` adds one row per site, `--mix` a row
+per set of module-name patterns. Prints a Markdown table.
 """
 import argparse
+import fnmatch
 import os
 import sys
 
@@ -51,6 +52,9 @@ def main():
     ap.add_argument('--high', type=int, default=8)
     ap.add_argument('--batches', type=int, default=6)
     ap.add_argument('--single', action='store_true')
+    ap.add_argument('--mix', action='append', default=[],
+                    help='one more row: the sites whose module names match any of these comma-separated fnmatch '
+                         'patterns (e.g. "ban_head.bbox*,ban_head.corr_pw_reg.*"); repeatable')
     ap.add_argument('--threads', type=int, default=2)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
@@ -89,6 +93,9 @@ def main():
     rows = [('none', set())] + [(k, set(v)) for k, v in groups.items()] + [('all', set(mods))]
     if a.single:
         rows += [(n, {n}) for n in mods]
+    for mix in a.mix:
+        pats = mix.split(',')
+        rows.append((mix, {n for n in mods if any(fnmatch.fnmatch(n, p) for p in pats)}))
     print(f'| sites at L = {a.low} (the rest at {a.high}) | sites | held-out loss | + loss | activity share |')
     print('|---|---|---|---|---|')
     for name, low in rows:

@@ -233,6 +233,39 @@ fn shipped_time_stepped_snn_ends_its_passes_at_its_anns_outputs() {
     }
     println!("burst neurons, L = {l} levels: the ANN's outputs to 1e-4 at T = {exact:?}");
     assert!(exact.len() >= 8, "exact only at T = {exact:?}");
+    // sites with their own levels (the box branch at 4, the rest at 8): the ANN quantises them at
+    // theirs and the burst neurons count up to them, so the pass still ends at that ANN's outputs
+    // (the PyTorch twin gives the same boxes: models/MODEL_CARD.md), on fewer events
+    let mixed = {
+        let mut c = config(true);
+        let probe = SiamRpn::load(c.clone(), WEIGHTS).unwrap();
+        c.snn.site_levels = probe
+            .thresholds
+            .0
+            .keys()
+            .filter(|s| s.starts_with("ban_head.bbox") || s.starts_with("ban_head.corr_pw_reg"))
+            .map(|s| (s.clone(), 4))
+            .collect();
+        assert_eq!(c.snn.site_levels.len(), 14);
+        SiamRpn::load(c, WEIGHTS).unwrap()
+    };
+    let mz = |mode| mixed.template(&z, mode).unwrap();
+    let (ma, ms) = (
+        mixed.track(&mz(Mode::Ann), &x, Mode::Ann).unwrap(),
+        mixed.track(&mz(Mode::snn(t)), &x, Mode::snn(t)).unwrap(),
+    );
+    let (c, l) = (rel_err(&ms.cls, &ma.cls), rel_err(&ms.loc, &ma.loc));
+    println!("the box branch at 4 levels: time-stepped T = {t} against its ANN cls {c:.3e} loc {l:.3e}; ACs {} against {}", ms.ops.acs(), burst.ops.acs());
+    assert!(c < 1e-4 && l < 1e-4, "site levels: cls {c}, loc {l}");
+    assert!(
+        rel_err(&ma.loc, &ann.loc) > 1e-3,
+        "the box branch's levels change the ANN"
+    );
+    assert!(ms.ops.acs() < burst.ops.acs());
+    // a site that is not one is an error at load
+    let mut c = config(true);
+    c.snn.site_levels.insert("ban_head.no_such_site".into(), 4);
+    assert!(SiamRpn::load(c, WEIGHTS).is_err());
     let joules = |o: &spiketrack::model::siamrpn::HeadOutput| {
         spiketrack::energy::EnergyModel::FLOAT32.joules(&o.ops)
     };

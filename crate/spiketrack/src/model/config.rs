@@ -223,6 +223,11 @@ pub struct SnnConfig {
     /// QCFS levels `L` when the model was trained with QCFS activations (thresholds then ship with it).
     #[serde(default)]
     pub qcfs_levels: Option<u32>,
+    /// Firing sites with their own QCFS levels (the rest have `qcfs_levels`): the ANN quantises such a
+    /// site at its levels, and burst neurons on the clock count up to them (the layerwise schedule and
+    /// one-event-a-step neurons do not: they fire up to `T`).
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub site_levels: std::collections::BTreeMap<String, u32>,
     /// The schedule the SNN runs on by default (`time_stepped` unless the model says otherwise).
     #[serde(default)]
     pub schedule: crate::snn::Schedule,
@@ -246,6 +251,7 @@ impl Default for SnnConfig {
             normalisation: Normalisation::default(),
             v_init: 0.5,
             qcfs_levels: None,
+            site_levels: Default::default(),
             schedule: crate::snn::Schedule::default(),
             neuron: crate::snn::NeuronModel::default(),
             readout_from: 0,
@@ -553,6 +559,15 @@ impl ModelConfig {
         if let Some(l) = self.snn.qcfs_levels {
             limits::check_count("snn.qcfs_levels", l as usize, MAX_QCFS_LEVELS as usize)?;
         }
+        if !self.snn.site_levels.is_empty() && self.snn.qcfs_levels.is_none() {
+            return bad("snn.site_levels needs snn.qcfs_levels (a QCFS model)".into());
+        }
+        for (site, &l) in &self.snn.site_levels {
+            if l == 0 {
+                return bad(format!("snn.site_levels.{site} = 0 must be >= 1"));
+            }
+            limits::check_count("snn.site_levels", l as usize, MAX_QCFS_LEVELS as usize)?;
+        }
         self.check_counts()?;
         if !(0.0..=1.0).contains(&self.snn.v_init) {
             return bad(format!(
@@ -673,6 +688,26 @@ mod tests {
         let mut c = base;
         c.snn.qcfs_levels = Some(0);
         assert!(matches!(c.validate(), Err(Error::Config(m)) if m.contains("qcfs_levels")));
+    }
+
+    /// Per-site levels: only on a QCFS model, each at least 1 and at most the levels' bound.
+    #[test]
+    fn site_levels_are_checked() {
+        let mut c = ModelConfig::preset("siamrpn_alex_dwxcorr").unwrap();
+        c.snn.site_levels.insert("features.0".into(), 4);
+        assert!(matches!(c.validate(), Err(Error::Config(m)) if m.contains("qcfs_levels")));
+        c.snn.qcfs_levels = Some(8);
+        assert!(c.validate().is_ok());
+        c.snn.site_levels.insert("features.3".into(), 0);
+        assert!(matches!(c.validate(), Err(Error::Config(m)) if m.contains("features.3")));
+        c.snn.site_levels.insert("features.3".into(), u32::MAX);
+        over(&c, "snn.site_levels");
+        // absent from the JSON when empty, and read back when not
+        c.snn.site_levels.insert("features.3".into(), 2);
+        let back: ModelConfig = serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back.snn.site_levels, c.snn.site_levels);
+        c.snn.site_levels.clear();
+        assert!(!serde_json::to_string(&c).unwrap().contains("site_levels"));
     }
 
     #[test]

@@ -106,6 +106,16 @@ impl SiamRpn {
                 "a QCFS model must ship its thresholds (snn.threshold.*)".into(),
             ));
         }
+        if let Some(site) = config
+            .snn
+            .site_levels
+            .keys()
+            .find(|s| !thresholds.0.contains_key(*s))
+        {
+            return Err(Error::Config(format!(
+                "snn.site_levels names {site}, which is not a firing site of the model"
+            )));
+        }
         Ok(SiamRpn {
             config,
             fusion,
@@ -145,6 +155,7 @@ impl SiamRpn {
         )?
         .with_neuron(self.config.snn.neuron)
         .with_readout_from(self.config.snn.readout_from)
+        .with_site_levels(&self.config.snn.site_levels)
         .with_corrections(corrections))
     }
 
@@ -250,6 +261,7 @@ impl SiamRpn {
                     qcfs_levels: self.config.snn.qcfs_levels,
                 },
             )?
+            .with_site_levels(&self.config.snn.site_levels)
             .with_calibration(&mut cal);
             let zf = self.features(z, &mut r)?;
             let kernels = self.head.kernels(&zf, &mut r)?;

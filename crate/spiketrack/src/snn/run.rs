@@ -60,6 +60,8 @@ pub struct Runner<'a> {
     /// Initial membrane as a fraction of the threshold (0.5 = half-threshold initialisation).
     pub(super) v_init: f32,
     pub(super) quant: Quantisation,
+    /// Sites with their own QCFS levels (the rest have `quant.qcfs_levels`).
+    pub(super) site_levels: Option<&'a std::collections::BTreeMap<String, u32>>,
     pub(super) calibration: Option<&'a mut Calibration>,
     /// What bias calibration records at the firing sites, and its horizon.
     pub(super) probe: Option<&'a mut Probe>,
@@ -86,6 +88,7 @@ impl<'a> Runner<'a> {
             corrections: None,
             v_init,
             quant,
+            site_levels: None,
             calibration: None,
             probe: None,
             clock: Clock::new(mode.clock_steps()),
@@ -98,6 +101,22 @@ impl<'a> Runner<'a> {
     pub fn with_readout_from(mut self, from: u32) -> Self {
         self.clock.readout_from = from as usize;
         self
+    }
+
+    /// Gives the sites of `levels` their own QCFS levels (the ANN's quantisation and the burst
+    /// neurons' counts there; [`crate::model::SnnConfig::site_levels`]).
+    pub fn with_site_levels(mut self, levels: &'a std::collections::BTreeMap<String, u32>) -> Self {
+        self.site_levels = (!levels.is_empty()).then_some(levels);
+        self
+    }
+
+    /// The QCFS levels of `site`: its own, else the model's (`None`: no QCFS).
+    pub(super) fn levels_at(&self, site: &str) -> Option<u32> {
+        self.quant.qcfs_levels.map(|l| {
+            self.site_levels
+                .and_then(|m| m.get(site).copied())
+                .unwrap_or(l)
+        })
     }
 
     /// Runs the firing sites as `neuron`s on the clock (default: plain IF).

@@ -81,7 +81,7 @@ impl<'a> Runner<'a> {
         }
         let theta = self.site_thresholds(site, cur.dim().0)?;
         let pot = self.correct(site, &mut cur)?;
-        let (levels, steps) = (self.burst_levels(), self.clock.steps);
+        let (levels, steps) = (self.burst_levels(site), self.clock.steps);
         // a burst site of L levels on T steps: a spike is theta T / L, so that a count n out of L
         // carries theta n / L over the pass (QCFS at L), at most L / T spikes a step on average
         let th = if levels == steps || steps == 0 {
@@ -143,10 +143,10 @@ impl<'a> Runner<'a> {
         k.potential.get(site).map(check).transpose()
     }
 
-    /// The levels `L` of the burst sites on the clock: the model's QCFS levels (the steps `T` for
-    /// other neurons, or a model without QCFS).
-    fn burst_levels(&self) -> usize {
-        match (self.neuron, self.quant.qcfs_levels) {
+    /// The levels `L` of burst site `site` on the clock: its QCFS levels (the steps `T` for other
+    /// neurons, or a model without QCFS).
+    fn burst_levels(&self, site: &str) -> usize {
+        match (self.neuron, self.levels_at(site)) {
             (NeuronModel::Burst, Some(l)) => l as usize,
             _ => self.clock.steps,
         }
@@ -166,7 +166,7 @@ impl<'a> Runner<'a> {
         let step = BurstStep {
             t: self.clock.t,
             steps: self.clock.steps,
-            levels: self.burst_levels(),
+            levels: self.burst_levels(site),
             signed,
         };
         let (v, cnt, eff, fresh) = self.clock.memory(site, cur, th, self.v_init, pot)?;
@@ -211,7 +211,7 @@ impl<'a> Runner<'a> {
         match self.mode {
             Mode::Ann => {
                 let mut y = last_step(current)?;
-                if let Some(levels) = self.quant.qcfs_levels {
+                if let Some(levels) = self.levels_at(site) {
                     self.per_channel(site, &mut y, |v, t| {
                         nn::qcfs(v, t, levels) - nn::qcfs(-v, t, levels)
                     })?;
@@ -282,7 +282,7 @@ impl<'a> Runner<'a> {
         match self.mode {
             Mode::Ann => {
                 let mut y = last_step(current)?;
-                if let Some(levels) = self.quant.qcfs_levels {
+                if let Some(levels) = self.levels_at(site) {
                     self.per_channel(site, &mut y, |v, t| nn::qcfs(v, t, levels))?;
                 } else {
                     match act {
