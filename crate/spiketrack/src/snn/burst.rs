@@ -48,16 +48,18 @@ impl BurstStep {
 /// `n` (before the step) and `V = v_init thr + sum I - n thr`, its target is
 /// `m = clamp(floor(V / thr) + n, lo, c)` with `c = cap(t) = floor(L (t + 1) / T)` (`lo = 0`, or
 /// `-c` for a signed value): the net count `floor(v_init + sum I / thr)` that a neuron without a
-/// step limit would have, at most `L / T` a step on average. It emits `k = m - n` events (`V -= k thr`, `n += k`; `k` copies of its index in
-/// `on`, or `-k` in `off`), except that before the last step it never moves `n` towards 0 (no
-/// spike is taken back early: `k` is dropped when it has the other sign than a non-zero `n`).
+/// step limit would have, at most `L / T` a step on average. It emits `k = m - n` events
+/// (`V -= k thr`, `n += k`; `k` copies of its index in `on`, or `-k` in `off`), except that before
+/// the last step it never moves `n` towards 0 (no spike is taken back early: `k` is dropped when it
+/// has the other sign than a non-zero `n`).
 ///
-/// After the last step `n = clamp(floor(v_init + sum I / thr), lo, L)`: QCFS's count at `L` levels of
-/// the summed current (the site's `thr` is then `theta T / L`: [`crate::snn::Runner`] scales it), so a network of them ends every pass with its ANN's counts wherever the
-/// sites between are linear in the counts (convs, adds, routing), whatever the order in which the
-/// spikes arrived. (With one event a step, [`step_memory`], a neuron whose input comes late
-/// cannot catch up.) Silent channels (`thr = inf`) never fire. Returns the number of events (a
-/// burst of `k` counts `k`: each is a spike that every synapse receives).
+/// After the last step `n = clamp(floor(v_init + sum I / thr), lo, L)`: QCFS's count at `L` levels
+/// of the summed current (the site's `thr` is then `theta T / L`: [`crate::snn::Runner`] scales
+/// it), so a network of them ends every pass with its ANN's counts wherever the sites between are
+/// linear in the counts (convs, adds, routing), whatever the order in which the spikes arrived.
+/// (With one event a step, [`step_memory`], a neuron whose input comes late cannot catch up.)
+/// Silent channels (`thr = inf`) never fire. Returns the number of events (a burst of `k` counts
+/// `k`: each is a spike that every synapse receives).
 ///
 /// [`step_memory`]: crate::snn::neuron::step_memory
 ///
