@@ -125,6 +125,9 @@ enum Command {
         /// Save per-frame views (motion map, fusion mask) as PNGs in this folder.
         #[arg(long)]
         views: Option<PathBuf>,
+        /// Save every frame as a PNG in this folder with the tracked box drawn (overlay_00000.png, ...).
+        #[arg(long)]
+        overlay: Option<PathBuf>,
         #[command(flatten)]
         pursuit: PursuitArgs,
     },
@@ -202,6 +205,7 @@ fn run(cli: Cli) -> Result<()> {
             event_order,
             fps,
             views,
+            overlay,
             pursuit,
         } => track::run(track::TrackArgs {
             input,
@@ -217,6 +221,7 @@ fn run(cli: Cli) -> Result<()> {
                 .map(|p| track::EventInput::new(p, &event_order, fps))
                 .transpose()?,
             views,
+            overlay,
             pursuit: pursuit.config(),
             fps,
         }),

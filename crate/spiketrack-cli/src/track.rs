@@ -5,7 +5,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use spiketrack::eval::text;
 use spiketrack::motion::events::{self, ColumnOrder, Event, EventAccumulator};
 use spiketrack::session::{PhaseName, Session, SessionConfig};
-use spiketrack::{BBox, Tracker};
+use spiketrack::{BBox, Frame, Tracker};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
@@ -23,6 +23,8 @@ pub struct TrackArgs {
     pub json: bool,
     pub events: Option<EventInput>,
     pub views: Option<PathBuf>,
+    /// `--overlay DIR`: every frame as a PNG with the tracked box drawn.
+    pub overlay: Option<PathBuf>,
     pub pursuit: spiketrack::control::PursuitConfig,
     /// The frame clock: frame k is at k / fps seconds (records' `t_s`, `--events` intervals).
     pub fps: f64,
@@ -97,6 +99,58 @@ fn save_views(dir: &Path, i: usize, phase: PhaseName, t: &Tracker) -> Result<()>
         )?;
     }
     Ok(())
+}
+
+/// The colour of the tracked box in `--overlay` pictures (RGB).
+const OVERLAY_COLOUR: [u8; 3] = [0, 255, 0];
+
+/// Draws the outline of `bbox` (`[x, y, w, h]`, 0-based, top-left, pixels) 2 px wide inside its
+/// edges into an RGB buffer of `width x height`: columns `round(x) ..= round(x + w) - 1`, rows
+/// likewise, clipped to the frame; a box with a value that is not finite draws nothing.
+pub fn draw_box(rgb: &mut [u8], width: usize, height: usize, bbox: [f64; 4], colour: [u8; 3]) {
+    if !bbox.iter().all(|v| v.is_finite()) {
+        return;
+    }
+    // `as i64` saturates, so a huge box still gives bounded loops after the clip below
+    let x0 = bbox[0].round() as i64;
+    let y0 = bbox[1].round() as i64;
+    let x1 = ((bbox[0] + bbox[2]).round() as i64).saturating_sub(1);
+    let y1 = ((bbox[1] + bbox[3]).round() as i64).saturating_sub(1);
+    let (w, h) = (width as i64, height as i64);
+    let mut put = |x: i64, y: i64| {
+        if (0..w).contains(&x) && (0..h).contains(&y) {
+            let k = (y as usize * width + x as usize) * 3;
+            rgb[k..k + 3].copy_from_slice(&colour);
+        }
+    };
+    for t in 0..2 {
+        for x in x0.max(0)..=x1.min(w - 1) {
+            put(x, y0.saturating_add(t));
+            put(x, y1.saturating_sub(t));
+        }
+        for y in y0.max(0)..=y1.min(h - 1) {
+            put(x0.saturating_add(t), y);
+            put(x1.saturating_sub(t), y);
+        }
+    }
+}
+
+/// Writes frame `i` as `overlay_<i>.png` in `dir`, with `bbox` drawn when the frame has one.
+fn save_overlay(dir: &Path, i: usize, frame: &Frame, bbox: Option<[f64; 4]>) -> Result<()> {
+    let (w, h) = (frame.width(), frame.height());
+    let mut rgb = Vec::with_capacity(w * h * 3);
+    for y in 0..h {
+        for x in 0..w {
+            let [b, g, r] = frame.bgr(x, y);
+            rgb.extend_from_slice(&[r, g, b]);
+        }
+    }
+    if let Some(b) = bbox {
+        draw_box(&mut rgb, w, h, b, OVERLAY_COLOUR);
+    }
+    let p = dir.join(format!("overlay_{i:05}.png"));
+    image::save_buffer(&p, &rgb, w as u32, h as u32, image::ExtendedColorType::Rgb8)
+        .with_context(|| format!("cannot write {}", p.display()))
 }
 
 /// Parses `x,y,w,h`.
@@ -196,7 +250,7 @@ pub fn run(args: TrackArgs) -> Result<()> {
         started.elapsed().as_secs_f64() * 1e3
     }));
     let mut acc: Option<EventAccumulator> = None;
-    if let Some(d) = &args.views {
+    for d in [&args.views, &args.overlay].into_iter().flatten() {
         std::fs::create_dir_all(d).with_context(|| format!("cannot create {}", d.display()))?;
     }
     let mut out = match &args.output {
@@ -241,6 +295,9 @@ pub fn run(args: TrackArgs) -> Result<()> {
         if let Some(d) = &args.views {
             save_views(d, i, rec.phase, session.tracker())?;
         }
+        if let Some(d) = &args.overlay {
+            save_overlay(d, i, &view, rec.bbox)?;
+        }
         if let (Some(o), Some([x, y, w, h])) = (out.as_mut(), rec.bbox) {
             writeln!(o, "{}", text::otb_line(&BBox::new(x, y, w, h)))
                 .context("cannot write --output")?;
@@ -280,4 +337,46 @@ pub fn run(args: TrackArgs) -> Result<()> {
 /// `name (mode)` of a tracker, for messages.
 pub fn describe(t: &Tracker) -> String {
     format!("{} ({})", t.model().config.name, t.mode().label())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::draw_box;
+
+    /// The pixels of a 6x5 RGB buffer that are `c`, as a picture (`#` = `c`).
+    fn picture(rgb: &[u8], w: usize, c: [u8; 3]) -> Vec<String> {
+        rgb.chunks(w * 3)
+            .map(|row| {
+                row.chunks(3)
+                    .map(|p| if p == c { '#' } else { '.' })
+                    .collect()
+            })
+            .collect()
+    }
+
+    #[test]
+    fn draws_a_two_pixel_outline_inside_the_box_clipped_to_the_frame() {
+        let c = [0, 255, 0];
+        let mut rgb = vec![0u8; 6 * 5 * 3];
+        draw_box(&mut rgb, 6, 5, [1.0, 0.0, 5.0, 5.0], c);
+        assert_eq!(
+            picture(&rgb, 6, c),
+            [".#####", ".#####", ".##.##", ".#####", ".#####"]
+        );
+        // past the right and bottom edges: only what lies inside is drawn
+        let mut rgb = vec![0u8; 6 * 5 * 3];
+        draw_box(&mut rgb, 6, 5, [3.0, 2.0, 10.0, 10.0], c);
+        assert_eq!(
+            picture(&rgb, 6, c),
+            ["......", "......", "...###", "...###", "...##."]
+        );
+        // not finite or huge: nothing, or the frame's border, and no panic
+        let mut rgb = vec![0u8; 6 * 5 * 3];
+        draw_box(&mut rgb, 6, 5, [f64::NAN, 0.0, 1.0, 1.0], c);
+        assert!(rgb.iter().all(|&v| v == 0));
+        draw_box(&mut rgb, 6, 5, [-1e300, -1e300, 1e301, 1e301], c);
+        draw_box(&mut rgb, 6, 5, [-1e300, -1e300, 0.0, 0.0], c);
+        draw_box(&mut rgb, 6, 5, [1e300, 1e300, 1.0, 1.0], c);
+        assert!(picture(&rgb, 6, c).iter().all(|r| !r.contains('#')));
+    }
 }

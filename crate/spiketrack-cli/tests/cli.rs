@@ -141,6 +141,64 @@ fn tracks_an_otb_folder_and_writes_otb_results_and_json() {
     assert_eq!(lines[3]["detections"].as_array().unwrap().len(), 0);
 }
 
+/// The README's quick start: `--overlay` writes every frame with the tracked box drawn, and
+/// changes neither the result file nor the JSON lines.
+#[test]
+fn overlay_writes_every_frame_with_its_box_and_changes_no_result() {
+    let frames = fixtures().join("frames/OTB_Man");
+    let d = tmp("overlay");
+    let (plain, drawn) = (d.join("plain.txt"), d.join("drawn.txt"));
+    let init = ["--init", "69,48,26,39", "--json"];
+    let a = run(&track_ann(frames.to_str().unwrap(), &plain, &init));
+    assert!(a.status.success(), "{}", String::from_utf8_lossy(&a.stderr));
+    let dir = d.join("out");
+    let mut args = track_ann(frames.to_str().unwrap(), &drawn, &init);
+    args.extend(["--overlay".to_string(), dir.display().to_string()]);
+    let b = run(&args);
+    assert!(b.status.success(), "{}", String::from_utf8_lossy(&b.stderr));
+    assert_eq!(
+        std::fs::read(&plain).unwrap(),
+        std::fs::read(&drawn).unwrap()
+    );
+    let records = |o: &Output| -> Vec<serde_json::Value> {
+        String::from_utf8_lossy(&o.stdout)
+            .lines()
+            .map(|l| {
+                let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+                v.as_object_mut().unwrap().remove("ms"); // stage times differ run to run
+                v
+            })
+            .collect()
+    };
+    assert_eq!(records(&a), records(&b));
+    let result = boxes(&drawn);
+    for (i, bx) in result.iter().enumerate() {
+        let p = dir.join(format!("overlay_{i:05}.png"));
+        let img = image::open(&p).unwrap().to_rgb8();
+        let frame = image::open(frames.join(format!("{:04}.png", i + 1)))
+            .unwrap()
+            .to_rgb8();
+        assert_eq!(img.dimensions(), frame.dimensions(), "{}", p.display());
+        // the box's top-left corner and the pixel 2 px inside it: the outline and the frame
+        let (x, y) = (bx[0].round() as u32, bx[1].round() as u32);
+        assert_eq!(img.get_pixel(x, y).0, [0, 255, 0], "{}", p.display());
+        assert_eq!(img.get_pixel(x + 1, y + 1).0, [0, 255, 0]);
+        assert_eq!(img.get_pixel(x + 2, y + 2), frame.get_pixel(x + 2, y + 2));
+        assert_eq!(img.get_pixel(0, 0), frame.get_pixel(0, 0));
+    }
+    assert_eq!(result.len(), 10);
+    assert!(!dir.join("overlay_00010.png").exists());
+    // a folder that cannot be made is an error naming it
+    let file = d.join("a_file");
+    std::fs::write(&file, "").unwrap();
+    let mut args = track_ann(frames.to_str().unwrap(), &drawn, &init);
+    args.extend([
+        "--overlay".to_string(),
+        file.join("x").display().to_string(),
+    ]);
+    fails_with(&run(&args), "cannot create");
+}
+
 #[test]
 fn init_frame_starts_on_a_later_frame_like_the_paper_manual_mode() {
     let seq = otb_sequence("later", &MAN_GT);
