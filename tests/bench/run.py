@@ -5,10 +5,13 @@ a thread pool: the same boxes). Writes a markdown table with ratios to the nativ
 to NanoTrack v2, and the synaptic ACs per second and the frame time per membrane update.
 
 Usage: python3 tests/bench/run.py [--model M] [--fusion-model F] [--sequence DIR] [--frames 20]
-       [--reps 3] [--timesteps 4,8] [--threads 1,2] [--out docs/bench.md]
+       [--reps 3] [--timesteps 4,8] [--threads 1,2] [--out docs/benchmark.md] [--section fixtures]
        [--video FILE --size WxH --init x,y,w,h]
 With --video the frames are the video's first ones resized to WxH (cv2.INTER_AREA, written as PNG
 under target/bench/), started from --init: the edge box's camera resolution, e.g. 640x480.
+The table replaces the --section NAME part of --out (between `<!-- bench:NAME -->` and
+`<!-- /bench:NAME -->`; docs/benchmark.md has `default` and `fixtures`); a file without markers is
+written whole.
 The fusion model (default: the alex_fusion fixture, alex_tiny with the RGB-DVS fusion module) runs
 natively and under Node, so the table shows what Algorithm 1 + fusion add per frame.
 Peers run in a venv with opencv-contrib-python-headless (made here at target/venv-bench if absent).
@@ -21,6 +24,18 @@ import subprocess
 import sys
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
+
+
+def into_section(doc, table, name):
+    """`doc` with the part between its `<!-- bench:NAME -->` and `<!-- /bench:NAME -->` lines
+    replaced by `table`; `table` alone when `doc` has no bench markers at all (a scratch file)."""
+    start, end = f"<!-- bench:{name} -->\n", f"<!-- /bench:{name} -->"
+    if "<!-- bench:" not in doc:
+        return table
+    if start not in doc or end not in doc:
+        sys.exit(f"run.py: the output has bench sections but none named {name!r} (--section)")
+    head, rest = doc.split(start, 1)
+    return head + start + table + rest[rest.index(end):]
 
 
 def sh(cmd, **kw):
@@ -67,7 +82,9 @@ def main():
     ap.add_argument("--threads", default="1,2", help="native thread counts, comma-separated (the first is the baseline)")
     ap.add_argument("--schedule", default=None,
                     help="SNN schedules to measure, comma-separated: time_stepped, layerwise (default: the model's)")
-    ap.add_argument("--out", default=os.path.join(ROOT, "docs", "bench.md"))
+    ap.add_argument("--out", default=os.path.join(ROOT, "docs", "benchmark.md"))
+    ap.add_argument("--section", default="fixtures",
+                    help="the part of --out the table replaces (its <!-- bench:NAME --> markers)")
     ap.add_argument("--video", help="benchmark on this video's frames instead of --sequence")
     ap.add_argument("--size", default="640x480", help="frame size for --video, WxH")
     ap.add_argument("--init", help="initial box x,y,w,h (required with --video)")
@@ -146,8 +163,10 @@ def main():
         lines.append(f"| {p['runtime']} | 1 | {p['model']} | {p['mode']} | {tmpl} | - | - | - | - | - | - | {p['total_ms']:.2f} | {p['fps']:.1f} | "
                      f"{p['total_ms'] / ann['total_ms']:.2f} | " + (f"{p['total_ms'] / nano['total_ms']:.1f}" if nano else "-") + " | - | - | - | - | - | - | - |")
     md = "\n".join(lines) + "\n"
+    old = open(a.out).read() if os.path.exists(a.out) else ""
+    doc = into_section(old, md, a.section)
     with open(a.out, "w") as f:
-        f.write(md)
+        f.write(doc)
     print(md)
     print(f"written to {a.out}", file=sys.stderr)
 
