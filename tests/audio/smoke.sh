@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
-# CI smoke of the listening evaluation (the full report is outside CI: see the README's "Listening"
-# section): a tiny set from tests/audio/generate.py (2 rooms at RT60 0.4 s, SNR 10 dB, 4-mic array,
+# CI smoke of the listening evaluation (the full report is outside CI: see docs/audio.md
+# and docs/audio_eval.md): a tiny set from tests/audio/generate.py (2 rooms at RT60 0.4 s, SNR 10 dB, 4-mic array,
 # 20 s of noise per kind), scored by tests/audio/report.py beside pyroomacoustics' SRP-PHAT and
 # NormMUSIC; a directional-noise set of 2 utterances and 30 s of the noise alone; then the WASI build's speed under node:wasi on 60 s of 4-channel audio.
 # Needs the venv .ci/run makes (target/venv-audio: pyroomacoustics, numpy, scipy) and espeak-ng.

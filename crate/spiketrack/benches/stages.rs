@@ -1,6 +1,6 @@
 //! Per-stage latency of the tracker (a micro-benchmark, not a test): crop, network, decode, for
 //! ANN and SNN modes, on the fixture models and a real frame. Native:
-//! `cargo bench -p spiketrack --bench stages`; WASI (simd128): see README.
+//! `cargo bench -p spiketrack --bench stages`; WASI (simd128): `bash tests/bench/stages.sh` (docs/benchmark.md).
 use spiketrack::{BBox, Frame, Mode, ModelConfig, PixelFormat, SiamRpn, Tracker};
 use std::time::Instant;
 

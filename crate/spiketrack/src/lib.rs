@@ -6,7 +6,7 @@
 //! the `threads` feature (native) the kernels split their outputs across a rayon pool ([`par`]), bit
 //! for bit the one-thread result. Builds for the host, `wasm32-unknown-unknown` and `wasm32-wasip1`.
 //!
-//! Conventions (stated once, here and in the README):
+//! Conventions (stated once, here and in docs/design.md):
 //! * boxes are `[x, y, w, h]`, 0-based, top-left corner, pixels ([`BBox`]); centres follow pysot,
 //!   `x + (w - 1) / 2`;
 //! * networks see CHW float32 crops in **BGR** order, 0..255 ([`subwindow`]);

@@ -1,4 +1,4 @@
-//! A log-intensity DVS emulator (after v2e and ESIM; see the README's motion section).
+//! A log-intensity DVS emulator (after v2e and ESIM; see docs/motion.md).
 //!
 //! Per pixel, with grey level `Y` (OpenCV luma, 0..255):
 //! * intensity is `L = lin_log(Y)`: `Y ln(c) / c` for `Y <= c` and `ln Y` above (v2e's linear-log
