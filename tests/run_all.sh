@@ -47,3 +47,8 @@ cargo build -q --release -p spiketrack-gateway
 node tests/web/audio_e2e.mjs target/release/spiketrack-gateway target/e2e-audio
 # the evaluation against pyroomacoustics (small N) and the wasm speed under node:wasi
 bash tests/audio/smoke.sh
+
+# the README's commands (quick start and its picture, the run command, the library example) on a
+# clone of HEAD with nothing beside it, and every README command accounted for (last: its builds
+# share target/ and replace target/release/spiketrack with the clone's build of the same commit)
+bash tests/readme/run.sh
