@@ -4,7 +4,11 @@
 use std::path::Path;
 
 fn main() {
-    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../models");
+    // read when the script runs, not baked in by env!(): cargo shares one compiled build script
+    // between checkouts at different paths that share a target dir (tests/readme/run.sh's clone),
+    // and a baked path would look for the models in the other checkout
+    let manifest = std::env::var_os("CARGO_MANIFEST_DIR").expect("cargo sets CARGO_MANIFEST_DIR");
+    let root = Path::new(&manifest).join("../../models");
     let (json, weights) = (root.join("default.json"), root.join("default.safetensors"));
     println!("cargo::rerun-if-changed={}", json.display());
     println!("cargo::rerun-if-changed={}", weights.display());
