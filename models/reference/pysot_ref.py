@@ -253,7 +253,7 @@ class ModelBuilder(nn.Module):
         if n:
             self.neck = AdjustAllLayer(n['in_channels'], n['out_channels'], n.get('center_size', 7), n.get('crop', True))
         if arch.get('fusion'):
-            from motion_ref import RgbDvsFusion  # the fusion module lives beside the motion sources
+            from fusion_ref import RgbDvsFusion
             self.fusion = RgbDvsFusion(arch['fusion']['size'])
         h = arch['head']
         if h['type'] == 'pixelwise_ban':  # NanoTrack v2's anchor-free head (nanotrack_ban.py)

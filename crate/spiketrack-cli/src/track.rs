@@ -94,7 +94,7 @@ fn save_views(dir: &Path, i: usize, phase: PhaseName, t: &Tracker) -> Result<()>
             format!("mask_{i:05}.png"),
             w,
             h,
-            spiketrack::fusion::mask_to_grey(m),
+            spiketrack::model::fusion::mask_to_grey(m),
             true,
         )?;
     }

@@ -279,7 +279,7 @@ impl WebSession {
             .search_mask
             .as_ref()
             .map_or_else(Vec::new, |m| {
-                spiketrack::fusion::mask_to_grey(m)
+                spiketrack::model::fusion::mask_to_grey(m)
                     .into_iter()
                     .flat_map(|g| [g, g, g, 255])
                     .collect()

@@ -27,7 +27,6 @@ pub mod energy;
 pub mod error;
 pub mod eval;
 pub mod frame;
-pub mod fusion;
 pub mod limits;
 pub mod model;
 pub mod motion;

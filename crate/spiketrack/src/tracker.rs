@@ -9,7 +9,7 @@
 //! `lr = penalty score LR`; the size moves by `lr`, the centre jumps; the state is clipped to the frame
 //! (centre in `[0, W] x [0, H]`, size in `[10, W] x [10, H]`). The returned score is the raw score.
 //!
-//! With a fusion model ([`crate::fusion`]) every frame also goes through the motion source
+//! With a fusion model ([`crate::model::fusion`]) every frame also goes through the motion source
 //! ([`crate::motion`]); the motion map is cropped with the RGB crop's window (padded with 0), fused,
 //! and `x_fea` goes to the backbone. Motion and fusion MACs are part of each frame's energy (and of the
 //! template's). The robot flow of the paper: [`Tracker::observe`] the first frame, `init` on the

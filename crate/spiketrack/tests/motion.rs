@@ -1,5 +1,5 @@
 //! Motion sources and the fusion module against the PyTorch/NumPy reference
-//! (`models/reference/motion_ref.py`, fixtures by `models/reference/make_motion_fixtures.py`), and the
+//! (`models/reference/motion_ref.py` and `fusion_ref.py`, fixtures by `models/reference/make_motion_fixtures.py`), and the
 //! fused tracker end to end, including event-stream input.
 
 mod common;

@@ -3,11 +3,11 @@
 
 use crate::energy::EnergyModel;
 use crate::error::{Error, Result};
-use crate::fusion::FusionConfig;
 use crate::limits::{
     self, MAX_ANCHORS, MAX_BLOCKS_PER_STAGE, MAX_CHANNELS, MAX_QCFS_LEVELS, MAX_SCORE_SIZE,
     MAX_TIMESTEPS, MAX_TOWER_CONVS,
 };
+use crate::model::fusion::FusionConfig;
 use crate::motion::MotionConfig;
 use crate::snn::Normalisation;
 

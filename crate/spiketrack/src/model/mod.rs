@@ -7,6 +7,7 @@ pub mod alexnet;
 pub mod ban;
 pub mod config;
 pub mod fastestdet;
+pub mod fusion;
 pub mod head;
 pub mod mobilenet_v2;
 pub mod mobilenet_v3;

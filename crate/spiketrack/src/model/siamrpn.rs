@@ -3,7 +3,7 @@
 
 use crate::energy::OpCounts;
 use crate::error::{Error, Result};
-use crate::fusion::Fusion;
+use crate::model::fusion::Fusion;
 use crate::model::head::{Head, HeadKernels};
 use crate::model::neck::Neck;
 use crate::model::{load_backbone, Backbone, ModelConfig, Weights};

@@ -14,7 +14,7 @@
 //! * **output**: `x_fea = x_DVS * x_RGB` per pixel and channel (the mask resampled back to the crop
 //!   side with `nearest` for search crops).
 //!
-//! Choices where the paper is silent, kept identical in `models/reference/motion_ref.py`: the reverse
+//! Choices where the paper is silent, kept identical in `models/reference/fusion_ref.py`: the reverse
 //! branch acts on the motion map itself (not on branch 1), with a learned scale and offset; the
 //! channel weights enter through a sigmoid of `s_k c_k` so that `W = 0, b = 0` gives a mask of
 //! exactly 1: an untrained fusion is the identity, so training can start from an RGB tracker.
@@ -29,7 +29,7 @@
 
 use crate::energy::{LayerOps, OpCounts};
 use crate::error::{Error, Result};
-use crate::model::Weights;
+use crate::model::weights::Weights;
 use crate::nn::activation::at_least;
 use crate::nn::gemm::{matmul, transpose};
 use ndarray::{Array2, Array3};
