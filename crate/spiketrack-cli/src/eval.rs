@@ -4,9 +4,9 @@
 use crate::model;
 use crate::progress::Progress;
 use crate::report;
+use crate::results::{Protocol, SeqResult, TrackerResult};
 use crate::source::{dataset, load_image, Sequence};
 use anyhow::{anyhow, bail, Context, Result};
-use serde::Serialize;
 use spiketrack::eval::robot::RobotAccuracy;
 use spiketrack::eval::vot::{self, Entry, Step, SupervisedConfig, Supervisor, VotScore};
 use spiketrack::eval::{otb, text, vot_overlap, Region};
@@ -14,29 +14,6 @@ use spiketrack::session::{Session, SessionConfig};
 use spiketrack::BBox;
 use std::io::Write;
 use std::path::{Path, PathBuf};
-
-/// The benchmark protocol.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Protocol {
-    Otb,
-    Vot,
-}
-
-impl Protocol {
-    pub fn parse(s: &str) -> Result<Protocol> {
-        match s {
-            "otb" => Ok(Protocol::Otb),
-            "vot" => Ok(Protocol::Vot),
-            o => bail!("unknown --protocol `{o}` (expected otb or vot)"),
-        }
-    }
-    pub fn name(self) -> &'static str {
-        match self {
-            Protocol::Otb => "otb",
-            Protocol::Vot => "vot",
-        }
-    }
-}
 
 /// Options of `eval`.
 pub struct EvalArgs {
@@ -71,37 +48,6 @@ enum Source {
         motion: model::MotionOpts,
     },
     Files(PathBuf),
-}
-
-/// Per-sequence results of one tracker.
-#[derive(Serialize, Clone)]
-pub struct SeqResult {
-    pub sequence: String,
-    pub frames: usize,
-    /// Tracker frames per second (tracking calls only; NaN for scored files).
-    pub fps: f64,
-    pub otb: Option<otb::OtbScore>,
-    /// The paper's robot accuracy TP / (TP + FP + FN) (OTB protocol; `spiketrack::eval::robot`).
-    pub robot: Option<RobotAccuracy>,
-    pub vot: Option<VotScore>,
-    /// EAO fragments of this sequence (VOT).
-    #[serde(skip)]
-    pub fragments: Vec<vot::Fragment>,
-}
-
-/// All results of one tracker.
-#[derive(Serialize)]
-pub struct TrackerResult {
-    pub name: String,
-    pub sequences: Vec<SeqResult>,
-    pub otb_mean: Option<otb::OtbScore>,
-    /// Robot accuracy over all frames of all sequences (counts summed).
-    pub robot_total: Option<RobotAccuracy>,
-    pub vot_mean: Option<VotScore>,
-    pub eao: Option<f64>,
-    /// False when the sequences are shorter than the EAO interval (the EAO is illustrative).
-    pub eao_complete: Option<bool>,
-    pub eao_curve: Option<Vec<f64>>,
 }
 
 fn results_dir(report: &Path, p: Protocol, name: &str) -> PathBuf {

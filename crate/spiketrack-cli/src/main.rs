@@ -9,6 +9,7 @@ mod model;
 mod motion;
 mod progress;
 mod report;
+mod results;
 mod robot;
 mod source;
 mod threads;
@@ -234,7 +235,7 @@ fn run(cli: Cli) -> Result<()> {
             model,
         } => eval::run(eval::EvalArgs {
             dataset,
-            protocol: eval::Protocol::parse(&protocol)?,
+            protocol: results::Protocol::parse(&protocol)?,
             trackers: tracker,
             report,
             shard: shard.as_deref().map(eval::parse_shard).transpose()?,

@@ -1,6 +1,6 @@
 //! Progress on stderr: a bar redrawn in place on a terminal, one line per sequence otherwise
 //! (logs of batch runners stay readable).
-use crate::eval::SeqResult;
+use crate::results::SeqResult;
 use std::io::{IsTerminal, Write};
 
 pub struct Progress {

@@ -1,5 +1,5 @@
 //! Reports of `eval`: a markdown table and SVG success / precision / EAO plots.
-use crate::eval::{Protocol, SeqResult, TrackerResult};
+use crate::results::{Protocol, SeqResult, TrackerResult};
 use anyhow::{anyhow, Context, Result};
 use plotters::prelude::*;
 use spiketrack::eval::otb;
