@@ -28,15 +28,8 @@ pub struct DetectArgs {
     /// models/detector/fastestdet).
     #[arg(long)]
     pub model: Option<PathBuf>,
-    /// snn (integrate-and-fire neurons) or ann (the same network with ReLUs).
-    #[arg(long, default_value = "snn")]
-    pub mode: String,
-    /// SNN simulation length T (default: the model's).
-    #[arg(long)]
-    pub timesteps: Option<u32>,
-    /// SNN schedule: time_stepped or layerwise (default: the model's).
-    #[arg(long)]
-    pub schedule: Option<String>,
+    #[command(flatten)]
+    pub mode: crate::ModeArgs,
     /// Only detections of this class (a name of the model's class list, e.g. person).
     #[arg(long)]
     pub class: Option<String>,
@@ -84,8 +77,7 @@ fn read_model(path: Option<&Path>) -> Result<(String, Vec<u8>, String)> {
 }
 
 fn mode(args: &DetectArgs, cfg: &DetectorConfig) -> Result<Mode> {
-    let spec = crate::model::mode_spec(&args.mode, args.schedule.as_deref());
-    crate::model::mode(&spec, args.timesteps, &cfg.snn)
+    crate::model::mode(&args.mode.spec(), args.mode.timesteps, &cfg.snn)
 }
 
 /// The detector for another command (`robot`): the model at `path` (default: the embedded one) in

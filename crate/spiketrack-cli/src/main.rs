@@ -34,11 +34,10 @@ struct Cli {
     command: Command,
 }
 
+/// `--mode`, `--timesteps` and `--schedule`: one definition for every subcommand that runs a
+/// network (the tracker's or the detector's).
 #[derive(clap::Args, Clone)]
-pub struct ModelArgs {
-    /// Model: a .safetensors file with its .json beside it (default: the embedded model).
-    #[arg(long)]
-    pub model: Option<PathBuf>,
+pub struct ModeArgs {
     /// snn (integrate-and-fire neurons) or ann (the same network with ReLUs).
     #[arg(long, default_value = "snn")]
     pub mode: String,
@@ -50,6 +49,22 @@ pub struct ModelArgs {
     /// evaluated with spike counts). Default: the model's (time_stepped).
     #[arg(long)]
     pub schedule: Option<String>,
+}
+
+impl ModeArgs {
+    /// `--mode` with `--schedule` folded in (`snn:layerwise`), as [`model::mode`] reads it.
+    pub fn spec(&self) -> String {
+        model::mode_spec(&self.mode, self.schedule.as_deref())
+    }
+}
+
+#[derive(clap::Args, Clone)]
+pub struct ModelArgs {
+    /// Model: a .safetensors file with its .json beside it (default: the embedded model).
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+    #[command(flatten)]
+    pub mode: ModeArgs,
     #[command(flatten)]
     pub motion: model::MotionOpts,
 }
@@ -211,8 +226,8 @@ fn run(cli: Cli) -> Result<()> {
         } => track::run(track::TrackArgs {
             input,
             model: model.model,
-            mode: model::mode_spec(&model.mode, model.schedule.as_deref()),
-            timesteps: model.timesteps,
+            mode: model.mode.spec(),
+            timesteps: model.mode.timesteps,
             motion: model.motion,
             init: init.as_deref().map(track::parse_box).transpose()?,
             init_frame,
@@ -240,8 +255,8 @@ fn run(cli: Cli) -> Result<()> {
             report,
             shard: shard.as_deref().map(eval::parse_shard).transpose()?,
             model: model.model,
-            mode: model::mode_spec(&model.mode, model.schedule.as_deref()),
-            timesteps: model.timesteps,
+            mode: model.mode.spec(),
+            timesteps: model.mode.timesteps,
             motion: model.motion,
         })
         .map(|_| ()),

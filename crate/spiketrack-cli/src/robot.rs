@@ -661,8 +661,8 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
     let m = &a.model;
     let tracker = crate::model::build(
         m.model.as_deref(),
-        &crate::model::mode_spec(&m.mode, m.schedule.as_deref()),
-        m.timesteps,
+        &m.mode.spec(),
+        m.mode.timesteps,
         &m.motion,
     )?;
     let detector = crate::detect::load(
