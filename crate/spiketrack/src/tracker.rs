@@ -87,8 +87,9 @@ struct Crop {
     fusion_ms: f64,
 }
 
-/// A source of milliseconds (the core has no clock: `std::time::Instant` panics on wasm32).
-pub type Clock = Box<dyn Fn() -> f64 + Send + Sync>;
+/// A source of wall-clock milliseconds for stage times (the core has no clock:
+/// `std::time::Instant` panics on wasm32; not the SNN's step clock, [`crate::snn::clock`]).
+pub type TimeSource = Box<dyn Fn() -> f64 + Send + Sync>;
 
 /// A single-object tracker over a [`SiamRpn`].
 pub struct Tracker {
@@ -98,7 +99,7 @@ pub struct Tracker {
     window: Vec<f64>,
     n_anchors: usize,
     state: Option<State>,
-    clock: Option<Clock>,
+    clock: Option<TimeSource>,
     calibrated_at_init: bool,
     /// The motion source while fusion runs (`None`: RGB only).
     motion: Option<Motion>,
@@ -167,7 +168,7 @@ impl Tracker {
     }
 
     /// Sets the clock used for [`Timings`] (milliseconds, any origin).
-    pub fn set_clock(&mut self, clock: Clock) {
+    pub fn set_clock(&mut self, clock: TimeSource) {
         self.clock = Some(clock);
     }
 

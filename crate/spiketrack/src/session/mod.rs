@@ -106,8 +106,9 @@ enum State {
     },
 }
 
-/// A source of milliseconds (the core has no clock).
-pub type Clock = Arc<dyn Fn() -> f64 + Send + Sync>;
+/// A shared source of wall-clock milliseconds (the core has no clock): the session's stage times
+/// and, through [`Tracker::set_clock`], the tracker's ([`crate::tracker::TimeSource`]).
+pub type SharedTimeSource = Arc<dyn Fn() -> f64 + Send + Sync>;
 
 /// The robot session.
 pub struct Session {
@@ -126,7 +127,7 @@ pub struct Session {
     yaw: Option<f64>,
     frames: u64,
     ann_search_j: f64,
-    clock: Option<Clock>,
+    clock: Option<SharedTimeSource>,
 }
 
 impl std::fmt::Debug for Session {
@@ -193,7 +194,7 @@ impl Session {
     }
 
     /// Sets the clock for stage times (milliseconds, any origin), shared with the tracker.
-    pub fn set_clock(&mut self, clock: Clock) {
+    pub fn set_clock(&mut self, clock: SharedTimeSource) {
         let c = clock.clone();
         self.tracker.set_clock(Box::new(move || c()));
         self.clock = Some(clock);
