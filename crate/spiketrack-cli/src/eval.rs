@@ -10,8 +10,8 @@ use anyhow::{anyhow, bail, Context, Result};
 use spiketrack::eval::robot::RobotAccuracy;
 use spiketrack::eval::vot::{self, Entry, Step, SupervisedConfig, Supervisor, VotScore};
 use spiketrack::eval::{otb, text, vot_overlap, Region};
-use spiketrack::session::{Session, SessionConfig};
 use spiketrack::BBox;
+use spiketrack::{Session, SessionConfig};
 use std::io::Write;
 use std::path::{Path, PathBuf};
 

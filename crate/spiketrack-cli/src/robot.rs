@@ -17,7 +17,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use serde_json::{json, Value};
 use spiketrack::audio::{ListenConfig, Listener};
 use spiketrack::control::Twist;
-use spiketrack::session::{Session, SessionConfig};
+use spiketrack::{Session, SessionConfig};
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};

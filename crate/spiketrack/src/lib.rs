@@ -44,5 +44,6 @@ pub use energy::{Energy, EnergyModel, OpCounts};
 pub use error::{Error, Result};
 pub use frame::{BBox, Frame, PixelFormat};
 pub use model::{ModelConfig, SiamRpn};
+pub use session::{FrameRecord, Session, SessionConfig};
 pub use snn::Mode;
 pub use tracker::{Track, Tracker};
