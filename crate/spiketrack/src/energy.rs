@@ -134,6 +134,34 @@ impl Default for EnergyModel {
     }
 }
 
+/// Whether a layer costs the same in an ANN as in an SNN: the motion source (`motion.*`) and the
+/// fusion module (`fusion`), analog in both.
+pub fn is_analog_front(name: &str) -> bool {
+    name.starts_with("motion") || name.starts_with("fusion")
+}
+
+/// Joules of a frame's tracker work with the networks as ANNs (the one definition of the records'
+/// `ann_energy_j`): `frame`'s motion and fusion layers as counted ([`is_analog_front`]) plus
+/// `ann_pass`, the counts of one dense ANN search pass (`Tracker::ann_search_ops`).
+///
+/// ```
+/// use spiketrack::energy::{ann_equivalent_joules, EnergyModel, LayerOps, OpCounts};
+/// let l = |name: &str, macs, acs| LayerOps { name: name.into(), macs, acs, ..Default::default() };
+/// let frame = OpCounts { layers: vec![l("motion.mfe", 1_000_000, 0), l("backbone.0", 0, 9_000_000)] };
+/// let ann = OpCounts { layers: vec![l("backbone.0", 2_000_000, 0)] };
+/// let j = ann_equivalent_joules(&frame, &ann, &EnergyModel::FLOAT32);
+/// assert!((j - 3.0 * 4.6e-6).abs() < 1e-15);
+/// ```
+pub fn ann_equivalent_joules(frame: &OpCounts, ann_pass: &OpCounts, model: &EnergyModel) -> f64 {
+    let front: f64 = frame
+        .layers
+        .iter()
+        .filter(|l| is_analog_front(&l.name))
+        .map(|l| model.layer_joules(l))
+        .sum();
+    front + model.joules(ann_pass)
+}
+
 /// The energy report of one frame.
 #[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct Energy {

@@ -248,16 +248,15 @@ impl Tracker {
         }
     }
 
-    /// Joules one search pass of this model costs as an ANN (every operation a MAC), under the
-    /// tracker's energy model: dense op counts do not depend on the pixels, so zero crops of the
-    /// configured sizes give them exactly. Motion and fusion are not included.
-    pub fn ann_search_joules(&self) -> Result<f64> {
+    /// The op counts of one search pass of this model as an ANN (every operation a MAC), for
+    /// [`crate::energy::ann_equivalent_joules`]: dense op counts do not depend on the pixels, so
+    /// zero crops of the configured sizes give them exactly. Motion and fusion are not included.
+    pub fn ann_search_ops(&self) -> Result<OpCounts> {
         let t = self.config();
         let z = Array3::<f32>::zeros((3, t.exemplar_size, t.exemplar_size));
         let x = Array3::<f32>::zeros((3, t.instance_size, t.instance_size));
         let tz = self.model.template(&z, Mode::Ann)?;
-        let out = self.model.track(&tz, &x, Mode::Ann)?;
-        Ok(t.energy.joules(&out.ops))
+        Ok(self.model.track(&tz, &x, Mode::Ann)?.ops)
     }
 
     /// The motion map of `frame` from the internal source (and its ops), `None` without fusion.

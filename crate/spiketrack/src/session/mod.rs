@@ -126,7 +126,8 @@ pub struct Session {
     last_pursuit: PursuitPhase,
     yaw: Option<f64>,
     frames: u64,
-    ann_search_j: f64,
+    /// One search pass's op counts as an ANN (the records' `ann_energy_j`).
+    ann_search: OpCounts,
     clock: Option<SharedTimeSource>,
 }
 
@@ -148,7 +149,7 @@ impl Session {
     /// A session over `tracker` (idle, at rest).
     pub fn new(tracker: Tracker, cfg: SessionConfig) -> Result<Session> {
         cfg.validate()?;
-        let ann_search_j = tracker.ann_search_joules()?;
+        let ann_search = tracker.ann_search_ops()?;
         Ok(Session {
             pursuit: Pursuit::new(cfg.pursuit.clone())?,
             cfg,
@@ -162,7 +163,7 @@ impl Session {
             last_pursuit: PursuitPhase::Approach,
             yaw: None,
             frames: 0,
-            ann_search_j,
+            ann_search,
             clock: None,
         })
     }
@@ -673,15 +674,11 @@ impl Session {
             detect: 0.0,
             total: 0.0,
         };
-        let shared: f64 = t
-            .energy
-            .ops
-            .layers
-            .iter()
-            .filter(|l| l.name.starts_with("motion") || l.name.starts_with("fusion"))
-            .map(|l| self.tracker.energy_model().layer_joules(l))
-            .sum();
-        rec.ann_energy_j = Some(shared + self.ann_search_j);
+        rec.ann_energy_j = Some(crate::energy::ann_equivalent_joules(
+            &t.energy.ops,
+            &self.ann_search,
+            self.tracker.energy_model(),
+        ));
         self.finish(&mut rec, t.energy.ops, t0);
         Ok(rec)
     }
