@@ -86,7 +86,7 @@ pub fn run(args: CalibrateArgs) -> Result<()> {
     }
     let t0 = std::time::Instant::now();
     // a model without thresholds (a converted preset) gets them from the same pairs first, as the
-    // tracker would at init (the model's normalisation); they are written with the biases
+    // tracker's calibration stage would on the init frame (the model's normalisation); they are written with the biases
     let fresh_thresholds = net.thresholds.is_empty();
     if fresh_thresholds {
         // a channel that never activated on them stays silent (a shipped threshold must be > 0)

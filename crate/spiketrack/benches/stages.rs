@@ -41,8 +41,9 @@ fn main() {
                 SiamRpn::load(ModelConfig::from_json(json).expect("cfg"), bytes).expect("model");
             let mut tr = Tracker::new(model, mode).expect("tracker");
             tr.set_clock(Box::new(clock));
-            tr.init(&f, BBox::new(69.0, 48.0, 26.0, 39.0))
-                .expect("init");
+            let b = BBox::new(69.0, 48.0, 26.0, 39.0);
+            tr.calibrate(&f, b).expect("calibrate");
+            tr.init(&f, b).expect("init");
             // The same frame each time: after the first step the box is stable, so each run does the
             // same work. Warm-up first (V8 and caches), then medians per stage.
             for _ in 0..WARMUP {

@@ -16,6 +16,10 @@
 //! second (its template already sees motion), `track` from the third. `init` without an observed
 //! frame gets an empty motion map (the OTB/VOT protocols initialise on the first frame).
 //! [`Tracker::set_fusion`]`(false)` runs the same model on RGB only (ablation).
+//!
+//! Stages: load ([`Tracker::new`]) -> calibrate ([`Tracker::calibrate`]: SNN thresholds from the
+//! init frame, for a model that ships none; a no-op otherwise) -> run (`init`, then `track`).
+//! `init` in SNN mode without thresholds is an error, never a silent calibration.
 
 use crate::anchors::{self, Anchor};
 use crate::decode::{self, change, sz};
@@ -187,6 +191,79 @@ impl Tracker {
         self.calibrated_at_init
     }
 
+    /// Whether [`Tracker::calibrate`] must run before `init`: SNN mode on a model that ships no
+    /// thresholds.
+    pub fn needs_calibration(&self) -> bool {
+        matches!(self.mode, Mode::Snn { .. }) && self.model.thresholds.is_empty()
+    }
+
+    /// The calibration stage: when [`Tracker::needs_calibration`], data-based normalisation (the
+    /// model's `snn.normalisation`) on the template and search crops `init(frame, bbox)` takes, with
+    /// fusion fused with the motion map `init` will see (stepped on a copy of the motion source, so
+    /// the source itself does not move). Returns whether it calibrated; `Ok(false)` otherwise.
+    pub fn calibrate(&mut self, frame: &Frame<'_>, bbox: BBox) -> Result<bool> {
+        if !self.needs_calibration() {
+            return Ok(false);
+        }
+        crate::limits::check_frame_min(frame.width(), frame.height())?;
+        bbox.validate(frame.width(), frame.height())?;
+        let map = match self.motion.clone() {
+            Some(mut m) => Some(step_or_restart(&mut m, frame)?.0),
+            None => None,
+        };
+        self.calibrate_inner(frame, bbox, map.as_ref())?;
+        Ok(true)
+    }
+
+    /// [`Tracker::calibrate`] for [`Tracker::init_with_motion`] (the motion map from outside).
+    pub fn calibrate_with_motion(
+        &mut self,
+        frame: &Frame<'_>,
+        bbox: BBox,
+        map: &MotionMap,
+    ) -> Result<bool> {
+        if !self.needs_calibration() {
+            return Ok(false);
+        }
+        crate::limits::check_frame_min(frame.width(), frame.height())?;
+        bbox.validate(frame.width(), frame.height())?;
+        self.check_external(frame, map)?;
+        self.calibrate_inner(frame, bbox, Some(map))?;
+        Ok(true)
+    }
+
+    fn calibrate_inner(
+        &mut self,
+        frame: &Frame<'_>,
+        bbox: BBox,
+        map: Option<&MotionMap>,
+    ) -> Result<()> {
+        let center = bbox.center();
+        let pad = pad_colour(frame.channel_mean_bgr());
+        let (s_z, s_x) = self.crop_sizes((bbox.w, bbox.h));
+        let t = &self.model.config.tracker;
+        let (exemplar, instance) = (t.exemplar_size, t.instance_size);
+        let zwin = Window::new(center, round_half_even(s_z));
+        let z = self.crop(frame, map, zwin, exemplar, pad)?.x;
+        let xwin = Window::new(center, round_half_even(s_x));
+        let x = self.crop(frame, map, xwin, instance, pad)?.x;
+        let norm = self.model.config.snn.normalisation;
+        self.model.thresholds = self.model.calibrate(&[(z, x)], norm)?;
+        self.calibrated_at_init = true;
+        Ok(())
+    }
+
+    /// `init`'s refusal to run an SNN without thresholds (the caller skipped the calibration stage).
+    fn check_calibrated(&self) -> Result<()> {
+        if self.needs_calibration() {
+            return Err(Error::MissingThreshold(
+                "(all sites: the model ships none; run Tracker::calibrate on the init frame first)"
+                    .into(),
+            ));
+        }
+        Ok(())
+    }
+
     /// Operations of the template pass of the current target.
     pub fn template_ops(&self) -> Option<&OpCounts> {
         self.state.as_ref().map(|s| &s.template.ops)
@@ -233,14 +310,7 @@ impl Tracker {
     pub fn observe(&mut self, frame: &Frame<'_>) -> Result<OpCounts> {
         match self.motion.as_mut() {
             Some(m) => {
-                let (map, ops) = match m.step(frame) {
-                    Err(Error::FrameChanged { .. }) => {
-                        // a stream of another size: a new start for the motion source
-                        m.reset();
-                        m.step(frame)?
-                    }
-                    r => r?,
-                };
+                let (map, ops) = step_or_restart(m, frame)?;
                 self.views.motion = Some(map);
                 Ok(ops)
             }
@@ -389,19 +459,15 @@ impl Tracker {
 
     /// Starts tracking the target in `bbox` on `frame` (with fusion, the motion since the frame
     /// last seen, or an empty map when none was). Frames below [`crate::limits::MIN_FRAME_SIDE`] a
-    /// side are refused ([`Error::FrameTooSmall`]).
+    /// side are refused ([`Error::FrameTooSmall`]), and so is an SNN without thresholds before
+    /// [`Tracker::calibrate`] ([`Error::MissingThreshold`]).
     pub fn init(&mut self, frame: &Frame<'_>, bbox: BBox) -> Result<()> {
         crate::limits::check_frame_min(frame.width(), frame.height())?;
         bbox.validate(frame.width(), frame.height())?;
-        let (map, ops) = match self.next_motion(frame) {
-            Err(Error::FrameChanged { .. }) => {
-                // A stream of another size: a new start for the motion source too.
-                if let Some(m) = self.motion.as_mut() {
-                    m.reset();
-                }
-                self.next_motion(frame)?
-            }
-            r => r?,
+        self.check_calibrated()?;
+        let (map, ops) = match self.motion.as_mut() {
+            Some(m) => Some(step_or_restart(m, frame)?),
+            None => None,
         }
         .unzip();
         let r = self.init_inner(frame, bbox, map.as_ref(), ops.unwrap_or_default());
@@ -422,6 +488,7 @@ impl Tracker {
         crate::limits::check_frame_min(frame.width(), frame.height())?;
         bbox.validate(frame.width(), frame.height())?;
         self.check_external(frame, map)?;
+        self.check_calibrated()?;
         self.init_inner(frame, bbox, Some(map), OpCounts::default())?;
         self.views.motion = Some(map.clone());
         Ok(())
@@ -437,7 +504,7 @@ impl Tracker {
         let center = bbox.center();
         let size = (bbox.w, bbox.h);
         let pad = pad_colour(frame.channel_mean_bgr());
-        let (s_z, s_x) = self.crop_sizes(size);
+        let (s_z, _) = self.crop_sizes(size);
         let zwin = Window::new(center, round_half_even(s_z));
         let Crop {
             x: z,
@@ -451,22 +518,6 @@ impl Tracker {
             self.model.config.tracker.exemplar_size,
             pad,
         )?;
-        if matches!(self.mode, Mode::Snn { .. }) && self.model.thresholds.is_empty() {
-            // No shipped thresholds: data-based normalisation on the init frame's own crops.
-            let xwin = Window::new(center, round_half_even(s_x));
-            let x = self
-                .crop(
-                    frame,
-                    map,
-                    xwin,
-                    self.model.config.tracker.instance_size,
-                    pad,
-                )?
-                .x;
-            let norm = self.model.config.snn.normalisation;
-            self.model.thresholds = self.model.calibrate(&[(z.clone(), x)], norm)?;
-            self.calibrated_at_init = true;
-        }
         let mut template = self.model.template(&z, self.mode)?;
         let mut ops = motion_ops;
         ops.merge(zops);
@@ -643,5 +694,16 @@ impl Tracker {
                 decode_ms: t3 - t2,
             },
         })
+    }
+}
+
+/// One step of `m` on `frame`; a frame of another size restarts the source first (a new stream).
+fn step_or_restart(m: &mut Motion, frame: &Frame<'_>) -> Result<(MotionMap, OpCounts)> {
+    match m.step(frame) {
+        Err(Error::FrameChanged { .. }) => {
+            m.reset();
+            m.step(frame)
+        }
+        r => r,
     }
 }

@@ -200,7 +200,11 @@ fn fused_snn_tracker_runs_and_counts_fusion_as_macs() {
     let track: serde_json::Value = serde_json::from_str(fx.track).unwrap();
     let mut tr = Tracker::new(load(&fx), Mode::snn(8)).unwrap();
     with_frame(0, |f| tr.observe(f).unwrap());
-    with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());
+    assert!(tr.needs_calibration());
+    with_frame(1, |f| {
+        assert!(tr.calibrate(f, init_box(&track)).unwrap());
+        tr.init(f, init_box(&track)).unwrap()
+    });
     assert!(tr.calibrated_at_init());
     let t = with_frame(2, |f| tr.track(f).unwrap());
     let fl = t

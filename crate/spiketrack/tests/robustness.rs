@@ -112,10 +112,14 @@ fn named_errors_for_bad_inputs() {
     let px2 = vec![0u8; 51 * 40 * 3];
     let f2 = Frame::new(&px2, 51, 40, PixelFormat::Rgb).unwrap();
     assert!(matches!(tr.track(&f2), Err(Error::FrameChanged { .. })));
-    // SNN mode on a model without thresholds calibrates on the init frame instead of failing.
+    // SNN mode on a model without thresholds: init refuses until the calibration stage has run on
+    // the init frame, then tracks.
     let mut snn = Tracker::new(load(fx), Mode::snn(4)).unwrap();
+    let b = BBox::new(69.0, 48.0, 26.0, 39.0);
     with_frame(0, |f| {
-        snn.init(f, BBox::new(69.0, 48.0, 26.0, 39.0)).unwrap()
+        assert!(matches!(snn.init(f, b), Err(Error::MissingThreshold(_))));
+        assert!(snn.calibrate(f, b).unwrap());
+        snn.init(f, b).unwrap()
     });
     assert!(snn.calibrated_at_init());
     let t = with_frame(1, |f| snn.track(f).unwrap());

@@ -283,7 +283,10 @@ fn every_pysot_fixture_runs_on_the_clock() {
         let mut snn = Tracker::new(load(&fx), Mode::snn(16)).unwrap();
         let mut ious = Vec::new();
         for tr in [&mut ann, &mut snn] {
-            with_frame(1, |f| tr.init(f, init_box(&track)).unwrap());
+            with_frame(1, |f| {
+                tr.calibrate(f, init_box(&track)).unwrap();
+                tr.init(f, init_box(&track)).unwrap()
+            });
         }
         let mut macs = 0;
         for i in 2..6 {

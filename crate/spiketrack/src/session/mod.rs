@@ -597,9 +597,16 @@ impl Session {
         t0: f64,
     ) -> Result<FrameRecord> {
         let t1 = self.now();
+        // load -> calibrate -> run: a model without SNN thresholds gets them from this frame
         match map {
-            Some(m) => self.tracker.init_with_motion(frame, b, m)?,
-            None => self.tracker.init(frame, b)?,
+            Some(m) => {
+                self.tracker.calibrate_with_motion(frame, b, m)?;
+                self.tracker.init_with_motion(frame, b, m)?
+            }
+            None => {
+                self.tracker.calibrate(frame, b)?;
+                self.tracker.init(frame, b)?
+            }
         }
         rec.ms.network = self.now() - t1;
         rec.phase = PhaseName::Initialising;
