@@ -13,7 +13,8 @@
 //! * [`robot`]: the backend trait, the simulated differential-drive robot;
 //! * [`upstream`]: a real robot's rosbridge_server as the backend;
 //! * [`hub`]: the shared state (commanding client, watchdog, e-stop, topics) and the control loop;
-//! * [`server`]: the server (accept loop, timeouts, admission, websocket connections, ops).
+//! * [`server`]: the server (accept loop, timeouts; the handshake's admission, websocket
+//!   connections and their ops in its own files).
 pub mod admission;
 pub mod buffers;
 pub mod hub;
