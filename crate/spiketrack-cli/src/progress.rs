@@ -1,64 +1,43 @@
-//! Progress on stderr: a bar redrawn in place on a terminal, one line per sequence otherwise
-//! (logs of batch runners stay readable).
+//! Progress on stderr: an `indicatif` bar on a terminal (hidden otherwise), and one line per
+//! sequence either way (logs of batch runners stay readable).
 use crate::results::SeqResult;
-use std::io::{IsTerminal, Write};
+use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 
 pub struct Progress {
     name: String,
-    total: usize,
-    done: usize,
-    tty: bool,
+    total: u64,
     label: String,
-    started: std::time::Instant,
+    bar: ProgressBar,
 }
 
 impl Progress {
     pub fn new(name: &str, total: usize) -> Progress {
+        let total = total.max(1) as u64;
+        // the stderr target draws nothing when stderr is not a terminal
+        let bar = ProgressBar::with_draw_target(Some(total), ProgressDrawTarget::stderr());
+        let style = ProgressStyle::with_template(
+            "{prefix} [{bar:30}] {pos}/{len} frames, eta {eta}  {msg}",
+        )
+        .map(|s| s.progress_chars("#."))
+        .unwrap_or_else(|_| ProgressStyle::default_bar());
+        bar.set_style(style);
+        bar.set_prefix(name.to_string());
         Progress {
             name: name.to_string(),
-            total: total.max(1),
-            done: 0,
-            tty: std::io::stderr().is_terminal(),
+            total,
             label: String::new(),
-            started: std::time::Instant::now(),
+            bar,
         }
     }
 
     pub fn sequence(&mut self, k: usize, n: usize, name: &str) {
         self.label = format!("[{k}/{n}] {name}");
-        self.draw();
+        self.bar.set_message(self.label.clone());
     }
 
     pub fn advance(&mut self, frames: usize) {
-        self.done = (self.done + frames).min(self.total);
-        self.draw();
-    }
-
-    fn draw(&self) {
-        if !self.tty {
-            return;
-        }
-        let width = 30;
-        let filled = width * self.done / self.total;
-        let eta = if self.done > 0 {
-            self.started.elapsed().as_secs_f64() * (self.total - self.done) as f64
-                / self.done as f64
-        } else {
-            f64::NAN
-        };
-        let mut e = std::io::stderr().lock();
-        let _ = write!(
-            e,
-            "\r\x1b[2K{} [{}{}] {}/{} frames, eta {:.0} s  {}",
-            self.name,
-            "#".repeat(filled),
-            ".".repeat(width - filled),
-            self.done,
-            self.total,
-            eta,
-            self.label
-        );
-        let _ = e.flush();
+        let done = (self.bar.position() + frames as u64).min(self.total);
+        self.bar.set_position(done);
     }
 
     pub fn done_sequence(&self, r: &SeqResult) {
@@ -72,16 +51,19 @@ impl Progress {
         } else {
             String::new()
         };
-        let clear = if self.tty { "\r\x1b[2K" } else { "" };
-        eprintln!(
-            "{clear}{} {}: {} frames{fps}, {score}",
-            self.name, self.label, r.frames
-        );
-        self.draw();
+        // the bar steps aside for the line (and is redrawn under it)
+        self.bar.suspend(|| {
+            eprintln!(
+                "{} {}: {} frames{fps}, {score}",
+                self.name, self.label, r.frames
+            )
+        });
     }
 
     pub fn finish(&self) {
-        if self.tty {
+        self.bar.finish();
+        // the last bar stays; what follows starts on its own line
+        if !self.bar.is_hidden() {
             eprintln!();
         }
     }
