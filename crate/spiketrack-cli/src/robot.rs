@@ -17,7 +17,7 @@ use anyhow::{anyhow, bail, Context, Result};
 use serde_json::{json, Value};
 use spiketrack::audio::{ListenConfig, Listener};
 use spiketrack::control::Twist;
-use spiketrack::session::{Session, SessionConfig};
+use spiketrack::{Session, SessionConfig};
 use std::io::Write;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -661,8 +661,8 @@ fn run_loop(a: &RobotArgs, link: &mut dyn Link) -> Result<()> {
     let m = &a.model;
     let tracker = crate::model::build(
         m.model.as_deref(),
-        &crate::model::mode_spec(&m.mode, m.schedule.as_deref()),
-        m.timesteps,
+        &m.mode.spec(),
+        m.mode.timesteps,
         &m.motion,
     )?;
     let detector = crate::detect::load(
