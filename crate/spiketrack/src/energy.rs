@@ -66,6 +66,24 @@ impl OpCounts {
     pub fn membrane_updates(&self) -> u64 {
         self.layers.iter().map(|l| l.membrane_updates).sum()
     }
+    /// The firing sites (layers with neurons) in execution order, each with its name and its
+    /// spikes per neuron and step ([`LayerOps::firing_rate`]); layers without neurons (an ANN pass,
+    /// a correlation, a readout) are left out.
+    ///
+    /// ```
+    /// use spiketrack::energy::{LayerOps, OpCounts};
+    /// let l = |name: &str, spikes, neurons| LayerOps { name: name.into(), spikes, neurons, timesteps: 4, ..Default::default() };
+    /// let c = OpCounts { layers: vec![l("conv.0", 8, 4), l("xcorr", 0, 0), l("conv.1", 2, 2)] };
+    /// let r: Vec<_> = c.firing_rates().collect();
+    /// assert_eq!(r, [("conv.0", 0.5), ("conv.1", 0.25)]);
+    /// ```
+    pub fn firing_rates(&self) -> impl Iterator<Item = (&str, f64)> + '_ {
+        self.layers
+            .iter()
+            .filter(|l| l.neurons > 0)
+            .map(|l| (l.name.as_str(), l.firing_rate()))
+    }
+
     /// Appends another pass's layers (names are kept; a repeated name is merged).
     pub fn merge(&mut self, other: OpCounts) {
         for l in other.layers {

@@ -66,6 +66,44 @@ impl MotionMap {
         v
     }
 
+    /// A small grey view for people (the page's motion chart), one byte per cell of a `cols x rows`
+    /// grid: 255 where any pixel of the cell had ON activity, 128 where only OFF, 0 elsewhere. Pixel
+    /// `(x, y)` falls in cell `(x cols / width, y rows / height)` (rounded down); `cols` and `rows`
+    /// are clamped to `1..=width` and `1..=height`. Returns the grid's size and its bytes, row-major
+    /// (`(0, 0, [])` for a map of no pixels).
+    ///
+    /// ```
+    /// use spiketrack::motion::MotionMap;
+    /// let mut m = MotionMap::empty(4, 2);
+    /// m.on[1] = 255; // (1, 0)
+    /// m.off[7] = 255; // (3, 1)
+    /// assert_eq!(m.thumbnail(2, 1), (2, 1, vec![255, 128]));
+    /// assert_eq!(m.thumbnail(9, 9).0, 4);
+    /// ```
+    pub fn thumbnail(&self, cols: usize, rows: usize) -> (usize, usize, Vec<u8>) {
+        let (w, h) = (self.width, self.height);
+        if w == 0 || h == 0 {
+            return (0, 0, Vec::new());
+        }
+        let (cols, rows) = (cols.clamp(1, w), rows.clamp(1, h));
+        let mut v = vec![0u8; cols * rows];
+        let pixels = self.on.iter().zip(&self.off).take(w * h).enumerate();
+        for (i, (&on, &off)) in pixels {
+            let level = if on > 0 {
+                255
+            } else if off > 0 {
+                128
+            } else {
+                continue;
+            };
+            let cell = (i / w) * rows / h * cols + (i % w) * cols / w;
+            if let Some(c) = v.get_mut(cell) {
+                *c = (*c).max(level);
+            }
+        }
+        (cols, rows, v)
+    }
+
     /// Fraction of pixels with ON activity.
     pub fn density(&self) -> f64 {
         let n = self.on.iter().filter(|&&v| v > 0).count();
