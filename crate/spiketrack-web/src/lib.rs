@@ -28,10 +28,16 @@ fn js<E: std::fmt::Display>(e: E) -> JsError {
 /// The robot session for a page or a Node script: frames in (RGBA bytes), one record out per frame
 /// (the core's [`FrameRecord`], as a plain JS object through `serde-wasm-bindgen`: `box`, `score`,
 /// `phase`, `energy_j`, `ann_energy_j`, `macs`, `acs`, `membrane_updates`, `spikes`, `ms`, `cmd`,
-/// `target`, `detections`, ...; see the core's docs).
+/// `target`, `detections`, ...; see the core's docs), and beside it, for the page's charts, the
+/// search pass's firing rates ([`WebSession::firing_rates`]) and the fusion views
+/// ([`WebSession::motion_map`], [`WebSession::mask_map`]) as small typed arrays.
 #[wasm_bindgen]
 pub struct WebSession {
     inner: Session,
+    /// The last frame's search pass: firing sites (layer names) and their spikes per neuron and
+    /// step, in execution order (empty when that frame ran no search pass).
+    sites: Vec<String>,
+    rates: Vec<f32>,
 }
 
 /// The default model (`models/default.{json,safetensors}`), embedded at build time.
@@ -88,7 +94,11 @@ impl WebSession {
         let tracker = Tracker::new(model, mode).map_err(js)?;
         let mut inner = Session::new(tracker, SessionConfig::default()).map_err(js)?;
         inner.set_clock(std::sync::Arc::new(performance_now));
-        Ok(WebSession { inner })
+        Ok(WebSession {
+            inner,
+            sites: Vec::new(),
+            rates: Vec::new(),
+        })
     }
 
     /// A session over the embedded default model (see models/MODEL_CARD.md).
@@ -206,6 +216,8 @@ impl WebSession {
         height: u32,
         t_s: f64,
     ) -> Result<JsValue, JsError> {
+        self.sites.clear();
+        self.rates.clear();
         let f = match frame(rgba, width, height) {
             Ok(f) => f,
             Err(e) => {
@@ -215,7 +227,28 @@ impl WebSession {
             }
         };
         let r = self.inner.frame(&f, t_s).map_err(js)?;
+        // a tracked frame's ops are its search pass (initialising and detecting frames have no
+        // score); an ANN's layers count neurons too, that never spike
+        if r.score.is_some() && r.mode == "snn" {
+            for (name, rate) in r.ops.firing_rates().filter(|(_, r)| r.is_finite()) {
+                self.sites.push(name.to_string());
+                self.rates.push(rate as f32);
+            }
+        }
         record(&r)
+    }
+
+    /// The firing sites of the last frame's search pass, in execution order: the layer names of
+    /// [`WebSession::firing_rates`] (empty after a frame without a search pass, and in ANN mode).
+    pub fn firing_sites(&self) -> Vec<String> {
+        self.sites.clone()
+    }
+
+    /// Spikes per neuron and step of each firing site of the last frame's search pass (a
+    /// `Float32Array` in the order of [`WebSession::firing_sites`]; a non-finite rate is left out
+    /// with its name).
+    pub fn firing_rates(&self) -> Vec<f32> {
+        self.rates.clone()
     }
 
     /// Adds the person detector for automatic selection (after a wake) and re-detection of a lost
@@ -256,34 +289,29 @@ impl WebSession {
         self.inner.stop();
     }
 
-    /// The last whole-frame motion map as RGBA bytes (ON white, OFF red), or an empty array.
-    pub fn motion_rgba(&self) -> Vec<u8> {
+    /// The last whole-frame motion map, small, for the page: `cols x rows` bytes, row-major, 255
+    /// where a cell saw ON activity, 128 where only OFF, 0 elsewhere (the core's
+    /// `MotionMap::thumbnail`; `cols` and `rows` are clamped to the frame's size). Empty without a
+    /// map (a model without fusion, or fusion off).
+    pub fn motion_map(&self, cols: u32, rows: u32) -> Vec<u8> {
         self.inner
             .tracker()
             .views()
             .motion
             .as_ref()
-            .map_or_else(Vec::new, |m| {
-                m.to_rgb()
-                    .chunks_exact(3)
-                    .flat_map(|p| [p[0], p[1], p[2], 255])
-                    .collect()
-            })
+            .map_or_else(Vec::new, |m| m.thumbnail(cols as usize, rows as usize).2)
     }
 
-    /// The last search fusion mask as RGBA grey bytes (`size x size`), or an empty array.
-    pub fn mask_rgba(&self) -> Vec<u8> {
+    /// The last search fusion mask `x_DVS` (`mask_size x mask_size` values in `(0, 2)`, row-major, a
+    /// `Float32Array`), or an empty array. Floats, not grey bytes: a trained mask stays within a
+    /// few thousandths of 1, which 8 bits at 127.5 per unit would show as one flat grey.
+    pub fn mask_values(&self) -> Vec<f32> {
         self.inner
             .tracker()
             .views()
             .search_mask
             .as_ref()
-            .map_or_else(Vec::new, |m| {
-                spiketrack::model::fusion::mask_to_grey(m)
-                    .into_iter()
-                    .flat_map(|g| [g, g, g, 255])
-                    .collect()
-            })
+            .map_or_else(Vec::new, |m| m.iter().copied().collect())
     }
 
     /// Side of the fusion mask (0 without fusion).

@@ -66,16 +66,51 @@ fn tracks_like_the_pytorch_reference_and_shows_views() {
     let cmd = get(&r, "cmd");
     assert!(num(&cmd, "linear_x").is_finite() && num(&cmd, "angular_z").is_finite());
     assert!(num(&get(&r, "ms"), "network") >= 0.0);
-    assert_eq!(t.motion_rgba().len(), (w * h * 4) as usize);
+    let motion = t.motion_map(40, 30);
+    assert_eq!(motion.len(), 40 * 30);
+    assert!(motion.iter().all(|&v| v == 0 || v == 128 || v == 255));
+    assert!(motion.iter().any(|&v| v > 0), "the man moves");
     assert_eq!(
-        t.mask_rgba().len(),
-        (t.mask_size() * t.mask_size() * 4) as usize
+        t.motion_map(w + 10, 1).len(),
+        w as usize,
+        "clamped to the frame"
+    );
+    assert_eq!(
+        t.mask_values().len(),
+        (t.mask_size() * t.mask_size()) as usize
+    );
+    assert!(t.mask_values().iter().all(|&v| v > 0.0 && v < 2.0));
+    assert!(
+        t.firing_rates().is_empty() && t.firing_sites().is_empty(),
+        "an ANN has no spikes"
     );
     let macs = num(&r, "macs");
     t.enable_fusion(false).unwrap();
     t.select(70.0, 50.0, 26.0, 39.0).unwrap();
     t.frame(&f1, w, h, 0.1).unwrap();
     assert!(num(&t.frame(&f2, w, h, 0.13).unwrap(), "macs") < macs);
+}
+
+#[test]
+fn a_tracked_frame_reports_the_firing_rates_of_its_search_pass() {
+    let mut t = WebSession::new(JSON, WEIGHTS, "snn", 4).unwrap();
+    let (f0, w, h) = rgba(0);
+    t.frame(&f0, w, h, 0.0).unwrap();
+    t.select(70.0, 50.0, 26.0, 39.0).unwrap();
+    let (f1, _, _) = rgba(1);
+    t.frame(&f1, w, h, 0.033).unwrap();
+    assert!(
+        t.firing_rates().is_empty(),
+        "the template's frame runs no search pass"
+    );
+    let (f2, _, _) = rgba(2);
+    t.frame(&f2, w, h, 0.067).unwrap();
+    let (sites, rates) = (t.firing_sites(), t.firing_rates());
+    assert!(!rates.is_empty() && sites.len() == rates.len());
+    assert!(sites.iter().any(|s| s.starts_with("backbone")), "{sites:?}");
+    assert!(rates.iter().all(|r| r.is_finite() && *r >= 0.0) && rates.iter().any(|&r| r > 0.0));
+    assert!(t.frame(&f2, w + 1, h, 0.1).is_err());
+    assert!(t.firing_rates().is_empty(), "none after a failed frame");
 }
 
 #[test]
