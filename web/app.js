@@ -4,8 +4,10 @@
 // State for tests and debugging is on `window.spiketrack`: `log` holds one entry per tracked frame
 // ({n, box, score, phase, energy_j, ann_energy_j, macs, acs, membrane_updates, ms, tag}; ms: the tracker's own stage times summed). With `?tags=1` the page reads a 16-bit frame index
 // drawn into the frame's top-left corner (16 cells of 4x4 px, most significant first, white = 1), as
-// the end-to-end test's synthetic camera clips carry; a real camera has no tags.
+// the end-to-end test's synthetic camera clips carry; a real camera has no tags. The charts under the
+// video (web/charts.js) are `window.spiketrack.charts`.
 import { RobotLink } from './robot.js';
+import { Charts } from './charts.js';
 import { setupAudio, OdomFeed } from './audio.js';
 
 const $ = (id) => document.getElementById(id);
@@ -24,6 +26,8 @@ const frameCanvas = $('frame');
 const frameCtx = frameCanvas.getContext('2d', { willReadFrequently: true });
 const overlay = $('overlay');
 const overlayCtx = overlay.getContext('2d');
+const charts = new Charts({ rates: $('c-rates'), energy: $('c-energy'), fps: $('c-fps'), motion: $('motion'), mask: $('mask') });
+state.charts = charts;
 
 function showError(msg) {
   state.errors.push(msg);
@@ -74,6 +78,8 @@ function onWorkerMessage(e) {
     if (m.mode === 'snn') $('timesteps').placeholder = String(m.timesteps); // the T in use when the field is empty
     $('fusion').disabled = !m.hasFusion; // an RGB-only model (the default) has no fusion to switch
     $('fusion').title = m.hasFusion ? '' : 'this model has no fusion module (RGB only)';
+    $('views').hidden = !m.fusion; // the motion map and the mask exist only with the fusion on
+    charts.clear();
     state.ready = m;
     if (state.auto) state.worker.postMessage({ type: 'listen' });
   } else if (m.type === 'turn') {
@@ -284,8 +290,12 @@ function onResult(m) {
   $('s-ops').textContent = `${si(r.macs)} / ${si(r.acs)} / ${si(r.membrane_updates)}`;
   $('s-spikes').textContent = si(r.spikes);
   $('s-ms').textContent = `${r.ms.crop.toFixed(1)} / ${r.ms.motion.toFixed(1)} / ${r.ms.fusion.toFixed(1)} / ${r.ms.network.toFixed(1)}`;
-  if (m.motion) drawView($('motion'), new Uint8ClampedArray(m.motion), frameCanvas.width, frameCanvas.height);
-  if (m.mask && m.maskSize) drawView($('mask'), new Uint8ClampedArray(m.mask), m.maskSize, m.maskSize);
+  charts.push({
+    energy_j: r.energy_j, ann_energy_j: r.ann_energy_j, fps: state.tracked > 1 ? state.fps : NaN,
+    sites: m.sites, rates: m.rates,
+    motion: m.motion && m.motionSize ? { cols: m.motionSize[0], rows: m.motionSize[1], px: new Uint8Array(m.motion) } : null,
+    mask: m.mask && m.maskSize ? { size: m.maskSize, values: new Float32Array(m.mask) } : null,
+  });
   if (r.phase === 'lost') {
     $('hint').textContent = 'Target lost (low score): the robot is told to stop. Drag a new box to re-select.';
     link.zero();
@@ -294,17 +304,6 @@ function onResult(m) {
   }
   $('robot-cmd').textContent = link.following
     ? `v ${link.cmd.linear.x.toFixed(2)} m/s, w ${link.cmd.angular.z.toFixed(2)} rad/s` : '-';
-}
-
-const scratch = document.createElement('canvas');
-function drawView(canvas, px, w, h) {
-  if (px.length !== w * h * 4) return;
-  scratch.width = w;
-  scratch.height = h;
-  scratch.getContext('2d').putImageData(new ImageData(px, w, h), 0, 0);
-  const c = canvas.getContext('2d');
-  c.imageSmoothingEnabled = false;
-  c.drawImage(scratch, 0, 0, canvas.width, canvas.height);
 }
 
 // ---------------------------------------------------------------- the robot link

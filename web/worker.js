@@ -12,12 +12,17 @@
 //               {type: 'frame', id, width, height, rgba: ArrayBuffer, t_s, views}  (transferred)
 // Messages out: {type: 'ready', model, mode, timesteps, schedule, fusion, hasFusion}  (hasFusion: the
 //                model has a fusion module; the default is RGB only)
-//               {type: 'frame', id, phase, record?, motion?, mask?, rgba}  (one reply per frame:
-//               back-pressure; `record` is the core's per-frame record; the buffer is handed back)
+//               {type: 'frame', id, phase, record?, sites?, rates?, motion?, motionSize?, mask?, maskSize?, rgba}
+//               (one reply per frame: back-pressure; `record` is the core's per-frame record; the
+//               buffer is handed back). On a tracked frame: `sites` the search pass's firing sites
+//               (layer names, in order) and `rates` their spikes per neuron and step (Float32Array);
+//               with the fusion on and `views`, `motion` a [cols, rows] = motionSize u8 map (255 ON,
+//               128 OFF, 0 none; bytes) and `mask` the maskSize x maskSize fusion mask (float32s), ArrayBuffers.
 //               {type: 'error', message, during}
 import init, { WebSession } from './pkg/spiketrack_web.js';
 
 const ready = init();
+const VIEW_COLS = 160; // the motion map's width on the page
 let session = null;
 
 function fail(during, e) {
@@ -43,10 +48,16 @@ function onFrame(m) {
   const r = session.frame(new Uint8Array(m.rgba), m.width, m.height, m.t_s);
   reply.record = r;
   reply.phase = r.phase;
-  if (m.views && r.score !== null && r.phase !== 'initialising') {
-    reply.motion = session.motion_rgba().buffer;
-    reply.mask = session.mask_rgba().buffer;
-    reply.maskSize = session.mask_size;
+  if (r.score === null) return reply; // no search pass on this frame
+  reply.sites = session.firing_sites();
+  reply.rates = session.firing_rates();
+  if (m.views && session.fusion) {
+    // small maps: the page draws them at thumbnail size
+    const cols = Math.min(VIEW_COLS, m.width), rows = Math.max(1, Math.round((cols * m.height) / m.width));
+    const motion = session.motion_map(cols, rows);
+    if (motion.length === cols * rows) { reply.motion = motion.buffer; reply.motionSize = [cols, rows]; }
+    const n = session.mask_size, mask = session.mask_values();
+    if (n > 0 && mask.length === n * n) { reply.mask = mask.buffer; reply.maskSize = n; }
   }
   return reply;
 }
@@ -84,6 +95,7 @@ onmessage = async (e) => {
       const transfer = [m.rgba];
       if (reply.motion) transfer.push(reply.motion);
       if (reply.mask) transfer.push(reply.mask);
+      if (reply.rates) transfer.push(reply.rates.buffer);
       postMessage(reply, transfer);
     }
   } catch (err) {
