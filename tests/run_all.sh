@@ -20,7 +20,8 @@ node tests/web/node_smoke.cjs
 bash tests/gateway/run.sh
 # the page's robot link (web/robot.js) against a recording rosbridge server and the gateway
 node tests/web/robot_link_test.mjs target/release/spiketrack-gateway
-# the page end to end in headless Chromium with a fake webcam (a real sequence), and the robot panel
+# the page end to end in headless Chromium with a fake webcam (a real sequence): tracking, the charts
+# (drawn and redrawn; screenshots in target/e2e), the robot panel, bad inputs
 bash tests/web/e2e.sh
 # the model pipeline: training stages and export on a few frames, the export run by the tracker
 bash models/train/smoke.sh

@@ -5,8 +5,9 @@
 // recording rosbridge server (Twists at the set rate while following, a zero after the e-stop and
 // before the socket closes); then the bad inputs (a box of zero size, a corrupt model file, the
 // worker crashing, a denied camera) leave the page saying what happened and usable, and a fusion
-// model (models/fused/) turns the fusion switch on. Saves a
-// screenshot. Usage: node tests/web/e2e.mjs CLIP.y4m CLIP.json OUT_DIR
+// model (models/fused/) turns the fusion switch on. The charts (firing rates, energy, fps; the fusion
+// model's motion map and mask) are drawn and redrawn as frames come. Saves screenshots (the page,
+// the charts). Usage: node tests/web/e2e.mjs CLIP.y4m CLIP.json OUT_DIR
 import { createRequire } from 'node:module';
 import fs from 'node:fs';
 import http from 'node:http';
@@ -64,17 +65,23 @@ check(/RGB only/.test(await page.textContent('#model-info')) && await page.isDis
 await page.click('#camera-start');
 await page.waitForFunction(() => window.spiketrack.frames > 2, null, { timeout: 20000 });
 
-// drag the ground-truth box of the frame on screen (the clip loops; wait for an early frame)
-await page.waitForFunction(() => window.spiketrack.tag !== null && window.spiketrack.tag < 6, null, { timeout: 40000 });
-const tag = await page.evaluate(() => window.spiketrack.tag);
-const [x, y, w, h] = gt.gt[tag];
-const ob = await page.locator('#overlay').boundingBox();
-const sx = ob.width / gt.width, sy = ob.height / gt.height;
-await page.mouse.move(ob.x + x * sx, ob.y + y * sy);
-await page.mouse.down();
-await page.mouse.move(ob.x + (x + w / 2) * sx, ob.y + (y + h / 2) * sy, { steps: 3 });
-await page.mouse.move(ob.x + (x + w) * sx, ob.y + (y + h) * sy, { steps: 3 });
-await page.mouse.up();
+// drag the ground-truth box of the frame on screen (the clip loops; `early`: wait for an early frame,
+// so that a whole pass of the clip follows)
+async function dragTruth(early) {
+  const upTo = early ? 6 : gt.frames;
+  await page.waitForFunction((n) => window.spiketrack.tag !== null && window.spiketrack.tag < n, upTo, { timeout: 40000 });
+  const tag = await page.evaluate(() => window.spiketrack.tag);
+  const [x, y, w, h] = gt.gt[tag];
+  await page.locator('#overlay').scrollIntoViewIfNeeded();
+  const ob = await page.locator('#overlay').boundingBox();
+  const sx = ob.width / gt.width, sy = ob.height / gt.height;
+  await page.mouse.move(ob.x + x * sx, ob.y + y * sy);
+  await page.mouse.down();
+  await page.mouse.move(ob.x + (x + w / 2) * sx, ob.y + (y + h / 2) * sy, { steps: 3 });
+  await page.mouse.move(ob.x + (x + w) * sx, ob.y + (y + h) * sy, { steps: 3 });
+  await page.mouse.up();
+}
+await dragTruth(true);
 
 // track the rest of this pass of the clip
 const t0 = Date.now();
@@ -106,6 +113,44 @@ check(pass.every((e) => e.ann_energy_j > 0 && e.acs > 0 && e.membrane_updates > 
                  && Math.abs(e.energy_j - joules(e)) <= 1e-9 * e.energy_j),
       'every frame reports its energy (MACs, ACs and membrane updates at 4.6 / 0.9 pJ) and the ANN\'s');
 await page.screenshot({ path: path.join(outDir, 'screenshot.png') });
+
+// the charts (web/charts.js): each canvas has ink (pixels other than its background) and changes
+// between two samples a few tracked frames apart; `bg` is the chart's background colour
+async function sampleCharts(ids) {
+  return page.evaluate((ids) => ids.map(([id, bg]) => {
+    const c = document.getElementById(id);
+    const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+    let ink = 0, hash = 2166136261;
+    for (let i = 0; i < d.length; i += 4) {
+      const a = d[i + 3] / 255; // composited over the background, as seen
+      const px = [0, 1, 2].map((k) => Math.round(d[i + k] * a + bg[k] * (1 - a)));
+      if (px.some((v, k) => Math.abs(v - bg[k]) > 8)) ink++;
+      hash = Math.imul(hash ^ (px[0] | (px[1] << 8) | (px[2] << 16)), 16777619);
+    }
+    return { id, ink, hash, pixels: d.length / 4 };
+  }), ids);
+}
+async function chartsUpdate(ids, what) {
+  const next = async (frames) => {
+    const n = await page.evaluate(() => window.spiketrack.tracked);
+    await page.waitForFunction((n) => window.spiketrack.tracked >= n, n + frames, { timeout: 30000, polling: 100 });
+    await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))); // drawn
+    return sampleCharts(ids);
+  };
+  const a = await next(1), b = await next(2);
+  for (let i = 0; i < ids.length; i++) {
+    check(a[i].ink > 0 && b[i].ink > 0 && a[i].hash !== b[i].hash,
+      `${what}: #${ids[i][0]} is drawn (${a[i].ink}, ${b[i].ink} of ${a[i].pixels} pixels inked) and redrawn a few frames later`);
+  }
+}
+const WHITE = [255, 255, 255], BLACK = [0, 0, 0];
+await chartsUpdate([['c-rates', WHITE], ['c-energy', WHITE], ['c-fps', WHITE]], 'the charts');
+const drawn = await page.evaluate(() => ({ draws: window.spiketrack.charts.draws, tracked: window.spiketrack.tracked }));
+check(drawn.draws <= drawn.tracked + 3, `the charts draw once per animation frame at most, not per message (${drawn.draws} draws for ${drawn.tracked} frames)`);
+const layers = await page.evaluate(() => window.spiketrack.charts.sites.length);
+check(layers >= 10 && await page.isHidden('#views'), `the bars show the ${layers} firing sites of the search pass; the RGB-only model shows no motion views`);
+await page.locator('#charts').screenshot({ path: path.join(outDir, 'charts.png') });
+await page.screenshot({ path: path.join(outDir, 'page.png'), fullPage: true });
 
 // the robot panel
 await page.fill('#gateway-url', rosUrl);
@@ -182,10 +227,25 @@ await page.setInputFiles('#model-file', [fused + '.json', fused + '.safetensors'
 await page.click('#apply');
 await page.waitForFunction(() => /_fusion: .*motion fusion on/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
 check(!(await page.isDisabled('#fusion')), `a fusion model runs with the fusion and its switch enabled: ${await page.textContent('#model-info')}`);
+// its motion map and fusion mask are drawn beside the charts while it tracks
+check(await page.isVisible('#views'), 'the fusion model shows the motion map and the fusion mask');
+await dragTruth(false);
+await chartsUpdate([['motion', BLACK], ['c-rates', WHITE]], 'the fusion model');
+// its trained mask is 1 to 4 decimals (the channel attention's ReLUs are off on this clip): drawn,
+// flat, with its value written; a fixture with random fusion weights shows one that moves
+const [mask] = await sampleCharts([['mask', BLACK]]);
+check(mask.ink > 0, `the fusion model's mask is drawn (${mask.ink} pixels inked: its value)`);
+await page.locator('#charts').screenshot({ path: path.join(outDir, 'charts_fusion.png') });
+const fixture = path.join(root, '..', 'crate', 'spiketrack', 'tests', 'fixtures', 'alex_fusion', 'model');
+await page.setInputFiles('#model-file', [fixture + '.json', fixture + '.safetensors']);
+await page.click('#apply');
+await page.waitForFunction(() => /alex_fusion: .*motion fusion on/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
+await dragTruth(false);
+await chartsUpdate([['mask', BLACK], ['motion', BLACK]], 'a fusion fixture with random weights');
 await page.setInputFiles('#model-file', []);
 await page.click('#apply');
 await page.waitForFunction(() => /RGB only/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
-check(await page.isDisabled('#fusion'), 'back on the default, the switch is disabled again');
+check(await page.isDisabled('#fusion') && await page.isHidden('#views'), 'back on the default, the switch is disabled again and the views hidden');
 await page.evaluate(() => window.spiketrack.worker.dispatchEvent(new ErrorEvent('error', { message: 'simulated crash' })));
 await page.waitForFunction(() => window.spiketrack.errors.some((m) => /worker stopped/.test(m)), null, { timeout: 5000 });
 await page.waitForFunction(() => /spiketrack_nano/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
