@@ -220,7 +220,7 @@ fn shipped_time_stepped_snn_ends_its_passes_at_its_anns_outputs() {
     // spikes a step, or fewer spikes than steps): the same ANN outputs, but where a neuron lies
     // within float rounding of a level edge (about one in a million: a different order of the same
     // sum moves it across, and the one level it flips spreads downstream). On this crop that
-    // happens at T = 2, 5, 10, 11, 12 of 1..=16 (the same error, 0.18, each time); on the crop
+    // happens at T = 2, 5, 10, 11, 12, 13 of 1..=16 (the same error, 0.18, each time); on the crop
     // with a little noise added, at other T, T = 8 among them (measured)
     let mut exact = Vec::new();
     for steps in 1..=16 {
