@@ -113,8 +113,9 @@ def level_stages(a, w, lv, smoke, threads):
     its validation table (and with --test the test split's). Returns the model's path (no suffix)."""
     src = os.path.join(w, f'on_off{lv}_model')
     cmd = 'models/pipeline.py ' + ' '.join(sys.argv[1:])
+    # the shipped T: --timesteps for burst neurons (L levels on T steps), else T = L
+    steps = (a.timesteps or lv) if a.neuron == 'burst' else lv
     if a.neuron == 'burst':
-        steps = a.timesteps or lv
         sfx = f'{lv}' if steps == lv else f'{lv}_t{steps}'
         final = os.path.join(w, f'burst{sfx}')
         if not os.path.exists(final + '.json'):
@@ -132,8 +133,7 @@ def level_stages(a, w, lv, smoke, threads):
             cal += ['--frames', 4, '--val-batches', 1]
         run(w, f'calibrate{lv}', cal, final + '.json')
         out, tag = os.path.join(w, f'eval{lv}'), str(lv)
-    ev = ['evaluate.py', '--model', final + '.safetensors', '--timesteps', (a.timesteps or lv) if a.neuron == 'burst' else lv,
-          '--out', out]
+    ev = ['evaluate.py', '--model', final + '.safetensors', '--timesteps', steps, '--out', out]
     if a.smoke:
         ev += ['--no-peers', '--sequences', 'OTB_Man']
     if a.exe:
@@ -143,7 +143,6 @@ def level_stages(a, w, lv, smoke, threads):
         test = os.path.join(w, f'test{tag}')
         tv = ev[:ev.index('--out') + 1] + [test, '--split', 'test'] + ev[ev.index('--out') + 2:]
         run(w, f'test{tag}', tv, os.path.join(test, 'table.md'))
-    steps = (a.timesteps or lv) if a.neuron == 'burst' else lv
     print(f'L = {lv}, T = {steps}: model {final}.json / .safetensors; validation table {os.path.join(out, "table.md")}')
     return final
 

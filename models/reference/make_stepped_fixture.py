@@ -72,7 +72,7 @@ def check_spikingjelly(model, z, T):
             'differ': int((ours != theirs).sum())}
 
 
-def stem_ties(model, x, T, v_init, neuron, levels=None):
+def stem_ties(model, x, T, v_init, neuron):
     """Neurons of the stem whose spike train under float32 arithmetic differs from the same neuron in
     float64 (the exact value): the stem's current (a dense conv of the input) lies within float32
     rounding of a firing edge there, so two float32 implementations that sum in different orders can
@@ -91,7 +91,7 @@ def stem_ties(model, x, T, v_init, neuron, levels=None):
         if bias is not None:
             c32, c64 = c32 + bias, c64 + bias.double()
         if neuron == 'burst':
-            L = levels or T
+            L = q.levels or T  # the stem's QCFS levels (a spike is theta T / L)
             th = th * (T / L)
 
             def run(c, t, p):
@@ -126,8 +126,7 @@ def main():
     neuron = cfg['snn'].get('neuron', 'if')
     sm = stepped.SteppedModel(model, T, cfg['snn'].get('v_init', 0.5),
                               memory=neuron in ('memory', 'burst'), burst=0 if neuron == 'burst' else 1,
-                              readout_from=cfg['snn'].get('readout_from', 0),
-                              levels=cfg['snn'].get('qcfs_levels') if neuron == 'burst' else None).eval()
+                              readout_from=cfg['snn'].get('readout_from', 0)).eval()
     sm.edges = True
     frames = [cv2.imread(os.path.join(FIX, 'frames', 'OTB_Man', '%04d.png' % (i + 1))) for i in range(10)]
     inner_template, inner_track = sm.template, sm.track
@@ -159,8 +158,7 @@ def main():
     sj = check_spikingjelly(model, torch.from_numpy(np.ascontiguousarray(t.z_patch.transpose(2, 0, 1))[None]
                                                     .astype(np.float32)), T)
     ties = {pass_: dict(zip(('neurons', 'first_step'), stem_ties(model, st[pass_ + '_input'][None], T,
-                                                                  cfg['snn'].get('v_init', 0.5), neuron,
-                                                                  cfg['snn'].get('qcfs_levels'))))
+                                                                  cfg['snn'].get('v_init', 0.5), neuron)))
             for pass_ in ('template', 'search')}
     os.makedirs(a.out, exist_ok=True)
     save_file(st, os.path.join(a.out, 'stages.safetensors'))

@@ -223,10 +223,8 @@ class Clock:
     ones), records spike counts, and knows the names of the sites (nets.all_sites)."""
 
     def __init__(self, T, v_init=0.5, grad=False, stats=None, names=None, memory=False, burst=1, readout_from=0,
-                 take_back=0.0, levels=None):
+                 take_back=0.0):
         self.T, self.v_init, self.grad = T, v_init, grad
-        # burst neurons' QCFS levels L (default T): a spike is theta T / L, at most L / T a step on average
-        self.levels = levels
         self.take_back = take_back  # memory_steps' hysteresis (a study; 0 = the engine's rule)
         self.stats = stats
         self.names = names or {}
@@ -260,9 +258,9 @@ class Clock:
                 self.stats.add(name, s.abs())
             return th * s
         if self.memory:
-            # burst neurons of the site's own QCFS levels (the module's; the Clock's `levels` for a
-            # module without)
-            L = (getattr(q, 'levels', None) or self.levels) if self.burst <= 0 else None
+            # burst neurons of the site's QCFS levels L (the module's; T without): a spike is
+            # theta T / L, at most L / T a step on average
+            L = q.levels if self.burst <= 0 else None
             if L and L != self.T:
                 th = th * (self.T / L)
             s = memory_steps(current, th, self.v_init, q.signed, self.grad, pot, e_on, self.take_back,
@@ -404,10 +402,9 @@ class SteppedModel(nn.Module):
     `fusion`), run time-stepped for T steps per pass; `stats` collects the spikes of the last template
     and search passes (Stats)."""
 
-    def __init__(self, model, T, v_init=0.5, memory=False, readout_from=0, burst=1, levels=None):
+    def __init__(self, model, T, v_init=0.5, memory=False, readout_from=0, burst=1):
         super().__init__()
         self.inner, self.T, self.v_init, self.memory = model, T, v_init, memory
-        self.levels = levels  # Clock's: the burst neurons' QCFS levels (default T)
         self.burst = burst  # Clock's: 0 with memory, the engine's burst neurons
         self.readout_from = readout_from
         self.names = names_of(model)
@@ -419,12 +416,12 @@ class SteppedModel(nn.Module):
     def template(self, z):
         self.stats = (Stats(self.edges), self.stats[1])
         ck = Clock(self.T, self.v_init, False, self.stats[0], self.names, self.memory, self.burst,
-                   self.readout_from, levels=self.levels)
+                   self.readout_from)
         self.K = kernels_steps(self.inner.ban_head, backbone_steps(self.inner.backbone, z, ck), ck)
 
     def track(self, x):
         self.stats = (self.stats[0], Stats(self.edges))
         cx = Clock(self.T, self.v_init, False, self.stats[1], self.names, self.memory, self.burst,
-                   self.readout_from, levels=self.levels)
+                   self.readout_from)
         cls, loc = ban_steps(self.inner.ban_head, self.K, backbone_steps(self.inner.backbone, x, cx), cx)
         return {'cls': cls, 'loc': loc}

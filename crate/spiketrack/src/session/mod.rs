@@ -356,13 +356,17 @@ impl Session {
         Ok(wakes)
     }
 
+    /// The session's listener (an error without one).
+    fn listener_mut(&mut self) -> Result<&mut Listener> {
+        self.listener
+            .as_mut()
+            .ok_or_else(|| Error::Config("this session has no listener".into()))
+    }
+
     /// Feeds interleaved float samples (full scale 1) to the listener; its wakes start turns while
     /// listening. Errors without a listener.
     pub fn audio_f32(&mut self, block: &[f32]) -> Result<Vec<Wake>> {
-        let l = self
-            .listener
-            .as_mut()
-            .ok_or_else(|| Error::Config("this session has no listener".into()))?;
+        let l = self.listener_mut()?;
         let h = l.push_f32(block)?;
         self.heard(h)
     }
@@ -370,20 +374,14 @@ impl Session {
     /// The end of the audio stream: the listener closes its open utterance, whose wake (if it
     /// wakes) starts a turn while listening. Errors without a listener.
     pub fn audio_end(&mut self) -> Result<Vec<Wake>> {
-        let l = self
-            .listener
-            .as_mut()
-            .ok_or_else(|| Error::Config("this session has no listener".into()))?;
+        let l = self.listener_mut()?;
         let h = l.finish();
         self.heard(h)
     }
 
     /// [`Session::audio_f32`] for 16-bit samples.
     pub fn audio_i16(&mut self, block: &[i16]) -> Result<Vec<Wake>> {
-        let l = self
-            .listener
-            .as_mut()
-            .ok_or_else(|| Error::Config("this session has no listener".into()))?;
+        let l = self.listener_mut()?;
         let h = l.push_i16(block)?;
         self.heard(h)
     }

@@ -99,7 +99,7 @@ impl<'a> Runner<'a> {
         &mut self,
         site: &str,
         cur: &StepMap,
-        th: &[f32],
+        th: Cow<'_, [f32]>,
         (on, off): (Vec<u32>, Vec<u32>),
     ) -> Signal {
         let (c, h, w) = cur.dim();
@@ -110,7 +110,7 @@ impl<'a> Runner<'a> {
             layout: cur.layout,
             on,
             off,
-            scale: th.to_vec(),
+            scale: th.into_owned(),
         };
         if let Some(p) = self.probe.as_deref_mut() {
             p.record_spikes(site, &spikes, self.clock.in_readout());
@@ -248,7 +248,7 @@ impl<'a> Runner<'a> {
                         + step_population(v_off, &cur.data, -1.0, eff, &mut off);
                     self.count_step(site, 2 * n, fresh, spikes);
                 }
-                Ok(self.step_output(site, &cur, &th, (on, off)))
+                Ok(self.step_output(site, &cur, th, (on, off)))
             }
             Mode::Snn { .. } => {
                 let negated = match &current {
@@ -321,7 +321,7 @@ impl<'a> Runner<'a> {
                     let spikes = step_population(v, &cur.data, 1.0, eff, &mut on);
                     self.count_step(site, n, fresh, spikes);
                 }
-                Ok(self.step_output(site, &cur, &th, (on, off)))
+                Ok(self.step_output(site, &cur, th, (on, off)))
             }
             Mode::Snn { timesteps, .. } => {
                 let th = self.thresholds.get(site)?;
