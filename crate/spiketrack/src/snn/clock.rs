@@ -81,9 +81,9 @@ impl Schedule {
     }
 }
 
-/// A site's state across the steps of a pass.
+/// A firing site's neurons across the steps of a pass (one kind per site).
 #[derive(Debug, Clone)]
-enum Site {
+enum Neurons {
     /// One IF population: membranes, and the threshold each neuron fires at.
     Population { v: Vec<f32>, thr: Vec<f32> },
     /// An ON/OFF pair.
@@ -92,18 +92,34 @@ enum Site {
         off: Vec<f32>,
         thr: Vec<f32>,
     },
-    /// IF neurons with memory: membranes, net counts, thresholds.
+    /// IF neurons with memory (and burst neurons): membranes, net counts, thresholds.
     Memory {
         v: Vec<f32>,
         n: Vec<i32>,
         thr: Vec<f32>,
     },
-    /// The constant current of the input layer, computed at the first step.
-    Input(StepMap),
-    /// A readout's sum over the steps so far (`[H, W, C]`).
-    Sum(StepMap),
-    /// A running sum of a vector.
-    Vector(Vec<f32>),
+}
+
+/// A site's state across the steps of a pass: its neurons and each running value it keeps, one
+/// typed slot per kind (a site may keep several: a pooling window's running sum beside its
+/// constant input's pooled value).
+#[derive(Debug, Clone, Default)]
+struct SiteState {
+    /// The site's neurons ([`Clock::population`], [`Clock::pair`], [`Clock::memory`]).
+    neurons: Option<Neurons>,
+    /// The input layer's constant current, computed at the first step ([`Clock::input`]).
+    input: Option<StepMap>,
+    /// A value computed once per pass ([`Clock::once`]).
+    once: Option<StepMap>,
+    /// A readout's sum over the readout steps so far, `[C, H, W]` ([`Clock::readout`]).
+    readout: Option<StepMap>,
+    /// A vector's running sum ([`Clock::running_mean`]).
+    mean: Option<Vec<f32>>,
+    /// A map's running sum ([`Clock::running_sum`]).
+    sum: Option<StepMap>,
+    /// A channel gate's cumulative input `P[t]` and its gated value `g[t-1] P[t-1]` of the step
+    /// before ([`Clock::gated_change`]).
+    gated: Option<(StepMap, StepMap)>,
 }
 
 /// The state of one pass on the clock: the current step and each site's state, by site name.
@@ -115,7 +131,7 @@ pub struct Clock {
     pub steps: usize,
     /// The first step the readouts average (earlier steps are left out; clamped to the last step).
     pub readout_from: usize,
-    sites: HashMap<String, Site>,
+    sites: HashMap<String, SiteState>,
 }
 
 impl Clock {
@@ -134,6 +150,26 @@ impl Clock {
         self.t + 1 >= self.steps
     }
 
+    /// The state of `site`, empty on its first use (the name is copied only then).
+    fn site(&mut self, site: &str) -> Result<&mut SiteState> {
+        if !self.sites.contains_key(site) {
+            self.sites.insert(site.to_string(), SiteState::default());
+        }
+        self.sites.get_mut(site).ok_or_else(|| clash(site))
+    }
+
+    /// The neurons of `site`, made by `make` on first use; the second value says whether they were
+    /// made now.
+    fn neurons(
+        &mut self,
+        site: &str,
+        make: impl FnOnce() -> Neurons,
+    ) -> Result<(&mut Neurons, bool)> {
+        let slot = &mut self.site(site)?.neurons;
+        let fresh = slot.is_none();
+        Ok((slot.get_or_insert_with(make), fresh))
+    }
+
     /// The membranes and thresholds of population `site` (`n` neurons, `[H, W, C]`), at rest on its
     /// first use (`v_init V_thr`, plus the site's calibrated `potential` per channel when it has
     /// one: [`crate::snn::Corrections`]). The second value says whether it was created now.
@@ -146,18 +182,15 @@ impl Clock {
         potential: Option<&[f32]>,
     ) -> Result<(&mut Vec<f32>, &[f32], bool)> {
         let n = like.data.len();
-        let fresh = !self.sites.contains_key(site);
-        if fresh {
-            self.sites.insert(site.to_string(), {
-                let thr = per_neuron(like, thresholds);
-                Site::Population {
-                    v: initial(like, &thr, v_init, potential, 1.0),
-                    thr,
-                }
-            });
-        }
-        match self.sites.get_mut(site) {
-            Some(Site::Population { v, thr }) if v.len() == n => Ok((v, thr.as_slice(), fresh)),
+        let (neurons, fresh) = self.neurons(site, || {
+            let thr = per_neuron(like, thresholds);
+            Neurons::Population {
+                v: initial(like, &thr, v_init, potential, 1.0),
+                thr,
+            }
+        })?;
+        match neurons {
+            Neurons::Population { v, thr } if v.len() == n => Ok((v, thr.as_slice(), fresh)),
             _ => Err(clash(site)),
         }
     }
@@ -173,22 +206,16 @@ impl Clock {
         potential: Option<&[f32]>,
     ) -> Result<(&mut Vec<f32>, &mut Vec<f32>, &[f32], bool)> {
         let n = like.data.len();
-        let fresh = !self.sites.contains_key(site);
-        if fresh {
+        let (neurons, fresh) = self.neurons(site, || {
             let thr = per_neuron(like, thresholds);
-            self.sites.insert(
-                site.to_string(),
-                Site::Pair {
-                    on: initial(like, &thr, v_init, potential, 1.0),
-                    off: initial(like, &thr, v_init, potential, -1.0),
-                    thr,
-                },
-            );
-        }
-        match self.sites.get_mut(site) {
-            Some(Site::Pair { on, off, thr }) if on.len() == n => {
-                Ok((on, off, thr.as_slice(), fresh))
+            Neurons::Pair {
+                on: initial(like, &thr, v_init, potential, 1.0),
+                off: initial(like, &thr, v_init, potential, -1.0),
+                thr,
             }
+        })?;
+        match neurons {
+            Neurons::Pair { on, off, thr } if on.len() == n => Ok((on, off, thr.as_slice(), fresh)),
             _ => Err(clash(site)),
         }
     }
@@ -205,21 +232,16 @@ impl Clock {
         potential: Option<&[f32]>,
     ) -> Result<(&mut Vec<f32>, &mut Vec<i32>, &[f32], bool)> {
         let n = like.data.len();
-        let fresh = !self.sites.contains_key(site);
-        if fresh {
-            self.sites.insert(site.to_string(), {
-                let thr = per_neuron(like, thresholds);
-                Site::Memory {
-                    v: initial(like, &thr, v_init, potential, 1.0),
-                    n: vec![0; n],
-                    thr,
-                }
-            });
-        }
-        match self.sites.get_mut(site) {
-            Some(Site::Memory { v, n: c, thr }) if v.len() == n => {
-                Ok((v, c, thr.as_slice(), fresh))
+        let (neurons, fresh) = self.neurons(site, || {
+            let thr = per_neuron(like, thresholds);
+            Neurons::Memory {
+                v: initial(like, &thr, v_init, potential, 1.0),
+                n: vec![0; n],
+                thr,
             }
+        })?;
+        match neurons {
+            Neurons::Memory { v, n: c, thr } if v.len() == n => Ok((v, c, thr.as_slice(), fresh)),
             _ => Err(clash(site)),
         }
     }
@@ -231,18 +253,18 @@ impl Clock {
         site: &str,
         make: impl FnOnce() -> Result<StepMap>,
     ) -> Result<(StepMap, bool)> {
-        let key = format!("{site}#input");
-        if let Some(Site::Input(h)) = self.sites.get(&key) {
+        let slot = &mut self.site(site)?.input;
+        if let Some(h) = slot {
             return Ok((h.clone(), false));
         }
         let h = make()?;
-        self.sites.insert(key, Site::Input(h.clone()));
+        *slot = Some(h.clone());
         Ok((h, true))
     }
 
     /// Whether `site`'s current is the input layer's (constant over the pass).
     pub(crate) fn is_input(&self, site: &str) -> bool {
-        self.sites.contains_key(&format!("{site}#input"))
+        self.sites.get(site).is_some_and(|s| s.input.is_some())
     }
 
     /// A value of `site` computed once per pass by `make` (what a constant current gives every step).
@@ -251,12 +273,12 @@ impl Clock {
         site: &str,
         make: impl FnOnce() -> Result<StepMap>,
     ) -> Result<StepMap> {
-        let key = format!("{site}#once");
-        if let Some(Site::Input(h)) = self.sites.get(&key) {
+        let slot = &mut self.site(site)?.once;
+        if let Some(h) = slot {
             return Ok(h.clone());
         }
         let h = make()?;
-        self.sites.insert(key, Site::Input(h.clone()));
+        *slot = Some(h.clone());
         Ok(h)
     }
 
@@ -274,37 +296,30 @@ impl Clock {
             return Ok(value.clone());
         }
         let steps = (self.t + 1 - from) as f32;
-        let e = self
-            .sites
-            .entry(format!("{site}#readout"))
-            .or_insert_with(|| Site::Sum(StepMap::zeros(value.c, value.h, value.w, Layout::Chw)));
-        match e {
-            Site::Sum(s) => {
-                s.add_assign(value)?;
-                let mut m = s.clone();
-                m.data.iter_mut().for_each(|v| *v /= steps);
-                Ok(m)
-            }
-            _ => Err(clash(site)),
-        }
+        let s = self
+            .site(site)?
+            .readout
+            .get_or_insert_with(|| StepMap::zeros(value.c, value.h, value.w, Layout::Chw));
+        s.add_assign(value)?;
+        let mut m = s.clone();
+        m.data.iter_mut().for_each(|v| *v /= steps);
+        Ok(m)
     }
 
     /// Adds `v` to the running sum of `site` and returns the mean over the steps so far.
     pub(crate) fn running_mean(&mut self, site: &str, v: &[f32]) -> Result<Vec<f32>> {
         let steps = (self.t + 1) as f32;
-        let e = self
-            .sites
-            .entry(format!("{site}#mean"))
-            .or_insert_with(|| Site::Vector(vec![0.0; v.len()]));
-        match e {
-            Site::Vector(s) if s.len() == v.len() => {
-                for (a, &b) in s.iter_mut().zip(v) {
-                    *a += b;
-                }
-                Ok(s.iter().map(|&a| a / steps).collect())
-            }
-            _ => Err(clash(site)),
+        let s = self
+            .site(site)?
+            .mean
+            .get_or_insert_with(|| vec![0.0; v.len()]);
+        if s.len() != v.len() {
+            return Err(clash(site));
         }
+        for (a, &b) in s.iter_mut().zip(v) {
+            *a += b;
+        }
+        Ok(s.iter().map(|&a| a / steps).collect())
     }
 
     /// The step's output of a channel gate at `site` in its ending form (with burst neurons): with
@@ -319,40 +334,36 @@ impl Clock {
         p: &StepMap,
         gate: &[f32],
     ) -> Result<StepMap> {
+        let (total, prev) = self.site(site)?.gated.get_or_insert_with(|| {
+            (
+                StepMap::zeros(p.c, p.h, p.w, p.layout),
+                StepMap::zeros(p.c, p.h, p.w, p.layout),
+            )
+        });
+        if prev.dim() != p.dim() {
+            return Err(clash(site));
+        }
+        total.add_assign(p)?;
         // `out` starts as g[t] P[t]; `prev` (g[t-1] P[t-1]) takes its value as `out` becomes the
         // difference
-        let mut out = self.running_sum(&format!("{site}#gated_input"), p)?;
+        let mut out = total.clone();
         out.scale_channels(gate);
-        let e = self
-            .sites
-            .entry(format!("{site}#gated"))
-            .or_insert_with(|| Site::Sum(StepMap::zeros(p.c, p.h, p.w, p.layout)));
-        match e {
-            Site::Sum(prev) if prev.dim() == out.dim() && prev.layout == out.layout => {
-                for (o, q) in out.data.iter_mut().zip(prev.data.iter_mut()) {
-                    let gated = *o;
-                    *o -= *q;
-                    *q = gated;
-                }
-                Ok(out)
-            }
-            _ => Err(clash(site)),
+        for (o, q) in out.data.iter_mut().zip(prev.data.iter_mut()) {
+            let gated = *o;
+            *o -= *q;
+            *q = gated;
         }
+        Ok(out)
     }
 
     /// Adds `v` to the running sum of `site` and returns the sum (for a pooling window's choice).
     pub(crate) fn running_sum(&mut self, site: &str, v: &StepMap) -> Result<StepMap> {
-        let e = self
-            .sites
-            .entry(format!("{site}#sum"))
-            .or_insert_with(|| Site::Sum(StepMap::zeros(v.c, v.h, v.w, v.layout)));
-        match e {
-            Site::Sum(s) => {
-                s.add_assign(v)?;
-                Ok(s.clone())
-            }
-            _ => Err(clash(site)),
-        }
+        let s = self
+            .site(site)?
+            .sum
+            .get_or_insert_with(|| StepMap::zeros(v.c, v.h, v.w, v.layout));
+        s.add_assign(v)?;
+        Ok(s.clone())
     }
 }
 

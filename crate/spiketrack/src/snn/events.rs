@@ -50,7 +50,10 @@ pub(super) fn append_events(
 
 /// [`append_events`] for a block with bursts: `base + j` appended `|ks[j]|` times, to `on` for
 /// `ks[j] > 0` and to `off` for `ks[j] < 0` (`flags[j]` its sign), in ascending order. Only the set
-/// bits of each 64 flags' masks are visited.
+/// bits of each 64 flags' masks are visited. Each list grows once per block by its events, `sum
+/// max(+-k, 0)`, plus [`SPLAT`] slots of slack, so that a burst of up to [`SPLAT`] is one
+/// fixed-width store of its index (a vector store where the host has one) and the cursor then
+/// moves by `|k|`; the slack is cut off at the end (a longer burst is a fill of its own length).
 #[inline(always)]
 pub(super) fn append_counts(
     ks: &[i32],
@@ -59,20 +62,42 @@ pub(super) fn append_counts(
     on: &mut Vec<u32>,
     off: &mut Vec<u32>,
 ) {
+    let (mut n_on, mut n_off) = (0usize, 0usize);
+    for &k in ks {
+        n_on += k.max(0) as usize;
+        n_off += k.min(0).unsigned_abs() as usize;
+    }
+    let (a0, b0) = (on.len(), off.len());
+    on.resize(a0 + n_on + SPLAT, 0);
+    off.resize(b0 + n_off + SPLAT, 0);
+    let (mut a, mut b) = (a0, b0);
     for (k, word) in flags.chunks(64).enumerate() {
         let mut w = [0i8; 64];
         w[..word.len()].copy_from_slice(word);
         let (up, down) = sign_masks(&w);
-        for (mut bits, list) in [(up, &mut *on), (down, &mut *off)] {
+        for (mut bits, list, at) in [(up, &mut *on, &mut a), (down, &mut *off, &mut b)] {
             while bits != 0 {
                 let j = 64 * k + bits.trailing_zeros() as usize;
                 let times = ks.get(j).map_or(0, |c| c.unsigned_abs() as usize);
-                list.extend(std::iter::repeat_n((base + j) as u32, times));
+                let idx = (base + j) as u32;
+                if times <= SPLAT {
+                    if let Some(dst) = list.get_mut(*at..*at + SPLAT) {
+                        dst.copy_from_slice(&[idx; SPLAT]);
+                    }
+                } else if let Some(dst) = list.get_mut(*at..*at + times) {
+                    dst.fill(idx);
+                }
+                *at += times;
                 bits &= bits - 1;
             }
         }
     }
+    on.truncate(a);
+    off.truncate(b);
 }
+
+/// The fixed width of one burst's store in [`append_counts`].
+const SPLAT: usize = 8;
 
 /// The event lists of a population stepped in parts (one per thread), appended in the parts'
 /// order: the lists of one pass. Returns the number of events appended.
@@ -116,6 +141,25 @@ mod tests {
             let of = |s: i8| flags.iter().enumerate().filter(move |&(_, &f)| f == s).map(|(j, _)| (base + j) as u32);
             prop_assert_eq!(on, std::iter::once(7).chain(of(1)).collect::<Vec<_>>());
             prop_assert_eq!(off, of(-1).collect::<Vec<_>>());
+        }
+
+        /// The event lists of a block of bursts: each index `|k|` times, by sign, in ascending
+        /// order, after what the lists held (bursts longer than the fixed-width store included).
+        #[test]
+        fn burst_events_are_each_index_repeated_by_its_count(
+            ks in proptest::collection::vec(-20i32..=20, 0..=BLOCK), base in 0usize..10_000,
+        ) {
+            let flags: Vec<i8> = ks.iter().map(|&k| k.signum() as i8).collect();
+            let (mut on, mut off) = (vec![7, 9], vec![3]);
+            append_counts(&ks, &flags, base, &mut on, &mut off);
+            let of = |pos: bool| {
+                ks.iter()
+                    .enumerate()
+                    .filter(move |&(_, &k)| if pos { k > 0 } else { k < 0 })
+                    .flat_map(move |(j, &k)| std::iter::repeat_n((base + j) as u32, k.unsigned_abs() as usize))
+            };
+            prop_assert_eq!(on, [7, 9].into_iter().chain(of(true)).collect::<Vec<_>>());
+            prop_assert_eq!(off, std::iter::once(3).chain(of(false)).collect::<Vec<_>>());
         }
     }
 }
