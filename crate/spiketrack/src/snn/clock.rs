@@ -42,7 +42,7 @@
 //! synaptic weights of the search pass's correlation.
 
 use crate::error::{Error, Result};
-use crate::snn::neuron::{effective_threshold, rest};
+use crate::snn::neuron::{effective_threshold, rest, NeuronState, StateShape};
 use crate::snn::synapse::{Layout, StepMap};
 use std::collections::HashMap;
 
@@ -81,32 +81,13 @@ impl Schedule {
     }
 }
 
-/// A firing site's neurons across the steps of a pass (one kind per site).
-#[derive(Debug, Clone)]
-enum Neurons {
-    /// One IF population: membranes, and the threshold each neuron fires at.
-    Population { v: Vec<f32>, thr: Vec<f32> },
-    /// An ON/OFF pair.
-    Pair {
-        on: Vec<f32>,
-        off: Vec<f32>,
-        thr: Vec<f32>,
-    },
-    /// IF neurons with memory (and burst neurons): membranes, net counts, thresholds.
-    Memory {
-        v: Vec<f32>,
-        n: Vec<i32>,
-        thr: Vec<f32>,
-    },
-}
-
 /// A site's state across the steps of a pass: its neurons and each running value it keeps, one
 /// typed slot per kind (a site may keep several: a pooling window's running sum beside its
 /// constant input's pooled value).
 #[derive(Debug, Clone, Default)]
 struct SiteState {
-    /// The site's neurons ([`Clock::population`], [`Clock::pair`], [`Clock::memory`]).
-    neurons: Option<Neurons>,
+    /// The site's neurons ([`Clock::neurons`]).
+    neurons: Option<NeuronState>,
     /// The input layer's constant current, computed at the first step ([`Clock::input`]).
     input: Option<StepMap>,
     /// A value computed once per pass ([`Clock::once`]).
@@ -158,92 +139,46 @@ impl Clock {
         self.sites.get_mut(site).ok_or_else(|| clash(site))
     }
 
-    /// The neurons of `site`, made by `make` on first use; the second value says whether they were
-    /// made now.
-    fn neurons(
+    /// The neurons of firing site `site` (`n` neurons laid out like `like`), of `shape`, at rest on
+    /// their first use: membranes at `v_init V_thr` plus the site's calibrated `potential` per
+    /// channel when it has one ([`crate::snn::Corrections`]; an OFF population from
+    /// `v_init V_thr - p_c`), net counts 0. The second value says whether they were created now. A
+    /// site that changes its kind or size between steps is an error.
+    pub(crate) fn neurons(
         &mut self,
         site: &str,
-        make: impl FnOnce() -> Neurons,
-    ) -> Result<(&mut Neurons, bool)> {
+        shape: StateShape,
+        like: &StepMap,
+        thresholds: &[f32],
+        v_init: f32,
+        potential: Option<&[f32]>,
+    ) -> Result<(&mut NeuronState, bool)> {
+        let n = like.data.len();
         let slot = &mut self.site(site)?.neurons;
         let fresh = slot.is_none();
-        Ok((slot.get_or_insert_with(make), fresh))
-    }
-
-    /// The membranes and thresholds of population `site` (`n` neurons, `[H, W, C]`), at rest on its
-    /// first use (`v_init V_thr`, plus the site's calibrated `potential` per channel when it has
-    /// one: [`crate::snn::Corrections`]). The second value says whether it was created now.
-    pub(crate) fn population(
-        &mut self,
-        site: &str,
-        like: &StepMap,
-        thresholds: &[f32],
-        v_init: f32,
-        potential: Option<&[f32]>,
-    ) -> Result<(&mut Vec<f32>, &[f32], bool)> {
-        let n = like.data.len();
-        let (neurons, fresh) = self.neurons(site, || {
+        let state = slot.get_or_insert_with(|| {
             let thr = per_neuron(like, thresholds);
-            Neurons::Population {
-                v: initial(like, &thr, v_init, potential, 1.0),
+            let at_rest = |sign| initial(like, &thr, v_init, potential, sign);
+            NeuronState {
+                shape,
+                v: at_rest(1.0),
+                v_off: if shape == StateShape::Pair {
+                    at_rest(-1.0)
+                } else {
+                    Vec::new()
+                },
+                n: if shape == StateShape::Counted {
+                    vec![0; n]
+                } else {
+                    Vec::new()
+                },
                 thr,
             }
-        })?;
-        match neurons {
-            Neurons::Population { v, thr } if v.len() == n => Ok((v, thr.as_slice(), fresh)),
-            _ => Err(clash(site)),
+        });
+        if state.shape != shape || state.v.len() != n {
+            return Err(clash(site));
         }
-    }
-
-    /// The two populations of ON/OFF pair `site`, at rest on first use; see [`Clock::population`].
-    #[allow(clippy::type_complexity)]
-    pub(crate) fn pair(
-        &mut self,
-        site: &str,
-        like: &StepMap,
-        thresholds: &[f32],
-        v_init: f32,
-        potential: Option<&[f32]>,
-    ) -> Result<(&mut Vec<f32>, &mut Vec<f32>, &[f32], bool)> {
-        let n = like.data.len();
-        let (neurons, fresh) = self.neurons(site, || {
-            let thr = per_neuron(like, thresholds);
-            Neurons::Pair {
-                on: initial(like, &thr, v_init, potential, 1.0),
-                off: initial(like, &thr, v_init, potential, -1.0),
-                thr,
-            }
-        })?;
-        match neurons {
-            Neurons::Pair { on, off, thr } if on.len() == n => Ok((on, off, thr.as_slice(), fresh)),
-            _ => Err(clash(site)),
-        }
-    }
-
-    /// The membranes, net counts and thresholds of memory population `site` (a signed one keeps its
-    /// counts unused), at rest on first use; see [`Clock::population`].
-    #[allow(clippy::type_complexity)]
-    pub(crate) fn memory(
-        &mut self,
-        site: &str,
-        like: &StepMap,
-        thresholds: &[f32],
-        v_init: f32,
-        potential: Option<&[f32]>,
-    ) -> Result<(&mut Vec<f32>, &mut Vec<i32>, &[f32], bool)> {
-        let n = like.data.len();
-        let (neurons, fresh) = self.neurons(site, || {
-            let thr = per_neuron(like, thresholds);
-            Neurons::Memory {
-                v: initial(like, &thr, v_init, potential, 1.0),
-                n: vec![0; n],
-                thr,
-            }
-        })?;
-        match neurons {
-            Neurons::Memory { v, n: c, thr } if v.len() == n => Ok((v, c, thr.as_slice(), fresh)),
-            _ => Err(clash(site)),
-        }
+        Ok((state, fresh))
     }
 
     /// The input layer's constant current at `site`, computed by `make` on its first use. The second
@@ -454,6 +389,48 @@ fn clash(site: &str) -> Error {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A site's neurons are made at rest once (an ON/OFF pair's OFF population from
+    /// `v_init V_thr - p`, counts only for neurons with memory) and kept across steps; a site that
+    /// changes its kind or size is refused, not silently reset.
+    #[test]
+    fn neurons_rest_once_and_keep_their_kind() {
+        let mut c = Clock::new(4);
+        let like = StepMap::zeros(2, 1, 1, Layout::Hwc);
+        let (s, fresh) = c
+            .neurons(
+                "a",
+                StateShape::Pair,
+                &like,
+                &[2.0, 4.0],
+                0.5,
+                Some(&[0.25, 0.0]),
+            )
+            .unwrap();
+        assert!(fresh);
+        assert_eq!(
+            (s.v.clone(), s.v_off.clone()),
+            (vec![1.25, 2.0], vec![0.75, 2.0])
+        );
+        assert!(s.n.is_empty());
+        s.v[0] = 9.0;
+        let (s, fresh) = c
+            .neurons("a", StateShape::Pair, &like, &[2.0, 4.0], 0.5, None)
+            .unwrap();
+        assert!(!fresh);
+        assert_eq!(s.v[0], 9.0);
+        assert!(c
+            .neurons("a", StateShape::Counted, &like, &[2.0, 4.0], 0.5, None)
+            .is_err());
+        let wider = StepMap::zeros(3, 1, 1, Layout::Hwc);
+        assert!(c
+            .neurons("a", StateShape::Pair, &wider, &[2.0, 4.0, 1.0], 0.5, None)
+            .is_err());
+        let (s, _) = c
+            .neurons("b", StateShape::Counted, &like, &[2.0, 4.0], 0.5, None)
+            .unwrap();
+        assert_eq!((s.n.clone(), s.v_off.len()), (vec![0, 0], 0));
+    }
 
     /// The readout is the mean of the values from step `readout_from` on; before it, the value of
     /// the step itself (no sum kept).

@@ -90,6 +90,169 @@ pub enum NeuronModel {
     Burst,
 }
 
+impl NeuronModel {
+    /// The neuron of a firing site of this model on the clock at `step` (its `t`, `T`, levels and
+    /// sign: `step.signed` for a signed value, an ON/OFF pair with plain IF neurons).
+    pub fn at(self, step: BurstStep) -> SiteNeuron {
+        match (self, step.signed) {
+            (NeuronModel::If, false) => SiteNeuron::If(If),
+            (NeuronModel::If, true) => SiteNeuron::Pair(IfPair),
+            (NeuronModel::Memory, signed) => SiteNeuron::Memory(Memory { signed }),
+            (NeuronModel::Burst, _) => SiteNeuron::Burst(Burst(step)),
+        }
+    }
+}
+
+/// What a population keeps between the steps of a pass ([`NeuronState`]'s fields in use).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StateShape {
+    /// Membranes.
+    Membranes,
+    /// The membranes of an ON/OFF pair's two populations.
+    Pair,
+    /// Membranes and net counts (neurons with memory).
+    Counted,
+}
+
+/// A population's state on the clock, explicit: its membranes `v` (the ON population of a pair),
+/// the OFF population's `v_off`, the net counts `n` of neurons with memory, and the threshold each
+/// neuron fires at (`[H, W, C]` or `[C, H, W]` like its current; the fields its
+/// [`StateShape`] does not use are empty).
+#[derive(Debug, Clone, PartialEq)]
+pub struct NeuronState {
+    /// Which fields are in use.
+    pub shape: StateShape,
+    /// Membranes.
+    pub v: Vec<f32>,
+    /// The OFF population's membranes (a pair).
+    pub v_off: Vec<f32>,
+    /// Net counts (neurons with memory).
+    pub n: Vec<i32>,
+    /// The threshold each neuron fires at.
+    pub thr: Vec<f32>,
+}
+
+/// A neuron kind on the global clock: one step of a whole population, `V += I`, fire, reset, with
+/// its state passed in and out explicitly (as spikingjelly's `BaseNode.single_step_forward` and
+/// norse's `lif_feed_forward_step(input, state, p)`). Events are appended to `on` and `off` (the
+/// population's neuron indices, ascending; an OFF event carries `-V_thr`) and counted in the
+/// return value. A new kind is a type implementing this, a [`NeuronModel`] and a [`SiteNeuron`]
+/// arm.
+pub trait Neuron {
+    /// The state the kind keeps.
+    fn shape(&self) -> StateShape;
+    /// Populations per value, the membrane updates per value and step (2 for an ON/OFF pair).
+    fn populations(&self) -> usize {
+        match self.shape() {
+            StateShape::Pair => 2,
+            _ => 1,
+        }
+    }
+    /// One step of every neuron of `state`, charged with `current` (as long as `state.v`; another
+    /// length fires nothing).
+    fn step(
+        &self,
+        state: &mut NeuronState,
+        current: &[f32],
+        on: &mut Vec<u32>,
+        off: &mut Vec<u32>,
+    ) -> u64;
+}
+
+/// Plain IF neurons of a ReLU site ([`step_population`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct If;
+
+impl Neuron for If {
+    fn shape(&self) -> StateShape {
+        StateShape::Membranes
+    }
+    fn step(&self, s: &mut NeuronState, cur: &[f32], on: &mut Vec<u32>, _: &mut Vec<u32>) -> u64 {
+        step_population(&mut s.v, cur, 1.0, &s.thr, on)
+    }
+}
+
+/// An ON/OFF pair of IF populations on a signed value, driven by `I` and `-I`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct IfPair;
+
+impl Neuron for IfPair {
+    fn shape(&self) -> StateShape {
+        StateShape::Pair
+    }
+    fn step(&self, s: &mut NeuronState, cur: &[f32], on: &mut Vec<u32>, off: &mut Vec<u32>) -> u64 {
+        step_population(&mut s.v, cur, 1.0, &s.thr, on)
+            + step_population(&mut s.v_off, cur, -1.0, &s.thr, off)
+    }
+}
+
+/// IF neurons with memory ([`step_memory`]); `signed`: one neuron per signed value with both
+/// thresholds ([`step_signed`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Memory {
+    /// A signed value.
+    pub signed: bool,
+}
+
+impl Neuron for Memory {
+    fn shape(&self) -> StateShape {
+        StateShape::Counted
+    }
+    fn step(&self, s: &mut NeuronState, cur: &[f32], on: &mut Vec<u32>, off: &mut Vec<u32>) -> u64 {
+        if self.signed {
+            step_signed(&mut s.v, cur, &s.thr, on, off)
+        } else {
+            step_memory(&mut s.v, &mut s.n, cur, &s.thr, on, off)
+        }
+    }
+}
+
+/// Burst neurons at one step of the clock ([`step_burst`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Burst(pub BurstStep);
+
+impl Neuron for Burst {
+    fn shape(&self) -> StateShape {
+        StateShape::Counted
+    }
+    fn step(&self, s: &mut NeuronState, cur: &[f32], on: &mut Vec<u32>, off: &mut Vec<u32>) -> u64 {
+        step_burst(&mut s.v, &mut s.n, cur, &s.thr, self.0, on, off)
+    }
+}
+
+/// The neuron of one firing site at one step ([`NeuronModel::at`]): each kind of this module.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SiteNeuron {
+    /// [`If`].
+    If(If),
+    /// [`IfPair`].
+    Pair(IfPair),
+    /// [`Memory`].
+    Memory(Memory),
+    /// [`Burst`].
+    Burst(Burst),
+}
+
+impl SiteNeuron {
+    fn kind(&self) -> &dyn Neuron {
+        match self {
+            SiteNeuron::If(k) => k,
+            SiteNeuron::Pair(k) => k,
+            SiteNeuron::Memory(k) => k,
+            SiteNeuron::Burst(k) => k,
+        }
+    }
+}
+
+impl Neuron for SiteNeuron {
+    fn shape(&self) -> StateShape {
+        self.kind().shape()
+    }
+    fn step(&self, s: &mut NeuronState, cur: &[f32], on: &mut Vec<u32>, off: &mut Vec<u32>) -> u64 {
+        self.kind().step(s, cur, on, off)
+    }
+}
+
 /// Currents within this fraction below the threshold fire every step ([`constant_count`]).
 const RATIO_ONE: f32 = 1e-5;
 

@@ -6,9 +6,7 @@ use crate::error::{Error, Result};
 use crate::nn;
 use crate::snn::clock::{add_per_channel, scale_per_channel, Schedule};
 use crate::snn::mode::{Act, Mode};
-use crate::snn::neuron::{
-    step_burst, step_memory, step_population, step_signed, BurstStep, NeuronModel,
-};
+use crate::snn::neuron::{BurstStep, Neuron, NeuronModel};
 use crate::snn::run::Runner;
 use crate::snn::signal::{last_step, slice, Current, Signal, CLOSED_FORM_STEPS};
 use crate::snn::step::spike_list;
@@ -152,10 +150,10 @@ impl<'a> Runner<'a> {
         }
     }
 
-    /// One step of the burst population at `site` (`signed`: one neuron per signed value) on the
-    /// step's current `cur`, with the site's thresholds and potential correction: its events
-    /// appended to `spikes` (ON, OFF) and counted.
-    fn step_burst_site(
+    /// One step of the neurons at `site` (`signed`: a signed value, an ON/OFF pair with plain IF
+    /// neurons) on the step's current `cur`, with the site's thresholds and potential correction:
+    /// its events appended to `spikes` (ON, OFF) and counted.
+    fn step_site(
         &mut self,
         site: &str,
         cur: &StepMap,
@@ -163,15 +161,18 @@ impl<'a> Runner<'a> {
         signed: bool,
         spikes: (&mut Vec<u32>, &mut Vec<u32>),
     ) -> Result<()> {
-        let step = BurstStep {
+        let neuron = self.neuron.at(BurstStep {
             t: self.clock.t,
             steps: self.clock.steps,
             levels: self.burst_levels(site),
             signed,
-        };
-        let (v, cnt, eff, fresh) = self.clock.memory(site, cur, th, self.v_init, pot)?;
-        let events = step_burst(v, cnt, &cur.data, eff, step, spikes.0, spikes.1);
-        self.count_step(site, cur.data.len(), fresh, events);
+        });
+        let v_init = self.v_init;
+        let (state, fresh) = self
+            .clock
+            .neurons(site, neuron.shape(), cur, th, v_init, pot)?;
+        let events = neuron.step(state, &cur.data, spikes.0, spikes.1);
+        self.count_step(site, neuron.populations() * cur.data.len(), fresh, events);
         Ok(())
     }
 
@@ -231,23 +232,8 @@ impl<'a> Runner<'a> {
                 ..
             } => {
                 let StepInput { cur, th, pot } = self.step_input(site, current)?;
-                let n = cur.data.len();
                 let (mut on, mut off) = (spike_list(), spike_list());
-                if self.neuron == NeuronModel::Burst {
-                    self.step_burst_site(site, &cur, (&th, pot), true, (&mut on, &mut off))?;
-                } else if self.neuron == NeuronModel::Memory {
-                    // one signed neuron per value
-                    let (v, _, eff, fresh) =
-                        self.clock.memory(site, &cur, &th, self.v_init, pot)?;
-                    let spikes = step_signed(v, &cur.data, eff, &mut on, &mut off);
-                    self.count_step(site, n, fresh, spikes);
-                } else {
-                    let (v_on, v_off, eff, fresh) =
-                        self.clock.pair(site, &cur, &th, self.v_init, pot)?;
-                    let spikes = step_population(v_on, &cur.data, 1.0, eff, &mut on)
-                        + step_population(v_off, &cur.data, -1.0, eff, &mut off);
-                    self.count_step(site, 2 * n, fresh, spikes);
-                }
+                self.step_site(site, &cur, (&th, pot), true, (&mut on, &mut off))?;
                 Ok(self.step_output(site, &cur, th, (on, off)))
             }
             Mode::Snn { .. } => {
@@ -306,21 +292,8 @@ impl<'a> Runner<'a> {
                 ..
             } => {
                 let StepInput { cur, th, pot } = self.step_input(site, current)?;
-                let n = cur.data.len();
                 let (mut on, mut off) = (spike_list(), spike_list());
-                if self.neuron == NeuronModel::Burst {
-                    self.step_burst_site(site, &cur, (&th, pot), false, (&mut on, &mut off))?;
-                } else if self.neuron == NeuronModel::Memory {
-                    let (v, cnt, eff, fresh) =
-                        self.clock.memory(site, &cur, &th, self.v_init, pot)?;
-                    let spikes = step_memory(v, cnt, &cur.data, eff, &mut on, &mut off);
-                    self.count_step(site, n, fresh, spikes);
-                } else {
-                    let (v, eff, fresh) =
-                        self.clock.population(site, &cur, &th, self.v_init, pot)?;
-                    let spikes = step_population(v, &cur.data, 1.0, eff, &mut on);
-                    self.count_step(site, n, fresh, spikes);
-                }
+                self.step_site(site, &cur, (&th, pot), false, (&mut on, &mut off))?;
                 Ok(self.step_output(site, &cur, th, (on, off)))
             }
             Mode::Snn { timesteps, .. } => {
