@@ -58,6 +58,8 @@ pub struct BenchArgs {
 #[derive(Serialize)]
 pub struct Row {
     runtime: String,
+    /// The kernels' SIMD build on this host (`avx512`, `avx2`, `sse2`, `simd128`).
+    simd: &'static str,
     /// Threads of the kernels (`--threads`).
     threads: usize,
     model: String,
@@ -212,6 +214,7 @@ pub fn run(a: BenchArgs) -> Result<()> {
         let (acs, updates) = (mean_u64(&|t| t.acs), mean_u64(&|t| t.membrane_updates));
         rows.push(Row {
             runtime: runtime.clone(),
+            simd: spiketrack::nn::host_simd(),
             threads: spiketrack::par::threads(),
             model: name,
             mode: mode_name,

@@ -16,4 +16,5 @@ pub use conv::Conv2d;
 pub use norm::BatchNorm;
 pub use pool::{avg_pool, max_pool, Pool};
 pub use shape::{add, centre_crop};
+pub use wide::host_simd;
 pub use xcorr::xcorr_depthwise;

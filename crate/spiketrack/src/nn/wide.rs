@@ -1,11 +1,11 @@
-//! Native SIMD at the host's width: [`host_wide!`] compiles a kernel twice on x86-64, as it is
-//! (SSE2) and for AVX2, and picks the AVX2 build at run time when the host has it. Both builds run
-//! each output element's operations in the same order (a multiply, then an add; FMA is not
-//! enabled, and LLVM does not contract without it), so they give the same bits as each other and as
-//! the simd128 build.
+//! Native SIMD at the host's width: [`host_wide!`] compiles a kernel three times on x86-64, as it
+//! is (SSE2), for AVX2 and for AVX-512 (F, BW, VL: 16 lanes, mask registers), and picks the widest
+//! the host has at run time. Every build runs each output element's operations in the same order
+//! (a multiply, then an add; FMA is not enabled, and LLVM does not contract without it), so they
+//! give the same bits as each other and as the simd128 build.
 
 /// Defines `$vis fn $name(args) -> R` calling the `#[inline(always)]` body `$body(args)`, compiled
-/// for AVX2 when the host has it (x86-64 only).
+/// for AVX-512 or AVX2 when the host has it (x86-64 only).
 macro_rules! host_wide {
     ($(#[$m:meta])* $vis:vis fn $name:ident($($a:ident: $t:ty),* $(,)?) = $body:ident) => {
         host_wide!($(#[$m])* $vis fn $name($($a: $t),*) -> () = $body);
@@ -15,9 +15,19 @@ macro_rules! host_wide {
         $vis fn $name($($a: $t),*) -> $r {
             #[cfg(target_arch = "x86_64")]
             {
+                #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2")]
+                fn wide512($($a: $t),*) -> $r {
+                    $body($($a),*)
+                }
                 #[target_feature(enable = "avx2")]
                 fn wide($($a: $t),*) -> $r {
                     $body($($a),*)
+                }
+                if std::arch::is_x86_feature_detected!("avx512bw")
+                    && std::arch::is_x86_feature_detected!("avx512vl")
+                {
+                    // SAFETY: the host has AVX-512 (F, BW, VL).
+                    return unsafe { wide512($($a),*) };
                 }
                 if std::arch::is_x86_feature_detected!("avx2") {
                     // SAFETY: the host has AVX2.
@@ -30,3 +40,31 @@ macro_rules! host_wide {
 }
 
 pub(crate) use host_wide;
+
+/// The SIMD build [`host_wide!`] kernels run on this host: `avx512`, `avx2` or `sse2` natively on
+/// x86-64, `simd128` in wasm with SIMD, else `scalar`.
+pub fn host_simd() -> &'static str {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx512bw")
+            && std::arch::is_x86_feature_detected!("avx512vl")
+        {
+            return "avx512";
+        }
+        if std::arch::is_x86_feature_detected!("avx2") {
+            return "avx2";
+        }
+        "sse2"
+    }
+    #[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
+    {
+        "simd128"
+    }
+    #[cfg(not(any(
+        target_arch = "x86_64",
+        all(target_arch = "wasm32", target_feature = "simd128")
+    )))]
+    {
+        "scalar"
+    }
+}
