@@ -114,7 +114,25 @@ pub(super) fn append_parts(
     (on.len() + off.len() - before) as u64
 }
 
+/// The masks of the flags `> 0` and `< 0` among 64 (bit `j` for flag `j`): per 16 flags two
+/// compares and two `i8x16.bitmask` (LLVM leaves the plain loop scalar in wasm).
+#[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
+#[inline(always)]
+fn sign_masks(w: &[i8; 64]) -> (u64, u64) {
+    use core::arch::wasm32::{i8x16_bitmask, i8x16_gt, i8x16_lt, i8x16_splat, v128, v128_load};
+    let (mut up, mut down) = (0u64, 0u64);
+    let zero = i8x16_splat(0);
+    for (q, chunk) in w.chunks_exact(16).enumerate() {
+        // SAFETY: 16 bytes read from a 16-byte chunk (v128_load has no alignment requirement)
+        let v = unsafe { v128_load(chunk.as_ptr().cast::<v128>()) };
+        up |= (i8x16_bitmask(i8x16_gt(v, zero)) as u64) << (16 * q);
+        down |= (i8x16_bitmask(i8x16_lt(v, zero)) as u64) << (16 * q);
+    }
+    (up, down)
+}
+
 /// The masks of the flags `> 0` and `< 0` among 64 (bit `j` for flag `j`).
+#[cfg(not(all(target_arch = "wasm32", target_feature = "simd128")))]
 #[inline(always)]
 fn sign_masks(w: &[i8; 64]) -> (u64, u64) {
     let (mut up, mut down) = (0u64, 0u64);
