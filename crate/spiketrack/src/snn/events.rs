@@ -72,9 +72,14 @@ pub(super) fn append_counts(
     off.resize(b0 + n_off + SPLAT, 0);
     let (mut a, mut b) = (a0, b0);
     for (k, word) in flags.chunks(64).enumerate() {
-        let mut w = [0i8; 64];
-        w[..word.len()].copy_from_slice(word);
-        let (up, down) = sign_masks(&w);
+        let (up, down) = match <&[i8; 64]>::try_from(word) {
+            Ok(w) => sign_masks(w),
+            Err(_) => {
+                let mut w = [0i8; 64];
+                w[..word.len()].copy_from_slice(word);
+                sign_masks(&w)
+            }
+        };
         for (mut bits, list, at) in [(up, &mut *on, &mut a), (down, &mut *off, &mut b)] {
             while bits != 0 {
                 let j = 64 * k + bits.trailing_zeros() as usize;
