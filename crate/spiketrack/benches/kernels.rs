@@ -169,6 +169,22 @@ fn main() {
                 off,
             );
         });
+        // the default's sites: L = 2 T levels (bursts of up to 2 a step on average), thresholds
+        // theta T / L
+        let half = vec![0.5f32; n];
+        let burst_2t = per(&mut |c, t, on, off| {
+            if t == 0 {
+                v.fill(0.25);
+                k.fill(0);
+            }
+            let step = BurstStep {
+                t,
+                steps,
+                levels: 2 * steps,
+                signed: true,
+            };
+            step_burst(&mut v, &mut k, c, &half, step, on, off);
+        });
         let memory = per(&mut |c, t, on, off| {
             if t == 0 {
                 v.fill(0.5);
@@ -183,7 +199,7 @@ fn main() {
             step_signed(&mut v, c, &thr, on, off);
         });
         println!(
-            "{n:8} neurons: burst (signed) {burst:5.2} ns | memory {memory:5.2} ns | signed {signed:5.2} ns a neuron and step"
+            "{n:8} neurons: burst (signed) {burst:5.2} ns | burst at L = 2T {burst_2t:5.2} ns | memory {memory:5.2} ns | signed {signed:5.2} ns a neuron and step"
         );
     }
 }
