@@ -122,6 +122,20 @@ pub struct ListenConfig {
     /// half-width in degrees)`, (0.08, 20: on the tuning sets directional noise gave 0.1-0.3, its direction within 7 degrees, and white noise up to 0.075); an utterance from within it is the noise source and does not wake
     /// ([`utterance`]).
     pub noise_direction: (f32, f64),
+    /// Precedence (direct-path) weighting of the direction: `(delay_s, echo)`, (0.016, 0.7); a
+    /// delay of 0 turns it off. In a reverberant room most of a sustained sound's power at the
+    /// array is its own echoes, arriving from every wall, and the frames where the power has just
+    /// risen carry mostly the direct sound (the precedence effect). A voiced frame's map is pooled
+    /// with the weight `w_f keep_f`, `keep_f = max(0, 1 - echo P(t - delay) / P(t))`, `P` the
+    /// band's power with the learnt directional noise nulled ([`noise::NoiseField::nulled`], so
+    /// the noise's own swells do not count as onsets; the plain power before the field is
+    /// learnt): a frame that only echoes what came `delay` before adds little, an onset its
+    /// whole weight (the noise and line shares keep `w_f`). On the tuning sets (seeds 2 and 3,
+    /// RT60 0.5 and 0.7 s, white noise, 60 utterances) (0.016, 0.7) lowered the median error
+    /// from 3.5 to 2.5 degrees and the 90th percentile from 12.7 to 8.8; per bin instead of per
+    /// frame it lost wakes under a directional noise 5 dB below the speech (a talk show's own
+    /// onsets pulled the pooled peak to it).
+    pub precedence: (f64, f32),
     /// Direction search.
     pub srp: SrpConfig,
     /// Detector.
@@ -149,6 +163,7 @@ impl Default for ListenConfig {
             noise_reject: 0.6,
             tonal: (250.0, 0.86),
             noise_direction: (0.08, 20.0),
+            precedence: (0.016, 0.7),
             srp: SrpConfig::default(),
             vad: VadConfig::default(),
         }
@@ -182,13 +197,15 @@ impl ListenConfig {
             && self.tonal.0 > 0.0
             && (0.0..=1.0).contains(&self.tonal.1)
             && (0.0..=1.0).contains(&self.noise_direction.0)
-            && (0.0..=180.0).contains(&self.noise_direction.1);
+            && (0.0..=180.0).contains(&self.noise_direction.1)
+            && (0.0..=1.0).contains(&self.precedence.0)
+            && (0.0..=2.0).contains(&self.precedence.1);
         if !ok {
             return Err(Error::Config(format!(
                 "listener settings out of range: frame {} s, hop {} s, band {:?} Hz, noise {} s, \
                  direction gate {}, min voiced {} s, utterance gap {} s, refractory {} s, \
                  noise field {} s, noise reject {}, noise null from {} Hz, min span {} s, \
-                 tonal {:?}, noise direction {:?}",
+                 tonal {:?}, noise direction {:?}, precedence {:?}",
                 self.frame_s,
                 self.hop_s,
                 self.band_hz,
@@ -202,7 +219,8 @@ impl ListenConfig {
                 self.noise_null_hz,
                 self.min_span_s,
                 self.tonal,
-                self.noise_direction
+                self.noise_direction,
+                self.precedence
             )));
         }
         self.srp.validate()?;
@@ -259,6 +277,9 @@ pub struct Listener {
     spectra: Vec<Vec<Complex32>>,
     power: Vec<f32>,
     nulled: Vec<f32>,
+    /// The band's per-bin power with the learnt noise nulled in every bin (the plain power before
+    /// the field is learnt): what the precedence weighting compares.
+    direct: Vec<f32>,
     /// Bins in the line share's top ([`ListenConfig::tonal`]).
     line_bins: usize,
     /// Bins of the band below [`ListenConfig::noise_null_hz`] (not nulled).
@@ -268,6 +289,9 @@ pub struct Listener {
     rebased: bool,
     noise: Option<Vec<f32>>,
     weights: Vec<f32>,
+    /// The band's nulled power of the last frames (the precedence delay's, none when it is off),
+    /// a ring indexed by the frame count ([`ListenConfig::precedence`]).
+    past: Vec<f32>,
     srp: Srp,
     map: Vec<f32>,
     vad: Vad,
@@ -284,6 +308,10 @@ pub struct Listener {
 }
 
 use noise::NoiseField;
+
+/// Below this share of its weight kept by the precedence weighting a frame's map does not take
+/// part in the direction gate ([`ListenConfig::direction_gate`]): it is nearly all echo.
+const MIN_KEEP: f32 = 0.1;
 
 /// Time constant of the remembered noise direction's contrast, seconds.
 const NOISE_MEMORY_S: f64 = 60.0;
@@ -369,6 +397,7 @@ impl Listener {
         let field = cfg
             .noise_field
             .then(|| NoiseField::new(spec.channels, bins.len()));
+        let echo_frames = (cfg.precedence.0 / hop_s).round() as usize;
         Ok(Listener {
             level_scale: 2.0 / (n_fft as f64 * wsum),
             scratch: fft.make_input_vec(),
@@ -377,12 +406,14 @@ impl Listener {
             pending: vec![Vec::with_capacity(4 * frame); spec.channels],
             power: vec![0.0; bins.len()],
             nulled: Vec::with_capacity(bins.len()),
+            direct: Vec::with_capacity(bins.len()),
             line_bins: ((cfg.tonal.0 * n_fft as f64 / rate).round() as usize).max(1),
             line_scratch: Vec::with_capacity(bins.len()),
             null_from: ((cfg.noise_null_hz * n_fft as f64 / rate).ceil() as usize)
                 .saturating_sub(bins.start),
             rebased: false,
             weights: Vec::with_capacity(bins.len()),
+            past: vec![f32::NAN; echo_frames],
             noise: None,
             map: vec![0.0; grid_len],
             pool: Pool::default(),
@@ -509,6 +540,10 @@ impl Listener {
         {
             Some(field) => {
                 field.nulled(&self.spectra, bins.clone(), &mut self.nulled);
+                // the precedence weighting's power: the whole band nulled, so the noise's own
+                // rises do not pass for a talker's onsets
+                self.direct.clear();
+                self.direct.extend_from_slice(&self.nulled);
                 for (n, p) in self.nulled.iter_mut().zip(&self.power).take(self.null_from) {
                     *n = *p;
                 }
@@ -520,7 +555,11 @@ impl Listener {
                 }
                 l
             }
-            None => raw_level,
+            None => {
+                self.direct.clear();
+                self.direct.extend_from_slice(&self.power);
+                raw_level
+            }
         };
         let hop_s = self.hop as f64 / self.spec.rate as f64;
         // the per-bin noise (learnt from frames the detector does not hear as voiced, below)
@@ -545,6 +584,14 @@ impl Listener {
             Some(field) => field.mask(&self.spectra, bins.clone(), &mut self.weights),
             None => 0.0,
         };
+        // the share of the frame that is not an echo of `precedence.0` before
+        let direct: f32 = self.direct.iter().sum();
+        let keep = precedence(
+            direct,
+            &mut self.past,
+            self.frames_done,
+            self.cfg.precedence.1,
+        );
         if share > 0.0 && self.weights.iter().sum::<f32>() < 1e-3 {
             // everything looked like the noise: no direction from this frame
             self.map.iter_mut().for_each(|v| *v = 0.0);
@@ -593,8 +640,9 @@ impl Listener {
         }
         // a frame continues an event only if its sound comes from the event's direction (once a
         // few frames have set it): its response there is at least `direction_gate` of the pooled one
+        // (a frame that is nearly all echo, `keep` under a tenth, says nothing either way)
         let consistent = match self.pool.best() {
-            Some((i, v)) if self.pool.frames() >= 5 => self
+            Some((i, v)) if self.pool.frames() >= 5 && keep >= MIN_KEEP => self
                 .map
                 .get(i)
                 .is_none_or(|m| *m >= self.cfg.direction_gate * v),
@@ -648,7 +696,7 @@ impl Listener {
         }
         if in_event && step.voiced {
             let w = wake::frame_weight(level - step.floor_db, step.offset_db);
-            self.pool.add_masked(&self.map, w, share);
+            self.pool.add_direct(&self.map, w, keep, share);
             let lines =
                 wake::line_share(&self.power, noise, self.line_bins, &mut self.line_scratch);
             self.pool.add_lines(lines, w);
@@ -728,6 +776,39 @@ impl Listener {
         }
         heard
     }
+}
+
+/// The precedence weighting of [`ListenConfig::precedence`]: the share of a frame of band power
+/// `power` that is not an echo of the frame `ring.len()` frames before, `keep = max(0, 1 - echo
+/// P(t - delay) / P(t))` in `[0, 1]`; `frame` indexes the ring, into which `power` is put for the
+/// frame that many later. 1 while the ring is not yet full, or with an empty ring (off); 0 for a
+/// frame with no power.
+///
+/// ```
+/// # use spiketrack::audio::precedence;
+/// let mut ring = vec![f32::NAN; 1];
+/// assert_eq!(precedence(1.0, &mut ring, 0, 0.7), 1.0); // nothing before it yet
+/// assert_eq!(precedence(4.0, &mut ring, 1, 0.5), 0.875); // an onset: 4 times the power
+/// assert_eq!(precedence(2.0, &mut ring, 2, 0.5), 0.0); // a decay: all echo
+/// assert_eq!(precedence(1.0, &mut [], 3, 0.5), 1.0); // off
+/// ```
+pub fn precedence(power: f32, ring: &mut [f32], frame: u64, echo: f32) -> f32 {
+    if ring.is_empty() {
+        return 1.0;
+    }
+    let slot = (frame % ring.len() as u64) as usize;
+    let Some(past) = ring.get_mut(slot) else {
+        return 1.0;
+    };
+    let keep = if !past.is_finite() {
+        1.0
+    } else if power > 0.0 && power.is_finite() {
+        (1.0 - echo * *past / power).clamp(0.0, 1.0)
+    } else {
+        0.0
+    };
+    *past = if power.is_finite() { power } else { 0.0 };
+    keep
 }
 
 #[cfg(test)]
@@ -955,6 +1036,36 @@ mod tests {
                 _ => None,
             })
             .collect()
+    }
+
+    #[test]
+    fn the_first_arrival_outweighs_a_later_sound_from_elsewhere() {
+        // precedence: each word from 100 degrees, and from 100 ms into it until 100 ms after it
+        // a sound from 200 degrees, 1.6 dB louder, with three times the word's tones (180
+        // against 60): an echo's caricature, later and from elsewhere, and most of the
+        // sustained frames' bins (pooled plainly it wins: the wake points at it)
+        let a = MicArray::preset("respeaker4").unwrap();
+        let words: &[(f64, f64)] = &[(2.0, 2.5), (2.8, 3.4)];
+        let echo: &[(f64, f64)] = &[(2.1, 2.6), (2.9, 3.5)];
+        let x = sources(
+            &a,
+            5.0,
+            &[(100.0, 0.05, 1, 60, words), (200.0, 0.06, 4, 180, echo)],
+            0.003,
+        );
+        let on = wakes_of(&x, ListenConfig::default());
+        let off = wakes_of(
+            &x,
+            ListenConfig {
+                precedence: (0.0, 0.7),
+                ..ListenConfig::default()
+            },
+        );
+        println!("precedence: {on:?}\nwithout: {off:?}");
+        let err = |w: &Wake| array::wrap_deg(w.azimuth_deg - 100.0).abs();
+        assert_eq!(on.len(), 1, "{on:?}");
+        assert!(err(&on[0]) < 15.0, "{on:?}");
+        assert!(off.iter().all(|w| err(w) > 45.0), "{off:?}");
     }
 
     #[test]

@@ -36,6 +36,8 @@ pub struct Wake {
 pub struct Pool {
     sum: Vec<f32>,
     weight: f32,
+    /// The maps' own weight, `sum_f w_f keep_f` ([`Pool::add_direct`]).
+    dir_weight: f32,
     frames: u32,
     noise: f32,
     lines: f32,
@@ -46,6 +48,7 @@ impl Pool {
     pub fn clear(&mut self) {
         self.sum.iter_mut().for_each(|v| *v = 0.0);
         self.weight = 0.0;
+        self.dir_weight = 0.0;
         self.frames = 0;
         self.noise = 0.0;
         self.lines = 0.0;
@@ -69,18 +72,45 @@ impl Pool {
 
     /// [`Pool::add`] for a frame whose noise mask took `share` of its weight (pooled with `w`).
     pub fn add_masked(&mut self, map: &[f32], w: f32, share: f32) {
+        self.add_direct(map, w, 1.0, share);
+    }
+
+    /// [`Pool::add_masked`] for a frame whose map holds only `keep` (`[0, 1]`) of its weight (the
+    /// precedence weighting kept that share of its bins' weight: the rest was echoes): the map is
+    /// pooled with `w keep`, `S = sum_f w_f keep_f S_f / sum_f w_f keep_f`, while the frame counts
+    /// with `w` for the noise and line shares.
+    ///
+    /// ```
+    /// use spiketrack::audio::wake::Pool;
+    /// use spiketrack::audio::srp_phat::AzimuthGrid;
+    /// let g = AzimuthGrid { start_deg: 0.0, step_deg: 90.0, len: 4, circular: true };
+    /// let mut p = Pool::default();
+    /// p.add_direct(&[0.0, 1.0, 0.0, 0.0], 1.0, 1.0, 0.0); // an onset from 90 degrees
+    /// p.add_direct(&[0.0, 0.0, 0.9, 0.0], 1.0, 0.2, 0.0); // its echo, mostly from 180
+    /// assert!((p.peak(&g).unwrap().0 - 90.0).abs() < 45.0);
+    /// assert_eq!(p.frames(), 2);
+    /// ```
+    pub fn add_direct(&mut self, map: &[f32], w: f32, keep: f32, share: f32) {
         if !(w.is_finite() && w > 0.0) {
             return;
         }
+        let keep = if keep.is_finite() {
+            keep.clamp(0.0, 1.0)
+        } else {
+            0.0
+        };
         if self.sum.len() != map.len() {
             self.sum = vec![0.0; map.len()];
         }
-        for (s, v) in self.sum.iter_mut().zip(map) {
-            if v.is_finite() {
-                *s += w * v;
+        if keep > 0.0 {
+            for (s, v) in self.sum.iter_mut().zip(map) {
+                if v.is_finite() {
+                    *s += w * keep * v;
+                }
             }
         }
         self.weight += w;
+        self.dir_weight += w * keep;
         self.frames += 1;
         if share.is_finite() {
             self.noise += w * share.clamp(0.0, 1.0);
@@ -119,6 +149,7 @@ impl Pool {
             *s += v;
         }
         self.weight += other.weight;
+        self.dir_weight += other.dir_weight;
         self.frames += other.frames;
         self.noise += other.noise;
         self.lines += other.lines;
@@ -126,10 +157,10 @@ impl Pool {
 
     /// The pooled map's value at grid index `i`.
     pub fn value(&self, i: usize) -> Option<f32> {
-        if self.weight <= 0.0 {
+        if self.dir_weight <= 0.0 {
             return None;
         }
-        self.sum.get(i).map(|s| s / self.weight)
+        self.sum.get(i).map(|s| s / self.dir_weight)
     }
 
     /// The pooled noise share (weighted by the frames' weights), `[0, 1]`.
@@ -143,7 +174,7 @@ impl Pool {
 
     /// The pooled map's best grid index and its value; `None` with nothing added.
     pub fn best(&self) -> Option<(usize, f32)> {
-        if self.weight <= 0.0 {
+        if self.dir_weight <= 0.0 {
             return None;
         }
         self.sum
@@ -151,7 +182,7 @@ impl Pool {
             .enumerate()
             .filter(|(_, v)| v.is_finite())
             .max_by(|a, b| a.1.total_cmp(b.1))
-            .map(|(i, v)| (i, v / self.weight))
+            .map(|(i, v)| (i, v / self.dir_weight))
     }
 
     /// Frames added.
@@ -161,10 +192,10 @@ impl Pool {
 
     /// The pooled peak `(azimuth, confidence)`; `None` with nothing added.
     pub fn peak(&self, grid: &AzimuthGrid) -> Option<(f64, f32)> {
-        if self.weight <= 0.0 {
+        if self.dir_weight <= 0.0 {
             return None;
         }
-        let mean: Vec<f32> = self.sum.iter().map(|s| s / self.weight).collect();
+        let mean: Vec<f32> = self.sum.iter().map(|s| s / self.dir_weight).collect();
         grid.peak(&mean).map(|(a, v)| (a, v.clamp(0.0, 1.0)))
     }
 }
