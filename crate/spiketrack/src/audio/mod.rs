@@ -136,6 +136,9 @@ pub struct ListenConfig {
     /// frame it lost wakes under a directional noise 5 dB below the speech (a talk show's own
     /// onsets pulled the pooled peak to it).
     pub precedence: (f64, f32),
+    /// A piece from the learnt noise's direction does not join an utterance from elsewhere, nor
+    /// the other way round (default on; [`utterance`]).
+    pub split_at_noise: bool,
     /// Direction search.
     pub srp: SrpConfig,
     /// Detector.
@@ -164,6 +167,7 @@ impl Default for ListenConfig {
             tonal: (250.0, 0.86),
             noise_direction: (0.08, 20.0),
             precedence: (0.016, 0.7),
+            split_at_noise: true,
             srp: SrpConfig::default(),
             vad: VadConfig::default(),
         }
@@ -391,6 +395,7 @@ impl Listener {
                 noise_min: cfg.noise_direction.0,
                 noise_width: cfg.noise_direction.1,
                 need_noise: cfg.noise_field,
+                split_at_noise: cfg.split_at_noise,
             },
             *srp.grid(),
         );

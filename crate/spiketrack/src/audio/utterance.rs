@@ -6,7 +6,10 @@
 //!   voiced frame (`utterance_gap_s`, 0.6 s: the pause at a comma or between the words of a command
 //!   is 0.2-0.5 s; a new command after a longer silence is a new utterance) and comes from its
 //!   direction: the piece's pooled response at the utterance's pooled peak `i*` is at least half its
-//!   own peak, `S_piece(i*) >= 0.5 max S_piece` (another talker starts a new utterance);
+//!   own peak, `S_piece(i*) >= 0.5 max S_piece` (another talker starts a new utterance), and (with
+//!   `split_at_noise`) both or neither come from the learnt noise's direction (below): the
+//!   4-mic square's beam is so broad that a talker who speaks right after the television's words
+//!   passes the first test, and pooled with them was refused as the noise;
 //! * the utterance closes `gap` after its last voiced frame, unless a piece that started within the
 //!   gap is still going (then when that piece ends and no other follows), or when it would pass
 //!   `max_frames` (the detector's longest event);
@@ -89,6 +92,9 @@ pub struct GroupConfig {
     /// An utterance that began before the noise field was learnt ([`Grouper::set_ready`]) does
     /// not wake: the listener does not yet know which sound is the room's.
     pub need_noise: bool,
+    /// A piece from the learnt noise's direction does not join an utterance from elsewhere, nor
+    /// the other way round ([`Grouper::at_noise`] with the noise known when the piece began).
+    pub split_at_noise: bool,
 }
 
 /// A closed utterance.
@@ -222,10 +228,15 @@ impl Grouper {
         if self.refractory(start) {
             return (None, false);
         }
+        // the learnt noise source and a talker elsewhere are two utterances, however broad the
+        // array's beam (a piece that follows the television's words within the gap would
+        // otherwise be pooled with them and refused as the noise)
         let joins = self.open.as_ref().is_some_and(|o| {
             start <= o.end + self.cfg.gap
                 && end.saturating_sub(o.start) <= self.cfg.max_frames
                 && same_direction(&o.pool, pool)
+                && (!self.cfg.split_at_noise
+                    || self.at_noise(noise, &o.pool) == self.at_noise(noise, pool))
         });
         let mut closed = None;
         if joins {
@@ -378,6 +389,7 @@ mod tests {
             noise_min: 0.2,
             noise_width: 30.0,
             need_noise: false,
+            split_at_noise: true,
         }
     }
 
@@ -562,5 +574,36 @@ mod tests {
         let (az, back) = g.noise().unwrap();
         let at = super::super::array::wrap_deg(az - 220.0).abs();
         assert!((back - c0).abs() < 1e-6 && at < 1e-6, "{az} {back}");
+    }
+
+    #[test]
+    fn the_noise_source_and_a_talker_are_two_utterances() {
+        // the learnt noise at 0 degrees; its piece, then 0.3 s later a talker at 50 degrees whose
+        // broad lobe still gives more than half its peak at 0 degrees (so `same_direction` holds)
+        let noise: Vec<f32> = (0..36)
+            .map(|i| (0.5 * ((i as f64 * 10.0).to_radians().cos()).max(0.0)) as f32)
+            .collect();
+        let heard = |c: GroupConfig| {
+            let mut g = Grouper::new(c, GRID);
+            g.set_noise(&GRID, &noise, 1.0);
+            let mut out = Vec::new();
+            let n = g.noise();
+            out.extend(g.piece(100, 150, &pool(0.0, 25, 0.0), true, 156, n).0);
+            out.extend(g.piece(170, 220, &pool(50.0, 25, 0.0), true, 226, n).0);
+            out.extend(g.close(300));
+            out
+        };
+        assert!(same_direction(&pool(0.0, 25, 0.0), &pool(50.0, 25, 0.0)));
+        let split = heard(cfg());
+        assert_eq!(split.len(), 2, "{split:?}");
+        assert!(!split[0].wakes, "the noise source itself");
+        assert!(split[1].wakes && split[1].pieces == 1, "{split:?}");
+        // without the rule the talker is pooled with the noise's piece and nothing wakes
+        let joined = heard(GroupConfig {
+            split_at_noise: false,
+            ..cfg()
+        });
+        assert_eq!(joined.len(), 1, "{joined:?}");
+        assert!(!joined[0].wakes && joined[0].pieces == 2);
     }
 }
