@@ -28,6 +28,9 @@ noise 15 dB below it. The directional source's place and signals come from their
 Phrases: `--phrases commands` takes commands with commas ("robot, follow me please") instead of the
 default sentences; `--pause S` synthesises each comma-separated part alone and joins them with S
 seconds of silence (the pause inside a phrase; default: espeak-ng's own comma pause, about 0.2 s).
+`--settle S` puts S more seconds of the noise before each recording's lead (white and dir-* kinds;
+the same rooms, talkers and phrases as without it): the listener has heard the room for longer
+before the talker speaks, as a robot that has been on for a while has.
 
 Writes OUT/meta.json (every case with its ground truth: azimuth in the array frame, degrees
 counter-clockwise from its +x axis; the speech interval at the array, direct-path arrival included)
@@ -241,25 +244,33 @@ def speech_cases(rng, args, out_dir):
             text = phrases[rng.integers(len(phrases))]
             speech = say(text, voice, int(rng.integers(140, 190)), args.pause)
             lead = rng.uniform(1.0, 2.0)
-            n = int(lead * FS) + len(speech) + FS
+            # --settle: that many seconds more of the noise before the lead (its own random stream,
+            # so the rooms, talkers and phrases stay those of the same seed without it)
+            ns = int(args.settle * FS)
+            n0 = int(lead * FS) + len(speech) + FS
+            n = ns + n0
+            start = ns + int(lead * FS)
             dirs = [k for k in args.noises if k.startswith("dir-")]
             drng = np.random.default_rng([args.seed, int(round(rt60 * 100)), r]) if dirs else None
             room = Room(rng, rt60, az, dist, drng)
             sig = np.zeros(n)
-            sig[int(lead * FS): int(lead * FS) + len(speech)] = speech
+            sig[start: start + len(speech)] = speech
             talker = room.image("talker", sig, n)
             babble = fan = None
             if "babble" in args.noises:
                 babble = sum(room.image(f"babble{k}", babble_track(rng, n / FS + 0.5, voice)[:n], n) for k in range(4))
             if "fan" in args.noises:
                 fan = room.image("fan", fan_noise(rng, n / FS), n)
-            white = rng.standard_normal(talker.shape)
+            white = rng.standard_normal((talker.shape[0], n0))
+            if ns:
+                srng = np.random.default_rng([args.seed, int(round(rt60 * 100)), r, 7777])
+                white = np.concatenate([srng.standard_normal((talker.shape[0], ns)), white], axis=1)
             directional = {k: room.image("directional", directional_signal(drng, k, n / FS + 0.5)[:n], n) for k in dirs}
             for name, sl in room.slices.items():
                 if args.arrays and name not in args.arrays:
                     continue
                 d0 = room.direct_delay("talker", sl.start)
-                on = (int(lead * FS) + d0, int(lead * FS) + d0 + len(speech))
+                on = (start + d0, start + d0 + len(speech))
                 p_s = np.mean(talker[sl, on[0]:on[1]] ** 2)
                 kinds = [(k, v) for k, v in [("white", white), ("babble", babble), ("fan", fan)] if k in args.noises]
                 for noise_name, noise in kinds + [(k, white) for k in dirs]:
@@ -392,11 +403,15 @@ def main():
                     help="dB of the directional source below the speech")
     ap.add_argument("--phrases", choices=["sentences", "commands"], default="sentences")
     ap.add_argument("--pause", type=float, default=None, help="seconds of silence at each comma (default: espeak-ng's)")
+    ap.add_argument("--settle", type=float, default=0.0,
+                    help="seconds of noise added before each recording's 1-2 s lead (white and dir-* kinds only)")
     ap.add_argument("--fixtures", help="write the committed test clips here instead")
     args = ap.parse_args()
     if args.fixtures:
         fixtures(args.fixtures)
         return
+    if args.settle and any(k in args.noises for k in ("babble", "fan")):
+        raise SystemExit("--settle works with the white and dir-* noises only")
     rng = np.random.default_rng(args.seed)
     os.makedirs(args.out, exist_ok=True)
     cases = speech_cases(rng, args, args.out)
