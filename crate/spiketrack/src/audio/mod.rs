@@ -21,11 +21,13 @@
 //!    learnt directional noise are masked ([`noise`]: the spatial covariance of the frames the
 //!    detector calls noise, per bin) and the noise's learnt cross-power is subtracted from each
 //!    pair's cross-spectrum ([`ListenConfig::noise_subtract`]);
-//! 6. pools the responses over an event (a frame whose response at the event's direction is below
-//!    a quarter of the pooled one does not keep the event going: [`ListenConfig::direction_gate`]);
-//!    each event is a [`Piece`];
+//! 6. pools the responses over an event, each frame's weighted by the share of its power that is
+//!    not an echo of the frame 16 ms before ([`ListenConfig::precedence`]: onsets carry the direct
+//!    sound); a frame whose response at the event's direction is below a quarter of the pooled one
+//!    does not keep the event going ([`ListenConfig::direction_gate`]); each event is a [`Piece`];
 //! 7. joins the pieces split by pauses shorter than [`ListenConfig::utterance_gap_s`] into one
-//!    utterance and reports one [`Wake`] for it, decided once the gap has passed ([`utterance`]),
+//!    utterance (never one from the learnt noise's direction with one from elsewhere:
+//!    [`ListenConfig::split_at_noise`]) and reports one [`Wake`] for it, decided once the gap has passed ([`utterance`]),
 //!    unless it is music (most of its power in a few lines: [`ListenConfig::tonal`]), comes from
 //!    the learnt noise's place, or began before the noise field was learnt.
 //!

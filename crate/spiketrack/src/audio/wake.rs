@@ -6,7 +6,10 @@
 //! (refined between grid points) and its confidence the peak's value, in `[0, 1]`: 1 when every
 //! voiced frame saw one clean plane wave from that direction, near 0 for diffuse sound. A frame's
 //! weight grows with its level above the floor, `w_f = min(1, (L_f - F - offset_db) / 10 dB) + 0.1`,
-//! so the loud, early part of each syllable, where the direct sound dominates its echoes, counts most.
+//! so the loud, early part of each syllable, where the direct sound dominates its echoes, counts most;
+//! the map itself is pooled with `w_f keep_f` ([`Pool::add_direct`]), `keep_f` the frame's share of
+//! power that is not an echo (the listener's precedence weighting), `S_event(theta) = sum_f w_f
+//! keep_f S_f(theta) / sum_f w_f keep_f`, while the noise and line shares are pooled with `w_f`.
 use super::srp_phat::AzimuthGrid;
 
 /// A wake: a sound event taken as speech, where it came from and when.
