@@ -17,6 +17,10 @@ computes mean IoU here (same box convention: 0-based x, y, w, h). fps = frames /
 Writes <out>/results.json and <out>/table.md (the table, the success AUC of every run on every
 sequence, then each of our runs against our ANN and NanoTrack v2: the mean difference with its 95 %
 bootstrap interval over sequences and sign-flip p-value, models/train/paired.py) and prints them. --sequences runs a subset of the split (a smoke).
+--degrade dark,blur tracks the split's frames made harder (degrade.py: low light, motion blur along the
+target's velocity), written once into <out>/sequences, so the motion source differences the degraded
+frames; the table then also gives each run's mean over the real hard sequences (degrade.hard).
+--flags passes more CLI flags to every run of ours (e.g. --flags=--motion=dvs).
 """
 import argparse
 import json
@@ -42,9 +46,20 @@ def iou(a, b):
     return inter / (a[:, 2] * a[:, 3] + b[:, 2] * b[:, 3] - inter)
 
 
-def val_folder(out, names, root):
+def val_folder(out, names, root, degrade=None):
+    """<out>/sequences: links to the split's sequences, or with `degrade` (kinds of degrade.degrade)
+    degraded copies of them."""
     d = os.path.join(out, 'sequences')
     os.makedirs(d, exist_ok=True)
+    if degrade:
+        import degrade as dg
+        for n in names:
+            src = os.path.join(root, 'sequences', n)
+            if not os.path.isdir(src):
+                src = os.path.join(root, 'train_extra', 'sequences', n)
+            _, frames, boxes = next(q for q in data.sequences(os.path.dirname(os.path.dirname(src))) if q[0] == n)
+            dg.write_sequence(n, frames, boxes, os.path.join(src, 'groundtruth_rect.txt'), os.path.join(d, n), degrade)
+        return d
     for n in os.listdir(d):  # an earlier run's links to other sequences (--sequences)
         if n not in names and os.path.islink(os.path.join(d, n)):
             os.unlink(os.path.join(d, n))
@@ -155,6 +170,9 @@ def main():
                          "repositories nothing else uses: score each shipped model on it once)")
     ap.add_argument('--sequences', default=None,
                     help='comma-separated subset of the split (a smoke; the table says which)')
+    ap.add_argument('--degrade', default=None,
+                    help='comma-separated kinds of degrade.py (dark, blur): track degraded copies of the frames')
+    ap.add_argument('--flags', default='', help='more flags for every run of ours, split at "=" and "," (--flags=--motion=dvs)')
     ap.add_argument('--reuse', action='store_true',
                     help="keep our results of an earlier run in --out (each run's stats.json) instead of tracking again")
     a = ap.parse_args()
@@ -164,7 +182,8 @@ def main():
         names = a.sequences.split(',')
         unknown = sorted(set(names) - set(split[a.split]))
         assert not unknown, f'not in the {a.split} split: {unknown}'
-    seqs = val_folder(a.out, names, a.data)
+    seqs = val_folder(a.out, names, a.data, a.degrade.split(',') if a.degrade else None)
+    flags = [v for v in re.split('[=,]', a.flags) if v]
     cfg = json.load(open(a.model[:-len('.safetensors')] + '.json'))
     T = cfg['snn']['timesteps']
     ts = [int(t) for t in a.timesteps.split(',')] if a.timesteps else [T]
@@ -177,11 +196,13 @@ def main():
     runs[f'ours_layerwise_t{L}'] = ('layerwise', ['--mode', 'snn', '--schedule', 'layerwise', '--timesteps', str(L)])
     if 'fusion' in cfg['architecture']:
         runs['ours_rgb_only_switch'] = ('rgb_only', ['--mode', 'ann', '--no-fusion'])
+        for t in ts:  # the same switch on the shipped schedule
+            runs[f'ours_snn_t{t}_no_fusion'] = ('snn_no_fusion', runs[f'ours_snn_t{t}'][1] + ['--no-fusion'])
     keep = set(a.only.split(',')) if a.only else {kind for kind, _ in runs.values()}
     runs = {n: args for n, (kind, args) in runs.items() if kind in keep}
     dirs, extra = {}, {}
     for name, args in runs.items():
-        dirs[name], extra[name] = run_ours(a.exe, a.model, seqs, a.out, name, args, a.reuse)
+        dirs[name], extra[name] = run_ours(a.exe, a.model, seqs, a.out, name, args + flags, a.reuse)
     if a.rgb_model:
         dirs['ours_rgb_only_trained'], extra['ours_rgb_only_trained'] = run_ours(a.exe, a.rgb_model, seqs, a.out, 'ours_rgb_only_trained', ['--mode', 'ann'])
     if not a.no_peers:
@@ -196,6 +217,7 @@ def main():
     for t in ts:
         # burst neurons of L levels on T != L steps: bursts of up to L / T spikes a step on average
         label[f'ours_snn_t{t}'] = f'spiketrack SNN, time-stepped, T = {t}' + (f' (L = {L})' if burst and t != L else '')
+        label[f'ours_snn_t{t}_no_fusion'] = label[f'ours_snn_t{t}'] + ', fusion switched off'
     rows, results = [], {}
     for name in dirs:
         m = scores[name]['otb_mean']
@@ -208,6 +230,17 @@ def main():
         rows.append(f"| {label[name]} | {r['auc']:.3f} | {r['precision_20']:.3f} | {r['mean_iou']:.3f} | {r['fps']:.0f} | {e} |")
     frames = sum(len(os.listdir(os.path.join(seqs, s, 'img'))) for s in names)
     what = f'{a.split.capitalize()} split' if names == split[a.split] else f'A subset of the {a.split} split'
+    if a.degrade:
+        import degrade as dg
+        what += f' degraded ({a.degrade}: degrade.py, gamma {dg.GAMMA}, noise {dg.SIGMA}, blur cap {dg.BLUR_CAP} px)'
+    if flags:
+        what += f" (our runs with {' '.join(flags)})"
+    import degrade as dg
+    hard = dg.hard(names, a.data)
+    for n in dirs:  # the mean over the real hard sequences of these
+        results[n]['auc_hard'] = float(np.mean([results[n]['auc_per_sequence'][q] for q in hard])) if hard else None
+    hard_rows = ([f'Mean success AUC over the {len(hard)} hard sequences (degrade.HARD_RULE: {", ".join(hard)}):', '']
+                 + [f"- {label[n]}: {results[n]['auc_hard']:.3f}" for n in dirs] + ['']) if hard else []
     # success AUC per sequence, one column per run (a paired comparison: which sequences moved)
     per_seq = ['| sequence | ' + ' | '.join(label[n] for n in dirs) + ' |', '|---' * (len(dirs) + 1) + '|']
     per_seq += [f'| {q} | ' + ' | '.join(f"{results[n]['auc_per_sequence'].get(q, float('nan')):.3f}" for n in dirs) + ' |'
@@ -216,10 +249,11 @@ def main():
     diffs = paired.rows(results, label, ['ours_ann', 'nanotrack_v2'])
     table = '\n'.join([f"{what}: {len(names)} sequences, {frames} frames ({', '.join(names)}).", '',
                        '| tracker | success AUC | precision@20 | mean IoU | fps | MACs / ACs / membrane updates / energy per frame |',
-                       '|---|---|---|---|---|---|'] + rows + ['', 'Success AUC per sequence:', ''] + per_seq
+                       '|---|---|---|---|---|---|'] + rows + [''] + hard_rows + ['Success AUC per sequence:', ''] + per_seq
                       + ['', 'Paired differences of success AUC over the same sequences (models/train/paired.py):', '']
                       + diffs)
-    json.dump({'model': cfg['name'], 'results': results, 'split': a.split, a.split: names},
+    json.dump({'model': cfg['name'], 'results': results, 'split': a.split, a.split: names, 'degrade': a.degrade,
+               'flags': flags, 'hard': hard},
               open(os.path.join(a.out, 'results.json'), 'w'), indent=1)
     open(os.path.join(a.out, 'table.md'), 'w').write(table + '\n')
     print(table)
