@@ -6,6 +6,7 @@ stage's log is <work>/<stage>.log).
     python3 models/pipeline.py default                                    # rebuilds models/default.*
     python3 models/pipeline.py fewsteps --levels 16,8,4 --work ~/.cache/spiketrack/fewsteps
     python3 models/pipeline.py fewsteps --levels 4 --smoke --work /tmp/p    # a few frames and steps (CI)
+    python3 models/pipeline.py motion --work ~/.cache/spiketrack/motion    # the motion branch (fuse_ban.py)
 
 Stages (models/README.md says what each does):
   cache     train.py cache: pysot pre-crops of the training split of models/split.json, both data folders
@@ -147,6 +148,46 @@ def level_stages(a, w, lv, smoke, threads):
     return final
 
 
+def motion(a):
+    """The paper's motion branch where motion matters (fuse_ban.py): the fewsteps stages of the default
+    (16 -> 8, burst neurons, T = 4; skipped where done), then
+      degraded    fuse_ban.py --build-cache: the hard training sequences' frames darkened / blurred and
+                  their Algorithm 1 maps -> degraded.npz
+      motion      fuse_ban.py: the fusion trained with blocks 0-3 and the head on hard-weighted,
+                  half-degraded pairs -> motion<L>_model, then burst<L> at T -> motion<L>_t<T>
+      motion_rgb  the same training without the fusion (the RGB-only twin) -> motion_rgb<L>_model, _t<T>
+      evaluate    clean and degraded validation (evaluate.py --degrade dark,blur) of both at T, the
+                  fusion switched off as well -> eval_motion_{clean,degraded}/, eval_motion_rgb_*/
+    Returns the fused model's path."""
+    a.levels, a.tables, a.neuron = DEFAULT_LEVELS, DEFAULT_LEVELS.split(',')[-1], 'burst'
+    a.timesteps = DEFAULT_STEPS
+    fewsteps(a)
+    w = os.path.abspath(os.path.expanduser(a.work))
+    lv, T = int(a.tables), a.timesteps
+    threads = ['--threads', a.threads] + (['--weights', a.weights] if a.weights else [])
+    run(w, 'degraded', ['fuse_ban.py', '--work', w, '--build-cache'], os.path.join(w, 'degraded.npz'))
+    steps, batch = (4, 4) if a.smoke else (a.motion_steps, 16)
+    cmd = 'models/pipeline.py ' + ' '.join(sys.argv[1:])
+    finals = {}
+    for tag, extra in (('motion', []), ('motion_rgb', ['--no-fusion'])):
+        out = os.path.join(w, f'{tag}{lv}_model')
+        run(w, tag, ['fuse_ban.py', '--work', w, '--base', os.path.join(w, f'on_off{lv}_model'), '--steps', steps,
+                     '--batch', batch, '-o', out] + extra + threads, out + '.json')
+        final = os.path.join(w, f'{tag}{lv}_t{T}')
+        if not os.path.exists(final + '.json'):
+            snn_stage(out, final, lv, cmd, 'burst', T)
+        finals[tag] = final
+        for kind in ('clean', 'degraded'):
+            d = os.path.join(w, f'eval_{tag}_{kind}')
+            ev = ['evaluate.py', '--model', final + '.safetensors', '--timesteps', T, '--no-peers', '--out', d,
+                  '--only', 'ann,snn' + ('' if extra else ',snn_no_fusion')] + (['--degrade', 'dark,blur'] if kind == 'degraded' else [])
+            ev += (['--sequences', 'OTB_Man'] if a.smoke else []) + (['--exe', a.exe] if a.exe else [])
+            ev += ['--weights', a.weights] if a.weights else []
+            run(w, f'evaluate_{tag}_{kind}', ev, os.path.join(d, 'table.md'))
+    print(f'motion: {finals["motion"]}.json (RGB-only twin {finals["motion_rgb"]}.json); tables in {w}/eval_motion*/')
+    return finals['motion']
+
+
 #: The shipped default's name, its QCFS levels (first to last) and its T (models/default.*,
 #: models/MODEL_CARD.md).
 DEFAULT_NAME, DEFAULT_LEVELS, DEFAULT_STEPS = 'spiketrack_nanoban_t4', '16,8', 4
@@ -183,7 +224,7 @@ def default(a):
 
 def main():
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument('recipe', choices=['fewsteps', 'default'])
+    ap.add_argument('recipe', choices=['fewsteps', 'default', 'motion'])
     ap.add_argument('--work', default=None, help='default: ~/.cache/spiketrack/<recipe>')
     ap.add_argument('--levels', default='16,8,4', help='QCFS levels, first to last (the last is the shipped T)')
     ap.add_argument('--tables', default=None,
@@ -192,6 +233,8 @@ def main():
     ap.add_argument('--compose-steps', type=int, default=600)
     ap.add_argument('--on-off-steps', type=int, default=800)
     ap.add_argument('--lower-steps', type=int, default=300)
+    ap.add_argument('--motion-steps', type=int, default=300, help='motion: the steps of fuse_ban.py')
+    ap.add_argument('--weights', default=None, help='motion: the weights folder (default: the scripts\' ../shared/weights)')
     ap.add_argument('--grey', type=float, default=0.1, help='probability of a grey training pair')
     ap.add_argument('--dark', type=float, default=0.1, help='probability of a low-light training pair')
     ap.add_argument('--threads', type=int, default=2)
@@ -208,6 +251,8 @@ def main():
     a.work = a.work or os.path.join('~', '.cache', 'spiketrack', a.recipe)
     if a.recipe == 'default':
         default(a)
+    elif a.recipe == 'motion':
+        motion(a)
     else:
         fewsteps(a)
 

@@ -255,3 +255,115 @@ class Pairs:
         f = lambda a: np.ascontiguousarray(np.stack(a).transpose(0, 3, 1, 2), np.float32)  # noqa: E731
         g = lambda a: np.stack(a)[:, None].astype(np.float32)  # noqa: E731
         return f(zs), g(zm), f(xs), g(xm), np.array(boxes, np.float32), np.array(pos)
+
+
+def build_degraded_cache(seqs, clean, out, names, log=print):
+    """Writes `out`.npz: for the cached frames of the sequences `names` (rows `index` of the clean
+    cache `clean`, built from `seqs` by build_cache), the same pre-crop windows of the frames made
+    harder (degrade.py: per sequence one of dark, blur or both, gamma 1.5-3 and sensor noise 2-8, both
+    drawn from the sequence's seed) and Algorithm 1's map of those degraded frames (the degraded
+    frame before it differenced with it, on whole frames, as the engine does): crops, motion, index,
+    and per sequence the kinds, gamma and sigma drawn."""
+    import degrade
+    import motion_ref
+    z = np.load(clean)
+    where = {(int(s), int(f)): k for k, (s, f) in enumerate(zip(z['seq'], z['frame']))}
+    crops, motions, index, drawn = [], [], [], {}
+    for si, (name, frames, boxes) in enumerate(seqs):
+        if name not in names:
+            continue
+        rows = [k for (s, f), k in where.items() if s == si]
+        if not rows:
+            continue
+        last = max(int(z['frame'][k]) for k in rows)
+        rng = np.random.default_rng(degrade.seed(name) + 1)
+        kinds = [['dark'], ['blur'], ['dark', 'blur']][int(rng.integers(3))]
+        gamma, sigma = float(rng.uniform(1.5, 3.0)), float(rng.uniform(2.0, 8.0))
+        drawn[name] = {'kinds': kinds, 'gamma': gamma, 'sigma': sigma}
+        prev = None
+        for fi in range(last + 1):
+            img = degrade.degrade(cv2.imread(frames[fi], cv2.IMREAD_COLOR), kinds, degrade.velocity(boxes, fi), rng,
+                                  gamma, sigma)
+            g = motion_ref.grey(img)
+            k = where.get((si, fi))
+            if k is not None:
+                m = np.zeros_like(g) if prev is None else motion_ref.mfe(prev, g, MFE_THRESHOLD, -MFE_THRESHOLD)[0]
+                c, mc, _ = precrop(img, boxes[fi], motion=m)
+                crops.append(c)
+                motions.append(mc)
+                index.append(k)
+            prev = g
+        log(f'degraded cache: {name}: {len(rows)} frames, {drawn[name]}')
+    np.savez(out, crops=np.stack(crops), motion=np.stack(motions), index=np.array(index), drawn=json.dumps(drawn))
+
+
+class MotionPairs(Pairs):
+    """Pairs for the motion branch: with probability `degraded` both crops of a pair come from the
+    degraded cache (frames and their motion maps made harder, build_degraded_cache) and the teacher's
+    crops are the clean frames cut with the same window, colour jitter and blur; sequences of the
+    degraded cache (the hard ones) are drawn `hard_weight` times as often. No crop-level darkening:
+    it would leave the motion map the clean frames'. sample() returns the student's template, its
+    motion, search, its motion, the teacher's template and search, boxes and the positive flag."""
+
+    def __init__(self, cache, degraded_cache, degraded=0.5, hard_weight=3.0, seed=0, grey=0.0, **kw):
+        super().__init__(cache, seed=seed, grey=grey, **kw)
+        d = np.load(degraded_cache)
+        self.row = {int(k): r for r, k in enumerate(d['index'])}
+        self.dcrops, self.dmotion, self.degraded = d['crops'], d['motion'], degraded
+        hard = {int(self.seq[k]) for k in self.row}
+        self.seqs = list(self.by_seq)
+        w = np.array([hard_weight if s in hard else 1.0 for s in self.seqs])
+        self.weights = w / w.sum()
+
+    def _cut_both(self, i, deg, out, shift, scale, blur, colour):
+        """Pairs._cut of pre-crop i, from the degraded cache when `deg`, and the clean crop cut alike."""
+        r = self.rng
+        s = out * (1 + r.uniform(-scale, scale))
+        sw = s * (1 + r.uniform(-scale, scale) * 0.5)
+        sh = s * (1 + r.uniform(-scale, scale) * 0.5)
+        dx, dy = r.uniform(-shift, shift), r.uniform(-shift, shift)
+        c = (CROP - 1) / 2
+        x1, y1 = c + dx - sw / 2, c + dy - sh / 2
+        a, b = out / sw, out / sh
+        m = np.array([[a, 0, -a * x1], [0, b, -b * y1]], np.float32)
+        src, mot = (self.dcrops[self.row[i]], self.dmotion[self.row[i]]) if deg else (self.crops[i], self.motion[i])
+        warp = lambda im: cv2.warpAffine(im, m, (out, out), borderMode=cv2.BORDER_REPLICATE)  # noqa: E731
+        img, clean = warp(src), warp(self.crops[i])
+        mot = cv2.warpAffine(mot, m, (out, out), flags=cv2.INTER_NEAREST, borderValue=0)
+        w, h = self.sizes[i]
+        box = np.array([(c - w / 2 - x1) * a, (c - h / 2 - y1) * b, (c + w / 2 - x1) * a, (c + h / 2 - y1) * b])
+        if blur and r.random() < blur:
+            k = int(r.choice([3, 5, 7]))
+            img, clean = cv2.GaussianBlur(img, (k, k), 0), cv2.GaussianBlur(clean, (k, k), 0)
+        if colour:
+            g, o = r.uniform(0.8, 1.2, 3), r.uniform(-15, 15, 3)
+            img, clean = (np.clip(v.astype(np.float32) * g + o, 0, 255).astype(np.uint8) for v in (img, clean))
+        return img, mot, box, clean
+
+    def sample(self, batch):
+        r = self.rng
+        out = [[] for _ in range(8)]
+        for _ in range(batch):
+            s = self.seqs[r.choice(len(self.seqs), p=self.weights)]
+            idx = self.by_seq[s]
+            i = idx[r.integers(len(idx))]
+            negative = r.random() < self.neg and len(self.seqs) > 1
+            if negative:
+                o = self.seqs[r.integers(len(self.seqs))]
+                while o == s:
+                    o = self.seqs[r.integers(len(self.seqs))]
+                j = self.by_seq[o][r.integers(len(self.by_seq[o]))]
+            else:
+                near = idx[np.abs(self.frame[idx] - self.frame[i]) <= self.frame_range]
+                j = near[r.integers(len(near))]
+            deg = i in self.row and r.random() < self.degraded
+            z, m1, _, zt = self._cut_both(i, deg, EXEMPLAR, 4, 0.05, 0, True)
+            x, m2, b, xt = self._cut_both(j, deg and j in self.row, INSTANCE, 64, 0.18, 0.2, True)
+            if self.grey and r.random() < self.grey:
+                z, x, zt, xt = (cv2.cvtColor(cv2.cvtColor(c, cv2.COLOR_BGR2GRAY), cv2.COLOR_GRAY2BGR) for c in (z, x, zt, xt))
+            for lst, v in zip(out, (z, m1, x, m2, zt, xt, b, not negative)):
+                lst.append(v)
+        f = lambda a: np.ascontiguousarray(np.stack(a).transpose(0, 3, 1, 2), np.float32)  # noqa: E731
+        g = lambda a: np.stack(a)[:, None].astype(np.float32)  # noqa: E731
+        return (f(out[0]), g(out[1]), f(out[2]), g(out[3]), f(out[4]), f(out[5]), np.array(out[6], np.float32),
+                np.array(out[7]))
