@@ -157,7 +157,7 @@ def motion(a):
                   half-degraded pairs -> motion<L>_model, then burst<L> at T -> motion<L>_t<T>
       motion_rgb  the same training without the fusion (the RGB-only twin) -> motion_rgb<L>_model, _t<T>
       evaluate    clean and degraded validation (evaluate.py --degrade dark,blur) of both at T, the
-                  fusion switched off as well -> eval_motion_{clean,degraded}/, eval_motion_rgb_*/
+                  ANN with the fusion switched off as well -> eval_motion_{clean,degraded}/, eval_motion_rgb_*/
     Returns the fused model's path."""
     a.levels, a.tables, a.neuron = DEFAULT_LEVELS, DEFAULT_LEVELS.split(',')[-1], 'burst'
     a.timesteps = DEFAULT_STEPS
@@ -177,15 +177,23 @@ def motion(a):
         if not os.path.exists(final + '.json'):
             snn_stage(out, final, lv, cmd, 'burst', T)
         finals[tag] = final
+    for tag, final in finals.items():
         for kind in ('clean', 'degraded'):
-            d = os.path.join(w, f'eval_{tag}_{kind}')
-            ev = ['evaluate.py', '--model', final + '.safetensors', '--timesteps', T, '--no-peers', '--out', d,
-                  '--only', 'ann,snn' + ('' if extra else ',snn_no_fusion')] + (['--degrade', 'dark,blur'] if kind == 'degraded' else [])
-            ev += (['--sequences', 'OTB_Man'] if a.smoke else []) + (['--exe', a.exe] if a.exe else [])
-            ev += ['--weights', a.weights] if a.weights else []
-            run(w, f'evaluate_{tag}_{kind}', ev, os.path.join(d, 'table.md'))
+            motion_eval(a, w, tag, final, kind, T)
     print(f'motion: {finals["motion"]}.json (RGB-only twin {finals["motion_rgb"]}.json); tables in {w}/eval_motion*/')
     return finals['motion']
+
+
+def motion_eval(a, w, tag, final, kind, T):
+    """The evaluate_<tag>_<kind> stage of `motion`: clean or degraded validation of `final` at T (the
+    ANN, T, and for a fused model the ANN with the fusion switched off) -> eval_<tag>_<kind>/."""
+    d = os.path.join(w, f'eval_{tag}_{kind}')
+    fused = 'fusion' in json.load(open(final + '.json'))['architecture']
+    ev = ['evaluate.py', '--model', final + '.safetensors', '--timesteps', T, '--no-peers', '--out', d,
+          '--only', 'ann,snn' + (',rgb_only' if fused else '')] + (['--degrade', 'dark,blur'] if kind == 'degraded' else [])
+    ev += (['--sequences', 'OTB_Man'] if a.smoke else []) + (['--exe', a.exe] if a.exe else [])
+    ev += ['--weights', a.weights] if a.weights else []
+    run(w, f'evaluate_{tag}_{kind}', ev, os.path.join(d, 'table.md'))
 
 
 #: The shipped default's name, its QCFS levels (first to last) and its T (models/default.*,

@@ -167,6 +167,9 @@ def main():
     cfg['name'] = a.name or ('spiketrack_nanoban_rgb_hard' if a.no_fusion else 'spiketrack_nanoban_motion')
     cfg['provenance'] = dict(cfg.get('provenance', {}))
     cfg['provenance']['motion'] = 'models/train/fuse_ban.py ' + ' '.join(sys.argv[1:])
+    cfg['provenance']['fusion'] = ('none (RGB only; the twin of a fused run)' if a.no_fusion else
+                                   f'the RGB-DVS fusion trained here with backbone blocks 0-{a.blocks - 1} and the head '
+                                   '(Algorithm 1, threshold 25)')
     cfg['provenance']['motion_held_out_loss'] = {'before': before, 'after': after}
     nets.export(model, cfg, a.out)
     print('wrote', a.out + '.json', a.out + '.safetensors', flush=True)

@@ -150,6 +150,28 @@ for t in (8, 4):
     assert {'ours_ann', f'ours_snn_t{t}'} <= set(r['results']), set(r['results'])
 print('smoke: pipeline.py fewsteps wrote time-stepped T = 8 and T = 4 models and their validation rows')
 PYEOF
+# the motion branch (pipeline.py motion: fuse_ban.py on the degraded cache, its RGB-only twin, both at T = 4,
+# clean and degraded OTB_Man), reusing the pipeline smoke's cache and distillation
+mkdir -p "$work/motion"
+for f in cache.npz cache.done distil.pt distil.done; do ln -s "$work/pipeline/$f" "$work/motion/$f"; done
+"$PY" models/pipeline.py motion --smoke --work "$work/motion" --exe target/release/spiketrack | tail -1
+"$PY" - "$work/motion" <<'PYEOF'
+import json, os, sys
+from safetensors.numpy import load_file
+w = sys.argv[1]
+cfg = json.load(open(os.path.join(w, 'motion8_t4.json')))
+assert cfg['architecture']['fusion'] == {'size': 127} and cfg['snn']['timesteps'] == 4, cfg
+t = load_file(os.path.join(w, 'motion8_t4.safetensors'))
+assert abs(t['fusion.channel.bias']).max() > 0.01, t['fusion.channel.bias']  # the live start, not nets.build's zeros
+assert 'fusion' not in json.load(open(os.path.join(w, 'motion_rgb8_t4.json')))['architecture']
+for kind in ('clean', 'degraded'):
+    r = json.load(open(os.path.join(w, f'eval_motion_{kind}', 'results.json')))
+    assert {'ours_ann', 'ours_snn_t4', 'ours_rgb_only_switch'} <= set(r['results']), set(r['results'])
+    assert r['degrade'] == ('dark,blur' if kind == 'degraded' else None), r['degrade']
+    # the fusion's MACs are counted in the frame's energy
+    assert r['results']['ours_ann']['macs'] > r['results']['ours_rgb_only_switch']['macs'] + 5e6, r['results']
+print('smoke: pipeline.py motion wrote the fused and RGB-only T = 4 models and their clean and degraded rows')
+PYEOF
 # the lowering's one table (level_table.py) over both levels: each energy in the FP32 convention is the
 # engine's own report
 "$PY" models/train/level_table.py --work "$work/pipeline" --levels 8,4 --prefix eval_burst > "$work/levels.md"
