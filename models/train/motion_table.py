@@ -2,7 +2,8 @@
 """The motion branch's decision table: runs of evaluate.py (results.json) on clean and degraded
 validation, each compared with a baseline run on the same frames, paired over sequences
 (paired.compare): all 16 sequences and the hard ones (degrade.HARD_RULE), with each run's cost per
-frame (MACs, ACs, membrane updates, energy, ms) and the issue's rule (models/MODEL_CARD.md):
+frame (MACs, ACs, membrane updates, energy; time per frame: `spiketrack bench`, evaluate.py's fps are
+one busy machine's) and the issue's rule (models/MODEL_CARD.md):
 
   carry the motion branch in the default iff  degraded AUC lift >= 0.02,  clean AUC loss <= 0.005,
   energy per frame <= 1.15x the baseline's.
@@ -34,7 +35,7 @@ def main():
     base = [load(s) for s in a.base.split(',')]
     hard = base[0][1]
     out = ['| model | clean AUC (diff, 95 % CI, p) | degraded AUC (diff, 95 % CI, p) | hard, clean | hard, degraded '
-           '| MACs / ACs / updates / energy per frame (clean) | energy ratio | ms per frame |', '|---|---|---|---|---|---|---|---|']
+           '| MACs / ACs / updates / energy per frame (clean) | energy ratio |', '|---|---|---|---|---|---|---|']
 
     def cell(r, b, subset=None):
         pa, pb = r['auc_per_sequence'], b['auc_per_sequence']
@@ -57,7 +58,7 @@ def main():
         hd, _ = cell(rd, bd, hard)
         ratio = rc['joules'] / bc['joules']
         out.append(f"| {label} | {c} | {d} | {hc} | {hd} | {rc['macs'] / 1e6:.1f} M / {rc['acs'] / 1e6:.1f} M / "
-                   f"{rc['membrane_updates'] / 1e6:.1f} M / {rc['joules'] * 1e3:.3f} mJ | {ratio:.3f} | {1e3 / rc['fps']:.1f} |")
+                   f"{rc['membrane_updates'] / 1e6:.1f} M / {rc['joules'] * 1e3:.3f} mJ | {ratio:.3f} |")
         if label == a.rule:
             ok = dd >= LIFT and dc >= -LOSS and ratio <= ENERGY
             verdict = (f'rule for {label}: degraded lift {dd:+.3f} (>= {LIFT}: {dd >= LIFT}), clean change {dc:+.3f} '

@@ -3,7 +3,8 @@
 //! head, burst neurons): it loads, fits the architecture budget, its Rust outputs follow the PyTorch twin on real
 //! frames (fixtures by models/train/make_default_fixture.py), its layerwise SNN at T = L
 //! tracks like its ANN, its time-stepped SNN (the default mode) ends its passes at the ANN's outputs
-//! and holds OTB_Man above a floor, and the previous default with its fusion tracks as without it.
+//! and holds OTB_Man above a floor, the previous default with its fusion tracks as without it, and
+//! the motion model's fusion (models/fused/spiketrack_nanoban_motion_t4) is not the identity.
 
 mod common;
 
@@ -390,4 +391,81 @@ fn fused_variant_tracks_as_without_its_fusion_on_the_clock() {
             b.energy.macs
         );
     }
+}
+
+/// The motion model's mask on a 40 x 40 ON square departs from 1 by 0.0875 at most (fusion_ref.py on
+/// the shipped tensors; the earlier fusion's by 0.0 to float precision): the floor is well below.
+const MOTION_MASK_SPREAD: f32 = 0.05;
+/// On the fixture frames all 8 of its time-stepped boxes differ from the fusion-off run's (`spiketrack
+/// track crate/spiketrack/tests/fixtures/frames/OTB_Man --model <it> --init 70,50,26,39 --init-frame 1`
+/// with and without `--no-fusion`, by 0.4 to 3.2 px); the floor leaves room for two ties.
+const MOTION_BOXES_MOVED: usize = 6;
+
+/// The motion branch trained where motion matters (`models/fused/spiketrack_nanoban_motion_t4`:
+/// `models/pipeline.py motion`, the fusion trained with the backbone's first blocks and the head on
+/// hard-weighted, half-degraded pairs, burst neurons on T = 4): it loads with its fusion and holds
+/// OTB_Man on the clock, and, unlike the earlier fusion above, it is not the identity: on the
+/// fixture frames its boxes differ from the same file with the fusion switched off, and its mask
+/// on a moving square departs from 1.
+#[test]
+fn motion_model_fusion_is_not_the_identity_on_the_clock() {
+    let json = include_str!("../../../models/fused/spiketrack_nanoban_motion_t4.json");
+    let weights = include_bytes!("../../../models/fused/spiketrack_nanoban_motion_t4.safetensors");
+    let load = || SiamRpn::load(ModelConfig::from_json(json).unwrap(), weights).unwrap();
+    let fused = load();
+    let t = fused.config.snn.timesteps;
+    assert_eq!(t, 4);
+    let fusion = fused.fusion().expect("the motion model has a fusion");
+    let n = fusion.size();
+    // a 40 x 40 square of ON pixels in an empty map: the mask is not 1 everywhere
+    let square = ndarray::Array2::from_shape_fn((n, n), |(y, x)| {
+        if (40..80).contains(&y) && (40..80).contains(&x) {
+            255.0
+        } else {
+            0.0
+        }
+    });
+    let parts = fusion.mask(&square).unwrap();
+    let spread = parts
+        .mask
+        .iter()
+        .map(|&v| (v - 1.0).abs())
+        .fold(0f32, f32::max);
+    assert!(spread > MOTION_MASK_SPREAD, "mask within {spread} of 1");
+    let mut with = Tracker::new(fused, Mode::snn(t)).unwrap();
+    let mut without = Tracker::new(load(), Mode::snn(t)).unwrap();
+    without.set_fusion(false).unwrap();
+    let (ious, mean, worst) = otb_man_ious(&mut with);
+    println!(
+        "motion model, time-stepped T = {t}: IoU {ious:.3?}, mean {mean:.3}, worst {worst:.3}"
+    );
+    assert!(
+        mean > 0.7 && worst > 0.5,
+        "IoU to the ground truth {ious:?}"
+    );
+    let (_, mean_off, _) = otb_man_ious(&mut without);
+    let (mut with, mut without) = (
+        Tracker::new(load(), Mode::snn(t)).unwrap(),
+        Tracker::new(load(), Mode::snn(t)).unwrap(),
+    );
+    without.set_fusion(false).unwrap();
+    let init = BBox::new(70.0, 50.0, 26.0, 39.0);
+    for tr in [&mut with, &mut without] {
+        with_frame(0, |f| tr.observe(f).unwrap());
+        with_frame(1, |f| tr.init(f, init).unwrap());
+    }
+    let mut moved = 0;
+    for i in 2..10 {
+        let a = with_frame(i, |f| with.track(f).unwrap());
+        let b = with_frame(i, |f| without.track(f).unwrap());
+        moved += usize::from(a.bbox != b.bbox);
+        assert!(a.energy.macs > b.energy.macs + 5_000_000, "frame {}", i + 1);
+    }
+    println!(
+        "fusion off: mean IoU {mean_off:.3}; boxes changed by the fusion on {moved} of 8 frames"
+    );
+    assert!(
+        moved >= MOTION_BOXES_MOVED,
+        "the fusion changed {moved} of 8 boxes"
+    );
 }
