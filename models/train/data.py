@@ -202,9 +202,9 @@ class Pairs:
         self.frame_range, self.neg = frame_range, neg
         self.rng = np.random.default_rng(seed)
 
-    def _cut(self, i, out, shift, scale, blur, colour):
-        """A crop of side `out` from pre-crop i: centre shifted, side rescaled; returns image, motion,
-        target box (x1, y1, x2, y2) in the new crop."""
+    def _window(self, i, out, shift, scale):
+        """The jittered window of a crop of side `out` from pre-crop i (centre shifted, side
+        rescaled): the affine map into it and the target box (x1, y1, x2, y2) there."""
         r = self.rng
         s = out * (1 + r.uniform(-scale, scale))
         sw = s * (1 + r.uniform(-scale, scale) * 0.5)
@@ -214,10 +214,17 @@ class Pairs:
         x1, y1 = c + dx - sw / 2, c + dy - sh / 2
         a, b = out / sw, out / sh
         m = np.array([[a, 0, -a * x1], [0, b, -b * y1]], np.float32)
-        img = cv2.warpAffine(self.crops[i], m, (out, out), borderMode=cv2.BORDER_REPLICATE)
-        mot = cv2.warpAffine(self.motion[i], m, (out, out), flags=cv2.INTER_NEAREST, borderValue=0)
         w, h = self.sizes[i]
         box = np.array([(c - w / 2 - x1) * a, (c - h / 2 - y1) * b, (c + w / 2 - x1) * a, (c + h / 2 - y1) * b])
+        return m, box
+
+    def _cut(self, i, out, shift, scale, blur, colour):
+        """A crop of side `out` from pre-crop i: centre shifted, side rescaled; returns image, motion,
+        target box (x1, y1, x2, y2) in the new crop."""
+        r = self.rng
+        m, box = self._window(i, out, shift, scale)
+        img = cv2.warpAffine(self.crops[i], m, (out, out), borderMode=cv2.BORDER_REPLICATE)
+        mot = cv2.warpAffine(self.motion[i], m, (out, out), flags=cv2.INTER_NEAREST, borderValue=0)
         if blur and r.random() < blur:
             k = int(r.choice([3, 5, 7]))
             img = cv2.GaussianBlur(img, (k, k), 0)
@@ -318,20 +325,11 @@ class MotionPairs(Pairs):
     def _cut_both(self, i, deg, out, shift, scale, blur, colour):
         """Pairs._cut of pre-crop i, from the degraded cache when `deg`, and the clean crop cut alike."""
         r = self.rng
-        s = out * (1 + r.uniform(-scale, scale))
-        sw = s * (1 + r.uniform(-scale, scale) * 0.5)
-        sh = s * (1 + r.uniform(-scale, scale) * 0.5)
-        dx, dy = r.uniform(-shift, shift), r.uniform(-shift, shift)
-        c = (CROP - 1) / 2
-        x1, y1 = c + dx - sw / 2, c + dy - sh / 2
-        a, b = out / sw, out / sh
-        m = np.array([[a, 0, -a * x1], [0, b, -b * y1]], np.float32)
+        m, box = self._window(i, out, shift, scale)
         src, mot = (self.dcrops[self.row[i]], self.dmotion[self.row[i]]) if deg else (self.crops[i], self.motion[i])
         warp = lambda im: cv2.warpAffine(im, m, (out, out), borderMode=cv2.BORDER_REPLICATE)  # noqa: E731
         img, clean = warp(src), warp(self.crops[i])
         mot = cv2.warpAffine(mot, m, (out, out), flags=cv2.INTER_NEAREST, borderValue=0)
-        w, h = self.sizes[i]
-        box = np.array([(c - w / 2 - x1) * a, (c - h / 2 - y1) * b, (c + w / 2 - x1) * a, (c + h / 2 - y1) * b])
         if blur and r.random() < blur:
             k = int(r.choice([3, 5, 7]))
             img, clean = cv2.GaussianBlur(img, (k, k), 0), cv2.GaussianBlur(clean, (k, k), 0)
