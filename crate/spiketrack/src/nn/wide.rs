@@ -23,13 +23,11 @@ macro_rules! host_wide {
                 fn wide($($a: $t),*) -> $r {
                     $body($($a),*)
                 }
-                if std::arch::is_x86_feature_detected!("avx512bw")
-                    && std::arch::is_x86_feature_detected!("avx512vl")
-                {
+                if $crate::nn::wide::has_avx512() {
                     // SAFETY: the host has AVX-512 (F, BW, VL).
                     return unsafe { wide512($($a),*) };
                 }
-                if std::arch::is_x86_feature_detected!("avx2") {
+                if $crate::nn::wide::has_avx2() {
                     // SAFETY: the host has AVX2.
                     return unsafe { wide($($a),*) };
                 }
@@ -41,17 +39,31 @@ macro_rules! host_wide {
 
 pub(crate) use host_wide;
 
+/// Whether [`host_wide!`]'s AVX-512 build (F, BW, VL) runs on this host.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+pub(crate) fn has_avx512() -> bool {
+    std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("avx512bw")
+        && std::arch::is_x86_feature_detected!("avx512vl")
+}
+
+/// Whether [`host_wide!`]'s AVX2 build runs on this host.
+#[cfg(target_arch = "x86_64")]
+#[inline]
+pub(crate) fn has_avx2() -> bool {
+    std::arch::is_x86_feature_detected!("avx2")
+}
+
 /// The SIMD build [`host_wide!`] kernels run on this host: `avx512`, `avx2` or `sse2` natively on
 /// x86-64, `simd128` in wasm with SIMD, else `scalar`.
 pub fn host_simd() -> &'static str {
     #[cfg(target_arch = "x86_64")]
     {
-        if std::arch::is_x86_feature_detected!("avx512bw")
-            && std::arch::is_x86_feature_detected!("avx512vl")
-        {
+        if has_avx512() {
             return "avx512";
         }
-        if std::arch::is_x86_feature_detected!("avx2") {
+        if has_avx2() {
             return "avx2";
         }
         "sse2"
