@@ -17,7 +17,6 @@ import sys
 
 import torch
 import torch.nn as nn
-import torch.nn.functional as F
 from safetensors.torch import load_file
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -158,7 +157,7 @@ def fine_tune(a, model, ref, pairs):
         with torch.no_grad():
             rc, rr = ref(z, x)
         c, r = model(z, x)
-        loss = F.mse_loss(c, rc) + F.mse_loss(torch.log(r), torch.log(rr))
+        loss = train.head_loss(c, r, rc, rr)
         opt.zero_grad()
         loss.backward()
         opt.step()

@@ -31,7 +31,6 @@ import sys
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 sys.path.insert(0, HERE)
@@ -140,7 +139,7 @@ def main():
                     z, zm, x, xm, zt, xt = (torch.from_numpy(v) for v in g.sample(8)[:6])
                     rc, rr = ref(zt, xt)
                     c, r = forward(model, z, zm, x, xm)
-                    tot += float(F.mse_loss(c, rc) + F.mse_loss(torch.log(r), torch.log(rr)))
+                    tot += float(train.head_loss(c, r, rc, rr))
             out[label] = round(tot / 4, 4)
         return out
     before = evaluate()
@@ -152,7 +151,7 @@ def main():
         with torch.no_grad():
             rc, rr = ref(zt, xt)
         c, r = forward(model, z, zm, x, xm)
-        loss = F.mse_loss(c, rc) + F.mse_loss(torch.log(r), torch.log(rr))
+        loss = train.head_loss(c, r, rc, rr)
         st.opt.zero_grad()
         loss.backward()
         st.opt.step()

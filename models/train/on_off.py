@@ -21,7 +21,6 @@ import sys
 
 import numpy as np
 import torch
-import torch.nn.functional as F
 from safetensors import safe_open
 
 HERE = os.path.dirname(os.path.abspath(__file__))
@@ -126,7 +125,7 @@ def main():
                 z, zm, x, xm = (torch.from_numpy(v) for v in g.sample(8)[:4])
                 rc, rr = ref(z, x)
                 c, r = forward(model, z, zm, x, xm)
-                tot += float(F.mse_loss(c, rc) + F.mse_loss(torch.log(r), torch.log(rr)))
+                tot += float(train.head_loss(c, r, rc, rr))
         return tot / 4
     print(f'{name}: held-out loss before fine-tuning {evaluate():.4f}', flush=True)
 
@@ -136,7 +135,7 @@ def main():
         with torch.no_grad():
             rc, rr = ref(z, x)
         c, r = forward(model, z, zm, x, xm)
-        loss = F.mse_loss(c, rc) + F.mse_loss(torch.log(r), torch.log(rr))
+        loss = train.head_loss(c, r, rc, rr)
         st.opt.zero_grad()
         loss.backward()
         st.opt.step()

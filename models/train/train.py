@@ -44,6 +44,12 @@ def log(*a):
     print(*a, flush=True)
 
 
+def head_loss(c, r, rc, rr):
+    """The distillation loss towards NanoTrack v2's head: the MSE of the cls logits `c` against the
+    teacher's `rc` plus the MSE of the log reg maps `r` against `rr`."""
+    return F.mse_loss(c, rc) + F.mse_loss(torch.log(r), torch.log(rr))
+
+
 def train_keeping_bn_statistics(model):
     """Training mode, but every BatchNorm2d in eval mode: its running statistics stay the base's
     (normalised by them, not by the batch's), its affine parameters still learn."""
