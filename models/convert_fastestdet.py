@@ -5,9 +5,11 @@
    dropped);
 2. `fastestdet.json`: input size, score threshold, NMS IoU, class names (coco.names), energy model,
    SNN settings;
-3. SNN thresholds: `spiketrack detect FRAMES --calibrate` (the engine's own calibration, the same
-   `Calibration` the tracker uses) on a few frames of ../shared/data/train_extra (never the
-   evaluation sequences), written into the safetensors as `snn.threshold.<site>`.
+3. SNN thresholds: `spiketrack detect FRAMES --calibrate --percentile 100` (the engine's own
+   calibration, the same `Calibration` the tracker uses: each channel's largest ANN activation on
+   a few frames of ../shared/data/train_extra, never the evaluation sequences), written into the
+   safetensors as `snn.threshold.<site>`. No bias calibration: burst neurons end each pass at the
+   counts of the ANN quantised to `burst_levels` levels, which a bias would move away from.
 
 Run from the repository root on a fresh machine (needs torch, safetensors; cargo builds the CLI):
 
@@ -33,12 +35,17 @@ OUT = os.path.join(ROOT, "models", "detector")
 CALIBRATION = ["OTB_Basketball", "OTB_BlurBody", "OTB_Singer1", "VOT2014_bolt", "OTB_Skating2",
                "VOT2013_bicycle"]
 FRAMES_PER_SEQUENCE = 3
-PERCENTILE = 99.9
+PERCENTILE = 100.0
+HEADROOM = 1.0
 
+# burst neurons of 64 levels on T = 4 steps (models/detector/MODEL_CARD.md: with the thresholds at
+# the maxima, the smallest of 64 and 96 levels within 0.02 of the ANN's person recall on the tuning
+# frames)
 SNN = {
-    "timesteps": 32,
+    "timesteps": 4,
     "schedule": "time_stepped",
-    "neuron": "memory",
+    "neuron": "burst",
+    "burst_levels": 64,
     "v_init": 0.5,
     "normalisation": {"method": "percentile", "p": PERCENTILE, "channel_wise": True},
     "readout_from": 0,
@@ -51,6 +58,7 @@ def main():
     ap.add_argument("--data", default=os.environ.get("SPIKETRACK_DATA", os.path.join(ROOT, "..", "shared", "data")))
     ap.add_argument("--bin", default=None, help="a built spiketrack binary (default: cargo run --release)")
     ap.add_argument("--percentile", type=float, default=PERCENTILE)
+    ap.add_argument("--headroom", type=float, default=HEADROOM)
     a = ap.parse_args()
     os.makedirs(OUT, exist_ok=True)
     sd = torch.load(os.path.join(a.weights, "fastestdet_coco_ap05_0.253.pth"), map_location="cpu")
@@ -76,7 +84,10 @@ def main():
         "snn": snn,
         "linear_dw": "on_off",
         "calibration": {
-            "method": f"spiketrack detect --calibrate (ANN activations, {a.percentile}th percentile per channel)",
+            "method": f"spiketrack detect --calibrate --percentile {a.percentile:g}"
+                      + (f" --headroom {a.headroom:g}" if a.headroom != 1 else "")
+                      + f" (ANN activations, the {a.percentile:g}th percentile per channel"
+                      + (f" times {a.headroom:g})" if a.headroom != 1 else ")"),
             "frames": [os.path.relpath(f, a.data) for f in frames],
             "data": "../shared/data/train_extra (not the evaluation sequences)",
         },
@@ -97,7 +108,8 @@ def main():
             shutil.copy(f, os.path.join(tmp, f"{i:03d}{os.path.splitext(f)[1]}"))
         calibrated = os.path.join(tmp, "calibrated.safetensors")
         cmd = ([a.bin] if a.bin else ["cargo", "run", "--release", "-q", "-p", "spiketrack-cli", "--"])
-        cmd += ["detect", tmp, "--model", st, "--calibrate", calibrated, "--percentile", str(a.percentile)]
+        cmd += ["detect", tmp, "--model", st, "--calibrate", calibrated, "--percentile", str(a.percentile),
+                "--headroom", str(a.headroom)]
         print(" ".join(cmd), file=sys.stderr)
         subprocess.run(cmd, check=True, cwd=ROOT)
         shutil.copy(calibrated, st)

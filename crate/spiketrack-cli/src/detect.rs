@@ -44,6 +44,10 @@ pub struct DetectArgs {
     /// normalisation).
     #[arg(long)]
     pub percentile: Option<f32>,
+    /// With --calibrate: multiply the thresholds by this factor (headroom above the calibration
+    /// images' activations, for burst neurons at `snn.burst_levels`; silent channels stay silent).
+    #[arg(long, default_value_t = 1.0)]
+    pub headroom: f32,
     /// Instead of detecting: fit the time-stepped schedule's bias calibration (Li et al. 2021, one
     /// bias current per channel at every firing site, site by site against the ANN's outputs) on
     /// the input images at the model's T (or --timesteps), and write the weights with these
@@ -134,6 +138,9 @@ pub fn run(args: DetectArgs) -> Result<()> {
     } else {
         vec![args.input.clone()]
     };
+    if args.calibrate.is_none() && args.headroom != 1.0 {
+        bail!("--headroom scales the thresholds --calibrate writes; give --calibrate OUT");
+    }
     if let Some(out) = &args.calibrate {
         // every site the SNN may use (the ON/OFF pairs' too) is recorded
         cfg.linear_dw = LinearDw::OnOff;
@@ -249,14 +256,15 @@ fn calibrate(
     };
     let det = Detector::load(cfg, weights, Mode::Ann)?;
     let inputs = inputs(&det, images)?;
-    let th = det.calibrate(&inputs, norm)?;
+    let th = det.calibrate(&inputs, norm)?.with_headroom(args.headroom)?;
     // the weights as they are, minus old thresholds, plus the new ones
     let bytes = Weights::with_sites(weights, &[(THRESHOLD_PREFIX, &th.0)])?;
     std::fs::write(out, bytes).with_context(|| format!("cannot write {}", out.display()))?;
     eprintln!(
-        "calibrated {} sites on {} images ({norm:?}) -> {}",
+        "calibrated {} sites on {} images ({norm:?}, headroom {}) -> {}",
         th.0.len(),
         inputs.len(),
+        args.headroom,
         out.display()
     );
     Ok(())

@@ -78,8 +78,9 @@ pub struct RobotArgs {
     /// The person detector: a .safetensors with its .json (default: the embedded FastestDet).
     #[arg(long)]
     detector: Option<PathBuf>,
-    /// Detector mode: ann (default: the detector's SNN finds far fewer people today, person recall
-    /// 0.281 against the ANN's 0.529 at its T = 32, models/detector/MODEL_CARD.md) or snn.
+    /// Detector mode: ann (default: the detector's SNN, T = 4, finds about as many people, person
+    /// recall 0.521 against the ANN's 0.529, but spends 2.1x the ANN's energy and misses people in
+    /// dark frames, models/detector/MODEL_CARD.md) or snn.
     #[arg(long, default_value = "ann")]
     detector_mode: String,
     /// Detector SNN length T (default: the detector's).

@@ -1387,6 +1387,35 @@ fn detector_threshold_calibration_writes_a_detector_that_runs_and_refuses_bad_pe
         below * 2 > total,
         "{below} of {total} channels below the maximum"
     );
+    // --headroom 2: the maximum twice over, but a silent channel's threshold stays
+    let out = dir.join("det_h2.safetensors");
+    let o = run(&[
+        "detect",
+        img,
+        "--calibrate",
+        out.to_str().unwrap(),
+        "--percentile",
+        "100",
+        "--headroom",
+        "2",
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let h2 = Weights::from_safetensors(&std::fs::read(&out).unwrap())
+        .unwrap()
+        .take_thresholds()
+        .0;
+    for (name, max) in &files[1].1 {
+        for (a, b) in h2[name].iter().zip(max) {
+            let want = if *b >= 1e6 { *b } else { 2.0 * b };
+            assert_eq!(*a, want, "{name}");
+        }
+    }
+    for bad in ["--headroom=0", "--headroom=-1", "--headroom=inf"] {
+        let o = run(&["detect", img, "--calibrate", out.to_str().unwrap(), bad]);
+        fails_with(&o, "headroom");
+    }
+    let o = run(&["detect", img, "--headroom", "2"]);
+    fails_with(&o, "--calibrate");
     // the written detector runs in the time-stepped mode
     let o = run(&[
         "detect",

@@ -8,8 +8,8 @@
 
 use ndarray::{Array3, Axis};
 use spiketrack::detect::{nms, resize::resize_area, Detection, Detector, DetectorConfig};
-use spiketrack::model::weights::Weights;
-use spiketrack::snn::Schedule;
+use spiketrack::model::weights::{Weights, THRESHOLD_PREFIX};
+use spiketrack::snn::{NeuronModel, Schedule};
 use spiketrack::{BBox, Error, Frame, Mode, PixelFormat};
 
 const JSON: &str = include_str!("../../../models/detector/fastestdet.json");
@@ -218,8 +218,11 @@ fn shipped_weights_fit_and_carry_thresholds() {
     assert_eq!(det.config().class_names.len(), 80);
     assert_eq!(
         det.config().snn_mode(),
-        Mode::snn_on(32, Schedule::TimeStepped)
+        Mode::snn_on(4, Schedule::TimeStepped)
     );
+    // burst neurons, no time-stepped corrections (they would move the passes off the ANN's counts)
+    assert_eq!(det.config().snn.neuron, NeuronModel::Burst);
+    assert!(det.corrections().is_empty());
 }
 
 /// On the clock: the first layer's MACs once, ACs from spikes, membrane updates = neurons x T, and
@@ -257,42 +260,122 @@ fn layerwise_snn_runs() {
     assert!(ops.acs() > 0 && ops.membrane_updates() > 0);
 }
 
-/// The shipped weights without their `snn.bias.*` tensors (the time-stepped bias calibration).
-fn weights_without_biases() -> Vec<u8> {
-    use spiketrack::model::weights::BIAS_PREFIX;
-    Weights::with_sites(WEIGHTS, &[(BIAS_PREFIX, &Default::default())]).unwrap()
+/// The detector's JSON with its SNN settings edited.
+fn config_with(edit: impl FnOnce(&mut DetectorConfig)) -> DetectorConfig {
+    let mut c = DetectorConfig::from_json(JSON).unwrap();
+    edit(&mut c);
+    c
 }
 
-/// The shipped bias calibration (every firing site, fitted at T = 32 on 6 train_extra frames)
-/// brings the time-stepped SNN's objectness closer to the ANN's where the ANN sees objects, on both
-/// fixture frames, which it was not fitted on. (Heavy: four T = 32 passes.)
+/// Mean |objectness - the ANN's| over the cells where the ANN's objectness is above 0.3, and the
+/// pass's op counts.
+fn objectness_error(cfg: DetectorConfig, weights: &[u8], x: &Array3<f32>) -> (f32, u64) {
+    let (want, _) = detector(Mode::Ann).forward(x).unwrap();
+    let mode = cfg.snn_mode();
+    let (map, ops) = Detector::load(cfg, weights, mode)
+        .unwrap()
+        .forward(x)
+        .unwrap();
+    let (o, w) = (map.index_axis(Axis(0), 0), want.index_axis(Axis(0), 0));
+    let d: Vec<f32> = o
+        .iter()
+        .zip(w.iter())
+        .filter(|(_, b)| **b > 0.3)
+        .map(|(a, b)| (a - b).abs())
+        .collect();
+    assert!(!d.is_empty(), "the ANN sees objects");
+    (d.iter().sum::<f32>() / d.len() as f32, ops.acs())
+}
+
+/// The shipped SNN (burst neurons of 64 levels on T = 4 steps, thresholds at the calibration
+/// frames' maxima) ends each pass at the ANN quantised to 64 levels: its objectness is near the
+/// ANN's where the ANN sees objects, on both fixture frames (which calibrated nothing), far nearer
+/// than memory neurons on the same 4 steps, and nearer than at 32 levels; with the thresholds
+/// doubled (nothing clipped) at 1024 levels it is the ANN's to about 0.01, so what is left is the
+/// levels and the clip, not the conversion; the ACs follow the levels. (Heavy: run with --release.)
 #[test]
-fn shipped_bias_calibration_brings_the_clock_closer_to_the_ann() {
-    let det = detector(Mode::snn(32));
-    assert_eq!(det.corrections().bias.len(), det.thresholds().0.len());
-    let mut plain = Detector::from_json(JSON, &weights_without_biases(), Mode::snn(32)).unwrap();
-    assert!(plain.corrections().bias.is_empty());
+fn shipped_burst_snn_ends_near_the_ann() {
+    let cfg = DetectorConfig::from_json(JSON).unwrap();
+    assert_eq!(cfg.snn.burst_levels, Some(64));
+    let at = |l: u32| config_with(|c| c.snn.burst_levels = Some(l));
+    let doubled = {
+        let th = Weights::from_safetensors(WEIGHTS)
+            .unwrap()
+            .take_thresholds();
+        let th = th.with_headroom(2.0).unwrap();
+        Weights::with_sites(WEIGHTS, &[(THRESHOLD_PREFIX, &th.0)]).unwrap()
+    };
     for (name, frame) in [("sample_3", SAMPLE_3), ("OTB_Man 1", MAN)] {
         let x = input(frame);
-        let (want, _) = detector(Mode::Ann).forward(&x).unwrap();
-        let err = |d: &mut Detector| {
-            let (map, _) = d.forward(&x).unwrap();
-            let (o, w) = (map.index_axis(Axis(0), 0), want.index_axis(Axis(0), 0));
-            // over the cells where the ANN sees an object (objectness > 0.3)
-            let d: Vec<f32> = o
-                .iter()
-                .zip(w.iter())
-                .filter(|(_, b)| **b > 0.3)
-                .map(|(a, b)| (a - b).abs())
-                .collect();
-            assert!(!d.is_empty(), "{name}: the ANN sees objects");
-            d.iter().sum::<f32>() / d.len() as f32
-        };
-        let (with, without) = (err(&mut detector(Mode::snn(32))), err(&mut plain));
+        let (shipped, acs) = objectness_error(cfg.clone(), WEIGHTS, &x);
+        let (coarse, _) = objectness_error(at(32), WEIGHTS, &x);
+        let (fine, fine_acs) = objectness_error(at(1024), &doubled, &x);
+        let memory = config_with(|c| c.snn.neuron = NeuronModel::Memory);
+        let (memory, _) = objectness_error(memory, WEIGHTS, &x);
         println!(
-            "{name}: mean |objectness - ANN's| where the ANN's > 0.3: {without:.4} without the biases, {with:.4} with"
+            "{name}: mean |objectness - ANN's| where the ANN's > 0.3: {shipped:.4} shipped, {coarse:.4} at 32 levels, {fine:.4} at 1024 (doubled thresholds), {memory:.4} memory neurons ({acs} / {fine_acs} ACs)"
         );
-        // measured: 0.122 -> 0.104 (sample_3), 0.359 -> 0.301 (OTB_Man 1)
-        assert!(with < 0.9 * without, "{name}: {without} -> {with}");
+        assert!(shipped < 0.3 * memory, "{name}: {shipped} against {memory}");
+        assert!(
+            shipped < coarse,
+            "{name}: {shipped} against {coarse} at 32 levels"
+        );
+        assert!(fine < 0.015, "{name}: {fine} at 1024 levels");
+        assert!(fine_acs > 4 * acs, "{name}: {fine_acs} against {acs}");
     }
+}
+
+/// A detector trained with QCFS activations (`snn.qcfs_levels`; here the shipped weights and
+/// thresholds read as one, at 64 levels): its ANN quantises every firing site, and its
+/// time-stepped burst neurons on T = 4 steps end each pass at that ANN's counts but for level
+/// flips: the same sums taken in another order (events, not a dense GEMM) put now and then a
+/// pre-activation on the other side of a level edge, and with 2.4 M neurons a pass that happens
+/// every time and spreads (on sample_3 T = 1 moves the boxes by 2-4 px too), so the objectness is
+/// the ANN's to about 0.01 where it sees objects, not to float rounding. It refuses to load
+/// without thresholds or with `burst_levels` too. (Heavy: run with --release.)
+#[test]
+fn a_qcfs_detector_ends_its_passes_near_its_quantised_ann() {
+    let qcfs = config_with(|c| {
+        c.snn.qcfs_levels = Some(64);
+        c.snn.burst_levels = None;
+    });
+    let x = input(SAMPLE_3);
+    let (float, _) = detector(Mode::Ann).forward(&x).unwrap();
+    let (ann, _) = Detector::load(qcfs.clone(), WEIGHTS, Mode::Ann)
+        .unwrap()
+        .forward(&x)
+        .unwrap();
+    let (snn, ops) = Detector::load(qcfs.clone(), WEIGHTS, Mode::snn(4))
+        .unwrap()
+        .forward(&x)
+        .unwrap();
+    assert!(ops.spikes() > 0);
+    // mean |objectness - the QCFS ANN's| where the QCFS ANN's > 0.3
+    let obj_error = |m: &Array3<f32>| {
+        let d: Vec<f32> = m
+            .index_axis(Axis(0), 0)
+            .iter()
+            .zip(ann.index_axis(Axis(0), 0).iter())
+            .filter(|(_, b)| **b > 0.3)
+            .map(|(a, b)| (a - b).abs())
+            .collect();
+        d.iter().sum::<f32>() / d.len().max(1) as f32
+    };
+    let (quantised, converted) = (obj_error(&float), obj_error(&snn));
+    println!(
+        "QCFS at 64 levels: mean |objectness - the QCFS ANN's| where it is > 0.3: {quantised:.4} the float ANN, {converted:.4} the T = 4 SNN"
+    );
+    assert!(ann != float, "the QCFS ANN quantises");
+    assert!(converted < 0.02, "{converted}");
+    // no thresholds, or two kinds of levels: typed errors
+    let bare = Weights::with_sites(WEIGHTS, &[(THRESHOLD_PREFIX, &Default::default())]).unwrap();
+    assert!(matches!(
+        Detector::load(qcfs.clone(), &bare, Mode::Ann),
+        Err(Error::MissingThreshold(_))
+    ));
+    let both = config_with(|c| c.snn.qcfs_levels = Some(64));
+    assert!(matches!(
+        Detector::load(both, WEIGHTS, Mode::Ann),
+        Err(Error::Config(m)) if m.contains("burst_levels")
+    ));
 }

@@ -12,7 +12,9 @@
 //!   then per-class [`nms`] at `nms_iou`.
 //! * **SNN**: time-stepped by default (the network runs once per step of the clock, the head's
 //!   outputs are read out from its accumulated currents), thresholds per site and channel shipped
-//!   in the weights (`snn.threshold.<site>`, calibrated by [`Detector::calibrate`]).
+//!   in the weights (`snn.threshold.<site>`, calibrated by [`Detector::calibrate`]). A model
+//!   trained with QCFS activations (`snn.qcfs_levels = L`) quantises its ANN with them, and its
+//!   burst neurons count to `L`; a model without counts to `snn.burst_levels` (else `T`).
 
 pub mod resize;
 
@@ -98,9 +100,7 @@ impl DetectorConfig {
         if self.class_names.is_empty() || self.class_names.len() > 4096 {
             return bad(format!("{} class names", self.class_names.len()));
         }
-        if self.snn.qcfs_levels.is_some() {
-            return bad("the detector has no QCFS activations (snn.qcfs_levels)".into());
-        }
+        self.snn.validate_levels()?;
         if !(0.0..=1.0).contains(&self.snn.v_init) {
             return bad(format!("snn.v_init {} not in [0, 1]", self.snn.v_init));
         }
@@ -149,7 +149,7 @@ impl Detector {
         let corrections = w.take_corrections();
         corrections.validate(&thresholds)?;
         let net = FastestDet::load(&mut w, cfg.class_names.len(), cfg.linear_dw)?;
-        if mode != Mode::Ann && thresholds.is_empty() {
+        if (mode != Mode::Ann || cfg.snn.qcfs_levels.is_some()) && thresholds.is_empty() {
             return Err(Error::MissingThreshold(
                 "(all sites: the detector's weights have no thresholds)".into(),
             ));
@@ -203,6 +203,13 @@ impl Detector {
         preprocess(frame, self.config.input_size)
     }
 
+    /// The ANN's activations: QCFS at the model's levels when it was trained with them.
+    fn quantisation(&self) -> Quantisation {
+        Quantisation {
+            qcfs_levels: self.config.snn.qcfs_levels,
+        }
+    }
+
     fn runner(&self) -> Result<Runner<'_>> {
         self.runner_with(self.mode, &self.corrections)
     }
@@ -212,9 +219,11 @@ impl Detector {
             mode,
             &self.thresholds,
             self.config.snn.v_init,
-            Quantisation::default(),
+            self.quantisation(),
         )?
         .with_neuron(self.config.snn.neuron)
+        .with_site_levels(&self.config.snn.site_levels)
+        .with_burst_levels(self.config.snn.burst_levels)
         .with_readout_from(self.config.snn.readout_from)
         .with_corrections(corrections))
     }
@@ -326,8 +335,15 @@ impl Detector {
     pub fn calibrate(&self, inputs: &[Array3<f32>], norm: Normalisation) -> Result<Thresholds> {
         let mut cal = Calibration::new(norm);
         let empty = Thresholds::default();
+        // a QCFS model's ANN needs its thresholds (its activations are quantised with them)
+        let th = if self.config.snn.qcfs_levels.is_some() {
+            &self.thresholds
+        } else {
+            &empty
+        };
         for x in inputs {
-            let mut r = Runner::new(Mode::Ann, &empty, 0.5, Quantisation::default())?
+            let mut r = Runner::new(Mode::Ann, th, 0.5, self.quantisation())?
+                .with_site_levels(&self.config.snn.site_levels)
                 .with_calibration(&mut cal);
             self.net.forward(x, &mut r)?;
         }

@@ -228,6 +228,12 @@ pub struct SnnConfig {
     /// one-event-a-step neurons do not: they fire up to `T`).
     #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub site_levels: std::collections::BTreeMap<String, u32>,
+    /// The levels `L` burst neurons count to in a model without QCFS activations (absent: `T`).
+    /// A spike is then `theta T / L` and a pass ends at each site's count `clamp(floor(v_init +
+    /// sum I / (theta T / L)), 0, L)`: the ANN quantised to `L` levels of its thresholds, the
+    /// layerwise schedule's counts at `T = L`, on `T` steps. Other neurons ignore it.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub burst_levels: Option<u32>,
     /// The schedule the SNN runs on by default (`time_stepped` unless the model says otherwise).
     #[serde(default)]
     pub schedule: crate::snn::Schedule,
@@ -238,6 +244,41 @@ pub struct SnnConfig {
     /// leaves the network's first transient out of the head's outputs. Below `timesteps`.
     #[serde(default)]
     pub readout_from: u32,
+}
+
+impl SnnConfig {
+    /// Checks the levels: `qcfs_levels`, `site_levels` (only with `qcfs_levels`) and
+    /// `burst_levels` (only without: a QCFS model's burst neurons count to its QCFS levels), each in
+    /// `1..=`[`MAX_QCFS_LEVELS`].
+    pub fn validate_levels(&self) -> Result<()> {
+        let bad = |m: String| Err(Error::Config(m));
+        // `what` names the limit; `field` the setting a 0 is reported at
+        let check = |what: &'static str, field: &str, l: u32| -> Result<()> {
+            if l == 0 {
+                return bad(format!("{field} = 0 must be >= 1"));
+            }
+            limits::check_count(what, l as usize, MAX_QCFS_LEVELS as usize)
+        };
+        if let Some(l) = self.qcfs_levels {
+            check("snn.qcfs_levels", "snn.qcfs_levels", l)?;
+        }
+        if !self.site_levels.is_empty() && self.qcfs_levels.is_none() {
+            return bad("snn.site_levels needs snn.qcfs_levels (a QCFS model)".into());
+        }
+        for (site, &l) in &self.site_levels {
+            check("snn.site_levels", &format!("snn.site_levels.{site}"), l)?;
+        }
+        if let Some(l) = self.burst_levels {
+            if self.qcfs_levels.is_some() {
+                return bad(
+                    "snn.burst_levels and snn.qcfs_levels: a QCFS model's burst neurons count to its QCFS levels"
+                        .into(),
+                );
+            }
+            check("snn.burst_levels", "snn.burst_levels", l)?;
+        }
+        Ok(())
+    }
 }
 
 fn half_f32() -> f32 {
@@ -252,6 +293,7 @@ impl Default for SnnConfig {
             v_init: 0.5,
             qcfs_levels: None,
             site_levels: Default::default(),
+            burst_levels: None,
             schedule: crate::snn::Schedule::default(),
             neuron: crate::snn::NeuronModel::default(),
             readout_from: 0,
@@ -553,21 +595,7 @@ impl ModelConfig {
                 self.snn.readout_from, self.snn.timesteps
             ));
         }
-        if self.snn.qcfs_levels == Some(0) {
-            return bad("snn.qcfs_levels = 0 must be >= 1".into());
-        }
-        if let Some(l) = self.snn.qcfs_levels {
-            limits::check_count("snn.qcfs_levels", l as usize, MAX_QCFS_LEVELS as usize)?;
-        }
-        if !self.snn.site_levels.is_empty() && self.snn.qcfs_levels.is_none() {
-            return bad("snn.site_levels needs snn.qcfs_levels (a QCFS model)".into());
-        }
-        for (site, &l) in &self.snn.site_levels {
-            if l == 0 {
-                return bad(format!("snn.site_levels.{site} = 0 must be >= 1"));
-            }
-            limits::check_count("snn.site_levels", l as usize, MAX_QCFS_LEVELS as usize)?;
-        }
+        self.snn.validate_levels()?;
         self.check_counts()?;
         if !(0.0..=1.0).contains(&self.snn.v_init) {
             return bad(format!(
@@ -708,6 +736,25 @@ mod tests {
         assert_eq!(back.snn.site_levels, c.snn.site_levels);
         c.snn.site_levels.clear();
         assert!(!serde_json::to_string(&c).unwrap().contains("site_levels"));
+    }
+
+    /// Burst levels: only without QCFS levels, each at least 1 and at most the levels' bound;
+    /// absent from the JSON when unset.
+    #[test]
+    fn burst_levels_are_checked() {
+        let mut c = ModelConfig::preset("siamrpn_alex_dwxcorr").unwrap();
+        assert!(!serde_json::to_string(&c).unwrap().contains("burst_levels"));
+        c.snn.burst_levels = Some(32);
+        assert!(c.validate().is_ok());
+        let back: ModelConfig = serde_json::from_str(&serde_json::to_string(&c).unwrap()).unwrap();
+        assert_eq!(back.snn.burst_levels, Some(32));
+        c.snn.burst_levels = Some(0);
+        assert!(matches!(c.validate(), Err(Error::Config(m)) if m.contains("burst_levels")));
+        c.snn.burst_levels = Some(u32::MAX);
+        over(&c, "snn.burst_levels");
+        c.snn.burst_levels = Some(8);
+        c.snn.qcfs_levels = Some(8);
+        assert!(matches!(c.validate(), Err(Error::Config(m)) if m.contains("burst_levels")));
     }
 
     #[test]

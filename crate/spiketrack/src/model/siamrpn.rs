@@ -156,6 +156,7 @@ impl SiamRpn {
         .with_neuron(self.config.snn.neuron)
         .with_readout_from(self.config.snn.readout_from)
         .with_site_levels(&self.config.snn.site_levels)
+        .with_burst_levels(self.config.snn.burst_levels)
         .with_corrections(corrections))
     }
 

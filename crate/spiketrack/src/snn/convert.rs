@@ -69,6 +69,24 @@ impl Thresholds {
         }
         self
     }
+
+    /// Every threshold times `k` (a silent channel's [`SILENT_THRESHOLD`] stays): headroom above
+    /// the calibration's activations. With burst neurons of `L` levels a clip at `theta` biases
+    /// every value above it, while the cost follows the quantum `theta / L` (a value `x` is `x L /
+    /// theta` spikes), so `k theta` at `k L` levels removes the clip at the same spike count.
+    pub fn with_headroom(mut self, k: f32) -> Result<Thresholds> {
+        if !(k.is_finite() && k > 0.0) {
+            return Err(Error::Config(format!(
+                "threshold headroom {k}: expected a finite factor > 0"
+            )));
+        }
+        for t in self.0.values_mut().flatten() {
+            if *t < SILENT_THRESHOLD {
+                *t *= k;
+            }
+        }
+        Ok(self)
+    }
 }
 
 /// The shipped threshold of a channel that never activated in calibration.
@@ -259,6 +277,25 @@ mod tests {
         let mut cal = Calibration::new(norm);
         cal.record("s", &x);
         cal
+    }
+
+    #[test]
+    fn headroom_scales_every_threshold_but_a_silent_one() {
+        let th = Thresholds(
+            [("s".to_string(), vec![0.5, 2.0, 0.0])]
+                .into_iter()
+                .collect(),
+        )
+        .for_shipping()
+        .with_headroom(2.0)
+        .unwrap();
+        assert_eq!(th.0["s"], vec![1.0, 4.0, SILENT_THRESHOLD]);
+        for k in [0.0, -1.0, f32::NAN, f32::INFINITY] {
+            assert!(matches!(
+                Thresholds::default().with_headroom(k),
+                Err(Error::Config(_))
+            ));
+        }
     }
 
     #[test]

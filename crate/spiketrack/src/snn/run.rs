@@ -62,6 +62,8 @@ pub struct Runner<'a> {
     pub(super) quant: Quantisation,
     /// Sites with their own QCFS levels (the rest have `quant.qcfs_levels`).
     pub(super) site_levels: Option<&'a std::collections::BTreeMap<String, u32>>,
+    /// The levels burst neurons count to at sites without QCFS levels (`None`: `T`).
+    pub(super) burst_levels: Option<u32>,
     pub(super) calibration: Option<&'a mut Calibration>,
     /// What bias calibration records at the firing sites, and its horizon.
     pub(super) probe: Option<&'a mut Probe>,
@@ -89,6 +91,7 @@ impl<'a> Runner<'a> {
             v_init,
             quant,
             site_levels: None,
+            burst_levels: None,
             calibration: None,
             probe: None,
             clock: Clock::new(mode.clock_steps()),
@@ -107,6 +110,13 @@ impl<'a> Runner<'a> {
     /// neurons' counts there; [`crate::model::SnnConfig::site_levels`]).
     pub fn with_site_levels(mut self, levels: &'a std::collections::BTreeMap<String, u32>) -> Self {
         self.site_levels = (!levels.is_empty()).then_some(levels);
+        self
+    }
+
+    /// Burst neurons count to `levels` at the sites without QCFS levels (`None`: to `T`;
+    /// [`crate::model::SnnConfig::burst_levels`]).
+    pub fn with_burst_levels(mut self, levels: Option<u32>) -> Self {
+        self.burst_levels = levels;
         self
     }
 

@@ -141,11 +141,14 @@ impl<'a> Runner<'a> {
         k.potential.get(site).map(check).transpose()
     }
 
-    /// The levels `L` of burst site `site` on the clock: its QCFS levels (the steps `T` for other
-    /// neurons, or a model without QCFS).
+    /// The levels `L` of burst site `site` on the clock: its QCFS levels, else the runner's burst
+    /// levels, else the steps `T` (always `T` for other neurons).
     fn burst_levels(&self, site: &str) -> usize {
-        match (self.neuron, self.levels_at(site)) {
-            (NeuronModel::Burst, Some(l)) => l as usize,
+        match self.neuron {
+            NeuronModel::Burst => self
+                .levels_at(site)
+                .or(self.burst_levels)
+                .map_or(self.clock.steps, |l| l as usize),
             _ => self.clock.steps,
         }
     }
