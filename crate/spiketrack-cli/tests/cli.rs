@@ -1338,13 +1338,14 @@ fn tensor_names(p: &Path) -> Vec<String> {
 
 #[test]
 fn detector_threshold_calibration_writes_a_detector_that_runs_and_refuses_bad_percentiles() {
-    // one image; thresholds at the channel-wise 99th percentile and at the maximum (100)
+    // one image; thresholds at the channel-wise 99th percentile, at the maximum (100), and at
+    // twice the maximum (--headroom 2)
     let img = fixtures().join("fastestdet/sample_3_input.png");
     let img = img.to_str().unwrap();
     let dir = tmp("detect-calibrate");
     let mut files = Vec::new();
-    for pct in ["99", "100"] {
-        let out = dir.join(format!("det_{pct}.safetensors"));
+    for (pct, headroom) in [("99", "1"), ("100", "1"), ("100", "2")] {
+        let out = dir.join(format!("det_{pct}_{headroom}.safetensors"));
         std::fs::copy(
             repo().join("models/detector/fastestdet.json"),
             out.with_extension("json"),
@@ -1357,6 +1358,8 @@ fn detector_threshold_calibration_writes_a_detector_that_runs_and_refuses_bad_pe
             out.to_str().unwrap(),
             "--percentile",
             pct,
+            "--headroom",
+            headroom,
         ]);
         let err = String::from_utf8_lossy(&o.stderr);
         assert!(o.status.success(), "{err}");
@@ -1388,31 +1391,17 @@ fn detector_threshold_calibration_writes_a_detector_that_runs_and_refuses_bad_pe
         "{below} of {total} channels below the maximum"
     );
     // --headroom 2: the maximum twice over, but a silent channel's threshold stays
-    let out = dir.join("det_h2.safetensors");
-    let o = run(&[
-        "detect",
-        img,
-        "--calibrate",
-        out.to_str().unwrap(),
-        "--percentile",
-        "100",
-        "--headroom",
-        "2",
-    ]);
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let h2 = Weights::from_safetensors(&std::fs::read(&out).unwrap())
-        .unwrap()
-        .take_thresholds()
-        .0;
     for (name, max) in &files[1].1 {
-        for (a, b) in h2[name].iter().zip(max) {
+        for (a, b) in files[2].1[name].iter().zip(max) {
             let want = if *b >= 1e6 { *b } else { 2.0 * b };
             assert_eq!(*a, want, "{name}");
         }
     }
+    let out = dir.join("bad_headroom.safetensors");
     for bad in ["--headroom=0", "--headroom=-1", "--headroom=inf"] {
         let o = run(&["detect", img, "--calibrate", out.to_str().unwrap(), bad]);
         fails_with(&o, "headroom");
+        assert!(!out.exists(), "{bad} wrote {}", out.display());
     }
     let o = run(&["detect", img, "--headroom", "2"]);
     fails_with(&o, "--calibrate");
