@@ -39,9 +39,10 @@ pub const MAX_EVENT_RATE_HZ: f32 = 100.0;
 /// [`crate::motion::DvsEmulator::step_events`] stops collecting and returns an error.
 pub const MAX_EVENTS_PER_FRAME: usize = 1 << 22;
 
-/// Most QCFS levels `L` of a model trained with QCFS activations (`snn.qcfs_levels`). The
-/// conversion is exact at `T = L` and `T` stops at [`MAX_TIMESTEPS`], so a larger `L` could never
-/// be run at its exact point; shipped models use 4 to 16.
+/// Most levels `L` of a model trained with QCFS activations (`snn.qcfs_levels`, `site_levels`)
+/// or of burst neurons in one without (`snn.burst_levels`). The conversion is exact at `T = L` and
+/// `T` stops at [`MAX_TIMESTEPS`], so a larger `L` could never be run at its exact point; shipped
+/// models use 8 (the tracker) and 64 (the detector's burst neurons).
 pub const MAX_QCFS_LEVELS: u32 = MAX_TIMESTEPS;
 
 /// Most channels of any layer a model's JSON names (neck, head, tower widths, template cells):
