@@ -185,4 +185,23 @@ for t in (8, 4):
     assert abs(float(row.split('|')[11]) - r['spikes'] / r['membrane_updates']) < 1e-3, (row, r)
 print('smoke: level_table.py: T = 8 and T = 4 rows, FP32 energy and events per neuron and step = the engine\'s')
 PYEOF
+# the detector's QCFS fine-tuning (detector_qcfs.py): 2 iterations at L = 4, exported, run by the
+# engine as a QCFS detector (its ANN, and burst neurons on T = 4 steps), the ANN's detections on the
+# fixture input equal to the PyTorch student's (float64)
+det=crate/spiketrack/tests/fixtures/fastestdet/sample_3_input.png
+SPIKETRACK_DETECTOR_WORK="$work/det" "$PY" models/train/detector_qcfs.py train --levels 4 --iters 2 --max-seconds 300 | tail -1
+SPIKETRACK_DETECTOR_WORK="$work/det" "$PY" models/train/detector_qcfs.py export --levels 4 | tail -1
+SPIKETRACK_DETECTOR_WORK="$work/det" "$PY" models/train/detector_qcfs.py parity --levels 4 --image "$det" > "$work/det/twin.json"
+target/release/spiketrack detect "$det" --model "$work/det/fastestdet_qcfs_L4.json" --mode ann --json > "$work/det/ann.json"
+target/release/spiketrack detect "$det" --model "$work/det/fastestdet_qcfs_L4.json" --json > "$work/det/snn.json"
+"$PY" - "$work/det" <<'PYEOF'
+import json, os, sys
+w = sys.argv[1]
+twin = sorted(d['score'] for d in json.load(open(os.path.join(w, 'twin.json'))))
+ann = sorted(d['score'] for d in json.loads(open(os.path.join(w, 'ann.json')).read())['detections'])
+snn = json.loads(open(os.path.join(w, 'snn.json')).read())
+assert len(twin) == len(ann) and all(abs(a - b) < 1e-3 for a, b in zip(twin, ann)), (twin, ann)
+assert snn['mode'] == 'snn' and snn['timesteps'] == 4 and snn['spikes'] > 0, snn
+print(f'smoke: detector_qcfs.py: the engine\'s QCFS ANN gives the twin\'s {len(ann)} detections; T = 4 SNN ran')
+PYEOF
 echo "model pipeline smoke: ok"
