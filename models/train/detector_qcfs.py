@@ -455,8 +455,6 @@ def export(args):
                 + ' + sum t |box_S - box_T|^2 / S + sum t KL(cls_T || cls_S) / S',
         'optimiser': f'Adam, lr {state.get("lr_w", LR_W)} (weights, BN affine) / {LR_T} (thresholds), cosine to '
                      '5 %, BN statistics frozen',
-        'history': 'L16: 3000 iterations (--obj-loss mean, lr 1e-4) then 2000 (focused, lr 2e-4); '
-                   'L8 continues from L16 via 400 at L12',
         'data': '../shared/data/sequences and train_extra/sequences, every 3rd frame, all sequences except '
                 'tests/detect/quality.py EVAL and TUNE; crop/flip/gamma/brightness/noise augmentation',
         'thresholds': 'learned per channel (|theta| + 1e-3), from the shipped calibration thresholds',
