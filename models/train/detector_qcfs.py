@@ -19,7 +19,7 @@ at these sites (the name is the conv the activation follows):
 * head: `conv1x1.conv1x1.0` and `{obj,reg,cls}_layers.conv5x5.0` q; the prediction convs
   (`conv5x5.3` + BN) are analog, then sigmoid (objectness) / softmax (classes).
 The gradient of floor is the straight-through identity (mobilenet_v3.Floor); thresholds start from the
-shipped per-channel maxima (a channel that never fired there ships 1e6; it starts at the site's median).
+shipped per-channel maxima (or the `snn.threshold.*` of $SPIKETRACK_DETECTOR_THRESHOLDS, a safetensors) (a channel that never fired there ships 1e6; it starts at the site's median).
 
 Distillation. Teacher = the float twin (eval, frozen); student BN layers in eval mode (running
 statistics frozen); conv weights, BN affine and thresholds are trained. On the [85, 22, 22] map, with
@@ -90,7 +90,9 @@ from quality import EVAL, TUNE  # noqa: E402
 
 DATA = os.environ.get('SPIKETRACK_DATA', os.path.join(ROOT, '..', 'shared', 'data'))
 PTH = os.path.join(ROOT, '..', 'shared', 'weights', 'fastestdet', 'fastestdet_coco_ap05_0.253.pth')
-SHIPPED = os.path.join(ROOT, 'models', 'detector', 'fastestdet.safetensors')
+# the thresholds the student starts from (default: the shipped file's, the calibration frames' maxima)
+SHIPPED = os.environ.get('SPIKETRACK_DETECTOR_THRESHOLDS',
+                         os.path.join(ROOT, 'models', 'detector', 'fastestdet.safetensors'))
 CONFIG = os.path.join(ROOT, 'models', 'detector', 'fastestdet.json')
 # the work folder: checkpoints, logs, exported files
 OUT = os.environ.get('SPIKETRACK_DETECTOR_WORK', os.path.expanduser('~/.cache/spiketrack/detector-qcfs'))
