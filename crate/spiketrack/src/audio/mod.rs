@@ -283,9 +283,6 @@ pub struct Listener {
     spectra: Vec<Vec<Complex32>>,
     power: Vec<f32>,
     nulled: Vec<f32>,
-    /// The band's per-bin power with the learnt noise nulled in every bin (the plain power before
-    /// the field is learnt): what the precedence weighting compares.
-    direct: Vec<f32>,
     /// Bins in the line share's top ([`ListenConfig::tonal`]).
     line_bins: usize,
     /// Bins of the band below [`ListenConfig::noise_null_hz`] (not nulled).
@@ -413,7 +410,6 @@ impl Listener {
             pending: vec![Vec::with_capacity(4 * frame); spec.channels],
             power: vec![0.0; bins.len()],
             nulled: Vec::with_capacity(bins.len()),
-            direct: Vec::with_capacity(bins.len()),
             line_bins: ((cfg.tonal.0 * n_fft as f64 / rate).round() as usize).max(1),
             line_scratch: Vec::with_capacity(bins.len()),
             null_from: ((cfg.noise_null_hz * n_fft as f64 / rate).ceil() as usize)
@@ -540,17 +536,17 @@ impl Listener {
         let raw_level = 10.0 * (band * self.level_scale + 1e-12).log10();
         // the detector's level: with the learnt directional noise nulled, once the field is learnt
         // (the floor is moved by the change the first time, so it need not fall to it at 3 dB/s)
-        let level = match self
+        // and the precedence weighting's power: the band's with the learnt noise nulled in every
+        // bin, so the noise's own rises do not pass for a talker's onsets (the plain power before
+        // the field is learnt)
+        let (level, direct) = match self
             .field
             .as_ref()
             .filter(|f| f.ready() && self.cfg.noise_null)
         {
             Some(field) => {
                 field.nulled(&self.spectra, bins.clone(), &mut self.nulled);
-                // the precedence weighting's power: the whole band nulled, so the noise's own
-                // rises do not pass for a talker's onsets
-                self.direct.clear();
-                self.direct.extend_from_slice(&self.nulled);
+                let direct: f32 = self.nulled.iter().sum();
                 for (n, p) in self.nulled.iter_mut().zip(&self.power).take(self.null_from) {
                     *n = *p;
                 }
@@ -560,13 +556,9 @@ impl Listener {
                     self.vad.shift_floor(l - raw_level);
                     self.rebased = true;
                 }
-                l
+                (l, direct)
             }
-            None => {
-                self.direct.clear();
-                self.direct.extend_from_slice(&self.power);
-                raw_level
-            }
+            None => (raw_level, self.power.iter().sum()),
         };
         let hop_s = self.hop as f64 / self.spec.rate as f64;
         // the per-bin noise (learnt from frames the detector does not hear as voiced, below)
@@ -592,7 +584,6 @@ impl Listener {
             None => 0.0,
         };
         // the share of the frame that is not an echo of `precedence.0` before
-        let direct: f32 = self.direct.iter().sum();
         let keep = precedence(
             direct,
             &mut self.past,
