@@ -24,7 +24,6 @@ use crate::frame::{BBox, Frame};
 use crate::model::config::SnnConfig;
 use crate::model::fastestdet::{sigmoid, FastestDet, LinearDw};
 use crate::model::Weights;
-use crate::snn::run::Quantisation;
 use crate::snn::{
     calibrate_bias, BiasReport, Calibration, Corrections, Mode, Normalisation, Probe, Runner,
     Schedule, SiteMeans, Thresholds,
@@ -203,29 +202,16 @@ impl Detector {
         preprocess(frame, self.config.input_size)
     }
 
-    /// The ANN's activations: QCFS at the model's levels when it was trained with them.
-    fn quantisation(&self) -> Quantisation {
-        Quantisation {
-            qcfs_levels: self.config.snn.qcfs_levels,
-        }
-    }
-
     fn runner(&self) -> Result<Runner<'_>> {
         self.runner_with(self.mode, &self.corrections)
     }
 
     fn runner_with<'a>(&'a self, mode: Mode, corrections: &'a Corrections) -> Result<Runner<'a>> {
-        Ok(Runner::new(
-            mode,
-            &self.thresholds,
-            self.config.snn.v_init,
-            self.quantisation(),
-        )?
-        .with_neuron(self.config.snn.neuron)
-        .with_site_levels(&self.config.snn.site_levels)
-        .with_burst_levels(self.config.snn.burst_levels)
-        .with_readout_from(self.config.snn.readout_from)
-        .with_corrections(corrections))
+        Ok(self
+            .config
+            .snn
+            .runner(mode, &self.thresholds)?
+            .with_corrections(corrections))
     }
 
     /// Bias calibration of the time-stepped schedule on preprocessed `inputs`
@@ -342,8 +328,10 @@ impl Detector {
             &empty
         };
         for x in inputs {
-            let mut r = Runner::new(Mode::Ann, th, 0.5, self.quantisation())?
-                .with_site_levels(&self.config.snn.site_levels)
+            let mut r = self
+                .config
+                .snn
+                .runner(Mode::Ann, th)?
                 .with_calibration(&mut cal);
             self.net.forward(x, &mut r)?;
         }

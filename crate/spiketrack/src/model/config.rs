@@ -247,6 +247,27 @@ pub struct SnnConfig {
 }
 
 impl SnnConfig {
+    /// A runner for `mode` with `thresholds` and these settings: `v_init`, the QCFS quantisation
+    /// (`qcfs_levels`, `site_levels`), the neurons, the burst levels and the readouts' first step.
+    /// The one place a model (the tracker, the detector) turns its SNN settings into a
+    /// [`crate::snn::Runner`].
+    pub fn runner<'a>(
+        &'a self,
+        mode: crate::snn::Mode,
+        thresholds: &'a crate::snn::Thresholds,
+    ) -> Result<crate::snn::Runner<'a>> {
+        let quant = crate::snn::run::Quantisation {
+            qcfs_levels: self.qcfs_levels,
+        };
+        Ok(
+            crate::snn::Runner::new(mode, thresholds, self.v_init, quant)?
+                .with_neuron(self.neuron)
+                .with_readout_from(self.readout_from)
+                .with_site_levels(&self.site_levels)
+                .with_burst_levels(self.burst_levels),
+        )
+    }
+
     /// Checks the levels: `qcfs_levels`, `site_levels` (only with `qcfs_levels`) and
     /// `burst_levels` (only without: a QCFS model's burst neurons count to its QCFS levels), each in
     /// `1..=`[`MAX_QCFS_LEVELS`].

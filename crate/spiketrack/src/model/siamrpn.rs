@@ -7,7 +7,6 @@ use crate::model::fusion::Fusion;
 use crate::model::head::{Head, HeadKernels};
 use crate::model::neck::Neck;
 use crate::model::{load_backbone, Backbone, ModelConfig, Weights};
-use crate::snn::run::Quantisation;
 use crate::snn::{
     calibrate_bias, BiasReport, Calibration, Corrections, Mode, Normalisation, Probe, Runner,
     Schedule, Signal, SiteMeans, Thresholds,
@@ -145,19 +144,11 @@ impl SiamRpn {
                 ));
             }
         }
-        Ok(Runner::new(
-            mode,
-            &self.thresholds,
-            self.config.snn.v_init,
-            Quantisation {
-                qcfs_levels: self.config.snn.qcfs_levels,
-            },
-        )?
-        .with_neuron(self.config.snn.neuron)
-        .with_readout_from(self.config.snn.readout_from)
-        .with_site_levels(&self.config.snn.site_levels)
-        .with_burst_levels(self.config.snn.burst_levels)
-        .with_corrections(corrections))
+        Ok(self
+            .config
+            .snn
+            .runner(mode, &self.thresholds)?
+            .with_corrections(corrections))
     }
 
     /// Backbone and neck features of a crop.
@@ -254,16 +245,11 @@ impl SiamRpn {
             &empty
         };
         for (z, x) in pairs {
-            let mut r = Runner::new(
-                Mode::Ann,
-                th,
-                0.5,
-                Quantisation {
-                    qcfs_levels: self.config.snn.qcfs_levels,
-                },
-            )?
-            .with_site_levels(&self.config.snn.site_levels)
-            .with_calibration(&mut cal);
+            let mut r = self
+                .config
+                .snn
+                .runner(Mode::Ann, th)?
+                .with_calibration(&mut cal);
             let zf = self.features(z, &mut r)?;
             let kernels = self.head.kernels(&zf, &mut r)?;
             let xf = self.features(x, &mut r)?;
