@@ -267,8 +267,20 @@ fn config_with(edit: impl FnOnce(&mut DetectorConfig)) -> DetectorConfig {
     c
 }
 
-/// Mean |objectness - the ANN's| over the cells where the ANN's objectness is above 0.3, and the
-/// pass's op counts.
+/// Mean |objectness - the reference's| over the cells where the reference's objectness is above 0.3.
+fn objectness_gap(map: &Array3<f32>, reference: &Array3<f32>) -> f32 {
+    let (o, w) = (map.index_axis(Axis(0), 0), reference.index_axis(Axis(0), 0));
+    let d: Vec<f32> = o
+        .iter()
+        .zip(w.iter())
+        .filter(|(_, b)| **b > 0.3)
+        .map(|(a, b)| (a - b).abs())
+        .collect();
+    assert!(!d.is_empty(), "the reference sees objects");
+    d.iter().sum::<f32>() / d.len() as f32
+}
+
+/// The objectness gap of `cfg`'s SNN to the (float) ANN's ([`objectness_gap`]), and the pass's ACs.
 fn objectness_error(cfg: DetectorConfig, weights: &[u8], x: &Array3<f32>) -> (f32, u64) {
     let (want, _) = detector(Mode::Ann).forward(x).unwrap();
     let mode = cfg.snn_mode();
@@ -276,15 +288,7 @@ fn objectness_error(cfg: DetectorConfig, weights: &[u8], x: &Array3<f32>) -> (f3
         .unwrap()
         .forward(x)
         .unwrap();
-    let (o, w) = (map.index_axis(Axis(0), 0), want.index_axis(Axis(0), 0));
-    let d: Vec<f32> = o
-        .iter()
-        .zip(w.iter())
-        .filter(|(_, b)| **b > 0.3)
-        .map(|(a, b)| (a - b).abs())
-        .collect();
-    assert!(!d.is_empty(), "the ANN sees objects");
-    (d.iter().sum::<f32>() / d.len() as f32, ops.acs())
+    (objectness_gap(&map, &want), ops.acs())
 }
 
 /// The shipped SNN (burst neurons of 64 levels on T = 4 steps, thresholds at the calibration
@@ -351,17 +355,7 @@ fn a_qcfs_detector_ends_its_passes_near_its_quantised_ann() {
         .unwrap();
     assert!(ops.spikes() > 0);
     // mean |objectness - the QCFS ANN's| where the QCFS ANN's > 0.3
-    let obj_error = |m: &Array3<f32>| {
-        let d: Vec<f32> = m
-            .index_axis(Axis(0), 0)
-            .iter()
-            .zip(ann.index_axis(Axis(0), 0).iter())
-            .filter(|(_, b)| **b > 0.3)
-            .map(|(a, b)| (a - b).abs())
-            .collect();
-        d.iter().sum::<f32>() / d.len().max(1) as f32
-    };
-    let (quantised, converted) = (obj_error(&float), obj_error(&snn));
+    let (quantised, converted) = (objectness_gap(&float, &ann), objectness_gap(&snn, &ann));
     println!(
         "QCFS at 64 levels: mean |objectness - the QCFS ANN's| where it is > 0.3: {quantised:.4} the float ANN, {converted:.4} the T = 4 SNN"
     );
