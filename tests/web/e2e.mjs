@@ -130,14 +130,15 @@ async function sampleCharts(ids) {
     return { id, ink, hash, pixels: d.length / 4 };
   }), ids);
 }
-async function chartsUpdate(ids, what) {
+// `gap`: frames between the two samples (a view that follows the motion map needs frames that move)
+async function chartsUpdate(ids, what, gap = 2) {
   const next = async (frames) => {
     const n = await page.evaluate(() => window.spiketrack.tracked);
     await page.waitForFunction((n) => window.spiketrack.tracked >= n, n + frames, { timeout: 30000, polling: 100 });
     await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))); // drawn
     return sampleCharts(ids);
   };
-  const a = await next(1), b = await next(2);
+  const a = await next(1), b = await next(gap);
   for (let i = 0; i < ids.length; i++) {
     check(a[i].ink > 0 && b[i].ink > 0 && a[i].hash !== b[i].hash,
       `${what}: #${ids[i][0]} is drawn (${a[i].ink}, ${b[i].ink} of ${a[i].pixels} pixels inked) and redrawn a few frames later`);
@@ -241,7 +242,8 @@ await page.setInputFiles('#model-file', [fixture + '.json', fixture + '.safetens
 await page.click('#apply');
 await page.waitForFunction(() => /alex_fusion: .*motion fusion on/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
 await dragTruth(false);
-await chartsUpdate([['mask', BLACK], ['motion', BLACK]], 'a fusion fixture with random weights');
+// the random fusion's mask changes only with the motion map, nearly empty on some frames of the clip
+await chartsUpdate([['mask', BLACK], ['motion', BLACK]], 'a fusion fixture with random weights', 6);
 await page.setInputFiles('#model-file', []);
 await page.click('#apply');
 await page.waitForFunction(() => /RGB only/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
