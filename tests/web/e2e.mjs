@@ -130,21 +130,59 @@ async function sampleCharts(ids) {
     return { id, ink, hash, pixels: d.length / 4 };
   }), ids);
 }
-// `gap`: frames between the two samples (a view that follows the motion map needs frames that move)
-async function chartsUpdate(ids, what, gap = 2) {
+async function chartsUpdate(ids, what) {
   const next = async (frames) => {
     const n = await page.evaluate(() => window.spiketrack.tracked);
     await page.waitForFunction((n) => window.spiketrack.tracked >= n, n + frames, { timeout: 30000, polling: 100 });
     await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(r)))); // drawn
     return sampleCharts(ids);
   };
-  const a = await next(1), b = await next(gap);
+  const a = await next(1), b = await next(2);
   for (let i = 0; i < ids.length; i++) {
     check(a[i].ink > 0 && b[i].ink > 0 && a[i].hash !== b[i].hash,
       `${what}: #${ids[i][0]} is drawn (${a[i].ink}, ${b[i].ink} of ${a[i].pixels} pixels inked) and redrawn a few frames later`);
   }
 }
 const WHITE = [255, 255, 255], BLACK = [0, 0, 0];
+// The mask view follows the mask: sampled after each tracked frame (only when the charts have drawn
+// the values they hold), its canvas changes wherever the values' range moved (at the 4 decimals it
+// writes) and stays the same where the values did not; the range must move at least twice within
+// `frames` tracked frames.
+async function maskFollows(what, frames = 60) {
+  const samples = [];
+  for (let f = 0; f < frames && samples.filter((s) => s.moved).length < 2; f++) {
+    const n = await page.evaluate(() => window.spiketrack.tracked);
+    await page.waitForFunction((n) => window.spiketrack.tracked > n, n, { timeout: 30000, polling: 50 });
+    const s = await page.evaluate(() => new Promise((r) => requestAnimationFrame(() => requestAnimationFrame(() => {
+      const ch = window.spiketrack.charts;
+      if (ch.dirty.has('mask') || !ch.maps.mask) return r(null); // the canvas lags the values: skip
+      const c = document.getElementById('mask');
+      const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+      let hash = 2166136261, ink = 0; // ink: pixels other than the black background, as seen
+      for (let i = 0; i < d.length; i++) hash = Math.imul(hash ^ d[i], 16777619);
+      for (let i = 0; i < d.length; i += 4) if (Math.max(d[i], d[i + 1], d[i + 2]) * d[i + 3] / 255 > 8) ink++;
+      r({ hash, ink, values: Array.from(ch.maps.mask.values) });
+    }))));
+    if (!s) continue;
+    const last = samples[samples.length - 1];
+    const fin = s.values.filter(Number.isFinite);
+    s.label = `${Math.min(...fin).toFixed(4)} .. ${Math.max(...fin).toFixed(4)}`; // the range the view writes
+    if (last) {
+      s.moved = s.label !== last.label; // its text must change, whatever the colours' rounding does
+      s.same = s.values.every((v, i) => Object.is(v, last.values[i]));
+      s.redrawn = s.hash !== last.hash;
+    }
+    samples.push(s);
+  }
+  const pairs = samples.slice(1);
+  const moved = pairs.filter((s) => s.moved), same = pairs.filter((s) => s.same);
+  const inked = samples.filter((s) => s.ink > 0).length;
+  check(samples.length > 0 && inked === samples.length && moved.length >= 2 && moved.every((s) => s.redrawn)
+    && same.every((s) => !s.redrawn),
+    `${what}: the mask is drawn (ink in ${inked} of ${samples.length} samples) and its view follows its values (${pairs.length} pairs of samples: the range moved in ${moved.length}, `
+    + `the view changed in ${moved.filter((s) => s.redrawn).length} of them; the same values in ${same.length}, `
+    + `the same view in ${same.filter((s) => !s.redrawn).length})`);
+}
 await chartsUpdate([['c-rates', WHITE], ['c-energy', WHITE], ['c-fps', WHITE]], 'the charts');
 const drawn = await page.evaluate(() => ({ draws: window.spiketrack.charts.draws, tracked: window.spiketrack.tracked }));
 check(drawn.draws <= drawn.tracked + 3, `the charts draw once per animation frame at most, not per message (${drawn.draws} draws for ${drawn.tracked} frames)`);
@@ -242,8 +280,11 @@ await page.setInputFiles('#model-file', [fixture + '.json', fixture + '.safetens
 await page.click('#apply');
 await page.waitForFunction(() => /alex_fusion: .*motion fusion on/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
 await dragTruth(false);
-// the random fusion's mask changes only with the motion map, nearly empty on some frames of the clip
-await chartsUpdate([['mask', BLACK], ['motion', BLACK]], 'a fusion fixture with random weights', 6);
+// the random fusion's mask changes only with the motion map inside the search crop, which is empty
+// on some stretches of the clip (CI once saw the same mask 6 frames apart): so the check follows the
+// mask's values, frame by frame, and asks that the view changes exactly when they do
+await chartsUpdate([['motion', BLACK]], 'a fusion fixture with random weights');
+await maskFollows('a fusion fixture with random weights');
 await page.setInputFiles('#model-file', []);
 await page.click('#apply');
 await page.waitForFunction(() => /RGB only/.test(document.getElementById('model-info').textContent), null, { timeout: 60000 });
