@@ -86,6 +86,65 @@ where
     }
 }
 
+/// Runs `f` (a frame's passes) with the current pool's other threads waiting for its kernels'
+/// parts by spinning instead of sleeping: each looks for a pending part in a loop
+/// (`rayon::yield_now`) until `f` returns. A part handed to a sleeping thread waits for the OS to
+/// wake it (tens of microseconds in a VM, and once per part: a time-stepped frame has hundreds of
+/// parts, many shorter than that), so without the spinning a second thread hardly shortened a
+/// frame. The cost: while `f` runs, every thread of the pool is busy (CPU time about the threads
+/// times the wall time). Outside a pool of several threads (or without the `threads` feature)
+/// this is `f()`. For a pool that runs one such `f` at a time (the CLI's): a helper that does not
+/// start within [`TEAM_START`] (its threads busy elsewhere) returns at once when it does.
+pub fn team<R>(f: impl FnOnce() -> R) -> R {
+    #[cfg(feature = "threads")]
+    {
+        use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+        let helpers = rayon::current_num_threads().saturating_sub(1);
+        let Some(caller) = rayon::current_thread_index().filter(|_| helpers > 0) else {
+            return f();
+        };
+        let (stop, late, started) = (
+            AtomicBool::new(false),
+            AtomicBool::new(false),
+            AtomicUsize::new(0),
+        );
+        rayon::in_place_scope(|s| {
+            for _ in 0..helpers {
+                s.spawn(|_| {
+                    // a helper must not spin in the caller's thread, nor in one that took it up
+                    // while `f` ran (that thread may be inside a part that `f` waits for)
+                    if late.load(Ordering::Acquire) || rayon::current_thread_index() == Some(caller)
+                    {
+                        return;
+                    }
+                    started.fetch_add(1, Ordering::AcqRel);
+                    while !stop.load(Ordering::Acquire) {
+                        if rayon::yield_now() != Some(rayon::Yield::Executed) {
+                            std::hint::spin_loop();
+                        }
+                    }
+                });
+            }
+            // the helpers off this thread's queue before `f` starts
+            let t0 = std::time::Instant::now();
+            while started.load(Ordering::Acquire) < helpers && t0.elapsed() < TEAM_START {
+                std::hint::spin_loop();
+            }
+            late.store(true, Ordering::Release);
+            let r = f();
+            stop.store(true, Ordering::Release);
+            r
+        })
+    }
+    #[cfg(not(feature = "threads"))]
+    {
+        f()
+    }
+}
+
+/// How long [`team`] waits for its helpers to start before `f` runs without those that have not.
+pub const TEAM_START: std::time::Duration = std::time::Duration::from_millis(5);
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -118,6 +177,70 @@ mod tests {
         });
         assert_eq!(parts(0, usize::MAX), 1);
         assert_eq!(parts(10, 10), 1);
+    }
+
+    #[cfg(feature = "threads")]
+    #[test]
+    fn a_team_runs_its_parts_as_without_one_and_stops_its_helpers() {
+        use std::sync::atomic::{AtomicUsize, Ordering};
+        let work = |n: usize| {
+            let mut out = vec![0usize; n];
+            for_parts(&mut out, 1, usize::MAX, |first, part| {
+                for (k, v) in part.iter_mut().enumerate() {
+                    *v = (first + k) * 3;
+                }
+            });
+            out
+        };
+        assert_eq!(team(|| work(7)), work(7)); // outside a pool: f itself
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(3)
+            .build()
+            .unwrap();
+        let threads = pool.install(|| {
+            (0..200)
+                .map(|i| {
+                    let seen = std::sync::Mutex::new(std::collections::HashSet::new());
+                    let out = team(|| {
+                        // nested parts, as a frame's kernels: every part done, in order
+                        let mut out = vec![0usize; 64 + i];
+                        for_parts(&mut out, 1, usize::MAX, |first, part| {
+                            seen.lock().unwrap().insert(rayon::current_thread_index());
+                            part.copy_from_slice(&work(first + part.len())[first..]);
+                        });
+                        out
+                    });
+                    assert_eq!(out, work(64 + i));
+                    seen.into_inner().unwrap().len()
+                })
+                .max()
+        });
+        assert!(threads.unwrap_or(0) >= 2, "no part ran beside the caller");
+        // the pool's other threads busy elsewhere: the team starts without them, and when they
+        // take its helpers up they return at once
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let (release, done) = (AtomicUsize::new(0), AtomicUsize::new(0));
+        pool.in_place_scope(|s| {
+            s.spawn(|_| {
+                while release.load(Ordering::Acquire) == 0 {
+                    std::hint::spin_loop();
+                }
+            });
+            pool.install(|| {
+                let t0 = std::time::Instant::now();
+                // wait until the blocker has been taken up by the other thread
+                while t0.elapsed() < 10 * TEAM_START {
+                    std::hint::spin_loop();
+                }
+                assert_eq!(team(|| work(9)), work(9));
+                done.fetch_add(1, Ordering::AcqRel);
+            });
+            release.store(1, Ordering::Release);
+        });
+        assert_eq!(done.into_inner(), 1);
     }
 
     #[cfg(feature = "threads")]
