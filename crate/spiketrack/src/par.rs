@@ -131,9 +131,16 @@ pub fn team<R>(f: impl FnOnce() -> R) -> R {
                 std::hint::spin_loop();
             }
             late.store(true, Ordering::Release);
-            let r = f();
-            stop.store(true, Ordering::Release);
-            r
+            // the helpers stop when `f` returns or unwinds (a panic then reaches the caller, not
+            // a scope waiting for spinning helpers)
+            struct Stop<'a>(&'a AtomicBool);
+            impl Drop for Stop<'_> {
+                fn drop(&mut self) {
+                    self.0.store(true, Ordering::Release);
+                }
+            }
+            let _stop = Stop(&stop);
+            f()
         })
     }
     #[cfg(not(feature = "threads"))]
@@ -241,6 +248,16 @@ mod tests {
             release.store(1, Ordering::Release);
         });
         assert_eq!(done.into_inner(), 1);
+        // a panic inside the team reaches the caller (its helpers stop)
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(2)
+            .build()
+            .unwrap();
+        let r = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            pool.install(|| team(|| -> usize { panic!("a bug in a frame") }))
+        }));
+        assert!(r.is_err());
+        assert_eq!(pool.install(|| team(|| work(3))), work(3));
     }
 
     #[cfg(feature = "threads")]
