@@ -86,7 +86,7 @@ where
     }
 }
 
-/// Runs `f` (a frame's passes) with the current pool's other threads waiting for its kernels'
+/// Runs `f` (a network's pass: [`crate::snn::Runner::run_clock`]) with the current pool's other threads waiting for its kernels'
 /// parts by spinning instead of sleeping: each looks for a pending part in a loop
 /// (`rayon::yield_now`) until `f` returns. A part handed to a sleeping thread waits for the OS to
 /// wake it (tens of microseconds in a VM, and once per part: a time-stepped frame has hundreds of

@@ -470,8 +470,7 @@ impl Tracker {
             None => None,
         }
         .unzip();
-        let ops = ops.unwrap_or_default();
-        let r = crate::par::team(|| self.init_inner(frame, bbox, map.as_ref(), ops));
+        let r = self.init_inner(frame, bbox, map.as_ref(), ops.unwrap_or_default());
         if map.is_some() {
             self.views.motion = map;
         }
@@ -490,7 +489,7 @@ impl Tracker {
         bbox.validate(frame.width(), frame.height())?;
         self.check_external(frame, map)?;
         self.check_calibrated()?;
-        crate::par::team(|| self.init_inner(frame, bbox, Some(map), OpCounts::default()))?;
+        self.init_inner(frame, bbox, Some(map), OpCounts::default())?;
         self.views.motion = Some(map.clone());
         Ok(())
     }
@@ -555,8 +554,7 @@ impl Tracker {
         let t0 = self.now();
         let (map, ops) = self.next_motion(frame)?.unzip();
         let motion_ms = if map.is_some() { self.now() - t0 } else { 0.0 };
-        let ops = ops.unwrap_or_default();
-        let r = crate::par::team(|| self.track_inner(frame, map.as_ref(), ops, t0, motion_ms));
+        let r = self.track_inner(frame, map.as_ref(), ops.unwrap_or_default(), t0, motion_ms);
         if map.is_some() {
             self.views.motion = map;
         }
@@ -568,8 +566,7 @@ impl Tracker {
         self.check_frame(frame)?;
         self.check_external(frame, map)?;
         let t0 = self.now();
-        let r =
-            crate::par::team(|| self.track_inner(frame, Some(map), OpCounts::default(), t0, 0.0))?;
+        let r = self.track_inner(frame, Some(map), OpCounts::default(), t0, 0.0)?;
         self.views.motion = Some(map.clone());
         Ok(r)
     }

@@ -300,7 +300,7 @@ impl Detector {
     /// All classes above the config's score threshold, after NMS, boxes in frame pixels.
     pub fn detect(&mut self, frame: &Frame<'_>) -> Result<Detections> {
         let input = self.preprocess(frame)?;
-        let (map, ops) = crate::par::team(|| self.forward(&input))?;
+        let (map, ops) = self.forward(&input)?;
         let dets = decode(
             &map,
             frame.width(),

@@ -180,19 +180,22 @@ impl<'a> Runner<'a> {
     /// detector, the calibration): `pass(self)` once per step of the clock (`T` time-stepped, else
     /// once), each after [`Runner::begin_step`], and the last step's result. A step that ended at a
     /// calibration probe's horizon ([`crate::snn::calibrate::Probe::up_to`]) gives none, so the
-    /// result is `None` when every step did (only calibration passes set a horizon).
+    /// result is `None` when every step did (only calibration passes set a horizon). The steps run
+    /// in a [`crate::par::team`]: the pool's other threads wait for the kernels' parts by spinning.
     pub fn run_clock<T>(
         &mut self,
         mut pass: impl FnMut(&mut Self) -> Result<T>,
     ) -> Result<Option<T>> {
-        let mut out = None;
-        for t in 0..self.clock_steps() {
-            self.begin_step(t);
-            if let Some(o) = crate::snn::calibrate::past_horizon(pass(self))? {
-                out = Some(o);
+        crate::par::team(|| {
+            let mut out = None;
+            for t in 0..self.clock_steps() {
+                self.begin_step(t);
+                if let Some(o) = crate::snn::calibrate::past_horizon(pass(self))? {
+                    out = Some(o);
+                }
             }
-        }
-        Ok(out)
+            Ok(out)
+        })
     }
 
     fn timesteps(&self) -> u32 {
