@@ -74,10 +74,6 @@ pub enum Error {
     /// SNN mode with zero timesteps.
     #[error("SNN mode needs at least one timestep (got T = 0)")]
     ZeroTimesteps,
-    /// A calibration pass reached a site past its horizon (`snn::calibrate::Probe`): the step ends
-    /// there. Only calibration passes set a horizon; they expect this.
-    #[error("calibration pass stopped at `{0}`, past its horizon")]
-    Horizon(String),
     /// SNN mode on a model that has no thresholds for an activation site.
     #[error("no SNN threshold for activation `{0}`: calibrate the model or ship thresholds")]
     MissingThreshold(String),

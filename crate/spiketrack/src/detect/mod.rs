@@ -287,13 +287,11 @@ impl Detector {
         }
         let mut r = self.runner()?;
         let out = self.pass(input, &mut r)?;
-        Ok((out.ok_or(Error::ZeroTimesteps)?, r.ops))
+        Ok((out, r.ops))
     }
 
-    /// The network on `r` (every step of its clock): its output map at the last step, `None` when
-    /// every step ended at a calibration probe's horizon ([`crate::snn::calibrate`]; only
-    /// calibration passes set one).
-    fn pass(&self, input: &Array3<f32>, r: &mut Runner<'_>) -> Result<Option<Array3<f32>>> {
+    /// The network on `r` (every step of its clock): its output map at the last step.
+    fn pass(&self, input: &Array3<f32>, r: &mut Runner<'_>) -> Result<Array3<f32>> {
         r.run_clock(|r| self.net.forward(input, r))
     }
 

@@ -183,20 +183,18 @@ impl SiamRpn {
         r.run_clock(|r| {
             let zf = self.features(z, r)?;
             self.head.kernels(&zf, r)
-        })?
-        .ok_or(Error::ZeroTimesteps)
+        })
     }
 
     /// The search pass on `r` (every step of its clock), calling `mark` as each part starts: the
-    /// head's outputs at the last step, `None` when every step ended at a calibration probe's
-    /// horizon ([`crate::snn::calibrate`]; only calibration passes set one).
+    /// head's outputs at the last step.
     fn search_pass(
         &self,
         kernels: &HeadKernels,
         x: &Array3<f32>,
         r: &mut Runner<'_>,
         mut mark: impl FnMut(Part),
-    ) -> Result<Option<(Array3<f32>, Array3<f32>)>> {
+    ) -> Result<(Array3<f32>, Array3<f32>)> {
         r.run_clock(|r| {
             mark(Part::Backbone);
             let xf = self.features(x, r)?;
@@ -221,8 +219,7 @@ impl SiamRpn {
         mark: impl FnMut(Part),
     ) -> Result<HeadOutput> {
         let mut r = self.runner(mode)?;
-        let out = self.search_pass(&t.kernels, x, &mut r, mark)?;
-        let (cls, loc) = out.ok_or(Error::ZeroTimesteps)?;
+        let (cls, loc) = self.search_pass(&t.kernels, x, &mut r, mark)?;
         Ok(HeadOutput {
             cls,
             loc,

@@ -18,14 +18,15 @@
 //!
 //! The engine runs time-major (every site once per step), so a site cannot be corrected inside a
 //! pass. Pass `k` runs the clock up to the `k`-th site in the order the clock reaches them (a
-//! horizon: the first later site ends the step, [`Probe`]) and corrects the last `iters` sites it
+//! horizon: every later site is silent, [`Probe`]) and corrects the last `iters` sites it
 //! reached, each for the `iters` passes after it is first reached: a site is first corrected on the
 //! spikes of already corrected upstream sites, as in Li et al.'s layer by layer order, then again
 //! as its upstream neighbours settle (the neurons clip, so one correction under-shoots). Correcting
 //! every reached site in every pass instead (Jacobi over the whole prefix) diverges on the detector
 //! (mean |e_c| 0.036 -> 0.100 at T = 4, against 0.0042 with `iters = 4`): simultaneous corrections of
-//! a chain of sites add up downstream. Cost: `S + iters - 1` passes up to a horizon (about half a
-//! whole pass each) and two whole passes (before, after).
+//! a chain of sites add up downstream. Cost: `S + iters - 1` passes up to a horizon (the sites past
+//! it neither step nor fire, and the synapses they feed receive no events) and two whole passes
+//! (before, after).
 
 use crate::error::{Error, Result};
 use crate::snn::convert::{Corrections, Thresholds};
@@ -130,7 +131,9 @@ impl SiteMeans {
 }
 
 /// What a [`crate::snn::Runner`] records for calibration at its firing sites, and how far a
-/// time-stepped pass may run.
+/// time-stepped pass is live: past its horizon a site is silent (its neurons do not step and fire
+/// nothing, so it records nothing and what follows computes on silence). The sites before it see
+/// the spikes of a whole pass: the graph is feed-forward within a step.
 #[derive(Debug, Clone, Default)]
 pub struct Probe {
     /// The sites' outputs (the ANN's, clipped; on the clock, the spikes of the readout steps).
@@ -144,7 +147,7 @@ impl Probe {
         Probe::default()
     }
 
-    /// A probe for a pass that ends each step at the first site not in `sites`.
+    /// A probe for a pass whose sites not in `sites` are silent.
     pub fn up_to(sites: &[String]) -> Probe {
         Probe {
             means: SiteMeans::default(),
@@ -152,12 +155,9 @@ impl Probe {
         }
     }
 
-    /// `Err(Error::Horizon)` when `site` lies past the horizon (the step ends there).
-    pub(crate) fn admit(&self, site: &str) -> Result<()> {
-        match &self.horizon {
-            Some(h) if !h.contains(site) => Err(Error::Horizon(site.to_string())),
-            _ => Ok(()),
-        }
+    /// Whether `site` lies within the horizon (its neurons step).
+    pub(crate) fn admits(&self, site: &str) -> bool {
+        self.horizon.as_ref().is_none_or(|h| h.contains(site))
     }
 
     /// Records an ANN value at `site`, clipped to the site's thresholds when it has them.
@@ -178,15 +178,6 @@ impl Probe {
         } else {
             self.means.reach(site, s.c);
         }
-    }
-}
-
-/// Whether a step ended at a probe's horizon (which a calibration pass expects) rather than failed.
-pub fn past_horizon<T>(r: Result<T>) -> Result<Option<T>> {
-    match r {
-        Ok(v) => Ok(Some(v)),
-        Err(Error::Horizon(_)) => Ok(None),
-        Err(e) => Err(e),
     }
 }
 
@@ -358,16 +349,12 @@ mod tests {
     }
 
     #[test]
-    fn a_horizon_ends_the_step_at_the_first_site_past_it() {
+    fn sites_past_a_horizon_are_silent_and_record_nothing() {
         let th = Thresholds(
             [("a", vec![1.0]), ("b", vec![1.0])]
                 .map(|(k, v)| (k.to_string(), v))
                 .into(),
         );
-        let mut p = Probe::up_to(&["a".to_string()]);
-        let mut r = Runner::new(Mode::snn(4), &th, 0.5, Quantisation::default())
-            .unwrap()
-            .with_probe(&mut p);
         let cur = || {
             Current::Step(crate::snn::StepMap {
                 c: 1,
@@ -377,14 +364,41 @@ mod tests {
                 data: vec![0.6],
             })
         };
-        r.begin_step(0);
-        assert!(r.fire("a", cur(), Act::Relu).is_ok());
-        let e = r.fire("b", cur(), Act::Relu).unwrap_err();
-        assert_eq!(e, Error::Horizon("b".into()));
-        assert!(matches!(past_horizon::<()>(Err(e)), Ok(None)));
-        assert!(past_horizon::<()>(Err(Error::ZeroTimesteps)).is_err());
-        drop(r);
-        assert_eq!(p.means.order(), ["a"]);
+        let events = |s: Signal| match s {
+            Signal::Step(s) => s.on.len() + s.off.len(),
+            _ => usize::MAX,
+        };
+        for (horizon, b_fires) in [(Some(vec!["a".to_string()]), 0), (None, 1)] {
+            let mut p = horizon.as_deref().map_or_else(Probe::new, Probe::up_to);
+            let mut r = Runner::new(Mode::snn(4), &th, 0.5, Quantisation::default())
+                .unwrap()
+                .with_probe(&mut p);
+            r.begin_step(0);
+            // 0.5 + 0.6 crosses the threshold: one spike at `a`, and at `b` only within the horizon
+            assert_eq!(events(r.fire("a", cur(), Act::Relu).unwrap()), 1);
+            assert_eq!(events(r.fire("b", cur(), Act::Relu).unwrap()), b_fires);
+            let ops = r
+                .ops
+                .layers
+                .iter()
+                .map(|l| l.name.as_str())
+                .collect::<Vec<_>>();
+            assert_eq!(
+                ops,
+                if b_fires == 0 {
+                    vec!["a"]
+                } else {
+                    vec!["a", "b"]
+                }
+            );
+            drop(r);
+            let recorded = if b_fires == 0 {
+                vec!["a"]
+            } else {
+                vec!["a", "b"]
+            };
+            assert_eq!(p.means.order(), recorded);
+        }
     }
 
     /// Two spiking convs in a chain (`x -> conv1 -> a -> conv2 -> b`) on an analog input.

@@ -65,7 +65,8 @@ pub struct Runner<'a> {
     /// The levels burst neurons count to at sites without QCFS levels (`None`: `T`).
     pub(super) burst_levels: Option<u32>,
     pub(super) calibration: Option<&'a mut Calibration>,
-    /// What bias calibration records at the firing sites, and its horizon.
+    /// What bias calibration records at the firing sites, and its horizon (the sites past it are
+    /// silent).
     pub(super) probe: Option<&'a mut Probe>,
     /// The pass's state on the global clock (time-stepped schedule).
     pub(crate) clock: Clock,
@@ -149,8 +150,8 @@ impl<'a> Runner<'a> {
     }
 
     /// Records every firing site's output into `probe` (the ANN's clipped to the site's
-    /// thresholds; on the clock the readout steps' spikes) and ends each step at its horizon
-    /// (bias calibration, [`crate::snn::calibrate`]).
+    /// thresholds; on the clock the readout steps' spikes); on the clock the sites past its
+    /// horizon are silent (bias calibration, [`crate::snn::calibrate`]).
     pub fn with_probe(mut self, probe: &'a mut Probe) -> Self {
         self.probe = Some(probe);
         self
@@ -178,21 +179,17 @@ impl<'a> Runner<'a> {
 
     /// The one step loop of every network (the tracker's template and search passes, the
     /// detector, the calibration): `pass(self)` once per step of the clock (`T` time-stepped, else
-    /// once), each after [`Runner::begin_step`], and the last step's result. A step that ended at a
-    /// calibration probe's horizon ([`crate::snn::calibrate::Probe::up_to`]) gives none, so the
-    /// result is `None` when every step did (only calibration passes set a horizon). The steps run
-    /// in a [`crate::par::team`]: the pool's other threads wait for the kernels' parts by spinning.
-    pub fn run_clock<T>(
-        &mut self,
-        mut pass: impl FnMut(&mut Self) -> Result<T>,
-    ) -> Result<Option<T>> {
+    /// once), each after [`Runner::begin_step`], and the last step's result. A calibration
+    /// probe's horizon ([`crate::snn::calibrate::Probe::up_to`]) does not stop a step: the sites
+    /// past it are silent. The steps run in a [`crate::par::team`]: the pool's other threads wait
+    /// for the kernels' parts by spinning.
+    pub fn run_clock<T>(&mut self, mut pass: impl FnMut(&mut Self) -> Result<T>) -> Result<T> {
         crate::par::team(|| {
-            let mut out = None;
-            for t in 0..self.clock_steps() {
+            self.begin_step(0);
+            let mut out = pass(self)?;
+            for t in 1..self.clock_steps() {
                 self.begin_step(t);
-                if let Some(o) = crate::snn::calibrate::past_horizon(pass(self))? {
-                    out = Some(o);
-                }
+                out = pass(self)?;
             }
             Ok(out)
         })

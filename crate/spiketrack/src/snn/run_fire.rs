@@ -24,6 +24,9 @@ struct StepInput<'a> {
     th: Cow<'a, [f32]>,
     /// Its potential correction, if any.
     pot: Option<&'a [f32]>,
+    /// Whether the site's neurons step: `false` past a calibration probe's horizon, where the
+    /// site is silent (no membrane, no spike) and what follows it computes on silence.
+    live: bool,
 }
 
 impl<'a> Runner<'a> {
@@ -61,12 +64,9 @@ impl<'a> Runner<'a> {
         Ok(th)
     }
 
-    /// `site`'s time-stepped corrections, checked against `cur`'s channels: `cur` scaled by its gain
-    /// and its bias added (every step: `g_c I[t] + b_c`), and its potential (for the membranes'
-    /// first step).
     /// What a firing site takes on the clock at one step: its current (an error for a layerwise
-    /// one), admitted by the probe, with the site's thresholds and its current corrected
-    /// ([`Runner::correct`]; the potential correction, if any, is returned).
+    /// one), with the site's thresholds and its current corrected ([`Runner::correct`]; the
+    /// potential correction, if any, is returned); not live past a calibration probe's horizon.
     fn step_input(&mut self, site: &str, current: Current) -> Result<StepInput<'a>> {
         let Current::Step(mut cur) = current else {
             return Err(Error::Shape {
@@ -74,11 +74,13 @@ impl<'a> Runner<'a> {
                 detail: format!("a layerwise current at {site} on the clock"),
             });
         };
-        if let Some(p) = self.probe.as_deref() {
-            p.admit(site)?;
-        }
+        let live = self.probe.as_deref().is_none_or(|p| p.admits(site));
         let theta = self.site_thresholds(site, cur.dim().0)?;
-        let pot = self.correct(site, &mut cur)?;
+        let pot = if live {
+            self.correct(site, &mut cur)?
+        } else {
+            None
+        };
         let (levels, steps) = (self.burst_levels(site), self.clock.steps);
         // a burst site of L levels on T steps: a spike is theta T / L, so that a count n out of L
         // carries theta n / L over the pass (QCFS at L), at most L / T spikes a step on average
@@ -88,17 +90,30 @@ impl<'a> Runner<'a> {
             let k = steps as f32 / levels as f32;
             Cow::Owned(theta.iter().map(|&t| t * k).collect())
         };
-        Ok(StepInput { cur, th, pot })
+        Ok(StepInput { cur, th, pot, live })
+    }
+
+    /// One step of a firing site on the clock (`signed`: a signed value): its neurons stepped on
+    /// the corrected current, unless it is silent past a probe's horizon, and what they fired.
+    fn step_fire(&mut self, site: &str, current: Current, signed: bool) -> Result<Signal> {
+        let StepInput { cur, th, pot, live } = self.step_input(site, current)?;
+        let (mut on, mut off) = (spike_list(), spike_list());
+        if live {
+            self.step_site(site, &cur, (&th, pot), signed, (&mut on, &mut off))?;
+        }
+        Ok(self.step_output(site, &cur, th, (on, off), live))
     }
 
     /// What a site fired at one step, `(on, off)`: its [`StepSpikes`] in its current's layout, each
-    /// spike carrying its channel's threshold, recorded by the probe.
+    /// spike carrying its channel's threshold, recorded by the probe (`live`: a site before its
+    /// horizon).
     fn step_output(
         &mut self,
         site: &str,
         cur: &StepMap,
         th: Cow<'_, [f32]>,
         (on, off): (Vec<u32>, Vec<u32>),
+        live: bool,
     ) -> Signal {
         let (c, h, w) = cur.dim();
         let spikes = StepSpikes {
@@ -110,7 +125,7 @@ impl<'a> Runner<'a> {
             off,
             scale: th.into_owned(),
         };
-        if let Some(p) = self.probe.as_deref_mut() {
+        if let Some(p) = self.probe.as_deref_mut().filter(|_| live) {
             p.record_spikes(site, &spikes, self.clock.in_readout());
         }
         Signal::Step(spikes)
@@ -233,12 +248,7 @@ impl<'a> Runner<'a> {
             Mode::Snn {
                 schedule: Schedule::TimeStepped,
                 ..
-            } => {
-                let StepInput { cur, th, pot } = self.step_input(site, current)?;
-                let (mut on, mut off) = (spike_list(), spike_list());
-                self.step_site(site, &cur, (&th, pot), true, (&mut on, &mut off))?;
-                Ok(self.step_output(site, &cur, th, (on, off)))
-            }
+            } => self.step_fire(site, current, true),
             Mode::Snn { .. } => {
                 let negated = match &current {
                     Current::Constant(a) => Current::Constant(-a),
@@ -293,12 +303,7 @@ impl<'a> Runner<'a> {
             Mode::Snn {
                 schedule: Schedule::TimeStepped,
                 ..
-            } => {
-                let StepInput { cur, th, pot } = self.step_input(site, current)?;
-                let (mut on, mut off) = (spike_list(), spike_list());
-                self.step_site(site, &cur, (&th, pot), false, (&mut on, &mut off))?;
-                Ok(self.step_output(site, &cur, th, (on, off)))
-            }
+            } => self.step_fire(site, current, false),
             Mode::Snn { timesteps, .. } => {
                 let th = self.thresholds.get(site)?;
                 let t = timesteps as usize;
