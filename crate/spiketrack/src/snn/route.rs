@@ -13,7 +13,8 @@
 
 use crate::error::{Error, Result};
 use crate::snn::signal::Signal;
-use crate::snn::synapse::{join, split, StepMap, StepSpikes};
+use crate::snn::step::{join, Layout};
+use crate::snn::synapse::{StepMap, StepSpikes};
 use crate::snn::train::{OnOffPair, SpikeTrain};
 use ndarray::Array3;
 
@@ -102,22 +103,21 @@ impl Route {
         })
     }
 
-    /// Routes one step's spikes: the output keeps part 0's layout, its indices ascending.
+    /// Routes one step's spikes: the output keeps part 0's layout, its indices ascending (the
+    /// output neurons are visited in that layout's order, so no list is sorted).
     pub fn step(&self, parts: &[&StepSpikes]) -> Result<StepSpikes> {
         let dims: Vec<_> = parts.iter().map(|s| s.dim()).collect();
         let (c, oh, ow) = self.out_dim(&dims)?;
         let (h, w) = (dims[0].1, dims[0].2);
-        // per part, in [C, H, W] order: the neuron's ON and OFF spikes this step (a burst neuron
-        // sends at most `t + 1 <= limits::MAX_TIMESTEPS` in a step)
+        // per part, in its own layout (a spike's index is its slot): the neuron's ON and OFF
+        // spikes this step (a burst neuron sends at most `t + 1 <= limits::MAX_TIMESTEPS` in a step)
         let fired: Vec<Vec<[u16; 2]>> = parts
             .iter()
             .map(|s| {
-                let (pc, hw) = (s.c.max(1), (s.h * s.w).max(1));
                 let mut f = vec![[0u16; 2]; s.c * s.h * s.w];
                 for (list, sign) in [(&s.on, 0usize), (&s.off, 1)] {
                     for &i in list.iter() {
-                        let (px, ch) = split(s.layout, i as usize, pc, hw);
-                        if let Some(v) = f.get_mut(ch * hw + px) {
+                        if let Some(v) = f.get_mut(i as usize) {
                             v[sign] = v[sign].saturating_add(1);
                         }
                     }
@@ -126,19 +126,41 @@ impl Route {
             })
             .collect();
         let layout = parts[0].layout;
-        let ohw = oh * ow;
+        let (hw, ohw, up) = (h * w, oh * ow, self.up);
         let (mut on, mut off) = (Vec::new(), Vec::new());
-        for (o, (p, i)) in self.sources(h, w).enumerate() {
-            let [up, down] = fired[p][i];
-            if up + down != 0 {
-                let (k, px) = (o / ohw.max(1), o % ohw.max(1));
-                let j = join(layout, px, k, c, ohw) as u32;
-                on.extend(std::iter::repeat_n(j, up as usize));
-                off.extend(std::iter::repeat_n(j, down as usize));
+        let mut emit = |j: usize, [n_on, n_off]: [u16; 2]| {
+            on.extend(std::iter::repeat_n(j as u32, n_on as usize));
+            off.extend(std::iter::repeat_n(j as u32, n_off as usize));
+        };
+        // output neuron (k, px) shows source neuron (ch, src(px)) of part p, (p, ch) = channels[k]
+        let src = |px: usize| (px / ow.max(1) / up) * w + (px % ow.max(1)) / up;
+        let at = |p: usize, ch: usize, px: usize| {
+            let s = parts.get(p)?;
+            fired.get(p)?.get(join(s.layout, px, ch, s.c, hw)).copied()
+        };
+        match layout {
+            Layout::Chw => {
+                for (k, &(p, ch)) in self.channels.iter().enumerate() {
+                    for px in 0..ohw {
+                        match at(p, ch, src(px)) {
+                            Some([0, 0]) | None => {}
+                            Some(n) => emit(k * ohw + px, n),
+                        }
+                    }
+                }
+            }
+            Layout::Hwc => {
+                for px in 0..ohw {
+                    let from = src(px);
+                    for (k, &(p, ch)) in self.channels.iter().enumerate() {
+                        match at(p, ch, from) {
+                            Some([0, 0]) | None => {}
+                            Some(n) => emit(px * c + k, n),
+                        }
+                    }
+                }
             }
         }
-        on.sort_unstable();
-        off.sort_unstable();
         let scale = self
             .channels
             .iter()
@@ -255,7 +277,6 @@ impl Route {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::snn::synapse::Layout;
 
     fn spikes(layout: Layout) -> StepSpikes {
         // 2 channels, 1x2: ON at (c0, x1) twice (a burst) and (c1, x0), OFF at (c1, x1)
@@ -288,6 +309,14 @@ mod tests {
                 let parts: Vec<&StepSpikes> =
                     vec![&s; route.channels.iter().map(|c| c.0 + 1).max().unwrap()];
                 let r = route.step(&parts).unwrap();
+                assert!(
+                    r.on.windows(2).all(|w| w[0] <= w[1]),
+                    "{layout:?} {route:?}"
+                );
+                assert!(
+                    r.off.windows(2).all(|w| w[0] <= w[1]),
+                    "{layout:?} {route:?}"
+                );
                 let vals: Vec<&Array3<f32>> = vec![&v; parts.len()];
                 assert_eq!(r.value(Layout::Chw).to_chw(), route.analog(&vals).unwrap());
                 assert_eq!(r.count() as usize, {

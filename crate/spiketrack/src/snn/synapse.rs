@@ -17,7 +17,7 @@ use crate::nn::Conv2d;
 use crate::snn::depthwise::depthwise_hwc;
 use crate::snn::landing::landing;
 pub use crate::snn::step::{add_into, sub_into, Layout, StepMap, StepSpikes};
-pub(crate) use crate::snn::step::{for_each_run, for_each_split, join, split};
+pub(crate) use crate::snn::step::{for_each_run, for_each_split, split};
 
 /// The synapse columns of `conv` for input spikes carrying `scale[c]`: `cols[((c kh + u) kw + v) cog
 /// + o] = scale[c] W[g cog + o, c - g cig, u, v]` (`cog = C_out / groups`, `g` the group of `c`).
@@ -369,6 +369,7 @@ pub fn accumulate_dense(conv: &Conv2d, s: &StepSpikes) -> Result<StepMap> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::snn::step::join;
     use ndarray::Array3;
     use ndarray::{Array1, Array4};
     use proptest::prelude::*;
