@@ -103,14 +103,44 @@ impl Route {
         })
     }
 
-    /// Routes one step's spikes: the output keeps part 0's layout, its indices ascending (the
-    /// output neurons are visited in that layout's order, so no list is sorted).
+    /// Routes one step's spikes: the output keeps part 0's layout, its indices ascending (events
+    /// merged pixel by pixel where the route allows it, [`Route::merged`], else every output
+    /// neuron visited in the layout's order, [`Route::visited`]: no list is sorted).
     pub fn step(&self, parts: &[&StepSpikes]) -> Result<StepSpikes> {
         let dims: Vec<_> = parts.iter().map(|s| s.dim()).collect();
         let (c, oh, ow) = self.out_dim(&dims)?;
         let (h, w) = (dims[0].1, dims[0].2);
-        // per part, in its own layout (a spike's index is its slot): the neuron's ON and OFF
-        // spikes this step (a burst neuron sends at most `t + 1 <= limits::MAX_TIMESTEPS` in a step)
+        let scale: Vec<f32> = self
+            .channels
+            .iter()
+            .map(|&(p, ch)| parts[p].scale.get(ch).copied().unwrap_or(0.0))
+            .collect();
+        let layout = parts[0].layout;
+        let (on, off) = self
+            .merged(parts, c, h * w)
+            .unwrap_or_else(|| self.visited(parts, (c, oh, ow), (h, w)));
+        Ok(StepSpikes {
+            c,
+            h: oh,
+            w: ow,
+            layout,
+            on,
+            off,
+            scale,
+        })
+    }
+
+    /// [`Route::step`]'s lists by visiting every output neuron `(c, oh, ow)` of parts of `(h, w)`
+    /// pixels in the output's layout order (pixel-major for `[H, W, C]`), with each part's spike
+    /// counts in its own layout (a spike's index is its slot).
+    fn visited(
+        &self,
+        parts: &[&StepSpikes],
+        (c, oh, ow): (usize, usize, usize),
+        (h, w): (usize, usize),
+    ) -> (Vec<u32>, Vec<u32>) {
+        // per part: each neuron's ON and OFF spikes this step (a burst neuron sends at most
+        // `t + 1 <= limits::MAX_TIMESTEPS` in a step)
         let fired: Vec<Vec<[u16; 2]>> = parts
             .iter()
             .map(|s| {
@@ -125,7 +155,6 @@ impl Route {
                 f
             })
             .collect();
-        let layout = parts[0].layout;
         let (hw, ohw, up) = (h * w, oh * ow, self.up);
         let (mut on, mut off) = (Vec::new(), Vec::new());
         let mut emit = |j: usize, [n_on, n_off]: [u16; 2]| {
@@ -138,7 +167,7 @@ impl Route {
             let s = parts.get(p)?;
             fired.get(p)?.get(join(s.layout, px, ch, s.c, hw)).copied()
         };
-        match layout {
+        match parts.first().map_or(Layout::Hwc, |s| s.layout) {
             Layout::Chw => {
                 for (k, &(p, ch)) in self.channels.iter().enumerate() {
                     for px in 0..ohw {
@@ -161,20 +190,50 @@ impl Route {
                 }
             }
         }
-        let scale = self
-            .channels
-            .iter()
-            .map(|&(p, ch)| parts[p].scale.get(ch).copied().unwrap_or(0.0))
-            .collect();
-        Ok(StepSpikes {
-            c,
-            h: oh,
-            w: ow,
-            layout,
-            on,
-            off,
-            scale,
-        })
+        (on, off)
+    }
+
+    /// [`Route::step`] by merging the parts' event lists pixel by pixel, where that gives the
+    /// output's order: every part `[H, W, C]`, no upsampling, and the routed `(part, channel)`s
+    /// strictly ascending (a concatenation, ShuffleNet's even / odd split), so that at each pixel
+    /// the output channels come in the order of the parts' own events. `None` elsewhere, and for
+    /// a list that is not ascending. Visits each event once and each pixel once per part (no
+    /// per-neuron pass).
+    fn merged(&self, parts: &[&StepSpikes], c: usize, hw: usize) -> Option<(Vec<u32>, Vec<u32>)> {
+        let ascending = self.channels.windows(2).all(|w| w[0] < w[1]);
+        if self.up != 1 || !ascending || parts.iter().any(|s| s.layout != Layout::Hwc) {
+            return None;
+        }
+        // per part: each source channel's output channel (u32::MAX: not routed)
+        let mut to: Vec<Vec<u32>> = parts.iter().map(|s| vec![u32::MAX; s.c]).collect();
+        for (k, &(p, ch)) in self.channels.iter().enumerate() {
+            *to.get_mut(p)?.get_mut(ch)? = k as u32;
+        }
+        let merge = |list: fn(&StepSpikes) -> &[u32]| {
+            let mut out = Vec::with_capacity(parts.iter().map(|s| list(s).len()).sum());
+            let mut at = vec![0usize; parts.len()];
+            for px in 0..hw {
+                let base = (px * c) as u32;
+                for ((s, map), i) in parts.iter().zip(&to).zip(at.iter_mut()) {
+                    let (events, end) = (list(s), ((px + 1) * s.c) as u32);
+                    while let Some(&e) = events.get(*i).filter(|&&e| e < end) {
+                        // an index below this pixel: a list out of order, left to the dense path
+                        let k = *map.get((e as usize).checked_sub(px * s.c)?)?;
+                        if k != u32::MAX {
+                            out.push(base + k);
+                        }
+                        *i += 1;
+                    }
+                }
+            }
+            // every event visited (none past the map's last pixel)
+            parts
+                .iter()
+                .zip(&at)
+                .all(|(s, &i)| i == list(s).len())
+                .then_some(out)
+        };
+        Some((merge(|s| &s.on)?, merge(|s| &s.off)?))
     }
 
     /// Routes one step's currents (as `[C, H, W]`).
@@ -329,6 +388,67 @@ mod tests {
                 });
             }
         }
+    }
+
+    /// Merging the event lists gives the lists of visiting every output neuron, for
+    /// concatenations and ShuffleNet's even / odd split of random bursty spikes; a route or a
+    /// layout it does not apply to is left to the visit.
+    #[test]
+    fn merged_events_are_the_visited_ones() {
+        let mut seed = 0x9e3779b97f4a7c15u64;
+        let mut next = move || {
+            seed ^= seed << 13;
+            seed ^= seed >> 7;
+            seed ^= seed << 17;
+            seed
+        };
+        let (h, w) = (3, 5);
+        let mut part = |c: usize| {
+            let (mut on, mut off) = (Vec::new(), Vec::new());
+            for i in 0..(c * h * w) as u32 {
+                match next() % 6 {
+                    0 => on.push(i),
+                    1 => on.extend([i, i]),
+                    2 => off.push(i),
+                    _ => {}
+                }
+            }
+            StepSpikes {
+                c,
+                h,
+                w,
+                layout: Layout::Hwc,
+                on,
+                off,
+                scale: (0..c).map(|k| 0.25 + k as f32).collect(),
+            }
+        };
+        let (a, b, x) = (part(3), part(4), part(6));
+        for (route, parts) in [
+            (Route::concat(&[3, 4]), vec![&a, &b]),
+            (Route::select((0..6).step_by(2)), vec![&x]),
+            (Route::select((1..6).step_by(2)), vec![&x]),
+            (Route::select([0, 2, 5]), vec![&x]),
+        ] {
+            let c = route.channels.len();
+            let merged = route.merged(&parts, c, h * w).unwrap();
+            assert_eq!(
+                merged,
+                route.visited(&parts, (c, h, w), (h, w)),
+                "{route:?}"
+            );
+            assert!(!merged.0.is_empty() && !merged.1.is_empty());
+        }
+        assert!(Route::select([1, 0]).merged(&[&x], 2, h * w).is_none());
+        assert!(Route::upsample(6, 2).merged(&[&x], 6, h * w).is_none());
+        let mut chw = x.clone();
+        chw.layout = Layout::Chw;
+        assert!(Route::select([0, 1]).merged(&[&chw], 2, h * w).is_none());
+        let mut shuffled = x.clone();
+        shuffled.on.reverse();
+        assert!(Route::select([0, 1])
+            .merged(&[&shuffled], 2, h * w)
+            .is_none());
     }
 
     #[test]
