@@ -2,7 +2,8 @@
 # CI smoke of the listening evaluation (the full report is outside CI: see docs/audio.md
 # and docs/audio_eval.md): a tiny set from tests/audio/generate.py (2 rooms at RT60 0.4 s, SNR 10 dB, 4-mic array,
 # 20 s of noise per kind), scored by tests/audio/report.py beside pyroomacoustics' SRP-PHAT and
-# NormMUSIC; a directional-noise set of 2 utterances and 30 s of the noise alone; then the WASI build's speed under node:wasi on 60 s of 4-channel audio.
+# NormMUSIC; a directional-noise set of 2 utterances and 30 s of the noise alone; a talk show on from
+# the first sample (12 utterances, 30 s of the show alone); then the WASI build's speed under node:wasi on 60 s of 4-channel audio.
 # Needs the venv .ci/run makes (target/venv-audio: pyroomacoustics, numpy, scipy) and espeak-ng.
 set -euo pipefail
 cd "$(dirname "$0")/../.."
@@ -40,6 +41,27 @@ assert all(x["error"] < 15 for x in r), [x["error"] for x in r]
 alone = sum(x[3] for x in fw if x[0] == "noise")
 assert alone == 0, f"{alone} wakes on the directional noise alone"
 print(f"ok: directional-noise smoke: one wake per utterance, errors {[round(x['error'], 1) for x in r]} deg, no wake on the noise alone")
+PY
+# a talk show on from the first sample (espeak-ng babble 5-10 dB below the speech, from elsewhere),
+# the talker 1-2 s in: the noise field learns the show in the listener's first second
+# (audio::noise::STARTUP_FRAMES), so the talker wakes the robot once, towards them, and the show
+# alone never does (a tuning seed: 9 of 12 before the start-up window, 12 of 12 with it)
+SHOW=target/audio-smoke-show
+rm -rf "$SHOW"
+"$PY" tests/audio/generate.py --out "$SHOW" --rooms 6 --rt60 0.3 --snr 15 --arrays respeaker4 --noises dir-babble \
+  --dir-snr 5,10 --phrases commands --noise-minutes 0.5 --seed 12 > /dev/null
+"$PY" tests/audio/report.py --data "$SHOW" --no-peers --json-out "$SHOW/report.json" --out "$SHOW/report.md" > /dev/null
+"$PY" - "$SHOW/report.json" <<'PY'
+import json, sys
+j = json.load(open(sys.argv[1]))
+r, fw = j["rows"], j["false_wakes"]
+good = [x for x in r if x["wakes"] == 1 and not x["at_noise"] and x["error"] is not None and x["error"] <= 15]
+assert len(r) == 12, len(r)
+assert len(good) >= 11, f"only {len(good)} of {len(r)} utterances gave one wake within 15 degrees"
+assert not any(x["at_noise"] for x in r), "a first wake at the talk show"
+alone = sum(x[3] for x in fw if x[0] == "noise")
+assert alone == 0, f"{alone} wakes on the talk show alone"
+print(f"ok: talk-show smoke: {len(good)}/{len(r)} one wake within 15 degrees, none at the show, none on the show alone")
 PY
 # processing speed in wasm under Node, one thread: 60 s of 4-channel 16 kHz audio
 cargo build -q --release --target wasm32-wasip1 -p spiketrack-cli

@@ -29,7 +29,8 @@
 //!    utterance (never one from the learnt noise's direction with one from elsewhere:
 //!    [`ListenConfig::split_at_noise`]) and reports one [`Wake`] for it, decided once the gap has passed ([`utterance`]),
 //!    unless it is music (most of its power in a few lines: [`ListenConfig::tonal`]), comes from
-//!    the learnt noise's place, or began before the noise field was learnt.
+//!    the learnt noise's place, or began before the noise field was learnt (its start-up window,
+//!    the listener's first second: [`noise::STARTUP_FRAMES`]).
 //!
 //! Conventions: azimuth in degrees counter-clockwise from the array's +x axis ([`array`]); 2-mic
 //! (linear) arrays report the front half-plane only; times are seconds from the first sample.
@@ -300,6 +301,9 @@ pub struct Listener {
     vad: Vad,
     pool: Pool,
     field: Option<NoiseField>,
+    /// Frames the field learnt from the quiet frames near the floor (not the start-up window's
+    /// others: [`noise::STARTUP_FRAMES`]).
+    calm_learnt: u32,
     noise_map: Vec<f32>,
     coherent_from: usize,
     noise_at_start: Option<(f64, f32)>,
@@ -421,6 +425,7 @@ impl Listener {
             map: vec![0.0; grid_len],
             pool: Pool::default(),
             field,
+            calm_learnt: 0,
             noise_map: vec![0.0; grid_len],
             noise_at_start: None,
             coherent_from: ((1000.0 * n_fft as f64 / rate).ceil() as usize)
@@ -654,29 +659,37 @@ impl Listener {
             for (n, p) in noise.iter_mut().zip(&self.power) {
                 *n += a * (p - *n);
             }
-            // the field only from frames within 3 dB of the floor: the rising edge of a word,
-            // not yet voiced, would otherwise teach it the talker's direction
-            let calm = level < step.floor_db + 3.0;
-            if let Some(field) = self.field.as_mut().filter(|_| calm) {
-                let a = (1.0 - (-hop_s / self.cfg.noise_field_s).exp()) as f32;
-                field.learn(&self.spectra, bins.clone(), a);
-                if field.ready() {
-                    self.group.set_ready();
-                }
-                // the noise's own steered response, every 8 learnt frames
-                if field.learnt() >= noise::DIRECTION_FRAMES && field.learnt() % 8 == 0 {
-                    let from = self.coherent_from;
-                    let total = field.directivity().len().saturating_sub(from).max(1) as f32;
-                    self.srp.map_with(
-                        |i, j, g| field.coherence(i, j, from, g),
-                        total,
-                        &mut self.noise_map,
-                    );
-                    // remembered for about a minute (module `utterance`)
-                    let decay = (-8.0 * hop_s / NOISE_MEMORY_S).exp() as f32;
-                    self.group
-                        .set_noise(self.srp.grid(), &self.noise_map, decay);
-                }
+        }
+        // the field from quiet frames within 3 dB of the floor (the rising edge of a word, not yet
+        // voiced, would otherwise teach it the talker's direction), and from every frame until it
+        // is learnt (noise::STARTUP_FRAMES: a talk show or music on from the first sample is
+        // seldom that quiet)
+        let calm = quiet && level < step.floor_db + 3.0;
+        let calm_learnt = &mut self.calm_learnt;
+        if let Some(field) = self
+            .field
+            .as_mut()
+            .filter(|f| calm || !learnt(f, *calm_learnt))
+        {
+            let a = (1.0 - (-hop_s / self.cfg.noise_field_s).exp()) as f32;
+            field.learn(&self.spectra, bins.clone(), a);
+            *calm_learnt += calm as u32;
+            if learnt(field, *calm_learnt) {
+                self.group.set_ready();
+            }
+            // the noise's own steered response, every 8 learnt frames
+            if field.learnt() >= noise::DIRECTION_FRAMES && field.learnt() % 8 == 0 {
+                let from = self.coherent_from;
+                let total = field.directivity().len().saturating_sub(from).max(1) as f32;
+                self.srp.map_with(
+                    |i, j, g| field.coherence(i, j, from, g),
+                    total,
+                    &mut self.noise_map,
+                );
+                // remembered for about a minute (module `utterance`)
+                let decay = (-8.0 * hop_s / NOISE_MEMORY_S).exp() as f32;
+                self.group
+                    .set_noise(self.srp.grid(), &self.noise_map, decay);
             }
         }
         let (azimuth_deg, coherence) = self.srp.grid().peak(&self.map).unwrap_or((0.0, 0.0));
@@ -807,6 +820,13 @@ pub fn precedence(power: f32, ring: &mut [f32], frame: u64, echo: f32) -> f32 {
     };
     *past = if power.is_finite() { power } else { 0.0 };
     keep
+}
+
+/// Whether the field is learnt, which ends the start-up window ([`noise::STARTUP_FRAMES`]): it
+/// is ready and learnt either [`noise::MIN_FRAMES`] quiet frames near the floor (a quiet room:
+/// as soon as before) or the whole window (a room whose noise seldom falls that quiet).
+fn learnt(field: &NoiseField, calm: u32) -> bool {
+    field.ready() && (calm >= noise::MIN_FRAMES || field.learnt() >= noise::STARTUP_FRAMES)
 }
 
 #[cfg(test)]
