@@ -27,17 +27,17 @@ use realfft::num_complex::Complex32;
 /// Learnt frames before the mask, the null and the noise's direction are used (0.51 s at the
 /// default hop; 48 lost wakes on the tuning sets whose noise sounds from the first second).
 pub const MIN_FRAMES: u32 = 32;
-/// The start-up window: the field learns from every frame until it has learnt this many (1.02 s
-/// at the default hop), then only from the frames the detector hears as noise within 3 dB of its
-/// floor; an utterance that began before the window ended does not wake (the start-up rule). A
-/// talk show or music on from the first sample keeps the level above that floor, so the field
-/// learnt from quiet frames alone was often not learnt when a talker spoke 1-2 s in, and the
-/// talker did not wake (seven of nine such misses on a fresh seed); learnt from every frame of a
-/// window this long, it is. A window of 32 frames pointed three first wakes at a talk show on the
-/// tuning sets (the show paused in it); 48 and 64 pointed none and scored the same, 96 lost
-/// wakes of talkers who spoke early (docs/audio_eval.md, fourth round). A talker heard in the
-/// window is learnt as noise: that utterance does not wake, and the field forgets it over
-/// `ListenConfig::noise_field_s`.
+/// The start-up window: until the field is learnt, [`MIN_FRAMES`] of the frames the detector
+/// hears as noise within 3 dB of its floor (a quiet room: as soon as without the window) or this
+/// many frames of any kind (1.02 s at the default hop), it learns from every frame, then only from
+/// those quiet ones; an utterance that began before it was learnt does not wake (the start-up
+/// rule). A talk show or music on from the first sample keeps the level above that floor, so
+/// learnt from quiet frames alone the field was often not learnt when a talker spoke 1-2 s in,
+/// and the talker did not wake (seven of nine such misses on a fresh seed). On the tuning sets a
+/// window of 32 frames pointed three first wakes at a talk show (it paused in the window); 48
+/// and 64 pointed none and scored the same; 96 lost talkers who spoke early
+/// (docs/audio_eval.md, fourth round). A talker heard in the window is learnt as noise: that
+/// utterance does not wake, and the field forgets it over `ListenConfig::noise_field_s`.
 pub const STARTUP_FRAMES: u32 = 64;
 /// Learnt frames before the noise's direction is estimated (0.77 s): the steered response of
 /// fewer frames of white noise can show a false peak (the stereo pair's fixture, 32 frames: a
