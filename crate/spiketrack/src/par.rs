@@ -86,8 +86,9 @@ where
     }
 }
 
-/// Runs `f` (a network's pass: [`crate::snn::Runner::run_clock`]) with the current pool's other threads waiting for its kernels'
-/// parts by spinning instead of sleeping: each looks for a pending part in a loop
+/// Runs `f` (a network's pass: [`crate::snn::Runner::run_clock`]) with the current pool's other
+/// threads waiting for its kernels' parts by spinning instead of sleeping: each looks for a
+/// pending part in a loop
 /// (`rayon::yield_now`) until `f` returns. A part handed to a sleeping thread waits for the OS to
 /// wake it (tens of microseconds in a VM, and once per part: a time-stepped frame has hundreds of
 /// parts, many shorter than that), so without the spinning a second thread hardly shortened a

@@ -673,7 +673,7 @@ impl Listener {
         {
             let a = (1.0 - (-hop_s / self.cfg.noise_field_s).exp()) as f32;
             field.learn(&self.spectra, bins.clone(), a);
-            *calm_learnt += calm as u32;
+            *calm_learnt = calm_learnt.saturating_add(calm as u32);
             if learnt(field, *calm_learnt) {
                 self.group.set_ready();
             }

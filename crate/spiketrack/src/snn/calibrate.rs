@@ -377,27 +377,12 @@ mod tests {
             // 0.5 + 0.6 crosses the threshold: one spike at `a`, and at `b` only within the horizon
             assert_eq!(events(r.fire("a", cur(), Act::Relu).unwrap()), 1);
             assert_eq!(events(r.fire("b", cur(), Act::Relu).unwrap()), b_fires);
-            let ops = r
-                .ops
-                .layers
-                .iter()
-                .map(|l| l.name.as_str())
-                .collect::<Vec<_>>();
-            assert_eq!(
-                ops,
-                if b_fires == 0 {
-                    vec!["a"]
-                } else {
-                    vec!["a", "b"]
-                }
-            );
+            // only the sites that stepped are counted and recorded
+            let stepped: &[&str] = if b_fires == 0 { &["a"] } else { &["a", "b"] };
+            let ops: Vec<&str> = r.ops.layers.iter().map(|l| l.name.as_str()).collect();
+            assert_eq!(ops, stepped);
             drop(r);
-            let recorded = if b_fires == 0 {
-                vec!["a"]
-            } else {
-                vec!["a", "b"]
-            };
-            assert_eq!(p.means.order(), recorded);
+            assert_eq!(p.means.order(), stepped);
         }
     }
 

@@ -196,9 +196,9 @@ impl Route {
     /// [`Route::step`] by merging the parts' event lists pixel by pixel, where that gives the
     /// output's order: every part `[H, W, C]`, no upsampling, and the routed `(part, channel)`s
     /// strictly ascending (a concatenation, ShuffleNet's even / odd split), so that at each pixel
-    /// the output channels come in the order of the parts' own events. `None` elsewhere, and for
-    /// a list that is not ascending. Visits each event once and each pixel once per part (no
-    /// per-neuron pass).
+    /// the output channels come in the order of the parts' own events (ascending: a
+    /// [`StepSpikes`] list is). `None` elsewhere, and for a list whose events leave pixel order
+    /// or the map. Visits each event once and each pixel once per part (no per-neuron pass).
     fn merged(&self, parts: &[&StepSpikes], c: usize, hw: usize) -> Option<(Vec<u32>, Vec<u32>)> {
         let ascending = self.channels.windows(2).all(|w| w[0] < w[1]);
         if self.up != 1 || !ascending || parts.iter().any(|s| s.layout != Layout::Hwc) {
