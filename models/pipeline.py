@@ -25,7 +25,8 @@ With --neuron memory the level stages are the earlier ones instead: snn (IF neur
 They run for each level of --tables (default: the last level). The test split (models/split.json
 `test`) is scored only with --test, once per model that ships.
 
-The `default` recipe is fewsteps at --levels 16,8 with burst neurons on T = 4 steps, and then writes
+The `default` recipe is fewsteps at --levels 16,8 with burst neurons on T = 2 steps, the last
+box-regression tower site at 64 levels (DEFAULT_SITE_LEVELS), and then writes
 that file as models/default.{json,safetensors} (`--check`: only compares its tensors with the committed ones).
 
 Work lives in --work (default ~/.cache/spiketrack/<recipe>: outside the checkout, so that a new
@@ -89,11 +90,12 @@ def fewsteps(a):
     run(w, 'distil', ['train.py', 'distil', '--work', w, '--steps', steps(a.distil_steps)] + aug + smoke + threads,
         os.path.join(w, 'distil.pt'))
     first = os.path.join(w, f'compose{levels[0]}')
+    own = [v for spec in a.site_levels for v in ('--site-levels', spec)]
     run(w, 'compose', ['compose_ban.py', '--work', w, '--no-fusion', '--levels', levels[0], '--steps',
-                       steps(a.compose_steps), '--batch', batch, '-o', first] + aug + threads, first + '.json')
+                       steps(a.compose_steps), '--batch', batch, '-o', first] + own + aug + threads, first + '.json')
     prev = os.path.join(w, f'on_off{levels[0]}_model')
     run(w, 'on_off', ['on_off.py', '--work', w, '--base', first, '--steps', steps(a.on_off_steps), '--batch', batch,
-                      '-o', prev] + aug + threads, prev + '.json')
+                      '-o', prev] + own + aug + threads, prev + '.json')
     for lv in levels[1:]:
         out = os.path.join(w, f'on_off{lv}_model')
         run(w, f'lower{lv}', ['on_off.py', '--work', w, '--base', prev, '--levels', lv, '--steps',
@@ -150,7 +152,7 @@ def level_stages(a, w, lv, smoke, threads):
 
 def motion(a):
     """The paper's motion branch where motion matters (fuse_ban.py): the fewsteps stages of the default
-    (16 -> 8, burst neurons, T = 4; skipped where done), then
+    (16 -> 8, burst neurons, T = 4: MOTION_STEPS, the T its file shipped at; skipped where done), then
       degraded    fuse_ban.py --build-cache: the hard training sequences' frames darkened / blurred and
                   their Algorithm 1 maps -> degraded.npz
       motion      fuse_ban.py: the fusion trained with blocks 0-3 and the head on hard-weighted,
@@ -160,7 +162,7 @@ def motion(a):
                   ANN with the fusion switched off as well -> eval_motion_{clean,degraded}/, eval_motion_rgb_*/
     Returns the fused model's path."""
     a.levels, a.tables, a.neuron = DEFAULT_LEVELS, DEFAULT_LEVELS.split(',')[-1], 'burst'
-    a.timesteps = DEFAULT_STEPS
+    a.timesteps = MOTION_STEPS
     fewsteps(a)
     w = os.path.abspath(os.path.expanduser(a.work))
     lv, T = int(a.tables), a.timesteps
@@ -198,11 +200,17 @@ def motion_eval(a, w, tag, final, kind, T):
 
 #: The shipped default's name, its QCFS levels (first to last) and its T (models/default.*,
 #: models/MODEL_CARD.md).
-DEFAULT_NAME, DEFAULT_LEVELS, DEFAULT_STEPS = 'spiketrack_nanoban_t4', '16,8', 4
+DEFAULT_NAME, DEFAULT_LEVELS, DEFAULT_STEPS = 'spiketrack_nanoban_t2', '16,8', 2
+#: The last box-regression tower site (its ReLU6, which feeds the exp'd box distances) at 64 levels: at
+#: 16 it alone cost 0.05-0.07 validation AUC of the calibrated float student (MODEL_CARD.md, 2026-12-24
+#: evening log); its spikes feed only the 4-channel prediction conv, so its events are cheap
+DEFAULT_SITE_LEVELS = ('ban_head.bbox_pw_tower.23=64',)
+#: The T of the motion recipe (models/fused/spiketrack_nanoban_motion_t4 shipped on T = 4).
+MOTION_STEPS = 4
 
 
 def default(a):
-    """fewsteps at 16 -> 8 with burst neurons on T = 4 steps, then that file as models/default.* (or,
+    """fewsteps at 16 -> 8 with burst neurons on T = 2 steps, then that file as models/default.* (or,
     with --check, its tensors compared with the committed ones: equal, or the largest difference)."""
     a.levels, a.tables, a.neuron = DEFAULT_LEVELS, DEFAULT_LEVELS.split(',')[-1], 'burst'
     a.timesteps = DEFAULT_STEPS
@@ -221,9 +229,11 @@ def default(a):
     p['neuron'] = ('snn.neuron = burst (IF neurons with memory and burst spikes, deferred take-back: '
                    'snn::neuron::step_burst), chosen over memory neurons by the level table on the validation '
                    'split (models/MODEL_CARD.md); no calibration')
-    p['timesteps'] = (f'T = {DEFAULT_STEPS} steps of the L = 8 network (bursts of up to L / T = 2 spikes a step on '
-                      'average), chosen on the validation split: the same AUC as T = 8 and its ANN at less energy '
-                      '(models/MODEL_CARD.md)')
+    p['timesteps'] = (f'T = {DEFAULT_STEPS} steps of the L = 8 network (bursts of up to L / T = 4 spikes a step on '
+                      'average): the fewest of T = 2, 4, 8 whose time-stepped SNN is within 0.02 of its ANN on the '
+                      'validation split (models/MODEL_CARD.md)')
+    p['site_levels'] = ('the last box-regression tower site at 64 levels (pipeline.py DEFAULT_SITE_LEVELS): its '
+                        'quantisation at 16 levels cost 0.05 validation AUC (models/train/quant_ablation.py)')
     p['shipped'] = f'models/pipeline.py default (work {a.work}): {os.path.basename(final)} as models/default'
     shutil.copyfile(final + '.safetensors', dst + '.safetensors')
     json.dump(cfg, open(dst + '.json', 'w'), indent=2)
@@ -243,6 +253,10 @@ def main():
     ap.add_argument('--lower-steps', type=int, default=300)
     ap.add_argument('--motion-steps', type=int, default=300, help='motion: the steps of fuse_ban.py')
     ap.add_argument('--weights', default=None, help='motion: the weights folder (default: the scripts\' ../shared/weights)')
+    ap.add_argument('--site-levels', action='append', default=None, metavar='PATTERN=L',
+                    help='QCFS levels of the sites whose module names match PATTERN (fnmatch; repeatable), from the '
+                         'compose stage on; the lowering keeps them (default recipe: the last box-regression tower '
+                         'site at 64, DEFAULT_SITE_LEVELS)')
     ap.add_argument('--grey', type=float, default=0.1, help='probability of a grey training pair')
     ap.add_argument('--dark', type=float, default=0.1, help='probability of a low-light training pair')
     ap.add_argument('--threads', type=int, default=2)
@@ -257,6 +271,8 @@ def main():
                     help='default: compare the rebuilt tensors with models/default.safetensors, write nothing')
     a = ap.parse_args()
     a.work = a.work or os.path.join('~', '.cache', 'spiketrack', a.recipe)
+    if a.site_levels is None:
+        a.site_levels = list(DEFAULT_SITE_LEVELS) if a.recipe == 'default' else []
     if a.recipe == 'default':
         default(a)
     elif a.recipe == 'motion':

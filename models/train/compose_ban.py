@@ -12,6 +12,7 @@ Without --levels the export is the plain ReLU/ReLU6 network (ANN only; the engin
 thresholds at init)."""
 import argparse
 import copy
+import fnmatch
 import os
 import sys
 
@@ -79,6 +80,9 @@ def main():
     ap.add_argument('--grey', type=float, default=0.0, help='probability of a grey training pair')
     ap.add_argument('--dark', type=float, default=0.0, help='probability of a low-light training pair')
     ap.add_argument('--levels', type=int, default=None)
+    ap.add_argument('--site-levels', action='append', default=[], metavar='PATTERN=L',
+                    help='QCFS levels of the sites whose module names match the fnmatch PATTERN (with --levels; '
+                         'as on_off.py\'s: the JSON\'s snn.site_levels, by engine site name)')
     ap.add_argument('--steps', type=int, default=0, help='QCFS fine-tuning steps (with --levels)')
     ap.add_argument('--batch', type=int, default=8)
     ap.add_argument('--seed', type=int, default=0)
@@ -98,6 +102,7 @@ def main():
         sd = torch.load(src, map_location='cpu', weights_only=False)['modules']['model']
         fusion = {k: v.float() for k, v in sd.items() if k.startswith('fusion.')}
     assert fusion or a.no_fusion, 'no fusion.* tensors in ' + src
+    own = {}
     if a.levels:
         pairs = data.Pairs(os.path.join(a.work, 'cache.npz'), seed=a.seed + 3, grey=a.grey, dark=a.dark)
 
@@ -111,6 +116,7 @@ def main():
             if isinstance(m, QCFS):
                 m.theta.data.clamp_(max=6.0)
         nets.set_levels(model, a.levels)
+        own = site_levels(model, a.site_levels)
         if a.steps:
             fine_tune(a, model, teacher(a), pairs)
     provenance = {'backbone': 'spiking MobileNetV3-small student distilled from NanoTrack v2 (models/train/train.py distil)',
@@ -119,10 +125,27 @@ def main():
                   'RGB-DVS fusion trained in models/train/train.py fuse (' + os.path.basename(src) + ')',
                   'script': 'models/train/compose_ban.py ' + ' '.join(sys.argv[1:])}
     cfg = config(a.name, a.levels, provenance=provenance)
+    if own:
+        cfg['snn']['site_levels'] = own
     if a.no_fusion:
         del cfg['architecture']['fusion']
     nets.export(model, cfg, a.out, extra=fusion)
     print('wrote', a.out + '.json', a.out + '.safetensors')
+
+
+def site_levels(model, specs, own=None):
+    """Sets the levels of the QCFS modules whose names match a `PATTERN=L` of `specs` (fnmatch), and of
+    the sites already in `own` (engine site name -> L); returns `own` with the new ones added."""
+    own = dict(own or {})
+    mods = dict(model.named_modules())
+    for q, site in nets.all_sites(model).items():
+        for spec in specs:
+            pat, lv = spec.rsplit('=', 1)
+            if fnmatch.fnmatch(q, pat):
+                own[site] = int(lv)
+        if site in own:
+            mods[q].levels = own[site]
+    return own
 
 
 def teacher(a):

@@ -15,7 +15,6 @@ training pairs (compose_ban.py's loss), with thresholds learning at 5e-3 and wei
 Seeded; resumes from <work>/<the output's name>.pt (e.g. -o W/on_off4_model: W/on_off4_model.pt).
 """
 import argparse
-import fnmatch
 import os
 import sys
 
@@ -95,14 +94,8 @@ def main():
                     forward(model, *(torch.from_numpy(v) for v in pairs.sample(8)[:4]))
         mobilenet_v3.calibrate_per_channel(model, run, only=lambda n, m: n in new)
     nets.set_levels(model, levels)
-    own = dict(cfg['snn'].get('site_levels') or {})  # the base's own site levels stay
-    for q, site in nets.all_sites(model).items():
-        for spec in a.site_levels:
-            pat, lv = spec.rsplit('=', 1)
-            if fnmatch.fnmatch(q, pat):
-                own[site] = int(lv)
-        if site in own:
-            mods[q].levels = own[site]
+    # the base's own site levels stay
+    own = compose_ban.site_levels(model, a.site_levels, cfg['snn'].get('site_levels'))
     if own:
         cfg['snn']['site_levels'] = own
     ref = compose_ban.teacher(a)

@@ -135,8 +135,10 @@ assert tr | va | te == set(data.catalogue()), set(data.catalogue()) ^ (tr | va |
 print(f'smoke: split.json: {len(tr)} train, {len(va)} validation, {len(te)} test sequences, disjoint, the test rule holds')
 PYEOF
 # the one entry point (models/pipeline.py): every stage from the cache to the burst-neuron models at
-# T = 8 and T = 4 (QCFS 8 -> 4) and their validation rows, on a few frames and steps
-"$PY" models/pipeline.py fewsteps --levels 8,4 --tables 8,4 --smoke --work "$work/pipeline" --exe target/release/spiketrack | tail -2
+# T = 8 and T = 4 (QCFS 8 -> 4) and their validation rows, on a few frames and steps; the last box
+# tower site at its own 32 levels from the compose stage on, kept by the lowering (as the default's 64)
+"$PY" models/pipeline.py fewsteps --levels 8,4 --tables 8,4 --smoke --work "$work/pipeline" --exe target/release/spiketrack \
+  --site-levels 'ban_head.bbox_pw_tower.23=32' | tail -2
 "$PY" - "$work/pipeline" <<'PYEOF'
 import json, os, sys
 w = sys.argv[1]
@@ -145,10 +147,11 @@ for t in (8, 4):
     assert (cfg['snn']['timesteps'], cfg['snn']['qcfs_levels'], cfg['snn']['schedule'], cfg['snn']['neuron']) == \
         (t, t, 'time_stepped', 'burst'), cfg['snn']
     assert 'fusion' not in cfg['architecture'], cfg['architecture']
+    assert cfg['snn']['site_levels'] == {'ban_head.bbox_pw_tower.21': 32}, cfg['snn']
     r = json.load(open(os.path.join(w, f'eval_burst{t}', 'results.json')))
     assert r['split'] == 'validation' and r['validation'] == ['OTB_Man'], r
     assert {'ours_ann', f'ours_snn_t{t}'} <= set(r['results']), set(r['results'])
-print('smoke: pipeline.py fewsteps wrote time-stepped T = 8 and T = 4 models and their validation rows')
+print('smoke: pipeline.py fewsteps wrote time-stepped T = 8 and T = 4 models (the box site at 32) and their validation rows')
 PYEOF
 # the motion branch (pipeline.py motion: fuse_ban.py on the degraded cache, its RGB-only twin, both at T = 4,
 # clean and degraded OTB_Man), reusing the pipeline smoke's cache and distillation
