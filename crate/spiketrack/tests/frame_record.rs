@@ -1,11 +1,10 @@
 //! The time-stepped engine's record of a frame, pinned: the shipped model tracking the OTB_Man
 //! fixture frames gives, per tracked frame, the same box (bit for bit) and the same per-layer counts
-//! (MACs, ACs, spikes per step, membrane updates, neurons) as pinned, for its own neurons (burst) and
-//! for memory and plain IF neurons on the same weights. The expected values were written by the
-//! engine of commit 5a8841c (whose engine still gave, bit for bit, the record that commit 6920cb1
-//! had pinned for the previous default) when the T = 8 default shipped; `default_t4` (its burst
-//! neurons on 4 steps, the shipped T since) was added by the engine of commit 813c473, which gave
-//! the other three bit for bit:
+//! (MACs, ACs, spikes per step, membrane updates, neurons) as pinned, for its own neurons (burst) on
+//! the shipped T = 2 and on 4 and 8 steps, and for memory and plain IF neurons on the same weights.
+//! The expected values were written by the engine of commit 984291e when the T = 2 default
+//! (`spiketrack_nanoban_t2`) shipped; that engine gave the previous default's record (pinned since
+//! the T = 8 default, commit 5a8841c) bit for bit:
 //!
 //! `SPIKETRACK_WRITE_FRAME_RECORD=1 cargo test -p spiketrack --test frame_record`
 //!
@@ -25,7 +24,8 @@ const WEIGHTS: &[u8] = include_bytes!("../../../models/default.safetensors");
 const RECORD: &str = include_str!("fixtures/frame_record/record.json");
 
 /// The runs pinned: `(label, T, neuron model, tracked frames)`.
-const RUNS: [(&str, u32, Option<NeuronModel>, usize); 4] = [
+const RUNS: [(&str, u32, Option<NeuronModel>, usize); 5] = [
+    ("default_t2", 2, None, 2),
     ("default_t4", 4, None, 2),
     ("default_t8", 8, None, 2),
     ("memory_t16", 16, Some(NeuronModel::Memory), 2),

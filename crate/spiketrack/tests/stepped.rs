@@ -175,10 +175,13 @@ fn per_step_spikes_and_outputs_follow_the_pytorch_twin() {
     // Burst neurons end each pass at the QCFS ANN's counts, and inherit its level flips: a
     // pre-activation within float rounding of a level edge that rounds the other way moves the
     // later layers by a level (as `default_model.rs` allows the ANN), so the boxes follow as the
-    // ANN's do. Measured: the T = 4 burst default (L = 8, bursts of up to 2 spikes a step on
-    // average) every per-step count of every site and every box equal to the twin's (0.0000 px, no
-    // flip); its weights on T = 8 steps 1.54 px at most before a flip (frame 4), IoU 0.790 after;
-    // memory neurons (the previous default, T = 16): 0.46 px, IoU 0.805.
+    // ANN's do. Measured: the T = 2 burst default (L = 8, bursts of up to 4 spikes a step on
+    // average): the template pass's counts all equal; in the first search pass a flip at step 1 in
+    // block 3's output (`backbone.features.3.conv.7`, as the ANN's in default_model.rs) moves 42 %
+    // of the later per-step counts, the boxes within 1.73 px before the point flips (frame 6), IoU
+    // 0.799 after; the T = 4 default before it: every count and box equal (0.0000 px); its
+    // weights on T = 8 steps 1.54 px (frame 4), IoU 0.790 after; memory neurons (T = 16): 0.46 px,
+    // IoU 0.805.
     let before = if track["neuron"] == "burst" { 2.5 } else { 1.0 };
     assert!(
         worst < before,
