@@ -105,16 +105,7 @@ def main():
     own = {}
     if a.levels:
         pairs = data.Pairs(os.path.join(a.work, 'cache.npz'), seed=a.seed + 3, grey=a.grey, dark=a.dark)
-
-        def run():
-            with torch.no_grad():
-                for _ in range(8):
-                    z, _, x, _ = (torch.from_numpy(v) for v in pairs.sample(8)[:4])
-                    model(z, x)
-        mobilenet_v3.calibrate_per_channel(model, run)
-        for n, m in model.ban_head.named_modules():
-            if isinstance(m, QCFS):
-                m.theta.data.clamp_(max=6.0)
+        calibrate(model, pairs)
         nets.set_levels(model, a.levels)
         own = site_levels(model, a.site_levels)
         if a.steps:
@@ -131,6 +122,20 @@ def main():
         del cfg['architecture']['fusion']
     nets.export(model, cfg, a.out, extra=fusion)
     print('wrote', a.out + '.json', a.out + '.safetensors')
+
+
+def calibrate(model, pairs):
+    """Each QCFS site's per-channel thresholds at the 99.9th percentile of its input over 8 batches of 8
+    of `pairs` (mobilenet_v3.calibrate_per_channel), the head's capped at 6 (where its ReLU6 clips)."""
+    def run():
+        with torch.no_grad():
+            for _ in range(8):
+                z, _, x, _ = (torch.from_numpy(v) for v in pairs.sample(8)[:4])
+                model(z, x)
+    mobilenet_v3.calibrate_per_channel(model, run)
+    for _, m in model.ban_head.named_modules():
+        if isinstance(m, QCFS):
+            m.theta.data.clamp_(max=6.0)
 
 
 def site_levels(model, specs, own=None):

@@ -100,35 +100,40 @@ def run_ours(exe, model, seqs, out, name, extra, reuse=False):
 
 
 def run_peers(seqs, weights, out):
-    import cv2
-    cv2.setNumThreads(1)
-
     sys.path.insert(0, os.path.join(ROOT, 'tests', 'bench'))
     import peers  # the same constructors and settings as the benchmark's peers
     keys = {'OpenCV NanoTrack v2': 'nanotrack_v2', 'OpenCV CSRT': 'csrt', 'OpenCV KCF': 'kcf'}
     res = {}
     for label, make in peers.trackers(weights):
-        name = keys[label]
-        d = os.path.join(out, name)
-        os.makedirs(d, exist_ok=True)
-        n, t = 0, 0.0
-        for s in sorted(os.listdir(seqs)):
-            _, frames, boxes = next(q for q in data.sequences(os.path.dirname(seqs)) if q[0] == s)
-            tr = make()
-            x, y, w, h = boxes[0]
-            init = (int(round(x)), int(round(y)), int(round(w)), int(round(h)))
-            tr.init(cv2.imread(frames[0]), init)
-            lines = [','.join(str(v) for v in init)]
-            for f in frames[1:]:
-                img = cv2.imread(f)
-                c = time.perf_counter()
-                ok, b = tr.update(img)
-                t += time.perf_counter() - c
-                n += 1
-                lines.append(','.join('%.3f' % v for v in b))
-            open(os.path.join(d, s + '.txt'), 'w').write('\n'.join(lines) + '\n')
-        res[name] = (d, {'fps': n / t})
+        d = os.path.join(out, keys[label])
+        res[keys[label]] = (d, track_opencv(seqs, make, d))
     return res
+
+
+def track_opencv(seqs, make, d):
+    """An OpenCV tracker (`make()` builds one) over every sequence of `seqs` from its first
+    ground-truth box (rounded to whole pixels), one thread: writes d/<sequence>.txt (the init box,
+    then one box a frame) and returns {'fps': frames / update time}."""
+    import cv2
+    cv2.setNumThreads(1)
+    os.makedirs(d, exist_ok=True)
+    n, t = 0, 0.0
+    for s in sorted(os.listdir(seqs)):
+        _, frames, boxes = next(q for q in data.sequences(os.path.dirname(seqs)) if q[0] == s)
+        tr = make()
+        x, y, w, h = boxes[0]
+        init = (int(round(x)), int(round(y)), int(round(w)), int(round(h)))
+        tr.init(cv2.imread(frames[0]), init)
+        lines = [','.join(str(v) for v in init)]
+        for f in frames[1:]:
+            img = cv2.imread(f)
+            c = time.perf_counter()
+            _, b = tr.update(img)
+            t += time.perf_counter() - c
+            n += 1
+            lines.append(','.join('%.3f' % v for v in b))
+        open(os.path.join(d, s + '.txt'), 'w').write('\n'.join(lines) + '\n')
+    return {'fps': n / t}
 
 
 def score(exe, seqs, dirs, out):

@@ -27,10 +27,8 @@ sys.path.insert(0, HERE)
 sys.path.insert(0, os.path.join(os.path.dirname(HERE), 'reference'))
 import compose_ban  # noqa: E402
 import data  # noqa: E402
-import mobilenet_v3  # noqa: E402
 import nets  # noqa: E402
 import paired  # noqa: E402
-from mobilenet_v3 import QCFS  # noqa: E402
 
 REG = 'ban_head.bbox_pw_tower'
 # (name, levels, coarse patterns (QCFS module names at `levels`), fine levels of the others)
@@ -58,17 +56,8 @@ def build(work, weights, levels, coarse, fine):
     del cfg['architecture']['fusion']
     if levels is None:
         return model, cfg
-    pairs = data.Pairs(os.path.join(work, 'cache.npz'), seed=3)  # compose_ban.py's calibration pairs
-
-    def run():
-        with torch.no_grad():
-            for _ in range(8):
-                z, _, x, _ = (torch.from_numpy(v) for v in pairs.sample(8)[:4])
-                model(z, x)
-    mobilenet_v3.calibrate_per_channel(model, run)
-    for _, m in model.ban_head.named_modules():
-        if isinstance(m, QCFS):
-            m.theta.data.clamp_(max=6.0)
+    # compose_ban.py's calibration pairs (seed 3, no grey or dark pairs)
+    compose_ban.calibrate(model, data.Pairs(os.path.join(work, 'cache.npz'), seed=3))
     nets.set_levels(model, levels)
     own = {site: fine for q, site in nets.all_sites(model).items()
            if not any(fnmatch.fnmatch(q, p) for p in coarse)}

@@ -25,7 +25,6 @@ import argparse
 import json
 import os
 import sys
-import time
 
 import numpy as np
 import torch
@@ -98,29 +97,14 @@ def load_student(path):
 
 
 def track(seqs, backbone, head, d):
-    """OpenCV's TrackerNano with this backbone over every sequence (evaluate.run_peers' protocol)."""
+    """OpenCV's TrackerNano with this backbone over every sequence (evaluate.py's peer protocol)."""
     import cv2
-    cv2.setNumThreads(1)
-    os.makedirs(d, exist_ok=True)
-    n, t = 0, 0.0
-    for s in sorted(os.listdir(seqs)):
-        _, frames, boxes = next(q for q in data.sequences(os.path.dirname(seqs)) if q[0] == s)
+
+    def make():
         p = cv2.TrackerNano_Params()
         p.backbone, p.neckhead = backbone, head
-        tr = cv2.TrackerNano_create(p)
-        x, y, w, h = boxes[0]
-        init = (int(round(x)), int(round(y)), int(round(w)), int(round(h)))
-        tr.init(cv2.imread(frames[0]), init)
-        lines = [','.join(str(v) for v in init)]
-        for f in frames[1:]:
-            img = cv2.imread(f)
-            c = time.perf_counter()
-            _, b = tr.update(img)
-            t += time.perf_counter() - c
-            n += 1
-            lines.append(','.join('%.3f' % v for v in b))
-        open(os.path.join(d, s + '.txt'), 'w').write('\n'.join(lines) + '\n')
-    return {'fps': n / t}
+        return cv2.TrackerNano_create(p)
+    return evaluate.track_opencv(seqs, make, d)
 
 
 def main():
