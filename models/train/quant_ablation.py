@@ -15,6 +15,7 @@ native, one thread) and compared paired with the float network (paired.py). Writ
 Validation only: nothing here ships.
 """
 import argparse
+import fnmatch
 import json
 import os
 import subprocess
@@ -49,7 +50,6 @@ ROWS = [('float', None, [], None),
 
 
 def build(work, weights, levels, coarse, fine):
-    import fnmatch
     torch.manual_seed(0)
     model = compose_ban.build(argparse.Namespace(work=work, weights=weights, levels=levels))
     cfg = compose_ban.config('quant_ablation', levels)

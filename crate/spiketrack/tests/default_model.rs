@@ -241,18 +241,24 @@ fn shipped_time_stepped_snn_ends_its_passes_at_its_anns_outputs() {
             v + ((st % 1001) as f32 / 1000.0 - 0.5)
         })
     };
-    let m = model(true);
-    let mut exact = Vec::new();
-    for seed in 0u64..=4 {
-        let (zc, xc) = if seed == 0 {
+    // crop 0 is the fixture's, crops 1-4 it with noise; one pass of a model on a crop
+    let crop = |seed: u64| {
+        if seed == 0 {
             (z.clone(), x.clone())
         } else {
             (noisy(seed, &z), noisy(seed + 100, &x))
-        };
-        let pass = |mode| m.track(&m.template(&zc, mode).unwrap(), &xc, mode).unwrap();
-        let a = pass(Mode::Ann);
+        }
+    };
+    let pass = |m: &SiamRpn, (zc, xc): &(ndarray::Array3<f32>, ndarray::Array3<f32>), mode| {
+        m.track(&m.template(zc, mode).unwrap(), xc, mode).unwrap()
+    };
+    let m = model(true);
+    let mut exact = Vec::new();
+    for seed in 0u64..=4 {
+        let c = crop(seed);
+        let a = pass(&m, &c, Mode::Ann);
         for steps in 1..=8 {
-            let o = pass(Mode::snn(steps));
+            let o = pass(&m, &c, Mode::snn(steps));
             let (c, l) = (rel_err(&o.cls, &a.cls), rel_err(&o.loc, &a.loc));
             assert!(
                 c < 0.3 && l < 0.3,
@@ -302,17 +308,8 @@ fn shipped_time_stepped_snn_ends_its_passes_at_its_anns_outputs() {
     // exact at the shipped T on some of the 5 crops (on this one a level flip, as above)
     let mixed_exact: Vec<u64> = (0u64..=4)
         .filter(|&seed| {
-            let (zc, xc) = if seed == 0 {
-                (z.clone(), x.clone())
-            } else {
-                (noisy(seed, &z), noisy(seed + 100, &x))
-            };
-            let pass = |mode| {
-                mixed
-                    .track(&mixed.template(&zc, mode).unwrap(), &xc, mode)
-                    .unwrap()
-            };
-            let (a, o) = (pass(Mode::Ann), pass(Mode::snn(t)));
+            let c = crop(seed);
+            let (a, o) = (pass(&mixed, &c, Mode::Ann), pass(&mixed, &c, Mode::snn(t)));
             rel_err(&o.cls, &a.cls) < 1e-4 && rel_err(&o.loc, &a.loc) < 1e-4
         })
         .collect();
