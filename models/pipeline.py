@@ -26,8 +26,10 @@ They run for each level of --tables (default: the last level). The test split (m
 `test`) is scored only with --test, once per model that ships.
 
 The `default` recipe is fewsteps at --levels 16,8 with burst neurons on T = 2 steps, the last
-box-regression tower site at 64 levels (DEFAULT_SITE_LEVELS), and then writes
-that file as models/default.{json,safetensors} (`--check`: only compares its tensors with the committed ones).
+box-regression tower site at 64 levels (DEFAULT_SITE_LEVELS), the backbone's ReLU sites kept at 16 by
+the lowering (DEFAULT_LOWER_SITE_LEVELS), compose and on_off fine-tuned towards the float student
+(DEFAULT_TARGET) and the lowering not fine-tuned (DEFAULT_LOWER_STEPS), and then writes that file as
+models/default.{json,safetensors} (`--check`: only compares its tensors with the committed ones).
 
 Work lives in --work (default ~/.cache/spiketrack/<recipe>: outside the checkout, so that a new
 checkout on the same machine resumes it). Data: $SPIKETRACK_DATA or ../shared/data.
@@ -91,15 +93,17 @@ def fewsteps(a):
         os.path.join(w, 'distil.pt'))
     first = os.path.join(w, f'compose{levels[0]}')
     own = [v for spec in a.site_levels for v in ('--site-levels', spec)]
+    aug = aug + (['--target', a.target] if a.target != 'teacher' else [])
     run(w, 'compose', ['compose_ban.py', '--work', w, '--no-fusion', '--levels', levels[0], '--steps',
                        steps(a.compose_steps), '--batch', batch, '-o', first] + own + aug + threads, first + '.json')
     prev = os.path.join(w, f'on_off{levels[0]}_model')
     run(w, 'on_off', ['on_off.py', '--work', w, '--base', first, '--steps', steps(a.on_off_steps), '--batch', batch,
                       '-o', prev] + own + aug + threads, prev + '.json')
+    keep = [v for spec in a.lower_site_levels for v in ('--site-levels', spec)]
     for lv in levels[1:]:
         out = os.path.join(w, f'on_off{lv}_model')
         run(w, f'lower{lv}', ['on_off.py', '--work', w, '--base', prev, '--levels', lv, '--steps',
-                              steps(a.lower_steps), '--batch', batch, '-o', out] + aug + threads, out + '.json')
+                              steps(a.lower_steps), '--batch', batch, '-o', out] + keep + aug + threads, out + '.json')
         prev = out
     tables = [int(v) for v in a.tables.split(',')] if a.tables else [levels[-1]]
     finals = []
@@ -200,17 +204,32 @@ def motion_eval(a, w, tag, final, kind, T):
 
 #: The shipped default's name, its QCFS levels (first to last) and its T (models/default.*,
 #: models/MODEL_CARD.md).
-DEFAULT_NAME, DEFAULT_LEVELS, DEFAULT_STEPS = 'spiketrack_nanoban_t2', '16,8', 2
+DEFAULT_NAME, DEFAULT_LEVELS, DEFAULT_STEPS = 'spiketrack_nanoban_t2_mixed', '16,8', 2
 #: The last box-regression tower site (its ReLU6, which feeds the exp'd box distances) at 64 levels: at
 #: 16 it alone cost 0.05-0.07 validation AUC of the calibrated float student (MODEL_CARD.md, 2026-12-24
 #: evening log); its spikes feed only the 4-channel prediction conv, so its events are cheap
 DEFAULT_SITE_LEVELS = ('ban_head.bbox_pw_tower.23=64',)
+#: The backbone's ReLU sites (the stem and each block's expansion and depthwise outputs) stay at 16
+#: levels when the rest (the blocks' ON/OFF outputs, the head) goes to 8: at 8 they alone cost 0.03
+#: validation AUC of the L = 16 network, the rest nothing (MODEL_CARD.md, 2026-12-25 log); their
+#: spikes reach only a 3x3 depthwise conv or a narrow projection, so the extra levels are cheap
+DEFAULT_LOWER_SITE_LEVELS = ('backbone.features.0.*=16', 'backbone.features.*.conv.*=16')
+#: The fine-tuning target of the default's stages: the float network being converted (the student
+#: under NanoTrack v2's head), not NanoTrack v2 (MODEL_CARD.md, 2026-12-25 log: on_off16 0.720
+#: against 0.705 validation AUC)
+DEFAULT_TARGET = 'float'
+#: The default's lowering to 8 levels is not fine-tuned: the thresholds keep their meaning (the clip
+#: values) and the sites that go to 8 just get coarser. On validation 300 steps towards the float
+#: student lowered the T = 2 SNN from 0.727 to 0.706 AUC and its ANN from 0.722 to 0.712
+#: (MODEL_CARD.md, 2026-12-25 log)
+DEFAULT_LOWER_STEPS = 0
 #: The T of the motion recipe (models/fused/spiketrack_nanoban_motion_t4 shipped on T = 4).
 MOTION_STEPS = 4
 
 
 def default(a):
-    """fewsteps at 16 -> 8 with burst neurons on T = 2 steps, then that file as models/default.* (or,
+    """fewsteps at 16 -> 8 (the backbone's ReLU sites kept at 16, the box site at 64) with burst neurons on
+    T = 2 steps, then that file as models/default.* (or,
     with --check, its tensors compared with the committed ones: equal, or the largest difference)."""
     a.levels, a.tables, a.neuron = DEFAULT_LEVELS, DEFAULT_LEVELS.split(',')[-1], 'burst'
     a.timesteps = DEFAULT_STEPS
@@ -229,11 +248,16 @@ def default(a):
     p['neuron'] = ('snn.neuron = burst (IF neurons with memory and burst spikes, deferred take-back: '
                    'snn::neuron::step_burst), chosen over memory neurons by the level table on the validation '
                    'split (models/MODEL_CARD.md); no calibration')
-    p['timesteps'] = (f'T = {DEFAULT_STEPS} steps of the L = 8 network (bursts of up to L / T = 4 spikes a step on '
+    p['timesteps'] = (f'T = {DEFAULT_STEPS} steps of the L = 8 network (bursts of up to L / T spikes a step on '
                       'average): the fewest of T = 2, 4, 8 whose time-stepped SNN is within 0.02 of its ANN on the '
                       'validation split (models/MODEL_CARD.md)')
     p['site_levels'] = ('the last box-regression tower site at 64 levels (pipeline.py DEFAULT_SITE_LEVELS): its '
-                        'quantisation at 16 levels cost 0.05 validation AUC (models/train/quant_ablation.py)')
+                        'quantisation at 16 levels cost 0.05 validation AUC (models/train/quant_ablation.py); the '
+                        "backbone's ReLU sites (the stem, each block's expansion and depthwise outputs) at 16 "
+                        '(DEFAULT_LOWER_SITE_LEVELS): at 8 they cost 0.03 validation AUC, the other sites nothing')
+    p['target'] = ('compose and on_off fine-tuned towards the float network they quantise (the student under '
+                   "NanoTrack v2's head: compose_ban.target), not NanoTrack v2 (DEFAULT_TARGET); the lowering to 8 "
+                   'levels not fine-tuned (DEFAULT_LOWER_STEPS: on validation the fine-tuning lost 0.02 AUC)')
     p['shipped'] = f'models/pipeline.py default (work {a.work}): {os.path.basename(final)} as models/default'
     shutil.copyfile(final + '.safetensors', dst + '.safetensors')
     json.dump(cfg, open(dst + '.json', 'w'), indent=2)
@@ -250,7 +274,8 @@ def main():
     ap.add_argument('--distil-steps', type=int, default=1500)
     ap.add_argument('--compose-steps', type=int, default=600)
     ap.add_argument('--on-off-steps', type=int, default=800)
-    ap.add_argument('--lower-steps', type=int, default=300)
+    ap.add_argument('--lower-steps', type=int, default=None,
+                    help='fine-tuning steps of each lower stage (default 300; the default recipe: DEFAULT_LOWER_STEPS)')
     ap.add_argument('--motion-steps', type=int, default=300, help='motion: the steps of fuse_ban.py')
     ap.add_argument('--weights', default=None, help='motion: the weights folder (default: the scripts\' ../shared/weights)')
     ap.add_argument('--site-levels', action='append', default=None, metavar='PATTERN=L',
@@ -259,6 +284,12 @@ def main():
                          'site at 64, DEFAULT_SITE_LEVELS)')
     ap.add_argument('--grey', type=float, default=0.1, help='probability of a grey training pair')
     ap.add_argument('--dark', type=float, default=0.1, help='probability of a low-light training pair')
+    ap.add_argument('--lower-site-levels', action='append', default=None, metavar='PATTERN=L',
+                    help='QCFS levels of the sites whose module names match PATTERN in the lower stages, in place of '
+                         'the stage\'s level (repeatable; default recipe: DEFAULT_LOWER_SITE_LEVELS)')
+    ap.add_argument('--target', choices=['teacher', 'float'], default=None,
+                    help='what compose, on_off and lower fine-tune towards: NanoTrack v2 (fewsteps, motion), or the '
+                         'float student under its head (compose_ban.target; the default recipe: DEFAULT_TARGET)')
     ap.add_argument('--threads', type=int, default=2)
     ap.add_argument('--exe', default=None, help='the spiketrack binary for evaluate.py (default: target/release)')
     ap.add_argument('--test', action='store_true', help='also score the test split (once per shipped model)')
@@ -273,6 +304,12 @@ def main():
     a.work = a.work or os.path.join('~', '.cache', 'spiketrack', a.recipe)
     if a.site_levels is None:
         a.site_levels = list(DEFAULT_SITE_LEVELS) if a.recipe == 'default' else []
+    if a.lower_site_levels is None:
+        a.lower_site_levels = list(DEFAULT_LOWER_SITE_LEVELS) if a.recipe == 'default' else []
+    if a.target is None:
+        a.target = DEFAULT_TARGET if a.recipe == 'default' else 'teacher'
+    if a.lower_steps is None:
+        a.lower_steps = DEFAULT_LOWER_STEPS if a.recipe == 'default' else 300
     if a.recipe == 'default':
         default(a)
     elif a.recipe == 'motion':

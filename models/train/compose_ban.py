@@ -7,7 +7,8 @@ train.py's `fuse` stage, exported in the engine's format.
 With --levels L every ReLU of the student and every ReLU6 of the head becomes a QCFS activation with L
 levels and one threshold per channel, calibrated to the 99.9th percentile of that channel's input over
 training pairs (the head's capped at 6, where its ReLU6 clips) and, with --steps N, fine-tuned for N steps so that the QCFS
-network's cls/reg maps match NanoTrack v2's own on training pairs (blocks 0-5 frozen, thresholds free).
+network's cls/reg maps match NanoTrack v2's own on training pairs (blocks 0-5 frozen, thresholds free), or with
+--target float those of the float network it quantises (the same student and head, ReLU / ReLU6).
 Without --levels the export is the plain ReLU/ReLU6 network (ANN only; the engine calibrates SNN
 thresholds at init)."""
 import argparse
@@ -60,12 +61,16 @@ def config(name, levels, tracker=None, provenance=None):
     return c
 
 
-def build(a):
+def build(a, levels=None):
+    """The distilled student (<work>/distil.pt) under NanoTrack v2's head; with `levels` (default
+    a.levels; 0: none, the float network) the head's ReLU6 are QCFS(cap=6) modules (ReLU6 until
+    levels are set)."""
     student = mobilenet_v3.MobileNetV3Small(teacher=False)
     ck = torch.load(os.path.join(a.work, 'distil.pt'), map_location='cpu', weights_only=False)
     student.load_state_dict(ck['modules']['student'])
+    levels = a.levels if levels is None else levels
     head = nanotrack_ban.load_teacher_head(os.path.join(a.weights, 'nanotrack', 'pretrained', 'nanotrackv2.pth'),
-                                           act=(lambda: QCFS(cap=6.0)) if a.levels else (lambda: nn.ReLU6()))
+                                           act=(lambda: QCFS(cap=6.0)) if levels else (lambda: nn.ReLU6()))
     return BanModel(student, head).eval()
 
 
@@ -85,6 +90,8 @@ def main():
                          'as on_off.py\'s: the JSON\'s snn.site_levels, by engine site name)')
     ap.add_argument('--steps', type=int, default=0, help='QCFS fine-tuning steps (with --levels)')
     ap.add_argument('--batch', type=int, default=8)
+    ap.add_argument('--target', choices=TARGETS, default='teacher',
+                    help='what the QCFS fine-tuning matches: NanoTrack v2, or the float student under its head')
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--threads', type=int, default=2)
     ap.add_argument('--name', default='spiketrack_nanoban')
@@ -109,7 +116,7 @@ def main():
         nets.set_levels(model, a.levels)
         own = site_levels(model, a.site_levels)
         if a.steps:
-            fine_tune(a, model, teacher(a), pairs)
+            fine_tune(a, model, target(a), pairs)
     provenance = {'backbone': 'spiking MobileNetV3-small student distilled from NanoTrack v2 (models/train/train.py distil)',
                   'head': 'NanoTrack v2 ban_head (pretrained/nanotrackv2.pth, Apache-2.0)',
                   'fusion': 'none (RGB only)' if a.no_fusion else
@@ -157,6 +164,21 @@ def teacher(a):
     """NanoTrack v2 itself (its MobileNetV3 with SE and HardSwish, and its head)."""
     ck = os.path.join(a.weights, 'nanotrack', 'pretrained', 'nanotrackv2.pth')
     return BanModel(mobilenet_v3.load_teacher(ck), nanotrack_ban.load_teacher_head(ck)).eval()
+
+
+TARGETS = ('teacher', 'float')
+
+
+def target(a):
+    """The network whose cls / reg maps the fine-tuning matches (`a.target`): NanoTrack v2 itself
+    ('teacher'), or the float network being converted ('float': the distilled ReLU student of
+    <work>/distil.pt under NanoTrack v2's head with its ReLU6, no QCFS, no fusion; frozen)."""
+    if getattr(a, 'target', 'teacher') == 'teacher':
+        return teacher(a)
+    net = build(a, levels=0)
+    for p in net.parameters():
+        p.requires_grad = False
+    return net
 
 
 def own_ann(model):

@@ -11,7 +11,8 @@ operations are accumulations (ACs) instead of multiply-accumulates.
 The new pairs get one threshold per channel (the 99.9th percentile of |x| on training pairs) and L =
 the base model's levels (or --levels: a base that has the pairs already is taken on to fewer levels); then the whole network (all blocks, the head; BN statistics kept, the
 fusion frozen) is fine-tuned so that its cls logits and log-reg maps match NanoTrack v2's own on
-training pairs (compose_ban.py's loss), with thresholds learning at 5e-3 and weights at --lr.
+training pairs (compose_ban.py's loss), or with --target float those of the float network being
+converted (compose_ban.target), with thresholds learning at 5e-3 and weights at --lr.
 Seeded; resumes from <work>/<the output's name>.pt (e.g. -o W/on_off4_model: W/on_off4_model.pt).
 """
 import argparse
@@ -61,6 +62,8 @@ def main():
     ap.add_argument('--held-out', default=None,
                     help='a pre-crop cache of other sequences (e.g. hybrid.py --build-cache val.npz) for the held-out loss '
                          '(default: the training cache with another seed)')
+    ap.add_argument('--target', choices=compose_ban.TARGETS, default='teacher',
+                    help="what the fine-tuning matches: NanoTrack v2, or the float student of <work>/distil.pt under its head")
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--calibrate', type=int, default=8, help='batches of 8 training pairs for the threshold calibration')
     ap.add_argument('--threads', type=int, default=2)
@@ -98,7 +101,7 @@ def main():
     own = compose_ban.site_levels(model, a.site_levels, cfg['snn'].get('site_levels'))
     if own:
         cfg['snn']['site_levels'] = own
-    ref = compose_ban.teacher(a)
+    ref = compose_ban.target(a)
     for p in (model.fusion.parameters() if hasattr(model, 'fusion') else ()):
         p.requires_grad = False
     thetas = [p for n, p in model.named_parameters() if n.endswith('.theta')]

@@ -136,9 +136,11 @@ print(f'smoke: split.json: {len(tr)} train, {len(va)} validation, {len(te)} test
 PYEOF
 # the one entry point (models/pipeline.py): every stage from the cache to the burst-neuron models at
 # T = 8 and T = 4 (QCFS 8 -> 4) and their validation rows, on a few frames and steps; the last box
-# tower site at its own 32 levels from the compose stage on, kept by the lowering (as the default's 64)
+# tower site at its own 32 levels from the compose stage on, kept by the lowering (as the default's 64);
+# the backbone's ReLU sites kept at 8 by the lowering to 4 (as the default's at 16); fine-tuned
+# towards the float student (the default's --target)
 "$PY" models/pipeline.py fewsteps --levels 8,4 --tables 8,4 --smoke --work "$work/pipeline" --exe target/release/spiketrack \
-  --site-levels 'ban_head.bbox_pw_tower.23=32' | tail -2
+  --site-levels 'ban_head.bbox_pw_tower.23=32' --lower-site-levels 'backbone.features.*.conv.*=8' --target float | tail -2
 "$PY" - "$work/pipeline" <<'PYEOF'
 import json, os, sys
 w = sys.argv[1]
@@ -147,11 +149,13 @@ for t in (8, 4):
     assert (cfg['snn']['timesteps'], cfg['snn']['qcfs_levels'], cfg['snn']['schedule'], cfg['snn']['neuron']) == \
         (t, t, 'time_stepped', 'burst'), cfg['snn']
     assert 'fusion' not in cfg['architecture'], cfg['architecture']
-    assert cfg['snn']['site_levels'] == {'ban_head.bbox_pw_tower.21': 32}, cfg['snn']
+    kept = {f'backbone.features.{b}.conv.{c}': 8 for b in range(1, 9) for c in (0, 3) if (b, c) != (1, 3)}
+    assert cfg['snn']['site_levels'] == {'ban_head.bbox_pw_tower.21': 32, **(kept if t == 4 else {})}, cfg['snn']
+    assert '--target float' in open(os.path.join(w, 'compose.done')).read()
     r = json.load(open(os.path.join(w, f'eval_burst{t}', 'results.json')))
     assert r['split'] == 'validation' and r['validation'] == ['OTB_Man'], r
     assert {'ours_ann', f'ours_snn_t{t}'} <= set(r['results']), set(r['results'])
-print('smoke: pipeline.py fewsteps wrote time-stepped T = 8 and T = 4 models (the box site at 32) and their validation rows')
+print('smoke: pipeline.py fewsteps wrote time-stepped T = 8 and T = 4 models (the box site at 32, the backbone\'s ReLU sites of T = 4 at 8) and their validation rows')
 PYEOF
 # the motion branch (pipeline.py motion: fuse_ban.py on the degraded cache, its RGB-only twin, both at T = 4,
 # clean and degraded OTB_Man), reusing the pipeline smoke's cache and distillation
