@@ -2,9 +2,9 @@
 //! fixture frames gives, per tracked frame, the same box (bit for bit) and the same per-layer counts
 //! (MACs, ACs, spikes per step, membrane updates, neurons) as pinned, for its own neurons (burst) on
 //! the shipped T = 2 and on 4 and 8 steps, and for memory and plain IF neurons on the same weights.
-//! The expected values were written by the engine of commit 984291e when the T = 2 default
-//! (`spiketrack_nanoban_t2`) shipped; that engine gave the previous default's record (pinned since
-//! the T = 8 default, commit 5a8841c) bit for bit:
+//! The expected values were written by the engine of commit e7162a0 when the mixed-level T = 2
+//! default (`spiketrack_nanoban_t2_mixed`) shipped; that engine gave the previous default's record
+//! (`spiketrack_nanoban_t2`, pinned by commit 984291e) bit for bit:
 //!
 //! `SPIKETRACK_WRITE_FRAME_RECORD=1 cargo test -p spiketrack --test frame_record`
 //!
