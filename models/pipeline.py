@@ -93,17 +93,18 @@ def fewsteps(a):
         os.path.join(w, 'distil.pt'))
     first = os.path.join(w, f'compose{levels[0]}')
     own = [v for spec in a.site_levels for v in ('--site-levels', spec)]
-    aug = aug + (['--target', a.target] if a.target != 'teacher' else [])
+    # the fine-tuning stages' shared options: the augmentations and the target
+    tune = aug + (['--target', a.target] if a.target != 'teacher' else [])
     run(w, 'compose', ['compose_ban.py', '--work', w, '--no-fusion', '--levels', levels[0], '--steps',
-                       steps(a.compose_steps), '--batch', batch, '-o', first] + own + aug + threads, first + '.json')
+                       steps(a.compose_steps), '--batch', batch, '-o', first] + own + tune + threads, first + '.json')
     prev = os.path.join(w, f'on_off{levels[0]}_model')
     run(w, 'on_off', ['on_off.py', '--work', w, '--base', first, '--steps', steps(a.on_off_steps), '--batch', batch,
-                      '-o', prev] + own + aug + threads, prev + '.json')
+                      '-o', prev] + own + tune + threads, prev + '.json')
     keep = [v for spec in a.lower_site_levels for v in ('--site-levels', spec)]
     for lv in levels[1:]:
         out = os.path.join(w, f'on_off{lv}_model')
         run(w, f'lower{lv}', ['on_off.py', '--work', w, '--base', prev, '--levels', lv, '--steps',
-                              steps(a.lower_steps), '--batch', batch, '-o', out] + keep + aug + threads, out + '.json')
+                              steps(a.lower_steps), '--batch', batch, '-o', out] + keep + tune + threads, out + '.json')
         prev = out
     tables = [int(v) for v in a.tables.split(',')] if a.tables else [levels[-1]]
     finals = []

@@ -173,7 +173,7 @@ def target(a):
     """The network whose cls / reg maps the fine-tuning matches (`a.target`): NanoTrack v2 itself
     ('teacher'), or the float network being converted ('float': the distilled ReLU student of
     <work>/distil.pt under NanoTrack v2's head with its ReLU6, no QCFS, no fusion; frozen)."""
-    if getattr(a, 'target', 'teacher') == 'teacher':
+    if a.target == 'teacher':
         return teacher(a)
     net = build(a, levels=0)
     for p in net.parameters():
