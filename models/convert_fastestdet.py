@@ -9,7 +9,8 @@
    calibration, the same `Calibration` the tracker uses: each channel's largest ANN activation on
    a few frames of ../shared/data/train_extra, never the evaluation sequences), written into the
    safetensors as `snn.threshold.<site>`. No bias calibration: burst neurons end each pass at the
-   counts of the ANN quantised to `burst_levels` levels, which a bias would move away from.
+   counts of the ANN quantised to `burst_levels` levels, which a bias would move away from;
+4. the sites' own burst levels (`snn.site_levels`, from `SITE_LEVELS` by name prefix).
 
 Run from the repository root on a fresh machine (needs torch, safetensors; cargo builds the CLI):
 
@@ -25,6 +26,7 @@ import tempfile
 
 import numpy as np
 import torch
+from safetensors import safe_open
 from safetensors.numpy import save_file
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
@@ -40,7 +42,10 @@ HEADROOM = 1.0
 
 # burst neurons of 64 levels on T = 4 steps (models/detector/MODEL_CARD.md: with the thresholds at
 # the maxima, the smallest of 64 and 96 levels within 0.02 of the ANN's person recall on the tuning
-# frames)
+# frames), and 24 levels at the firing sites whose names start with these prefixes (stage 3 and 4,
+# the SPP with the stride-8 features' pooling, the head: within 0.02 of the ANN on the tuning frames
+# at 0.56x the energy; the stem and stage 2 keep 64, which lost recall at 16)
+SITE_LEVELS = {"backbone.stage3": 24, "backbone.stage4": 24, "avg_pool": 24, "SPP": 24, "detect_head": 24}
 SNN = {
     "timesteps": 4,
     "schedule": "time_stepped",
@@ -113,6 +118,16 @@ def main():
         print(" ".join(cmd), file=sys.stderr)
         subprocess.run(cmd, check=True, cwd=ROOT)
         shutil.copy(calibrated, st)
+    # the sites' own levels, by name prefix over the calibrated file's firing sites
+    with safe_open(st, "np") as f:
+        sites = sorted(k[len("snn.threshold."):] for k in f.keys() if k.startswith("snn.threshold."))
+    snn["site_levels"] = {s: lv for s in sites for pre, lv in SITE_LEVELS.items() if s.startswith(pre)}
+    missing = [pre for pre in SITE_LEVELS if not any(s.startswith(pre) for s in sites)]
+    if missing:
+        sys.exit(f"SITE_LEVELS names no firing site: {missing}")
+    with open(js, "w") as f:
+        json.dump(cfg, f, indent=1)
+        f.write("\n")
     print(f"wrote {st} ({os.path.getsize(st)} bytes) and {js}")
 
 

@@ -13,7 +13,9 @@ Detections: score > 0.65 after NMS 0.45 (the shipped config), class person. Ener
         [--every 10] [--set snn.neuron=if ...] [--data ../shared/data] [--out report.md]
 
 `--set KEY=VALUE` (repeatable) edits the model JSON for every spiking row (a copy; e.g.
-`snn.neuron=if`, `linear_dw=on_off`, `snn.v_init=0.5`); `--weights` points at other weights (e.g.
+`snn.neuron=if`, `linear_dw=on_off`, `snn.v_init=0.5`); `--site-levels PREFIX=L` (repeatable) gives
+every firing site whose name starts with PREFIX (the weights' `snn.threshold.*` sites) its own burst
+levels `L` in `snn.site_levels` (e.g. `--site-levels SPP=16 --site-levels backbone.stage3=16`); `--weights` points at other weights (e.g.
 calibrated at another percentile); `--split train_extra` measures on the person sequences of
 ../shared/data/train_extra instead (it shares frames with the 18 calibration frames), `--split tune`
 on the tuning split of tests/detect/sweep.py (source repositories the calibration frames do not come from).
@@ -47,6 +49,16 @@ TRAIN = ["OTB_Basketball", "OTB_BlurBody", "OTB_Singer1", "VOT2014_bolt", "OTB_S
 TUNE = ["DTB70_MountainBike6", "UAV123_10fps_group1_1", "UAV123_10fps_group2_2", "UAV123_10fps_bike1",
         "UAV123_10fps_wakeboard3", "UAV123_10fps_wakeboard4", "UAV123_10fps_wakeboard5"]
 SPLITS = {"eval": EVAL, "train_extra": TRAIN, "tune": TUNE}
+
+
+def firing_sites(weights):
+    """The firing sites of a safetensors file: its `snn.threshold.<site>` tensors (read from the
+    header: an 8-byte little-endian length, then JSON)."""
+    with open(weights, "rb") as f:
+        n = int.from_bytes(f.read(8), "little")
+        header = json.loads(f.read(n))
+    pre = "snn.threshold."
+    return sorted(k[len(pre):] for k in header if k.startswith(pre))
 
 
 def read_gt(path):
@@ -143,6 +155,7 @@ def main():
     ap.add_argument("--timesteps", default="8,16,32")
     ap.add_argument("--layerwise", default="16")
     ap.add_argument("--set", action="append", default=[])
+    ap.add_argument("--site-levels", action="append", default=[], metavar="PREFIX=L")
     ap.add_argument("--no-reference", action="store_true")
     ap.add_argument("--out", default=None)
     ap.add_argument("--json-out", default=None)
@@ -166,9 +179,18 @@ def main():
                 node[last] = json.loads(v)
             except json.JSONDecodeError:
                 node[last] = v
+        src = a.weights or os.path.splitext(a.model)[0] + ".safetensors"
+        if a.site_levels:
+            levels = cfg["snn"].setdefault("site_levels", {})
+            sites = firing_sites(src)
+            for kv in a.site_levels:
+                prefix, lv = kv.split("=", 1)
+                hits = [s for s in sites if s.startswith(prefix)]
+                if not hits:
+                    sys.exit(f"--site-levels {kv}: no firing site starts with {prefix!r}")
+                levels.update({s: int(lv) for s in hits})
         model = os.path.join(tmp, "model.json")
         json.dump(cfg, open(model, "w"))
-        src = a.weights or os.path.splitext(a.model)[0] + ".safetensors"
         os.symlink(os.path.abspath(src), os.path.join(tmp, "model.safetensors"))
         results = []
         if not a.no_reference:
@@ -187,7 +209,8 @@ def main():
     n = len(items)
     lines = [f"{a.split}: {n} frames of {len(set(k.split('__')[0] for k in gts))} person sequences, every {a.every}th; "
              f"SNN settings: {cfg['snn']['neuron']} neurons, linear_dw {cfg.get('linear_dw', 'composed')}"
-             + (f", {' '.join(a.set)}" if a.set else ""),
+             + (f", {' '.join(a.set)}" if a.set else "")
+             + (f", site levels {' '.join(a.site_levels)}" if a.site_levels else ""),
              "",
              "| detector | person recall | precision (top-1) | frames with a person | energy per frame (mJ) | MACs / ACs / membrane updates per frame | ms per frame |",
              "|---|---|---|---|---|---|---|"]

@@ -79,7 +79,7 @@ pub struct RobotArgs {
     #[arg(long)]
     detector: Option<PathBuf>,
     /// Detector mode: ann (default: the detector's SNN, T = 4, finds about as many people, person
-    /// recall 0.521 against the ANN's 0.529, but spends 2.1x the ANN's energy and misses people in
+    /// recall 0.512 against the ANN's 0.529, but spends 1.17x the ANN's energy and misses people in
     /// dark frames, models/detector/MODEL_CARD.md) or snn.
     #[arg(long, default_value = "ann")]
     detector_mode: String,

@@ -291,17 +291,27 @@ fn objectness_error(cfg: DetectorConfig, weights: &[u8], x: &Array3<f32>) -> (f3
     (objectness_gap(&map, &want), ops.acs())
 }
 
-/// The shipped SNN (burst neurons of 64 levels on T = 4 steps, thresholds at the calibration
-/// frames' maxima) ends each pass at the ANN quantised to 64 levels: its objectness is near the
-/// ANN's where the ANN sees objects, on both fixture frames (which calibrated nothing), far nearer
-/// than memory neurons on the same 4 steps, and nearer than at 32 levels; with the thresholds
-/// doubled (nothing clipped) at 1024 levels it is the ANN's to about 0.01, so what is left is the
-/// levels and the clip, not the conversion; the ACs follow the levels. (Heavy: run with --release.)
+/// Burst neurons of 64 levels at every site on T = 4 steps (thresholds at the calibration frames'
+/// maxima) end each pass at the ANN quantised to 64 levels: the objectness is near the ANN's where
+/// the ANN sees objects, on both fixture frames (which calibrated nothing), far nearer than memory
+/// neurons on the same 4 steps, and nearer than at 32 levels; with the thresholds doubled (nothing
+/// clipped) at 1024 levels it is the ANN's to about 0.01, so what is left is the levels and the
+/// clip, not the conversion; the ACs follow the levels. The shipped file keeps 64 levels in the
+/// stem and stage 2 and gives the later sites 24 (`snn.site_levels`): it stays within 0.05 of the
+/// uniform 64 levels' objectness gap and costs at most 0.7x its ACs. (Heavy: run with --release.)
 #[test]
 fn shipped_burst_snn_ends_near_the_ann() {
-    let cfg = DetectorConfig::from_json(JSON).unwrap();
-    assert_eq!(cfg.snn.burst_levels, Some(64));
-    let at = |l: u32| config_with(|c| c.snn.burst_levels = Some(l));
+    let shipped = DetectorConfig::from_json(JSON).unwrap();
+    assert_eq!(shipped.snn.burst_levels, Some(64));
+    assert_eq!(shipped.snn.site_levels.len(), 53);
+    assert!(shipped.snn.site_levels.values().all(|&l| l == 24));
+    let at = |l: u32| {
+        config_with(|c| {
+            c.snn.burst_levels = Some(l);
+            c.snn.site_levels.clear();
+        })
+    };
+    let cfg = at(64);
     let doubled = {
         let th = Weights::from_safetensors(WEIGHTS)
             .unwrap()
@@ -311,22 +321,92 @@ fn shipped_burst_snn_ends_near_the_ann() {
     };
     for (name, frame) in [("sample_3", SAMPLE_3), ("OTB_Man 1", MAN)] {
         let x = input(frame);
-        let (shipped, acs) = objectness_error(cfg.clone(), WEIGHTS, &x);
+        let (uniform, acs) = objectness_error(cfg.clone(), WEIGHTS, &x);
+        let (mixed, mixed_acs) = objectness_error(shipped.clone(), WEIGHTS, &x);
         let (coarse, _) = objectness_error(at(32), WEIGHTS, &x);
         let (fine, fine_acs) = objectness_error(at(1024), &doubled, &x);
         let memory = config_with(|c| c.snn.neuron = NeuronModel::Memory);
         let (memory, _) = objectness_error(memory, WEIGHTS, &x);
         println!(
-            "{name}: mean |objectness - ANN's| where the ANN's > 0.3: {shipped:.4} shipped, {coarse:.4} at 32 levels, {fine:.4} at 1024 (doubled thresholds), {memory:.4} memory neurons ({acs} / {fine_acs} ACs)"
+            "{name}: mean |objectness - ANN's| where the ANN's > 0.3: {uniform:.4} at 64 levels, {mixed:.4} shipped (24 after stage 2), {coarse:.4} at 32 levels, {fine:.4} at 1024 (doubled thresholds), {memory:.4} memory neurons ({acs} / {mixed_acs} / {fine_acs} ACs)"
         );
-        assert!(shipped < 0.3 * memory, "{name}: {shipped} against {memory}");
         assert!(
-            shipped < coarse,
-            "{name}: {shipped} against {coarse} at 32 levels"
+            mixed < uniform + 0.05,
+            "{name}: shipped {mixed} against {uniform}"
+        );
+        assert!(
+            (mixed_acs as f64) < 0.7 * acs as f64,
+            "{name}: {mixed_acs} against {acs} ACs"
+        );
+        assert!(uniform < 0.3 * memory, "{name}: {uniform} against {memory}");
+        assert!(
+            uniform < coarse,
+            "{name}: {uniform} against {coarse} at 32 levels"
         );
         assert!(fine < 0.015, "{name}: {fine} at 1024 levels");
         assert!(fine_acs > 4 * acs, "{name}: {fine_acs} against {acs}");
     }
+}
+
+/// Per-site burst levels in a model without QCFS activations (`snn.site_levels` beside
+/// `snn.burst_levels`): every site named at 64 levels, the rest at 16, is the SNN of 64 levels
+/// everywhere bit for bit (each site's levels and its spike's value `theta T / L` come from the
+/// map); the SPP's sites alone at 16 levels change its objectness and cost fewer ACs, the ANN
+/// (float) stays as it was; a site that is not a firing site is a typed error. (Heavy: run with
+/// --release.)
+#[test]
+fn per_site_burst_levels_set_each_site_and_leave_the_ann() {
+    let x = input(SAMPLE_3);
+    let sites: Vec<String> = Weights::from_safetensors(WEIGHTS)
+        .unwrap()
+        .take_thresholds()
+        .0
+        .keys()
+        .cloned()
+        .collect();
+    let run = |cfg: DetectorConfig, mode: Mode| {
+        Detector::load(cfg, WEIGHTS, mode)
+            .unwrap()
+            .forward(&x)
+            .unwrap()
+    };
+    let shipped = config_with(|c| c.snn.site_levels.clear());
+    let mode = shipped.snn_mode();
+    let (want, want_ops) = run(shipped.clone(), mode);
+    let named = config_with(|c| {
+        c.snn.burst_levels = Some(16);
+        c.snn.site_levels = sites.iter().map(|s| (s.clone(), 64)).collect();
+    });
+    let (got, got_ops) = run(named, mode);
+    assert_eq!(
+        got, want,
+        "every site named at 64 levels is the shipped SNN"
+    );
+    assert_eq!(got_ops.acs(), want_ops.acs());
+    let spp = config_with(|c| {
+        c.snn.site_levels = sites
+            .iter()
+            .filter(|s| s.starts_with("SPP"))
+            .map(|s| (s.clone(), 16))
+            .collect();
+    });
+    assert_eq!(spp.snn.site_levels.len(), 8);
+    let (coarse, coarse_ops) = run(spp.clone(), mode);
+    let gap = objectness_gap(&coarse, &want);
+    println!(
+        "SPP at 16 levels: mean |objectness - the 64-level SNN's| {gap:.4}, {} against {} ACs",
+        coarse_ops.acs(),
+        want_ops.acs()
+    );
+    assert!(gap > 0.0 && coarse_ops.acs() < want_ops.acs());
+    assert_eq!(run(spp, Mode::Ann).0, run(shipped, Mode::Ann).0);
+    let typo = config_with(|c| {
+        c.snn.site_levels.insert("SPP.no_such_site".into(), 16);
+    });
+    assert!(matches!(
+        Detector::load(typo, WEIGHTS, mode),
+        Err(Error::Config(m)) if m.contains("SPP.no_such_site")
+    ));
 }
 
 /// A detector trained with QCFS activations (`snn.qcfs_levels`; here the shipped weights and
@@ -342,6 +422,7 @@ fn a_qcfs_detector_ends_its_passes_near_its_quantised_ann() {
     let qcfs = config_with(|c| {
         c.snn.qcfs_levels = Some(64);
         c.snn.burst_levels = None;
+        c.snn.site_levels.clear();
     });
     let x = input(SAMPLE_3);
     let (float, _) = detector(Mode::Ann).forward(&x).unwrap();

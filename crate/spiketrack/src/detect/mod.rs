@@ -14,7 +14,8 @@
 //!   outputs are read out from its accumulated currents), thresholds per site and channel shipped
 //!   in the weights (`snn.threshold.<site>`, calibrated by [`Detector::calibrate`]). A model
 //!   trained with QCFS activations (`snn.qcfs_levels = L`) quantises its ANN with them, and its
-//!   burst neurons count to `L`; a model without counts to `snn.burst_levels` (else `T`).
+//!   burst neurons count to `L`; a model without counts to `snn.burst_levels` (else `T`), or to
+//!   a site's own `snn.site_levels` (the shipped file: 64 levels to stage 2, 24 after).
 
 pub mod resize;
 
@@ -152,6 +153,9 @@ impl Detector {
             return Err(Error::MissingThreshold(
                 "(all sites: the detector's weights have no thresholds)".into(),
             ));
+        }
+        if !thresholds.is_empty() {
+            cfg.snn.validate_site_names(&thresholds)?;
         }
         Ok(Detector {
             config: cfg,

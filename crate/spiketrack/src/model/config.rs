@@ -223,9 +223,10 @@ pub struct SnnConfig {
     /// QCFS levels `L` when the model was trained with QCFS activations (thresholds then ship with it).
     #[serde(default)]
     pub qcfs_levels: Option<u32>,
-    /// Firing sites with their own QCFS levels (the rest have `qcfs_levels`): the ANN quantises such a
-    /// site at its levels, and burst neurons on the clock count up to them (the layerwise schedule and
-    /// one-event-a-step neurons do not: they fire up to `T`).
+    /// Firing sites with their own levels. In a QCFS model (the rest have `qcfs_levels`) the ANN
+    /// quantises such a site at its levels, and burst neurons on the clock count up to them; in a
+    /// model without QCFS activations (the rest have `burst_levels`) only the burst neurons do, the
+    /// ANN stays float. (The layerwise schedule and one-event-a-step neurons fire up to `T`.)
     #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
     pub site_levels: std::collections::BTreeMap<String, u32>,
     /// The levels `L` burst neurons count to in a model without QCFS activations (absent: `T`).
@@ -247,6 +248,21 @@ pub struct SnnConfig {
 }
 
 impl SnnConfig {
+    /// Checks that every site `site_levels` names is a firing site (one with thresholds), so that a
+    /// misspelt site is an error and not a setting silently ignored.
+    pub fn validate_site_names(&self, thresholds: &crate::snn::Thresholds) -> Result<()> {
+        match self
+            .site_levels
+            .keys()
+            .find(|s| !thresholds.0.contains_key(*s))
+        {
+            Some(site) => Err(Error::Config(format!(
+                "snn.site_levels names {site}, which is not a firing site of the model"
+            ))),
+            None => Ok(()),
+        }
+    }
+
     /// A runner for `mode` with `thresholds` and these settings: `v_init`, the QCFS quantisation
     /// (`qcfs_levels`, `site_levels`), the neurons, the burst levels and the readouts' first step.
     /// The one place a model (the tracker, the detector) turns its SNN settings into a
@@ -268,7 +284,7 @@ impl SnnConfig {
         )
     }
 
-    /// Checks the levels: `qcfs_levels`, `site_levels` (only with `qcfs_levels`) and
+    /// Checks the levels: `qcfs_levels`, `site_levels` (only with `qcfs_levels` or `burst_levels`) and
     /// `burst_levels` (only without: a QCFS model's burst neurons count to its QCFS levels), each in
     /// `1..=`[`MAX_QCFS_LEVELS`].
     pub fn validate_levels(&self) -> Result<()> {
@@ -283,8 +299,11 @@ impl SnnConfig {
         if let Some(l) = self.qcfs_levels {
             check("snn.qcfs_levels", "snn.qcfs_levels", l)?;
         }
-        if !self.site_levels.is_empty() && self.qcfs_levels.is_none() {
-            return bad("snn.site_levels needs snn.qcfs_levels (a QCFS model)".into());
+        if !self.site_levels.is_empty() && self.qcfs_levels.is_none() && self.burst_levels.is_none()
+        {
+            return bad(
+                "snn.site_levels needs snn.qcfs_levels (a QCFS model) or snn.burst_levels".into(),
+            );
         }
         for (site, &l) in &self.site_levels {
             check("snn.site_levels", &format!("snn.site_levels.{site}"), l)?;
@@ -739,12 +758,16 @@ mod tests {
         assert!(matches!(c.validate(), Err(Error::Config(m)) if m.contains("qcfs_levels")));
     }
 
-    /// Per-site levels: only on a QCFS model, each at least 1 and at most the levels' bound.
+    /// Per-site levels: only on a QCFS model or with burst levels, each at least 1 and at most the
+    /// levels' bound.
     #[test]
     fn site_levels_are_checked() {
         let mut c = ModelConfig::preset("siamrpn_alex_dwxcorr").unwrap();
         c.snn.site_levels.insert("features.0".into(), 4);
         assert!(matches!(c.validate(), Err(Error::Config(m)) if m.contains("qcfs_levels")));
+        c.snn.burst_levels = Some(16);
+        assert!(c.validate().is_ok());
+        c.snn.burst_levels = None;
         c.snn.qcfs_levels = Some(8);
         assert!(c.validate().is_ok());
         c.snn.site_levels.insert("features.3".into(), 0);

@@ -105,16 +105,7 @@ impl SiamRpn {
                 "a QCFS model must ship its thresholds (snn.threshold.*)".into(),
             ));
         }
-        if let Some(site) = config
-            .snn
-            .site_levels
-            .keys()
-            .find(|s| !thresholds.0.contains_key(*s))
-        {
-            return Err(Error::Config(format!(
-                "snn.site_levels names {site}, which is not a firing site of the model"
-            )));
-        }
+        config.snn.validate_site_names(&thresholds)?;
         Ok(SiamRpn {
             config,
             fusion,
