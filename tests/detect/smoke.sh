@@ -18,4 +18,9 @@ out=$(mktemp)
 trap 'rm -f "$out"' EXIT
 "$PY" tests/detect/quality.py --bin target/release/spiketrack --limit 3 --timesteps 2 --layerwise 2 $ref --out "$out"
 test "$(grep -c '^| spiketrack' "$out")" -eq 3
+# --site-levels: one frame with the SPP's sites at their own levels (named in the report's header)
+"$PY" tests/detect/quality.py --bin target/release/spiketrack --limit 1 --timesteps 2 --layerwise "" \
+  --no-reference --site-levels SPP=16 --out "$out"
+grep -q "site levels SPP=16" "$out"
+test "$(grep -c '^| spiketrack' "$out")" -eq 2
 echo "ok: detector quality smoke"
