@@ -23,6 +23,8 @@ node tests/web/robot_link_test.mjs target/release/spiketrack-gateway
 # the page end to end in headless Chromium with a fake webcam (a real sequence): tracking, the charts
 # (drawn and redrawn; screenshots in target/e2e), the robot panel, bad inputs
 bash tests/web/e2e.sh
+# the page's throughput at a 30 fps camera, a 5 s smoke (the benchmark: docs/benchmark.md)
+bash tests/web/throughput.sh 5 30
 # the model pipeline: training stages and export on a few frames, the export run by the tracker
 bash models/train/smoke.sh
 # the detector's quality script on 3 frames (the full table: models/detector/MODEL_CARD.md)

@@ -13,7 +13,7 @@ import { setupAudio, OdomFeed } from './audio.js';
 const $ = (id) => document.getElementById(id);
 const params = new URLSearchParams(location.search);
 const state = {
-  worker: null, configured: null, inFlight: false, stream: null, frames: 0, tracked: 0,
+  worker: null, configured: null, inFlight: false, fresh: false, stream: null, frames: 0, tracked: 0,
   lastResultAt: 0, fps: 0, phase: 'idle', tag: null, log: [], errors: [],
   auto: false, phases: [], detections: [], odom: null,
 };
@@ -54,6 +54,7 @@ function startWorker() {
   };
   state.worker = w;
   state.inFlight = false;
+  state.fresh = false;
   state.phase = 'idle';
 }
 
@@ -112,6 +113,7 @@ function onWorkerMessage(e) {
       // listening, turning, detecting, initialising: the session's command (zero unless turning)
       link.command(r.cmd.linear_x, r.cmd.angular_z);
     }
+    if (state.fresh && state.stream) sendFrame();
   }
 }
 
@@ -183,8 +185,19 @@ function readTag(px, width) {
   return v;
 }
 
+// One frame in the worker at a time (back-pressure). A camera frame that comes while one is in
+// flight is not queued; it marks that a newer frame than the worker's exists (`state.fresh`), and the
+// worker's reply takes the video's current frame at once instead of waiting for the camera's next
+// one (up to a camera frame interval of idle worker per frame when the tracker is the slower).
 function onVideoFrame() {
   if (!state.stream) return;
+  if (state.inFlight) state.fresh = true;
+  else sendFrame();
+  scheduleFrame();
+}
+
+function sendFrame() {
+  state.fresh = false;
   const w = video.videoWidth, h = video.videoHeight;
   if (w && h && !state.inFlight && !document.hidden) {
     if (frameCanvas.width !== w || frameCanvas.height !== h) {
@@ -200,7 +213,6 @@ function onVideoFrame() {
     state.worker.postMessage({ type: 'frame', id: state.frames, width: w, height: h, rgba: buf, views: true,
                                t_s: performance.now() / 1000 }, [buf]);
   }
-  scheduleFrame();
 }
 
 // ---------------------------------------------------------------- selection and results

@@ -10,31 +10,21 @@
 // the charts). Usage: node tests/web/e2e.mjs CLIP.y4m CLIP.json OUT_DIR
 import { createRequire } from 'node:module';
 import fs from 'node:fs';
-import http from 'node:http';
 import path from 'node:path';
 import { chromium } from 'playwright-core';
+import { chromiumFlags, dragTruth as drag, iou, launch, removeProfiles, servePage, webRoot as root } from './harness.mjs';
 
 const require = createRequire(new URL('../gateway/', import.meta.url));
 const { WebSocketServer } = require('ws');
 const [clip, gtFile, outDir] = process.argv.slice(2);
 const gt = JSON.parse(fs.readFileSync(gtFile, 'utf8'));
-const root = path.join(path.dirname(new URL(import.meta.url).pathname), '..', '..', 'web');
 fs.mkdirSync(outDir, { recursive: true });
 let failed = 0;
 const check = (ok, what) => { console.log(`${ok ? 'ok  ' : 'FAIL'} ${what}`); if (!ok) failed++; };
 const sleep = (ms) => new Promise((r) => setTimeout(r, ms));
 
 // the page, served as files (what `spiketrack-gateway --web web` does)
-const types = { '.html': 'text/html', '.js': 'text/javascript', '.css': 'text/css', '.wasm': 'application/wasm', '.json': 'application/json' };
-const server = http.createServer((req, res) => {
-  const p = path.join(root, decodeURIComponent(new URL(req.url, 'http://x').pathname));
-  const f = p.endsWith('/') ? path.join(p, 'index.html') : p;
-  if (!f.startsWith(root) || !fs.existsSync(f)) { res.writeHead(404); res.end(); return; }
-  res.writeHead(200, { 'content-type': types[path.extname(f)] || 'application/octet-stream' });
-  fs.createReadStream(f).pipe(res);
-});
-await new Promise((r) => server.listen(0, '127.0.0.1', r));
-const base = `http://127.0.0.1:${server.address().port}`;
+const { server, base } = await servePage();
 
 // a recording rosbridge server
 const got = [];
@@ -43,14 +33,8 @@ await new Promise((r) => wss.once('listening', r));
 wss.on('connection', (s) => s.on('message', (d) => got.push({ t: Date.now(), m: JSON.parse(String(d)) })));
 const rosUrl = `ws://127.0.0.1:${wss.address().port}`;
 
-const flags = ['--headless', '--no-sandbox', '--disable-gpu', '--disable-quic', '--no-first-run',
-  '--disable-background-networking', '--disable-component-update', '--disable-sync',
-  '--use-fake-device-for-media-stream', `--use-file-for-fake-video-capture=${clip}`];
-const userDir = fs.mkdtempSync(path.join(outDir, 'profile-'));
-const ctx = await chromium.launchPersistentContext(userDir, {
-  executablePath: process.env.CHROMIUM || '/usr/bin/chromium', args: [...flags, '--use-fake-ui-for-media-stream'],
-  viewport: { width: 1100, height: 700 },
-});
+const flags = chromiumFlags(clip);
+const ctx = await launch(clip, outDir);
 const page = ctx.pages()[0] || await ctx.newPage();
 page.on('console', (m) => { if (m.type() === 'error') console.log('page error:', m.text()); });
 page.on('pageerror', (e) => console.log('page exception:', e.message));
@@ -65,22 +49,8 @@ check(/RGB only/.test(await page.textContent('#model-info')) && await page.isDis
 await page.click('#camera-start');
 await page.waitForFunction(() => window.spiketrack.frames > 2, null, { timeout: 20000 });
 
-// drag the ground-truth box of the frame on screen (the clip loops; `early`: wait for an early frame,
-// so that a whole pass of the clip follows)
-async function dragTruth(early) {
-  const upTo = early ? 6 : gt.frames;
-  await page.waitForFunction((n) => window.spiketrack.tag !== null && window.spiketrack.tag < n, upTo, { timeout: 40000 });
-  const tag = await page.evaluate(() => window.spiketrack.tag);
-  const [x, y, w, h] = gt.gt[tag];
-  await page.locator('#overlay').scrollIntoViewIfNeeded();
-  const ob = await page.locator('#overlay').boundingBox();
-  const sx = ob.width / gt.width, sy = ob.height / gt.height;
-  await page.mouse.move(ob.x + x * sx, ob.y + y * sy);
-  await page.mouse.down();
-  await page.mouse.move(ob.x + (x + w / 2) * sx, ob.y + (y + h / 2) * sy, { steps: 3 });
-  await page.mouse.move(ob.x + (x + w) * sx, ob.y + (y + h) * sy, { steps: 3 });
-  await page.mouse.up();
-}
+// drag the ground-truth box of the frame on screen (tests/web/harness.mjs)
+const dragTruth = (early) => drag(page, gt, early);
 await dragTruth(true);
 
 // track the rest of this pass of the clip
@@ -92,11 +62,6 @@ await page.waitForFunction((n) => {
 const log = await page.evaluate(() => window.spiketrack.log.slice());
 const pass = [];
 for (const e of log) { if (pass.length && e.tag < pass[pass.length - 1].tag) break; pass.push(e); }
-const iou = (a, b) => {
-  const ix = Math.max(0, Math.min(a[0] + a[2], b[0] + b[2]) - Math.max(a[0], b[0]));
-  const iy = Math.max(0, Math.min(a[1] + a[3], b[1] + b[3]) - Math.max(a[1], b[1]));
-  return ix * iy / (a[2] * a[3] + b[2] * b[3] - ix * iy);
-};
 const ious = pass.map((e) => iou(e.box, gt.gt[e.tag]));
 const good = ious.filter((v) => v >= 0.5).length;
 const fps = pass.length / ((Date.now() - t0) / 1000);
@@ -318,6 +283,6 @@ await ctx2.close();
 
 server.close();
 wss.close();
-for (const d of fs.readdirSync(outDir)) if (d.startsWith('profile-')) fs.rmSync(path.join(outDir, d), { recursive: true, force: true });
+removeProfiles(outDir);
 if (failed) { console.log(`${failed} check(s) failed`); process.exit(1); }
 console.log('web e2e: all checks passed');
