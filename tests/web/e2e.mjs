@@ -168,17 +168,24 @@ const rate = pubs(f0 + 200, f0 + 2800).length / 2.6;
 check(got.some((g) => g.m.op === 'advertise' && g.m.topic === '/cmd_vel' && g.m.type === 'geometry_msgs/Twist'), 'advertises /cmd_vel as geometry_msgs/Twist');
 check(rate >= 7 && rate <= 13, `Twists arrive at the set 10 Hz while following (${rate.toFixed(1)} Hz)`);
 const isZero = (m) => m.linear.x === 0 && m.angular.z === 0;
+// the moment the page receives the click (a capturing listener runs before the button's handler; the
+// page and this script read the same clock): playwright's dispatch may take a few follow ticks on a
+// loaded machine, and those ticks were sent before the e-stop, legitimately
+await page.evaluate(() => window.addEventListener('click', (e) => {
+  if (e.target && e.target.id === 'estop') window.spiketrack.estopClickAt = Date.now();
+}, true));
 const e0 = Date.now();
 await page.click('#estop');
 await sleep(600);
-// e0 is taken before the click is dispatched, so one tick of the follow timer may land between e0 and
-// the click's handler; from the e-stop's own zero on, nothing but zeros
+const clickAt = await page.evaluate(() => window.spiketrack.estopClickAt);
+// from the e-stop's own zero on, nothing but zeros; before it only ticks sent before the click
+// arrived (received within 50 ms of it); the zero within 250 ms of the click
 const after = pubs(e0);
 const stopAt = after.findIndex((g) => isZero(g.m.msg));
 const early = after.slice(0, Math.max(stopAt, 0));
-check(stopAt >= 0 && after.slice(stopAt).every((g) => isZero(g.m.msg))
-      && early.length <= 1 && early.every((g) => g.t - e0 < 250),
-      `the e-stop sends a zero Twist and nothing else after it (${after.length} after the click began, ${early.length} tick(s) before its zero, non-zero after it: ${JSON.stringify(after.slice(Math.max(stopAt, 0)).filter((g) => !isZero(g.m.msg)).slice(0, 2).map((g) => g.m.msg))})`);
+check(typeof clickAt === 'number' && stopAt >= 0 && after.slice(stopAt).every((g) => isZero(g.m.msg))
+      && early.every((g) => g.t < clickAt + 50) && after[stopAt].t - clickAt < 250,
+      `the e-stop sends a zero Twist and nothing else after it (${after.length} after the click began, the page got the click ${clickAt - e0} ms after it began, ${early.length} tick(s) before it, the zero ${stopAt >= 0 ? after[stopAt].t - clickAt : '-'} ms after the click, non-zero after it: ${JSON.stringify(after.slice(Math.max(stopAt, 0)).filter((g) => !isZero(g.m.msg)).slice(0, 2).map((g) => g.m.msg))})`);
 check(got.some((g) => g.t >= e0 && g.m.op === 'call_service' && g.m.service === '/gateway/estop'), 'the e-stop calls the gateway e-stop service');
 await page.click('#follow');
 await sleep(500);

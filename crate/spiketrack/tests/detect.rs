@@ -370,9 +370,9 @@ fn per_site_burst_levels_set_each_site_and_leave_the_ann() {
             .forward(&x)
             .unwrap()
     };
-    let shipped = config_with(|c| c.snn.site_levels.clear());
-    let mode = shipped.snn_mode();
-    let (want, want_ops) = run(shipped.clone(), mode);
+    let uniform = config_with(|c| c.snn.site_levels.clear());
+    let mode = uniform.snn_mode();
+    let (want, want_ops) = run(uniform.clone(), mode);
     let named = config_with(|c| {
         c.snn.burst_levels = Some(16);
         c.snn.site_levels = sites.iter().map(|s| (s.clone(), 64)).collect();
@@ -380,7 +380,7 @@ fn per_site_burst_levels_set_each_site_and_leave_the_ann() {
     let (got, got_ops) = run(named, mode);
     assert_eq!(
         got, want,
-        "every site named at 64 levels is the shipped SNN"
+        "every site named at 64 levels is the uniform SNN"
     );
     assert_eq!(got_ops.acs(), want_ops.acs());
     let spp = config_with(|c| {
@@ -399,7 +399,7 @@ fn per_site_burst_levels_set_each_site_and_leave_the_ann() {
         want_ops.acs()
     );
     assert!(gap > 0.0 && coarse_ops.acs() < want_ops.acs());
-    assert_eq!(run(spp, Mode::Ann).0, run(shipped, Mode::Ann).0);
+    assert_eq!(run(spp, Mode::Ann).0, run(uniform, Mode::Ann).0);
     let typo = config_with(|c| {
         c.snn.site_levels.insert("SPP.no_such_site".into(), 16);
     });
