@@ -448,6 +448,8 @@ def export(args):
     cfg['snn']['timesteps'] = 4
     cfg['snn']['neuron'] = 'burst'
     cfg['snn'].pop('burst_levels', None)
+    # the shipped file's per-site burst levels are not this network's: every site has L QCFS levels
+    cfg['snn'].pop('site_levels', None)
     cfg['provenance']['qcfs_finetune'] = {
         'script': 'models/train/detector_qcfs.py (train, then export)',
         'levels': args.levels, 'iterations': state['it'], 'batch': BATCH, 'init': state.get('init') or PTH,
