@@ -26,10 +26,11 @@ import tempfile
 
 import numpy as np
 import torch
-from safetensors import safe_open
 from safetensors.numpy import save_file
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+sys.path.insert(0, os.path.join(ROOT, "models", "reference"))
+import site_levels  # noqa: E402
 OUT = os.path.join(ROOT, "models", "detector")
 
 # frames for calibration: person sequences of train_extra (source-disjoint from the 23 evaluation
@@ -119,12 +120,10 @@ def main():
         subprocess.run(cmd, check=True, cwd=ROOT)
         shutil.copy(calibrated, st)
     # the sites' own levels, by name prefix over the calibrated file's firing sites
-    with safe_open(st, "np") as f:
-        sites = sorted(k[len("snn.threshold."):] for k in f.keys() if k.startswith("snn.threshold."))
-    snn["site_levels"] = {s: lv for s in sites for pre, lv in SITE_LEVELS.items() if s.startswith(pre)}
-    missing = [pre for pre in SITE_LEVELS if not any(s.startswith(pre) for s in sites)]
-    if missing:
-        sys.exit(f"SITE_LEVELS names no firing site: {missing}")
+    try:
+        snn["site_levels"] = site_levels.by_prefix(site_levels.firing_sites(st), SITE_LEVELS)
+    except ValueError as e:
+        sys.exit(f"SITE_LEVELS: {e}")
     with open(js, "w") as f:
         json.dump(cfg, f, indent=1)
         f.write("\n")

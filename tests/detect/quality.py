@@ -31,6 +31,7 @@ import time
 
 ROOT = os.path.dirname(os.path.dirname(os.path.dirname(os.path.abspath(__file__))))
 sys.path.insert(0, os.path.join(ROOT, "models", "reference"))
+import site_levels  # noqa: E402
 
 # sequences whose ground truth is a whole person (sequences.json's challenges; faces excluded, and
 # OTB_DragonBaby, whose box is the child's head)
@@ -49,16 +50,6 @@ TRAIN = ["OTB_Basketball", "OTB_BlurBody", "OTB_Singer1", "VOT2014_bolt", "OTB_S
 TUNE = ["DTB70_MountainBike6", "UAV123_10fps_group1_1", "UAV123_10fps_group2_2", "UAV123_10fps_bike1",
         "UAV123_10fps_wakeboard3", "UAV123_10fps_wakeboard4", "UAV123_10fps_wakeboard5"]
 SPLITS = {"eval": EVAL, "train_extra": TRAIN, "tune": TUNE}
-
-
-def firing_sites(weights):
-    """The firing sites of a safetensors file: its `snn.threshold.<site>` tensors (read from the
-    header: an 8-byte little-endian length, then JSON)."""
-    with open(weights, "rb") as f:
-        n = int.from_bytes(f.read(8), "little")
-        header = json.loads(f.read(n))
-    pre = "snn.threshold."
-    return sorted(k[len(pre):] for k in header if k.startswith(pre))
 
 
 def read_gt(path):
@@ -181,14 +172,11 @@ def main():
                 node[last] = v
         src = a.weights or os.path.splitext(a.model)[0] + ".safetensors"
         if a.site_levels:
-            levels = cfg["snn"].setdefault("site_levels", {})
-            sites = firing_sites(src)
-            for kv in a.site_levels:
-                prefix, lv = kv.split("=", 1)
-                hits = [s for s in sites if s.startswith(prefix)]
-                if not hits:
-                    sys.exit(f"--site-levels {kv}: no firing site starts with {prefix!r}")
-                levels.update({s: int(lv) for s in hits})
+            wanted = {kv.split("=", 1)[0]: int(kv.split("=", 1)[1]) for kv in a.site_levels}
+            try:
+                cfg["snn"].setdefault("site_levels", {}).update(site_levels.by_prefix(site_levels.firing_sites(src), wanted))
+            except ValueError as e:
+                sys.exit(f"--site-levels: {e}")
         model = os.path.join(tmp, "model.json")
         json.dump(cfg, open(model, "w"))
         os.symlink(os.path.abspath(src), os.path.join(tmp, "model.safetensors"))

@@ -60,7 +60,7 @@ pub struct Runner<'a> {
     /// Initial membrane as a fraction of the threshold (0.5 = half-threshold initialisation).
     pub(super) v_init: f32,
     pub(super) quant: Quantisation,
-    /// Sites with their own QCFS levels (the rest have `quant.qcfs_levels`).
+    /// Sites with their own levels (the rest have `quant.qcfs_levels`, else `burst_levels`).
     pub(super) site_levels: Option<&'a std::collections::BTreeMap<String, u32>>,
     /// The levels burst neurons count to at sites without QCFS levels (`None`: `T`).
     pub(super) burst_levels: Option<u32>,

@@ -156,14 +156,15 @@ impl<'a> Runner<'a> {
         k.potential.get(site).map(check).transpose()
     }
 
-    /// The levels `L` of burst site `site` on the clock: its QCFS levels, else (a model without
-    /// QCFS activations) its own burst levels, else the runner's, else the steps `T` (always `T`
-    /// for other neurons).
+    /// The levels `L` of burst site `site` on the clock: its own (`site_levels`), else the QCFS
+    /// levels, else the runner's burst levels (a model has one of the two), else the steps `T`
+    /// (always `T` for other neurons).
     fn burst_levels(&self, site: &str) -> usize {
         match self.neuron {
             NeuronModel::Burst => self
-                .levels_at(site)
-                .or_else(|| self.site_levels.and_then(|m| m.get(site).copied()))
+                .site_levels
+                .and_then(|m| m.get(site).copied())
+                .or(self.quant.qcfs_levels)
                 .or(self.burst_levels)
                 .map_or(self.clock.steps, |l| l as usize),
             _ => self.clock.steps,
