@@ -1,5 +1,6 @@
 //! Point-wise activations of the ANN, and the two-class softmax of the RPN's classification branch.
 
+use crate::nn::wide::host_wide;
 use ndarray::Array3;
 
 /// `max(x, lo)` as one comparison and select: `f32::max`'s value for a non-NaN `lo` (a NaN `x`
@@ -34,12 +35,63 @@ pub fn at_most(x: f32, hi: f32) -> f32 {
 
 /// `max(x, 0)`, in place.
 pub fn relu(x: &mut Array3<f32>) {
-    x.mapv_inplace(|v| at_least(v, 0.0));
+    match x.as_slice_mut() {
+        Some(xs) => clip_wide(xs, f32::INFINITY),
+        None => x.mapv_inplace(|v| at_least(v, 0.0)),
+    }
 }
 
 /// `min(max(x, 0), 6)`, in place (a NaN gives 0).
 pub fn relu6(x: &mut Array3<f32>) {
-    x.mapv_inplace(|v| at_most(at_least(v, 0.0), 6.0));
+    match x.as_slice_mut() {
+        Some(xs) => clip_wide(xs, 6.0),
+        None => x.mapv_inplace(|v| at_most(at_least(v, 0.0), 6.0)),
+    }
+}
+
+host_wide!(
+    /// `min(max(x, 0), hi)` of every value, in place (a NaN gives 0), at the host's width.
+    fn clip_wide(xs: &mut [f32], hi: f32) = clip_body
+);
+
+#[inline(always)]
+fn clip_body(xs: &mut [f32], hi: f32) {
+    for v in xs {
+        *v = at_most(at_least(*v, 0.0), hi);
+    }
+}
+
+host_wide!(
+    /// [`qcfs`] of every value of `xs` (one channel's plane) with threshold `theta`, in place, or
+    /// with `signed` the ON/OFF pair's value `qcfs(x) - qcfs(-x)`; a threshold that is not positive
+    /// (a channel that never activated in calibration) gives 0. The same operations per value as
+    /// [`qcfs`], at the host's width.
+    ///
+    /// ```
+    /// use spiketrack::nn::activation::qcfs_plane;
+    /// let mut xs = [0.3, -0.3, 7.0];
+    /// qcfs_plane(&mut xs, 1.0, 4, true);
+    /// assert_eq!(xs, [0.25, -0.25, 1.0]);
+    /// qcfs_plane(&mut xs, 0.0, 4, false);
+    /// assert_eq!(xs, [0.0; 3]);
+    /// ```
+    pub fn qcfs_plane(xs: &mut [f32], theta: f32, levels: u32, signed: bool) = qcfs_plane_body
+);
+
+#[inline(always)]
+fn qcfs_plane_body(xs: &mut [f32], theta: f32, levels: u32, signed: bool) {
+    let live = theta > 0.0; // false for a NaN threshold too
+    if !live {
+        xs.fill(0.0);
+    } else if signed {
+        for v in xs {
+            *v = qcfs(*v, theta, levels) - qcfs(-*v, theta, levels);
+        }
+    } else {
+        for v in xs {
+            *v = qcfs(*v, theta, levels);
+        }
+    }
 }
 
 /// QCFS (quantisation-clip-floor-shift, Bu et al. 2022) with `L` levels and threshold `theta`:
@@ -53,7 +105,7 @@ pub fn relu6(x: &mut Array3<f32>) {
 /// assert_eq!(qcfs(7.0, 2.0, 4), 2.0);
 /// assert_eq!(qcfs(-1.0, 2.0, 4), 0.0);
 /// ```
-#[inline]
+#[inline(always)]
 pub fn qcfs(x: f32, theta: f32, levels: u32) -> f32 {
     let l = levels as f32;
     // clamp(floor(y), 0, L) = floor(clamp(y, 0, L)) for an integer L: the same value as
@@ -122,6 +174,42 @@ mod tests {
     fn qcfs_floor(x: f32, theta: f32, levels: u32) -> f32 {
         let l = levels as f32;
         theta * ((x * l / theta + 0.5).floor() / l).clamp(0.0, 1.0)
+    }
+
+    /// The plane kernel at the host's width gives [`qcfs`]'s bits value by value (and the ON/OFF
+    /// pair's `qcfs(x) - qcfs(-x)`), and 0 for a threshold that is not positive.
+    #[test]
+    fn qcfs_plane_is_qcfs_value_by_value() {
+        let mut xs: Vec<f32> = (-3000..3000).map(|i| i as f32 * 0.00377).collect();
+        xs.extend([f32::NAN, f32::INFINITY, f32::NEG_INFINITY, 0.0, -0.0, 1e30]);
+        for levels in [1u32, 2, 8, 16, 64] {
+            for theta in [0.37f32, 1.0, 6.0] {
+                for signed in [false, true] {
+                    let mut got = xs.clone();
+                    qcfs_plane(&mut got, theta, levels, signed);
+                    for (x, g) in xs.iter().zip(&got) {
+                        let want = if signed {
+                            qcfs(*x, theta, levels) - qcfs(-*x, theta, levels)
+                        } else {
+                            qcfs(*x, theta, levels)
+                        };
+                        assert_eq!(
+                            g.to_bits(),
+                            want.to_bits(),
+                            "x {x} theta {theta} L {levels}"
+                        );
+                    }
+                }
+            }
+        }
+        for theta in [0.0f32, -1.0, f32::NAN] {
+            let mut got = xs.clone();
+            qcfs_plane(&mut got, theta, 8, false);
+            assert!(got.iter().all(|v| v.to_bits() == 0));
+        }
+        let mut r = vec![-1.0f32, 0.5, 9.0, f32::NAN];
+        clip_wide(&mut r, 6.0);
+        assert_eq!(r, [0.0, 0.5, 6.0, 0.0]);
     }
 
     #[test]

@@ -237,6 +237,89 @@ impl Conv2d {
     }
 }
 
+/// One channel of a square `K x K` depthwise conv added into its output plane `dst` (`ow` wide):
+/// cell `(i, j)` reads `taps[u][v][i q + j]` (the phase grid's row pitch `q`) and adds
+/// `0 + sum_u (w[u][0] x_u0 + w[u][1] x_u1 + ...)`, the sum of [`depthwise_body`]'s row passes in
+/// their order, kept in a register.
+#[inline(always)]
+fn square_rows<const K: usize>(
+    dst: &mut [f32],
+    wc: &[f32],
+    taps: [[&[f32]; K]; K],
+    q: usize,
+    ow: usize,
+) {
+    if wc.len() < K * K {
+        return;
+    }
+    for (i, row) in dst.chunks_exact_mut(ow).enumerate() {
+        let m0 = i * q;
+        let Some(x) = cut(&taps, m0, ow) else {
+            return;
+        };
+        // blocks of LANES cells (fixed-size arrays, so that the block vectorises), then the rest
+        let mut j = 0;
+        while j + LANES <= ow {
+            let mut a = [0f32; LANES];
+            for u in 0..K {
+                let mut r = [0f32; LANES];
+                for v in 0..K {
+                    let wt = wc[u * K + v];
+                    let Ok(xv) = <&[f32; LANES]>::try_from(&x[u][v][j..j + LANES]) else {
+                        return;
+                    };
+                    if v == 0 {
+                        for l in 0..LANES {
+                            r[l] = wt * xv[l];
+                        }
+                    } else {
+                        for l in 0..LANES {
+                            r[l] += wt * xv[l];
+                        }
+                    }
+                }
+                for l in 0..LANES {
+                    a[l] += r[l];
+                }
+            }
+            for (y, a) in row[j..j + LANES].iter_mut().zip(a) {
+                *y += a;
+            }
+            j += LANES;
+        }
+        for (jj, y) in row.iter_mut().enumerate().skip(j) {
+            let mut a = 0.0f32;
+            for u in 0..K {
+                let mut r = wc[u * K] * x[u][0][jj];
+                for v in 1..K {
+                    r += wc[u * K + v] * x[u][v][jj];
+                }
+                a += r;
+            }
+            *y += a;
+        }
+    }
+}
+
+/// Cells per block of [`square_rows`].
+const LANES: usize = 16;
+
+/// Each tap's `n` inputs from `m0` on (`None` past a tap's end).
+#[inline(always)]
+fn cut<'a, const K: usize>(
+    taps: &[[&'a [f32]; K]; K],
+    m0: usize,
+    n: usize,
+) -> Option<[[&'a [f32]; K]; K]> {
+    let mut out = [[&[][..]; K]; K];
+    for (o, t) in out.iter_mut().zip(taps) {
+        for (o, t) in o.iter_mut().zip(t) {
+            *o = t.get(m0..m0 + n)?;
+        }
+    }
+    Some(out)
+}
+
 /// For each kernel tap, the output positions `[lo, hi)` whose input index `o*s - p + t*d` is inside `0..n`.
 #[inline]
 fn valid_range(n: usize, on: usize, s: usize, p: usize, t: usize, d: usize) -> (usize, usize) {
@@ -402,16 +485,41 @@ fn depthwise_body(
                 }
             }
         }
-        acc.fill(0.0);
         let wc = &ws[c * kh * kw..(c + 1) * kh * kw];
-        for u in 0..kh {
+        // the tap `(u, v)`'s inputs for every output cell, on the padded phase grid (`len` cells)
+        let tap = |u: usize, v: usize| {
             let (a, du) = ((u * d) % s, (u * d) / s);
+            let (b, dv) = ((v * d) % s, (v * d) / s);
+            let off = (a * s + b) * plane_len + du * q + dv;
+            &phases[off..off + len]
+        };
+        if kh == kw && (kh == 3 || kh == 5) {
+            // square 3x3 and 5x5 kernels: each output cell's sum in a register, row by row of the
+            // kernel in the order of the loop below (`0 + row_0 + row_1 + ...`, each row's taps
+            // left to right): the same value, without a pass over a buffer per kernel row
+            if kh == 3 {
+                square_rows::<3>(
+                    dst,
+                    wc,
+                    [0, 1, 2].map(|u| [0, 1, 2].map(|v| tap(u, v))),
+                    q,
+                    ow,
+                );
+            } else {
+                square_rows::<5>(
+                    dst,
+                    wc,
+                    [0, 1, 2, 3, 4].map(|u| [0, 1, 2, 3, 4].map(|v| tap(u, v))),
+                    q,
+                    ow,
+                );
+            }
+            continue;
+        }
+        acc.fill(0.0);
+        for u in 0..kh {
             let wr = &wc[u * kw..(u + 1) * kw];
-            let tap = |v: usize| {
-                let (b, dv) = ((v * d) % s, (v * d) / s);
-                let off = (a * s + b) * plane_len + du * q + dv;
-                &phases[off..off + len]
-            };
+            let tap = |v: usize| tap(u, v);
             match kw {
                 3 => {
                     let (x0, x1, x2) = (tap(0), tap(1), tap(2));
@@ -524,6 +632,62 @@ mod tests {
                     prop_assert_eq!(fast.dim(), slow.dim());
                     for (a, b) in fast.iter().zip(slow.iter()) {
                         prop_assert!((a - b).abs() <= 1e-5 * (1.0 + b.abs()), "{} vs {}", a, b);
+                    }
+                }
+            }
+        }
+    }
+
+    /// The depthwise kernel's square 3x3 and 5x5 path (each cell's sum in a register, blocks of
+    /// [`LANES`] cells) gives the bits of its definition in the row-pass order, `b + (0 + sum_u
+    /// (w_u0 x_u0 + w_u1 x_u1 + ...))`, a padded tap reading 0, on planes wide enough for the
+    /// blocks and their tails, with strides, padding and dilation.
+    #[test]
+    fn square_depthwise_sums_in_the_row_pass_order_bit_for_bit() {
+        for (k, s, p, d, h, w) in [
+            (3, 1, 1, 1, 37, 41),
+            (3, 2, 1, 1, 40, 35),
+            (5, 1, 2, 1, 33, 50),
+            (5, 2, 2, 1, 36, 39),
+            (3, 1, 2, 2, 20, 19),
+            (5, 1, 0, 1, 21, 40),
+        ] {
+            let c = 3;
+            let seed = (k * 100 + s * 10 + p) as u64;
+            let wt = Array4::from_shape_vec((c, 1, k, k), lcg(seed, c * k * k)).unwrap();
+            let b = Array1::from_vec(lcg(seed ^ 1, c));
+            let cv = Conv2d::new(wt.clone(), Some(b.clone()), s, p, d, c).unwrap();
+            let x = Array3::from_shape_vec((c, h, w), lcg(seed ^ 2, c * h * w)).unwrap();
+            let got = cv.forward(&x).unwrap();
+            let (oh, ow) = cv.out_size(h, w).unwrap();
+            for ch in 0..c {
+                for i in 0..oh {
+                    for j in 0..ow {
+                        let at = |u: usize, v: usize| {
+                            let iy = (i * s + u * d) as i64 - p as i64;
+                            let ix = (j * s + v * d) as i64 - p as i64;
+                            let inside =
+                                iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w;
+                            if inside {
+                                x[[ch, iy as usize, ix as usize]]
+                            } else {
+                                0.0
+                            }
+                        };
+                        let mut a = 0.0f32;
+                        for u in 0..k {
+                            let mut r = wt[[ch, 0, u, 0]] * at(u, 0);
+                            for v in 1..k {
+                                r += wt[[ch, 0, u, v]] * at(u, v);
+                            }
+                            a += r;
+                        }
+                        let want = b[ch] + a;
+                        assert_eq!(
+                            got[[ch, i, j]].to_bits(),
+                            want.to_bits(),
+                            "k {k} s {s} p {p} d {d}: channel {ch} cell ({i}, {j})"
+                        );
                     }
                 }
             }

@@ -1,13 +1,18 @@
 //! Dense matrix products: the register-tiled kernel behind the convolutions and the fusion's
 //! attention (one definition, vectorised for SSE or AVX2 natively and simd128 in wasm).
 
-use crate::nn::wide::host_wide;
-
 /// Output channels per register tile of [`gemm_acc`].
 const MR: usize = 4;
-/// Output positions per register tile of [`gemm_acc`] (two 4-lane vectors per channel: SSE or simd128).
-/// (Measured with `benches/kernels.rs`: 6 x 8 and 4 x 12 tiles stop vectorising and run 5-10x slower.)
+/// Output positions per register tile of [`gemm_acc`] in the 4-lane builds (two vectors per
+/// channel: SSE or simd128). (Measured with `benches/kernels.rs`: 6 x 8 and 4 x 12 tiles stop
+/// vectorising and run 5-10x slower.)
 const NR: usize = 8;
+/// Output positions per register tile in the AVX2 and AVX-512 builds: 16, so that the tile holds
+/// 8 independent 8-lane sums (or 4 of 16 lanes), enough to hide the add's latency; with 8 columns
+/// the 4 sums of one `k` waited for each other's adds (on this project's AMD EPYC host the
+/// ANN's frame was about 1.2x slower).
+#[cfg(target_arch = "x86_64")]
+const NR_WIDE: usize = 16;
 
 /// `out[o, i] += sum_k w[o, k] * col[k, i]` (`out: [m, n]`, `w: [m, k]`, `col: [k, n]`, row-major).
 ///
@@ -30,14 +35,42 @@ pub(crate) fn gemm_acc(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usi
     });
 }
 
-host_wide!(
-    fn gemm_wide(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) = gemm_rows
-);
+/// [`gemm_acc`] in the calling thread, at the host's width (as [`crate::nn::wide`]'s kernels:
+/// AVX-512 or AVX2 with [`NR_WIDE`]-column tiles where the host has it, else [`NR`]); every build
+/// computes each element as the same `k`-ordered sum, so they give the same bits.
+fn gemm_wide(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2")]
+        fn wide512(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) {
+            gemm_rows::<NR_WIDE>(out, w, col, m, k, n)
+        }
+        #[target_feature(enable = "avx2")]
+        fn wide(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) {
+            gemm_rows::<NR_WIDE>(out, w, col, m, k, n)
+        }
+        if crate::nn::wide::has_avx512() {
+            // SAFETY: the host has AVX-512 (F, BW, VL).
+            return unsafe { wide512(out, w, col, m, k, n) };
+        }
+        if crate::nn::wide::has_avx2() {
+            // SAFETY: the host has AVX2.
+            return unsafe { wide(out, w, col, m, k, n) };
+        }
+    }
+    gemm_rows::<NR>(out, w, col, m, k, n)
+}
 
-/// [`gemm_acc`] in the calling thread (at the host's width: [`host_wide!`], the same operations per
-/// element as the 4-lane build).
+/// [`gemm_acc`] in the calling thread with `C`-column register tiles.
 #[inline(always)]
-fn gemm_rows(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) {
+fn gemm_rows<const C: usize>(
+    out: &mut [f32],
+    w: &[f32],
+    col: &[f32],
+    m: usize,
+    k: usize,
+    n: usize,
+) {
     let mb = m.div_ceil(MR);
     // weights packed as [mb][k][MR], zero rows past m
     let mut wp = vec![0f32; mb * k * MR];
@@ -47,19 +80,19 @@ fn gemm_rows(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usi
             wp[(b * k + kk) * MR + r] = v;
         }
     }
-    let mut cp = vec![0f32; k * NR];
+    let mut cp = vec![0f32; k * C];
     let mut i0 = 0;
     while i0 < n {
-        let nr = NR.min(n - i0);
-        // the column panel [k][NR], zero-padded past n
+        let nr = C.min(n - i0);
+        // the column panel [k][C], zero-padded past n
         for kk in 0..k {
             let src = &col[kk * n + i0..kk * n + i0 + nr];
-            let dst = &mut cp[kk * NR..kk * NR + NR];
+            let dst = &mut cp[kk * C..kk * C + C];
             dst[..nr].copy_from_slice(src);
             dst[nr..].fill(0.0);
         }
         for b in 0..mb {
-            let acc = tile(&wp[b * k * MR..(b + 1) * k * MR], &cp);
+            let acc = tile::<C>(&wp[b * k * MR..(b + 1) * k * MR], &cp);
             for (r, a) in acc.iter().enumerate() {
                 let o = b * MR + r;
                 if o >= m {
@@ -70,25 +103,25 @@ fn gemm_rows(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usi
                 }
             }
         }
-        i0 += NR;
+        i0 += C;
     }
 }
 
-/// One `MR x NR` register tile: `acc[r][j] = sum_k wb[k][r] cp[k][j]` over packed panels, each
+/// One `MR x C` register tile: `acc[r][j] = sum_k wb[k][r] cp[k][j]` over packed panels, each
 /// accumulator updated as `acc + w * c` in `k` order (no FMA, the same value on every target).
 ///
-/// Portable code that LLVM vectorises to 4-lane SSE natively. Under wasm simd128 the tile is written
+/// Portable code that LLVM vectorises at the build's width natively. Under wasm simd128 the tile is written
 /// with `f32x4` intrinsics instead: LLVM's vectoriser kept this loop scalar in the wasm-bindgen build
 /// (12 SIMD instructions in its `gemm_acc` against 68 in the WASI build of the same source), which
 /// made the browser's network 2-4x slower than the WASI one.
 #[cfg(not(all(target_arch = "wasm32", target_feature = "simd128")))]
 #[inline(always)]
-fn tile(wb: &[f32], cp: &[f32]) -> [[f32; NR]; MR] {
-    let mut acc = [[0f32; NR]; MR];
-    for (wk, ck) in wb.chunks_exact(MR).zip(cp.chunks_exact(NR)) {
+fn tile<const C: usize>(wb: &[f32], cp: &[f32]) -> [[f32; C]; MR] {
+    let mut acc = [[0f32; C]; MR];
+    for (wk, ck) in wb.chunks_exact(MR).zip(cp.chunks_exact(C)) {
         for r in 0..MR {
             let wr = wk[r];
-            for j in 0..NR {
+            for j in 0..C {
                 acc[r][j] += wr * ck[j];
             }
         }
@@ -99,7 +132,7 @@ fn tile(wb: &[f32], cp: &[f32]) -> [[f32; NR]; MR] {
 /// [`tile`] with wasm simd128 intrinsics: two `f32x4` accumulators per output channel.
 #[cfg(all(target_arch = "wasm32", target_feature = "simd128"))]
 #[inline(always)]
-fn tile(wb: &[f32], cp: &[f32]) -> [[f32; NR]; MR] {
+fn tile<const C: usize>(wb: &[f32], cp: &[f32]) -> [[f32; NR]; MR] {
     use core::arch::wasm32::{f32x4, f32x4_add, f32x4_extract_lane, f32x4_mul, f32x4_splat, v128};
     const _: () = assert!(
         NR == 8,
@@ -170,6 +203,41 @@ pub fn transpose(a: &[f32], n: usize, m: usize) -> Vec<f32> {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    /// The wide builds' 16-column tiles and the 8-column tiles of the 4-lane builds give the same
+    /// bits (each element the same `k`-ordered sum), on shapes with partial tiles of both.
+    #[test]
+    fn tile_widths_give_the_same_bits() {
+        let mut r = 0x9e3779b97f4a7c15u64;
+        let mut next = || {
+            r ^= r << 13;
+            r ^= r >> 7;
+            r ^= r << 17;
+            (r % 20_000) as f32 / 1000.0 - 10.0
+        };
+        for (m, k, n) in [
+            (1, 1, 1),
+            (5, 27, 37),
+            (16, 27, 1000),
+            (7, 96, 33),
+            (96, 576, 64),
+        ] {
+            let w: Vec<f32> = (0..m * k).map(|_| next()).collect();
+            let col: Vec<f32> = (0..k * n).map(|_| next()).collect();
+            let start: Vec<f32> = (0..m * n).map(|_| next()).collect();
+            let (mut narrow, mut wide) = (start.clone(), start.clone());
+            gemm_rows::<NR>(&mut narrow, &w, &col, m, k, n);
+            gemm_wide(&mut wide, &w, &col, m, k, n);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&narrow), bits(&wide), "m {m} k {k} n {n}");
+            #[cfg(target_arch = "x86_64")]
+            {
+                let mut wide16 = start.clone();
+                gemm_rows::<NR_WIDE>(&mut wide16, &w, &col, m, k, n);
+                assert_eq!(bits(&narrow), bits(&wide16), "m {m} k {k} n {n}");
+            }
+        }
+    }
 
     proptest! {
         #[test]

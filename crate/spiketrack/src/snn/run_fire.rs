@@ -30,13 +30,15 @@ struct StepInput<'a> {
 }
 
 impl<'a> Runner<'a> {
-    /// Applies `f(value, threshold)` to each channel of `y` with the site's thresholds (a channel
-    /// whose threshold is not positive never activated in calibration: 0).
-    fn per_channel(
+    /// QCFS at `levels` levels on each channel of `y` with the site's thresholds
+    /// ([`nn::activation::qcfs_plane`]; `signed`: an ON/OFF pair's value; a channel whose
+    /// threshold is not positive never activated in calibration: 0).
+    fn qcfs_channels(
         &self,
         site: &str,
         y: &mut Array3<f32>,
-        f: impl Fn(f32, f32) -> f32,
+        levels: u32,
+        signed: bool,
     ) -> Result<()> {
         let th = self.thresholds.get(site)?;
         let (c, _, _) = y.dim();
@@ -47,7 +49,14 @@ impl<'a> Runner<'a> {
             });
         }
         for (mut plane, &t) in y.outer_iter_mut().zip(th) {
-            plane.mapv_inplace(|v| if t > 0.0 { f(v, t) } else { 0.0 });
+            match plane.as_slice_mut() {
+                Some(xs) => nn::activation::qcfs_plane(xs, t, levels, signed),
+                None => plane.mapv_inplace(|v| {
+                    let mut x = [v];
+                    nn::activation::qcfs_plane(&mut x, t, levels, signed);
+                    x[0]
+                }),
+            }
         }
         Ok(())
     }
@@ -234,9 +243,7 @@ impl<'a> Runner<'a> {
             Mode::Ann => {
                 let mut y = last_step(current)?;
                 if let Some(levels) = self.levels_at(site) {
-                    self.per_channel(site, &mut y, |v, t| {
-                        nn::qcfs(v, t, levels) - nn::qcfs(-v, t, levels)
-                    })?;
+                    self.qcfs_channels(site, &mut y, levels, true)?;
                 }
                 if let Some(cal) = self.calibration.as_deref_mut() {
                     cal.record(site, &y.mapv(f32::abs));
@@ -285,7 +292,7 @@ impl<'a> Runner<'a> {
             Mode::Ann => {
                 let mut y = last_step(current)?;
                 if let Some(levels) = self.levels_at(site) {
-                    self.per_channel(site, &mut y, |v, t| nn::qcfs(v, t, levels))?;
+                    self.qcfs_channels(site, &mut y, levels, false)?;
                 } else {
                     match act {
                         Act::Relu => nn::relu(&mut y),
