@@ -4,6 +4,7 @@ mod bench;
 mod calibrate;
 mod detect;
 mod eval;
+mod heap;
 mod listen;
 mod model;
 mod motion;
@@ -189,6 +190,7 @@ enum Command {
 }
 
 fn main() -> std::process::ExitCode {
+    heap::keep_pages();
     let cli = Cli::parse();
     match threads::pool(cli.threads).and_then(|pool| threads::install(pool, || run(cli))) {
         Ok(()) => std::process::ExitCode::SUCCESS,
