@@ -493,27 +493,19 @@ fn depthwise_body(
             let off = (a * s + b) * plane_len + du * q + dv;
             &phases[off..off + len]
         };
-        if kh == kw && (kh == 3 || kh == 5) {
-            // square 3x3 and 5x5 kernels: each output cell's sum in a register, row by row of the
-            // kernel in the order of the loop below (`0 + row_0 + row_1 + ...`, each row's taps
-            // left to right): the same value, without a pass over a buffer per kernel row
-            if kh == 3 {
-                square_rows::<3>(
-                    dst,
-                    wc,
-                    [0, 1, 2].map(|u| [0, 1, 2].map(|v| tap(u, v))),
-                    q,
-                    ow,
-                );
-            } else {
-                square_rows::<5>(
-                    dst,
-                    wc,
-                    [0, 1, 2, 3, 4].map(|u| [0, 1, 2, 3, 4].map(|v| tap(u, v))),
-                    q,
-                    ow,
-                );
-            }
+        if kh == 3 && kw == 3 && !cfg!(target_arch = "wasm32") {
+            // 3x3 kernels natively: each output cell's sum in a register, row by row of the kernel
+            // in the order of the loop below (`0 + row_0 + row_1 + row_2`, each row's taps left to
+            // right): the same value without a pass over a buffer per kernel row, 10-12 % faster
+            // (`benches/kernels.rs`); 5x5 kernels ran 5 % slower that way, and under V8 both ran
+            // slower (simd128), so they keep the row passes
+            square_rows::<3>(
+                dst,
+                wc,
+                [0, 1, 2].map(|u| [0, 1, 2].map(|v| tap(u, v))),
+                q,
+                ow,
+            );
             continue;
         }
         acc.fill(0.0);
@@ -638,8 +630,9 @@ mod tests {
         }
     }
 
-    /// The depthwise kernel's square 3x3 and 5x5 path (each cell's sum in a register, blocks of
-    /// [`LANES`] cells) gives the bits of its definition in the row-pass order, `b + (0 + sum_u
+    /// The depthwise kernel's 3x3 path (each cell's sum in a register, blocks of [`LANES`] cells;
+    /// natively) and its row passes (5x5, and everything in wasm) give the bits of its definition
+    /// in the row-pass order, `b + (0 + sum_u
     /// (w_u0 x_u0 + w_u1 x_u1 + ...))`, a padded tap reading 0, on planes wide enough for the
     /// blocks and their tails, with strides, padding and dilation.
     #[test]
