@@ -1,6 +1,7 @@
 //! Max and average pooling (PyTorch semantics: implicit -inf / zero padding, floor mode).
 
 use crate::error::{Error, Result};
+use crate::nn::activation::at_least;
 use ndarray::Array3;
 
 /// Pooling window geometry.
@@ -64,16 +65,31 @@ impl Pool {
 pub fn max_pool(x: &Array3<f32>, p: Pool) -> Result<Array3<f32>> {
     let (c, h, w) = x.dim();
     let (oh, ow) = p.out_size(h, w)?;
-    Ok(Array3::from_shape_fn((c, oh, ow), |(k, i, j)| {
-        let (ys, xs) = p.window(h, w, i, j);
-        let mut m = f32::NEG_INFINITY;
-        for y in ys {
-            for xx in xs.clone() {
-                m = m.max(x[[k, y, xx]]);
+    let x = x.as_standard_layout();
+    let xs = x.as_slice().ok_or(Error::Shape {
+        op: "pool",
+        detail: "non-contiguous input".into(),
+    })?;
+    let mut out = Vec::with_capacity(c * oh * ow);
+    for plane in xs.chunks_exact((h * w).max(1)).take(c) {
+        for i in 0..oh {
+            for j in 0..ow {
+                // the window row by row, left to right; a NaN never wins (as f32::max)
+                let (ys, cols) = p.window(h, w, i, j);
+                let mut m = f32::NEG_INFINITY;
+                for y in ys {
+                    for &v in &plane[y * w + cols.start..y * w + cols.end] {
+                        m = at_least(v, m);
+                    }
+                }
+                out.push(m);
             }
         }
-        m
-    }))
+    }
+    Array3::from_shape_vec((c, oh, ow), out).map_err(|e| Error::Shape {
+        op: "pool",
+        detail: e.to_string(),
+    })
 }
 
 /// Average pooling with `count_include_pad = True` (PyTorch's default): the sum over the window
@@ -110,4 +126,59 @@ pub fn avg_pool_conv(c: usize, p: Pool) -> Result<crate::nn::Conv2d> {
     let k = p.kernel;
     let w = ndarray::Array4::from_elem((c, 1, k, k), 1.0 / (k * k) as f32);
     crate::nn::Conv2d::new(w, None, p.stride, p.padding, 1, c)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Max pooling gives its definition's values (ndarray indexing, `f32::max` over the clipped
+    /// window) bit for bit, NaN inputs included, for the windows of FastestDet and the trackers.
+    #[test]
+    fn max_pool_is_its_definition() {
+        let mut r = 0x2545f4914f6cdd1du64;
+        let mut next = move || {
+            r ^= r << 13;
+            r ^= r >> 7;
+            r ^= r << 17;
+            r
+        };
+        for (k, s, pad, h, w) in [
+            (3, 2, 1, 17, 22),
+            (2, 2, 0, 8, 9),
+            (5, 1, 2, 11, 7),
+            (3, 1, 0, 5, 5),
+        ] {
+            let p = Pool {
+                kernel: k,
+                stride: s,
+                padding: pad,
+            };
+            let x = Array3::from_shape_fn((3, h, w), |_| {
+                let v = next();
+                if v % 97 == 0 {
+                    f32::NAN
+                } else {
+                    (v % 2001) as f32 / 100.0 - 10.0
+                }
+            });
+            let got = max_pool(&x, p).unwrap();
+            let (oh, ow) = p.out_size(h, w).unwrap();
+            for ((c, i, j), g) in got.indexed_iter() {
+                assert!(i < oh && j < ow);
+                let (ys, xs) = p.window(h, w, i, j);
+                let mut m = f32::NEG_INFINITY;
+                for y in ys {
+                    for xx in xs.clone() {
+                        m = m.max(x[[c, y, xx]]);
+                    }
+                }
+                assert_eq!(
+                    g.to_bits(),
+                    m.to_bits(),
+                    "k {k} s {s} p {pad}: ({c}, {i}, {j})"
+                );
+            }
+        }
+    }
 }

@@ -90,13 +90,36 @@ impl Route {
         })
     }
 
-    /// Routes analog `[C, H, W]` tensors.
+    /// Routes analog `[C, H, W]` tensors: each output channel's plane copied from its source's
+    /// (row by row, each value repeated `up` times across and each row `up` times down, when
+    /// upsampling).
     pub fn analog(&self, parts: &[&Array3<f32>]) -> Result<Array3<f32>> {
         let dims: Vec<_> = parts.iter().map(|a| a.dim()).collect();
         let (c, oh, ow) = self.out_dim(&dims)?;
-        let flat: Vec<Vec<f32>> = parts.iter().map(|a| a.iter().copied().collect()).collect();
-        let (h, w) = (dims[0].1, dims[0].2);
-        let data = self.sources(h, w).map(|(p, i)| flat[p][i]).collect();
+        let std: Vec<_> = parts.iter().map(|a| a.as_standard_layout()).collect();
+        let (h, w, up) = (dims[0].1, dims[0].2, self.up);
+        let mut data = Vec::with_capacity(c * oh * ow);
+        for &(p, ch) in &self.channels {
+            let plane = std
+                .get(p)
+                .and_then(|a| a.as_slice())
+                .and_then(|v| v.get(ch * h * w..(ch + 1) * h * w))
+                .ok_or_else(|| Error::Shape {
+                    op: "route",
+                    detail: format!("channel {ch} of part {p}"),
+                })?;
+            if up == 1 {
+                data.extend_from_slice(plane);
+                continue;
+            }
+            for row in plane.chunks_exact(w.max(1)) {
+                let start = data.len();
+                data.extend(row.iter().flat_map(|&v| std::iter::repeat_n(v, up)));
+                for _ in 1..up {
+                    data.extend_from_within(start..start + ow);
+                }
+            }
+        }
         Array3::from_shape_vec((c, oh, ow), data).map_err(|e| Error::Shape {
             op: "route",
             detail: e.to_string(),
@@ -350,6 +373,34 @@ mod tests {
             on,
             off: vec![idx(1, 1)],
             scale: vec![0.5, 2.0],
+        }
+    }
+
+    /// Routing analog values gives the gather of its definition (output neuron `(k, y, x)` shows
+    /// source `(ch, y / up, x / up)` of part `p`, [`Route::sources`]) for concatenations of parts
+    /// of different sizes, selections with repeats, upsampling by 2 and 3 and a part that is not
+    /// in standard layout.
+    #[test]
+    fn analog_routes_are_the_gather_of_their_sources() {
+        let a = Array3::from_shape_fn((3, 4, 5), |(c, y, x)| (c * 100 + y * 10 + x) as f32);
+        let b = Array3::from_shape_fn((2, 4, 5), |(c, y, x)| -((c * 100 + y * 10 + x) as f32));
+        let t = Array3::from_shape_fn((2, 5, 4), |(c, x, y)| (7 * c + 3 * x + y) as f32 * 0.5);
+        let t = t.permuted_axes([0, 2, 1]); // [2, 4, 5], not standard layout
+        for (route, parts) in [
+            (Route::concat(&[3, 2]), vec![&a, &b]),
+            (Route::concat(&[2, 3]), vec![&t, &a]),
+            (Route::select([2, 0, 2, 1]), vec![&a]),
+            (Route::upsample(3, 2), vec![&a]),
+            (Route::upsample(2, 3), vec![&t]),
+        ] {
+            let got = route.analog(&parts).unwrap();
+            let flat: Vec<Vec<f32>> = parts.iter().map(|p| p.iter().copied().collect()).collect();
+            let want: Vec<f32> = route.sources(4, 5).map(|(p, i)| flat[p][i]).collect();
+            assert_eq!(got.iter().copied().collect::<Vec<_>>(), want, "{route:?}");
+            assert_eq!(
+                got.dim(),
+                (route.channels.len(), 4 * route.up, 5 * route.up)
+            );
         }
     }
 
