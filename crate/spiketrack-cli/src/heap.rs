@@ -3,7 +3,7 @@
 //! glibc's defaults that worker's arena gives the freed top of its heap back to the kernel
 //! (`madvise`, above the trim threshold) and large buffers come from fresh `mmap`s, so the next
 //! frame faults the same pages in again, zeroed: on this project's 2-core VM that was about a
-//! sixth of the ANN's frame in the kernel (`perf`), and the frame took 1.3-1.6x longer
+//! sixth of the ANN's frame in the kernel (`perf`), and the frame took about 1.5x longer
 //! (docs/benchmark.md). Raising both thresholds keeps the pages; the heap then stays at its peak
 //! (tens of MB), which a tracker reaches on its first frame anyway.
 

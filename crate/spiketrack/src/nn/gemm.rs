@@ -1,5 +1,7 @@
 //! Dense matrix products: the register-tiled kernel behind the convolutions and the fusion's
-//! attention (one definition, vectorised for SSE or AVX2 natively and simd128 in wasm).
+//! attention (one definition, vectorised for SSE, AVX2 or AVX-512 natively and simd128 in wasm).
+
+use crate::nn::wide::host_wide;
 
 /// Output channels per register tile of [`gemm_acc`].
 const MR: usize = 4;
@@ -35,31 +37,13 @@ pub(crate) fn gemm_acc(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usi
     });
 }
 
-/// [`gemm_acc`] in the calling thread, at the host's width (as [`crate::nn::wide`]'s kernels:
-/// AVX-512 or AVX2 with [`NR_WIDE`]-column tiles where the host has it, else [`NR`]); every build
-/// computes each element as the same `k`-ordered sum, so they give the same bits.
-fn gemm_wide(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) {
-    #[cfg(target_arch = "x86_64")]
-    {
-        #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2")]
-        fn wide512(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) {
-            gemm_rows::<NR_WIDE>(out, w, col, m, k, n)
-        }
-        #[target_feature(enable = "avx2")]
-        fn wide(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) {
-            gemm_rows::<NR_WIDE>(out, w, col, m, k, n)
-        }
-        if crate::nn::wide::has_avx512() {
-            // SAFETY: the host has AVX-512 (F, BW, VL).
-            return unsafe { wide512(out, w, col, m, k, n) };
-        }
-        if crate::nn::wide::has_avx2() {
-            // SAFETY: the host has AVX2.
-            return unsafe { wide(out, w, col, m, k, n) };
-        }
-    }
-    gemm_rows::<NR>(out, w, col, m, k, n)
-}
+host_wide!(
+    /// [`gemm_acc`] in the calling thread, at the host's width: [`NR_WIDE`]-column tiles in the
+    /// AVX2 / AVX-512 builds, [`NR`] in the others; every build computes each element as the same
+    /// `k`-ordered sum, so they give the same bits.
+    fn gemm_wide(out: &mut [f32], w: &[f32], col: &[f32], m: usize, k: usize, n: usize) =
+        gemm_rows::<NR_WIDE>, else gemm_rows::<NR>
+);
 
 /// [`gemm_acc`] in the calling thread with `C`-column register tiles.
 #[inline(always)]
@@ -138,6 +122,7 @@ fn tile<const C: usize>(wb: &[f32], cp: &[f32]) -> [[f32; NR]; MR] {
         NR == 8,
         "the simd128 tile holds NR = 8 columns as two f32x4"
     );
+    const { assert!(C == NR, "the simd128 tile is NR columns wide") };
     let load = |s: &[f32]| f32x4(s[0], s[1], s[2], s[3]);
     let mut acc = [[f32x4_splat(0.0); 2]; MR];
     for (wk, ck) in wb.chunks_exact(MR).zip(cp.chunks_exact(NR)) {

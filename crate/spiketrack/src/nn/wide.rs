@@ -5,23 +5,31 @@
 //! give the same bits as each other and as the simd128 build.
 
 /// Defines `$vis fn $name(args) -> R` calling the `#[inline(always)]` body `$body(args)`, compiled
-/// for AVX-512 or AVX2 when the host has it (x86-64 only).
+/// for AVX-512 or AVX2 when the host has it (x86-64 only); with `= $wide, else $narrow` the wide
+/// builds call `$wide` and the others `$narrow` (two instances of one generic body).
 macro_rules! host_wide {
     ($(#[$m:meta])* $vis:vis fn $name:ident($($a:ident: $t:ty),* $(,)?) = $body:ident) => {
         host_wide!($(#[$m])* $vis fn $name($($a: $t),*) -> () = $body);
     };
     ($(#[$m:meta])* $vis:vis fn $name:ident($($a:ident: $t:ty),* $(,)?) -> $r:ty = $body:ident) => {
+        host_wide!($(#[$m])* $vis fn $name($($a: $t),*) -> $r = $body, else $body);
+    };
+    // `$wide` in the AVX2 / AVX-512 builds, `$narrow` elsewhere (e.g. a wider register tile)
+    ($(#[$m:meta])* $vis:vis fn $name:ident($($a:ident: $t:ty),* $(,)?) = $wide:expr, else $narrow:expr) => {
+        host_wide!($(#[$m])* $vis fn $name($($a: $t),*) -> () = $wide, else $narrow);
+    };
+    ($(#[$m:meta])* $vis:vis fn $name:ident($($a:ident: $t:ty),* $(,)?) -> $r:ty = $wide:expr, else $narrow:expr) => {
         $(#[$m])*
         $vis fn $name($($a: $t),*) -> $r {
             #[cfg(target_arch = "x86_64")]
             {
                 #[target_feature(enable = "avx512f,avx512bw,avx512vl,avx2")]
                 fn wide512($($a: $t),*) -> $r {
-                    $body($($a),*)
+                    $wide($($a),*)
                 }
                 #[target_feature(enable = "avx2")]
                 fn wide($($a: $t),*) -> $r {
-                    $body($($a),*)
+                    $wide($($a),*)
                 }
                 if $crate::nn::wide::has_avx512() {
                     // SAFETY: the host has AVX-512 (F, BW, VL).
@@ -32,7 +40,7 @@ macro_rules! host_wide {
                     return unsafe { wide($($a),*) };
                 }
             }
-            $body($($a),*)
+            $narrow($($a),*)
         }
     };
 }
