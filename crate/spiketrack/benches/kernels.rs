@@ -52,6 +52,7 @@ fn spikes(c: usize, h: usize, rate: f64) -> StepSpikes {
         on,
         off,
         scale: vec![0.7; c],
+        counts: None,
     }
 }
 

@@ -83,6 +83,20 @@ pub fn step_burst(
     on: &mut Vec<u32>,
     off: &mut Vec<u32>,
 ) -> u64 {
+    step_burst_counted(v, n, (current, thr), step, (on, off), None)
+}
+
+/// [`step_burst`], with each neuron's net events of the step (its `k`: `+k` copies in `on`, `-k`
+/// in `off`) appended to `counts` when given (one value per neuron, in order: a consumer may read
+/// the step's value from it without the lists, `snn::depthwise`).
+pub fn step_burst_counted(
+    v: &mut [f32],
+    n: &mut [i32],
+    (current, thr): (&[f32], &[f32]),
+    step: BurstStep,
+    (on, off): (&mut Vec<u32>, &mut Vec<u32>),
+    mut counts: Option<&mut Vec<i32>>,
+) -> u64 {
     let len = v.len();
     if current.len() != len || thr.len() != len || n.len() != len {
         return 0;
@@ -96,8 +110,11 @@ pub fn step_burst(
     // large populations in parts of whole blocks, one per thread, each part's lists appended in
     // order: the same lists as one pass (as `signed_blocks`)
     let parts = crate::par::parts(len.div_ceil(BLOCK), 8 * len);
+    if let Some(k) = counts.as_deref_mut() {
+        k.reserve(len);
+    }
     if parts <= 1 {
-        return burst_part(v, n, current, thr, bounds, 0, on, off);
+        return burst_part(v, n, current, thr, bounds, 0, (on, off), counts);
     }
     let per = len.div_ceil(parts).div_ceil(BLOCK) * BLOCK;
     let items: Vec<_> = v
@@ -106,18 +123,28 @@ pub fn step_burst(
         .zip(current.chunks(per).zip(thr.chunks(per)))
         .enumerate()
         .collect();
+    let counted = counts.is_some();
     let lists = crate::par::map(items, |(k, ((v, n), (c, t)))| {
-        let (mut a, mut b) = (Vec::new(), Vec::new());
-        burst_part(v, n, c, t, bounds, k * per, &mut a, &mut b);
-        (a, b)
+        let (mut a, mut b, mut ks) = (Vec::new(), Vec::new(), Vec::new());
+        let ks_out = counted.then_some(&mut ks);
+        burst_part(v, n, c, t, bounds, k * per, (&mut a, &mut b), ks_out);
+        (a, b, ks)
     });
-    append_parts(lists, on, off)
+    let mut parts = Vec::with_capacity(lists.len());
+    for (a, b, ks) in lists {
+        if let Some(k) = counts.as_deref_mut() {
+            k.extend_from_slice(&ks);
+        }
+        parts.push((a, b));
+    }
+    append_parts(parts, on, off)
 }
 
 host_wide!(
     /// [`step_burst`] of neurons `base ..` (their indices in the lists count from `base`), block by
-    /// block. Returns the number of events. (One wide function: the blocks' charge and their event
-    /// lists, whose sign masks are vector compares where the host has them.)
+    /// block, each block's `k`s appended to `counts` when given. Returns the number of events.
+    /// (One wide function: the blocks' charge and their event lists, whose sign masks are vector
+    /// compares where the host has them.)
     #[allow(clippy::too_many_arguments)]
     fn burst_part(
         v: &mut [f32],
@@ -126,8 +153,8 @@ host_wide!(
         thr: &[f32],
         bounds: (f32, f32, bool),
         base: usize,
-        on: &mut Vec<u32>,
-        off: &mut Vec<u32>,
+        lists: (&mut Vec<u32>, &mut Vec<u32>),
+        counts: Option<&mut Vec<i32>>,
     ) -> u64 = burst_part_body
 );
 
@@ -140,8 +167,8 @@ fn burst_part_body(
     thr: &[f32],
     bounds: (f32, f32, bool),
     base: usize,
-    on: &mut Vec<u32>,
-    off: &mut Vec<u32>,
+    (on, off): (&mut Vec<u32>, &mut Vec<u32>),
+    mut counts: Option<&mut Vec<i32>>,
 ) -> u64 {
     let len = v.len();
     let before = on.len() + off.len();
@@ -163,6 +190,9 @@ fn burst_part_body(
             append_events(&flags[..m], base + o, &mut bufs, on, off);
         } else {
             append_counts(&ks[..m], &flags[..m], base + o, on, off);
+        }
+        if let Some(k) = counts.as_deref_mut() {
+            k.extend_from_slice(&ks[..m]);
         }
         o += m;
     }
@@ -235,8 +265,9 @@ mod tests {
     use crate::snn::charge::rest;
     use crate::snn::population::tests::{thresholds, xorshift};
 
-    /// Burst neurons: the scalar rule of [`step_burst`] step by step (events with multiplicity, |n|
-    /// never falling before the last step, at most `cap(t)`), and after the last step QCFS's count
+    /// Burst neurons: the scalar rule of [`step_burst`] step by step (events with multiplicity, each
+    /// neuron's `k` appended to the counts after what they held, |n| never falling before the last
+    /// step, at most `cap(t)`), and after the last step QCFS's count
     /// at `L` levels of the summed current, `clamp(floor(v_init + sum I / thr), lo, L)` (in `f64`;
     /// only values within rounding of an integer may differ), for ReLU and signed sites, with `L = T`
     /// and with more (bursts of up to `L / T` a step) or fewer levels than steps.
@@ -282,8 +313,17 @@ mod tests {
                         levels * (t + 1) / steps
                     };
                     assert_eq!(step.cap(), cap);
-                    let (mut on, mut off) = (Vec::new(), Vec::new());
-                    events += step_burst(&mut v, &mut cnt, &cur, &thr, step, &mut on, &mut off);
+                    let (mut on, mut off, mut ks) = (Vec::new(), Vec::new(), vec![5]);
+                    let lists = (&mut on, &mut off);
+                    events += step_burst_counted(
+                        &mut v,
+                        &mut cnt,
+                        (&cur, &thr),
+                        step,
+                        lists,
+                        Some(&mut ks),
+                    );
+                    assert_eq!((ks.len(), ks[0]), (n + 1, 5));
                     assert!(on.windows(2).all(|w| w[0] <= w[1]));
                     assert!(off.windows(2).all(|w| w[0] <= w[1]));
                     let hi = cap as f32;
@@ -305,6 +345,7 @@ mod tests {
                         let ups = on.iter().filter(|&&j| j as usize == i).count() as i32;
                         let downs = off.iter().filter(|&&j| j as usize == i).count() as i32;
                         assert_eq!(ups - downs, k, "neuron {i} step {t}");
+                        assert_eq!(ks[i + 1], k, "neuron {i} step {t}: its count");
                         assert!(ups == 0 || downs == 0);
                         assert!(cnt2[i].unsigned_abs() as usize <= cap);
                         if t + 1 < steps && before != 0 {

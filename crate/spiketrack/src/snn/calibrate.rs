@@ -324,6 +324,7 @@ mod tests {
             on: vec![0, 2, 3],
             off: vec![1],
             scale: vec![0.5, 2.0],
+            counts: None,
         };
         m.add_spikes("a", &s);
         m.add_spikes(
@@ -332,6 +333,7 @@ mod tests {
                 on: vec![],
                 off: vec![],
                 scale: s.scale.clone(),
+                counts: None,
                 ..s
             },
         );

@@ -60,13 +60,33 @@ pub(crate) fn depthwise_hwc(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u
         x.resize(c * h * w, 0.0);
         let land = landing(conv, h, w);
         let mut acs = 0u64;
-        for (list, sign) in [(&s.on, 1.0f32), (&s.off, -1.0)] {
-            for_each_split(list, Layout::Hwc, c, h * w, |i, p, ch| {
-                if let (Some(o), Some(&v)) = (x.get_mut(i), s.scale.get(ch)) {
-                    *o += sign * v;
-                    acs += land.taps(p);
+        match s.counts.as_deref().filter(|k| k.len() == x.len()) {
+            Some(counts) => {
+                // a pixel's spikes reach its landing taps: taps(p) x sum |k| over its channels
+                let bursts = Bursts::new(&s.scale);
+                for (p, (xs, ks)) in x
+                    .chunks_exact_mut(c)
+                    .zip(counts.chunks_exact(c))
+                    .enumerate()
+                {
+                    let mut n = 0u64;
+                    for (ch, (xv, &k)) in xs.iter_mut().zip(ks).enumerate() {
+                        *xv = bursts.value(ch, k);
+                        n += k.unsigned_abs() as u64;
+                    }
+                    acs += land.taps(p) * n;
                 }
-            });
+            }
+            None => {
+                for (list, sign) in [(&s.on, 1.0f32), (&s.off, -1.0)] {
+                    for_each_split(list, Layout::Hwc, c, h * w, |i, p, ch| {
+                        if let (Some(o), Some(&v)) = (x.get_mut(i), s.scale.get(ch)) {
+                            *o += sign * v;
+                            acs += land.taps(p);
+                        }
+                    });
+                }
+            }
         }
         wt.clear();
         wt.resize(kh * kw * c, 0.0);
@@ -101,6 +121,47 @@ pub(crate) fn depthwise_hwc(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u
         });
         Ok((out, acs))
     })
+}
+
+/// The value of a neuron's `k` events of one step onto 0, as the lists add them: `0 + s + ... + s`
+/// for `k` ON spikes of scale `s`, `0 - s - ... - s` for `-k` OFF ones (`|k|` adds one after
+/// another, not `k s`, which rounds differently from the fourth on), from a table per channel for
+/// `|k| < ROW` (summed when it comes for a longer burst). So a burst neuron's value needs no pass
+/// over its list copies.
+struct Bursts {
+    /// `[channel][sign][n]`: `ROW` values per channel and sign.
+    table: Vec<f32>,
+}
+
+impl Bursts {
+    /// Counts per channel and sign in the table (`0 .. ROW`).
+    const ROW: usize = 17;
+
+    fn new(scale: &[f32]) -> Bursts {
+        let mut table = vec![0f32; scale.len() * 2 * Self::ROW];
+        for (rows, &s) in table.chunks_exact_mut(2 * Self::ROW).zip(scale) {
+            for (row, d) in rows.chunks_exact_mut(Self::ROW).zip([s, -s]) {
+                let mut a = 0f32;
+                for v in row.iter_mut().skip(1) {
+                    a += d;
+                    *v = a;
+                }
+            }
+        }
+        Bursts { table }
+    }
+
+    #[inline(always)]
+    fn value(&self, ch: usize, k: i32) -> f32 {
+        let (n, sign) = (k.unsigned_abs() as usize, (k < 0) as usize);
+        let row = (2 * ch + sign) * Self::ROW;
+        if n < Self::ROW {
+            self.table.get(row + n).copied().unwrap_or(0.0)
+        } else {
+            let d = self.table.get(row + 1).copied().unwrap_or(0.0);
+            (0..n).fold(0f32, |a, _| a + d)
+        }
+    }
 }
 
 host_wide!(
@@ -266,13 +327,54 @@ mod tests {
             let on: Vec<u32> = (0..n).filter(|_| next() % (3 * sparse) == 0).collect();
             let off: Vec<u32> = (0..n).filter(|_| next() % (4 * sparse) == 0).collect();
             let scale = (0..c).map(|_| (next() % 1000) as f32 / 311.0 + 0.01).collect();
-            let s = StepSpikes { c, h, w, layout: Layout::Hwc, on, off, scale };
+            let s = StepSpikes { c, h, w, layout: Layout::Hwc, on, off, scale, counts: None };
             let (got, acs) = depthwise_hwc(&conv, &s).unwrap();
             prop_assert_eq!(acs, crate::snn::synapse::spike_acs(&conv, &s).unwrap());
             prop_assert_eq!(got.layout, Layout::Hwc);
             let dense = conv.forward_slice(&s.value(Layout::Chw).data, h, w).unwrap();
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
             prop_assert_eq!(bits(&got.into_layout(Layout::Chw).data), bits(&dense));
+        }
+
+        /// With a burst population's counts ([`StepSpikes::counts`]) the conv reads its value map
+        /// from them and gives the bits and accumulates of the same step read from its lists
+        /// (each neuron's `|k|` copies, ON for `k > 0`, OFF for `k < 0`), bursts longer than the
+        /// table's row included, scales of any size and zero.
+        #[test]
+        fn the_counts_give_the_bits_of_the_lists(
+            c in 1usize..11, k in 1usize..6, st in 1usize..3, p in 0usize..3, h in 1usize..10,
+            w in 1usize..10, seed in any::<u64>(),
+        ) {
+            let mut r = seed | 1;
+            let mut next = || { r ^= r << 13; r ^= r >> 7; r ^= r << 17; r };
+            let wt = Array4::from_shape_fn((c, 1, k, k), |_| (next() % 2001) as f32 / 997.0 - 1.0);
+            let b = Array1::from_shape_fn(c, |_| (next() % 200) as f32 / 77.0 - 1.0);
+            let conv = Conv2d::new(wt, Some(b), st, p, 1, c).unwrap();
+            prop_assume!(conv.out_size(h, w).is_ok());
+            let counts: Vec<i32> = (0..c * h * w)
+                .map(|_| match next() % 9 {
+                    0..=2 => 0,
+                    3 => -((next() % 4) as i32) - 1,
+                    4 => (next() % 40) as i32, // longer than a table row at times
+                    _ => (next() % 8) as i32 + 1,
+                })
+                .collect();
+            let (mut on, mut off) = (Vec::new(), Vec::new());
+            for (i, &n) in counts.iter().enumerate() {
+                let list = if n > 0 { &mut on } else { &mut off };
+                list.extend(std::iter::repeat_n(i as u32, n.unsigned_abs() as usize));
+            }
+            let scale = (0..c)
+                .map(|_| if next() % 5 == 0 { 0.0 } else { (next() % 100_000) as f32 / 3111.0 })
+                .collect();
+            let lists = StepSpikes { c, h, w, layout: Layout::Hwc, on, off, scale, counts: None };
+            let mut counted = lists.clone();
+            counted.counts = Some(counts);
+            let (a, acs_a) = depthwise_hwc(&conv, &lists).unwrap();
+            let (b, acs_b) = depthwise_hwc(&conv, &counted).unwrap();
+            prop_assert_eq!(acs_a, acs_b);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            prop_assert_eq!(bits(&a.data), bits(&b.data));
         }
     }
 }

@@ -17,7 +17,7 @@
 
 use crate::nn::activation::{at_least, at_most, floor_small, small_int};
 
-pub use crate::snn::burst::{step_burst, BurstStep};
+pub use crate::snn::burst::{step_burst, step_burst_counted, BurstStep};
 pub use crate::snn::charge::{charge_fire, effective_threshold, rest};
 pub(crate) use crate::snn::layerwise::{population_over_steps, WORD};
 pub use crate::snn::population::{step_memory, step_population, step_signed};
@@ -157,6 +157,19 @@ pub trait Neuron {
         on: &mut Vec<u32>,
         off: &mut Vec<u32>,
     ) -> u64;
+    /// [`Neuron::step`], with each neuron's net events of the step appended to `counts` where the
+    /// kind knows them as numbers (burst neurons; the others leave `counts` alone): the events
+    /// and whether `counts` was filled.
+    fn step_counted(
+        &self,
+        state: &mut NeuronState,
+        current: &[f32],
+        (on, off): (&mut Vec<u32>, &mut Vec<u32>),
+        counts: &mut Vec<i32>,
+    ) -> (u64, bool) {
+        let _ = counts;
+        (self.step(state, current, on, off), false)
+    }
 }
 
 /// Plain IF neurons of a ReLU site ([`step_population`]).
@@ -218,6 +231,23 @@ impl Neuron for Burst {
     fn step(&self, s: &mut NeuronState, cur: &[f32], on: &mut Vec<u32>, off: &mut Vec<u32>) -> u64 {
         step_burst(&mut s.v, &mut s.n, cur, &s.thr, self.0, on, off)
     }
+    fn step_counted(
+        &self,
+        s: &mut NeuronState,
+        cur: &[f32],
+        lists: (&mut Vec<u32>, &mut Vec<u32>),
+        counts: &mut Vec<i32>,
+    ) -> (u64, bool) {
+        let k = step_burst_counted(
+            &mut s.v,
+            &mut s.n,
+            (cur, &s.thr),
+            self.0,
+            lists,
+            Some(counts),
+        );
+        (k, true)
+    }
 }
 
 /// The neuron of one firing site at one step ([`NeuronModel::at`]): each kind of this module.
@@ -250,6 +280,15 @@ impl Neuron for SiteNeuron {
     }
     fn step(&self, s: &mut NeuronState, cur: &[f32], on: &mut Vec<u32>, off: &mut Vec<u32>) -> u64 {
         self.kind().step(s, cur, on, off)
+    }
+    fn step_counted(
+        &self,
+        s: &mut NeuronState,
+        cur: &[f32],
+        lists: (&mut Vec<u32>, &mut Vec<u32>),
+        counts: &mut Vec<i32>,
+    ) -> (u64, bool) {
+        self.kind().step_counted(s, cur, lists, counts)
     }
 }
 

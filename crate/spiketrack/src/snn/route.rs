@@ -150,6 +150,7 @@ impl Route {
             on,
             off,
             scale,
+            counts: None,
         })
     }
 
@@ -373,6 +374,7 @@ mod tests {
             on,
             off: vec![idx(1, 1)],
             scale: vec![0.5, 2.0],
+            counts: None,
         }
     }
 
@@ -472,6 +474,7 @@ mod tests {
                 on,
                 off,
                 scale: (0..c).map(|k| 0.25 + k as f32).collect(),
+                counts: None,
             }
         };
         let (a, b, x) = (part(3), part(4), part(6));

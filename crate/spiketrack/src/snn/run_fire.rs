@@ -9,7 +9,7 @@ use crate::snn::mode::{Act, Mode};
 use crate::snn::neuron::{BurstStep, Neuron, NeuronModel};
 use crate::snn::run::Runner;
 use crate::snn::signal::{last_step, slice, Current, Signal, CLOSED_FORM_STEPS};
-use crate::snn::step::spike_list;
+use crate::snn::step::{count_list, spike_list};
 use crate::snn::synapse::{StepMap, StepSpikes};
 use crate::snn::train::{integrate_and_fire, OnOffPair, SpikeTrain};
 use ndarray::Array3;
@@ -107,21 +107,23 @@ impl<'a> Runner<'a> {
     fn step_fire(&mut self, site: &str, current: Current, signed: bool) -> Result<Signal> {
         let StepInput { cur, th, pot, live } = self.step_input(site, current)?;
         let (mut on, mut off) = (spike_list(), spike_list());
-        if live {
-            self.step_site(site, &cur, (&th, pot), signed, (&mut on, &mut off))?;
-        }
-        Ok(self.step_output(site, &cur, th, (on, off), live))
+        let counts = if live {
+            self.step_site(site, &cur, (&th, pot), signed, (&mut on, &mut off))?
+        } else {
+            None
+        };
+        Ok(self.step_output(site, &cur, th, (on, off, counts), live))
     }
 
-    /// What a site fired at one step, `(on, off)`: its [`StepSpikes`] in its current's layout, each
-    /// spike carrying its channel's threshold, recorded by the probe (`live`: a site before its
-    /// horizon).
+    /// What a site fired at one step, `(on, off, counts)`: its [`StepSpikes`] in its current's
+    /// layout, each spike carrying its channel's threshold, recorded by the probe (`live`: a site
+    /// before its horizon).
     fn step_output(
         &mut self,
         site: &str,
         cur: &StepMap,
         th: Cow<'_, [f32]>,
-        (on, off): (Vec<u32>, Vec<u32>),
+        (on, off, counts): (Vec<u32>, Vec<u32>, Option<Vec<i32>>),
         live: bool,
     ) -> Signal {
         let (c, h, w) = cur.dim();
@@ -133,6 +135,7 @@ impl<'a> Runner<'a> {
             on,
             off,
             scale: th.into_owned(),
+            counts,
         };
         if let Some(p) = self.probe.as_deref_mut().filter(|_| live) {
             p.record_spikes(site, &spikes, self.clock.in_readout());
@@ -182,7 +185,8 @@ impl<'a> Runner<'a> {
 
     /// One step of the neurons at `site` (`signed`: a signed value, an ON/OFF pair with plain IF
     /// neurons) on the step's current `cur`, with the site's thresholds and potential correction:
-    /// its events appended to `spikes` (ON, OFF) and counted.
+    /// its events appended to `spikes` (ON, OFF) and counted; for burst neurons also returned as
+    /// each neuron's net events ([`StepSpikes::counts`]).
     fn step_site(
         &mut self,
         site: &str,
@@ -190,7 +194,7 @@ impl<'a> Runner<'a> {
         (th, pot): (&[f32], Option<&[f32]>),
         signed: bool,
         spikes: (&mut Vec<u32>, &mut Vec<u32>),
-    ) -> Result<()> {
+    ) -> Result<Option<Vec<i32>>> {
         let neuron = self.neuron.at(BurstStep {
             t: self.clock.t,
             steps: self.clock.steps,
@@ -201,9 +205,10 @@ impl<'a> Runner<'a> {
         let (state, fresh) = self
             .clock
             .neurons(site, neuron.shape(), cur, th, v_init, pot)?;
-        let events = neuron.step(state, &cur.data, spikes.0, spikes.1);
+        let mut counts = count_list();
+        let (events, counted) = neuron.step_counted(state, &cur.data, spikes, &mut counts);
         self.count_step(site, neuron.populations() * cur.data.len(), fresh, events);
-        Ok(())
+        Ok(counted.then_some(counts))
     }
 
     /// The membrane updates of one step of a population of `n` neurons at `site` (one add per

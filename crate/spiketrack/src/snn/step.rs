@@ -245,6 +245,12 @@ pub struct StepSpikes {
     pub off: Vec<u32>,
     /// The value one spike of each channel carries.
     pub scale: Vec<f32>,
+    /// Each neuron's net events this step (`+k` for `k` copies in `on`, `-k` in `off`), in
+    /// `layout`, where the population knows them (burst neurons: [`crate::snn::neuron::Burst`]);
+    /// `None` elsewhere. When present it holds exactly the lists' events (a neuron's copies are
+    /// all ON or all OFF), so a consumer may read either; a depthwise conv builds its value map
+    /// from it (`snn::depthwise`).
+    pub counts: Option<Vec<i32>>,
 }
 
 thread_local! {
@@ -263,22 +269,42 @@ pub(crate) fn spike_list() -> Vec<u32> {
         .unwrap_or_default()
 }
 
+thread_local! {
+    /// The storage of spent count maps ([`StepSpikes::counts`]): [`count_list`] hands it out again.
+    static SPENT_COUNTS: std::cell::RefCell<Vec<Vec<i32>>> = const { std::cell::RefCell::new(Vec::new()) };
+}
+
+/// An empty count map, with the storage of a spent one when there is one.
+pub(crate) fn count_list() -> Vec<i32> {
+    SPENT_COUNTS
+        .with(|s| s.try_borrow_mut().ok().and_then(|mut s| s.pop()))
+        .unwrap_or_default()
+}
+
+/// Keeps `v`'s storage in `pool` (up to [`SPENT_LISTS`]).
+fn keep<T>(pool: &'static std::thread::LocalKey<std::cell::RefCell<Vec<Vec<T>>>>, mut v: Vec<T>) {
+    if v.capacity() == 0 {
+        return;
+    }
+    v.clear();
+    pool.with(|s| {
+        if let Ok(mut s) = s.try_borrow_mut() {
+            if s.len() < SPENT_LISTS {
+                s.push(v);
+            }
+        }
+    });
+}
+
 impl Drop for StepSpikes {
-    /// Keeps the storage of its lists for the next step's ([`spike_list`]).
+    /// Keeps the storage of its lists and counts for the next step's ([`spike_list`],
+    /// [`count_list`]).
     fn drop(&mut self) {
         for list in [&mut self.on, &mut self.off] {
-            if list.capacity() == 0 {
-                continue;
-            }
-            let mut v = std::mem::take(list);
-            v.clear();
-            SPENT.with(|s| {
-                if let Ok(mut s) = s.try_borrow_mut() {
-                    if s.len() < SPENT_LISTS {
-                        s.push(v);
-                    }
-                }
-            });
+            keep(&SPENT, std::mem::take(list));
+        }
+        if let Some(k) = self.counts.take() {
+            keep(&SPENT_COUNTS, k);
         }
     }
 }
@@ -382,6 +408,7 @@ impl StepSpikes {
             on: keep(&self.on),
             off: keep(&self.off),
             scale: self.scale.clone(),
+            counts: None,
         }
     }
 }

@@ -95,7 +95,7 @@ pub fn spike_acs(conv: &Conv2d, s: &StepSpikes) -> Result<u64> {
 /// let w = Array4::from_shape_vec((2, 2, 1, 1), vec![1.0, 2.0, 3.0, 4.0]).unwrap();
 /// let conv = Conv2d::new(w, Some(Array1::from(vec![0.5, 0.5])), 1, 0, 1, 1).unwrap();
 /// // one pixel; channel 1 fired ON (value 2.0)
-/// let s = StepSpikes { c: 2, h: 1, w: 1, layout: Layout::Hwc, on: vec![1], off: vec![], scale: vec![1.0, 2.0] };
+/// let s = StepSpikes { c: 2, h: 1, w: 1, layout: Layout::Hwc, on: vec![1], off: vec![], scale: vec![1.0, 2.0], counts: None };
 /// let (cur, acs) = accumulate(&conv, &s).unwrap();
 /// assert_eq!((cur.data, acs), (vec![0.5 + 2.0 * 2.0, 0.5 + 2.0 * 4.0], 2));
 /// ```
@@ -411,7 +411,7 @@ mod tests {
                 match next() % 5 { 0 => on.push(i), 1 => off.push(i), _ => {} }
             }
             let layout = if chw { Layout::Chw } else { Layout::Hwc };
-            let s = StepSpikes { c: ci, h, w, layout, on, off, scale: (0..ci).map(|c| 0.5 + c as f32).collect() };
+            let s = StepSpikes { c: ci, h, w, layout, on, off, scale: (0..ci).map(|c| 0.5 + c as f32).collect(), counts: None };
             let (cur, acs) = accumulate(&conv, &s).unwrap();
             let dense = crate::nn::conv::reference::conv2d(&conv, &s.value(Layout::Chw).to_chw());
             for (a, b) in cur.to_chw().iter().zip(dense.iter()) {
@@ -452,7 +452,7 @@ mod tests {
             let on: Vec<u32> = (0..n).filter(|_| next() % 3 == 0).collect();
             let off: Vec<u32> = (0..n).filter(|_| next() % 4 == 0).collect();
             let scale = (0..c).map(|_| (next() % 1000) as f32 / 300.0).collect();
-            let s = StepSpikes { c, h, w, layout: Layout::Hwc, on, off, scale };
+            let s = StepSpikes { c, h, w, layout: Layout::Hwc, on, off, scale, counts: None };
             let mut plain = StepMap::zeros(c, h, w, Layout::Chw);
             s.add_to(&mut plain);
             let tiled = s.value(Layout::Chw);
@@ -479,7 +479,7 @@ mod tests {
             let on: Vec<u32> = (0..n).filter(|_| next() % 3 == 0).collect();
             let off: Vec<u32> = (0..n).filter(|_| next() % 4 == 0).collect();
             let scale: Vec<f32> = (0..c).map(|_| (next() % 1000) as f32 / 300.0).collect();
-            let hwc = StepSpikes { c, h, w, layout: Layout::Hwc, on, off, scale };
+            let hwc = StepSpikes { c, h, w, layout: Layout::Hwc, on, off, scale, counts: None };
             let to_chw = |v: &[u32]| {
                 let mut o: Vec<u32> = v
                     .iter()
@@ -488,7 +488,7 @@ mod tests {
                 o.sort_unstable();
                 o
             };
-            let chw = StepSpikes { c, h, w, layout: Layout::Chw, on: to_chw(&hwc.on), off: to_chw(&hwc.off), scale: hwc.scale.clone() };
+            let chw = StepSpikes { c, h, w, layout: Layout::Chw, on: to_chw(&hwc.on), off: to_chw(&hwc.off), scale: hwc.scale.clone(), counts: None };
             let (a, n1) = accumulate(&conv, &hwc).unwrap();
             let (b, n2) = accumulate(&conv, &chw).unwrap();
             let bits = |m: &StepMap| m.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
@@ -509,6 +509,7 @@ mod tests {
             on: vec![0],
             off: vec![],
             scale: vec![scale],
+            counts: None,
         };
         assert_eq!(accumulate(&conv, &s(1.0)).unwrap().0.data, vec![2.0]);
         assert_eq!(accumulate(&conv, &s(3.0)).unwrap().0.data, vec![6.0]);
@@ -527,6 +528,7 @@ mod tests {
                 on: (0..18).collect(),
                 off: vec![join(layout, 4, 1, 2, 9) as u32],
                 scale: vec![1.0, 2.0],
+                counts: None,
             };
             let k = s.inhibit_outside(1, 1, 1, 1);
             assert_eq!((&k.on, &k.off, k.h, k.w), (&vec![0, 1], &vec![1], 1, 1));
