@@ -15,7 +15,7 @@
 use crate::error::Result;
 use crate::model::{Backbone, Weights};
 use crate::nn::Conv2d;
-use crate::snn::{Act, Runner, Signal};
+use crate::snn::{Act, Current, Runner, Signal};
 
 /// `(kernel, expansion, out channels, stride)` of features.1..8.
 pub const BLOCKS: [(usize, usize, usize, usize); 8] = [
@@ -42,11 +42,26 @@ struct Block {
 
 impl Block {
     fn forward(&self, x: Signal, r: &mut Runner<'_>) -> Result<Signal> {
-        let mut h = None;
-        if let Some((n, conv)) = &self.expand {
-            let c = r.integrate(n, &x, conv)?;
-            h = Some(r.fire(n, c, Act::Relu)?);
-        }
+        let (dn, dw) = &self.depthwise;
+        let c = match &self.expand {
+            Some((n, conv)) => {
+                // the expansion's spikes reach only the depthwise conv
+                let c = r.integrate(n, &x, conv)?;
+                r.fire_depthwise(n, c, Act::Relu, (dn, dw))?
+            }
+            None => r.integrate(dn, &x, dw)?,
+        };
+        self.after_depthwise(c, self.residual.then_some(&x), r)
+    }
+
+    /// The block after its depthwise conv's current `c` (`residual`: the block's input, added to
+    /// the projection when the block has a residual).
+    fn after_depthwise(
+        &self,
+        c: Current,
+        residual: Option<&Signal>,
+        r: &mut Runner<'_>,
+    ) -> Result<Signal> {
         // A depthwise neuron sums only k*k inputs of one channel, so the timing of its input spikes
         // decides its count (the unevenness error of rate conversion), and through eight such layers
         // the errors compound: at T = L the SNN lost the target where the QCFS ANN held it. The
@@ -54,12 +69,14 @@ impl Block {
         // (`Runner::integrate`: a constant current, for which IF neurons give QCFS exactly); each
         // input spike still costs its k*k accumulations. The expansion does the same when its
         // input is an ON/OFF pair.
-        let (n, conv) = &self.depthwise;
-        let c = r.integrate(n, h.as_ref().unwrap_or(&x), conv)?;
+        let n = &self.depthwise.0;
         let s = r.fire(n, c, Act::Relu)?;
         let (n, conv) = &self.project;
         let y = r.linear(n, &s, conv)?;
-        let y = if self.residual { r.add(y, &x)? } else { y };
+        let y = match residual {
+            Some(x) => r.add(y, x)?,
+            None => y,
+        };
         if self.on_off {
             r.pair(n, y)
         } else {
@@ -122,8 +139,19 @@ impl Backbone for MobileNetV3Small {
     fn forward(&self, x: Signal, r: &mut Runner<'_>) -> Result<Vec<Signal>> {
         let n = "backbone.features.0.0";
         let c = r.conv(n, &x, &self.stem)?;
-        let mut x = r.fire(n, c, Act::Relu)?;
-        for b in &self.blocks {
+        let mut blocks = self.blocks.iter();
+        let mut x = match blocks.next() {
+            // features.1 (no expansion, no residual): the stem's spikes reach only its depthwise
+            // conv
+            Some(b) if b.expand.is_none() && !b.residual => {
+                let (dn, dw) = &b.depthwise;
+                let c = r.fire_depthwise(n, c, Act::Relu, (dn, dw))?;
+                b.after_depthwise(c, None, r)?
+            }
+            Some(b) => b.forward(r.fire(n, c, Act::Relu)?, r)?,
+            None => r.fire(n, c, Act::Relu)?,
+        };
+        for b in blocks {
             x = b.forward(x, r)?;
         }
         Ok(vec![x])

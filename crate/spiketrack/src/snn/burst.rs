@@ -4,7 +4,7 @@
 
 use crate::nn::activation::{at_least, at_most};
 use crate::nn::wide::host_wide;
-use crate::snn::events::{append_counts, append_events, append_parts, BLOCK};
+use crate::snn::events::{append_counts, append_events, BLOCK};
 
 /// The step of a population on the clock: which step it is, of how many, the site's QCFS levels and
 /// whether the value is signed (for [`step_burst`]).
@@ -83,18 +83,19 @@ pub fn step_burst(
     on: &mut Vec<u32>,
     off: &mut Vec<u32>,
 ) -> u64 {
-    step_burst_counted(v, n, (current, thr), step, (on, off), None)
+    step_burst_counted(v, n, (current, thr), step, Some((on, off)), None)
 }
 
-/// [`step_burst`], with each neuron's net events of the step (its `k`: `+k` copies in `on`, `-k`
-/// in `off`) appended to `counts` when given (one value per neuron, in order: a consumer may read
-/// the step's value from it without the lists, `snn::depthwise`).
+/// [`step_burst`], with the step's events appended to the lists `(on, off)` when given and each
+/// neuron's net events (its `k`: `+k` copies in `on`, `-k` in `off`) to `counts` when given (one
+/// value per neuron, in order: a consumer may read the step's value from them without the lists,
+/// `snn::depthwise`). Returns the number of events, `sum |k|`, either way.
 pub fn step_burst_counted(
     v: &mut [f32],
     n: &mut [i32],
     (current, thr): (&[f32], &[f32]),
     step: BurstStep,
-    (on, off): (&mut Vec<u32>, &mut Vec<u32>),
+    mut lists: Option<(&mut Vec<u32>, &mut Vec<u32>)>,
     mut counts: Option<&mut Vec<i32>>,
 ) -> u64 {
     let len = v.len();
@@ -107,14 +108,14 @@ pub fn step_burst_counted(
         hi,
         step.t + 1 >= step.steps,
     );
-    // large populations in parts of whole blocks, one per thread, each part's lists appended in
-    // order: the same lists as one pass (as `signed_blocks`)
-    let parts = crate::par::parts(len.div_ceil(BLOCK), 8 * len);
     if let Some(k) = counts.as_deref_mut() {
         k.reserve(len);
     }
+    // large populations in parts of whole blocks, one per thread, each part's lists and counts
+    // appended in order: the same as one pass (as `signed_blocks`)
+    let parts = crate::par::parts(len.div_ceil(BLOCK), 8 * len);
     if parts <= 1 {
-        return burst_part(v, n, current, thr, bounds, 0, (on, off), counts);
+        return burst_part(v, n, current, thr, bounds, 0, lists, counts);
     }
     let per = len.div_ceil(parts).div_ceil(BLOCK) * BLOCK;
     let items: Vec<_> = v
@@ -123,28 +124,32 @@ pub fn step_burst_counted(
         .zip(current.chunks(per).zip(thr.chunks(per)))
         .enumerate()
         .collect();
-    let counted = counts.is_some();
-    let lists = crate::par::map(items, |(k, ((v, n), (c, t)))| {
+    let (listed, counted) = (lists.is_some(), counts.is_some());
+    let outs = crate::par::map(items, |(k, ((v, n), (c, t)))| {
         let (mut a, mut b, mut ks) = (Vec::new(), Vec::new(), Vec::new());
-        let ks_out = counted.then_some(&mut ks);
-        burst_part(v, n, c, t, bounds, k * per, (&mut a, &mut b), ks_out);
-        (a, b, ks)
+        let part_lists = listed.then_some((&mut a, &mut b));
+        let part_counts = counted.then_some(&mut ks);
+        let events = burst_part(v, n, c, t, bounds, k * per, part_lists, part_counts);
+        (a, b, ks, events)
     });
-    let mut parts = Vec::with_capacity(lists.len());
-    for (a, b, ks) in lists {
+    let mut events = 0;
+    for (a, b, ks, e) in outs {
+        if let Some((on, off)) = lists.as_mut() {
+            on.extend_from_slice(&a);
+            off.extend_from_slice(&b);
+        }
         if let Some(k) = counts.as_deref_mut() {
             k.extend_from_slice(&ks);
         }
-        parts.push((a, b));
+        events += e;
     }
-    append_parts(parts, on, off)
+    events
 }
 
 host_wide!(
-    /// [`step_burst`] of neurons `base ..` (their indices in the lists count from `base`), block by
-    /// block, each block's `k`s appended to `counts` when given. Returns the number of events.
-    /// (One wide function: the blocks' charge and their event lists, whose sign masks are vector
-    /// compares where the host has them.)
+    /// [`step_burst_counted`] of neurons `base ..` (their indices in the lists count from `base`),
+    /// block by block. Returns the number of events. (One wide function: the blocks' charge and
+    /// their event lists, whose sign masks are vector compares where the host has them.)
     #[allow(clippy::too_many_arguments)]
     fn burst_part(
         v: &mut [f32],
@@ -153,7 +158,7 @@ host_wide!(
         thr: &[f32],
         bounds: (f32, f32, bool),
         base: usize,
-        lists: (&mut Vec<u32>, &mut Vec<u32>),
+        lists: Option<(&mut Vec<u32>, &mut Vec<u32>)>,
         counts: Option<&mut Vec<i32>>,
     ) -> u64 = burst_part_body
 );
@@ -167,11 +172,11 @@ fn burst_part_body(
     thr: &[f32],
     bounds: (f32, f32, bool),
     base: usize,
-    (on, off): (&mut Vec<u32>, &mut Vec<u32>),
+    mut lists: Option<(&mut Vec<u32>, &mut Vec<u32>)>,
     mut counts: Option<&mut Vec<i32>>,
 ) -> u64 {
     let len = v.len();
-    let before = on.len() + off.len();
+    let mut events = 0u64;
     let (mut ks, mut flags) = ([0i32; BLOCK], [0i8; BLOCK]);
     let mut bufs = [[0u32; BLOCK]; 2];
     let mut o = 0usize;
@@ -185,18 +190,22 @@ fn burst_part_body(
             bounds,
             (&mut ks[..m], &mut flags[..m]),
         );
-        if !bursts {
-            // no burst in the block (one event at most a neuron): the branch-free lists of the flags
-            append_events(&flags[..m], base + o, &mut bufs, on, off);
-        } else {
-            append_counts(&ks[..m], &flags[..m], base + o, on, off);
+        if let Some((on, off)) = lists.as_mut() {
+            if !bursts {
+                // no burst in the block (one event at most a neuron): the branch-free lists of the
+                // flags
+                append_events(&flags[..m], base + o, &mut bufs, on, off);
+            } else {
+                append_counts(&ks[..m], &flags[..m], base + o, on, off);
+            }
         }
         if let Some(k) = counts.as_deref_mut() {
             k.extend_from_slice(&ks[..m]);
         }
+        events += ks[..m].iter().map(|k| k.unsigned_abs() as u64).sum::<u64>();
         o += m;
     }
-    (on.len() + off.len() - before) as u64
+    events
 }
 
 /// [`step_burst`]'s charge and counts for one block (`ks`: each neuron's `k`; `flags`: its sign),
@@ -266,8 +275,8 @@ mod tests {
     use crate::snn::population::tests::{thresholds, xorshift};
 
     /// Burst neurons: the scalar rule of [`step_burst`] step by step (events with multiplicity, each
-    /// neuron's `k` appended to the counts after what they held, |n| never falling before the last
-    /// step, at most `cap(t)`), and after the last step QCFS's count
+    /// neuron's `k` appended to the counts after what they held, the same step without the lists
+    /// alike, |n| never falling before the last step, at most `cap(t)`), and after the last step QCFS's count
     /// at `L` levels of the summed current, `clamp(floor(v_init + sum I / thr), lo, L)` (in `f64`;
     /// only values within rounding of an integer may differ), for ReLU and signed sites, with `L = T`
     /// and with more (bursts of up to `L / T` a step) or fewer levels than steps.
@@ -314,8 +323,18 @@ mod tests {
                     };
                     assert_eq!(step.cap(), cap);
                     let (mut on, mut off, mut ks) = (Vec::new(), Vec::new(), vec![5]);
-                    let lists = (&mut on, &mut off);
-                    events += step_burst_counted(
+                    // the same step handing on only its counts
+                    let (mut v1, mut cnt1, mut ks1) = (v.clone(), cnt.clone(), Vec::new());
+                    let e1 = step_burst_counted(
+                        &mut v1,
+                        &mut cnt1,
+                        (&cur, &thr),
+                        step,
+                        None,
+                        Some(&mut ks1),
+                    );
+                    let lists = Some((&mut on, &mut off));
+                    let e = step_burst_counted(
                         &mut v,
                         &mut cnt,
                         (&cur, &thr),
@@ -323,7 +342,10 @@ mod tests {
                         lists,
                         Some(&mut ks),
                     );
+                    events += e;
                     assert_eq!((ks.len(), ks[0]), (n + 1, 5));
+                    assert_eq!((e1, &ks1[..], &v1, &cnt1), (e, &ks[1..], &v, &cnt));
+                    assert_eq!(e as usize, on.len() + off.len());
                     assert!(on.windows(2).all(|w| w[0] <= w[1]));
                     assert!(off.windows(2).all(|w| w[0] <= w[1]));
                     let hi = cap as f32;

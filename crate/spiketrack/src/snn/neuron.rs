@@ -170,6 +170,18 @@ pub trait Neuron {
         let _ = counts;
         (self.step(state, current, on, off), false)
     }
+    /// One step that hands on only each neuron's net events, appended to `counts`, and no lists,
+    /// where the kind knows its events as numbers (burst neurons; `None`, the state untouched,
+    /// for the others): the number of events.
+    fn step_counts_only(
+        &self,
+        state: &mut NeuronState,
+        current: &[f32],
+        counts: &mut Vec<i32>,
+    ) -> Option<u64> {
+        let _ = (state, current, counts);
+        None
+    }
 }
 
 /// Plain IF neurons of a ReLU site ([`step_population`]).
@@ -243,10 +255,25 @@ impl Neuron for Burst {
             &mut s.n,
             (cur, &s.thr),
             self.0,
-            lists,
+            Some(lists),
             Some(counts),
         );
         (k, true)
+    }
+    fn step_counts_only(
+        &self,
+        s: &mut NeuronState,
+        cur: &[f32],
+        counts: &mut Vec<i32>,
+    ) -> Option<u64> {
+        Some(step_burst_counted(
+            &mut s.v,
+            &mut s.n,
+            (cur, &s.thr),
+            self.0,
+            None,
+            Some(counts),
+        ))
     }
 }
 
@@ -289,6 +316,14 @@ impl Neuron for SiteNeuron {
         counts: &mut Vec<i32>,
     ) -> (u64, bool) {
         self.kind().step_counted(s, cur, lists, counts)
+    }
+    fn step_counts_only(
+        &self,
+        s: &mut NeuronState,
+        cur: &[f32],
+        counts: &mut Vec<i32>,
+    ) -> Option<u64> {
+        self.kind().step_counts_only(s, cur, counts)
     }
 }
 

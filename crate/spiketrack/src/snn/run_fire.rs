@@ -4,13 +4,14 @@
 
 use crate::error::{Error, Result};
 use crate::nn;
+use crate::nn::Conv2d;
 use crate::snn::clock::{add_per_channel, scale_per_channel, Schedule};
 use crate::snn::mode::{Act, Mode};
 use crate::snn::neuron::{BurstStep, Neuron, NeuronModel};
 use crate::snn::run::Runner;
 use crate::snn::signal::{last_step, slice, Current, Signal, CLOSED_FORM_STEPS};
 use crate::snn::step::{count_list, spike_list};
-use crate::snn::synapse::{StepMap, StepSpikes};
+use crate::snn::synapse::{Layout, StepMap, StepSpikes};
 use crate::snn::train::{integrate_and_fire, OnOffPair, SpikeTrain};
 use ndarray::Array3;
 use std::borrow::Cow;
@@ -100,6 +101,51 @@ impl<'a> Runner<'a> {
             Cow::Owned(theta.iter().map(|&t| t * k).collect())
         };
         Ok(StepInput { cur, th, pot, live })
+    }
+
+    /// `integrate(dw_name, fire(site, current, act), dw)` for a site whose only consumer is the
+    /// depthwise conv `dw` (a block's expansion, or a stem that feeds a depthwise conv alone). On
+    /// the clock with burst neurons and no probe, the site's neurons hand on only their net events
+    /// ([`StepSpikes::counts`]) and `dw` builds its value map from them: no event lists, and the
+    /// same currents, ACs, spikes and membrane updates as the two calls.
+    pub fn fire_depthwise(
+        &mut self,
+        site: &str,
+        current: Current,
+        act: Act,
+        (dw_name, dw): (&str, &Conv2d),
+    ) -> Result<Current> {
+        let fused = self.stepped()
+            && self.neuron == NeuronModel::Burst
+            && self.probe.is_none()
+            && dw.is_depthwise()
+            && matches!(&current, Current::Step(c) if c.layout == Layout::Hwc);
+        if !fused {
+            let s = self.fire(site, current, act)?;
+            return self.integrate(dw_name, &s, dw);
+        }
+        let StepInput { cur, th, pot, live } = self.step_input(site, current)?;
+        let counts = if live {
+            self.step_site_counts(site, &cur, (&th, pot))?
+        } else {
+            None
+        };
+        let (c, h, w) = cur.dim();
+        let s = match counts {
+            Some(counts) => Signal::Step(StepSpikes {
+                c,
+                h,
+                w,
+                layout: cur.layout,
+                on: Vec::new(),
+                off: Vec::new(),
+                scale: th.into_owned(),
+                counts: Some(counts),
+            }),
+            // silent past a horizon (or not burst neurons): empty lists
+            None => self.step_output(site, &cur, th, (Vec::new(), Vec::new(), None), live),
+        };
+        self.integrate(dw_name, &s, dw)
     }
 
     /// One step of a firing site on the clock (`signed`: a signed value): its neurons stepped on
@@ -209,6 +255,32 @@ impl<'a> Runner<'a> {
         let (events, counted) = neuron.step_counted(state, &cur.data, spikes, &mut counts);
         self.count_step(site, neuron.populations() * cur.data.len(), fresh, events);
         Ok(counted.then_some(counts))
+    }
+
+    /// [`Self::step_site`] for neurons that hand on only their net events ([`StepSpikes::counts`],
+    /// no lists: burst neurons); `None`, nothing stepped, for the other kinds.
+    fn step_site_counts(
+        &mut self,
+        site: &str,
+        cur: &StepMap,
+        (th, pot): (&[f32], Option<&[f32]>),
+    ) -> Result<Option<Vec<i32>>> {
+        let neuron = self.neuron.at(BurstStep {
+            t: self.clock.t,
+            steps: self.clock.steps,
+            levels: self.burst_levels(site),
+            signed: false,
+        });
+        let v_init = self.v_init;
+        let (state, fresh) = self
+            .clock
+            .neurons(site, neuron.shape(), cur, th, v_init, pot)?;
+        let mut counts = count_list();
+        let Some(events) = neuron.step_counts_only(state, &cur.data, &mut counts) else {
+            return Ok(None);
+        };
+        self.count_step(site, neuron.populations() * cur.data.len(), fresh, events);
+        Ok(Some(counts))
     }
 
     /// The membrane updates of one step of a population of `n` neurons at `site` (one add per
