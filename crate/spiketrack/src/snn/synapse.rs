@@ -195,6 +195,7 @@ const TILE: usize = 32;
 /// throughput, not their latency (with 32 on AVX-512, two chains of 3-cycle adds). The kernel
 /// benchmark's 1x1 convs of 72-240 output channels ran 1.14-1.33x faster (fastest of six
 /// alternations), those of 24 and 40 channels as before.
+#[cfg(target_arch = "x86_64")]
 const WIDE_TILE: usize = 64;
 
 /// A 1x1 conv (one group) of `[H, W, C]` spikes into `out` (`[H, W, C_out]`): per pixel `p` and
