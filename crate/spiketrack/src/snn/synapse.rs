@@ -113,6 +113,24 @@ pub fn accumulate(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
     }
     let (oh, ow) = conv.out_size(s.h, s.w)?;
     let co = conv.out_channels();
+    let counts_alone = s.on.is_empty()
+        && s.off.is_empty()
+        && s.counts
+            .as_deref()
+            .is_some_and(|k| k.iter().any(|&v| v != 0));
+    let whole = s
+        .counts
+        .as_ref()
+        .is_some_and(|k| k.len() == s.c * s.h * s.w);
+    if counts_alone && !(conv.is_depthwise() && s.layout == Layout::Hwc && whole) {
+        // a step handed on by its counts alone (`Runner::fire_depthwise`): only the depthwise
+        // conv in `[H, W, C]` reads them
+        return Err(Error::Shape {
+            op: "spike conv",
+            detail: "a step handed on by its counts alone into a conv that reads event lists"
+                .into(),
+        });
+    }
     if conv.is_depthwise() && s.layout == Layout::Hwc {
         // one output channel per tap: its accumulates are the spikes' landing taps
         return depthwise_hwc(conv, s);
@@ -496,6 +514,31 @@ mod tests {
             prop_assert_eq!(bits(&a), bits(&b));
             prop_assert_eq!(n1, n2);
         }
+    }
+
+    /// A step handed on by its counts alone goes only into a depthwise conv in `[H, W, C]` (which
+    /// reads them); any other conv refuses it rather than reading its empty lists.
+    #[test]
+    fn counts_alone_reach_only_a_depthwise_conv() {
+        let s = StepSpikes {
+            c: 2,
+            h: 1,
+            w: 2,
+            layout: Layout::Hwc,
+            on: vec![],
+            off: vec![],
+            scale: vec![1.0, 2.0],
+            counts: Some(vec![0, 2, 1, 0]),
+        };
+        let pw = Conv2d::new(Array4::from_elem((3, 2, 1, 1), 1.0), None, 1, 0, 1, 1).unwrap();
+        assert!(accumulate(&pw, &s).is_err());
+        let dw = Conv2d::new(Array4::from_elem((2, 1, 1, 1), 1.0), None, 1, 0, 1, 2).unwrap();
+        let (cur, acs) = accumulate(&dw, &s).unwrap();
+        // pixel 0: channel 1 twice (2 + 2); pixel 1: channel 0 once
+        assert_eq!((cur.data, acs), (vec![0.0, 4.0, 1.0, 0.0], 3));
+        let mut short = s.clone();
+        short.counts = Some(vec![0, 2]);
+        assert!(accumulate(&dw, &short).is_err());
     }
 
     #[test]
