@@ -61,22 +61,7 @@ pub(crate) fn depthwise_hwc(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u
         let land = landing(conv, h, w);
         let mut acs = 0u64;
         match s.counts.as_deref().filter(|k| k.len() == x.len()) {
-            Some(counts) => {
-                // a pixel's spikes reach its landing taps: taps(p) x sum |k| over its channels
-                let bursts = Bursts::new(&s.scale);
-                for (p, (xs, ks)) in x
-                    .chunks_exact_mut(c)
-                    .zip(counts.chunks_exact(c))
-                    .enumerate()
-                {
-                    let mut n = 0u64;
-                    for (ch, (xv, &k)) in xs.iter_mut().zip(ks).enumerate() {
-                        *xv = bursts.value(ch, k);
-                        n += k.unsigned_abs() as u64;
-                    }
-                    acs += land.taps(p) * n;
-                }
-            }
+            Some(counts) => acs = counts_value(counts, &s.scale, Layout::Hwc, (c, h * w), &land, x),
             None => {
                 for (list, sign) in [(&s.on, 1.0f32), (&s.off, -1.0)] {
                     for_each_split(list, Layout::Hwc, c, h * w, |i, p, ch| {
@@ -121,6 +106,51 @@ pub(crate) fn depthwise_hwc(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u
         });
         Ok((out, acs))
     })
+}
+
+/// The value map of one step from its neurons' net events `counts` (in `layout`, `(c, hw)`) into
+/// `x` (of the same length), as the lists add them onto zeros ([`Bursts`]), and the accumulates of
+/// a conv with landing tables `land` and one output per tap (a depthwise conv): each neuron's
+/// `|k|` spikes times its pixel's landing taps.
+pub(crate) fn counts_value(
+    counts: &[i32],
+    scale: &[f32],
+    layout: Layout,
+    (c, hw): (usize, usize),
+    land: &crate::snn::landing::Landing,
+    x: &mut [f32],
+) -> u64 {
+    let bursts = Bursts::new(scale);
+    let mut acs = 0u64;
+    match layout {
+        Layout::Hwc => {
+            for (p, (xs, ks)) in x
+                .chunks_exact_mut(c)
+                .zip(counts.chunks_exact(c))
+                .enumerate()
+            {
+                let mut n = 0u64;
+                for (ch, (xv, &k)) in xs.iter_mut().zip(ks).enumerate() {
+                    *xv = bursts.value(ch, k);
+                    n += k.unsigned_abs() as u64;
+                }
+                acs += land.taps(p) * n;
+            }
+        }
+        Layout::Chw => {
+            for (ch, (xs, ks)) in x
+                .chunks_exact_mut(hw)
+                .zip(counts.chunks_exact(hw))
+                .enumerate()
+            {
+                for (p, (xv, &k)) in xs.iter_mut().zip(ks).enumerate() {
+                    *xv = bursts.value(ch, k);
+                    acs += land.taps(p) * k.unsigned_abs() as u64;
+                }
+            }
+        }
+    }
+    acs
 }
 
 /// The value of a neuron's `k` events of one step onto 0, as the lists add them: `0 + s + ... + s`
@@ -339,7 +369,8 @@ mod tests {
         /// With a burst population's counts ([`StepSpikes::counts`]) the conv reads its value map
         /// from them and gives the bits and accumulates of the same step read from its lists
         /// (each neuron's `|k|` copies, ON for `k > 0`, OFF for `k < 0`), bursts longer than the
-        /// table's row included, scales of any size and zero.
+        /// table's row included, scales of any size and zero; in `[H, W, C]` with its lists beside
+        /// the counts and in `[C, H, W]` with the counts alone.
         #[test]
         fn the_counts_give_the_bits_of_the_lists(
             c in 1usize..11, k in 1usize..6, st in 1usize..3, p in 0usize..3, h in 1usize..10,
@@ -374,6 +405,27 @@ mod tests {
             let (b, acs_b) = depthwise_hwc(&conv, &counted).unwrap();
             prop_assert_eq!(acs_a, acs_b);
             let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            prop_assert_eq!(bits(&a.data), bits(&b.data));
+            // the same step in [C, H, W] (the stem's layout), through the conv's dispatch, its
+            // counts alone against its lists
+            let hw = h * w;
+            let chw = |i: usize| (i % c) * hw + i / c;
+            let mut k_chw = vec![0i32; c * hw];
+            for (i, &n) in counted.counts.as_deref().unwrap_or(&[]).iter().enumerate() {
+                k_chw[chw(i)] = n;
+            }
+            let (mut on, mut off) = (Vec::new(), Vec::new());
+            for (i, &n) in k_chw.iter().enumerate() {
+                let list = if n > 0 { &mut on } else { &mut off };
+                list.extend(std::iter::repeat_n(i as u32, n.unsigned_abs() as usize));
+            }
+            let scale = lists.scale.clone();
+            let listed = StepSpikes { c, h, w, layout: Layout::Chw, on, off, scale, counts: None };
+            let mut alone = listed.clone();
+            (alone.on, alone.off, alone.counts) = (Vec::new(), Vec::new(), Some(k_chw));
+            let (a, acs_a) = crate::snn::synapse::accumulate(&conv, &listed).unwrap();
+            let (b, acs_b) = crate::snn::synapse::accumulate(&conv, &alone).unwrap();
+            prop_assert_eq!(acs_a, acs_b);
             prop_assert_eq!(bits(&a.data), bits(&b.data));
         }
     }

@@ -11,7 +11,7 @@ use crate::snn::neuron::{BurstStep, Neuron, NeuronModel};
 use crate::snn::run::Runner;
 use crate::snn::signal::{last_step, slice, Current, Signal, CLOSED_FORM_STEPS};
 use crate::snn::step::{count_list, spike_list};
-use crate::snn::synapse::{Layout, StepMap, StepSpikes};
+use crate::snn::synapse::{StepMap, StepSpikes};
 use crate::snn::train::{integrate_and_fire, OnOffPair, SpikeTrain};
 use ndarray::Array3;
 use std::borrow::Cow;
@@ -119,7 +119,7 @@ impl<'a> Runner<'a> {
             && self.neuron == NeuronModel::Burst
             && self.probe.is_none()
             && dw.is_depthwise()
-            && matches!(&current, Current::Step(c) if c.layout == Layout::Hwc);
+            && matches!(&current, Current::Step(_));
         if !fused {
             let s = self.fire(site, current, act)?;
             return self.integrate(dw_name, &s, dw);

@@ -14,7 +14,7 @@
 use crate::error::{Error, Result};
 use crate::nn::wide::host_wide;
 use crate::nn::Conv2d;
-use crate::snn::depthwise::depthwise_hwc;
+use crate::snn::depthwise::{counts_value, depthwise_hwc};
 use crate::snn::landing::landing;
 pub use crate::snn::step::{add_into, sub_into, Layout, StepMap, StepSpikes};
 pub(crate) use crate::snn::step::{for_each_run, for_each_split, split};
@@ -118,13 +118,10 @@ pub fn accumulate(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
         && s.counts
             .as_deref()
             .is_some_and(|k| k.iter().any(|&v| v != 0));
-    let whole = s
-        .counts
-        .as_ref()
-        .is_some_and(|k| k.len() == s.c * s.h * s.w);
-    if counts_alone && !(conv.is_depthwise() && s.layout == Layout::Hwc && whole) {
-        // a step handed on by its counts alone (`Runner::fire_depthwise`): only the depthwise
-        // conv in `[H, W, C]` reads them
+    let whole = s.counts.as_deref().filter(|k| k.len() == s.c * s.h * s.w);
+    if counts_alone && !(conv.is_depthwise() && whole.is_some()) {
+        // a step handed on by its counts alone (`Runner::fire_depthwise`): only a depthwise conv
+        // reads them
         return Err(Error::Shape {
             op: "spike conv",
             detail: "a step handed on by its counts alone into a conv that reads event lists"
@@ -134,6 +131,28 @@ pub fn accumulate(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u64)> {
     if conv.is_depthwise() && s.layout == Layout::Hwc {
         // one output channel per tap: its accumulates are the spikes' landing taps
         return depthwise_hwc(conv, s);
+    }
+    if let (true, Some(counts), Layout::Chw) = (conv.is_depthwise(), whole, s.layout) {
+        // the value map from the counts, as the lists add it ([`counts_value`])
+        let mut x = vec![0f32; counts.len()];
+        let land = landing(conv, s.h, s.w);
+        let acs = counts_value(
+            counts,
+            &s.scale,
+            Layout::Chw,
+            (s.c, s.h * s.w),
+            &land,
+            &mut x,
+        );
+        let data = conv.forward_slice(&x, s.h, s.w)?;
+        let map = StepMap {
+            c: co,
+            h: oh,
+            w: ow,
+            layout: Layout::Chw,
+            data,
+        };
+        return Ok((map, acs));
     }
     let acs = spike_acs(conv, s)?;
     if conv.is_depthwise() {
