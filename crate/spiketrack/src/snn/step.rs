@@ -247,9 +247,11 @@ pub struct StepSpikes {
     pub scale: Vec<f32>,
     /// Each neuron's net events this step (`+k` for `k` copies in `on`, `-k` in `off`), in
     /// `layout`, where the population knows them (burst neurons: [`crate::snn::neuron::Burst`]);
-    /// `None` elsewhere. When present it holds exactly the lists' events (a neuron's copies are
-    /// all ON or all OFF), so a consumer may read either; a depthwise conv builds its value map
-    /// from it (`snn::depthwise`).
+    /// `None` elsewhere. When present beside the lists it holds exactly their events (a neuron's
+    /// copies are all ON or all OFF), so a consumer may read either; a depthwise conv builds its
+    /// value map from it (`snn::depthwise`). A step handed on by its counts alone has empty lists
+    /// (`Runner::fire_depthwise`): only a depthwise conv takes it, any other conv refuses it
+    /// ([`crate::snn::synapse::accumulate`]).
     pub counts: Option<Vec<i32>>,
 }
 
@@ -297,8 +299,8 @@ fn keep<T>(pool: &'static std::thread::LocalKey<std::cell::RefCell<Vec<Vec<T>>>>
 }
 
 impl Drop for StepSpikes {
-    /// Keeps the storage of its lists and counts for the next step's ([`spike_list`],
-    /// [`count_list`]).
+    /// Keeps the storage of its lists and counts for the next step's (`spike_list`,
+    /// `count_list`).
     fn drop(&mut self) {
         for list in [&mut self.on, &mut self.off] {
             keep(&SPENT, std::mem::take(list));
