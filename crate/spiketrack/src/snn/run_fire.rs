@@ -104,7 +104,8 @@ impl<'a> Runner<'a> {
     }
 
     /// `integrate(dw_name, fire(site, current, act), dw)` for a site whose only consumer is the
-    /// depthwise conv `dw` (a block's expansion, or a stem that feeds a depthwise conv alone). On
+    /// depthwise conv `dw` (a block's expansion, a stem that feeds a depthwise conv alone, a head
+    /// tower's block before the last: [`Current::into_linear`] gives `linear`'s form). On
     /// the clock with burst neurons and no probe, the site's neurons hand on only their net events
     /// ([`StepSpikes::counts`]) and `dw` builds its value map from them: no event lists, and the
     /// same currents, ACs, spikes and membrane updates as the two calls.
@@ -450,4 +451,119 @@ fn unreachable_current(site: &str) -> Result<(SpikeTrain, u64)> {
         op: "fire",
         detail: format!("a time-stepped current at {site} off the clock"),
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::snn::convert::Thresholds;
+    use crate::snn::run::Quantisation;
+    use ndarray::{Array1, Array4};
+
+    /// `x -> conv -> (a: 1x1 of spikes of site p when `pointwise`) -> site s -> depthwise 3x3`:
+    /// the depthwise conv's current of every step and every op count, through `fire` then
+    /// `integrate` (`fused = false`) or through `fire_depthwise` (`fused`), in ANN mode, layerwise
+    /// and on the clock with burst neurons (T = 2, L = 8: bursts).
+    fn depthwise_after_a_site(
+        mode: Mode,
+        pointwise: bool,
+        fused: bool,
+    ) -> (Vec<Current>, Vec<crate::energy::LayerOps>) {
+        let wave = |i: usize, k: f32| (i as f32 * k).sin() * 0.6;
+        let stem = Conv2d::new(
+            Array4::from_shape_fn((5, 3, 3, 3), |(o, i, y, x)| {
+                wave(o * 27 + i * 9 + y * 3 + x, 1.7)
+            }),
+            Some(Array1::from(vec![0.2, -0.1, 0.3, 0.05, 0.1])),
+            1,
+            1,
+            1,
+            1,
+        )
+        .unwrap();
+        let pw = Conv2d::new(
+            Array4::from_shape_fn((5, 5, 1, 1), |(o, i, _, _)| wave(o * 5 + i, 2.9)),
+            Some(Array1::from(vec![0.1, 0.2, -0.1, 0.3, 0.0])),
+            1,
+            0,
+            1,
+            1,
+        )
+        .unwrap();
+        let dw = Conv2d::new(
+            Array4::from_shape_fn((5, 1, 3, 3), |(o, _, y, x)| wave(o * 9 + y * 3 + x, 2.3)),
+            Some(Array1::from(vec![0.0, 0.1, -0.2, 0.1, 0.05])),
+            1,
+            1,
+            1,
+            5,
+        )
+        .unwrap();
+        assert!(dw.is_depthwise());
+        let x = Array3::from_shape_fn((3, 9, 9), |(c, y, x)| wave(c * 81 + y * 9 + x, 0.9).abs());
+        let th = Thresholds(
+            [
+                ("p", vec![0.9, 1.1, 0.7, 1.3, 1.0]),
+                ("s", vec![0.8, 1.2, 0.6, 1.0, 0.9]),
+            ]
+            .map(|(k, v)| (k.to_string(), v))
+            .into(),
+        );
+        let quant = Quantisation {
+            qcfs_levels: Some(8),
+        };
+        let mut r = Runner::new(mode, &th, 0.5, quant)
+            .unwrap()
+            .with_neuron(NeuronModel::Burst);
+        let mut steps = Vec::new();
+        r.run_clock(|r| {
+            let mut c = r.conv("stem", &Signal::Analog(x.clone()), &stem)?;
+            if pointwise {
+                let p = r.fire("p", c, Act::Relu)?;
+                c = r.integrate("pw", &p, &pw)?;
+            }
+            let d = if fused {
+                r.fire_depthwise("s", c, Act::Relu6, ("dw", &dw))?
+            } else {
+                let s = r.fire("s", c, Act::Relu6)?;
+                r.integrate("dw", &s, &dw)?
+            };
+            steps.push(d);
+            Ok(())
+        })
+        .unwrap();
+        (steps, r.ops.layers)
+    }
+
+    #[test]
+    fn fire_depthwise_is_fire_then_integrate() {
+        for mode in [
+            Mode::Ann,
+            Mode::snn(2),
+            Mode::snn_on(8, Schedule::Layerwise),
+        ] {
+            for pointwise in [false, true] {
+                let (want, want_ops) = depthwise_after_a_site(mode, pointwise, false);
+                let (got, got_ops) = depthwise_after_a_site(mode, pointwise, true);
+                assert_eq!(got, want, "{mode:?}, pointwise {pointwise}: the currents");
+                assert_eq!(
+                    got_ops, want_ops,
+                    "{mode:?}, pointwise {pointwise}: the counts"
+                );
+                let s = got_ops.iter().find(|l| l.name == "s").unwrap();
+                if mode != Mode::Ann {
+                    assert!(s.spikes > 0, "{mode:?}: the site fires");
+                }
+                // `linear`'s form of the same current
+                for c in got {
+                    match (c.clone().into_linear().unwrap(), c) {
+                        (Signal::Flow(f), Current::Step(m)) => assert_eq!(f, m),
+                        (Signal::Analog(a), Current::Constant(b)) => assert_eq!(a, b),
+                        other => panic!("{other:?}"),
+                    }
+                }
+            }
+        }
+        assert!(Current::PerStep(vec![]).into_linear().is_err());
+    }
 }

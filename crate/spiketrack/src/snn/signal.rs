@@ -91,6 +91,21 @@ pub enum Current {
 }
 
 impl Current {
+    /// The current as the value that a conv with no activation after it hands on, as
+    /// [`crate::snn::Runner::linear`] of the same conv and input returns it: the clock's step as
+    /// a [`Signal::Flow`], a constant (layerwise or ANN: `b + conv(value(x))`) as its value. A
+    /// current per step (a layerwise `conv` on spikes) has no such value: an error.
+    pub fn into_linear(self) -> Result<Signal> {
+        match self {
+            Current::Step(m) => Ok(Signal::Flow(m)),
+            Current::Constant(a) => Ok(Signal::Analog(a)),
+            Current::PerStep(_) => Err(Error::Shape {
+                op: "linear",
+                detail: "a current per step is not a linear value".into(),
+            }),
+        }
+    }
+
     /// `self + other`, step by step.
     pub fn add_current(self, other: Current) -> Result<Current> {
         Ok(match (self, other) {
