@@ -310,25 +310,22 @@ impl Branch {
         let s = self.pair(&site, s, r)?;
         let p = r.linear(&format!("{n}.xcorr"), &s, kernel)?;
         let mut y = self.attention.apply(&format!("{n}.CA_layer"), p, r)?;
-        let Some(first) = self.tower.first() else {
-            let out = r.linear(&self.pred_name, &y, &self.pred)?;
-            return r.readout(&self.pred_name, out);
-        };
-        let mut d = r.linear(&first.dw_name, &y, &first.dw)?;
+        // the block's depthwise output, when the block before handed it on
+        let mut handed: Option<Signal> = None;
         for (i, b) in self.tower.iter().enumerate() {
-            let dp = self.pair(&b.dw_name, d, r)?;
-            let c = r.integrate(&b.site, &dp, &b.pw)?;
+            let d = match handed.take() {
+                Some(d) => d,
+                None => r.linear(&b.dw_name, &y, &b.dw)?,
+            };
+            let d = self.pair(&b.dw_name, d, r)?;
+            let c = r.integrate(&b.site, &d, &b.pw)?;
             match self.tower.get(i + 1) {
                 // a block's ReLU6 spikes reach only the next block's depthwise conv
                 Some(next) => {
-                    d = r
-                        .fire_depthwise(&b.site, c, Act::Relu6, (&next.dw_name, &next.dw))?
-                        .into_linear()?;
+                    let d = r.fire_depthwise(&b.site, c, Act::Relu6, (&next.dw_name, &next.dw))?;
+                    handed = Some(d.into_linear()?);
                 }
-                None => {
-                    y = r.fire(&b.site, c, Act::Relu6)?;
-                    break;
-                }
+                None => y = r.fire(&b.site, c, Act::Relu6)?,
             }
         }
         let out = r.linear(&self.pred_name, &y, &self.pred)?;

@@ -111,7 +111,8 @@ pub(crate) fn depthwise_hwc(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u
 /// The value map of one step from its neurons' net events `counts` (in `layout`, `(c, hw)`) into
 /// `x` (of the same length), as the lists add them onto zeros ([`Bursts`]), and the accumulates of
 /// a conv with landing tables `land` and one output per tap (a depthwise conv): each neuron's
-/// `|k|` spikes times its pixel's landing taps.
+/// `|k|` spikes times its pixel's landing taps. Large maps in parts (pixels, or channel planes in
+/// `[C, H, W]`), one per thread: each value is its own, and the accumulates an integer sum.
 pub(crate) fn counts_value(
     counts: &[i32],
     scale: &[f32],
@@ -121,36 +122,40 @@ pub(crate) fn counts_value(
     x: &mut [f32],
 ) -> u64 {
     let bursts = Bursts::new(scale);
-    let mut acs = 0u64;
+    let acs = std::sync::atomic::AtomicU64::new(0);
+    let add = |n: u64| acs.fetch_add(n, std::sync::atomic::Ordering::Relaxed);
+    let (bursts, work) = (&bursts, 4 * x.len());
     match layout {
-        Layout::Hwc => {
-            for (p, (xs, ks)) in x
-                .chunks_exact_mut(c)
-                .zip(counts.chunks_exact(c))
-                .enumerate()
-            {
+        Layout::Hwc => crate::par::for_parts(x, c, work, |p0, part| {
+            let mut total = 0u64;
+            let ks = counts.get(p0 * c..).unwrap_or_default();
+            for (p, (xs, ks)) in part.chunks_exact_mut(c).zip(ks.chunks_exact(c)).enumerate() {
                 let mut n = 0u64;
                 for (ch, (xv, &k)) in xs.iter_mut().zip(ks).enumerate() {
                     *xv = bursts.value(ch, k);
                     n += k.unsigned_abs() as u64;
                 }
-                acs += land.taps(p) * n;
+                total += land.taps(p0 + p) * n;
             }
-        }
-        Layout::Chw => {
-            for (ch, (xs, ks)) in x
+            add(total);
+        }),
+        Layout::Chw => crate::par::for_parts(x, hw, work, |ch0, part| {
+            let mut total = 0u64;
+            let ks = counts.get(ch0 * hw..).unwrap_or_default();
+            for (ch, (xs, ks)) in part
                 .chunks_exact_mut(hw)
-                .zip(counts.chunks_exact(hw))
+                .zip(ks.chunks_exact(hw))
                 .enumerate()
             {
                 for (p, (xv, &k)) in xs.iter_mut().zip(ks).enumerate() {
-                    *xv = bursts.value(ch, k);
-                    acs += land.taps(p) * k.unsigned_abs() as u64;
+                    *xv = bursts.value(ch0 + ch, k);
+                    total += land.taps(p) * k.unsigned_abs() as u64;
                 }
             }
-        }
+            add(total);
+        }),
     }
-    acs
+    acs.into_inner()
 }
 
 /// The value of a neuron's `k` events of one step onto 0, as the lists add them: `0 + s + ... + s`
