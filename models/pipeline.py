@@ -13,6 +13,7 @@ Stages (models/README.md says what each does):
   distil    train.py distil: the ReLU student <- NanoTrack v2's backbone features (+ the label-free videos)
   compose   compose_ban.py: the student under NanoTrack v2's head, QCFS at the first level, fine-tuned
   on_off    on_off.py: ON/OFF pairs at the linear values, the whole network fine-tuned towards NanoTrack v2
+            (with --rate-reg, against a penalty on the search pass's expected synaptic ACs as well)
   lower     on_off.py --levels L: taken on to each next level of --levels, fine-tuned at each (Fast-SNN's
             progressive lowering)
   burst     the time-stepped schedule with burst neurons written into the JSON, at T = L or --timesteps
@@ -98,8 +99,9 @@ def fewsteps(a):
     run(w, 'compose', ['compose_ban.py', '--work', w, '--no-fusion', '--levels', levels[0], '--steps',
                        steps(a.compose_steps), '--batch', batch, '-o', first] + own + tune + threads, first + '.json')
     prev = os.path.join(w, f'on_off{levels[0]}_model')
+    sparse = ['--rate-reg', a.rate_reg] if a.rate_reg else []
     run(w, 'on_off', ['on_off.py', '--work', w, '--base', first, '--steps', steps(a.on_off_steps), '--batch', batch,
-                      '-o', prev] + own + tune + threads, prev + '.json')
+                      '-o', prev] + own + tune + sparse + threads, prev + '.json')
     keep = [v for spec in a.lower_site_levels for v in ('--site-levels', spec)]
     for lv in levels[1:]:
         out = os.path.join(w, f'on_off{lv}_model')
@@ -291,6 +293,9 @@ def main():
     ap.add_argument('--target', choices=['teacher', 'float'], default=None,
                     help='what compose, on_off and lower fine-tune towards: NanoTrack v2 (fewsteps, motion), or the '
                          'float student under its head (compose_ban.target; the default recipe: DEFAULT_TARGET)')
+    ap.add_argument('--rate-reg', type=float, default=0.0,
+                    help="the on_off stage's penalty on the search pass's expected synaptic ACs (on_off.py --rate-reg; "
+                         '0: none, the default recipe)')
     ap.add_argument('--threads', type=int, default=2)
     ap.add_argument('--exe', default=None, help='the spiketrack binary for evaluate.py (default: target/release)')
     ap.add_argument('--test', action='store_true', help='also score the test split (once per shipped model)')

@@ -12,7 +12,11 @@ The new pairs get one threshold per channel (the 99.9th percentile of |x| on tra
 the base model's levels (or --levels: a base that has the pairs already is taken on to fewer levels); then the whole network (all blocks, the head; BN statistics kept, the
 fusion frozen) is fine-tuned so that its cls logits and log-reg maps match NanoTrack v2's own on
 training pairs (compose_ban.py's loss), or with --target float those of the float network being
-converted (compose_ban.target), with thresholds learning at 5e-3 and weights at --lr.
+converted (compose_ban.target), with thresholds learning at 5e-3 and weights at --lr. With
+--rate-reg lambda the loss gains sparsify.py's penalty on the search pass's expected synaptic ACs,
+lambda ACs(x) / ACs_0 (each site's events at the levels it is trained at, times its fan-out; ACs_0
+the base's on the first held-out batch), so that the stage trades fit for fewer events on the full
+teacher cache rather than on sparsify.py's small calibration cache.
 Seeded; resumes from <work>/<the output's name>.pt (e.g. -o W/on_off4_model: W/on_off4_model.pt).
 """
 import argparse
@@ -31,17 +35,26 @@ import data  # noqa: E402
 import make_default_fixture  # noqa: E402
 import mobilenet_v3  # noqa: E402
 import nets  # noqa: E402
+import sparsify  # noqa: E402
 import train  # noqa: E402
 
 
-def forward(model, z, zm, x, xm):
+def forward(model, z, zm, x, xm, cost=None):
     """Fusion (frozen; when the model has one), backbone, NanoTrack's head: (cls logits, reg
-    distances)."""
+    distances). With a `sparsify.SpikeCost`, it records the search pass (the template's features
+    run once per sequence)."""
     if hasattr(model, 'fusion'):
         with torch.no_grad():
             z, _ = model.fusion(z, zm)
             x, _ = model.fusion(x, xm)
-    return model.ban_head(model.backbone(z), model.backbone(x))
+    zf = model.backbone(z)
+    if cost is not None:
+        cost.on = True
+    try:
+        return model.ban_head(zf, model.backbone(x))
+    finally:
+        if cost is not None:
+            cost.on = False
 
 
 def main():
@@ -64,6 +77,8 @@ def main():
                          '(default: the training cache with another seed)')
     ap.add_argument('--target', choices=compose_ban.TARGETS, default='teacher',
                     help="what the fine-tuning matches: NanoTrack v2, or the float student of <work>/distil.pt under its head")
+    ap.add_argument('--rate-reg', type=float, default=0.0,
+                    help="lambda of the penalty on the search pass's expected ACs / the base's (sparsify.py's; 0: none)")
     ap.add_argument('--seed', type=int, default=0)
     ap.add_argument('--calibrate', type=int, default=8, help='batches of 8 training pairs for the threshold calibration')
     ap.add_argument('--threads', type=int, default=2)
@@ -123,27 +138,57 @@ def main():
                 c, r = forward(model, z, zm, x, xm)
                 tot += float(train.head_loss(c, r, rc, rr))
         return tot / 4
-    print(f'{name}: held-out loss before fine-tuning {evaluate():.4f}', flush=True)
+    cost, acs0 = None, 1.0
+    if a.rate_reg:
+        cost = sparsify.SpikeCost(model)
+        g = data.Pairs(a.held_out or os.path.join(a.work, 'cache.npz'), seed=1234)
+        with torch.no_grad():
+            forward(model, *(torch.from_numpy(v) for v in g.sample(8)[:4]), cost=cost)  # the fan-out map
+        cost.learn = False
+        unmapped = sorted(n for n, f in cost.fan.items() if f == 0 and not n.endswith('q_kernel'))
+        assert not unmapped, f'sites whose spikes reach no synapse: {unmapped}'
+        acs0 = float(cost.total())
+
+    def held_acs():
+        """The expected search-pass ACs per crop on the held-out batches, relative to ACs_0."""
+        model.eval()
+        g = data.Pairs(a.held_out or os.path.join(a.work, 'cache.npz'), seed=1234)
+        with torch.no_grad():
+            for _ in range(4):
+                forward(model, *(torch.from_numpy(v) for v in g.sample(8)[:4]), cost=cost)
+            return float(cost.total()) / 4 / acs0
+    print(f'{name}: held-out loss before fine-tuning {evaluate():.4f}' +
+          (f'; expected ACs {acs0 / 1e6:.1f} M a crop, held-out {held_acs():.3f} of that' if cost else ''), flush=True)
 
     def step(i):
         train.train_keeping_bn_statistics(model)
         z, zm, x, xm = (torch.from_numpy(v) for v in pairs.sample(a.batch)[:4])
         with torch.no_grad():
             rc, rr = ref(z, x)
-        c, r = forward(model, z, zm, x, xm)
-        loss = train.head_loss(c, r, rc, rr)
+        c, r = forward(model, z, zm, x, xm, cost=cost)
+        fit = train.head_loss(c, r, rc, rr)
+        loss = fit
+        out = {'loss': fit.item()}
+        if cost is not None:
+            n = cost.total() / acs0  # per crop, relative to the base's
+            loss = fit + a.rate_reg * n
+            out['acs'] = n.item()
         st.opt.zero_grad()
         loss.backward()
         st.opt.step()
-        return {'loss': loss.item()}
+        return out
     st.run(step, rng)
-    print(f'{name}: held-out loss after fine-tuning {evaluate():.4f}', flush=True)
+    ratio = held_acs() if cost else None
+    print(f'{name}: held-out loss after fine-tuning {evaluate():.4f}' +
+          (f'; expected ACs {ratio:.3f} of the base' if cost else ''), flush=True)
     model.eval()
     base_name = cfg['name']
     cfg['name'] = a.name
     cfg['provenance'] = dict(cfg.get('provenance', {}))
     cfg['provenance']['on_off_base'] = f'{os.path.relpath(a.base)} ({base_name})'
     cfg['provenance']['on_off'] = 'models/train/on_off.py ' + ' '.join(sys.argv[1:])
+    if cost:
+        cfg['provenance']['on_off_expected_acs_ratio'] = round(ratio, 4)
     nets.export(model, cfg, a.out)
     print('wrote', a.out + '.json', a.out + '.safetensors', flush=True)
 

@@ -68,6 +68,18 @@ grep -q '^| 1 | 0 | ' "$work/noise/noise_study.md"
 "$PY" models/train/noise_study.py --model models/default --work "$work/hybrid" --attribute | tee "$work/attribution.md"
 awk -F'|' '$2 ~ /whole network|backbone only|head only/ && $3 + 0 > 0 && $4 + 0 > 0 { n++ } END { exit n != 3 }' \
   "$work/attribution.md"
+# the ACs penalty inside the on_off stage (on_off.py --rate-reg): a strong one must leave fewer
+# expected search-pass ACs on the held-out pairs than a negligible one after the same 2 steps
+for lam in 1e-9 5; do
+  "$PY" models/train/on_off.py --work "$work" --base "$work/ban" --steps 2 --batch 2 --calibrate 1 --rate-reg $lam \
+    -o "$work/on_off_rate$lam" | tail -1
+done
+"$PY" - "$work/on_off_rate1e-9.json" "$work/on_off_rate5.json" <<'PYEOF'
+import json, sys
+weak, strong = (json.load(open(p))['provenance']['on_off_expected_acs_ratio'] for p in sys.argv[1:])
+assert strong < weak, f'the penalty did not lower the expected ACs: {strong} against {weak}'
+print(f'smoke: on_off.py --rate-reg 5 left {strong} of the base ACs, 1e-9 {weak}')
+PYEOF
 # firing-rate regularisation at the QCFS level (sparsify.py): a strong penalty must lower the
 # expected search-pass ACs on the held-out pairs within 2 steps
 "$PY" models/train/sparsify.py --work "$work/hybrid" --base models/default --steps 2 --batch 2 --eval-batches 1 \
