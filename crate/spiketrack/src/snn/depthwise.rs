@@ -56,13 +56,17 @@ pub(crate) fn depthwise_hwc(conv: &Conv2d, s: &StepSpikes) -> Result<(StepMap, u
             detail: "re-entered".into(),
         })?;
         let [x, wt] = &mut *guard;
-        x.clear();
-        x.resize(c * h * w, 0.0);
         let land = landing(conv, h, w);
         let mut acs = 0u64;
-        match s.counts.as_deref().filter(|k| k.len() == x.len()) {
-            Some(counts) => acs = counts_value(counts, &s.scale, Layout::Hwc, (c, h * w), &land, x),
+        match s.counts.as_deref().filter(|k| k.len() == c * h * w) {
+            Some(counts) => {
+                // every value is written from the counts: the last step's scratch needs no zeroing
+                x.resize(c * h * w, 0.0);
+                acs = counts_value(counts, &s.scale, Layout::Hwc, (c, h * w), &land, x)
+            }
             None => {
+                x.clear();
+                x.resize(c * h * w, 0.0);
                 for (list, sign) in [(&s.on, 1.0f32), (&s.off, -1.0)] {
                     for_each_split(list, Layout::Hwc, c, h * w, |i, p, ch| {
                         if let (Some(o), Some(&v)) = (x.get_mut(i), s.scale.get(ch)) {

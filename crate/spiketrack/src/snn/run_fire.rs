@@ -460,10 +460,11 @@ mod tests {
     use crate::snn::run::Quantisation;
     use ndarray::{Array1, Array4};
 
-    /// `x -> conv -> (a: 1x1 of spikes of site p when `pointwise`) -> site s -> depthwise 3x3`:
-    /// the depthwise conv's current of every step and every op count, through `fire` then
-    /// `integrate` (`fused = false`) or through `fire_depthwise` (`fused`), in ANN mode, layerwise
-    /// and on the clock with burst neurons (T = 2, L = 8: bursts).
+    /// An analog input through a dense 3x3 conv (then, with `pointwise`, site `p` and a 1x1 conv
+    /// of its spikes), site `s` and a depthwise 3x3 conv: the depthwise conv's current of every
+    /// step (`[C, H, W]` from the dense conv, `[H, W, C]` from the 1x1) and every op count,
+    /// through `fire` then `integrate` (`fused = false`) or through `fire_depthwise` (`fused`), in
+    /// ANN mode, layerwise and on the clock with burst neurons (T = 2, L = 8: bursts).
     fn depthwise_after_a_site(
         mode: Mode,
         pointwise: bool,
