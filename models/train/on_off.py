@@ -127,9 +127,13 @@ def main():
                      a.steps, a.lr)
     rng = np.random.default_rng(a.seed + 6)
 
+    def held_pairs():
+        """The held-out pairs, drawn in the same order on every call."""
+        return data.Pairs(a.held_out or os.path.join(a.work, 'cache.npz'), seed=1234)
+
     def evaluate():
         model.eval()
-        g = data.Pairs(a.held_out or os.path.join(a.work, 'cache.npz'), seed=1234)
+        g = held_pairs()
         with torch.no_grad():
             tot = 0.0
             for _ in range(4):
@@ -141,18 +145,16 @@ def main():
     cost, acs0 = None, 1.0
     if a.rate_reg:
         cost = sparsify.SpikeCost(model)
-        g = data.Pairs(a.held_out or os.path.join(a.work, 'cache.npz'), seed=1234)
+        g = held_pairs()
         with torch.no_grad():
             forward(model, *(torch.from_numpy(v) for v in g.sample(8)[:4]), cost=cost)  # the fan-out map
-        cost.learn = False
-        unmapped = sorted(n for n, f in cost.fan.items() if f == 0 and not n.endswith('q_kernel'))
-        assert not unmapped, f'sites whose spikes reach no synapse: {unmapped}'
+        cost.mapped()
         acs0 = float(cost.total())
 
     def held_acs():
         """The expected search-pass ACs per crop on the held-out batches, relative to ACs_0."""
         model.eval()
-        g = data.Pairs(a.held_out or os.path.join(a.work, 'cache.npz'), seed=1234)
+        g = held_pairs()
         with torch.no_grad():
             for _ in range(4):
                 forward(model, *(torch.from_numpy(v) for v in g.sample(8)[:4]), cost=cost)

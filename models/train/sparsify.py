@@ -99,6 +99,13 @@ class SpikeCost:
                 if q in self.names:
                     self.fan[self.names[q]] = float(cells)
 
+    def mapped(self):
+        """Ends the learning of the fan-out map (after a first recorded pass) and checks that every
+        site's spikes reach a synapse (the template side's `q_kernel` excepted)."""
+        self.learn = False
+        unmapped = sorted(n for n, f in self.fan.items() if f == 0 and not n.endswith('q_kernel'))
+        assert not unmapped, f'sites whose spikes reach no synapse: {unmapped}'
+
     def total(self):
         """The ACs per crop of the passes since the last call (a differentiable scalar)."""
         if not self.sums:
@@ -155,9 +162,7 @@ def main():
     with torch.no_grad():
         refs = [(r, r if ref is teacher else teacher(z, x)) for z, _, x, _ in held for r in [ref(z, x)]]
         (c, r), acs0 = forward(held[0][0], held[0][2])  # learns the fan-out map
-    cost.learn = False
-    unmapped = sorted(n for n, f in cost.fan.items() if f == 0 and not n.endswith('q_kernel'))
-    assert not unmapped, f'sites whose spikes reach no synapse: {unmapped}'
+    cost.mapped()
     acs0 = float(acs0)
 
     def evaluate():
